@@ -1,0 +1,159 @@
+"""``servogen design|generate|verify|run [CONFIG]``.
+
+Exit codes: 0 ok, 1 verification failed, 2 bad input (one line on stderr
+naming the field and its value; no traceback, and nothing written).
+"""
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from . import __version__, config
+from .errors import ServogenError
+from .harness.build import build_harness, default_cache_dir
+from .output import staged_dir, write_files, write_json
+from .pipeline import Build, build
+from .report import design_json
+from .resources import default_config, runtime_dir
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # argparse's own exit code is 2 as well, keep it one line
+        self.exit(EXIT_BAD_INPUT, f"servogen: error: {message}\n")
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="servogen", description="Dual-stage focus servo: design -> verified fixed-point C.")
+    p.add_argument("--version", action="version", version=f"servogen {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("config", nargs="?", default=None,
+                        help="drive config (TOML); default: the shipped examples/mini_odd.toml")
+        sp.add_argument("--json", metavar="FILE", help="write the JSON report to FILE ('-' for stdout)")
+
+    sp = sub.add_parser("design", help="tune the controller and report loops, margins and blocks")
+    common(sp)
+    sp = sub.add_parser("generate", help="write <prefix>.h and <prefix>.c")
+    common(sp)
+    sp.add_argument("-o", "--output", metavar="DIR", required=True, help="directory for the C files")
+    sp.add_argument("--with-runtime", action="store_true", help="also copy the runtime header servogen_fixed.h")
+    for name, text in (("verify", "compile, run every scenario in closed loop and check bit-exactness"),
+                       ("run", "design, generate, build and verify; everything under build/<drive>/")):
+        sp = sub.add_parser(name, help=text)
+        common(sp)
+        sp.add_argument("--cache-dir", metavar="DIR", help="compiled-harness cache (default: ~/.cache/servogen)")
+        if name == "verify":
+            sp.add_argument("--dump", metavar="DIR", help="write DIR/<scenario>.npz (inputs, outputs int16 [n, 2])")
+        else:
+            sp.add_argument("--out", metavar="DIR", help="output directory (default: build/<drive>)")
+    return p
+
+
+def _load(path: str | None) -> Build:
+    return build(config.load(path if path is not None else default_config()))
+
+
+def _summary_design(b: Build) -> str:
+    lines = [f"servogen {__version__}: drive '{b.drive.name}', {b.drive.sample_rate_hz:g} Hz, "
+             f"delay {b.drive.computation_delay} sample(s), controller {b.drive.controller.type.value}"]
+    for name, m in b.design.loops.items():
+        gm = f"{m.gain_margin_db:.1f} dB" if np.isfinite(m.gain_margin_db) else "inf"
+        lines.append(f"  {name:5s} loop: crossover {m.crossover_hz:8.1f} Hz, phase margin {m.phase_margin_deg:6.1f} deg, "
+                     f"gain margin {gm}, peak |S| {m.max_sensitivity_db:.1f} dB, "
+                     f"{'stable' if m.closed_loop_stable else 'UNSTABLE'}")
+    lines.append(f"  VCM/PZT hand-off {b.design.handoff_hz:.1f} Hz; |S(j100 rad/s)| = "
+                 f"{b.design.sensitivity_db_at_100_rad_s:.1f} dB")
+    bound = max(b.fixed.error_bound_lsb.values())
+    lines.append(f"  fixed point: {len(b.program.ops)} ops, {b.program.state_bytes} bytes of state, "
+                 f"worst-case fixed-vs-float error {bound:.2e} LSB before the DAC rounding")
+    return "\n".join(lines)
+
+
+def _verify(b: Build, cache: str | None, dump: Path | None):
+    from .verify.run import verify
+    harness = build_harness(b.files, b.drive.prefix, Path(cache) if cache else default_cache_dir())
+    return verify(b, harness, dump)
+
+
+def _summary_verify(report) -> str:
+    lines = [f"  verify: {report.total_samples} samples in {len(report.scenarios)} scenarios, "
+             f"{report.total_mismatches} mismatches (C vs integer model), "
+             f"max |fixed - float| {report.max_lsb} DAC LSB: {'PASS' if report.passed else 'FAIL'}"]
+    for s in report.scenarios:
+        shown = ", ".join(f"{k} {_fmt(v)}" for k, v in s.metrics.items())
+        lines.append(f"    {s.name:21s} {s.mismatches} mismatches; {shown}")
+    return "\n".join(lines)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.command == "design":
+        b = _load(args.config)
+        if args.json:
+            write_json(args.json, design_json(b))
+        if args.json != "-":
+            print(_summary_design(b))
+        return EXIT_OK
+    if args.command == "generate":
+        b = _load(args.config)
+        files: dict[str, str | bytes] = dict(b.files)
+        if args.with_runtime:
+            files["servogen_fixed.h"] = (runtime_dir() / "servogen_fixed.h").read_bytes()
+        write_files(Path(args.output), files)
+        if args.json:
+            write_json(args.json, design_json(b))
+        if args.json != "-":
+            print(f"wrote {', '.join(sorted(files))} to {args.output}")
+        return EXIT_OK
+    if args.command == "verify":
+        b = _load(args.config)
+        if args.dump:
+            with staged_dir(Path(args.dump)) as work:
+                report = _verify(b, args.cache_dir, work)
+        else:
+            report = _verify(b, args.cache_dir, None)
+        if args.json:
+            write_json(args.json, report.as_json())
+        if args.json != "-":
+            print(_summary_design(b))
+            print(_summary_verify(report))
+        return EXIT_OK if report.passed else EXIT_FAILED
+    # run
+    b = _load(args.config)
+    out = Path(args.out) if args.out else Path("build") / b.drive.name
+    with staged_dir(out) as work:
+        for name, text in b.files.items():
+            (work / name).write_text(text, encoding="utf-8")
+        shutil.copy(runtime_dir() / "servogen_fixed.h", work / "servogen_fixed.h")
+        write_json(str(work / "design.json"), design_json(b))
+        (work / "dump").mkdir()
+        report = _verify(b, args.cache_dir, work / "dump")
+        write_json(str(work / "verify.json"), report.as_json())
+    print(_summary_design(b))
+    print(_summary_verify(report))
+    print(f"  wrote {out}/: {', '.join(sorted(b.files))}, servogen_fixed.h, design.json, verify.json, dump/")
+    return EXIT_OK if report.passed else EXIT_FAILED
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return _run(args)
+    except ServogenError as exc:
+        print(f"servogen: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT

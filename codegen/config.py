@@ -1,0 +1,344 @@
+"""Stage 1: drive config (TOML) -> :class:`~codegen.spec.DriveSpec`.
+
+This is the only place input is validated.  Every rejection is a
+:class:`~codegen.errors.ConfigError` that names the dotted field and its value,
+for example ``plants.pzt.den[0] = 0.0: the leading denominator coefficient must
+be non-zero``.  The reference for every key is the README's config section.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .errors import NO_VALUE, ConfigError
+from .plant import model_poles_zeros
+from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
+                   Discretization, DriveSpec, FixedPointSpec, ModalModel, Mode, PerActuator,
+                   PidLoopSpec, PidSpec, PlantModel, PlantSpec, Rounding, ScenarioSpec, Shape,
+                   SignalSpec, SsModel, TfModel, ZpkModel)
+from .tomlreader import Table, check_float
+from .verify.metrics import METRIC_NAMES
+from .verify.scenarios import default_scenarios_toml
+
+__all__ = ["load", "loads"]
+
+_C_IDENT = r"[A-Za-z_][A-Za-z0-9_]{0,30}"
+_DRIVE_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
+
+
+def load(path: str | Path) -> DriveSpec:
+    """Read and validate a drive config file.
+
+    Raises
+    ------
+    ConfigError
+        For a missing file, invalid TOML, or any invalid field.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError("config", str(path), f"cannot read the file ({exc.strerror})") from None
+    except UnicodeDecodeError:
+        raise ConfigError("config", str(path), "is not UTF-8 text") from None
+    return loads(text, source=str(path))
+
+
+def loads(text: str, source: str = "<string>") -> DriveSpec:
+    """Validate a drive config given as TOML text."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError("config", source, f"is not valid TOML ({exc})") from None
+    root = Table(doc, "")
+    drive_t = root.take_table("drive")
+    name = drive_t.take_str("name", pattern=_DRIVE_NAME,
+                            what="a name of letters, digits, '_', '-' or '.' (it names build/<drive>/)")
+    fs = drive_t.take_float("sample_rate_hz", positive=True)
+    # At least one sample: with a biproper plant (the PZT) a zero delay is an algebraic loop.
+    delay = drive_t.take_int("computation_delay_samples", lo=1, hi=16)
+    rpm = drive_t.take_float("spindle_rpm", positive=True)
+    drive_t.done()
+
+    adc = _adc(root.take_table("adc"))
+    dac_t = root.take_table("dac")
+    dac = PerActuator(*(_dac(dac_t.take_table(a)) for a in ACTUATORS))
+    dac_t.done()
+
+    plants_t = root.take_table("plants")
+    plants = PerActuator(*(_plant(plants_t.take_table(a), a) for a in ACTUATORS))
+    plants_t.done()
+
+    controller = _controller(root.take_table("controller"), fs)
+    fixed = _fixed_point(root.take_table("fixed_point", {}))
+    codegen_t = root.take_table("codegen", {})
+    prefix = codegen_t.take_str("prefix", "servo", pattern=_C_IDENT, what="a C identifier")
+    codegen_t.done()
+
+    scenarios = _scenarios(root.take_table("verify", {}), adc, dac, rpm)
+    root.done()
+
+    for actuator, loop in controller.pid.loops.items():
+        nyquist = fs / 2
+        for key in ("crossover_hz", "prewarp_hz"):
+            value = getattr(loop, key)
+            if value >= nyquist:
+                raise ConfigError(f"controller.pid.{actuator}.{key}", value,
+                                  f"must be below the Nyquist frequency {nyquist:g} Hz")
+    return DriveSpec(name=name, sample_rate_hz=fs, computation_delay=delay, spindle_rpm=rpm,
+                     adc=adc, dac=dac, plants=plants, controller=controller,
+                     fixed_point=fixed, prefix=prefix, scenarios=scenarios)
+
+
+# --------------------------------------------------------------------------- converters
+def _adc(t: Table) -> AdcSpec:
+    bits = t.take_int("bits", lo=4, hi=16)
+    fs = t.take_float("full_scale_m", positive=True)
+    t.done()
+    return AdcSpec(bits=bits, full_scale_m=fs)
+
+
+def _dac(t: Table) -> DacSpec:
+    bits = t.take_int("bits", lo=4, hi=16)
+    fs = t.take_float("full_scale", positive=True)
+    t.done()
+    return DacSpec(bits=bits, full_scale=fs)
+
+
+# --------------------------------------------------------------------------- plants
+def _plant(t: Table, name: str) -> PlantSpec:
+    form = t.take_str("form", pattern="tf|zpk|modal|ss", what="one of 'tf', 'zpk', 'modal', 'ss'")
+    model: PlantModel
+    if form == "tf":
+        model = _tf(t)
+    elif form == "zpk":
+        model = _zpk(t)
+    elif form == "modal":
+        model = _modal(t)
+    else:
+        model = _ss(t)
+    unit = t.take_float("output_unit_m", 1.0, positive=True)
+    input_unit = t.take_str("input_unit", "V", pattern=r"[^\s].{0,15}", what="a short unit name")
+    t.done()
+    _check_poles_zeros(model, t.path, form)
+    return PlantSpec(name=name, model=model, output_unit_m=unit, input_unit=input_unit)
+
+
+def _tf(t: Table) -> TfModel:
+    num = t.take_floats("num")
+    den = t.take_floats("den")
+    if den[0] == 0.0:
+        raise ConfigError(t.field("den") + "[0]", den[0], "the leading denominator coefficient must be non-zero")
+    if len(den) < 2:
+        raise ConfigError(t.field("den"), list(den), "a plant needs at least one pole")
+    first = next((i for i, v in enumerate(num) if v != 0.0), None)
+    if first is None:
+        raise ConfigError(t.field("num"), list(num), "the numerator is identically zero")
+    num = num[first:]
+    if len(num) > len(den):
+        raise ConfigError(t.field("num"), list(num),
+                          f"the plant is improper: numerator degree {len(num) - 1} exceeds "
+                          f"denominator degree {len(den) - 1}")
+    return TfModel(num=num, den=den)
+
+
+def _zpk(t: Table) -> ZpkModel:
+    zeros = t.take_complexes("zeros", [])
+    poles = t.take_complexes("poles")
+    gain = t.take_float("gain")
+    if gain == 0.0:
+        raise ConfigError(t.field("gain"), gain, "must be non-zero")
+    if not poles:
+        raise ConfigError(t.field("poles"), [], "a plant needs at least one pole")
+    if len(zeros) > len(poles):
+        raise ConfigError(t.field("zeros"), len(zeros),
+                          f"the plant is improper: {len(zeros)} zeros but {len(poles)} poles")
+    for key, roots in (("zeros", zeros), ("poles", poles)):
+        _check_conjugates(roots, t.field(key))
+    return ZpkModel(zeros=zeros, poles=poles, gain=gain)
+
+
+def _check_conjugates(roots: tuple[complex, ...], name: str) -> None:
+    """Complex roots must come with their conjugates, so the model is real."""
+    unmatched = [r for r in roots if r.imag != 0.0]
+    while unmatched:
+        r = unmatched.pop(0)
+        tol = 1e-9 * max(abs(r), 1.0)
+        match = next((i for i, q in enumerate(unmatched) if abs(q - r.conjugate()) <= tol), None)
+        if match is None:
+            raise ConfigError(name, [r.real, r.imag], "complex root without its conjugate: the model must be real")
+        unmatched.pop(match)
+
+
+def _modal(t: Table) -> ModalModel:
+    modes = []
+    for mt in t.take_tables("modes"):
+        modes.append(Mode(freq_hz=mt.take_float("freq_hz", positive=True),
+                          damping=mt.take_float("damping", positive=True),
+                          gain=mt.take_float("gain")))
+        mt.done()
+    if not modes:
+        raise ConfigError(t.field("modes"), [], "a modal plant needs at least one mode")
+    gain = t.take_float("gain", 1.0)
+    if gain == 0.0:
+        raise ConfigError(t.field("gain"), gain, "must be non-zero")
+    d = t.take_float("feedthrough", 0.0)
+    if all(m.gain == 0.0 for m in modes) and d == 0.0:
+        raise ConfigError(t.field("modes"), "all gains 0", "the plant is identically zero")
+    return ModalModel(modes=tuple(modes), gain=gain, feedthrough=d)
+
+
+def _ss(t: Table) -> SsModel:
+    a = t.take_matrix("a")
+    n = len(a)
+    for i, row in enumerate(a):
+        if len(row) != n:
+            raise ConfigError(f"{t.field('a')}[{i}]", list(row), f"A must be square: expected {n} columns")
+    b = _vector(t, "b", n)
+    c = _vector(t, "c", n)
+    d_rows = t.take_matrix("d", [[0.0]])
+    if len(d_rows) != 1 or len(d_rows[0]) != 1:
+        raise ConfigError(t.field("d"), d_rows, "D must be 1x1 (single input, single output)")
+    if not any(b) or not any(c):
+        raise ConfigError(t.field("b" if not any(b) else "c"), "all zeros", "the plant is identically zero")
+    return SsModel(a=a, b=b, c=c, d=d_rows[0][0])
+
+
+def _vector(t: Table, key: str, n: int) -> tuple[float, ...]:
+    rows = t.take_matrix(key)
+    flat = tuple(v for row in rows for v in row)
+    if len(flat) != n:
+        raise ConfigError(t.field(key), [list(r) for r in rows],
+                          f"expected {n} entries to match A ({n} states)")
+    return flat
+
+
+def _check_poles_zeros(model: PlantModel, path: str, form: str) -> None:
+    """Every pole strictly in the left half plane; report unstable mode pairs by frequency."""
+    poles, _zeros = model_poles_zeros(model)
+    field = {"tf": "den", "zpk": "poles", "modal": "modes", "ss": "a"}[form]
+    bad = [p for p in poles if p.real >= 0.0 and p.imag >= 0.0]
+    if not bad:
+        return
+    p = max(bad, key=lambda q: q.real)
+    f_hz = abs(p) / (2 * math.pi)
+    if p.imag > 0:
+        what = (f"has an unstable mode pair at {f_hz:.2f} Hz (poles {p.real:.6g} +/- {p.imag:.6g}j rad/s, "
+                f"damping {-p.real / abs(p):.4f})")
+    elif p.real == 0.0:
+        what = "has a pole at s = 0 (not asymptotically stable)"
+    else:
+        what = f"has an unstable real pole at s = {p.real:.6g} rad/s ({f_hz:.2f} Hz)"
+    raise ConfigError(f"{path}.{field}", NO_VALUE,
+                      f"the {path.split('.')[-1].upper()} model {what}; servogen needs a stable "
+                      "plant (refit it, or mirror the pole into the left half plane)")
+
+
+# --------------------------------------------------------------------------- controller
+def _controller(t: Table, fs: float) -> ControllerSpec:
+    ctype = t.take_enum("type", ControllerType)
+    pid_t = t.take_table("pid")
+    loops = PerActuator(*(_pid_loop(pid_t.take_table(a), a) for a in ACTUATORS))
+    pid_t.done()
+    t.done()
+    if loops.pzt.crossover_hz <= loops.vcm.crossover_hz:
+        raise ConfigError("controller.pid.pzt.crossover_hz", loops.pzt.crossover_hz,
+                          f"the dual-loop crossover must lie above the VCM crossover "
+                          f"({loops.vcm.crossover_hz:g} Hz): the PZT takes the high frequencies")
+    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops))
+
+
+def _pid_loop(t: Table, actuator: str) -> PidLoopSpec:
+    crossover = t.take_float("crossover_hz", positive=True)
+    pm = t.take_float("phase_margin_deg", lo=5.0, hi=89.0)
+    gm = t.take_float("gain_margin_db", 6.0, lo=0.0, hi=40.0)
+    ratio = t.take_float("integrator_ratio", 8.0 if actuator == "vcm" else 0.0, nonneg=True)
+    if 0.0 < ratio < 1.0:
+        raise ConfigError(t.field("integrator_ratio"), ratio,
+                          "must be 0 (no integrator) or at least 1 (corner at or below the crossover)")
+    max_phase = t.take_float("max_phase_deg", 70.0, positive=True, hi=85.0)
+    disc = t.take_enum("discretization", Discretization, Discretization.TUSTIN.value)
+    prewarp = t.take_float("prewarp_hz", crossover, positive=True)
+    anti_windup = t.take_float("anti_windup", 1.0, positive=True, hi=4.0)
+    t.done()
+    return PidLoopSpec(crossover_hz=crossover, phase_margin_deg=pm, gain_margin_db=gm,
+                       integrator_ratio=ratio, max_phase_deg=max_phase, discretization=disc,
+                       prewarp_hz=prewarp, anti_windup=anti_windup)
+
+
+def _fixed_point(t: Table) -> FixedPointSpec:
+    coef = t.take_int("coef_bits", 32, lo=8, hi=32)
+    state = t.take_int("state_bits", 32, lo=16, hi=32)
+    acc = t.take_int("acc_bits", 64, lo=32, hi=64)
+    if acc < coef + state - 1:
+        raise ConfigError(t.field("acc_bits"), acc,
+                          f"must hold one full product: at least coef_bits + state_bits - 1 = {coef + state - 1}")
+    rounding = t.take_enum("rounding", Rounding, Rounding.HALF_UP.value)
+    sat = t.take_bool("output_saturation", True)
+    headroom = t.take_int("headroom_bits", 0, lo=0, hi=8)
+    t.done()
+    return FixedPointSpec(coef_bits=coef, state_bits=state, acc_bits=acc, rounding=rounding,
+                          output_saturation=sat, headroom_bits=headroom)
+
+
+# --------------------------------------------------------------------------- scenarios
+def _scenarios(t: Table, adc: AdcSpec, dac: PerActuator[DacSpec], rpm: float) -> tuple[ScenarioSpec, ...]:
+    """Built-in scenarios (codegen/verify/scenarios.toml), each replaceable by the config."""
+    defaults = Table(tomllib.loads(default_scenarios_toml()), "verify.scenarios")
+    given = t.take_table("scenarios", {})
+    t.done()
+    full_scale = {Channel.TARGET: adc.full_scale_m, Channel.COMMAND: adc.full_scale_m,
+                  Channel.SENSOR: adc.full_scale_m, Channel.VCM_INPUT: dac.vcm.full_scale,
+                  Channel.PZT_INPUT: dac.pzt.full_scale}
+    names = list(defaults.data) + [n for n in given.data if n not in defaults.data]
+    out = []
+    for name in names:
+        source = given if name in given.data else defaults
+        out.append(_scenario(source.take_table(name), name, full_scale, rpm / 60.0))
+    given.done()
+    return tuple(out)
+
+
+def _scenario(t: Table, name: str, full_scale: dict[Channel, float], spindle_hz: float) -> ScenarioSpec:
+    duration = t.take_float("duration_s", positive=True, hi=600.0)
+    signals = tuple(_signal(st, full_scale, spindle_hz, duration) for st in t.take_tables("signals", []))
+    metrics = t.take_strs("metrics", [], allowed=METRIC_NAMES)
+    t.done()
+    return ScenarioSpec(name=name, duration_s=duration, signals=signals, metrics=metrics)
+
+
+def _signal(t: Table, full_scale: dict[Channel, float], spindle_hz: float, duration: float) -> SignalSpec:
+    channel = t.take_enum("channel", Channel)
+    shape = t.take_enum("shape", Shape)
+    scale = full_scale[channel]
+    plural = shape is Shape.HARMONICS
+    key = "amplitudes" if plural else "amplitude"
+    if t.has(key) == t.has(key + "_fs"):
+        raise ConfigError(t.field(key), NO_VALUE, f"give exactly one of '{key}' (channel units) "
+                          f"or '{key}_fs' (fraction of the channel's full scale)")
+    if plural:
+        raw = t.take_floats(key) if t.has(key) else tuple(v * scale for v in t.take_floats(key + "_fs"))
+    else:
+        raw = (t.take_float(key) if t.has(key) else t.take_float(key + "_fs") * scale,)
+    kw: dict[str, Any] = {}
+    kw["at_s"] = t.take_float("at_s", 0.0, nonneg=True, hi=duration)
+    until = t.take_optional_float("until_s", positive=True)
+    if until is not None and until <= kw["at_s"]:
+        raise ConfigError(t.field("until_s"), until, f"must be after at_s = {kw['at_s']:g}")
+    kw["until_s"] = until
+    if shape is Shape.STEP:
+        pass
+    elif shape is Shape.HARMONICS:
+        base = t.take_raw("base_hz", "spindle")
+        kw["base_hz"] = spindle_hz if base == "spindle" else check_float(base, t.field("base_hz"), positive=True)
+        phases = t.take_floats("phases_deg", [0.0] * len(raw), nonempty=False)
+        if len(phases) != len(raw):
+            raise ConfigError(t.field("phases_deg"), list(phases), f"expected {len(raw)} phases, one per harmonic")
+        kw["phases_deg"] = phases
+    else:
+        kw["seed"] = t.take_int("seed", 0, lo=0)
+        kw["bandwidth_hz"] = t.take_optional_float("bandwidth_hz", positive=True)
+    t.done()
+    return SignalSpec(channel=channel, shape=shape, amplitudes=raw, **kw)

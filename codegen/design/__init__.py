@@ -1,0 +1,17 @@
+"""Controller design: one module per method, one entry point.
+
+``design(drive, plants)`` dispatches on ``drive.controller.type``.
+"""
+from __future__ import annotations
+
+from ..plant import ConditionedPlant
+from ..spec import ControllerType, DriveSpec, PerActuator
+from .dualstage import Design, design_pid_dual
+
+__all__ = ["design", "Design"]
+
+
+def design(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
+    if drive.controller.type is ControllerType.PID:
+        return design_pid_dual(drive, plants)
+    raise NotImplementedError(drive.controller.type)

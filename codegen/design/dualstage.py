@@ -1,0 +1,134 @@
+"""Stage 3: the dual-stage parallel loop of thesis §4.1 with a PID per actuator.
+
+Structure (Fig. 4.3): the focus error drives both controllers, and the spot
+moves by the sum of both actuators,
+
+    L(s) = Cv Pv + Cm Pm                      (Eq. 50)
+    S(s) = 1 / (1 + Cm Pm + Cv Pv)            (Eq. 52)
+
+Design order, following §4.2 (Eq. 51-52):
+
+1. The VCM PID is tuned on its own loop ``Cv Pv`` and that loop must be
+   closed-loop stable by itself (the drive must hold focus if the PZT is off).
+2. The PZT PID has no integrator by default, so ``|Cm Pm| << |Cv Pv|`` as
+   s -> 0 (Eq. 51): the VCM owns DC and the PZT stroke is not spent on it.
+   It is tuned on the *dual* loop: ``Cv Pv + Cm Pm`` must cross 0 dB at the
+   PZT crossover target with the PZT phase-margin floor.
+3. Checks on the exact discrete loops (delay included): stability of the
+   VCM-alone and dual closed loops, the phase- and gain-margin floors at
+   every crossover, and that the PZT path dominates from the hand-off
+   frequency upwards (Eq. 52: ``L -> Cm Pm`` at high frequency).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..discretize import discretize_block
+from ..errors import DesignError
+from ..plant import ConditionedPlant
+from ..spec import DriveSpec, PerActuator
+from .blocks import ControllerBlock, DiscreteBlock
+from .loops import LoopMargins, analyze_loop, loop_grid, path_response
+from .pid import tune_pid
+
+__all__ = ["Design", "design_pid_dual"]
+
+
+@dataclass(frozen=True)
+class Design:
+    """Designed controller: continuous and discrete blocks, and loop figures.
+
+    ``blocks`` and ``discrete`` list the LTI elements the ISR runs, in ISR
+    order; each actuator command is the sum of the blocks whose ``output``
+    names it.  ``loops`` holds the margins of the ``vcm``, ``pzt`` and
+    ``dual`` open loops; ``handoff_hz`` is the highest frequency where
+    ``|Cv Pv| = |Cm Pm|``.
+    """
+
+    drive: DriveSpec
+    plants: PerActuator[ConditionedPlant]
+    blocks: tuple[ControllerBlock, ...]
+    discrete: tuple[DiscreteBlock, ...]
+    loops: dict[str, LoopMargins]
+    handoff_hz: float
+    sensitivity_db_at_100_rad_s: float
+
+
+def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
+    """Tune and check the PID baseline of the dual-stage loop.
+
+    Raises
+    ------
+    DesignError
+        Naming the config field whose target cannot be met.
+    """
+    loops_spec = drive.controller.pid.loops
+    delay = drive.computation_delay
+    fs = drive.sample_rate_hz
+    clamp = PerActuator(*(loops_spec[a].anti_windup * drive.dac[a].full_scale for a in ("vcm", "pzt")))
+
+    vcm = tune_pid("vcm", loops_spec.vcm, plants.vcm, delay, clamp.vcm)
+    vcm_d = discretize_block(vcm, fs)
+    vcm_path = (vcm_d, plants.vcm)
+    pzt = tune_pid("pzt", loops_spec.pzt, plants.pzt, delay, clamp.pzt,
+                   other=lambda w: path_response(vcm_path, delay, w))
+    pzt_d = discretize_block(pzt, fs)
+    pzt_path = (pzt_d, plants.pzt)
+
+    grid = loop_grid(fs)
+    loops = {
+        "vcm": analyze_loop([vcm_path], delay, fs, grid),
+        "pzt": analyze_loop([pzt_path], delay, fs, grid),
+        "dual": analyze_loop([vcm_path, pzt_path], delay, fs, grid),
+    }
+    _check_floors("vcm", loops["vcm"], loops_spec.vcm.phase_margin_deg, loops_spec.vcm.gain_margin_db,
+                  "the VCM loop alone")
+    _check_floors("pzt", loops["dual"], loops_spec.pzt.phase_margin_deg, loops_spec.pzt.gain_margin_db,
+                  "the dual loop Cv*Pv + Cm*Pm")
+
+    lv = path_response(vcm_path, delay, grid)
+    lm = path_response(pzt_path, delay, grid)
+    handoff = _handoff(grid, lv, lm)
+    if handoff >= loops["dual"].crossover_hz:
+        raise DesignError("controller.pid.pzt.crossover_hz",
+                          f"the PZT path does not take the high frequencies: |Cv*Pv| exceeds |Cm*Pm| "
+                          f"up to {handoff:.1f} Hz, above the dual crossover "
+                          f"{loops['dual'].crossover_hz:.1f} Hz")
+    w100 = np.array([100.0])
+    s100 = 1.0 / abs(1.0 + path_response(vcm_path, delay, w100)[0] + path_response(pzt_path, delay, w100)[0])
+    return Design(drive=drive, plants=plants, blocks=(vcm, pzt), discrete=(vcm_d, pzt_d), loops=loops,
+                  handoff_hz=handoff, sensitivity_db_at_100_rad_s=20 * math.log10(s100))
+
+
+def _check_floors(actuator: str, m: LoopMargins, pm_floor: float, gm_floor: float, what: str) -> None:
+    base = f"controller.pid.{actuator}"
+    if not m.closed_loop_stable:
+        raise DesignError(f"{base}.crossover_hz", f"{what} is unstable in closed loop (largest closed-loop "
+                          f"pole |z| = {m.max_closed_loop_pole:.6f}); change the crossover or the margins")
+    for f_hz, pm in zip(m.crossovers_hz, m.phase_margins_deg):
+        if abs(pm) < pm_floor - 1e-6:
+            raise DesignError(f"{base}.phase_margin_deg", f"{what} crosses 0 dB at {f_hz:.1f} Hz with "
+                              f"{pm:.1f} deg of phase margin, below the floor of {pm_floor:g} deg")
+    if m.gain_margin_db < gm_floor:
+        raise DesignError(f"{base}.gain_margin_db", f"{what} has {m.gain_margin_db:.1f} dB of gain margin, "
+                          f"below the floor of {gm_floor:g} dB")
+    if m.gain_reduction_margin_db is not None and m.gain_reduction_margin_db < gm_floor:
+        raise DesignError(f"{base}.gain_margin_db", f"{what} is conditionally stable with only "
+                          f"{m.gain_reduction_margin_db:.1f} dB of gain reduction margin, below the floor "
+                          f"of {gm_floor:g} dB")
+
+
+def _handoff(w: np.ndarray, lv: np.ndarray, lm: np.ndarray) -> float:
+    diff = np.abs(lv) - np.abs(lm)
+    idx = np.flatnonzero(np.diff(np.sign(diff)))
+    if len(idx) == 0:
+        return 0.0 if diff[-1] < 0 else float(w[-1] / (2 * math.pi))
+    i = idx[-1]
+    if diff[-1] > 0:
+        return float(w[-1] / (2 * math.pi))
+    x0, x1 = np.log(w[i]), np.log(w[i + 1])
+    f = diff[i] / (diff[i] - diff[i + 1])
+    return float(np.exp(x0 + f * (x1 - x0)) / (2 * math.pi))

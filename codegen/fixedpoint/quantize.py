@@ -1,0 +1,402 @@
+"""Stage 5b: Q formats, integer coefficients and the overflow proof.
+
+Every signal ``x`` is stored as an integer ``X`` with ``x = X * 2^-f`` in
+normalised units; ``f`` is its number of fractional bits, so a w-bit signal
+is in Q(w-1-f).f.  Every op sums products into an accumulator with ``F``
+fractional bits, then rounds it back to its own format:
+
+    acc = sum_i  C_i * X_i * 2^k_i            (int64)
+    Y   = round_shift(acc, F - f)             (rounded once)
+
+Each coefficient is ``c_i = C_i * 2^-e_i`` with its own exponent, so it keeps
+``coef_bits`` of precision whatever its size, and ``k_i = F - f_i - e_i >= 0``
+aligns the product to the accumulator (an exact multiplication by 2^k_i).
+
+Formats, op by op, from the worst-case bounds of
+:mod:`codegen.fixedpoint.bounds`:
+
+* INPUT: the ADC code, f = adc_bits - 1, clamped to the ADC range.
+* SECTION: the largest f for which the node's bound fits ``state_bits``
+  (minus ``headroom_bits``); F as large as the recursion coefficients allow
+  at full precision, and small enough that every partial sum fits
+  ``acc_bits``.
+* INTEGRATOR: an int64 accumulator kept at the F of the output it feeds, so
+  it is added there exactly, with no shift or rounding; clamped to its
+  anti-windup limit.
+* OUTPUT: the DAC code, f = dac_bits - 1, saturated to the DAC range.
+
+The proof: with the formats fixed and the coefficients quantised, the bounds
+are recomputed *with the quantised coefficients and every rounding error as
+an extra source* (|e| <= 1/2 LSB, or 1 LSB for floor), and each node's
+integer bound must fit its word; a node that does not fit loses a fractional
+bit and the pass repeats.  Each accumulator's bound is the sum over its taps
+of ``|C_i| 2^k_i bound(X_i)`` (which bounds every partial sum, in any order)
+plus the rounding offset, and must fit ``acc_bits``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import RealizationError
+from ..spec import FixedPointSpec
+from .arith import rounding_error_range, word_max
+from .bounds import Source, impulse_l1, response_length, simulate_impulses
+from .network import Network, Op, OpKind, Tap
+
+__all__ = ["FixedOp", "FixedNetwork", "quantize"]
+
+#: Relative safety factor on float64-computed l1 norms.
+L1_SAFETY = 1e-6
+
+
+@dataclass(frozen=True)
+class FixedOp:
+    """One op with its integer realisation.
+
+    ``coefs[i] * 2^shifts[i]`` multiplies ``taps[i]`` into the accumulator; a
+    ``wide`` tap is an int64 integrator state, added times ``2^shifts[i]``
+    with no multiplication.  ``bound`` bounds ``|value|`` (before saturation,
+    for an OUTPUT) and ``acc_bound`` every partial sum of the accumulator
+    including the rounding offset; both are proved by :func:`quantize`.
+    ``lo``/``hi`` are explicit clamp or saturation limits.
+    """
+
+    name: str
+    kind: OpKind
+    block: str
+    label: str
+    domain: str
+    source: str
+    taps: tuple[Tap, ...]
+    coefs: tuple[int, ...]
+    shifts: tuple[int, ...]
+    wide: tuple[bool, ...]
+    frac_bits: int
+    acc_frac_bits: int
+    storage_bits: int
+    lo: int | None
+    hi: int | None
+    bound: int = 0
+    acc_bound: int = 0
+    real_bound: float = 0.0
+
+    @property
+    def shift(self) -> int:
+        """Right shift (with rounding) from accumulator to value; 0 for integrators."""
+        return 0 if self.kind in (OpKind.INTEGRATOR, OpKind.INPUT) else self.acc_frac_bits - self.frac_bits
+
+    def real_coefs(self, tap_frac: dict[str, int]) -> tuple[float, ...]:
+        """Coefficients as realised, in normalised units."""
+        return tuple(c * 2.0 ** (k + tap_frac[t.signal] - self.acc_frac_bits)
+                     for t, c, k in zip(self.taps, self.coefs, self.shifts))
+
+
+@dataclass(frozen=True)
+class FixedNetwork:
+    """The quantised network with its proof, ready to lower to C."""
+
+    network: Network
+    ops: tuple[FixedOp, ...]
+    spec: FixedPointSpec
+    error_bound_lsb: dict[str, float]
+    response_error: dict[str, float]
+
+    def op(self, name: str) -> FixedOp:
+        for op in self.ops:
+            if op.name == name:
+                return op
+        raise KeyError(name)
+
+    def frac(self) -> dict[str, int]:
+        return {op.name: op.frac_bits for op in self.ops}
+
+
+def _qround(x: float) -> int:
+    return int(math.floor(x + 0.5))
+
+
+class _Planner:
+    def __init__(self, net: Network, spec: FixedPointSpec):
+        self.net = net
+        self.spec = spec
+        self.cmax = word_max(spec.coef_bits)
+        self.smax = word_max(spec.state_bits)
+        self.amax = word_max(spec.acc_bits)
+        self.err = max(abs(e) for e in rounding_error_range(spec.rounding))
+
+    # ------------------------------------------------------------------ bounds
+    def value_sources(self) -> list[tuple[Source, float]]:
+        out = []
+        for op in self.net.ops:
+            if op.kind is OpKind.INPUT:
+                out.append((Source(op.name, "value"), 1.0))
+            elif op.kind is OpKind.INTEGRATOR:
+                out.append((Source(op.name, "value"), float(op.clamp)))
+        return out
+
+    def bounds(self, coefs: dict[str, tuple[float, ...]], noise: dict[str, float]) -> dict[str, float]:
+        sources = self.value_sources() + [(Source(n, "noise"), b) for n, b in noise.items()]
+        l1 = impulse_l1(self.net, coefs, [s for s, _ in sources])
+        return {op.name: sum(l1[s][op.name] * b for s, b in sources) * (1.0 + L1_SAFETY)
+                for op in self.net.ops if op.kind in (OpKind.SECTION, OpKind.OUTPUT)}
+
+    # ------------------------------------------------------------------ search
+    def plan(self) -> dict[str, FixedOp]:
+        net, spec = self.net, self.spec
+        real = self.bounds({op.name: op.coefs for op in net.ops}, {})
+        frac: dict[str, int] = {}
+        for op in net.ops:
+            if op.kind is OpKind.INPUT:
+                frac[op.name] = net.adc_bits - 1
+            elif op.kind is OpKind.OUTPUT:
+                frac[op.name] = net.dac_bits[op.source] - 1
+            elif op.kind is OpKind.SECTION:
+                frac[op.name] = self._frac_for(real[op.name]) - spec.headroom_bits
+        for _ in range(64):
+            fixed = self._quantize(frac)
+            tap_frac = {n: f.frac_bits for n, f in fixed.items()}
+            qcoefs = {n: (f.real_coefs(tap_frac) if f.kind in (OpKind.SECTION, OpKind.OUTPUT)
+                          else net.op(n).coefs) for n, f in fixed.items()}
+            noise = {n: self.err * 2.0 ** -f.frac_bits for n, f in fixed.items()
+                     if f.kind is OpKind.SECTION and f.shift > 0}
+            proven = self.bounds(qcoefs, noise)
+            over = [n for n, f in fixed.items() if f.kind is OpKind.SECTION
+                    and math.ceil(proven[n] * 2.0 ** f.frac_bits) + 1 > self.smax]
+            if not over:
+                return self._finish(fixed, proven)
+            for n in over:
+                frac[n] = fixed[n].frac_bits - 1
+        raise RealizationError("the fixed-point format search did not converge")
+
+    def _frac_for(self, bound: float) -> int:
+        if bound <= 0.0:
+            return self.spec.state_bits - 2
+        return math.floor(math.log2((self.smax - 2) / bound))
+
+    # ------------------------------------------------------------------ taps
+    def _tap(self, c: float, f_tap: int, f_acc: int) -> tuple[int, int]:
+        """(C, k) with c ~ C 2^-e at full precision and k = f_acc - f_tap - e >= 0."""
+        if c == 0.0:
+            return 0, 0
+        e = math.floor(math.log2(self.cmax / abs(c)))
+        if _qround(abs(c) * 2.0 ** e) > self.cmax:
+            e -= 1
+        e = min(e, f_acc - f_tap)
+        return _qround(c * 2.0 ** e), f_acc - f_tap - e
+
+    def _acc_worst(self, ints: list[int], shifts: list[int], tap_bounds: list[int], shift: int) -> int:
+        return sum(abs(c) * (1 << k) * b for c, k, b in zip(ints, shifts, tap_bounds)) + \
+            ((1 << (shift - 1)) if shift > 0 else 0)
+
+    def _section(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+        f_out = frac[op.name]
+        own = [abs(c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name and c != 0.0]
+        # Full precision for the recursion coefficients fixes F; FIR-only ops get 31 guard bits.
+        f_acc = min([f_out + math.floor(math.log2(self.cmax / a)) for a in own] + [f_out + 31])
+        while True:
+            if f_acc < f_out:
+                f_out = f_acc
+            tf = [f_out if t.signal == op.name else frac[t.signal] for t in op.taps]
+            pairs = [self._tap(c, f, f_acc) for c, f in zip(op.coefs, tf)]
+            ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
+            tb = [self.smax if t.signal == op.name else bounds[t.signal] for t in op.taps]
+            if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
+                return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
+                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None)
+            f_acc -= 1
+
+    def _output(self, out: Op, frac: dict[str, int], bounds: dict[str, int]) -> tuple[FixedOp, list[FixedOp]]:
+        net = self.net
+        f_out = frac[out.name]
+        integrators = [net.op(t.signal) for t in out.taps if net.op(t.signal).kind is OpKind.INTEGRATOR]
+        clamp_max = max([i.clamp for i in integrators] + [0.0])
+        f_acc = f_out + 62 if not integrators else math.floor(math.log2(self.amax / (2 * clamp_max * len(integrators))))
+        while f_acc >= f_out:
+            ints, shifts, wide, tb = [], [], [], []
+            fixed_ints: list[FixedOp] = []
+            ok = True
+            for t, c in zip(out.taps, out.coefs):
+                src = net.op(t.signal)
+                if src.kind is OpKind.INTEGRATOR:
+                    fi = self._integrator(src, f_acc, frac, bounds)
+                    ok &= self._acc_worst(list(fi.coefs), list(fi.shifts),
+                                          [bounds[x.signal] for x in fi.taps], 0) + fi.hi <= self.amax
+                    fixed_ints.append(fi)
+                    ints.append(1)
+                    shifts.append(0)
+                    wide.append(True)
+                    tb.append(fi.hi)
+                else:
+                    ci, k = self._tap(c, frac[t.signal], f_acc)
+                    ints.append(ci)
+                    shifts.append(k)
+                    wide.append(False)
+                    tb.append(bounds[t.signal])
+            if ok and self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
+                lim = 1 << (net.dac_bits[out.source] - 1)
+                return FixedOp(out.name, out.kind, out.block, out.label, out.domain, out.source, out.taps, tuple(ints),
+                               tuple(shifts), tuple(wide), f_out, f_acc, 32, -lim, lim - 1), fixed_ints
+            f_acc -= 1
+        raise RealizationError(
+            f"output {out.source}: its accumulator cannot hold the {f_out} fractional bits of the DAC code "
+            f"within acc_bits = {self.spec.acc_bits}; it needs at least {f_out - f_acc} more accumulator bits")
+
+    def _integrator(self, op: Op, f_acc: int, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+        clamp = math.floor(op.clamp * 2.0 ** f_acc)
+        pairs = [self._tap(c, frac[t.signal], f_acc) for t, c in zip(op.taps, op.coefs)]
+        return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps,
+                       tuple(p[0] for p in pairs), tuple(p[1] for p in pairs), (False,) * len(pairs),
+                       f_acc, f_acc, 64, -clamp, clamp, bound=clamp)
+
+    def _quantize(self, frac: dict[str, int]) -> dict[str, FixedOp]:
+        """Quantise every op for the given section formats (outputs fix the integrators)."""
+        net = self.net
+        frac = dict(frac)
+        bounds: dict[str, int] = {}
+        fixed: dict[str, FixedOp] = {}
+        for op in net.ops:
+            if op.kind is OpKind.INPUT:
+                b = 1 << (net.adc_bits - 1)
+                fixed[op.name] = FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, (), (), (), (),
+                                         frac[op.name], frac[op.name], 32, -b, b - 1, bound=b)
+                bounds[op.name] = b
+            elif op.kind is OpKind.SECTION:
+                fixed[op.name] = self._section(op, frac, bounds)
+                frac[op.name] = fixed[op.name].frac_bits
+                bounds[op.name] = self.smax
+            elif op.kind is OpKind.OUTPUT:
+                fixed[op.name], integrators = self._output(op, frac, bounds)
+                for fi in integrators:
+                    fixed[fi.name] = fi
+        return {op.name: fixed[op.name] for op in net.ops}
+
+    # ------------------------------------------------------------------ proof
+    def _finish(self, fixed: dict[str, FixedOp], proven: dict[str, float]) -> dict[str, FixedOp]:
+        bounds: dict[str, int] = {}
+        out: dict[str, FixedOp] = {}
+        for op in self.net.ops:
+            f = fixed[op.name]
+            if f.kind in (OpKind.SECTION, OpKind.OUTPUT):
+                real = proven[op.name]
+                bound = math.ceil(real * 2.0 ** f.frac_bits) + 1
+            else:
+                bound = f.bound
+                real = bound * 2.0 ** -f.frac_bits
+            bounds[op.name] = bound
+            acc = 0
+            for t, c, k, w in zip(f.taps, f.coefs, f.shifts, f.wide):
+                tap_bound = bound if t.signal == op.name else bounds[t.signal]
+                acc += tap_bound << k if w else abs(c) * tap_bound << k
+            if f.kind is OpKind.INTEGRATOR:
+                acc += f.bound
+            acc += (1 << (f.shift - 1)) if f.shift > 0 else 0
+            self._check(f, bound, acc)
+            out[op.name] = replace(f, bound=bound, acc_bound=acc, real_bound=real)
+        return out
+
+    def _check(self, f: FixedOp, bound: int, acc: int) -> None:
+        where = f"block {f.block} ({f.label})" if f.block else f"{f.source} {f.kind.value}"
+        if acc > self.amax:
+            need = math.ceil(math.log2(acc + 1)) + 1 - self.spec.acc_bits
+            raise RealizationError(f"{where}: its accumulator can reach {acc:.3e}, {need} bit(s) more than "
+                                   f"acc_bits = {self.spec.acc_bits}")
+        if f.kind is OpKind.SECTION and bound > self.smax:
+            need = math.ceil(math.log2(bound + 1)) + 1 - self.spec.state_bits
+            raise RealizationError(f"{where}: its worst-case value needs {need} bit(s) more than "
+                                   f"state_bits = {self.spec.state_bits}")
+        if any(abs(c) > self.cmax for c, w in zip(f.coefs, f.wide) if not w):
+            raise RealizationError(f"{where}: a coefficient does not fit coef_bits = {self.spec.coef_bits}")
+
+
+# --------------------------------------------------------------------------- checks
+def _section_response(op: Op, coefs: tuple[float, ...], zinv: np.ndarray) -> np.ndarray:
+    num = np.zeros_like(zinv)
+    den = np.ones_like(zinv)
+    for t, c in zip(op.taps, coefs):
+        if t.signal == op.name:
+            den = den - c * zinv ** t.delay
+        else:
+            num = num + c * zinv ** t.delay
+    return num / den
+
+
+def _block_error(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int]) -> dict[str, float]:
+    """Largest relative change of each block's response caused by coefficient quantisation."""
+    zinv = np.exp(-1j * np.linspace(1e-4, np.pi * 0.999, 4000))
+    ref: dict[str, np.ndarray] = {}
+    got: dict[str, np.ndarray] = {}
+    for op in net.ops:
+        if op.kind is OpKind.SECTION:
+            ref[op.block] = ref.get(op.block, 1.0) * _section_response(op, op.coefs, zinv)
+            got[op.block] = got.get(op.block, 1.0) * _section_response(op, fixed[op.name].real_coefs(frac), zinv)
+        elif op.kind is OpKind.INTEGRATOR:
+            f = fixed[op.name]
+            c_q = f.real_coefs(frac)
+            rel = max(abs(q / c - 1.0) for q, c in zip(c_q, op.coefs) if c)
+            got.setdefault(op.block + "/int", np.array([rel]))
+    out = {}
+    for block, r in ref.items():
+        rel = np.abs(got[block] - r) / np.maximum(np.abs(r), 1e-9 * np.max(np.abs(r)))
+        out[block] = float(np.max(rel))
+    for key, rel in got.items():
+        if key.endswith("/int"):
+            block = key[:-4]
+            out[block] = max(out.get(block, 0.0), float(rel[0]))
+    return out
+
+
+def _error_bound_lsb(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int], err: float) -> dict[str, float]:
+    """Worst-case |fixed - float| of each DAC output before its final rounding, in LSB.
+
+    Sums the rounding error of every section (<= ``err`` LSB of its node,
+    through its l1 gain to the output) and the effect of coefficient
+    quantisation on the linear paths (``||h_fixed - h_float||_1`` per input).
+    Integrators are exact accumulators; their quantised gain (relative error
+    below 2^-(coef_bits - 2)) is not included.
+    """
+    qcoefs = {n: (f.real_coefs(frac) if f.kind in (OpKind.SECTION, OpKind.OUTPUT) else net.op(n).coefs)
+              for n, f in fixed.items()}
+    fcoefs = {op.name: op.coefs for op in net.ops}
+    length, _ = response_length(net, qcoefs)
+    outputs = [op for op in net.ops if op.kind is OpKind.OUTPUT]
+    total = {op.source: 0.0 for op in outputs}
+    for op in net.ops:
+        if op.kind is OpKind.INPUT:
+            src = Source(op.name, "value")
+            hq = simulate_impulses(net, qcoefs, src, length)
+            hf = simulate_impulses(net, fcoefs, src, length)
+            for out in outputs:
+                total[out.source] += float(np.sum(np.abs(hq[out.name] - hf[out.name]))) * 2.0 ** fixed[out.name].frac_bits
+        elif op.kind is OpKind.SECTION and fixed[op.name].shift > 0:
+            h = simulate_impulses(net, qcoefs, Source(op.name, "noise"), length)
+            scale = err * 2.0 ** -fixed[op.name].frac_bits
+            for out in outputs:
+                total[out.source] += float(np.sum(np.abs(h[out.name]))) * scale * 2.0 ** fixed[out.name].frac_bits
+    return total
+
+
+def quantize(net: Network, spec: FixedPointSpec) -> FixedNetwork:
+    """Choose every Q format, quantise every coefficient and prove no overflow.
+
+    Raises
+    ------
+    RealizationError
+        Naming the block and the number of bits missing, when the design does
+        not fit the configured word lengths.
+    """
+    planner = _Planner(net, spec)
+    fixed = planner.plan()
+    frac = {n: f.frac_bits for n, f in fixed.items()}
+    resp_err = _block_error(net, fixed, frac)
+    for block, rel in resp_err.items():
+        if rel > 1e-4:
+            need = max(1, math.ceil(math.log2(rel / 1e-4)))
+            raise RealizationError(f"block {block}: quantising its coefficients to coef_bits = {spec.coef_bits} "
+                                   f"changes its response by {100 * rel:.3f}% (more than 0.01%); it needs "
+                                   f"about {need} more coefficient bit(s)")
+    err_lsb = _error_bound_lsb(net, fixed, frac, planner.err)
+    return FixedNetwork(network=net, ops=tuple(fixed[op.name] for op in net.ops), spec=spec,
+                        error_bound_lsb=err_lsb, response_error=resp_err)

@@ -1,0 +1,85 @@
+"""The float64 reference controller: the same network, unquantised.
+
+It runs the ops of :class:`~codegen.fixedpoint.network.Network` with the
+designed coefficients and no rounding, with the same input clamp, integrator
+clamps and output saturation, and quantises the actuator commands to DAC codes
+with the configured rounding mode, so its outputs compare code for code with
+the fixed-point ISR.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.signal import lfilter
+
+from .fixedpoint.network import Network, OpKind
+from .spec import Rounding
+
+__all__ = ["run_float"]
+
+
+def _round(values: np.ndarray, mode: Rounding) -> np.ndarray:
+    if mode is Rounding.HALF_UP:
+        return np.floor(values + 0.5)
+    if mode is Rounding.FLOOR:
+        return np.floor(values)
+    return np.rint(values)
+
+
+def _shifted(x: np.ndarray, delay: int) -> np.ndarray:
+    if delay == 0:
+        return x
+    out = np.zeros_like(x)
+    out[delay:] = x[:-delay]
+    return out
+
+
+def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
+              signals: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Run the float controller over ISR inputs (int16 [n, 2]).
+
+    Returns
+    -------
+    codes : ndarray of int16, [n, 2]
+        DAC codes (vcm, pzt), rounded and saturated like the ISR's.
+    exact : ndarray of float, [n, 2]
+        The commands before rounding, in DAC LSB.
+    """
+    inputs = np.asarray(inputs)
+    n = inputs.shape[0]
+    values: dict[str, np.ndarray] = {} if signals is None else signals
+    codes = np.zeros((n, 2), dtype=np.int16)
+    exact = np.zeros((n, 2))
+    half = 1 << (net.adc_bits - 1)
+    for op in net.ops:
+        if op.kind is OpKind.INPUT:
+            col = 0 if op.source == "error" else 1
+            values[op.name] = np.clip(inputs[:, col].astype(float), -half, half - 1) / half
+            continue
+        u = np.zeros(n)
+        for tap, c in op.input_taps():
+            u += c * _shifted(values[tap.signal], tap.delay)
+        if op.kind is OpKind.INTEGRATOR:
+            lim = float(op.clamp)
+            out = np.empty(n)
+            acc = 0.0
+            for i, du in enumerate(u.tolist()):
+                acc = min(max(acc + du, -lim), lim)
+                out[i] = acc
+            values[op.name] = out
+        elif op.kind is OpKind.SECTION:
+            own = op.self_taps()
+            if own:
+                den = np.zeros(max(d for d, _ in own) + 1)
+                den[0] = 1.0
+                for d, c in own:
+                    den[d] -= c
+                values[op.name] = lfilter([1.0], den, u)
+            else:
+                values[op.name] = u
+        else:
+            scale = float(1 << (net.dac_bits[op.source] - 1))
+            col = 0 if op.source == "vcm" else 1
+            exact[:, col] = u * scale
+            codes[:, col] = np.clip(_round(u * scale, rounding), -scale, scale - 1).astype(np.int16)
+            values[op.name] = u
+    return codes, exact

@@ -1,0 +1,156 @@
+"""Stage 8: compile the generated ISR, the runtime and the float64 reference
+plant into a CPython extension (cffi), cached by a hash of its content.
+
+The project's C (generated ``<prefix>.c``, ``firmware/host/closed_loop.c``)
+is compiled by gcc directly with the strict flags below, so no warning in it
+can hide; cffi then compiles only its own wrapper, which links those objects.
+The cache key covers every source byte, the flags, the compiler and the
+Python/cffi versions, so a stale build is never reused.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+
+from ..errors import ToolchainError
+from ..resources import host_dir, runtime_dir
+
+__all__ = ["STRICT_FLAGS", "BuiltHarness", "build_harness", "default_cache_dir", "compile_strict"]
+
+STRICT_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-pedantic", "-Werror")
+
+_CDEF = """
+typedef struct { int n; const double *a; const double *b; const double *c; double d; } sg_plant_t;
+typedef struct { long n; const double *target_m; const double *command_m; const double *vcm_input;
+                 const double *pzt_input; const double *sensor_m; } sg_signals_t;
+typedef struct { double adc_lsb_m; int adc_bits; double dac_lsb_vcm; double dac_lsb_pzt; int delay; }
+        sg_converters_t;
+int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                   const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out,
+                   double *position_m, double *error_m);
+void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
+int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
+"""
+
+
+@dataclass(frozen=True)
+class BuiltHarness:
+    """A loaded extension: ``lib`` (the C functions) and ``ffi``."""
+
+    module: ModuleType
+    directory: Path
+    key: str
+
+    @property
+    def lib(self):
+        return self.module.lib
+
+    @property
+    def ffi(self):
+        return self.module.ffi
+
+
+def default_cache_dir() -> Path:
+    """``$SERVOGEN_CACHE_DIR``, else ``$XDG_CACHE_HOME/servogen``, else ``~/.cache/servogen``."""
+    env = os.environ.get("SERVOGEN_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "servogen"
+
+
+def _compiler() -> str:
+    cc = os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        raise ToolchainError(f"the C compiler '{cc}' is not installed (apt-get install gcc)")
+    return cc
+
+
+def compile_strict(cc: str, source: Path, obj: Path, include: list[Path], defines: list[str],
+                   extra: tuple[str, ...] = ()) -> None:
+    """Compile one C file with the strict flags; raise with gcc's message on failure."""
+    cmd = [cc, *STRICT_FLAGS, *extra, "-fPIC", *(f"-I{p}" for p in include), *defines,
+           "-c", str(source), "-o", str(obj)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        first = (proc.stderr.strip().splitlines() or ["(no message)"])[0]
+        raise ToolchainError(f"gcc rejected {source.name} under {' '.join(STRICT_FLAGS)}: {first}")
+
+
+def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None = None) -> BuiltHarness:
+    """Build (or reuse) the extension for the given generated files.
+
+    Parameters
+    ----------
+    generated : dict
+        ``{"<prefix>.h": text, "<prefix>.c": text}`` from :func:`codegen.render.render`.
+    prefix : str
+        The C prefix of the generated API.
+    cache_dir : Path, optional
+        Where builds are kept; :func:`default_cache_dir` by default.
+    """
+    cc = _compiler()
+    runtime = runtime_dir() / "servogen_fixed.h"
+    host_c, host_h = host_dir() / "closed_loop.c", host_dir() / "closed_loop.h"
+    digest = hashlib.sha256()
+    for name in sorted(generated):
+        digest.update(name.encode() + b"\0" + generated[name].encode() + b"\0")
+    for path in (runtime, host_c, host_h):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    cc_version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    import cffi
+    digest.update(" ".join(STRICT_FLAGS).encode() + cc_version.encode() + sys.version.encode()
+                  + cffi.__version__.encode() + prefix.encode())
+    key = digest.hexdigest()[:20]
+    root = (cache_dir or default_cache_dir()) / "cffi" / key
+    module_name = f"_servogen_harness_{key}"
+    found = list(root.glob(f"{module_name}*.so")) if root.is_dir() else []
+    if not found:
+        root.parent.mkdir(parents=True, exist_ok=True)
+        work = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root.parent))
+        try:
+            _compile(cc, work, generated, prefix, module_name)
+            try:
+                work.rename(root)
+            except OSError:
+                shutil.rmtree(work, ignore_errors=True)  # another process won the race
+        finally:
+            if work.exists():
+                shutil.rmtree(work, ignore_errors=True)
+        found = list(root.glob(f"{module_name}*.so"))
+        if not found:
+            raise ToolchainError(f"cffi produced no extension in {root}")
+    spec = importlib.util.spec_from_file_location(module_name, found[0])
+    module = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(module)
+    return BuiltHarness(module=module, directory=root, key=key)
+
+
+def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module_name: str) -> None:
+    import cffi
+    for name, text in generated.items():
+        (work / name).write_text(text)
+    include = [work, runtime_dir(), host_dir()]
+    defines = [f"-DSG_PREFIX={prefix}", f'-DSG_HEADER="{prefix}.h"']
+    objects = []
+    for src in (work / f"{prefix}.c", host_dir() / "closed_loop.c"):
+        obj = work / (src.stem + ".o")
+        compile_strict(cc, src, obj, include, defines)
+        objects.append(str(obj))
+    ffi = cffi.FFI()
+    ffi.cdef(_CDEF)
+    ffi.set_source(module_name, '#include "closed_loop.h"', include_dirs=[str(host_dir())],
+                   extra_objects=objects, libraries=["m"])
+    try:
+        ffi.compile(tmpdir=str(work), verbose=False)
+    except Exception as exc:  # distutils/setuptools raise several types
+        raise ToolchainError(f"cffi could not build the harness extension: {exc}") from None

@@ -1,0 +1,124 @@
+"""The bit-true Python integer model of the emitted ISR.
+
+Written from the :class:`~codegen.lower.IsrProgram` alone, independently of
+the C (it never reads the templates or the generated text), with the
+arithmetic of :mod:`codegen.fixedpoint.arith`.  Python integers do not
+overflow, so the model also *checks* the overflow proof: every value is
+compared with its proved bound, and a violation raises
+:class:`ProofViolation` naming the op and the sample.
+
+The ISR's data flow has no feedback between ops within a sample (each op
+reads earlier ops and its own past values), so the model runs op by op over
+the whole recording: the non-recursive part of each op with exact
+integer arrays, the recursion in a plain loop.  The result is the same as
+running sample by sample.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .fixedpoint.arith import round_shift, saturate
+from .lower import IsrOp, IsrProgram
+
+__all__ = ["ProofViolation", "IntegerRun", "run"]
+
+
+class ProofViolation(ArithmeticError):
+    """A value exceeded the bound the generator proved for it (a servogen bug)."""
+
+
+@dataclass(frozen=True)
+class IntegerRun:
+    outputs: np.ndarray           #: int16 [n, 2]: vcm, pzt
+    signals: dict[str, list[int]]  #: every op's value per sample (outputs before saturation)
+
+
+def _delayed(values: list[int], delay: int) -> list[int]:
+    if delay == 0:
+        return values
+    return [0] * delay + values[: len(values) - delay]
+
+
+def _feedforward(op: IsrOp, signals: dict[str, list[int]], n: int) -> np.ndarray:
+    """Sum of the terms that read other ops (exact, object array)."""
+    acc = np.zeros(n, dtype=object)
+    acc[:] = 0
+    for t in op.terms:
+        if t.signal == op.name:
+            continue
+        x = np.array(_delayed(signals[t.signal], t.delay), dtype=object)
+        acc = acc + (x << t.shift if t.wide else x * (t.coef << t.shift))
+    return acc
+
+
+def _check(op: IsrOp, values, bound: int) -> None:
+    worst = max((abs(v) for v in values), default=0)
+    if worst > bound:
+        idx = next(i for i, v in enumerate(values) if abs(v) > bound)
+        raise ProofViolation(f"{op.name}: |value| = {abs(values[idx])} at sample {idx} exceeds "
+                             f"the proved bound {bound}")
+
+
+def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
+    ff = _feedforward(op, signals, n).tolist()
+    own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
+    shift = op.shift
+    if not own:
+        return [round_shift(a, shift, mode) for a in ff]
+    depth = max(d for d, _ in own)
+    hist = [0] * depth            # hist[d-1] = y[n-d]
+    out = [0] * n
+    acc_bound = op.acc_bound
+    for i in range(n):
+        acc = ff[i]
+        for d, c in own:
+            acc += c * hist[d - 1]
+        if acc > acc_bound or -acc > acc_bound:
+            raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
+        y = round_shift(acc, shift, mode)
+        out[i] = y
+        hist.insert(0, y)
+        hist.pop()
+    return out
+
+
+def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int) -> list[int]:
+    ff = _feedforward(op, signals, n).tolist()
+    lo, hi = op.lo, op.hi
+    value = 0
+    out = [0] * n
+    for i in range(n):
+        value = saturate(value + ff[i], lo, hi)
+        out[i] = value
+    return out
+
+
+def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
+    """Run the ISR model over recorded inputs (int16 [n, 2]: error, reference) from reset."""
+    inputs = np.asarray(inputs)
+    if inputs.ndim != 2 or inputs.shape[1] != 2:
+        raise ValueError("inputs must have shape [n, 2]")
+    n = inputs.shape[0]
+    mode = program.rounding
+    columns = {"error": inputs[:, 0].astype(np.int64).tolist(),
+               "reference": inputs[:, 1].astype(np.int64).tolist()}
+    signals: dict[str, list[int]] = {}
+    outputs = np.zeros((n, 2), dtype=np.int16)
+    for op in program.ops:
+        if op.kind == "input":
+            signals[op.name] = [saturate(v, op.lo, op.hi) for v in columns[op.field]]
+        elif op.kind == "section":
+            signals[op.name] = _section(op, signals, n, mode)
+            _check(op, signals[op.name], op.bound)
+        elif op.kind == "integrator":
+            signals[op.name] = _integrator(op, signals, n)
+        else:
+            acc = _feedforward(op, signals, n).tolist()
+            values = [round_shift(a, op.shift, mode) for a in acc]
+            _check(op, values, op.bound)
+            signals[op.name] = values
+            col = 0 if op.field == "vcm" else 1
+            outputs[:, col] = [saturate(v, op.lo, op.hi) for v in values] if op.saturate else values
+    return IntegerRun(outputs=outputs, signals=signals)

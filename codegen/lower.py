@@ -1,0 +1,248 @@
+"""Stage 6: the quantised network -> :class:`IsrProgram`.
+
+The IsrProgram is the single description of what ``<prefix>_step`` computes
+each sample.  Two independent consumers read it and nothing else:
+
+* the Jinja2 templates (:mod:`codegen.render`) read its pre-formatted C
+  strings (names, literals, comments) and do no arithmetic or formatting;
+* the Python integer model (:mod:`codegen.intmodel`) reads its integers
+  (coefficients, shifts, limits, bounds).
+
+Statement semantics (one per op, in order; see README "Arithmetic contract"):
+
+* ``input``:      ``x = clamp(in->field, lo, hi)``
+* ``section``:    ``acc = sum C_i X_i 2^k_i;  y = round_shift(acc, shift)``
+* ``integrator``: ``acc = I + sum C_i X_i 2^k_i;  I = clamp(acc, lo, hi)``  (int64 state)
+* ``output``:     ``acc = sum ...;  out->field = saturate(round_shift(acc, shift), lo, hi)``
+
+Taps with delay d >= 1 read a history kept in the state struct; histories
+are shifted after every op has run.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from . import __version__
+from .fixedpoint.network import OpKind
+from .fixedpoint.quantize import FixedNetwork, FixedOp
+from .spec import ACTUATORS, DriveSpec, Rounding
+
+__all__ = ["Term", "IsrOp", "History", "IsrProgram", "lower", "RUNTIME_VERSION"]
+
+#: The runtime version the generated code requires (major, minor, patch).
+RUNTIME_VERSION = (1, 0, 0)
+
+_RSHIFT = {Rounding.HALF_UP: "sg_rshift_half_up", Rounding.FLOOR: "sg_rshift_floor",
+           Rounding.HALF_EVEN: "sg_rshift_half_even"}
+
+
+@dataclass(frozen=True)
+class Term:
+    """One product (or wide addend) of an accumulator."""
+
+    signal: str
+    delay: int
+    coef: int
+    shift: int
+    wide: bool
+    # C view
+    fn: str           #: runtime primitive: sg_mac, sg_mac_shl, sg_add or sg_add_shl
+    args_c: str       #: its arguments after acc, e.g. 'servo_s1_c[0], error, 17u'
+    note: str         #: e.g. 'error[n-1] (Q15.16) * coef Q1.30'
+
+
+@dataclass(frozen=True)
+class IsrOp:
+    name: str
+    kind: str         #: 'input' | 'section' | 'integrator' | 'output'
+    block: str
+    terms: tuple[Term, ...]
+    shift: int
+    lo: int | None
+    hi: int | None
+    saturate: bool    #: output is saturated (else proved within range)
+    frac_bits: int
+    acc_frac_bits: int
+    bound: int
+    acc_bound: int
+    field: str        #: in/out struct field for inputs and outputs
+    # C view
+    var: str          #: local variable or state member holding the value
+    acc_init_c: str   #: what the accumulator starts from ('0', or the integrator state)
+    lo_c: str
+    hi_c: str
+    shift_c: str
+    coef_table: str   #: name of the coefficient table ('' if none)
+    coef_table_values: tuple[str, ...]
+    doc: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class History:
+    signal: str
+    depth: int
+    member: str       #: state member name, e.g. 'error_h'
+    ctype: str
+    updates: tuple[tuple[str, str], ...]   #: (target, source) assignments in order
+
+
+@dataclass(frozen=True)
+class IsrProgram:
+    prefix: str
+    drive: str
+    fs_hz: float
+    generator_version: str
+    runtime_version: tuple[int, int, int]
+    rounding: Rounding
+    rshift_fn: str
+    adc_bits: int
+    dac_bits: dict[str, int]
+    ops: tuple[IsrOp, ...]
+    histories: tuple[History, ...]
+    integrators: tuple[IsrOp, ...]
+    state_bytes: int
+    header_doc: tuple[str, ...]
+    formats: tuple[dict, ...]      #: rows of the header's Q-format table
+    guard: str                     #: include guard of <prefix>.h
+    runtime_version_c: str         #: SG_RUNTIME_VERSION value required, as a C literal
+    runtime_version_str: str       #: e.g. '1.0.0'
+
+    def op(self, name: str) -> IsrOp:
+        for op in self.ops:
+            if op.name == name:
+                return op
+        raise KeyError(name)
+
+
+def qformat(word: int, frac: int) -> str:
+    """CMSIS-style Qm.n for a ``word``-bit signed value with ``frac`` fractional bits."""
+    return f"Q{word - 1 - frac}.{frac}"
+
+
+def _c64(v: int) -> str:
+    return f"INT64_C({v})"
+
+
+def _c32(v: int) -> str:
+    return f"INT32_C({v})"
+
+
+def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]]:
+    """Physical full scale and unit of every signal (normalised value 1.0 =)."""
+    out: dict[str, tuple[float, str]] = {}
+    for op in fixed.ops:
+        if op.domain == "adc":
+            out[op.name] = (drive.adc.full_scale_m, "m")
+        else:
+            out[op.name] = (drive.dac[op.domain].full_scale, drive.plants[op.domain].input_unit)
+    return out
+
+
+def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
+    """Name every state, format every literal and document every Q format."""
+    prefix = drive.prefix
+    spec = fixed.spec
+    rshift = _RSHIFT[spec.rounding]
+    frac = fixed.frac()
+    units = _units(drive, fixed)
+    word = {op.name: (64 if op.storage_bits == 64 else spec.state_bits) for op in fixed.ops}
+
+    depths: dict[str, int] = {}
+    for op in fixed.ops:
+        for t in op.taps:
+            if t.delay:
+                depths[t.signal] = max(depths.get(t.signal, 0), t.delay)
+
+    def operand(signal: str, delay: int) -> str:
+        src = fixed.op(signal)
+        if src.kind is OpKind.INTEGRATOR:
+            return f"s->{signal}"
+        return signal if delay == 0 else f"s->{signal}_h[{delay - 1}]"
+
+    ops: list[IsrOp] = []
+    for op in fixed.ops:
+        table = f"{prefix}_{op.name}_c" if any(not w for w in op.wide) and op.coefs else ""
+        values: list[str] = []
+        terms: list[Term] = []
+        for t, c, k, w in zip(op.taps, op.coefs, op.shifts, op.wide):
+            if c == 0:
+                continue
+            e = op.acc_frac_bits - frac[t.signal] - k
+            when = "n" if t.delay == 0 else f"n-{t.delay}"
+            if w:
+                terms.append(Term(t.signal, t.delay, c, k, True, "sg_add_shl" if k else "sg_add",
+                                  operand(t.signal, t.delay) + (f", {k}u" if k else ""),
+                                  f"{t.signal}[{when}] ({qformat(64, frac[t.signal])}), added exactly"))
+                continue
+            coef_c = f"{table}[{len(values)}]"
+            values.append(_c32(c))
+            terms.append(Term(t.signal, t.delay, c, k, False, "sg_mac_shl" if k else "sg_mac",
+                              f"{coef_c}, {operand(t.signal, t.delay)}" + (f", {k}u" if k else ""),
+                              f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
+                              f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else "")))
+        scale, unit = units[op.name]
+        w_op = word[op.name]
+        doc = [f"{op.name}: {op.label}" + (f" (block {op.block})" if op.block else ""),
+               f"  value {qformat(w_op, op.frac_bits)} in units of {scale:g} {unit}; "
+               f"|value| <= {op.bound} ({op.real_bound * scale:.6g} {unit}), proved"]
+        if op.kind is not OpKind.INPUT:
+            doc.append(f"  accumulator {qformat(spec.acc_bits, op.acc_frac_bits)}, every partial sum "
+                       f"|acc| <= {op.acc_bound} < 2^{spec.acc_bits - 1}")
+        if op.kind in (OpKind.SECTION, OpKind.OUTPUT):
+            doc.append(f"  result = {rshift}(acc, {op.shift})" +
+                       (f", saturated to [{op.lo}, {op.hi}]" if op.kind is OpKind.OUTPUT else ""))
+        if op.kind is OpKind.INTEGRATOR:
+            doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
+        if op.kind is OpKind.INPUT:
+            doc.append(f"  ADC code clamped to [{op.lo}, {op.hi}]")
+        saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
+        var = f"s->{op.name}" if op.kind is OpKind.INTEGRATOR else op.name
+        lo_c = (_c64 if op.kind in (OpKind.INTEGRATOR, OpKind.OUTPUT) else _c32)(op.lo) if op.lo is not None else ""
+        hi_c = (_c64 if op.kind in (OpKind.INTEGRATOR, OpKind.OUTPUT) else _c32)(op.hi) if op.hi is not None else ""
+        ops.append(IsrOp(name=op.name, kind=op.kind.value, block=op.block, terms=tuple(terms),
+                         shift=op.shift, lo=op.lo, hi=op.hi, saturate=saturate, frac_bits=op.frac_bits,
+                         acc_frac_bits=op.acc_frac_bits, bound=op.bound, acc_bound=op.acc_bound,
+                         field=op.source if op.kind in (OpKind.INPUT, OpKind.OUTPUT) else "",
+                         var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
+                         coef_table_values=tuple(values), doc=tuple(doc)))
+
+    histories = []
+    for op in fixed.ops:
+        if op.name not in depths:
+            continue
+        d = depths[op.name]
+        member = f"{op.name}_h"
+        updates = [(f"s->{member}[{i}]", f"s->{member}[{i - 1}]") for i in range(d - 1, 0, -1)]
+        updates.append((f"s->{member}[0]", op.name))
+        histories.append(History(op.name, d, member, "int32_t", tuple(updates)))
+    integrators = tuple(o for o in ops if o.kind == "integrator")
+    state_bytes = 4 * sum(h.depth for h in histories) + 8 * len(integrators)
+
+    formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
+                     "q": qformat(word[op.name], op.frac_bits), "bound": op.bound,
+                     "unit": f"{units[op.name][0]:g} {units[op.name][1]}", "what": op.label}
+                    for op in fixed.ops)
+    header_doc = (
+        f"Drive '{drive.name}': dual-stage (VCM + PZT) focus servo, controller '{drive.controller.type.value}'.",
+        f"Call {prefix}_step once per sample at {drive.sample_rate_hz:g} Hz "
+        f"(T = {1e6 / drive.sample_rate_hz:.4f} us); its outputs are meant to take effect "
+        f"{drive.computation_delay} sample(s) later, as designed.",
+        f"Input: focus error and reference as {drive.adc.bits}-bit ADC codes, "
+        f"+-{drive.adc.full_scale_m:g} m full scale ({drive.adc.lsb_m:.6g} m per LSB).",
+        *(f"Output {a}: {drive.dac[a].bits}-bit DAC code, +-{drive.dac[a].full_scale:g} "
+          f"{drive.plants[a].input_unit} full scale ({drive.dac[a].lsb:.6g} {drive.plants[a].input_unit} per LSB)."
+          for a in ACTUATORS),
+        f"Arithmetic: coefficients <= {spec.coef_bits} bits, signals <= {spec.state_bits} bits, "
+        f"accumulators {spec.acc_bits} bits, rounding {spec.rounding.value}, outputs "
+        f"{'saturated' if spec.output_saturation else 'proved in range'}; no float, division, malloc or libc.",
+        f"State: {state_bytes} bytes of RAM per instance.",
+    )
+    return IsrProgram(prefix=prefix, drive=drive.name, fs_hz=drive.sample_rate_hz,
+                      generator_version=__version__, runtime_version=RUNTIME_VERSION,
+                      rounding=spec.rounding, rshift_fn=rshift, adc_bits=drive.adc.bits,
+                      dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, ops=tuple(ops),
+                      histories=tuple(histories), integrators=integrators, state_bytes=state_bytes,
+                      header_doc=header_doc, formats=formats, guard=f"{prefix.upper()}_H",
+                      runtime_version_c="{}L".format(RUNTIME_VERSION[0] * 10000 + RUNTIME_VERSION[1] * 100
+                                                     + RUNTIME_VERSION[2]),
+                      runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION))

@@ -1,0 +1,124 @@
+"""Small, well-conditioned LTI building blocks shared by the design stages.
+
+Transfer functions are carried as zeros/poles/gain (:class:`Zpk`), never as
+polynomial coefficients of high degree: the poles of these loops sit within
+1e-3 of z = 1, where polynomial coefficients lose every significant digit.
+State spaces are assembled from first- and second-order sections in series.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+import scipy.linalg as sla
+import scipy.signal as ss
+
+__all__ = ["Zpk", "zpk_ss", "integrator_ss", "sections_of", "match_roots", "pencil_zeros"]
+
+
+def _as_roots(values) -> tuple[complex, ...]:
+    return tuple(complex(v) for v in np.atleast_1d(np.asarray(values, dtype=complex)))
+
+
+@dataclass(frozen=True)
+class Zpk:
+    """k * prod(x - z) / prod(x - p), x = s (``dt is None``) or z (``dt = T``)."""
+
+    zeros: tuple[complex, ...]
+    poles: tuple[complex, ...]
+    gain: float
+    dt: float | None = None
+
+    @staticmethod
+    def of(zeros, poles, gain: float, dt: float | None = None) -> "Zpk":
+        return Zpk(_as_roots(zeros), _as_roots(poles), float(gain), dt)
+
+    @property
+    def z(self) -> np.ndarray:
+        return np.array(self.zeros, dtype=complex)
+
+    @property
+    def p(self) -> np.ndarray:
+        return np.array(self.poles, dtype=complex)
+
+    def at(self, x: np.ndarray) -> np.ndarray:
+        """Evaluate at complex points x (s or z)."""
+        x = np.asarray(x, dtype=complex)
+        out = np.full(x.shape, self.gain, dtype=complex)
+        for zr in self.zeros:
+            out = out * (x - zr)
+        for pr in self.poles:
+            out = out / (x - pr)
+        return out
+
+    def response(self, w: np.ndarray) -> np.ndarray:
+        """Frequency response at w (rad/s)."""
+        w = np.asarray(w, dtype=float)
+        return self.at(1j * w if self.dt is None else np.exp(1j * w * self.dt))
+
+    def dc_gain(self) -> float:
+        return float(np.real(self.at(np.array([0.0 if self.dt is None else 1.0]))[0]))
+
+
+def match_roots(roots: np.ndarray) -> list[tuple[complex, ...]]:
+    """Group roots into conjugate pairs (upper half plane first) and real roots."""
+    rest = list(np.asarray(roots, dtype=complex))
+    groups: list[tuple[complex, ...]] = []
+    while rest:
+        r = rest.pop(0)
+        if abs(r.imag) <= 1e-12 * max(abs(r), 1.0):
+            groups.append((complex(r.real, 0.0),))
+            continue
+        j = int(np.argmin([abs(q - np.conj(r)) for q in rest]))
+        q = rest.pop(j)
+        top = r if r.imag > 0 else q
+        groups.append((top, np.conj(top)))
+    return groups
+
+
+def sections_of(zpk: Zpk) -> np.ndarray:
+    """Second-order sections ``[b0, b1, b2, a0, a1, a2]`` (scipy layout)."""
+    analog = zpk.dt is None
+    return ss.zpk2sos(zpk.z, zpk.p, zpk.gain, pairing=None if analog else "nearest",
+                      analog=analog) if zpk.poles or zpk.zeros else np.array([[zpk.gain, 0, 0, 1, 0, 0]])
+
+
+def zpk_ss(zpk: Zpk) -> ct.StateSpace:
+    """A python-control state space of ``zpk`` built as a series of sections.
+
+    Each section is realised on its own (at most 2 states), so no polynomial of
+    degree above two is ever formed.
+    """
+    dt = 0 if zpk.dt is None else zpk.dt
+    pole_groups = match_roots(zpk.p)
+    zero_groups = match_roots(zpk.z)
+    sys = ct.ss([], [], [], [[zpk.gain]], dt=dt)
+    zeros_left = [z for g in zero_groups for z in g]
+    for group in pole_groups:
+        take = min(len(group), len(zeros_left))
+        zs = [zeros_left.pop(0) for _ in range(take)]
+        num = np.real(np.poly(zs)) if zs else np.array([1.0])
+        den = np.real(np.poly(group))
+        a, b, c, d = ss.tf2ss(num, den)
+        sys = ct.series(sys, ct.ss(a, b, c, d, dt=dt))
+    if zeros_left:
+        raise ValueError("improper transfer function: more zeros than poles")
+    return sys
+
+
+def integrator_ss(residue: float, dt: float | None) -> ct.StateSpace:
+    """r/s (continuous) or r/(z - 1) (discrete) as a one-state system."""
+    if dt is None:
+        return ct.ss([[0.0]], [[1.0]], [[residue]], [[0.0]])
+    return ct.ss([[1.0]], [[1.0]], [[residue]], [[0.0]], dt=dt)
+
+
+def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Finite invariant zeros of a SISO (a, b, c, d): eigenvalues of the Rosenbrock pencil."""
+    n = a.shape[0]
+    m = np.block([[a, b], [c, d]])
+    e = np.zeros_like(m)
+    e[:n, :n] = np.eye(n)
+    vals = sla.eigvals(m, e)
+    return vals[np.isfinite(vals) & (np.abs(vals) < 1e8)]

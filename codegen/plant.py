@@ -1,0 +1,351 @@
+"""Stage 2: plant conditioning.
+
+The thesis prints its actuator models as polynomials whose coefficients run
+from 1e-80 to 1e-6 (§6.3).  A state space built from those coefficients
+(companion form) has a condition number beyond 1e30 and its frequency response
+is noise.  servogen never builds one.  Instead:
+
+1. the polynomials are *frequency-scaled* (s = w0 * sigma, with w0 the
+   geometric mean of the root magnitudes), which brings every coefficient
+   near 1, and their roots are taken there;
+2. the poles, zeros and gain define a real *modal* realisation: one 2x2
+   block ``[[sigma, w], [-w, sigma]]`` per complex pair and one scalar per real
+   pole, with input and output gains balanced per mode (repeated poles fall
+   back to a cascade of sections, balanced by the square-root method);
+3. the realisation's frequency response is checked against the model as
+   given, and the condition numbers of both routes are recorded;
+4. the reference plant is the exact zero-order-hold discretisation of that
+   realisation at the sample rate, in float64.
+
+Outputs are converted to metres with ``output_unit_m`` here, once; every
+later stage works in SI units (m, and the plant's input unit).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.signal as ss
+
+from .errors import DesignError
+from .lti import pencil_zeros
+from .spec import ModalModel, PlantModel, PlantSpec, SsModel, TfModel, ZpkModel
+
+__all__ = ["ConditionedPlant", "condition", "model_poles_zeros", "model_response", "ss_zeros"]
+
+
+@dataclass(frozen=True)
+class ConditionedPlant:
+    """A plant in a well-conditioned real realisation, plus its ZOH reference.
+
+    Attributes
+    ----------
+    name : str
+        ``"vcm"`` or ``"pzt"``.
+    zeros, poles : ndarray of complex
+        In rad/s, conjugate pairs complete.
+    gain : float
+        zpk gain, in metres per input unit.
+    a, b, c, d : ndarray
+        Continuous realisation (time in s, output in m).
+    ad, bd, cd, dd : ndarray
+        Exact ZOH discretisation at ``fs_hz``.
+    form : str
+        ``"modal"`` or ``"balanced"``.
+    conditioning : dict
+        ``raw_companion``: condition number of the companion matrix built
+        from the printed polynomial (what is avoided); ``eigenvectors``:
+        condition number of the realisation's eigenvector matrix;
+        ``response_error``: largest relative difference between the
+        realisation's and the model's frequency responses.
+    """
+
+    name: str
+    zeros: np.ndarray
+    poles: np.ndarray
+    gain: float
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    ad: np.ndarray
+    bd: np.ndarray
+    cd: np.ndarray
+    dd: np.ndarray
+    fs_hz: float
+    form: str
+    conditioning: dict
+
+    @property
+    def order(self) -> int:
+        return self.a.shape[0]
+
+    @property
+    def dc_gain(self) -> float:
+        return float((self.d - self.c @ np.linalg.solve(self.a, self.b))[0, 0])
+
+    def response(self, w: np.ndarray) -> np.ndarray:
+        """Continuous frequency response at w (rad/s), in m per input unit."""
+        return _ss_response(self.a, self.b, self.c, self.d, 1j * np.asarray(w, dtype=float))
+
+    def dresponse(self, w: np.ndarray) -> np.ndarray:
+        """Frequency response of the ZOH reference plant at w (rad/s)."""
+        z = np.exp(1j * np.asarray(w, dtype=float) / self.fs_hz)
+        return _ss_response(self.ad, self.bd, self.cd, self.dd, z)
+
+
+# --------------------------------------------------------------------------- roots
+def _scaled_roots(coefs: tuple[float, ...]) -> tuple[np.ndarray, float]:
+    """Roots of a polynomial (descending powers) found after frequency scaling."""
+    c = np.asarray(coefs, dtype=float)
+    first = int(np.flatnonzero(c)[0])
+    c = c[first:]
+    n = len(c) - 1
+    if n == 0:
+        return np.zeros(0, dtype=complex), 1.0
+    # Trailing zero coefficients are roots at s = 0.
+    nz = int(np.flatnonzero(c[::-1])[0])
+    core = c[: len(c) - nz] if nz else c
+    m = len(core) - 1
+    w0 = (abs(core[-1]) / abs(core[0])) ** (1.0 / m) if m > 0 else 1.0
+    powers = w0 ** np.arange(m, -1, -1, dtype=float)
+    scaled = core * powers
+    scaled = scaled / np.max(np.abs(scaled))
+    roots = np.roots(scaled) * w0 if m > 0 else np.zeros(0)
+    return np.concatenate([np.asarray(roots, dtype=complex), np.zeros(nz, dtype=complex)]), w0
+
+
+def _pair_conjugates(roots: np.ndarray) -> np.ndarray:
+    """Make numerically conjugate roots exact conjugates (and real roots real)."""
+    out = []
+    rest = list(np.asarray(roots, dtype=complex))
+    while rest:
+        r = rest.pop(0)
+        tol = 1e-9 * max(abs(r), 1e-300)
+        if abs(r.imag) <= tol:
+            out.append(complex(r.real, 0.0))
+            continue
+        j = int(np.argmin([abs(q - np.conj(r)) for q in rest]))
+        q = rest.pop(j)
+        mean = 0.5 * (r + np.conj(q))
+        if mean.imag < 0:
+            mean = np.conj(mean)
+        out.extend([mean, np.conj(mean)])
+    return np.array(out, dtype=complex)
+
+
+def ss_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Finite transmission zeros (rad/s) of a continuous SISO state space.
+
+    Time is scaled to the spectral radius of ``a`` first, so the pencil is
+    well balanced.
+    """
+    rho = max(float(np.max(np.abs(np.linalg.eigvals(a)))), 1e-300)
+    return _pair_conjugates(pencil_zeros(a / rho, b / rho, c, d) * rho)
+
+
+def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:
+    """Poles and zeros (rad/s) of a plant model in any of the four forms."""
+    if isinstance(model, TfModel):
+        return _pair_conjugates(_scaled_roots(model.den)[0]), _pair_conjugates(_scaled_roots(model.num)[0])
+    if isinstance(model, ZpkModel):
+        return np.array(model.poles, dtype=complex), np.array(model.zeros, dtype=complex)
+    a, b, c, d = _given_ss(model)
+    return _pair_conjugates(np.linalg.eigvals(a)), ss_zeros(a, b, c, d)
+
+
+def _given_ss(model: ModalModel | SsModel) -> tuple[np.ndarray, ...]:
+    if isinstance(model, SsModel):
+        a = np.array(model.a, dtype=float)
+        return a, np.array(model.b, dtype=float).reshape(-1, 1), \
+            np.array(model.c, dtype=float).reshape(1, -1), np.array([[model.d]])
+    blocks, bs, cs = [], [], []
+    for mode in model.modes:
+        w = 2 * np.pi * mode.freq_hz
+        # g w^2 / (s^2 + 2 zeta w s + w^2): companion form scaled by w (entries ~ w).
+        blocks.append(np.array([[0.0, w], [-w, -2 * mode.damping * w]]))
+        bs.append(np.array([0.0, 1.0]))
+        cs.append(np.array([model.gain * mode.gain * w, 0.0]))
+    return sla.block_diag(*blocks), np.concatenate(bs).reshape(-1, 1), \
+        np.concatenate(cs).reshape(1, -1), np.array([[model.feedthrough]])
+
+
+# --------------------------------------------------------------------------- responses
+def _ss_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                 points: np.ndarray) -> np.ndarray:
+    n = a.shape[0]
+    pts = np.atleast_1d(points)
+    mats = pts[:, None, None] * np.eye(n)[None] - a[None]
+    x = np.linalg.solve(mats, np.broadcast_to(b, (len(pts), n, 1)).astype(complex))
+    return (c @ x)[:, 0, 0] + d[0, 0]
+
+
+def model_response(model: PlantModel, w: np.ndarray) -> np.ndarray:
+    """Frequency response of the model exactly as given (model output units)."""
+    s = 1j * np.asarray(w, dtype=float)
+    if isinstance(model, TfModel):
+        # Horner in the scaled variable s / w0 keeps every term in range.
+        _, w0 = _scaled_roots(model.den)
+        sig = s / w0
+
+        def ev(coefs: tuple[float, ...]) -> np.ndarray:
+            c = np.asarray(coefs, dtype=float)
+            n = len(c) - 1
+            return np.polyval(c * w0 ** np.arange(n, -1, -1, dtype=float), sig)
+
+        return ev(model.num) / ev(model.den)
+    if isinstance(model, ZpkModel):
+        out = np.full(s.shape, model.gain, dtype=complex)
+        for z in model.zeros:
+            out *= s - z
+        for p in model.poles:
+            out /= s - p
+        return out
+    if isinstance(model, ModalModel):
+        out = np.full(s.shape, model.feedthrough, dtype=complex)
+        for mode in model.modes:
+            wn = 2 * np.pi * mode.freq_hz
+            out += model.gain * mode.gain * wn**2 / (s**2 + 2 * mode.damping * wn * s + wn**2)
+        return out
+    a, b, c, d = _given_ss(model)
+    return _ss_response(a, b, c, d, s)
+
+
+# --------------------------------------------------------------------------- realisation
+def _zpk_of(model: PlantModel) -> tuple[np.ndarray, np.ndarray, float]:
+    poles, zeros = model_poles_zeros(model)
+    if isinstance(model, TfModel):
+        num = np.trim_zeros(np.asarray(model.num, dtype=float), "f")
+        gain = float(num[0] / model.den[0])
+    elif isinstance(model, ZpkModel):
+        gain = model.gain
+    else:
+        # Gain from the response at a frequency well away from every root.
+        w = 0.37 * (np.max(np.abs(np.concatenate([poles, zeros, [1.0]])))) + 1.0
+        h = model_response(model, np.array([w]))[0]
+        rest = np.prod(1j * w - zeros) / np.prod(1j * w - poles)
+        gain = float(np.real(h / rest))
+    return zeros, poles, gain
+
+
+def _modal_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tuple[np.ndarray, ...]:
+    """Real modal form from distinct poles via partial fractions."""
+    n, m = len(poles), len(zeros)
+    d = gain if m == n else 0.0
+    blocks, bs, cs = [], [], []
+    for i, p in enumerate(poles):
+        if p.imag < 0:
+            continue
+        others = np.delete(poles, i)
+        r = gain * np.prod(p - zeros) / np.prod(p - others)
+        if p.imag == 0.0:
+            g = np.sqrt(abs(r.real)) or 1.0
+            blocks.append(np.array([[p.real]]))
+            bs.append(np.array([g]))
+            cs.append(np.array([r.real / g]))
+        else:
+            g = np.sqrt(2 * abs(r)) or 1.0
+            blocks.append(np.array([[p.real, p.imag], [-p.imag, p.real]]))
+            bs.append(np.array([g, 0.0]))
+            cs.append(np.array([2 * r.real / g, 2 * r.imag / g]))
+    return sla.block_diag(*blocks), np.concatenate(bs).reshape(-1, 1), \
+        np.concatenate(cs).reshape(1, -1), np.array([[d]])
+
+
+def _balanced_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tuple[np.ndarray, ...]:
+    """Cascade of first/second-order sections, then square-root balancing."""
+    sys = ss.zpk2ss(zeros, poles, gain) if len(poles) <= 2 else None
+    if sys is None:
+        sections = ss.zpk2sos(zeros, poles, gain, analog=True)
+        a, b, c, d = ss.tf2ss(sections[0, :3], sections[0, 3:])
+        for sec in sections[1:]:
+            a2, b2, c2, d2 = ss.tf2ss(sec[:3], sec[3:])
+            a = np.block([[a, np.zeros((a.shape[0], a2.shape[1]))], [b2 @ c, a2]])
+            b = np.vstack([b, b2 @ d])
+            c = np.hstack([d2 @ c, c2])
+            d = d2 @ d
+    else:
+        a, b, c, d = sys
+    wc = sla.solve_continuous_lyapunov(a, -b @ b.T)
+    wo = sla.solve_continuous_lyapunov(a.T, -c.T @ c)
+    lc = np.linalg.cholesky(0.5 * (wc + wc.T))
+    lo = np.linalg.cholesky(0.5 * (wo + wo.T))
+    u, s, vt = np.linalg.svd(lo.T @ lc)
+    t = lc @ vt.T / np.sqrt(s)
+    ti = (u / np.sqrt(s)).T @ lo.T
+    return ti @ a @ t, ti @ b, c @ t, d
+
+
+def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
+    """Build the well-conditioned realisation and ZOH reference of one plant.
+
+    Parameters
+    ----------
+    spec : PlantSpec
+        Validated model (stable, proper, real).
+    fs_hz : float
+        Sample rate of the drive.
+
+    Returns
+    -------
+    ConditionedPlant
+
+    Raises
+    ------
+    DesignError
+        If the realisation's response deviates from the model by more than
+        1e-6 relative (a model too ill-posed to realise faithfully).
+    """
+    zeros, poles, gain = _zpk_of(spec.model)
+    unit = spec.output_unit_m
+    scale = np.max(np.abs(poles))
+    gaps = np.abs(poles[:, None] - poles[None, :]) + np.eye(len(poles)) * scale
+    distinct = bool(np.min(gaps) > 1e-7 * scale)
+    if distinct:
+        a, b, c, d = _modal_realisation(zeros, poles, gain)
+        form = "modal"
+    else:
+        a, b, c, d = _balanced_realisation(zeros, poles, gain)
+        form = "balanced"
+    c, d = c * unit, d * unit
+
+    lo_w = 1e-2 * float(np.min(np.abs(poles)))
+    hi_w = 1e2 * float(np.max(np.abs(np.concatenate([poles, zeros]))))
+    w = np.logspace(np.log10(lo_w), np.log10(hi_w), 1500)
+    given = model_response(spec.model, w) * unit
+    real = _ss_response(a, b, c, d, 1j * w)
+    floor = 1e-12 * np.max(np.abs(given))
+    error = float(np.max(np.abs(real - given) / (np.abs(given) + floor)))
+    if error > 1e-6:
+        raise DesignError(f"plants.{spec.name}",
+                          f"the conditioned realisation departs from the given model by {error:.2e} "
+                          "(relative) in frequency response; the model is too ill-posed to realise")
+
+    evals, evecs = np.linalg.eig(a)
+    cond = {
+        "raw_companion": _companion_condition(spec.model),
+        "eigenvectors": float(np.linalg.cond(evecs)),
+        "response_error": error,
+    }
+    ad, bd, cd, dd, _ = ss.cont2discrete((a, b, c, d), 1.0 / fs_hz, method="zoh")
+    arrays = [np.array(x, dtype=float) for x in (a, b, c, d, ad, bd, cd, dd)]
+    for arr in arrays:
+        arr.setflags(write=False)
+    zeros = zeros.copy()
+    poles = poles.copy()
+    zeros.setflags(write=False)
+    poles.setflags(write=False)
+    return ConditionedPlant(spec.name, zeros, poles, gain * unit, *arrays, fs_hz=fs_hz,
+                            form=form, conditioning=cond)
+
+
+def _companion_condition(model: PlantModel) -> float | None:
+    if not isinstance(model, TfModel):
+        return None
+    den = np.asarray(model.den, dtype=float)
+    comp = np.diag(np.ones(len(den) - 2), -1)
+    comp[0, :] = -den[1:] / den[0]
+    with np.errstate(all="ignore"):
+        value = float(np.linalg.cond(comp))
+    return value if np.isfinite(value) else float("inf")

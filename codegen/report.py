@@ -1,0 +1,71 @@
+"""JSON documents of the CLI (the contracts are in the README)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import __version__
+from .lti import Zpk, sections_of
+from .pipeline import Build
+
+__all__ = ["design_json", "roots_json"]
+
+
+def roots_json(roots) -> list[list[float]]:
+    return [[float(np.real(r)), float(np.imag(r))] for r in roots]
+
+
+def _num(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _zpk_json(z: Zpk) -> dict:
+    return {"z": roots_json(z.zeros), "p": roots_json(z.poles), "k": float(z.gain)}
+
+
+def design_json(b: Build) -> dict:
+    """``servogen design --json``."""
+    d = b.design
+    blocks = {}
+    for cont, disc in zip(d.blocks, d.discrete):
+        total = disc.total()
+        blocks[disc.name] = {
+            "kind": disc.kind,
+            "fs_hz": disc.fs_hz,
+            "input": disc.input,
+            "output": disc.output,
+            "discretization": disc.method.value,
+            "zpk": _zpk_json(total),
+            "sos": [[float(v) for v in row] for row in sections_of(total)],
+            "integrator": float(disc.integrator),
+            "anti_windup": float(disc.clamp),
+            "parameters": cont.params,
+        }
+    plants = {}
+    for name, p in b.plants.items():
+        plants[name] = {"form": p.form, "order": p.order, "dc_gain_m_per_unit": p.dc_gain,
+                        "poles": roots_json(p.poles), "zeros": roots_json(p.zeros),
+                        "conditioning": {k: (_num(v) if v is not None else None) for k, v in p.conditioning.items()}}
+    fixed = b.fixed
+    return {
+        "generator": f"servogen {__version__}",
+        "drive": b.drive.name,
+        "fs_hz": b.drive.sample_rate_hz,
+        "computation_delay_samples": b.drive.computation_delay,
+        "controller": b.drive.controller.type.value,
+        "loops": {k: v.as_json() for k, v in d.loops.items()},
+        "handoff_hz": d.handoff_hz,
+        "sensitivity_db_at_100_rad_s": d.sensitivity_db_at_100_rad_s,
+        "blocks": blocks,
+        "plants": plants,
+        "fixed_point": {
+            "coef_bits": fixed.spec.coef_bits, "state_bits": fixed.spec.state_bits,
+            "acc_bits": fixed.spec.acc_bits, "rounding": fixed.spec.rounding.value,
+            "state_bytes": b.program.state_bytes,
+            "error_bound_lsb": fixed.error_bound_lsb,
+            "coefficient_response_error": fixed.response_error,
+            "nodes": {f["name"]: {"ctype": f["ctype"], "q": f["q"], "bound": f["bound"], "unit": f["unit"]}
+                      for f in b.program.formats},
+        },
+    }

@@ -1,0 +1,257 @@
+"""The validated drive description: frozen dataclasses, produced only by
+:func:`codegen.config.load`.
+
+Nothing downstream re-validates: if a value is in a ``DriveSpec`` it has
+been checked (type, finiteness, range, cross-field consistency) once, at the
+edge.  Units are SI unless a field name says otherwise; plant models keep the
+units the thesis prints them in and carry ``output_unit_m`` to reach metres.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Generic, Iterator, TypeVar, Union
+
+__all__ = [
+    "Discretization", "Rounding", "ControllerType", "Channel", "Shape",
+    "TfModel", "ZpkModel", "Mode", "ModalModel", "SsModel", "PlantModel", "PlantSpec",
+    "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
+    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator",
+]
+
+#: The two actuators of the dual-stage loop, in the order used everywhere.
+ACTUATORS: tuple[str, str] = ("vcm", "pzt")
+
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class PerActuator(Generic[T]):
+    """One value per actuator, indexable by name (``pair["pzt"]``)."""
+
+    vcm: T
+    pzt: T
+
+    def __getitem__(self, name: str) -> T:
+        if name not in ACTUATORS:
+            raise KeyError(name)
+        return getattr(self, name)
+
+    def items(self) -> Iterator[tuple[str, T]]:
+        return iter(((name, getattr(self, name)) for name in ACTUATORS))
+
+
+class Discretization(enum.Enum):
+    """Continuous-to-discrete mapping of a controller block."""
+
+    TUSTIN = "tustin"    #: bilinear, prewarped to the block's prewarp frequency
+    ZOH = "zoh"          #: zero-order-hold equivalent (step invariant)
+    MATCHED = "matched"  #: matched pole-zero, gain matched at the prewarp frequency
+
+
+class Rounding(enum.Enum):
+    """How a right shift of an accumulator rounds (the arithmetic contract)."""
+
+    HALF_UP = "half_up"      #: floor((x + 2^(s-1)) / 2^s)
+    FLOOR = "floor"          #: floor(x / 2^s), a plain arithmetic shift
+    HALF_EVEN = "half_even"  #: nearest, ties to even (convergent rounding)
+
+
+class ControllerType(enum.Enum):
+    PID = "pid"  #: the thesis' conventional baseline in the dual-stage loop (§4.1)
+
+
+class Channel(enum.Enum):
+    """Where a scenario signal enters the closed loop."""
+
+    TARGET = "target_m"      #: disc surface position the spot must follow (unknown to the ISR)
+    COMMAND = "command_m"    #: known position command: moves the target and is fed to in->reference
+    VCM_INPUT = "vcm_input"  #: additive disturbance at the VCM input (plant input units)
+    PZT_INPUT = "pzt_input"  #: additive disturbance at the PZT input (plant input units)
+    SENSOR = "sensor_m"      #: additive focus-error sensor noise
+
+
+class Shape(enum.Enum):
+    """Signal shapes; every signal is on over [at_s, until_s) (until_s: to the end if absent)."""
+
+    STEP = "step"            #: a constant amplitude
+    HARMONICS = "harmonics"  #: sum of sines at k * base_hz, k = 1..len(amplitudes)
+    NOISE = "noise"          #: Gaussian, unit RMS times amplitude, optionally low-passed (Butterworth, 2nd order)
+
+
+# --------------------------------------------------------------------------- plants
+@dataclass(frozen=True)
+class TfModel:
+    """Transfer function, coefficients in descending powers of s, as printed."""
+
+    num: tuple[float, ...]
+    den: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class ZpkModel:
+    """Zeros and poles in rad/s (conjugate pairs complete) and the gain k."""
+
+    zeros: tuple[complex, ...]
+    poles: tuple[complex, ...]
+    gain: float
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One second-order mode: g * w^2 / (s^2 + 2 zeta w s + w^2), w = 2 pi freq_hz."""
+
+    freq_hz: float
+    damping: float
+    gain: float
+
+
+@dataclass(frozen=True)
+class ModalModel:
+    """P(s) = gain * sum(mode_i) + feedthrough."""
+
+    modes: tuple[Mode, ...]
+    gain: float
+    feedthrough: float
+
+
+@dataclass(frozen=True)
+class SsModel:
+    """Single-input single-output state space (A, B, C, D), time in seconds."""
+
+    a: tuple[tuple[float, ...], ...]
+    b: tuple[float, ...]
+    c: tuple[float, ...]
+    d: float
+
+
+PlantModel = Union[TfModel, ZpkModel, ModalModel, SsModel]
+
+
+@dataclass(frozen=True)
+class PlantSpec:
+    """One actuator model.  Output in model units; ``output_unit_m`` metres each."""
+
+    name: str
+    model: PlantModel
+    output_unit_m: float
+    input_unit: str
+
+
+# --------------------------------------------------------------------------- converters
+@dataclass(frozen=True)
+class AdcSpec:
+    """Focus-error ADC: ``bits`` two's-complement code covering +-full_scale_m."""
+
+    bits: int
+    full_scale_m: float
+
+    @property
+    def lsb_m(self) -> float:
+        return self.full_scale_m / 2 ** (self.bits - 1)
+
+
+@dataclass(frozen=True)
+class DacSpec:
+    """Actuator DAC: ``bits`` two's-complement code covering +-full_scale (input units)."""
+
+    bits: int
+    full_scale: float
+
+    @property
+    def lsb(self) -> float:
+        return self.full_scale / 2 ** (self.bits - 1)
+
+
+# --------------------------------------------------------------------------- controller
+@dataclass(frozen=True)
+class PidLoopSpec:
+    """Tuning targets of one actuator's PID (series PI x lead form).
+
+    For the VCM the targets apply to its own loop Cv*Pv; for the PZT they apply
+    to the dual open loop Cv*Pv + Cm*Pm (thesis Eq. 50).
+    """
+
+    crossover_hz: float
+    phase_margin_deg: float
+    gain_margin_db: float
+    integrator_ratio: float    #: integrator corner = crossover / ratio; 0 means no integrator
+    max_phase_deg: float       #: largest phase the lead/lag network may add or remove
+    discretization: Discretization
+    prewarp_hz: float          #: Tustin prewarp / matched gain frequency (defaults to crossover)
+    anti_windup: float         #: integrator clamp as a fraction of the DAC full scale
+
+
+@dataclass(frozen=True)
+class PidSpec:
+    loops: PerActuator[PidLoopSpec]
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    type: ControllerType
+    pid: PidSpec
+
+
+@dataclass(frozen=True)
+class FixedPointSpec:
+    """Word lengths and rounding of the emitted arithmetic (see README, contract)."""
+
+    coef_bits: int
+    state_bits: int
+    acc_bits: int
+    rounding: Rounding
+    output_saturation: bool
+    headroom_bits: int
+
+
+# --------------------------------------------------------------------------- verification
+@dataclass(frozen=True)
+class SignalSpec:
+    """One additive component of a scenario signal, amplitudes in channel units."""
+
+    channel: Channel
+    shape: Shape
+    amplitudes: tuple[float, ...]   #: one value, or one per harmonic
+    at_s: float = 0.0
+    until_s: float | None = None
+    base_hz: float = 0.0
+    phases_deg: tuple[float, ...] = ()
+    seed: int = 0
+    bandwidth_hz: float | None = None
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    name: str
+    duration_s: float
+    signals: tuple[SignalSpec, ...]
+    metrics: tuple[str, ...]
+
+
+# --------------------------------------------------------------------------- the drive
+@dataclass(frozen=True)
+class DriveSpec:
+    name: str
+    sample_rate_hz: float
+    computation_delay: int
+    spindle_rpm: float
+    adc: AdcSpec
+    dac: PerActuator[DacSpec]
+    plants: PerActuator[PlantSpec]
+    controller: ControllerSpec
+    fixed_point: FixedPointSpec
+    prefix: str
+    scenarios: tuple[ScenarioSpec, ...]
+
+    @property
+    def sample_time_s(self) -> float:
+        return 1.0 / self.sample_rate_hz
+
+    @property
+    def spindle_hz(self) -> float:
+        return self.spindle_rpm / 60.0
+
+    @property
+    def samples_per_revolution(self) -> float:
+        return self.sample_rate_hz / self.spindle_hz

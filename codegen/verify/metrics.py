@@ -1,0 +1,133 @@
+"""Scenario metrics, computed from the closed-loop record of the fixed-point ISR.
+
+Each metric is a function of the scenario, its sampled signals, the record and
+the float controller's unrounded commands; a scenario lists the metrics it
+reports (``metrics = [...]``).  All figures are SI (s, m) or fractions.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from ..harness.loop import LoopRecord, ScenarioSignals
+from ..spec import Channel, DriveSpec, ScenarioSpec, Shape
+
+__all__ = ["MetricInput", "METRICS", "METRIC_NAMES", "compute"]
+
+
+@dataclass(frozen=True)
+class MetricInput:
+    drive: DriveSpec
+    scenario: ScenarioSpec
+    signals: ScenarioSignals
+    record: LoopRecord
+    float_exact: np.ndarray   #: float controller's commands before rounding, DAC LSB [n, 2]
+
+
+def _settle_index(err: np.ndarray, band: float, start: int) -> int | None:
+    """First index >= start after which |err| stays within band (None if it never does)."""
+    outside = np.flatnonzero(np.abs(err[start:]) > band)
+    if len(outside) == 0:
+        return start
+    last = start + int(outside[-1]) + 1
+    return last if last < len(err) else None
+
+
+def _time(idx: int | None, start: int, fs: float) -> float | None:
+    return None if idx is None else round((idx - start) / fs, 9)
+
+
+def _first_step(m: MetricInput, channels: tuple[Channel, ...]):
+    for sig in m.scenario.signals:
+        if sig.shape is Shape.STEP and sig.channel in channels:
+            return sig
+    return None
+
+
+def settling(m: MetricInput) -> dict:
+    """Reference step: 2% settling time of the spot position, and overshoot."""
+    fs = m.drive.sample_rate_hz
+    step = _first_step(m, (Channel.COMMAND, Channel.TARGET))
+    if step is None:
+        return {}
+    amp = step.amplitudes[0]
+    k0 = int(np.ceil(step.at_s * fs))
+    track = m.record.position_m - m.signals.target_m
+    idx = _settle_index(track, 0.02 * abs(amp), k0)
+    pos = m.record.position_m[k0:] - (m.signals.target_m[k0 - 1] if k0 else 0.0)
+    overshoot = float(max(0.0, (np.max(pos * np.sign(amp)) - abs(amp)) / abs(amp)))
+    return {"settling_time_s": _time(idx, k0, fs), "overshoot": round(overshoot, 6)}
+
+
+def peak_recovery(m: MetricInput) -> dict:
+    """Sudden disturbance: peak focus error, and the time after the disturbance
+    ends until |error| stays within 2% of that peak."""
+    fs = m.drive.sample_rate_hz
+    step = _first_step(m, (Channel.VCM_INPUT, Channel.PZT_INPUT))
+    if step is None:
+        return {}
+    k0 = int(np.ceil(step.at_s * fs))
+    err = m.record.error_m
+    peak = float(np.max(np.abs(err[k0:])))
+    end = int(np.ceil((step.until_s if step.until_s is not None else step.at_s) * fs))
+    idx = _settle_index(err, 0.02 * peak, end)
+    return {"peak_error_m": peak, "recovery_time_s": _time(idx, end, fs)}
+
+
+def residual(m: MetricInput) -> dict:
+    """Periodic disturbance: RMS focus error over the last 10 revolutions."""
+    per_rev = m.drive.samples_per_revolution
+    n = len(m.record.error_m)
+    take = min(n // 2, int(round(10 * per_rev)))
+    tail = m.record.error_m[n - take:]
+    return {"residual_rms_m": float(np.sqrt(np.mean(tail ** 2))), "revolutions": round(take / per_rev, 3)}
+
+
+def rms_error(m: MetricInput) -> dict:
+    """RMS focus error over the second half of the scenario."""
+    err = m.record.error_m
+    half = err[len(err) // 2:]
+    return {"steady_error_rms_m": float(np.sqrt(np.mean(half ** 2)))}
+
+
+def saturation(m: MetricInput) -> dict:
+    """Clipping: fraction of samples at each rail, wraps (an output not on the
+    rail while the float command is beyond it), and the time after the last
+    disturbance ends until |error| stays within 5% of the ADC full scale."""
+    out = {}
+    wraps = 0
+    for col, actuator in enumerate(("vcm", "pzt")):
+        bits = m.drive.dac[actuator].bits
+        hi, lo = (1 << (bits - 1)) - 1, -(1 << (bits - 1))
+        codes = m.record.isr_out[:, col].astype(np.int64)
+        exact = m.float_exact[:, col]
+        out[f"{actuator}_saturated_fraction"] = round(float(np.mean((codes == hi) | (codes == lo))), 6)
+        wraps += int(np.sum((exact > hi + 1) & (codes != hi)) + np.sum((exact < lo - 1) & (codes != lo)))
+    out["wrapped_samples"] = wraps
+    ends = [s.until_s for s in m.scenario.signals if s.until_s is not None]
+    if ends:
+        fs = m.drive.sample_rate_hz
+        end = int(np.ceil(max(ends) * fs))
+        band = 0.05 * m.drive.adc.full_scale_m
+        out["recovery_time_s"] = _time(_settle_index(m.record.error_m, band, end), end, fs)
+    return out
+
+
+METRICS: dict[str, Callable[[MetricInput], dict]] = {
+    "settling": settling,
+    "peak_recovery": peak_recovery,
+    "residual": residual,
+    "rms_error": rms_error,
+    "saturation": saturation,
+}
+METRIC_NAMES = frozenset(METRICS)
+
+
+def compute(m: MetricInput) -> dict:
+    out: dict = {"error_rms_m": float(np.sqrt(np.mean(m.record.error_m ** 2))),
+                 "error_peak_m": float(np.max(np.abs(m.record.error_m)))}
+    for name in m.scenario.metrics:
+        out.update(METRICS[name](m))
+    return out

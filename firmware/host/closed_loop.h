@@ -1,0 +1,53 @@
+/*
+ * servogen host harness: the generated ISR in closed loop with a float64
+ * reference plant.  Host-only (uses double and libm); never built for the MCU.
+ */
+#ifndef SERVOGEN_CLOSED_LOOP_H
+#define SERVOGEN_CLOSED_LOOP_H
+
+#include <stdint.h>
+
+/* A discrete state-space plant x+ = A x + B u, y = C x + D u (row-major A). */
+typedef struct {
+    int n;
+    const double *a;
+    const double *b;
+    const double *c;
+    double d;
+} sg_plant_t;
+
+/* Signals of one scenario, each of length n (see codegen/verify/scenarios.py). */
+typedef struct {
+    long n;
+    const double *target_m;    /* disc surface position the spot must follow */
+    const double *command_m;   /* known command: also fed to in->reference */
+    const double *vcm_input;   /* additive disturbance at the VCM input */
+    const double *pzt_input;   /* additive disturbance at the PZT input */
+    const double *sensor_m;    /* additive focus-error sensor noise */
+} sg_signals_t;
+
+typedef struct {
+    double adc_lsb_m;
+    int adc_bits;
+    double dac_lsb_vcm;
+    double dac_lsb_pzt;
+    int delay;                 /* computation delay, samples (1..16) */
+} sg_converters_t;
+
+/*
+ * Run the closed loop for sig->n samples from rest (servo_init, plant at 0).
+ * Records the ISR's inputs (error, reference codes) and outputs (vcm, pzt
+ * codes), each as n x 2 int16, and the spot position and focus error (m).
+ * Returns 0, or -1 for invalid arguments.
+ */
+int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                   const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out,
+                   double *position_m, double *error_m);
+
+/* Replay recorded ISR inputs (n x 2) open loop; writes outputs (n x 2). */
+void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
+
+/* The reference plant alone, from rest: y[k] = C x[k] + D u[k]; x[k+1] = A x[k] + B u[k]. */
+int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
+
+#endif /* SERVOGEN_CLOSED_LOOP_H */

@@ -1,0 +1,116 @@
+/*
+ * servogen fixed-point runtime: the arithmetic contract, in C.
+ *
+ * Hand-written, not generated.  The generated <prefix>.c holds only data (the
+ * coefficient tables and state layout) and the sequence of the ISR; every
+ * arithmetic operation it performs is one of the primitives below.  The same
+ * contract is implemented independently in Python
+ * (codegen/fixedpoint/arith.py, used by the integer model), and the two are
+ * compared bit for bit in the tests.
+ *
+ * Contract (README, "Arithmetic contract"):
+ *  - Signals are int32_t, coefficients int32_t, accumulators int64_t.
+ *    Integrator states are accumulators kept across samples (int64_t).
+ *  - A product is (int64_t)c * (int64_t)x, optionally times 2^k (an exact
+ *    alignment into the accumulator's format); products are summed in order.
+ *  - The generator proves, from worst-case (l1-norm) bounds, that no product,
+ *    partial sum or stored value can exceed its type for any input sequence
+ *    in range.  Nothing here wraps: there is no signed overflow (checked by
+ *    UBSan in the tests).
+ *  - A right shift rounds by the mode chosen at generation time.  Negative
+ *    values are never shifted: the floor is taken on magnitudes, so every
+ *    operation is defined behaviour in C99, whatever the compiler does with
+ *    >> on negative operands.
+ *  - Results that are not proved to fit are clamped (integrators, inputs)
+ *    or saturated (DAC outputs) explicitly.
+ *  - Only <stdint.h>; no float, no division, no libc, no assumption that
+ *    int is 32 bits (every operation is done in int32_t/int64_t).
+ */
+#ifndef SERVOGEN_FIXED_H
+#define SERVOGEN_FIXED_H
+
+#include <stdint.h>
+
+/* major * 10000 + minor * 100 + patch */
+#define SG_RUNTIME_VERSION 10000L
+
+/* acc + c * x, exact (|c|, |x| < 2^31, so |c * x| < 2^62). */
+static inline int64_t sg_mac(int64_t acc, int32_t c, int32_t x)
+{
+    return acc + (int64_t)c * (int64_t)x;
+}
+
+/* acc + c * x * 2^k, k <= 62; the term is proved to fit int64. */
+static inline int64_t sg_mac_shl(int64_t acc, int32_t c, int32_t x, unsigned k)
+{
+    return acc + (int64_t)c * (int64_t)x * ((int64_t)1 << k);
+}
+
+/* acc + v: a wide (int64) term added exactly. */
+static inline int64_t sg_add(int64_t acc, int64_t v)
+{
+    return acc + v;
+}
+
+/* acc + v * 2^k. */
+static inline int64_t sg_add_shl(int64_t acc, int64_t v, unsigned k)
+{
+    return acc + v * ((int64_t)1 << k);
+}
+
+/* floor(x / 2^s) for 0 <= s <= 62 and x > INT64_MIN, without shifting a negative value. */
+static inline int64_t sg_floor_shift(int64_t x, unsigned s)
+{
+    if (x >= 0) {
+        return (int64_t)((uint64_t)x >> s);
+    }
+    /* x < 0: floor(x / 2^s) = -(((-x) - 1) / 2^s) - 1, and -(x + 1) >= 0 cannot overflow. */
+    return -(int64_t)((uint64_t)(-(x + 1)) >> s) - 1;
+}
+
+/* Round half up: floor((acc + 2^(s-1)) / 2^s).  The addition is inside the proved bound. */
+static inline int64_t sg_rshift_half_up(int64_t acc, unsigned s)
+{
+    if (s == 0u) {
+        return acc;
+    }
+    return sg_floor_shift(acc + ((int64_t)1 << (s - 1u)), s);
+}
+
+/* Truncate toward minus infinity: floor(acc / 2^s). */
+static inline int64_t sg_rshift_floor(int64_t acc, unsigned s)
+{
+    return sg_floor_shift(acc, s);
+}
+
+/* Round to nearest, ties to even (convergent rounding). */
+static inline int64_t sg_rshift_half_even(int64_t acc, unsigned s)
+{
+    int64_t q;
+    int64_t r;
+    int64_t half;
+    if (s == 0u) {
+        return acc;
+    }
+    q = sg_floor_shift(acc, s);
+    r = acc - q * ((int64_t)1 << s);     /* 0 <= r < 2^s */
+    half = (int64_t)1 << (s - 1u);
+    if (r > half || (r == half && (q % 2) != 0)) {
+        q = q + 1;
+    }
+    return q;
+}
+
+/* Clamp to [lo, hi] (int64), the integrators' anti-windup and the DAC saturation. */
+static inline int64_t sg_sat64(int64_t x, int64_t lo, int64_t hi)
+{
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+/* Clamp to [lo, hi] (int32), the ADC input range. */
+static inline int32_t sg_clamp32(int32_t x, int32_t lo, int32_t hi)
+{
+    return x < lo ? lo : (x > hi ? hi : x);
+}
+
+#endif /* SERVOGEN_FIXED_H */
