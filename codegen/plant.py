@@ -258,9 +258,9 @@ def _balanced_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> 
     sys = ss.zpk2ss(zeros, poles, gain) if len(poles) <= 2 else None
     if sys is None:
         sections = ss.zpk2sos(zeros, poles, gain, analog=True)
-        a, b, c, d = ss.tf2ss(sections[0, :3], sections[0, 3:])
+        a, b, c, d = ss.tf2ss(np.trim_zeros(sections[0, :3], "f"), np.trim_zeros(sections[0, 3:], "f"))
         for sec in sections[1:]:
-            a2, b2, c2, d2 = ss.tf2ss(sec[:3], sec[3:])
+            a2, b2, c2, d2 = ss.tf2ss(np.trim_zeros(sec[:3], "f"), np.trim_zeros(sec[3:], "f"))
             a = np.block([[a, np.zeros((a.shape[0], a2.shape[1]))], [b2 @ c, a2]])
             b = np.vstack([b, b2 @ d])
             c = np.hstack([d2 @ c, c2])

@@ -1,0 +1,52 @@
+"""Shared, session-scoped fixtures: the shipped drive built once, its harness
+compiled once into a pytest temporary directory (never the working tree)."""
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from codegen import config
+from codegen.harness.build import build_harness
+from codegen.pipeline import build
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "examples" / "mini_odd.toml"
+
+
+def example_text() -> str:
+    return EXAMPLE.read_text(encoding="utf-8")
+
+
+def needs(tool: str) -> None:
+    """Skip the calling test, with the reason, when a toolchain binary is missing."""
+    if shutil.which(tool) is None:
+        pytest.skip(f"{tool} is not installed (CI installs it; see .ci/run)")
+
+
+@pytest.fixture(scope="session")
+def drive():
+    return config.load(EXAMPLE)
+
+
+@pytest.fixture(scope="session")
+def built(drive):
+    return build(drive)
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("servogen-cache")
+
+
+@pytest.fixture(scope="session")
+def harness(built, cache_dir):
+    needs("gcc")
+    return build_harness(built.files, built.drive.prefix, cache_dir)
+
+
+@pytest.fixture(scope="session")
+def report(built, harness):
+    from codegen.verify.run import verify
+    return verify(built, harness)

@@ -1,0 +1,43 @@
+"""C build helpers for tests that run the ISR outside Python (sanitizers)."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from codegen.harness.build import STRICT_FLAGS
+from codegen.resources import host_dir, runtime_dir
+
+SANITIZE = ("-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
+
+
+def needs(tool: str) -> None:
+    if shutil.which(tool) is None:
+        pytest.skip(f"{tool} is not installed (CI installs it; see .ci/run)")
+
+
+def build_replay(files: dict[str, str], prefix: str, where: Path, flags: tuple[str, ...] = SANITIZE) -> Path:
+    """Compile the standalone replay driver with the generated ISR (sanitizers on)."""
+    needs("gcc")
+    where.mkdir(parents=True, exist_ok=True)
+    for name, text in files.items():
+        (where / name).write_text(text)
+    exe = where / "replay"
+    cmd = ["gcc", *STRICT_FLAGS, *flags, f"-DSG_PREFIX={prefix}", f'-DSG_HEADER="{prefix}.h"',
+           f"-I{where}", f"-I{runtime_dir()}", str(host_dir() / "replay_main.c"), str(where / f"{prefix}.c"),
+           "-o", str(exe)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return exe
+
+
+def run_replay(exe: Path, inputs: np.ndarray, where: Path) -> np.ndarray:
+    src, dst = where / "in.bin", where / "out.bin"
+    np.ascontiguousarray(inputs, dtype=np.int16).tofile(src)
+    proc = subprocess.run([str(exe), str(src), str(dst)], capture_output=True, text=True)
+    assert proc.returncode == 0, f"replay failed (sanitizer?):\n{proc.stderr[-3000:]}"
+    assert "runtime error" not in proc.stderr, proc.stderr[-3000:]
+    return np.fromfile(dst, dtype=np.int16).reshape(-1, 2)

@@ -1,0 +1,66 @@
+"""The command line: JSON contracts, exit codes, the main job."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from conftest import EXAMPLE
+
+
+def servogen(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "codegen", *args], capture_output=True, text=True, cwd=cwd)
+
+
+def test_design_json_contract(tmp_path):
+    proc = servogen("design", "--json", "-", cwd=tmp_path)   # default CONFIG is the shipped drive
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert doc["drive"] == "mini_odd" and doc["fs_hz"] == 54000.0
+    assert set(doc["loops"]) == {"vcm", "pzt", "dual"}
+    for loop in doc["loops"].values():
+        assert {"gain_margin_db", "phase_margin_deg", "crossover_hz"} <= set(loop)
+    assert doc["loops"]["vcm"]["crossover_hz"] == 150.0
+    assert doc["loops"]["dual"]["crossover_hz"] == 1500.0
+    assert set(doc["blocks"]) == {"vcm_pid", "pzt_pid"}
+    for block in doc["blocks"].values():
+        assert {"kind", "fs_hz", "zpk", "sos"} <= set(block)
+        assert set(block["zpk"]) == {"z", "p", "k"}
+        assert all(len(r) == 2 for r in block["zpk"]["z"] + block["zpk"]["p"])
+        assert all(len(row) == 6 for row in block["sos"])
+    # The VCM PID has its integrator: a pole at exactly z = 1.
+    assert [1.0, 0.0] in doc["blocks"]["vcm_pid"]["zpk"]["p"]
+
+
+def test_design_sos_and_zpk_describe_the_same_filter(tmp_path):
+    import numpy as np
+    import scipy.signal as sig
+    doc = json.loads(servogen("design", str(EXAMPLE), "--json", "-", cwd=tmp_path).stdout)
+    for block in doc["blocks"].values():
+        z = np.array([complex(*r) for r in block["zpk"]["z"]])
+        p = np.array([complex(*r) for r in block["zpk"]["p"]])
+        w, h_zpk = sig.freqz_zpk(z, p, block["zpk"]["k"], worN=np.linspace(0.01, 3.1, 200))
+        _, h_sos = sig.sosfreqz(np.array(block["sos"]), worN=w)
+        assert np.allclose(h_zpk, h_sos, rtol=1e-8)
+
+
+def test_run_writes_everything_under_build_drive(tmp_path):
+    proc = servogen("run", "--cache-dir", str(tmp_path / "cache"), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "build" / "mini_odd"
+    assert {p.name for p in out.iterdir()} >= {"servo.h", "servo.c", "servogen_fixed.h", "design.json",
+                                              "verify.json", "dump"}
+    assert "PASS" in proc.stdout and "0 mismatches" in proc.stdout
+    verify = json.loads((out / "verify.json").read_text())
+    assert verify["total_mismatches"] == 0 and verify["passed"]
+    leftovers = [p.name for p in (tmp_path / "build").iterdir() if p.name != "mini_odd"]
+    assert not leftovers
+
+
+def test_version_and_usage_errors(tmp_path):
+    proc = servogen("--version", cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stdout.startswith("servogen ")
+    proc = servogen("frobnicate", cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+    proc = servogen("generate", cwd=tmp_path)   # -o is required
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr

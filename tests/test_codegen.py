@@ -1,0 +1,110 @@
+"""Generated C: reproducible, committed, strict-clean, self-documenting, version-checked."""
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+
+import pytest
+
+from codegen import config
+from codegen.harness.build import STRICT_FLAGS
+from codegen.pipeline import build
+from codegen.resources import runtime_dir
+from conftest import EXAMPLE, ROOT
+from helpers import needs
+
+
+def test_regeneration_is_byte_identical(built):
+    again = build(config.load(EXAMPLE))
+    assert again.files == built.files
+
+
+def test_committed_firmware_is_current(built):
+    """firmware/generated/ must be what `make generate` writes today."""
+    for name, text in built.files.items():
+        committed = ROOT / "firmware" / "generated" / name
+        assert committed.is_file(), f"{committed} is missing: run `make generate`"
+        assert committed.read_text() == text, f"{committed} is stale: run `make generate` and commit"
+
+
+def test_generate_cli_writes_the_same_bytes(built, tmp_path):
+    out = tmp_path / "gen"
+    proc = subprocess.run([sys.executable, "-m", "codegen", "generate", str(EXAMPLE), "-o", str(out)],
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert {p.name for p in out.iterdir()} == set(built.files)
+    for name, text in built.files.items():
+        assert (out / name).read_text() == text
+
+
+def test_marked_generated_with_version_and_no_timestamp(built):
+    from codegen import __version__
+    for text in built.files.values():
+        head = "\n".join(text.splitlines()[:3])
+        assert "DO NOT EDIT" in head and f"servogen {__version__}" in head
+        assert not re.search(r"\b(19|20)\d\d-\d\d-\d\d\b|\d\d:\d\d:\d\d", text)
+        assert "/work/" not in text and "/tmp/" not in text
+
+
+def test_no_float_division_malloc_or_libc(built):
+    code = built.files["servo.c"]
+    body = re.sub(r"/\*.*?\*/", "", code, flags=re.S)
+    body = re.sub(r'"[^"\n]*"', '""', body)  # string literals (the #error text) are not code
+    for word in ("float", "double", "malloc", "free", "memset", "memcpy", "printf"):
+        assert not re.search(rf"\b{word}\b", body), word
+    assert not re.search(r"[^/*]/[^/*]", body), "division"
+    assert "%" not in body
+    includes = re.findall(r'#include\s+[<"]([^>"]+)[>"]', code + built.files["servo.h"])
+    assert set(includes) <= {"stdint.h", "servo.h", "servogen_fixed.h"}
+    runtime = re.sub(r"/\*.*?\*/", "", (runtime_dir() / "servogen_fixed.h").read_text(), flags=re.S)
+    assert not re.search(r"\b(float|double)\b", runtime) and "/" not in runtime.replace("*/", "")
+
+
+def test_api_is_exactly_the_contract(built):
+    h = built.files["servo.h"]
+    assert "typedef struct { int16_t error; int16_t reference; } servo_in_t;" in h
+    assert "typedef struct { int16_t vcm; int16_t pzt; } servo_out_t;" in h
+    assert "void servo_init(servo_state_t *s);" in h
+    assert "void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out);" in h
+
+
+def test_header_documents_every_q_format_and_the_sample_rate(built):
+    h = built.files["servo.h"]
+    assert "54000 Hz" in h
+    for op in built.program.ops:
+        assert re.search(rf"\b{op.name}\b int(32|64)_t Q-?\d+\.\d+", h), op.name
+    c = built.files["servo.c"]
+    assert c.count("accumulator Q") == sum(1 for op in built.program.ops if op.kind != "input")
+
+
+def test_strict_compile(built, tmp_path):
+    needs("gcc")
+    for name, text in built.files.items():
+        (tmp_path / name).write_text(text)
+    proc = subprocess.run(["gcc", *STRICT_FLAGS, f"-I{runtime_dir()}", "-c", str(tmp_path / "servo.c"),
+                           "-o", str(tmp_path / "servo.o")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_runtime_version_mismatch_is_a_compile_error(built, tmp_path):
+    needs("gcc")
+    for name, text in built.files.items():
+        (tmp_path / name).write_text(text)
+    fake = tmp_path / "rt"
+    fake.mkdir()
+    runtime = (runtime_dir() / "servogen_fixed.h").read_text()
+    (fake / "servogen_fixed.h").write_text(runtime.replace("#define SG_RUNTIME_VERSION 10000L",
+                                                           "#define SG_RUNTIME_VERSION 20000L"))
+    proc = subprocess.run(["gcc", "-std=c99", f"-I{fake}", "-c", str(tmp_path / "servo.c"), "-o",
+                           str(tmp_path / "x.o")], capture_output=True, text=True)
+    assert proc.returncode != 0
+    assert "generated for servogen runtime 1.0.0" in proc.stderr
+
+
+def test_templates_use_strict_undefined():
+    from codegen.render import environment
+    import jinja2
+    env = environment()
+    with pytest.raises(jinja2.UndefinedError):
+        env.from_string("{{ nothing.here }}").render()

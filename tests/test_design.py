@@ -1,0 +1,162 @@
+"""PID tuning, discretisation and loop analysis, checked against invariants."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import control as ct
+import numpy as np
+import pytest
+
+from codegen.design.blocks import ControllerBlock, join_integrator, split_integrator
+from codegen.design.dualstage import design_pid_dual
+from codegen.design.loops import analyze_loop, delayed_plant_ss, block_ss, path_response
+from codegen.discretize import discretize_block, tustin_constant
+from codegen.errors import DesignError
+from codegen.lti import Zpk
+from codegen.spec import Discretization, PerActuator
+
+
+def with_loops(drive, **changes):
+    loops = drive.controller.pid.loops
+    new = {a: dataclasses.replace(loops[a], **changes.get(a, {})) for a in ("vcm", "pzt")}
+    pid = dataclasses.replace(drive.controller.pid, loops=PerActuator(new["vcm"], new["pzt"]))
+    return dataclasses.replace(drive, controller=dataclasses.replace(drive.controller, pid=pid))
+
+
+def test_crossover_targets_are_met_exactly_on_the_discrete_loop(built):
+    d, drive = built.design, built.drive
+    vcm_path = (d.discrete[0], built.plants.vcm)
+    pzt_path = (d.discrete[1], built.plants.pzt)
+    spec = drive.controller.pid.loops
+    wv = np.array([2 * math.pi * spec.vcm.crossover_hz])
+    lv = path_response(vcm_path, drive.computation_delay, wv)[0]
+    assert abs(lv) == pytest.approx(1.0, abs=1e-9)
+    assert math.degrees(np.angle(lv)) == pytest.approx(-180 + spec.vcm.phase_margin_deg, abs=1e-7)
+    wd = np.array([2 * math.pi * spec.pzt.crossover_hz])
+    ld = (path_response(vcm_path, drive.computation_delay, wd) + path_response(pzt_path, drive.computation_delay, wd))[0]
+    assert abs(ld) == pytest.approx(1.0, abs=1e-9)
+    assert math.degrees(np.angle(ld)) == pytest.approx(-180 + spec.pzt.phase_margin_deg, abs=1e-7)
+
+
+def test_loops_are_stable_and_meet_their_floors(built):
+    loops = built.design.loops
+    assert loops["vcm"].closed_loop_stable, "the VCM loop must be stable on its own"
+    assert loops["dual"].closed_loop_stable
+    spec = built.drive.controller.pid.loops
+    assert all(abs(pm) >= spec.vcm.phase_margin_deg - 1e-6 for pm in loops["vcm"].phase_margins_deg)
+    assert all(abs(pm) >= spec.pzt.phase_margin_deg - 1e-6 for pm in loops["dual"].phase_margins_deg)
+    assert loops["dual"].gain_margin_db >= spec.pzt.gain_margin_db
+    # The PZT takes the high frequencies: the hand-off is below the dual crossover.
+    assert 0 < built.design.handoff_hz < loops["dual"].crossover_hz
+
+
+def test_margin_invariants_and_python_control_agree(built):
+    """Every reported crossing satisfies its defining equation, and python-control's
+    polynomial-free FRD margins give the same worst figures."""
+    d, drive = built.design, built.drive
+    paths = [(d.discrete[0], built.plants.vcm), (d.discrete[1], built.plants.pzt)]
+    m = d.loops["dual"]
+
+    def loop(f):
+        w = np.array([2 * math.pi * f])
+        return sum(path_response(p, drive.computation_delay, w)[0] for p in paths)
+
+    for f in m.crossovers_hz:
+        assert abs(loop(f)) == pytest.approx(1.0, abs=1e-6)
+    for f in m.phase_crossovers_hz:
+        v = loop(f)
+        assert v.real < 0 and abs(v.imag) < 1e-6 * abs(v)
+    w = 2 * math.pi * np.logspace(np.log10(0.5), np.log10(26990), 60000)
+    resp = np.array([loop(f / (2 * math.pi)) for f in w[::20]])
+    gm, pm, *_ = ct.stability_margins(ct.frd(resp, w[::20], dt=1 / drive.sample_rate_hz))
+    assert 20 * math.log10(gm) == pytest.approx(m.gain_margin_db, abs=0.05)
+    assert pm == pytest.approx(m.phase_margin_deg, abs=0.05)
+
+
+def test_closed_loop_poles_agree_with_an_independent_interconnection(built):
+    """Closed-loop poles from python-control's feedback() and from the explicit
+    block matrix of the dual loop are the same set."""
+    d, drive = built.design, built.drive
+    sysv = ct.series(block_ss(d.discrete[0]), delayed_plant_ss(built.plants.vcm, drive.computation_delay))
+    sysm = ct.series(block_ss(d.discrete[1]), delayed_plant_ss(built.plants.pzt, drive.computation_delay))
+    ol = ct.parallel(sysv, sysm)
+    a, b, c, dd = (np.asarray(x) for x in (ol.A, ol.B, ol.C, ol.D))
+    acl = a - b @ c / (1.0 + dd[0, 0])
+    mine = np.sort_complex(np.linalg.eigvals(acl))
+    pc = np.sort_complex(np.linalg.eigvals(np.asarray(ct.feedback(ol, 1).A)))
+    assert np.allclose(mine, pc, atol=1e-9)
+    assert np.max(np.abs(mine)) == pytest.approx(d.loops["dual"].max_closed_loop_pole, abs=1e-12)
+    assert np.max(np.abs(mine)) < 1.0
+
+
+def _pid_block(method: Discretization) -> ControllerBlock:
+    rest = Zpk.of([-2 * math.pi * 300.0], [-2 * math.pi * 3000.0], 5e4)
+    return ControllerBlock(name="c", kind="pid", input="error", output="vcm", integrator=3e5, rest=rest,
+                           method=method, prewarp_hz=900.0, clamp=1.0, params={})
+
+
+def test_tustin_prewarp_matches_at_the_prewarp_frequency():
+    block = _pid_block(Discretization.TUSTIN)
+    d = discretize_block(block, 54000.0)
+    w = np.array([2 * math.pi * 900.0])
+    assert d.response(w)[0] == pytest.approx(block.response(w)[0], rel=1e-12)
+    assert tustin_constant(1e-6, 54000.0) == pytest.approx(2 * 54000.0, rel=1e-9)
+
+
+def test_zoh_controller_is_step_invariant():
+    block = _pid_block(Discretization.ZOH)
+    fs = 54000.0
+    d = discretize_block(block, fs)
+    n = 400
+    k = np.arange(n)
+    # Continuous step response of r/s + K (s - z)/(s - p): r t + K z/p + K (1 - z/p) e^{pt}
+    z, p, g = block.rest.zeros[0].real, block.rest.poles[0].real, block.rest.gain
+    t = k / fs
+    cont = block.integrator * t + g * (z / p) + g * (1 - z / p) * np.exp(p * t)
+    sys = ct.ss(block_ss(d))
+    disc = ct.forced_response(sys, T=k / fs, U=np.ones(n)).outputs
+    assert np.max(np.abs(disc - cont)) < 1e-9 * np.max(np.abs(cont))
+
+
+def test_matched_maps_poles_and_matches_gain():
+    block = _pid_block(Discretization.MATCHED)
+    fs = 54000.0
+    d = discretize_block(block, fs)
+    total = d.total()
+    expect = np.sort(np.exp(np.array([0.0, -2 * math.pi * 3000.0]) / fs))
+    assert np.allclose(np.sort(np.real(total.p)), expect, atol=1e-14)
+    w = np.array([2 * math.pi * 900.0])
+    assert abs(d.response(w)[0]) == pytest.approx(abs(block.response(w)[0]), rel=1e-10)
+
+
+def test_integrator_split_is_exact():
+    rest = Zpk.of([0.9, 0.5], [0.7, 0.2], 3.0, 1e-4)
+    total = join_integrator(0.25, rest, pole=1.0)
+    r, back = split_integrator(total, pole=1.0)
+    assert r == pytest.approx(0.25, rel=1e-12)
+    z = np.exp(1j * np.linspace(0.01, 3.0, 50))
+    assert np.allclose(back.at(z), rest.at(z), rtol=1e-10)
+
+
+def test_unreachable_phase_margin_names_the_field(drive, built):
+    bad = with_loops(drive, vcm={"phase_margin_deg": 85.0, "max_phase_deg": 70.0})
+    with pytest.raises(DesignError) as info:
+        design_pid_dual(bad, built.plants)
+    assert str(info.value).startswith("controller.pid.vcm.phase_margin_deg")
+
+
+def test_too_high_dual_crossover_is_refused(drive, built):
+    bad = with_loops(drive, pzt={"crossover_hz": 2000.0, "prewarp_hz": 2000.0})
+    with pytest.raises(DesignError) as info:
+        design_pid_dual(bad, built.plants)
+    assert str(info.value).startswith("controller.pid.pzt.")
+
+
+@pytest.mark.parametrize("method", list(Discretization))
+def test_every_discretisation_gives_a_stable_design(drive, built, method):
+    other = with_loops(drive, vcm={"discretization": method}, pzt={"discretization": method})
+    d = design_pid_dual(other, built.plants)
+    assert d.loops["dual"].closed_loop_stable and d.loops["vcm"].closed_loop_stable
+    lv = d.loops["vcm"]
+    assert lv.phase_margin_deg == pytest.approx(40.0, abs=1e-6)

@@ -1,0 +1,213 @@
+"""The arithmetic contract, the overflow proof and the integer model."""
+from __future__ import annotations
+
+import dataclasses
+import random
+import subprocess
+
+import numpy as np
+import pytest
+
+from codegen import intmodel
+from codegen.errors import RealizationError
+from codegen.fixedpoint.arith import round_shift
+from codegen.fixedpoint.bounds import Source, simulate_impulses
+from codegen.fixedpoint.network import OpKind, realize
+from codegen.fixedpoint.quantize import quantize
+from codegen.floatmodel import run_float
+from codegen.harness.build import STRICT_FLAGS
+from codegen.lower import lower
+from codegen.render import render
+from codegen.resources import runtime_dir
+from codegen.spec import Rounding
+from helpers import SANITIZE, build_replay, needs, run_replay
+
+PROBE = r"""
+#include <stdio.h>
+#include <inttypes.h>
+#include "servogen_fixed.h"
+int main(void) {
+    long long acc; unsigned s; int mode;
+    while (scanf("%lld %u %d", &acc, &s, &mode) == 3) {
+        int64_t r = mode == 0 ? sg_rshift_half_up(acc, s) : mode == 1 ? sg_rshift_floor(acc, s)
+                                                                       : sg_rshift_half_even(acc, s);
+        printf("%" PRId64 "\n", r);
+    }
+    return 0;
+}
+"""
+MODES = [Rounding.HALF_UP, Rounding.FLOOR, Rounding.HALF_EVEN]
+
+
+def _cases():
+    rng = random.Random(7)
+    out = []
+    for s in range(0, 63):
+        for base in (0, 1, -1, 2, -2, 3, -3):
+            out.append((base, s))
+        for k in (s - 1, s, s + 1):
+            if 0 <= k <= 62:
+                for delta in (-1, 0, 1):
+                    for sign in (1, -1):
+                        out.append((sign * ((1 << k) + delta), s))
+        half = (1 << (s - 1)) if s else 0
+        out.append(((1 << 63) - 1 - half, s))            # largest acc where +half cannot overflow
+        out.append((-(1 << 63) + 1, s))
+        for _ in range(20):
+            out.append((rng.randrange(-(1 << 62), 1 << 62), s))
+            out.append((rng.randrange(-(1 << s) * 4, (1 << s) * 4 + 1) if s else rng.randrange(-9, 10), s))
+    # The contract's precondition (what the overflow proof guarantees): the
+    # accumulator plus the rounding offset fits int64.
+    return [(a, s) for a, s in out if abs(a) + ((1 << (s - 1)) if s else 0) < (1 << 63)]
+
+
+def test_c_runtime_rounding_equals_python_contract(tmp_path):
+    """Every rounding primitive, C (under UBSan) against Python, on edge and random cases."""
+    needs("gcc")
+    src = tmp_path / "probe.c"
+    src.write_text(PROBE)
+    exe = tmp_path / "probe"
+    cmd = ["gcc", *STRICT_FLAGS, *SANITIZE, f"-I{runtime_dir()}", str(src), "-o", str(exe)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    cases = [(a, s, m) for a, s in _cases() for m in range(3)]
+    text = "\n".join(f"{a} {s} {m}" for a, s, m in cases) + "\n"
+    run = subprocess.run([str(exe)], input=text, capture_output=True, text=True)
+    assert run.returncode == 0 and "runtime error" not in run.stderr, run.stderr[-2000:]
+    got = [int(x) for x in run.stdout.split()]
+    want = [round_shift(a, s, MODES[m]) for a, s, m in cases]
+    assert len(got) == len(cases)
+    bad = [(c, g, w) for c, g, w in zip(cases, got, want) if g != w]
+    assert not bad, bad[:10]
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_python_rounding_matches_its_definition(mode):
+    from fractions import Fraction
+    import math
+    for a, s in _cases()[::7]:
+        x = Fraction(a, 1 << s)
+        if mode is Rounding.HALF_UP:
+            want = math.floor(x + Fraction(1, 2))
+        elif mode is Rounding.FLOOR:
+            want = math.floor(x)
+        else:
+            want = round(x)  # Fraction.__round__ is ties-to-even
+        assert round_shift(a, s, mode) == want
+
+
+def _worst_inputs(built, node: str, length: int = 3000) -> np.ndarray:
+    """ADC codes that drive `node` to its l1 bound from the error input at the last sample."""
+    h = simulate_impulses(built.network, {op.name: op.coefs for op in built.network.ops},
+                          Source("error", "value"), length)[node]
+    half = 1 << (built.drive.adc.bits - 1)
+    codes = np.where(h[::-1] >= 0, half - 1, -half).astype(np.int16)
+    return np.stack([codes, np.zeros_like(codes)], axis=1)
+
+
+def test_worst_case_inputs_reach_but_never_exceed_the_proved_bounds(built, tmp_path):
+    """For every linear node: the sequence that maximises it, run through the
+    integer model (which checks every value against its bound) and through the
+    compiled ISR under UBSan+ASan, bit for bit."""
+    exe = build_replay(built.files, built.drive.prefix, tmp_path / "ubsan")
+    linear = [op for op in built.fixed.ops if op.kind in (OpKind.SECTION, OpKind.OUTPUT)]
+    for op in linear:
+        inputs = _worst_inputs(built, op.name)
+        model = intmodel.run(built.program, inputs)
+        c_out = run_replay(exe, inputs, tmp_path)
+        assert np.array_equal(model.outputs, c_out), op.name
+        reached = abs(model.signals[op.name][-1])
+        if op.kind is OpKind.SECTION:
+            # Sections see only the error input: the worst case must come close to the bound.
+            assert 0.9 * op.bound <= reached <= op.bound, (op.name, reached, op.bound)
+        else:
+            assert reached <= op.bound
+
+
+def test_extreme_sequences_under_sanitizers(built, tmp_path):
+    exe = build_replay(built.files, built.drive.prefix, tmp_path / "ubsan")
+    rng = np.random.default_rng(3)
+    n = 20000
+    seqs = [np.full(n, 32767), np.full(n, -32768), np.tile([32767, -32768], n // 2),
+            rng.integers(-32768, 32768, n), np.repeat(rng.choice([-32768, 32767], n // 50), 50)]
+    for seq in seqs:
+        inputs = np.stack([seq, seq[::-1]], axis=1).astype(np.int16)
+        model = intmodel.run(built.program, inputs)
+        assert np.array_equal(model.outputs, run_replay(exe, inputs, tmp_path))
+
+
+def test_the_model_detects_a_violated_bound(built):
+    """The overflow check can fail: shrink one proved bound and the model objects."""
+    op = next(o for o in built.program.ops if o.kind == "section")
+    tampered = dataclasses.replace(built.program, ops=tuple(
+        dataclasses.replace(o, bound=o.bound // 1000) if o is op else o for o in built.program.ops))
+    with pytest.raises(intmodel.ProofViolation, match=op.name):
+        intmodel.run(tampered, _worst_inputs(built, op.name))
+
+
+def test_fixed_follows_float_snr_and_lsb(built):
+    """CMSIS-style: an SNR floor and a max error in LSB against the float controller."""
+    rng = np.random.default_rng(11)
+    n = 40000
+    codes = np.clip(np.cumsum(rng.normal(0, 40, n)), -8192, 8191).astype(np.int16)
+    inputs = np.stack([codes, np.zeros(n, np.int16)], axis=1)
+    fixed = intmodel.run(built.program, inputs).outputs.astype(float)
+    _, exact = run_float(built.network, inputs, built.drive.fixed_point.rounding)
+    inside = np.all(np.abs(exact) < 8190, axis=1)
+    for col in range(2):
+        err = fixed[inside, col] - exact[inside, col]
+        assert np.max(np.abs(err)) <= 0.5 + 1e-3   # only the final DAC rounding remains
+        snr = 10 * np.log10(np.mean(exact[inside, col] ** 2) / np.mean(err ** 2))
+        assert snr > 50.0
+
+
+def test_formats_fit_their_words(built):
+    spec = built.drive.fixed_point
+    for op in built.fixed.ops:
+        assert op.acc_bound < 2 ** (spec.acc_bits - 1)
+        if op.kind is OpKind.SECTION:
+            assert op.bound < 2 ** (spec.state_bits - 1)
+        assert all(abs(c) < 2 ** (spec.coef_bits - 1) for c, w in zip(op.coefs, op.wide) if not w)
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"coef_bits": 10}, "more coefficient bit"),
+    ({"acc_bits": 40, "coef_bits": 16, "state_bits": 24}, "bit"),
+])
+def test_too_short_words_name_the_block_and_the_bits(built, change, needle):
+    spec = dataclasses.replace(built.drive.fixed_point, **change)
+    with pytest.raises(RealizationError) as info:
+        quantize(built.network, spec)
+    msg = str(info.value)
+    assert needle in msg and ("block" in msg or "output" in msg)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_every_rounding_mode_is_bit_exact_in_c(built, tmp_path, mode):
+    spec = dataclasses.replace(built.drive.fixed_point, rounding=mode)
+    drive = dataclasses.replace(built.drive, fixed_point=spec)
+    program = lower(quantize(built.network, spec), drive)
+    files = render(program)
+    exe = build_replay(files, drive.prefix, tmp_path / mode.value)
+    rng = np.random.default_rng(5)
+    codes = np.clip(np.cumsum(rng.normal(0, 200, 30000)), -9000, 9000).astype(np.int16)
+    inputs = np.stack([codes, codes], axis=1)
+    assert np.array_equal(intmodel.run(program, inputs).outputs, run_replay(exe, inputs, tmp_path))
+
+
+def test_network_is_the_designed_controller(built):
+    """The realised network (float) reproduces each block's discrete transfer function."""
+    net = built.network
+    n = 4096
+    impulse = {op.name: op.coefs for op in net.ops}
+    h = simulate_impulses(net, impulse, Source("error", "value"), n)
+    drive = built.drive
+    for block in built.design.discrete:
+        scale = drive.adc.full_scale_m / drive.dac[block.output].full_scale
+        w = np.linspace(0.01, 3.0, 64)
+        rest_ops = [op.name for op in net.ops if op.block == block.name and op.kind is OpKind.SECTION]
+        resp = np.fft.rfft(h[rest_ops[-1]], 2 * n)
+        freqs = np.fft.rfftfreq(2 * n) * 2 * np.pi
+        got = np.interp(w, freqs, resp.real) + 1j * np.interp(w, freqs, resp.imag)
+        want = block.rest.at(np.exp(1j * w)) * scale
+        assert np.allclose(got, want, rtol=2e-3, atol=1e-6 * np.max(np.abs(want)))
