@@ -211,3 +211,9 @@ def test_network_is_the_designed_controller(built):
         got = np.interp(w, freqs, resp.real) + 1j * np.interp(w, freqs, resp.imag)
         want = block.rest.at(np.exp(1j * w)) * scale
         assert np.allclose(got, want, rtol=2e-3, atol=1e-6 * np.max(np.abs(want)))
+
+
+def test_unsaturated_outputs_must_be_proved_in_range(built):
+    spec = dataclasses.replace(built.drive.fixed_point, output_saturation=False)
+    with pytest.raises(RealizationError, match="output_saturation = true"):
+        quantize(built.network, spec)

@@ -309,6 +309,12 @@ class _Planner:
                                    f"state_bits = {self.spec.state_bits}")
         if any(abs(c) > self.cmax for c, w in zip(f.coefs, f.wide) if not w):
             raise RealizationError(f"{where}: a coefficient does not fit coef_bits = {self.spec.coef_bits}")
+        if f.kind is OpKind.OUTPUT and not self.spec.output_saturation and bound > f.hi:
+            bits = self.net.dac_bits[f.source]
+            need = math.ceil(math.log2(bound + 1)) + 1 - bits
+            raise RealizationError(f"output {f.source}: its worst-case command reaches {bound} codes, beyond the "
+                                   f"{bits}-bit DAC ({f.hi}); it needs {need} more DAC bit(s), or set "
+                                   "fixed_point.output_saturation = true")
 
 
 # --------------------------------------------------------------------------- checks
