@@ -67,15 +67,8 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
                 out[i] = acc
             values[op.name] = out
         elif op.kind is OpKind.SECTION:
-            own = op.self_taps()
-            if own:
-                den = np.zeros(max(d for d, _ in own) + 1)
-                den[0] = 1.0
-                for d, c in own:
-                    den[d] -= c
-                values[op.name] = lfilter([1.0], den, u)
-            else:
-                values[op.name] = u
+            den = op.denominator()
+            values[op.name] = lfilter([1.0], den, u) if len(den) > 1 else u
         else:
             scale = float(1 << (net.dac_bits[op.source] - 1))
             col = 0 if op.source == "vcm" else 1

@@ -38,15 +38,8 @@ class Source:
 
 
 def _radius(op: Op, coefs: tuple[float, ...]) -> float:
-    taps = [(t.delay, c) for t, c in zip(op.taps, coefs) if t.signal == op.name]
-    if not taps:
-        return 0.0
-    order = max(d for d, _ in taps)
-    den = np.zeros(order + 1)
-    den[0] = 1.0
-    for d, c in taps:
-        den[d] -= c
-    return float(np.max(np.abs(np.roots(den)))) if order else 0.0
+    den = op.denominator(coefs)
+    return float(np.max(np.abs(np.roots(den)))) if len(den) > 1 else 0.0
 
 
 def response_length(net: Network, coefs: dict[str, tuple[float, ...]]) -> tuple[int, float]:
@@ -81,15 +74,8 @@ def simulate_impulses(net: Network, coefs: dict[str, tuple[float, ...]], src: So
                 u += c * x
         if src == Source(op.name, "noise"):
             u = u + impulse
-        taps = [(t.delay, c) for t, c in zip(op.taps, coefs[op.name]) if t.signal == op.name]
-        if taps:
-            den = np.zeros(max(d for d, _ in taps) + 1)
-            den[0] = 1.0
-            for d, c in taps:
-                den[d] -= c
-            signals[op.name] = lfilter([1.0], den, u)
-        else:
-            signals[op.name] = u
+        den = op.denominator(coefs[op.name])
+        signals[op.name] = lfilter([1.0], den, u) if len(den) > 1 else u
     return signals
 
 

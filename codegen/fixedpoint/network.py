@@ -75,11 +75,18 @@ class Op:
     clamp: float | None = None
     source: str = ""
 
-    def self_taps(self) -> list[tuple[int, float]]:
-        return [(t.delay, c) for t, c in zip(self.taps, self.coefs) if t.signal == self.name]
-
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
+
+    def denominator(self, coefs: tuple[float, ...] | None = None) -> np.ndarray:
+        """``1 - sum c_d z^-d`` over the self taps, in powers of z^-1 (``[1.0]`` if none)."""
+        coefs = self.coefs if coefs is None else coefs
+        own = [(t.delay, c) for t, c in zip(self.taps, coefs) if t.signal == self.name]
+        den = np.zeros(max([d for d, _ in own] + [0]) + 1)
+        den[0] = 1.0
+        for d, c in own:
+            den[d] -= c
+        return den
 
 
 @dataclass(frozen=True)

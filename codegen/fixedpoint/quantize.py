@@ -319,13 +319,9 @@ class _Planner:
 
 # --------------------------------------------------------------------------- checks
 def _section_response(op: Op, coefs: tuple[float, ...], zinv: np.ndarray) -> np.ndarray:
-    num = np.zeros_like(zinv)
-    den = np.ones_like(zinv)
-    for t, c in zip(op.taps, coefs):
-        if t.signal == op.name:
-            den = den - c * zinv ** t.delay
-        else:
-            num = num + c * zinv ** t.delay
+    num = sum((c * zinv ** t.delay for t, c in zip(op.taps, coefs) if t.signal != op.name),
+              np.zeros_like(zinv))
+    den = np.polyval(op.denominator(coefs)[::-1], zinv)
     return num / den
 
 
