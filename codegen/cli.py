@@ -8,15 +8,16 @@ from __future__ import annotations
 import argparse
 import shutil
 import sys
+import warnings
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from . import __version__, config
-from .errors import ServogenError
+from .errors import ConfigError, ServogenError
 from .harness.build import build_harness, default_cache_dir
-from .output import staged_dir, write_files, write_json
+from .output import commit_files, json_text, staged_dir, write_json
 from .pipeline import Build, build
 from .report import design_json
 from .resources import default_config, runtime_dir
@@ -101,7 +102,23 @@ def _fmt(v) -> str:
     return str(v)
 
 
+def _check_paths(args: argparse.Namespace) -> None:
+    """Refuse output paths that cannot be written, before any work is done."""
+    def not_a_dir(flag: str, value: str | None) -> None:
+        if value and value != "-" and Path(value).is_dir():
+            raise ConfigError(flag, value, "is a directory; expected a file name")
+
+    def a_dir(flag: str, value: str | None) -> None:
+        if value and Path(value).exists() and not Path(value).is_dir():
+            raise ConfigError(flag, value, "exists and is not a directory")
+
+    not_a_dir("--json", getattr(args, "json", None))
+    for flag in ("output", "dump", "out", "cache_dir"):
+        a_dir("--" + flag.replace("_", "-"), getattr(args, flag, None))
+
+
 def _run(args: argparse.Namespace) -> int:
+    _check_paths(args)
     if args.command == "design":
         b = _load(args.config)
         if args.json:
@@ -111,24 +128,28 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_OK
     if args.command == "generate":
         b = _load(args.config)
-        files: dict[str, str | bytes] = dict(b.files)
+        files: dict[Path, str | bytes] = {Path(args.output) / name: text for name, text in b.files.items()}
         if args.with_runtime:
-            files["servogen_fixed.h"] = (runtime_dir() / "servogen_fixed.h").read_bytes()
-        write_files(Path(args.output), files)
-        if args.json:
-            write_json(args.json, design_json(b))
-        if args.json != "-":
-            print(f"wrote {', '.join(sorted(files))} to {args.output}")
+            files[Path(args.output) / "servogen_fixed.h"] = (runtime_dir() / "servogen_fixed.h").read_bytes()
+        if args.json and args.json != "-":
+            files[Path(args.json)] = json_text(design_json(b))
+        commit_files(files)   # all of them, or none
+        if args.json == "-":
+            write_json("-", design_json(b))
+        else:
+            print(f"wrote {', '.join(sorted(p.name for p in files))} to {args.output}")
         return EXIT_OK
     if args.command == "verify":
         b = _load(args.config)
         if args.dump:
             with staged_dir(Path(args.dump)) as work:
                 report = _verify(b, args.cache_dir, work)
+                if args.json:
+                    write_json(args.json, report.as_json())
         else:
             report = _verify(b, args.cache_dir, None)
-        if args.json:
-            write_json(args.json, report.as_json())
+            if args.json:
+                write_json(args.json, report.as_json())
         if args.json != "-":
             print(_summary_design(b))
             print(_summary_verify(report))
@@ -136,6 +157,8 @@ def _run(args: argparse.Namespace) -> int:
     # run
     b = _load(args.config)
     out = Path(args.out) if args.out else Path("build") / b.drive.name
+    if out.exists() and not out.is_dir():   # the default build/<drive> is known only now
+        raise ConfigError("--out", str(out), "exists and is not a directory")
     with staged_dir(out) as work:
         for name, text in b.files.items():
             (work / name).write_text(text, encoding="utf-8")
@@ -150,10 +173,24 @@ def _run(args: argparse.Namespace) -> int:
     return EXIT_OK if report.passed else EXIT_FAILED
 
 
+_NUMERICAL = (FloatingPointError, OverflowError, ZeroDivisionError, np.linalg.LinAlgError)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    try:
-        return _run(args)
-    except ServogenError as exc:
-        print(f"servogen: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", RuntimeWarning)
+        try:
+            code = _run(args)
+        except ServogenError as exc:
+            print(f"servogen: error: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except _NUMERICAL as exc:
+            print(f"servogen: error: the computation failed numerically ({type(exc).__name__}: {exc}); "
+                  "a config value is probably outside any physical range", file=sys.stderr)
+            return EXIT_BAD_INPUT
+    numeric = [w for w in caught if issubclass(w.category, RuntimeWarning)]
+    if numeric:
+        print(f"servogen: warning: {len(numeric)} numerical warning(s), the first: {numeric[0].message}",
+              file=sys.stderr)
+    return code

@@ -12,6 +12,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from .errors import NO_VALUE, ConfigError
 from .plant import model_poles_zeros
 from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
@@ -38,7 +40,7 @@ def load(path: str | Path) -> DriveSpec:
     """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not an error
     except OSError as exc:
         raise ConfigError("config", str(path), f"cannot read the file ({exc.strerror})") from None
     except UnicodeDecodeError:
@@ -56,10 +58,10 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     drive_t = root.take_table("drive")
     name = drive_t.take_str("name", pattern=_DRIVE_NAME,
                             what="a name of letters, digits, '_', '-' or '.' (it names build/<drive>/)")
-    fs = drive_t.take_float("sample_rate_hz", positive=True)
+    fs = drive_t.take_float("sample_rate_hz", positive=True, lo=1.0, hi=1e8)
     # At least one sample: with a biproper plant (the PZT) a zero delay is an algebraic loop.
     delay = drive_t.take_int("computation_delay_samples", lo=1, hi=16)
-    rpm = drive_t.take_float("spindle_rpm", positive=True)
+    rpm = drive_t.take_float("spindle_rpm", positive=True, hi=1e6)
     drive_t.done()
 
     adc = _adc(root.take_table("adc"))
@@ -68,7 +70,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     dac_t.done()
 
     plants_t = root.take_table("plants")
-    plants = PerActuator(*(_plant(plants_t.take_table(a), a) for a in ACTUATORS))
+    plants = PerActuator(*(_plant(plants_t.take_table(a), a, fs) for a in ACTUATORS))
     plants_t.done()
 
     controller = _controller(root.take_table("controller"), fs)
@@ -95,20 +97,20 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
 # --------------------------------------------------------------------------- converters
 def _adc(t: Table) -> AdcSpec:
     bits = t.take_int("bits", lo=4, hi=16)
-    fs = t.take_float("full_scale_m", positive=True)
+    fs = t.take_float("full_scale_m", positive=True, lo=1e-12, hi=1.0)
     t.done()
     return AdcSpec(bits=bits, full_scale_m=fs)
 
 
 def _dac(t: Table) -> DacSpec:
     bits = t.take_int("bits", lo=4, hi=16)
-    fs = t.take_float("full_scale", positive=True)
+    fs = t.take_float("full_scale", positive=True, lo=1e-9, hi=1e6)
     t.done()
     return DacSpec(bits=bits, full_scale=fs)
 
 
 # --------------------------------------------------------------------------- plants
-def _plant(t: Table, name: str) -> PlantSpec:
+def _plant(t: Table, name: str, fs: float) -> PlantSpec:
     form = t.take_str("form", pattern="tf|zpk|modal|ss", what="one of 'tf', 'zpk', 'modal', 'ss'")
     model: PlantModel
     if form == "tf":
@@ -119,10 +121,10 @@ def _plant(t: Table, name: str) -> PlantSpec:
         model = _modal(t)
     else:
         model = _ss(t)
-    unit = t.take_float("output_unit_m", 1.0, positive=True)
+    unit = t.take_float("output_unit_m", 1.0, positive=True, lo=1e-15, hi=1e3)
     input_unit = t.take_str("input_unit", "V", pattern=r"[^\s].{0,15}", what="a short unit name")
     t.done()
-    _check_poles_zeros(model, t.path, form)
+    _check_poles_zeros(model, t.path, form, fs)
     return PlantSpec(name=name, model=model, output_unit_m=unit, input_unit=input_unit)
 
 
@@ -215,25 +217,39 @@ def _vector(t: Table, key: str, n: int) -> tuple[float, ...]:
     return flat
 
 
-def _check_poles_zeros(model: PlantModel, path: str, form: str) -> None:
-    """Every pole strictly in the left half plane; report unstable mode pairs by frequency."""
-    poles, _zeros = model_poles_zeros(model)
-    field = {"tf": "den", "zpk": "poles", "modal": "modes", "ss": "a"}[form]
+def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> None:
+    """Every pole strictly in the left half plane and within the range a ZOH at
+    ``fs`` can represent; report unstable mode pairs by frequency."""
+    field = f"{path}.{ {'tf': 'den', 'zpk': 'poles', 'modal': 'modes', 'ss': 'a'}[form] }"
+    plant = path.split(".")[-1].upper()
+    try:
+        with np.errstate(all="raise"):
+            poles, zeros = model_poles_zeros(model)
+    except (FloatingPointError, np.linalg.LinAlgError, ValueError, OverflowError) as exc:
+        raise ConfigError(field, NO_VALUE, f"the {plant} model cannot be analysed numerically ({exc}); "
+                          "its coefficients span too many decades") from None
+    if not (np.all(np.isfinite(poles)) and np.all(np.isfinite(zeros))):
+        raise ConfigError(field, NO_VALUE, f"the {plant} model has non-finite poles or zeros")
     bad = [p for p in poles if p.real >= 0.0 and p.imag >= 0.0]
-    if not bad:
-        return
-    p = max(bad, key=lambda q: q.real)
-    f_hz = abs(p) / (2 * math.pi)
-    if p.imag > 0:
-        what = (f"has an unstable mode pair at {f_hz:.2f} Hz (poles {p.real:.6g} +/- {p.imag:.6g}j rad/s, "
-                f"damping {-p.real / abs(p):.4f})")
-    elif p.real == 0.0:
-        what = "has a pole at s = 0 (not asymptotically stable)"
-    else:
-        what = f"has an unstable real pole at s = {p.real:.6g} rad/s ({f_hz:.2f} Hz)"
-    raise ConfigError(f"{path}.{field}", NO_VALUE,
-                      f"the {path.split('.')[-1].upper()} model {what}; servogen needs a stable "
-                      "plant (refit it, or mirror the pole into the left half plane)")
+    if bad:
+        p = max(bad, key=lambda q: q.real)
+        f_hz = abs(p) / (2 * math.pi)
+        if p.imag > 0 and p.real > 0:
+            what = (f"has an unstable mode pair at {f_hz:.2f} Hz (poles {p.real:.6g} +/- {p.imag:.6g}j rad/s, "
+                    f"damping {-p.real / abs(p):.4f})")
+        elif p.imag > 0:
+            what = f"has an undamped mode pair at {f_hz:.2f} Hz (poles on the imaginary axis)"
+        elif p.real == 0.0:
+            what = "has a pole at s = 0 (not asymptotically stable)"
+        else:
+            what = f"has an unstable real pole at s = {p.real:.6g} rad/s ({f_hz:.2f} Hz)"
+        raise ConfigError(field, NO_VALUE, f"the {plant} model {what}; servogen needs a stable plant "
+                          "(refit it, or mirror the pole into the left half plane)")
+    w_fs = 2 * math.pi * fs
+    for p in poles:
+        if not 1e-9 * w_fs <= abs(p) <= 1e6 * w_fs:
+            raise ConfigError(field, NO_VALUE, f"the {plant} model has a pole at {abs(p) / (2 * math.pi):.4g} Hz, "
+                              f"outside what a {fs:g} Hz loop can represent (1e-9 to 1e6 times the sample rate)")
 
 
 # --------------------------------------------------------------------------- controller
@@ -261,7 +277,7 @@ def _pid_loop(t: Table, actuator: str) -> PidLoopSpec:
     max_phase = t.take_float("max_phase_deg", 70.0, positive=True, hi=85.0)
     disc = t.take_enum("discretization", Discretization, Discretization.TUSTIN.value)
     prewarp = t.take_float("prewarp_hz", crossover, positive=True)
-    anti_windup = t.take_float("anti_windup", 1.0, positive=True, hi=4.0)
+    anti_windup = t.take_float("anti_windup", 1.0, lo=1e-3, hi=4.0)
     t.done()
     return PidLoopSpec(crossover_hz=crossover, phase_margin_deg=pm, gain_margin_db=gm,
                        integrator_ratio=ratio, max_phase_deg=max_phase, discretization=disc,

@@ -55,5 +55,10 @@ class ToolchainError(ServogenError):
 
 
 def _short(value: object, limit: int = 60) -> str:
+    """A value as the config spells it: TOML booleans, full strings (paths), short lists."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return repr(value)
     text = repr(value)
     return text if len(text) <= limit else text[: limit - 3] + "..."

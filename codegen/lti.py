@@ -114,11 +114,30 @@ def integrator_ss(residue: float, dt: float | None) -> ct.StateSpace:
     return ct.ss([[1.0]], [[1.0]], [[residue]], [[0.0]], dt=dt)
 
 
-def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Finite invariant zeros of a SISO (a, b, c, d): eigenvalues of the Rosenbrock pencil."""
+def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
+    """Finite invariant zeros of a SISO (a, b, c, d): eigenvalues of the Rosenbrock pencil.
+
+    The pencil also has n_inf infinite eigenvalues, which rounding can turn
+    into large finite ones.  The relative degree r (first non-negligible
+    Markov parameter: d, cb, cab...) says how many zeros are finite,
+    n - r, and the n - r smallest eigenvalues are kept.  Expects a
+    well-scaled system (spectral radius near 1).
+    """
     n = a.shape[0]
     m = np.block([[a, b], [c, d]])
     e = np.zeros_like(m)
     e[:n, :n] = np.eye(n)
     vals = sla.eigvals(m, e)
-    return vals[np.isfinite(vals) & (np.abs(vals) < 1e8)]
+    vals = vals[np.isfinite(vals)]
+    scale = max(np.linalg.norm(a, 2), 1.0)
+    ref = np.linalg.norm(b) * np.linalg.norm(c)
+    r = 0
+    if abs(d[0, 0]) <= rtol * ref:
+        r = n  # until a Markov parameter says otherwise
+        v = b.copy()
+        for k in range(1, n + 1):
+            if abs((c @ v)[0, 0]) > rtol * ref * scale ** (k - 1):
+                r = k
+                break
+            v = a @ v
+    return vals[np.argsort(np.abs(vals))][: n - r]

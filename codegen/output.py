@@ -14,39 +14,38 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["write_json", "write_files", "staged_dir"]
+__all__ = ["json_text", "write_json", "write_files", "commit_files", "staged_dir"]
+
+
+def json_text(doc: dict) -> str:
+    return json.dumps(doc, indent=2) + "\n"
 
 
 def write_json(path: str, doc: dict) -> None:
     """Write ``doc`` to ``path`` atomically ('-' is stdout)."""
-    text = json.dumps(doc, indent=2, sort_keys=False) + "\n"
     if path == "-":
-        sys.stdout.write(text)
+        sys.stdout.write(json_text(doc))
         return
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    commit_files({Path(path): json_text(doc)})
 
 
 def write_files(directory: Path, files: dict[str, str | bytes]) -> None:
     """Write several files into ``directory``; none appears unless all were written."""
-    directory.mkdir(parents=True, exist_ok=True)
-    staged: list[tuple[str, Path]] = []
+    commit_files({Path(directory) / name: content for name, content in files.items()})
+
+
+def commit_files(files: dict[Path, str | bytes]) -> None:
+    """Write every file to a temporary sibling first, then move them all into place."""
+    staged: list[tuple[Path, Path]] = []
     try:
-        for name, content in files.items():
-            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=directory)
+        for target, content in files.items():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
             with os.fdopen(fd, "wb") as fh:
                 fh.write(content.encode("utf-8") if isinstance(content, str) else content)
-            staged.append((name, Path(tmp)))
-        for name, tmp in staged:
-            os.replace(tmp, directory / name)
+            staged.append((target, Path(tmp)))
+        for target, tmp in staged:
+            os.replace(tmp, target)
         staged.clear()
     finally:
         for _, tmp in staged:

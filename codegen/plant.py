@@ -96,24 +96,42 @@ class ConditionedPlant:
 
 
 # --------------------------------------------------------------------------- roots
+def _log_w0(coefs: tuple[float, ...]) -> float:
+    """log of the frequency scale: the geometric mean of the root magnitudes."""
+    c = np.trim_zeros(np.asarray(coefs, dtype=float), "f")
+    core = np.trim_zeros(c, "b")
+    m = len(core) - 1
+    if m <= 0:
+        return 0.0
+    return (np.log(abs(core[-1])) - np.log(abs(core[0]))) / m
+
+
+def _scaled(coefs: tuple[float, ...], log_w0: float) -> tuple[np.ndarray, float]:
+    """Coefficients of p(w0 sigma) divided by their largest magnitude, and log of that divisor.
+
+    Computed in the log domain, so coefficients spanning hundreds of decades
+    (the thesis prints 1e-80 to 1e-6) neither overflow nor underflow.
+    """
+    c = np.trim_zeros(np.asarray(coefs, dtype=float), "f")
+    n = len(c) - 1
+    nz = c != 0.0
+    logs = np.full(len(c), -np.inf)
+    logs[nz] = np.log(np.abs(c[nz])) + np.arange(n, -1, -1)[nz] * log_w0
+    top = float(np.max(logs))
+    return np.sign(c) * np.exp(logs - top), top
+
+
 def _scaled_roots(coefs: tuple[float, ...]) -> tuple[np.ndarray, float]:
     """Roots of a polynomial (descending powers) found after frequency scaling."""
-    c = np.asarray(coefs, dtype=float)
-    first = int(np.flatnonzero(c)[0])
-    c = c[first:]
-    n = len(c) - 1
-    if n == 0:
+    c = np.trim_zeros(np.asarray(coefs, dtype=float), "f")
+    if len(c) <= 1:
         return np.zeros(0, dtype=complex), 1.0
-    # Trailing zero coefficients are roots at s = 0.
-    nz = int(np.flatnonzero(c[::-1])[0])
-    core = c[: len(c) - nz] if nz else c
-    m = len(core) - 1
-    w0 = (abs(core[-1]) / abs(core[0])) ** (1.0 / m) if m > 0 else 1.0
-    powers = w0 ** np.arange(m, -1, -1, dtype=float)
-    scaled = core * powers
-    scaled = scaled / np.max(np.abs(scaled))
-    roots = np.roots(scaled) * w0 if m > 0 else np.zeros(0)
-    return np.concatenate([np.asarray(roots, dtype=complex), np.zeros(nz, dtype=complex)]), w0
+    nz = len(c) - len(np.trim_zeros(c, "b"))   # trailing zeros are roots at s = 0
+    core = c[: len(c) - nz]
+    log_w0 = _log_w0(tuple(core))
+    scaled, _ = _scaled(tuple(core), log_w0)
+    roots = np.roots(scaled) * np.exp(log_w0) if len(core) > 1 else np.zeros(0)
+    return np.concatenate([np.asarray(roots, dtype=complex), np.zeros(nz, dtype=complex)]), float(np.exp(log_w0))
 
 
 def _pair_conjugates(roots: np.ndarray) -> np.ndarray:
@@ -185,16 +203,12 @@ def model_response(model: PlantModel, w: np.ndarray) -> np.ndarray:
     """Frequency response of the model exactly as given (model output units)."""
     s = 1j * np.asarray(w, dtype=float)
     if isinstance(model, TfModel):
-        # Horner in the scaled variable s / w0 keeps every term in range.
-        _, w0 = _scaled_roots(model.den)
-        sig = s / w0
-
-        def ev(coefs: tuple[float, ...]) -> np.ndarray:
-            c = np.asarray(coefs, dtype=float)
-            n = len(c) - 1
-            return np.polyval(c * w0 ** np.arange(n, -1, -1, dtype=float), sig)
-
-        return ev(model.num) / ev(model.den)
+        # Horner in the scaled variable s / w0, with log-domain scaled coefficients.
+        log_w0 = _log_w0(model.den)
+        sig = s / np.exp(log_w0)
+        num, lnum = _scaled(model.num, log_w0)
+        den, lden = _scaled(model.den, log_w0)
+        return np.polyval(num, sig) / np.polyval(den, sig) * np.exp(lnum - lden)
     if isinstance(model, ZpkModel):
         out = np.full(s.shape, model.gain, dtype=complex)
         for z in model.zeros:

@@ -6,6 +6,7 @@ rejects keys nobody asked for, so a typo never passes silently.
 """
 from __future__ import annotations
 
+import difflib
 import enum
 import math
 import re
@@ -50,7 +51,10 @@ class Table:
         if key in self.data:
             return self.data[key]
         if default is MISSING:
-            raise ConfigError(self.field(key), NO_VALUE, "required field is missing")
+            unknown = [k for k in self.data if k not in self._used]
+            near = difflib.get_close_matches(key, unknown, n=1)
+            hint = f" (is '{near[0]}' a misspelling of it?)" if near else ""
+            raise ConfigError(self.field(key), NO_VALUE, f"required field is missing{hint}")
         return default
 
     def done(self) -> None:

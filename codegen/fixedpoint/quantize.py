@@ -242,7 +242,7 @@ class _Planner:
             f_acc -= 1
         raise RealizationError(
             f"output {out.source}: its accumulator cannot hold the {f_out} fractional bits of the DAC code "
-            f"within acc_bits = {self.spec.acc_bits}; it needs at least {f_out - f_acc} more accumulator bits")
+            f"within fixed_point.acc_bits = {self.spec.acc_bits}; it needs at least {f_out - f_acc} more accumulator bits")
 
     def _integrator(self, op: Op, f_acc: int, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
         clamp = math.floor(op.clamp * 2.0 ** f_acc)
@@ -301,14 +301,14 @@ class _Planner:
         where = f"block {f.block} ({f.label})" if f.block else f"{f.source} {f.kind.value}"
         if acc > self.amax:
             need = math.ceil(math.log2(acc + 1)) + 1 - self.spec.acc_bits
-            raise RealizationError(f"{where}: its accumulator can reach {acc:.3e}, {need} bit(s) more than "
+            raise RealizationError(f"{where}: its accumulator can reach {acc:.3e}, {need} bit(s) more than fixed_point."
                                    f"acc_bits = {self.spec.acc_bits}")
         if f.kind is OpKind.SECTION and bound > self.smax:
             need = math.ceil(math.log2(bound + 1)) + 1 - self.spec.state_bits
-            raise RealizationError(f"{where}: its worst-case value needs {need} bit(s) more than "
+            raise RealizationError(f"{where}: its worst-case value needs {need} bit(s) more than fixed_point."
                                    f"state_bits = {self.spec.state_bits}")
         if any(abs(c) > self.cmax for c, w in zip(f.coefs, f.wide) if not w):
-            raise RealizationError(f"{where}: a coefficient does not fit coef_bits = {self.spec.coef_bits}")
+            raise RealizationError(f"{where}: a coefficient does not fit fixed_point.coef_bits = {self.spec.coef_bits}")
         if f.kind is OpKind.OUTPUT and not self.spec.output_saturation and bound > f.hi:
             bits = self.net.dac_bits[f.source]
             need = math.ceil(math.log2(bound + 1)) + 1 - bits
@@ -396,7 +396,7 @@ def quantize(net: Network, spec: FixedPointSpec) -> FixedNetwork:
     for block, rel in resp_err.items():
         if rel > 1e-4:
             need = max(1, math.ceil(math.log2(rel / 1e-4)))
-            raise RealizationError(f"block {block}: quantising its coefficients to coef_bits = {spec.coef_bits} "
+            raise RealizationError(f"block {block}: quantising its coefficients to fixed_point.coef_bits = {spec.coef_bits} "
                                    f"changes its response by {100 * rel:.3f}% (more than 0.01%); it needs "
                                    f"about {need} more coefficient bit(s)")
     err_lsb = _error_bound_lsb(net, fixed, frac, planner.err)
