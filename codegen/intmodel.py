@@ -3,9 +3,10 @@
 Written from the :class:`~codegen.lower.IsrProgram` alone, independently of
 the C (it never reads the templates or the generated text), with the
 arithmetic of :mod:`codegen.fixedpoint.arith`.  Python integers do not
-overflow, so the model also *checks* the overflow proof: every value is
-compared with its proved bound, and a violation raises
-:class:`ProofViolation` naming the op and the sample.
+overflow, so the model also *checks* the overflow proof: every stored value
+and every partial sum of every accumulator, in the order the C adds them and
+with the rounding offset, is compared with its proved bound, and a violation
+raises :class:`ProofViolation` naming the op and the sample.
 
 The ISR's data flow has no feedback between ops within a sample (each op
 reads earlier ops and its own past values), so the model runs op by op over
@@ -20,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from .fixedpoint.arith import round_shift, saturate
-from .lower import IsrOp, IsrProgram
+from .lower import MAX_SHIFT, IsrOp, IsrProgram
+from .spec import Rounding
 
 __all__ = ["ProofViolation", "IntegerRun", "run"]
 
@@ -41,15 +43,33 @@ def _delayed(values: list[int], delay: int) -> list[int]:
     return [0] * delay + values[: len(values) - delay]
 
 
-def _feedforward(op: IsrOp, signals: dict[str, list[int]], n: int) -> np.ndarray:
-    """Sum of the terms that read other ops (exact, object array)."""
-    acc = np.zeros(n, dtype=object)
-    acc[:] = 0
+def _terms(op: IsrOp, signals: dict[str, list[int]], n: int) -> list[np.ndarray]:
+    """Each feed-forward term of ``op`` over the recording (exact object arrays), in C order."""
+    out = []
     for t in op.terms:
         if t.signal == op.name:
             continue
         x = np.array(_delayed(signals[t.signal], t.delay), dtype=object)
-        acc = acc + (x << t.shift if t.wide else x * (t.coef << t.shift))
+        out.append(x << t.shift if t.wide else x * (t.coef << t.shift))
+    return out
+
+
+def _offset(op: IsrOp, mode) -> int:
+    """What round half up adds to the accumulator before its shift (the other modes add nothing)."""
+    return (1 << (op.shift - 1)) if op.shift > 0 and mode is Rounding.HALF_UP else 0
+
+
+def _partial_sums(op: IsrOp, terms: list[np.ndarray], n: int, limit: int) -> np.ndarray:
+    """Sum the terms in C order, checking every partial sum against ``limit``."""
+    acc = np.zeros(n, dtype=object)
+    acc[:] = 0
+    for k, term in enumerate(terms):
+        acc = acc + term
+        worst = max(acc, key=abs, default=0)
+        if abs(worst) > limit:
+            i = next(i for i, a in enumerate(acc) if abs(a) > limit)
+            raise ProofViolation(f"{op.name}: partial sum {k + 1} = {acc[i]} at sample {i} exceeds the "
+                                 f"proved accumulator bound")
     return acc
 
 
@@ -61,8 +81,19 @@ def _check(op: IsrOp, values, bound: int) -> None:
                              f"the proved bound {bound}")
 
 
+def _check_own_last(op: IsrOp) -> None:
+    seen_own = False
+    for t in op.terms:
+        if t.signal == op.name:
+            seen_own = True
+        elif seen_own:
+            raise ValueError(f"{op.name}: feed-forward term after a recursive one")
+
+
 def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
-    ff = _feedforward(op, signals, n).tolist()
+    _check_own_last(op)
+    limit = op.acc_bound - _offset(op, mode)
+    ff = _partial_sums(op, _terms(op, signals, n), n, limit).tolist()
     own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     shift = op.shift
     if not own:
@@ -70,13 +101,12 @@ def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int
     depth = max(d for d, _ in own)
     hist = [0] * depth            # hist[d-1] = y[n-d]
     out = [0] * n
-    acc_bound = op.acc_bound
     for i in range(n):
         acc = ff[i]
         for d, c in own:
             acc += c * hist[d - 1]
-        if acc > acc_bound or -acc > acc_bound:
-            raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
+            if acc > limit or -acc > limit:
+                raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
         y = round_shift(acc, shift, mode)
         out[i] = y
         hist.insert(0, y)
@@ -85,12 +115,17 @@ def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int
 
 
 def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int) -> list[int]:
-    ff = _feedforward(op, signals, n).tolist()
-    lo, hi = op.lo, op.hi
+    terms = [t.tolist() for t in _terms(op, signals, n)]
+    lo, hi, limit = op.lo, op.hi, op.acc_bound
     value = 0
     out = [0] * n
     for i in range(n):
-        value = saturate(value + ff[i], lo, hi)
+        acc = value
+        for term in terms:
+            acc += term[i]
+            if acc > limit or -acc > limit:
+                raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
+        value = saturate(acc, lo, hi)
         out[i] = value
     return out
 
@@ -107,6 +142,8 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
     signals: dict[str, list[int]] = {}
     outputs = np.zeros((n, 2), dtype=np.int16)
     for op in program.ops:
+        if not 0 <= op.shift <= MAX_SHIFT or any(not 0 <= t.shift <= MAX_SHIFT for t in op.terms):
+            raise ProofViolation(f"{op.name}: a shift outside 0..{MAX_SHIFT} (undefined in the C runtime)")
         if op.kind == "input":
             signals[op.name] = [saturate(v, op.lo, op.hi) for v in columns[op.field]]
         elif op.kind == "section":
@@ -115,7 +152,7 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
         elif op.kind == "integrator":
             signals[op.name] = _integrator(op, signals, n)
         else:
-            acc = _feedforward(op, signals, n).tolist()
+            acc = _partial_sums(op, _terms(op, signals, n), n, op.acc_bound - _offset(op, mode)).tolist()
             values = [round_shift(a, op.shift, mode) for a in acc]
             _check(op, values, op.bound)
             signals[op.name] = values

@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 from . import __version__
 from .fixedpoint.network import OpKind
-from .fixedpoint.quantize import FixedNetwork, FixedOp
+from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
 
-__all__ = ["Term", "IsrOp", "History", "IsrProgram", "lower", "RUNTIME_VERSION"]
+__all__ = ["Term", "IsrOp", "History", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
 #: The runtime version the generated code requires (major, minor, patch).
 RUNTIME_VERSION = (1, 0, 0)
@@ -120,11 +120,12 @@ def qformat(word: int, frac: int) -> str:
 
 
 def _c64(v: int) -> str:
-    return f"INT64_C({v})"
+    # C99 7.18.4: the macro's argument is an unsuffixed, non-negative constant.
+    return f"INT64_C({v})" if v >= 0 else f"(-INT64_C({-v}))"
 
 
 def _c32(v: int) -> str:
-    return f"INT32_C({v})"
+    return f"INT32_C({v})" if v >= 0 else f"(-INT32_C({-v}))"
 
 
 def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]]:
@@ -161,6 +162,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
 
     ops: list[IsrOp] = []
     for op in fixed.ops:
+        if not 0 <= op.shift <= MAX_SHIFT or not all(0 <= k <= MAX_SHIFT for k in op.shifts):
+            raise AssertionError(f"{op.name}: a shift outside 0..{MAX_SHIFT} reached the lowering")
         table = f"{prefix}_{op.name}_c" if any(not w for w in op.wide) and op.coefs else ""
         values: list[str] = []
         terms: list[Term] = []

@@ -217,3 +217,30 @@ def test_unsaturated_outputs_must_be_proved_in_range(built):
     spec = dataclasses.replace(built.drive.fixed_point, output_saturation=False)
     with pytest.raises(RealizationError, match="output_saturation = true"):
         quantize(built.network, spec)
+
+
+def test_the_model_detects_a_violated_accumulator_bound(built):
+    op = next(o for o in built.program.ops if o.kind == "output")
+    tampered = dataclasses.replace(built.program, ops=tuple(
+        dataclasses.replace(o, acc_bound=o.acc_bound // 1000) if o is op else o for o in built.program.ops))
+    with pytest.raises(intmodel.ProofViolation, match=f"{op.name}: partial sum"):
+        intmodel.run(tampered, _worst_inputs(built, op.name))
+
+
+def test_no_shift_above_62_even_for_extreme_scaling(tmp_path):
+    """A tiny clamp, a 4-bit DAC and a 20 nm ADC once asked for a 63-bit shift,
+    undefined in C; the planner caps every shift at 62 (found by review)."""
+    from codegen import config
+    from codegen.pipeline import build
+    from conftest import example_text
+    text = (example_text().replace("anti_windup = 1.0", "anti_windup = 1e-3")
+            .replace("full_scale_m = 20e-6", "full_scale_m = 20e-9")
+            .replace('rounding = "half_up"', 'rounding = "half_even"'))
+    vcm = text.index("[dac.vcm]")
+    text = text[:vcm] + text[vcm:].replace("bits = 14", "bits = 4", 1)
+    b = build(config.loads(text))
+    assert all(op.shift <= 62 and all(t.shift <= 62 for t in op.terms) for op in b.program.ops)
+    exe = build_replay(b.files, b.drive.prefix, tmp_path / "ubsan")
+    rng = np.random.default_rng(2)
+    inputs = np.stack([rng.integers(-8192, 8192, 5000), np.zeros(5000)], axis=1).astype(np.int16)
+    assert np.array_equal(intmodel.run(b.program, inputs).outputs, run_replay(exe, inputs, tmp_path))

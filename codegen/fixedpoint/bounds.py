@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
+from ..errors import RealizationError
 from .network import Network, Op, OpKind
 
 __all__ = ["Source", "impulse_l1", "response_length", "simulate_impulses"]
@@ -42,15 +43,32 @@ def _radius(op: Op, coefs: tuple[float, ...]) -> float:
     return float(np.max(np.abs(np.roots(den)))) if len(den) > 1 else 0.0
 
 
+#: Longest impulse response computed (samples); a slower network is refused.
+MAX_LENGTH = 1 << 22
+
+
 def response_length(net: Network, coefs: dict[str, tuple[float, ...]]) -> tuple[int, float]:
-    """Samples needed for the slowest recursion to decay by 1e-17, and its radius."""
-    rho = max([_radius(op, coefs[op.name]) for op in net.ops if op.kind is OpKind.SECTION] + [0.0])
-    if rho >= 1.0:
-        raise ArithmeticError(f"a section is not stable (pole radius {rho})")
+    """Samples needed for the slowest recursion to decay by 1e-17, and its radius.
+
+    Raises
+    ------
+    RealizationError
+        If a section is unstable, or decays too slowly for its l1 norm to be
+        bounded within ``MAX_LENGTH`` samples.
+    """
+    worst = max([(_radius(op, coefs[op.name]), op) for op in net.ops if op.kind is OpKind.SECTION],
+                key=lambda x: x[0], default=(0.0, None))
+    rho, op = worst
     if rho == 0.0:
         return 64, 0.0
-    n = math.ceil(math.log(1e-17) / math.log(rho))
-    return int(min(max(n * 2, 256), 1 << 22)), rho
+    where = f"block {op.block} ({op.label})"
+    if rho >= 1.0:
+        raise RealizationError(f"{where}: its quantised pole radius is {rho:.12f}, not inside the unit circle")
+    n = math.ceil(math.log(1e-17) / math.log(rho)) * 2
+    if n > MAX_LENGTH:
+        raise RealizationError(f"{where}: its slowest pole (|z| = {rho:.9f}) decays too slowly for a worst-case "
+                               f"bound within {MAX_LENGTH} samples")
+    return max(n, 256), rho
 
 
 def simulate_impulses(net: Network, coefs: dict[str, tuple[float, ...]], src: Source,
@@ -96,7 +114,10 @@ def impulse_l1(net: Network, coefs: dict[str, tuple[float, ...]],
         ``result[source][op_name] = ||h||_1`` (tail bound included).
     """
     length, rho = response_length(net, coefs)
-    tail_factor = (rho / (1.0 - rho)) if rho > 0 else 0.0
+    # After L samples every mode is below 1e-34 of its start (rho^L <= 1e-34);
+    # the tail beyond is bounded by the last samples times a geometric sum,
+    # doubled to cover repeated poles (h ~ n rho^n).
+    tail_factor = 2.0 / (1.0 - rho) if rho > 0 else 0.0
     out: dict[Source, dict[str, float]] = {}
     for src in sources:
         signals = simulate_impulses(net, coefs, src, length)

@@ -51,6 +51,10 @@ __all__ = ["FixedOp", "FixedNetwork", "quantize"]
 #: Relative safety factor on float64-computed l1 norms.
 L1_SAFETY = 1e-6
 
+#: Largest right or left shift the generated code may use (the runtime's
+#: primitives are defined for 0 <= s <= 62).
+MAX_SHIFT = 62
+
 
 @dataclass(frozen=True)
 class FixedOp:
@@ -178,13 +182,14 @@ class _Planner:
 
     # ------------------------------------------------------------------ taps
     def _tap(self, c: float, f_tap: int, f_acc: int) -> tuple[int, int]:
-        """(C, k) with c ~ C 2^-e at full precision and k = f_acc - f_tap - e >= 0."""
+        """(C, k) with c ~ C 2^-e at full precision and 0 <= k = f_acc - f_tap - e <= MAX_SHIFT."""
         if c == 0.0:
             return 0, 0
         e = math.floor(math.log2(self.cmax / abs(c)))
         if _qround(abs(c) * 2.0 ** e) > self.cmax:
             e -= 1
         e = min(e, f_acc - f_tap)
+        e = max(e, f_acc - f_tap - MAX_SHIFT)
         return _qround(c * 2.0 ** e), f_acc - f_tap - e
 
     def _acc_worst(self, ints: list[int], shifts: list[int], tap_bounds: list[int], shift: int) -> int:
@@ -196,6 +201,7 @@ class _Planner:
         own = [abs(c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name and c != 0.0]
         # Full precision for the recursion coefficients fixes F; FIR-only ops get 31 guard bits.
         f_acc = min([f_out + math.floor(math.log2(self.cmax / a)) for a in own] + [f_out + 31])
+        f_acc = min(f_acc, f_out + MAX_SHIFT)
         while True:
             if f_acc < f_out:
                 f_out = f_acc
@@ -213,7 +219,9 @@ class _Planner:
         f_out = frac[out.name]
         integrators = [net.op(t.signal) for t in out.taps if net.op(t.signal).kind is OpKind.INTEGRATOR]
         clamp_max = max([i.clamp for i in integrators] + [0.0])
-        f_acc = f_out + 62 if not integrators else math.floor(math.log2(self.amax / (2 * clamp_max * len(integrators))))
+        f_acc = f_out + MAX_SHIFT
+        if integrators:
+            f_acc = min(f_acc, math.floor(math.log2(self.amax / (2 * clamp_max * len(integrators)))))
         while f_acc >= f_out:
             ints, shifts, wide, tb = [], [], [], []
             fixed_ints: list[FixedOp] = []

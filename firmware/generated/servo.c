@@ -11,8 +11,8 @@
 #endif
 
 static const int32_t servo_vcm_pid_int_c[1] = { INT32_C(1143664309) };
-static const int32_t servo_vcm_pid_s1_c[3] = { INT32_C(1660512614), INT32_C(-1649257399), INT32_C(2014805169) };
-static const int32_t servo_pzt_pid_s1_c[3] = { INT32_C(1924356397), INT32_C(-1776094664), INT32_C(1458574591) };
+static const int32_t servo_vcm_pid_s1_c[3] = { INT32_C(1660512614), (-INT32_C(1649257399)), INT32_C(2014805169) };
+static const int32_t servo_pzt_pid_s1_c[3] = { INT32_C(1924356397), (-INT32_C(1776094664)), INT32_C(1458574591) };
 static const int32_t servo_vcm_out_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
@@ -31,7 +31,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /* error: focus error, ADC code */
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
     /*   ADC code clamped to [-8192, 8191] */
-    const int32_t error = sg_clamp32((int32_t)in->error, INT32_C(-8192), INT32_C(8191));
+    const int32_t error = sg_clamp32((int32_t)in->error, (-INT32_C(8192)), INT32_C(8191));
 
     /* vcm_pid_int: integrator r/(z-1), clamped (anti-windup) (block vcm_pid) */
     /*   value Q1.62 in units of 5 V; |value| <= 4611686018427387904 (5 V), proved */
@@ -39,7 +39,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   state = clamp(acc, +-4611686018427387904) (anti-windup at +-5 V) */
     acc = s->vcm_pid_int;
     acc = sg_mac_shl(acc, servo_vcm_pid_int_c[0], s->error_h[0], 4u);   /* error[n-1] (Q18.13) * coef Q-14.45 * 2^4 */
-    s->vcm_pid_int = sg_sat64(acc, INT64_C(-4611686018427387904), INT64_C(4611686018427387904));
+    s->vcm_pid_int = sg_sat64(acc, (-INT64_C(4611686018427387904)), INT64_C(4611686018427387904));
 
     /* vcm_pid_s1: first-order DF-I section 1 of 1 (block vcm_pid) */
     /*   value in units of 5 V; |value| <= 1569427868 (1.82705 V), proved */
@@ -68,7 +68,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = 0;
     acc = sg_add(acc, s->vcm_pid_int);   /* vcm_pid_int[n] (Q1.62), added exactly */
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_pid_s1);   /* vcm_pid_s1[n] (Q-1.32) * coef Q1.30 */
-    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 49u), INT64_C(-8192), INT64_C(8191));
+    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 49u), (-INT64_C(8192)), INT64_C(8191));
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 51676 (378.477 V), proved */
@@ -76,7 +76,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   result = sg_rshift_half_up(acc, 46), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_pid_s1, 1u);   /* pzt_pid_s1[n] (Q3.28) * coef Q1.30 * 2^1 */
-    out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 46u), INT64_C(-8192), INT64_C(8191));
+    out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 46u), (-INT64_C(8192)), INT64_C(8191));
 
     /* histories: shift after every op has read them */
     s->error_h[0] = error;

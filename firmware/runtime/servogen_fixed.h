@@ -58,7 +58,8 @@ static inline int64_t sg_add_shl(int64_t acc, int64_t v, unsigned k)
     return acc + v * ((int64_t)1 << k);
 }
 
-/* floor(x / 2^s) for 0 <= s <= 62 and x > INT64_MIN, without shifting a negative value. */
+/* floor(x / 2^s) for 0 <= s <= 63 and every x, without shifting a negative value.
+ * (The generator never emits a shift above 62.) */
 static inline int64_t sg_floor_shift(int64_t x, unsigned s)
 {
     if (x >= 0) {
@@ -87,14 +88,14 @@ static inline int64_t sg_rshift_floor(int64_t acc, unsigned s)
 static inline int64_t sg_rshift_half_even(int64_t acc, unsigned s)
 {
     int64_t q;
-    int64_t r;
-    int64_t half;
+    uint64_t r;
+    uint64_t half;
     if (s == 0u) {
         return acc;
     }
     q = sg_floor_shift(acc, s);
-    r = acc - q * ((int64_t)1 << s);     /* 0 <= r < 2^s */
-    half = (int64_t)1 << (s - 1u);
+    r = (uint64_t)acc & (((uint64_t)1 << s) - 1u);   /* acc - q * 2^s, in [0, 2^s): defined modulo 2^64 */
+    half = (uint64_t)1 << (s - 1u);
     if (r > half || (r == half && (q % 2) != 0)) {
         q = q + 1;
     }
