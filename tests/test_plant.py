@@ -116,3 +116,37 @@ def test_fourteenth_order_pzt_is_refused_with_its_unstable_pair():
     msg = str(info.value)
     assert msg.startswith("plants.pzt.")
     assert "10453" in msg and "unstable mode pair" in msg
+
+
+@pytest.mark.parametrize("form", ["zpk", "modal", "ss"])
+def test_every_form_loads_from_a_config_and_designs(form):
+    """A drive whose PZT is given in another form designs to the same loop figures."""
+    from codegen.pipeline import build
+    text = (Path(__file__).resolve().parents[1] / "examples" / "mini_odd.toml").read_text()
+    ref = condition(spec(PZT4), FS)
+    def floats(x) -> str:
+        return repr([float(v) for v in x])
+
+    if form == "zpk":
+        body = (f'form = "zpk"\nzeros = {[[float(z.real), float(z.imag)] for z in ref.zeros]}\n'
+                f'poles = {[[float(p.real), float(p.imag)] for p in ref.poles]}\ngain = {float(ref.gain) / 1e-3!r}')
+    elif form == "ss":
+        body = (f'form = "ss"\na = [{", ".join(floats(r) for r in ref.a)}]\nb = {floats(ref.b[:, 0])}\n'
+                f'c = {floats(ref.c[0] / 1e-3)}\nd = [[{float(ref.d[0, 0]) / 1e-3!r}]]')
+    else:
+        # Two modes: not the printed PZT, so only its conditioning is checked.
+        body = ('form = "modal"\nmodes = [{ freq_hz = 1294.0, damping = 0.03, gain = 0.9 },'
+                ' { freq_hz = 8450.0, damping = 0.03, gain = 0.1 }]\ngain = 6.376e-5')
+    start = text.index("[plants.pzt]")
+    end = text.index("[controller]")
+    pzt = f"[plants.pzt]\n{body}\noutput_unit_m = 1e-3\ninput_unit = \"V\"\n\n"
+    drive = config.loads(text[:start] + pzt + text[end:])
+    if form == "modal":
+        p = condition(drive.plants.pzt, FS)
+        assert p.form == "modal" and p.dc_gain == pytest.approx(6.376e-8, rel=1e-12)
+        return
+    b = build(drive)
+    assert b.design.loops["dual"].closed_loop_stable
+    w = grid(ref)
+    assert np.allclose(b.plants.pzt.response(w), ref.response(w), rtol=1e-8)
+    assert b.design.loops["dual"].phase_margin_deg == pytest.approx(45.0, abs=1e-6)
