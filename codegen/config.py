@@ -17,9 +17,10 @@ import numpy as np
 from .errors import NO_VALUE, ConfigError
 from .plant import model_poles_zeros
 from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
-                   Discretization, DriveSpec, FixedPointSpec, ModalModel, Mode, PerActuator,
-                   PidLoopSpec, PidSpec, PlantModel, PlantSpec, Rounding, ScenarioSpec, Shape,
-                   SignalSpec, SsModel, TfModel, ZpkModel)
+                   Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode,
+                   PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
+                   QFilterType, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
+                   ScenarioSpec, Shape, SignalSpec, SsModel, TfModel, ZpkModel)
 from .tomlreader import Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
@@ -258,12 +259,93 @@ def _controller(t: Table, fs: float) -> ControllerSpec:
     pid_t = t.take_table("pid")
     loops = PerActuator(*(_pid_loop(pid_t.take_table(a), a) for a in ACTUATORS))
     pid_t.done()
+    robust = None
+    if ctype is ControllerType.ROBUST or t.has("robust"):
+        robust = _robust(t.take_table("robust"), fs)
     t.done()
     if loops.pzt.crossover_hz <= loops.vcm.crossover_hz:
         raise ConfigError("controller.pid.pzt.crossover_hz", loops.pzt.crossover_hz,
                           f"the dual-loop crossover must lie above the VCM crossover "
                           f"({loops.vcm.crossover_hz:g} Hz): the PZT takes the high frequencies")
-    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops))
+    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust)
+
+
+def _robust(t: Table, fs: float) -> RobustSpec:
+    gm = t.take_float("gain_margin_db", 6.0, lo=0.0, hi=40.0)
+    pm = t.take_float("phase_margin_deg", 30.0, lo=5.0, hi=89.0)
+    rt = t.take_table("robustness", {})
+    ks = rt.take_floats("ks_scale", [0.8, 1.2])
+    if len(ks) != 2 or not 0.0 < ks[0] <= 1.0 <= ks[1] <= 10.0:
+        raise ConfigError(rt.field("ks_scale"), list(ks), "expected [low, high] with 0 < low <= 1 <= high <= 10")
+    robustness = RobustnessSpec(
+        ks_scale=(ks[0], ks[1]), ks_points=rt.take_int("ks_points", 41, lo=3, hi=1001),
+        dominant_mode_hz=rt.take_optional_float("dominant_mode_hz", positive=True, hi=fs / 2),
+        epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm)
+    rt.done()
+    loops = PerActuator(*(_robust_loop(t.take_table(a), a, fs) for a in ACTUATORS))
+    t.done()
+    return RobustSpec(loops=loops, robustness=robustness)
+
+
+def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:
+    feedback = _gain(t, "feedback", fs)
+    observer = _gain(t, "observer", fs)
+    q = None
+    if t.has("q_filter"):
+        qt = t.take_table("q_filter")
+        qtype = qt.take_enum("type", QFilterType)
+        order = qt.take_int("order", lo=1, hi=8)
+        if qtype is QFilterType.LOWPASS:
+            zeros = qt.take_int("zeros_at_dc", 1, lo=1, hi=1)
+        else:
+            zeros = qt.take_int("zeros_at_dc", lo=1, hi=6)
+        cutoff = qt.take_float("cutoff_hz", positive=True)
+        if cutoff >= fs / 2:
+            raise ConfigError(qt.field("cutoff_hz"), cutoff, f"must be below the Nyquist frequency {fs / 2:g} Hz")
+        rel = qt.take_int("relative_degree", lo=0, hi=16) if qt.has("relative_degree") else None
+        qt.done()
+        q = QFilterSpec(type=qtype, order=order, zeros_at_dc=zeros, cutoff_hz=cutoff, relative_degree=rel)
+    ref = None
+    if t.has("reference_model"):
+        if actuator != "vcm":
+            raise ConfigError(t.field("reference_model"), NO_VALUE,
+                              "the 2DOF reference model belongs to the VCM path (thesis §4.2)")
+        rmt = t.take_table("reference_model")
+        bw = rmt.take_float("bandwidth_hz", positive=True)
+        if bw >= fs / 2:
+            raise ConfigError(rmt.field("bandwidth_hz"), bw,
+                              f"the reference model is faster than the sample rate allows: it must be below "
+                              f"the Nyquist frequency {fs / 2:g} Hz")
+        ref = ReferenceModelSpec(bandwidth_hz=bw, order=rmt.take_int("order", 2, lo=1, hi=6))
+        rmt.done()
+    anti_windup = t.take_float("anti_windup", 1.0, lo=1e-3, hi=4.0)
+    t.done()
+    return RobustLoopSpec(feedback=feedback, observer=observer, q_filter=q, reference_model=ref,
+                          anti_windup=anti_windup)
+
+
+def _gain(t: Table, what: str, fs: float) -> GainSpec:
+    poles_key, lqr_key = f"{what}_poles", f"{what}_lqr"
+    if t.has(poles_key) == t.has(lqr_key):
+        raise ConfigError(t.field(poles_key), NO_VALUE, f"give exactly one of '{poles_key}' (pole targets) "
+                          f"or '{lqr_key}' (LQR weights)")
+    if t.has(lqr_key):
+        lt = t.take_table(lqr_key)
+        spec = GainSpec(method=GainMethod.LQR, q=lt.take_float("q", positive=True),
+                        r=lt.take_float("r", 1.0, positive=True))
+        lt.done()
+        return spec
+    targets = []
+    for pt in t.take_tables(poles_key):
+        freq = pt.take_float("freq_hz", positive=True)
+        if freq >= fs / 2:
+            raise ConfigError(pt.field("freq_hz"), freq, f"must be below the Nyquist frequency {fs / 2:g} Hz")
+        damping = pt.take_optional_float("damping", positive=True, hi=0.999)
+        pt.done()
+        targets.append(PoleTarget(freq_hz=freq, damping=damping))
+    if not targets:
+        raise ConfigError(t.field(poles_key), [], "needs one target per plant pole (pairs count as two)")
+    return GainSpec(method=GainMethod.POLES, poles=tuple(targets))
 
 
 def _pid_loop(t: Table, actuator: str) -> PidLoopSpec:

@@ -54,7 +54,8 @@ def discretize_block(block: ControllerBlock, fs_hz: float) -> DiscreteBlock:
         matched = _matched(total, t, 2 * math.pi * block.prewarp_hz)
         integrator, rest = split_integrator(matched, pole=1.0) if block.integrator else (0.0, matched)
     return DiscreteBlock(name=block.name, kind=block.kind, input=block.input, output=block.output,
-                         fs_hz=fs_hz, integrator=float(integrator), rest=rest, clamp=block.clamp,
+                         fs_hz=fs_hz, integrators=(float(integrator),) if integrator else (), rest=rest,
+                         clamp=block.clamp,
                          method=method)
 
 

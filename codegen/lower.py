@@ -155,10 +155,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                 depths[t.signal] = max(depths.get(t.signal, 0), t.delay)
 
     def operand(signal: str, delay: int) -> str:
-        src = fixed.op(signal)
-        if src.kind is OpKind.INTEGRATOR:
-            return f"s->{signal}"
-        return signal if delay == 0 else f"s->{signal}_h[{delay - 1}]"
+        if delay:
+            return f"s->{signal}_h[{delay - 1}]"
+        return f"s->{signal}" if fixed.op(signal).kind is OpKind.INTEGRATOR else signal
 
     ops: list[IsrOp] = []
     for op in fixed.ops:
@@ -215,11 +214,12 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             continue
         d = depths[op.name]
         member = f"{op.name}_h"
+        wide = op.kind is OpKind.INTEGRATOR
         updates = [(f"s->{member}[{i}]", f"s->{member}[{i - 1}]") for i in range(d - 1, 0, -1)]
-        updates.append((f"s->{member}[0]", op.name))
-        histories.append(History(op.name, d, member, "int32_t", tuple(updates)))
+        updates.append((f"s->{member}[0]", f"s->{op.name}" if wide else op.name))
+        histories.append(History(op.name, d, member, "int64_t" if wide else "int32_t", tuple(updates)))
     integrators = tuple(o for o in ops if o.kind == "integrator")
-    state_bytes = 4 * sum(h.depth for h in histories) + 8 * len(integrators)
+    state_bytes = sum((8 if h.ctype == "int64_t" else 4) * h.depth for h in histories) + 8 * len(integrators)
 
     formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
                      "q": qformat(word[op.name], op.frac_bits), "bound": op.bound,

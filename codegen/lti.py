@@ -14,7 +14,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.signal as ss
 
-__all__ = ["Zpk", "zpk_ss", "integrator_ss", "sections_of", "match_roots", "pencil_zeros"]
+__all__ = ["Zpk", "PoleResidue", "pole_residue_of_ss", "zpk_ss", "integrator_ss", "sections_of",
+           "match_roots", "pencil_zeros"]
 
 
 def _as_roots(values) -> tuple[complex, ...]:
@@ -141,3 +142,88 @@ def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, rto
                 break
             v = a @ v
     return vals[np.argsort(np.abs(vals))][: n - r]
+
+
+@dataclass(frozen=True)
+class PoleResidue:
+    """``direct + sum_i residue_i / (x - pole_i)`` over simple poles, plus the
+    conjugate term of every complex pole (only the upper-half-plane member of
+    a pair is stored).  The parallel form of a stable transfer function."""
+
+    direct: float
+    poles: tuple[complex, ...]
+    residues: tuple[complex, ...]
+    dt: float | None = None
+
+    def at(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=complex)
+        out = np.full(x.shape, self.direct, dtype=complex)
+        for p, r in zip(self.poles, self.residues):
+            out = out + r / (x - p)
+            if p.imag != 0.0:
+                out = out + np.conj(r) / (x - np.conj(p))
+        return out
+
+    def response(self, w: np.ndarray) -> np.ndarray:
+        w = np.asarray(w, dtype=float)
+        return self.at(1j * w if self.dt is None else np.exp(1j * w * self.dt))
+
+    def all_poles(self) -> np.ndarray:
+        out = []
+        for p in self.poles:
+            out.append(p)
+            if p.imag != 0.0:
+                out.append(np.conj(p))
+        return np.array(out, dtype=complex)
+
+    def ss(self) -> ct.StateSpace:
+        """Block-diagonal real realisation: one state per real pole, two per pair."""
+        dt = 0 if self.dt is None else self.dt
+        blocks, bs, cs = [], [], []
+        for p, r in zip(self.poles, self.residues):
+            if p.imag == 0.0:
+                blocks.append(np.array([[p.real]]))
+                bs.append([1.0])
+                cs.append([r.real])
+            else:
+                # r/(x-p) + conj: A = [[Re p, Im p], [-Im p, Re p]], B = [1, 0], C = [2 Re r, -2 Im r]
+                blocks.append(np.array([[p.real, p.imag], [-p.imag, p.real]]))
+                bs.append([1.0, 0.0])
+                cs.append([2 * r.real, 2 * r.imag])
+        if not blocks:
+            return ct.ss([], [], [], [[self.direct]], dt=dt)
+        a = sla.block_diag(*blocks)
+        b = np.concatenate([np.atleast_1d(v) for v in bs]).reshape(-1, 1)
+        c = np.concatenate([np.atleast_1d(v) for v in cs]).reshape(1, -1)
+        return ct.ss(a, b, c, [[self.direct]], dt=dt)
+
+
+def pole_residue_of_ss(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                       dt: float | None, min_gap: float = 1e-7) -> PoleResidue:
+    """Parallel form of a SISO state space with simple poles (eigen-decomposition).
+
+    Raises
+    ------
+    ArithmeticError
+        If two poles are closer than ``min_gap`` (relative): the residues
+        would be meaningless.
+    """
+    vals, vecs = np.linalg.eig(a)
+    n = len(vals)
+    scale = max(1.0, float(np.max(np.abs(vals)))) if n else 1.0
+    for i in range(n):
+        for j in range(i + 1, n):
+            if abs(vals[i] - vals[j]) < min_gap * scale:
+                raise ArithmeticError(f"repeated pole {vals[i]:.9g}: no parallel (residue) form")
+    left = np.linalg.solve(vecs, b[:, 0])
+    right = c[0, :] @ vecs
+    res = right * left
+    poles, residues = [], []
+    for p, r in zip(vals, res):
+        if abs(p.imag) <= 1e-12 * scale:
+            poles.append(complex(p.real, 0.0))
+            residues.append(complex(r.real, 0.0))
+        elif p.imag > 0:
+            poles.append(complex(p))
+            residues.append(complex(r))
+    return PoleResidue(float(np.real(d[0, 0])), tuple(poles), tuple(residues), dt)

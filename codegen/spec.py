@@ -16,6 +16,8 @@ __all__ = [
     "Discretization", "Rounding", "ControllerType", "Channel", "Shape",
     "TfModel", "ZpkModel", "Mode", "ModalModel", "SsModel", "PlantModel", "PlantSpec",
     "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
+    "QFilterType", "GainMethod", "PoleTarget", "GainSpec", "QFilterSpec", "ReferenceModelSpec",
+    "RobustLoopSpec", "RobustnessSpec", "RobustSpec",
     "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator",
 ]
 
@@ -58,7 +60,20 @@ class Rounding(enum.Enum):
 
 
 class ControllerType(enum.Enum):
-    PID = "pid"  #: the thesis' conventional baseline in the dual-stage loop (§4.1)
+    PID = "pid"        #: the thesis' conventional baseline in the dual-stage loop (§4.1)
+    ROBUST = "robust"  #: coprime-factorisation DOB + 2DOF on the VCM, robust PZT (ch. 2, §4)
+
+
+class QFilterType(enum.Enum):
+    """Shape of the DOB's Q-filter g (thesis Eq. 4)."""
+
+    LOWPASS = "lowpass"    #: 1 - g N_r has one zero at z = 1 (s = 0)
+    BINOMIAL = "binomial"  #: 1 - g N_r has ``zeros_at_dc`` zeros at z = 1, for low-frequency rejection
+
+
+class GainMethod(enum.Enum):
+    POLES = "poles"  #: pole placement to continuous-equivalent targets
+    LQR = "lqr"      #: discrete LQR (feedback) or its dual (observer)
 
 
 class Channel(enum.Enum):
@@ -188,9 +203,89 @@ class PidSpec:
 
 
 @dataclass(frozen=True)
+class PoleTarget:
+    """A continuous-equivalent closed-loop pole: a pair at freq_hz with damping < 1,
+    or a real pole at -2 pi freq_hz when ``damping`` is None.  Mapped by z = exp(sT)."""
+
+    freq_hz: float
+    damping: float | None
+
+
+@dataclass(frozen=True)
+class GainSpec:
+    """State-feedback gain F or observer gain L (thesis Fig. 2.2).
+
+    ``poles``: targets for the plant's own states (as many as its order); the
+    computation-delay states are always placed at z = 0 (their values are the
+    ISR's own past outputs, known exactly).  ``lqr``: Q = q C'C, R = r for
+    the feedback; process noise q B B', measurement noise r for the observer.
+    """
+
+    method: GainMethod
+    poles: tuple[PoleTarget, ...] = ()
+    q: float = 0.0
+    r: float = 1.0
+
+
+@dataclass(frozen=True)
+class QFilterSpec:
+    """The DOB's Q-filter g(z) = b(z^-1) / (1 - p z^-1)^order, p = exp(-2 pi cutoff T).
+
+    b is solved so that g(1) = 1 and 1 - g N_r has ``zeros_at_dc`` zeros at
+    z = 1; ``relative_degree`` (samples) of the loop filter g N_r must be at
+    least that of N (None: exactly that of N).
+    """
+
+    type: QFilterType
+    order: int
+    zeros_at_dc: int
+    cutoff_hz: float
+    relative_degree: int | None
+
+
+@dataclass(frozen=True)
+class ReferenceModelSpec:
+    """R_m(s) = w^n / (s + w)^n, w = 2 pi bandwidth_hz (the 2DOF target response)."""
+
+    bandwidth_hz: float
+    order: int
+
+
+@dataclass(frozen=True)
+class RobustLoopSpec:
+    feedback: GainSpec
+    observer: GainSpec
+    q_filter: QFilterSpec | None
+    reference_model: ReferenceModelSpec | None
+    anti_windup: float
+
+
+@dataclass(frozen=True)
+class RobustnessSpec:
+    """Checks of thesis Eq. 8-13 and the margin floors of the robust design."""
+
+    ks_scale: tuple[float, float]
+    ks_points: int
+    dominant_mode_hz: float | None   #: None: the VCM's lowest-frequency complex pole pair
+    epsilon: float
+    gain_margin_db: float
+    phase_margin_deg: float
+
+
+@dataclass(frozen=True)
+class RobustSpec:
+    loops: PerActuator[RobustLoopSpec]
+    robustness: RobustnessSpec
+
+
+@dataclass(frozen=True)
 class ControllerSpec:
+    """``type`` selects the controller emitted as C; the PID baseline is always
+    designed too (it is the comparison of ``verify``)."""
+
     type: ControllerType
     pid: PidSpec
+    robust: RobustSpec | None
 
 
 @dataclass(frozen=True)

@@ -1,23 +1,26 @@
 """Controller blocks, continuous (as designed) and discrete (as the ISR runs them).
 
-A block maps one ISR signal to an actuator command.  Its transfer function is
-kept split as ``integrator / s + rest(s)`` (continuous) or
-``integrator / (z - 1) + rest(z)`` (discrete), where ``rest`` is stable.  The
-split is exact and made analytically by the designer, not found numerically:
-a pole at exactly z = 1 is what lets the fixed-point stage give the
-integrator an exact, clamped accumulator, while everything in ``rest`` has a
-finite l1 norm and gets worst-case scaling.
+A block maps one ISR signal to another (an actuator command, or a sum that
+feeds further blocks).  Its transfer function is kept split as
+``integrator / s + rest(s)`` (continuous) or
+``sum_m r_m / (z - 1)^m + rest(z)`` (discrete), where ``rest`` is stable.
+The split is exact and made analytically by the designer, not found
+numerically: poles at exactly z = 1 are what let the fixed-point stage give
+the integrators exact, clamped accumulators, while everything in ``rest``
+has a finite l1 norm and gets worst-case scaling.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Union
 
+import control as ct
 import numpy as np
 
-from ..lti import Zpk
-from ..spec import Discretization
+from ..lti import PoleResidue, Zpk, zpk_ss
+from ..spec import ACTUATORS, Discretization
 
-__all__ = ["ControllerBlock", "DiscreteBlock", "add_constant", "split_integrator", "join_integrator"]
+__all__ = ["ControllerBlock", "DiscreteBlock", "Rest", "add_constant", "split_integrator", "join_integrator"]
 
 
 @dataclass(frozen=True)
@@ -65,31 +68,76 @@ class ControllerBlock:
         return out
 
 
+Rest = Union[Zpk, PoleResidue]
+
+
 @dataclass(frozen=True)
 class DiscreteBlock:
-    """A block as the ISR runs it: ``integrator / (z - 1) + rest(z)``."""
+    """A block as the ISR runs it: ``sum_m integrators[m-1] / (z - 1)^m + rest(z)``.
+
+    ``rest`` is stable: a :class:`Zpk` (realised as a cascade of sections) or
+    a :class:`PoleResidue` (realised as parallel sections).  ``input`` and
+    ``output`` name ISR signals: ``error``/``reference``, an actuator, or an
+    intermediate sum (see :class:`codegen.design.Design`).  ``method`` is how
+    it was discretised (None: designed in discrete time).
+    """
 
     name: str
     kind: str
     input: str
     output: str
     fs_hz: float
-    integrator: float
-    rest: Zpk
+    integrators: tuple[float, ...]
+    rest: Rest
     clamp: float
-    method: Discretization
+    method: Discretization | None
+
+    @property
+    def input_domain(self) -> str:
+        """Full scale the input is normalised to: the ADC's for error/reference/sums."""
+        return "adc"
+
+    @property
+    def output_domain(self) -> str:
+        return self.output if self.output in ACTUATORS else "adc"
 
     def response(self, w: np.ndarray) -> np.ndarray:
         w = np.asarray(w, dtype=float)
         z = np.exp(1j * w / self.fs_hz)
         out = self.rest.at(z)
-        if self.integrator:
-            out = out + self.integrator / (z - 1.0)
+        for m, r in enumerate(self.integrators, start=1):
+            out = out + r / (z - 1.0) ** m
         return out
+
+    def ss(self) -> ct.StateSpace:
+        """A well-conditioned state space: the integrator chain in parallel with ``rest``."""
+        t = 1.0 / self.fs_hz
+        rest = zpk_ss(self.rest) if isinstance(self.rest, Zpk) else self.rest.ss()
+        k = len(self.integrators)
+        if k == 0:
+            return rest
+        # x_m[n+1] = x_m[n] + x_{m+1}[n] (x_{k+1} = input): x_m = u / (z - 1)^(k - m + 1)
+        a = np.eye(k) + np.diag(np.ones(k - 1), 1)
+        b = np.zeros((k, 1))
+        b[-1, 0] = 1.0
+        c = np.array([[self.integrators[k - m] for m in range(1, k + 1)]])
+        return ct.parallel(ct.ss(a, b, c, [[0.0]], dt=t), rest)
 
     def total(self) -> Zpk:
         """The whole transfer function as one zpk (for reports, not for realisation)."""
-        return join_integrator(self.integrator, self.rest, pole=1.0)
+        if isinstance(self.rest, Zpk) and len(self.integrators) <= 1:
+            return join_integrator(self.integrators[0] if self.integrators else 0.0, self.rest, pole=1.0)
+        sys = self.ss()
+        poles = np.concatenate([np.ones(len(self.integrators)), _rest_poles(self.rest)])
+        zeros = np.asarray(sys.zeros(), dtype=complex)
+        probe = np.exp(0.731j)
+        shape = Zpk.of(zeros, poles, 1.0, 1.0 / self.fs_hz).at(np.array([probe]))[0]
+        gain = np.real(self.response(np.array([0.731 * self.fs_hz]))[0] / shape)
+        return Zpk.of(zeros, poles, gain, 1.0 / self.fs_hz)
+
+
+def _rest_poles(rest: Rest) -> np.ndarray:
+    return rest.p if isinstance(rest, Zpk) else rest.all_poles()
 
 
 def _poly(roots: tuple[complex, ...]) -> np.ndarray:

@@ -55,6 +55,12 @@ class Design:
     loops: dict[str, LoopMargins]
     handoff_hz: float
     sensitivity_db_at_100_rad_s: float
+    sums: tuple[tuple[str, tuple[str, ...]], ...] = ()
+
+    @property
+    def uses_reference(self) -> bool:
+        return any(b.input == "reference" for b in self.discrete) or \
+            any("reference" in p for _, p in self.sums)
 
 
 def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:

@@ -26,7 +26,6 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
-from ..lti import integrator_ss, zpk_ss
 from ..plant import ConditionedPlant
 from .blocks import DiscreteBlock
 
@@ -83,11 +82,7 @@ def loop_grid(fs_hz: float, points: int = 24000) -> np.ndarray:
 
 
 def block_ss(block: DiscreteBlock) -> ct.StateSpace:
-    t = 1.0 / block.fs_hz
-    rest = zpk_ss(block.rest)
-    if not block.integrator:
-        return rest
-    return ct.parallel(integrator_ss(block.integrator, t), rest)
+    return block.ss()
 
 
 def delayed_plant_ss(plant: ConditionedPlant, delay: int) -> ct.StateSpace:

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..design.blocks import DiscreteBlock
 from ..design.dualstage import Design
-from ..lti import match_roots
+from ..lti import PoleResidue, match_roots
 from ..spec import ACTUATORS
 
 __all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
@@ -120,8 +120,8 @@ class Network:
         return max([t.delay for op in self.ops for t in op.taps if t.signal == name] + [0])
 
 
-def _sections(block: DiscreteBlock, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(b, a) in powers of z^-1 for each section of ``rest``, gain included."""
+def _cascade(block: DiscreteBlock, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(b, a) in powers of z^-1 for each cascade section of a zpk ``rest``, gain included."""
     rest = block.rest
     pole_groups = sorted(match_roots(rest.p), key=lambda g: abs(g[0]))
     zero_groups = match_roots(rest.z)
@@ -177,59 +177,115 @@ def _sections(block: DiscreteBlock, scale: float) -> list[tuple[np.ndarray, np.n
     return out
 
 
-def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[list[Op], list[str]]:
+def _parallel(rest: PoleResidue, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(b, a) in powers of z^-1 for each parallel section of a pole-residue ``rest``.
+
+    r/(z - p) = r z^-1 / (1 - p z^-1); a pair r/(z - p) + conj is
+    (2 Re r z^-1 - 2 Re(r conj p) z^-2) / (1 - 2 Re p z^-1 + |p|^2 z^-2).
+    """
+    out = []
+    for p, r in sorted(zip(rest.poles, rest.residues), key=lambda pr: abs(pr[0])):
+        r = r * scale
+        if p.imag == 0.0:
+            out.append((np.array([0.0, r.real]), np.array([1.0, -p.real])))
+        else:
+            out.append((np.array([0.0, 2 * r.real, -2 * (r * np.conj(p)).real]),
+                        np.array([1.0, -2 * p.real, abs(p) ** 2])))
+    return out
+
+
+def _section_op(name: str, source: str, b: np.ndarray, a: np.ndarray, block: DiscreteBlock,
+                label: str) -> Op:
+    taps, coefs = [], []
+    for d, c in enumerate(b):
+        if c != 0.0:
+            taps.append(Tap(source, d))
+            coefs.append(float(c))
+    for d, c in enumerate(a[1:], start=1):
+        if c != 0.0:
+            taps.append(Tap(name, d))
+            coefs.append(float(-c))
+    return Op(name=name, kind=OpKind.SECTION, taps=tuple(taps), coefs=tuple(coefs), block=block.name,
+              label=label, domain=block.output_domain)
+
+
+def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[list[Op], list[tuple[Tap, float]]]:
+    """The ops of one block and its contributions (tap, coefficient) to its output signal."""
     ops: list[Op] = []
-    outputs: list[str] = []
+    out: list[tuple[Tap, float]] = []
     src = block.input
-    if block.integrator:
-        name = f"{block.name}_int"
-        ops.append(Op(name=name, kind=OpKind.INTEGRATOR,
-                      taps=(Tap(src, 1),), coefs=(block.integrator * scale,),
-                      block=block.name, label="integrator r/(z-1), clamped (anti-windup)",
-                      domain=block.output, clamp=clamp_norm))
-        outputs.append(name)
-    sections = _sections(block, scale)
+    k = len(block.integrators)
+    for m in range(k, 0, -1):
+        name = f"{block.name}_i{m}" if k > 1 else f"{block.name}_int"
+        taps = [Tap(src, 1)]
+        coefs = [block.integrators[m - 1] * scale]
+        if m < k:
+            taps.append(Tap(f"{block.name}_i{m + 1}", 1))
+            coefs.append(1.0)
+        what = "integrator r/(z-1)" if k == 1 else f"integrator {m} of a chain of {k}, sum r_m/(z-1)^m"
+        ops.append(Op(name=name, kind=OpKind.INTEGRATOR, taps=tuple(taps), coefs=tuple(coefs),
+                      block=block.name, label=f"{what}, clamped (anti-windup)", domain=block.output_domain,
+                      clamp=clamp_norm))
+    if k:
+        out.append((Tap(ops[-1].name, 0), 1.0))
+    if isinstance(block.rest, PoleResidue):
+        if block.rest.direct:
+            out.append((Tap(src, 0), block.rest.direct * scale))
+        sections = _parallel(block.rest, scale)
+        for i, (b, a) in enumerate(sections, start=1):
+            order = "first" if len(a) == 2 else "second"
+            op = _section_op(f"{block.name}_p{i}", src, b, a, block,
+                             f"{order}-order parallel section {i} of {len(sections)}")
+            ops.append(op)
+            out.append((Tap(op.name, 0), 1.0))
+        return ops, out
+    sections = _cascade(block, scale)
     prev = src
-    for k, (b, a) in enumerate(sections, start=1):
-        name = f"{block.name}_s{k}"
-        taps, coefs = [], []
-        for d, c in enumerate(b):
-            if c != 0.0:
-                taps.append(Tap(prev, d))
-                coefs.append(float(c))
-        for d, c in enumerate(a[1:], start=1):
-            if c != 0.0:
-                taps.append(Tap(name, d))
-                coefs.append(float(-c))
-        order = len(a) - 1
-        label = {0: "gain", 1: "first-order DF-I section", 2: "second-order DF-I section"}[order]
-        ops.append(Op(name=name, kind=OpKind.SECTION, taps=tuple(taps), coefs=tuple(coefs),
-                      block=block.name, label=f"{label} {k} of {len(sections)}", domain=block.output))
-        prev = name
-    outputs.append(prev)
-    return ops, outputs
+    for i, (b, a) in enumerate(sections, start=1):
+        label = {0: "gain", 1: "first-order DF-I section", 2: "second-order DF-I section"}[len(a) - 1]
+        op = _section_op(f"{block.name}_s{i}", prev, b, a, block, f"{label} {i} of {len(sections)}")
+        ops.append(op)
+        prev = op.name
+    out.append((Tap(prev, 0), 1.0))
+    return ops, out
 
 
 def realize(design: Design) -> Network:
-    """Build the ISR network of a design (float, normalised units)."""
+    """Build the ISR network of a design (float, normalised units).
+
+    Blocks are taken in design order; an intermediate signal (a sum) becomes
+    one op, made when the first block that reads it is reached, from its
+    pass-through inputs and the contributions of the blocks that wrote it.
+    """
     drive = design.drive
-    ops: list[Op] = [Op(name="error", kind=OpKind.INPUT, taps=(), coefs=(), block="",
-                        label="focus error, ADC code", domain="adc", source="error")]
-    if any(b.input == "reference" for b in design.discrete):
-        ops.append(Op(name="reference", kind=OpKind.INPUT, taps=(), coefs=(), block="",
-                      label="reference, ADC code", domain="adc", source="reference"))
-    feeds: dict[str, list[str]] = {a: [] for a in ACTUATORS}
+    inputs = ["error"] + (["reference"] if design.uses_reference else [])
+    ops: list[Op] = [Op(name=name, kind=OpKind.INPUT, taps=(), coefs=(), block="",
+                        label=f"{'focus error' if name == 'error' else 'reference'}, ADC code",
+                        domain="adc", source=name) for name in inputs]
+    pending: dict[str, list[tuple[Tap, float]]] = {a: [] for a in ACTUATORS}
+    for name, passthrough in design.sums:
+        pending[name] = [(Tap(p, 0), 1.0) for p in passthrough]
+    done = set(inputs)
+
+    def full_scale(domain: str) -> float:
+        return drive.adc.full_scale_m if domain == "adc" else drive.dac[domain].full_scale
+
     for block in design.discrete:
-        dac = drive.dac[block.output]
-        scale = drive.adc.full_scale_m / dac.full_scale
-        block_ops, outs = _block_ops(block, scale, block.clamp / dac.full_scale)
+        if block.input not in done:
+            terms = pending.pop(block.input)
+            ops.append(Op(name=block.input, kind=OpKind.SECTION, taps=tuple(t for t, _ in terms),
+                          coefs=tuple(c for _, c in terms), block="", label="sum", domain="adc"))
+            done.add(block.input)
+        scale = full_scale(block.input_domain) / full_scale(block.output_domain)
+        block_ops, contributions = _block_ops(block, scale, block.clamp / full_scale(block.output_domain))
         ops.extend(block_ops)
-        feeds[block.output].extend(outs)
+        if block.output not in pending:
+            raise ValueError(f"block {block.name} writes {block.output} after it was read")
+        pending[block.output].extend(contributions)
     for actuator in ACTUATORS:
-        srcs = feeds[actuator]
-        ops.append(Op(name=f"{actuator}_out", kind=OpKind.OUTPUT,
-                      taps=tuple(Tap(s, 0) for s in srcs), coefs=tuple(1.0 for _ in srcs),
-                      block="", label=f"{actuator.upper()} command, DAC code", domain=actuator,
-                      source=actuator))
+        terms = pending.pop(actuator)
+        ops.append(Op(name=f"{actuator}_out", kind=OpKind.OUTPUT, taps=tuple(t for t, _ in terms),
+                      coefs=tuple(c for _, c in terms), block="",
+                      label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
     return Network(ops=tuple(ops), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
                    dac_bits={a: drive.dac[a].bits for a in ACTUATORS})

@@ -214,29 +214,39 @@ class _Planner:
                                tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None)
             f_acc -= 1
 
+    def _chain(self, first: Op) -> list[Op]:
+        """An integrator and every integrator it adds in (one accumulator format)."""
+        out, todo = [], [first]
+        while todo:
+            op = todo.pop()
+            if op not in out:
+                out.append(op)
+                todo.extend(self.net.op(t.signal) for t in op.taps
+                            if t.signal != op.name and self.net.op(t.signal).kind is OpKind.INTEGRATOR)
+        return out
+
     def _output(self, out: Op, frac: dict[str, int], bounds: dict[str, int]) -> tuple[FixedOp, list[FixedOp]]:
         net = self.net
         f_out = frac[out.name]
-        integrators = [net.op(t.signal) for t in out.taps if net.op(t.signal).kind is OpKind.INTEGRATOR]
-        clamp_max = max([i.clamp for i in integrators] + [0.0])
+        integrators = [op for t in out.taps if net.op(t.signal).kind is OpKind.INTEGRATOR
+                       for op in self._chain(net.op(t.signal))]
         f_acc = f_out + MAX_SHIFT
         if integrators:
-            f_acc = min(f_acc, math.floor(math.log2(self.amax / (2 * clamp_max * len(integrators)))))
+            total = sum(2 * i.clamp for i in integrators)
+            f_acc = min(f_acc, math.floor(math.log2(self.amax / total)))
         while f_acc >= f_out:
             ints, shifts, wide, tb = [], [], [], []
-            fixed_ints: list[FixedOp] = []
-            ok = True
+            fixed_ints = [self._integrator(i, f_acc, frac, bounds) for i in integrators]
+            clamps = {fi.name: fi.hi for fi in fixed_ints}
+            ok = all(self._integrator_worst(fi, bounds, clamps) <= self.amax
+                     and all(abs(c) <= self.cmax for c, w in zip(fi.coefs, fi.wide) if not w)
+                     for fi in fixed_ints)
             for t, c in zip(out.taps, out.coefs):
-                src = net.op(t.signal)
-                if src.kind is OpKind.INTEGRATOR:
-                    fi = self._integrator(src, f_acc, frac, bounds)
-                    ok &= self._acc_worst(list(fi.coefs), list(fi.shifts),
-                                          [bounds[x.signal] for x in fi.taps], 0) + fi.hi <= self.amax
-                    fixed_ints.append(fi)
+                if t.signal in clamps:
                     ints.append(1)
                     shifts.append(0)
                     wide.append(True)
-                    tb.append(fi.hi)
+                    tb.append(clamps[t.signal])
                 else:
                     ci, k = self._tap(c, frac[t.signal], f_acc)
                     ints.append(ci)
@@ -245,19 +255,34 @@ class _Planner:
                     tb.append(bounds[t.signal])
             if ok and self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
                 lim = 1 << (net.dac_bits[out.source] - 1)
-                return FixedOp(out.name, out.kind, out.block, out.label, out.domain, out.source, out.taps, tuple(ints),
-                               tuple(shifts), tuple(wide), f_out, f_acc, 32, -lim, lim - 1), fixed_ints
+                return FixedOp(out.name, out.kind, out.block, out.label, out.domain, out.source, out.taps,
+                               tuple(ints), tuple(shifts), tuple(wide), f_out, f_acc, 32, -lim, lim - 1), fixed_ints
             f_acc -= 1
         raise RealizationError(
             f"output {out.source}: its accumulator cannot hold the {f_out} fractional bits of the DAC code "
-            f"within fixed_point.acc_bits = {self.spec.acc_bits}; it needs at least {f_out - f_acc} more accumulator bits")
+            f"within fixed_point.acc_bits = {self.spec.acc_bits}; it needs at least {f_out - f_acc} more "
+            "accumulator bits")
+
+    def _integrator_worst(self, fi: FixedOp, bounds: dict[str, int], clamps: dict[str, int]) -> int:
+        taps = [clamps[t.signal] if w else bounds[t.signal] for t, w in zip(fi.taps, fi.wide)]
+        return fi.hi + self._acc_worst(list(fi.coefs), list(fi.shifts), taps, 0)
 
     def _integrator(self, op: Op, f_acc: int, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+        """I = clamp(I + sum C X 2^k + other integrators), all at the accumulator format f_acc."""
         clamp = math.floor(op.clamp * 2.0 ** f_acc)
-        pairs = [self._tap(c, frac[t.signal], f_acc) for t, c in zip(op.taps, op.coefs)]
-        return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps,
-                       tuple(p[0] for p in pairs), tuple(p[1] for p in pairs), (False,) * len(pairs),
-                       f_acc, f_acc, 64, -clamp, clamp, bound=clamp)
+        ints, shifts, wide = [], [], []
+        for t, c in zip(op.taps, op.coefs):
+            if self.net.op(t.signal).kind is OpKind.INTEGRATOR:
+                ints.append(1)
+                shifts.append(0)
+                wide.append(True)
+            else:
+                ci, k = self._tap(c, frac[t.signal], f_acc)
+                ints.append(ci)
+                shifts.append(k)
+                wide.append(False)
+        return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
+                       tuple(shifts), tuple(wide), f_acc, f_acc, 64, -clamp, clamp, bound=clamp)
 
     def _quantize(self, frac: dict[str, int]) -> dict[str, FixedOp]:
         """Quantise every op for the given section formats (outputs fix the integrators)."""
