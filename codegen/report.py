@@ -38,7 +38,7 @@ def design_json(b: Build) -> dict:
             "discretization": disc.method.value,
             "zpk": _zpk_json(total),
             "sos": [[float(v) for v in row] for row in sections_of(total)],
-            "integrators": [float(v) for v in disc.integrators],
+            "integrators": disc.integrators,
             "anti_windup": float(disc.clamp),
             "parameters": cont.params,
         }

@@ -209,7 +209,8 @@ def test_network_is_the_designed_controller(built):
         resp = np.fft.rfft(h[rest_ops[-1]], 2 * n)
         freqs = np.fft.rfftfreq(2 * n) * 2 * np.pi
         got = np.interp(w, freqs, resp.real) + 1j * np.interp(w, freqs, resp.imag)
-        want = block.rest.at(np.exp(1j * w)) * scale
+        rest = next(b.part for b in block.branches if b.integrators == 0)
+        want = rest.at(np.exp(1j * w)) * scale
         assert np.allclose(got, want, rtol=2e-3, atol=1e-6 * np.max(np.abs(want)))
 
 

@@ -1,17 +1,17 @@
 """Controller blocks, continuous (as designed) and discrete (as the ISR runs them).
 
 A block maps one ISR signal to another (an actuator command, or a sum that
-feeds further blocks).  Its transfer function is kept split as
-``integrator / s + rest(s)`` (continuous) or
-``sum_m r_m / (z - 1)^m + rest(z)`` (discrete), where ``rest`` is stable.
-The split is exact and made analytically by the designer, not found
+feeds further blocks).  A continuous block is kept split as
+``integrator / s + rest(s)``; a discrete block is a sum of *branches*, each a
+stable part followed by a chain of accumulators ``(z / (z - 1))^k``.  The
+split is exact and made analytically by the designer, not found
 numerically: poles at exactly z = 1 are what let the fixed-point stage give
-the integrators exact, clamped accumulators, while everything in ``rest``
-has a finite l1 norm and gets worst-case scaling.
+the integrators exact, clamped accumulators, while every stable part has a
+finite l1 norm and gets worst-case scaling.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Union
 
 import control as ct
@@ -20,7 +20,8 @@ import numpy as np
 from ..lti import PoleResidue, Zpk, zpk_ss
 from ..spec import ACTUATORS, Discretization
 
-__all__ = ["ControllerBlock", "DiscreteBlock", "Rest", "add_constant", "split_integrator", "join_integrator"]
+__all__ = ["ControllerBlock", "DiscreteBlock", "Branch", "Part", "part_ss", "add_constant", "split_integrator",
+           "join_integrator"]
 
 
 @dataclass(frozen=True)
@@ -68,18 +69,50 @@ class ControllerBlock:
         return out
 
 
-Rest = Union[Zpk, PoleResidue]
+Part = Union[Zpk, PoleResidue]
+
+
+def part_ss(part: Part) -> ct.StateSpace:
+    return zpk_ss(part) if isinstance(part, Zpk) else part.ss()
+
+
+@dataclass(frozen=True)
+class Branch:
+    """``part(z) (z / (z - 1))^integrators``: a stable part, then a chain of accumulators.
+
+    ``part`` is a :class:`Zpk` (realised as a cascade of sections) or a
+    :class:`PoleResidue` (parallel sections).  Each accumulator stage is
+    ``I[n] = I[n-1] + v[n]``, so ``r / (z - 1)`` is ``part = r z^-1`` and one stage.
+    """
+
+    part: Part
+    integrators: int = 0
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=complex)
+        out = self.part.at(z)
+        if self.integrators:
+            out = out * (z / (z - 1.0)) ** self.integrators
+        return out
+
+    def ss(self, dt: float) -> ct.StateSpace:
+        sys = part_ss(self.part)
+        for _ in range(self.integrators):
+            sys = ct.series(sys, ct.ss([[1.0]], [[1.0]], [[1.0]], [[1.0]], dt=dt))
+        return sys
+
+    def poles(self) -> np.ndarray:
+        part = self.part.p if isinstance(self.part, Zpk) else self.part.all_poles()
+        return np.concatenate([part, np.ones(self.integrators)])
 
 
 @dataclass(frozen=True)
 class DiscreteBlock:
-    """A block as the ISR runs it: ``sum_m integrators[m-1] / (z - 1)^m + rest(z)``.
+    """A block as the ISR runs it: the sum of its branches.
 
-    ``rest`` is stable: a :class:`Zpk` (realised as a cascade of sections) or
-    a :class:`PoleResidue` (realised as parallel sections).  ``input`` and
-    ``output`` name ISR signals: ``error``/``reference``, an actuator, or an
-    intermediate sum (see :class:`codegen.design.Design`).  ``method`` is how
-    it was discretised (None: designed in discrete time).
+    ``input`` and ``output`` name ISR signals: ``error``/``reference``, an
+    actuator, or an intermediate sum (see :class:`codegen.design.Controller`).
+    ``method`` is how it was discretised (None: designed in discrete time).
     """
 
     name: str
@@ -87,10 +120,10 @@ class DiscreteBlock:
     input: str
     output: str
     fs_hz: float
-    integrators: tuple[float, ...]
-    rest: Rest
+    branches: tuple[Branch, ...]
     clamp: float
     method: Discretization | None
+    params: dict = field(default_factory=dict, compare=False)
 
     @property
     def input_domain(self) -> str:
@@ -101,43 +134,37 @@ class DiscreteBlock:
     def output_domain(self) -> str:
         return self.output if self.output in ACTUATORS else "adc"
 
+    @property
+    def integrators(self) -> int:
+        return sum(b.integrators for b in self.branches)
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=complex)
+        return sum((b.at(z) for b in self.branches), np.zeros(z.shape, dtype=complex))
+
     def response(self, w: np.ndarray) -> np.ndarray:
-        w = np.asarray(w, dtype=float)
-        z = np.exp(1j * w / self.fs_hz)
-        out = self.rest.at(z)
-        for m, r in enumerate(self.integrators, start=1):
-            out = out + r / (z - 1.0) ** m
-        return out
+        return self.at(np.exp(1j * np.asarray(w, dtype=float) / self.fs_hz))
 
     def ss(self) -> ct.StateSpace:
-        """A well-conditioned state space: the integrator chain in parallel with ``rest``."""
         t = 1.0 / self.fs_hz
-        rest = zpk_ss(self.rest) if isinstance(self.rest, Zpk) else self.rest.ss()
-        k = len(self.integrators)
-        if k == 0:
-            return rest
-        # x_m[n+1] = x_m[n] + x_{m+1}[n] (x_{k+1} = input): x_m = u / (z - 1)^(k - m + 1)
-        a = np.eye(k) + np.diag(np.ones(k - 1), 1)
-        b = np.zeros((k, 1))
-        b[-1, 0] = 1.0
-        c = np.array([[self.integrators[k - m] for m in range(1, k + 1)]])
-        return ct.parallel(ct.ss(a, b, c, [[0.0]], dt=t), rest)
+        systems = [b.ss(t) for b in self.branches]
+        total = systems[0]
+        for sys in systems[1:]:
+            total = ct.parallel(total, sys)
+        return total
 
     def total(self) -> Zpk:
         """The whole transfer function as one zpk (for reports, not for realisation)."""
-        if isinstance(self.rest, Zpk) and len(self.integrators) <= 1:
-            return join_integrator(self.integrators[0] if self.integrators else 0.0, self.rest, pole=1.0)
-        sys = self.ss()
-        poles = np.concatenate([np.ones(len(self.integrators)), _rest_poles(self.rest)])
-        zeros = np.asarray(sys.zeros(), dtype=complex)
-        probe = np.exp(0.731j)
-        shape = Zpk.of(zeros, poles, 1.0, 1.0 / self.fs_hz).at(np.array([probe]))[0]
-        gain = np.real(self.response(np.array([0.731 * self.fs_hz]))[0] / shape)
-        return Zpk.of(zeros, poles, gain, 1.0 / self.fs_hz)
-
-
-def _rest_poles(rest: Rest) -> np.ndarray:
-    return rest.p if isinstance(rest, Zpk) else rest.all_poles()
+        dt = 1.0 / self.fs_hz
+        if len(self.branches) == 1 and isinstance(self.branches[0].part, Zpk):
+            b = self.branches[0]
+            return Zpk.of(b.part.zeros + (0j,) * b.integrators, b.part.poles + (1 + 0j,) * b.integrators,
+                          b.part.gain, dt)
+        poles = np.concatenate([b.poles() for b in self.branches])
+        zeros = np.asarray(self.ss().zeros(), dtype=complex)
+        probe = np.array([np.exp(0.731j)])
+        shape = Zpk.of(zeros, poles, 1.0, dt).at(probe)[0]
+        return Zpk.of(zeros, poles, float(np.real(self.at(probe)[0] / shape)), dt)
 
 
 def _poly(roots: tuple[complex, ...]) -> np.ndarray:

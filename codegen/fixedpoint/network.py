@@ -10,17 +10,21 @@ a block's output and the actuator commands are in units of their DAC's full
 scale.  A block designed in SI units (actuator units per metre) is scaled by
 ``adc.full_scale_m / dac.full_scale`` on the way in.
 
-Realisation of one block ``r / (z - 1) + rest(z)``:
+Realisation of one block, branch by branch (``part(z) (z/(z-1))^k``):
 
-* the integrator is an accumulator, ``I[n] = clamp(I[n-1] + r x[n-1])``,
-  clamped to the anti-windup limit (it has an unbounded l1 norm otherwise);
-* ``rest`` is a cascade of direct-form-I sections: one first-order section
-  per real pole and one second-order section per complex pole pair, never a
-  high-order direct form (the poles sit near z = 1).  Zeros are paired with
-  the nearest poles; sections run in order of increasing pole radius, so the
-  poles closest to the unit circle come last (scipy's ``zpk2sos`` rule);
-  the gain is spread evenly over the sections.  DF-I with a wide accumulator
-  rounds once per section, at its output.
+* a zpk part is a cascade of direct-form-I sections: one first-order
+  section per real pole and one second-order section per complex pole pair,
+  never a high-order direct form (the poles sit near z = 1).  Zeros are
+  paired with the nearest poles; sections run in order of increasing pole
+  radius, so the poles closest to the unit circle come last (scipy's
+  ``zpk2sos`` rule); the gain is spread evenly over the sections.  DF-I with
+  a wide accumulator rounds once per section, at its output;
+* a pole-residue part is a bank of parallel sections, one per real pole or
+  complex pair, plus its direct term;
+* each accumulator of the chain is ``I[n] = clamp(I[n-1] + v[n])``, clamped
+  to the anti-windup limit (an integrator has an unbounded l1 norm
+  otherwise); a part that is only a gain and a delay is folded into the
+  first accumulator's tap (the PID's ``r / (z - 1)``).
 
 Each actuator command is the sum of the outputs of the blocks that drive it.
 """
@@ -33,7 +37,7 @@ import numpy as np
 
 from ..design.blocks import DiscreteBlock
 from ..design.dualstage import Design
-from ..lti import PoleResidue, match_roots
+from ..lti import PoleResidue, Zpk, match_roots
 from ..spec import ACTUATORS
 
 __all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
@@ -120,9 +124,8 @@ class Network:
         return max([t.delay for op in self.ops for t in op.taps if t.signal == name] + [0])
 
 
-def _cascade(block: DiscreteBlock, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(b, a) in powers of z^-1 for each cascade section of a zpk ``rest``, gain included."""
-    rest = block.rest
+def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(b, a) in powers of z^-1 for each cascade section of a zpk part, gain included."""
     pole_groups = sorted(match_roots(rest.p), key=lambda g: abs(g[0]))
     zero_groups = match_roots(rest.z)
     complex_zeros = [g for g in zero_groups if len(g) == 2]
@@ -155,7 +158,7 @@ def _cascade(block: DiscreteBlock, scale: float) -> list[tuple[np.ndarray, np.nd
         singles = [i for i in order if len(pole_groups[i]) == 1 and not assigned[i]]
         for pair in complex_zeros:
             if len(singles) < 2:
-                raise ValueError(f"block {block.name}: cannot section its zeros (improper rest)")
+                raise ValueError(f"block {block_name}: cannot section its zeros (improper part)")
             i, k = singles.pop(0), singles.pop(0)
             pole_groups[i] = (pole_groups[i][0], pole_groups[k][0])
             assigned[i] = list(pair)
@@ -209,45 +212,72 @@ def _section_op(name: str, source: str, b: np.ndarray, a: np.ndarray, block: Dis
               label=label, domain=block.output_domain)
 
 
+def _is_delay(part) -> bool:
+    """A gain times z^-d: folded into the taps of the op that reads it."""
+    return isinstance(part, Zpk) and not part.zeros and all(p == 0 for p in part.poles)
+
+
 def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[list[Op], list[tuple[Tap, float]]]:
-    """The ops of one block and its contributions (tap, coefficient) to its output signal."""
+    """The ops of one block and its contributions (tap, coefficient) to its output signal.
+
+    Each branch: its stable part as cascade or parallel sections, then its
+    chain of clamped accumulators ``I_m[n] = clamp(I_m[n-1] + I_{m-1}[n])``
+    (the first reading the part's output).
+    """
     ops: list[Op] = []
     out: list[tuple[Tap, float]] = []
     src = block.input
-    k = len(block.integrators)
-    for m in range(k, 0, -1):
-        name = f"{block.name}_i{m}" if k > 1 else f"{block.name}_int"
-        taps = [Tap(src, 1)]
-        coefs = [block.integrators[m - 1] * scale]
-        if m < k:
-            taps.append(Tap(f"{block.name}_i{m + 1}", 1))
-            coefs.append(1.0)
-        what = "integrator r/(z-1)" if k == 1 else f"integrator {m} of a chain of {k}, sum r_m/(z-1)^m"
-        ops.append(Op(name=name, kind=OpKind.INTEGRATOR, taps=tuple(taps), coefs=tuple(coefs),
-                      block=block.name, label=f"{what}, clamped (anti-windup)", domain=block.output_domain,
-                      clamp=clamp_norm))
-    if k:
-        out.append((Tap(ops[-1].name, 0), 1.0))
-    if isinstance(block.rest, PoleResidue):
-        if block.rest.direct:
-            out.append((Tap(src, 0), block.rest.direct * scale))
-        sections = _parallel(block.rest, scale)
+    counts = {"s": 0, "p": 0, "i": 0}
+    chains = block.integrators
+
+    def name(kind: str) -> str:
+        counts[kind] += 1
+        if kind == "i" and chains == 1:
+            return f"{block.name}_int"
+        return f"{block.name}_{kind}{counts[kind]}"
+
+    for branch in block.branches:
+        part = branch.part
+        if branch.integrators and _is_delay(part):
+            feed = [(Tap(src, len(part.poles)), part.gain * scale)]
+        else:
+            feed = _part_ops(part, src, block, scale, name, ops)
+            if branch.integrators and len(feed) > 1:
+                sum_name = name("s")
+                ops.append(Op(name=sum_name, kind=OpKind.SECTION, taps=tuple(t for t, _ in feed),
+                              coefs=tuple(c for _, c in feed), block=block.name, label="sum of parallel sections",
+                              domain=block.output_domain))
+                feed = [(Tap(sum_name, 0), 1.0)]
+        for m in range(1, branch.integrators + 1):
+            what = "integrator r/(z-1)" if chains == 1 else f"accumulator {m} of a chain of {branch.integrators}"
+            op = Op(name=name("i"), kind=OpKind.INTEGRATOR, taps=tuple(t for t, _ in feed),
+                    coefs=tuple(c for _, c in feed), block=block.name,
+                    label=f"{what}, clamped (anti-windup)", domain=block.output_domain, clamp=clamp_norm)
+            ops.append(op)
+            feed = [(Tap(op.name, 0), 1.0)]
+        out.extend(feed)
+    return ops, out
+
+
+def _part_ops(part, src: str, block: DiscreteBlock, scale: float, name, ops: list[Op]) -> list[tuple[Tap, float]]:
+    """Sections of one stable part; returns its outputs as (tap, coefficient)."""
+    if isinstance(part, PoleResidue):
+        feed = [(Tap(src, 0), part.direct * scale)] if part.direct else []
+        sections = _parallel(part, scale)
         for i, (b, a) in enumerate(sections, start=1):
             order = "first" if len(a) == 2 else "second"
-            op = _section_op(f"{block.name}_p{i}", src, b, a, block,
-                             f"{order}-order parallel section {i} of {len(sections)}")
+            op = _section_op(name("p"), src, b, a, block, f"{order}-order parallel section {i} of {len(sections)}")
             ops.append(op)
-            out.append((Tap(op.name, 0), 1.0))
-        return ops, out
-    sections = _cascade(block, scale)
+            feed.append((Tap(op.name, 0), 1.0))
+        return feed
+    sections = _cascade(part, block.name, scale)
     prev = src
     for i, (b, a) in enumerate(sections, start=1):
         label = {0: "gain", 1: "first-order DF-I section", 2: "second-order DF-I section"}[len(a) - 1]
-        op = _section_op(f"{block.name}_s{i}", prev, b, a, block, f"{label} {i} of {len(sections)}")
+        op = _section_op(name("s"), prev, b, a, block, f"{label} {i} of {len(sections)}")
         ops.append(op)
         prev = op.name
-    out.append((Tap(prev, 0), 1.0))
-    return ops, out
+    return [(Tap(prev, 0), 1.0)]
 
 
 def realize(design: Design) -> Network:

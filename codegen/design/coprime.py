@@ -1,0 +1,233 @@
+"""Doubly coprime factorisation of the discrete plant (thesis Eq. 4-7, Fig. 2.2).
+
+The design is done in discrete time, on the plant the ISR actually controls:
+the ZOH plant with the computation delay in front, ``P(z) = z^-d P_zoh(z)``,
+so the delay and the sampling zeros are part of every factor.  With a state
+feedback ``u = F x_hat`` and an observer gain L (both stabilising),
+
+    N = (A + BF, B, C + DF, D)        D = (A + BF, B, F, 1)
+    X = (A + LC, L, F, 0)             Y = (A + LC, -(B + LD), F, 1)
+
+satisfy P = N / D and the Bezout identity X N + Y D = 1 (Zhou, Doyle &
+Glover, Thm. 5.9, with the thesis' names: its D is Zhou's M).  The central
+controller X / Y is the observer-based controller ``(A + LC + (B+LD)F, L, F, 0)``
+in negative feedback.
+
+N's zeros are the plant's zeros: the thesis' PZT has a right-half-plane pair
+near 4.87 kHz, and ZOH sampling adds zeros outside the unit circle (one near
+-3.7 for the VCM, whose relative degree is 3; Park et al., arXiv 1901.08722).
+N^-1 would be unstable, so N is split as ``N = N_mp N_r``: N_mp holds the
+zeros strictly inside the unit circle and is inverted by the DOB; N_r is the
+non-invertible rest, ``z^-rd prod (1 - z_u z^-1)/(1 - z_u)`` over the zeros
+z_u on or outside the unit circle and rd the relative degree, with N_r(1) = 1.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+import scipy.signal as sig
+
+from ..errors import DesignError
+from ..lti import Zpk
+from ..plant import ConditionedPlant
+from ..spec import GainMethod, GainSpec
+
+__all__ = ["Ss", "Coprime", "delayed_plant", "feedback_gain", "observer_gain", "factorize"]
+
+
+@dataclass(frozen=True)
+class Ss:
+    """A discrete SISO state space (a, b, c, d) with sample time dt."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    dt: float
+
+    @property
+    def n(self) -> int:
+        return self.a.shape[0]
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        z = np.atleast_1d(np.asarray(z, dtype=complex))
+        if self.n == 0:
+            return np.full(z.shape, self.d[0, 0], dtype=complex)
+        mats = z[:, None, None] * np.eye(self.n)[None] - self.a[None]
+        x = np.linalg.solve(mats, np.broadcast_to(self.b, (len(z), self.n, 1)).astype(complex))
+        return (self.c @ x)[:, 0, 0] + self.d[0, 0]
+
+    def response(self, w: np.ndarray) -> np.ndarray:
+        return self.at(np.exp(1j * np.asarray(w, dtype=float) * self.dt))
+
+    def ct(self) -> ct.StateSpace:
+        return ct.ss(self.a, self.b, self.c, self.d, dt=self.dt)
+
+    def inverse(self) -> "Ss":
+        """1 / self for a biproper system (d != 0)."""
+        di = 1.0 / self.d[0, 0]
+        return Ss(self.a - self.b @ self.c * di, self.b * di, -self.c * di, np.array([[di]]), self.dt)
+
+    def zeros(self) -> np.ndarray:
+        """Invariant zeros (python-control, through slycot's AB08ND staircase reduction).
+
+        Input and output are scaled to unit norm first (zeros do not depend on
+        it, the pencil's conditioning does): the ZOH sampling zeros of a
+        relative-degree-3 plant at 54 kHz rest on Markov parameters 1e-9 of the
+        state scale.
+        """
+        if self.n == 0:
+            return np.zeros(0, dtype=complex)
+        sb = np.linalg.norm(self.b) or 1.0
+        sc = max(np.linalg.norm(self.c), abs(self.d[0, 0])) or 1.0
+        sys = ct.ss(self.a, self.b / sb, self.c / sc, self.d / (sb * sc), dt=self.dt)
+        return np.asarray(sys.zeros(), dtype=complex)
+
+
+def delayed_plant(plant: ConditionedPlant, delay: int) -> Ss:
+    """``z^-delay`` times the ZOH plant: the plant states, then a chain of delay states."""
+    n = plant.ad.shape[0]
+    a = np.zeros((n + delay, n + delay))
+    a[:n, :n] = plant.ad
+    a[:n, n + delay - 1] = plant.bd[:, 0]
+    for i in range(1, delay):
+        a[n + i, n + i - 1] = 1.0
+    b = np.zeros((n + delay, 1))
+    b[n, 0] = 1.0
+    c = np.zeros((1, n + delay))
+    c[0, :n] = plant.cd[0]
+    c[0, n + delay - 1] = plant.dd[0, 0]
+    return Ss(a, b, c, np.zeros((1, 1)), 1.0 / plant.fs_hz)
+
+
+def _z_poles(spec: GainSpec, n_plant: int, delay: int, dt: float, field: str) -> np.ndarray:
+    count = sum(1 if p.damping is None else 2 for p in spec.poles)
+    if count != n_plant:
+        raise DesignError(field, f"needs {n_plant} pole targets (the plant's order; a pair with a damping "
+                          f"counts as two, a target without one is a real pole), got {count}")
+    out = []
+    for p in spec.poles:
+        w = 2 * math.pi * p.freq_hz
+        if p.damping is None:
+            out.append(complex(math.exp(-w * dt)))
+        else:
+            s = complex(-p.damping * w, w * math.sqrt(1.0 - p.damping ** 2))
+            out.extend([np.exp(s * dt), np.exp(np.conj(s) * dt)])
+    out = np.array(out + [0.0] * delay, dtype=complex)
+    for i in range(len(out)):
+        for j in range(i + 1, len(out)):
+            if abs(out[i] - out[j]) < 1e-9:
+                raise DesignError(field, "two pole targets coincide; single-input pole placement needs "
+                                  "distinct poles")
+    return out
+
+
+def _uncontrollable(a: np.ndarray, b: np.ndarray) -> list[complex]:
+    """Eigenvalues failing the PBH rank test [lambda I - A, B]."""
+    bad = []
+    b = b / np.linalg.norm(b)   # the test must not depend on the output's unit (m vs mm)
+    scale = max(np.linalg.norm(a, 2), 1.0)
+    for lam in np.linalg.eigvals(a):
+        m = np.hstack([lam * np.eye(a.shape[0]) - a, b])
+        if np.linalg.svd(m, compute_uv=False)[-1] < 1e-10 * scale:
+            bad.append(complex(lam))
+    return bad
+
+
+def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int, dt: float,
+          weight: np.ndarray, field: str, what: str) -> np.ndarray:
+    """K with a - b K stable (pole placement or LQR)."""
+    bad = _uncontrollable(a, b)
+    if bad:
+        lam = bad[0]
+        f_hz = abs(np.log(lam) * (1.0 / dt)) / (2 * math.pi) if lam != 0 else float("inf")
+        raise DesignError(field, f"the plant mode at z = {lam:.6g} ({f_hz:.1f} Hz) is {what}: "
+                          "no gain can move it")
+    if spec.method is GainMethod.POLES:
+        poles = _z_poles(spec, n_plant, delay, dt, field)
+        try:
+            res = sig.place_poles(a, b, poles)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise DesignError(field, f"pole placement failed ({exc})") from None
+        got = np.sort_complex(np.linalg.eigvals(a - b @ res.gain_matrix))
+        if np.max(np.abs(got - np.sort_complex(poles))) > 1e-6:
+            raise DesignError(field, "pole placement could not reach the targets accurately")
+        return res.gain_matrix
+    try:
+        k, _s, _e = ct.dlqr(a, b, spec.q * weight, np.array([[spec.r]]))
+    except Exception as exc:  # slycot raises several types
+        raise DesignError(field, f"the LQR problem has no stabilising solution ({exc})") from None
+    return np.asarray(k)
+
+
+def feedback_gain(p: Ss, spec: GainSpec, n_plant: int, delay: int, field: str) -> np.ndarray:
+    """F (1 x n) with A + B F stable."""
+    k = _gain(p.a, p.b, spec, n_plant, delay, p.dt, p.c.T @ p.c, field, "uncontrollable")
+    return -k
+
+
+def observer_gain(p: Ss, spec: GainSpec, n_plant: int, delay: int, field: str) -> np.ndarray:
+    """L (n x 1) with A + L C stable (the dual problem)."""
+    k = _gain(p.a.T, p.c.T, spec, n_plant, delay, p.dt, p.b @ p.b.T, field, "unobservable")
+    return -k.T
+
+
+@dataclass(frozen=True)
+class Coprime:
+    """The factorisation and its split ``N = N_mp N_r``."""
+
+    plant: Ss
+    f: np.ndarray
+    l: np.ndarray
+    n: Ss
+    d: Ss
+    x: Ss
+    y: Ss
+    central: Ss            #: X / Y, the observer-based controller (negative feedback)
+    relative_degree: int   #: of N, in samples
+    zeros_inside: tuple[complex, ...]
+    zeros_outside: tuple[complex, ...]
+    nr: np.ndarray         #: N_r in ascending powers of z^-1
+
+    def nr_at(self, z: np.ndarray) -> np.ndarray:
+        return np.polyval(self.nr[::-1], 1.0 / np.asarray(z, dtype=complex))
+
+    def n_mp(self) -> Zpk:
+        """N / N_r: biproper, stable and minimum phase.
+
+        Its zeros are N's zeros inside the unit circle and, from 1 / N_r,
+        ``relative_degree + len(zeros_outside)`` zeros at z = 0.
+        """
+        poles = np.linalg.eigvals(self.n.a)
+        zeros = self.zeros_inside + (0j,) * (self.relative_degree + len(self.zeros_outside))
+        shape = Zpk.of(zeros, poles, 1.0, self.n.dt)
+        probe = np.array([np.exp(0.37j)])
+        gain = (self.n.at(probe)[0] / self.nr_at(probe)[0]) / shape.at(probe)[0]
+        return Zpk.of(zeros, poles, float(np.real(gain)), self.n.dt)
+
+    def bezout_error(self, z: np.ndarray) -> float:
+        return float(np.max(np.abs(self.x.at(z) * self.n.at(z) + self.y.at(z) * self.d.at(z) - 1.0)))
+
+
+def factorize(p: Ss, f: np.ndarray, l: np.ndarray) -> Coprime:
+    """The doubly coprime factors for stabilising F and L, and the split of N."""
+    a, b, c, d = p.a, p.b, p.c, p.d
+    one = np.eye(1)
+    n_ss = Ss(a + b @ f, b, c + d @ f, d, p.dt)
+    d_ss = Ss(a + b @ f, b, f, one, p.dt)
+    x_ss = Ss(a + l @ c, l, f, np.zeros((1, 1)), p.dt)
+    y_ss = Ss(a + l @ c, -(b + l @ d), f, one, p.dt)
+    central = Ss(a + l @ c + (b + l @ d) @ f, l, f, np.zeros((1, 1)), p.dt)
+    zeros = n_ss.zeros()
+    rd = p.n - len(zeros)
+    inside = tuple(complex(z) for z in zeros if abs(z) < 1.0)
+    outside = tuple(complex(z) for z in zeros if abs(z) >= 1.0)
+    nr = np.zeros(rd + 1)
+    nr[rd] = 1.0
+    for zu in outside:
+        nr = np.convolve(nr, np.array([1.0, -zu]) / (1.0 - zu))
+    return Coprime(plant=p, f=f, l=l, n=n_ss, d=d_ss, x=x_ss, y=y_ss, central=central,
+                   relative_degree=rd, zeros_inside=inside, zeros_outside=outside, nr=np.real(nr))

@@ -1,0 +1,111 @@
+"""The DOB's Q-filter g (thesis Eq. 4), designed against N's non-invertible part.
+
+With ``x = z^-1``, ``g(x) = x^e b(x) / (1 - p x)^m`` where p = exp(-2 pi f_c T),
+m is the order and e the extra delay (``relative_degree`` minus N's).  The
+k coefficients of b are solved from the k linear conditions
+
+    d^j/dx^j [ a(x) - x^e b(x) n_r(x) ] at x = 1  = 0,    j = 0..k-1
+
+so that ``1 - g N_r`` has k zeros at z = 1 (s = 0): g(1) = 1 (j = 0), and
+the sensitivity ``S = D Y (1 - g N_r)`` falls as (omega T)^k at low
+frequency (thesis Eq. 6, 13).  k = 1 is the plain low-pass DOB; k > 1 is
+the binomial-type Q-filter of the discrete DOB literature (Kempf &
+Kobayashi 1999), generalised to any N_r (delay and sampling zeros, Park et
+al., arXiv 1901.08722).
+
+``1 - g N_r = (1 - x)^k c_hat(x) / a(x)``: c_hat's roots become poles of the
+DOB controller and must lie inside the unit circle.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import DesignError
+from ..spec import QFilterSpec
+
+__all__ = ["QFilter", "design_q_filter"]
+
+
+@dataclass(frozen=True)
+class QFilter:
+    """g = b(x) / a(x), ascending powers of x = z^-1 (b includes the extra delay)."""
+
+    b: np.ndarray
+    a: np.ndarray
+    zeros_at_dc: int
+    c_hat: np.ndarray        #: (a - b n_r) / (1 - x)^k, ascending in x, c_hat(0) = 1
+    cutoff_hz: float
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        x = 1.0 / np.asarray(z, dtype=complex)
+        return np.polyval(self.b[::-1], x) / np.polyval(self.a[::-1], x)
+
+    def c_hat_roots(self) -> np.ndarray:
+        """Roots (in z) of c_hat: ascending in x is descending in z."""
+        return np.roots(self.c_hat) if len(self.c_hat) > 1 else np.zeros(0)
+
+
+def _derivative_at_one(coefs: np.ndarray, j: int) -> float:
+    return float(sum(c * math.perm(i, j) for i, c in enumerate(coefs) if i >= j))
+
+
+def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, fs_hz: float,
+                    field: str) -> QFilter:
+    """Solve the Q-filter for the loop filter g N_r.
+
+    Raises
+    ------
+    DesignError
+        For a relative degree below N's, or a ``1 - g N_r`` with zeros outside
+        the unit circle (the DOB controller would be unstable).
+    """
+    rel = spec.relative_degree if spec.relative_degree is not None else n_relative_degree
+    if rel < n_relative_degree:
+        raise DesignError(f"{field}.relative_degree", f"{rel} is below the relative degree of N, "
+                          f"{n_relative_degree} samples (computation delay plus the ZOH plant's own): "
+                          "Q = Y g / N would not be causal")
+    extra = rel - n_relative_degree
+    nq = np.concatenate([np.zeros(extra), nr])            # x^e n_r
+    p = math.exp(-2 * math.pi * spec.cutoff_hz / fs_hz)
+    a = np.array([1.0])
+    for _ in range(spec.order):
+        a = np.convolve(a, [1.0, -p])
+    k = spec.zeros_at_dc
+    m = np.zeros((k, k))
+    rhs = np.array([_derivative_at_one(a, j) for j in range(k)])
+    for i in range(k):
+        unit = np.zeros(i + 1)
+        unit[i] = 1.0
+        prod = np.convolve(unit, nq)
+        for j in range(k):
+            m[j, i] = _derivative_at_one(prod, j)
+    b = np.linalg.solve(m, rhs)
+    b_full = np.concatenate([np.zeros(extra), b])
+    bn = np.convolve(b, nq)
+    c = np.zeros(max(len(a), len(bn)))
+    c[: len(a)] += a
+    c[: len(bn)] -= bn
+    c_hat = c
+    for _ in range(k):
+        quotient, rem = _divide_by_one_minus_x(c_hat)
+        if abs(rem) > 1e-9 * np.max(np.abs(c)):
+            raise ArithmeticError("1 - g N_r did not have the zeros at z = 1 it was solved for")
+        c_hat = quotient
+    q = QFilter(b=b_full, a=a, zeros_at_dc=k, c_hat=np.trim_zeros(c_hat, "b"), cutoff_hz=spec.cutoff_hz)
+    roots = q.c_hat_roots()
+    if len(roots) and np.max(np.abs(roots)) >= 1.0:
+        worst = roots[np.argmax(np.abs(roots))]
+        raise DesignError(f"{field}.cutoff_hz", f"1 - g N_r has a zero at z = {worst:.6g} (|z| = {abs(worst):.4f}), "
+                          "outside the unit circle: the DOB controller would be unstable; lower the "
+                          "cutoff, the order or zeros_at_dc")
+    return q
+
+
+def _divide_by_one_minus_x(c: np.ndarray) -> tuple[np.ndarray, float]:
+    """c(x) = (1 - x) q(x) + r: synthetic division in ascending powers."""
+    # (1 - x) q = c  =>  q_0 = c_0, q_i = c_i + q_{i-1}; remainder = sum(c)
+    q = np.cumsum(c)[:-1]
+    return q, float(np.sum(c))
