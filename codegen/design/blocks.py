@@ -154,14 +154,24 @@ class DiscreteBlock:
         return total
 
     def total(self) -> Zpk:
-        """The whole transfer function as one zpk (for reports, not for realisation)."""
+        """The whole transfer function as one zpk (for reports, not for realisation).
+
+        Poles are the branches' own; zeros are the invariant zeros of the
+        parallel state space; roots common to both (the z^-1 of a folded
+        delay against the z of an accumulator) cancel.
+        """
         dt = 1.0 / self.fs_hz
-        if len(self.branches) == 1 and isinstance(self.branches[0].part, Zpk):
-            b = self.branches[0]
-            return Zpk.of(b.part.zeros + (0j,) * b.integrators, b.part.poles + (1 + 0j,) * b.integrators,
-                          b.part.gain, dt)
-        poles = np.concatenate([b.poles() for b in self.branches])
-        zeros = np.asarray(self.ss().zeros(), dtype=complex)
+        poles = list(np.concatenate([b.poles() for b in self.branches]))
+        sys = self.ss()
+        sb = np.linalg.norm(sys.B) or 1.0
+        sc = max(np.linalg.norm(sys.C), abs(sys.D[0, 0])) or 1.0
+        zeros = list(np.asarray(ct.ss(sys.A, sys.B / sb, sys.C / sc, sys.D / (sb * sc), dt=dt).zeros(),
+                                dtype=complex))
+        for zr in list(zeros):
+            j = next((i for i, p in enumerate(poles) if abs(p - zr) <= 1e-8 * max(1.0, abs(p))), None)
+            if j is not None:
+                poles.pop(j)
+                zeros.remove(zr)
         probe = np.array([np.exp(0.731j)])
         shape = Zpk.of(zeros, poles, 1.0, dt).at(probe)[0]
         return Zpk.of(zeros, poles, float(np.real(self.at(probe)[0] / shape)), dt)
