@@ -58,8 +58,7 @@ def discretize_block(block: ControllerBlock, fs_hz: float) -> DiscreteBlock:
         # r / (z - 1) = (r z^-1) z / (z - 1): a delay into one accumulator stage.
         branches = (Branch(Zpk.of([], [0.0], float(integrator), t), 1),) + branches
     return DiscreteBlock(name=block.name, kind=block.kind, input=block.input, output=block.output,
-                         fs_hz=fs_hz, branches=branches, clamp=block.clamp,
-                         method=method)
+                         fs_hz=fs_hz, branches=branches, clamp=block.clamp, method=method, params=block.params)
 
 
 def _zoh(rest: Zpk, t: float) -> Zpk:

@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass
 
 from .design import design
-from .design.dualstage import Design
+from .design.model import Design
 from .fixedpoint.network import Network, realize
 from .fixedpoint.quantize import FixedNetwork, quantize
 from .lower import IsrProgram, lower
@@ -47,7 +47,7 @@ def build(drive: DriveSpec) -> Build:
     plants = PerActuator(*(condition(drive.plants[a], drive.sample_rate_hz) for a in ACTUATORS))
     designed = design(drive, plants)
     t1 = time.perf_counter()
-    network = realize(designed)
+    network = realize(designed.controller, drive)
     fixed = quantize(network, drive.fixed_point)
     program = lower(fixed, drive)
     files = render(program)

@@ -28,19 +28,19 @@ def design_json(b: Build) -> dict:
     """``servogen design --json``."""
     d = b.design
     blocks = {}
-    for cont, disc in zip(d.blocks, d.discrete):
+    for disc in d.controller.blocks:
         total = disc.total()
         blocks[disc.name] = {
             "kind": disc.kind,
             "fs_hz": disc.fs_hz,
             "input": disc.input,
             "output": disc.output,
-            "discretization": disc.method.value,
+            "discretization": disc.method.value if disc.method else "designed in discrete time",
             "zpk": _zpk_json(total),
             "sos": [[float(v) for v in row] for row in sections_of(total)],
             "integrators": disc.integrators,
             "anti_windup": float(disc.clamp),
-            "parameters": cont.params,
+            "parameters": disc.params,
         }
     plants = {}
     for name, p in b.plants.items():

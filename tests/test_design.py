@@ -26,8 +26,8 @@ def with_loops(drive, **changes):
 
 def test_crossover_targets_are_met_exactly_on_the_discrete_loop(built):
     d, drive = built.design, built.drive
-    vcm_path = (d.discrete[0], built.plants.vcm)
-    pzt_path = (d.discrete[1], built.plants.pzt)
+    vcm_path = (d.controller.blocks[0], built.plants.vcm)
+    pzt_path = (d.controller.blocks[1], built.plants.pzt)
     spec = drive.controller.pid.loops
     wv = np.array([2 * math.pi * spec.vcm.crossover_hz])
     lv = path_response(vcm_path, drive.computation_delay, wv)[0]
@@ -55,7 +55,7 @@ def test_margin_invariants_and_python_control_agree(built):
     """Every reported crossing satisfies its defining equation, and python-control's
     polynomial-free FRD margins give the same worst figures."""
     d, drive = built.design, built.drive
-    paths = [(d.discrete[0], built.plants.vcm), (d.discrete[1], built.plants.pzt)]
+    paths = [(d.controller.blocks[0], built.plants.vcm), (d.controller.blocks[1], built.plants.pzt)]
     m = d.loops["dual"]
 
     def loop(f):
@@ -78,8 +78,8 @@ def test_closed_loop_poles_agree_with_an_independent_interconnection(built):
     """Closed-loop poles from python-control's feedback() and from the explicit
     block matrix of the dual loop are the same set."""
     d, drive = built.design, built.drive
-    sysv = ct.series(block_ss(d.discrete[0]), delayed_plant_ss(built.plants.vcm, drive.computation_delay))
-    sysm = ct.series(block_ss(d.discrete[1]), delayed_plant_ss(built.plants.pzt, drive.computation_delay))
+    sysv = ct.series(block_ss(d.controller.blocks[0]), delayed_plant_ss(built.plants.vcm, drive.computation_delay))
+    sysm = ct.series(block_ss(d.controller.blocks[1]), delayed_plant_ss(built.plants.pzt, drive.computation_delay))
     ol = ct.parallel(sysv, sysm)
     a, b, c, dd = (np.asarray(x) for x in (ol.A, ol.B, ol.C, ol.D))
     acl = a - b @ c / (1.0 + dd[0, 0])

@@ -202,7 +202,7 @@ def test_network_is_the_designed_controller(built):
     impulse = {op.name: op.coefs for op in net.ops}
     h = simulate_impulses(net, impulse, Source("error", "value"), n)
     drive = built.drive
-    for block in built.design.discrete:
+    for block in built.design.controller.blocks:
         scale = drive.adc.full_scale_m / drive.dac[block.output].full_scale
         w = np.linspace(0.01, 3.0, 64)
         rest_ops = [op.name for op in net.ops if op.block == block.name and op.kind is OpKind.SECTION]

@@ -39,7 +39,7 @@ def test_closed_loop_timing_matches_the_analysed_loop(built, harness):
     sig = ScenarioSignals(target, z, z, z, z)
     rec = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sig)
     d = built.design
-    ol = paths_ss([(d.discrete[0], built.plants.vcm), (d.discrete[1], built.plants.pzt)], drive.computation_delay)
+    ol = paths_ss([(d.controller.blocks[0], built.plants.vcm), (d.controller.blocks[1], built.plants.pzt)], drive.computation_delay)
     sens = ct.feedback(ct.ss([], [], [], [[1.0]], dt=ol.dt), ol)
     expect = ct.forced_response(sens, U=target).outputs
     # An ADC LSB of error, amplified a little by the loop, is the whole difference.

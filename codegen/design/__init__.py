@@ -6,9 +6,10 @@ from __future__ import annotations
 
 from ..plant import ConditionedPlant
 from ..spec import ControllerType, DriveSpec, PerActuator
-from .dualstage import Design, design_pid_dual
+from .dualstage import design_pid_dual
+from .model import Controller, Design
 
-__all__ = ["design", "Design"]
+__all__ = ["design", "Design", "Controller"]
 
 
 def design(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:

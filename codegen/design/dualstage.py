@@ -22,7 +22,6 @@ Design order, following §4.2 (Eq. 51-52):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,37 +29,11 @@ from ..discretize import discretize_block
 from ..errors import DesignError
 from ..plant import ConditionedPlant
 from ..spec import DriveSpec, PerActuator
-from .blocks import ControllerBlock, DiscreteBlock
 from .loops import LoopMargins, analyze_loop, loop_grid, path_response
+from .model import Controller, Design
 from .pid import tune_pid
 
-__all__ = ["Design", "design_pid_dual"]
-
-
-@dataclass(frozen=True)
-class Design:
-    """Designed controller: continuous and discrete blocks, and loop figures.
-
-    ``blocks`` and ``discrete`` list the LTI elements the ISR runs, in ISR
-    order; each actuator command is the sum of the blocks whose ``output``
-    names it.  ``loops`` holds the margins of the ``vcm``, ``pzt`` and
-    ``dual`` open loops; ``handoff_hz`` is the highest frequency where
-    ``|Cv Pv| = |Cm Pm|``.
-    """
-
-    drive: DriveSpec
-    plants: PerActuator[ConditionedPlant]
-    blocks: tuple[ControllerBlock, ...]
-    discrete: tuple[DiscreteBlock, ...]
-    loops: dict[str, LoopMargins]
-    handoff_hz: float
-    sensitivity_db_at_100_rad_s: float
-    sums: tuple[tuple[str, tuple[str, ...]], ...] = ()
-
-    @property
-    def uses_reference(self) -> bool:
-        return any(b.input == "reference" for b in self.discrete) or \
-            any("reference" in p for _, p in self.sums)
+__all__ = ["design_pid_dual"]
 
 
 def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
@@ -105,8 +78,8 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
                           f"{loops['dual'].crossover_hz:.1f} Hz")
     w100 = np.array([100.0])
     s100 = 1.0 / abs(1.0 + path_response(vcm_path, delay, w100)[0] + path_response(pzt_path, delay, w100)[0])
-    return Design(drive=drive, plants=plants, blocks=(vcm, pzt), discrete=(vcm_d, pzt_d), loops=loops,
-                  handoff_hz=handoff, sensitivity_db_at_100_rad_s=20 * math.log10(s100))
+    return Design(drive=drive, plants=plants, controller=Controller((vcm_d, pzt_d)), loops=loops,
+                  handoff_hz=handoff, sensitivity_db_at_100_rad_s=20 * math.log10(s100), continuous=(vcm, pzt))
 
 
 def _check_floors(actuator: str, m: LoopMargins, pm_floor: float, gm_floor: float, what: str) -> None:

@@ -36,9 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..design.blocks import DiscreteBlock
-from ..design.dualstage import Design
+from ..design.model import Controller
 from ..lti import PoleResidue, Zpk, match_roots
-from ..spec import ACTUATORS
+from ..spec import ACTUATORS, DriveSpec
 
 __all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
 
@@ -280,27 +280,26 @@ def _part_ops(part, src: str, block: DiscreteBlock, scale: float, name, ops: lis
     return [(Tap(prev, 0), 1.0)]
 
 
-def realize(design: Design) -> Network:
-    """Build the ISR network of a design (float, normalised units).
+def realize(controller: Controller, drive: DriveSpec) -> Network:
+    """Build the ISR network of a controller (float, normalised units).
 
     Blocks are taken in design order; an intermediate signal (a sum) becomes
     one op, made when the first block that reads it is reached, from its
     pass-through inputs and the contributions of the blocks that wrote it.
     """
-    drive = design.drive
-    inputs = ["error"] + (["reference"] if design.uses_reference else [])
+    inputs = ["error"] + (["reference"] if controller.uses_reference else [])
     ops: list[Op] = [Op(name=name, kind=OpKind.INPUT, taps=(), coefs=(), block="",
                         label=f"{'focus error' if name == 'error' else 'reference'}, ADC code",
                         domain="adc", source=name) for name in inputs]
     pending: dict[str, list[tuple[Tap, float]]] = {a: [] for a in ACTUATORS}
-    for name, passthrough in design.sums:
+    for name, passthrough in controller.sums:
         pending[name] = [(Tap(p, 0), 1.0) for p in passthrough]
     done = set(inputs)
 
     def full_scale(domain: str) -> float:
         return drive.adc.full_scale_m if domain == "adc" else drive.dac[domain].full_scale
 
-    for block in design.discrete:
+    for block in controller.blocks:
         if block.input not in done:
             terms = pending.pop(block.input)
             ops.append(Op(name=block.input, kind=OpKind.SECTION, taps=tuple(t for t, _ in terms),

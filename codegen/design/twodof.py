@@ -1,0 +1,71 @@
+"""Two-degree-of-freedom reference response (thesis §2.4).
+
+The thesis sets ``G_ry = N R`` with the feed-forward ``C2 = D R + C1 (N R - 1)``
+(u = C1 (r - y) + C2 r).  servogen chooses ``R = R_m / N_mp``: the reference
+model R_m(s) = w^n / (s + w)^n of the config, times the inverse of N's
+invertible factor, so the reference response is
+
+    G_ry = N R = N_r R_m                 (delay and sampling zeros, then the model)
+
+and not the state-feedback dynamics of N.  C2 is never built as one block: it
+contains C1's integrators, which would have to cancel exactly.  Substituting
+it, ``u = C1 (r - y) + C2 r = C1 (e + (N R - 1) r) + D R r``, so the ISR runs
+
+* ``model``: ``N R - 1 = N_r R_m - 1`` on the reference, added to the focus
+  error (the feedback then acts on the model-following error r_m - y);
+* ``ff``: ``D R = R_m N_r / P`` on the reference, into the VCM;
+
+both stable.  ``D R`` is the minimum-phase part of the plant inverse, so its
+zeros are the plant's poles and its poles are N's zeros inside the unit circle.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..lti import Zpk
+from ..spec import ReferenceModelSpec
+from .coprime import Coprime
+
+__all__ = ["reference_model", "model_error_block", "feedforward_block"]
+
+
+def reference_model(spec: ReferenceModelSpec, dt: float) -> Zpk:
+    """R_m(z) = ((1 - p) z / (z - p))^n, p = exp(-w T): the poles of w^n/(s + w)^n, DC gain 1."""
+    p = math.exp(-2 * math.pi * spec.bandwidth_hz * dt)
+    return Zpk.of([0.0] * spec.order, [p] * spec.order, (1.0 - p) ** spec.order, dt)
+
+
+def model_error_block(cp: Coprime, rm: Zpk) -> Zpk:
+    """N_r R_m - 1, in zpk form (its zeros from one polynomial; the poles stay exact)."""
+    dt = rm.dt
+    n = len(rm.poles)
+    p = rm.poles[0].real
+    # In x = z^-1: N_r(x) (1 - p)^n / (1 - p x)^n - 1 = [ (1-p)^n N_r(x) - (1 - p x)^n ] / (1 - p x)^n
+    den = np.array([1.0])
+    for _ in range(n):
+        den = np.convolve(den, [1.0, -p])
+    num = np.zeros(max(len(den), len(cp.nr)))
+    num[: len(cp.nr)] += (1.0 - p) ** n * cp.nr
+    num[: len(den)] -= den
+    length = len(num)
+    lead = np.flatnonzero(np.abs(num) > 1e-15 * np.max(np.abs(num)))[0]
+    zeros = np.roots(num[lead:])
+    poles = np.concatenate([[p] * n, np.zeros(length - 1 - n)])
+    return Zpk.of(zeros, poles, num[lead], dt)
+
+
+def feedforward_block(cp: Coprime, rm: Zpk, plant_poles: np.ndarray, plant_dc_gain: float) -> Zpk:
+    """D R = R_m N_r / P: zeros at the plant's poles, poles at N's inside zeros (and z = 0).
+
+    The gain is fixed by the DC condition D R (1) = 1 / P(1) (G_ry(1) = 1).
+    """
+    dt = rm.dt
+    n_plant = len(plant_poles)
+    inside = np.array(cp.zeros_inside, dtype=complex)
+    zeros = np.concatenate([np.exp(plant_poles * dt), rm.z])
+    poles = np.concatenate([inside, np.zeros(n_plant - len(inside)), rm.p])
+    shape = Zpk.of(zeros, poles, 1.0, dt)
+    gain = 1.0 / (plant_dc_gain * np.real(shape.at(np.array([1.0]))[0]))
+    return Zpk.of(zeros, poles, gain, dt)
