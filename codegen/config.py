@@ -282,9 +282,12 @@ def _robust(t: Table, fs: float) -> RobustSpec:
         dominant_mode_hz=rt.take_optional_float("dominant_mode_hz", positive=True, hi=fs / 2),
         epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm)
     rt.done()
-    loops = PerActuator(*(_robust_loop(t.take_table(a), a, fs) for a in ACTUATORS))
+    vcm = _robust_loop(t.take_table("vcm"), "vcm", fs)
+    pt = t.take_table("pzt")
+    design = pt.take_str("design", "coprime", pattern="coprime|lead", what="'coprime' or 'lead'")
+    pzt = _robust_loop(pt, "pzt", fs) if design == "coprime" else _pid_loop(pt, "pzt")
     t.done()
-    return RobustSpec(loops=loops, robustness=robustness)
+    return RobustSpec(vcm=vcm, pzt=pzt, robustness=robustness)
 
 
 def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:

@@ -229,11 +229,11 @@ class GainSpec:
 
 @dataclass(frozen=True)
 class QFilterSpec:
-    """The DOB's Q-filter g(z) = b(z^-1) / (1 - p z^-1)^order, p = exp(-2 pi cutoff T).
+    """The DOB's Q-filter g = (1 + z^-1)^r b(z^-1) / (1 - p z^-1)^order, p = exp(-2 pi cutoff T).
 
     b is solved so that g(1) = 1 and 1 - g N_r has ``zeros_at_dc`` zeros at
-    z = 1; ``relative_degree`` (samples) of the loop filter g N_r must be at
-    least that of N (None: exactly that of N).
+    z = 1; the relative degree r (continuous-time sense: zeros at the Nyquist
+    frequency) must be at least that of N (None: exactly that of N).
     """
 
     type: QFilterType
@@ -274,8 +274,16 @@ class RobustnessSpec:
 
 @dataclass(frozen=True)
 class RobustSpec:
-    loops: PerActuator[RobustLoopSpec]
+    """The VCM gets the coprime design (DOB + 2DOF); the PZT either the coprime
+    design too, or a lead compensator tuned on the dual loop with the robust
+    VCM (``PidLoopSpec``, the baseline's rule)."""
+
+    vcm: RobustLoopSpec
+    pzt: Union[RobustLoopSpec, PidLoopSpec]
     robustness: RobustnessSpec
+
+    def loop(self, actuator: str):
+        return self.vcm if actuator == "vcm" else self.pzt
 
 
 @dataclass(frozen=True)

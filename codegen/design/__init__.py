@@ -15,4 +15,5 @@ __all__ = ["design", "Design", "Controller"]
 def design(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
     if drive.controller.type is ControllerType.PID:
         return design_pid_dual(drive, plants)
-    raise NotImplementedError(drive.controller.type)
+    from .robustdual import design_robust_dual
+    return design_robust_dual(drive, plants)

@@ -101,7 +101,8 @@ def _params_for(value: complex, wc: float, loop: PidLoopSpec, field: str) -> Pid
 
 
 def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: int,
-             clamp: float, other: Callable[[np.ndarray], np.ndarray] | None = None) -> ControllerBlock:
+             clamp: float, other: Callable[[np.ndarray], np.ndarray] | None = None,
+             field_prefix: str | None = None) -> ControllerBlock:
     """Tune one PID so the discrete loop crosses 0 dB at the target with the target phase.
 
     Parameters
@@ -118,13 +119,15 @@ def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: i
     other : callable, optional
         Response of the loop that runs in parallel (``Cv Pv`` when tuning the
         PZT), added before matching the target.
+    field_prefix : str, optional
+        Config path of ``loop``, for messages (default ``controller.pid.<actuator>``).
 
     Raises
     ------
     DesignError
         When the lead/lag network would need more phase than allowed.
     """
-    field = f"controller.pid.{actuator}.phase_margin_deg"
+    field = f"{field_prefix or f'controller.pid.{actuator}'}.phase_margin_deg"
     wc = 2 * math.pi * loop.crossover_hz
     w = np.array([wc])
     fs = plant.fs_hz

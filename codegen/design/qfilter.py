@@ -1,10 +1,22 @@
 """The DOB's Q-filter g (thesis Eq. 4), designed against N's non-invertible part.
 
-With ``x = z^-1``, ``g(x) = x^e b(x) / (1 - p x)^m`` where p = exp(-2 pi f_c T),
-m is the order and e the extra delay (``relative_degree`` minus N's).  The
-k coefficients of b are solved from the k linear conditions
+With ``x = z^-1``,
 
-    d^j/dx^j [ a(x) - x^e b(x) n_r(x) ] at x = 1  = 0,    j = 0..k-1
+    g(x) = (1 + x)^r b(x) / (1 - p x)^m,      p = exp(-2 pi f_c T)
+
+with m the order and r the relative degree.  Relative degree is meant as in
+continuous time (the thesis' "at least that of N", so that g / N is proper
+and rolls off): under the bilinear map a zero at s = infinity lands on
+z = -1, so g gets r zeros at the Nyquist frequency, and with b of degree
+k - 1 it is the discrete image of a g(s) with m poles and m - r finite
+zeros; m >= r + k - 1.  The discrete relative degree of N (delay and ZOH) is
+carried by N_r, so g N_r is causal whatever r is.  Without the Nyquist
+zeros, Q = Y g / N_mp would keep the inverse plant's gain up to the Nyquist
+frequency (1e9 V/m for the VCM: one ADC LSB would saturate the DAC).
+
+The k coefficients of b are solved from the k linear conditions
+
+    d^j/dx^j [ a(x) - (1 + x)^r b(x) n_r(x) ] at x = 1  = 0,    j = 0..k-1
 
 so that ``1 - g N_r`` has k zeros at z = 1 (s = 0): g(1) = 1 (j = 0), and
 the sensitivity ``S = D Y (1 - g N_r)`` falls as (omega T)^k at low
@@ -56,24 +68,39 @@ def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, f
                     field: str) -> QFilter:
     """Solve the Q-filter for the loop filter g N_r.
 
+    Parameters
+    ----------
+    spec : QFilterSpec
+    nr : ndarray
+        N_r in ascending powers of z^-1.
+    n_relative_degree : int
+        Relative degree of N in continuous time (the plant's: poles minus zeros).
+    fs_hz : float
+    field : str
+        Config path of the Q-filter, for messages.
+
     Raises
     ------
     DesignError
-        For a relative degree below N's, or a ``1 - g N_r`` with zeros outside
-        the unit circle (the DOB controller would be unstable).
+        For a relative degree below N's, too low an order, or a ``1 - g N_r``
+        with zeros outside the unit circle (the DOB controller would be unstable).
     """
-    rel = spec.relative_degree if spec.relative_degree is not None else n_relative_degree
-    if rel < n_relative_degree:
-        raise DesignError(f"{field}.relative_degree", f"{rel} is below the relative degree of N, "
-                          f"{n_relative_degree} samples (computation delay plus the ZOH plant's own): "
-                          "Q = Y g / N would not be causal")
-    extra = rel - n_relative_degree
-    nq = np.concatenate([np.zeros(extra), nr])            # x^e n_r
+    r = spec.relative_degree if spec.relative_degree is not None else n_relative_degree
+    k = spec.zeros_at_dc
+    if r < n_relative_degree:
+        raise DesignError(f"{field}.relative_degree", f"{r} is below the relative degree of N, "
+                          f"{n_relative_degree} (the plant's): g / N would not be proper")
+    if spec.order < r + k - 1:
+        raise DesignError(f"{field}.order", f"{spec.order} is too low: relative degree {r} and "
+                          f"zeros_at_dc {k} need at least {r + k - 1} poles")
+    nyquist = np.array([1.0])
+    for _ in range(r):
+        nyquist = np.convolve(nyquist, [1.0, 1.0])
+    nq = np.convolve(nyquist, nr)                          # (1 + x)^r n_r
     p = math.exp(-2 * math.pi * spec.cutoff_hz / fs_hz)
     a = np.array([1.0])
     for _ in range(spec.order):
         a = np.convolve(a, [1.0, -p])
-    k = spec.zeros_at_dc
     m = np.zeros((k, k))
     rhs = np.array([_derivative_at_one(a, j) for j in range(k)])
     for i in range(k):
@@ -83,7 +110,7 @@ def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, f
         for j in range(k):
             m[j, i] = _derivative_at_one(prod, j)
     b = np.linalg.solve(m, rhs)
-    b_full = np.concatenate([np.zeros(extra), b])
+    b_full = np.convolve(nyquist, b)
     bn = np.convolve(b, nq)
     c = np.zeros(max(len(a), len(bn)))
     c[: len(a)] += a

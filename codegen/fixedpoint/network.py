@@ -16,9 +16,10 @@ Realisation of one block, branch by branch (``part(z) (z/(z-1))^k``):
   section per real pole and one second-order section per complex pole pair,
   never a high-order direct form (the poles sit near z = 1).  Zeros are
   paired with the nearest poles; sections run in order of increasing pole
-  radius, so the poles closest to the unit circle come last (scipy's
-  ``zpk2sos`` rule); the gain is spread evenly over the sections.  DF-I with
-  a wide accumulator rounds once per section, at its output;
+  radius (scipy's ``zpk2sos`` rule), then reordered by adjacent swaps while
+  the worst-case rounding noise at the output falls; the gain is spread
+  evenly over the sections.  DF-I with a wide accumulator rounds once per
+  section, at its output;
 * a pole-residue part is a bank of parallel sections, one per real pole or
   complex pair, plus its direct term;
 * each accumulator of the chain is ``I[n] = clamp(I[n-1] + v[n])``, clamped
@@ -31,9 +32,11 @@ Each actuator command is the sum of the outputs of the blocks that drive it.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from ..design.blocks import DiscreteBlock
 from ..design.model import Controller
@@ -154,8 +157,11 @@ def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray,
             assigned[i] = []
     if complex_zeros:
         # Complex zero pairs left over but only real poles to carry them: put
-        # two real poles into one second-order section per pair.
-        singles = [i for i in order if len(pole_groups[i]) == 1 and not assigned[i]]
+        # two real poles into one second-order section per pair, the fastest
+        # first (poles at z = 0 give a section with no recursion, hence no
+        # noise gain; two slow poles would amplify its rounding ~1/(1-p)^2).
+        singles = sorted((i for i in order if len(pole_groups[i]) == 1 and not assigned[i]),
+                         key=lambda i: abs(pole_groups[i][0]))
         for pair in complex_zeros:
             if len(singles) < 2:
                 raise ValueError(f"block {block_name}: cannot section its zeros (improper part)")
@@ -168,16 +174,62 @@ def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray,
     n = max(len(groups), 1)
     total = rest.gain * scale
     each = abs(total) ** (1.0 / n)
-    out = []
     if not groups:
         return [(np.array([total]), np.array([1.0]))]
-    for idx, (poles, zeros) in enumerate(groups):
+    sections = []
+    for poles, zeros in groups:
         a = np.real(np.poly(poles))
         b = np.real(np.poly(zeros)) if zeros else np.array([1.0])
-        b = np.concatenate([np.zeros(len(poles) - len(zeros)), b])
-        g = each * (np.sign(total) if idx == 0 else 1.0)
-        out.append((g * b, a))
-    return out
+        sections.append((each * np.concatenate([np.zeros(len(poles) - len(zeros)), b]), a))
+    sections = _order_for_noise(sections)
+    b0, a0 = sections[0]
+    sections[0] = (b0 * (np.sign(total) or 1.0), a0)
+    return sections
+
+
+def _noise_cost(sections: list[tuple[np.ndarray, np.ndarray]], length: int) -> float:
+    """Sum over nodes of (node bound) x (l1 gain of its rounding to the output).
+
+    Each node's format follows its bound, so its rounding error scales with
+    it; this is the worst-case output error of the cascade up to a constant.
+    """
+    impulse = np.zeros(length)
+    impulse[0] = 1.0
+    forward = []          # input -> node i
+    x = impulse
+    for b, a in sections:
+        x = lfilter(b, a, x)
+        forward.append(float(np.sum(np.abs(x))))
+    cost = 0.0
+    for i, (_, a) in enumerate(sections):
+        g = lfilter([1.0], a, impulse)
+        for b2, a2 in sections[i + 1:]:
+            g = lfilter(b2, a2, g)
+        cost += forward[i] * float(np.sum(np.abs(g)))
+    return cost
+
+
+def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Reorder a cascade by adjacent swaps while the rounding-noise cost falls.
+
+    Starts from increasing pole radius (scipy's ``zpk2sos`` order); a cascade of
+    one section is left alone.
+    """
+    if len(sections) < 2:
+        return sections
+    radius = max(float(np.max(np.abs(np.roots(a)))) if len(a) > 1 else 0.0 for _, a in sections)
+    length = int(min(max(256, 4 * math.ceil(math.log(1e-9) / math.log(max(radius, 1e-3)))), 1 << 15))
+    best = list(sections)
+    cost = _noise_cost(best, length)
+    improved = True
+    while improved:
+        improved = False
+        for i in range(len(best) - 1):
+            trial = best[:i] + [best[i + 1], best[i]] + best[i + 2:]
+            c = _noise_cost(trial, length)
+            if c < cost * (1 - 1e-9):
+                best, cost, improved = trial, c, True
+    return best
 
 
 def _parallel(rest: PoleResidue, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -1,0 +1,239 @@
+"""Stage 3, robust: DOB + 2DOF on the VCM and a robust PZT in the dual loop (thesis ch. 2, §4).
+
+For each actuator, on its delayed ZOH plant: the state feedback F and the
+observer L of the config, the doubly coprime factorisation, and (where the
+config gives a Q-filter) the DOB controller C1 of Eq. 5; without one, the
+central controller X/Y.  The VCM also gets the 2DOF of §2.4.
+
+Signal flow (Fig. 4.4, Eq. 53 with the feed-forward on the VCM only):
+
+    fb_error = error + (N_r R_m - 1) reference        (model-following error r_m - y)
+    vcm      = C1v fb_error + D R reference
+    pzt      = C1m fb_error
+
+so y follows ``r_m = N_r R_m r`` exactly for the nominal plant, whatever the
+feedback does; both controllers act on the deviation from the model.
+
+The PZT gets no DOB integrators by default: its right-half-plane zeros and
+its few-micrometre stroke do not allow a DOB with g(1) = 1, whose integral
+action would move the VCM's DC load onto the PZT.  It gets the coprime
+(observer-based) robust controller, with no integrator, so the VCM owns DC
+(Eq. 51) and the PZT command stays within its DAC full scale (its stroke).
+
+Checks: both central controllers stable (the closed-form realisation needs
+it), the VCM loop stable on its own, the dual loop stable, the margin floors
+on the VCM, PZT and dual loops (computation delay included), and the robust
+stability sweep of :mod:`codegen.design.robust`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import control as ct
+import numpy as np
+
+from ..errors import DesignError
+from ..plant import ConditionedPlant
+from ..discretize import discretize_block
+from ..spec import DriveSpec, PerActuator, RobustLoopSpec
+from .blocks import Branch, DiscreteBlock
+from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_gain
+from .dob import dob_branches
+from .dualstage import _handoff, design_pid_dual
+from .pid import tune_pid
+from .loops import LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
+from .model import Controller, Design
+from .qfilter import QFilter, design_q_filter
+from .robust import robust_report
+from .twodof import feedforward_block, model_error_block, reference_model
+
+__all__ = ["design_robust_dual"]
+
+
+def _factor(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopSpec,
+            actuator: str) -> tuple[Coprime, QFilter | None]:
+    base = f"controller.robust.{actuator}"
+    delay = drive.computation_delay
+    p = delayed_plant(plant, delay)
+    f = feedback_gain(p, spec.feedback, plant.order, delay, f"{base}.feedback_{spec.feedback.method.value}")
+    l = observer_gain(p, spec.observer, plant.order, delay, f"{base}.observer_{spec.observer.method.value}")
+    cp = factorize(p, f, l)
+    radius = float(np.max(np.abs(np.linalg.eigvals(cp.central.a))))
+    if radius >= 1.0:
+        raise DesignError(f"{base}.observer_{spec.observer.method.value}",
+                          f"the central controller X/Y is unstable (pole at |z| = {radius:.4f}); its "
+                          "closed form would have no worst-case bound: choose other feedback or observer poles")
+    q = None
+    if spec.q_filter is not None:
+        continuous_rd = len(plant.poles) - len(plant.zeros)
+        q = design_q_filter(spec.q_filter, cp.nr, continuous_rd, drive.sample_rate_hz, f"{base}.q_filter")
+    return cp, q
+
+
+def _block(name: str, kind: str, source: str, target: str, branches: tuple[Branch, ...], drive: DriveSpec,
+           actuator: str, anti_windup: float, params: dict) -> DiscreteBlock:
+    return DiscreteBlock(name=name, kind=kind, input=source, output=target, fs_hz=drive.sample_rate_hz,
+                         branches=branches, clamp=anti_windup * drive.dac[actuator].full_scale, method=None,
+                         params=params)
+
+
+def _params(cp: Coprime, q: QFilter | None) -> dict:
+    out = {
+        "feedback_poles_z": [[float(v.real), float(v.imag)] for v in np.linalg.eigvals(cp.n.a)],
+        "observer_poles_z": [[float(v.real), float(v.imag)] for v in np.linalg.eigvals(cp.x.a)],
+        "central_poles_z": [[float(v.real), float(v.imag)] for v in np.linalg.eigvals(cp.central.a)],
+        "n_relative_degree": cp.relative_degree,
+        "n_zeros_inverted": [[float(v.real), float(v.imag)] for v in cp.zeros_inside],
+        "n_zeros_not_inverted": [[float(v.real), float(v.imag)] for v in cp.zeros_outside],
+        "n_r": [float(v) for v in cp.nr],
+        "bezout_error": cp.bezout_error(np.exp(1j * np.linspace(1e-4, math.pi, 400))),
+    }
+    if q is not None:
+        out["q_filter"] = {"b": [float(v) for v in q.b], "a": [float(v) for v in q.a],
+                           "zeros_at_dc": q.zeros_at_dc, "cutoff_hz": q.cutoff_hz,
+                           "c_hat_roots_z": [[float(v.real), float(v.imag)] for v in q.c_hat_roots()]}
+    return out
+
+
+def _check(name: str, m: LoopMargins, gm_floor: float, pm_floor: float, need_stable: bool) -> None:
+    if need_stable and not m.closed_loop_stable:
+        raise DesignError("controller.robust", f"the {name} loop is unstable in closed loop (pole at |z| = "
+                          f"{m.max_closed_loop_pole:.6f})")
+    for f_hz, pm in zip(m.crossovers_hz, m.phase_margins_deg):
+        if abs(pm) < pm_floor - 1e-6:
+            raise DesignError("controller.robust.phase_margin_deg",
+                              f"the {name} loop crosses 0 dB at {f_hz:.1f} Hz with {pm:.1f} deg of phase margin, "
+                              f"below the floor of {pm_floor:g} deg")
+    if m.gain_margin_db < gm_floor:
+        raise DesignError("controller.robust.gain_margin_db", f"the {name} loop has {m.gain_margin_db:.1f} dB "
+                          f"of gain margin, below the floor of {gm_floor:g} dB")
+    if m.gain_reduction_margin_db is not None and m.gain_reduction_margin_db < gm_floor:
+        raise DesignError("controller.robust.gain_margin_db", f"the {name} loop is conditionally stable with "
+                          f"{m.gain_reduction_margin_db:.1f} dB of gain reduction margin, below the floor of "
+                          f"{gm_floor:g} dB")
+
+
+def _settling(sys: ct.StateSpace, fs: float, band: float = 0.02) -> float | None:
+    n = int(0.05 * fs)
+    y = ct.forced_response(sys, U=np.ones(n)).outputs
+    final = y[-1]
+    outside = np.flatnonzero(np.abs(y - final) > band * abs(final))
+    if len(outside) == 0:
+        return 0.0
+    return None if outside[-1] >= n - 1 else float((outside[-1] + 1) / fs)
+
+
+def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: DiscreteBlock, source: str,
+               name_suffix: str = "") -> tuple[DiscreteBlock, Coprime | None]:
+    """The PZT controller, designed against the dual loop with ``vcm`` closing the VCM path."""
+    spec = drive.controller.robust
+    assert spec is not None
+    loop = spec.pzt
+    if isinstance(loop, RobustLoopSpec):
+        cp, q = _factor(drive, plants.pzt, loop, "pzt")
+        name = ("pzt_dob" if q is not None else "pzt_robust") + name_suffix
+        return _block(name, "dob" if q is not None else "coprime", source, "pzt", dob_branches(cp, q), drive,
+                      "pzt", loop.anti_windup, _params(cp, q)), cp
+    delay = drive.computation_delay
+    cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
+                    other=lambda w: path_response((vcm, plants.vcm), delay, w), field_prefix="controller.robust.pzt")
+    block = discretize_block(cont, drive.sample_rate_hz)
+    return dataclasses.replace(block, name="pzt_lead" + name_suffix, kind="lead", input=source), None
+
+
+def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
+    """The robust dual-stage design and its comparisons.
+
+    Raises
+    ------
+    DesignError
+        Naming the config field behind a target that cannot be met.
+    """
+    spec = drive.controller.robust
+    assert spec is not None
+    delay = drive.computation_delay
+    fs = drive.sample_rate_hz
+    pid = design_pid_dual(drive, plants)
+    rm_spec = spec.vcm.reference_model
+    source = "fb_error" if rm_spec is not None else "error"
+    cp_v, q_v = _factor(drive, plants.vcm, spec.vcm, "vcm")
+    vcm_fb = _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
+                    source, "vcm", dob_branches(cp_v, q_v), drive, "vcm", spec.vcm.anti_windup, _params(cp_v, q_v))
+    pzt_fb, _cp_m = _pzt_block(drive, plants, vcm_fb, source)
+    if rm_spec is not None:
+        rm = reference_model(rm_spec, 1.0 / fs)
+        info = {"reference_model_hz": rm_spec.bandwidth_hz, "order": rm_spec.order}
+        model = _block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
+                       (Branch(model_error_block(cp_v, rm)),), drive, "vcm", 1.0, info)
+        ff = _block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
+                    (Branch(feedforward_block(cp_v, rm, plants.vcm.poles, plants.vcm.dc_gain)),), drive, "vcm",
+                    1.0, info)
+        controller = Controller((model, vcm_fb, pzt_fb, ff), (("fb_error", ("error",)),))
+    else:
+        controller = Controller((vcm_fb, pzt_fb))
+
+    grid = loop_grid(fs)
+    vcm_path = (vcm_fb, plants.vcm)
+    pzt_path = (pzt_fb, plants.pzt)
+    loops = {"vcm": analyze_loop([vcm_path], delay, fs, grid),
+             "pzt": analyze_loop([pzt_path], delay, fs, grid),
+             "dual": analyze_loop([vcm_path, pzt_path], delay, fs, grid)}
+    rob = spec.robustness
+    _check("VCM", loops["vcm"], rob.gain_margin_db, rob.phase_margin_deg, need_stable=True)
+    _check("dual", loops["dual"], rob.gain_margin_db, rob.phase_margin_deg, need_stable=True)
+    _check("PZT", loops["pzt"], rob.gain_margin_db, rob.phase_margin_deg, need_stable=False)
+
+    w100 = np.array([100.0])
+    s100 = 1.0 / abs(1.0 + path_response(vcm_path, delay, w100)[0] + path_response(pzt_path, delay, w100)[0])
+    handoff = _handoff(grid, path_response(vcm_path, delay, grid), path_response(pzt_path, delay, grid))
+    robust = robust_report(plants.vcm, drive.plants.vcm.output_unit_m, cp_v, q_v, vcm_fb, pzt_path, delay, rob,
+                           grid)
+    robust["pzt_stroke_m"] = abs(plants.pzt.dc_gain) * drive.dac.pzt.full_scale
+    if not robust["all_stable"]:
+        raise DesignError("controller.robust.robustness.ks_scale",
+                          f"a closed loop with the VCM spring constant scaled within {list(rob.ks_scale)} is "
+                          f"unstable (pole at |z| = {robust['max_closed_loop_pole']:.6f})")
+
+    comparisons = {"pid": pid.controller,
+                   "feedback": Controller(tuple(dataclasses.replace(b, input="error") for b in (vcm_fb, pzt_fb)))}
+    notes = []
+    vcm_central = _block("vcm_central", "coprime", "error", "vcm", dob_branches(cp_v, None), drive, "vcm",
+                         spec.vcm.anti_windup, {})
+    try:
+        pzt_central, _ = _pzt_block(drive, plants, vcm_central, "error", "_central")
+        central_loop = analyze_loop([(vcm_central, plants.vcm), (pzt_central, plants.pzt)], delay, fs, grid)
+        if central_loop.closed_loop_stable:
+            comparisons["robust"] = Controller((vcm_central, pzt_central))
+        else:
+            notes.append("the robust comparison (central X/Y on the VCM) is unstable in the dual loop")
+    except DesignError as exc:
+        notes.append(f"no robust comparison: {exc}")
+    robust["comparison_notes"] = notes
+
+    ol = paths_ss([vcm_path, pzt_path], delay)
+    settle_fb = _settling(ct.feedback(ol, 1), fs)
+    settle_2dof = None
+    if rm_spec is not None:
+        model_ss = controller.block("vcm_2dof_model").ss()
+        settle_2dof = _settling(ct.parallel(model_ss, ct.ss([], [], [], [[1.0]], dt=1 / fs)), fs)  # N_r R_m
+    robust["linear_settling_s"] = {"feedback": settle_fb, "two_dof": settle_2dof}
+    table = (
+        ("|S(j100 rad/s)|", "-60 dB (spec)", f"{20 * math.log10(s100):.1f} dB"),
+        ("||E_in g||_inf, Ks +-20%", "< 1", f"{robust['hinf_Ein_g']:.3f}"),
+        ("all Ks-perturbed loops stable", "yes", "yes" if robust["all_stable"] else "no"),
+        ("||x_pd S||_inf (model units)", "< 0.01", f"{robust['disturbance_norm']:.3g}"),
+        ("step settling, feedback (linear)", "6.2 ms", _ms(settle_fb)),
+        ("step settling, 2DOF (linear)", "5.5 ms", _ms(settle_2dof)),
+        ("VCM loop crossover", "114.57 Hz (seesaw bandwidth)", f"{loops['vcm'].crossover_hz:.1f} Hz"),
+        ("dual loop crossover", "PZT works 1-4 kHz", f"{loops['dual'].crossover_hz:.1f} Hz"),
+        ("dual loop gain / phase margin", ">= 6 dB / 30 deg (target)",
+         f"{loops['dual'].gain_margin_db:.1f} dB / {loops['dual'].phase_margin_deg:.1f} deg"),
+    )
+    return Design(drive=drive, plants=plants, controller=controller, loops=loops, handoff_hz=handoff,
+                  sensitivity_db_at_100_rad_s=20 * math.log10(s100), robust=robust, comparisons=comparisons,
+                  thesis_table=table)
+
+
+def _ms(t: float | None) -> str:
+    return "never within 50 ms" if t is None else f"{1e3 * t:.2f} ms"
