@@ -22,7 +22,7 @@ import control as ct
 import numpy as np
 import scipy.signal as ss
 
-from .design.blocks import Branch, ControllerBlock, DiscreteBlock, add_constant, join_integrator, split_integrator
+from .design.blocks import Branch, ControllerBlock, IntegratorChain, DiscreteBlock, add_constant, join_integrator, split_integrator
 from .lti import Zpk, pencil_zeros, zpk_ss
 from .spec import Discretization
 
@@ -53,10 +53,9 @@ def discretize_block(block: ControllerBlock, fs_hz: float) -> DiscreteBlock:
         total = join_integrator(block.integrator, block.rest, pole=0.0)
         matched = _matched(total, t, 2 * math.pi * block.prewarp_hz)
         integrator, rest = split_integrator(matched, pole=1.0) if block.integrator else (0.0, matched)
-    branches: tuple[Branch, ...] = (Branch(rest),)
+    branches: tuple = (Branch(rest),)
     if integrator:
-        # r / (z - 1) = (r z^-1) z / (z - 1): a delay into one accumulator stage.
-        branches = (Branch(Zpk.of([], [0.0], float(integrator), t), 1),) + branches
+        branches = (IntegratorChain((float(integrator),)),) + branches
     return DiscreteBlock(name=block.name, kind=block.kind, input=block.input, output=block.output,
                          fs_hz=fs_hz, branches=branches, clamp=block.clamp, method=method, params=block.params)
 

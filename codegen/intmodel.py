@@ -24,7 +24,7 @@ from .fixedpoint.arith import round_shift, saturate
 from .lower import MAX_SHIFT, IsrOp, IsrProgram
 from .spec import Rounding
 
-__all__ = ["ProofViolation", "IntegerRun", "run"]
+__all__ = ["ProofViolation", "IntegerRun", "run", "state_trace"]
 
 
 class ProofViolation(ArithmeticError):
@@ -43,14 +43,19 @@ def _delayed(values: list[int], delay: int) -> list[int]:
     return [0] * delay + values[: len(values) - delay]
 
 
-def _terms(op: IsrOp, signals: dict[str, list[int]], n: int) -> list[np.ndarray]:
+def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.ndarray]:
     """Each feed-forward term of ``op`` over the recording (exact object arrays), in C order."""
     out = []
     for t in op.terms:
         if t.signal == op.name:
             continue
         x = np.array(_delayed(signals[t.signal], t.delay), dtype=object)
-        out.append(x << t.shift if t.wide else x * (t.coef << t.shift))
+        if t.wide:
+            out.append(x << t.shift)
+        elif t.shift >= 0:
+            out.append(x * (t.coef << t.shift))
+        else:   # the product rounded into the accumulator (integrator inputs)
+            out.append(np.array([round_shift(v, -t.shift, mode) for v in (x * t.coef).tolist()], dtype=object))
     return out
 
 
@@ -93,7 +98,7 @@ def _check_own_last(op: IsrOp) -> None:
 def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
-    ff = _partial_sums(op, _terms(op, signals, n), n, limit).tolist()
+    ff = _partial_sums(op, _terms(op, signals, n, mode), n, limit).tolist()
     own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     shift = op.shift
     if not own:
@@ -114,8 +119,8 @@ def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int
     return out
 
 
-def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int) -> list[int]:
-    terms = [t.tolist() for t in _terms(op, signals, n)]
+def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
+    terms = [t.tolist() for t in _terms(op, signals, n, mode)]
     lo, hi, limit = op.lo, op.hi, op.acc_bound
     value = 0
     out = [0] * n
@@ -142,7 +147,7 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
     signals: dict[str, list[int]] = {}
     outputs = np.zeros((n, 2), dtype=np.int16)
     for op in program.ops:
-        if not 0 <= op.shift <= MAX_SHIFT or any(not 0 <= t.shift <= MAX_SHIFT for t in op.terms):
+        if not 0 <= op.shift <= MAX_SHIFT or any(abs(t.shift) > MAX_SHIFT for t in op.terms):
             raise ProofViolation(f"{op.name}: a shift outside 0..{MAX_SHIFT} (undefined in the C runtime)")
         if op.kind == "input":
             signals[op.name] = [saturate(v, op.lo, op.hi) for v in columns[op.field]]
@@ -150,12 +155,33 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
             signals[op.name] = _section(op, signals, n, mode)
             _check(op, signals[op.name], op.bound)
         elif op.kind == "integrator":
-            signals[op.name] = _integrator(op, signals, n)
+            signals[op.name] = _integrator(op, signals, n, mode)
         else:
-            acc = _partial_sums(op, _terms(op, signals, n), n, op.acc_bound - _offset(op, mode)).tolist()
+            acc = _partial_sums(op, _terms(op, signals, n, mode), n, op.acc_bound - _offset(op, mode)).tolist()
             values = [round_shift(a, op.shift, mode) for a in acc]
             _check(op, values, op.bound)
             signals[op.name] = values
             col = 0 if op.field == "vcm" else 1
             outputs[:, col] = [saturate(v, op.lo, op.hi) for v in values] if op.saturate else values
     return IntegerRun(outputs=outputs, signals=signals)
+
+
+def state_trace(program: IsrProgram, result: IntegerRun) -> dict[str, np.ndarray]:
+    """The ISR's state struct after every sample, as the model predicts it.
+
+    ``{member: int64 array [n, max(depth, 1)]}``: a history ``x_h`` holds
+    ``x[k], x[k-1], ...`` after sample k (zero before the recording), an
+    integrator its value.  The C state, copied out after every sample by
+    the host harness, must equal this bit for bit.
+    """
+    out = {}
+    for m in program.state_members:
+        if not m.signal:
+            continue
+        values = np.array(result.signals[m.signal], dtype=np.int64)
+        depth = max(m.depth, 1)
+        trace = np.zeros((len(values), depth), dtype=np.int64)
+        for j in range(depth):
+            trace[j:, j] = values[: len(values) - j]
+        out[m.member] = trace
+    return out

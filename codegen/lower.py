@@ -27,7 +27,7 @@ from .fixedpoint.network import OpKind
 from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
 
-__all__ = ["Term", "IsrOp", "History", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
+__all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
 #: The runtime version the generated code requires (major, minor, patch).
 RUNTIME_VERSION = (1, 0, 0)
@@ -87,6 +87,28 @@ class History:
 
 
 @dataclass(frozen=True)
+class StateMember:
+    """One member of ``<prefix>_state_t``, in declaration order.
+
+    The 64-bit members come first, so the struct has no padding but its
+    tail (to 8 bytes), and ``offset`` is the member's byte offset under
+    any C ABI with natural alignment (the host harness checks it against
+    ``sizeof``).
+    """
+
+    member: str       #: C name, e.g. 'error_h' or 'vcm_dob_i1'
+    ctype: str        #: 'int32_t' or 'int64_t'
+    depth: int        #: array length; 0 for a scalar (an integrator's state)
+    signal: str       #: the op whose values it holds
+    offset: int
+    comment: str
+
+    @property
+    def bytes(self) -> int:
+        return (8 if self.ctype == "int64_t" else 4) * max(self.depth, 1)
+
+
+@dataclass(frozen=True)
 class IsrProgram:
     prefix: str
     drive: str
@@ -100,7 +122,8 @@ class IsrProgram:
     ops: tuple[IsrOp, ...]
     histories: tuple[History, ...]
     integrators: tuple[IsrOp, ...]
-    state_bytes: int
+    state_members: tuple[StateMember, ...]
+    state_bytes: int                 #: sizeof(<prefix>_state_t), tail padding included
     header_doc: tuple[str, ...]
     formats: tuple[dict, ...]      #: rows of the header's Q-format table
     guard: str                     #: include guard of <prefix>.h
@@ -139,6 +162,22 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
     return out
 
 
+def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...]) -> tuple[tuple[StateMember, ...], int]:
+    """The state struct's members, 64-bit first (no inner padding), and its size."""
+    rows = [(h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]") for h in histories]
+    rows += [(op.name, "int64_t", 0, op.name, "integrator state") for op in integrators]
+    if not rows:
+        rows = [("unused", "int32_t", 0, "", "no state: C forbids an empty struct")]
+    rows.sort(key=lambda r: r[1] != "int64_t")   # stable: 64-bit members first
+    members, offset = [], 0
+    for member, ctype, depth, signal, comment in rows:
+        m = StateMember(member, ctype, depth, signal, offset, comment)
+        members.append(m)
+        offset += m.bytes
+    align = 8 if any(m.ctype == "int64_t" for m in members) else 4
+    return tuple(members), -(-offset // align) * align
+
+
 def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     """Name every state, format every literal and document every Q format."""
     prefix = drive.prefix
@@ -161,7 +200,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
 
     ops: list[IsrOp] = []
     for op in fixed.ops:
-        if not 0 <= op.shift <= MAX_SHIFT or not all(0 <= k <= MAX_SHIFT for k in op.shifts):
+        if not 0 <= op.shift <= MAX_SHIFT or not all(abs(k) <= MAX_SHIFT for k in op.shifts):
             raise AssertionError(f"{op.name}: a shift outside 0..{MAX_SHIFT} reached the lowering")
         table = f"{prefix}_{op.name}_c" if any(not w for w in op.wide) and op.coefs else ""
         values: list[str] = []
@@ -178,6 +217,12 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                 continue
             coef_c = f"{table}[{len(values)}]"
             values.append(_c32(c))
+            if k < 0:   # an integrator's input: the product rounded into the accumulator
+                terms.append(Term(t.signal, t.delay, c, k, False, "sg_add",
+                                  f"{rshift}(sg_mac(0, {coef_c}, {operand(t.signal, t.delay)}), {-k}u)",
+                                  f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
+                                  f"coef {qformat(spec.coef_bits, e)}, product rounded by 2^{-k}"))
+                continue
             terms.append(Term(t.signal, t.delay, c, k, False, "sg_mac_shl" if k else "sg_mac",
                               f"{coef_c}, {operand(t.signal, t.delay)}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
@@ -219,7 +264,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         updates.append((f"s->{member}[0]", f"s->{op.name}" if wide else op.name))
         histories.append(History(op.name, d, member, "int64_t" if wide else "int32_t", tuple(updates)))
     integrators = tuple(o for o in ops if o.kind == "integrator")
-    state_bytes = sum((8 if h.ctype == "int64_t" else 4) * h.depth for h in histories) + 8 * len(integrators)
+    members, state_bytes = _state_layout(histories, integrators)
 
     formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
                      "q": qformat(word[op.name], op.frac_bits), "bound": op.bound,
@@ -244,7 +289,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       generator_version=__version__, runtime_version=RUNTIME_VERSION,
                       rounding=spec.rounding, rshift_fn=rshift, adc_bits=drive.adc.bits,
                       dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, ops=tuple(ops),
-                      histories=tuple(histories), integrators=integrators, state_bytes=state_bytes,
+                      histories=tuple(histories), integrators=integrators, state_members=members,
+                      state_bytes=state_bytes,
                       header_doc=header_doc, formats=formats, guard=f"{prefix.upper()}_H",
                       runtime_version_c="{}L".format(RUNTIME_VERSION[0] * 10000 + RUNTIME_VERSION[1] * 100
                                                      + RUNTIME_VERSION[2]),

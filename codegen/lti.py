@@ -15,7 +15,7 @@ import scipy.linalg as sla
 import scipy.signal as ss
 
 __all__ = ["Zpk", "PoleResidue", "pole_residue_of_ss", "zpk_ss", "integrator_ss", "sections_of",
-           "match_roots", "pencil_zeros"]
+           "section_groups", "match_roots", "pencil_zeros"]
 
 
 def _as_roots(values) -> tuple[complex, ...]:
@@ -78,6 +78,78 @@ def match_roots(roots: np.ndarray) -> list[tuple[complex, ...]]:
     return groups
 
 
+def section_groups(zpk: Zpk) -> list[tuple[tuple[complex, ...], list[complex]]]:
+    """Poles and zeros grouped into first- and second-order sections.
+
+    One section per real pole or complex pole pair; zeros go to the nearest
+    poles, from the pole closest to the unit circle down; complex zero pairs
+    left over are carried by two real poles merged into one section, the
+    fastest first.  Returned in increasing pole radius (scipy's ``zpk2sos``
+    order), except that an exact zero at z = 1 with a pole at z = 0 (a pure
+    difference) comes last.  Complex zeros always stay with their conjugates.
+    """
+    rest = zpk
+    # An exact zero at z = 1 with a pole at z = 0 is a pure difference x[n] - x[n-1]:
+    # kept apart, it is placed last (see codegen.fixedpoint.network).
+    if 1.0 in rest.zeros and 0j in rest.poles:
+        zeros = list(rest.zeros)
+        zeros.remove(1.0)
+        poles = list(rest.poles)
+        poles.remove(0j)
+        inner = Zpk(tuple(zeros), tuple(poles), rest.gain, rest.dt)
+        return section_groups(inner) + [((0j,), [1.0 + 0j])]
+    pole_groups = sorted(match_roots(rest.p), key=lambda g: abs(g[0]))
+    zero_groups = match_roots(rest.z)
+    complex_zeros = [g for g in zero_groups if len(g) == 2]
+    real_zeros = [g[0] for g in zero_groups if len(g) == 1]
+    # Pair from the pole closest to the unit circle down (it matters most).
+    assigned: dict[int, list[complex]] = {}
+    order = sorted(range(len(pole_groups)), key=lambda i: -abs(pole_groups[i][0]))
+    merged: set[int] = set()
+    for i in order:
+        group = pole_groups[i]
+        centre = group[0]
+        if len(group) == 2:
+            if complex_zeros:
+                j = int(np.argmin([abs(g[0] - centre) for g in complex_zeros]))
+                assigned[i] = list(complex_zeros.pop(j))
+            else:
+                take = []
+                for _ in range(min(2, len(real_zeros))):
+                    j = int(np.argmin([abs(z - centre) for z in real_zeros]))
+                    take.append(real_zeros.pop(j))
+                assigned[i] = take
+        elif real_zeros:
+            j = int(np.argmin([abs(z - centre) for z in real_zeros]))
+            assigned[i] = [real_zeros.pop(j)]
+        else:
+            assigned[i] = []
+    if complex_zeros:
+        # Complex zero pairs left over but only real poles to carry them: put
+        # two real poles into one second-order section per pair, the fastest
+        # first (poles at z = 0 give a section with no recursion, hence no
+        # noise gain; two slow poles would amplify its rounding ~1/(1-p)^2).
+        singles = sorted((i for i in order if len(pole_groups[i]) == 1 and not assigned[i]),
+                         key=lambda i: abs(pole_groups[i][0]))
+        for pair in complex_zeros:
+            if len(singles) < 2:
+                raise ValueError("cannot section the zeros: improper transfer function")
+            i, k = singles.pop(0), singles.pop(0)
+            pole_groups[i] = (pole_groups[i][0], pole_groups[k][0])
+            assigned[i] = list(pair)
+            merged.add(k)
+    groups = [(pole_groups[i], assigned.get(i, [])) for i in range(len(pole_groups)) if i not in merged]
+    groups = [(pole_groups[i], assigned.get(i, [])) for i in range(len(pole_groups)) if i not in merged]
+    # Real zeros still left go to the nearest section with room for them.
+    for z in sorted(real_zeros, key=lambda v: -abs(v)):
+        room = [g for g in groups if len(g[1]) < len(g[0])]
+        if not room:
+            raise ValueError("cannot section the zeros: improper transfer function")
+        min(room, key=lambda g: min(abs(p - z) for p in g[0]))[1].append(z)
+    groups.sort(key=lambda g: max(abs(p) for p in g[0]))
+    return groups
+
+
 def sections_of(zpk: Zpk) -> np.ndarray:
     """Second-order sections ``[b0, b1, b2, a0, a1, a2]`` (scipy layout)."""
     analog = zpk.dt is None
@@ -88,23 +160,16 @@ def sections_of(zpk: Zpk) -> np.ndarray:
 def zpk_ss(zpk: Zpk) -> ct.StateSpace:
     """A python-control state space of ``zpk`` built as a series of sections.
 
-    Each section is realised on its own (at most 2 states), so no polynomial of
-    degree above two is ever formed.
+    Each section (:func:`section_groups`) is realised on its own (at most 2
+    states), so no polynomial of degree above two is ever formed.
     """
     dt = 0 if zpk.dt is None else zpk.dt
-    pole_groups = match_roots(zpk.p)
-    zero_groups = match_roots(zpk.z)
     sys = ct.ss([], [], [], [[zpk.gain]], dt=dt)
-    zeros_left = [z for g in zero_groups for z in g]
-    for group in pole_groups:
-        take = min(len(group), len(zeros_left))
-        zs = [zeros_left.pop(0) for _ in range(take)]
-        num = np.real(np.poly(zs)) if zs else np.array([1.0])
-        den = np.real(np.poly(group))
+    for poles, zeros in section_groups(zpk):
+        num = np.real(np.poly(zeros)) if zeros else np.array([1.0])
+        den = np.real(np.poly(poles))
         a, b, c, d = ss.tf2ss(num, den)
         sys = ct.series(sys, ct.ss(a, b, c, d, dt=dt))
-    if zeros_left:
-        raise ValueError("improper transfer function: more zeros than poles")
     return sys
 
 

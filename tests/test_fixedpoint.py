@@ -117,7 +117,8 @@ def test_worst_case_inputs_reach_but_never_exceed_the_proved_bounds(built, tmp_p
         c_out = run_replay(exe, inputs, tmp_path)
         assert np.array_equal(model.outputs, c_out), op.name
         reached = abs(model.signals[op.name][-1])
-        if op.kind is OpKind.SECTION:
+        reads_integrator = any(built.fixed.op(t.signal).kind is OpKind.INTEGRATOR for t in op.taps)
+        if op.kind is OpKind.SECTION and not reads_integrator:
             # Sections see only the error input: the worst case must come close to the bound.
             assert 0.9 * op.bound <= reached <= op.bound, (op.name, reached, op.bound)
         else:
@@ -209,7 +210,7 @@ def test_network_is_the_designed_controller(built):
         resp = np.fft.rfft(h[rest_ops[-1]], 2 * n)
         freqs = np.fft.rfftfreq(2 * n) * 2 * np.pi
         got = np.interp(w, freqs, resp.real) + 1j * np.interp(w, freqs, resp.imag)
-        rest = next(b.part for b in block.branches if b.integrators == 0)
+        rest = next(b.part for b in block.branches if hasattr(b, "part"))
         want = rest.at(np.exp(1j * w)) * scale
         assert np.allclose(got, want, rtol=2e-3, atol=1e-6 * np.max(np.abs(want)))
 

@@ -2,12 +2,13 @@
 
 A block maps one ISR signal to another (an actuator command, or a sum that
 feeds further blocks).  A continuous block is kept split as
-``integrator / s + rest(s)``; a discrete block is a sum of *branches*, each a
-stable part followed by a chain of accumulators ``(z / (z - 1))^k``.  The
-split is exact and made analytically by the designer, not found
-numerically: poles at exactly z = 1 are what let the fixed-point stage give
-the integrators exact, clamped accumulators, while every stable part has a
-finite l1 norm and gets worst-case scaling.
+``integrator / s + rest(s)``; a discrete block is a sum of stable *branches*
+and an integrator chain ``sum_m r_m / (z - 1)^m`` fed by the block's input.
+The split is exact and made by the designer (analytically, or by a
+block-diagonalising similarity transform), not by fitting: poles at exactly
+z = 1 are what let the fixed-point stage give the integrators exact, clamped
+accumulators driven by exact codes, while every stable part has a finite l1
+norm and gets worst-case scaling.
 """
 from __future__ import annotations
 
@@ -20,8 +21,8 @@ import numpy as np
 from ..lti import PoleResidue, Zpk, zpk_ss
 from ..spec import ACTUATORS, Discretization
 
-__all__ = ["ControllerBlock", "DiscreteBlock", "Branch", "Part", "part_ss", "add_constant", "split_integrator",
-           "join_integrator"]
+__all__ = ["ControllerBlock", "DiscreteBlock", "Branch", "IntegratorChain", "Part", "part_ss", "add_constant",
+           "split_integrator", "join_integrator"]
 
 
 @dataclass(frozen=True)
@@ -78,32 +79,49 @@ def part_ss(part: Part) -> ct.StateSpace:
 
 @dataclass(frozen=True)
 class Branch:
-    """``part(z) (z / (z - 1))^integrators``: a stable part, then a chain of accumulators.
-
-    ``part`` is a :class:`Zpk` (realised as a cascade of sections) or a
-    :class:`PoleResidue` (parallel sections).  Each accumulator stage is
-    ``I[n] = I[n-1] + v[n]``, so ``r / (z - 1)`` is ``part = r z^-1`` and one stage.
-    """
+    """A stable part: a :class:`Zpk` (realised as a cascade of sections) or a
+    :class:`PoleResidue` (parallel sections)."""
 
     part: Part
-    integrators: int = 0
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        return self.part.at(np.asarray(z, dtype=complex))
+
+    def ss(self, dt: float) -> ct.StateSpace:
+        return part_ss(self.part)
+
+    def poles(self) -> np.ndarray:
+        return self.part.p if isinstance(self.part, Zpk) else self.part.all_poles()
+
+
+@dataclass(frozen=True)
+class IntegratorChain:
+    """``sum_m residues[m-1] / (z - 1)^m``, fed by the block's input.
+
+    Realised as nested accumulators driven by the exact input codes,
+    ``I_m[n] = clamp(I_m[n-1] + r_m x[n-1] + I_{m+1}[n-1])``, so nothing is
+    rounded before it is integrated (a rounding error integrated k times would
+    drift as n^k).
+    """
+
+    residues: tuple[float, ...]
 
     def at(self, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=complex)
-        out = self.part.at(z)
-        if self.integrators:
-            out = out * (z / (z - 1.0)) ** self.integrators
-        return out
+        return sum((r / (z - 1.0) ** m for m, r in enumerate(self.residues, start=1)),
+                   np.zeros(z.shape, dtype=complex))
 
     def ss(self, dt: float) -> ct.StateSpace:
-        sys = part_ss(self.part)
-        for _ in range(self.integrators):
-            sys = ct.series(sys, ct.ss([[1.0]], [[1.0]], [[1.0]], [[1.0]], dt=dt))
-        return sys
+        k = len(self.residues)
+        # x_m[n+1] = x_m[n] + x_{m+1}[n] (x_{k+1} = input): x_m = u / (z - 1)^(k - m + 1)
+        a = np.eye(k) + np.diag(np.ones(k - 1), 1)
+        b = np.zeros((k, 1))
+        b[-1, 0] = 1.0
+        c = np.array([[self.residues[k - m] for m in range(1, k + 1)]])
+        return ct.ss(a, b, c, [[0.0]], dt=dt)
 
     def poles(self) -> np.ndarray:
-        part = self.part.p if isinstance(self.part, Zpk) else self.part.all_poles()
-        return np.concatenate([part, np.ones(self.integrators)])
+        return np.ones(len(self.residues))
 
 
 @dataclass(frozen=True)
@@ -120,7 +138,7 @@ class DiscreteBlock:
     input: str
     output: str
     fs_hz: float
-    branches: tuple[Branch, ...]
+    branches: tuple[Branch | IntegratorChain, ...]
     clamp: float
     method: Discretization | None
     params: dict = field(default_factory=dict, compare=False)
@@ -136,7 +154,7 @@ class DiscreteBlock:
 
     @property
     def integrators(self) -> int:
-        return sum(b.integrators for b in self.branches)
+        return sum(len(b.residues) for b in self.branches if isinstance(b, IntegratorChain))
 
     def at(self, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=complex)

@@ -10,16 +10,18 @@ C1 stabilises the nominal loop internally (Youla); the design still checks
 every closed loop by its eigenvalues.
 
 Realisation.  The controller is computed in closed form, not as the observer
-structure, as two branches whose every root is known analytically:
+structure:
 
     C1 = X/Y + H0(z) (z / (z - 1))^k,      H0 = b / (c_hat N_mp Y)
 
-(from ``1 - g N_r = (1 - z^-1)^k c_hat / a``).  X/Y is the central
-controller in pole-residue form (its poles are the eigenvalues of
-A + LC + (B+LD)F); H0's zeros are the placed poles (of A + BF and A + LC) and
-the roots of b, its poles the roots of c_hat, N's zeros inside the unit circle,
-N_r's delays (z = 0) and the central poles.  The k accumulators carry the
-poles at exactly z = 1.  Why closed form: its fixed-point realisation is
+(from ``1 - g N_r = (1 - z^-1)^k c_hat / a``).  Every root of H0 is known
+(its zeros: the placed poles of A + BF and A + LC, and the roots of b; its
+poles: the roots of c_hat, N's zeros inside the unit circle, N_r's delays at
+z = 0 and the central poles).  The DOB term is split exactly into
+``sum_m r_m / (z - 1)^m`` and a stable rest (:func:`split_integrators`), so
+the integrators are fed by the exact input codes: put after H0 they would
+integrate its rounding k times and drift as n^k.  X/Y is the central
+controller in pole-residue form (poles: the eigenvalues of A + LC + (B+LD)F).  Why closed form: its fixed-point realisation is
 sections fed forward from the input, each rounded once, whose worst-case
 bounds hold for every input; the observer structure feeds the quantised
 command back into the observer states, which then have no input-independent
@@ -27,10 +29,12 @@ bound (and would break the proof's feed-forward structure).
 """
 from __future__ import annotations
 
+import control as ct
 import numpy as np
+import scipy.linalg as sla
 
-from ..lti import Zpk, pole_residue_of_ss
-from .blocks import Branch
+from ..lti import Zpk, pole_residue_of_ss, zpk_ss
+from .blocks import Branch, IntegratorChain
 from .coprime import Coprime
 from .qfilter import QFilter
 
@@ -47,8 +51,72 @@ def _poly_ratio_zpk(num: np.ndarray, den: np.ndarray, dt: float) -> Zpk:
                   n[lead] / d[0], dt)
 
 
-def dob_branches(cp: Coprime, q: QFilter | None) -> tuple[Branch, ...]:
-    """C1 as branches: X/Y (pole-residue), and H0 (zpk) into k accumulators.
+def split_integrators(h0: Zpk, k: int) -> tuple[tuple[float, ...], Zpk]:
+    """``H0 (z/(z-1))^k = sum_m r_m / (z - 1)^m + rest(z)``, exactly, by a similarity transform.
+
+    The series realisation of H0 and the k accumulator stages is brought to
+    real Schur form with the k eigenvalues at 1 first, then block-diagonalised
+    by solving a Sylvester equation (well conditioned: H0's poles stay away
+    from 1).  The unit block is ``I + N`` with N nilpotent, so its transfer is
+    ``sum_j C N^j B / (z - 1)^(j+1)`` and ``r_m = C N^(m-1) B``.  The other block is
+    ``rest``; its zeros are its invariant zeros (slycot), its poles H0's own.
+    """
+    dt = h0.dt
+    sys = zpk_ss(h0)
+    for _ in range(k):
+        sys = ct.series(sys, ct.ss([[1.0]], [[1.0]], [[1.0]], [[1.0]], dt=dt))
+    a, b, c, d = (np.asarray(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
+    t, z, dim = sla.schur(a, output="real", sort=lambda re, im: abs(re - 1.0) < 1e-9 and abs(im) < 1e-9)
+    if dim != k:
+        raise ArithmeticError(f"expected {k} poles at z = 1, found {dim}")
+    t11, t12, t22 = t[:k, :k], t[:k, k:], t[k:, k:]
+    x = sla.solve_sylvester(t11, -t22, -t12)
+    bz, cz = z.T @ b, c @ z
+    b1, b2 = bz[:k] - x @ bz[k:], bz[k:]
+    c1, c2 = cz[:, :k], cz[:, :k] @ x + cz[:, k:]
+    nil = t11 - np.eye(k)
+    residues = tuple(float((c1 @ np.linalg.matrix_power(nil, m - 1) @ b1)[0, 0]) for m in range(1, k + 1))
+    if abs(d[0, 0]) > 1e-12 * np.linalg.norm(b2) * np.linalg.norm(c2):
+        # Biproper: the zeros are the poles of the inverse, eig(A - B C / D).
+        zeros = list(np.linalg.eigvals(t22 - b2 @ c2 / d[0, 0]).astype(complex))
+    else:
+        sb, sc = np.linalg.norm(b2) or 1.0, np.linalg.norm(c2) or 1.0
+        zeros = list(np.asarray(ct.ss(t22, b2 / sb, c2 / sc, d / (sb * sc), dt=dt).zeros(), dtype=complex))
+    poles = list(h0.p)
+    check = np.exp(1j * np.linspace(0.01, 3.1, 200))
+    want = np.array([(c2 @ np.linalg.solve(v * np.eye(t22.shape[0]) - t22, b2) + d)[0, 0] for v in check])
+
+    def fitted(zs: list, ps: list) -> tuple[Zpk, float]:
+        shape = Zpk.of(zs, ps, 1.0, dt).at(check)
+        gain = float(np.real(np.vdot(shape, want) / np.vdot(shape, shape)))
+        rest = Zpk.of(zs, ps, gain, dt)
+        return rest, float(np.max(np.abs(rest.at(check) - want) / np.abs(want)))
+
+    rest, err = fitted(zeros, poles)
+    # H0's poles at z = 0 (N_r's delays) come back with zeros scattered ~1e-3 around
+    # them (a multiple root): the same delays.  Cancel them when that leaves the
+    # response unchanged.
+    at_zero = [p for p in poles if abs(p) < 1e-9]
+    near = sorted((zr for zr in zeros if abs(zr) < 1e-2), key=abs)
+    m = min(len(at_zero), len(near))
+    if m:
+        zs = list(zeros)
+        for zr in near[:m]:
+            zs.remove(zr)
+        ps = list(poles)
+        for p in at_zero[:m]:
+            ps.remove(p)
+        trial, trial_err = fitted(zs, ps)
+        if trial_err < max(1e-7, 10 * err):
+            rest, err = trial, trial_err
+    if err > 1e-6:
+        raise ArithmeticError(f"the rest of the DOB term is not reproduced by its zpk ({err:.2e})")
+    return residues, rest
+
+
+def dob_branches(cp: Coprime, q: QFilter | None) -> tuple:
+    """C1 as branches: X/Y (pole-residue), the rest of the DOB term (zpk), and
+    its integrators ``sum r_m / (z - 1)^m`` (an :class:`IntegratorChain`).
 
     Without a Q-filter the controller is the central one, X / Y.
 
@@ -67,7 +135,8 @@ def dob_branches(cp: Coprime, q: QFilter | None) -> tuple[Branch, ...]:
     y_poles = np.linalg.eigvals(cp.plant.a + cp.l @ cp.plant.c)
     h0 = Zpk.of(np.concatenate([bc.z, n_mp.p, y_poles]), np.concatenate([bc.p, n_mp.z, y_zeros]),
                 bc.gain / n_mp.gain, dt)
-    return (Branch(central), Branch(h0, q.zeros_at_dc))
+    residues, rest = split_integrators(h0, q.zeros_at_dc)
+    return (Branch(central), Branch(rest), IntegratorChain(residues))
 
 
 def youla_response(cp: Coprime, q: QFilter | None, z: np.ndarray) -> np.ndarray:

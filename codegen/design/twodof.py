@@ -38,7 +38,14 @@ def reference_model(spec: ReferenceModelSpec, dt: float) -> Zpk:
 
 
 def model_error_block(cp: Coprime, rm: Zpk) -> Zpk:
-    """N_r R_m - 1, in zpk form (its zeros from one polynomial; the poles stay exact)."""
+    """N_r R_m - 1, in zpk form, with its zero at exactly z = 1.
+
+    ``N_r(1) R_m(1) = 1``, so the numerator has the factor (1 - z^-1); it is
+    divided out exactly and the zero put back as 1.0.  The fixed-point stage
+    keeps it in a first-order section with coefficients g (1, -1), so a
+    constant reference adds nothing to the feedback input, in fixed point as
+    in float (the DOB integrators downstream would integrate any offset).
+    """
     dt = rm.dt
     n = len(rm.poles)
     p = rm.poles[0].real
@@ -50,10 +57,13 @@ def model_error_block(cp: Coprime, rm: Zpk) -> Zpk:
     num[: len(cp.nr)] += (1.0 - p) ** n * cp.nr
     num[: len(den)] -= den
     length = len(num)
-    lead = np.flatnonzero(np.abs(num) > 1e-15 * np.max(np.abs(num)))[0]
-    zeros = np.roots(num[lead:])
+    quotient = np.cumsum(num)[:-1]            # num = (1 - x) quotient, remainder sum(num) = 0
+    if abs(np.sum(num)) > 1e-12 * np.max(np.abs(num)):
+        raise ArithmeticError("N_r R_m - 1 has no zero at z = 1")
+    lead = np.flatnonzero(np.abs(quotient) > 1e-15 * np.max(np.abs(quotient)))[0]
+    zeros = np.concatenate([[1.0], np.roots(quotient[lead:])])
     poles = np.concatenate([[p] * n, np.zeros(length - 1 - n)])
-    return Zpk.of(zeros, poles, num[lead], dt)
+    return Zpk.of(zeros, poles, quotient[lead], dt)
 
 
 def feedforward_block(cp: Coprime, rm: Zpk, plant_poles: np.ndarray, plant_dc_gain: float) -> Zpk:

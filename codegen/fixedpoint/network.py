@@ -10,7 +10,7 @@ a block's output and the actuator commands are in units of their DAC's full
 scale.  A block designed in SI units (actuator units per metre) is scaled by
 ``adc.full_scale_m / dac.full_scale`` on the way in.
 
-Realisation of one block, branch by branch (``part(z) (z/(z-1))^k``):
+Realisation of one block, branch by branch:
 
 * a zpk part is a cascade of direct-form-I sections: one first-order
   section per real pole and one second-order section per complex pole pair,
@@ -22,10 +22,10 @@ Realisation of one block, branch by branch (``part(z) (z/(z-1))^k``):
   section, at its output;
 * a pole-residue part is a bank of parallel sections, one per real pole or
   complex pair, plus its direct term;
-* each accumulator of the chain is ``I[n] = clamp(I[n-1] + v[n])``, clamped
-  to the anti-windup limit (an integrator has an unbounded l1 norm
-  otherwise); a part that is only a gain and a delay is folded into the
-  first accumulator's tap (the PID's ``r / (z - 1)``).
+* the integrator chain ``sum r_m / (z - 1)^m`` is nested int64 accumulators
+  fed by the exact input, ``I_m[n] = clamp(I_m[n-1] + r_m x[n-1] + I_{m+1}[n-1])``,
+  each clamped to the anti-windup limit (an integrator has an unbounded l1
+  norm otherwise); the PID's ``r / (z - 1)`` is a chain of one.
 
 Each actuator command is the sum of the outputs of the blocks that drive it.
 """
@@ -38,9 +38,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import lfilter
 
-from ..design.blocks import DiscreteBlock
+from ..design.blocks import DiscreteBlock, IntegratorChain
 from ..design.model import Controller
-from ..lti import PoleResidue, Zpk, match_roots
+from ..lti import PoleResidue, Zpk, section_groups
 from ..spec import ACTUATORS, DriveSpec
 
 __all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
@@ -129,48 +129,10 @@ class Network:
 
 def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """(b, a) in powers of z^-1 for each cascade section of a zpk part, gain included."""
-    pole_groups = sorted(match_roots(rest.p), key=lambda g: abs(g[0]))
-    zero_groups = match_roots(rest.z)
-    complex_zeros = [g for g in zero_groups if len(g) == 2]
-    real_zeros = [g[0] for g in zero_groups if len(g) == 1]
-    # Pair from the pole closest to the unit circle down (it matters most).
-    assigned: dict[int, list[complex]] = {}
-    order = sorted(range(len(pole_groups)), key=lambda i: -abs(pole_groups[i][0]))
-    merged: set[int] = set()
-    for i in order:
-        group = pole_groups[i]
-        centre = group[0]
-        if len(group) == 2:
-            if complex_zeros:
-                j = int(np.argmin([abs(g[0] - centre) for g in complex_zeros]))
-                assigned[i] = list(complex_zeros.pop(j))
-            else:
-                take = []
-                for _ in range(min(2, len(real_zeros))):
-                    j = int(np.argmin([abs(z - centre) for z in real_zeros]))
-                    take.append(real_zeros.pop(j))
-                assigned[i] = take
-        elif real_zeros:
-            j = int(np.argmin([abs(z - centre) for z in real_zeros]))
-            assigned[i] = [real_zeros.pop(j)]
-        else:
-            assigned[i] = []
-    if complex_zeros:
-        # Complex zero pairs left over but only real poles to carry them: put
-        # two real poles into one second-order section per pair, the fastest
-        # first (poles at z = 0 give a section with no recursion, hence no
-        # noise gain; two slow poles would amplify its rounding ~1/(1-p)^2).
-        singles = sorted((i for i in order if len(pole_groups[i]) == 1 and not assigned[i]),
-                         key=lambda i: abs(pole_groups[i][0]))
-        for pair in complex_zeros:
-            if len(singles) < 2:
-                raise ValueError(f"block {block_name}: cannot section its zeros (improper part)")
-            i, k = singles.pop(0), singles.pop(0)
-            pole_groups[i] = (pole_groups[i][0], pole_groups[k][0])
-            assigned[i] = list(pair)
-            merged.add(k)
-    groups = [(pole_groups[i], assigned.get(i, [])) for i in range(len(pole_groups)) if i not in merged]
-    groups.sort(key=lambda g: max(abs(p) for p in g[0]))
+    try:
+        groups = section_groups(rest)
+    except ValueError:
+        raise ValueError(f"block {block_name}: cannot section its zeros (improper part)") from None
     n = max(len(groups), 1)
     total = rest.gain * scale
     each = abs(total) ** (1.0 / n)
@@ -181,7 +143,11 @@ def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray,
         a = np.real(np.poly(poles))
         b = np.real(np.poly(zeros)) if zeros else np.array([1.0])
         sections.append((each * np.concatenate([np.zeros(len(poles) - len(zeros)), b]), a))
-    sections = _order_for_noise(sections)
+    # A pure difference x[n] - x[n-1] (exact zero at z = 1) stays last: whatever
+    # dead band the recursive sections before it settle in, a constant input
+    # then gives exactly zero out (the DOB integrators downstream integrate it).
+    last = sections.pop() if groups[-1] == ((0j,), [1.0 + 0j]) else None
+    sections = _order_for_noise(sections) + ([last] if last is not None else [])
     b0, a0 = sections[0]
     sections[0] = (b0 * (np.sign(total) or 1.0), a0)
     return sections
@@ -264,50 +230,42 @@ def _section_op(name: str, source: str, b: np.ndarray, a: np.ndarray, block: Dis
               label=label, domain=block.output_domain)
 
 
-def _is_delay(part) -> bool:
-    """A gain times z^-d: folded into the taps of the op that reads it."""
-    return isinstance(part, Zpk) and not part.zeros and all(p == 0 for p in part.poles)
-
-
 def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[list[Op], list[tuple[Tap, float]]]:
     """The ops of one block and its contributions (tap, coefficient) to its output signal.
 
-    Each branch: its stable part as cascade or parallel sections, then its
-    chain of clamped accumulators ``I_m[n] = clamp(I_m[n-1] + I_{m-1}[n])``
-    (the first reading the part's output).
+    Stable branches become cascade or parallel sections; the integrator chain
+    becomes nested accumulators, last first, so each reads the next one's
+    previous value: ``I_m[n] = clamp(I_m[n-1] + r_m x[n-1] + I_{m+1}[n-1])``.
     """
     ops: list[Op] = []
     out: list[tuple[Tap, float]] = []
     src = block.input
-    counts = {"s": 0, "p": 0, "i": 0}
-    chains = block.integrators
+    counts = {"s": 0, "p": 0}
 
     def name(kind: str) -> str:
         counts[kind] += 1
-        if kind == "i" and chains == 1:
-            return f"{block.name}_int"
         return f"{block.name}_{kind}{counts[kind]}"
 
     for branch in block.branches:
-        part = branch.part
-        if branch.integrators and _is_delay(part):
-            feed = [(Tap(src, len(part.poles)), part.gain * scale)]
+        if isinstance(branch, IntegratorChain):
+            k = len(branch.residues)
+            names = [f"{block.name}_int"] if k == 1 else [f"{block.name}_i{m}" for m in range(1, k + 1)]
+            for m in range(k, 0, -1):
+                taps, coefs = [Tap(src, 1)], [branch.residues[m - 1] * scale]
+                if m < k:
+                    taps.append(Tap(names[m], 1))
+                    coefs.append(1.0)
+                what = "integrator r/(z-1)" if k == 1 else f"integrator {m} of {k}, sum r_m/(z-1)^m"
+                ops.append(Op(name=names[m - 1], kind=OpKind.INTEGRATOR, taps=tuple(taps), coefs=tuple(coefs),
+                              block=block.name, label=f"{what}, clamped (anti-windup)",
+                              domain=block.output_domain, clamp=clamp_norm))
+            # One op rounds the int64 state to an int32 signal, once, on its way out.
+            ops.append(Op(name=f"{block.name}_iout", kind=OpKind.SECTION, taps=(Tap(names[0], 0),), coefs=(1.0,),
+                          block=block.name, label="integrator output, rounded to a signal",
+                          domain=block.output_domain))
+            out.append((Tap(f"{block.name}_iout", 0), 1.0))
         else:
-            feed = _part_ops(part, src, block, scale, name, ops)
-            if branch.integrators and len(feed) > 1:
-                sum_name = name("s")
-                ops.append(Op(name=sum_name, kind=OpKind.SECTION, taps=tuple(t for t, _ in feed),
-                              coefs=tuple(c for _, c in feed), block=block.name, label="sum of parallel sections",
-                              domain=block.output_domain))
-                feed = [(Tap(sum_name, 0), 1.0)]
-        for m in range(1, branch.integrators + 1):
-            what = "integrator r/(z-1)" if chains == 1 else f"accumulator {m} of a chain of {branch.integrators}"
-            op = Op(name=name("i"), kind=OpKind.INTEGRATOR, taps=tuple(t for t, _ in feed),
-                    coefs=tuple(c for _, c in feed), block=block.name,
-                    label=f"{what}, clamped (anti-windup)", domain=block.output_domain, clamp=clamp_norm)
-            ops.append(op)
-            feed = [(Tap(op.name, 0), 1.0)]
-        out.extend(feed)
+            out.extend(_part_ops(branch.part, src, block, scale, name, ops))
     return ops, out
 
 

@@ -20,9 +20,9 @@ Formats, op by op, from the worst-case bounds of
   (minus ``headroom_bits``); F as large as the recursion coefficients allow
   at full precision, and small enough that every partial sum fits
   ``acc_bits``.
-* INTEGRATOR: an int64 accumulator kept at the F of the output it feeds, so
-  it is added there exactly, with no shift or rounding; clamped to its
-  anti-windup limit.
+* INTEGRATOR: an int64 accumulator at the largest F its clamp allows (every
+  bit lost in an integrator's increments would be integrated), clamped to its
+  anti-windup limit; one op reads it, rounding it once to an int32 signal.
 * OUTPUT: the DAC code, f = dac_bits - 1, saturated to the DAC range.
 
 The proof: with the formats fixed and the coefficients quantised, the bounds
@@ -60,7 +60,8 @@ MAX_SHIFT = 62
 class FixedOp:
     """One op with its integer realisation.
 
-    ``coefs[i] * 2^shifts[i]`` multiplies ``taps[i]`` into the accumulator; a
+    ``coefs[i] * 2^shifts[i]`` multiplies ``taps[i]`` into the accumulator (a
+    negative shift, integrators only, rounds the product by 2^-shift); a
     ``wide`` tap is an int64 integrator state, added times ``2^shifts[i]``
     with no multiplication.  ``bound`` bounds ``|value|`` (before saturation,
     for an OUTPUT) and ``acc_bound`` every partial sum of the accumulator
@@ -119,7 +120,15 @@ class FixedNetwork:
 
 
 def _qround(x: float) -> int:
-    return int(math.floor(x + 0.5))
+    """Round half away from zero: symmetric, so c and -c quantise to C and -C
+    (a section g (1, -1) keeps its exact zero at z = 1)."""
+    return int(math.copysign(math.floor(abs(x) + 0.5), x))
+
+
+def _term_bound(c: int, k: int, tap_bound: int) -> int:
+    """Bound on one term: |C X 2^k|, or for k < 0 the product rounded by 2^-k."""
+    product = abs(c) * tap_bound
+    return product << k if k >= 0 else (product >> -k) + 1
 
 
 class _Planner:
@@ -181,19 +190,26 @@ class _Planner:
         return math.floor(math.log2((self.smax - 2) / bound))
 
     # ------------------------------------------------------------------ taps
-    def _tap(self, c: float, f_tap: int, f_acc: int) -> tuple[int, int]:
-        """(C, k) with c ~ C 2^-e at full precision and 0 <= k = f_acc - f_tap - e <= MAX_SHIFT."""
+    def _tap(self, c: float, f_tap: int, f_acc: int, round_product: bool = False) -> tuple[int, int]:
+        """(C, k) with c ~ C 2^-e at full precision, k = f_acc - f_tap - e.
+
+        k >= 0 aligns the product exactly; with ``round_product`` (integrator
+        inputs only) k < 0 is allowed: the product is rounded by 2^-k into the
+        accumulator, so the coefficient keeps all its bits.
+        """
         if c == 0.0:
             return 0, 0
         e = math.floor(math.log2(self.cmax / abs(c)))
         if _qround(abs(c) * 2.0 ** e) > self.cmax:
             e -= 1
-        e = min(e, f_acc - f_tap)
+        if not round_product:
+            e = min(e, f_acc - f_tap)
         e = max(e, f_acc - f_tap - MAX_SHIFT)
+        e = min(e, f_acc - f_tap + MAX_SHIFT)
         return _qround(c * 2.0 ** e), f_acc - f_tap - e
 
     def _acc_worst(self, ints: list[int], shifts: list[int], tap_bounds: list[int], shift: int) -> int:
-        return sum(abs(c) * (1 << k) * b for c, k, b in zip(ints, shifts, tap_bounds)) + \
+        return sum(_term_bound(c, k, b) for c, k, b in zip(ints, shifts, tap_bounds)) + \
             ((1 << (shift - 1)) if shift > 0 else 0)
 
     def _section(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
@@ -214,60 +230,40 @@ class _Planner:
                                tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None)
             f_acc -= 1
 
-    def _chain(self, first: Op) -> list[Op]:
-        """An integrator and every integrator it adds in (one accumulator format)."""
-        out, todo = [], [first]
-        while todo:
-            op = todo.pop()
-            if op not in out:
-                out.append(op)
-                todo.extend(self.net.op(t.signal) for t in op.taps
-                            if t.signal != op.name and self.net.op(t.signal).kind is OpKind.INTEGRATOR)
-        return out
+    def _chains(self) -> list[list[Op]]:
+        """Integrators grouped by wide (int64) taps between them: one format per group."""
+        groups: list[list[Op]] = []
+        for op in self.net.ops:
+            if op.kind is not OpKind.INTEGRATOR:
+                continue
+            linked = [g for g in groups if any(t.signal in {o.name for o in g} for t in op.taps)]
+            merged = [op] + [o for g in linked for o in g]
+            groups = [g for g in groups if g not in linked] + [merged]
+        return groups
 
-    def _output(self, out: Op, frac: dict[str, int], bounds: dict[str, int]) -> tuple[FixedOp, list[FixedOp]]:
-        net = self.net
-        f_out = frac[out.name]
-        integrators = [op for t in out.taps if net.op(t.signal).kind is OpKind.INTEGRATOR
-                       for op in self._chain(net.op(t.signal))]
-        f_acc = f_out + MAX_SHIFT
-        if integrators:
-            total = sum(2 * i.clamp for i in integrators)
-            f_acc = min(f_acc, math.floor(math.log2(self.amax / total)))
-        while f_acc >= f_out:
-            ints, shifts, wide, tb = [], [], [], []
-            fixed_ints = [self._integrator(i, f_acc, frac, bounds) for i in integrators]
-            clamps = {fi.name: fi.hi for fi in fixed_ints}
-            ok = all(self._integrator_worst(fi, bounds, clamps) <= self.amax
-                     and all(abs(c) <= self.cmax for c, w in zip(fi.coefs, fi.wide) if not w)
-                     for fi in fixed_ints)
-            for t, c in zip(out.taps, out.coefs):
-                if t.signal in clamps:
-                    ints.append(1)
-                    shifts.append(0)
-                    wide.append(True)
-                    tb.append(clamps[t.signal])
-                else:
-                    ci, k = self._tap(c, frac[t.signal], f_acc)
-                    ints.append(ci)
-                    shifts.append(k)
-                    wide.append(False)
-                    tb.append(bounds[t.signal])
-            if ok and self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
-                lim = 1 << (net.dac_bits[out.source] - 1)
-                return FixedOp(out.name, out.kind, out.block, out.label, out.domain, out.source, out.taps,
-                               tuple(ints), tuple(shifts), tuple(wide), f_out, f_acc, 32, -lim, lim - 1), fixed_ints
+    def _integrators(self, chain: list[Op], frac: dict[str, int], bounds: dict[str, int]) -> list[FixedOp]:
+        """The largest accumulator format at which every member's sum fits ``acc_bits``.
+
+        The integrators keep their own format (their increments are tiny beside
+        their range, and any bit lost there is integrated); the op that reads
+        them rounds once, on the way out.
+        """
+        f_acc = min(MAX_SHIFT + 30, math.floor(math.log2(self.amax / (3 * max(op.clamp for op in chain)))))
+        while f_acc > -64:
+            fixed = [self._integrator(op, f_acc, frac) for op in chain]
+            clamps = {fi.name: fi.hi for fi in fixed}
+            if all(self._integrator_worst(fi, bounds, clamps) <= self.amax
+                   and all(abs(c) <= self.cmax for c, w in zip(fi.coefs, fi.wide) if not w) for fi in fixed):
+                return fixed
             f_acc -= 1
-        raise RealizationError(
-            f"output {out.source}: its accumulator cannot hold the {f_out} fractional bits of the DAC code "
-            f"within fixed_point.acc_bits = {self.spec.acc_bits}; it needs at least {f_out - f_acc} more "
-            "accumulator bits")
+        raise RealizationError(f"block {chain[0].block}: its integrators cannot be held in "
+                               f"fixed_point.acc_bits = {self.spec.acc_bits}")
 
     def _integrator_worst(self, fi: FixedOp, bounds: dict[str, int], clamps: dict[str, int]) -> int:
         taps = [clamps[t.signal] if w else bounds[t.signal] for t, w in zip(fi.taps, fi.wide)]
         return fi.hi + self._acc_worst(list(fi.coefs), list(fi.shifts), taps, 0)
 
-    def _integrator(self, op: Op, f_acc: int, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+    def _integrator(self, op: Op, f_acc: int, frac: dict[str, int]) -> FixedOp:
         """I = clamp(I + sum C X 2^k + other integrators), all at the accumulator format f_acc."""
         clamp = math.floor(op.clamp * 2.0 ** f_acc)
         ints, shifts, wide = [], [], []
@@ -277,15 +273,42 @@ class _Planner:
                 shifts.append(0)
                 wide.append(True)
             else:
-                ci, k = self._tap(c, frac[t.signal], f_acc)
+                ci, k = self._tap(c, frac[t.signal], f_acc, round_product=True)
                 ints.append(ci)
                 shifts.append(k)
                 wide.append(False)
         return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
                        tuple(shifts), tuple(wide), f_acc, f_acc, 64, -clamp, clamp, bound=clamp)
 
+    def _wide_section(self, op: Op, frac: dict[str, int], source: FixedOp) -> FixedOp:
+        """An op that reads one integrator: its accumulator is the integrator's, rounded once."""
+        if len(op.taps) != 1 or op.coefs != (1.0,):
+            raise RealizationError(f"{op.name}: an integrator may only be read alone, with coefficient 1")
+        f_acc = source.acc_frac_bits
+        f_out = min(frac[op.name], f_acc)
+        return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, (1,), (0,), (True,),
+                       f_out, f_acc, 32, None, None)
+
+    def _output(self, out: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+        net = self.net
+        f_out = frac[out.name]
+        f_acc = f_out + MAX_SHIFT
+        while f_acc >= f_out:
+            pairs = [self._tap(c, frac[t.signal], f_acc) for t, c in zip(out.taps, out.coefs)]
+            ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
+            tb = [bounds[t.signal] for t in out.taps]
+            if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
+                lim = 1 << (net.dac_bits[out.source] - 1)
+                return FixedOp(out.name, out.kind, out.block, out.label, out.domain, out.source, out.taps,
+                               tuple(ints), tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, -lim, lim - 1)
+            f_acc -= 1
+        raise RealizationError(
+            f"output {out.source}: its accumulator cannot hold the {f_out} fractional bits of the DAC code "
+            f"within fixed_point.acc_bits = {self.spec.acc_bits}; it needs at least {f_out - f_acc} more "
+            "accumulator bits")
+
     def _quantize(self, frac: dict[str, int]) -> dict[str, FixedOp]:
-        """Quantise every op for the given section formats (outputs fix the integrators)."""
+        """Quantise every op for the given section formats."""
         net = self.net
         frac = dict(frac)
         bounds: dict[str, int] = {}
@@ -293,17 +316,25 @@ class _Planner:
         for op in net.ops:
             if op.kind is OpKind.INPUT:
                 b = 1 << (net.adc_bits - 1)
+                frac[op.name] = net.adc_bits - 1
+                bounds[op.name] = b
                 fixed[op.name] = FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, (), (), (), (),
                                          frac[op.name], frac[op.name], 32, -b, b - 1, bound=b)
-                bounds[op.name] = b
+        chains = {op.name: chain for chain in self._chains() for op in chain}
+        for op in net.ops:
+            if op.kind is OpKind.INTEGRATOR and op.name not in fixed:
+                # The chain reads the block's input, computed by now (network order).
+                for fi in self._integrators(chains[op.name], frac, bounds):
+                    fixed[fi.name] = fi
+                    frac[fi.name] = fi.frac_bits
+                    bounds[fi.name] = fi.hi
             elif op.kind is OpKind.SECTION:
-                fixed[op.name] = self._section(op, frac, bounds)
+                src = [fixed[t.signal] for t in op.taps if net.op(t.signal).kind is OpKind.INTEGRATOR]
+                fixed[op.name] = self._wide_section(op, frac, src[0]) if src else self._section(op, frac, bounds)
                 frac[op.name] = fixed[op.name].frac_bits
                 bounds[op.name] = self.smax
             elif op.kind is OpKind.OUTPUT:
-                fixed[op.name], integrators = self._output(op, frac, bounds)
-                for fi in integrators:
-                    fixed[fi.name] = fi
+                fixed[op.name] = self._output(op, frac, bounds)
         return {op.name: fixed[op.name] for op in net.ops}
 
     # ------------------------------------------------------------------ proof
@@ -322,7 +353,7 @@ class _Planner:
             acc = 0
             for t, c, k, w in zip(f.taps, f.coefs, f.shifts, f.wide):
                 tap_bound = bound if t.signal == op.name else bounds[t.signal]
-                acc += tap_bound << k if w else abs(c) * tap_bound << k
+                acc += _term_bound(1 if w else c, k, tap_bound)
             if f.kind is OpKind.INTEGRATOR:
                 acc += f.bound
             acc += (1 << (f.shift - 1)) if f.shift > 0 else 0

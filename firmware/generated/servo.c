@@ -13,15 +13,15 @@
 static const int32_t servo_vcm_pid_int_c[1] = { INT32_C(1143664309) };
 static const int32_t servo_vcm_pid_s1_c[3] = { INT32_C(1660512614), (-INT32_C(1649257399)), INT32_C(2014805169) };
 static const int32_t servo_pzt_pid_s1_c[3] = { INT32_C(1924356397), (-INT32_C(1776094664)), INT32_C(1458574591) };
-static const int32_t servo_vcm_out_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_vcm_out_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
 void servo_init(servo_state_t *s)
 {
+    s->vcm_pid_int = 0;
     s->error_h[0] = 0;
     s->vcm_pid_s1_h[0] = 0;
     s->pzt_pid_s1_h[0] = 0;
-    s->vcm_pid_int = 0;
 }
 
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
@@ -34,12 +34,20 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t error = sg_clamp32((int32_t)in->error, (-INT32_C(8192)), INT32_C(8191));
 
     /* vcm_pid_int: integrator r/(z-1), clamped (anti-windup) (block vcm_pid) */
-    /*   value Q1.62 in units of 5 V; |value| <= 4611686018427387904 (5 V), proved */
-    /*   accumulator Q1.62, every partial sum |acc| <= 4611835920795697152 < 2^63 */
-    /*   state = clamp(acc, +-4611686018427387904) (anti-windup at +-5 V) */
+    /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2305917960397848576 < 2^63 */
+    /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     acc = s->vcm_pid_int;
-    acc = sg_mac_shl(acc, servo_vcm_pid_int_c[0], s->error_h[0], 4u);   /* error[n-1] (Q18.13) * coef Q-14.45 * 2^4 */
-    s->vcm_pid_int = sg_sat64(acc, (-INT64_C(4611686018427387904)), INT64_C(4611686018427387904));
+    acc = sg_mac_shl(acc, servo_vcm_pid_int_c[0], s->error_h[0], 3u);   /* error[n-1] (Q18.13) * coef Q-14.45 * 2^3 */
+    s->vcm_pid_int = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+
+    /* vcm_pid_iout: integrator output, rounded to a signal (block vcm_pid) */
+    /*   value Q1.30 in units of 5 V; |value| <= 1073742900 (5.00001 V), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2305843010287435776 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_add(acc, s->vcm_pid_int);   /* vcm_pid_int[n] (Q2.61), added exactly */
+    const int32_t vcm_pid_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_pid_s1: first-order DF-I section 1 of 1 (block vcm_pid) */
     /*   value in units of 5 V; |value| <= 1569427868 (1.82705 V), proved */
@@ -63,12 +71,12 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 11187 (6.82706 V), proved */
-    /*   accumulator Q1.62, every partial sum |acc| <= 6297127835026849792 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 49), saturated to [-8192, 8191] */
+    /*   accumulator Q2.61, every partial sum |acc| <= 3148566228205830144 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 48), saturated to [-8192, 8191] */
     acc = 0;
-    acc = sg_add(acc, s->vcm_pid_int);   /* vcm_pid_int[n] (Q1.62), added exactly */
-    acc = sg_mac(acc, servo_vcm_out_c[0], vcm_pid_s1);   /* vcm_pid_s1[n] (Q-1.32) * coef Q1.30 */
-    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 49u), (-INT64_C(8192)), INT64_C(8191));
+    acc = sg_mac_shl(acc, servo_vcm_out_c[0], vcm_pid_iout, 1u);   /* vcm_pid_iout[n] (Q1.30) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_pid_s1);   /* vcm_pid_s1[n] (Q-1.32) * coef Q2.29 */
+    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 48u), (-INT64_C(8192)), INT64_C(8191));
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 51676 (378.477 V), proved */

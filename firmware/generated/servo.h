@@ -8,14 +8,15 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 20 bytes of RAM per instance.
+ * State: 24 bytes of RAM per instance.
  *
  * Q formats (CMSIS notation Qm.n: m integer bits, n fractional bits, plus sign;
  * m may be negative).  Values are normalised to the full scale in the last
  * column; bounds are worst-case over every input sequence, proved by servogen.
  *
  *   error int32_t Q18.13 |x| <= 8192 x 2e-05 m: focus error, ADC code
- *   vcm_pid_int int64_t Q1.62 |x| <= 4611686018427387904 x 5 V: integrator r/(z-1), clamped (anti-windup)
+ *   vcm_pid_int int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator r/(z-1), clamped (anti-windup)
+ *   vcm_pid_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
  *   vcm_pid_s1 int32_t Q-1.32 |x| <= 1569427868 x 5 V: first-order DF-I section 1 of 1
  *   pzt_pid_s1 int32_t Q3.28 |x| <= 1693275598 x 60 V: first-order DF-I section 1 of 1
  *   vcm_out int32_t Q18.13 |x| <= 11187 x 5 V: VCM command, DAC code
@@ -30,10 +31,10 @@ typedef struct { int16_t error; int16_t reference; } servo_in_t;   /* ADC codes 
 typedef struct { int16_t vcm; int16_t pzt; } servo_out_t;          /* DAC codes */
 
 typedef struct {
+    int64_t vcm_pid_int;   /* integrator state */
     int32_t error_h[1];   /* error[n-1..n-1] */
     int32_t vcm_pid_s1_h[1];   /* vcm_pid_s1[n-1..n-1] */
     int32_t pzt_pid_s1_h[1];   /* pzt_pid_s1[n-1..n-1] */
-    int64_t vcm_pid_int;   /* integrator state */
 } servo_state_t;
 
 /* Reset every state to zero (also the reset after a fault). */
