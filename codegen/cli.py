@@ -74,6 +74,11 @@ def _summary_design(b: Build) -> str:
                      f"{'stable' if m.closed_loop_stable else 'UNSTABLE'}")
     lines.append(f"  VCM/PZT hand-off {b.design.handoff_hz:.1f} Hz; |S(j100 rad/s)| = "
                  f"{b.design.sensitivity_db_at_100_rad_s:.1f} dB")
+    if b.design.thesis_table:
+        width = max(len(q) for q, _, _ in b.design.thesis_table)
+        lines.append(f"  {'thesis figure'.ljust(width)}  {'thesis':28s}  servogen")
+        for q, t, s in b.design.thesis_table:
+            lines.append(f"  {q.ljust(width)}  {t:28s}  {s}")
     bound = max(b.fixed.error_bound_lsb.values())
     lines.append(f"  fixed point: {len(b.program.ops)} ops, {b.program.state_bytes} bytes of state, "
                  f"worst-case fixed-vs-float error {bound:.2e} LSB before the DAC rounding")
@@ -88,11 +93,12 @@ def _verify(b: Build, cache: str | None, dump: Path | None):
 
 def _summary_verify(report) -> str:
     lines = [f"  verify: {report.total_samples} samples in {len(report.scenarios)} scenarios, "
-             f"{report.total_mismatches} mismatches (C vs integer model), "
+             f"{report.total_mismatches} mismatches (C vs integer model: outputs and state), "
              f"max |fixed - float| {report.max_lsb} DAC LSB: {'PASS' if report.passed else 'FAIL'}"]
     for s in report.scenarios:
         shown = ", ".join(f"{k} {_fmt(v)}" for k, v in s.metrics.items())
-        lines.append(f"    {s.name:21s} {s.mismatches} mismatches; {shown}")
+        first = f" (first at sample {s.first_mismatch}, in {s.mismatch_in})" if s.mismatches else ""
+        lines.append(f"    {s.name:21s} {s.mismatches} mismatches{first}; {shown}")
     return "\n".join(lines)
 
 

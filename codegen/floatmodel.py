@@ -34,8 +34,16 @@ def _shifted(x: np.ndarray, delay: int) -> np.ndarray:
 
 
 def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
-              signals: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+              signals: dict[str, np.ndarray] | None = None,
+              block_inputs: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the float controller over ISR inputs (int16 [n, 2]).
+
+    With ``block_inputs`` (every signal's fixed-point value, normalised like
+    the float's), an op of a block reads the signals of *other* blocks from
+    it: each block then runs in float fed the very inputs its fixed-point
+    twin saw, so the difference at the outputs is the blocks' own arithmetic
+    and not the drift that an integrator accumulates, open loop, from an
+    upstream block's rounding (see :mod:`codegen.verify.run`).
 
     Returns
     -------
@@ -57,7 +65,10 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
             continue
         u = np.zeros(n)
         for tap, c in op.input_taps():
-            u += c * _shifted(values[tap.signal], tap.delay)
+            source = values
+            if block_inputs is not None and op.block and net.op(tap.signal).block != op.block:
+                source = block_inputs
+            u += c * _shifted(source[tap.signal], tap.delay)
         if op.kind is OpKind.INTEGRATOR:
             lim = float(op.clamp)
             out = np.empty(n)

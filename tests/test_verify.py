@@ -40,9 +40,9 @@ def test_saturation_clips_and_never_wraps(report, built):
 def test_scenarios_exercise_what_they_claim(report, built):
     by = {s.name: s for s in report.scenarios}
     step = by["step"].metrics
-    assert step["settling_time_s"] is not None and step["settling_time_s"] > 0
+    assert step["settling_time_s"]["pid"] is not None and step["settling_time_s"]["pid"] > 0
     sud = by["sudden_disturbance"].metrics
-    assert sud["peak_error_m"] > 10 * built.drive.adc.lsb_m and sud["recovery_time_s"] is not None
+    assert sud["peak_error_m"]["pid"] > 10 * built.drive.adc.lsb_m and sud["recovery_time_s"]["pid"] is not None
     assert by["periodic_disturbance"].metrics["residual_rms_m"] > 0
     # The closed loop stays inside the ADC range except in the saturation scenario.
     for name in ("step", "sudden_disturbance", "periodic_disturbance", "noise"):
@@ -59,7 +59,9 @@ def test_a_corrupted_isr_is_caught(built, cache_dir):
     broken = build_harness(files, built.drive.prefix, cache_dir)
     bad = verify(built, broken)
     assert bad.total_mismatches > 0 and not bad.passed
-    assert all(s.first_mismatch is not None for s in bad.scenarios if s.mismatches)
+    assert all(s.first_mismatch is not None and s.mismatch_in for s in bad.scenarios if s.mismatches)
+    # A change of one part in 2^31 hides below the DAC's rounding; the state comparison sees it.
+    assert any(s.mismatch_in.startswith("state") for s in bad.scenarios if s.mismatches)
 
 
 def test_cli_verify_json_and_dumps(tmp_path, cache_dir):

@@ -36,7 +36,14 @@ typedef struct { double adc_lsb_m; int adc_bits; double dac_lsb_vcm; double dac_
 int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                    const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out,
                    double *position_m, double *error_m);
+typedef struct { int n; const double *a; const double *b; const double *c; const double *d; } sg_float_controller_t;
+int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                         const sg_signals_t *sig, const sg_float_controller_t *ctrl, int dac_bits_vcm,
+                         int dac_bits_pzt, int16_t *isr_in, int16_t *isr_out, double *position_m,
+                         double *error_m);
 void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
+unsigned long sg_state_size(void);
+void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
 """
 

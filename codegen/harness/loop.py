@@ -13,7 +13,8 @@ from ..plant import ConditionedPlant
 from ..spec import DriveSpec
 from .build import BuiltHarness
 
-__all__ = ["LoopRecord", "ScenarioSignals", "run_closed_loop", "replay", "run_plant"]
+__all__ = ["LoopRecord", "ScenarioSignals", "run_closed_loop", "run_closed_loop_float", "replay", "replay_states",
+           "run_plant"]
 
 
 @dataclass(frozen=True)
@@ -55,30 +56,80 @@ def _ptr(ffi, ctype: str, arr: np.ndarray):
     return ffi.cast(ctype, ffi.from_buffer(arr))
 
 
-def run_closed_loop(h: BuiltHarness, drive: DriveSpec, vcm: ConditionedPlant, pzt: ConditionedPlant,
-                    sig: ScenarioSignals) -> LoopRecord:
-    ffi, lib = h.ffi, h.lib
-    pv, pp = _Plant(ffi, vcm), _Plant(ffi, pzt)
+class _Buffers:
+    def __init__(self, n: int):
+        self.isr_in = np.zeros((n, 2), dtype=np.int16)
+        self.isr_out = np.zeros((n, 2), dtype=np.int16)
+        self.pos = np.zeros(n)
+        self.err = np.zeros(n)
+
+    def pointers(self, ffi):
+        return (_ptr(ffi, "int16_t *", self.isr_in), _ptr(ffi, "int16_t *", self.isr_out),
+                _ptr(ffi, "double *", self.pos), _ptr(ffi, "double *", self.err))
+
+    def record(self) -> LoopRecord:
+        return LoopRecord(isr_in=self.isr_in, isr_out=self.isr_out, position_m=self.pos, error_m=self.err)
+
+
+def _record(n: int) -> _Buffers:
+    return _Buffers(n)
+
+
+def _converters(ffi, drive: DriveSpec):
     conv = ffi.new("sg_converters_t *")
     conv.adc_lsb_m = drive.adc.lsb_m
     conv.adc_bits = drive.adc.bits
     conv.dac_lsb_vcm = drive.dac.vcm.lsb
     conv.dac_lsb_pzt = drive.dac.pzt.lsb
     conv.delay = drive.computation_delay
+    return conv
+
+
+def _signals(ffi, sig: ScenarioSignals):
     chans = [np.ascontiguousarray(x, dtype=np.float64) for x in
              (sig.target_m, sig.command_m, sig.vcm_input, sig.pzt_input, sig.sensor_m)]
     s = ffi.new("sg_signals_t *")
     s.n = sig.n
     s.target_m, s.command_m, s.vcm_input, s.pzt_input, s.sensor_m = (_ptr(ffi, "const double *", c) for c in chans)
-    isr_in = np.zeros((sig.n, 2), dtype=np.int16)
-    isr_out = np.zeros((sig.n, 2), dtype=np.int16)
-    pos = np.zeros(sig.n)
-    err = np.zeros(sig.n)
-    rc = lib.sg_closed_loop(pv.struct, pp.struct, conv, s, _ptr(ffi, "int16_t *", isr_in),
-                            _ptr(ffi, "int16_t *", isr_out), _ptr(ffi, "double *", pos), _ptr(ffi, "double *", err))
+    return s, chans
+
+
+def run_closed_loop(h: BuiltHarness, drive: DriveSpec, vcm: ConditionedPlant, pzt: ConditionedPlant,
+                    sig: ScenarioSignals) -> LoopRecord:
+    """The closed loop with the compiled fixed-point ISR."""
+    ffi, lib = h.ffi, h.lib
+    pv, pp = _Plant(ffi, vcm), _Plant(ffi, pzt)
+    conv = _converters(ffi, drive)
+    s, chans = _signals(ffi, sig)
+    out = _record(sig.n)
+    rc = lib.sg_closed_loop(pv.struct, pp.struct, conv, s, *out.pointers(ffi))
     if rc != 0:
         raise ValueError("sg_closed_loop rejected its arguments (plant order or delay out of range)")
-    return LoopRecord(isr_in=isr_in, isr_out=isr_out, position_m=pos, error_m=err)
+    del chans
+    return out.record()
+
+
+def run_closed_loop_float(h: BuiltHarness, drive: DriveSpec, vcm: ConditionedPlant, pzt: ConditionedPlant,
+                          sig: ScenarioSignals, controller) -> LoopRecord:
+    """The closed loop with a float64 comparison controller (a MIMO python-control
+    state space: inputs error and reference in m, outputs vcm and pzt), with
+    the same converters and delay as the ISR's loop."""
+    ffi, lib = h.ffi, h.lib
+    pv, pp = _Plant(ffi, vcm), _Plant(ffi, pzt)
+    conv = _converters(ffi, drive)
+    keep = [np.ascontiguousarray(np.asarray(m, dtype=np.float64)).ravel()
+            for m in (controller.A, controller.B, controller.C, controller.D)]
+    ctrl = ffi.new("sg_float_controller_t *")
+    ctrl.n = controller.nstates
+    ctrl.a, ctrl.b, ctrl.c, ctrl.d = (_ptr(ffi, "const double *", x) for x in keep)
+    s, chans = _signals(ffi, sig)
+    out = _record(sig.n)
+    rc = lib.sg_closed_loop_float(pv.struct, pp.struct, conv, s, ctrl, drive.dac.vcm.bits, drive.dac.pzt.bits,
+                                  *out.pointers(ffi))
+    if rc != 0:
+        raise ValueError("sg_closed_loop_float rejected its arguments (too many states)")
+    del keep, chans
+    return out.record()
 
 
 def replay(h: BuiltHarness, isr_in: np.ndarray) -> np.ndarray:
@@ -88,6 +139,29 @@ def replay(h: BuiltHarness, isr_in: np.ndarray) -> np.ndarray:
     out = np.zeros_like(data)
     h.lib.sg_replay(len(data), _ptr(ffi, "const int16_t *", data), _ptr(ffi, "int16_t *", out))
     return out
+
+
+def replay_states(h: BuiltHarness, program, isr_in: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """:func:`replay`, plus the C state struct after every sample, decoded by
+    the program's layout (:class:`codegen.lower.StateMember`):
+    ``{member: int64 array [n, max(depth, 1)]}``."""
+    ffi = h.ffi
+    size = int(h.lib.sg_state_size())
+    if size != program.state_bytes:
+        raise ValueError(f"the compiled state struct has {size} bytes, the program's layout "
+                         f"{program.state_bytes}: the layout is not what servogen assumes")
+    data = np.ascontiguousarray(isr_in, dtype=np.int16)
+    out = np.zeros_like(data)
+    raw = np.zeros(len(data) * size, dtype=np.uint8)
+    h.lib.sg_replay_states(len(data), _ptr(ffi, "const int16_t *", data), _ptr(ffi, "int16_t *", out),
+                           _ptr(ffi, "unsigned char *", raw))
+    members = [m for m in program.state_members if m.signal]
+    dtype = np.dtype({"names": [m.member for m in members],
+                      "formats": [(np.int64 if m.ctype == "int64_t" else np.int32, (max(m.depth, 1),))
+                                  for m in members],
+                      "offsets": [m.offset for m in members], "itemsize": size})
+    rows = raw.view(dtype)
+    return out, {m.member: rows[m.member].astype(np.int64).reshape(len(data), -1) for m in members}
 
 
 def run_plant(h: BuiltHarness, plant: ConditionedPlant, u: np.ndarray) -> np.ndarray:

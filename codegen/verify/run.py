@@ -5,10 +5,20 @@ For every scenario:
 1. the closed loop runs in C: generated fixed-point ISR against the float64
    ZOH reference plants, with ADC/DAC quantisation and the computation delay;
 2. the recorded ADC codes are replayed through the Python integer model and
-   every output sample is compared with the C outputs, bit for bit;
+   compared with the C, bit for bit: every output sample of the closed loop
+   and of an open-loop replay, and the whole state struct (every history
+   and integrator) after every sample of the replay;
 3. the same codes go through the float64 controller (same network,
    unquantised, same DAC rounding) and the fixed-vs-float difference is
-   measured in DAC LSB;
+   measured in DAC LSB, with every block of the float controller fed the
+   fixed-point values of its inputs (``dac_error_lsb``, the criterion), and
+   end to end (``open_loop_dac_error_lsb``, reported).  The end-to-end
+   replay is open loop: an integrator that integrates an upstream block's
+   rounding (the DOB integrators after the 2DOF model-error block) drifts
+   from its float twin without bound, as any type-2 controller would, while
+   in the closed loop the feedback removes it.  Feeding each block its
+   fixed-point inputs measures what the fixed-point stage controls: each
+   block's own arithmetic;
 4. the scenario's metrics are computed from the record.
 
 The C reference plant is also cross-checked against a numpy simulation of
@@ -24,9 +34,9 @@ import numpy as np
 from .. import intmodel
 from ..floatmodel import run_float
 from ..harness.build import BuiltHarness
-from ..harness.loop import LoopRecord, replay, run_closed_loop, run_plant
+from ..harness.loop import LoopRecord, replay_states, run_closed_loop, run_closed_loop_float, run_plant
 from ..pipeline import Build
-from ..spec import ACTUATORS
+from ..spec import ACTUATORS, ControllerType
 from .metrics import MetricInput, compute
 from .scenarios import sample
 
@@ -42,7 +52,9 @@ class ScenarioResult:
     samples: int
     mismatches: int
     first_mismatch: int | None
-    dac_error_lsb: dict[str, dict[str, float]]
+    mismatch_in: str | None          #: what differed first: 'output vcm' or a state member
+    dac_error_lsb: dict[str, dict[str, float]]       #: blocks fed their fixed-point inputs (criterion)
+    open_loop_dac_error_lsb: dict[str, dict[str, float]]   #: the float network end to end
     metrics: dict
     record: LoopRecord = field(repr=False)
 
@@ -84,7 +96,9 @@ class VerifyReport:
             "max_dac_error_lsb": self.max_lsb,
             "reference_plant_check": self.plant_check,
             "scenarios": {s.name: {"samples": s.samples, "mismatches": s.mismatches,
-                                   "first_mismatch": s.first_mismatch, "dac_error_lsb": s.dac_error_lsb,
+                                   "first_mismatch": s.first_mismatch, "mismatch_in": s.mismatch_in,
+                                   "dac_error_lsb": s.dac_error_lsb,
+                                   "open_loop_dac_error_lsb": s.open_loop_dac_error_lsb,
                                    "metrics": s.metrics} for s in self.scenarios},
         }
 
@@ -105,9 +119,51 @@ def plant_crosscheck(h: BuiltHarness, build: Build, samples: int = 4000) -> dict
     return out
 
 
-def _mismatch(a: np.ndarray, b: np.ndarray) -> tuple[int, int | None]:
-    bad = np.flatnonzero(np.any(a != b, axis=1))
-    return int(len(bad)), (int(bad[0]) if len(bad) else None)
+def _lsb(codes: np.ndarray, isr_out: np.ndarray) -> dict[str, dict[str, float]]:
+    diff = codes.astype(np.int64) - isr_out.astype(np.int64)
+    return {a: {"max": int(np.max(np.abs(diff[:, i]))), "rms": round(float(np.sqrt(np.mean(diff[:, i] ** 2.0))), 9)}
+            for i, a in enumerate(ACTUATORS)}
+
+
+def _compare(build: Build, harness: BuiltHarness, model: intmodel.IntegerRun,
+             rec: LoopRecord) -> tuple[int, int | None, str | None]:
+    """Samples where the C and the model differ, the first, and in what."""
+    replayed, states = replay_states(harness, build.program, rec.isr_in)
+    expected = intmodel.state_trace(build.program, model)
+    channels = [(f"output {a}", model.outputs[:, i:i + 1], rec.isr_out[:, i:i + 1])
+                for i, a in enumerate(ACTUATORS)]
+    channels += [(f"replayed output {a}", rec.isr_out[:, i:i + 1], replayed[:, i:i + 1])
+                 for i, a in enumerate(ACTUATORS)]
+    channels += [(f"state {m}", expected[m], states[m]) for m in expected]
+    bad = np.zeros(len(rec.isr_in), dtype=bool)
+    first, where = None, None
+    for name, want, got in channels:
+        rows = np.any(want != got, axis=1)
+        if rows.any():
+            k = int(np.argmax(rows))
+            if first is None or k < first:
+                first, where = k, name
+            bad |= rows
+    return int(bad.sum()), first, where
+
+
+def _with_comparisons(build: Build, harness: BuiltHarness, scenario, sig, metrics: dict,
+                      exact: np.ndarray) -> dict:
+    """Scenario metrics as {label: value}: the fixed-point ISR beside each float comparison."""
+    drive = build.drive
+    own = "pid" if drive.controller.type is ControllerType.PID else scenario.label
+    runs = {own: metrics}
+    for name in scenario.compare:
+        controller = build.design.comparisons.get(name)
+        if controller is None or name == own:
+            continue
+        rec = run_closed_loop_float(harness, drive, build.plants.vcm, build.plants.pzt, sig, controller.mimo_ss())
+        runs[name] = compute(MetricInput(drive, scenario, sig, rec, exact))
+    out = {k: v for k, v in metrics.items() if k in ("error_rms_m", "error_peak_m")}
+    for key in metrics:
+        if key not in out:
+            out[key] = {label: m.get(key) for label, m in runs.items()}
+    return out
 
 
 def verify(build: Build, harness: BuiltHarness, dump_dir: Path | None = None) -> VerifyReport:
@@ -117,18 +173,17 @@ def verify(build: Build, harness: BuiltHarness, dump_dir: Path | None = None) ->
         sig = sample(scenario, drive.sample_rate_hz)
         rec = run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)
         model = intmodel.run(build.program, rec.isr_in)
-        count, first = _mismatch(model.outputs, rec.isr_out)
-        # The compiled ISR replayed open loop must reproduce itself too.
-        again, first_again = _mismatch(replay(harness, rec.isr_in), rec.isr_out)
-        if again and (first is None or first_again < first):
-            count, first = max(count, again), first_again
-        codes, exact = run_float(build.network, rec.isr_in, drive.fixed_point.rounding)
-        diff = codes.astype(np.int64) - rec.isr_out.astype(np.int64)
-        lsb = {a: {"max": int(np.max(np.abs(diff[:, i]))),
-                   "rms": round(float(np.sqrt(np.mean(diff[:, i] ** 2.0))), 9)}
-               for i, a in enumerate(ACTUATORS)}
+        count, first, where = _compare(build, harness, model, rec)
+        frac = build.fixed.frac()
+        fixed_values = {name: np.array(v, dtype=np.float64) * 2.0 ** -frac[name] for name, v in model.signals.items()}
+        codes, exact = run_float(build.network, rec.isr_in, drive.fixed_point.rounding, block_inputs=fixed_values)
+        lsb = _lsb(codes, rec.isr_out)
+        open_codes, _ = run_float(build.network, rec.isr_in, drive.fixed_point.rounding)
+        open_lsb = _lsb(open_codes, rec.isr_out)
         metrics = compute(MetricInput(drive, scenario, sig, rec, exact))
-        results.append(ScenarioResult(scenario.name, sig.n, count, first, lsb, metrics, rec))
+        if scenario.compare:
+            metrics = _with_comparisons(build, harness, scenario, sig, metrics, exact)
+        results.append(ScenarioResult(scenario.name, sig.n, count, first, where, lsb, open_lsb, metrics, rec))
         if dump_dir is not None:
             np.savez(dump_dir / f"{scenario.name}.npz", inputs=rec.isr_in, outputs=rec.isr_out)
     return VerifyReport(drive=drive.name, fs_hz=drive.sample_rate_hz, scenarios=tuple(results),

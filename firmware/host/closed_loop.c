@@ -15,6 +15,7 @@
 
 #include <math.h>
 #include <stddef.h>
+#include <string.h>
 
 #include SG_HEADER
 
@@ -109,6 +110,92 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
         sg_advance(pzt, xp, up);
     }
     return 0;
+}
+
+#define SG_MAX_CONTROLLER_STATES 256
+
+int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                         const sg_signals_t *sig, const sg_float_controller_t *ctrl, int dac_bits_vcm,
+                         int dac_bits_pzt, int16_t *isr_in, int16_t *isr_out, double *position_m,
+                         double *error_m)
+{
+    double xv[SG_MAX_STATES] = {0.0};
+    double xp[SG_MAX_STATES] = {0.0};
+    double xc[SG_MAX_CONTROLLER_STATES] = {0.0};
+    double next[SG_MAX_CONTROLLER_STATES];
+    int16_t queue_v[SG_MAX_DELAY] = {0};
+    int16_t queue_p[SG_MAX_DELAY] = {0};
+    long k;
+    int head = 0;
+    int i;
+    int j;
+    const int nc = ctrl->n;
+
+    if (vcm->n > SG_MAX_STATES || pzt->n > SG_MAX_STATES || nc > SG_MAX_CONTROLLER_STATES
+        || conv->delay < 1 || conv->delay > SG_MAX_DELAY) {
+        return -1;
+    }
+    for (k = 0; k < sig->n; ++k) {
+        double uv = (double)queue_v[head] * conv->dac_lsb_vcm + sig->vcm_input[k];
+        double up = (double)queue_p[head] * conv->dac_lsb_pzt + sig->pzt_input[k];
+        double y = sg_output(vcm, xv, uv) + sg_output(pzt, xp, up);
+        double e = sig->target_m[k] - y + sig->sensor_m[k];
+        int16_t e_code = sg_quantize(e, conv->adc_lsb_m, conv->adc_bits);
+        int16_t r_code = sg_quantize(sig->command_m[k], conv->adc_lsb_m, conv->adc_bits);
+        double in0 = (double)e_code * conv->adc_lsb_m;
+        double in1 = (double)r_code * conv->adc_lsb_m;
+        double out0 = ctrl->d[0] * in0 + ctrl->d[1] * in1;
+        double out1 = ctrl->d[2] * in0 + ctrl->d[3] * in1;
+        for (i = 0; i < nc; ++i) {
+            out0 += ctrl->c[i] * xc[i];
+            out1 += ctrl->c[nc + i] * xc[i];
+        }
+        for (i = 0; i < nc; ++i) {
+            double acc = ctrl->b[2 * i] * in0 + ctrl->b[2 * i + 1] * in1;
+            const double *row = ctrl->a + (ptrdiff_t)i * nc;
+            for (j = 0; j < nc; ++j) {
+                acc += row[j] * xc[j];
+            }
+            next[i] = acc;
+        }
+        for (i = 0; i < nc; ++i) {
+            xc[i] = next[i];
+        }
+        isr_in[2 * k] = e_code;
+        isr_in[2 * k + 1] = r_code;
+        isr_out[2 * k] = sg_quantize(out0, conv->dac_lsb_vcm, dac_bits_vcm);
+        isr_out[2 * k + 1] = sg_quantize(out1, conv->dac_lsb_pzt, dac_bits_pzt);
+        position_m[k] = y;
+        error_m[k] = e;
+        queue_v[head] = isr_out[2 * k];
+        queue_p[head] = isr_out[2 * k + 1];
+        head = (head + 1) % conv->delay;
+        sg_advance(vcm, xv, uv);
+        sg_advance(pzt, xp, up);
+    }
+    return 0;
+}
+
+unsigned long sg_state_size(void)
+{
+    return (unsigned long)sizeof(SG_TYPE(_state_t));
+}
+
+void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states)
+{
+    SG_TYPE(_state_t) state;
+    SG_TYPE(_in_t) in;
+    SG_TYPE(_out_t) out;
+    long k;
+    SG_FN(_init)(&state);
+    for (k = 0; k < n; ++k) {
+        in.error = isr_in[2 * k];
+        in.reference = isr_in[2 * k + 1];
+        SG_FN(_step)(&state, &in, &out);
+        isr_out[2 * k] = out.vcm;
+        isr_out[2 * k + 1] = out.pzt;
+        memcpy(states + (size_t)k * sizeof state, &state, sizeof state);
+    }
 }
 
 void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out)

@@ -44,8 +44,33 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
                    const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out,
                    double *position_m, double *error_m);
 
+/* A float64 comparison controller: x+ = A x + B [e; r], [u_vcm; u_pzt] = C x + D [e; r]
+ * (SI: inputs in m, outputs in the plants' input units; row-major A, B n x 2, C 2 x n, D 2 x 2). */
+typedef struct {
+    int n;
+    const double *a;
+    const double *b;
+    const double *c;
+    const double *d;
+} sg_float_controller_t;
+
+/* The same closed loop with a float controller instead of the ISR: the same ADC
+ * and DAC quantisation (half up), saturation and delay.  Returns 0, or -1. */
+int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                         const sg_signals_t *sig, const sg_float_controller_t *ctrl, int dac_bits_vcm,
+                         int dac_bits_pzt, int16_t *isr_in, int16_t *isr_out, double *position_m,
+                         double *error_m);
+
 /* Replay recorded ISR inputs (n x 2) open loop; writes outputs (n x 2). */
 void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
+
+/* sizeof the generated state struct, in bytes. */
+unsigned long sg_state_size(void);
+
+/* sg_replay that also copies the whole state struct after every sample into
+ * states (n x sg_state_size() bytes): the ISR's internal values, for the
+ * bit-for-bit comparison with the integer model. */
+void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
 
 /* The reference plant alone, from rest: y[k] = C x[k] + D u[k]; x[k+1] = A x[k] + B u[k]. */
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
