@@ -406,8 +406,11 @@ def _scenario(t: Table, name: str, full_scale: dict[Channel, float], spindle_hz:
     duration = t.take_float("duration_s", positive=True, hi=600.0)
     signals = tuple(_signal(st, full_scale, spindle_hz, duration) for st in t.take_tables("signals", []))
     metrics = t.take_strs("metrics", [], allowed=METRIC_NAMES)
+    compare = t.take_strs("compare", [], allowed=frozenset({"pid", "robust", "feedback"}))
+    label = t.take_str("label", "proposed", pattern=r"[a-z][a-z0-9_]{0,31}", what="a lower-case name")
     t.done()
-    return ScenarioSpec(name=name, duration_s=duration, signals=signals, metrics=metrics)
+    return ScenarioSpec(name=name, duration_s=duration, signals=signals, metrics=metrics, compare=compare,
+                        label=label)
 
 
 def _signal(t: Table, full_scale: dict[Channel, float], spindle_hz: float, duration: float) -> SignalSpec:

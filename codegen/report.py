@@ -48,7 +48,7 @@ def design_json(b: Build) -> dict:
                         "poles": roots_json(p.poles), "zeros": roots_json(p.zeros),
                         "conditioning": {k: (_num(v) if v is not None else None) for k, v in p.conditioning.items()}}
     fixed = b.fixed
-    return {
+    doc = {
         "generator": f"servogen {__version__}",
         "drive": b.drive.name,
         "fs_hz": b.drive.sample_rate_hz,
@@ -69,3 +69,23 @@ def design_json(b: Build) -> dict:
                       for f in b.program.formats},
         },
     }
+    if d.robust is not None:
+        doc["robust"] = _plain(d.robust)
+    if d.thesis_table:
+        doc["thesis_comparison"] = [{"quantity": q, "thesis": t, "servogen": s} for q, t, s in d.thesis_table]
+    return doc
+
+
+def _plain(value):
+    """numpy scalars and tuples to JSON-ready Python values."""
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return _num(float(value))
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value

@@ -326,10 +326,17 @@ class SignalSpec:
 
 @dataclass(frozen=True)
 class ScenarioSpec:
+    """A verification scenario.  ``compare`` names float comparison controllers
+    run in the same closed loop (``pid``, ``robust``, ``feedback``, where the
+    design has them); the fixed-point ISR's metrics are then reported under
+    ``label`` beside theirs."""
+
     name: str
     duration_s: float
     signals: tuple[SignalSpec, ...]
     metrics: tuple[str, ...]
+    compare: tuple[str, ...] = ()
+    label: str = "proposed"
 
 
 # --------------------------------------------------------------------------- the drive

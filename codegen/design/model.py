@@ -1,7 +1,11 @@
 """What a design stage produces: the controller the ISR runs, and its figures."""
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
+
+import control as ct
+import numpy as np
 
 from ..plant import ConditionedPlant
 from ..spec import ACTUATORS, DriveSpec, PerActuator
@@ -32,6 +36,32 @@ class Controller:
 
     def block(self, name: str) -> DiscreteBlock:
         return next(b for b in self.blocks if b.name == name)
+
+    def mimo_ss(self) -> ct.StateSpace:
+        """The whole controller as one state space, inputs (error, reference) in m,
+        outputs (vcm, pzt) in actuator units (python-control ``interconnect``)."""
+        dt = 1.0 / self.blocks[0].fs_hz
+        systems = []
+        writers: dict[str, list[str]] = {a: [] for a in ACTUATORS}
+        for name, passthrough in self.sums:
+            writers[name] = list(passthrough)
+        for b in self.blocks:
+            sys = b.ss()
+            systems.append(ct.ss(sys.A, sys.B, sys.C, sys.D, dt=dt, inputs=[b.input], outputs=[f"{b.name}_out"],
+                                 name=b.name))
+            writers[b.output].append(f"{b.name}_out")
+        for signal, terms in writers.items():
+            if terms:
+                systems.append(ct.summing_junction(inputs=terms, output=signal, dt=dt, name=f"sum_{signal}"))
+        inputs = ["error"] + (["reference"] if self.uses_reference else [])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            total = ct.interconnect(systems, inplist=inputs, outlist=list(ACTUATORS), dt=dt)
+        a, b_, c, d = (np.asarray(x, dtype=float) for x in (total.A, total.B, total.C, total.D))
+        if not self.uses_reference:
+            b_ = np.hstack([b_, np.zeros((b_.shape[0], 1))])
+            d = np.hstack([d, np.zeros((d.shape[0], 1))])
+        return ct.ss(a, b_, c, d, dt=dt)
 
     def feedback(self, actuator: str) -> DiscreteBlock:
         """The block that closes the loop through ``actuator`` (reads the error or a sum)."""

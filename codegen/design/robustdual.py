@@ -162,6 +162,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
                     source, "vcm", dob_branches(cp_v, q_v), drive, "vcm", spec.vcm.anti_windup, _params(cp_v, q_v))
     pzt_fb, _cp_m = _pzt_block(drive, plants, vcm_fb, source)
     if rm_spec is not None:
+        _check_reference_order(rm_spec.order, plants.vcm)
         rm = reference_model(rm_spec, 1.0 / fs)
         info = {"reference_model_hz": rm_spec.bandwidth_hz, "order": rm_spec.order}
         model = _block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
@@ -218,6 +219,8 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
         model_ss = controller.block("vcm_2dof_model").ss()
         settle_2dof = _settling(ct.parallel(model_ss, ct.ss([], [], [], [[1.0]], dt=1 / fs)), fs)  # N_r R_m
     robust["linear_settling_s"] = {"feedback": settle_fb, "two_dof": settle_2dof}
+    if rm_spec is not None:
+        robust["two_dof"] = _feedforward_reach(controller.block("vcm_2dof_ff").ss(), drive)
     table = (
         ("|S(j100 rad/s)|", "-60 dB (spec)", f"{20 * math.log10(s100):.1f} dB"),
         ("||E_in g||_inf, Ks +-20%", "< 1", f"{robust['hinf_Ein_g']:.3f}"),
@@ -233,6 +236,30 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     return Design(drive=drive, plants=plants, controller=controller, loops=loops, handoff_hz=handoff,
                   sensitivity_db_at_100_rad_s=20 * math.log10(s100), robust=robust, comparisons=comparisons,
                   thesis_table=table)
+
+
+def _check_reference_order(order: int, plant: ConditionedPlant) -> None:
+    """R_m / P must be proper in continuous time, or D R is an impulse train.
+
+    The feed-forward ``D R = R_m N_r / P`` inverts the plant: with a
+    reference model of order below the plant's relative degree it
+    differentiates the reference (for the mini-ODD VCM, relative degree 3,
+    a 2nd-order 600 Hz model asks 48 V of a 5 V driver for a 2 um step).
+    """
+    rd = len(plant.poles) - len(plant.zeros)
+    if order < rd:
+        raise DesignError("controller.robust.vcm.reference_model.order",
+                          f"{order} is below the VCM plant's relative degree, {rd}: the feed-forward R_m / P "
+                          "would differentiate the reference (an impulse per step, far beyond the DAC)")
+
+
+def _feedforward_reach(ff: ct.StateSpace, drive: DriveSpec) -> dict:
+    """The feed-forward's peak command per metre of reference step, and the
+    largest step it can take without saturating the VCM DAC."""
+    n = int(0.05 * drive.sample_rate_hz)
+    u = np.asarray(ct.forced_response(ff, U=np.ones(n)).outputs).ravel()
+    peak = float(np.max(np.abs(u)))
+    return {"feedforward_peak_per_m": peak, "max_unsaturated_step_m": drive.dac.vcm.full_scale / peak}
 
 
 def _ms(t: float | None) -> str:
