@@ -23,7 +23,7 @@ import numpy as np
 import scipy.signal as ss
 
 from .design.blocks import Branch, ControllerBlock, IntegratorChain, DiscreteBlock, add_constant, join_integrator, split_integrator
-from .lti import Zpk, pencil_zeros, zpk_ss
+from .lti import Zpk, invariant_zeros, zpk_ss
 from .spec import Discretization
 
 __all__ = ["discretize_block", "tustin_constant"]
@@ -66,7 +66,7 @@ def _zoh(rest: Zpk, t: float) -> Zpk:
     sysd = ct.sample_system(zpk_ss(rest), t, method="zoh")
     a, b, c, d = (np.asarray(m, dtype=float) for m in (sysd.A, sysd.B, sysd.C, sysd.D))
     poles = np.exp(rest.p * t)
-    zeros = pencil_zeros(a, b, c, d)  # |eig(a)| <= 1: the pencil is already well scaled
+    zeros = invariant_zeros(a, b, c, d)  # |eig(a)| <= 1: only b and c need scaling
     dc = float((d + c @ np.linalg.solve(np.eye(a.shape[0]) - a, b))[0, 0])
     shape = Zpk.of(zeros, poles, 1.0, t).at(np.array([1.0]))[0]
     return Zpk.of(zeros, poles, dc / np.real(shape), t)

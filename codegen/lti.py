@@ -15,7 +15,7 @@ import scipy.linalg as sla
 import scipy.signal as ss
 
 __all__ = ["Zpk", "PoleResidue", "pole_residue_of_ss", "zpk_ss", "integrator_ss", "sections_of",
-           "section_groups", "match_roots", "pencil_zeros"]
+           "section_groups", "match_roots", "pencil_zeros", "invariant_zeros"]
 
 
 def _as_roots(values) -> tuple[complex, ...]:
@@ -180,33 +180,42 @@ def integrator_ss(residue: float, dt: float | None) -> ct.StateSpace:
     return ct.ss([[1.0]], [[1.0]], [[residue]], [[0.0]], dt=dt)
 
 
-def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, rtol: float = 1e-9) -> np.ndarray:
+def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
     """Finite invariant zeros of a SISO (a, b, c, d): eigenvalues of the Rosenbrock pencil.
 
-    The pencil also has n_inf infinite eigenvalues, which rounding can turn
-    into large finite ones.  The relative degree r (first non-negligible
-    Markov parameter: d, cb, cab...) says how many zeros are finite,
-    n - r, and the n - r smallest eigenvalues are kept.  Expects a
-    well-scaled system (spectral radius near 1).
+    The pencil also has as many infinite eigenvalues as the relative degree.
+    QZ returns them as pairs (alpha, beta) with beta = 0, or nearly so under
+    rounding; a zero is kept when ``|beta| > rtol |alpha|``.  Counting the
+    finite zeros from the Markov parameters instead (the first non-negligible
+    c a^k b) fails on the coprime factors: their A is far from normal
+    (||A|| = 1900 with every eigenvalue inside the unit circle) and the ZOH
+    sampling zeros rest on c a b = 5e-9.  Expects b and c of unit norm and
+    eigenvalues of a near the unit disc (or scaled to it).
     """
     n = a.shape[0]
     m = np.block([[a, b], [c, d]])
     e = np.zeros_like(m)
     e[:n, :n] = np.eye(n)
-    vals = sla.eigvals(m, e)
-    vals = vals[np.isfinite(vals)]
-    scale = max(np.linalg.norm(a, 2), 1.0)
-    ref = np.linalg.norm(b) * np.linalg.norm(c)
-    r = 0
-    if abs(d[0, 0]) <= rtol * ref:
-        r = n  # until a Markov parameter says otherwise
-        v = b.copy()
-        for k in range(1, n + 1):
-            if abs((c @ v)[0, 0]) > rtol * ref * scale ** (k - 1):
-                r = k
-                break
-            v = a @ v
-    return vals[np.argsort(np.abs(vals))][: n - r]
+    alpha, beta = sla.eigvals(m, e, homogeneous_eigvals=True)
+    finite = np.abs(beta) > rtol * np.abs(alpha)
+    vals = alpha[finite] / beta[finite]
+    return vals[np.argsort(np.abs(vals))]
+
+
+def invariant_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """:func:`pencil_zeros` with input and output scaled to unit norm first.
+
+    Zeros do not depend on that scaling; the pencil's conditioning does.
+    scipy's QZ on this pencil is what servogen uses everywhere: on the
+    mini-ODD VCM's coprime factor N (ZOH sampling zeros near -3.716 and
+    -0.267) it agrees with a 60-digit root of N(z) to 1e-10, where
+    python-control's zeros() (SLICOT AB08ND) was off by 6e-6.
+    """
+    if a.shape[0] == 0:
+        return np.zeros(0, dtype=complex)
+    sb = float(np.linalg.norm(b)) or 1.0
+    sc = max(float(np.linalg.norm(c)), abs(float(d[0, 0]))) or 1.0
+    return pencil_zeros(a, b / sb, c / sc, d / (sb * sc)).astype(complex)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ import scipy.linalg as sla
 import scipy.signal as ss
 
 from .errors import DesignError
-from .lti import pencil_zeros
+from .lti import invariant_zeros
 from .spec import ModalModel, PlantModel, PlantSpec, SsModel, TfModel, ZpkModel
 
 __all__ = ["ConditionedPlant", "condition", "model_poles_zeros", "model_response", "ss_zeros"]
@@ -160,7 +160,7 @@ def ss_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.n
     well balanced.
     """
     rho = max(float(np.max(np.abs(np.linalg.eigvals(a)))), 1e-300)
-    return _pair_conjugates(pencil_zeros(a / rho, b / rho, c, d) * rho)
+    return _pair_conjugates(invariant_zeros(a / rho, b / rho, c, d) * rho)
 
 
 def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:

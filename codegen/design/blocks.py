@@ -18,7 +18,7 @@ from typing import Union
 import control as ct
 import numpy as np
 
-from ..lti import PoleResidue, Zpk, zpk_ss
+from ..lti import PoleResidue, Zpk, invariant_zeros, zpk_ss
 from ..spec import ACTUATORS, Discretization
 
 __all__ = ["ControllerBlock", "DiscreteBlock", "Branch", "IntegratorChain", "Part", "part_ss", "add_constant",
@@ -181,10 +181,7 @@ class DiscreteBlock:
         dt = 1.0 / self.fs_hz
         poles = list(np.concatenate([b.poles() for b in self.branches]))
         sys = self.ss()
-        sb = np.linalg.norm(sys.B) or 1.0
-        sc = max(np.linalg.norm(sys.C), abs(sys.D[0, 0])) or 1.0
-        zeros = list(np.asarray(ct.ss(sys.A, sys.B / sb, sys.C / sc, sys.D / (sb * sc), dt=dt).zeros(),
-                                dtype=complex))
+        zeros = list(invariant_zeros(*(np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))))
         for zr in list(zeros):
             j = next((i for i, p in enumerate(poles) if abs(p - zr) <= 1e-8 * max(1.0, abs(p))), None)
             if j is not None:

@@ -31,7 +31,7 @@ import numpy as np
 import scipy.signal as sig
 
 from ..errors import DesignError
-from ..lti import Zpk
+from ..lti import Zpk, invariant_zeros
 from ..plant import ConditionedPlant
 from ..spec import GainMethod, GainSpec
 
@@ -72,19 +72,10 @@ class Ss:
         return Ss(self.a - self.b @ self.c * di, self.b * di, -self.c * di, np.array([[di]]), self.dt)
 
     def zeros(self) -> np.ndarray:
-        """Invariant zeros (python-control, through slycot's AB08ND staircase reduction).
-
-        Input and output are scaled to unit norm first (zeros do not depend on
-        it, the pencil's conditioning does): the ZOH sampling zeros of a
-        relative-degree-3 plant at 54 kHz rest on Markov parameters 1e-9 of the
-        state scale.
-        """
-        if self.n == 0:
-            return np.zeros(0, dtype=complex)
-        sb = np.linalg.norm(self.b) or 1.0
-        sc = max(np.linalg.norm(self.c), abs(self.d[0, 0])) or 1.0
-        sys = ct.ss(self.a, self.b / sb, self.c / sc, self.d / (sb * sc), dt=self.dt)
-        return np.asarray(sys.zeros(), dtype=complex)
+        """Invariant zeros (:func:`codegen.lti.invariant_zeros`): the ZOH sampling
+        zeros of a relative-degree-3 plant at 54 kHz rest on Markov parameters
+        1e-9 of the state scale, so the pencil is scaled first."""
+        return invariant_zeros(self.a, self.b, self.c, self.d)
 
 
 def delayed_plant(plant: ConditionedPlant, delay: int) -> Ss:
@@ -145,7 +136,7 @@ def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int
         lam = bad[0]
         f_hz = abs(np.log(lam) * (1.0 / dt)) / (2 * math.pi) if lam != 0 else float("inf")
         raise DesignError(field, f"the plant mode at z = {lam:.6g} ({f_hz:.1f} Hz) is {what}: "
-                          "no gain can move it")
+                          "no gain can move it (a pole the model's zeros cancel: remove the pair from the model)")
     if spec.method is GainMethod.POLES:
         poles = _z_poles(spec, n_plant, delay, dt, field)
         try:
@@ -157,8 +148,8 @@ def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int
             raise DesignError(field, "pole placement could not reach the targets accurately")
         return res.gain_matrix
     try:
-        k, _s, _e = ct.dlqr(a, b, spec.q * weight, np.array([[spec.r]]))
-    except Exception as exc:  # slycot raises several types
+        k, _s, _e = ct.dlqr(a, b, spec.q * weight, np.array([[spec.r]]), method="scipy")
+    except Exception as exc:  # scipy raises several types (LinAlgError, ValueError)
         raise DesignError(field, f"the LQR problem has no stabilising solution ({exc})") from None
     return np.asarray(k)
 

@@ -33,7 +33,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as sla
 
-from ..lti import Zpk, pole_residue_of_ss, zpk_ss
+from ..lti import Zpk, invariant_zeros, pole_residue_of_ss, zpk_ss
 from .blocks import Branch, IntegratorChain
 from .coprime import Coprime
 from .qfilter import QFilter
@@ -59,7 +59,7 @@ def split_integrators(h0: Zpk, k: int) -> tuple[tuple[float, ...], Zpk]:
     by solving a Sylvester equation (well conditioned: H0's poles stay away
     from 1).  The unit block is ``I + N`` with N nilpotent, so its transfer is
     ``sum_j C N^j B / (z - 1)^(j+1)`` and ``r_m = C N^(m-1) B``.  The other block is
-    ``rest``; its zeros are its invariant zeros (slycot), its poles H0's own.
+    ``rest``; its zeros are its invariant zeros (:func:`codegen.lti.invariant_zeros`), its poles H0's own.
     """
     dt = h0.dt
     sys = zpk_ss(h0)
@@ -80,8 +80,7 @@ def split_integrators(h0: Zpk, k: int) -> tuple[tuple[float, ...], Zpk]:
         # Biproper: the zeros are the poles of the inverse, eig(A - B C / D).
         zeros = list(np.linalg.eigvals(t22 - b2 @ c2 / d[0, 0]).astype(complex))
     else:
-        sb, sc = np.linalg.norm(b2) or 1.0, np.linalg.norm(c2) or 1.0
-        zeros = list(np.asarray(ct.ss(t22, b2 / sb, c2 / sc, d / (sb * sc), dt=dt).zeros(), dtype=complex))
+        zeros = list(invariant_zeros(t22, b2, c2, np.asarray(d, dtype=float).reshape(1, 1)))
     poles = list(h0.p)
     check = np.exp(1j * np.linspace(0.01, 3.1, 200))
     want = np.array([(c2 @ np.linalg.solve(v * np.eye(t22.shape[0]) - t22, b2) + d)[0, 0] for v in check])

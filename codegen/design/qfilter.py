@@ -102,7 +102,10 @@ def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, f
     for _ in range(spec.order):
         a = np.convolve(a, [1.0, -p])
     m = np.zeros((k, k))
-    rhs = np.array([_derivative_at_one(a, j) for j in range(k)])
+    # d^j/dx^j (1 - p x)^order at x = 1, in closed form: summing a's
+    # coefficients instead cancels 5 decades for a 1.5 kHz cutoff at 54 kHz
+    # (a(1) = 1.2e-4 from coefficients near 10), and g(1) = 1 held only to 1e-9.
+    rhs = np.array([math.perm(spec.order, j) * (-p) ** j * (1.0 - p) ** (spec.order - j) for j in range(k)])
     for i in range(k):
         unit = np.zeros(i + 1)
         unit[i] = 1.0
