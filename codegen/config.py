@@ -319,7 +319,7 @@ def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:
             raise ConfigError(rmt.field("bandwidth_hz"), bw,
                               f"the reference model is faster than the sample rate allows: it must be below "
                               f"the Nyquist frequency {fs / 2:g} Hz")
-        ref = ReferenceModelSpec(bandwidth_hz=bw, order=rmt.take_int("order", 2, lo=1, hi=6))
+        ref = ReferenceModelSpec(bandwidth_hz=bw, order=rmt.take_int("order", 4, lo=1, hi=8))
         rmt.done()
     anti_windup = t.take_float("anti_windup", 1.0, lo=1e-3, hi=4.0)
     t.done()

@@ -19,6 +19,13 @@ def example_text() -> str:
     return EXAMPLE.read_text(encoding="utf-8")
 
 
+def pid_text() -> str:
+    """The shipped drive with the PID baseline selected instead of the robust servo."""
+    text = example_text()
+    assert text.count('type = "robust"') == 1
+    return text.replace('type = "robust"', 'type = "pid"')
+
+
 def needs(tool: str) -> None:
     """Skip the calling test, with the reason, when a toolchain binary is missing."""
     if shutil.which(tool) is None:
@@ -31,8 +38,14 @@ def drive():
 
 
 @pytest.fixture(scope="session")
-def built(drive):
+def robust_built(drive):
     return build(drive)
+
+
+@pytest.fixture(scope="session")
+def built(robust_built):
+    """The shipped drive (its robust servo), built once."""
+    return robust_built
 
 
 @pytest.fixture(scope="session")
@@ -50,3 +63,33 @@ def harness(built, cache_dir):
 def report(built, harness):
     from codegen.verify.run import verify
     return verify(built, harness)
+
+
+@pytest.fixture(scope="session")
+def pid_drive(tmp_path_factory):
+    path = tmp_path_factory.mktemp("pid") / "mini_odd_pid.toml"
+    path.write_text(pid_text(), encoding="utf-8")
+    return config.load(path)
+
+
+@pytest.fixture(scope="session")
+def pid_built(pid_drive):
+    return build(pid_drive)
+
+
+@pytest.fixture(scope="session")
+def pid_harness(pid_built, cache_dir):
+    needs("gcc")
+    return build_harness(pid_built.files, pid_built.drive.prefix, cache_dir)
+
+
+@pytest.fixture(scope="session")
+def pid_report(pid_built, pid_harness):
+    from codegen.verify.run import verify
+    return verify(pid_built, pid_harness)
+
+
+@pytest.fixture(scope="session", params=["robust", "pid"])
+def each_built(request):
+    """Both controllers of the shipped drive, for the tests every ISR must pass."""
+    return request.getfixturevalue("robust_built" if request.param == "robust" else "pid_built")

@@ -193,11 +193,11 @@ BAD_CONFIGS = [
     pytest.param(Bad(edited('prefix = "servo"', 'prefix = "9servo"'), "codegen.prefix", "'9servo'",
                      "C identifier"), id="prefix-not-c-identifier"),
     # controller
-    pytest.param(Bad(edited("crossover_hz = 1500.0", "crossover_hz = 27000.0"),
+    pytest.param(Bad(edited("crossover_hz = 1500.0", "crossover_hz = 27000.0", "controller.pid.pzt"),
                      "controller.pid.pzt.crossover_hz", "27000.0", "Nyquist"), id="crossover-at-nyquist"),
-    pytest.param(Bad(edited("crossover_hz = 1500.0", "crossover_hz = 100.0"),
+    pytest.param(Bad(edited("crossover_hz = 1500.0", "crossover_hz = 100.0", "controller.pid.pzt"),
                      "controller.pid.pzt.crossover_hz", "100.0", "VCM crossover"), id="pzt-below-vcm"),
-    pytest.param(Bad(edited("phase_margin_deg = 40.0", "phase_margin_deg = 85.0"),
+    pytest.param(Bad(edited("phase_margin_deg = 40.0", "phase_margin_deg = 85.0", "controller.pid.vcm"),
                      "controller.pid.vcm.phase_margin_deg", pattern="85 deg .*max_phase_deg = 70", argv=RUN),
                  id="unreachable-phase-margin"),
     # scenarios

@@ -12,6 +12,14 @@ def servogen(*args, cwd):
     return subprocess.run([sys.executable, "-m", "codegen", *args], capture_output=True, text=True, cwd=cwd)
 
 
+def _blocks_are_well_formed(doc):
+    for block in doc["blocks"].values():
+        assert {"kind", "fs_hz", "zpk", "sos"} <= set(block)
+        assert set(block["zpk"]) == {"z", "p", "k"}
+        assert all(len(r) == 2 for r in block["zpk"]["z"] + block["zpk"]["p"])
+        assert all(len(row) == 6 for row in block["sos"])
+
+
 def test_design_json_contract(tmp_path):
     proc = servogen("design", "--json", "-", cwd=tmp_path)   # default CONFIG is the shipped drive
     assert proc.returncode == 0, proc.stderr
@@ -20,16 +28,33 @@ def test_design_json_contract(tmp_path):
     assert set(doc["loops"]) == {"vcm", "pzt", "dual"}
     for loop in doc["loops"].values():
         assert {"gain_margin_db", "phase_margin_deg", "crossover_hz"} <= set(loop)
+        assert loop["gain_margin_db"] >= 6.0 and loop["phase_margin_deg"] >= 30.0
+    assert set(doc["blocks"]) == {"vcm_2dof_model", "vcm_dob", "pzt_lead", "vcm_2dof_ff"}
+    _blocks_are_well_formed(doc)
+    # The DOB's two zeros of 1 - g N_r at DC are two poles at exactly z = 1 (a double integrator).
+    assert doc["blocks"]["vcm_dob"]["zpk"]["p"].count([1.0, 0.0]) == 2
+    assert doc["sensitivity_db_at_100_rad_s"] <= -60.0
+    robust = doc["robust"]
+    assert robust["ks_scale"] == [0.8, 1.2] and robust["all_stable"] is True
+    assert 0 < robust["hinf_Ein_g"] < 1
+    assert 0 < robust["disturbance_norm"] < robust["disturbance_eps"] == 0.01
+    assert [row["quantity"] for row in doc["thesis_comparison"]][0] == "|S(j100 rad/s)|"
+
+
+def test_design_json_of_the_pid_baseline(tmp_path):
+    from conftest import pid_text
+    cfg = tmp_path / "pid.toml"
+    cfg.write_text(pid_text(), encoding="utf-8")
+    proc = servogen("design", str(cfg), "--json", "-", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
     assert doc["loops"]["vcm"]["crossover_hz"] == 150.0
     assert doc["loops"]["dual"]["crossover_hz"] == 1500.0
     assert set(doc["blocks"]) == {"vcm_pid", "pzt_pid"}
-    for block in doc["blocks"].values():
-        assert {"kind", "fs_hz", "zpk", "sos"} <= set(block)
-        assert set(block["zpk"]) == {"z", "p", "k"}
-        assert all(len(r) == 2 for r in block["zpk"]["z"] + block["zpk"]["p"])
-        assert all(len(row) == 6 for row in block["sos"])
+    _blocks_are_well_formed(doc)
     # The VCM PID has its integrator: a pole at exactly z = 1.
     assert [1.0, 0.0] in doc["blocks"]["vcm_pid"]["zpk"]["p"]
+    assert "robust" not in doc
 
 
 def test_design_sos_and_zpk_describe_the_same_filter(tmp_path):

@@ -17,6 +17,17 @@ from codegen.lti import Zpk
 from codegen.spec import Discretization, PerActuator
 
 
+@pytest.fixture
+def drive(pid_drive):
+    """This module checks the PID baseline: the shipped drive with type = "pid"."""
+    return pid_drive
+
+
+@pytest.fixture
+def built(pid_built):
+    return pid_built
+
+
 def with_loops(drive, **changes):
     loops = drive.controller.pid.loops
     new = {a: dataclasses.replace(loops[a], **changes.get(a, {})) for a in ("vcm", "pzt")}

@@ -5,6 +5,7 @@ import dataclasses
 import random
 import subprocess
 
+import control as ct
 import numpy as np
 import pytest
 
@@ -96,13 +97,24 @@ def test_python_rounding_matches_its_definition(mode):
         assert round_shift(a, s, mode) == want
 
 
+@pytest.fixture
+def built(each_built):
+    """Every test here runs on both ISRs of the shipped drive: robust and PID."""
+    return each_built
+
+
 def _worst_inputs(built, node: str, length: int = 3000) -> np.ndarray:
-    """ADC codes that drive `node` to its l1 bound from the error input at the last sample."""
-    h = simulate_impulses(built.network, {op.name: op.coefs for op in built.network.ops},
-                          Source("error", "value"), length)[node]
+    """ADC codes (error and reference) that drive `node` to its l1 bound at the last sample."""
+    coefs = {op.name: op.coefs for op in built.network.ops}
     half = 1 << (built.drive.adc.bits - 1)
-    codes = np.where(h[::-1] >= 0, half - 1, -half).astype(np.int16)
-    return np.stack([codes, np.zeros_like(codes)], axis=1)
+    columns = []
+    for name in ("error", "reference"):
+        if any(op.name == name for op in built.network.ops):
+            h = simulate_impulses(built.network, coefs, Source(name, "value"), length)[node]
+            columns.append(np.where(h[::-1] >= 0, half - 1, -half).astype(np.int16))
+        else:
+            columns.append(np.zeros(length, dtype=np.int16))
+    return np.stack(columns, axis=1)
 
 
 def test_worst_case_inputs_reach_but_never_exceed_the_proved_bounds(built, tmp_path):
@@ -119,7 +131,7 @@ def test_worst_case_inputs_reach_but_never_exceed_the_proved_bounds(built, tmp_p
         reached = abs(model.signals[op.name][-1])
         reads_integrator = any(built.fixed.op(t.signal).kind is OpKind.INTEGRATOR for t in op.taps)
         if op.kind is OpKind.SECTION and not reads_integrator:
-            # Sections see only the error input: the worst case must come close to the bound.
+            # Sections see only the ISR inputs: the worst case must come close to the bound.
             assert 0.9 * op.bound <= reached <= op.bound, (op.name, reached, op.bound)
         else:
             assert reached <= op.bound
@@ -155,9 +167,10 @@ def test_fixed_follows_float_snr_and_lsb(built):
     fixed = intmodel.run(built.program, inputs).outputs.astype(float)
     _, exact = run_float(built.network, inputs, built.drive.fixed_point.rounding)
     inside = np.all(np.abs(exact) < 8190, axis=1)
-    for col in range(2):
+    for col, actuator in enumerate(("vcm", "pzt")):
         err = fixed[inside, col] - exact[inside, col]
-        assert np.max(np.abs(err)) <= 0.5 + 1e-3   # only the final DAC rounding remains
+        # The final DAC rounding, plus at most the proved worst-case internal error.
+        assert np.max(np.abs(err)) <= 0.5 + built.fixed.error_bound_lsb[actuator] + 1e-9
         snr = 10 * np.log10(np.mean(exact[inside, col] ** 2) / np.mean(err ** 2))
         assert snr > 50.0
 
@@ -197,22 +210,30 @@ def test_every_rounding_mode_is_bit_exact_in_c(built, tmp_path, mode):
 
 
 def test_network_is_the_designed_controller(built):
-    """The realised network (float) reproduces each block's discrete transfer function."""
-    net = built.network
-    n = 4096
-    impulse = {op.name: op.coefs for op in net.ops}
-    h = simulate_impulses(net, impulse, Source("error", "value"), n)
-    drive = built.drive
+    """The realised network (float) reproduces each block's discrete transfer
+    function: one ADC code into the block's input, the block's share of the
+    sum it writes, against the block's own state space, sample by sample
+    (integrator chains included: their ramps are compared exactly)."""
+    net, drive = built.network, built.drive
+    n = 3000
     for block in built.design.controller.blocks:
-        scale = drive.adc.full_scale_m / drive.dac[block.output].full_scale
-        w = np.linspace(0.01, 3.0, 64)
-        rest_ops = [op.name for op in net.ops if op.block == block.name and op.kind is OpKind.SECTION]
-        resp = np.fft.rfft(h[rest_ops[-1]], 2 * n)
-        freqs = np.fft.rfftfreq(2 * n) * 2 * np.pi
-        got = np.interp(w, freqs, resp.real) + 1j * np.interp(w, freqs, resp.imag)
-        rest = next(b.part for b in block.branches if hasattr(b, "part"))
-        want = rest.at(np.exp(1j * w)) * scale
-        assert np.allclose(got, want, rtol=2e-3, atol=1e-6 * np.max(np.abs(want)))
+        column = 1 if block.input == "reference" else 0     # error and fb_error blocks: an error code
+        inputs = np.zeros((n, 2), dtype=np.int16)
+        inputs[0, column] = 1
+        values: dict[str, np.ndarray] = {}
+        run_float(net, inputs, built.drive.fixed_point.rounding, values)
+        sink = next(op for op in net.ops if op.name == (f"{block.output}_out" if block.output in ("vcm", "pzt")
+                                                        else block.output))
+        got = np.zeros(n)
+        for tap, c in sink.input_taps():
+            if net.op(tap.signal).block == block.name:
+                x = values[tap.signal]
+                got[tap.delay:] += c * x[: n - tap.delay]
+        out_fs = drive.dac[block.output].full_scale if block.output in ("vcm", "pzt") else drive.adc.full_scale_m
+        u = np.zeros(n)
+        u[0] = drive.adc.lsb_m
+        want = np.asarray(ct.forced_response(block.ss(), U=u).outputs).ravel() / out_fs
+        assert np.allclose(got, want, rtol=1e-6, atol=1e-9 * np.max(np.abs(want))), block.name
 
 
 def test_unsaturated_outputs_must_be_proved_in_range(built):

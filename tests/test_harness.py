@@ -34,14 +34,18 @@ def test_closed_loop_timing_matches_the_analysed_loop(built, harness):
     drive = built.drive
     n = 5400
     t = np.arange(n) / drive.sample_rate_hz
-    target = 2e-6 * (t >= 0.005)
+    # 0.2 um: small enough that neither DAC saturates (the loop stays linear).
+    target = 2e-7 * (t >= 0.005)
     z = np.zeros(n)
     sig = ScenarioSignals(target, z, z, z, z)
     rec = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sig)
     d = built.design
-    ol = paths_ss([(d.controller.blocks[0], built.plants.vcm), (d.controller.blocks[1], built.plants.pzt)], drive.computation_delay)
+    # No reference: the 2DOF blocks add nothing and the feedback blocks see the error.
+    ol = paths_ss([(d.controller.feedback("vcm"), built.plants.vcm), (d.controller.feedback("pzt"), built.plants.pzt)],
+                  drive.computation_delay)
     sens = ct.feedback(ct.ss([], [], [], [[1.0]], dt=ol.dt), ol)
     expect = ct.forced_response(sens, U=target).outputs
+    assert np.max(np.abs(rec.isr_out)) < 8191
     # An ADC LSB of error, amplified a little by the loop, is the whole difference.
     assert np.max(np.abs(rec.error_m - expect)) < 20 * drive.adc.lsb_m
     assert np.sqrt(np.mean((rec.error_m - expect) ** 2)) < 3 * drive.adc.lsb_m

@@ -122,7 +122,8 @@ def test_fourteenth_order_pzt_is_refused_with_its_unstable_pair():
 def test_every_form_loads_from_a_config_and_designs(form):
     """A drive whose PZT is given in another form designs to the same loop figures."""
     from codegen.pipeline import build
-    text = (Path(__file__).resolve().parents[1] / "examples" / "mini_odd.toml").read_text()
+    from conftest import pid_text
+    text = pid_text()   # the PID baseline: its dual phase margin is a tuning target (45 deg)
     ref = condition(spec(PZT4), FS)
     def floats(x) -> str:
         return repr([float(v) for v in x])

@@ -48,11 +48,13 @@ from .qfilter import QFilter, design_q_filter
 from .robust import robust_report
 from .twodof import feedforward_block, model_error_block, reference_model
 
-__all__ = ["design_robust_dual"]
+__all__ = ["design_robust_dual", "factor_actuator"]
 
 
-def _factor(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopSpec,
-            actuator: str) -> tuple[Coprime, QFilter | None]:
+def factor_actuator(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopSpec,
+                    actuator: str) -> tuple[Coprime, QFilter | None]:
+    """F and L from the config, the doubly coprime factors of the delayed ZOH
+    plant, and the Q-filter (``None`` without one)."""
     base = f"controller.robust.{actuator}"
     delay = drive.computation_delay
     p = delayed_plant(plant, delay)
@@ -69,6 +71,16 @@ def _factor(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopSpec,
         continuous_rd = len(plant.poles) - len(plant.zeros)
         q = design_q_filter(spec.q_filter, cp.nr, continuous_rd, drive.sample_rate_hz, f"{base}.q_filter")
     return cp, q
+
+
+def _branches(cp: Coprime, q: QFilter | None, actuator: str) -> tuple:
+    """dob_branches, with a failure of its parallel form reported against the config."""
+    try:
+        return dob_branches(cp, q)
+    except ArithmeticError as exc:
+        raise DesignError(f"controller.robust.{actuator}",
+                          f"the controller has no accurate parallel realisation ({exc}); choose other "
+                          "feedback or observer poles") from None
 
 
 def _block(name: str, kind: str, source: str, target: str, branches: tuple[Branch, ...], drive: DriveSpec,
@@ -131,9 +143,9 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
     assert spec is not None
     loop = spec.pzt
     if isinstance(loop, RobustLoopSpec):
-        cp, q = _factor(drive, plants.pzt, loop, "pzt")
+        cp, q = factor_actuator(drive, plants.pzt, loop, "pzt")
         name = ("pzt_dob" if q is not None else "pzt_robust") + name_suffix
-        return _block(name, "dob" if q is not None else "coprime", source, "pzt", dob_branches(cp, q), drive,
+        return _block(name, "dob" if q is not None else "coprime", source, "pzt", _branches(cp, q, "pzt"), drive,
                       "pzt", loop.anti_windup, _params(cp, q)), cp
     delay = drive.computation_delay
     cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
@@ -157,9 +169,9 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     pid = design_pid_dual(drive, plants)
     rm_spec = spec.vcm.reference_model
     source = "fb_error" if rm_spec is not None else "error"
-    cp_v, q_v = _factor(drive, plants.vcm, spec.vcm, "vcm")
+    cp_v, q_v = factor_actuator(drive, plants.vcm, spec.vcm, "vcm")
     vcm_fb = _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
-                    source, "vcm", dob_branches(cp_v, q_v), drive, "vcm", spec.vcm.anti_windup, _params(cp_v, q_v))
+                    source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup, _params(cp_v, q_v))
     pzt_fb, _cp_m = _pzt_block(drive, plants, vcm_fb, source)
     if rm_spec is not None:
         _check_reference_order(rm_spec.order, plants.vcm)
@@ -199,7 +211,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     comparisons = {"pid": pid.controller,
                    "feedback": Controller(tuple(dataclasses.replace(b, input="error") for b in (vcm_fb, pzt_fb)))}
     notes = []
-    vcm_central = _block("vcm_central", "coprime", "error", "vcm", dob_branches(cp_v, None), drive, "vcm",
+    vcm_central = _block("vcm_central", "coprime", "error", "vcm", _branches(cp_v, None, "vcm"), drive, "vcm",
                          spec.vcm.anti_windup, {})
     try:
         pzt_central, _ = _pzt_block(drive, plants, vcm_central, "error", "_central")

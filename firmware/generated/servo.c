@@ -10,18 +10,77 @@
 #error "servo.c was generated for servogen runtime 1.0.0: use the matching firmware/runtime/servogen_fixed.h"
 #endif
 
-static const int32_t servo_vcm_pid_int_c[1] = { INT32_C(1143664309) };
-static const int32_t servo_vcm_pid_s1_c[3] = { INT32_C(1660512614), (-INT32_C(1649257399)), INT32_C(2014805169) };
-static const int32_t servo_pzt_pid_s1_c[3] = { INT32_C(1924356397), (-INT32_C(1776094664)), INT32_C(1458574591) };
-static const int32_t servo_vcm_out_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
+static const int32_t servo_vcm_2dof_model_s1_c[5] = { (-INT32_C(1073741824)), INT32_C(1903505491), (-INT32_C(1711402204)), INT32_C(1911601700), (-INT32_C(850814641)) };
+static const int32_t servo_vcm_2dof_model_s2_c[3] = { INT32_C(1073741824), (-INT32_C(845956085)), INT32_C(955800850) };
+static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(955800850) };
+static const int32_t servo_fb_error_c[2] = { INT32_C(1073741824), INT32_C(1073741824) };
+static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1203244116)), INT32_C(3543) };
+static const int32_t servo_vcm_dob_p2_c[4] = { INT32_C(130587726), (-INT32_C(124308429)), INT32_C(2008775032), (-INT32_C(939527188)) };
+static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(10178151), (-INT32_C(14783005)), INT32_C(2065104606), (-INT32_C(998294801)) };
+static const int32_t servo_vcm_dob_s1_c[4] = { INT32_C(1365662680), INT32_C(3260109), INT32_C(1486), INT32_C(3543) };
+static const int32_t servo_vcm_dob_s2_c[5] = { INT32_C(1365662680), (-INT32_C(622463)), INT32_C(743), INT32_C(13840443), INT32_C(1672578) };
+static const int32_t servo_vcm_dob_s3_c[3] = { INT32_C(682831340), INT32_C(1429505475), INT32_C(754759312) };
+static const int32_t servo_vcm_dob_s4_c[3] = { INT32_C(1365662680), INT32_C(1235237415), (-INT32_C(572955938)) };
+static const int32_t servo_vcm_dob_s5_c[3] = { INT32_C(682831340), (-INT32_C(503659)), INT32_C(1190154945) };
+static const int32_t servo_vcm_dob_s6_c[5] = { INT32_C(682831340), (-INT32_C(1283485518)), INT32_C(603684089), INT32_C(1004387516), (-INT32_C(469763594)) };
+static const int32_t servo_vcm_dob_s7_c[5] = { INT32_C(682831340), (-INT32_C(1317516902)), INT32_C(637821296), INT32_C(1032552303), (-INT32_C(499147401)) };
+static const int32_t servo_vcm_dob_s8_c[3] = { INT32_C(682831340), (-INT32_C(663591790)), INT32_C(1060284450) };
+static const int32_t servo_vcm_dob_s9_c[5] = { INT32_C(682831340), (-INT32_C(1332649378)), INT32_C(650661263), INT32_C(879712363), (-INT32_C(393746819)) };
+static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
+static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
+static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(971988612), (-INT32_C(928367026)), INT32_C(536724180) };
+static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1293434701), INT32_C(1911601700) };
+static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(646717351), (-INT32_C(1292641584)), INT32_C(646033605), INT32_C(83665360), INT32_C(31876364) };
+static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(646717351), INT32_C(1911601700) };
+static const int32_t servo_vcm_2dof_ff_s4_c[2] = { INT32_C(646717351), INT32_C(1911601700) };
+static const int32_t servo_vcm_2dof_ff_s5_c[3] = { INT32_C(646717351), (-INT32_C(1274798018)), INT32_C(628374781) };
+static const int32_t servo_vcm_2dof_ff_s6_c[2] = { INT32_C(1293434701), INT32_C(2120568901) };
+static const int32_t servo_vcm_out_c[6] = { INT32_C(4), INT32_C(16777216), INT32_C(33554432), INT32_C(1073741824), INT32_C(8388608), INT32_C(67108864) };
 static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
 void servo_init(servo_state_t *s)
 {
-    s->vcm_pid_int = 0;
-    s->error_h[0] = 0;
-    s->vcm_pid_s1_h[0] = 0;
-    s->pzt_pid_s1_h[0] = 0;
+    s->vcm_dob_i2_h[0] = 0;
+    s->vcm_dob_i2 = 0;
+    s->vcm_dob_i1 = 0;
+    s->reference_h[0] = 0;
+    s->reference_h[1] = 0;
+    s->vcm_2dof_model_s1_h[0] = 0;
+    s->vcm_2dof_model_s1_h[1] = 0;
+    s->vcm_2dof_model_s2_h[0] = 0;
+    s->vcm_2dof_model_s3_h[0] = 0;
+    s->fb_error_h[0] = 0;
+    s->fb_error_h[1] = 0;
+    s->vcm_dob_p1_h[0] = 0;
+    s->vcm_dob_p2_h[0] = 0;
+    s->vcm_dob_p2_h[1] = 0;
+    s->vcm_dob_p3_h[0] = 0;
+    s->vcm_dob_p3_h[1] = 0;
+    s->vcm_dob_s1_h[0] = 0;
+    s->vcm_dob_s1_h[1] = 0;
+    s->vcm_dob_s2_h[0] = 0;
+    s->vcm_dob_s2_h[1] = 0;
+    s->vcm_dob_s3_h[0] = 0;
+    s->vcm_dob_s4_h[0] = 0;
+    s->vcm_dob_s5_h[0] = 0;
+    s->vcm_dob_s5_h[1] = 0;
+    s->vcm_dob_s6_h[0] = 0;
+    s->vcm_dob_s6_h[1] = 0;
+    s->vcm_dob_s7_h[0] = 0;
+    s->vcm_dob_s7_h[1] = 0;
+    s->vcm_dob_s8_h[0] = 0;
+    s->vcm_dob_s8_h[1] = 0;
+    s->vcm_dob_s9_h[0] = 0;
+    s->vcm_dob_s9_h[1] = 0;
+    s->pzt_lead_s1_h[0] = 0;
+    s->vcm_2dof_ff_s1_h[0] = 0;
+    s->vcm_2dof_ff_s1_h[1] = 0;
+    s->vcm_2dof_ff_s2_h[0] = 0;
+    s->vcm_2dof_ff_s2_h[1] = 0;
+    s->vcm_2dof_ff_s3_h[0] = 0;
+    s->vcm_2dof_ff_s4_h[0] = 0;
+    s->vcm_2dof_ff_s4_h[1] = 0;
+    s->vcm_2dof_ff_s6_h[0] = 0;
 }
 
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
@@ -33,61 +92,334 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   ADC code clamped to [-8192, 8191] */
     const int32_t error = sg_clamp32((int32_t)in->error, (-INT32_C(8192)), INT32_C(8191));
 
-    /* vcm_pid_int: integrator r/(z-1), clamped (anti-windup) (block vcm_pid) */
-    /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2305917960397848576 < 2^63 */
-    /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
-    acc = s->vcm_pid_int;
-    acc = sg_mac_shl(acc, servo_vcm_pid_int_c[0], s->error_h[0], 3u);   /* error[n-1] (Q18.13) * coef Q-14.45 * 2^3 */
-    s->vcm_pid_int = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+    /* reference: reference, ADC code */
+    /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
+    /*   ADC code clamped to [-8192, 8191] */
+    const int32_t reference = sg_clamp32((int32_t)in->reference, (-INT32_C(8192)), INT32_C(8191));
 
-    /* vcm_pid_iout: integrator output, rounded to a signal (block vcm_pid) */
+    /* vcm_2dof_model_s1: second-order DF-I section 1 of 3 (block vcm_2dof_model) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1074899380 (4.00431e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 5027118125063385796 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[0], reference, 16u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^16 */
+    acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[1], s->reference_h[0], 16u);   /* reference[n-1] (Q18.13) * coef Q1.30 * 2^16 */
+    acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[2], s->reference_h[1], 15u);   /* reference[n-2] (Q18.13) * coef Q0.31 * 2^15 */
+    acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[3], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[4], s->vcm_2dof_model_s1_h[1]);   /* vcm_2dof_model_s1[n-2] (Q2.29) * coef Q1.30 */
+    const int32_t vcm_2dof_model_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_2dof_model_s2: first-order DF-I section 2 of 3 (block vcm_2dof_model) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 2076010920 (7.73374e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 4047735094653549332 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[0], vcm_2dof_model_s1);   /* vcm_2dof_model_s1[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[1], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[2], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[n-1] (Q2.29) * coef Q1.30 */
+    const int32_t vcm_2dof_model_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_2dof_model_s3: first-order DF-I section 3 of 3 (block vcm_2dof_model) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1073742947 (4e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 5484483925730412022 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[0], vcm_2dof_model_s2);   /* vcm_2dof_model_s2[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[1], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[2], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[n-1] (Q2.29) * coef Q1.30 */
+    const int32_t vcm_2dof_model_s3 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* fb_error: sum */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1610614397 (6.00001e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 3458766926518419456 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_fb_error_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q1.30 * 2^17 */
+    acc = sg_mac_shl(acc, servo_fb_error_c[1], vcm_2dof_model_s3, 1u);   /* vcm_2dof_model_s3[n] (Q2.29) * coef Q1.30 * 2^1 */
+    const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_p1: first-order parallel section 1 of 3 (block vcm_dob) */
+    /*   value in units of 5 V; |value| <= 1804871013 (4.00762e-06 V), proved */
+    /*   accumulator, every partial sum |acc| <= 3875930988402016987 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->fb_error_h[0], 1u);   /* fb_error[n-1] (Q2.29) * coef Q-21.52 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q-20.51) * coef Q0.31 */
+    const int32_t vcm_dob_p1 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_p2: second-order parallel section 2 of 3 (block vcm_dob) */
+    /*   value Q2.29 in units of 5 V; |value| <= 1968605262 (18.3341 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 6214582681778096087 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->fb_error_h[1]);   /* fb_error[n-2] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[2], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[3], s->vcm_dob_p2_h[1]);   /* vcm_dob_p2[n-2] (Q2.29) * coef Q1.30 */
+    const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_dob_p3: second-order parallel section 3 of 3 (block vcm_dob) */
+    /*   value Q3.28 in units of 5 V; |value| <= 1367231789 (25.4667 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4228579849410382967 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->fb_error_h[1]);   /* fb_error[n-2] (Q2.29) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[2], s->vcm_dob_p3_h[0]);   /* vcm_dob_p3[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[3], s->vcm_dob_p3_h[1]);   /* vcm_dob_p3[n-2] (Q3.28) * coef Q1.30 */
+    const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_dob_s1: second-order DF-I section 1 of 9 (block vcm_dob) */
+    /*   value Q2.29 in units of 5 V; |value| <= 2050944969 (19.1009 V), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 4404372387143158126 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_dob_s1_c[0], fb_error, 1u);   /* fb_error[n] (Q2.29) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[1], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[2], s->fb_error_h[1]);   /* fb_error[n-2] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[3], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q2.29) * coef Q0.31 */
+    const int32_t vcm_dob_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_s2: second-order DF-I section 2 of 9 (block vcm_dob) */
+    /*   value Q3.28 in units of 5 V; |value| <= 1313126064 (24.4589 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2822547717387628702 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1);   /* vcm_dob_s1[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[1], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[2], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[3], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[4], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q3.28) * coef Q0.31 */
+    const int32_t vcm_dob_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_s3: second-order DF-I section 3 of 9 (block vcm_dob) */
+    /*   value Q5.26 in units of 5 V; |value| <= 1752847243 (130.597 V), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3764858653430895952 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[0], vcm_dob_s2);   /* vcm_dob_s2[n] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[1], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[2], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q3.28) * coef Q2.29 */
+    const int32_t vcm_dob_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_s4: first-order DF-I section 4 of 9 (block vcm_dob) */
+    /*   value Q6.25 in units of 5 V; |value| <= 1713135559 (255.277 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 5540531753040929251 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q5.26) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[1], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q5.26) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[2], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q6.25) * coef Q0.31 */
+    const int32_t vcm_dob_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_s5: first-order DF-I section 5 of 9 (block vcm_dob) */
+    /*   value Q8.23 in units of 5 V; |value| <= 1183294856 (705.299 V), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 2578949710831334185 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[1], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[2], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q8.23) * coef Q0.31 */
+    const int32_t vcm_dob_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_s6: second-order DF-I section 6 of 9 (block vcm_dob) */
+    /*   value Q8.23 in units of 5 V; |value| <= 1501174384 (894.77 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 5254026785245830328 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[0], vcm_dob_s5);   /* vcm_dob_s5[n] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[1], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[2], s->vcm_dob_s5_h[1]);   /* vcm_dob_s5[n-2] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[3], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[4], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q8.23) * coef Q2.29 */
+    const int32_t vcm_dob_s6 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* vcm_dob_s7: second-order DF-I section 7 of 9 (block vcm_dob) */
+    /*   value Q8.23 in units of 5 V; |value| <= 1995922019 (1189.66 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 7017505697072532424 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[0], vcm_dob_s6);   /* vcm_dob_s6[n] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[1], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[2], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[3], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[4], s->vcm_dob_s7_h[1]);   /* vcm_dob_s7[n-2] (Q8.23) * coef Q2.29 */
+    const int32_t vcm_dob_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* vcm_dob_s8: first-order DF-I section 8 of 9 (block vcm_dob) */
+    /*   value Q9.22 in units of 5 V; |value| <= 1510992217 (1801.24 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4289437124350896032 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s8_c[0], vcm_dob_s7);   /* vcm_dob_s7[n] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s8_c[1], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s8_c[2], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q9.22) * coef Q1.30 */
+    const int32_t vcm_dob_s8 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_dob_s9: second-order DF-I section 9 of 9 (block vcm_dob) */
+    /*   value Q9.22 in units of 5 V; |value| <= 1675205785 (1997 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 6161825971624165203 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[0], vcm_dob_s8);   /* vcm_dob_s8[n] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[1], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[2], s->vcm_dob_s8_h[1]);   /* vcm_dob_s8[n-2] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[3], s->vcm_dob_s9_h[0]);   /* vcm_dob_s9[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[4], s->vcm_dob_s9_h[1]);   /* vcm_dob_s9[n-2] (Q9.22) * coef Q2.29 */
+    const int32_t vcm_dob_s9 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
+    /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2308801845272815159 < 2^63 */
+    /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
+    acc = s->vcm_dob_i2;
+    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i2_c[0], s->fb_error_h[0]), 10u));   /* fb_error[n-1] (Q2.29) * coef, product rounded by 2^10 */
+    s->vcm_dob_i2 = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+
+    /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
+    /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4750789794514866198 < 2^63 */
+    /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
+    acc = s->vcm_dob_i1;
+    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i1_c[0], s->fb_error_h[0]), 4u));   /* fb_error[n-1] (Q2.29) * coef, product rounded by 2^4 */
+    acc = sg_add(acc, s->vcm_dob_i2_h[0]);   /* vcm_dob_i2[n-1] (Q2.61), added exactly */
+    s->vcm_dob_i1 = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+
+    /* vcm_dob_iout: integrator output, rounded to a signal (block vcm_dob) */
     /*   value Q1.30 in units of 5 V; |value| <= 1073742900 (5.00001 V), proved */
     /*   accumulator Q2.61, every partial sum |acc| <= 2305843010287435776 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_add(acc, s->vcm_pid_int);   /* vcm_pid_int[n] (Q2.61), added exactly */
-    const int32_t vcm_pid_iout = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_add(acc, s->vcm_dob_i1);   /* vcm_dob_i1[n] (Q2.61), added exactly */
+    const int32_t vcm_dob_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_pid_s1: first-order DF-I section 1 of 1 (block vcm_pid) */
-    /*   value in units of 5 V; |value| <= 1569427868 (1.82705 V), proved */
-    /*   accumulator Q0.63, every partial sum |acc| <= 6715929872671915228 < 2^63 */
+    /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
+    /*   value Q4.27 in units of 60 V; |value| <= 1908222411 (853.042 V), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 4084929259321389178 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_lead_s1_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_lead_s1_c[1], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_lead_s1_c[2], s->pzt_lead_s1_h[0]);   /* pzt_lead_s1[n-1] (Q4.27) * coef Q1.30 */
+    const int32_t pzt_lead_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_2dof_ff_s1: first-order DF-I section 1 of 6 (block vcm_2dof_ff) */
+    /*   value Q4.27 in units of 5 V; |value| <= 1471940033 (54.834 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 3160966804223756580 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_pid_s1_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q-2.33 * 2^17 */
-    acc = sg_mac_shl(acc, servo_vcm_pid_s1_c[1], s->error_h[0], 17u);   /* error[n-1] (Q18.13) * coef Q-2.33 * 2^17 */
-    acc = sg_mac(acc, servo_vcm_pid_s1_c[2], s->vcm_pid_s1_h[0]);   /* vcm_pid_s1[n-1] (Q-1.32) * coef Q0.31 */
-    const int32_t vcm_pid_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac_shl(acc, servo_vcm_2dof_ff_s1_c[0], reference, 15u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^15 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s1_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[n-1] (Q4.27) * coef Q0.31 */
+    const int32_t vcm_2dof_ff_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* pzt_pid_s1: first-order DF-I section 1 of 1 (block pzt_pid) */
-    /*   value Q3.28 in units of 60 V; |value| <= 1693275598 (378.477 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 6443097835737747506 < 2^63 */
+    /* vcm_2dof_ff_s2: second-order DF-I section 2 of 6 (block vcm_2dof_ff) */
+    /*   value Q2.29 in units of 5 V; |value| <= 1739954326 (16.2046 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 4006580103219960708 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 27) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[0], vcm_2dof_ff_s1);   /* vcm_2dof_ff_s1[n] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[n-1] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[2], s->vcm_2dof_ff_s1_h[1]);   /* vcm_2dof_ff_s1[n-2] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[n-1] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[n-2] (Q2.29) * coef Q4.27 */
+    const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 27u);
+
+    /* vcm_2dof_ff_s3: first-order DF-I section 3 of 6 (block vcm_2dof_ff) */
+    /*   value Q4.27 in units of 5 V; |value| <= 1169393981 (43.5633 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 3360674175694819950 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_pid_s1_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q2.29 * 2^17 */
-    acc = sg_mac_shl(acc, servo_pzt_pid_s1_c[1], s->error_h[0], 17u);   /* error[n-1] (Q18.13) * coef Q2.29 * 2^17 */
-    acc = sg_mac(acc, servo_pzt_pid_s1_c[2], s->pzt_pid_s1_h[0]);   /* pzt_pid_s1[n-1] (Q3.28) * coef Q0.31 */
-    const int32_t pzt_pid_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[0], vcm_2dof_ff_s2);   /* vcm_2dof_ff_s2[n] (Q2.29) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[n-1] (Q4.27) * coef Q0.31 */
+    const int32_t vcm_2dof_ff_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_2dof_ff_s4: first-order DF-I section 4 of 6 (block vcm_2dof_ff) */
+    /*   value Q6.25 in units of 5 V; |value| <= 1924374153 (286.754 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 4434904281052266255 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[0], vcm_2dof_ff_s3);   /* vcm_2dof_ff_s3[n] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[1], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[n-1] (Q6.25) * coef Q0.31 */
+    const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_2dof_ff_s5: second-order DF-I section 5 of 6 (block vcm_2dof_ff) */
+    /*   value Q3.28 in units of 5 V; |value| <= 1716698391 (31.976 V), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 4906942697682847382 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 26) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s5_c[0], vcm_2dof_ff_s4);   /* vcm_2dof_ff_s4[n] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s5_c[1], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[n-1] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s5_c[2], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[n-2] (Q6.25) * coef Q2.29 */
+    const int32_t vcm_2dof_ff_s5 = (int32_t)sg_rshift_half_up(acc, 26u);
+
+    /* vcm_2dof_ff_s6: first-order DF-I section 6 of 6 (block vcm_2dof_ff) */
+    /*   value Q4.27 in units of 5 V; |value| <= 1876417034 (69.902 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 6199508878751067549 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s6_c[0], vcm_2dof_ff_s5);   /* vcm_2dof_ff_s5[n] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s6_c[1], s->vcm_2dof_ff_s6_h[0]);   /* vcm_2dof_ff_s6[n-1] (Q4.27) * coef Q0.31 */
+    const int32_t vcm_2dof_ff_s6 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_out: VCM command, DAC code */
-    /*   value Q18.13 in units of 5 V; |value| <= 11187 (6.82706 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 3148566228205830144 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 48), saturated to [-8192, 8191] */
+    /*   value Q18.13 in units of 5 V; |value| <= 3222829 (1967.06 V), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 3811313412912223636 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 40), saturated to [-8192, 8191] */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_out_c[0], vcm_pid_iout, 1u);   /* vcm_pid_iout[n] (Q1.30) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_pid_s1);   /* vcm_pid_s1[n] (Q-1.32) * coef Q2.29 */
-    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 48u), (-INT64_C(8192)), INT64_C(8191));
+    acc = sg_mac(acc, servo_vcm_out_c[0], vcm_dob_p1);   /* vcm_dob_p1[n] (Q-20.51) * coef Q29.2 */
+    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p2);   /* vcm_dob_p2[n] (Q2.29) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p3);   /* vcm_dob_p3[n] (Q3.28) * coef Q6.25 */
+    acc = sg_mac_shl(acc, servo_vcm_out_c[3], vcm_dob_s9, 1u);   /* vcm_dob_s9[n] (Q9.22) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q8.23 */
+    acc = sg_mac(acc, servo_vcm_out_c[5], vcm_2dof_ff_s6);   /* vcm_2dof_ff_s6[n] (Q4.27) * coef Q5.26 */
+    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 40u), (-INT64_C(8192)), INT64_C(8191));
 
     /* pzt_out: PZT command, DAC code */
-    /*   value Q18.13 in units of 60 V; |value| <= 51676 (378.477 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3636316842634510336 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 46), saturated to [-8192, 8191] */
+    /*   value Q18.13 in units of 60 V; |value| <= 116470 (853.042 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4097894016555679744 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 45), saturated to [-8192, 8191] */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_pid_s1, 1u);   /* pzt_pid_s1[n] (Q3.28) * coef Q1.30 * 2^1 */
-    out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 46u), (-INT64_C(8192)), INT64_C(8191));
+    acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q4.27) * coef Q1.30 * 2^1 */
+    out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 45u), (-INT64_C(8192)), INT64_C(8191));
 
     /* histories: shift after every op has read them */
-    s->error_h[0] = error;
-    s->vcm_pid_s1_h[0] = vcm_pid_s1;
-    s->pzt_pid_s1_h[0] = pzt_pid_s1;
+    s->reference_h[1] = s->reference_h[0];
+    s->reference_h[0] = reference;
+    s->vcm_2dof_model_s1_h[1] = s->vcm_2dof_model_s1_h[0];
+    s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
+    s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
+    s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
+    s->fb_error_h[1] = s->fb_error_h[0];
+    s->fb_error_h[0] = fb_error;
+    s->vcm_dob_p1_h[0] = vcm_dob_p1;
+    s->vcm_dob_p2_h[1] = s->vcm_dob_p2_h[0];
+    s->vcm_dob_p2_h[0] = vcm_dob_p2;
+    s->vcm_dob_p3_h[1] = s->vcm_dob_p3_h[0];
+    s->vcm_dob_p3_h[0] = vcm_dob_p3;
+    s->vcm_dob_s1_h[1] = s->vcm_dob_s1_h[0];
+    s->vcm_dob_s1_h[0] = vcm_dob_s1;
+    s->vcm_dob_s2_h[1] = s->vcm_dob_s2_h[0];
+    s->vcm_dob_s2_h[0] = vcm_dob_s2;
+    s->vcm_dob_s3_h[0] = vcm_dob_s3;
+    s->vcm_dob_s4_h[0] = vcm_dob_s4;
+    s->vcm_dob_s5_h[1] = s->vcm_dob_s5_h[0];
+    s->vcm_dob_s5_h[0] = vcm_dob_s5;
+    s->vcm_dob_s6_h[1] = s->vcm_dob_s6_h[0];
+    s->vcm_dob_s6_h[0] = vcm_dob_s6;
+    s->vcm_dob_s7_h[1] = s->vcm_dob_s7_h[0];
+    s->vcm_dob_s7_h[0] = vcm_dob_s7;
+    s->vcm_dob_s8_h[1] = s->vcm_dob_s8_h[0];
+    s->vcm_dob_s8_h[0] = vcm_dob_s8;
+    s->vcm_dob_s9_h[1] = s->vcm_dob_s9_h[0];
+    s->vcm_dob_s9_h[0] = vcm_dob_s9;
+    s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
+    s->pzt_lead_s1_h[0] = pzt_lead_s1;
+    s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];
+    s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
+    s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
+    s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
+    s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
+    s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
+    s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
+    s->vcm_2dof_ff_s6_h[0] = vcm_2dof_ff_s6;
 }
