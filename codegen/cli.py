@@ -72,7 +72,9 @@ def _summary_design(b: Build) -> str:
         lines.append(f"  {name:5s} loop: crossover {m.crossover_hz:8.1f} Hz, phase margin {m.phase_margin_deg:6.1f} deg, "
                      f"gain margin {gm}, peak |S| {m.max_sensitivity_db:.1f} dB, "
                      f"{'stable' if m.closed_loop_stable else 'UNSTABLE'}")
-    lines.append(f"  VCM/PZT hand-off {b.design.handoff_hz:.1f} Hz; |S(j100 rad/s)| = "
+    crossings = ", ".join(f"{f:.0f}" for f in b.design.handoff_crossings_hz) or "none"
+    lines.append(f"  VCM/PZT hand-off {b.design.handoff_hz:.1f} Hz (|Cv Pv| = |Cm Pm| at {crossings} Hz); "
+                 f"|S(j100 rad/s)| = "
                  f"{b.design.sensitivity_db_at_100_rad_s:.1f} dB")
     if b.design.thesis_table:
         width = max(len(q) for q, _, _ in b.design.thesis_table)
@@ -105,6 +107,10 @@ def _summary_verify(report) -> str:
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
+    if isinstance(v, dict):   # a metric per controller: the ISR's and the float comparisons'
+        return "(" + ", ".join(f"{k} {_fmt(x)}" for k, x in v.items()) + ")"
+    if v is None:
+        return "never"
     return str(v)
 
 

@@ -208,7 +208,7 @@ def invariant_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) 
     Zeros do not depend on that scaling; the pencil's conditioning does.
     scipy's QZ on this pencil is what servogen uses everywhere: on the
     mini-ODD VCM's coprime factor N (ZOH sampling zeros near -3.716 and
-    -0.267) it agrees with a 60-digit root of N(z) to 1e-10, where
+    -0.267) it agrees with a 60-digit root of N(z) to 1e-12, where
     python-control's zeros() (SLICOT AB08ND) was off by 6e-6.
     """
     if a.shape[0] == 0:

@@ -56,6 +56,7 @@ def design_json(b: Build) -> dict:
         "controller": b.drive.controller.type.value,
         "loops": {k: v.as_json() for k, v in d.loops.items()},
         "handoff_hz": d.handoff_hz,
+        "handoff_crossings_hz": list(d.handoff_crossings_hz),
         "sensitivity_db_at_100_rad_s": d.sensitivity_db_at_100_rad_s,
         "blocks": blocks,
         "plants": plants,

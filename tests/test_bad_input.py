@@ -129,6 +129,28 @@ def assert_only(directory: Path, *names: str) -> None:
 UNSTABLE = edited(PZT_DEN, PZT_DEN.replace("6.053e-18", "-6.053e-18"))
 UNSTABLE_DEN = (1.63e-21, -6.053e-18, 4.709e-12, 2.635e-9, 3.038e-4)  # the PZT den of UNSTABLE
 
+UNSTABLE_CENTRAL = edited(
+    "feedback_poles = [{ freq_hz = 150.0, damping = 0.5 }, { freq_hz = 600.0, damping = 0.5 }]\n"
+    "observer_poles = [{ freq_hz = 200.0, damping = 0.5 }, { freq_hz = 600.0, damping = 0.9 }]",
+    "feedback_poles = [{ freq_hz = 150.0, damping = 0.05 }, { freq_hz = 600.0, damping = 0.05 }]\n"
+    "observer_poles = [{ freq_hz = 200.0, damping = 0.05 }, { freq_hz = 600.0, damping = 0.05 }]",
+    "controller.robust.vcm")
+
+
+def _vcm_with_a_cancelled_mode() -> str:
+    """A 3-state VCM whose third mode (-3000 rad/s) no output sees, and pole targets for 3 states."""
+    w, zeta, k = 2 * math.pi * 112.0, 0.1, (2 * math.pi * 112.0) ** 2 * 3.9e-2
+    start, end = _span(BASE, "plants.vcm")
+    vcm = (f"[plants.vcm]\nform = \"ss\"\na = [[0.0, 1.0, 0.0], [{-w * w!r}, {-2 * zeta * w!r}, 0.0], "
+           f"[0.0, 0.0, -3000.0]]\nb = [0.0, {k!r}, 1.0]\nc = [1.0, 0.0, 0.0]\noutput_unit_m = 1e-3\n"
+           f"input_unit = \"V\"\n\n")
+    text = BASE[:start] + vcm + BASE[end:]
+    return (text.replace("{ freq_hz = 600.0, damping = 0.5 }]", "{ freq_hz = 600.0 }]")
+                .replace("{ freq_hz = 600.0, damping = 0.9 }]", "{ freq_hz = 700.0 }]"))
+
+
+CANCELLED_MODE = _vcm_with_a_cancelled_mode()
+
 BAD_CONFIGS = [
     # the file itself
     pytest.param(Bad(edited("[adc]\n", "[adc\n"), "config", pattern=r"is not valid TOML \(.*line \d+",
@@ -200,6 +222,30 @@ BAD_CONFIGS = [
     pytest.param(Bad(edited("phase_margin_deg = 40.0", "phase_margin_deg = 85.0", "controller.pid.vcm"),
                      "controller.pid.vcm.phase_margin_deg", pattern="85 deg .*max_phase_deg = 70", argv=RUN),
                  id="unreachable-phase-margin"),
+    # the robust design (issue 3)
+    pytest.param(Bad(edited("relative_degree = 3,", "relative_degree = 2,", "controller.robust.vcm"),
+                     "controller.robust.vcm.q_filter.relative_degree", pattern="2 is below the relative degree of N, 3",
+                     argv=DESIGN), id="q-filter-relative-degree-below-n"),
+    pytest.param(Bad(edited("order = 4 }", "order = 2 }", "controller.robust.vcm"),
+                     "controller.robust.vcm.reference_model.order",
+                     pattern="2 is below the VCM plant's relative degree, 3", argv=DESIGN),
+                 id="reference-model-order-below-plant"),
+    pytest.param(Bad(edited("bandwidth_hz = 1000.0", "bandwidth_hz = 27000.0", "controller.robust.vcm"),
+                     "controller.robust.vcm.reference_model.bandwidth_hz", "27000.0", "faster than the sample rate"),
+                 id="reference-model-beyond-nyquist"),
+    pytest.param(Bad(edited("feedback_poles = [{ freq_hz = 150.0, damping = 0.5 }, { freq_hz = 600.0, damping = 0.5 }]",
+                            "feedback_poles = [{ freq_hz = 150.0, damping = 0.5 }]", "controller.robust.vcm"),
+                     "controller.robust.vcm.feedback_poles", pattern="needs 4 pole targets", argv=DESIGN),
+                 id="too-few-pole-targets"),
+    pytest.param(Bad(edited("{ freq_hz = 600.0, damping = 0.9 }", "{ freq_hz = 600.0, damping = -0.9 }",
+                            "controller.robust.vcm"),
+                     "controller.robust.vcm.observer_poles[1].damping", "-0.9", "positive"),
+                 id="unstable-observer-target"),
+    pytest.param(Bad(UNSTABLE_CENTRAL, "controller.robust.vcm.observer_poles",
+                     pattern=r"central controller X/Y is unstable \(pole at \|z\| = 1\.04", argv=DESIGN),
+                 id="unstable-central-controller"),
+    pytest.param(Bad(CANCELLED_MODE, "controller.robust.vcm.observer_poles",
+                     pattern=r"477\.5 Hz\) is unobservable", argv=DESIGN), id="pole-zero-cancellation"),
     # scenarios
     pytest.param(Bad(with_scenario("sudden_disturbance", 'duration_s = 0.5\nsignals = [\n  { channel = '
                                    '"vcm_input", shape = "step", at_s = 0.02, until_s = 0.02, amplitude_fs = 0.04 },\n]'),

@@ -26,6 +26,14 @@ def test_bit_exact_over_half_a_million_samples(report):
     assert report.passed
 
 
+def test_the_state_layout_is_the_compilers(built, harness, pid_built, pid_harness):
+    """The header's byte count is the size gcc laid out.  (The member offsets are checked by every
+    verify run: a wrong one reads another member's bytes, a state mismatch.)"""
+    for b, h in ((built, harness), (pid_built, pid_harness)):
+        assert int(h.lib.sg_state_size()) == b.program.state_bytes
+        assert f"State: {b.program.state_bytes} bytes of RAM" in b.files["servo.h"]
+
+
 def test_the_pid_baseline_is_bit_exact_too(pid_report):
     assert pid_report.total_mismatches == 0 and pid_report.passed
     assert pid_report.max_lsb <= 1

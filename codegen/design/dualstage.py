@@ -79,7 +79,8 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
     w100 = np.array([100.0])
     s100 = 1.0 / abs(1.0 + path_response(vcm_path, delay, w100)[0] + path_response(pzt_path, delay, w100)[0])
     return Design(drive=drive, plants=plants, controller=Controller((vcm_d, pzt_d)), loops=loops,
-                  handoff_hz=handoff, sensitivity_db_at_100_rad_s=20 * math.log10(s100), continuous=(vcm, pzt))
+                  handoff_hz=handoff, handoff_crossings_hz=handoff_crossings(grid, lv, lm),
+                  sensitivity_db_at_100_rad_s=20 * math.log10(s100), continuous=(vcm, pzt))
 
 
 def _check_floors(actuator: str, m: LoopMargins, pm_floor: float, gm_floor: float, what: str) -> None:
@@ -100,14 +101,22 @@ def _check_floors(actuator: str, m: LoopMargins, pm_floor: float, gm_floor: floa
                           f"of {gm_floor:g} dB")
 
 
-def _handoff(w: np.ndarray, lv: np.ndarray, lm: np.ndarray) -> float:
+def handoff_crossings(w: np.ndarray, lv: np.ndarray, lm: np.ndarray) -> tuple[float, ...]:
+    """Every frequency (Hz) where ``|Cv Pv| = |Cm Pm|``, ascending (log-interpolated on the grid)."""
     diff = np.abs(lv) - np.abs(lm)
-    idx = np.flatnonzero(np.diff(np.sign(diff)))
-    if len(idx) == 0:
-        return 0.0 if diff[-1] < 0 else float(w[-1] / (2 * math.pi))
-    i = idx[-1]
+    out = []
+    for i in np.flatnonzero(np.diff(np.sign(diff))):
+        x0, x1 = np.log(w[i]), np.log(w[i + 1])
+        f = diff[i] / (diff[i] - diff[i + 1])
+        out.append(float(np.exp(x0 + f * (x1 - x0)) / (2 * math.pi)))
+    return tuple(out)
+
+
+def _handoff(w: np.ndarray, lv: np.ndarray, lm: np.ndarray) -> float:
+    """The highest crossing above which the PZT path dominates (the grid's top if the VCM still
+    dominates there, 0 if the PZT dominates everywhere)."""
+    diff = np.abs(lv) - np.abs(lm)
+    crossings = handoff_crossings(w, lv, lm)
     if diff[-1] > 0:
         return float(w[-1] / (2 * math.pi))
-    x0, x1 = np.log(w[i]), np.log(w[i + 1])
-    f = diff[i] / (diff[i] - diff[i + 1])
-    return float(np.exp(x0 + f * (x1 - x0)) / (2 * math.pi))
+    return crossings[-1] if crossings else 0.0

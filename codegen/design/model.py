@@ -75,7 +75,8 @@ class Design:
     """A designed controller with its loop figures.
 
     ``loops`` holds the margins of the ``vcm``, ``pzt`` and ``dual`` open
-    loops; ``handoff_hz`` is the highest frequency where ``|Cv Pv| = |Cm Pm|``.
+    loops; ``handoff_hz`` is the highest frequency where ``|Cv Pv| = |Cm Pm|``
+    (``handoff_crossings_hz`` every one: a resonant PZT path can cross more than once).
     ``continuous`` keeps the continuous blocks a discretised design came from
     (the PID); ``robust`` the checks of thesis Eq. 8-13 and ``comparisons``
     the float controllers ``verify`` runs beside the fixed-point one.
@@ -91,3 +92,4 @@ class Design:
     robust: dict | None = None
     comparisons: dict[str, Controller] = field(default_factory=dict)
     thesis_table: tuple[tuple[str, str, str], ...] = ()
+    handoff_crossings_hz: tuple[float, ...] = ()

@@ -40,7 +40,7 @@ from ..spec import DriveSpec, PerActuator, RobustLoopSpec
 from .blocks import Branch, DiscreteBlock
 from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_gain
 from .dob import dob_branches
-from .dualstage import _handoff, design_pid_dual
+from .dualstage import _handoff, design_pid_dual, handoff_crossings
 from .pid import tune_pid
 from .loops import LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
@@ -199,7 +199,8 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
 
     w100 = np.array([100.0])
     s100 = 1.0 / abs(1.0 + path_response(vcm_path, delay, w100)[0] + path_response(pzt_path, delay, w100)[0])
-    handoff = _handoff(grid, path_response(vcm_path, delay, grid), path_response(pzt_path, delay, grid))
+    lv, lm = path_response(vcm_path, delay, grid), path_response(pzt_path, delay, grid)
+    handoff, crossings = _handoff(grid, lv, lm), handoff_crossings(grid, lv, lm)
     robust = robust_report(plants.vcm, drive.plants.vcm.output_unit_m, cp_v, q_v, vcm_fb, pzt_path, delay, rob,
                            grid)
     robust["pzt_stroke_m"] = abs(plants.pzt.dc_gain) * drive.dac.pzt.full_scale
@@ -246,6 +247,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
          f"{loops['dual'].gain_margin_db:.1f} dB / {loops['dual'].phase_margin_deg:.1f} deg"),
     )
     return Design(drive=drive, plants=plants, controller=controller, loops=loops, handoff_hz=handoff,
+                  handoff_crossings_hz=crossings,
                   sensitivity_db_at_100_rad_s=20 * math.log10(s100), robust=robust, comparisons=comparisons,
                   thesis_table=table)
 
