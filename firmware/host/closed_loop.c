@@ -194,24 +194,15 @@ void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned 
         SG_FN(_step)(&state, &in, &out);
         isr_out[2 * k] = out.vcm;
         isr_out[2 * k + 1] = out.pzt;
-        memcpy(states + (size_t)k * sizeof state, &state, sizeof state);
+        if (states != NULL) {
+            memcpy(states + (size_t)k * sizeof state, &state, sizeof state);
+        }
     }
 }
 
 void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out)
 {
-    SG_TYPE(_state_t) state;
-    SG_TYPE(_in_t) in;
-    SG_TYPE(_out_t) out;
-    long k;
-    SG_FN(_init)(&state);
-    for (k = 0; k < n; ++k) {
-        in.error = isr_in[2 * k];
-        in.reference = isr_in[2 * k + 1];
-        SG_FN(_step)(&state, &in, &out);
-        isr_out[2 * k] = out.vcm;
-        isr_out[2 * k + 1] = out.pzt;
-    }
+    sg_replay_states(n, isr_in, isr_out, NULL);
 }
 
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y)

@@ -68,8 +68,8 @@ void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
 unsigned long sg_state_size(void);
 
 /* sg_replay that also copies the whole state struct after every sample into
- * states (n x sg_state_size() bytes): the ISR's internal values, for the
- * bit-for-bit comparison with the integer model. */
+ * states (n x sg_state_size() bytes; NULL for none): the ISR's internal values,
+ * for the bit-for-bit comparison with the integer model. */
 void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
 
 /* The reference plant alone, from rest: y[k] = C x[k] + D u[k]; x[k+1] = A x[k] + B u[k]. */
