@@ -2,7 +2,7 @@
 
 It runs the ops of :class:`~codegen.fixedpoint.network.Network` with the
 designed coefficients and no rounding, with the same input clamp, integrator
-clamps and output saturation, and quantises the actuator commands to DAC codes
+and memory clamps and output saturation, and quantises the actuator commands to DAC codes
 with the configured rounding mode, so its outputs compare code for code with
 the fixed-point ISR.
 """
@@ -30,6 +30,24 @@ def _shifted(x: np.ndarray, delay: int) -> np.ndarray:
         return x
     out = np.zeros_like(x)
     out[delay:] = x[:-delay]
+    return out
+
+
+def _memory(op, u: np.ndarray) -> np.ndarray:
+    """``M[n] = clamp(u[n] + sum q M[n - d])``, in blocks of the shortest recursion delay."""
+    own = [(t.delay, c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name]
+    step = min(d for d, _ in own)
+    lim = float(op.clamp)
+    out = np.zeros(len(u))
+    for start in range(0, len(u), step):
+        stop = min(len(u), start + step)
+        acc = u[start:stop].copy()
+        for d, c in own:
+            lo = start - d
+            if stop - d > 0:
+                first = max(lo, 0)
+                acc[first - lo:] += c * out[first:stop - d]
+        out[start:stop] = np.clip(acc, -lim, lim)
     return out
 
 
@@ -77,6 +95,8 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
                 acc = min(max(acc + du, -lim), lim)
                 out[i] = acc
             values[op.name] = out
+        elif op.kind is OpKind.MEMORY:
+            values[op.name] = _memory(op, u)
         elif op.kind is OpKind.SECTION:
             den = op.denominator()
             values[op.name] = lfilter([1.0], den, u) if len(den) > 1 else u

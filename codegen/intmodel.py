@@ -37,26 +37,57 @@ class IntegerRun:
     signals: dict[str, list[int]]  #: every op's value per sample (outputs before saturation)
 
 
-def _delayed(values: list[int], delay: int) -> list[int]:
+_I64 = (1 << 63) - 1
+
+
+def _delayed(values, delay: int) -> np.ndarray:
+    """``values[n - delay]`` (0 before the recording), as int64 (every value is within a proved int64 bound)."""
+    x = np.asarray(values, dtype=np.int64)
     if delay == 0:
-        return values
-    return [0] * delay + values[: len(values) - delay]
+        return x
+    out = np.zeros_like(x)
+    out[delay:] = x[: len(x) - delay]
+    return out
 
 
 def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.ndarray]:
-    """Each feed-forward term of ``op`` over the recording (exact object arrays), in C order."""
+    """Each feed-forward term of ``op`` over the recording, exact, in C order.
+
+    A term is computed in int64 when ``|coefficient| * max|x|`` fits (it always
+    does for a proved op whose inputs kept their bounds), else in Python integers.
+    """
     out = []
     for t in op.terms:
         if t.signal == op.name:
             continue
-        x = np.array(_delayed(signals[t.signal], t.delay), dtype=object)
+        x = _delayed(signals[t.signal], t.delay)
+        peak = int(np.max(np.abs(x))) if len(x) else 0
         if t.wide:
-            out.append(x << t.shift)
+            scale, rounded = 1 << t.shift, False
         elif t.shift >= 0:
-            out.append(x * (t.coef << t.shift))
-        else:   # the product rounded into the accumulator (integrator inputs)
-            out.append(np.array([round_shift(v, -t.shift, mode) for v in (x * t.coef).tolist()], dtype=object))
+            scale, rounded = t.coef << t.shift, False
+        else:
+            scale, rounded = t.coef, True
+        if abs(scale) * peak <= _I64:
+            term = x * np.int64(scale)
+        else:
+            term = x.astype(object) * scale
+        if rounded:   # the product rounded into the accumulator (integrator inputs)
+            term = np.array([round_shift(int(v), -t.shift, mode) for v in term.tolist()], dtype=object) \
+                if term.dtype == object else _round_shift_array(term, -t.shift, mode)
+        out.append(term)
     return out
+
+
+def _round_shift_array(x: np.ndarray, shift: int, mode) -> np.ndarray:
+    """:func:`round_shift` elementwise on int64 (numpy's >> is an arithmetic floor shift, as Python's)."""
+    if shift == 0:
+        return x
+    if mode is Rounding.HALF_UP:
+        return (x + np.int64(1 << (shift - 1))) >> np.int64(shift)
+    if mode is Rounding.FLOOR:
+        return x >> np.int64(shift)
+    return np.array([round_shift(int(v), shift, mode) for v in x.tolist()], dtype=np.int64)
 
 
 def _offset(op: IsrOp, mode) -> int:
@@ -65,11 +96,25 @@ def _offset(op: IsrOp, mode) -> int:
 
 
 def _partial_sums(op: IsrOp, terms: list[np.ndarray], n: int, limit: int) -> np.ndarray:
-    """Sum the terms in C order, checking every partial sum against ``limit``."""
+    """Sum the terms in C order, checking every partial sum against ``limit``.
+
+    When the sum of |terms| stays within ``limit`` at every sample (a float64
+    shadow with a relative margin), no partial sum can exceed it and int64
+    holds them all exactly; otherwise the sum is taken, and checked term by
+    term, in Python integers.
+    """
+    shadow = np.zeros(n)
+    for term in terms:
+        shadow += np.abs(term.astype(np.float64))
+    if all(t.dtype == np.int64 for t in terms) and (n == 0 or float(np.max(shadow)) <= limit * (1 - 1e-9)):
+        acc = np.zeros(n, dtype=np.int64)
+        for term in terms:
+            acc += term
+        return acc.astype(object)
     acc = np.zeros(n, dtype=object)
     acc[:] = 0
     for k, term in enumerate(terms):
-        acc = acc + term
+        acc = acc + term.astype(object)
         worst = max(acc, key=abs, default=0)
         if abs(worst) > limit:
             i = next(i for i, a in enumerate(acc) if abs(a) > limit)
@@ -135,6 +180,48 @@ def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[
     return out
 
 
+def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
+    """A one-revolution memory: its recursion reaches back at least ``min delay`` samples,
+    so it runs in blocks of that many samples, each block a vector operation.
+
+    With ``max|ff| + sum |c_own| * clamp`` within the proved accumulator bound
+    (the proof's own triangle inequality, with the feed-forward part as it
+    really was), no partial sum can exceed it and int64 is exact; otherwise
+    every partial sum is checked in Python integers."""
+    _check_own_last(op)
+    limit = op.acc_bound - _offset(op, mode)
+    ff = _partial_sums(op, _terms(op, signals, n, mode), n, limit)
+    own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
+    step = min(d for d, _ in own)
+    peak_ff = max((abs(int(v)) for v in ff), default=0)
+    fast = peak_ff + sum(abs(c) for _, c in own) * max(abs(op.lo), abs(op.hi)) <= limit
+    dtype = np.int64 if fast else object
+    ff = np.array(ff, dtype=dtype)
+    out = np.zeros(n, dtype=dtype)
+    half = 1 << (op.shift - 1) if op.shift > 0 else 0
+    for start in range(0, n, step):
+        stop = min(n, start + step)
+        acc = ff[start:stop].copy()
+        for d, c in own:
+            lo = start - d
+            past = np.zeros(stop - start, dtype=dtype)
+            if stop - d > 0:
+                first = max(lo, 0)
+                past[first - lo:] = out[first:stop - d]
+            acc = acc + past * (np.int64(c) if fast else c)
+            if not fast:
+                worst = max((abs(v) for v in acc), default=0)
+                if worst > limit:
+                    i = start + next(i for i, v in enumerate(acc) if abs(v) > limit)
+                    raise ProofViolation(f"{op.name}: accumulator at sample {i} exceeds the proved bound")
+        if fast and mode is Rounding.HALF_UP:
+            y = (acc + np.int64(half)) >> np.int64(op.shift) if op.shift else acc
+            out[start:stop] = np.clip(y, op.lo, op.hi)
+        else:
+            out[start:stop] = [saturate(round_shift(int(v), op.shift, mode), op.lo, op.hi) for v in acc]
+    return [int(v) for v in out.tolist()]
+
+
 def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
     """Run the ISR model over recorded inputs (int16 [n, 2]: error, reference) from reset."""
     inputs = np.asarray(inputs)
@@ -156,6 +243,8 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
             _check(op, signals[op.name], op.bound)
         elif op.kind == "integrator":
             signals[op.name] = _integrator(op, signals, n, mode)
+        elif op.kind == "memory":
+            signals[op.name] = _memory(op, signals, n, mode)
         else:
             acc = _partial_sums(op, _terms(op, signals, n, mode), n, op.acc_bound - _offset(op, mode)).tolist()
             values = [round_shift(a, op.shift, mode) for a in acc]
@@ -166,22 +255,34 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
     return IntegerRun(outputs=outputs, signals=signals)
 
 
-def state_trace(program: IsrProgram, result: IntegerRun) -> dict[str, np.ndarray]:
-    """The ISR's state struct after every sample, as the model predicts it.
+def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
+                stop: int | None = None) -> dict[str, np.ndarray]:
+    """The ISR's state struct after every sample in ``[start, stop)``, as the model predicts it.
 
-    ``{member: int64 array [n, max(depth, 1)]}``: a history ``x_h`` holds
-    ``x[k], x[k-1], ...`` after sample k (zero before the recording), an
-    integrator its value.  The C state, copied out after every sample by
-    the host harness, must equal this bit for bit.
+    ``{member: int64 array [stop - start, max(depth, 1)]}``: a history ``x_h``
+    holds ``x[k], x[k-1], ...`` after sample k (zero before the recording), an
+    integrator its value; a ring ``x_r`` of length L holds ``x[k']`` in slot
+    ``k' mod L`` for the last L samples k', and its position member ``x_p``
+    the slot written next, ``(k + 1) mod L``.  The C state, copied out after
+    every sample by the host harness, must equal this bit for bit.
     """
+    n = len(result.outputs)
+    stop = n if stop is None else stop
+    ks = np.arange(start, stop)
     out = {}
     for m in program.state_members:
         if not m.signal:
             continue
         values = np.array(result.signals[m.signal], dtype=np.int64)
+        if m.role == "position":
+            length = next(o.depth for o in program.state_members if o.role == "ring" and o.signal == m.signal)
+            out[m.member] = ((ks + 1) % length)[:, None]
+            continue
         depth = max(m.depth, 1)
-        trace = np.zeros((len(values), depth), dtype=np.int64)
-        for j in range(depth):
-            trace[j:, j] = values[: len(values) - j]
-        out[m.member] = trace
+        if m.role == "ring":
+            slots = np.arange(depth)
+            idx = ks[:, None] - ((ks[:, None] - slots[None, :]) % depth)
+        else:
+            idx = ks[:, None] - np.arange(depth)[None, :]
+        out[m.member] = np.where(idx >= 0, values[np.clip(idx, 0, None)], 0)
     return out

@@ -13,10 +13,12 @@ Statement semantics (one per op, in order; see README "Arithmetic contract"):
 * ``input``:      ``x = clamp(in->field, lo, hi)``
 * ``section``:    ``acc = sum C_i X_i 2^k_i;  y = round_shift(acc, shift)``
 * ``integrator``: ``acc = I + sum C_i X_i 2^k_i;  I = clamp(acc, lo, hi)``  (int64 state)
+* ``memory``:     ``acc = sum C_i X_i 2^k_i;  M = clamp(round_shift(acc, shift), lo, hi)``
 * ``output``:     ``acc = sum ...;  out->field = saturate(round_shift(acc, shift), lo, hi)``
 
-Taps with delay d >= 1 read a history kept in the state struct; histories
-are shifted after every op has run.
+Taps with delay d >= 1 read a history kept in the state struct: a shift
+register, shifted after every op has run, or (deeper than
+:data:`RING_MIN_DEPTH`) a ring buffer, written and advanced then.
 """
 from __future__ import annotations
 
@@ -30,7 +32,10 @@ from .spec import ACTUATORS, DriveSpec, Rounding
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
 #: The runtime version the generated code requires (major, minor, patch).
-RUNTIME_VERSION = (1, 0, 0)
+RUNTIME_VERSION = (1, 1, 0)
+
+#: A history deeper than this is a ring buffer, not a shift register.
+RING_MIN_DEPTH = 8
 
 _RSHIFT = {Rounding.HALF_UP: "sg_rshift_half_up", Rounding.FLOOR: "sg_rshift_floor",
            Rounding.HALF_EVEN: "sg_rshift_half_even"}
@@ -79,11 +84,24 @@ class IsrOp:
 
 @dataclass(frozen=True)
 class History:
+    """The past values of one signal that later samples read.
+
+    A shallow history is a shift register (``updates``, run after every op);
+    one deeper than :data:`RING_MIN_DEPTH` (a memory, a long FIR) is a ring
+    buffer of exactly ``depth`` values, ``member`` the array and
+    ``position`` the slot to write (it holds the oldest value, ``x[n-depth]``):
+    ``x[n-d]`` sits at slot ``(position + depth - d) mod depth``.
+    """
+
     signal: str
     depth: int
-    member: str       #: state member name, e.g. 'error_h'
+    member: str       #: state member name, e.g. 'error_h' (or 'vcm_memory_r' for a ring)
     ctype: str
-    updates: tuple[tuple[str, str], ...]   #: (target, source) assignments in order
+    updates: tuple[tuple[str, str], ...]   #: (target, source) assignments in order (shift register)
+    ring: bool = False
+    position: str = ""    #: ring only: the state member holding the write slot
+    value: str = ""       #: ring only: the C expression written this sample
+    length_c: str = ""    #: ring only: its length as a C literal
 
 
 @dataclass(frozen=True)
@@ -102,6 +120,12 @@ class StateMember:
     signal: str       #: the op whose values it holds
     offset: int
     comment: str
+    role: str = "history"   #: 'history', 'integrator', 'ring' or 'position' (a ring's write slot)
+
+    @property
+    def loop_init(self) -> bool:
+        """Zeroed by a loop in <prefix>_init (a ring), not member by member."""
+        return self.depth > RING_MIN_DEPTH
 
     @property
     def bytes(self) -> int:
@@ -124,6 +148,7 @@ class IsrProgram:
     integrators: tuple[IsrOp, ...]
     state_members: tuple[StateMember, ...]
     state_bytes: int                 #: sizeof(<prefix>_state_t), tail padding included
+    ring_bytes: int                  #: of which ring buffers (the memories and long FIR histories)
     header_doc: tuple[str, ...]
     formats: tuple[dict, ...]      #: rows of the header's Q-format table
     guard: str                     #: include guard of <prefix>.h
@@ -164,14 +189,21 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
 
 def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...]) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
-    rows = [(h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]") for h in histories]
-    rows += [(op.name, "int64_t", 0, op.name, "integrator state") for op in integrators]
+    rows = []
+    for h in histories:
+        if h.ring:
+            rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}], ring buffer", "ring"))
+            rows.append((h.position, "int32_t", 0, h.signal, f"{h.member}: slot of {h.signal}[n-{h.depth}]",
+                         "position"))
+        else:
+            rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]", "history"))
+    rows += [(op.name, "int64_t", 0, op.name, "integrator state", "integrator") for op in integrators]
     if not rows:
-        rows = [("unused", "int32_t", 0, "", "no state: C forbids an empty struct")]
+        rows = [("unused", "int32_t", 0, "", "no state: C forbids an empty struct", "")]
     rows.sort(key=lambda r: r[1] != "int64_t")   # stable: 64-bit members first
     members, offset = [], 0
-    for member, ctype, depth, signal, comment in rows:
-        m = StateMember(member, ctype, depth, signal, offset, comment)
+    for member, ctype, depth, signal, comment, role in rows:
+        m = StateMember(member, ctype, depth, signal, offset, comment, role)
         members.append(m)
         offset += m.bytes
     align = 8 if any(m.ctype == "int64_t" for m in members) else 4
@@ -194,6 +226,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                 depths[t.signal] = max(depths.get(t.signal, 0), t.delay)
 
     def operand(signal: str, delay: int) -> str:
+        if delay and depths[signal] > RING_MIN_DEPTH:
+            n = depths[signal]
+            return f"s->{signal}_r[sg_ring_slot(s->{signal}_p, INT32_C({n - delay}), INT32_C({n}))]"
         if delay:
             return f"s->{signal}_h[{delay - 1}]"
         return f"s->{signal}" if fixed.op(signal).kind is OpKind.INTEGRATOR else signal
@@ -235,17 +270,20 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         if op.kind is not OpKind.INPUT:
             doc.append(f"  accumulator {qformat(spec.acc_bits, op.acc_frac_bits)}, every partial sum "
                        f"|acc| <= {op.acc_bound} < 2^{spec.acc_bits - 1}")
-        if op.kind in (OpKind.SECTION, OpKind.OUTPUT):
+        if op.kind in (OpKind.SECTION, OpKind.OUTPUT, OpKind.MEMORY):
             doc.append(f"  result = {rshift}(acc, {op.shift})" +
-                       (f", saturated to [{op.lo}, {op.hi}]" if op.kind is OpKind.OUTPUT else ""))
+                       (f", saturated to [{op.lo}, {op.hi}]" if op.kind is OpKind.OUTPUT else "") +
+                       (f", clamped to +-{op.hi} (+-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})"
+                        if op.kind is OpKind.MEMORY else ""))
         if op.kind is OpKind.INTEGRATOR:
             doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
         if op.kind is OpKind.INPUT:
             doc.append(f"  ADC code clamped to [{op.lo}, {op.hi}]")
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
         var = f"s->{op.name}" if op.kind is OpKind.INTEGRATOR else op.name
-        lo_c = (_c64 if op.kind in (OpKind.INTEGRATOR, OpKind.OUTPUT) else _c32)(op.lo) if op.lo is not None else ""
-        hi_c = (_c64 if op.kind in (OpKind.INTEGRATOR, OpKind.OUTPUT) else _c32)(op.hi) if op.hi is not None else ""
+        wide_limits = (OpKind.INTEGRATOR, OpKind.OUTPUT, OpKind.MEMORY)
+        lo_c = (_c64 if op.kind in wide_limits else _c32)(op.lo) if op.lo is not None else ""
+        hi_c = (_c64 if op.kind in wide_limits else _c32)(op.hi) if op.hi is not None else ""
         ops.append(IsrOp(name=op.name, kind=op.kind.value, block=op.block, terms=tuple(terms),
                          shift=op.shift, lo=op.lo, hi=op.hi, saturate=saturate, frac_bits=op.frac_bits,
                          acc_frac_bits=op.acc_frac_bits, bound=op.bound, acc_bound=op.acc_bound,
@@ -258,13 +296,18 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         if op.name not in depths:
             continue
         d = depths[op.name]
-        member = f"{op.name}_h"
         wide = op.kind is OpKind.INTEGRATOR
+        if d > RING_MIN_DEPTH and not wide:
+            histories.append(History(op.name, d, f"{op.name}_r", "int32_t", (), ring=True, position=f"{op.name}_p",
+                                     value=op.name, length_c=f"INT32_C({d})"))
+            continue
+        member = f"{op.name}_h"
         updates = [(f"s->{member}[{i}]", f"s->{member}[{i - 1}]") for i in range(d - 1, 0, -1)]
         updates.append((f"s->{member}[0]", f"s->{op.name}" if wide else op.name))
         histories.append(History(op.name, d, member, "int64_t" if wide else "int32_t", tuple(updates)))
     integrators = tuple(o for o in ops if o.kind == "integrator")
     members, state_bytes = _state_layout(histories, integrators)
+    ring_bytes = sum(m.bytes for m in members if m.role in ("ring", "position"))
 
     formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
                      "q": qformat(word[op.name], op.frac_bits), "bound": op.bound,
@@ -283,14 +326,17 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         f"Arithmetic: coefficients <= {spec.coef_bits} bits, signals <= {spec.state_bits} bits, "
         f"accumulators {spec.acc_bits} bits, rounding {spec.rounding.value}, outputs "
         f"{'saturated' if spec.output_saturation else 'proved in range'}; no float, division, malloc or libc.",
-        f"State: {state_bytes} bytes of RAM per instance.",
+        f"State: {state_bytes} bytes of RAM per instance"
+        + (f", of which {ring_bytes} in ring buffers:" if ring_bytes else "."),
+        *(f"  {h.member}: {h.depth} x int32 = {4 * h.depth + 4} bytes with its slot ({h.signal})"
+          for h in histories if h.ring),
     )
     return IsrProgram(prefix=prefix, drive=drive.name, fs_hz=drive.sample_rate_hz,
                       generator_version=__version__, runtime_version=RUNTIME_VERSION,
                       rounding=spec.rounding, rshift_fn=rshift, adc_bits=drive.adc.bits,
                       dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, ops=tuple(ops),
                       histories=tuple(histories), integrators=integrators, state_members=members,
-                      state_bytes=state_bytes,
+                      state_bytes=state_bytes, ring_bytes=ring_bytes,
                       header_doc=header_doc, formats=formats, guard=f"{prefix.upper()}_H",
                       runtime_version_c="{}L".format(RUNTIME_VERSION[0] * 10000 + RUNTIME_VERSION[1] * 100
                                                      + RUNTIME_VERSION[2]),

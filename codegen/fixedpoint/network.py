@@ -10,7 +10,8 @@ a block's output and the actuator commands are in units of their DAC's full
 scale.  A block designed in SI units (actuator units per metre) is scaled by
 ``adc.full_scale_m / dac.full_scale`` on the way in.
 
-Realisation of one block, branch by branch:
+Realisation of one block, branch by branch (after its FIR prefilter, if it
+has one: one op of direct taps on the input's history):
 
 * a zpk part is a cascade of direct-form-I sections: one first-order
   section per real pole and one second-order section per complex pole pair,
@@ -26,6 +27,13 @@ Realisation of one block, branch by branch:
   fed by the exact input, ``I_m[n] = clamp(I_m[n-1] + r_m x[n-1] + I_{m+1}[n-1])``,
   each clamped to the anti-windup limit (an integrator has an unbounded l1
   norm otherwise); the PID's ``r / (z - 1)`` is a chain of one.
+
+* a one-revolution memory (:class:`codegen.design.learning.Memory`) is one
+  MEMORY op, ``M[n] = clamp(sum_j learn_j x[n-j] + sum_l q_l M[n-N+hq-l])``,
+  clamped to its limit: its recursion has Q(1) = 1, a pole at every
+  harmonic on the unit circle, so like an integrator it has no finite l1
+  norm and its clamp is its bound.  Its read, ``sum_l q_l M[n-(N-lag-hq)-l]``,
+  is a plain FIR section.
 
 Each actuator command is the sum of the outputs of the blocks that drive it.
 """
@@ -50,6 +58,7 @@ class OpKind(enum.Enum):
     INPUT = "input"            #: an ADC channel, clamped to the converter's range
     SECTION = "section"        #: direct-form-I section (or a plain gain), rounded once
     INTEGRATOR = "integrator"  #: clamped accumulator I[n] = clamp(I[n-1] + sum c x)
+    MEMORY = "memory"          #: clamped recursion over a revolution M[n] = clamp(sum c x + sum q M[n-d])
     OUTPUT = "output"          #: sum of block outputs, rounded and saturated to the DAC
 
 
@@ -64,7 +73,8 @@ class Tap:
 @dataclass(frozen=True)
 class Op:
     """``name[n] = sum_i coefs[i] * taps[i]`` (+ the op's own previous value for
-    an INTEGRATOR, which is then clamped to +-``clamp``).
+    an INTEGRATOR, which is then clamped to +-``clamp``; a MEMORY is clamped
+    too, its recursion being its taps on itself, a revolution back).
 
     Taps on the op's own name (delay >= 1) are its recursion (DF-I feedback).
     ``source`` is the ISR input read (INPUT) or the actuator driven (OUTPUT).
@@ -184,7 +194,9 @@ def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]]) -> list[tupl
     if len(sections) < 2:
         return sections
     radius = max(float(np.max(np.abs(np.roots(a)))) if len(a) > 1 else 0.0 for _, a in sections)
-    length = int(min(max(256, 4 * math.ceil(math.log(1e-9) / math.log(max(radius, 1e-3)))), 1 << 15))
+    # A heuristic only (the proof is separate): long cascades (a ZPETC) get a shorter horizon.
+    horizon = 1 << 15 if len(sections) <= 8 else 1 << 12
+    length = int(min(max(256, 4 * math.ceil(math.log(1e-9) / math.log(max(radius, 1e-3)))), horizon))
     best = list(sections)
     cost = _noise_cost(best, length)
     improved = True
@@ -241,6 +253,12 @@ def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[l
     out: list[tuple[Tap, float]] = []
     src = block.input
     counts = {"s": 0, "p": 0}
+    if block.prefilter:
+        taps = [(Tap(src, j), c) for j, c in enumerate(block.prefilter) if c != 0.0]
+        ops.append(Op(name=f"{block.name}_fir", kind=OpKind.SECTION, taps=tuple(t for t, _ in taps),
+                      coefs=tuple(c for _, c in taps), block=block.name,
+                      label=f"FIR prefilter, {len(block.prefilter)} taps (band split)", domain="adc"))
+        src = ops[-1].name
 
     def name(kind: str) -> str:
         counts[kind] += 1
@@ -290,6 +308,24 @@ def _part_ops(part, src: str, block: DiscreteBlock, scale: float, name, ops: lis
     return [(Tap(prev, 0), 1.0)]
 
 
+def _memory_ops(memory, adc_full_scale_m: float) -> list[Op]:
+    """The MEMORY op and its read (normalised units: both sides are ADC-domain signals)."""
+    n, hq = memory.period, memory.half_q
+    taps = [Tap(memory.source, j) for j, c in enumerate(memory.learn) if c != 0.0]
+    coefs = [c for c in memory.learn if c != 0.0]
+    taps += [Tap(memory.name, n - hq + i) for i in range(len(memory.q))]
+    coefs += list(memory.q)
+    write = Op(name=memory.name, kind=OpKind.MEMORY, taps=tuple(taps), coefs=tuple(coefs), block=memory.name,
+               label=f"one-revolution memory ({n} samples), learned feed-forward, clamped",
+               domain="adc", clamp=memory.clamp_m / adc_full_scale_m)
+    first = n - memory.lag - hq
+    read = Op(name=f"{memory.name}_read", kind=OpKind.SECTION,
+              taps=tuple(Tap(memory.name, first + i) for i in range(len(memory.q))), coefs=memory.q,
+              block=memory.name, label=f"memory read, {memory.lag} samples ahead of the phase, Q-filtered",
+              domain="adc")
+    return [write, read]
+
+
 def realize(controller: Controller, drive: DriveSpec) -> Network:
     """Build the ISR network of a controller (float, normalised units).
 
@@ -309,12 +345,22 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
     def full_scale(domain: str) -> float:
         return drive.adc.full_scale_m if domain == "adc" else drive.dac[domain].full_scale
 
+    def materialise(signal: str) -> None:
+        if signal in done:
+            return
+        terms = pending.pop(signal)
+        ops.append(Op(name=signal, kind=OpKind.SECTION, taps=tuple(t for t, _ in terms),
+                      coefs=tuple(c for _, c in terms), block="", label="sum", domain="adc"))
+        done.add(signal)
+
     for block in controller.blocks:
-        if block.input not in done:
-            terms = pending.pop(block.input)
-            ops.append(Op(name=block.input, kind=OpKind.SECTION, taps=tuple(t for t, _ in terms),
-                          coefs=tuple(c for _, c in terms), block="", label="sum", domain="adc"))
-            done.add(block.input)
+        for memory in controller.memories:
+            if memory.target == block.input and memory.name not in done:
+                materialise(memory.source)
+                ops.extend(_memory_ops(memory, drive.adc.full_scale_m))
+                pending[memory.target].append((Tap(f"{memory.name}_read", 0), 1.0))
+                done.add(memory.name)
+        materialise(block.input)
         scale = full_scale(block.input_domain) / full_scale(block.output_domain)
         block_ops, contributions = _block_ops(block, scale, block.clamp / full_scale(block.output_domain))
         ops.extend(block_ops)

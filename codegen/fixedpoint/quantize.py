@@ -90,7 +90,7 @@ class FixedOp:
 
     @property
     def shift(self) -> int:
-        """Right shift (with rounding) from accumulator to value; 0 for integrators."""
+        """Right shift (with rounding) from accumulator to value; 0 for integrators (a memory rounds)."""
         return 0 if self.kind in (OpKind.INTEGRATOR, OpKind.INPUT) else self.acc_frac_bits - self.frac_bits
 
     def real_coefs(self, tap_frac: dict[str, int]) -> tuple[float, ...]:
@@ -146,7 +146,7 @@ class _Planner:
         for op in self.net.ops:
             if op.kind is OpKind.INPUT:
                 out.append((Source(op.name, "value"), 1.0))
-            elif op.kind is OpKind.INTEGRATOR:
+            elif op.kind in (OpKind.INTEGRATOR, OpKind.MEMORY):
                 out.append((Source(op.name, "value"), float(op.clamp)))
         return out
 
@@ -229,6 +229,28 @@ class _Planner:
                 return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
                                tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None)
             f_acc -= 1
+
+    def _memory(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+        """A one-revolution memory: the largest format its clamp allows, rounded once, then clamped.
+
+        Its accumulator holds the learning FIR and the Q-filtered recursion a
+        revolution back, at full precision for the recursion coefficients.
+        """
+        f_out = self._frac_for(float(op.clamp))
+        clamp = math.floor(op.clamp * 2.0 ** f_out)
+        own = [abs(c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name and c != 0.0]
+        f_acc = min([f_out + math.floor(math.log2(self.cmax / a)) for a in own] + [f_out + 31, f_out + MAX_SHIFT])
+        tf = [f_out if t.signal == op.name else frac[t.signal] for t in op.taps]
+        tb = [clamp if t.signal == op.name else bounds[t.signal] for t in op.taps]
+        while f_acc >= f_out:
+            pairs = [self._tap(c, f, f_acc) for c, f in zip(op.coefs, tf)]
+            ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
+            if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
+                return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
+                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, -clamp, clamp, bound=clamp)
+            f_acc -= 1
+        raise RealizationError(f"block {op.block}: the memory's accumulator cannot hold its sum within "
+                               f"fixed_point.acc_bits = {self.spec.acc_bits}")
 
     def _chains(self) -> list[list[Op]]:
         """Integrators grouped by wide (int64) taps between them: one format per group."""
@@ -328,6 +350,10 @@ class _Planner:
                     fixed[fi.name] = fi
                     frac[fi.name] = fi.frac_bits
                     bounds[fi.name] = fi.hi
+            elif op.kind is OpKind.MEMORY:
+                fixed[op.name] = self._memory(op, frac, bounds)
+                frac[op.name] = fixed[op.name].frac_bits
+                bounds[op.name] = fixed[op.name].bound
             elif op.kind is OpKind.SECTION:
                 src = [fixed[t.signal] for t in op.taps if net.op(t.signal).kind is OpKind.INTEGRATOR]
                 fixed[op.name] = self._wide_section(op, frac, src[0]) if src else self._section(op, frac, bounds)
@@ -389,6 +415,17 @@ def _section_response(op: Op, coefs: tuple[float, ...], zinv: np.ndarray) -> np.
     return num / den
 
 
+def _memory_error(op: Op, quantised: tuple[float, ...], zinv: np.ndarray) -> float:
+    """Largest change of a memory's learning FIR and of its Q recursion, relative to each one's peak."""
+    worst = 0.0
+    for own in (False, True):
+        pick = [(t.delay, c, q) for t, c, q in zip(op.taps, op.coefs, quantised) if (t.signal == op.name) == own]
+        ref = sum((c * zinv ** d for d, c, _ in pick), np.zeros_like(zinv))
+        got = sum((q * zinv ** d for d, _, q in pick), np.zeros_like(zinv))
+        worst = max(worst, float(np.max(np.abs(got - ref)) / np.max(np.abs(ref))))
+    return worst
+
+
 def _block_error(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int]) -> dict[str, float]:
     """Largest relative change of each block's response caused by coefficient quantisation."""
     zinv = np.exp(-1j * np.linspace(1e-4, np.pi * 0.999, 4000))
@@ -403,9 +440,15 @@ def _block_error(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int]) 
             c_q = f.real_coefs(frac)
             rel = max(abs(q / c - 1.0) for q, c in zip(c_q, op.coefs) if c)
             got.setdefault(op.block + "/int", np.array([rel]))
+        elif op.kind is OpKind.MEMORY:
+            got[op.block + "/int"] = np.array([_memory_error(op, fixed[op.name].real_coefs(frac), zinv)])
+    # A memory's FIRs and a block's FIR prefilter have stop bands down to 1e-27
+    # (binomial tails): their error is taken relative to their peak.
+    relative_to_peak = {op.block for op in net.ops if op.kind is OpKind.MEMORY or op.name.endswith("_fir")}
     out = {}
     for block, r in ref.items():
-        rel = np.abs(got[block] - r) / np.maximum(np.abs(r), 1e-9 * np.max(np.abs(r)))
+        floor = 1.0 if block in relative_to_peak else 1e-9
+        rel = np.abs(got[block] - r) / np.maximum(np.abs(r), floor * np.max(np.abs(r)))
         out[block] = float(np.max(rel))
     for key, rel in got.items():
         if key.endswith("/int"):
@@ -426,18 +469,19 @@ def _error_bound_lsb(net: Network, fixed: dict[str, FixedOp], frac: dict[str, in
     qcoefs = {n: (f.real_coefs(frac) if f.kind in (OpKind.SECTION, OpKind.OUTPUT) else net.op(n).coefs)
               for n, f in fixed.items()}
     fcoefs = {op.name: op.coefs for op in net.ops}
-    length, _ = response_length(net, qcoefs)
     outputs = [op for op in net.ops if op.kind is OpKind.OUTPUT]
     total = {op.source: 0.0 for op in outputs}
     for op in net.ops:
         if op.kind is OpKind.INPUT:
             src = Source(op.name, "value")
+            length, _ = response_length(net, qcoefs, src)
             hq = simulate_impulses(net, qcoefs, src, length)
             hf = simulate_impulses(net, fcoefs, src, length)
             for out in outputs:
                 total[out.source] += float(np.sum(np.abs(hq[out.name] - hf[out.name]))) * 2.0 ** fixed[out.name].frac_bits
         elif op.kind is OpKind.SECTION and fixed[op.name].shift > 0:
-            h = simulate_impulses(net, qcoefs, Source(op.name, "noise"), length)
+            src = Source(op.name, "noise")
+            h = simulate_impulses(net, qcoefs, src, response_length(net, qcoefs, src)[0])
             scale = err * 2.0 ** -fixed[op.name].frac_bits
             for out in outputs:
                 total[out.source] += float(np.sum(np.abs(h[out.name]))) * scale * 2.0 ** fixed[out.name].frac_bits

@@ -43,7 +43,8 @@ int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_
                          double *error_m);
 void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
 unsigned long sg_state_size(void);
-void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
+void sg_state_init(unsigned char *state);
+void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
 """
 

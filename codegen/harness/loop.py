@@ -141,27 +141,36 @@ def replay(h: BuiltHarness, isr_in: np.ndarray) -> np.ndarray:
     return out
 
 
-def replay_states(h: BuiltHarness, program, isr_in: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """:func:`replay`, plus the C state struct after every sample, decoded by
-    the program's layout (:class:`codegen.lower.StateMember`):
-    ``{member: int64 array [n, max(depth, 1)]}``."""
+def replay_states(h: BuiltHarness, program, isr_in: np.ndarray, block: int = 8192):
+    """:func:`replay`, a block of samples at a time, with the C state struct
+    after every sample decoded by the program's layout
+    (:class:`codegen.lower.StateMember`).
+
+    Yields ``(start, outputs, {member: int64 array [len, max(depth, 1)]})``
+    per block: a ring buffer makes the state a few kB, too much to keep for
+    every sample of a long scenario at once.
+    """
     ffi = h.ffi
     size = int(h.lib.sg_state_size())
     if size != program.state_bytes:
         raise ValueError(f"the compiled state struct has {size} bytes, the program's layout "
                          f"{program.state_bytes}: the layout is not what servogen assumes")
-    data = np.ascontiguousarray(isr_in, dtype=np.int16)
-    out = np.zeros_like(data)
-    raw = np.zeros(len(data) * size, dtype=np.uint8)
-    h.lib.sg_replay_states(len(data), _ptr(ffi, "const int16_t *", data), _ptr(ffi, "int16_t *", out),
-                           _ptr(ffi, "unsigned char *", raw))
     members = [m for m in program.state_members if m.signal]
     dtype = np.dtype({"names": [m.member for m in members],
                       "formats": [(np.int64 if m.ctype == "int64_t" else np.int32, (max(m.depth, 1),))
                                   for m in members],
                       "offsets": [m.offset for m in members], "itemsize": size})
-    rows = raw.view(dtype)
-    return out, {m.member: rows[m.member].astype(np.int64).reshape(len(data), -1) for m in members}
+    state = np.zeros(size, dtype=np.uint8)
+    h.lib.sg_state_init(_ptr(ffi, "unsigned char *", state))
+    data = np.ascontiguousarray(isr_in, dtype=np.int16)
+    for start in range(0, len(data), block):
+        chunk = np.ascontiguousarray(data[start:start + block])
+        out = np.zeros_like(chunk)
+        raw = np.zeros(len(chunk) * size, dtype=np.uint8)
+        h.lib.sg_replay_from(_ptr(ffi, "unsigned char *", state), len(chunk), _ptr(ffi, "const int16_t *", chunk),
+                             _ptr(ffi, "int16_t *", out), _ptr(ffi, "unsigned char *", raw))
+        rows = raw.view(dtype)
+        yield start, out, {m.member: rows[m.member].astype(np.int64).reshape(len(chunk), -1) for m in members}
 
 
 def run_plant(h: BuiltHarness, plant: ConditionedPlant, u: np.ndarray) -> np.ndarray:

@@ -181,28 +181,38 @@ unsigned long sg_state_size(void)
     return (unsigned long)sizeof(SG_TYPE(_state_t));
 }
 
-void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states)
+void sg_state_init(unsigned char *state)
 {
-    SG_TYPE(_state_t) state;
+    SG_TYPE(_state_t) st;
+    SG_FN(_init)(&st);
+    memcpy(state, &st, sizeof st);
+}
+
+void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states)
+{
+    SG_TYPE(_state_t) st;
     SG_TYPE(_in_t) in;
     SG_TYPE(_out_t) out;
     long k;
-    SG_FN(_init)(&state);
+    memcpy(&st, state, sizeof st);
     for (k = 0; k < n; ++k) {
         in.error = isr_in[2 * k];
         in.reference = isr_in[2 * k + 1];
-        SG_FN(_step)(&state, &in, &out);
+        SG_FN(_step)(&st, &in, &out);
         isr_out[2 * k] = out.vcm;
         isr_out[2 * k + 1] = out.pzt;
         if (states != NULL) {
-            memcpy(states + (size_t)k * sizeof state, &state, sizeof state);
+            memcpy(states + (size_t)k * sizeof st, &st, sizeof st);
         }
     }
+    memcpy(state, &st, sizeof st);
 }
 
 void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out)
 {
-    sg_replay_states(n, isr_in, isr_out, NULL);
+    unsigned char state[sizeof(SG_TYPE(_state_t))];
+    sg_state_init(state);
+    sg_replay_from(state, n, isr_in, isr_out, NULL);
 }
 
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y)

@@ -67,10 +67,14 @@ void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
 /* sizeof the generated state struct, in bytes. */
 unsigned long sg_state_size(void);
 
-/* sg_replay that also copies the whole state struct after every sample into
- * states (n x sg_state_size() bytes; NULL for none): the ISR's internal values,
- * for the bit-for-bit comparison with the integer model. */
-void sg_replay_states(long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
+/* The state struct reset by servo_init, copied into state (sg_state_size() bytes). */
+void sg_state_init(unsigned char *state);
+
+/* Replay n samples from the state in state (updated to the state after the last
+ * one), copying the whole state struct after every sample into states
+ * (n x sg_state_size() bytes; NULL for none): the ISR's internal values, for
+ * the bit-for-bit comparison with the integer model, a block at a time. */
+void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
 
 /* The reference plant alone, from rest: y[k] = C x[k] + D u[k]; x[k+1] = A x[k] + B u[k]. */
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);

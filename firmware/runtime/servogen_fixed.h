@@ -32,7 +32,7 @@
 #include <stdint.h>
 
 /* major * 10000 + minor * 100 + patch */
-#define SG_RUNTIME_VERSION 10000L
+#define SG_RUNTIME_VERSION 10100L
 
 /* acc + c * x, exact (|c|, |x| < 2^31, so |c * x| < 2^62). */
 static inline int64_t sg_mac(int64_t acc, int32_t c, int32_t x)
@@ -112,6 +112,22 @@ static inline int64_t sg_sat64(int64_t x, int64_t lo, int64_t hi)
 static inline int32_t sg_clamp32(int32_t x, int32_t lo, int32_t hi)
 {
     return x < lo ? lo : (x > hi ? hi : x);
+}
+
+/* Ring buffers of len values (the one-revolution memories, long FIR histories).
+ * pos is the slot to write this sample, holding the oldest value x[n - len]; the
+ * value d samples old (1 <= d <= len) is at slot sg_ring_slot(pos, len - d, len).
+ * 0 <= pos < len and 0 <= ahead < len, so pos + ahead < 2 len never overflows. */
+static inline int32_t sg_ring_slot(int32_t pos, int32_t ahead, int32_t len)
+{
+    int32_t i = pos + ahead;
+    return i >= len ? i - len : i;
+}
+
+/* The write slot of the next sample. */
+static inline int32_t sg_ring_next(int32_t pos, int32_t len)
+{
+    return pos + 1 == len ? 0 : pos + 1;
 }
 
 #endif /* SERVOGEN_FIXED_H */
