@@ -81,6 +81,13 @@ def _summary_design(b: Build) -> str:
         lines.append(f"  {'thesis figure'.ljust(width)}  {'thesis':28s}  servogen")
         for q, t, s in b.design.thesis_table:
             lines.append(f"  {q.ljust(width)}  {t:28s}  {s}")
+    z = b.design.zpetc
+    if z is not None:
+        paths = "; ".join(f"{a} preview {p['preview_steps']} ({len(p['unacceptable_zeros'])} zeros not inverted)"
+                          for a, p in z["paths"].items())
+        lines.append(f"  ZPET-FF ({z['paths']['vcm']['method']}): {paths}; memory {z['samples_per_revolution']} "
+                     f"samples/rev, VCM below {z['vcm_share']['cutoff_hz']:g} Hz, learning |Q(1 - kQH)| <= "
+                     f"{z['convergence_factor_max']:.2f}, {z['memory_bytes']} bytes")
     bound = max(b.fixed.error_bound_lsb.values())
     lines.append(f"  fixed point: {len(b.program.ops)} ops, {b.program.state_bytes} bytes of state, "
                  f"worst-case fixed-vs-float error {bound:.2e} LSB before the DAC rounding")
@@ -98,7 +105,8 @@ def _summary_verify(report) -> str:
              f"{report.total_mismatches} mismatches (C vs integer model: outputs and state), "
              f"max |fixed - float| {report.max_lsb} DAC LSB: {'PASS' if report.passed else 'FAIL'}"]
     for s in report.scenarios:
-        shown = ", ".join(f"{k} {_fmt(v)}" for k, v in s.metrics.items())
+        # Per-revolution lists are in the JSON only; the line shows the figures.
+        shown = ", ".join(f"{k} {_fmt(v)}" for k, v in s.metrics.items() if not k.startswith("first_revolutions"))
         first = f" (first at sample {s.first_mismatch}, in {s.mismatch_in})" if s.mismatches else ""
         lines.append(f"    {s.name:21s} {s.mismatches} mismatches{first}; {shown}")
     return "\n".join(lines)

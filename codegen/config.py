@@ -20,7 +20,7 @@ from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, 
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode,
                    PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
-                   ScenarioSpec, Shape, SignalSpec, SsModel, TfModel, ZpkModel)
+                   ScenarioSpec, Shape, SignalSpec, SsModel, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
 from .tomlreader import Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
@@ -74,7 +74,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     plants = PerActuator(*(_plant(plants_t.take_table(a), a, fs) for a in ACTUATORS))
     plants_t.done()
 
-    controller = _controller(root.take_table("controller"), fs)
+    controller = _controller(root.take_table("controller"), fs, rpm)
     fixed = _fixed_point(root.take_table("fixed_point", {}))
     codegen_t = root.take_table("codegen", {})
     prefix = codegen_t.take_str("prefix", "servo", pattern=_C_IDENT, what="a C identifier")
@@ -254,7 +254,7 @@ def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> No
 
 
 # --------------------------------------------------------------------------- controller
-def _controller(t: Table, fs: float) -> ControllerSpec:
+def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
     ctype = t.take_enum("type", ControllerType)
     pid_t = t.take_table("pid")
     loops = PerActuator(*(_pid_loop(pid_t.take_table(a), a) for a in ACTUATORS))
@@ -262,12 +262,47 @@ def _controller(t: Table, fs: float) -> ControllerSpec:
     robust = None
     if ctype is ControllerType.ROBUST or t.has("robust"):
         robust = _robust(t.take_table("robust"), fs)
+    zpetc = _zpetc(t.take_table("zpetc"), fs, rpm) if t.has("zpetc") else None
     t.done()
     if loops.pzt.crossover_hz <= loops.vcm.crossover_hz:
         raise ConfigError("controller.pid.pzt.crossover_hz", loops.pzt.crossover_hz,
                           f"the dual-loop crossover must lie above the VCM crossover "
                           f"({loops.vcm.crossover_hz:g} Hz): the PZT takes the high frequencies")
-    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust)
+    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust, zpetc=zpetc)
+
+
+def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
+    nyquist = fs / 2
+    method = t.take_enum("method", ZpetcMethod, ZpetcMethod.ZPETC)
+    gain = t.take_float("learning_gain", 1.0, positive=True, hi=2.0)
+    cutoffs = {}
+    for key, default in (("memory_cutoff_hz", 5000.0), ("vcm_cutoff_hz", 1500.0)):
+        value = t.take_float(key, default, positive=True)
+        if value >= nyquist / 2:
+            raise ConfigError(t.field(key), value, f"must be below a quarter of the sample rate ({nyquist / 2:g} Hz): "
+                              "the zero-phase filter needs at least a few taps per period")
+        cutoffs[key] = value
+    limit = t.take_float("memory_limit", 1.0, positive=True, hi=4.0)
+    ot = t.take_table("oscillatory_zeros", {})
+    radius = ot.take_float("radius", 0.9, positive=True, hi=1.0)
+    angle = ot.take_float("angle_deg", 120.0, nonneg=True, hi=180.0)
+    ot.done()
+    budget = t.take_int("ram_budget_bytes", 16384, lo=64, hi=1 << 24)
+    fractional = t.take_str("fractional_revolution", "refuse", pattern="refuse|round", what="'refuse' or 'round'")
+    t.done()
+    per_rev = fs * 60.0 / rpm
+    n = round(per_rev)
+    if abs(per_rev - n) > 1e-9 * per_rev and fractional == "refuse":
+        raise ConfigError("drive.sample_rate_hz", fs, f"with drive.spindle_rpm = {rpm:g}, one revolution is "
+                          f"{per_rev:.6g} samples, not a whole number, so the one-revolution memory of "
+                          "controller.zpetc would slip every revolution; choose them so it is, or set "
+                          "controller.zpetc.fractional_revolution = \"round\"")
+    if n < 16:
+        raise ConfigError("drive.spindle_rpm", rpm, f"one revolution is only {per_rev:.4g} samples; the memory "
+                          "of controller.zpetc needs at least 16")
+    return ZpetcSpec(method=method, learning_gain=gain, memory_cutoff_hz=cutoffs["memory_cutoff_hz"],
+                     vcm_cutoff_hz=cutoffs["vcm_cutoff_hz"], memory_limit=limit, oscillatory_radius=radius,
+                     oscillatory_angle_deg=angle, ram_budget_bytes=budget, samples_per_revolution=int(n))
 
 
 def _robust(t: Table, fs: float) -> RobustSpec:

@@ -42,6 +42,11 @@ def design_json(b: Build) -> dict:
             "anti_windup": float(disc.clamp),
             "parameters": disc.params,
         }
+        if disc.prefilter:
+            blocks[disc.name]["prefilter_taps"] = [float(v) for v in disc.prefilter]
+        if "preview_steps" in disc.params:
+            blocks[disc.name]["preview_steps"] = int(disc.params["preview_steps"])
+            blocks[disc.name]["unacceptable_zeros"] = disc.params["unacceptable_zeros"]
     plants = {}
     for name, p in b.plants.items():
         plants[name] = {"form": p.form, "order": p.order, "dc_gain_m_per_unit": p.dc_gain,
@@ -72,6 +77,8 @@ def design_json(b: Build) -> dict:
     }
     if d.robust is not None:
         doc["robust"] = _plain(d.robust)
+    if d.zpetc is not None:
+        doc["zpetc"] = _plain(d.zpetc)
     if d.thesis_table:
         doc["thesis_comparison"] = [{"quantity": q, "thesis": t, "servogen": s} for q, t, s in d.thesis_table]
     return doc

@@ -17,7 +17,7 @@ __all__ = [
     "TfModel", "ZpkModel", "Mode", "ModalModel", "SsModel", "PlantModel", "PlantSpec",
     "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
     "QFilterType", "GainMethod", "PoleTarget", "GainSpec", "QFilterSpec", "ReferenceModelSpec",
-    "RobustLoopSpec", "RobustnessSpec", "RobustSpec",
+    "RobustLoopSpec", "RobustnessSpec", "RobustSpec", "ZpetcMethod", "ZpetcSpec",
     "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator",
 ]
 
@@ -286,14 +286,47 @@ class RobustSpec:
         return self.vcm if actuator == "vcm" else self.pzt
 
 
+class ZpetcMethod(enum.Enum):
+    """How a path's closed loop is inverted (Tomizuka 1987 and its two usual rivals)."""
+
+    ZPETC = "zpetc"            #: zero phase: G C = |B_u|^2 / B_u(1)^2 (thesis Eq. 19-28)
+    NPZ_IGNORE = "npz_ignore"  #: the unacceptable zeros ignored: G C = B_u(z^-1) / B_u(1)
+    ZMETC = "zmetc"            #: zero magnitude error: G C an all-pass of unit gain
+
+
+@dataclass(frozen=True)
+class ZpetcSpec:
+    """The ZPET feed-forward fed by a one-revolution memory (thesis ch. 3, §5.2).
+
+    ``memory_cutoff_hz`` is the -3 dB frequency of the learning filter Q
+    (zero phase, maximally flat), ``vcm_cutoff_hz`` that of the VCM's share F
+    (the PZT takes 1 - F).  ``memory_limit`` clamps the memory, as a fraction
+    of the ADC full scale.  Zeros of a path's closed loop on or outside the
+    unit circle, or with ``|z| >= oscillatory_radius`` and ``|arg z| >=
+    oscillatory_angle_deg``, are unacceptable (not inverted).
+    """
+
+    method: ZpetcMethod
+    learning_gain: float
+    memory_cutoff_hz: float
+    vcm_cutoff_hz: float
+    memory_limit: float
+    oscillatory_radius: float
+    oscillatory_angle_deg: float
+    ram_budget_bytes: int
+    samples_per_revolution: int
+
+
 @dataclass(frozen=True)
 class ControllerSpec:
     """``type`` selects the controller emitted as C; the PID baseline is always
-    designed too (it is the comparison of ``verify``)."""
+    designed too (it is the comparison of ``verify``).  ``zpetc`` adds the
+    repetitive ZPET feed-forward on top of either."""
 
     type: ControllerType
     pid: PidSpec
     robust: RobustSpec | None
+    zpetc: ZpetcSpec | None = None
 
 
 @dataclass(frozen=True)

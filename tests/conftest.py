@@ -19,9 +19,18 @@ def example_text() -> str:
     return EXAMPLE.read_text(encoding="utf-8")
 
 
+def without_zpetc(text: str) -> str:
+    """A drive config with its [controller.zpetc] table removed."""
+    start = text.index("[controller.zpetc]")
+    end = text.index("\n[", start + 1)
+    return text[:start] + text[end + 1:]
+
+
 def pid_text() -> str:
-    """The shipped drive with the PID baseline selected instead of the robust servo."""
-    text = example_text()
+    """The shipped drive with the PID baseline selected instead of the robust servo
+    (and no ZPET feed-forward: the PID's single integrator leaves the PZT path
+    one zero at z = 1, which the VCM/PZT split cannot remove)."""
+    text = without_zpetc(example_text())
     assert text.count('type = "robust"') == 1
     return text.replace('type = "robust"', 'type = "pid"')
 
@@ -87,6 +96,20 @@ def pid_harness(pid_built, cache_dir):
 def pid_report(pid_built, pid_harness):
     from codegen.verify.run import verify
     return verify(pid_built, pid_harness)
+
+
+@pytest.fixture(scope="session")
+def feedback_built(tmp_path_factory):
+    """The shipped robust servo without its ZPET feed-forward: the loop the design's S(z) describes."""
+    path = tmp_path_factory.mktemp("feedback") / "mini_odd_feedback.toml"
+    path.write_text(without_zpetc(example_text()), encoding="utf-8")
+    return build(config.load(path))
+
+
+@pytest.fixture(scope="session")
+def feedback_harness(feedback_built, cache_dir):
+    needs("gcc")
+    return build_harness(feedback_built.files, feedback_built.drive.prefix, cache_dir)
 
 
 @pytest.fixture(scope="session", params=["robust", "pid"])

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -29,8 +30,13 @@ def test_design_json_contract(tmp_path):
     for loop in doc["loops"].values():
         assert {"gain_margin_db", "phase_margin_deg", "crossover_hz"} <= set(loop)
         assert loop["gain_margin_db"] >= 6.0 and loop["phase_margin_deg"] >= 30.0
-    assert set(doc["blocks"]) == {"vcm_2dof_model", "vcm_dob", "pzt_lead", "vcm_2dof_ff"}
+    assert set(doc["blocks"]) == {"vcm_2dof_model", "vcm_dob", "pzt_lead", "vcm_2dof_ff", "vcm_zpetc", "pzt_zpetc"}
     _blocks_are_well_formed(doc)
+    for name, preview in (("vcm_zpetc", 4), ("pzt_zpetc", 5)):   # the ZPET feed-forward (issue 4)
+        block = doc["blocks"][name]
+        assert block["preview_steps"] == preview and isinstance(block["preview_steps"], int)
+        assert block["unacceptable_zeros"] and all(math.hypot(*z) >= 1.0 for z in block["unacceptable_zeros"])
+    assert doc["zpetc"]["paths"]["vcm"]["preview_steps"] == 4
     # The DOB's two zeros of 1 - g N_r at DC are two poles at exactly z = 1 (a double integrator).
     assert doc["blocks"]["vcm_dob"]["zpk"]["p"].count([1.0, 0.0]) == 2
     assert doc["sensitivity_db_at_100_rad_s"] <= -60.0

@@ -12,7 +12,7 @@ import pytest
 from codegen import intmodel
 from codegen.errors import RealizationError
 from codegen.fixedpoint.arith import round_shift
-from codegen.fixedpoint.bounds import Source, simulate_impulses
+from codegen.fixedpoint.bounds import Source, impulse_l1, simulate_impulses
 from codegen.fixedpoint.network import OpKind, realize
 from codegen.fixedpoint.quantize import quantize
 from codegen.floatmodel import run_float
@@ -103,36 +103,68 @@ def built(each_built):
     return each_built
 
 
-def _worst_inputs(built, node: str, length: int = 3000) -> np.ndarray:
-    """ADC codes (error and reference) that drive `node` to its l1 bound at the last sample."""
+#: Longest worst-case sequence run per node (the ZPETC's slowest pole would need 74,000).
+WORST_LENGTH = 6000
+
+
+def _input_responses(built) -> dict[str, dict[str, np.ndarray]]:
+    """Impulse responses from each ISR input to every node, over WORST_LENGTH samples."""
     coefs = {op.name: op.coefs for op in built.network.ops}
+    return {name: simulate_impulses(built.network, coefs, Source(name, "value"), WORST_LENGTH)
+            for name in ("error", "reference") if any(op.name == name for op in built.network.ops)}
+
+
+def _worst_inputs(built, node: str, responses=None) -> np.ndarray:
+    """ADC codes (error and reference) that drive `node` to its l1 bound at the last sample."""
+    responses = _input_responses(built) if responses is None else responses
     half = 1 << (built.drive.adc.bits - 1)
     columns = []
     for name in ("error", "reference"):
-        if any(op.name == name for op in built.network.ops):
-            h = simulate_impulses(built.network, coefs, Source(name, "value"), length)[node]
+        if name in responses:
+            h = responses[name][node]
             columns.append(np.where(h[::-1] >= 0, half - 1, -half).astype(np.int16))
         else:
-            columns.append(np.zeros(length, dtype=np.int16))
+            columns.append(np.zeros(WORST_LENGTH, dtype=np.int16))
     return np.stack(columns, axis=1)
+
+
+def _reaches_a_clamped_state(built, node: str) -> bool:
+    """Whether ``node`` depends on an integrator or a memory (bounded by a clamp, not by the inputs)."""
+    net = built.network
+    seen, todo = set(), [node]
+    while todo:
+        op = net.op(todo.pop())
+        for t in op.taps:
+            src = net.op(t.signal)
+            if src.kind in (OpKind.INTEGRATOR, OpKind.MEMORY):
+                return True
+            if t.signal not in seen and t.signal != op.name:
+                seen.add(t.signal)
+                todo.append(t.signal)
+    return False
 
 
 def test_worst_case_inputs_reach_but_never_exceed_the_proved_bounds(built, tmp_path):
     """For every linear node: the sequence that maximises it, run through the
     integer model (which checks every value against its bound) and through the
-    compiled ISR under UBSan+ASan, bit for bit."""
+    compiled ISR under UBSan+ASan, bit for bit.  A node fed by the ISR inputs
+    alone reaches 90% of what its bound allots them (over WORST_LENGTH samples:
+    the rest of a slow section's l1 norm lies beyond)."""
     exe = build_replay(built.files, built.drive.prefix, tmp_path / "ubsan")
+    responses = _input_responses(built)
+    coefs = {op.name: op.coefs for op in built.network.ops}
+    full = impulse_l1(built.network, coefs, [Source(name, "value") for name in responses])
     linear = [op for op in built.fixed.ops if op.kind in (OpKind.SECTION, OpKind.OUTPUT)]
     for op in linear:
-        inputs = _worst_inputs(built, op.name)
+        inputs = _worst_inputs(built, op.name, responses)
         model = intmodel.run(built.program, inputs)
         c_out = run_replay(exe, inputs, tmp_path)
         assert np.array_equal(model.outputs, c_out), op.name
         reached = abs(model.signals[op.name][-1])
-        reads_integrator = any(built.fixed.op(t.signal).kind is OpKind.INTEGRATOR for t in op.taps)
-        if op.kind is OpKind.SECTION and not reads_integrator:
-            # Sections see only the ISR inputs: the worst case must come close to the bound.
-            assert 0.9 * op.bound <= reached <= op.bound, (op.name, reached, op.bound)
+        if op.kind is OpKind.SECTION and not _reaches_a_clamped_state(built, op.name):
+            seen = sum(float(np.sum(np.abs(r[op.name]))) for r in responses.values())
+            total = sum(full[Source(name, "value")][op.name] for name in responses)
+            assert 0.9 * op.bound * seen / total <= reached <= op.bound, (op.name, reached, op.bound, seen / total)
         else:
             assert reached <= op.bound
 
@@ -164,8 +196,16 @@ def test_fixed_follows_float_snr_and_lsb(built):
     n = 40000
     codes = np.clip(np.cumsum(rng.normal(0, 40, n)), -8192, 8191).astype(np.int16)
     inputs = np.stack([codes, np.zeros(n, np.int16)], axis=1)
-    fixed = intmodel.run(built.program, inputs).outputs.astype(float)
-    _, exact = run_float(built.network, inputs, built.drive.fixed_point.rounding)
+    model = intmodel.run(built.program, inputs)
+    fixed = model.outputs.astype(float)
+    # Open loop, a one-revolution memory integrates its input at every harmonic, the fixed
+    # and the float twin's alike, without bound: each float block is fed its fixed-point
+    # inputs, as verify's criterion does (the proved bound covers each block's own rounding).
+    frac = built.fixed.frac()
+    feed = None
+    if any(op.kind is OpKind.MEMORY for op in built.network.ops):
+        feed = {n: np.array(v, dtype=np.float64) * 2.0 ** -frac[n] for n, v in model.signals.items()}
+    _, exact = run_float(built.network, inputs, built.drive.fixed_point.rounding, block_inputs=feed)
     inside = np.all(np.abs(exact) < 8190, axis=1)
     for col, actuator in enumerate(("vcm", "pzt")):
         err = fixed[inside, col] - exact[inside, col]
@@ -213,10 +253,15 @@ def test_network_is_the_designed_controller(built):
     """The realised network (float) reproduces each block's discrete transfer
     function: one ADC code into the block's input, the block's share of the
     sum it writes, against the block's own state space, sample by sample
-    (integrator chains included: their ramps are compared exactly)."""
-    net, drive = built.network, built.drive
+    (integrator chains included: their ramps are compared exactly).  The blocks
+    after a one-revolution memory are run without it (the memory would add
+    the impulse back into their input from the 185th sample on)."""
+    drive = built.drive
+    controller = built.design.controller
+    memoryless = realize(dataclasses.replace(controller, memories=()), drive)
     n = 3000
-    for block in built.design.controller.blocks:
+    for block in controller.blocks:
+        net = built.network if block.output.endswith("_zpetc") else memoryless
         column = 1 if block.input == "reference" else 0     # error and fb_error blocks: an error code
         inputs = np.zeros((n, 2), dtype=np.int16)
         inputs[0, column] = 1
@@ -233,6 +278,8 @@ def test_network_is_the_designed_controller(built):
         u = np.zeros(n)
         u[0] = drive.adc.lsb_m
         want = np.asarray(ct.forced_response(block.ss(), U=u).outputs).ravel() / out_fs
+        if block.prefilter:   # the ZPETC's split FIR runs before its sections
+            want = np.convolve(want, block.prefilter)[:n]
         assert np.allclose(got, want, rtol=1e-6, atol=1e-9 * np.max(np.abs(want))), block.name
 
 

@@ -28,9 +28,11 @@ def test_cache_is_keyed_by_content(built, harness, cache_dir):
     assert other.key != harness.key
 
 
-def test_closed_loop_timing_matches_the_analysed_loop(built, harness):
+def test_closed_loop_timing_matches_the_analysed_loop(feedback_built, feedback_harness):
     """The C loop (ADC, ISR, delay, DAC, plant) follows S(z) = 1/(1 + C z^-d P) of the
-    design to within the converters' quantisation."""
+    design to within the converters' quantisation (the feedback alone: the ZPET
+    feed-forward's memory changes the loop's response from the second revolution)."""
+    built, harness = feedback_built, feedback_harness
     drive = built.drive
     n = 5400
     t = np.arange(n) / drive.sample_rate_hz

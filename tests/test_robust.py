@@ -7,6 +7,7 @@ closed loop assembled here by hand against the one the design analysed).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import control as ct
@@ -16,6 +17,7 @@ import pytest
 from codegen import config
 from codegen.design.coprime import delayed_plant
 from codegen.design.dob import youla_response
+from codegen.design.model import Controller
 from codegen.design.robust import dominant_mode, perturbed_plant
 from codegen.design.robustdual import factor_actuator
 from codegen.errors import DesignError
@@ -147,7 +149,12 @@ def test_internal_stability_of_every_loop(built):
         assert np.max(np.abs(c.block(name).ss().poles())) < 1.0
     # The whole controller with both plants, by python-control's interconnect:
     # inputs target, reference and both input disturbances, every state stable.
-    k = c.mimo_ss()
+    # (the ZPET feed-forward is outside the loop: its memory is read a revolution late)
+    source = c.feedback("vcm").input.replace("vcm_in", "fb_error")
+    fb_only = Controller(tuple(dataclasses.replace(b, input=source) if b.output in ("vcm", "pzt") and b.input.endswith("_in")
+                               else b for b in c.blocks if b.kind != "zpetc"),
+                         tuple((n, p) for n, p in c.sums if not n.endswith(("_zpetc", "_in"))))
+    k = fb_only.mimo_ss()
     plants = [ct.ss(p.ad, p.bd, p.cd, p.dd, dt=1 / drive.sample_rate_hz) for p in (built.plants.vcm, built.plants.pzt)]
     z1 = ct.ss([[0.0]], [[1.0]], [[1.0]], [[0.0]], dt=1 / drive.sample_rate_hz)
     k.input_labels, k.output_labels = ["e", "r"], ["cv", "cp"]

@@ -76,7 +76,7 @@ def test_scenarios_exercise_what_they_claim(report, built):
     by = {s.name: s for s in report.scenarios}
     assert by["sudden_disturbance"].metrics["peak_error_m"]["proposed"] > 10 * built.drive.adc.lsb_m
     assert by["sudden_disturbance"].metrics["recovery_time_s"]["proposed"] is not None
-    assert by["periodic_disturbance"].metrics["residual_rms_m"] > 0
+    assert by["periodic_disturbance"].metrics["residual_rms"]["zpet_ff"] > 0
     # The step is taken by the 2DOF feed-forward without saturating the VCM.
     step_out = by["step"].record.isr_out[:, 0].astype(np.int64)
     assert np.max(np.abs(step_out)) < (1 << (built.drive.dac.vcm.bits - 1)) - 1

@@ -1,6 +1,7 @@
 """Controller design: one module per method, one entry point.
 
-``design(drive, plants)`` dispatches on ``drive.controller.type``.
+``design(drive, plants)`` dispatches on ``drive.controller.type`` and adds the
+ZPET feed-forward of ``[controller.zpetc]``.
 """
 from __future__ import annotations
 
@@ -13,7 +14,13 @@ __all__ = ["design", "Design", "Controller"]
 
 
 def design(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
+    """The feedback of ``controller.type``, then the ZPET feed-forward if configured."""
     if drive.controller.type is ControllerType.PID:
-        return design_pid_dual(drive, plants)
-    from .robustdual import design_robust_dual
-    return design_robust_dual(drive, plants)
+        base = design_pid_dual(drive, plants)
+    else:
+        from .robustdual import design_robust_dual
+        base = design_robust_dual(drive, plants)
+    if drive.controller.zpetc is None:
+        return base
+    from .feedforward import add_zpetc
+    return add_zpetc(base, drive)

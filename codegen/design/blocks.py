@@ -131,6 +131,10 @@ class DiscreteBlock:
     ``input`` and ``output`` name ISR signals: ``error``/``reference``, an
     actuator, or an intermediate sum (see :class:`codegen.design.Controller`).
     ``method`` is how it was discretised (None: designed in discrete time).
+    ``prefilter`` is an FIR, ``sum_j taps[j] z^-j``, applied to the input
+    before the branches (the ZPETC's band split: a long FIR whose zeros
+    would be ill-conditioned as sections); :meth:`at` includes it,
+    :meth:`ss` and :meth:`total` describe the branches only.
     """
 
     name: str
@@ -142,6 +146,7 @@ class DiscreteBlock:
     clamp: float
     method: Discretization | None
     params: dict = field(default_factory=dict, compare=False)
+    prefilter: tuple[float, ...] = ()
 
     @property
     def input_domain(self) -> str:
@@ -158,6 +163,14 @@ class DiscreteBlock:
 
     def at(self, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=complex)
+        out = sum((b.at(z) for b in self.branches), np.zeros(z.shape, dtype=complex))
+        if self.prefilter:
+            out = out * sum((c * z ** -j for j, c in enumerate(self.prefilter)), np.zeros(z.shape, dtype=complex))
+        return out
+
+    def branches_at(self, z: np.ndarray) -> np.ndarray:
+        """The branches alone (without the prefilter), as :meth:`ss` and :meth:`total` describe them."""
+        z = np.asarray(z, dtype=complex)
         return sum((b.at(z) for b in self.branches), np.zeros(z.shape, dtype=complex))
 
     def response(self, w: np.ndarray) -> np.ndarray:
@@ -172,13 +185,16 @@ class DiscreteBlock:
         return total
 
     def total(self) -> Zpk:
-        """The whole transfer function as one zpk (for reports, not for realisation).
+        """The whole transfer function as one zpk (for reports, not for realisation;
+        without the prefilter).  A single zpk branch is returned as it is.
 
         Poles are the branches' own; zeros are the invariant zeros of the
         parallel state space; roots common to both (the z^-1 of a folded
         delay against the z of an accumulator) cancel.
         """
         dt = 1.0 / self.fs_hz
+        if len(self.branches) == 1 and isinstance(self.branches[0], Branch) and isinstance(self.branches[0].part, Zpk):
+            return self.branches[0].part
         poles = list(np.concatenate([b.poles() for b in self.branches]))
         sys = self.ss()
         zeros = list(invariant_zeros(*(np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))))
@@ -189,7 +205,7 @@ class DiscreteBlock:
                 zeros.remove(zr)
         probe = np.array([np.exp(0.731j)])
         shape = Zpk.of(zeros, poles, 1.0, dt).at(probe)[0]
-        return Zpk.of(zeros, poles, float(np.real(self.at(probe)[0] / shape)), dt)
+        return Zpk.of(zeros, poles, float(np.real(self.branches_at(probe)[0] / shape)), dt)
 
 
 def _poly(roots: tuple[complex, ...]) -> np.ndarray:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING
 from dataclasses import dataclass, field
 
 import control as ct
@@ -11,6 +12,9 @@ from ..plant import ConditionedPlant
 from ..spec import ACTUATORS, DriveSpec, PerActuator
 from .blocks import ControllerBlock, DiscreteBlock
 from .loops import LoopMargins
+
+if TYPE_CHECKING:
+    from .learning import Memory
 
 __all__ = ["Controller", "Design"]
 
@@ -24,10 +28,15 @@ class Controller:
     writing ``vcm`` / ``pzt``; any other signal is a sum: ``sums`` lists each
     with the ISR inputs passed into it unchanged (e.g. the 2DOF's
     model-following error ``fb_error = error + model(reference)``).
+    ``memories`` are the one-revolution memories of the repetitive ZPET
+    feed-forward (:mod:`codegen.design.learning`): each reads a block's output
+    and adds into a sum; they are not linear time-invariant blocks (their
+    clamp is part of them), so :meth:`mimo_ss` refuses a controller with one.
     """
 
     blocks: tuple[DiscreteBlock, ...]
     sums: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    memories: tuple["Memory", ...] = ()
 
     @property
     def uses_reference(self) -> bool:
@@ -40,6 +49,8 @@ class Controller:
     def mimo_ss(self) -> ct.StateSpace:
         """The whole controller as one state space, inputs (error, reference) in m,
         outputs (vcm, pzt) in actuator units (python-control ``interconnect``)."""
+        if self.memories:
+            raise ValueError("a controller with a one-revolution memory has no finite LTI state space")
         dt = 1.0 / self.blocks[0].fs_hz
         systems = []
         writers: dict[str, list[str]] = {a: [] for a in ACTUATORS}
@@ -79,7 +90,8 @@ class Design:
     (``handoff_crossings_hz`` every one: a resonant PZT path can cross more than once).
     ``continuous`` keeps the continuous blocks a discretised design came from
     (the PID); ``robust`` the checks of thesis Eq. 8-13 and ``comparisons``
-    the float controllers ``verify`` runs beside the fixed-point one.
+    the float controllers ``verify`` runs beside the fixed-point one;
+    ``zpetc`` the feed-forward's figures (paths, preview, convergence).
     """
 
     drive: DriveSpec
@@ -93,3 +105,4 @@ class Design:
     comparisons: dict[str, Controller] = field(default_factory=dict)
     thesis_table: tuple[tuple[str, str, str], ...] = ()
     handoff_crossings_hz: tuple[float, ...] = ()
+    zpetc: dict | None = None

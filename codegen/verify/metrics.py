@@ -77,12 +77,29 @@ def peak_recovery(m: MetricInput) -> dict:
 
 
 def residual(m: MetricInput) -> dict:
-    """Periodic disturbance: RMS focus error over the last 10 revolutions."""
+    """Periodic disturbance: RMS focus error over the last 10 revolutions, and
+    the time after which |error| stays within 1% of the disturbance's peak
+    (the peak of the target motion; of the error itself if the disturbance
+    enters at an actuator only), None if it never does; the RMS error and the
+    fraction of samples with the VCM DAC on a rail in each of the first 8
+    revolutions (how the learning converges)."""
     per_rev = m.drive.samples_per_revolution
-    n = len(m.record.error_m)
+    err = m.record.error_m
+    n = len(err)
     take = min(n // 2, int(round(10 * per_rev)))
-    tail = m.record.error_m[n - take:]
-    return {"residual_rms_m": float(np.sqrt(np.mean(tail ** 2))), "revolutions": round(take / per_rev, 3)}
+    peak = float(np.max(np.abs(m.signals.target_m))) or float(np.max(np.abs(err)))
+    idx = _settle_index(err, 0.01 * peak, 0)
+    revs = [err[int(round(j * per_rev)):int(round((j + 1) * per_rev))] for j in range(8)]
+    bits = m.drive.dac.vcm.bits
+    vcm = m.record.isr_out[:, 0].astype(np.int64)
+    rail = (vcm == (1 << (bits - 1)) - 1) | (vcm == -(1 << (bits - 1)))
+    return {"residual_rms": float(np.sqrt(np.mean(err[n - take:] ** 2))),
+            "converged_time_s": _time(idx, 0, m.drive.sample_rate_hz),
+            "revolutions": round(take / per_rev, 3),
+            "first_revolutions_rms": [float(f"{np.sqrt(np.mean(r ** 2)):.4g}") for r in revs if len(r)],
+            "first_revolutions_vcm_saturated": [
+                round(float(np.mean(rail[int(round(j * per_rev)):int(round((j + 1) * per_rev))])), 4)
+                for j in range(8) if int(round(j * per_rev)) < n]}
 
 
 def rms_error(m: MetricInput) -> dict:

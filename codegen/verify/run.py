@@ -19,13 +19,16 @@ For every scenario:
    in the closed loop the feedback removes it.  Feeding each block its
    fixed-point inputs measures what the fixed-point stage controls: each
    block's own arithmetic;
-4. the scenario's metrics are computed from the record.
+4. the scenario's metrics are computed from the record; a periodic
+   scenario's (``residual``) from closed loops of its synchronous part and of
+   its other components, each alone (:func:`_periodic`).
 
 The C reference plant is also cross-checked against a numpy simulation of
 the same matrices.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,8 +39,8 @@ from ..floatmodel import run_float
 from ..harness.build import BuiltHarness
 from ..harness.loop import LoopRecord, replay_states, run_closed_loop, run_closed_loop_float, run_plant
 from ..pipeline import Build
-from ..spec import ACTUATORS, ControllerType
-from .metrics import MetricInput, compute
+from ..spec import ACTUATORS, ControllerType, Shape
+from .metrics import MetricInput, compute, residual
 from .scenarios import sample
 
 __all__ = ["ScenarioResult", "VerifyReport", "verify", "plant_crosscheck"]
@@ -127,31 +130,90 @@ def _lsb(codes: np.ndarray, isr_out: np.ndarray) -> dict[str, dict[str, float]]:
 
 def _compare(build: Build, harness: BuiltHarness, model: intmodel.IntegerRun,
              rec: LoopRecord) -> tuple[int, int | None, str | None]:
-    """Samples where the C and the model differ, the first, and in what."""
-    replayed, states = replay_states(harness, build.program, rec.isr_in)
-    expected = intmodel.state_trace(build.program, model)
-    channels = [(f"output {a}", model.outputs[:, i:i + 1], rec.isr_out[:, i:i + 1])
-                for i, a in enumerate(ACTUATORS)]
-    channels += [(f"replayed output {a}", rec.isr_out[:, i:i + 1], replayed[:, i:i + 1])
-                 for i, a in enumerate(ACTUATORS)]
-    channels += [(f"state {m}", expected[m], states[m]) for m in expected]
-    bad = np.zeros(len(rec.isr_in), dtype=bool)
+    """Samples where the C and the model differ, the first, and in what (a block of samples at a time)."""
+    n = len(rec.isr_in)
+    bad = np.zeros(n, dtype=bool)
     first, where = None, None
-    for name, want, got in channels:
+
+    def mark(name: str, start: int, want: np.ndarray, got: np.ndarray) -> None:
+        nonlocal first, where
         rows = np.any(want != got, axis=1)
         if rows.any():
-            k = int(np.argmax(rows))
+            k = start + int(np.argmax(rows))
             if first is None or k < first:
                 first, where = k, name
-            bad |= rows
+            bad[start:start + len(rows)] |= rows
+
+    for i, a in enumerate(ACTUATORS):
+        mark(f"output {a}", 0, model.outputs[:, i:i + 1], rec.isr_out[:, i:i + 1])
+    for start, replayed, states in replay_states(harness, build.program, rec.isr_in):
+        stop = start + len(replayed)
+        for i, a in enumerate(ACTUATORS):
+            mark(f"replayed output {a}", start, rec.isr_out[start:stop, i:i + 1], replayed[:, i:i + 1])
+        expected = intmodel.state_trace(build.program, model, start, stop)
+        for m in expected:
+            mark(f"state {m}", start, expected[m], states[m])
     return int(bad.sum()), first, where
+
+
+def _own_label(build: Build, scenario) -> str:
+    """What the fixed-point ISR is called beside the comparisons: the scenario's
+    label, unless the controller lacks what it names (the PID, or no ZPET-FF)."""
+    if scenario.label == "zpet_ff" and not build.design.controller.memories:
+        return "feedback"
+    return "pid" if build.drive.controller.type is ControllerType.PID else scenario.label
+
+
+def _synchronous(sig, spindle_hz: float) -> bool:
+    """A spindle harmonic (what the one-revolution memory can learn)."""
+    if sig.shape is not Shape.HARMONICS:
+        return False
+    ratio = sig.base_hz / spindle_hz
+    return abs(ratio - round(ratio)) <= 1e-9 * ratio and round(ratio) >= 1
+
+
+def _periodic(build: Build, harness: BuiltHarness, scenario) -> dict:
+    """``residual`` metrics of the synchronous part and, separately, of the rest.
+
+    Each part runs as its own closed loop (the ISR, and each float
+    comparison): the loop is linear apart from quantisation and clamps, so
+    the parts are what the full disturbance is made of, and a part's
+    residual is not hidden under the other's.  Keys: ``residual_rms`` and
+    ``converged_time_s`` as ``{label: value}``; ``non_harmonic_`` ones for
+    the components that are not spindle harmonics, with their frequencies.
+    """
+    drive = build.drive
+    spindle = drive.spindle_rpm / 60.0
+    own = _own_label(build, scenario)
+    groups = (("", [s for s in scenario.signals if _synchronous(s, spindle)]),
+              ("non_harmonic_", [s for s in scenario.signals if not _synchronous(s, spindle)]))
+    out: dict = {}
+    for prefix, signals in groups:
+        if not signals:
+            continue
+        part = dataclasses.replace(scenario, signals=tuple(signals))
+        sig = sample(part, drive.sample_rate_hz)
+        rec = run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)
+        runs = {own: residual(MetricInput(drive, part, sig, rec, np.zeros((sig.n, 2))))}
+        for name in scenario.compare:
+            controller = build.design.comparisons.get(name)
+            if controller is None or name == own:
+                continue
+            frec = run_closed_loop_float(harness, drive, build.plants.vcm, build.plants.pzt, sig,
+                                         controller.mimo_ss())
+            runs[name] = residual(MetricInput(drive, part, sig, frec, np.zeros((sig.n, 2))))
+        for key in ("residual_rms", "converged_time_s", "first_revolutions_rms", "first_revolutions_vcm_saturated"):
+            out[prefix + key] = {label: r[key] for label, r in runs.items()}
+        if prefix:
+            out["non_harmonic_hz"] = sorted({s.base_hz for s in signals if s.shape is Shape.HARMONICS})
+    return out
 
 
 def _with_comparisons(build: Build, harness: BuiltHarness, scenario, sig, metrics: dict,
                       exact: np.ndarray) -> dict:
     """Scenario metrics as {label: value}: the fixed-point ISR beside each float comparison."""
     drive = build.drive
-    own = "pid" if drive.controller.type is ControllerType.PID else scenario.label
+    own = _own_label(build, scenario)
     runs = {own: metrics}
     for name in scenario.compare:
         controller = build.design.comparisons.get(name)
@@ -180,9 +242,13 @@ def verify(build: Build, harness: BuiltHarness, dump_dir: Path | None = None) ->
         lsb = _lsb(codes, rec.isr_out)
         open_codes, _ = run_float(build.network, rec.isr_in, drive.fixed_point.rounding)
         open_lsb = _lsb(open_codes, rec.isr_out)
-        metrics = compute(MetricInput(drive, scenario, sig, rec, exact))
-        if scenario.compare:
-            metrics = _with_comparisons(build, harness, scenario, sig, metrics, exact)
+        periodic = "residual" in scenario.metrics
+        plain = dataclasses.replace(scenario, metrics=tuple(m for m in scenario.metrics if m != "residual"))
+        metrics = compute(MetricInput(drive, plain, sig, rec, exact))
+        if plain.compare and plain.metrics:
+            metrics = _with_comparisons(build, harness, plain, sig, metrics, exact)
+        if periodic:
+            metrics.update(_periodic(build, harness, scenario))
         results.append(ScenarioResult(scenario.name, sig.n, count, first, where, lsb, open_lsb, metrics, rec))
         if dump_dir is not None:
             np.savez(dump_dir / f"{scenario.name}.npz", inputs=rec.isr_in, outputs=rec.isr_out)

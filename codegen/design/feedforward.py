@@ -1,0 +1,59 @@
+"""Stage 3, last step: the repetitive ZPET feed-forward on top of a designed feedback (Eq. 53-55).
+
+Signal flow it adds (``e`` is the signal the feedback read: ``error``, or the
+2DOF's ``fb_error``):
+
+    vcm_zpetc = C_v F e          pzt_zpetc = C_m' R e          (share FIR, then the causal ZPETC)
+    vcm_in    = e + v_v          pzt_in    = e + v_m           (v_i from the memories)
+    vcm      += C1v vcm_in       pzt      += C1m pzt_in        (the feedback, unchanged)
+
+The feedback blocks, their margins and the robustness figures are those of
+the design underneath: the feed-forward sits outside the loop (the memory
+is read one revolution late), and the learning's own stability is the
+convergence check of :mod:`codegen.design.learning`.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from ..spec import DriveSpec
+from .blocks import Branch, DiscreteBlock
+from .learning import design_memories
+from .model import Controller, Design
+from .zpetc import closed_loop_paths, invert_path
+
+__all__ = ["add_zpetc"]
+
+
+def add_zpetc(base: Design, drive: DriveSpec) -> Design:
+    """``base`` with the ZPET feed-forward and its memories in the controller."""
+    spec = drive.controller.zpetc
+    assert spec is not None
+    c = base.controller
+    fb = {a: c.feedback(a) for a in ("vcm", "pzt")}
+    source = fb["vcm"].input
+    if fb["pzt"].input != source:
+        raise AssertionError("the VCM and PZT feedback read different signals")
+    paths = closed_loop_paths((fb["vcm"], base.plants.vcm), (fb["pzt"], base.plants.pzt), drive.computation_delay)
+    inverses = {a: invert_path(a, *paths[a][:1], spec, allowed, zpk_error=paths[a][1])
+                for a, allowed in (("vcm", 0), ("pzt", 2))}
+    memories, shares, report = design_memories(spec, inverses["vcm"], inverses["pzt"], source, drive.sample_rate_hz,
+                                       drive.adc.full_scale_m, drive.spindle_rpm)
+    zpetc_blocks = tuple(
+        DiscreteBlock(name=f"{a}_zpetc", kind=spec.method.value, input=source, output=f"{a}_zpetc",
+                      fs_hz=drive.sample_rate_hz, branches=(Branch(inv.causal),), clamp=0.0, method=None,
+                      params=inv.as_json(), prefilter=tuple(float(v) for v in shares[a]))
+        for a, inv in inverses.items())
+    blocks: list[DiscreteBlock] = []
+    for b in c.blocks:
+        if b is fb["vcm"]:
+            blocks.extend(zpetc_blocks)
+        blocks.append(dataclasses.replace(b, input=f"{b.output}_in") if any(b is x for x in fb.values()) else b)
+    sums = c.sums + tuple((f"{a}_zpetc", ()) for a in ("vcm", "pzt")) + \
+        tuple((f"{a}_in", (source,)) for a in ("vcm", "pzt"))
+    controller = Controller(tuple(blocks), sums, memories)
+    comparisons = dict(base.comparisons)
+    comparisons.setdefault("feedback", Controller(tuple(dataclasses.replace(b, input="error")
+                                                        for b in fb.values())))
+    report["paths"] = {a: inv.as_json() for a, inv in inverses.items()}
+    return dataclasses.replace(base, controller=controller, comparisons=comparisons, zpetc=report)

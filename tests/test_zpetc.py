@@ -1,0 +1,174 @@
+"""The ZPET feed-forward and its one-revolution memory (thesis ch. 3, §5.2), against their own equations.
+
+The invariants of Eq. 21-25 are checked on each path's closed loop as the
+state space computes it (python-control), not on the zpk the inverse was
+built from, and the memory's behaviour in the compiled ISR on the periodic
+scenario.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import control as ct
+import numpy as np
+import pytest
+
+from codegen.design.learning import herrmann_taps, split_taps
+from codegen.design.loops import paths_ss
+from codegen.design.zpetc import closed_loop_paths, invert_path, split_zeros
+from codegen.lti import Zpk
+from codegen.spec import ZpetcMethod
+
+W = np.linspace(1e-4, math.pi * 0.9999, 3000)
+Z = np.exp(1j * W)
+
+
+def _feedback_paths(built):
+    c = built.design.controller
+    return (c.feedback("vcm"), built.plants.vcm), (c.feedback("pzt"), built.plants.pzt)
+
+
+def _closed_loop_ss(built, actuator: str) -> ct.StateSpace:
+    vcm, pzt = _feedback_paths(built)
+    dt = 1.0 / built.drive.sample_rate_hz
+    delay = built.drive.computation_delay
+    lv, lm = paths_ss([vcm], delay), paths_ss([pzt], delay)
+    sens = ct.feedback(ct.ss([], [], [], [[1.0]], dt=dt), ct.parallel(lv, lm))
+    return ct.series(sens, lv if actuator == "vcm" else lm)
+
+
+def _inverse(built, actuator: str, method: ZpetcMethod = ZpetcMethod.ZPETC):
+    spec = dataclasses.replace(built.drive.controller.zpetc, method=method)
+    vcm, pzt = _feedback_paths(built)
+    g, err = closed_loop_paths(vcm, pzt, built.drive.computation_delay)[actuator]
+    return invert_path(actuator, g, spec, 0 if actuator == "vcm" else 2, err)
+
+
+def _tracking_from_ss(built, inv) -> np.ndarray:
+    """G C z^P with G from the state space (and the split's (z - 2 + 1/z) removed on the PZT path)."""
+    sys = _closed_loop_ss(built, inv.actuator)
+    g = np.array([complex(np.asarray(sys(z)).ravel()[0]) for z in Z])
+    g = g / (Z - 2.0 + 1.0 / Z) ** (inv.dc_zeros // 2)
+    return g * inv.causal.at(Z) * Z ** inv.preview
+
+
+@pytest.mark.parametrize("actuator", ["vcm", "pzt"])
+def test_zpetc_is_zero_phase_with_unit_dc_gain(built, actuator):
+    """Eq. 25 and 21-22 on the state-space closed loop: phase 0 over the whole band,
+    DC gain 1, magnitude |B_u|^2 / B_u(1)^2."""
+    inv = _inverse(built, actuator)
+    h = _tracking_from_ss(built, inv)
+    shaping = inv.shaping(Z)
+    assert np.max(np.abs(np.angle(h))) < 1e-3                     # zero phase, 0 to Nyquist
+    assert np.max(np.abs(h - shaping) / np.max(shaping)) < 1e-3   # |B_u|^2 / B_u(1)^2
+    assert abs(h[0] - 1.0) < 1e-4                                 # DC gain 1 (w = 1e-4 rad)
+    # and exactly, on the zpk the inverse was computed from
+    exact = inv.tracking(Z)
+    assert np.max(np.abs(exact.imag)) < 1e-9 * np.max(np.abs(exact))
+    np.testing.assert_allclose(exact.real, shaping, rtol=1e-8, atol=1e-12)
+
+
+def test_the_shipped_paths_and_their_previews(built):
+    """Preview = relative degree + number of unacceptable zeros (Eq. 19), not configured."""
+    for actuator, preview, n_bad in (("vcm", 4, 2), ("pzt", 5, 3)):
+        inv = _inverse(built, actuator)
+        d = len(inv.closed_loop.poles) - len(inv.closed_loop.zeros) + inv.dc_zeros // 2
+        assert inv.preview == d + len(inv.unacceptable) == preview
+        assert len(inv.unacceptable) == n_bad
+        assert all(abs(u) >= 1.0 for u in inv.unacceptable)
+        assert all(abs(a) < 1.0 for a in inv.acceptable)
+        assert np.max(np.abs(inv.causal.poles)) < 1.0             # the inverse is stable
+    assert _inverse(built, "pzt").dc_zeros == 2                   # the VCM DOB's two integrators
+    blocks = {b.name: b for b in built.design.controller.blocks}
+    assert blocks["vcm_zpetc"].params["preview_steps"] == 4 and blocks["pzt_zpetc"].params["preview_steps"] == 5
+
+
+def test_npz_ignore_and_zmetc(built):
+    """NPZ-ignore: DC gain 1, G C z^d = B_u(z^-1) / B_u(1); ZMETC: unit magnitude everywhere."""
+    for actuator in ("vcm", "pzt"):
+        npz = _inverse(built, actuator, ZpetcMethod.NPZ_IGNORE)
+        h = npz.tracking(Z)
+        np.testing.assert_allclose(h, npz.shaping(Z), rtol=1e-7, atol=1e-10)
+        assert abs(h[0].real - 1) < 1e-6   # (a phase error of order w at w = 1e-4 rad)
+        zm = _inverse(built, actuator, ZpetcMethod.ZMETC)
+        h = zm.tracking(Z)
+        np.testing.assert_allclose(np.abs(h), 1.0, rtol=1e-7)
+        assert abs(h[0].real - 1) < 1e-6   # (a phase error of order w at w = 1e-4 rad)
+        assert np.max(np.abs(zm.causal.poles)) < 1.0
+
+
+def test_split_of_zeros_on_a_known_loop(built):
+    """A loop with one zero outside, one inside near -1 (oscillatory) and one acceptable."""
+    spec = built.drive.controller.zpetc
+    dt = 1.0 / 54000.0
+    g = Zpk.of([-1.5, -0.95, 0.5], [0.2, 0.3, 0.4, 0.6, 0.1], 0.7, dt)
+    acc, bad = split_zeros(g.zeros, spec)
+    assert sorted(b.real for b in bad) == [-1.5, -0.95] and [a.real for a in acc] == [0.5]
+    inv = invert_path("vcm", g, spec, 0)
+    assert inv.preview == 2 + 2
+    h = inv.tracking(Z)
+    assert abs(inv.tracking(np.array([1.0]))[0] - 1) < 1e-12 and np.max(np.abs(h.imag)) < 1e-12
+    b1 = (1 + 1.5) * (1 + 0.95)
+    bu = (1 + 1.5 / Z) * (1 + 0.95 / Z)
+    np.testing.assert_allclose(h.real, np.abs(bu) ** 2 / b1 ** 2, rtol=1e-10)
+
+
+def test_herrmann_filters_and_the_split():
+    """Zero phase (symmetric taps), unit DC gain, and R (z - 2 + 1/z) = 1 - F exactly."""
+    for k, l in ((1, 45), (4, 30)):
+        h = herrmann_taps(k, l)
+        assert len(h) == 2 * (k + l) - 1
+        np.testing.assert_allclose(h, h[::-1], rtol=0, atol=1e-15)
+        assert h.sum() == pytest.approx(1.0, abs=1e-13)
+        assert abs(np.sum(h * (-1.0) ** np.arange(len(h)))) < 1e-13     # zero at Nyquist
+    f, r = split_taps(45)
+    rebuilt = np.convolve(r, [1.0, -2.0, 1.0])
+    one_minus = -f.copy()
+    one_minus[len(f) // 2] += 1.0
+    np.testing.assert_allclose(rebuilt, one_minus, atol=1e-13)
+
+
+def test_learning_converges_on_the_shipped_drive(built):
+    z = built.design.zpetc
+    assert z["samples_per_revolution"] == 300
+    assert z["convergence_factor_max"] < 0.95
+    # what each spindle harmonic keeps of its disturbance once converged: (1 - Q) / (1 - Q + k Q^2 H)
+    for f, left in z["residual_factor_harmonics"].items():
+        if float(f.split()[0]) <= 720.0:
+            assert left < 1e-5, f
+    assert z["memory_bytes"] <= z["ram_budget_bytes"]
+
+
+def test_memories_are_in_the_isr_and_its_ram(built):
+    """Both memories, their reads and the FIR prefilters are ops of servo_step; the
+    ring buffers are in the state struct and counted in the header."""
+    program = built.program
+    kinds = {op.name: op.kind for op in program.ops}
+    for a in ("vcm", "pzt"):
+        assert kinds[f"{a}_memory"] == "memory"
+        assert kinds[f"{a}_memory_read"] == "section"
+        assert kinds[f"{a}_zpetc_fir"] == "section"
+    rings = {m.member: m for m in program.state_members if m.role == "ring"}
+    assert rings["vcm_memory_r"].depth == 300 + 33 and rings["pzt_memory_r"].depth == 333
+    header = built.files["servo.h"]
+    assert f"{program.ring_bytes} in ring buffers" in header
+    assert program.ring_bytes == built.design.zpetc["memory_bytes"]      # what the RAM budget was checked against
+    assert "vcm_memory_r: 333 x int32" in header
+    assert "sg_ring_slot(s->vcm_memory_p" in built.files["servo.c"]
+
+
+def test_periodic_disturbance_targets(report):
+    """Residual <= 1% of feedback alone, 0 mismatches and <= 1 LSB with the memory in the ISR;
+    the non-harmonic component is reported apart."""
+    s = {r.name: r for r in report.scenarios}["periodic_disturbance"]
+    m = s.metrics
+    assert s.mismatches == 0
+    assert max(v["max"] for v in s.dac_error_lsb.values()) <= 1
+    assert m["residual_rms"]["zpet_ff"] <= 0.01 * m["residual_rms"]["feedback"]
+    assert m["converged_time_s"]["zpet_ff"] is not None
+    assert m["converged_time_s"]["feedback"] is None or \
+        m["converged_time_s"]["feedback"] > m["converged_time_s"]["zpet_ff"]
+    assert m["non_harmonic_hz"] == [270.0]
+    assert set(m["non_harmonic_residual_rms"]) == {"zpet_ff", "feedback"}
+    assert all(v > 0 for v in m["non_harmonic_residual_rms"].values())
