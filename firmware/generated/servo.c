@@ -6,28 +6,75 @@
 #include "servo.h"
 #include "servogen_fixed.h"
 
-#if !defined(SG_RUNTIME_VERSION) || (SG_RUNTIME_VERSION != 10000L)
-#error "servo.c was generated for servogen runtime 1.0.0: use the matching firmware/runtime/servogen_fixed.h"
+#if !defined(SG_RUNTIME_VERSION) || (SG_RUNTIME_VERSION != 10100L)
+#error "servo.c was generated for servogen runtime 1.1.0: use the matching firmware/runtime/servogen_fixed.h"
 #endif
 
 static const int32_t servo_vcm_2dof_model_s1_c[5] = { (-INT32_C(1073741824)), INT32_C(1903505491), (-INT32_C(1711402204)), INT32_C(1911601700), (-INT32_C(850814641)) };
 static const int32_t servo_vcm_2dof_model_s2_c[3] = { INT32_C(1073741824), (-INT32_C(845956085)), INT32_C(955800850) };
 static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(955800850) };
 static const int32_t servo_fb_error_c[2] = { INT32_C(1073741824), INT32_C(1073741824) };
+static const int32_t servo_vcm_zpetc_fir_c[83] = { (-INT32_C(1)), (-INT32_C(3)), (-INT32_C(8)), (-INT32_C(20)), (-INT32_C(45)), (-INT32_C(98)), (-INT32_C(203)), (-INT32_C(400)), (-INT32_C(751)), (-INT32_C(1336)), (-INT32_C(2248)), (-INT32_C(3548)), (-INT32_C(5201)), (-INT32_C(6957)), (-INT32_C(8198)), (-INT32_C(7791)), (-INT32_C(4029)), INT32_C(5217), INT32_C(22021), INT32_C(47611), INT32_C(81573), INT32_C(121859), INT32_C(167089), INT32_C(223190), INT32_C(316608), INT32_C(515442), INT32_C(957753), INT32_C(1882614), INT32_C(3655103), INT32_C(6772524), INT32_C(11837835), INT32_C(19489468), INT32_C(30285511), INT32_C(44553841), INT32_C(62235098), INT32_C(82757363), INT32_C(104984727), INT32_C(127272628), INT32_C(147641074), INT32_C(164046968), INT32_C(174707205), INT32_C(178404679), INT32_C(174707205), INT32_C(164046968), INT32_C(147641074), INT32_C(127272628), INT32_C(104984727), INT32_C(82757363), INT32_C(62235098), INT32_C(44553841), INT32_C(30285511), INT32_C(19489468), INT32_C(11837835), INT32_C(6772524), INT32_C(3655103), INT32_C(1882614), INT32_C(957753), INT32_C(515442), INT32_C(316608), INT32_C(223190), INT32_C(167089), INT32_C(121859), INT32_C(81573), INT32_C(47611), INT32_C(22021), INT32_C(5217), (-INT32_C(4029)), (-INT32_C(7791)), (-INT32_C(8198)), (-INT32_C(6957)), (-INT32_C(5201)), (-INT32_C(3548)), (-INT32_C(2248)), (-INT32_C(1336)), (-INT32_C(751)), (-INT32_C(400)), (-INT32_C(203)), (-INT32_C(98)), (-INT32_C(45)), (-INT32_C(20)), (-INT32_C(8)), (-INT32_C(3)), (-INT32_C(1)) };
+static const int32_t servo_vcm_zpetc_s1_c[5] = { INT32_C(1460365547), (-INT32_C(315064968)), INT32_C(8828237), (-INT32_C(2559861)), (-INT32_C(1166)) };
+static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1460365547), INT32_C(15367), INT32_C(1583626) };
+static const int32_t servo_vcm_zpetc_s3_c[3] = { INT32_C(1460365547), INT32_C(663696), INT32_C(620077) };
+static const int32_t servo_vcm_zpetc_s4_c[4] = { INT32_C(1460365547), (-INT32_C(1203)), INT32_C(979788), (-INT32_C(1167)) };
+static const int32_t servo_vcm_zpetc_s5_c[3] = { INT32_C(1460365547), INT32_C(64899169), (-INT32_C(618058)) };
+static const int32_t servo_vcm_zpetc_s6_c[3] = { INT32_C(730182774), (-INT32_C(1383723781)), INT32_C(662121297) };
+static const int32_t servo_vcm_zpetc_s7_c[3] = { INT32_C(730182774), (-INT32_C(8287)), INT32_C(1073448360) };
+static const int32_t servo_vcm_zpetc_s8_c[2] = { INT32_C(1460365547), INT32_C(392999328) };
+static const int32_t servo_vcm_zpetc_s9_c[5] = { INT32_C(1460365547), (-INT32_C(2068042740)), INT32_C(754673886), INT32_C(95), (-INT32_C(11)) };
+static const int32_t servo_vcm_zpetc_s10_c[3] = { INT32_C(365091387), (-INT32_C(83253)), INT32_C(2000244589) };
+static const int32_t servo_vcm_zpetc_s11_c[3] = { INT32_C(365091387), (-INT32_C(181266039)), INT32_C(2023761491) };
+static const int32_t servo_vcm_zpetc_s12_c[5] = { INT32_C(365091387), (-INT32_C(707924792)), INT32_C(344346697), INT32_C(517353734), (-INT32_C(250572017)) };
+static const int32_t servo_vcm_zpetc_s13_c[3] = { INT32_C(730182774), (-INT32_C(670517271)), INT32_C(1039510884) };
+static const int32_t servo_vcm_zpetc_s14_c[3] = { INT32_C(730182774), (-INT32_C(1372955237)), INT32_C(645753892) };
+static const int32_t servo_vcm_zpetc_s15_c[2] = { INT32_C(1460365547), INT32_C(1172513577) };
+static const int32_t servo_vcm_zpetc_s16_c[5] = { INT32_C(182545693), (-INT32_C(345970702)), INT32_C(169405833), INT32_C(1056732427), (-INT32_C(531945613)) };
+static const int32_t servo_vcm_zpetc_s17_c[5] = { INT32_C(365091387), (-INT32_C(721448454)), INT32_C(356555285), INT32_C(1061462308), (-INT32_C(524818459)) };
+static const int32_t servo_vcm_zpetc_s18_c[5] = { INT32_C(365091387), (-INT32_C(723773500)), INT32_C(358791434), INT32_C(532659784), (-INT32_C(264314481)) };
+static const int32_t servo_vcm_zpetc_s19_c[5] = { INT32_C(730182774), (-INT32_C(729553739)), INT32_C(649889000), INT32_C(1155599453), (-INT32_C(1011665056)) };
+static const int32_t servo_vcm_zpetc_s20_c[5] = { INT32_C(1460365547), (-INT32_C(1247)), INT32_C(76), (-INT32_C(474862997)), (-INT32_C(215813051)) };
+static const int32_t servo_pzt_zpetc_fir_c[79] = { INT32_C(1), INT32_C(1), INT32_C(4), INT32_C(9), INT32_C(20), INT32_C(43), INT32_C(92), INT32_C(188), INT32_C(367), INT32_C(687), INT32_C(1228), INT32_C(2095), INT32_C(3396), INT32_C(5209), INT32_C(7509), INT32_C(10052), INT32_C(12235), INT32_C(12899), INT32_C(10082), INT32_C(597), (-INT32_C(20745)), (-INT32_C(62417)), (-INT32_C(137566)), (-INT32_C(263793)), (-INT32_C(458020)), (-INT32_C(723870)), (-INT32_C(1036409)), (-INT32_C(1346084)), (-INT32_C(1643877)), (-INT32_C(2131029)), (-INT32_C(3488887)), (-INT32_C(7136825)), (-INT32_C(15245794)), (-INT32_C(30251233)), (-INT32_C(53790750)), (-INT32_C(85370144)), (-INT32_C(121436132)), (-INT32_C(155593960)), (-INT32_C(180264113)), (-INT32_C(189279571)), (-INT32_C(180264113)), (-INT32_C(155593960)), (-INT32_C(121436132)), (-INT32_C(85370144)), (-INT32_C(53790750)), (-INT32_C(30251233)), (-INT32_C(15245794)), (-INT32_C(7136825)), (-INT32_C(3488887)), (-INT32_C(2131029)), (-INT32_C(1643877)), (-INT32_C(1346084)), (-INT32_C(1036409)), (-INT32_C(723870)), (-INT32_C(458020)), (-INT32_C(263793)), (-INT32_C(137566)), (-INT32_C(62417)), (-INT32_C(20745)), INT32_C(597), INT32_C(10082), INT32_C(12899), INT32_C(12235), INT32_C(10052), INT32_C(7509), INT32_C(5209), INT32_C(3396), INT32_C(2095), INT32_C(1228), INT32_C(687), INT32_C(367), INT32_C(188), INT32_C(92), INT32_C(43), INT32_C(20), INT32_C(9), INT32_C(4), INT32_C(1), INT32_C(1) };
+static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1401594930), (-INT32_C(302385566)), INT32_C(8472955) };
+static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1401594930), (-INT32_C(1400387490)), INT32_C(1247470032) };
+static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(1401594930), (-INT32_C(1984816901)), INT32_C(724302963) };
+static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1401594930), INT32_C(593190482), (-INT32_C(97597)) };
+static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1401594930), INT32_C(62287381), (-INT32_C(53409907)) };
+static const int32_t servo_pzt_zpetc_s6_c[5] = { INT32_C(1401594930), (-INT32_C(1197)), INT32_C(73), INT32_C(155061), (-INT32_C(8)) };
+static const int32_t servo_pzt_zpetc_s7_c[3] = { INT32_C(1401594930), INT32_C(636988), INT32_C(67250350) };
+static const int32_t servo_pzt_zpetc_s8_c[3] = { INT32_C(700797465), (-INT32_C(159805)), INT32_C(1131094537) };
+static const int32_t servo_pzt_zpetc_s9_c[3] = { INT32_C(1401594930), (-INT32_C(695884840)), INT32_C(595077473) };
+static const int32_t servo_pzt_zpetc_s10_c[3] = { INT32_C(700797465), (-INT32_C(643533127)), INT32_C(1025553686) };
+static const int32_t servo_pzt_zpetc_s11_c[5] = { INT32_C(350398732), (-INT32_C(692414647)), INT32_C(342206156), INT32_C(1058270625), (-INT32_C(521643870)) };
+static const int32_t servo_pzt_zpetc_s12_c[5] = { INT32_C(700797465), (-INT32_C(1317702340)), INT32_C(619766320), INT32_C(1004387516), (-INT32_C(469763594)) };
+static const int32_t servo_pzt_zpetc_s13_c[5] = { INT32_C(87599683), (-INT32_C(173661531)), INT32_C(86088078), INT32_C(2146166839), (-INT32_C(1072606605)) };
+static const int32_t servo_pzt_zpetc_s14_c[5] = { INT32_C(700797465), (-INT32_C(1328190143)), INT32_C(650353215), INT32_C(439856181), (-INT32_C(196873410)) };
+static const int32_t servo_pzt_zpetc_s15_c[5] = { INT32_C(700797465), (-INT32_C(1358870456)), INT32_C(660977775), INT32_C(1032552303), (-INT32_C(499147401)) };
+static const int32_t servo_pzt_zpetc_s16_c[3] = { INT32_C(700797465), (-INT32_C(1328037517)), INT32_C(635475039) };
+static const int32_t servo_pzt_zpetc_s17_c[4] = { INT32_C(700797465), (-INT32_C(1038976455)), INT32_C(524320004), (-INT32_C(3370)) };
+static const int32_t servo_vcm_zpetc_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_vcm_memory_c[54] = { INT32_C(1073741824), (-INT32_C(3)), (-INT32_C(15)), (-INT32_C(69)), (-INT32_C(284)), (-INT32_C(1011)), (-INT32_C(3140)), (-INT32_C(8481)), (-INT32_C(19773)), (-INT32_C(39057)), (-INT32_C(62580)), (-INT32_C(71569)), (-INT32_C(23528)), INT32_C(141950), INT32_C(462614), INT32_C(870332), INT32_C(1101009), INT32_C(694773), (-INT32_C(794473)), (-INT32_C(3352830)), (-INT32_C(6013552)), (-INT32_C(6723486)), (-INT32_C(2956663)), INT32_C(6935890), INT32_C(22271456), INT32_C(39481218), INT32_C(53147793), INT32_C(58362415), INT32_C(53147793), INT32_C(39481218), INT32_C(22271456), INT32_C(6935890), (-INT32_C(2956663)), (-INT32_C(6723486)), (-INT32_C(6013552)), (-INT32_C(3352830)), (-INT32_C(794473)), INT32_C(694773), INT32_C(1101009), INT32_C(870332), INT32_C(462614), INT32_C(141950), (-INT32_C(23528)), (-INT32_C(71569)), (-INT32_C(62580)), (-INT32_C(39057)), (-INT32_C(19773)), (-INT32_C(8481)), (-INT32_C(3140)), (-INT32_C(1011)), (-INT32_C(284)), (-INT32_C(69)), (-INT32_C(15)), (-INT32_C(3)) };
+static const int32_t servo_vcm_memory_read_c[55] = { (-INT32_C(3)), (-INT32_C(21)), (-INT32_C(117)), (-INT32_C(555)), (-INT32_C(2272)), (-INT32_C(8092)), (-INT32_C(25121)), (-INT32_C(67849)), (-INT32_C(158180)), (-INT32_C(312453)), (-INT32_C(500641)), (-INT32_C(572554)), (-INT32_C(188221)), INT32_C(1135601), INT32_C(3700910), INT32_C(6962657), INT32_C(8808073), INT32_C(5558187), (-INT32_C(6355787)), (-INT32_C(26822644)), (-INT32_C(48108419)), (-INT32_C(53787885)), (-INT32_C(23653306)), INT32_C(55487117), INT32_C(178171650), INT32_C(315849743), INT32_C(425182347), INT32_C(466899320), INT32_C(425182347), INT32_C(315849743), INT32_C(178171650), INT32_C(55487117), (-INT32_C(23653306)), (-INT32_C(53787885)), (-INT32_C(48108419)), (-INT32_C(26822644)), (-INT32_C(6355787)), INT32_C(5558187), INT32_C(8808073), INT32_C(6962657), INT32_C(3700910), INT32_C(1135601), (-INT32_C(188221)), (-INT32_C(572554)), (-INT32_C(500641)), (-INT32_C(312453)), (-INT32_C(158180)), (-INT32_C(67849)), (-INT32_C(25121)), (-INT32_C(8092)), (-INT32_C(2272)), (-INT32_C(555)), (-INT32_C(117)), (-INT32_C(21)), (-INT32_C(3)) };
+static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1203244116)), INT32_C(3543) };
 static const int32_t servo_vcm_dob_p2_c[4] = { INT32_C(130587726), (-INT32_C(124308429)), INT32_C(2008775032), (-INT32_C(939527188)) };
-static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(10178151), (-INT32_C(14783005)), INT32_C(2065104606), (-INT32_C(998294801)) };
+static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(20356303), (-INT32_C(29566009)), INT32_C(2065104606), (-INT32_C(998294801)) };
 static const int32_t servo_vcm_dob_s1_c[4] = { INT32_C(1365662680), INT32_C(3260109), INT32_C(1486), INT32_C(3543) };
-static const int32_t servo_vcm_dob_s2_c[5] = { INT32_C(1365662680), (-INT32_C(622463)), INT32_C(743), INT32_C(13840443), INT32_C(1672578) };
-static const int32_t servo_vcm_dob_s3_c[3] = { INT32_C(682831340), INT32_C(1429505475), INT32_C(754759312) };
+static const int32_t servo_vcm_dob_s2_c[5] = { INT32_C(1365662680), (-INT32_C(1244927)), INT32_C(1486), INT32_C(13840443), INT32_C(1672578) };
+static const int32_t servo_vcm_dob_s3_c[3] = { INT32_C(341415670), INT32_C(714752737), INT32_C(377379656) };
 static const int32_t servo_vcm_dob_s4_c[3] = { INT32_C(1365662680), INT32_C(1235237415), (-INT32_C(572955938)) };
-static const int32_t servo_vcm_dob_s5_c[3] = { INT32_C(682831340), (-INT32_C(503659)), INT32_C(1190154945) };
+static const int32_t servo_vcm_dob_s5_c[3] = { INT32_C(1365662680), (-INT32_C(1007317)), INT32_C(1190154945) };
 static const int32_t servo_vcm_dob_s6_c[5] = { INT32_C(682831340), (-INT32_C(1283485518)), INT32_C(603684089), INT32_C(1004387516), (-INT32_C(469763594)) };
-static const int32_t servo_vcm_dob_s7_c[5] = { INT32_C(682831340), (-INT32_C(1317516902)), INT32_C(637821296), INT32_C(1032552303), (-INT32_C(499147401)) };
+static const int32_t servo_vcm_dob_s7_c[5] = { INT32_C(341415670), (-INT32_C(658758451)), INT32_C(318910648), INT32_C(1032552303), (-INT32_C(499147401)) };
 static const int32_t servo_vcm_dob_s8_c[3] = { INT32_C(682831340), (-INT32_C(663591790)), INT32_C(1060284450) };
 static const int32_t servo_vcm_dob_s9_c[5] = { INT32_C(682831340), (-INT32_C(1332649378)), INT32_C(650661263), INT32_C(879712363), (-INT32_C(393746819)) };
 static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
+static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_pzt_memory_c[54] = { INT32_C(1073741824), (-INT32_C(1)), (-INT32_C(7)), (-INT32_C(35)), (-INT32_C(142)), (-INT32_C(506)), (-INT32_C(1570)), (-INT32_C(4241)), (-INT32_C(9886)), (-INT32_C(19528)), (-INT32_C(31290)), (-INT32_C(35785)), (-INT32_C(11764)), INT32_C(70975), INT32_C(231307), INT32_C(435166), INT32_C(550505), INT32_C(347387), (-INT32_C(397237)), (-INT32_C(1676415)), (-INT32_C(3006776)), (-INT32_C(3361743)), (-INT32_C(1478332)), INT32_C(3467945), INT32_C(11135728), INT32_C(19740609), INT32_C(26573897), INT32_C(29181207), INT32_C(26573897), INT32_C(19740609), INT32_C(11135728), INT32_C(3467945), (-INT32_C(1478332)), (-INT32_C(3361743)), (-INT32_C(3006776)), (-INT32_C(1676415)), (-INT32_C(397237)), INT32_C(347387), INT32_C(550505), INT32_C(435166), INT32_C(231307), INT32_C(70975), (-INT32_C(11764)), (-INT32_C(35785)), (-INT32_C(31290)), (-INT32_C(19528)), (-INT32_C(9886)), (-INT32_C(4241)), (-INT32_C(1570)), (-INT32_C(506)), (-INT32_C(142)), (-INT32_C(35)), (-INT32_C(7)), (-INT32_C(1)) };
+static const int32_t servo_pzt_memory_read_c[55] = { (-INT32_C(3)), (-INT32_C(21)), (-INT32_C(117)), (-INT32_C(555)), (-INT32_C(2272)), (-INT32_C(8092)), (-INT32_C(25121)), (-INT32_C(67849)), (-INT32_C(158180)), (-INT32_C(312453)), (-INT32_C(500641)), (-INT32_C(572554)), (-INT32_C(188221)), INT32_C(1135601), INT32_C(3700910), INT32_C(6962657), INT32_C(8808073), INT32_C(5558187), (-INT32_C(6355787)), (-INT32_C(26822644)), (-INT32_C(48108419)), (-INT32_C(53787885)), (-INT32_C(23653306)), INT32_C(55487117), INT32_C(178171650), INT32_C(315849743), INT32_C(425182347), INT32_C(466899320), INT32_C(425182347), INT32_C(315849743), INT32_C(178171650), INT32_C(55487117), (-INT32_C(23653306)), (-INT32_C(53787885)), (-INT32_C(48108419)), (-INT32_C(26822644)), (-INT32_C(6355787)), INT32_C(5558187), INT32_C(8808073), INT32_C(6962657), INT32_C(3700910), INT32_C(1135601), (-INT32_C(188221)), (-INT32_C(572554)), (-INT32_C(500641)), (-INT32_C(312453)), (-INT32_C(158180)), (-INT32_C(67849)), (-INT32_C(25121)), (-INT32_C(8092)), (-INT32_C(2272)), (-INT32_C(555)), (-INT32_C(117)), (-INT32_C(21)), (-INT32_C(3)) };
+static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(971988612), (-INT32_C(928367026)), INT32_C(536724180) };
 static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1293434701), INT32_C(1911601700) };
 static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(646717351), (-INT32_C(1292641584)), INT32_C(646033605), INT32_C(83665360), INT32_C(31876364) };
@@ -35,11 +82,12 @@ static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(646717351), INT32_C(1
 static const int32_t servo_vcm_2dof_ff_s4_c[2] = { INT32_C(646717351), INT32_C(1911601700) };
 static const int32_t servo_vcm_2dof_ff_s5_c[3] = { INT32_C(646717351), (-INT32_C(1274798018)), INT32_C(628374781) };
 static const int32_t servo_vcm_2dof_ff_s6_c[2] = { INT32_C(1293434701), INT32_C(2120568901) };
-static const int32_t servo_vcm_out_c[6] = { INT32_C(4), INT32_C(16777216), INT32_C(33554432), INT32_C(1073741824), INT32_C(8388608), INT32_C(67108864) };
+static const int32_t servo_vcm_out_c[6] = { INT32_C(4), INT32_C(16777216), INT32_C(16777216), INT32_C(1073741824), INT32_C(4194304), INT32_C(33554432) };
 static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
 void servo_init(servo_state_t *s)
 {
+    int32_t i;
     s->vcm_dob_i2_h[0] = 0;
     s->vcm_dob_i2 = 0;
     s->vcm_dob_i1 = 0;
@@ -49,8 +97,83 @@ void servo_init(servo_state_t *s)
     s->vcm_2dof_model_s1_h[1] = 0;
     s->vcm_2dof_model_s2_h[0] = 0;
     s->vcm_2dof_model_s3_h[0] = 0;
-    s->fb_error_h[0] = 0;
-    s->fb_error_h[1] = 0;
+    for (i = 0; i < 156; ++i) {
+        s->fb_error_r[i] = 0;
+    }
+    s->fb_error_p = 0;
+    s->vcm_zpetc_fir_h[0] = 0;
+    s->vcm_zpetc_fir_h[1] = 0;
+    s->vcm_zpetc_s1_h[0] = 0;
+    s->vcm_zpetc_s1_h[1] = 0;
+    s->vcm_zpetc_s2_h[0] = 0;
+    s->vcm_zpetc_s3_h[0] = 0;
+    s->vcm_zpetc_s3_h[1] = 0;
+    s->vcm_zpetc_s4_h[0] = 0;
+    s->vcm_zpetc_s4_h[1] = 0;
+    s->vcm_zpetc_s5_h[0] = 0;
+    s->vcm_zpetc_s5_h[1] = 0;
+    s->vcm_zpetc_s6_h[0] = 0;
+    s->vcm_zpetc_s7_h[0] = 0;
+    s->vcm_zpetc_s8_h[0] = 0;
+    s->vcm_zpetc_s8_h[1] = 0;
+    s->vcm_zpetc_s9_h[0] = 0;
+    s->vcm_zpetc_s9_h[1] = 0;
+    s->vcm_zpetc_s10_h[0] = 0;
+    s->vcm_zpetc_s11_h[0] = 0;
+    s->vcm_zpetc_s11_h[1] = 0;
+    s->vcm_zpetc_s12_h[0] = 0;
+    s->vcm_zpetc_s12_h[1] = 0;
+    s->vcm_zpetc_s13_h[0] = 0;
+    s->vcm_zpetc_s13_h[1] = 0;
+    s->vcm_zpetc_s14_h[0] = 0;
+    s->vcm_zpetc_s15_h[0] = 0;
+    s->vcm_zpetc_s15_h[1] = 0;
+    s->vcm_zpetc_s16_h[0] = 0;
+    s->vcm_zpetc_s16_h[1] = 0;
+    s->vcm_zpetc_s17_h[0] = 0;
+    s->vcm_zpetc_s17_h[1] = 0;
+    s->vcm_zpetc_s18_h[0] = 0;
+    s->vcm_zpetc_s18_h[1] = 0;
+    s->vcm_zpetc_s19_h[0] = 0;
+    s->vcm_zpetc_s19_h[1] = 0;
+    s->vcm_zpetc_s20_h[0] = 0;
+    s->vcm_zpetc_s20_h[1] = 0;
+    s->pzt_zpetc_fir_h[0] = 0;
+    s->pzt_zpetc_fir_h[1] = 0;
+    s->pzt_zpetc_s1_h[0] = 0;
+    s->pzt_zpetc_s1_h[1] = 0;
+    s->pzt_zpetc_s2_h[0] = 0;
+    s->pzt_zpetc_s2_h[1] = 0;
+    s->pzt_zpetc_s3_h[0] = 0;
+    s->pzt_zpetc_s4_h[0] = 0;
+    s->pzt_zpetc_s5_h[0] = 0;
+    s->pzt_zpetc_s5_h[1] = 0;
+    s->pzt_zpetc_s6_h[0] = 0;
+    s->pzt_zpetc_s6_h[1] = 0;
+    s->pzt_zpetc_s7_h[0] = 0;
+    s->pzt_zpetc_s8_h[0] = 0;
+    s->pzt_zpetc_s9_h[0] = 0;
+    s->pzt_zpetc_s10_h[0] = 0;
+    s->pzt_zpetc_s10_h[1] = 0;
+    s->pzt_zpetc_s11_h[0] = 0;
+    s->pzt_zpetc_s11_h[1] = 0;
+    s->pzt_zpetc_s12_h[0] = 0;
+    s->pzt_zpetc_s12_h[1] = 0;
+    s->pzt_zpetc_s13_h[0] = 0;
+    s->pzt_zpetc_s13_h[1] = 0;
+    s->pzt_zpetc_s14_h[0] = 0;
+    s->pzt_zpetc_s14_h[1] = 0;
+    s->pzt_zpetc_s15_h[0] = 0;
+    s->pzt_zpetc_s15_h[1] = 0;
+    s->pzt_zpetc_s16_h[0] = 0;
+    s->pzt_zpetc_s16_h[1] = 0;
+    s->pzt_zpetc_s17_h[0] = 0;
+    for (i = 0; i < 333; ++i) {
+        s->vcm_memory_r[i] = 0;
+    }
+    s->vcm_memory_p = 0;
+    s->vcm_in_h[0] = 0;
+    s->vcm_in_h[1] = 0;
     s->vcm_dob_p1_h[0] = 0;
     s->vcm_dob_p2_h[0] = 0;
     s->vcm_dob_p2_h[1] = 0;
@@ -72,6 +195,11 @@ void servo_init(servo_state_t *s)
     s->vcm_dob_s8_h[1] = 0;
     s->vcm_dob_s9_h[0] = 0;
     s->vcm_dob_s9_h[1] = 0;
+    for (i = 0; i < 333; ++i) {
+        s->pzt_memory_r[i] = 0;
+    }
+    s->pzt_memory_p = 0;
+    s->pzt_in_h[0] = 0;
     s->pzt_lead_s1_h[0] = 0;
     s->vcm_2dof_ff_s1_h[0] = 0;
     s->vcm_2dof_ff_s1_h[1] = 0;
@@ -138,93 +266,807 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac_shl(acc, servo_fb_error_c[1], vcm_2dof_model_s3, 1u);   /* vcm_2dof_model_s3[n] (Q2.29) * coef Q1.30 * 2^1 */
     const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_p1: first-order parallel section 1 of 3 (block vcm_dob) */
-    /*   value Q-20.51 in units of 5 V; |value| <= 1804871013 (4.00762e-06 V), proved */
-    /*   accumulator Q-19.82, every partial sum |acc| <= 3875930988402016987 < 2^63 */
+    /* vcm_zpetc_fir: FIR prefilter, 157 taps (band split) (block vcm_zpetc) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1549294870 (5.77157e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 3459031174115757633 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->fb_error_h[0], 1u);   /* fb_error[n-1] (Q2.29) * coef Q-21.52 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q-20.51) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(119), INT32_C(156))]);   /* fb_error[n-37] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(118), INT32_C(156))]);   /* fb_error[n-38] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(117), INT32_C(156))]);   /* fb_error[n-39] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[3], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(116), INT32_C(156))]);   /* fb_error[n-40] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[4], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(115), INT32_C(156))]);   /* fb_error[n-41] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[5], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(114), INT32_C(156))]);   /* fb_error[n-42] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[6], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(113), INT32_C(156))]);   /* fb_error[n-43] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[7], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(112), INT32_C(156))]);   /* fb_error[n-44] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[8], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(111), INT32_C(156))]);   /* fb_error[n-45] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[9], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(110), INT32_C(156))]);   /* fb_error[n-46] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[10], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(109), INT32_C(156))]);   /* fb_error[n-47] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[11], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(108), INT32_C(156))]);   /* fb_error[n-48] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[12], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(107), INT32_C(156))]);   /* fb_error[n-49] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[13], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(106), INT32_C(156))]);   /* fb_error[n-50] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[14], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(105), INT32_C(156))]);   /* fb_error[n-51] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[15], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(104), INT32_C(156))]);   /* fb_error[n-52] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[16], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(103), INT32_C(156))]);   /* fb_error[n-53] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[17], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(102), INT32_C(156))]);   /* fb_error[n-54] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[18], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(101), INT32_C(156))]);   /* fb_error[n-55] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[19], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(100), INT32_C(156))]);   /* fb_error[n-56] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[20], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(99), INT32_C(156))]);   /* fb_error[n-57] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[21], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(98), INT32_C(156))]);   /* fb_error[n-58] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[22], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(97), INT32_C(156))]);   /* fb_error[n-59] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[23], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(96), INT32_C(156))]);   /* fb_error[n-60] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[24], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(95), INT32_C(156))]);   /* fb_error[n-61] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[25], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(94), INT32_C(156))]);   /* fb_error[n-62] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[26], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(93), INT32_C(156))]);   /* fb_error[n-63] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[27], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(92), INT32_C(156))]);   /* fb_error[n-64] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[28], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(91), INT32_C(156))]);   /* fb_error[n-65] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[29], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(90), INT32_C(156))]);   /* fb_error[n-66] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[30], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(89), INT32_C(156))]);   /* fb_error[n-67] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[31], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(88), INT32_C(156))]);   /* fb_error[n-68] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[32], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(87), INT32_C(156))]);   /* fb_error[n-69] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[33], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(86), INT32_C(156))]);   /* fb_error[n-70] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[34], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(85), INT32_C(156))]);   /* fb_error[n-71] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[35], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(84), INT32_C(156))]);   /* fb_error[n-72] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[36], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(83), INT32_C(156))]);   /* fb_error[n-73] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[37], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(82), INT32_C(156))]);   /* fb_error[n-74] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[38], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(81), INT32_C(156))]);   /* fb_error[n-75] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[39], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(80), INT32_C(156))]);   /* fb_error[n-76] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[40], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(79), INT32_C(156))]);   /* fb_error[n-77] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[41], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(78), INT32_C(156))]);   /* fb_error[n-78] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[42], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(77), INT32_C(156))]);   /* fb_error[n-79] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[43], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(76), INT32_C(156))]);   /* fb_error[n-80] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[44], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(75), INT32_C(156))]);   /* fb_error[n-81] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[45], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(74), INT32_C(156))]);   /* fb_error[n-82] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[46], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(73), INT32_C(156))]);   /* fb_error[n-83] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[47], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(72), INT32_C(156))]);   /* fb_error[n-84] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[48], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(71), INT32_C(156))]);   /* fb_error[n-85] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[49], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(70), INT32_C(156))]);   /* fb_error[n-86] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[50], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(69), INT32_C(156))]);   /* fb_error[n-87] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[51], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(68), INT32_C(156))]);   /* fb_error[n-88] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[52], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(67), INT32_C(156))]);   /* fb_error[n-89] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[53], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(66), INT32_C(156))]);   /* fb_error[n-90] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[54], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(65), INT32_C(156))]);   /* fb_error[n-91] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[55], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(64), INT32_C(156))]);   /* fb_error[n-92] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[56], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(63), INT32_C(156))]);   /* fb_error[n-93] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[57], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(62), INT32_C(156))]);   /* fb_error[n-94] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[58], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(61), INT32_C(156))]);   /* fb_error[n-95] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[59], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(60), INT32_C(156))]);   /* fb_error[n-96] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[60], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(59), INT32_C(156))]);   /* fb_error[n-97] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[61], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(58), INT32_C(156))]);   /* fb_error[n-98] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[62], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(57), INT32_C(156))]);   /* fb_error[n-99] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[63], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(56), INT32_C(156))]);   /* fb_error[n-100] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[64], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(55), INT32_C(156))]);   /* fb_error[n-101] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[65], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(54), INT32_C(156))]);   /* fb_error[n-102] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[66], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(53), INT32_C(156))]);   /* fb_error[n-103] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[67], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(52), INT32_C(156))]);   /* fb_error[n-104] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[68], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(51), INT32_C(156))]);   /* fb_error[n-105] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[69], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(50), INT32_C(156))]);   /* fb_error[n-106] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[70], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(49), INT32_C(156))]);   /* fb_error[n-107] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[71], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(48), INT32_C(156))]);   /* fb_error[n-108] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[72], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(47), INT32_C(156))]);   /* fb_error[n-109] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[73], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(46), INT32_C(156))]);   /* fb_error[n-110] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[74], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(45), INT32_C(156))]);   /* fb_error[n-111] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[75], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(44), INT32_C(156))]);   /* fb_error[n-112] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[76], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(43), INT32_C(156))]);   /* fb_error[n-113] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[77], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(42), INT32_C(156))]);   /* fb_error[n-114] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[78], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(41), INT32_C(156))]);   /* fb_error[n-115] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[79], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(40), INT32_C(156))]);   /* fb_error[n-116] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[80], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(39), INT32_C(156))]);   /* fb_error[n-117] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[81], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(38), INT32_C(156))]);   /* fb_error[n-118] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[82], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(37), INT32_C(156))]);   /* fb_error[n-119] (Q2.29) * coef Q0.31 */
+    const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s1: second-order DF-I section 1 of 20 (block vcm_zpetc) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1884683582 (7.02099e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 5031706508131746668 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_zpetc_s1_c[0], vcm_zpetc_fir, 1u);   /* vcm_zpetc_fir[n] (Q2.29) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[0]);   /* vcm_zpetc_fir[n-1] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[2], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[n-2] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[3], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[n-1] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[4], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[n-2] (Q2.29) * coef Q0.31 */
+    const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s2: first-order DF-I section 2 of 20 (block vcm_zpetc) */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1282607709 (9.55617e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2754387104071468606 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], vcm_zpetc_s1);   /* vcm_zpetc_s1[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[n-1] (Q3.28) * coef Q0.31 */
+    const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s3: first-order DF-I section 3 of 20 (block vcm_zpetc) */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1745334913 (0.000130038 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 3748085721797026235 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_zpetc_s3_c[0], vcm_zpetc_s2, 1u);   /* vcm_zpetc_s2[n] (Q3.28) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[n-1] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[2], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[n-1] (Q3.28) * coef Q0.31 */
+    const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s4: second-order DF-I section 4 of 20 (block vcm_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1187428091 (0.000176941 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 2549993889156091479 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[0], vcm_zpetc_s3);   /* vcm_zpetc_s3[n] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[2], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[3], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[n-2] (Q4.27) * coef Q0.31 */
+    const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s5: first-order DF-I section 5 of 20 (block vcm_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1650259292 (0.000245908 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 3546241200657154693 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_zpetc_s5_c[0], vcm_zpetc_s4, 1u);   /* vcm_zpetc_s4[n] (Q4.27) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q4.27) * coef Q0.31 */
+    const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s6: second-order DF-I section 6 of 20 (block vcm_zpetc) */
+    /*   value Q-1.32 in units of 2e-05 m; |value| <= 2058796422 (9.58702e-06 m), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 4581165757622189392 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 24) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], vcm_zpetc_s5);   /* vcm_zpetc_s5[n] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[n-2] (Q4.27) * coef Q2.29 */
+    const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 24u);
+
+    /* vcm_zpetc_s7: first-order DF-I section 7 of 20 (block vcm_zpetc) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1302111407 (2.42537e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2901064099218368086 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[0], vcm_zpetc_s6);   /* vcm_zpetc_s6[n] (Q-1.32) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[1], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[n-1] (Q-1.32) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q1.30) * coef Q0.31 */
+    const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s8: first-order DF-I section 8 of 20 (block vcm_zpetc) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1115037532 (4.15384e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 2413287546144370949 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[0], vcm_zpetc_s7);   /* vcm_zpetc_s7[n] (Q1.30) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[1], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q1.30) * coef Q1.30 */
+    const int32_t vcm_zpetc_s8 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s9: second-order DF-I section 9 of 20 (block vcm_zpetc) */
+    /*   value Q-1.32 in units of 2e-05 m; |value| <= 1793898005 (8.35349e-06 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 4775797565755414430 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 27) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[0], vcm_zpetc_s8);   /* vcm_zpetc_s8[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[1], s->vcm_zpetc_s8_h[0]);   /* vcm_zpetc_s8[n-1] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[2], s->vcm_zpetc_s8_h[1]);   /* vcm_zpetc_s8[n-2] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[3], s->vcm_zpetc_s9_h[0]);   /* vcm_zpetc_s9[n-1] (Q-1.32) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[4], s->vcm_zpetc_s9_h[1]);   /* vcm_zpetc_s9[n-2] (Q-1.32) * coef Q4.27 */
+    const int32_t vcm_zpetc_s9 = (int32_t)sg_rshift_half_up(acc, 27u);
+
+    /* vcm_zpetc_s10: first-order DF-I section 10 of 20 (block vcm_zpetc) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1390418540 (5.17971e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 3436263220326615084 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[0], vcm_zpetc_s9);   /* vcm_zpetc_s9[n] (Q-1.32) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[1], s->vcm_zpetc_s9_h[0]);   /* vcm_zpetc_s9[n-1] (Q-1.32) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[2], s->vcm_zpetc_s10_h[0]);   /* vcm_zpetc_s10[n-1] (Q2.29) * coef Q0.31 */
+    const int32_t vcm_zpetc_s10 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s11: first-order DF-I section 11 of 20 (block vcm_zpetc) */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1385880634 (0.000413025 m), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3564357353862685158 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s11_c[0], vcm_zpetc_s10);   /* vcm_zpetc_s10[n] (Q2.29) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s11_c[1], s->vcm_zpetc_s10_h[0]);   /* vcm_zpetc_s10[n-1] (Q2.29) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s11_c[2], s->vcm_zpetc_s11_h[0]);   /* vcm_zpetc_s11[n-1] (Q5.26) * coef Q0.31 */
+    const int32_t vcm_zpetc_s11 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s12: second-order DF-I section 12 of 20 (block vcm_zpetc) */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1290032198 (0.00038446 m), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 2954944705796491810 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 28) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[0], vcm_zpetc_s11);   /* vcm_zpetc_s11[n] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[1], s->vcm_zpetc_s11_h[0]);   /* vcm_zpetc_s11[n-1] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[2], s->vcm_zpetc_s11_h[1]);   /* vcm_zpetc_s11[n-2] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[3], s->vcm_zpetc_s12_h[0]);   /* vcm_zpetc_s12[n-1] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[4], s->vcm_zpetc_s12_h[1]);   /* vcm_zpetc_s12[n-2] (Q5.26) * coef Q3.28 */
+    const int32_t vcm_zpetc_s12 = (int32_t)sg_rshift_half_up(acc, 28u);
+
+    /* vcm_zpetc_s13: first-order DF-I section 13 of 20 (block vcm_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1959577983 (0.001168 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 3843950799702186794 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s13_c[0], vcm_zpetc_s12);   /* vcm_zpetc_s12[n] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s13_c[1], s->vcm_zpetc_s12_h[0]);   /* vcm_zpetc_s12[n-1] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s13_c[2], s->vcm_zpetc_s13_h[0]);   /* vcm_zpetc_s13[n-1] (Q6.25) * coef Q1.30 */
+    const int32_t vcm_zpetc_s13 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_zpetc_s14: second-order DF-I section 14 of 20 (block vcm_zpetc) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1256966694 (2.34128e-05 m), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 5386668050774160257 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 24) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s14_c[0], vcm_zpetc_s13);   /* vcm_zpetc_s13[n] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s14_c[1], s->vcm_zpetc_s13_h[0]);   /* vcm_zpetc_s13[n-1] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s14_c[2], s->vcm_zpetc_s13_h[1]);   /* vcm_zpetc_s13[n-2] (Q6.25) * coef Q2.29 */
+    const int32_t vcm_zpetc_s14 = (int32_t)sg_rshift_half_up(acc, 24u);
+
+    /* vcm_zpetc_s15: first-order DF-I section 15 of 20 (block vcm_zpetc) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1526013923 (5.68484e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 3309441369269637880 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s15_c[0], vcm_zpetc_s14);   /* vcm_zpetc_s14[n] (Q1.30) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s15_c[1], s->vcm_zpetc_s14_h[0]);   /* vcm_zpetc_s14[n-1] (Q1.30) * coef Q1.30 */
+    const int32_t vcm_zpetc_s15 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_s16: second-order DF-I section 16 of 20 (block vcm_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 2033423594 (0.000303004 m), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 4295494447173291660 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[0], vcm_zpetc_s15);   /* vcm_zpetc_s15[n] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[1], s->vcm_zpetc_s15_h[0]);   /* vcm_zpetc_s15[n-1] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[2], s->vcm_zpetc_s15_h[1]);   /* vcm_zpetc_s15[n-2] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[3], s->vcm_zpetc_s16_h[0]);   /* vcm_zpetc_s16[n-1] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[4], s->vcm_zpetc_s16_h[1]);   /* vcm_zpetc_s16[n-2] (Q4.27) * coef Q2.29 */
+    const int32_t vcm_zpetc_s16 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* vcm_zpetc_s17: second-order DF-I section 17 of 20 (block vcm_zpetc) */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1377945573 (0.00041066 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 5120232238285932791 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[0], vcm_zpetc_s16);   /* vcm_zpetc_s16[n] (Q4.27) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[1], s->vcm_zpetc_s16_h[0]);   /* vcm_zpetc_s16[n-1] (Q4.27) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[2], s->vcm_zpetc_s16_h[1]);   /* vcm_zpetc_s16[n-2] (Q4.27) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[3], s->vcm_zpetc_s17_h[0]);   /* vcm_zpetc_s17[n-1] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[4], s->vcm_zpetc_s17_h[1]);   /* vcm_zpetc_s17[n-2] (Q5.26) * coef Q2.29 */
+    const int32_t vcm_zpetc_s17 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* vcm_zpetc_s18: second-order DF-I section 18 of 20 (block vcm_zpetc) */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1876561604 (0.000559259 m), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 3490362923956755721 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 28) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[0], vcm_zpetc_s17);   /* vcm_zpetc_s17[n] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[1], s->vcm_zpetc_s17_h[0]);   /* vcm_zpetc_s17[n-1] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[2], s->vcm_zpetc_s17_h[1]);   /* vcm_zpetc_s17[n-2] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[3], s->vcm_zpetc_s18_h[0]);   /* vcm_zpetc_s18[n-1] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[4], s->vcm_zpetc_s18_h[1]);   /* vcm_zpetc_s18[n-2] (Q5.26) * coef Q3.28 */
+    const int32_t vcm_zpetc_s18 = (int32_t)sg_rshift_half_up(acc, 28u);
+
+    /* vcm_zpetc_s19: second-order DF-I section 19 of 20 (block vcm_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1316956431 (0.000784967 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 6813035169857081143 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[0], vcm_zpetc_s18);   /* vcm_zpetc_s18[n] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[1], s->vcm_zpetc_s18_h[0]);   /* vcm_zpetc_s18[n-1] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[2], s->vcm_zpetc_s18_h[1]);   /* vcm_zpetc_s18[n-2] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[3], s->vcm_zpetc_s19_h[0]);   /* vcm_zpetc_s19[n-1] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[4], s->vcm_zpetc_s19_h[1]);   /* vcm_zpetc_s19[n-2] (Q6.25) * coef Q1.30 */
+    const int32_t vcm_zpetc_s19 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_zpetc_s20: second-order DF-I section 20 of 20 (block vcm_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 2025525294 (0.000301827 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 3322221346384016810 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 28) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[0], vcm_zpetc_s19);   /* vcm_zpetc_s19[n] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[1], s->vcm_zpetc_s19_h[0]);   /* vcm_zpetc_s19[n-1] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[2], s->vcm_zpetc_s19_h[1]);   /* vcm_zpetc_s19[n-2] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[3], s->vcm_zpetc_s20_h[0]);   /* vcm_zpetc_s20[n-1] (Q4.27) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[4], s->vcm_zpetc_s20_h[1]);   /* vcm_zpetc_s20[n-2] (Q4.27) * coef Q3.28 */
+    const int32_t vcm_zpetc_s20 = (int32_t)sg_rshift_half_up(acc, 28u);
+
+    /* pzt_zpetc_fir: FIR prefilter, 155 taps (band split) (block pzt_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1111973148 (0.000662788 m), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2432376108384740939 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[0], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(118), INT32_C(156))]);   /* fb_error[n-38] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[1], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(117), INT32_C(156))]);   /* fb_error[n-39] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[2], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(116), INT32_C(156))]);   /* fb_error[n-40] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[3], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(115), INT32_C(156))]);   /* fb_error[n-41] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[4], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(114), INT32_C(156))]);   /* fb_error[n-42] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[5], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(113), INT32_C(156))]);   /* fb_error[n-43] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[6], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(112), INT32_C(156))]);   /* fb_error[n-44] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[7], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(111), INT32_C(156))]);   /* fb_error[n-45] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[8], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(110), INT32_C(156))]);   /* fb_error[n-46] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[9], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(109), INT32_C(156))]);   /* fb_error[n-47] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[10], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(108), INT32_C(156))]);   /* fb_error[n-48] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[11], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(107), INT32_C(156))]);   /* fb_error[n-49] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[12], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(106), INT32_C(156))]);   /* fb_error[n-50] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[13], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(105), INT32_C(156))]);   /* fb_error[n-51] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[14], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(104), INT32_C(156))]);   /* fb_error[n-52] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[15], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(103), INT32_C(156))]);   /* fb_error[n-53] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[16], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(102), INT32_C(156))]);   /* fb_error[n-54] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[17], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(101), INT32_C(156))]);   /* fb_error[n-55] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[18], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(100), INT32_C(156))]);   /* fb_error[n-56] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[19], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(99), INT32_C(156))]);   /* fb_error[n-57] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[20], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(98), INT32_C(156))]);   /* fb_error[n-58] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[21], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(97), INT32_C(156))]);   /* fb_error[n-59] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[22], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(96), INT32_C(156))]);   /* fb_error[n-60] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[23], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(95), INT32_C(156))]);   /* fb_error[n-61] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[24], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(94), INT32_C(156))]);   /* fb_error[n-62] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[25], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(93), INT32_C(156))]);   /* fb_error[n-63] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[26], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(92), INT32_C(156))]);   /* fb_error[n-64] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[27], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(91), INT32_C(156))]);   /* fb_error[n-65] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[28], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(90), INT32_C(156))]);   /* fb_error[n-66] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[29], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(89), INT32_C(156))]);   /* fb_error[n-67] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[30], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(88), INT32_C(156))]);   /* fb_error[n-68] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[31], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(87), INT32_C(156))]);   /* fb_error[n-69] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[32], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(86), INT32_C(156))]);   /* fb_error[n-70] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[33], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(85), INT32_C(156))]);   /* fb_error[n-71] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[34], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(84), INT32_C(156))]);   /* fb_error[n-72] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[35], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(83), INT32_C(156))]);   /* fb_error[n-73] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[36], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(82), INT32_C(156))]);   /* fb_error[n-74] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[37], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(81), INT32_C(156))]);   /* fb_error[n-75] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[38], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(80), INT32_C(156))]);   /* fb_error[n-76] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[39], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(79), INT32_C(156))]);   /* fb_error[n-77] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[40], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(78), INT32_C(156))]);   /* fb_error[n-78] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[41], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(77), INT32_C(156))]);   /* fb_error[n-79] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[42], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(76), INT32_C(156))]);   /* fb_error[n-80] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[43], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(75), INT32_C(156))]);   /* fb_error[n-81] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[44], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(74), INT32_C(156))]);   /* fb_error[n-82] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[45], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(73), INT32_C(156))]);   /* fb_error[n-83] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[46], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(72), INT32_C(156))]);   /* fb_error[n-84] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[47], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(71), INT32_C(156))]);   /* fb_error[n-85] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[48], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(70), INT32_C(156))]);   /* fb_error[n-86] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[49], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(69), INT32_C(156))]);   /* fb_error[n-87] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[50], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(68), INT32_C(156))]);   /* fb_error[n-88] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[51], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(67), INT32_C(156))]);   /* fb_error[n-89] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[52], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(66), INT32_C(156))]);   /* fb_error[n-90] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[53], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(65), INT32_C(156))]);   /* fb_error[n-91] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[54], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(64), INT32_C(156))]);   /* fb_error[n-92] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[55], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(63), INT32_C(156))]);   /* fb_error[n-93] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[56], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(62), INT32_C(156))]);   /* fb_error[n-94] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[57], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(61), INT32_C(156))]);   /* fb_error[n-95] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[58], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(60), INT32_C(156))]);   /* fb_error[n-96] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[59], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(59), INT32_C(156))]);   /* fb_error[n-97] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[60], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(58), INT32_C(156))]);   /* fb_error[n-98] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[61], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(57), INT32_C(156))]);   /* fb_error[n-99] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[62], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(56), INT32_C(156))]);   /* fb_error[n-100] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[63], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(55), INT32_C(156))]);   /* fb_error[n-101] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[64], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(54), INT32_C(156))]);   /* fb_error[n-102] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[65], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(53), INT32_C(156))]);   /* fb_error[n-103] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[66], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(52), INT32_C(156))]);   /* fb_error[n-104] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[67], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(51), INT32_C(156))]);   /* fb_error[n-105] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[68], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(50), INT32_C(156))]);   /* fb_error[n-106] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[69], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(49), INT32_C(156))]);   /* fb_error[n-107] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[70], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(48), INT32_C(156))]);   /* fb_error[n-108] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[71], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(47), INT32_C(156))]);   /* fb_error[n-109] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[72], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(46), INT32_C(156))]);   /* fb_error[n-110] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[73], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(45), INT32_C(156))]);   /* fb_error[n-111] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[74], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(44), INT32_C(156))]);   /* fb_error[n-112] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[75], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(43), INT32_C(156))]);   /* fb_error[n-113] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[76], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(42), INT32_C(156))]);   /* fb_error[n-114] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[77], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(41), INT32_C(156))]);   /* fb_error[n-115] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[78], s->fb_error_r[sg_ring_slot(s->fb_error_p, INT32_C(40), INT32_C(156))]);   /* fb_error[n-116] (Q2.29) * coef Q4.27 */
+    const int32_t pzt_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_zpetc_s1: second-order DF-I section 1 of 17 (block pzt_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1299848011 (0.00077477 m), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 3462738182318615212 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_pzt_zpetc_s1_c[0], pzt_zpetc_fir, 1u);   /* pzt_zpetc_fir[n] (Q6.25) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[1], s->pzt_zpetc_fir_h[0]);   /* pzt_zpetc_fir[n-1] (Q6.25) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[2], s->pzt_zpetc_fir_h[1]);   /* pzt_zpetc_fir[n-2] (Q6.25) * coef Q0.31 */
+    const int32_t pzt_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_zpetc_s2: second-order DF-I section 2 of 17 (block pzt_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1505679279 (0.000897455 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 5263672715908143884 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[0], pzt_zpetc_s1);   /* pzt_zpetc_s1[n] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[1], s->pzt_zpetc_s1_h[0]);   /* pzt_zpetc_s1[n-1] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[2], s->pzt_zpetc_s1_h[1]);   /* pzt_zpetc_s1[n-2] (Q6.25) * coef Q1.30 */
+    const int32_t pzt_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* pzt_zpetc_s3: second-order DF-I section 3 of 17 (block pzt_zpetc) */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1765433664 (0.000131535 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 6189418087271662390 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 27) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[0], pzt_zpetc_s2);   /* pzt_zpetc_s2[n] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[1], s->pzt_zpetc_s2_h[0]);   /* pzt_zpetc_s2[n-1] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[2], s->pzt_zpetc_s2_h[1]);   /* pzt_zpetc_s2[n-2] (Q6.25) * coef Q1.30 */
+    const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 27u);
+
+    /* pzt_zpetc_s4: first-order DF-I section 4 of 17 (block pzt_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1637833033 (0.000244056 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 3521821167465173093 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], pzt_zpetc_s3);   /* pzt_zpetc_s3[n] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
+    const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_zpetc_s5: first-order DF-I section 5 of 17 (block pzt_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 2132485307 (0.000317765 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4807069123618980226 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_pzt_zpetc_s5_c[0], pzt_zpetc_s4, 1u);   /* pzt_zpetc_s4[n] (Q4.27) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[n-1] (Q4.27) * coef Q0.31 */
+    const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_zpetc_s6: second-order DF-I section 6 of 17 (block pzt_zpetc) */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1391903582 (0.00041482 m), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 2989099145017332382 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[0], pzt_zpetc_s5);   /* pzt_zpetc_s5[n] (Q4.27) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[1], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[n-1] (Q4.27) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[2], s->pzt_zpetc_s5_h[1]);   /* pzt_zpetc_s5[n-2] (Q4.27) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[3], s->pzt_zpetc_s6_h[0]);   /* pzt_zpetc_s6[n-1] (Q5.26) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[4], s->pzt_zpetc_s6_h[1]);   /* pzt_zpetc_s6[n-2] (Q5.26) * coef Q0.31 */
+    const int32_t pzt_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_zpetc_s7: first-order DF-I section 7 of 17 (block pzt_zpetc) */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1874871251 (0.000558755 m), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 4028742381947399210 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_pzt_zpetc_s7_c[0], pzt_zpetc_s6, 1u);   /* pzt_zpetc_s6[n] (Q5.26) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s7_c[1], s->pzt_zpetc_s6_h[0]);   /* pzt_zpetc_s6[n-1] (Q5.26) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s7_c[2], s->pzt_zpetc_s7_h[0]);   /* pzt_zpetc_s7[n-1] (Q5.26) * coef Q0.31 */
+    const int32_t pzt_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_zpetc_s8: first-order DF-I section 8 of 17 (block pzt_zpetc) */
+    /*   value Q7.24 in units of 2e-05 m; |value| <= 1232260461 (0.00146897 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 2708007710374388151 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s8_c[0], pzt_zpetc_s7);   /* pzt_zpetc_s7[n] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s8_c[1], s->pzt_zpetc_s7_h[0]);   /* pzt_zpetc_s7[n-1] (Q5.26) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s8_c[2], s->pzt_zpetc_s8_h[0]);   /* pzt_zpetc_s8[n-1] (Q7.24) * coef Q0.31 */
+    const int32_t pzt_zpetc_s8 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_zpetc_s9: first-order DF-I section 9 of 17 (block pzt_zpetc) */
+    /*   value Q7.24 in units of 2e-05 m; |value| <= 1794943292 (0.00213974 m), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 3652771707236905998 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s9_c[0], pzt_zpetc_s8);   /* pzt_zpetc_s8[n] (Q7.24) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s9_c[1], s->pzt_zpetc_s8_h[0]);   /* pzt_zpetc_s8[n-1] (Q7.24) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s9_c[2], s->pzt_zpetc_s9_h[0]);   /* pzt_zpetc_s9[n-1] (Q7.24) * coef Q1.30 */
+    const int32_t pzt_zpetc_s9 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* pzt_zpetc_s10: first-order DF-I section 10 of 17 (block pzt_zpetc) */
+    /*   value Q8.23 in units of 2e-05 m; |value| <= 1674766774 (0.00399296 m), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 4130560417143688740 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s10_c[0], pzt_zpetc_s9);   /* pzt_zpetc_s9[n] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s10_c[1], s->pzt_zpetc_s9_h[0]);   /* pzt_zpetc_s9[n-1] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s10_c[2], s->pzt_zpetc_s10_h[0]);   /* pzt_zpetc_s10[n-1] (Q8.23) * coef Q1.30 */
+    const int32_t pzt_zpetc_s10 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* pzt_zpetc_s11: second-order DF-I section 11 of 17 (block pzt_zpetc) */
+    /*   value Q9.22 in units of 2e-05 m; |value| <= 1167708884 (0.00556807 m), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4164464890599239126 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[0], pzt_zpetc_s10);   /* pzt_zpetc_s10[n] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[1], s->pzt_zpetc_s10_h[0]);   /* pzt_zpetc_s10[n-1] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[2], s->pzt_zpetc_s10_h[1]);   /* pzt_zpetc_s10[n-2] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[3], s->pzt_zpetc_s11_h[0]);   /* pzt_zpetc_s11[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[4], s->pzt_zpetc_s11_h[1]);   /* pzt_zpetc_s11[n-2] (Q9.22) * coef Q2.29 */
+    const int32_t pzt_zpetc_s11 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* pzt_zpetc_s12: second-order DF-I section 12 of 17 (block pzt_zpetc) */
+    /*   value Q9.22 in units of 2e-05 m; |value| <= 1458922492 (0.00695668 m), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 5231399003772956076 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[0], pzt_zpetc_s11);   /* pzt_zpetc_s11[n] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[1], s->pzt_zpetc_s11_h[0]);   /* pzt_zpetc_s11[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[2], s->pzt_zpetc_s11_h[1]);   /* pzt_zpetc_s11[n-2] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[3], s->pzt_zpetc_s12_h[0]);   /* pzt_zpetc_s12[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[4], s->pzt_zpetc_s12_h[1]);   /* pzt_zpetc_s12[n-2] (Q9.22) * coef Q2.29 */
+    const int32_t pzt_zpetc_s12 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* pzt_zpetc_s13: second-order DF-I section 13 of 17 (block pzt_zpetc) */
+    /*   value Q13.18 in units of 2e-05 m; |value| <= 1638681494 (0.125021 m), proved */
+    /*   accumulator Q15.48, every partial sum |acc| <= 5781300171277391912 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[0], pzt_zpetc_s12);   /* pzt_zpetc_s12[n] (Q9.22) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[1], s->pzt_zpetc_s12_h[0]);   /* pzt_zpetc_s12[n-1] (Q9.22) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[2], s->pzt_zpetc_s12_h[1]);   /* pzt_zpetc_s12[n-2] (Q9.22) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[3], s->pzt_zpetc_s13_h[0]);   /* pzt_zpetc_s13[n-1] (Q13.18) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[4], s->pzt_zpetc_s13_h[1]);   /* pzt_zpetc_s13[n-2] (Q13.18) * coef Q1.30 */
+    const int32_t pzt_zpetc_s13 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* pzt_zpetc_s14: second-order DF-I section 14 of 17 (block pzt_zpetc) */
+    /*   value Q12.19 in units of 2e-05 m; |value| <= 1521424356 (0.0580377 m), proved */
+    /*   accumulator Q16.47, every partial sum |acc| <= 5359322130836365686 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 28) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[0], pzt_zpetc_s13);   /* pzt_zpetc_s13[n] (Q13.18) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[1], s->pzt_zpetc_s13_h[0]);   /* pzt_zpetc_s13[n-1] (Q13.18) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[2], s->pzt_zpetc_s13_h[1]);   /* pzt_zpetc_s13[n-2] (Q13.18) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[3], s->pzt_zpetc_s14_h[0]);   /* pzt_zpetc_s14[n-1] (Q12.19) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[4], s->pzt_zpetc_s14_h[1]);   /* pzt_zpetc_s14[n-2] (Q12.19) * coef Q3.28 */
+    const int32_t pzt_zpetc_s14 = (int32_t)sg_rshift_half_up(acc, 28u);
+
+    /* pzt_zpetc_s15: second-order DF-I section 15 of 17 (block pzt_zpetc) */
+    /*   value Q12.19 in units of 2e-05 m; |value| <= 1318049984 (0.0502796 m), proved */
+    /*   accumulator Q15.48, every partial sum |acc| <= 6158113396559411968 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[0], pzt_zpetc_s14);   /* pzt_zpetc_s14[n] (Q12.19) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[1], s->pzt_zpetc_s14_h[0]);   /* pzt_zpetc_s14[n-1] (Q12.19) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[2], s->pzt_zpetc_s14_h[1]);   /* pzt_zpetc_s14[n-2] (Q12.19) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[3], s->pzt_zpetc_s15_h[0]);   /* pzt_zpetc_s15[n-1] (Q12.19) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[4], s->pzt_zpetc_s15_h[1]);   /* pzt_zpetc_s15[n-2] (Q12.19) * coef Q2.29 */
+    const int32_t pzt_zpetc_s15 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* pzt_zpetc_s16: second-order DF-I section 16 of 17 (block pzt_zpetc) */
+    /*   value Q7.24 in units of 2e-05 m; |value| <= 1629170348 (0.00194212 m), proved */
+    /*   accumulator Q15.48, every partial sum |acc| <= 3511693780558478272 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 24) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s16_c[0], pzt_zpetc_s15);   /* pzt_zpetc_s15[n] (Q12.19) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s16_c[1], s->pzt_zpetc_s15_h[0]);   /* pzt_zpetc_s15[n-1] (Q12.19) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s16_c[2], s->pzt_zpetc_s15_h[1]);   /* pzt_zpetc_s15[n-2] (Q12.19) * coef Q2.29 */
+    const int32_t pzt_zpetc_s16 = (int32_t)sg_rshift_half_up(acc, 24u);
+
+    /* pzt_zpetc_s17: second-order DF-I section 17 of 17 (block pzt_zpetc) */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1637776407 (0.000488095 m), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 3688600205441366006 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 27) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[0], pzt_zpetc_s16);   /* pzt_zpetc_s16[n] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[1], s->pzt_zpetc_s16_h[0]);   /* pzt_zpetc_s16[n-1] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[2], s->pzt_zpetc_s16_h[1]);   /* pzt_zpetc_s16[n-2] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[3], s->pzt_zpetc_s17_h[0]);   /* pzt_zpetc_s17[n-1] (Q5.26) * coef Q4.27 */
+    const int32_t pzt_zpetc_s17 = (int32_t)sg_rshift_half_up(acc, 27u);
+
+    /* vcm_zpetc: sum */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 2025525295 (0.000301827 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4349782448549134336 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], vcm_zpetc_s20, 1u);   /* vcm_zpetc_s20[n] (Q4.27) * coef Q1.30 * 2^1 */
+    const int32_t vcm_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block vcm_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4724215028226457600 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_memory_c[0], vcm_zpetc, 1u);   /* vcm_zpetc[n] (Q4.27) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_memory_c[1], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(59), INT32_C(333))]);   /* vcm_memory[n-274] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[2], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(58), INT32_C(333))]);   /* vcm_memory[n-275] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[3], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(57), INT32_C(333))]);   /* vcm_memory[n-276] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[4], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(56), INT32_C(333))]);   /* vcm_memory[n-277] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[5], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(55), INT32_C(333))]);   /* vcm_memory[n-278] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[6], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(54), INT32_C(333))]);   /* vcm_memory[n-279] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[7], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(53), INT32_C(333))]);   /* vcm_memory[n-280] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[8], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(52), INT32_C(333))]);   /* vcm_memory[n-281] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[9], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(51), INT32_C(333))]);   /* vcm_memory[n-282] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[10], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(50), INT32_C(333))]);   /* vcm_memory[n-283] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[11], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(49), INT32_C(333))]);   /* vcm_memory[n-284] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[12], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(48), INT32_C(333))]);   /* vcm_memory[n-285] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[13], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(47), INT32_C(333))]);   /* vcm_memory[n-286] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[14], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(46), INT32_C(333))]);   /* vcm_memory[n-287] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[15], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(45), INT32_C(333))]);   /* vcm_memory[n-288] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[16], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(44), INT32_C(333))]);   /* vcm_memory[n-289] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[17], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(43), INT32_C(333))]);   /* vcm_memory[n-290] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[18], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(42), INT32_C(333))]);   /* vcm_memory[n-291] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[19], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(41), INT32_C(333))]);   /* vcm_memory[n-292] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[20], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(40), INT32_C(333))]);   /* vcm_memory[n-293] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[21], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(39), INT32_C(333))]);   /* vcm_memory[n-294] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[22], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(38), INT32_C(333))]);   /* vcm_memory[n-295] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[23], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(37), INT32_C(333))]);   /* vcm_memory[n-296] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[24], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(36), INT32_C(333))]);   /* vcm_memory[n-297] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[25], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(35), INT32_C(333))]);   /* vcm_memory[n-298] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[26], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(34), INT32_C(333))]);   /* vcm_memory[n-299] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[27], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(33), INT32_C(333))]);   /* vcm_memory[n-300] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[28], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(32), INT32_C(333))]);   /* vcm_memory[n-301] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[29], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(31), INT32_C(333))]);   /* vcm_memory[n-302] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[30], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(30), INT32_C(333))]);   /* vcm_memory[n-303] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[31], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(29), INT32_C(333))]);   /* vcm_memory[n-304] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[32], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(28), INT32_C(333))]);   /* vcm_memory[n-305] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[33], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(27), INT32_C(333))]);   /* vcm_memory[n-306] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[34], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(26), INT32_C(333))]);   /* vcm_memory[n-307] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[35], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(25), INT32_C(333))]);   /* vcm_memory[n-308] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[36], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(24), INT32_C(333))]);   /* vcm_memory[n-309] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[37], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(23), INT32_C(333))]);   /* vcm_memory[n-310] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[38], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(22), INT32_C(333))]);   /* vcm_memory[n-311] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[39], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(21), INT32_C(333))]);   /* vcm_memory[n-312] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[40], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(20), INT32_C(333))]);   /* vcm_memory[n-313] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[41], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(19), INT32_C(333))]);   /* vcm_memory[n-314] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[42], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(18), INT32_C(333))]);   /* vcm_memory[n-315] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[43], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(17), INT32_C(333))]);   /* vcm_memory[n-316] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[44], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(16), INT32_C(333))]);   /* vcm_memory[n-317] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[45], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(15), INT32_C(333))]);   /* vcm_memory[n-318] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[46], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(14), INT32_C(333))]);   /* vcm_memory[n-319] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[47], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(13), INT32_C(333))]);   /* vcm_memory[n-320] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[48], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(12), INT32_C(333))]);   /* vcm_memory[n-321] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[49], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(11), INT32_C(333))]);   /* vcm_memory[n-322] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[50], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(10), INT32_C(333))]);   /* vcm_memory[n-323] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[51], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(9), INT32_C(333))]);   /* vcm_memory[n-324] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[52], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(8), INT32_C(333))]);   /* vcm_memory[n-325] (Q1.30) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_memory_c[53], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(7), INT32_C(333))]);   /* vcm_memory[n-326] (Q1.30) * coef Q3.28 */
+    const int32_t vcm_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 28u), (-INT64_C(1073741824)), INT64_C(1073741824));
+
+    /* vcm_memory_read: memory read, 82 samples ahead of the phase, Q-filtered (block vcm_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1394871462 (2.59815e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2995460656745938944 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_memory_read_c[0], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(142), INT32_C(333))]);   /* vcm_memory[n-191] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[1], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(141), INT32_C(333))]);   /* vcm_memory[n-192] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[2], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(140), INT32_C(333))]);   /* vcm_memory[n-193] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[3], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(139), INT32_C(333))]);   /* vcm_memory[n-194] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[4], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(138), INT32_C(333))]);   /* vcm_memory[n-195] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[5], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(137), INT32_C(333))]);   /* vcm_memory[n-196] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[6], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(136), INT32_C(333))]);   /* vcm_memory[n-197] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[7], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(135), INT32_C(333))]);   /* vcm_memory[n-198] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[8], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(134), INT32_C(333))]);   /* vcm_memory[n-199] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[9], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(133), INT32_C(333))]);   /* vcm_memory[n-200] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[10], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(132), INT32_C(333))]);   /* vcm_memory[n-201] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[11], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(131), INT32_C(333))]);   /* vcm_memory[n-202] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[12], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(130), INT32_C(333))]);   /* vcm_memory[n-203] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[13], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(129), INT32_C(333))]);   /* vcm_memory[n-204] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[14], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(128), INT32_C(333))]);   /* vcm_memory[n-205] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[15], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(127), INT32_C(333))]);   /* vcm_memory[n-206] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[16], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(126), INT32_C(333))]);   /* vcm_memory[n-207] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[17], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(125), INT32_C(333))]);   /* vcm_memory[n-208] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[18], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(124), INT32_C(333))]);   /* vcm_memory[n-209] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[19], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(123), INT32_C(333))]);   /* vcm_memory[n-210] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[20], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(122), INT32_C(333))]);   /* vcm_memory[n-211] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[21], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(121), INT32_C(333))]);   /* vcm_memory[n-212] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[22], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(120), INT32_C(333))]);   /* vcm_memory[n-213] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[23], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(119), INT32_C(333))]);   /* vcm_memory[n-214] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[24], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(118), INT32_C(333))]);   /* vcm_memory[n-215] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[25], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(117), INT32_C(333))]);   /* vcm_memory[n-216] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[26], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(116), INT32_C(333))]);   /* vcm_memory[n-217] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[27], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(115), INT32_C(333))]);   /* vcm_memory[n-218] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[28], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(114), INT32_C(333))]);   /* vcm_memory[n-219] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[29], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(113), INT32_C(333))]);   /* vcm_memory[n-220] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[30], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(112), INT32_C(333))]);   /* vcm_memory[n-221] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[31], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(111), INT32_C(333))]);   /* vcm_memory[n-222] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[32], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(110), INT32_C(333))]);   /* vcm_memory[n-223] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[33], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(109), INT32_C(333))]);   /* vcm_memory[n-224] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[34], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(108), INT32_C(333))]);   /* vcm_memory[n-225] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[35], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(107), INT32_C(333))]);   /* vcm_memory[n-226] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[36], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(106), INT32_C(333))]);   /* vcm_memory[n-227] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[37], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(105), INT32_C(333))]);   /* vcm_memory[n-228] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[38], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(104), INT32_C(333))]);   /* vcm_memory[n-229] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[39], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(103), INT32_C(333))]);   /* vcm_memory[n-230] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[40], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(102), INT32_C(333))]);   /* vcm_memory[n-231] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[41], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(101), INT32_C(333))]);   /* vcm_memory[n-232] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[42], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(100), INT32_C(333))]);   /* vcm_memory[n-233] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[43], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(99), INT32_C(333))]);   /* vcm_memory[n-234] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[44], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(98), INT32_C(333))]);   /* vcm_memory[n-235] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[45], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(97), INT32_C(333))]);   /* vcm_memory[n-236] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[46], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(96), INT32_C(333))]);   /* vcm_memory[n-237] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[47], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(95), INT32_C(333))]);   /* vcm_memory[n-238] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[48], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(94), INT32_C(333))]);   /* vcm_memory[n-239] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[49], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(93), INT32_C(333))]);   /* vcm_memory[n-240] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[50], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(92), INT32_C(333))]);   /* vcm_memory[n-241] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[51], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(91), INT32_C(333))]);   /* vcm_memory[n-242] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[52], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(90), INT32_C(333))]);   /* vcm_memory[n-243] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[53], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(89), INT32_C(333))]);   /* vcm_memory[n-244] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[54], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(88), INT32_C(333))]);   /* vcm_memory[n-245] (Q1.30) * coef Q0.31 */
+    const int32_t vcm_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_in: sum */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1154025065 (8.59816e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2478249955395895296 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_in_c[1], vcm_memory_read);   /* vcm_memory_read[n] (Q1.30) * coef Q2.29 */
+    const int32_t vcm_in = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_dob_p1: first-order parallel section 1 of 3 (block vcm_dob) */
+    /*   value Q-19.50 in units of 5 V; |value| <= 1293212282 (5.74302e-06 V), proved */
+    /*   accumulator Q-18.81, every partial sum |acc| <= 2777152321280392030 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q-21.52 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q-19.50) * coef Q0.31 */
     const int32_t vcm_dob_p1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_p2: second-order parallel section 2 of 3 (block vcm_dob) */
-    /*   value Q2.29 in units of 5 V; |value| <= 1968605262 (18.3341 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 6214582681778096087 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1377103844 (25.6506 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4354274872814729667 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->fb_error_h[1]);   /* fb_error[n-2] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[2], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[3], s->vcm_dob_p2_h[1]);   /* vcm_dob_p2[n-2] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[2], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[3], s->vcm_dob_p2_h[1]);   /* vcm_dob_p2[n-2] (Q3.28) * coef Q1.30 */
     const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_dob_p3: second-order parallel section 3 of 3 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1367231789 (25.4667 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4228579849410382967 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1930773165 (35.9635 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 5972340968600134347 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->fb_error_h[1]);   /* fb_error[n-2] (Q2.29) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_dob_p3_c[2], s->vcm_dob_p3_h[0]);   /* vcm_dob_p3[n-1] (Q3.28) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_dob_p3_c[3], s->vcm_dob_p3_h[1]);   /* vcm_dob_p3[n-2] (Q3.28) * coef Q1.30 */
     const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_dob_s1: second-order DF-I section 1 of 9 (block vcm_dob) */
-    /*   value Q2.29 in units of 5 V; |value| <= 2050944969 (19.1009 V), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 4404372387143158126 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1469492336 (27.3714 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 3155787095977115347 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_s1_c[0], fb_error, 1u);   /* fb_error[n] (Q2.29) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[1], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[2], s->fb_error_h[1]);   /* fb_error[n-2] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[3], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q2.29) * coef Q0.31 */
+    acc = sg_mac_shl(acc, servo_vcm_dob_s1_c[0], vcm_in, 1u);   /* vcm_in[n] (Q3.28) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[1], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[2], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[3], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q0.31 */
     const int32_t vcm_dob_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s2: second-order DF-I section 2 of 9 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1313126064 (24.4589 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2822547717387628702 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1881364088 (35.0431 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 4044678919672963400 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1);   /* vcm_dob_s1[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[1], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[2], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q2.29) * coef Q1.30 */
+    acc = sg_mac_shl(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1, 1u);   /* vcm_dob_s1[n] (Q3.28) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[1], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[2], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q3.28) * coef Q0.31 */
     acc = sg_mac(acc, servo_vcm_dob_s2_c[3], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q3.28) * coef Q0.31 */
     acc = sg_mac(acc, servo_vcm_dob_s2_c[4], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q3.28) * coef Q0.31 */
     const int32_t vcm_dob_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s3: second-order DF-I section 3 of 9 (block vcm_dob) */
-    /*   value Q5.26 in units of 5 V; |value| <= 1752847243 (130.597 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3764858653430895952 < 2^63 */
+    /*   value Q6.25 in units of 5 V; |value| <= 1243166517 (185.246 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2697025845223903368 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[0], vcm_dob_s2);   /* vcm_dob_s2[n] (Q3.28) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[1], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q3.28) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[2], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[0], vcm_dob_s2);   /* vcm_dob_s2[n] (Q3.28) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[1], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q3.28) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[2], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q3.28) * coef Q3.28 */
     const int32_t vcm_dob_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s4: first-order DF-I section 4 of 9 (block vcm_dob) */
-    /*   value Q6.25 in units of 5 V; |value| <= 1713135559 (255.277 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 5540531753040929251 < 2^63 */
+    /*   value Q7.24 in units of 5 V; |value| <= 1205609742 (359.3 V), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 3924113173829408935 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q5.26) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[1], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q5.26) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[2], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q6.25) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[1], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[2], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q7.24) * coef Q0.31 */
     const int32_t vcm_dob_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s5: first-order DF-I section 5 of 9 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 1183294856 (705.299 V), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 2578949710831334185 < 2^63 */
+    /*   value Q8.23 in units of 5 V; |value| <= 1627793804 (970.241 V), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 3584997508827013378 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q6.25) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[1], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q7.24) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[1], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q7.24) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_dob_s5_c[2], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q8.23) * coef Q0.31 */
     const int32_t vcm_dob_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s6: second-order DF-I section 6 of 9 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 1501174384 (894.77 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 5254026785245830328 < 2^63 */
+    /*   value Q8.23 in units of 5 V; |value| <= 2104716690 (1254.51 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 7286102062868193744 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s6_c[0], vcm_dob_s5);   /* vcm_dob_s5[n] (Q8.23) * coef Q2.29 */
@@ -235,53 +1077,53 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s6 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_dob_s7: second-order DF-I section 7 of 9 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 1995922019 (1189.66 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 7017505697072532424 < 2^63 */
+    /*   value Q9.22 in units of 5 V; |value| <= 1448520691 (1726.77 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4994998442750105530 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[0], vcm_dob_s6);   /* vcm_dob_s6[n] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[1], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[2], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[3], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[4], s->vcm_dob_s7_h[1]);   /* vcm_dob_s7[n-2] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[0], vcm_dob_s6);   /* vcm_dob_s6[n] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[1], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[2], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[3], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[4], s->vcm_dob_s7_h[1]);   /* vcm_dob_s7[n-2] (Q9.22) * coef Q2.29 */
     const int32_t vcm_dob_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_dob_s8: first-order DF-I section 8 of 9 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1510992217 (1801.24 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4289437124350896032 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1132081477 (2699.09 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 3150650149378986392 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s8_c[0], vcm_dob_s7);   /* vcm_dob_s7[n] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s8_c[1], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s8_c[2], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q9.22) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s8_c[0], vcm_dob_s7);   /* vcm_dob_s7[n] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s8_c[1], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s8_c[2], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q10.21) * coef Q1.30 */
     const int32_t vcm_dob_s8 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_dob_s9: second-order DF-I section 9 of 9 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1675205785 (1997 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 6161825971624165203 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1217370109 (2902.44 V), proved */
+    /*   accumulator Q13.50, every partial sum |acc| <= 4568561095209012231 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[0], vcm_dob_s8);   /* vcm_dob_s8[n] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[1], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[2], s->vcm_dob_s8_h[1]);   /* vcm_dob_s8[n-2] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[3], s->vcm_dob_s9_h[0]);   /* vcm_dob_s9[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[4], s->vcm_dob_s9_h[1]);   /* vcm_dob_s9[n-2] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[0], vcm_dob_s8);   /* vcm_dob_s8[n] (Q10.21) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[1], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q10.21) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[2], s->vcm_dob_s8_h[1]);   /* vcm_dob_s8[n-2] (Q10.21) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[3], s->vcm_dob_s9_h[0]);   /* vcm_dob_s9[n-1] (Q10.21) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s9_c[4], s->vcm_dob_s9_h[1]);   /* vcm_dob_s9[n-2] (Q10.21) * coef Q2.29 */
     const int32_t vcm_dob_s9 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2308801845272815159 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2310083094217046489 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     acc = s->vcm_dob_i2;
-    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i2_c[0], s->fb_error_h[0]), 10u));   /* fb_error[n-1] (Q2.29) * coef Q-11.42, product rounded by 2^10 */
+    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i2_c[0], s->vcm_in_h[0]), 9u));   /* vcm_in[n-1] (Q3.28) * coef Q-11.42, product rounded by 2^9 */
     s->vcm_dob_i2 = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4750789794514866198 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4811025158248944564 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     acc = s->vcm_dob_i1;
-    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i1_c[0], s->fb_error_h[0]), 4u));   /* fb_error[n-1] (Q2.29) * coef Q-5.36, product rounded by 2^4 */
+    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i1_c[0], s->vcm_in_h[0]), 3u));   /* vcm_in[n-1] (Q3.28) * coef Q-5.36, product rounded by 2^3 */
     acc = sg_add(acc, s->vcm_dob_i2_h[0]);   /* vcm_dob_i2[n-1] (Q2.61), added exactly */
     s->vcm_dob_i1 = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
 
@@ -293,14 +1135,154 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_add(acc, s->vcm_dob_i1);   /* vcm_dob_i1[n] (Q2.61), added exactly */
     const int32_t vcm_dob_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
+    /* pzt_zpetc: sum */
+    /*   value Q5.26 in units of 2e-05 m; |value| <= 1637776408 (0.000488095 m), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3517098054186434560 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], pzt_zpetc_s17, 1u);   /* pzt_zpetc_s17[n] (Q5.26) * coef Q1.30 * 2^1 */
+    const int32_t pzt_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block pzt_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3704314349393805312 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_pzt_memory_c[0], pzt_zpetc, 1u);   /* pzt_zpetc[n] (Q5.26) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_pzt_memory_c[1], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(59), INT32_C(333))]);   /* pzt_memory[n-274] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[2], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(58), INT32_C(333))]);   /* pzt_memory[n-275] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[3], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(57), INT32_C(333))]);   /* pzt_memory[n-276] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[4], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(56), INT32_C(333))]);   /* pzt_memory[n-277] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[5], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(55), INT32_C(333))]);   /* pzt_memory[n-278] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[6], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(54), INT32_C(333))]);   /* pzt_memory[n-279] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[7], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(53), INT32_C(333))]);   /* pzt_memory[n-280] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[8], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(52), INT32_C(333))]);   /* pzt_memory[n-281] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[9], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(51), INT32_C(333))]);   /* pzt_memory[n-282] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[10], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(50), INT32_C(333))]);   /* pzt_memory[n-283] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[11], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(49), INT32_C(333))]);   /* pzt_memory[n-284] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[12], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(48), INT32_C(333))]);   /* pzt_memory[n-285] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[13], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(47), INT32_C(333))]);   /* pzt_memory[n-286] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[14], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(46), INT32_C(333))]);   /* pzt_memory[n-287] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[15], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(45), INT32_C(333))]);   /* pzt_memory[n-288] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[16], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(44), INT32_C(333))]);   /* pzt_memory[n-289] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[17], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(43), INT32_C(333))]);   /* pzt_memory[n-290] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[18], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(42), INT32_C(333))]);   /* pzt_memory[n-291] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[19], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(41), INT32_C(333))]);   /* pzt_memory[n-292] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[20], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(40), INT32_C(333))]);   /* pzt_memory[n-293] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[21], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(39), INT32_C(333))]);   /* pzt_memory[n-294] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[22], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(38), INT32_C(333))]);   /* pzt_memory[n-295] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[23], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(37), INT32_C(333))]);   /* pzt_memory[n-296] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[24], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(36), INT32_C(333))]);   /* pzt_memory[n-297] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[25], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(35), INT32_C(333))]);   /* pzt_memory[n-298] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[26], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(34), INT32_C(333))]);   /* pzt_memory[n-299] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[27], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(33), INT32_C(333))]);   /* pzt_memory[n-300] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[28], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(32), INT32_C(333))]);   /* pzt_memory[n-301] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[29], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(31), INT32_C(333))]);   /* pzt_memory[n-302] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[30], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(30), INT32_C(333))]);   /* pzt_memory[n-303] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[31], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(29), INT32_C(333))]);   /* pzt_memory[n-304] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[32], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(28), INT32_C(333))]);   /* pzt_memory[n-305] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[33], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(27), INT32_C(333))]);   /* pzt_memory[n-306] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[34], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(26), INT32_C(333))]);   /* pzt_memory[n-307] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[35], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(25), INT32_C(333))]);   /* pzt_memory[n-308] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[36], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(24), INT32_C(333))]);   /* pzt_memory[n-309] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[37], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(23), INT32_C(333))]);   /* pzt_memory[n-310] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[38], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(22), INT32_C(333))]);   /* pzt_memory[n-311] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[39], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(21), INT32_C(333))]);   /* pzt_memory[n-312] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[40], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(20), INT32_C(333))]);   /* pzt_memory[n-313] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[41], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(19), INT32_C(333))]);   /* pzt_memory[n-314] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[42], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(18), INT32_C(333))]);   /* pzt_memory[n-315] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[43], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(17), INT32_C(333))]);   /* pzt_memory[n-316] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[44], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(16), INT32_C(333))]);   /* pzt_memory[n-317] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[45], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(15), INT32_C(333))]);   /* pzt_memory[n-318] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[46], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(14), INT32_C(333))]);   /* pzt_memory[n-319] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[47], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(13), INT32_C(333))]);   /* pzt_memory[n-320] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[48], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(12), INT32_C(333))]);   /* pzt_memory[n-321] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[49], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(11), INT32_C(333))]);   /* pzt_memory[n-322] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[50], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(10), INT32_C(333))]);   /* pzt_memory[n-323] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[51], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(9), INT32_C(333))]);   /* pzt_memory[n-324] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[52], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(8), INT32_C(333))]);   /* pzt_memory[n-325] (Q1.30) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_memory_c[53], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(7), INT32_C(333))]);   /* pzt_memory[n-326] (Q1.30) * coef Q4.27 */
+    const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
+
+    /* pzt_memory_read: memory read, 82 samples ahead of the phase, Q-filtered (block pzt_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1394871462 (2.59815e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2995460656745938944 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_memory_read_c[0], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(142), INT32_C(333))]);   /* pzt_memory[n-191] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[1], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(141), INT32_C(333))]);   /* pzt_memory[n-192] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[2], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(140), INT32_C(333))]);   /* pzt_memory[n-193] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[3], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(139), INT32_C(333))]);   /* pzt_memory[n-194] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[4], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(138), INT32_C(333))]);   /* pzt_memory[n-195] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[5], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(137), INT32_C(333))]);   /* pzt_memory[n-196] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[6], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(136), INT32_C(333))]);   /* pzt_memory[n-197] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[7], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(135), INT32_C(333))]);   /* pzt_memory[n-198] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[8], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(134), INT32_C(333))]);   /* pzt_memory[n-199] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[9], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(133), INT32_C(333))]);   /* pzt_memory[n-200] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[10], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(132), INT32_C(333))]);   /* pzt_memory[n-201] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[11], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(131), INT32_C(333))]);   /* pzt_memory[n-202] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[12], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(130), INT32_C(333))]);   /* pzt_memory[n-203] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[13], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(129), INT32_C(333))]);   /* pzt_memory[n-204] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[14], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(128), INT32_C(333))]);   /* pzt_memory[n-205] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[15], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(127), INT32_C(333))]);   /* pzt_memory[n-206] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[16], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(126), INT32_C(333))]);   /* pzt_memory[n-207] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[17], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(125), INT32_C(333))]);   /* pzt_memory[n-208] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[18], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(124), INT32_C(333))]);   /* pzt_memory[n-209] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[19], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(123), INT32_C(333))]);   /* pzt_memory[n-210] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[20], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(122), INT32_C(333))]);   /* pzt_memory[n-211] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[21], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(121), INT32_C(333))]);   /* pzt_memory[n-212] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[22], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(120), INT32_C(333))]);   /* pzt_memory[n-213] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[23], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(119), INT32_C(333))]);   /* pzt_memory[n-214] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[24], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(118), INT32_C(333))]);   /* pzt_memory[n-215] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[25], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(117), INT32_C(333))]);   /* pzt_memory[n-216] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[26], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(116), INT32_C(333))]);   /* pzt_memory[n-217] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[27], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(115), INT32_C(333))]);   /* pzt_memory[n-218] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[28], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(114), INT32_C(333))]);   /* pzt_memory[n-219] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[29], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(113), INT32_C(333))]);   /* pzt_memory[n-220] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[30], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(112), INT32_C(333))]);   /* pzt_memory[n-221] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[31], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(111), INT32_C(333))]);   /* pzt_memory[n-222] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[32], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(110), INT32_C(333))]);   /* pzt_memory[n-223] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[33], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(109), INT32_C(333))]);   /* pzt_memory[n-224] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[34], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(108), INT32_C(333))]);   /* pzt_memory[n-225] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[35], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(107), INT32_C(333))]);   /* pzt_memory[n-226] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[36], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(106), INT32_C(333))]);   /* pzt_memory[n-227] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[37], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(105), INT32_C(333))]);   /* pzt_memory[n-228] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[38], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(104), INT32_C(333))]);   /* pzt_memory[n-229] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[39], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(103), INT32_C(333))]);   /* pzt_memory[n-230] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[40], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(102), INT32_C(333))]);   /* pzt_memory[n-231] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[41], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(101), INT32_C(333))]);   /* pzt_memory[n-232] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[42], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(100), INT32_C(333))]);   /* pzt_memory[n-233] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[43], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(99), INT32_C(333))]);   /* pzt_memory[n-234] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[44], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(98), INT32_C(333))]);   /* pzt_memory[n-235] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[45], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(97), INT32_C(333))]);   /* pzt_memory[n-236] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[46], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(96), INT32_C(333))]);   /* pzt_memory[n-237] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[47], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(95), INT32_C(333))]);   /* pzt_memory[n-238] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[48], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(94), INT32_C(333))]);   /* pzt_memory[n-239] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[49], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(93), INT32_C(333))]);   /* pzt_memory[n-240] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[50], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(92), INT32_C(333))]);   /* pzt_memory[n-241] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[51], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(91), INT32_C(333))]);   /* pzt_memory[n-242] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[52], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(90), INT32_C(333))]);   /* pzt_memory[n-243] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[53], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(89), INT32_C(333))]);   /* pzt_memory[n-244] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[54], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(88), INT32_C(333))]);   /* pzt_memory[n-245] (Q1.30) * coef Q0.31 */
+    const int32_t pzt_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* pzt_in: sum */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1154025065 (8.59816e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2478249955395895296 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_pzt_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_in_c[1], pzt_memory_read);   /* pzt_memory_read[n] (Q1.30) * coef Q2.29 */
+    const int32_t pzt_in = (int32_t)sg_rshift_half_up(acc, 31u);
+
     /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
-    /*   value Q4.27 in units of 60 V; |value| <= 1908222411 (853.042 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 4084929259321389178 < 2^63 */
+    /*   value Q5.26 in units of 60 V; |value| <= 1170531983 (1046.54 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2821310857942386322 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_lead_s1_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_lead_s1_c[1], s->fb_error_h[0]);   /* fb_error[n-1] (Q2.29) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_lead_s1_c[2], s->pzt_lead_s1_h[0]);   /* pzt_lead_s1[n-1] (Q4.27) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_lead_s1_c[0], pzt_in);   /* pzt_in[n] (Q3.28) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_lead_s1_c[1], s->pzt_in_h[0]);   /* pzt_in[n-1] (Q3.28) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_lead_s1_c[2], s->pzt_lead_s1_h[0]);   /* pzt_lead_s1[n-1] (Q5.26) * coef Q1.30 */
     const int32_t pzt_lead_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_2dof_ff_s1: first-order DF-I section 1 of 6 (block vcm_2dof_ff) */
@@ -362,35 +1344,106 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_2dof_ff_s6 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_out: VCM command, DAC code */
-    /*   value Q18.13 in units of 5 V; |value| <= 3222829 (1967.06 V), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 3811313412912223636 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 40), saturated to [-8192, 8191] */
+    /*   value Q18.13 in units of 5 V; |value| <= 4705307 (2871.89 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 2737245361685096936 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 39), saturated to [-8192, 8191] */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_out_c[0], vcm_dob_p1);   /* vcm_dob_p1[n] (Q-20.51) * coef Q29.2 */
-    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p2);   /* vcm_dob_p2[n] (Q2.29) * coef Q7.24 */
-    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p3);   /* vcm_dob_p3[n] (Q3.28) * coef Q6.25 */
-    acc = sg_mac_shl(acc, servo_vcm_out_c[3], vcm_dob_s9, 1u);   /* vcm_dob_s9[n] (Q9.22) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q8.23 */
-    acc = sg_mac(acc, servo_vcm_out_c[5], vcm_2dof_ff_s6);   /* vcm_2dof_ff_s6[n] (Q4.27) * coef Q5.26 */
-    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 40u), (-INT64_C(8192)), INT64_C(8191));
+    acc = sg_mac(acc, servo_vcm_out_c[0], vcm_dob_p1);   /* vcm_dob_p1[n] (Q-19.50) * coef Q29.2 */
+    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p2);   /* vcm_dob_p2[n] (Q3.28) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p3);   /* vcm_dob_p3[n] (Q3.28) * coef Q7.24 */
+    acc = sg_mac_shl(acc, servo_vcm_out_c[3], vcm_dob_s9, 1u);   /* vcm_dob_s9[n] (Q10.21) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q9.22 */
+    acc = sg_mac(acc, servo_vcm_out_c[5], vcm_2dof_ff_s6);   /* vcm_2dof_ff_s6[n] (Q4.27) * coef Q6.25 */
+    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 39u), (-INT64_C(8192)), INT64_C(8191));
 
     /* pzt_out: PZT command, DAC code */
-    /*   value Q18.13 in units of 60 V; |value| <= 116470 (853.042 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4097894016555679744 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 45), saturated to [-8192, 8191] */
+    /*   value Q18.13 in units of 60 V; |value| <= 142889 (1046.54 V), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 2513707089046536192 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q4.27) * coef Q1.30 * 2^1 */
-    out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 45u), (-INT64_C(8192)), INT64_C(8191));
+    acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
+    out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 44u), (-INT64_C(8192)), INT64_C(8191));
 
-    /* histories: shift after every op has read them */
+    /* histories: shift (or write the ring buffers) after every op has read them */
     s->reference_h[1] = s->reference_h[0];
     s->reference_h[0] = reference;
     s->vcm_2dof_model_s1_h[1] = s->vcm_2dof_model_s1_h[0];
     s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
     s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
     s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
-    s->fb_error_h[1] = s->fb_error_h[0];
-    s->fb_error_h[0] = fb_error;
+    s->fb_error_r[s->fb_error_p] = fb_error;
+    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(156));
+    s->vcm_zpetc_fir_h[1] = s->vcm_zpetc_fir_h[0];
+    s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
+    s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
+    s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
+    s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
+    s->vcm_zpetc_s3_h[1] = s->vcm_zpetc_s3_h[0];
+    s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
+    s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
+    s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
+    s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
+    s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
+    s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
+    s->vcm_zpetc_s7_h[0] = vcm_zpetc_s7;
+    s->vcm_zpetc_s8_h[1] = s->vcm_zpetc_s8_h[0];
+    s->vcm_zpetc_s8_h[0] = vcm_zpetc_s8;
+    s->vcm_zpetc_s9_h[1] = s->vcm_zpetc_s9_h[0];
+    s->vcm_zpetc_s9_h[0] = vcm_zpetc_s9;
+    s->vcm_zpetc_s10_h[0] = vcm_zpetc_s10;
+    s->vcm_zpetc_s11_h[1] = s->vcm_zpetc_s11_h[0];
+    s->vcm_zpetc_s11_h[0] = vcm_zpetc_s11;
+    s->vcm_zpetc_s12_h[1] = s->vcm_zpetc_s12_h[0];
+    s->vcm_zpetc_s12_h[0] = vcm_zpetc_s12;
+    s->vcm_zpetc_s13_h[1] = s->vcm_zpetc_s13_h[0];
+    s->vcm_zpetc_s13_h[0] = vcm_zpetc_s13;
+    s->vcm_zpetc_s14_h[0] = vcm_zpetc_s14;
+    s->vcm_zpetc_s15_h[1] = s->vcm_zpetc_s15_h[0];
+    s->vcm_zpetc_s15_h[0] = vcm_zpetc_s15;
+    s->vcm_zpetc_s16_h[1] = s->vcm_zpetc_s16_h[0];
+    s->vcm_zpetc_s16_h[0] = vcm_zpetc_s16;
+    s->vcm_zpetc_s17_h[1] = s->vcm_zpetc_s17_h[0];
+    s->vcm_zpetc_s17_h[0] = vcm_zpetc_s17;
+    s->vcm_zpetc_s18_h[1] = s->vcm_zpetc_s18_h[0];
+    s->vcm_zpetc_s18_h[0] = vcm_zpetc_s18;
+    s->vcm_zpetc_s19_h[1] = s->vcm_zpetc_s19_h[0];
+    s->vcm_zpetc_s19_h[0] = vcm_zpetc_s19;
+    s->vcm_zpetc_s20_h[1] = s->vcm_zpetc_s20_h[0];
+    s->vcm_zpetc_s20_h[0] = vcm_zpetc_s20;
+    s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
+    s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
+    s->pzt_zpetc_s1_h[1] = s->pzt_zpetc_s1_h[0];
+    s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
+    s->pzt_zpetc_s2_h[1] = s->pzt_zpetc_s2_h[0];
+    s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
+    s->pzt_zpetc_s3_h[0] = pzt_zpetc_s3;
+    s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
+    s->pzt_zpetc_s5_h[1] = s->pzt_zpetc_s5_h[0];
+    s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
+    s->pzt_zpetc_s6_h[1] = s->pzt_zpetc_s6_h[0];
+    s->pzt_zpetc_s6_h[0] = pzt_zpetc_s6;
+    s->pzt_zpetc_s7_h[0] = pzt_zpetc_s7;
+    s->pzt_zpetc_s8_h[0] = pzt_zpetc_s8;
+    s->pzt_zpetc_s9_h[0] = pzt_zpetc_s9;
+    s->pzt_zpetc_s10_h[1] = s->pzt_zpetc_s10_h[0];
+    s->pzt_zpetc_s10_h[0] = pzt_zpetc_s10;
+    s->pzt_zpetc_s11_h[1] = s->pzt_zpetc_s11_h[0];
+    s->pzt_zpetc_s11_h[0] = pzt_zpetc_s11;
+    s->pzt_zpetc_s12_h[1] = s->pzt_zpetc_s12_h[0];
+    s->pzt_zpetc_s12_h[0] = pzt_zpetc_s12;
+    s->pzt_zpetc_s13_h[1] = s->pzt_zpetc_s13_h[0];
+    s->pzt_zpetc_s13_h[0] = pzt_zpetc_s13;
+    s->pzt_zpetc_s14_h[1] = s->pzt_zpetc_s14_h[0];
+    s->pzt_zpetc_s14_h[0] = pzt_zpetc_s14;
+    s->pzt_zpetc_s15_h[1] = s->pzt_zpetc_s15_h[0];
+    s->pzt_zpetc_s15_h[0] = pzt_zpetc_s15;
+    s->pzt_zpetc_s16_h[1] = s->pzt_zpetc_s16_h[0];
+    s->pzt_zpetc_s16_h[0] = pzt_zpetc_s16;
+    s->pzt_zpetc_s17_h[0] = pzt_zpetc_s17;
+    s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
+    s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(333));
+    s->vcm_in_h[1] = s->vcm_in_h[0];
+    s->vcm_in_h[0] = vcm_in;
     s->vcm_dob_p1_h[0] = vcm_dob_p1;
     s->vcm_dob_p2_h[1] = s->vcm_dob_p2_h[0];
     s->vcm_dob_p2_h[0] = vcm_dob_p2;
@@ -413,6 +1466,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_s9_h[1] = s->vcm_dob_s9_h[0];
     s->vcm_dob_s9_h[0] = vcm_dob_s9;
     s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
+    s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
+    s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(333));
+    s->pzt_in_h[0] = pzt_in;
     s->pzt_lead_s1_h[0] = pzt_lead_s1;
     s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];
     s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
