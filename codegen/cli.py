@@ -106,7 +106,7 @@ def _summary_verify(report) -> str:
              f"max |fixed - float| {report.max_lsb} DAC LSB: {'PASS' if report.passed else 'FAIL'}"]
     for s in report.scenarios:
         # Per-revolution lists are in the JSON only; the line shows the figures.
-        shown = ", ".join(f"{k} {_fmt(v)}" for k, v in s.metrics.items() if not k.startswith("first_revolutions"))
+        shown = ", ".join(f"{k} {_fmt(v)}" for k, v in s.metrics.items() if "first_revolutions" not in k)
         first = f" (first at sample {s.first_mismatch}, in {s.mismatch_in})" if s.mismatches else ""
         lines.append(f"    {s.name:21s} {s.mismatches} mismatches{first}; {shown}")
     return "\n".join(lines)

@@ -33,8 +33,8 @@ class ProofViolation(ArithmeticError):
 
 @dataclass(frozen=True)
 class IntegerRun:
-    outputs: np.ndarray           #: int16 [n, 2]: vcm, pzt
-    signals: dict[str, list[int]]  #: every op's value per sample (outputs before saturation)
+    outputs: np.ndarray               #: int16 [n, 2]: vcm, pzt
+    signals: dict[str, np.ndarray]    #: every op's value per sample, int64 (outputs before saturation)
 
 
 _I64 = (1 << 63) - 1
@@ -123,11 +123,11 @@ def _partial_sums(op: IsrOp, terms: list[np.ndarray], n: int, limit: int) -> np.
     return acc
 
 
-def _check(op: IsrOp, values, bound: int) -> None:
-    worst = max((abs(v) for v in values), default=0)
+def _check(op: IsrOp, values: np.ndarray, bound: int) -> None:
+    worst = int(np.max(np.abs(values))) if len(values) else 0
     if worst > bound:
-        idx = next(i for i, v in enumerate(values) if abs(v) > bound)
-        raise ProofViolation(f"{op.name}: |value| = {abs(values[idx])} at sample {idx} exceeds "
+        idx = int(np.argmax(np.abs(values) > bound))
+        raise ProofViolation(f"{op.name}: |value| = {abs(int(values[idx]))} at sample {idx} exceeds "
                              f"the proved bound {bound}")
 
 
@@ -140,15 +140,28 @@ def _check_own_last(op: IsrOp) -> None:
             raise ValueError(f"{op.name}: feed-forward term after a recursive one")
 
 
-def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
+def _rounded(values, shift: int, mode) -> np.ndarray:
+    """:func:`round_shift` of every accumulator (int64 when they all fit, else exact)."""
+    acc = np.asarray(values)
+    if acc.dtype != object or all(-_I64 <= int(v) <= _I64 for v in (acc.min(), acc.max())):
+        acc64 = acc.astype(np.int64)
+        if mode is not Rounding.HALF_EVEN and (shift == 0 or int(np.max(np.abs(acc64))) < _I64 - (1 << shift)):
+            return _round_shift_array(acc64, shift, mode)
+    return np.array([round_shift(int(a), shift, mode) for a in acc.tolist()], dtype=np.int64)
+
+
+def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode) -> np.ndarray:
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
-    ff = _partial_sums(op, _terms(op, signals, n, mode), n, limit).tolist()
+    ff = _partial_sums(op, _terms(op, signals, n, mode), n, limit)
     own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     shift = op.shift
     if not own:
-        return [round_shift(a, shift, mode) for a in ff]
+        return _rounded(ff, shift, mode)
+    ff = ff.tolist()
     depth = max(d for d, _ in own)
+    if mode is not Rounding.HALF_EVEN and [d for d, _ in own] in ([1], [1, 2]):
+        return np.array(_first_or_second_order(op, ff, own, limit, shift, mode), dtype=np.int64)
     hist = [0] * depth            # hist[d-1] = y[n-d]
     out = [0] * n
     for i in range(n):
@@ -161,6 +174,29 @@ def _section(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int
         out[i] = y
         hist.insert(0, y)
         hist.pop()
+    return np.array(out, dtype=np.int64)
+
+
+def _first_or_second_order(op: IsrOp, ff: list[int], own, limit: int, shift: int, mode) -> list[int]:
+    """The recursion of a DF-I section of order 1 or 2, unrolled (the same sums, in the same order,
+    with every partial sum checked): half up or floor, ``(acc + half) >> shift``."""
+    half = (1 << (shift - 1)) if shift > 0 and mode is Rounding.HALF_UP else 0
+    c1 = own[0][1]
+    c2 = own[1][1] if len(own) > 1 else 0
+    y1 = y2 = 0
+    out = []
+    append = out.append
+    for i, acc in enumerate(ff):
+        acc += c1 * y1
+        if acc > limit or -acc > limit:
+            raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
+        if c2:
+            acc += c2 * y2
+            if acc > limit or -acc > limit:
+                raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
+        y2 = y1
+        y1 = (acc + half) >> shift
+        append(y1)
     return out
 
 
@@ -177,7 +213,7 @@ def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[
                 raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
         value = saturate(acc, lo, hi)
         out[i] = value
-    return out
+    return np.array(out, dtype=np.int64)
 
 
 def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
@@ -219,7 +255,7 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]
             out[start:stop] = np.clip(y, op.lo, op.hi)
         else:
             out[start:stop] = [saturate(round_shift(int(v), op.shift, mode), op.lo, op.hi) for v in acc]
-    return [int(v) for v in out.tolist()]
+    return out.astype(np.int64)
 
 
 def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
@@ -229,15 +265,14 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
         raise ValueError("inputs must have shape [n, 2]")
     n = inputs.shape[0]
     mode = program.rounding
-    columns = {"error": inputs[:, 0].astype(np.int64).tolist(),
-               "reference": inputs[:, 1].astype(np.int64).tolist()}
-    signals: dict[str, list[int]] = {}
+    columns = {"error": inputs[:, 0].astype(np.int64), "reference": inputs[:, 1].astype(np.int64)}
+    signals: dict[str, np.ndarray] = {}
     outputs = np.zeros((n, 2), dtype=np.int16)
     for op in program.ops:
         if not 0 <= op.shift <= MAX_SHIFT or any(abs(t.shift) > MAX_SHIFT for t in op.terms):
             raise ProofViolation(f"{op.name}: a shift outside 0..{MAX_SHIFT} (undefined in the C runtime)")
         if op.kind == "input":
-            signals[op.name] = [saturate(v, op.lo, op.hi) for v in columns[op.field]]
+            signals[op.name] = np.clip(columns[op.field], op.lo, op.hi)
         elif op.kind == "section":
             signals[op.name] = _section(op, signals, n, mode)
             _check(op, signals[op.name], op.bound)
@@ -246,12 +281,12 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
         elif op.kind == "memory":
             signals[op.name] = _memory(op, signals, n, mode)
         else:
-            acc = _partial_sums(op, _terms(op, signals, n, mode), n, op.acc_bound - _offset(op, mode)).tolist()
-            values = [round_shift(a, op.shift, mode) for a in acc]
+            acc = _partial_sums(op, _terms(op, signals, n, mode), n, op.acc_bound - _offset(op, mode))
+            values = _rounded(acc, op.shift, mode)
             _check(op, values, op.bound)
             signals[op.name] = values
             col = 0 if op.field == "vcm" else 1
-            outputs[:, col] = [saturate(v, op.lo, op.hi) for v in values] if op.saturate else values
+            outputs[:, col] = np.clip(values, op.lo, op.hi) if op.saturate else values
     return IntegerRun(outputs=outputs, signals=signals)
 
 
@@ -273,7 +308,7 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     for m in program.state_members:
         if not m.signal:
             continue
-        values = np.array(result.signals[m.signal], dtype=np.int64)
+        values = np.asarray(result.signals[m.signal], dtype=np.int64)
         if m.role == "position":
             length = next(o.depth for o in program.state_members if o.role == "ring" and o.signal == m.signal)
             out[m.member] = ((ks + 1) % length)[:, None]
