@@ -288,6 +288,7 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
     angle = ot.take_float("angle_deg", 120.0, nonneg=True, hi=180.0)
     ot.done()
     budget = t.take_int("ram_budget_bytes", 16384, lo=64, hi=1 << 24)
+    learn_after = t.take_int("learn_after_revolutions", 0, lo=0, hi=10000)
     fractional = t.take_str("fractional_revolution", "refuse", pattern="refuse|round", what="'refuse' or 'round'")
     t.done()
     per_rev = fs * 60.0 / rpm
@@ -302,7 +303,8 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
                           "of controller.zpetc needs at least 16")
     return ZpetcSpec(method=method, learning_gain=gain, memory_cutoff_hz=cutoffs["memory_cutoff_hz"],
                      vcm_cutoff_hz=cutoffs["vcm_cutoff_hz"], memory_limit=limit, oscillatory_radius=radius,
-                     oscillatory_angle_deg=angle, ram_budget_bytes=budget, samples_per_revolution=int(n))
+                     oscillatory_angle_deg=angle, ram_budget_bytes=budget, samples_per_revolution=int(n),
+                     learn_after_revolutions=learn_after)
 
 
 def _robust(t: Table, fs: float) -> RobustSpec:

@@ -96,6 +96,7 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
                 out[i] = acc
             values[op.name] = out
         elif op.kind is OpKind.MEMORY:
+            u[:op.gate] = 0.0    # learns nothing before its gate
             values[op.name] = _memory(op, u)
         elif op.kind is OpKind.SECTION:
             den = op.denominator()

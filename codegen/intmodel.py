@@ -227,6 +227,7 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
     ff = _partial_sums(op, _terms(op, signals, n, mode), n, limit)
+    ff[:op.gate] = 0    # before its gate the memory's inputs read as 0 (the C: learn_n < gate)
     own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     step = min(d for d, _ in own)
     peak_ff = max((abs(int(v)) for v in ff), default=0)
@@ -296,7 +297,8 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
 
     ``{member: int64 array [stop - start, max(depth, 1)]}``: a history ``x_h``
     holds ``x[k], x[k-1], ...`` after sample k (zero before the recording), an
-    integrator its value; a ring ``x_r`` of length L holds ``x[k']`` in slot
+    integrator its value; the learning counter ``learn_n`` ``min(k + 1, gate)``;
+    a ring ``x_r`` of length L holds ``x[k']`` in slot
     ``k' mod L`` for the last L samples k', and its position member ``x_p``
     the slot written next, ``(k + 1) mod L``.  The C state, copied out after
     every sample by the host harness, must equal this bit for bit.
@@ -306,6 +308,9 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     ks = np.arange(start, stop)
     out = {}
     for m in program.state_members:
+        if m.role == "counter":
+            out[m.member] = np.minimum(ks + 1, program.learn_after)[:, None]
+            continue
         if not m.signal:
             continue
         values = np.asarray(result.signals[m.signal], dtype=np.int64)

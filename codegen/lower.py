@@ -80,6 +80,7 @@ class IsrOp:
     coef_table: str   #: name of the coefficient table ('' if none)
     coef_table_values: tuple[str, ...]
     doc: tuple[str, ...]
+    gate: int = 0     #: memory only: its inputs read as 0 for the first ``gate`` samples after reset
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,8 @@ class IsrProgram:
     guard: str                     #: include guard of <prefix>.h
     runtime_version_c: str         #: SG_RUNTIME_VERSION value required, as a C literal
     runtime_version_str: str       #: e.g. '1.0.0'
+    learn_after: int = 0           #: samples after reset before the memories learn (0: from the start)
+    counter_updates: tuple[str, ...] = ()   #: C statements advancing the learning counter
 
     def op(self, name: str) -> IsrOp:
         for op in self.ops:
@@ -187,7 +190,8 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
     return out
 
 
-def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...]) -> tuple[tuple[StateMember, ...], int]:
+def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
+                  learn_after: int = 0) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
@@ -198,6 +202,9 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...]) -> t
         else:
             rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]", "history"))
     rows += [(op.name, "int64_t", 0, op.name, "integrator state", "integrator") for op in integrators]
+    if learn_after:
+        rows.append(("learn_n", "int32_t", 0, "", f"samples since reset, up to {learn_after}: the memories "
+                     "learn from then on", "counter"))
     if not rows:
         rows = [("unused", "int32_t", 0, "", "no state: C forbids an empty struct", "")]
     rows.sort(key=lambda r: r[1] != "int64_t")   # stable: 64-bit members first
@@ -224,6 +231,14 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         for t in op.taps:
             if t.delay:
                 depths[t.signal] = max(depths.get(t.signal, 0), t.delay)
+
+    learn_after = max([op.gate for op in fixed.ops if op.kind is OpKind.MEMORY] + [0])
+
+    def gated(op, text: str) -> str:
+        """A memory's input reads as 0 until the learning counter reaches the op's gate."""
+        if op.kind is not OpKind.MEMORY or not op.gate:
+            return text
+        return f"(s->learn_n >= INT32_C({op.gate}) ? {text} : INT32_C(0))"
 
     def operand(signal: str, delay: int) -> str:
         if delay and depths[signal] > RING_MIN_DEPTH:
@@ -258,8 +273,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                   f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                                   f"coef {qformat(spec.coef_bits, e)}, product rounded by 2^{-k}"))
                 continue
+            x_c = operand(t.signal, t.delay) if t.signal == op.name else gated(op, operand(t.signal, t.delay))
             terms.append(Term(t.signal, t.delay, c, k, False, "sg_mac_shl" if k else "sg_mac",
-                              f"{coef_c}, {operand(t.signal, t.delay)}" + (f", {k}u" if k else ""),
+                              f"{coef_c}, {x_c}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                               f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else "")))
         scale, unit = units[op.name]
@@ -289,7 +305,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          acc_frac_bits=op.acc_frac_bits, bound=op.bound, acc_bound=op.acc_bound,
                          field=op.source if op.kind in (OpKind.INPUT, OpKind.OUTPUT) else "",
                          var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
-                         coef_table_values=tuple(values), doc=tuple(doc)))
+                         coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate))
 
     histories = []
     for op in fixed.ops:
@@ -306,7 +322,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         updates.append((f"s->{member}[0]", f"s->{op.name}" if wide else op.name))
         histories.append(History(op.name, d, member, "int64_t" if wide else "int32_t", tuple(updates)))
     integrators = tuple(o for o in ops if o.kind == "integrator")
-    members, state_bytes = _state_layout(histories, integrators)
+    members, state_bytes = _state_layout(histories, integrators, learn_after)
+    counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",) if learn_after else ()
     ring_bytes = sum(m.bytes for m in members if m.role in ("ring", "position"))
 
     formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
@@ -340,4 +357,5 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       header_doc=header_doc, formats=formats, guard=f"{prefix.upper()}_H",
                       runtime_version_c="{}L".format(RUNTIME_VERSION[0] * 10000 + RUNTIME_VERSION[1] * 100
                                                      + RUNTIME_VERSION[2]),
-                      runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION))
+                      runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
+                      learn_after=learn_after, counter_updates=counter_updates)

@@ -303,7 +303,9 @@ class ZpetcSpec:
     (the PZT takes 1 - F).  ``memory_limit`` clamps the memory, as a fraction
     of the ADC full scale.  Zeros of a path's closed loop on or outside the
     unit circle, or with ``|z| >= oscillatory_radius`` and ``|arg z| >=
-    oscillatory_angle_deg``, are unacceptable (not inverted).
+    oscillatory_angle_deg``, are unacceptable (not inverted).  The memories
+    learn nothing during the first ``learn_after_revolutions`` revolutions
+    after reset (the loop's start-up transient is not periodic).
     """
 
     method: ZpetcMethod
@@ -315,6 +317,7 @@ class ZpetcSpec:
     oscillatory_angle_deg: float
     ram_budget_bytes: int
     samples_per_revolution: int
+    learn_after_revolutions: int = 0
 
 
 @dataclass(frozen=True)

@@ -172,3 +172,21 @@ def test_periodic_disturbance_targets(report):
     assert m["non_harmonic_hz"] == [270.0]
     assert set(m["non_harmonic_residual_rms"]) == {"zpet_ff", "feedback"}
     assert all(v > 0 for v in m["non_harmonic_residual_rms"].values())
+
+
+def test_memories_learn_nothing_before_the_gate(built):
+    """learn_after_revolutions: the memories stay 0 for that many revolutions after reset
+    (the start-up transient is not periodic), then learn; the counter is in the state."""
+    gate = built.drive.controller.zpetc.learn_after_revolutions * 300
+    assert gate == 600 and built.program.learn_after == gate
+    rng = np.random.default_rng(3)
+    n = gate + 400
+    inputs = np.stack([rng.integers(-200, 200, n), np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16)
+    from codegen import intmodel
+    run = intmodel.run(built.program, inputs)
+    for a in ("vcm", "pzt"):
+        memory = np.asarray(run.signals[f"{a}_memory"])
+        assert not memory[:gate].any() and memory[gate:].any()
+    counter = intmodel.state_trace(built.program, run)["learn_n"][:, 0]
+    assert counter[0] == 1 and counter[gate - 1] == gate and counter[-1] == gate
+    assert "sg_count_to(s->learn_n, INT32_C(600))" in built.files["servo.c"]

@@ -79,6 +79,7 @@ class Memory:
     q: tuple[float, ...]
     lag: int
     clamp_m: float
+    gate: int = 0     #: samples after reset before the memory learns (its increment is 0 until then)
 
     @property
     def half_q(self) -> int:
@@ -177,7 +178,8 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
                               f"memory of {n} samples holds")
         memories.append(Memory(name=f"{inv.actuator}_memory", source=f"{inv.actuator}_zpetc",
                                target=f"{inv.actuator}_in", period=n, learn=(k,),
-                               q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m))
+                               q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
+                               gate=spec.learn_after_revolutions * n))
     # Two memories (each with its write slot) and the error history the split FIRs read.
     ram = 4 * (sum(m.depth + 1 for m in memories) + max(len(v) for v in shares.values()))
     if ram > spec.ram_budget_bytes:
@@ -218,6 +220,7 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         "residual_factor_harmonics": {f"{m * spindle:g} Hz": float(left[m - 1]) for m in (1, 2, 3, 4, 10, 20)
                                       if m - 1 < len(left)},
         "memory_lag_samples": {m.name: m.lag for m in memories},
+        "learn_after_samples": spec.learn_after_revolutions * n,
         "memory_bytes": ram,
         "ram_budget_bytes": spec.ram_budget_bytes,
         "memory_limit_m": spec.memory_limit * adc_full_scale_m,

@@ -91,6 +91,7 @@ class Op:
     domain: str
     clamp: float | None = None
     source: str = ""
+    gate: int = 0    #: MEMORY only: its taps on other ops count from this sample after reset on
 
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
@@ -317,7 +318,7 @@ def _memory_ops(memory, adc_full_scale_m: float) -> list[Op]:
     coefs += list(memory.q)
     write = Op(name=memory.name, kind=OpKind.MEMORY, taps=tuple(taps), coefs=tuple(coefs), block=memory.name,
                label=f"one-revolution memory ({n} samples), learned feed-forward, clamped",
-               domain="adc", clamp=memory.clamp_m / adc_full_scale_m)
+               domain="adc", clamp=memory.clamp_m / adc_full_scale_m, gate=memory.gate)
     first = n - memory.lag - hq
     read = Op(name=f"{memory.name}_read", kind=OpKind.SECTION,
               taps=tuple(Tap(memory.name, first + i) for i in range(len(memory.q))), coefs=memory.q,

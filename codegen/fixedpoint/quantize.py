@@ -87,6 +87,7 @@ class FixedOp:
     bound: int = 0
     acc_bound: int = 0
     real_bound: float = 0.0
+    gate: int = 0
 
     @property
     def shift(self) -> int:
@@ -247,7 +248,8 @@ class _Planner:
             ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
             if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
                 return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
-                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, -clamp, clamp, bound=clamp)
+                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, -clamp, clamp, bound=clamp,
+                               gate=op.gate)
             f_acc -= 1
         raise RealizationError(f"block {op.block}: the memory's accumulator cannot hold its sum within "
                                f"fixed_point.acc_bits = {self.spec.acc_bits}")

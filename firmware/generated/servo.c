@@ -209,6 +209,7 @@ void servo_init(servo_state_t *s)
     s->vcm_2dof_ff_s4_h[0] = 0;
     s->vcm_2dof_ff_s4_h[1] = 0;
     s->vcm_2dof_ff_s6_h[0] = 0;
+    s->learn_n = 0;
 }
 
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
@@ -853,7 +854,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   accumulator Q5.58, every partial sum |acc| <= 4724215028226457600 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_memory_c[0], vcm_zpetc, 1u);   /* vcm_zpetc[n] (Q4.27) * coef Q1.30 * 2^1 */
+    acc = sg_mac_shl(acc, servo_vcm_memory_c[0], (s->learn_n >= INT32_C(600) ? vcm_zpetc : INT32_C(0)), 1u);   /* vcm_zpetc[n] (Q4.27) * coef Q1.30 * 2^1 */
     acc = sg_mac(acc, servo_vcm_memory_c[1], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(59), INT32_C(333))]);   /* vcm_memory[n-274] (Q1.30) * coef Q3.28 */
     acc = sg_mac(acc, servo_vcm_memory_c[2], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(58), INT32_C(333))]);   /* vcm_memory[n-275] (Q1.30) * coef Q3.28 */
     acc = sg_mac(acc, servo_vcm_memory_c[3], s->vcm_memory_r[sg_ring_slot(s->vcm_memory_p, INT32_C(57), INT32_C(333))]);   /* vcm_memory[n-276] (Q1.30) * coef Q3.28 */
@@ -1148,7 +1149,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   accumulator Q6.57, every partial sum |acc| <= 3704314349393805312 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_memory_c[0], pzt_zpetc, 1u);   /* pzt_zpetc[n] (Q5.26) * coef Q1.30 * 2^1 */
+    acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? pzt_zpetc : INT32_C(0)), 1u);   /* pzt_zpetc[n] (Q5.26) * coef Q1.30 * 2^1 */
     acc = sg_mac(acc, servo_pzt_memory_c[1], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(59), INT32_C(333))]);   /* pzt_memory[n-274] (Q1.30) * coef Q4.27 */
     acc = sg_mac(acc, servo_pzt_memory_c[2], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(58), INT32_C(333))]);   /* pzt_memory[n-275] (Q1.30) * coef Q4.27 */
     acc = sg_mac(acc, servo_pzt_memory_c[3], s->pzt_memory_r[sg_ring_slot(s->pzt_memory_p, INT32_C(57), INT32_C(333))]);   /* pzt_memory[n-276] (Q1.30) * coef Q4.27 */
@@ -1365,6 +1366,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 44u), (-INT64_C(8192)), INT64_C(8191));
 
     /* histories: shift (or write the ring buffers) after every op has read them */
+    s->learn_n = sg_count_to(s->learn_n, INT32_C(600));
     s->reference_h[1] = s->reference_h[0];
     s->reference_h[0] = reference;
     s->vcm_2dof_model_s1_h[1] = s->vcm_2dof_model_s1_h[0];

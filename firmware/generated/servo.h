@@ -176,6 +176,7 @@ typedef struct {
     int32_t vcm_2dof_ff_s3_h[1];   /* vcm_2dof_ff_s3[n-1..n-1] */
     int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4[n-1..n-2] */
     int32_t vcm_2dof_ff_s6_h[1];   /* vcm_2dof_ff_s6[n-1..n-1] */
+    int32_t learn_n;   /* samples since reset, up to 600: the memories learn from then on */
 } servo_state_t;
 
 /* Reset every state to zero (also the reset after a fault). */

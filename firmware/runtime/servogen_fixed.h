@@ -124,6 +124,12 @@ static inline int32_t sg_ring_slot(int32_t pos, int32_t ahead, int32_t len)
     return i >= len ? i - len : i;
 }
 
+/* A counter that stops at limit (the samples before the memories learn). */
+static inline int32_t sg_count_to(int32_t n, int32_t limit)
+{
+    return n < limit ? n + 1 : limit;
+}
+
 /* The write slot of the next sample. */
 static inline int32_t sg_ring_next(int32_t pos, int32_t len)
 {
