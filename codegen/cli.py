@@ -1,4 +1,4 @@
-"""``servogen design|generate|verify|run [CONFIG]``.
+"""``servogen design|generate|verify|run|bench [CONFIG]``.
 
 Exit codes: 0 ok, 1 verification failed, 2 bad input (one line on stderr
 naming the field and its value; no traceback, and nothing written).
@@ -57,6 +57,8 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument("--dump", metavar="DIR", help="write DIR/<scenario>.npz (inputs, outputs int16 [n, 2])")
         else:
             sp.add_argument("--out", metavar="DIR", help="output directory (default: build/<drive>)")
+    sp = sub.add_parser("bench", help="time the stages and the compiled closed loop against python-control")
+    common(sp)
     return p
 
 
@@ -110,6 +112,17 @@ def _summary_verify(report) -> str:
         first = f" (first at sample {s.first_mismatch}, in {s.mismatch_in})" if s.mismatches else ""
         lines.append(f"    {s.name:21s} {s.mismatches} mismatches{first}; {shown}")
     return "\n".join(lines)
+
+
+def _summary_bench(f: dict) -> str:
+    st = f["stages_s"]
+    return "\n".join([
+        f"servogen bench: drive '{f['drive']}', scenario {f['scenario']} ({f['samples']} samples), best of several runs",
+        f"  compiled closed loop (fixed-point ISR + float64 plants): {f['closed_loop_samples_per_s']:.3g} samples/s",
+        f"  python-control forced_response, VCM plant alone:        {f['python_control_samples_per_s']:.3g} samples/s",
+        f"  ratio {f['ratio']:.1f}; integer model {f['integer_model_samples_per_s']:.3g} samples/s",
+        f"  stages: design {st['design']:.2f} s, generate {st['generate']:.2f} s, compile {st['compile']:.2f} s, "
+        f"verify {st['verify']:.2f} s"])
 
 
 def _fmt(v) -> str:
@@ -174,6 +187,14 @@ def _run(args: argparse.Namespace) -> int:
             print(_summary_design(b))
             print(_summary_verify(report))
         return EXIT_OK if report.passed else EXIT_FAILED
+    if args.command == "bench":
+        from .bench import bench
+        figures = bench(config.load(args.config if args.config is not None else default_config()))
+        if args.json:
+            write_json(args.json, figures)
+        if args.json != "-":
+            print(_summary_bench(figures))
+        return EXIT_OK
     # run
     b = _load(args.config)
     out = Path(args.out) if args.out else Path("build") / b.drive.name

@@ -95,3 +95,17 @@ def test_version_and_usage_errors(tmp_path):
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
     proc = servogen("generate", cwd=tmp_path)   # -o is required
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_bench_json_contract(tmp_path):
+    """servogen bench prints figures measured in one run; the test checks the contract, never a time."""
+    proc = servogen("bench", "--json", "-", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(proc.stdout)
+    assert {"closed_loop_samples_per_s", "python_control_samples_per_s", "ratio", "integer_model_samples_per_s",
+            "stages_s"} <= set(doc)
+    assert set(doc["stages_s"]) == {"design", "generate", "compile", "verify"}
+    assert all(v > 0 for v in doc["stages_s"].values())
+    assert doc["closed_loop_samples_per_s"] > 0 and doc["python_control_samples_per_s"] > 0
+    assert doc["ratio"] == doc["closed_loop_samples_per_s"] / doc["python_control_samples_per_s"]
+    assert doc["samples"] == 216000 and doc["scenario"] == "periodic_disturbance"
