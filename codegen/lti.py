@@ -15,7 +15,7 @@ import scipy.linalg as sla
 import scipy.signal as ss
 
 __all__ = ["Zpk", "PoleResidue", "pole_residue_of_ss", "zpk_ss", "integrator_ss", "sections_of",
-           "section_groups", "match_roots", "pencil_zeros", "invariant_zeros"]
+           "section_groups", "match_roots", "pencil_zeros", "invariant_zeros", "cancel_common", "zpk_matching"]
 
 
 def _as_roots(values) -> tuple[complex, ...]:
@@ -60,6 +60,24 @@ class Zpk:
 
     def dc_gain(self) -> float:
         return float(np.real(self.at(np.array([0.0 if self.dt is None else 1.0]))[0]))
+
+
+def cancel_common(poles, zeros, tol: float) -> tuple[list[complex], list[complex]]:
+    """Poles and zeros with each zero that lies within ``tol`` (relative, floor 1) of a pole removed with it."""
+    p, z = [complex(x) for x in poles], []
+    for zr in zeros:
+        j = next((i for i, pr in enumerate(p) if abs(pr - zr) <= tol * max(1.0, abs(pr))), None)
+        if j is None:
+            z.append(complex(zr))
+        else:
+            p.pop(j)
+    return p, z
+
+
+def zpk_matching(zeros, poles, value: complex, probe: complex, dt: float | None) -> Zpk:
+    """The zpk with these roots whose (real) gain makes it equal ``value`` at ``probe``."""
+    shape = Zpk.of(zeros, poles, 1.0, dt).at(np.array([probe]))[0]
+    return Zpk.of(zeros, poles, float(np.real(value / shape)), dt)
 
 
 def match_roots(roots: np.ndarray) -> list[tuple[complex, ...]]:

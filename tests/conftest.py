@@ -62,10 +62,21 @@ def cache_dir(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("servogen-cache")
 
 
-@pytest.fixture(scope="session")
-def harness(built, cache_dir):
+def _drive_from_text(tmp_path_factory, name: str, text: str):
+    """A drive config written to a session temporary directory (as a user would have it) and loaded."""
+    path = tmp_path_factory.mktemp(name) / f"mini_odd_{name}.toml"
+    path.write_text(text, encoding="utf-8")
+    return config.load(path)
+
+
+def _compiled(built, cache_dir):
     needs("gcc")
     return build_harness(built.files, built.drive.prefix, cache_dir)
+
+
+@pytest.fixture(scope="session")
+def harness(built, cache_dir):
+    return _compiled(built, cache_dir)
 
 
 @pytest.fixture(scope="session")
@@ -76,9 +87,7 @@ def report(built, harness):
 
 @pytest.fixture(scope="session")
 def pid_drive(tmp_path_factory):
-    path = tmp_path_factory.mktemp("pid") / "mini_odd_pid.toml"
-    path.write_text(pid_text(), encoding="utf-8")
-    return config.load(path)
+    return _drive_from_text(tmp_path_factory, "pid", pid_text())
 
 
 @pytest.fixture(scope="session")
@@ -88,8 +97,7 @@ def pid_built(pid_drive):
 
 @pytest.fixture(scope="session")
 def pid_harness(pid_built, cache_dir):
-    needs("gcc")
-    return build_harness(pid_built.files, pid_built.drive.prefix, cache_dir)
+    return _compiled(pid_built, cache_dir)
 
 
 @pytest.fixture(scope="session")
@@ -101,15 +109,12 @@ def pid_report(pid_built, pid_harness):
 @pytest.fixture(scope="session")
 def feedback_built(tmp_path_factory):
     """The shipped robust servo without its ZPET feed-forward: the loop the design's S(z) describes."""
-    path = tmp_path_factory.mktemp("feedback") / "mini_odd_feedback.toml"
-    path.write_text(without_zpetc(example_text()), encoding="utf-8")
-    return build(config.load(path))
+    return build(_drive_from_text(tmp_path_factory, "feedback", without_zpetc(example_text())))
 
 
 @pytest.fixture(scope="session")
 def feedback_harness(feedback_built, cache_dir):
-    needs("gcc")
-    return build_harness(feedback_built.files, feedback_built.drive.prefix, cache_dir)
+    return _compiled(feedback_built, cache_dir)
 
 
 @pytest.fixture(scope="session", params=["robust", "pid"])

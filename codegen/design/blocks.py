@@ -18,7 +18,7 @@ from typing import Union
 import control as ct
 import numpy as np
 
-from ..lti import PoleResidue, Zpk, invariant_zeros, zpk_ss
+from ..lti import PoleResidue, Zpk, cancel_common, invariant_zeros, zpk_matching, zpk_ss
 from ..spec import ACTUATORS, Discretization
 
 __all__ = ["ControllerBlock", "DiscreteBlock", "Branch", "IntegratorChain", "Part", "part_ss", "add_constant",
@@ -163,7 +163,7 @@ class DiscreteBlock:
 
     def at(self, z: np.ndarray) -> np.ndarray:
         z = np.asarray(z, dtype=complex)
-        out = sum((b.at(z) for b in self.branches), np.zeros(z.shape, dtype=complex))
+        out = self.branches_at(z)
         if self.prefilter:
             out = out * sum((c * z ** -j for j, c in enumerate(self.prefilter)), np.zeros(z.shape, dtype=complex))
         return out
@@ -195,17 +195,12 @@ class DiscreteBlock:
         dt = 1.0 / self.fs_hz
         if len(self.branches) == 1 and isinstance(self.branches[0], Branch) and isinstance(self.branches[0].part, Zpk):
             return self.branches[0].part
-        poles = list(np.concatenate([b.poles() for b in self.branches]))
         sys = self.ss()
-        zeros = list(invariant_zeros(*(np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))))
-        for zr in list(zeros):
-            j = next((i for i, p in enumerate(poles) if abs(p - zr) <= 1e-8 * max(1.0, abs(p))), None)
-            if j is not None:
-                poles.pop(j)
-                zeros.remove(zr)
-        probe = np.array([np.exp(0.731j)])
-        shape = Zpk.of(zeros, poles, 1.0, dt).at(probe)[0]
-        return Zpk.of(zeros, poles, float(np.real(self.branches_at(probe)[0] / shape)), dt)
+        poles, zeros = cancel_common(np.concatenate([b.poles() for b in self.branches]),
+                                     invariant_zeros(*(np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))),
+                                     1e-8)
+        probe = np.exp(0.731j)
+        return zpk_matching(zeros, poles, self.branches_at(np.array([probe]))[0], probe, dt)
 
 
 def _poly(roots: tuple[complex, ...]) -> np.ndarray:

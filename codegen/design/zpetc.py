@@ -52,7 +52,7 @@ import control as ct
 import numpy as np
 
 from ..errors import DesignError
-from ..lti import Zpk, invariant_zeros
+from ..lti import Zpk, cancel_common, invariant_zeros, zpk_matching
 from ..spec import ZpetcMethod, ZpetcSpec
 from .loops import Path, paths_ss
 
@@ -121,17 +121,6 @@ class PathInverse:
                 "unacceptable_zeros": roots(self.unacceptable), "acceptable_zeros": roots(self.acceptable)}
 
 
-def _cancel(poles: np.ndarray, zeros: np.ndarray, tol: float) -> tuple[list[complex], list[complex]]:
-    p, z = list(poles), []
-    for zr in zeros:
-        j = next((i for i, pr in enumerate(p) if abs(pr - zr) <= tol * max(1.0, abs(pr))), None)
-        if j is None:
-            z.append(complex(zr))
-        else:
-            p.pop(j)
-    return [complex(x) for x in p], z
-
-
 def _zpk_of(sys: ct.StateSpace, dt: float, name: str) -> tuple[Zpk, float]:
     """The zpk of a SISO closed loop and its largest relative error against the state space.
 
@@ -149,9 +138,8 @@ def _zpk_of(sys: ct.StateSpace, dt: float, name: str) -> tuple[Zpk, float]:
     ref = complex(np.asarray(sys(probe)).ravel()[0])
     best = None
     for tol in CANCEL_TOLS:
-        poles, zeros = _cancel(eig, zer, tol)
-        shape = Zpk.of(zeros, poles, 1.0, dt).at(np.array([probe]))[0]
-        zpk = Zpk.of(zeros, poles, float(np.real(ref / shape)), dt)
+        poles, zeros = cancel_common(eig, zer, tol)
+        zpk = zpk_matching(zeros, poles, ref, probe, dt)
         err = float(np.max(np.abs(zpk.at(grid) - want) / np.abs(want)))
         if best is None or err < best[1]:
             best = (zpk, err)

@@ -102,19 +102,15 @@ def simulate_impulses(net: Network, coefs: dict[str, tuple[float, ...]], src: So
     zero = np.zeros(length)
     zero.flags.writeable = False
     signals: dict[str, np.ndarray] = {}
-    live: set[str] = set()
+    live = downstream(net, src)
     for op in net.ops:
-        if op.kind in (OpKind.INPUT, OpKind.INTEGRATOR, OpKind.MEMORY):
-            if src == Source(op.name, "value"):
-                signals[op.name] = impulse
-                live.add(op.name)
-            else:
-                signals[op.name] = zero
-            continue
-        noisy = src == Source(op.name, "noise")
-        if not noisy and not any(t.signal in live for t in op.taps if t.signal != op.name):
+        if op.name not in live:
             signals[op.name] = zero
             continue
+        if op.kind in (OpKind.INPUT, OpKind.INTEGRATOR, OpKind.MEMORY):
+            signals[op.name] = impulse      # the source's own value (a noise source is a linear node)
+            continue
+        noisy = src == Source(op.name, "noise")
         u = np.zeros(length)
         fir: dict[str, np.ndarray] = {}
         for tap, c in zip(op.taps, coefs[op.name]):

@@ -213,46 +213,51 @@ class _Planner:
         return sum(_term_bound(c, k, b) for c, k, b in zip(ints, shifts, tap_bounds)) + \
             ((1 << (shift - 1)) if shift > 0 else 0)
 
-    def _section(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
-        f_out = frac[op.name]
+    def _accumulate(self, op: Op, f_out: int, frac: dict[str, int], bounds: dict[str, int], own_bound: int,
+                    shrink_out: bool) -> tuple[list[int], list[int], int, int] | None:
+        """Integer taps, value format and accumulator format of a summing op.
+
+        Full precision for the recursion coefficients fixes F (FIR-only ops get
+        31 guard bits); F then falls until the worst-case sum fits ``acc_bits``.
+        With ``shrink_out`` the value format follows F down (a section); without,
+        it is fixed (a memory's, by its clamp) and None says it cannot be held.
+        """
         own = [abs(c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name and c != 0.0]
-        # Full precision for the recursion coefficients fixes F; FIR-only ops get 31 guard bits.
-        f_acc = min([f_out + math.floor(math.log2(self.cmax / a)) for a in own] + [f_out + 31])
-        f_acc = min(f_acc, f_out + MAX_SHIFT)
-        while True:
-            if f_acc < f_out:
-                f_out = f_acc
+        f_acc = min([f_out + math.floor(math.log2(self.cmax / a)) for a in own] + [f_out + 31, f_out + MAX_SHIFT])
+        while shrink_out or f_acc >= f_out:
+            f_out = min(f_out, f_acc)
             tf = [f_out if t.signal == op.name else frac[t.signal] for t in op.taps]
             pairs = [self._tap(c, f, f_acc) for c, f in zip(op.coefs, tf)]
             ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
-            tb = [self.smax if t.signal == op.name else bounds[t.signal] for t in op.taps]
+            tb = [own_bound if t.signal == op.name else bounds[t.signal] for t in op.taps]
             if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
-                return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
-                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None)
+                return ints, shifts, f_out, f_acc
             f_acc -= 1
+        return None
+
+    def _section(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+        found = self._accumulate(op, frac[op.name], frac, bounds, self.smax, shrink_out=True)
+        assert found is not None
+        ints, shifts, f_out, f_acc = found
+        return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
+                       tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None)
 
     def _memory(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
         """A one-revolution memory: the largest format its clamp allows, rounded once, then clamped.
 
-        Its accumulator holds the learning FIR and the Q-filtered recursion a
+        Its accumulator holds the learning input and the Q-filtered recursion a
         revolution back, at full precision for the recursion coefficients.
         """
         f_out = self._frac_for(float(op.clamp))
         clamp = math.floor(op.clamp * 2.0 ** f_out)
-        own = [abs(c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name and c != 0.0]
-        f_acc = min([f_out + math.floor(math.log2(self.cmax / a)) for a in own] + [f_out + 31, f_out + MAX_SHIFT])
-        tf = [f_out if t.signal == op.name else frac[t.signal] for t in op.taps]
-        tb = [clamp if t.signal == op.name else bounds[t.signal] for t in op.taps]
-        while f_acc >= f_out:
-            pairs = [self._tap(c, f, f_acc) for c, f in zip(op.coefs, tf)]
-            ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
-            if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
-                return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
-                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, -clamp, clamp, bound=clamp,
-                               gate=op.gate)
-            f_acc -= 1
-        raise RealizationError(f"block {op.block}: the memory's accumulator cannot hold its sum within "
-                               f"fixed_point.acc_bits = {self.spec.acc_bits}")
+        found = self._accumulate(op, f_out, frac, bounds, clamp, shrink_out=False)
+        if found is None:
+            raise RealizationError(f"block {op.block}: the memory's accumulator cannot hold its sum within "
+                                   f"fixed_point.acc_bits = {self.spec.acc_bits}")
+        ints, shifts, f_out, f_acc = found
+        return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
+                       tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, -clamp, clamp, bound=clamp,
+                       gate=op.gate)
 
     def _chains(self) -> list[list[Op]]:
         """Integrators grouped by wide (int64) taps between them: one format per group."""

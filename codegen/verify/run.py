@@ -194,18 +194,23 @@ def _periodic(build: Build, harness: BuiltHarness, scenario) -> dict:
         part = dataclasses.replace(scenario, signals=tuple(signals))
         sig = sample(part, drive.sample_rate_hz)
         rec = run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)
-        runs = {own: residual(MetricInput(drive, part, sig, rec, np.zeros((sig.n, 2))))}
-        for name in scenario.compare:
-            controller = build.design.comparisons.get(name)
-            if controller is None or name == own:
-                continue
-            frec = run_closed_loop_float(harness, drive, build.plants.vcm, build.plants.pzt, sig,
-                                         controller.mimo_ss())
-            runs[name] = residual(MetricInput(drive, part, sig, frec, np.zeros((sig.n, 2))))
+        runs = {label: residual(MetricInput(drive, part, sig, r, np.zeros((sig.n, 2))))
+                for label, r in {own: rec, **_comparison_runs(build, harness, scenario, sig, own)}.items()}
         for key in ("residual_rms", "converged_time_s", "first_revolutions_rms", "first_revolutions_vcm_saturated"):
             out[prefix + key] = {label: r[key] for label, r in runs.items()}
         if prefix:
             out["non_harmonic_hz"] = sorted({s.base_hz for s in signals if s.shape is Shape.HARMONICS})
+    return out
+
+
+def _comparison_runs(build: Build, harness: BuiltHarness, scenario, sig, own: str) -> dict[str, LoopRecord]:
+    """The closed loop of each float comparison the scenario names (not the ISR's own label)."""
+    out = {}
+    for name in scenario.compare:
+        controller = build.design.comparisons.get(name)
+        if controller is not None and name != own:
+            out[name] = run_closed_loop_float(harness, build.drive, build.plants.vcm, build.plants.pzt, sig,
+                                              controller.mimo_ss())
     return out
 
 
@@ -215,11 +220,7 @@ def _with_comparisons(build: Build, harness: BuiltHarness, scenario, sig, metric
     drive = build.drive
     own = _own_label(build, scenario)
     runs = {own: metrics}
-    for name in scenario.compare:
-        controller = build.design.comparisons.get(name)
-        if controller is None or name == own:
-            continue
-        rec = run_closed_loop_float(harness, drive, build.plants.vcm, build.plants.pzt, sig, controller.mimo_ss())
+    for name, rec in _comparison_runs(build, harness, scenario, sig, own).items():
         runs[name] = compute(MetricInput(drive, scenario, sig, rec, exact))
     out = {k: v for k, v in metrics.items() if k in ("error_rms_m", "error_peak_m")}
     for key in metrics:
