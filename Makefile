@@ -1,12 +1,14 @@
 # servogen: two commands for a fresh machine.
 #   make run    create the venv, install servogen, run the main job on the shipped drive
 #   make test   the whole test suite, in the same venv
+#   make cross  the shipped ISR and its test image for a Cortex-M4 (flash and RAM printed)
+#   make pil    that image in an emulated Cortex-M4 against the host build (exit 1 on a mismatch or over budget)
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test generate design clean
+.PHONY: run test generate design cross pil toolchains clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +28,21 @@ design: $(STAMP)
 # Refresh the committed C for the shipped drive (a test fails when it is stale).
 generate: $(STAMP)
 	$(BIN)/servogen generate examples/mini_odd.toml -o firmware/generated
+
+# The cross compilers the target builds and tests need (gcc-avr: the 16-bit-int compile check).
+# Installed through apt when missing and we are root (CI); otherwise say what to install.
+TOOLCHAIN_PKGS := gcc-arm-none-eabi gcc-avr avr-libc
+toolchains:
+	@if command -v arm-none-eabi-gcc >/dev/null 2>&1 && command -v avr-gcc >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(TOOLCHAIN_PKGS); \
+	else echo "make: the cross compilers are missing; install them with: sudo apt-get install $(TOOLCHAIN_PKGS)" >&2; exit 2; fi
+
+cross: $(STAMP) toolchains
+	$(BIN)/servogen cross
+
+pil: $(STAMP) toolchains
+	$(BIN)/servogen pil
 
 clean:
 	rm -rf build $(VENV)

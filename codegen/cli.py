@@ -1,4 +1,4 @@
-"""``servogen design|generate|verify|run|bench [CONFIG]``.
+"""``servogen design|generate|verify|run|bench|cross|pil [CONFIG]``.
 
 Exit codes: 0 ok, 1 verification failed, 2 bad input (one line on stderr
 naming the field and its value; no traceback, and nothing written).
@@ -6,8 +6,10 @@ naming the field and its value; no traceback, and nothing written).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import shutil
 import sys
+import tempfile
 import warnings
 from pathlib import Path
 from typing import Sequence
@@ -21,6 +23,7 @@ from .output import commit_files, json_text, staged_dir, write_json
 from .pipeline import Build, build
 from .report import design_json
 from .resources import default_config, runtime_dir
+from .target.cross import CPU_FLAGS
 
 __all__ = ["main"]
 
@@ -59,6 +62,16 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument("--out", metavar="DIR", help="output directory (default: build/<drive>)")
     sp = sub.add_parser("bench", help="time the stages and the compiled closed loop against python-control")
     common(sp)
+    sp = sub.add_parser("cross", help="cross-compile the ISR and the test image for a Cortex-M4; print flash and RAM")
+    common(sp)
+    sp.add_argument("-o", "--output", metavar="DIR", help="directory for the image (default: build/cortex-m4/<drive>)")
+    sp = sub.add_parser("pil", help="run the Cortex-M4 image in an emulator over every scenario, against the host")
+    common(sp)
+    sp.add_argument("--elf", metavar="FILE", help="an image built by `servogen cross` (default: build one now)")
+    sp.add_argument("--samples", metavar="N", type=int, default=None,
+                    help="emulate at most N samples in all, shared among the scenarios (at least 10000; "
+                         "default: every recorded sample)")
+    sp.add_argument("--cache-dir", metavar="DIR", help="compiled-harness cache (default: ~/.cache/servogen)")
     return p
 
 
@@ -123,6 +136,28 @@ def _summary_bench(f: dict) -> str:
         f"  ratio {f['ratio']:.1f}; integer model {f['integer_model_samples_per_s']:.3g} samples/s",
         f"  stages: design {st['design']:.2f} s, generate {st['generate']:.2f} s, compile {st['compile']:.2f} s, "
         f"verify {st['verify']:.2f} s"])
+
+
+def _summary_cross(image) -> str:
+    return (f"servogen cross: {image.elf} ({image.compiler}, {' '.join(CPU_FLAGS)})\n"
+            f"  flash {image.flash_bytes} bytes, RAM {image.ram_bytes} bytes "
+            f"(+ {image.stack_reserve_bytes} bytes reserved for the stack)")
+
+
+def _summary_pil(r) -> str:
+    verdict = "PASS" if r.passed else "FAIL"
+    lines = [f"servogen pil: cortex-m4 ({r.compiler}), {r.samples} samples in {len(r.scenarios)} scenarios, "
+             f"{r.mismatches} mismatches against the host build (outputs and final state): {verdict}",
+             f"  servo_step: {r.instructions_mean:.0f} instructions mean, {r.instructions_max} max; "
+             f"CPU load {100 * r.cpu_fraction:.1f}% of {r.mhz:g} MHz at {r.fs_hz:g} Hz "
+             f"(budget {100 * r.budget:g}%, instructions as cycles)",
+             f"  flash {r.image.flash_bytes} bytes, RAM {r.image.ram_bytes} bytes"]
+    for s in r.scenarios:
+        first = f" (first at sample {s.first_mismatch})" if s.first_mismatch is not None else ""
+        lines.append(f"    {s.name:21s} {s.samples:7d} samples, {s.mismatches} mismatches{first}, state "
+                     f"{'equal' if s.state_equal else 'DIFFERS'}, {s.instructions_mean:.0f} / {s.instructions_max} "
+                     "instructions mean / max")
+    return "\n".join(lines)
 
 
 def _fmt(v) -> str:
@@ -195,6 +230,19 @@ def _run(args: argparse.Namespace) -> int:
         if args.json != "-":
             print(_summary_bench(figures))
         return EXIT_OK
+    if args.command == "cross":
+        b = _load(args.config)
+        out = Path(args.output) if args.output else Path("build") / "cortex-m4" / b.drive.name
+        image = _cross(b, out)
+        if args.json:
+            write_json(args.json, {"target": "cortex-m4", "compiler": image.compiler, "elf": str(image.elf),
+                                   "flags": list(image.flags), "flash_bytes": image.flash_bytes,
+                                   "ram_bytes": image.ram_bytes, "stack_reserve_bytes": image.stack_reserve_bytes})
+        if args.json != "-":
+            print(_summary_cross(image))
+        return EXIT_OK
+    if args.command == "pil":
+        return _pil(args)
     # run
     b = _load(args.config)
     out = Path(args.out) if args.out else Path("build") / b.drive.name
@@ -212,6 +260,46 @@ def _run(args: argparse.Namespace) -> int:
     print(_summary_verify(report))
     print(f"  wrote {out}/: {', '.join(sorted(b.files))}, servogen_fixed.h, design.json, verify.json, dump/")
     return EXIT_OK if report.passed else EXIT_FAILED
+
+
+def _cross(b: Build, out: Path):
+    from .target.cross import build_image
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--output", str(out), "exists and is not a directory")
+    with staged_dir(out) as work:
+        image = build_image(b.files, b.drive.prefix, work)
+    return dataclasses.replace(image, elf=out / image.elf.name)
+
+
+def _pil(args: argparse.Namespace) -> int:
+    from .target.cross import build_image, cross_compiler, image_from_elf
+    from .target.pil import MIN_SAMPLES, pil
+    if args.samples is not None and args.samples < MIN_SAMPLES:
+        raise ConfigError("--samples", args.samples, f"must be at least {MIN_SAMPLES}")
+    if args.elf and not Path(args.elf).is_file():
+        raise ConfigError("--elf", args.elf, "is not a file")
+    b = _load(args.config)
+    harness = build_harness(b.files, b.drive.prefix, Path(args.cache_dir) if args.cache_dir else default_cache_dir())
+    with tempfile.TemporaryDirectory(prefix="servogen-pil-") as tmp:
+        if args.elf:
+            image = image_from_elf(Path(args.elf))
+        else:
+            cross_compiler()
+            image = build_image(b.files, b.drive.prefix, Path(tmp))
+        report = pil(b, harness, image, args.samples)
+    if args.json:
+        write_json(args.json, report.as_json())
+    if args.json != "-":
+        print(_summary_pil(report))
+    if not report.passed:
+        why = [f"{report.mismatches} mismatches"] if report.mismatches else []
+        if report.cpu_fraction > report.budget:
+            why.append(f"worst-case servo_step {report.instructions_max} instructions = "
+                       f"{100 * report.cpu_fraction:.1f}% of {report.mhz:g} MHz at {report.fs_hz:g} Hz, over the "
+                       f"budget target.cpu_budget = {report.budget:g}")
+        print(f"servogen: pil failed: {'; '.join(why)}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
 
 
 _NUMERICAL = (FloatingPointError, OverflowError, ZeroDivisionError, np.linalg.LinAlgError)

@@ -20,7 +20,7 @@ from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, 
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode,
                    PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
-                   ScenarioSpec, Shape, SignalSpec, SsModel, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
+                   ScenarioSpec, Shape, SignalSpec, SsModel, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
 from .tomlreader import Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
@@ -79,6 +79,10 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     codegen_t = root.take_table("codegen", {})
     prefix = codegen_t.take_str("prefix", "servo", pattern=_C_IDENT, what="a C identifier")
     codegen_t.done()
+    target_t = root.take_table("target", {})
+    target = TargetSpec(mcu_clock_mhz=target_t.take_float("mcu_clock_mhz", 168.0, positive=True, hi=10000.0),
+                        cpu_budget=target_t.take_float("cpu_budget", 0.25, positive=True, hi=1.0))
+    target_t.done()
 
     scenarios = _scenarios(root.take_table("verify", {}), adc, dac, rpm)
     root.done()
@@ -92,7 +96,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
                                   f"must be below the Nyquist frequency {nyquist:g} Hz")
     return DriveSpec(name=name, sample_rate_hz=fs, computation_delay=delay, spindle_rpm=rpm,
                      adc=adc, dac=dac, plants=plants, controller=controller,
-                     fixed_point=fixed, prefix=prefix, scenarios=scenarios)
+                     fixed_point=fixed, prefix=prefix, scenarios=scenarios, target=target)
 
 
 # --------------------------------------------------------------------------- converters

@@ -344,6 +344,14 @@ class FixedPointSpec:
     headroom_bits: int
 
 
+@dataclass(frozen=True)
+class TargetSpec:
+    """The drive MCU, for ``servogen pil``: its clock and the ISR's share of it."""
+
+    mcu_clock_mhz: float   # instructions per second = clock (the PIL's stand-in for cycles)
+    cpu_budget: float      # the most of one sample period the worst-case servo_step may take
+
+
 # --------------------------------------------------------------------------- verification
 @dataclass(frozen=True)
 class SignalSpec:
@@ -389,6 +397,7 @@ class DriveSpec:
     fixed_point: FixedPointSpec
     prefix: str
     scenarios: tuple[ScenarioSpec, ...]
+    target: TargetSpec = TargetSpec(mcu_clock_mhz=168.0, cpu_budget=0.25)
 
     @property
     def sample_time_s(self) -> float:

@@ -1,0 +1,148 @@
+"""``servogen pil``: the cross-compiled ISR on an emulated Cortex-M4, against the host build.
+
+For every verify scenario the host closed loop (fixed-point ISR compiled for
+the host, float64 plants) records the ISR's inputs and outputs.  The image
+built by :mod:`.cross` is then run in :class:`.emulator.CortexM4`:
+``<prefix>_init`` once per scenario, then ``<prefix>_step`` once per recorded
+sample, and every output is compared with the host's, bit for bit; so is the
+whole state after the last sample (the two ABIs lay the struct out alike: all
+members are int32/int64, naturally aligned, little-endian).
+
+Instructions stand in for cycles: a Cortex-M4 retires most of the ISR's
+instructions (MOV, ADD, LDR, SMLAL, shifts) in one cycle, a load in two and a
+taken branch in two to four, so the true cycle count is somewhat higher;
+``cpu_load`` is the worst call's instructions over the cycles of one sample
+period, ``max * fs / (mhz * 1e6)``.  The interrupt entry and exit (12 + 10
+cycles on an M4 without FPU state) are not included.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..harness.build import BuiltHarness
+from ..harness.loop import run_closed_loop
+from ..pipeline import Build
+from ..verify.scenarios import sample
+from .cross import CrossImage
+from .emulator import CortexM4
+
+__all__ = ["MIN_SAMPLES", "PilScenario", "PilReport", "pil", "host_state"]
+
+#: The fewest samples a run emulates (the issue's floor); more when the scenarios are longer.
+MIN_SAMPLES = 10_000
+
+
+@dataclass(frozen=True)
+class PilScenario:
+    name: str
+    samples: int
+    mismatches: int
+    first_mismatch: int | None
+    state_equal: bool
+    instructions_mean: float
+    instructions_max: int
+
+
+@dataclass(frozen=True)
+class PilReport:
+    compiler: str
+    fs_hz: float
+    image: CrossImage
+    scenarios: tuple[PilScenario, ...]
+    init_instructions: int
+    mhz: float
+    budget: float
+
+    @property
+    def samples(self) -> int:
+        return sum(s.samples for s in self.scenarios)
+
+    @property
+    def mismatches(self) -> int:
+        return sum(s.mismatches for s in self.scenarios) + sum(not s.state_equal for s in self.scenarios)
+
+    @property
+    def instructions_max(self) -> int:
+        return max(s.instructions_max for s in self.scenarios)
+
+    @property
+    def instructions_mean(self) -> float:
+        return sum(s.instructions_mean * s.samples for s in self.scenarios) / self.samples
+
+    @property
+    def cpu_fraction(self) -> float:
+        return self.instructions_max * self.fs_hz / (self.mhz * 1e6)
+
+    @property
+    def passed(self) -> bool:
+        return self.mismatches == 0 and self.cpu_fraction <= self.budget
+
+    def as_json(self) -> dict:
+        return {
+            "target": "cortex-m4", "compiler": self.compiler, "fs_hz": self.fs_hz, "samples": self.samples,
+            "mismatches": self.mismatches,
+            "isr_instructions": {"mean": round(self.instructions_mean, 1), "max": self.instructions_max},
+            "init_instructions": self.init_instructions,
+            "flash_bytes": self.image.flash_bytes, "ram_bytes": self.image.ram_bytes,
+            "cpu_load": {"mhz": self.mhz, "fraction": self.cpu_fraction, "budget": self.budget},
+            "passed": self.passed,
+            "scenarios": [{"name": s.name, "samples": s.samples, "mismatches": s.mismatches,
+                           "first_mismatch": s.first_mismatch, "state_equal": s.state_equal,
+                           "isr_instructions": {"mean": round(s.instructions_mean, 1), "max": s.instructions_max}}
+                          for s in self.scenarios],
+        }
+
+
+def _per_scenario(lengths: list[int], total: int | None) -> list[int]:
+    """Samples to emulate from each scenario: all of them, or an even share of ``total`` (>= MIN_SAMPLES)."""
+    if total is None:
+        return lengths
+    share = math.ceil(max(total, MIN_SAMPLES) / len(lengths))
+    return [min(n, share) for n in lengths]
+
+
+def pil(b: Build, harness: BuiltHarness, image: CrossImage, samples: int | None = None) -> PilReport:
+    """Run every scenario's recorded inputs through the emulated image; see the module docstring.
+
+    ``samples`` caps the total (shared evenly among the scenarios, never under
+    :data:`MIN_SAMPLES`); None runs every recorded sample.
+    """
+    drive = b.drive
+    records = []
+    for scenario in drive.scenarios:
+        rec = run_closed_loop(harness, drive, b.plants.vcm, b.plants.pzt, sample(scenario, drive.sample_rate_hz))
+        records.append((scenario.name, rec))
+    counts = _per_scenario([len(r.isr_in) for _, r in records], samples)
+    cpu = CortexM4(image.elf, drive.prefix)
+    results = []
+    init_instructions = 0
+    for (name, rec), n in zip(records, counts):
+        init_instructions = cpu.init()
+        inputs = np.ascontiguousarray(rec.isr_in[:n], dtype=np.int16)
+        outputs = np.empty((n, 2), dtype=np.int16)
+        used = np.empty(n, dtype=np.int64)
+        for k, (error, reference) in enumerate(inputs.tolist()):
+            vcm, pzt, used[k] = cpu.step(error, reference)
+            outputs[k] = vcm, pzt
+        bad = np.flatnonzero(np.any(outputs != rec.isr_out[:n], axis=1))
+        results.append(PilScenario(name, n, int(bad.size), int(bad[0]) if bad.size else None,
+                                   cpu.state_bytes() == host_state(harness, inputs),
+                                   float(used.mean()), int(used.max())))
+    return PilReport(compiler=image.compiler, fs_hz=drive.sample_rate_hz, image=image, scenarios=tuple(results),
+                     init_instructions=init_instructions, mhz=drive.target.mcu_clock_mhz,
+                     budget=drive.target.cpu_budget)
+
+
+def host_state(harness: BuiltHarness, inputs: np.ndarray) -> bytes:
+    """The host build's state after ``inputs`` from init (``sg_replay_from``)."""
+    ffi, lib = harness.ffi, harness.lib
+    state = ffi.new("unsigned char[]", int(lib.sg_state_size()))
+    lib.sg_state_init(state)
+    out = np.empty_like(inputs)
+    inp = ffi.cast("const int16_t *", ffi.from_buffer(inputs))
+    lib.sg_replay_from(state, len(inputs), inp, ffi.cast("int16_t *", ffi.from_buffer(out)), ffi.NULL)
+    return bytes(ffi.buffer(state))
