@@ -152,6 +152,13 @@ def _summary_pil(r) -> str:
              f"CPU load {100 * r.cpu_fraction:.1f}% of {r.mhz:g} MHz at {r.fs_hz:g} Hz "
              f"(budget {100 * r.budget:g}%, instructions as cycles)",
              f"  flash {r.image.flash_bytes} bytes, RAM {r.image.ram_bytes} bytes"]
+    if r.profile:
+        kinds = r.per_kind()
+        top = ", ".join(f"{k} {v['instructions']:.0f} ({v['ops']})" for k, v in list(kinds.items())[:6])
+        lines.append(f"  where they go (instructions per call, number of ops): {top}")
+        if r.biquad_instructions is not None:
+            lines.append(f"  one second-order DF-I section (5 products, 64-bit accumulator, rounding): "
+                         f"{r.biquad_instructions:g} instructions")
     for s in r.scenarios:
         first = f" (first at sample {s.first_mismatch})" if s.first_mismatch is not None else ""
         lines.append(f"    {s.name:21s} {s.samples:7d} samples, {s.mismatches} mismatches{first}, state "

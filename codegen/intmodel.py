@@ -298,8 +298,8 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     ``{member: int64 array [stop - start, max(depth, 1)]}``: a history ``x_h``
     holds ``x[k], x[k-1], ...`` after sample k (zero before the recording), an
     integrator its value; the learning counter ``learn_n`` ``min(k + 1, gate)``;
-    a ring ``x_r`` of length L holds ``x[k']`` in slot
-    ``k' mod L`` for the last L samples k', and its position member ``x_p``
+    a mirrored ring ``x_r`` of length L holds ``x[k']`` in slots
+    ``k' mod L`` and ``k' mod L + L`` for the last L samples k', and its position member ``x_p``
     the slot written next, ``(k + 1) mod L``.  The C state, copied out after
     every sample by the host harness, must equal this bit for bit.
     """
@@ -315,13 +315,14 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
             continue
         values = np.asarray(result.signals[m.signal], dtype=np.int64)
         if m.role == "position":
-            length = next(o.depth for o in program.state_members if o.role == "ring" and o.signal == m.signal)
+            length = next(o.depth for o in program.state_members if o.role == "ring" and o.signal == m.signal) // 2
             out[m.member] = ((ks + 1) % length)[:, None]
             continue
         depth = max(m.depth, 1)
-        if m.role == "ring":
-            slots = np.arange(depth)
-            idx = ks[:, None] - ((ks[:, None] - slots[None, :]) % depth)
+        if m.role == "ring":   # mirrored: slots j and j + L both hold the value of slot j mod L
+            length = depth // 2
+            slots = np.arange(depth) % length
+            idx = ks[:, None] - ((ks[:, None] - slots[None, :]) % length)
         else:
             idx = ks[:, None] - np.arange(depth)[None, :]
         out[m.member] = np.where(idx >= 0, values[np.clip(idx, 0, None)], 0)

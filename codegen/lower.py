@@ -32,7 +32,7 @@ from .spec import ACTUATORS, DriveSpec, Rounding
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
 #: The runtime version the generated code requires (major, minor, patch).
-RUNTIME_VERSION = (1, 1, 0)
+RUNTIME_VERSION = (1, 2, 0)
 
 #: A history deeper than this is a ring buffer, not a shift register.
 RING_MIN_DEPTH = 8
@@ -88,10 +88,14 @@ class History:
     """The past values of one signal that later samples read.
 
     A shallow history is a shift register (``updates``, run after every op);
-    one deeper than :data:`RING_MIN_DEPTH` (a memory, a long FIR) is a ring
-    buffer of exactly ``depth`` values, ``member`` the array and
-    ``position`` the slot to write (it holds the oldest value, ``x[n-depth]``):
-    ``x[n-d]`` sits at slot ``(position + depth - d) mod depth``.
+    one deeper than :data:`RING_MIN_DEPTH` (a memory, a long FIR) is a
+    *mirrored* ring buffer of ``depth`` values: ``member`` holds ``2 * depth``
+    slots and every value is written twice, at ``position`` and ``position +
+    depth``, where ``position`` (0 <= position < depth) is the slot of the
+    oldest value ``x[n-depth]``.  The last ``depth`` values are then one
+    contiguous window, ``x[n-d] = member[position + depth - d]``, and every tap
+    is a load at a constant offset from one pointer (``window``): no index
+    arithmetic, no branch, per tap.  It costs ``4 * depth`` bytes of RAM.
     """
 
     signal: str
@@ -103,6 +107,7 @@ class History:
     position: str = ""    #: ring only: the state member holding the write slot
     value: str = ""       #: ring only: the C expression written this sample
     length_c: str = ""    #: ring only: its length as a C literal
+    window: str = ""      #: ring only: the pointer to x[n-depth] that the taps read through
 
 
 @dataclass(frozen=True)
@@ -196,7 +201,8 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
     rows = []
     for h in histories:
         if h.ring:
-            rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}], ring buffer", "ring"))
+            rows.append((h.member, h.ctype, 2 * h.depth, h.signal,
+                         f"{h.signal}[n-1..n-{h.depth}], mirrored ring buffer", "ring"))
             rows.append((h.position, "int32_t", 0, h.signal, f"{h.member}: slot of {h.signal}[n-{h.depth}]",
                          "position"))
         else:
@@ -243,7 +249,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     def operand(signal: str, delay: int) -> str:
         if delay and depths[signal] > RING_MIN_DEPTH:
             n = depths[signal]
-            return f"s->{signal}_r[sg_ring_slot(s->{signal}_p, INT32_C({n - delay}), INT32_C({n}))]"
+            return f"{signal}_w[{n - delay}]"
         if delay:
             return f"s->{signal}_h[{delay - 1}]"
         return f"s->{signal}" if fixed.op(signal).kind is OpKind.INTEGRATOR else signal
@@ -315,7 +321,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         wide = op.kind is OpKind.INTEGRATOR
         if d > RING_MIN_DEPTH and not wide:
             histories.append(History(op.name, d, f"{op.name}_r", "int32_t", (), ring=True, position=f"{op.name}_p",
-                                     value=op.name, length_c=f"INT32_C({d})"))
+                                     value=op.name, length_c=f"INT32_C({d})", window=f"{op.name}_w"))
             continue
         member = f"{op.name}_h"
         updates = [(f"s->{member}[{i}]", f"s->{member}[{i - 1}]") for i in range(d - 1, 0, -1)]
@@ -345,7 +351,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         f"{'saturated' if spec.output_saturation else 'proved in range'}; no float, division, malloc or libc.",
         f"State: {state_bytes} bytes of RAM per instance"
         + (f", of which {ring_bytes} in ring buffers:" if ring_bytes else "."),
-        *(f"  {h.member}: {h.depth} x int32 = {4 * h.depth + 4} bytes with its slot ({h.signal})"
+        *(f"  {h.member}: {h.depth} x int32, mirrored = {8 * h.depth + 4} bytes with its slot ({h.signal})"
           for h in histories if h.ring),
     )
     return IsrProgram(prefix=prefix, drive=drive.name, fs_hz=drive.sample_rate_hz,

@@ -10,6 +10,7 @@ import pytest
 from codegen import config
 from codegen.harness.build import STRICT_FLAGS
 from codegen.pipeline import build
+from codegen.lower import RUNTIME_VERSION
 from codegen.resources import runtime_dir
 from conftest import EXAMPLE, ROOT
 from helpers import needs
@@ -94,12 +95,12 @@ def test_runtime_version_mismatch_is_a_compile_error(built, tmp_path):
     fake = tmp_path / "rt"
     fake.mkdir()
     runtime = (runtime_dir() / "servogen_fixed.h").read_text()
-    (fake / "servogen_fixed.h").write_text(runtime.replace("#define SG_RUNTIME_VERSION 10100L",
-                                                           "#define SG_RUNTIME_VERSION 20000L"))
+    current = re.search(r"#define SG_RUNTIME_VERSION \d+L", runtime).group(0)
+    (fake / "servogen_fixed.h").write_text(runtime.replace(current, "#define SG_RUNTIME_VERSION 20000L"))
     proc = subprocess.run(["gcc", "-std=c99", f"-I{fake}", "-c", str(tmp_path / "servo.c"), "-o",
                            str(tmp_path / "x.o")], capture_output=True, text=True)
     assert proc.returncode != 0
-    assert "generated for servogen runtime 1.1.0" in proc.stderr
+    assert f"generated for servogen runtime {'.'.join(map(str, RUNTIME_VERSION))}" in proc.stderr
 
 
 def test_templates_use_strict_undefined():

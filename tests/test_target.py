@@ -2,6 +2,7 @@
 compile and the sanitizer runs over every scenario's recorded inputs."""
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
@@ -139,3 +140,24 @@ def test_every_scenario_under_ubsan_and_asan(which, request, tmp_path):
     for scenario in b.drive.scenarios:
         rec = run_closed_loop(h, b.drive, b.plants.vcm, b.plants.pzt, sample(scenario, b.drive.sample_rate_hz))
         assert np.array_equal(run_replay(exe, rec.isr_in, tmp_path), rec.isr_out), scenario.name
+
+
+def test_pil_cli_budget(tmp_path):
+    """Within the budget: exit 0 and the JSON; over it (the same image, a budget of 1%): exit 1 with the figures."""
+    needs("arm-none-eabi-gcc")
+    from conftest import pid_text
+    ok = tmp_path / "pid.toml"
+    ok.write_text(pid_text())
+    over = tmp_path / "pid_over.toml"
+    over.write_text(pid_text().replace("cpu_budget = 0.25", "cpu_budget = 0.01"))
+    out = tmp_path / "pil.json"
+    proc = _cli("pil", str(ok), "--samples", str(MIN_SAMPLES), "--json", str(out), "--cache-dir", str(tmp_path / "c"))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["mismatches"] == 0 and doc["samples"] >= MIN_SAMPLES and doc["cpu_load"]["fraction"] <= 0.25
+    assert doc["instructions_per_second_order_section"] is None or doc["instructions_per_second_order_section"] > 0
+    assert sum(v["instructions"] for v in doc["profile_by_kind"].values()) == pytest.approx(
+        doc["isr_instructions"]["mean"], abs=1.0)
+    proc = _cli("pil", str(over), "--samples", str(MIN_SAMPLES), "--cache-dir", str(tmp_path / "c"))
+    assert proc.returncode == 1
+    assert "target.cpu_budget = 0.01" in proc.stderr and "instructions" in proc.stderr

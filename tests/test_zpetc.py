@@ -150,12 +150,12 @@ def test_memories_are_in_the_isr_and_its_ram(built):
         assert kinds[f"{a}_memory_read"] == "section"
         assert kinds[f"{a}_zpetc_fir"] == "section"
     rings = {m.member: m for m in program.state_members if m.role == "ring"}
-    assert rings["vcm_memory_r"].depth == 300 + 33 and rings["pzt_memory_r"].depth == 333
+    assert rings["vcm_memory_r"].depth == 2 * (300 + 33) and rings["pzt_memory_r"].depth == 2 * 333   # mirrored
     header = built.files["servo.h"]
     assert f"{program.ring_bytes} in ring buffers" in header
     assert program.ring_bytes == built.design.zpetc["memory_bytes"]      # what the RAM budget was checked against
     assert "vcm_memory_r: 333 x int32" in header
-    assert "sg_ring_slot(s->vcm_memory_p" in built.files["servo.c"]
+    assert "vcm_memory_w[" in built.files["servo.c"]   # taps read the mirrored window at constant offsets
 
 
 def test_periodic_disturbance_targets(report):

@@ -180,8 +180,9 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
                                target=f"{inv.actuator}_in", period=n, learn=(k,),
                                q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
                                gate=spec.learn_after_revolutions * n))
-    # Two memories (each with its write slot) and the error history the split FIRs read.
-    ram = 4 * (sum(m.depth + 1 for m in memories) + max(len(v) for v in shares.values()))
+    # Two memories and the error history the split FIRs read, each a mirrored ring (twice its
+    # length, codegen/lower.py) with its write slot.
+    ram = 4 * (sum(2 * m.depth + 1 for m in memories) + 2 * (max(len(v) for v in shares.values()) - 1) + 1)
     if ram > spec.ram_budget_bytes:
         raise ConfigError("controller.zpetc.ram_budget_bytes", spec.ram_budget_bytes,
                           f"the memories need {ram} bytes ({n} samples per revolution, two paths, plus the "

@@ -26,7 +26,8 @@ __all__ = ["CPU_FLAGS", "INSTALL_HINT", "CrossImage", "cross_compiler", "build_i
 
 CPU_FLAGS = ("-mcpu=cortex-m4", "-mthumb", "-O2", "-mfloat-abi=soft", "-ffreestanding")
 # No libc: keep gcc from turning the state-clearing loops into memset calls.
-_IMAGE_FLAGS = ("-fno-tree-loop-distribute-patterns", "-ffunction-sections", "-fdata-sections")
+# -g adds the DWARF line table the PIL's profile reads; it changes no instruction.
+_IMAGE_FLAGS = ("-fno-tree-loop-distribute-patterns", "-ffunction-sections", "-fdata-sections", "-g")
 INSTALL_HINT = "apt-get install gcc-arm-none-eabi"
 #: The image's objects that only the emulator uses (firmware/targets/cortex-m4/pil_main.c).
 PIL_OBJECTS = ("sg_pil_in", "sg_pil_out", "sg_pil_halt")

@@ -17,6 +17,7 @@ spends a cycle on them.
 from __future__ import annotations
 
 import struct
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,21 +27,28 @@ from unicorn import arm_const as arm
 
 from ..errors import ConfigError
 
-__all__ = ["FLASH", "RAM", "Symbols", "CortexM4", "thumb_instructions"]
+__all__ = ["FLASH", "RAM", "Symbols", "CortexM4", "thumb_instructions", "thumb_lengths"]
 
 FLASH = (0x08000000, 1 << 20)
 RAM = (0x20000000, 128 << 10)
 _PT_LOAD = "PT_LOAD"
 
 
-def thumb_instructions(code: bytes) -> int:
-    """How many Thumb-2 instructions ``code`` (a whole number of them) holds."""
-    n = i = 0
+def thumb_lengths(code: bytes) -> list[int]:
+    """The byte length (2 or 4) of each Thumb-2 instruction in ``code``."""
+    out = []
+    i = 0
     while i + 1 < len(code):
         top = code[i + 1] >> 3   # little-endian: the high byte of the halfword
-        i += 4 if top in (0b11101, 0b11110, 0b11111) else 2
-        n += 1
-    return n
+        n = 4 if top in (0b11101, 0b11110, 0b11111) else 2
+        out.append(n)
+        i += n
+    return out
+
+
+def thumb_instructions(code: bytes) -> int:
+    """How many Thumb-2 instructions ``code`` (a whole number of them) holds."""
+    return len(thumb_lengths(code))
 
 
 @dataclass(frozen=True)
@@ -80,7 +88,7 @@ def _symbols(elf: ELFFile, path: Path, prefix: str) -> Symbols:
 class CortexM4:
     """The test image on an emulated Cortex-M4; see the module docstring."""
 
-    def __init__(self, elf_path: Path, prefix: str):
+    def __init__(self, elf_path: Path, prefix: str, profile=None):
         path = Path(elf_path)
         try:
             with open(path, "rb") as fh:
@@ -105,6 +113,10 @@ class CortexM4:
         self.uc = uc
         self.instructions = 0
         self._blocks: dict[tuple[int, int], int] = {}
+        #: With a :class:`.profile.LineProfile`: instructions per op of the generated C, summed over calls.
+        self.profile = profile
+        self.charged: Counter = Counter()
+        self._charges: dict[tuple[int, int], Counter] = {}
         uc.hook_add(unicorn.UC_HOOK_BLOCK, self._count)
         self._reset()
 
@@ -112,8 +124,13 @@ class CortexM4:
         key = (address, size)
         n = self._blocks.get(key)
         if n is None:
-            n = self._blocks[key] = thumb_instructions(bytes(uc.mem_read(address, size)))
+            lengths = thumb_lengths(bytes(uc.mem_read(address, size)))
+            n = self._blocks[key] = len(lengths)
+            if self.profile is not None:
+                self._charges[key] = self.profile.block(address, lengths)
         self.instructions += n
+        if self.profile is not None and self._counting:
+            self.charged.update(self._charges[key])
 
     def _reset(self) -> None:
         sp, reset = struct.unpack("<II", bytes(self.uc.mem_read(FLASH[0], 8)))
@@ -134,6 +151,8 @@ class CortexM4:
         uc.emu_start(function | 1, self.symbols.halt, count=100_000_000)
         return self.instructions - before
 
+    _counting = False
+
     def init(self) -> int:
         return self.call(self.symbols.init, self.symbols.state)
 
@@ -141,7 +160,11 @@ class CortexM4:
         """One ``servo_step``: (vcm code, pzt code, instructions)."""
         s = self.symbols
         self.uc.mem_write(s.inp, struct.pack("<hh", error, reference))
-        n = self.call(s.step, s.state, s.inp, s.out)
+        self._counting = True
+        try:
+            n = self.call(s.step, s.state, s.inp, s.out)
+        finally:
+            self._counting = False
         vcm, pzt = struct.unpack("<hh", bytes(self.uc.mem_read(s.out, 4)))
         return vcm, pzt, n
 

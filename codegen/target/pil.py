@@ -18,6 +18,7 @@ cycles on an M4 without FPU state) are not included.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +30,7 @@ from ..pipeline import Build
 from ..verify.scenarios import sample
 from .cross import CrossImage
 from .emulator import CortexM4
+from .profile import ENTRY, HISTORIES, LineProfile
 
 __all__ = ["MIN_SAMPLES", "PilScenario", "PilReport", "pil", "host_state"]
 
@@ -56,6 +58,9 @@ class PilReport:
     init_instructions: int
     mhz: float
     budget: float
+    profile: dict[str, float]         #: mean instructions per call charged to each op (profile.py)
+    labels: dict[str, str]            #: each op's label ("second-order DF-I section 3 of 9", ...)
+    coefficients: dict[str, int]      #: each op's products per call
 
     @property
     def samples(self) -> int:
@@ -81,6 +86,21 @@ class PilReport:
     def passed(self) -> bool:
         return self.mismatches == 0 and self.cpu_fraction <= self.budget
 
+    def per_kind(self) -> dict[str, dict]:
+        """Instructions per call by kind of op (the label without its numbering), e.g. per second-order section."""
+        kinds: dict[str, list[float]] = {}
+        for op, n in self.profile.items():
+            kinds.setdefault(_kind(self.labels.get(op, op)), []).append(n)
+        return {k: {"ops": len(v), "instructions_per_op": round(sum(v) / len(v), 1), "instructions": round(sum(v), 1)}
+                for k, v in sorted(kinds.items(), key=lambda kv: -sum(kv[1]))}
+
+    @property
+    def biquad_instructions(self) -> float | None:
+        """Mean instructions of a full second-order DF-I section (5 products, with its rounding)."""
+        full = [n for op, n in self.profile.items()
+                if self.labels.get(op, "").startswith("second-order DF-I section") and self.coefficients.get(op) == 5]
+        return round(sum(full) / len(full), 1) if full else None
+
     def as_json(self) -> dict:
         return {
             "target": "cortex-m4", "compiler": self.compiler, "fs_hz": self.fs_hz, "samples": self.samples,
@@ -90,6 +110,9 @@ class PilReport:
             "flash_bytes": self.image.flash_bytes, "ram_bytes": self.image.ram_bytes,
             "cpu_load": {"mhz": self.mhz, "fraction": self.cpu_fraction, "budget": self.budget},
             "passed": self.passed,
+            "instructions_per_second_order_section": self.biquad_instructions,
+            "profile_by_kind": self.per_kind(),
+            "profile_by_op": {k: round(v, 1) for k, v in sorted(self.profile.items(), key=lambda kv: -kv[1])},
             "scenarios": [{"name": s.name, "samples": s.samples, "mismatches": s.mismatches,
                            "first_mismatch": s.first_mismatch, "state_equal": s.state_equal,
                            "isr_instructions": {"mean": round(s.instructions_mean, 1), "max": s.instructions_max}}
@@ -117,7 +140,15 @@ def pil(b: Build, harness: BuiltHarness, image: CrossImage, samples: int | None 
         rec = run_closed_loop(harness, drive, b.plants.vcm, b.plants.pzt, sample(scenario, drive.sample_rate_hz))
         records.append((scenario.name, rec))
     counts = _per_scenario([len(r.isr_in) for _, r in records], samples)
-    cpu = CortexM4(image.elf, drive.prefix)
+    op_names = {op.name for op in b.program.ops}
+    c_name = f"{drive.prefix}.c"
+    try:
+        lines = LineProfile(image.elf, c_name, b.files[c_name], op_names)
+    except ValueError:   # an --elf image without -g: no profile, the counts stand
+        lines = None
+    cpu = CortexM4(image.elf, drive.prefix, profile=lines)
+    # The members' bytes; the struct's tail padding (to 8 bytes) holds whatever the copies left there.
+    member_bytes = max(m.offset + m.bytes for m in b.program.state_members)
     results = []
     init_instructions = 0
     for (name, rec), n in zip(records, counts):
@@ -130,11 +161,22 @@ def pil(b: Build, harness: BuiltHarness, image: CrossImage, samples: int | None 
             outputs[k] = vcm, pzt
         bad = np.flatnonzero(np.any(outputs != rec.isr_out[:n], axis=1))
         results.append(PilScenario(name, n, int(bad.size), int(bad[0]) if bad.size else None,
-                                   cpu.state_bytes() == host_state(harness, inputs),
+                                   cpu.state_bytes()[:member_bytes] == host_state(harness, inputs)[:member_bytes],
                                    float(used.mean()), int(used.max())))
+    calls = sum(r.samples for r in results)
     return PilReport(compiler=image.compiler, fs_hz=drive.sample_rate_hz, image=image, scenarios=tuple(results),
                      init_instructions=init_instructions, mhz=drive.target.mcu_clock_mhz,
-                     budget=drive.target.cpu_budget)
+                     budget=drive.target.cpu_budget,
+                     profile={op: n / calls for op, n in cpu.charged.items()},
+                     labels={op.name: op.doc[0].split(": ", 1)[1] for op in b.program.ops},
+                     coefficients={op.name: len(op.terms) for op in b.program.ops})
+
+
+def _kind(label: str) -> str:
+    """'second-order DF-I section 3 of 9 (block vcm_dob)' -> 'second-order DF-I section'."""
+    label = re.sub(r" \(block [^)]*\)$", "", label).split(",")[0]
+    label = re.sub(r" \(\d+ samples\).*$", "", label)
+    return re.sub(r" \d+ of \d+$", "", label)
 
 
 def host_state(harness: BuiltHarness, inputs: np.ndarray) -> bytes:

@@ -8,10 +8,10 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 3752 bytes of RAM per instance, of which 3300 in ring buffers:
- *   fb_error_r: 156 x int32 = 628 bytes with its slot (fb_error)
- *   vcm_memory_r: 333 x int32 = 1336 bytes with its slot (vcm_memory)
- *   pzt_memory_r: 333 x int32 = 1336 bytes with its slot (pzt_memory)
+ * State: 7040 bytes of RAM per instance, of which 6588 in ring buffers:
+ *   fb_error_r: 156 x int32, mirrored = 1252 bytes with its slot (fb_error)
+ *   vcm_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (vcm_memory)
+ *   pzt_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (pzt_memory)
  *
  * Q formats (CMSIS notation Qm.n: m integer bits, n fractional bits, plus sign;
  * m may be negative).  Values are normalised to the full scale in the last
@@ -111,7 +111,7 @@ typedef struct {
     int32_t vcm_2dof_model_s1_h[2];   /* vcm_2dof_model_s1[n-1..n-2] */
     int32_t vcm_2dof_model_s2_h[1];   /* vcm_2dof_model_s2[n-1..n-1] */
     int32_t vcm_2dof_model_s3_h[1];   /* vcm_2dof_model_s3[n-1..n-1] */
-    int32_t fb_error_r[156];   /* fb_error[n-1..n-156], ring buffer */
+    int32_t fb_error_r[312];   /* fb_error[n-1..n-156], mirrored ring buffer */
     int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-156] */
     int32_t vcm_zpetc_fir_h[2];   /* vcm_zpetc_fir[n-1..n-2] */
     int32_t vcm_zpetc_s1_h[2];   /* vcm_zpetc_s1[n-1..n-2] */
@@ -152,7 +152,7 @@ typedef struct {
     int32_t pzt_zpetc_s15_h[2];   /* pzt_zpetc_s15[n-1..n-2] */
     int32_t pzt_zpetc_s16_h[2];   /* pzt_zpetc_s16[n-1..n-2] */
     int32_t pzt_zpetc_s17_h[1];   /* pzt_zpetc_s17[n-1..n-1] */
-    int32_t vcm_memory_r[333];   /* vcm_memory[n-1..n-333], ring buffer */
+    int32_t vcm_memory_r[666];   /* vcm_memory[n-1..n-333], mirrored ring buffer */
     int32_t vcm_memory_p;   /* vcm_memory_r: slot of vcm_memory[n-333] */
     int32_t vcm_in_h[2];   /* vcm_in[n-1..n-2] */
     int32_t vcm_dob_p1_h[1];   /* vcm_dob_p1[n-1..n-1] */
@@ -167,7 +167,7 @@ typedef struct {
     int32_t vcm_dob_s7_h[2];   /* vcm_dob_s7[n-1..n-2] */
     int32_t vcm_dob_s8_h[2];   /* vcm_dob_s8[n-1..n-2] */
     int32_t vcm_dob_s9_h[2];   /* vcm_dob_s9[n-1..n-2] */
-    int32_t pzt_memory_r[333];   /* pzt_memory[n-1..n-333], ring buffer */
+    int32_t pzt_memory_r[666];   /* pzt_memory[n-1..n-333], mirrored ring buffer */
     int32_t pzt_memory_p;   /* pzt_memory_r: slot of pzt_memory[n-333] */
     int32_t pzt_in_h[1];   /* pzt_in[n-1..n-1] */
     int32_t pzt_lead_s1_h[1];   /* pzt_lead_s1[n-1..n-1] */

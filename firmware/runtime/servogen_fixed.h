@@ -32,7 +32,7 @@
 #include <stdint.h>
 
 /* major * 10000 + minor * 100 + patch */
-#define SG_RUNTIME_VERSION 10100L
+#define SG_RUNTIME_VERSION 10200L
 
 /* acc + c * x, exact (|c|, |x| < 2^31, so |c * x| < 2^62). */
 static inline int64_t sg_mac(int64_t acc, int32_t c, int32_t x)
@@ -58,15 +58,22 @@ static inline int64_t sg_add_shl(int64_t acc, int64_t v, unsigned k)
     return acc + v * ((int64_t)1 << k);
 }
 
-/* floor(x / 2^s) for 0 <= s <= 63 and every x, without shifting a negative value.
+/* The int64_t whose two's-complement bits are u.  C99 leaves (int64_t)u
+ * implementation-defined above INT64_MAX; this spelling is defined for every u
+ * (~u <= INT64_MAX there), and compilers emit no instruction for it. */
+static inline int64_t sg_as_int64(uint64_t u)
+{
+    return u <= (uint64_t)INT64_MAX ? (int64_t)u : -(int64_t)(~u) - 1;
+}
+
+/* floor(x / 2^s) for 0 <= s <= 63 and every x, without shifting a negative value
+ * and without a branch: x + 2^63 is in [0, 2^64) (unsigned arithmetic, exact),
+ * and 2^63 is a multiple of 2^s, so floor((x + 2^63) / 2^s) = floor(x / 2^s) + 2^(63-s).
  * (The generator never emits a shift above 62.) */
 static inline int64_t sg_floor_shift(int64_t x, unsigned s)
 {
-    if (x >= 0) {
-        return (int64_t)((uint64_t)x >> s);
-    }
-    /* x < 0: floor(x / 2^s) = -(((-x) - 1) / 2^s) - 1, and -(x + 1) >= 0 cannot overflow. */
-    return -(int64_t)((uint64_t)(-(x + 1)) >> s) - 1;
+    const uint64_t bias = (uint64_t)1 << 63;
+    return sg_as_int64((((uint64_t)x + bias) >> s) - (bias >> s));
 }
 
 /* Round half up: floor((acc + 2^(s-1)) / 2^s).  The addition is inside the proved bound. */
@@ -114,23 +121,18 @@ static inline int32_t sg_clamp32(int32_t x, int32_t lo, int32_t hi)
     return x < lo ? lo : (x > hi ? hi : x);
 }
 
-/* Ring buffers of len values (the one-revolution memories, long FIR histories).
- * pos is the slot to write this sample, holding the oldest value x[n - len]; the
- * value d samples old (1 <= d <= len) is at slot sg_ring_slot(pos, len - d, len).
- * 0 <= pos < len and 0 <= ahead < len, so pos + ahead < 2 len never overflows. */
-static inline int32_t sg_ring_slot(int32_t pos, int32_t ahead, int32_t len)
-{
-    int32_t i = pos + ahead;
-    return i >= len ? i - len : i;
-}
-
+/* Ring buffers (the one-revolution memories, long FIR histories) are mirrored:
+ * an array of 2 len values, each written at pos and pos + len, so the last len
+ * values are the contiguous window starting at slot pos (that of x[n - len]), and
+ * the generated code reads x[n - d] as window[len - d] with no index arithmetic.
+ * pos is advanced after the writes. */
 /* A counter that stops at limit (the samples before the memories learn). */
 static inline int32_t sg_count_to(int32_t n, int32_t limit)
 {
     return n < limit ? n + 1 : limit;
 }
 
-/* The write slot of the next sample. */
+/* The write slot of the next sample (0 <= pos < len). */
 static inline int32_t sg_ring_next(int32_t pos, int32_t len)
 {
     return pos + 1 == len ? 0 : pos + 1;
