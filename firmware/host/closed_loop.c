@@ -55,11 +55,20 @@ static void sg_advance(const sg_plant_t *p, double *x, double u)
     }
 }
 
-/* Round half up and clamp to a signed bits-wide code, without out-of-range conversions. */
-static int16_t sg_quantize(double value, double lsb, int bits)
+/* The code range of a signed bits-wide converter: [-2^(bits-1), 2^(bits-1) - 1]. */
+static double sg_code_lo(int bits)
 {
-    double hi = ldexp(1.0, bits - 1) - 1.0;
-    double lo = -ldexp(1.0, bits - 1);
+    return -ldexp(1.0, bits - 1);
+}
+
+static double sg_code_hi(int bits)
+{
+    return ldexp(1.0, bits - 1) - 1.0;
+}
+
+/* Round half up and clamp to a signed code in [lo, hi], without out-of-range conversions. */
+static int16_t sg_quantize(double value, double lsb, double lo, double hi)
+{
     double code = floor(value / lsb + 0.5);
     if (!(code >= lo)) {   /* also catches NaN */
         code = lo;
@@ -83,6 +92,8 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
     SG_TYPE(_out_t) out;
     long k;
     int head = 0;
+    const double adc_lo = sg_code_lo(conv->adc_bits);
+    const double adc_hi = sg_code_hi(conv->adc_bits);
 
     if (vcm->n > SG_MAX_STATES || pzt->n > SG_MAX_STATES || conv->delay < 1 || conv->delay > SG_MAX_DELAY) {
         return -1;
@@ -94,8 +105,8 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
         double up = (double)queue_p[head] * conv->dac_lsb_pzt + sig->pzt_input[k];
         double y = sg_output(vcm, xv, uv) + sg_output(pzt, xp, up);
         double e = sig->target_m[k] - y + sig->sensor_m[k];
-        in.error = sg_quantize(e, conv->adc_lsb_m, conv->adc_bits);
-        in.reference = sg_quantize(sig->command_m[k], conv->adc_lsb_m, conv->adc_bits);
+        in.error = sg_quantize(e, conv->adc_lsb_m, adc_lo, adc_hi);
+        in.reference = sg_quantize(sig->command_m[k], conv->adc_lsb_m, adc_lo, adc_hi);
         SG_FN(_step)(&state, &in, &out);
         isr_in[2 * k] = in.error;
         isr_in[2 * k + 1] = in.reference;
@@ -105,7 +116,7 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
         error_m[k] = e;
         queue_v[head] = out.vcm;
         queue_p[head] = out.pzt;
-        head = (head + 1) % conv->delay;
+        head = head + 1 == conv->delay ? 0 : head + 1;
         sg_advance(vcm, xv, uv);
         sg_advance(pzt, xp, up);
     }
@@ -127,6 +138,8 @@ int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_
     int16_t queue_p[SG_MAX_DELAY] = {0};
     long k;
     int head = 0;
+    const double adc_lo = sg_code_lo(conv->adc_bits);
+    const double adc_hi = sg_code_hi(conv->adc_bits);
     int i;
     int j;
     const int nc = ctrl->n;
@@ -140,8 +153,8 @@ int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_
         double up = (double)queue_p[head] * conv->dac_lsb_pzt + sig->pzt_input[k];
         double y = sg_output(vcm, xv, uv) + sg_output(pzt, xp, up);
         double e = sig->target_m[k] - y + sig->sensor_m[k];
-        int16_t e_code = sg_quantize(e, conv->adc_lsb_m, conv->adc_bits);
-        int16_t r_code = sg_quantize(sig->command_m[k], conv->adc_lsb_m, conv->adc_bits);
+        int16_t e_code = sg_quantize(e, conv->adc_lsb_m, adc_lo, adc_hi);
+        int16_t r_code = sg_quantize(sig->command_m[k], conv->adc_lsb_m, adc_lo, adc_hi);
         double in0 = (double)e_code * conv->adc_lsb_m;
         double in1 = (double)r_code * conv->adc_lsb_m;
         double out0 = ctrl->d[0] * in0 + ctrl->d[1] * in1;
@@ -163,13 +176,13 @@ int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_
         }
         isr_in[2 * k] = e_code;
         isr_in[2 * k + 1] = r_code;
-        isr_out[2 * k] = sg_quantize(out0, conv->dac_lsb_vcm, dac_bits_vcm);
-        isr_out[2 * k + 1] = sg_quantize(out1, conv->dac_lsb_pzt, dac_bits_pzt);
+        isr_out[2 * k] = sg_quantize(out0, conv->dac_lsb_vcm, sg_code_lo(dac_bits_vcm), sg_code_hi(dac_bits_vcm));
+        isr_out[2 * k + 1] = sg_quantize(out1, conv->dac_lsb_pzt, sg_code_lo(dac_bits_pzt), sg_code_hi(dac_bits_pzt));
         position_m[k] = y;
         error_m[k] = e;
         queue_v[head] = isr_out[2 * k];
         queue_p[head] = isr_out[2 * k + 1];
-        head = (head + 1) % conv->delay;
+        head = head + 1 == conv->delay ? 0 : head + 1;
         sg_advance(vcm, xv, uv);
         sg_advance(pzt, xp, up);
     }
