@@ -1,4 +1,4 @@
-"""``servogen design|generate|verify|run|bench|cross|pil [CONFIG]``.
+"""``servogen design|generate|verify|run|bench|cross|pil [CONFIG]``, ``identify``, ``excite``, ``pzt``.
 
 Exit codes: 0 ok, 1 verification failed, 2 bad input (one line on stderr
 naming the field and its value; no traceback, and nothing written).
@@ -72,6 +72,37 @@ def _parser() -> argparse.ArgumentParser:
                     help="emulate at most N samples in all, shared among the scenarios (at least 10000; "
                          "default: every recorded sample)")
     sp.add_argument("--cache-dir", metavar="DIR", help="compiled-harness cache (default: ~/.cache/servogen)")
+    sp = sub.add_parser("identify", help="fit a plant model to a time record (t,u,y) or an FRF; write a plant section")
+    sp.add_argument("data", metavar="DATA.csv", help="t,u,y or f_hz,mag_db,phase_deg or f_hz,re,im [,coherence]")
+    sp.add_argument("--order", type=int, required=True, help="model order (the denominator's)")
+    sp.add_argument("--num-order", type=int, default=None, help="FRF only: numerator order (default: the order)")
+    sp.add_argument("--method", choices=("oe", "arx", "armax", "rls"), default="oe",
+                    help="time records: the estimator (default oe: ARX start, output-error refinement)")
+    sp.add_argument("--forgetting", type=float, default=0.999, help="RLS forgetting factor lambda, (0, 1]")
+    sp.add_argument("--reflect-unstable", action="store_true", help="mirror unstable fitted poles into the LHP")
+    sp.add_argument("--reduce", type=int, metavar="R", default=None, help="balanced truncation to order R")
+    sp.add_argument("--actuator", choices=("vcm", "pzt"), default="vcm", help="the section --write-plant names")
+    sp.add_argument("--output-unit-m", type=float, default=1.0, help="metres per unit of y (default 1)")
+    sp.add_argument("--input-unit", default="V", help="the unit of u (default V)")
+    sp.add_argument("--json", metavar="FILE", help="write the JSON to FILE ('-' for stdout)")
+    sp.add_argument("--write-plant", metavar="FILE.toml", help="write a [plants.<actuator>] section")
+    sp = sub.add_parser("excite", help="write an excitation signal (t,u CSV) for an identification experiment")
+    sp.add_argument("--kind", choices=("step", "noise", "binary", "sines"), required=True)
+    sp.add_argument("--fs", type=float, required=True, help="sample rate, Hz")
+    sp.add_argument("--duration", type=float, required=True, help="seconds")
+    sp.add_argument("--amplitude", type=float, default=1.0)
+    sp.add_argument("--seed", type=int, default=0)
+    sp.add_argument("--band-hz", type=float, default=None, help="noise: ARMA low-pass corner; sines: top frequency")
+    sp.add_argument("--lines", type=int, default=32, help="sines: number of log-spaced frequencies")
+    sp.add_argument("-o", "--output", metavar="FILE.csv", required=True)
+    sp = sub.add_parser("pzt", help="bimorph stroke and resonance (thesis Eq. 60-61, materials of Fig. 6.3)")
+    sp.add_argument("--material", required=True, help="a material of Fig. 6.3, e.g. S-2")
+    sp.add_argument("--length-mm", type=float, required=True)
+    sp.add_argument("--thickness-mm", type=float, required=True)
+    sp.add_argument("--voltage", type=float, required=True, help="operating voltage, V")
+    sp.add_argument("--d31-pm-per-v", type=float, default=None,
+                    help="a measured d31 (default: the table's d33, as the thesis uses it)")
+    sp.add_argument("--json", metavar="FILE", help="write the JSON to FILE ('-' for stdout)")
     return p
 
 
@@ -188,7 +219,11 @@ def _check_paths(args: argparse.Namespace) -> None:
             raise ConfigError(flag, value, "exists and is not a directory")
 
     not_a_dir("--json", getattr(args, "json", None))
-    for flag in ("output", "dump", "out", "cache_dir"):
+    not_a_dir("--write-plant", getattr(args, "write_plant", None))
+    if getattr(args, "command", "") == "excite":
+        not_a_dir("--output", args.output)
+    for flag in (("dump", "out", "cache_dir") if getattr(args, "command", "") == "excite"
+                 else ("output", "dump", "out", "cache_dir")):
         a_dir("--" + flag.replace("_", "-"), getattr(args, flag, None))
 
 
@@ -250,6 +285,27 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_OK
     if args.command == "pil":
         return _pil(args)
+    if args.command == "identify":
+        from .identify.run import identify_command
+        return identify_command(args)
+    if args.command == "excite":
+        from .identify.excite import excite_command
+        return excite_command(args)
+    if args.command == "pzt":
+        from .identify.pzt import bimorph
+        r = bimorph(args.material, args.length_mm, args.thickness_mm, args.voltage, args.d31_pm_per_v)
+        if args.json:
+            write_json(args.json, r.as_json())
+        if args.json != "-":
+            print(f"servogen pzt: {r.material.name}, {r.length_m * 1e3:g} mm x {r.thickness_m * 1e3:g} mm bimorph "
+                  f"at {r.voltage_v:g} V\n"
+                  f"  displacement {r.displacement_m:.4g} m ({r.displacement_m * 1e6:.4g} um; Eq. 60 with "
+                  f"{r.coefficient_m_per_v * 1e12:g} pm/V, {r.coefficient_source})\n"
+                  f"  resonance {r.resonance_hz:.6g} Hz (Eq. 61, N_p = {r.material.frequency_constant_hz_m:g} Hz*m)")
+            if r.material.printed_displacement_nm is not None:
+                print(f"  Fig. 6.3 prints {r.material.printed_displacement_nm:g} 'nm' at 15 mm x 1 mm and 120 V; "
+                      "the formula's units give micrometres (x1000)")
+        return EXIT_OK
     # run
     b = _load(args.config)
     out = Path(args.out) if args.out else Path("build") / b.drive.name

@@ -20,6 +20,8 @@ def test_wheel_install_in_a_fresh_venv(tmp_path, built):
     assert "codegen/_data/firmware/runtime/servogen_fixed.h" in names
     assert "codegen/_data/firmware/host/closed_loop.c" in names
     assert "codegen/_data/examples/mini_odd.toml" in names
+    assert "codegen/_data/firmware/targets/cortex-m4/link.ld" in names
+    assert "codegen/identify/pzt_materials.toml" in names
 
     venv = tmp_path / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
@@ -39,3 +41,7 @@ def test_wheel_install_in_a_fresh_venv(tmp_path, built):
     proc = subprocess.run([str(py), "-m", "codegen", "design", str(EXAMPLE)], capture_output=True, text=True,
                           cwd=tmp_path, env=env)
     assert proc.returncode == 0 and "dual" in proc.stdout
+    proc = subprocess.run([str(venv / "bin" / "servogen"), "pzt", "--material", "S-2", "--length-mm", "15",
+                           "--thickness-mm", "1", "--voltage", "120"], capture_output=True, text=True, cwd=tmp_path,
+                          env=env)
+    assert proc.returncode == 0 and "18.63 um" in proc.stdout, proc.stderr

@@ -1,0 +1,106 @@
+"""Fitting a measured frequency response to a continuous-time rational model.
+
+1. Levy's linear least squares, ``N(s_k) - H_k D(s_k) ~ 0``, then
+   Sanathanan-Koerner iterations, which divide each equation by the previous
+   ``|D(s_k)|`` so that the error minimised tends to the true ``N/D - H``.
+   Every equation is also weighted by ``1/|H_k|`` (a relative error: the
+   response spans decades) and, when the data has a coherence column, by
+   ``sqrt(gamma^2 / (1 - gamma^2))``, the inverse of the estimate's relative
+   standard deviation (Bendat and Piersol, ch. 9).
+2. A Gauss-Newton polish (``scipy.optimize.least_squares``) of the same
+   weighted complex error in the coefficients, started from SK.
+
+The polynomials are fitted in the scaled variable ``s / w0``, with ``w0`` the
+geometric mean of the measured band, so that no power of s spans more than a
+few decades (the thesis' own coefficients, 1e-80 to 1e-6, show what happens
+otherwise); the columns of each least-squares problem are normalised too.
+The denominator is monic in the scaled variable.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from ..errors import ConfigError
+from .data import FrfRecord
+from .model import Identified, fit_percent
+
+__all__ = ["fit_frf"]
+
+
+def _weights(rec: FrfRecord) -> np.ndarray:
+    w = 1.0 / np.abs(rec.h)
+    if rec.coherence is not None:
+        g = np.minimum(rec.coherence, 1.0 - 1e-9)
+        w = w * np.sqrt(g / (1.0 - g))
+    return w / np.max(w)
+
+
+def _lstsq(rows: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    a = np.vstack([rows.real, rows.imag])
+    b = np.concatenate([rhs.real, rhs.imag])
+    scale = np.linalg.norm(a, axis=0)
+    scale[scale == 0] = 1.0
+    x, *_ = np.linalg.lstsq(a / scale, b, rcond=None)
+    return x / scale
+
+
+def _split(x: np.ndarray, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unknowns -> (num ascending, den ascending with the monic s^n)."""
+    return x[: m + 1], np.concatenate([x[m + 1:], [1.0]])
+
+
+def fit_frf(rec: FrfRecord, order: int, num_order: int | None = None, iterations: int = 30) -> Identified:
+    n = order
+    m = n if num_order is None else num_order
+    if not 1 <= n <= 30:
+        raise ConfigError("--order", n, "must be between 1 and 30")
+    if not 0 <= m <= n:
+        raise ConfigError("--num-order", m, f"must be between 0 and the order {n} (a proper model)")
+    unknowns = m + 1 + n
+    if 2 * len(rec.f_hz) < 2 * unknowns:
+        raise ConfigError("--order", n, f"needs {unknowns} coefficients; {len(rec.f_hz)} frequencies cannot "
+                          "determine them (the data supports a lower order)")
+    w = 2 * np.pi * rec.f_hz
+    w0 = float(np.exp(np.mean(np.log(w))))
+    s = 1j * w / w0
+    h = rec.h
+    weight = _weights(rec)
+    sp_num = np.vander(s, m + 1, increasing=True)
+    sp_den = np.vander(s, n + 1, increasing=True)
+    denom = np.ones_like(s)
+    x = None
+    for _ in range(iterations):
+        wk = weight / np.abs(denom)
+        rows = np.hstack([sp_num, -h[:, None] * sp_den[:, :n]]) * wk[:, None]
+        rhs = h * sp_den[:, n] * wk
+        new = _lstsq(rows, rhs)
+        if x is not None and np.linalg.norm(new - x) <= 1e-10 * np.linalg.norm(new):
+            x = new
+            break
+        x = new
+        denom = sp_den @ _split(x, m, n)[1]
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        b, a = _split(p, m, n)
+        e = (sp_num @ b / (sp_den @ a) - h) * weight
+        return np.concatenate([e.real, e.imag])
+
+    sol = least_squares(residual, x, method="lm", x_scale="jac", max_nfev=200 * (unknowns + 1))
+    b, a = _split(sol.x, m, n)
+    # Back to s: coefficient i of the scaled variable is divided by w0^i; descending order.
+    num = (b / w0 ** np.arange(m + 1))[::-1]
+    den = (a / w0 ** np.arange(n + 1))[::-1]
+    lead = den[0]
+    num, den = num / lead, den / lead
+    model = Identified(kind="frf", method="levy+sk+gauss_newton", num=num, den=den,
+                       fit_percent=0.0,
+                       notes=(f"fitted in s/w0 with w0 = {w0:.6g} rad/s (geometric mean of the band)",
+                              "weights: 1/|H|" + (" x sqrt(coh/(1-coh))" if rec.coherence is not None else "")))
+    fitted = model.response(w)
+    err_db = 20 * np.log10(np.abs(fitted) / np.abs(h))
+    err_deg = np.rad2deg(np.angle(fitted / h))
+    extra = {"band_hz": [float(rec.f_hz[0]), float(rec.f_hz[-1])], "points": int(len(h)),
+             "max_mag_error_db": float(np.max(np.abs(err_db))), "max_phase_error_deg": float(np.max(np.abs(err_deg)))}
+    return Identified(kind="frf", method=model.method, num=num, den=den, fit_percent=fit_percent(h, fitted),
+                      notes=model.notes, extra=extra)

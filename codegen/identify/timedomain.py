@@ -1,0 +1,241 @@
+"""Time-domain identification from a ``t,u,y`` record (thesis ch. 3).
+
+* ``arx``: least squares on the ARX regression (Eq. 29-39),
+  ``y[k] = -a_1 y[k-1] - ... - a_n y[k-n] + b_0 u[k] + ... + b_n u[k-n]``;
+* ``armax``: the extended (pseudo-linear) least squares of §3.6: the
+  residuals of the previous pass are regressors for the noise polynomial C;
+* ``rls``: recursive least squares with a forgetting factor (Eq. 41-49), whose
+  parameter trajectory tracks a slowly drifting plant; the model reported is
+  the last estimate;
+* ``oe`` (default): an ARX start refined to the *output error*, the simulated
+  model against the measured output.  ARX is biased under output noise (its
+  equation error is coloured by A(q)); the output error is not.
+
+The discrete models are turned into continuous ones by their frequency
+response (:func:`codegen.identify.frf.fit_frf` on the discrete model over its
+reliable band).  The OE refinement is then done in continuous time, in
+pole-residue form, with each mode's exact zero-order-hold discretisation
+(``r (e^{pT} - 1) / p``, pole ``e^{pT}``) simulated by ``scipy.signal.lfilter``:
+no polynomial in z with roots crowding z = 1 is ever formed, which is what
+makes fast sampling (poles near z = 1) harmless there.  For the equation-error
+methods, the record is low-pass filtered and decimated first when the output's
+power lies far below the Nyquist frequency, and the notes say by how much.
+"""
+from __future__ import annotations
+
+import numpy as np
+import scipy.signal as sig
+from scipy.optimize import least_squares
+
+from ..errors import ConfigError
+from .data import FrfRecord, TimeRecord
+from .frf import fit_frf
+from .model import Identified, fit_percent
+
+__all__ = ["identify_time", "arx", "armax", "rls", "decimation_for", "whiteness", "supported_band"]
+
+
+def _regressors(y: np.ndarray, u: np.ndarray, n: int, e: np.ndarray | None = None, nc: int = 0):
+    """Rows phi[k] = [-y[k-1..k-n], u[k..k-n], e[k-1..k-nc]] for k = n..N-1."""
+    cols = [-y[n - i: len(y) - i] for i in range(1, n + 1)]
+    cols += [u[n - j: len(u) - j] for j in range(0, n + 1)]
+    if e is not None:
+        cols += [e[n - i: len(e) - i] for i in range(1, nc + 1)]
+    return np.column_stack(cols), y[n:]
+
+
+def _solve(phi: np.ndarray, target: np.ndarray) -> np.ndarray:
+    scale = np.linalg.norm(phi, axis=0)
+    scale[scale == 0] = 1.0
+    theta, *_ = np.linalg.lstsq(phi / scale, target, rcond=None)
+    return theta / scale
+
+
+def arx(y: np.ndarray, u: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(b, a) in powers of z^-1 (a[0] = 1)."""
+    phi, target = _regressors(y, u, n)
+    th = _solve(phi, target)
+    return th[n:], np.concatenate([[1.0], th[:n]])
+
+
+def armax(y: np.ndarray, u: np.ndarray, n: int, passes: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(b, a, c): extended least squares, C estimated from the residuals of the previous pass."""
+    b, a = arx(y, u, n)
+    e = y - sig.lfilter(b, a, u)
+    c = np.array([1.0])
+    for _ in range(passes):
+        phi, target = _regressors(y, u, n, e, n)
+        th = _solve(phi, target)
+        a = np.concatenate([[1.0], th[:n]])
+        b = th[n: 2 * n + 1]
+        c = np.concatenate([[1.0], th[2 * n + 1:]])
+        e = np.zeros_like(y)
+        e[n:] = target - phi @ th
+    return b, a, c
+
+
+def rls(y: np.ndarray, u: np.ndarray, n: int, forgetting: float = 0.999,
+        p0: float = 1e6) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(b, a, theta[k]) of the ARX regression by RLS with forgetting factor lambda (Eq. 41-49)."""
+    phi, target = _regressors(y, u, n)
+    scale = np.linalg.norm(phi, axis=0) / np.sqrt(len(phi))
+    scale[scale == 0] = 1.0
+    phi = phi / scale
+    k_params = phi.shape[1]
+    theta = np.zeros(k_params)
+    p = np.eye(k_params) * p0
+    history = np.empty((len(phi), k_params))
+    for k in range(len(phi)):
+        f = phi[k]
+        pf = p @ f
+        gain = pf / (forgetting + f @ pf)
+        theta = theta + gain * (target[k] - f @ theta)
+        p = (p - np.outer(gain, pf)) / forgetting
+        history[k] = theta / scale
+    th = theta / scale
+    return th[n:], np.concatenate([[1.0], th[:n]]), history
+
+
+def decimation_for(rec: TimeRecord) -> int:
+    """A decimation factor that keeps 25 samples per period of the frequency holding 99% of y's power."""
+    fs = 1.0 / rec.dt
+    f, pyy = sig.welch(rec.y - np.mean(rec.y), fs=fs, nperseg=min(4096, len(rec.y)))
+    cum = np.cumsum(pyy)
+    f99 = float(f[np.searchsorted(cum, 0.99 * cum[-1])])
+    return int(max(1, min(20, np.floor(fs / (25.0 * max(f99, fs / len(rec.y)))))))
+
+
+def supported_band(rec: TimeRecord, threshold: float = 0.9) -> tuple[float, float]:
+    """The frequencies where the input-output coherence of the record exceeds ``threshold``."""
+    fs = 1.0 / rec.dt
+    f, coh = sig.coherence(rec.u, rec.y, fs=fs, nperseg=min(1024, len(rec.y) // 4))
+    good = np.flatnonzero((coh >= threshold) & (f > 0))
+    if good.size == 0:
+        raise ConfigError("DATA column y", "", "shows no coherence with u anywhere: nothing can be identified")
+    return float(f[good[0]]), float(f[good[-1]])
+
+
+def whiteness(e: np.ndarray, lags: int = 25) -> dict:
+    """Normalised autocorrelation of the residuals at lags 1..``lags`` against the 99% band 2.58/sqrt(N)."""
+    e = e - np.mean(e)
+    n = len(e)
+    r0 = float(e @ e)
+    r = np.array([float(e[:-k] @ e[k:]) / r0 for k in range(1, lags + 1)])
+    bound = 2.58 / np.sqrt(n)
+    return {"lags": lags, "bound": bound, "max_abs_autocorrelation": float(np.max(np.abs(r))),
+            "outside": int(np.sum(np.abs(r) > bound)), "white": bool(np.sum(np.abs(r) > bound) <= 1)}
+
+
+def _discrete_to_continuous(b: np.ndarray, a: np.ndarray, dt: float, order: int, band: tuple[float, float]):
+    """A continuous model of the discrete (b, a) by fitting its response over the band (below 0.4 fs)."""
+    hi = min(band[1], 0.4 / dt)
+    lo = max(band[0], hi * 1e-3)
+    f = np.logspace(np.log10(lo), np.log10(hi), 200)
+    _, h = sig.freqz(b, a, worN=2 * np.pi * f * dt)
+    h = h * np.exp(1j * np.pi * f * dt)   # the ZOH's half-sample delay, which no rational model of order n holds
+    return fit_frf(FrfRecord(f, h, None), order)
+
+
+def _modes(model: Identified):
+    """Continuous pole-residue form (poles with Im >= 0, residues, feedthrough)."""
+    num, den = model.num, model.den
+    d = 0.0
+    if len(np.trim_zeros(num, "f")) == len(den):
+        d = float(num[0] / den[0])
+        num = np.polysub(num, d * den)
+    r, p, _ = sig.residue(num, den)
+    keep = p.imag >= -1e-9 * np.abs(p)
+    return p[keep], r[keep], d
+
+
+def _simulate(p: np.ndarray, r: np.ndarray, d: float, u: np.ndarray, dt: float) -> np.ndarray:
+    y = d * u
+    for pi, ri in zip(p, r):
+        z = np.exp(pi * dt)
+        g = ri * (z - 1.0) / pi
+        part = sig.lfilter([0.0, g], [1.0, -z], u)
+        y = y + (2.0 * part.real if abs(pi.imag) > 0 else part.real)
+    return y
+
+
+def _pack(p, r, d):
+    return np.concatenate([p.real, p.imag, r.real, r.imag, [d]])
+
+
+def _unpack(x, n):
+    p = x[:n] + 1j * x[n:2 * n]
+    r = x[2 * n:3 * n] + 1j * x[3 * n:4 * n]
+    return p, r, float(x[4 * n])
+
+
+def _from_modes(p, r, d) -> tuple[np.ndarray, np.ndarray]:
+    full_p, full_r = [], []
+    for pi, ri in zip(p, r):
+        full_p.append(pi)
+        full_r.append(ri)
+        if abs(pi.imag) > 0:
+            full_p.append(np.conj(pi))
+            full_r.append(np.conj(ri))
+    num, den = sig.invres(full_r, full_p, [d] if d else [])
+    return np.real(num), np.real(den)
+
+
+def identify_time(rec: TimeRecord, order: int, method: str = "oe", forgetting: float = 0.999) -> Identified:
+    if not 1 <= order <= 20:
+        raise ConfigError("--order", order, "must be between 1 and 20")
+    if len(rec.y) < 20 * (2 * order + 2):
+        raise ConfigError("--order", order, f"needs {2 * order + 1} parameters; {len(rec.y)} samples are too "
+                          "few to determine them (at least 20 per parameter)")
+    u = rec.u - np.mean(rec.u)
+    y = rec.y - np.mean(rec.y)
+    band = supported_band(rec)
+    notes = [f"means removed (u {np.mean(rec.u):.4g}, y {np.mean(rec.y):.4g})",
+             f"coherence above 0.9 from {band[0]:.4g} to {band[1]:.4g} Hz"]
+    dec = decimation_for(rec)
+    yd, ud, dt = y, u, rec.dt
+    if dec > 1:
+        yd = sig.decimate(y, dec, ftype="fir", zero_phase=True)
+        ud = sig.decimate(u, dec, ftype="fir", zero_phase=True)
+        dt = rec.dt * dec
+        notes.append(f"fast sampling: low-pass filtered and decimated by {dec} (to {1 / dt:.4g} Hz) for the "
+                     "equation-error estimate; 99% of the output's power lies below fs/25 there")
+    extra: dict = {}
+    if method == "armax":
+        b, a, c = armax(yd, ud, order)
+        extra["c"] = [float(v) for v in c]
+    elif method == "rls":
+        b, a, hist = rls(yd, ud, order, forgetting)
+        extra["forgetting"] = forgetting
+        extra["theta_drift"] = float(np.linalg.norm(hist[-1] - hist[len(hist) // 2]) / np.linalg.norm(hist[-1]))
+    else:
+        b, a = arx(yd, ud, order)
+    band_dec = (band[0], min(band[1], 0.4 / dt))
+    start = _discrete_to_continuous(b, a, dt, order, band_dec)
+    name = {"arx": "arx_ls", "armax": "armax_els", "rls": "rls", "oe": "arx_ls+output_error"}[method]
+    model = start
+    if method == "oe":
+        p, r, d = _modes(start)
+        n = len(p)
+
+        def residual(x):
+            pp, rr, dd = _unpack(x, n)
+            if np.any(pp.real >= 0):   # the search may step across the imaginary axis: refuse that step
+                return np.full(len(y), 1e3)
+            with np.errstate(over="ignore", invalid="ignore"):
+                e = (_simulate(pp, rr, dd, u, rec.dt) - y) / np.std(y)
+            return np.where(np.isfinite(e), e, 1e3)
+
+        x0 = _pack(p, r, d)
+        sol = least_squares(residual, x0, x_scale=np.maximum(np.abs(x0), 1e-12 * np.max(np.abs(x0))),
+                            max_nfev=400)
+        pp, rr, dd = _unpack(sol.x, n)
+        num, den = _from_modes(pp, rr, dd)
+        model = Identified("time", name, num / den[0], den / den[0], 0.0)
+        notes.append("output-error refinement in continuous pole-residue form, exact ZOH per mode, at the "
+                     f"record's own rate ({1 / rec.dt:.4g} Hz)")
+    y_model = _simulate(*_modes(model), u, rec.dt)
+    resid = y - y_model
+    extra.update({"band_hz": list(band), "decimation": dec, "samples": int(len(y)),
+                  "residual_whiteness": whiteness(resid)})
+    return Identified(kind="time", method=name, num=model.num, den=model.den, fit_percent=fit_percent(y, y_model),
+                      notes=tuple(notes), extra=extra)

@@ -1,0 +1,306 @@
+"""From measurements to the plant section (issue [5/5]): identification, reduction, checks, the PZT calculator."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import scipy.signal as sig
+
+from codegen import config
+from codegen.identify.data import FrfRecord, TimeRecord
+from codegen.identify.excite import excitation
+from codegen.identify.frf import fit_frf
+from codegen.identify.pzt import bimorph, materials
+from codegen.identify.reduce import Reduced, balanced_truncation, modal_ss, reflect_unstable
+from codegen.identify.timedomain import identify_time, rls
+from codegen.plant import model_poles_zeros, model_response
+from codegen.spec import TfModel
+
+from conftest import EXAMPLE, example_text
+
+# The thesis' high-order fits (§6.3), exactly as printed.
+VCM9 = TfModel((9.159e-014, 8.132e-012),
+               (1.788e-048, 8.236e-044, 2.493e-037, 9.52e-033, 8.076e-027, 2.537e-022, 3.715e-018, 6.76e-016,
+                1.835e-012, 1.766e-010))
+PZT14 = TfModel((9.87e-080, 2.15e-075, 1.24e-068, 4.651e-064, 5.459e-058, 2.46e-053, 9.866e-048, 4.794e-043,
+                 8.265e-038, 3.628e-033, 2.888e-028, 8.843e-024, 3.849e-019, 3.523e-015, 1.97e-010),
+                (1.235e-074, 6.026e-070, 1.704e-063, 5.648e-059, 7.804e-053, 1.622e-048, 1.449e-042, 1.71e-038,
+                 1.145e-032, 7.346e-029, 3.902e-023, 1.222e-019, 4.767e-014, 2.868e-011, 2.98e-006))
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "codegen", *args], capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def plants():
+    d = config.load(EXAMPLE)
+    return {a: d.plants[a].model for a in ("vcm", "pzt")}
+
+
+def _resonances(poles, damping_below=0.2):
+    p = [x for x in poles if x.imag > 0 and -x.real / abs(x) < damping_below]
+    return np.sort(np.abs(p)) / (2 * np.pi)
+
+
+def _check_response(model, truth, f_lo, f_hi, db=1.5, deg=10.0):
+    f = np.geomspace(f_lo, f_hi, 400)
+    ratio = model.response(2 * np.pi * f) / model_response(truth, 2 * np.pi * f)
+    assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) <= db
+    assert np.max(np.abs(np.rad2deg(np.angle(ratio)))) <= deg
+
+
+def _check_resonances(model, truth):
+    want = _resonances(model_poles_zeros(truth)[0])
+    got = _resonances(model.poles)
+    assert len(got) == len(want)
+    assert np.all(np.abs(got / want - 1) <= 0.02)
+
+
+# --------------------------------------------------------------------------- FRF
+@pytest.mark.parametrize("actuator, band, num_order", [("vcm", (10, 5000), 1), ("pzt", (100, 20000), 4)])
+def test_frf_fit_of_the_thesis_models(plants, actuator, band, num_order):
+    """300 points, 1% complex noise: within 1.5 dB and 10 deg over the band, resonances within 2%."""
+    rng = np.random.default_rng(7)
+    f = np.geomspace(*band, 300)
+    h = model_response(plants[actuator], 2 * np.pi * f)
+    noisy = h * (1 + 0.01 * (rng.normal(size=300) + 1j * rng.normal(size=300)) / np.sqrt(2))
+    for m in (num_order, None):   # the true numerator order, and the default (= order)
+        model = fit_frf(FrfRecord(f, noisy, None), 4, m)
+        _check_response(model, plants[actuator], *band)
+        _check_resonances(model, plants[actuator])
+        assert model.fit_percent > 95
+
+
+def test_frf_coherence_weights_the_bad_points(plants):
+    """Own case: a band of poor coherence with 30% errors; the weights keep the fit on the good data."""
+    rng = np.random.default_rng(8)
+    f = np.geomspace(100, 20000, 300)
+    h = model_response(plants["pzt"], 2 * np.pi * f)
+    coh = np.where((f > 3000) & (f < 4000), 0.3, 0.999)
+    err = np.where(coh < 0.5, 0.3, 0.005)
+    noisy = h * (1 + err * (rng.normal(size=300) + 1j * rng.normal(size=300)) / np.sqrt(2))
+    weighted = fit_frf(FrfRecord(f, noisy, coh), 4)
+    _check_response(weighted, plants["pzt"], 100, 20000, db=0.5, deg=3.0)
+    _check_resonances(weighted, plants["pzt"])
+
+
+# --------------------------------------------------------------------------- time domain
+def _record(truth, fs, n, seed, noise=0.02, hold=1, drift=None):
+    rng = np.random.default_rng(seed)
+    u = np.repeat(rng.choice([-1.0, 1.0], n // hold + 1), hold)[:n]
+    num, den = np.array(truth.num), np.array(truth.den)
+    b, a, _ = sig.cont2discrete((num / den[0], den / den[0]), 1 / fs, method="zoh")
+    y = sig.lfilter(np.ravel(b), a, u)
+    if drift is not None:
+        y = y * np.where(np.arange(n) < n // 2, 1.0, drift)
+    y = y + noise * np.std(y) * rng.normal(size=n)
+    return TimeRecord(np.arange(n) / fs, u, y)
+
+
+@pytest.mark.parametrize("actuator", ["vcm", "pzt"])
+def test_time_domain_identification_of_the_thesis_models(plants, actuator):
+    """Random binary at 20 kHz, 2% output noise: within 1.5 dB and 10 deg where the data is coherent."""
+    rec = _record(plants[actuator], 20000.0, 40000, seed=3, hold=4 if actuator == "vcm" else 1)
+    model = identify_time(rec, 4)
+    lo, hi = model.extra["band_hz"]
+    assert hi > 400
+    _check_response(model, plants[actuator], lo, hi)
+    _check_resonances(model, plants[actuator])
+    assert model.extra["residual_whiteness"]["white"]
+    assert model.fit_percent > 95
+
+
+def test_fast_sampling_is_decimated_and_said(plants):
+    rec = _record(plants["vcm"], 20000.0, 40000, seed=4, hold=4)
+    model = identify_time(rec, 4, method="arx")
+    assert model.extra["decimation"] > 1
+    assert any("decimated by" in n for n in model.notes)
+
+
+def test_output_error_beats_arx_under_output_noise(plants):
+    """Own case: 10% output noise biases ARX (its equation error is A(q)-coloured); OE is not biased."""
+    rec = _record(plants["pzt"], 20000.0, 40000, seed=5, noise=0.10)
+    f = np.geomspace(100, 9000, 200)
+    truth = model_response(plants["pzt"], 2 * np.pi * f)
+    errors = {}
+    for method in ("arx", "oe"):
+        m = identify_time(rec, 4, method=method)
+        errors[method] = np.max(np.abs(20 * np.log10(np.abs(m.response(2 * np.pi * f) / truth))))
+    assert errors["oe"] < errors["arx"]
+    assert errors["oe"] < 1.0
+
+
+def test_armax_runs_and_reports_its_noise_model(plants):
+    rec = _record(plants["pzt"], 20000.0, 20000, seed=6)
+    m = identify_time(rec, 4, method="armax")
+    assert len(m.extra["c"]) == 5 and m.extra["c"][0] == 1.0
+    _check_resonances(m, plants["pzt"])
+
+
+def test_rls_tracks_a_drifting_plant(plants):
+    """The plant's gain drops 20% halfway; RLS with forgetting (memory ~200 samples) ends at the new response,
+    plain least squares (lambda = 1) between the two.  Compared at 1 kHz, the middle of the PZT's band."""
+    rec = _record(plants["pzt"], 20000.0, 40000, seed=9, noise=0.01, drift=0.8)
+    z = np.exp(-1j * 2 * np.pi * 1000 / 20000)
+    gain = lambda b, a: abs(np.polyval(b[::-1], z) / np.polyval(a[::-1], z))
+    truth = 0.8 * abs(model_response(plants["pzt"], np.array([2 * np.pi * 1000]))[0])
+    b, a, _ = rls(rec.y, rec.u, 4, forgetting=0.995)
+    b1, a1, _ = rls(rec.y, rec.u, 4, forgetting=1.0)
+    assert abs(gain(b, a) / truth - 1) < 0.03
+    assert abs(gain(b1, a1) / truth - 1) > 0.05
+
+
+# --------------------------------------------------------------------------- reduction and checks
+def _full(model: TfModel, reflect: bool):
+    p, z = model_poles_zeros(model)
+    changed = []
+    if reflect:
+        p, changed = reflect_unstable(p)
+    a, b, c, d = modal_ss(z, p, 1.0)
+    w0 = np.array([2 * np.pi * 1.0])
+    g = (model_response(model, w0)[0] / Reduced(a, b, c, d, np.array([]), 0.0).response(w0)[0]).real
+    return modal_ss(z, p, float(g)), changed
+
+
+@pytest.mark.parametrize("model, reflect", [(VCM9, False), (PZT14, True)])
+def test_balanced_truncation_of_the_thesis_high_order_models(model, reflect):
+    (a, b, c, d), changed = _full(model, reflect)
+    if reflect:   # the 14th-order PZT's fitted pair near 10.45 kHz is unstable
+        assert len(changed) == 1 and abs(changed[0]["frequency_hz"] - 10450) < 20
+    red = balanced_truncation(a, b, c, d, 4)
+    assert red.a.shape == (4, 4) and np.all(np.linalg.eigvals(red.a).real < 0)
+    assert np.all(np.diff(red.hankel) <= 0)
+    w = 2 * np.pi * np.geomspace(1, 2e5, 600)
+    full = Reduced(a, b, c, d, red.hankel, 0.0)
+    err = np.max(np.abs(full.response(w) - red.response(w)))
+    assert err <= red.bound * (1 + 1e-6)
+    with pytest.raises(ValueError):   # unstable: refused until reflected
+        balanced_truncation(*_full(PZT14, False)[0], 4)
+
+
+def test_unstable_fits_are_flagged_and_reflected_by_the_cli(tmp_path):
+    f = np.geomspace(100, 30000, 400)
+    h = model_response(PZT14, 2 * np.pi * f)
+    csv = tmp_path / "pzt14.csv"
+    csv.write_text("f_hz,mag_db,phase_deg\n" + "".join(
+        f"{float(a)!r},{float(20 * np.log10(abs(x)))!r},{float(np.rad2deg(np.angle(x)))!r}\n" for a, x in zip(f, h)))
+    out = tmp_path / "id.json"
+    proc = _cli("identify", str(csv), "--order", "14", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["unstable_poles"], "the fit of an unstable model must flag it"
+    proc = _cli("identify", str(csv), "--order", "14", "--write-plant", str(tmp_path / "p.toml"))
+    assert proc.returncode == 2 and "--reflect-unstable" in proc.stderr and not (tmp_path / "p.toml").exists()
+    proc = _cli("identify", str(csv), "--order", "14", "--reflect-unstable", "--reduce", "4", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["reflected"] and len(doc["den"]) == 5 and doc["reduction"]["hinf_error_bound"] > 0
+    assert all(p[0] < 0 for p in doc["poles"])
+
+
+# --------------------------------------------------------------------------- CLI, the plant section, bad input
+def test_identify_writes_a_plant_the_drive_runs(plants, tmp_path):
+    """FRF of the thesis VCM -> --write-plant -> spliced into the shipped drive -> `servogen run` passes."""
+    rng = np.random.default_rng(11)
+    f = np.geomspace(10, 5000, 300)
+    h = model_response(plants["vcm"], 2 * np.pi * f) * (1 + 0.01 * (rng.normal(size=300) + 1j * rng.normal(size=300)))
+    csv = tmp_path / "vcm.csv"
+    csv.write_text("f_hz,re,im\n" + "".join(f"{float(a)!r},{float(x.real)!r},{float(x.imag)!r}\n" for a, x in zip(f, h)))
+    section = tmp_path / "vcm_plant.toml"
+    out = tmp_path / "id.json"
+    proc = _cli("identify", str(csv), "--order", "4", "--num-order", "1", "--output-unit-m", "1e-3",
+                "--write-plant", str(section), "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["kind"] == "frf" and len(doc["den"]) == 5 and len(doc["poles"]) == 4 and doc["fit_percent"] > 95
+    text = example_text()
+    start = text.index("[plants.vcm]")
+    end = text.index("\n[", start + 1)
+    drive = tmp_path / "identified.toml"
+    drive.write_text(text[:start] + section.read_text() + text[end + 1:])
+    config.load(drive)   # accepted as it is
+    proc = _cli("run", str(drive), "--out", str(tmp_path / "build"), "--cache-dir", str(tmp_path / "cache"))
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr
+
+
+@pytest.mark.parametrize("content, where", [
+    ("x,u,y\n0,1,2\n", "header"),
+    ("t,u,y\n" + "".join(f"{k * 1e-4},{(-1) ** k},0.5\n" for k in range(30)).replace("0.5\n", "abc\n", 1), "column y, row 2"),
+    ("f_hz,re,im\n1,1,0\n2,nan,0\n3,1,0\n4,1,0\n5,1,0\n", "column re, row 3"),
+    ("f_hz,mag_db,phase_deg\n1,0,0\n3,0,0\n2,0,0\n4,0,0\n5,0,0\n", "column f_hz, row 4"),
+    ("t,u,y\n0,1,0\n1e-4,-1,0\n", "rows"),
+    ("f_hz,re,im\n" + "".join(f"{k},1,0\n" for k in range(1, 8)), "--order"),
+])
+def test_bad_data_gets_one_line_naming_the_column_or_row(tmp_path, content, where):
+    csv = tmp_path / "bad.csv"
+    csv.write_text(content)
+    out = tmp_path / "out.json"
+    proc = _cli("identify", str(csv), "--order", "4", "--json", str(out), "--write-plant", str(tmp_path / "p.toml"))
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr and where in proc.stderr
+    assert not out.exists() and not (tmp_path / "p.toml").exists()
+
+
+# --------------------------------------------------------------------------- excitation
+def test_excitation_signals(tmp_path):
+    fs = 20000.0
+    _, step = excitation("step", fs, 0.1)
+    assert step[0] == 0 and step[-1] == 1
+    _, binary = excitation("binary", fs, 0.1, amplitude=2.0, seed=1)
+    assert set(np.unique(binary)) == {-2.0, 2.0}
+    _, noise = excitation("noise", fs, 1.0, seed=2, band_hz=1000)
+    f, p = sig.welch(noise, fs=fs)
+    assert np.mean(p[f > 8000]) < 0.1 * np.mean(p[f < 200])   # the ARMA low-pass
+    _, sines = excitation("sines", fs, 1.0, band_hz=5000, lines=20)
+    # crest factor under 5; the 20 lines in phase would peak at sqrt(2 x 20) = 6.3 times their RMS
+    assert np.max(np.abs(sines)) == pytest.approx(1.0) and np.sqrt(np.mean(sines ** 2)) > 0.2
+    out = tmp_path / "u.csv"
+    proc = _cli("excite", "--kind", "binary", "--fs", "20000", "--duration", "0.01", "-o", str(out))
+    assert proc.returncode == 0 and out.read_text().startswith("t,u\n") and len(out.read_text().splitlines()) == 201
+
+
+# --------------------------------------------------------------------------- PZT calculator
+def test_pzt_calculator_against_eq_60_61(tmp_path):
+    r = bimorph("S-2", 15, 1, 120)
+    assert r.displacement_m == pytest.approx(3 * 460e-12 * 120 * 0.015 ** 2 / (2 * 0.001 ** 2))   # 18.63 um
+    assert r.displacement_m == pytest.approx(18.63e-6, rel=1e-3)
+    assert r.resonance_hz == pytest.approx(0.001 * 2020 / (3 * 0.015 ** 2))   # 2992.59 Hz
+    out = tmp_path / "pzt.json"
+    proc = _cli("pzt", "--material", "S-2", "--length-mm", "15", "--thickness-mm", "1", "--voltage", "120",
+                "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert {"displacement_m", "resonance_hz"} <= set(doc)
+    assert "1000 times" in doc["thesis_printed"]["slip"]
+    half = bimorph("S-2", 15, 1, 120, d31_pm_per_v=230)
+    assert half.displacement_m == pytest.approx(r.displacement_m / 2)
+
+
+def test_the_material_table_reproduces_the_figure_rows():
+    """Fig. 6.3's resonance and displacement rows are Eq. 61 and 60 at 15 mm x 1 mm, 120 V (the latter in um)."""
+    rows = [m for m in materials().values() if m.printed_displacement_nm is not None]
+    assert len(rows) == 9
+    for m in rows:
+        r = bimorph(m.name, 15, 1, 120)
+        assert abs(r.resonance_hz - m.printed_resonance_hz) <= 1.0, m.name
+        assert abs(r.displacement_m * 1e6 - m.printed_displacement_nm) <= 0.02, m.name
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--material", "S-6"], "--material"),
+    (["--material", "S-1"], "--material"),
+    (["--material", "S-2", "--length-mm", "0"], "--length-mm"),
+    (["--material", "S-2", "--thickness-mm", "20"], "--thickness-mm"),
+])
+def test_pzt_bad_input(args, field):
+    base = {"--length-mm": "15", "--thickness-mm": "1", "--voltage": "120"}
+    for k in list(base):
+        if k in args:
+            base.pop(k)
+    flat = [x for kv in base.items() for x in kv]
+    proc = _cli("pzt", *args, *flat)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1 and field in proc.stderr
