@@ -6,10 +6,8 @@ naming the field and its value; no traceback, and nothing written).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import shutil
 import sys
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Sequence
@@ -23,7 +21,6 @@ from .output import commit_files, json_text, staged_dir, write_json
 from .pipeline import Build, build
 from .report import design_json
 from .resources import default_config, runtime_dir
-from .target.cross import CPU_FLAGS
 
 __all__ = ["main"]
 
@@ -169,35 +166,6 @@ def _summary_bench(f: dict) -> str:
         f"verify {st['verify']:.2f} s"])
 
 
-def _summary_cross(image) -> str:
-    return (f"servogen cross: {image.elf} ({image.compiler}, {' '.join(CPU_FLAGS)})\n"
-            f"  flash {image.flash_bytes} bytes, RAM {image.ram_bytes} bytes "
-            f"(+ {image.stack_reserve_bytes} bytes reserved for the stack)")
-
-
-def _summary_pil(r) -> str:
-    verdict = "PASS" if r.passed else "FAIL"
-    lines = [f"servogen pil: cortex-m4 ({r.compiler}), {r.samples} samples in {len(r.scenarios)} scenarios, "
-             f"{r.mismatches} mismatches against the host build (outputs and final state): {verdict}",
-             f"  servo_step: {r.instructions_mean:.0f} instructions mean, {r.instructions_max} max; "
-             f"CPU load {100 * r.cpu_fraction:.1f}% of {r.mhz:g} MHz at {r.fs_hz:g} Hz "
-             f"(budget {100 * r.budget:g}%, instructions as cycles)",
-             f"  flash {r.image.flash_bytes} bytes, RAM {r.image.ram_bytes} bytes"]
-    if r.profile:
-        kinds = r.per_kind()
-        top = ", ".join(f"{k} {v['instructions']:.0f} ({v['ops']})" for k, v in list(kinds.items())[:6])
-        lines.append(f"  where they go (instructions per call, number of ops): {top}")
-        if r.biquad_instructions is not None:
-            lines.append(f"  one second-order DF-I section (5 products, 64-bit accumulator, rounding): "
-                         f"{r.biquad_instructions:g} instructions")
-    for s in r.scenarios:
-        first = f" (first at sample {s.first_mismatch})" if s.first_mismatch is not None else ""
-        lines.append(f"    {s.name:21s} {s.samples:7d} samples, {s.mismatches} mismatches{first}, state "
-                     f"{'equal' if s.state_equal else 'DIFFERS'}, {s.instructions_mean:.0f} / {s.instructions_max} "
-                     "instructions mean / max")
-    return "\n".join(lines)
-
-
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
@@ -272,40 +240,18 @@ def _run(args: argparse.Namespace) -> int:
         if args.json != "-":
             print(_summary_bench(figures))
         return EXIT_OK
-    if args.command == "cross":
-        b = _load(args.config)
-        out = Path(args.output) if args.output else Path("build") / "cortex-m4" / b.drive.name
-        image = _cross(b, out)
-        if args.json:
-            write_json(args.json, {"target": "cortex-m4", "compiler": image.compiler, "elf": str(image.elf),
-                                   "flags": list(image.flags), "flash_bytes": image.flash_bytes,
-                                   "ram_bytes": image.ram_bytes, "stack_reserve_bytes": image.stack_reserve_bytes})
-        if args.json != "-":
-            print(_summary_cross(image))
-        return EXIT_OK
-    if args.command == "pil":
-        return _pil(args)
+    if args.command in ("cross", "pil"):
+        from .target.commands import cross_command, pil_command
+        return (cross_command if args.command == "cross" else pil_command)(args)
+    if args.command == "pzt":
+        from .identify.pzt import pzt_command
+        return pzt_command(args)
     if args.command == "identify":
         from .identify.run import identify_command
         return identify_command(args)
     if args.command == "excite":
         from .identify.excite import excite_command
         return excite_command(args)
-    if args.command == "pzt":
-        from .identify.pzt import bimorph
-        r = bimorph(args.material, args.length_mm, args.thickness_mm, args.voltage, args.d31_pm_per_v)
-        if args.json:
-            write_json(args.json, r.as_json())
-        if args.json != "-":
-            print(f"servogen pzt: {r.material.name}, {r.length_m * 1e3:g} mm x {r.thickness_m * 1e3:g} mm bimorph "
-                  f"at {r.voltage_v:g} V\n"
-                  f"  displacement {r.displacement_m:.4g} m ({r.displacement_m * 1e6:.4g} um; Eq. 60 with "
-                  f"{r.coefficient_m_per_v * 1e12:g} pm/V, {r.coefficient_source})\n"
-                  f"  resonance {r.resonance_hz:.6g} Hz (Eq. 61, N_p = {r.material.frequency_constant_hz_m:g} Hz*m)")
-            if r.material.printed_displacement_nm is not None:
-                print(f"  Fig. 6.3 prints {r.material.printed_displacement_nm:g} 'nm' at 15 mm x 1 mm and 120 V; "
-                      "the formula's units give micrometres (x1000)")
-        return EXIT_OK
     # run
     b = _load(args.config)
     out = Path(args.out) if args.out else Path("build") / b.drive.name
@@ -323,46 +269,6 @@ def _run(args: argparse.Namespace) -> int:
     print(_summary_verify(report))
     print(f"  wrote {out}/: {', '.join(sorted(b.files))}, servogen_fixed.h, design.json, verify.json, dump/")
     return EXIT_OK if report.passed else EXIT_FAILED
-
-
-def _cross(b: Build, out: Path):
-    from .target.cross import build_image
-    if out.exists() and not out.is_dir():
-        raise ConfigError("--output", str(out), "exists and is not a directory")
-    with staged_dir(out) as work:
-        image = build_image(b.files, b.drive.prefix, work)
-    return dataclasses.replace(image, elf=out / image.elf.name)
-
-
-def _pil(args: argparse.Namespace) -> int:
-    from .target.cross import build_image, cross_compiler, image_from_elf
-    from .target.pil import MIN_SAMPLES, pil
-    if args.samples is not None and args.samples < MIN_SAMPLES:
-        raise ConfigError("--samples", args.samples, f"must be at least {MIN_SAMPLES}")
-    if args.elf and not Path(args.elf).is_file():
-        raise ConfigError("--elf", args.elf, "is not a file")
-    b = _load(args.config)
-    harness = build_harness(b.files, b.drive.prefix, Path(args.cache_dir) if args.cache_dir else default_cache_dir())
-    with tempfile.TemporaryDirectory(prefix="servogen-pil-") as tmp:
-        if args.elf:
-            image = image_from_elf(Path(args.elf))
-        else:
-            cross_compiler()
-            image = build_image(b.files, b.drive.prefix, Path(tmp))
-        report = pil(b, harness, image, args.samples)
-    if args.json:
-        write_json(args.json, report.as_json())
-    if args.json != "-":
-        print(_summary_pil(report))
-    if not report.passed:
-        why = [f"{report.mismatches} mismatches"] if report.mismatches else []
-        if report.cpu_fraction > report.budget:
-            why.append(f"worst-case servo_step {report.instructions_max} instructions = "
-                       f"{100 * report.cpu_fraction:.1f}% of {report.mhz:g} MHz at {report.fs_hz:g} Hz, over the "
-                       f"budget target.cpu_budget = {report.budget:g}")
-        print(f"servogen: pil failed: {'; '.join(why)}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
 
 
 _NUMERICAL = (FloatingPointError, OverflowError, ZeroDivisionError, np.linalg.LinAlgError)

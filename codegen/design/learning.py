@@ -161,7 +161,7 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     lq = herrmann_order(Q_FLATNESS, spec.memory_cutoff_hz, fs)
     f, r = split_taps(lf)
     q = herrmann_taps(Q_FLATNESS, lq)
-    hq, hf, hr = (len(q) - 1) // 2, (len(f) - 1) // 2, (len(r) - 1) // 2
+    hq = (len(q) - 1) // 2
     # The increment is Q-filtered too: the PZT path's inverse has a gain of
     # ~2000 near Nyquist, and sensor noise learned there would saturate the memory.
     shares = {"vcm": np.convolve(f, q), "pzt": np.convolve(r, q)}

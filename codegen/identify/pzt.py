@@ -30,8 +30,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..output import write_json
 
-__all__ = ["Material", "BimorphResult", "materials", "bimorph"]
+__all__ = ["Material", "BimorphResult", "materials", "bimorph", "pzt_command"]
 
 _TABLE = Path(__file__).with_name("pzt_materials.toml")
 
@@ -131,3 +132,20 @@ def bimorph(material: str, length_mm: float, thickness_mm: float, voltage_v: flo
     displacement = 3.0 * coef * abs(voltage_v) * length ** 2 / (2.0 * thickness ** 2)
     resonance = thickness * m.frequency_constant_hz_m / (3.0 * length ** 2)
     return BimorphResult(m, length, thickness, voltage_v, coef, source, displacement, resonance)
+
+
+def pzt_command(args) -> int:
+    """``servogen pzt``: print the result, and write it with ``--json``."""
+    r = bimorph(args.material, args.length_mm, args.thickness_mm, args.voltage, args.d31_pm_per_v)
+    if args.json:
+        write_json(args.json, r.as_json())
+    if args.json != "-":
+        print(f"servogen pzt: {r.material.name}, {r.length_m * 1e3:g} mm x {r.thickness_m * 1e3:g} mm bimorph "
+              f"at {r.voltage_v:g} V\n"
+              f"  displacement {r.displacement_m:.4g} m ({r.displacement_m * 1e6:.4g} um; Eq. 60 with "
+              f"{r.coefficient_m_per_v * 1e12:g} pm/V, {r.coefficient_source})\n"
+              f"  resonance {r.resonance_hz:.6g} Hz (Eq. 61, N_p = {r.material.frequency_constant_hz_m:g} Hz*m)")
+        if r.material.printed_displacement_nm is not None:
+            print(f"  Fig. 6.3 prints {r.material.printed_displacement_nm:g} 'nm' at 15 mm x 1 mm and 120 V; "
+                  "the formula's units give micrometres (x1000)")
+    return 0

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import re
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -30,7 +29,7 @@ from ..pipeline import Build
 from ..verify.scenarios import sample
 from .cross import CrossImage
 from .emulator import CortexM4
-from .profile import ENTRY, HISTORIES, LineProfile
+from .profile import LineProfile
 
 __all__ = ["MIN_SAMPLES", "PilScenario", "PilReport", "pil", "host_state"]
 
