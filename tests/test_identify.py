@@ -199,6 +199,8 @@ def test_unstable_fits_are_flagged_and_reflected_by_the_cli(tmp_path):
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert doc["reflected"] and len(doc["den"]) == 5 and doc["reduction"]["hinf_error_bound"] > 0
+    # the reduced model's fit is measured against the data again, not inherited
+    assert doc["fit_percent"] != doc["reduction"]["fit_percent_before"] and doc["max_mag_error_db"] > 0
     assert all(p[0] < 0 for p in doc["poles"])
 
 

@@ -9,10 +9,10 @@ from ..errors import ConfigError
 from ..output import commit_files, json_text, write_json
 from .data import FrfRecord, read_csv
 from .frf import fit_frf
-from .model import Identified
+from .model import Identified, fit_percent
 from .plantfile import plant_section
 from .reduce import balanced_truncation, modal_ss, reduced_identified, reflect_unstable
-from .timedomain import identify_time
+from .timedomain import identify_time, simulate, whiteness
 
 __all__ = ["identify", "identify_command"]
 
@@ -25,6 +25,22 @@ def _reflected(model: Identified) -> tuple[Identified, list[dict]]:
     # The mirrored pair keeps |H(jw)|: rescale the numerator so the leading coefficients stay put.
     return Identified(model.kind, model.method, model.num / model.den[0], den, model.fit_percent, model.notes,
                       dict(model.extra)), changed
+
+
+def _refit(model: Identified, rec) -> Identified:
+    """The fit figures of a changed (reduced) model, against the data again."""
+    extra = dict(model.extra)
+    if isinstance(rec, FrfRecord):
+        fitted = model.response(2 * np.pi * rec.f_hz)
+        fit = fit_percent(rec.h, fitted)
+        extra["max_mag_error_db"] = float(np.max(np.abs(20 * np.log10(np.abs(fitted / rec.h)))))
+        extra["max_phase_error_deg"] = float(np.max(np.abs(np.rad2deg(np.angle(fitted / rec.h)))))
+    else:
+        u, y = rec.u - np.mean(rec.u), rec.y - np.mean(rec.y)
+        y_model = simulate(model, u, rec.dt)
+        fit = fit_percent(y, y_model)
+        extra["residual_whiteness"] = whiteness(y - y_model)
+    return Identified(model.kind, model.method, model.num, model.den, fit, model.notes, extra)
 
 
 def identify(data: Path, order: int, num_order: int | None = None, method: str = "oe", forgetting: float = 0.999,
@@ -57,8 +73,8 @@ def identify(data: Path, order: int, num_order: int | None = None, method: str =
         reduced = reduced_identified(red, model, model.method + f"+balanced_truncation({n}->{reduce_to})")
         reduced.extra["reduction"] = {"from_order": n, "to_order": reduce_to,
                                       "hankel_singular_values": [float(v) for v in red.hankel],
-                                      "hinf_error_bound": red.bound}
-        model = reduced
+                                      "hinf_error_bound": red.bound, "fit_percent_before": model.fit_percent}
+        model = _refit(reduced, rec)
     return model
 
 

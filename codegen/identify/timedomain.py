@@ -32,7 +32,7 @@ from .data import FrfRecord, TimeRecord
 from .frf import fit_frf
 from .model import Identified, fit_percent
 
-__all__ = ["identify_time", "arx", "armax", "rls", "decimation_for", "whiteness", "supported_band"]
+__all__ = ["identify_time", "arx", "armax", "rls", "decimation_for", "whiteness", "supported_band", "simulate"]
 
 
 def _regressors(y: np.ndarray, u: np.ndarray, n: int, e: np.ndarray | None = None, nc: int = 0):
@@ -158,6 +158,11 @@ def _simulate(p: np.ndarray, r: np.ndarray, d: float, u: np.ndarray, dt: float) 
     return y
 
 
+def simulate(model: Identified, u: np.ndarray, dt: float) -> np.ndarray:
+    """The continuous model's output for the zero-order-held input u, sampled every dt."""
+    return _simulate(*_modes(model), u, dt)
+
+
 def _pack(p, r, d):
     return np.concatenate([p.real, p.imag, r.real, r.imag, [d]])
 
@@ -233,7 +238,7 @@ def identify_time(rec: TimeRecord, order: int, method: str = "oe", forgetting: f
         model = Identified("time", name, num / den[0], den / den[0], 0.0)
         notes.append("output-error refinement in continuous pole-residue form, exact ZOH per mode, at the "
                      f"record's own rate ({1 / rec.dt:.4g} Hz)")
-    y_model = _simulate(*_modes(model), u, rec.dt)
+    y_model = simulate(model, u, rec.dt)
     resid = y - y_model
     extra.update({"band_hz": list(band), "decimation": dec, "samples": int(len(y)),
                   "residual_whiteness": whiteness(resid)})
