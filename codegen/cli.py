@@ -20,7 +20,7 @@ from .harness.build import build_harness, default_cache_dir
 from .output import commit_files, json_text, staged_dir, write_json
 from .pipeline import Build, build
 from .report import design_json
-from .resources import default_config, runtime_dir
+from .resources import runtime_dir
 
 __all__ = ["main"]
 
@@ -104,7 +104,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _load(path: str | None) -> Build:
-    return build(config.load(path if path is not None else default_config()))
+    return build(config.load(path))
 
 
 def _summary_design(b: Build) -> str:
@@ -234,7 +234,7 @@ def _run(args: argparse.Namespace) -> int:
         return EXIT_OK if report.passed else EXIT_FAILED
     if args.command == "bench":
         from .bench import bench
-        figures = bench(config.load(args.config if args.config is not None else default_config()))
+        figures = bench(config.load(args.config))
         if args.json:
             write_json(args.json, figures)
         if args.json != "-":

@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import NO_VALUE, ConfigError
 from .plant import model_poles_zeros
+from .resources import default_config
 from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode,
                    PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
@@ -31,15 +32,15 @@ _C_IDENT = r"[A-Za-z_][A-Za-z0-9_]{0,30}"
 _DRIVE_NAME = r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}"
 
 
-def load(path: str | Path) -> DriveSpec:
-    """Read and validate a drive config file.
+def load(path: str | Path | None = None) -> DriveSpec:
+    """Read and validate a drive config file (None: the shipped drive, ``examples/mini_odd.toml``).
 
     Raises
     ------
     ConfigError
         For a missing file, invalid TOML, or any invalid field.
     """
-    path = Path(path)
+    path = Path(path) if path is not None else default_config()
     try:
         text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not an error
     except OSError as exc:

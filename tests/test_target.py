@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from codegen.harness.build import STRICT_FLAGS
-from codegen.harness.loop import replay, run_closed_loop
+from codegen.harness.loop import replay, replay_final_state, run_closed_loop
 from codegen.resources import runtime_dir
 from codegen.target.cross import build_image, targets_dir
-from codegen.target.emulator import CortexM4, thumb_instructions
-from codegen.target.pil import MIN_SAMPLES, host_state, pil
+from codegen.target.emulator import CortexM4, thumb_lengths
+from codegen.target.pil import MIN_SAMPLES, pil
 from codegen.verify.scenarios import sample
 
 from conftest import EXAMPLE, needs
@@ -34,8 +34,8 @@ def image(built, tmp_path_factory):
 def test_thumb2_instruction_lengths():
     # nop (16-bit), smlal r0, r1, r2, r3 (32-bit: 0xfbc2 0x0103), adds r0, #1 (16-bit), bl (32-bit: 0xf000 0xf800)
     code = bytes.fromhex("00bf" "c2fb0301" "0130" "00f000f8")
-    assert thumb_instructions(code) == 4
-    assert thumb_instructions(bytes.fromhex("c2fb0301")) == 1
+    assert thumb_lengths(code) == [2, 4, 2, 4]
+    assert thumb_lengths(bytes.fromhex("c2fb0301")) == [4]
 
 
 def test_the_image_links_and_fits(built, image):
@@ -82,7 +82,7 @@ def test_pil_sees_a_wrong_image(built, harness, tmp_path):
     rng = np.random.default_rng(5)
     inputs = np.stack([rng.integers(-40, 40, 3000), np.zeros(3000)], axis=1).astype(np.int16)
     emulated = np.array([cpu.step(int(e), int(r))[:2] for e, r in inputs], dtype=np.int16)
-    assert np.any(emulated != replay(harness, inputs)) or cpu.state_bytes() != host_state(harness, inputs)
+    assert np.any(emulated != replay(harness, inputs)) or cpu.state_bytes() != replay_final_state(harness, inputs)
 
 
 def test_pil_cli_refuses_an_elf_without_the_symbols(tmp_path):

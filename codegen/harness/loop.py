@@ -141,6 +141,18 @@ def replay(h: BuiltHarness, isr_in: np.ndarray) -> np.ndarray:
     return out
 
 
+def replay_final_state(h: BuiltHarness, isr_in: np.ndarray) -> bytes:
+    """The raw bytes of the C state struct after :func:`replay` of ``isr_in`` from reset."""
+    ffi = h.ffi
+    state = np.zeros(int(h.lib.sg_state_size()), dtype=np.uint8)
+    h.lib.sg_state_init(_ptr(ffi, "unsigned char *", state))
+    data = np.ascontiguousarray(isr_in, dtype=np.int16)
+    out = np.zeros_like(data)
+    h.lib.sg_replay_from(_ptr(ffi, "unsigned char *", state), len(data), _ptr(ffi, "const int16_t *", data),
+                         _ptr(ffi, "int16_t *", out), ffi.NULL)
+    return state.tobytes()
+
+
 def replay_states(h: BuiltHarness, program, isr_in: np.ndarray, block: int = 8192):
     """:func:`replay`, a block of samples at a time, with the C state struct
     after every sample decoded by the program's layout

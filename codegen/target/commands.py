@@ -12,7 +12,6 @@ from ..errors import ConfigError
 from ..harness.build import build_harness, default_cache_dir
 from ..output import staged_dir, write_json
 from ..pipeline import Build, build
-from ..resources import default_config
 from .cross import CPU_FLAGS, CrossImage, build_image, cross_compiler, image_from_elf
 from .pil import MIN_SAMPLES, PilReport, pil
 
@@ -22,7 +21,7 @@ EXIT_OK, EXIT_FAILED = 0, 1
 
 
 def _load(path: str | None) -> Build:
-    return build(config.load(path if path is not None else default_config()))
+    return build(config.load(path))
 
 
 def _summary_cross(image: CrossImage) -> str:

@@ -27,7 +27,7 @@ from unicorn import arm_const as arm
 
 from ..errors import ConfigError
 
-__all__ = ["FLASH", "RAM", "Symbols", "CortexM4", "thumb_instructions", "thumb_lengths"]
+__all__ = ["FLASH", "RAM", "Symbols", "CortexM4", "thumb_lengths"]
 
 FLASH = (0x08000000, 1 << 20)
 RAM = (0x20000000, 128 << 10)
@@ -45,10 +45,6 @@ def thumb_lengths(code: bytes) -> list[int]:
         i += n
     return out
 
-
-def thumb_instructions(code: bytes) -> int:
-    """How many Thumb-2 instructions ``code`` (a whole number of them) holds."""
-    return len(thumb_lengths(code))
 
 
 @dataclass(frozen=True)
@@ -96,15 +92,15 @@ class CortexM4:
                 if elf["e_machine"] != "EM_ARM" or elf.elfclass != 32:
                     raise ConfigError("--elf", str(path), f"is not a 32-bit ARM ELF (machine {elf['e_machine']})")
                 self.symbols = _symbols(elf, path, prefix)
-                segments = [(s["p_paddr"], s.data(), s["p_memsz"]) for s in elf.iter_segments()
-                            if s["p_type"] == _PT_LOAD]
+                # Loaded at the physical (load) address: .data's initial values sit in flash, as on a board.
+                segments = [(s["p_paddr"], s.data()) for s in elf.iter_segments() if s["p_type"] == _PT_LOAD]
         except (OSError, ValueError) as exc:
             raise ConfigError("--elf", str(path), f"cannot be read as an ELF file ({exc})") from None
         uc = unicorn.Uc(unicorn.UC_ARCH_ARM, unicorn.UC_MODE_THUMB | unicorn.UC_MODE_MCLASS)
         uc.ctl_set_cpu_model(arm.UC_CPU_ARM_CORTEX_M4)
         for base, size in (FLASH, RAM):
             uc.mem_map(base, size)
-        for addr, data, _memsz in segments:
+        for addr, data in segments:
             if not _inside(addr, len(data)):
                 raise ConfigError("--elf", str(path), f"has a segment at 0x{addr:08x} outside the "
                                   "Cortex-M4 map (flash 0x08000000, RAM 0x20000000)")
@@ -117,6 +113,7 @@ class CortexM4:
         self.profile = profile
         self.charged: Counter = Counter()
         self._charges: dict[tuple[int, int], Counter] = {}
+        self._counting = False   # charge the profile only inside step()
         uc.hook_add(unicorn.UC_HOOK_BLOCK, self._count)
         self._reset()
 
@@ -150,8 +147,6 @@ class CortexM4:
         before = self.instructions
         uc.emu_start(function | 1, self.symbols.halt, count=100_000_000)
         return self.instructions - before
-
-    _counting = False
 
     def init(self) -> int:
         return self.call(self.symbols.init, self.symbols.state)

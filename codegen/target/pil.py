@@ -24,14 +24,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..harness.build import BuiltHarness
-from ..harness.loop import run_closed_loop
+from ..harness.loop import replay_final_state, run_closed_loop
 from ..pipeline import Build
 from ..verify.scenarios import sample
 from .cross import CrossImage
 from .emulator import CortexM4
 from .profile import LineProfile
 
-__all__ = ["MIN_SAMPLES", "PilScenario", "PilReport", "pil", "host_state"]
+__all__ = ["MIN_SAMPLES", "PilScenario", "PilReport", "pil"]
 
 #: The fewest samples a run emulates (the issue's floor); more when the scenarios are longer.
 MIN_SAMPLES = 10_000
@@ -160,30 +160,20 @@ def pil(b: Build, harness: BuiltHarness, image: CrossImage, samples: int | None 
             outputs[k] = vcm, pzt
         bad = np.flatnonzero(np.any(outputs != rec.isr_out[:n], axis=1))
         results.append(PilScenario(name, n, int(bad.size), int(bad[0]) if bad.size else None,
-                                   cpu.state_bytes()[:member_bytes] == host_state(harness, inputs)[:member_bytes],
+                                   cpu.state_bytes()[:member_bytes] == replay_final_state(harness, inputs)[:member_bytes],
                                    float(used.mean()), int(used.max())))
     calls = sum(r.samples for r in results)
     return PilReport(compiler=image.compiler, fs_hz=drive.sample_rate_hz, image=image, scenarios=tuple(results),
                      init_instructions=init_instructions, mhz=drive.target.mcu_clock_mhz,
                      budget=drive.target.cpu_budget,
                      profile={op: n / calls for op, n in cpu.charged.items()},
-                     labels={op.name: op.doc[0].split(": ", 1)[1] for op in b.program.ops},
+                     labels={op.name: op.label for op in b.fixed.ops},
                      coefficients={op.name: len(op.terms) for op in b.program.ops})
 
 
 def _kind(label: str) -> str:
-    """'second-order DF-I section 3 of 9 (block vcm_dob)' -> 'second-order DF-I section'."""
-    label = re.sub(r" \(block [^)]*\)$", "", label).split(",")[0]
+    """'second-order DF-I section 3 of 9' -> 'second-order DF-I section'."""
+    label = label.split(",")[0]
     label = re.sub(r" \(\d+ samples\).*$", "", label)
     return re.sub(r" \d+ of \d+$", "", label)
 
-
-def host_state(harness: BuiltHarness, inputs: np.ndarray) -> bytes:
-    """The host build's state after ``inputs`` from init (``sg_replay_from``)."""
-    ffi, lib = harness.ffi, harness.lib
-    state = ffi.new("unsigned char[]", int(lib.sg_state_size()))
-    lib.sg_state_init(state)
-    out = np.empty_like(inputs)
-    inp = ffi.cast("const int16_t *", ffi.from_buffer(inputs))
-    lib.sg_replay_from(state, len(inputs), inp, ffi.cast("int16_t *", ffi.from_buffer(out)), ffi.NULL)
-    return bytes(ffi.buffer(state))

@@ -95,14 +95,11 @@ class LineProfile:
 
     def line_of(self, address: int) -> int | None:
         """The line of <prefix>.c an instruction belongs to (its call site, for an inlined primitive)."""
+        # The call sites' ranges are disjoint (each inlined instance has its own pieces; the primitives'
+        # own nested calls are in servogen_fixed.h and not kept), so the latest start is the only candidate.
         i = bisect.bisect_right(self._call_starts, address) - 1
-        while i >= 0 and self._calls[i][0] <= address:   # innermost first: the latest start that holds it
-            lo, hi, line = self._calls[i]
-            if address < hi:
-                return line
-            i -= 1
-            if address - lo > 1 << 16:
-                break
+        if i >= 0 and address < self._calls[i][1]:
+            return self._calls[i][2]
         i = bisect.bisect_right(self._addresses, address) - 1
         if i >= 0 and self._rows[i][1]:
             return self._rows[i][2]
