@@ -10,26 +10,16 @@ import pytest
 import scipy.signal as sig
 
 from codegen import config
-from codegen.identify.data import FrfRecord, TimeRecord
 from codegen.identify.excite import excitation
+from codegen.identify.experiments import (PZT14, VCM9, errors_against, frf_experiment, modal_of, resonances_hz,
+                                          time_experiment)
 from codegen.identify.frf import fit_frf
 from codegen.identify.pzt import bimorph, materials
-from codegen.identify.reduce import Reduced, balanced_truncation, modal_ss, reflect_unstable
+from codegen.identify.reduce import Reduced, balanced_truncation
 from codegen.identify.timedomain import identify_time, rls
 from codegen.plant import model_poles_zeros, model_response
-from codegen.spec import TfModel
 
 from conftest import EXAMPLE, example_text
-
-# The thesis' high-order fits (§6.3), exactly as printed.
-VCM9 = TfModel((9.159e-014, 8.132e-012),
-               (1.788e-048, 8.236e-044, 2.493e-037, 9.52e-033, 8.076e-027, 2.537e-022, 3.715e-018, 6.76e-016,
-                1.835e-012, 1.766e-010))
-PZT14 = TfModel((9.87e-080, 2.15e-075, 1.24e-068, 4.651e-064, 5.459e-058, 2.46e-053, 9.866e-048, 4.794e-043,
-                 8.265e-038, 3.628e-033, 2.888e-028, 8.843e-024, 3.849e-019, 3.523e-015, 1.97e-010),
-                (1.235e-074, 6.026e-070, 1.704e-063, 5.648e-059, 7.804e-053, 1.622e-048, 1.449e-042, 1.71e-038,
-                 1.145e-032, 7.346e-029, 3.902e-023, 1.222e-019, 4.767e-014, 2.868e-011, 2.98e-006))
-
 
 def _cli(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "codegen", *args], capture_output=True, text=True, cwd=cwd)
@@ -41,21 +31,15 @@ def plants():
     return {a: d.plants[a].model for a in ("vcm", "pzt")}
 
 
-def _resonances(poles, damping_below=0.2):
-    p = [x for x in poles if x.imag > 0 and -x.real / abs(x) < damping_below]
-    return np.sort(np.abs(p)) / (2 * np.pi)
-
-
 def _check_response(model, truth, f_lo, f_hi, db=1.5, deg=10.0):
-    f = np.geomspace(f_lo, f_hi, 400)
-    ratio = model.response(2 * np.pi * f) / model_response(truth, 2 * np.pi * f)
-    assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) <= db
-    assert np.max(np.abs(np.rad2deg(np.angle(ratio)))) <= deg
+    err_db, err_deg, _ = errors_against(model, truth, f_lo, f_hi)
+    assert err_db <= db
+    assert err_deg <= deg
 
 
 def _check_resonances(model, truth):
-    want = _resonances(model_poles_zeros(truth)[0])
-    got = _resonances(model.poles)
+    want = resonances_hz(model_poles_zeros(truth)[0])
+    got = resonances_hz(model.poles)
     assert len(got) == len(want)
     assert np.all(np.abs(got / want - 1) <= 0.02)
 
@@ -64,12 +48,9 @@ def _check_resonances(model, truth):
 @pytest.mark.parametrize("actuator, band, num_order", [("vcm", (10, 5000), 1), ("pzt", (100, 20000), 4)])
 def test_frf_fit_of_the_thesis_models(plants, actuator, band, num_order):
     """300 points, 1% complex noise: within 1.5 dB and 10 deg over the band, resonances within 2%."""
-    rng = np.random.default_rng(7)
-    f = np.geomspace(*band, 300)
-    h = model_response(plants[actuator], 2 * np.pi * f)
-    noisy = h * (1 + 0.01 * (rng.normal(size=300) + 1j * rng.normal(size=300)) / np.sqrt(2))
+    rec = frf_experiment(plants[actuator], *band, points=300, noise=0.01, seed=7)
     for m in (num_order, None):   # the true numerator order, and the default (= order)
-        model = fit_frf(FrfRecord(f, noisy, None), 4, m)
+        model = fit_frf(rec, 4, m)
         _check_response(model, plants[actuator], *band)
         _check_resonances(model, plants[actuator])
         assert model.fit_percent > 95
@@ -77,34 +58,19 @@ def test_frf_fit_of_the_thesis_models(plants, actuator, band, num_order):
 
 def test_frf_coherence_weights_the_bad_points(plants):
     """Own case: a band of poor coherence with 30% errors; the weights keep the fit on the good data."""
-    rng = np.random.default_rng(8)
     f = np.geomspace(100, 20000, 300)
-    h = model_response(plants["pzt"], 2 * np.pi * f)
     coh = np.where((f > 3000) & (f < 4000), 0.3, 0.999)
     err = np.where(coh < 0.5, 0.3, 0.005)
-    noisy = h * (1 + err * (rng.normal(size=300) + 1j * rng.normal(size=300)) / np.sqrt(2))
-    weighted = fit_frf(FrfRecord(f, noisy, coh), 4)
+    weighted = fit_frf(frf_experiment(plants["pzt"], 100, 20000, points=300, noise=err, seed=8, coherence=coh), 4)
     _check_response(weighted, plants["pzt"], 100, 20000, db=0.5, deg=3.0)
     _check_resonances(weighted, plants["pzt"])
 
 
 # --------------------------------------------------------------------------- time domain
-def _record(truth, fs, n, seed, noise=0.02, hold=1, drift=None):
-    rng = np.random.default_rng(seed)
-    u = np.repeat(rng.choice([-1.0, 1.0], n // hold + 1), hold)[:n]
-    num, den = np.array(truth.num), np.array(truth.den)
-    b, a, _ = sig.cont2discrete((num / den[0], den / den[0]), 1 / fs, method="zoh")
-    y = sig.lfilter(np.ravel(b), a, u)
-    if drift is not None:
-        y = y * np.where(np.arange(n) < n // 2, 1.0, drift)
-    y = y + noise * np.std(y) * rng.normal(size=n)
-    return TimeRecord(np.arange(n) / fs, u, y)
-
-
 @pytest.mark.parametrize("actuator", ["vcm", "pzt"])
 def test_time_domain_identification_of_the_thesis_models(plants, actuator):
     """Random binary at 20 kHz, 2% output noise: within 1.5 dB and 10 deg where the data is coherent."""
-    rec = _record(plants[actuator], 20000.0, 40000, seed=3, hold=4 if actuator == "vcm" else 1)
+    rec = time_experiment(plants[actuator], 20000.0, 40000, seed=3, hold=4 if actuator == "vcm" else 1)
     model = identify_time(rec, 4)
     lo, hi = model.extra["band_hz"]
     assert hi > 400
@@ -115,7 +81,7 @@ def test_time_domain_identification_of_the_thesis_models(plants, actuator):
 
 
 def test_fast_sampling_is_decimated_and_said(plants):
-    rec = _record(plants["vcm"], 20000.0, 40000, seed=4, hold=4)
+    rec = time_experiment(plants["vcm"], 20000.0, 40000, seed=4, hold=4)
     model = identify_time(rec, 4, method="arx")
     assert model.extra["decimation"] > 1
     assert any("decimated by" in n for n in model.notes)
@@ -123,7 +89,7 @@ def test_fast_sampling_is_decimated_and_said(plants):
 
 def test_output_error_beats_arx_under_output_noise(plants):
     """Own case: 10% output noise biases ARX (its equation error is A(q)-coloured); OE is not biased."""
-    rec = _record(plants["pzt"], 20000.0, 40000, seed=5, noise=0.10)
+    rec = time_experiment(plants["pzt"], 20000.0, 40000, seed=5, noise=0.10)
     f = np.geomspace(100, 9000, 200)
     truth = model_response(plants["pzt"], 2 * np.pi * f)
     errors = {}
@@ -135,7 +101,7 @@ def test_output_error_beats_arx_under_output_noise(plants):
 
 
 def test_armax_runs_and_reports_its_noise_model(plants):
-    rec = _record(plants["pzt"], 20000.0, 20000, seed=6)
+    rec = time_experiment(plants["pzt"], 20000.0, 20000, seed=6)
     m = identify_time(rec, 4, method="armax")
     assert len(m.extra["c"]) == 5 and m.extra["c"][0] == 1.0
     _check_resonances(m, plants["pzt"])
@@ -144,7 +110,7 @@ def test_armax_runs_and_reports_its_noise_model(plants):
 def test_rls_tracks_a_drifting_plant(plants):
     """The plant's gain drops 20% halfway; RLS with forgetting (memory ~200 samples) ends at the new response,
     plain least squares (lambda = 1) between the two.  Compared at 1 kHz, the middle of the PZT's band."""
-    rec = _record(plants["pzt"], 20000.0, 40000, seed=9, noise=0.01, drift=0.8)
+    rec = time_experiment(plants["pzt"], 20000.0, 40000, seed=9, noise=0.01, drift=0.8)
     z = np.exp(-1j * 2 * np.pi * 1000 / 20000)
     gain = lambda b, a: abs(np.polyval(b[::-1], z) / np.polyval(a[::-1], z))
     truth = 0.8 * abs(model_response(plants["pzt"], np.array([2 * np.pi * 1000]))[0])
@@ -155,20 +121,9 @@ def test_rls_tracks_a_drifting_plant(plants):
 
 
 # --------------------------------------------------------------------------- reduction and checks
-def _full(model: TfModel, reflect: bool):
-    p, z = model_poles_zeros(model)
-    changed = []
-    if reflect:
-        p, changed = reflect_unstable(p)
-    a, b, c, d = modal_ss(z, p, 1.0)
-    w0 = np.array([2 * np.pi * 1.0])
-    g = (model_response(model, w0)[0] / Reduced(a, b, c, d, np.array([]), 0.0).response(w0)[0]).real
-    return modal_ss(z, p, float(g)), changed
-
-
 @pytest.mark.parametrize("model, reflect", [(VCM9, False), (PZT14, True)])
 def test_balanced_truncation_of_the_thesis_high_order_models(model, reflect):
-    (a, b, c, d), changed = _full(model, reflect)
+    (a, b, c, d), changed = modal_of(model, reflect)
     if reflect:   # the 14th-order PZT's fitted pair near 10.45 kHz is unstable
         assert len(changed) == 1 and abs(changed[0]["frequency_hz"] - 10450) < 20
     red = balanced_truncation(a, b, c, d, 4)
@@ -179,7 +134,7 @@ def test_balanced_truncation_of_the_thesis_high_order_models(model, reflect):
     err = np.max(np.abs(full.response(w) - red.response(w)))
     assert err <= red.bound * (1 + 1e-6)
     with pytest.raises(ValueError):   # unstable: refused until reflected
-        balanced_truncation(*_full(PZT14, False)[0], 4)
+        balanced_truncation(*modal_of(PZT14, False)[0], 4)
 
 
 def test_unstable_fits_are_flagged_and_reflected_by_the_cli(tmp_path):

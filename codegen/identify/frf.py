@@ -25,7 +25,7 @@ from ..errors import ConfigError
 from .data import FrfRecord
 from .model import Identified, fit_percent
 
-__all__ = ["fit_frf"]
+__all__ = ["fit_frf", "frf_figures"]
 
 
 def _weights(rec: FrfRecord) -> np.ndarray:
@@ -93,14 +93,17 @@ def fit_frf(rec: FrfRecord, order: int, num_order: int | None = None, iterations
     den = (a / w0 ** np.arange(n + 1))[::-1]
     lead = den[0]
     num, den = num / lead, den / lead
-    model = Identified(kind="frf", method="levy+sk+gauss_newton", num=num, den=den,
-                       fit_percent=0.0,
-                       notes=(f"fitted in s/w0 with w0 = {w0:.6g} rad/s (geometric mean of the band)",
-                              "weights: 1/|H|" + (" x sqrt(coh/(1-coh))" if rec.coherence is not None else "")))
-    fitted = model.response(w)
-    err_db = 20 * np.log10(np.abs(fitted) / np.abs(h))
-    err_deg = np.rad2deg(np.angle(fitted / h))
-    extra = {"band_hz": [float(rec.f_hz[0]), float(rec.f_hz[-1])], "points": int(len(h)),
-             "max_mag_error_db": float(np.max(np.abs(err_db))), "max_phase_error_deg": float(np.max(np.abs(err_deg)))}
-    return Identified(kind="frf", method=model.method, num=num, den=den, fit_percent=fit_percent(h, fitted),
-                      notes=model.notes, extra=extra)
+    notes = (f"fitted in s/w0 with w0 = {w0:.6g} rad/s (geometric mean of the band)",
+             "weights: 1/|H|" + (" x sqrt(coh/(1-coh))" if rec.coherence is not None else ""))
+    model = Identified("frf", "levy+sk+gauss_newton", num, den, 0.0, notes,
+                       {"band_hz": [float(rec.f_hz[0]), float(rec.f_hz[-1])], "points": int(len(h))})
+    return frf_figures(model, rec)
+
+
+def frf_figures(model: Identified, rec: FrfRecord) -> Identified:
+    """``model`` with its fit and worst magnitude and phase errors against the measured response."""
+    h = rec.h
+    fitted = model.response(2 * np.pi * rec.f_hz)
+    extra = dict(model.extra, max_mag_error_db=float(np.max(np.abs(20 * np.log10(np.abs(fitted) / np.abs(h))))),
+                 max_phase_error_deg=float(np.max(np.abs(np.rad2deg(np.angle(fitted / h))))))
+    return Identified(model.kind, model.method, model.num, model.den, fit_percent(h, fitted), model.notes, extra)

@@ -32,7 +32,7 @@ from pathlib import Path
 from ..errors import ConfigError
 from ..output import write_json
 
-__all__ = ["Material", "BimorphResult", "materials", "bimorph", "pzt_command"]
+__all__ = ["Material", "BimorphResult", "deflection_m", "materials", "bimorph", "pzt_command"]
 
 _TABLE = Path(__file__).with_name("pzt_materials.toml")
 
@@ -73,7 +73,7 @@ class BimorphResult:
         }
         if m.printed_displacement_nm is not None:
             # The figure's rows are Eq. 60/61 at 15 mm x 1 mm and 120 V: scale them to this geometry.
-            ref = 3 * (m.d33_m_per_v or 0.0) * 120.0 * 15e-3 ** 2 / (2 * 1e-3 ** 2)
+            ref = deflection_m(m.d33_m_per_v or 0.0, 120.0, 15e-3, 1e-3)
             doc["thesis_printed"] = {
                 "displacement_nm_at_15x1mm_120v": m.printed_displacement_nm,
                 "resonance_hz_at_15x1mm": m.printed_resonance_hz,
@@ -82,6 +82,11 @@ class BimorphResult:
                         f"{ref * 1e6:.4g} um: 1000 times the printed number",
             }
         return doc
+
+
+def deflection_m(coefficient_m_per_v: float, voltage_v: float, length_m: float, thickness_m: float) -> float:
+    """Eq. 60: the free tip deflection of a series bimorph, ``3 d31 V L^2 / (2 t^2)``."""
+    return 3.0 * coefficient_m_per_v * abs(voltage_v) * length_m ** 2 / (2.0 * thickness_m ** 2)
 
 
 def materials() -> dict[str, Material]:
@@ -129,7 +134,7 @@ def bimorph(material: str, length_mm: float, thickness_mm: float, voltage_v: flo
     if m.frequency_constant_hz_m is None:
         raise ConfigError("--material", material, "has no frequency constant in Fig. 6.3")
     length, thickness = length_mm * 1e-3, thickness_mm * 1e-3
-    displacement = 3.0 * coef * abs(voltage_v) * length ** 2 / (2.0 * thickness ** 2)
+    displacement = deflection_m(coef, voltage_v, length, thickness)
     resonance = thickness * m.frequency_constant_hz_m / (3.0 * length ** 2)
     return BimorphResult(m, length, thickness, voltage_v, coef, source, displacement, resonance)
 

@@ -27,7 +27,7 @@ import scipy.linalg as sla
 from ..plant import _modal_realisation, _pair_conjugates
 from .model import Identified
 
-__all__ = ["Reduced", "balanced_truncation", "reflect_unstable", "modal_ss", "hinf_error"]
+__all__ = ["Reduced", "balanced_truncation", "reflect_unstable", "modal_ss", "reduced_identified"]
 
 
 @dataclass(frozen=True)
@@ -83,10 +83,6 @@ def reflect_unstable(poles: np.ndarray) -> tuple[np.ndarray, list[dict]]:
                 changed.append({"pole": [float(p.real), float(p.imag)], "frequency_hz": float(abs(p) / (2 * np.pi)),
                                 "reflected_to": [float(-p.real), float(p.imag)]})
     return out, changed
-
-
-def hinf_error(h_full: np.ndarray, h_reduced: np.ndarray) -> float:
-    return float(np.max(np.abs(h_full - h_reduced)))
 
 
 def reduced_identified(red: Reduced, base: Identified, method: str) -> Identified:

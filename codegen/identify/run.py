@@ -8,11 +8,11 @@ import numpy as np
 from ..errors import ConfigError
 from ..output import commit_files, json_text, write_json
 from .data import FrfRecord, read_csv
-from .frf import fit_frf
-from .model import Identified, fit_percent
+from .frf import fit_frf, frf_figures
+from .model import Identified
 from .plantfile import plant_section
 from .reduce import balanced_truncation, modal_ss, reduced_identified, reflect_unstable
-from .timedomain import identify_time, simulate, whiteness
+from .timedomain import identify_time, time_figures
 
 __all__ = ["identify", "identify_command"]
 
@@ -21,26 +21,9 @@ def _reflected(model: Identified) -> tuple[Identified, list[dict]]:
     poles, changed = reflect_unstable(model.poles)
     if not changed:
         return model, []
-    den = np.real(np.poly(poles))
-    # The mirrored pair keeps |H(jw)|: rescale the numerator so the leading coefficients stay put.
-    return Identified(model.kind, model.method, model.num / model.den[0], den, model.fit_percent, model.notes,
+    # den stays monic; a mirrored pole keeps |jw - p|, so the numerator stands as it is.
+    return Identified(model.kind, model.method, model.num, np.real(np.poly(poles)), model.fit_percent, model.notes,
                       dict(model.extra)), changed
-
-
-def _refit(model: Identified, rec) -> Identified:
-    """The fit figures of a changed (reduced) model, against the data again."""
-    extra = dict(model.extra)
-    if isinstance(rec, FrfRecord):
-        fitted = model.response(2 * np.pi * rec.f_hz)
-        fit = fit_percent(rec.h, fitted)
-        extra["max_mag_error_db"] = float(np.max(np.abs(20 * np.log10(np.abs(fitted / rec.h)))))
-        extra["max_phase_error_deg"] = float(np.max(np.abs(np.rad2deg(np.angle(fitted / rec.h)))))
-    else:
-        u, y = rec.u - np.mean(rec.u), rec.y - np.mean(rec.y)
-        y_model = simulate(model, u, rec.dt)
-        fit = fit_percent(y, y_model)
-        extra["residual_whiteness"] = whiteness(y - y_model)
-    return Identified(model.kind, model.method, model.num, model.den, fit, model.notes, extra)
 
 
 def identify(data: Path, order: int, num_order: int | None = None, method: str = "oe", forgetting: float = 0.999,
@@ -74,7 +57,7 @@ def identify(data: Path, order: int, num_order: int | None = None, method: str =
         reduced.extra["reduction"] = {"from_order": n, "to_order": reduce_to,
                                       "hankel_singular_values": [float(v) for v in red.hankel],
                                       "hinf_error_bound": red.bound, "fit_percent_before": model.fit_percent}
-        model = _refit(reduced, rec)
+        model = frf_figures(reduced, rec) if isinstance(rec, FrfRecord) else time_figures(reduced, rec)
     return model
 
 

@@ -32,7 +32,8 @@ from .data import FrfRecord, TimeRecord
 from .frf import fit_frf
 from .model import Identified, fit_percent
 
-__all__ = ["identify_time", "arx", "armax", "rls", "decimation_for", "whiteness", "supported_band", "simulate"]
+__all__ = ["identify_time", "arx", "armax", "rls", "decimation_for", "whiteness", "supported_band", "simulate",
+           "time_figures"]
 
 
 def _regressors(y: np.ndarray, u: np.ndarray, n: int, e: np.ndarray | None = None, nc: int = 0):
@@ -238,9 +239,13 @@ def identify_time(rec: TimeRecord, order: int, method: str = "oe", forgetting: f
         model = Identified("time", name, num / den[0], den / den[0], 0.0)
         notes.append("output-error refinement in continuous pole-residue form, exact ZOH per mode, at the "
                      f"record's own rate ({1 / rec.dt:.4g} Hz)")
+    extra.update({"band_hz": list(band), "decimation": dec, "samples": int(len(y))})
+    return time_figures(Identified("time", name, model.num, model.den, 0.0, tuple(notes), extra), rec)
+
+
+def time_figures(model: Identified, rec: TimeRecord) -> Identified:
+    """``model`` with its fit and residual whiteness against the record (both without their means)."""
+    u, y = rec.u - np.mean(rec.u), rec.y - np.mean(rec.y)
     y_model = simulate(model, u, rec.dt)
-    resid = y - y_model
-    extra.update({"band_hz": list(band), "decimation": dec, "samples": int(len(y)),
-                  "residual_whiteness": whiteness(resid)})
-    return Identified(kind="time", method=name, num=model.num, den=model.den, fit_percent=fit_percent(y, y_model),
-                      notes=tuple(notes), extra=extra)
+    extra = dict(model.extra, residual_whiteness=whiteness(y - y_model))
+    return Identified(model.kind, model.method, model.num, model.den, fit_percent(y, y_model), model.notes, extra)
