@@ -294,6 +294,7 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
     ot.done()
     budget = t.take_int("ram_budget_bytes", 16384, lo=64, hi=1 << 24)
     learn_after = t.take_int("learn_after_revolutions", 0, lo=0, hi=10000)
+    orders = {a: t.take_int(f"{a}_model_order", 0, lo=0, hi=1000) for a in ("vcm", "pzt")}
     fractional = t.take_str("fractional_revolution", "refuse", pattern="refuse|round", what="'refuse' or 'round'")
     t.done()
     per_rev = fs * 60.0 / rpm
@@ -309,7 +310,8 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
     return ZpetcSpec(method=method, learning_gain=gain, memory_cutoff_hz=cutoffs["memory_cutoff_hz"],
                      vcm_cutoff_hz=cutoffs["vcm_cutoff_hz"], memory_limit=limit, oscillatory_radius=radius,
                      oscillatory_angle_deg=angle, ram_budget_bytes=budget, samples_per_revolution=int(n),
-                     learn_after_revolutions=learn_after)
+                     learn_after_revolutions=learn_after, vcm_model_order=orders["vcm"],
+                     pzt_model_order=orders["pzt"])
 
 
 def _robust(t: Table, fs: float) -> RobustSpec:

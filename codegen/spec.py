@@ -306,6 +306,9 @@ class ZpetcSpec:
     oscillatory_angle_deg``, are unacceptable (not inverted).  The memories
     learn nothing during the first ``learn_after_revolutions`` revolutions
     after reset (the loop's start-up transient is not periodic).
+    ``vcm_model_order`` and ``pzt_model_order`` (0: the full closed loop)
+    are the orders of the reduced models of the paths' closed loops that the
+    ZPETC inverts.
     """
 
     method: ZpetcMethod
@@ -318,6 +321,11 @@ class ZpetcSpec:
     ram_budget_bytes: int
     samples_per_revolution: int
     learn_after_revolutions: int = 0
+    vcm_model_order: int = 0
+    pzt_model_order: int = 0
+
+    def model_order(self, actuator: str) -> int:
+        return self.vcm_model_order if actuator == "vcm" else self.pzt_model_order
 
 
 @dataclass(frozen=True)

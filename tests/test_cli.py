@@ -32,11 +32,13 @@ def test_design_json_contract(tmp_path):
         assert loop["gain_margin_db"] >= 6.0 and loop["phase_margin_deg"] >= 30.0
     assert set(doc["blocks"]) == {"vcm_2dof_model", "vcm_dob", "pzt_lead", "vcm_2dof_ff", "vcm_zpetc", "pzt_zpetc"}
     _blocks_are_well_formed(doc)
-    for name, preview in (("vcm_zpetc", 4), ("pzt_zpetc", 5)):   # the ZPET feed-forward (issue 4)
+    # the ZPET feed-forward (issue 4), of the reduced closed-loop models (vcm/pzt_model_order)
+    for name, preview in (("vcm_zpetc", 5), ("pzt_zpetc", 3)):
         block = doc["blocks"][name]
         assert block["preview_steps"] == preview and isinstance(block["preview_steps"], int)
         assert block["unacceptable_zeros"] and all(math.hypot(*z) >= 1.0 for z in block["unacceptable_zeros"])
-    assert doc["zpetc"]["paths"]["vcm"]["preview_steps"] == 4
+    assert doc["zpetc"]["paths"]["vcm"]["preview_steps"] == 5
+    assert doc["zpetc"]["paths"]["vcm"]["reduction"]["error_max"] <= doc["zpetc"]["paths"]["vcm"]["reduction"]["error_bound"]
     # The DOB's two zeros of 1 - g N_r at DC are two poles at exactly z = 1 (a double integrator).
     assert doc["blocks"]["vcm_dob"]["zpk"]["p"].count([1.0, 0.0]) == 2
     assert doc["sensitivity_db_at_100_rad_s"] <= -60.0

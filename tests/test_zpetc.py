@@ -38,8 +38,9 @@ def _closed_loop_ss(built, actuator: str) -> ct.StateSpace:
     return ct.series(sens, lv if actuator == "vcm" else lm)
 
 
-def _inverse(built, actuator: str, method: ZpetcMethod = ZpetcMethod.ZPETC):
-    spec = dataclasses.replace(built.drive.controller.zpetc, method=method)
+def _inverse(built, actuator: str, method: ZpetcMethod = ZpetcMethod.ZPETC, model_order: int = 0):
+    """The path's inverse; of the full closed loop unless ``model_order`` says otherwise."""
+    spec = dataclasses.replace(built.drive.controller.zpetc, method=method, **{f"{actuator}_model_order": model_order})
     vcm, pzt = _feedback_paths(built)
     g, err = closed_loop_paths(vcm, pzt, built.drive.computation_delay)[actuator]
     return invert_path(actuator, g, spec, 0 if actuator == "vcm" else 2, err)
@@ -80,19 +81,62 @@ def test_the_shipped_paths_and_their_previews(built):
         assert all(abs(a) < 1.0 for a in inv.acceptable)
         assert np.max(np.abs(inv.causal.poles)) < 1.0             # the inverse is stable
     assert _inverse(built, "pzt").dc_zeros == 2                   # the VCM DOB's two integrators
+    # the shipped drive inverts reduced models (vcm_/pzt_model_order): the same rule on the model
     blocks = {b.name: b for b in built.design.controller.blocks}
-    assert blocks["vcm_zpetc"].params["preview_steps"] == 4 and blocks["pzt_zpetc"].params["preview_steps"] == 5
+    for actuator in ("vcm", "pzt"):
+        order = built.drive.controller.zpetc.model_order(actuator)
+        inv = _inverse(built, actuator, model_order=order)
+        d = len(inv.model.poles) - len(inv.model.zeros)
+        assert inv.preview == d + len(inv.unacceptable) == blocks[f"{actuator}_zpetc"].params["preview_steps"]
+        assert blocks[f"{actuator}_zpetc"].params["model_order"] == order
+
+
+@pytest.mark.parametrize("actuator", ["vcm", "pzt"])
+def test_reduced_order_inverse(built, actuator):
+    """vcm_/pzt_model_order: the model is a balanced residualisation of G' within its Hankel-singular-
+    value bound, with G''s DC gain; Eq. 21-25 hold exactly for it, and on the full loop G C z^P is 1 at DC."""
+    order = built.drive.controller.zpetc.model_order(actuator)
+    full, inv = _inverse(built, actuator), _inverse(built, actuator, model_order=order)
+    assert 0 < order < len(full.model.poles) and len(inv.model.poles) == order
+    g = full.model                                    # G' of the full loop, as the full-order inverse sees it
+    err = np.max(np.abs(g.at(Z) - inv.model.at(Z)))
+    assert err <= inv.reduction["error_bound"] and err == pytest.approx(inv.reduction["error_max"], rel=0.05)
+    # eig(Wc Wo) on the unscaled cascade (Gramians of condition 1e22) resolves the singular values
+    # to ~1e-4 of the largest: relative on the large ones, absolute on the discarded tail
+    hankel = np.sort(_hankel(g))[::-1]
+    np.testing.assert_allclose(inv.reduction["hankel_singular_values"][:order + 2], hankel[:order + 2], rtol=1e-3)
+    assert inv.reduction["error_bound"] == pytest.approx(2 * np.sum(hankel[order:]), abs=2e-4 * hankel[0])
+    assert inv.model.dc_gain() == pytest.approx(g.dc_gain(), rel=1e-12)
+    exact = inv.model_tracking(Z)
+    assert np.max(np.abs(exact.imag)) < 1e-9 * np.max(np.abs(exact))
+    np.testing.assert_allclose(exact.real, inv.shaping(Z), rtol=1e-8, atol=1e-12)
+    one = np.array([1.0 + 0j])                   # the full loop at DC (its zeros at z = 1 divided out exactly)
+    assert abs((g.at(one) * inv.causal.at(one))[0] - 1.0) < 1e-12
+    sections = {b.name: len(b.branches[0].poles()) for b in built.design.controller.blocks}
+    assert sections[f"{actuator}_zpetc"] == len(inv.causal.poles) < len(full.causal.poles)
+
+
+def _hankel(g: Zpk) -> np.ndarray:
+    """Hankel singular values of a stable discrete zpk, from its Gramians (scipy, directly)."""
+    import scipy.linalg as sla
+    from codegen.lti import zpk_ss
+    sys = zpk_ss(g)
+    a, b, c = (np.asarray(m, float) for m in (sys.A, sys.B, sys.C))
+    wc = sla.solve_discrete_lyapunov(a, b @ b.T)
+    wo = sla.solve_discrete_lyapunov(a.T, c.T @ c)
+    return np.sqrt(np.abs(np.linalg.eigvals(wc @ wo)))
 
 
 def test_npz_ignore_and_zmetc(built):
     """NPZ-ignore: DC gain 1, G C z^d = B_u(z^-1) / B_u(1); ZMETC: unit magnitude everywhere."""
     for actuator in ("vcm", "pzt"):
-        npz = _inverse(built, actuator, ZpetcMethod.NPZ_IGNORE)
-        h = npz.tracking(Z)
+        order = built.drive.controller.zpetc.model_order(actuator)
+        npz = _inverse(built, actuator, ZpetcMethod.NPZ_IGNORE, order)
+        h = npz.model_tracking(Z)
         np.testing.assert_allclose(h, npz.shaping(Z), rtol=1e-7, atol=1e-10)
         assert abs(h[0].real - 1) < 1e-6   # (a phase error of order w at w = 1e-4 rad)
-        zm = _inverse(built, actuator, ZpetcMethod.ZMETC)
-        h = zm.tracking(Z)
+        zm = _inverse(built, actuator, ZpetcMethod.ZMETC, order)
+        h = zm.model_tracking(Z)
         np.testing.assert_allclose(np.abs(h), 1.0, rtol=1e-7)
         assert abs(h[0].real - 1) < 1e-6   # (a phase error of order w at w = 1e-4 rad)
         assert np.max(np.abs(zm.causal.poles)) < 1.0

@@ -205,7 +205,8 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         raise DesignError("controller.zpetc.learning_gain",
                           f"the learning does not converge with margin: |Q (1 - k Q H)| = {factor[worst]:.3f} at "
                           f"{w[worst] * fs / (2 * math.pi):.0f} Hz (limit {CONVERGENCE_LIMIT}); lower the gain, "
-                          "lower controller.zpetc.memory_cutoff_hz or use method = \"zpetc\"")
+                          "lower controller.zpetc.memory_cutoff_hz, change controller.zpetc.vcm_model_order or "
+                          "pzt_model_order (0 inverts the full closed loop) or use method = \"zpetc\"")
     spindle = rpm / 60.0
     report = {
         "samples_per_revolution": n,

@@ -41,6 +41,20 @@ DC gain.  The PZT path always has two (the VCM's two DOB integrators make
 frequency split (:mod:`codegen.design.learning`): the PZT's share ``1 - F``
 of the correction has a double zero at z = 1 of its own, so the PZT path's
 inverse is that of ``G_m / (z - 2 + z^-1)``.
+
+Reduced order (``controller.zpetc.vcm_model_order``, ``pzt_model_order``):
+the closed loops are of order 25 to 30 (plant, DOB, coprime controller,
+delay), and their exact inverse costs the ISR some 30 sections.  With an
+order r the model
+inverted is the balanced residualisation (:mod:`codegen.balance`) of ``G'``
+to r states: its DC gain is ``G'``'s exactly, its error within ``2
+sum(discarded Hankel singular values)`` (both reported).  Residualisation
+gives the model a direct term, so its relative degree, and with it the
+preview ``d + s``, can be smaller than the full loop's.  Eq. 21-25 hold
+exactly for the model; on the full loop ``G C z^P`` is 1 at DC and departs
+from the model's shaping by what the reduction left, which the learning's
+convergence check (made on the full loop, :mod:`codegen.design.learning`)
+bounds and the memory absorbs.
 """
 from __future__ import annotations
 
@@ -51,12 +65,13 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
+from ..balance import balance
 from ..errors import DesignError
-from ..lti import Zpk, cancel_common, invariant_zeros, zpk_matching
+from ..lti import Zpk, cancel_common, invariant_zeros, zpk_matching, zpk_ss
 from ..spec import ZpetcMethod, ZpetcSpec
 from .loops import Path, paths_ss
 
-__all__ = ["PathInverse", "closed_loop_paths", "invert_path", "split_zeros"]
+__all__ = ["PathInverse", "closed_loop_paths", "invert_path", "reduce_model", "split_zeros"]
 
 #: Relative distances at which a closed-loop pole and zero are taken to cancel (the best fit is kept).
 CANCEL_TOLS = (1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
@@ -70,10 +85,13 @@ class PathInverse:
     """One path's feed-forward inverse.
 
     ``closed_loop`` is ``G_i`` (zpk), ``dc_zeros`` the zeros at z = 1 left to
-    the split (0 or 2), ``unacceptable`` the zeros not inverted (Eq. 17),
-    ``causal`` the filter the ISR runs and ``preview`` the samples it is
-    applied ahead of time.  ``shaping`` is what ``G C z^P`` should equal on the
-    unit circle (for the invariants): ``|B_u|^2 / B_u(1)^2`` for ZPETC.
+    the split (0 or 2), ``model`` what was inverted (``G' = G / (z - 2 +
+    z^-1)^(dc_zeros / 2)``, or its reduction), ``unacceptable`` the model's
+    zeros not inverted (Eq. 17), ``causal`` the filter the ISR runs and
+    ``preview`` the samples it is applied ahead of time.  ``shaping`` is what
+    ``G C z^P`` equals on the unit circle by construction (for the
+    invariants): ``|B_u|^2 / B_u(1)^2`` for ZPETC.  ``reduction`` says what the
+    model reduction kept and its error (None at full order).
     """
 
     actuator: str
@@ -85,12 +103,19 @@ class PathInverse:
     unacceptable: tuple[complex, ...]
     causal: Zpk
     preview: int
+    model: Zpk
+    reduction: dict | None = None
 
     def tracking(self, z: np.ndarray) -> np.ndarray:
-        """``G' C z^P`` on ``z``, with ``G' = G / (z - 2 + z^-1)^(dc_zeros / 2)``."""
+        """``G' C z^P`` on ``z`` with the full closed loop, ``G' = G / (z - 2 + z^-1)^(dc_zeros / 2)``."""
         z = np.asarray(z, dtype=complex)
         g = self.closed_loop.at(z) / ((z - 2.0 + 1.0 / z) ** (self.dc_zeros // 2))
         return g * self.causal.at(z) * z ** self.preview
+
+    def model_tracking(self, z: np.ndarray) -> np.ndarray:
+        """``G' C z^P`` with the model the inverse was computed from (:meth:`shaping` exactly)."""
+        z = np.asarray(z, dtype=complex)
+        return self.model.at(z) * self.causal.at(z) * z ** self.preview
 
     def shaping(self, z: np.ndarray) -> np.ndarray:
         """What :meth:`tracking` equals by construction (Eq. 21-22 for ZPETC)."""
@@ -115,6 +140,7 @@ class PathInverse:
         roots = lambda v: [[float(np.real(x)), float(np.imag(x))] for x in v]   # noqa: E731
         return {"method": self.method.value, "preview_steps": self.preview,
                 "closed_loop_order": len(self.closed_loop.poles),
+                "model_order": len(self.model.poles), "reduction": self.reduction,
                 "closed_loop_zpk_error": self.zpk_error,
                 "closed_loop_zeros": roots(self.closed_loop.zeros),
                 "zeros_at_dc_left_to_the_split": self.dc_zeros,
@@ -160,6 +186,29 @@ def closed_loop_paths(vcm: Path, pzt: Path, delay: int) -> dict[str, tuple[Zpk, 
         return {name: _zpk_of(ct.series(sens, li), dt, name) for name, li in (("vcm", lv), ("pzt", lm))}
 
 
+def reduce_model(g: Zpk, order: int) -> tuple[Zpk, dict]:
+    """The balanced residualisation of ``g`` (stable) to ``order`` states.
+
+    The DC gain is kept exactly; the report gives the Hankel singular values,
+    the bound ``2 sum(discarded)`` on ``max |g - g_r|`` over the unit circle and
+    that error as measured on a grid (both absolute, beside ``g``'s peak gain).
+    """
+    sys = zpk_ss(g)
+    bal = balance(sys.A, sys.B, sys.C, sys.D, discrete=True)
+    a, b, c, d = bal.residualised(order)
+    # Residualisation keeps the DC gain in exact arithmetic; (I - A22) has poles near z = 1 in it,
+    # so the gain is matched to g's at DC (a correction of ~3e-8 on the shipped drive).
+    probe = 1.0 + 0j
+    model = zpk_matching(invariant_zeros(a, b, c, d), np.linalg.eigvals(a), complex(g.at(np.array([probe]))[0]),
+                         probe, g.dt)
+    grid = np.exp(1j * np.linspace(0.0, math.pi, 4001))
+    full = g.at(grid)
+    return model, {"full_order": len(g.poles), "order": len(model.poles),
+                   "hankel_singular_values": [float(f"{v:.4g}") for v in bal.hankel[:order + 4]],
+                   "error_bound": bal.bound(order), "error_max": float(np.max(np.abs(full - model.at(grid)))),
+                   "peak_gain": float(np.max(np.abs(full)))}
+
+
 def split_zeros(zeros, spec: ZpetcSpec) -> tuple[list[complex], list[complex]]:
     """Acceptable and unacceptable zeros (Eq. 17), conjugate pairs kept together."""
     acc, bad = [], []
@@ -188,9 +237,13 @@ def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, z
         zeros.pop(i)
     # G' = G / (z - 2 + z^-1)^(m): m zeros at the origin, relative degree + m.
     m = len(dc) // 2
-    zeros += [0j] * m
+    model = Zpk.of(zeros + [0j] * m, g.poles, g.gain, g.dt)
+    reduction = None
+    order = spec.model_order(actuator)
+    if order and order < len(model.poles):
+        model, reduction = reduce_model(model, order)
+    zeros, poles, gain_g = list(model.zeros), list(model.poles), model.gain
     acc, bad = split_zeros(zeros, spec)
-    poles = list(g.poles)
     d = len(poles) - len(zeros)
     u = np.array(bad, dtype=complex)
     bu1 = float(np.real(np.prod(1 - u))) if len(u) else 1.0
@@ -200,11 +253,11 @@ def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, z
     if spec.method is ZpetcMethod.ZPETC:
         c_zeros = poles + [1 / x for x in bad]
         c_poles = acc + [0j] * (d + 2 * s)
-        gain = float(np.real(np.prod(-u))) / (g.gain * bu1 ** 2) if s else 1.0 / g.gain
+        gain = float(np.real(np.prod(-u))) / (gain_g * bu1 ** 2) if s else 1.0 / gain_g
         preview = d + s
     elif spec.method is ZpetcMethod.NPZ_IGNORE:
         c_zeros, c_poles = poles, acc + [0j] * (d + s)
-        gain, preview = 1.0 / (g.gain * bu1), d
+        gain, preview = 1.0 / (gain_g * bu1), d
     else:
         mirrored, kept = [], []
         for x in bad:
@@ -215,8 +268,9 @@ def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, z
         mir = [1 / np.conj(x) for x in mirrored]
         c_zeros, c_poles = poles, acc + mir + [0j] * (d + len(kept))
         mm = np.array(mir, dtype=complex)
-        gain = float(np.real(np.prod(1 - mm))) / (g.gain * bu1) if s else 1.0 / g.gain
+        gain = float(np.real(np.prod(1 - mm))) / (gain_g * bu1) if s else 1.0 / gain_g
         preview = d
     causal = Zpk.of(c_zeros, c_poles, gain, g.dt)
     return PathInverse(actuator=actuator, method=spec.method, closed_loop=g, zpk_error=zpk_error, dc_zeros=len(dc),
-                       acceptable=tuple(acc), unacceptable=tuple(bad), causal=causal, preview=preview)
+                       acceptable=tuple(acc), unacceptable=tuple(bad), causal=causal, preview=preview,
+                       model=model, reduction=reduction)

@@ -6,11 +6,10 @@ never become a state space here: poles and zeros are taken in the
 frequency-scaled variable and realised in modal form (``codegen.plant``), and
 the Gramians are those of that realisation.
 
-Balanced truncation (square-root method): with Gramians ``Wc = Lc Lc'`` and
-``Wo = Lo Lo'``, the SVD ``Lo' Lc = U S V'`` gives the Hankel singular values
-S; the first r balanced states are ``T = Lc V_r S_r^-1/2`` and
-``Ti = S_r^-1/2 U_r' Lo'``.  The H-infinity error of the truncation is at most
-``2 * sum(S[r:])`` (Enns, Glover): the bound is reported and a test checks it.
+Balanced truncation (square-root method, :mod:`codegen.balance`): the first r
+states of the balanced realisation.  The H-infinity error of the truncation
+is at most ``2 * sum(S[r:])`` (Enns, Glover): the bound is reported and a
+test checks it.
 
 A fitted model can have unstable poles (the thesis' 14th-order PZT has a pair
 near 10.45 kHz, a fitting artefact).  :func:`reflect_unstable` mirrors them
@@ -22,8 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
+from ..balance import balance
 from ..plant import _modal_realisation, _pair_conjugates
 from .model import Identified
 
@@ -50,26 +49,10 @@ def modal_ss(zeros: np.ndarray, poles: np.ndarray, gain: float):
     return _modal_realisation(np.asarray(zeros, complex), _pair_conjugates(np.asarray(poles, complex)), gain)
 
 
-def _sqrt_psd(m: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eigh((m + m.T) / 2)
-    return v * np.sqrt(np.clip(w, 0, None))
-
-
 def balanced_truncation(a, b, c, d, order: int) -> Reduced:
-    a, b, c, d = (np.atleast_2d(np.asarray(x, float)) for x in (a, b, c, d))
-    b = b.reshape(a.shape[0], -1)
-    c = c.reshape(-1, a.shape[0])
-    if np.max(np.linalg.eigvals(a).real) >= 0:
-        raise ValueError("balanced truncation needs a stable model: reflect the unstable modes first")
-    wc = sla.solve_continuous_lyapunov(a, -b @ b.T)
-    wo = sla.solve_continuous_lyapunov(a.T, -c.T @ c)
-    lc, lo = _sqrt_psd(wc), _sqrt_psd(wo)
-    u, s, vt = np.linalg.svd(lo.T @ lc)
-    r = int(order)
-    sr = s[:r] ** -0.5
-    t = lc @ vt[:r].T * sr
-    ti = (sr[:, None] * u[:, :r].T) @ lo.T
-    return Reduced(ti @ a @ t, ti @ b, c @ t, d, s, float(2.0 * np.sum(s[r:])))
+    bal = balance(a, b, c, d, discrete=False)
+    ar, br, cr, dr = bal.truncated(order)
+    return Reduced(ar, br, cr, dr, bal.hankel, bal.bound(order))
 
 
 def reflect_unstable(poles: np.ndarray) -> tuple[np.ndarray, list[dict]]:

@@ -15,44 +15,23 @@ static const int32_t servo_vcm_2dof_model_s2_c[3] = { INT32_C(1073741824), (-INT
 static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(955800850) };
 static const int32_t servo_fb_error_c[2] = { INT32_C(1073741824), INT32_C(1073741824) };
 static const int32_t servo_vcm_zpetc_fir_c[83] = { (-INT32_C(1)), (-INT32_C(3)), (-INT32_C(8)), (-INT32_C(20)), (-INT32_C(45)), (-INT32_C(98)), (-INT32_C(203)), (-INT32_C(400)), (-INT32_C(751)), (-INT32_C(1336)), (-INT32_C(2248)), (-INT32_C(3548)), (-INT32_C(5201)), (-INT32_C(6957)), (-INT32_C(8198)), (-INT32_C(7791)), (-INT32_C(4029)), INT32_C(5217), INT32_C(22021), INT32_C(47611), INT32_C(81573), INT32_C(121859), INT32_C(167089), INT32_C(223190), INT32_C(316608), INT32_C(515442), INT32_C(957753), INT32_C(1882614), INT32_C(3655103), INT32_C(6772524), INT32_C(11837835), INT32_C(19489468), INT32_C(30285511), INT32_C(44553841), INT32_C(62235098), INT32_C(82757363), INT32_C(104984727), INT32_C(127272628), INT32_C(147641074), INT32_C(164046968), INT32_C(174707205), INT32_C(178404679), INT32_C(174707205), INT32_C(164046968), INT32_C(147641074), INT32_C(127272628), INT32_C(104984727), INT32_C(82757363), INT32_C(62235098), INT32_C(44553841), INT32_C(30285511), INT32_C(19489468), INT32_C(11837835), INT32_C(6772524), INT32_C(3655103), INT32_C(1882614), INT32_C(957753), INT32_C(515442), INT32_C(316608), INT32_C(223190), INT32_C(167089), INT32_C(121859), INT32_C(81573), INT32_C(47611), INT32_C(22021), INT32_C(5217), (-INT32_C(4029)), (-INT32_C(7791)), (-INT32_C(8198)), (-INT32_C(6957)), (-INT32_C(5201)), (-INT32_C(3548)), (-INT32_C(2248)), (-INT32_C(1336)), (-INT32_C(751)), (-INT32_C(400)), (-INT32_C(203)), (-INT32_C(98)), (-INT32_C(45)), (-INT32_C(20)), (-INT32_C(8)), (-INT32_C(3)), (-INT32_C(1)) };
-static const int32_t servo_vcm_zpetc_s1_c[5] = { INT32_C(1460365547), (-INT32_C(315064968)), INT32_C(8828237), (-INT32_C(2559861)), (-INT32_C(1166)) };
-static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1460365547), INT32_C(15367), INT32_C(1583626) };
-static const int32_t servo_vcm_zpetc_s3_c[3] = { INT32_C(1460365547), INT32_C(663696), INT32_C(620077) };
-static const int32_t servo_vcm_zpetc_s4_c[4] = { INT32_C(1460365547), (-INT32_C(1203)), INT32_C(979788), (-INT32_C(1167)) };
-static const int32_t servo_vcm_zpetc_s5_c[3] = { INT32_C(1460365547), INT32_C(64899169), (-INT32_C(618058)) };
-static const int32_t servo_vcm_zpetc_s6_c[3] = { INT32_C(730182774), (-INT32_C(1383723781)), INT32_C(662121297) };
-static const int32_t servo_vcm_zpetc_s7_c[3] = { INT32_C(730182774), (-INT32_C(8287)), INT32_C(1073448360) };
-static const int32_t servo_vcm_zpetc_s8_c[2] = { INT32_C(1460365547), INT32_C(392999328) };
-static const int32_t servo_vcm_zpetc_s9_c[5] = { INT32_C(1460365547), (-INT32_C(2068042740)), INT32_C(754673886), INT32_C(95), (-INT32_C(11)) };
-static const int32_t servo_vcm_zpetc_s10_c[3] = { INT32_C(365091387), (-INT32_C(83253)), INT32_C(2000244589) };
-static const int32_t servo_vcm_zpetc_s11_c[3] = { INT32_C(365091387), (-INT32_C(181266039)), INT32_C(2023761491) };
-static const int32_t servo_vcm_zpetc_s12_c[5] = { INT32_C(365091387), (-INT32_C(707924792)), INT32_C(344346697), INT32_C(517353734), (-INT32_C(250572017)) };
-static const int32_t servo_vcm_zpetc_s13_c[3] = { INT32_C(730182774), (-INT32_C(670517271)), INT32_C(1039510884) };
-static const int32_t servo_vcm_zpetc_s14_c[3] = { INT32_C(730182774), (-INT32_C(1372955237)), INT32_C(645753892) };
-static const int32_t servo_vcm_zpetc_s15_c[2] = { INT32_C(1460365547), INT32_C(1172513577) };
-static const int32_t servo_vcm_zpetc_s16_c[5] = { INT32_C(182545693), (-INT32_C(345970702)), INT32_C(169405833), INT32_C(1056732427), (-INT32_C(531945613)) };
-static const int32_t servo_vcm_zpetc_s17_c[5] = { INT32_C(365091387), (-INT32_C(721448454)), INT32_C(356555285), INT32_C(1061462308), (-INT32_C(524818459)) };
-static const int32_t servo_vcm_zpetc_s18_c[5] = { INT32_C(365091387), (-INT32_C(723773500)), INT32_C(358791434), INT32_C(532659784), (-INT32_C(264314481)) };
-static const int32_t servo_vcm_zpetc_s19_c[5] = { INT32_C(730182774), (-INT32_C(729553739)), INT32_C(649889000), INT32_C(1155599453), (-INT32_C(1011665056)) };
-static const int32_t servo_vcm_zpetc_s20_c[5] = { INT32_C(1460365547), (-INT32_C(1247)), INT32_C(76), (-INT32_C(474862997)), (-INT32_C(215813051)) };
+static const int32_t servo_vcm_zpetc_s1_c[2] = { INT32_C(1873189631), (-INT32_C(197929874)) };
+static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(936594816), (-INT32_C(1338892304)), INT32_C(496316535) };
+static const int32_t servo_vcm_zpetc_s3_c[2] = { INT32_C(1873189631), INT32_C(225484803) };
+static const int32_t servo_vcm_zpetc_s4_c[3] = { INT32_C(936594816), (-INT32_C(885041062)), INT32_C(2097613896) };
+static const int32_t servo_vcm_zpetc_s5_c[5] = { INT32_C(234148704), (-INT32_C(443752880)), INT32_C(217281731), INT32_C(2113476708), (-INT32_C(1063901202)) };
+static const int32_t servo_vcm_zpetc_s6_c[5] = { INT32_C(468297408), (-INT32_C(927767778)), INT32_C(459662569), INT32_C(1065889911), (-INT32_C(529216301)) };
+static const int32_t servo_vcm_zpetc_s7_c[5] = { INT32_C(468297408), (-INT32_C(909239981)), INT32_C(442913461), INT32_C(1036465784), (-INT32_C(502715607)) };
+static const int32_t servo_vcm_zpetc_s8_c[3] = { INT32_C(936594816), (-INT32_C(1772340419)), INT32_C(847001755) };
+static const int32_t servo_vcm_zpetc_s9_c[3] = { INT32_C(1873189631), (-INT32_C(431746016)), INT32_C(100549637) };
+static const int32_t servo_vcm_zpetc_s10_c[3] = { INT32_C(1873189631), (-INT32_C(678796335)), INT32_C(1387591399) };
 static const int32_t servo_pzt_zpetc_fir_c[79] = { INT32_C(1), INT32_C(1), INT32_C(4), INT32_C(9), INT32_C(20), INT32_C(43), INT32_C(92), INT32_C(188), INT32_C(367), INT32_C(687), INT32_C(1228), INT32_C(2095), INT32_C(3396), INT32_C(5209), INT32_C(7509), INT32_C(10052), INT32_C(12235), INT32_C(12899), INT32_C(10082), INT32_C(597), (-INT32_C(20745)), (-INT32_C(62417)), (-INT32_C(137566)), (-INT32_C(263793)), (-INT32_C(458020)), (-INT32_C(723870)), (-INT32_C(1036409)), (-INT32_C(1346084)), (-INT32_C(1643877)), (-INT32_C(2131029)), (-INT32_C(3488887)), (-INT32_C(7136825)), (-INT32_C(15245794)), (-INT32_C(30251233)), (-INT32_C(53790750)), (-INT32_C(85370144)), (-INT32_C(121436132)), (-INT32_C(155593960)), (-INT32_C(180264113)), (-INT32_C(189279571)), (-INT32_C(180264113)), (-INT32_C(155593960)), (-INT32_C(121436132)), (-INT32_C(85370144)), (-INT32_C(53790750)), (-INT32_C(30251233)), (-INT32_C(15245794)), (-INT32_C(7136825)), (-INT32_C(3488887)), (-INT32_C(2131029)), (-INT32_C(1643877)), (-INT32_C(1346084)), (-INT32_C(1036409)), (-INT32_C(723870)), (-INT32_C(458020)), (-INT32_C(263793)), (-INT32_C(137566)), (-INT32_C(62417)), (-INT32_C(20745)), INT32_C(597), INT32_C(10082), INT32_C(12899), INT32_C(12235), INT32_C(10052), INT32_C(7509), INT32_C(5209), INT32_C(3396), INT32_C(2095), INT32_C(1228), INT32_C(687), INT32_C(367), INT32_C(188), INT32_C(92), INT32_C(43), INT32_C(20), INT32_C(9), INT32_C(4), INT32_C(1), INT32_C(1) };
-static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1401594930), (-INT32_C(302385566)), INT32_C(8472955) };
-static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1401594930), (-INT32_C(1400387490)), INT32_C(1247470032) };
-static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(1401594930), (-INT32_C(1984816901)), INT32_C(724302963) };
-static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1401594930), INT32_C(593190482), (-INT32_C(97597)) };
-static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1401594930), INT32_C(62287381), (-INT32_C(53409907)) };
-static const int32_t servo_pzt_zpetc_s6_c[5] = { INT32_C(1401594930), (-INT32_C(1197)), INT32_C(73), INT32_C(155061), (-INT32_C(8)) };
-static const int32_t servo_pzt_zpetc_s7_c[3] = { INT32_C(1401594930), INT32_C(636988), INT32_C(67250350) };
-static const int32_t servo_pzt_zpetc_s8_c[3] = { INT32_C(700797465), (-INT32_C(159805)), INT32_C(1131094537) };
-static const int32_t servo_pzt_zpetc_s9_c[3] = { INT32_C(1401594930), (-INT32_C(695884840)), INT32_C(595077473) };
-static const int32_t servo_pzt_zpetc_s10_c[3] = { INT32_C(700797465), (-INT32_C(643533127)), INT32_C(1025553686) };
-static const int32_t servo_pzt_zpetc_s11_c[5] = { INT32_C(350398732), (-INT32_C(692414647)), INT32_C(342206156), INT32_C(1058270625), (-INT32_C(521643870)) };
-static const int32_t servo_pzt_zpetc_s12_c[5] = { INT32_C(700797465), (-INT32_C(1317702340)), INT32_C(619766320), INT32_C(1004387516), (-INT32_C(469763594)) };
-static const int32_t servo_pzt_zpetc_s13_c[5] = { INT32_C(87599683), (-INT32_C(173661531)), INT32_C(86088078), INT32_C(2146166839), (-INT32_C(1072606605)) };
-static const int32_t servo_pzt_zpetc_s14_c[5] = { INT32_C(700797465), (-INT32_C(1328190143)), INT32_C(650353215), INT32_C(439856181), (-INT32_C(196873410)) };
-static const int32_t servo_pzt_zpetc_s15_c[5] = { INT32_C(700797465), (-INT32_C(1358870456)), INT32_C(660977775), INT32_C(1032552303), (-INT32_C(499147401)) };
-static const int32_t servo_pzt_zpetc_s16_c[3] = { INT32_C(700797465), (-INT32_C(1328037517)), INT32_C(635475039) };
-static const int32_t servo_pzt_zpetc_s17_c[4] = { INT32_C(700797465), (-INT32_C(1038976455)), INT32_C(524320004), (-INT32_C(3370)) };
+static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(688560994), (-INT32_C(1082068693)), INT32_C(509473839) };
+static const int32_t servo_pzt_zpetc_s2_c[5] = { INT32_C(344280497), (-INT32_C(657490787)), INT32_C(324602139), INT32_C(982894186), (-INT32_C(463180365)) };
+static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(344280497), (-INT32_C(190282530)), INT32_C(2057846337) };
+static const int32_t servo_pzt_zpetc_s4_c[5] = { INT32_C(86070124), (-INT32_C(170735411)), INT32_C(84697843), INT32_C(2145954229), (-INT32_C(1072397268)) };
+static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(688560994), (-INT32_C(1329356955)), INT32_C(643028651) };
+static const int32_t servo_pzt_zpetc_s6_c[3] = { INT32_C(688560994), (-INT32_C(1303683678)), INT32_C(627412973) };
 static const int32_t servo_vcm_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_memory_c[54] = { INT32_C(1073741824), (-INT32_C(3)), (-INT32_C(15)), (-INT32_C(69)), (-INT32_C(284)), (-INT32_C(1011)), (-INT32_C(3140)), (-INT32_C(8481)), (-INT32_C(19773)), (-INT32_C(39057)), (-INT32_C(62580)), (-INT32_C(71569)), (-INT32_C(23528)), INT32_C(141950), INT32_C(462614), INT32_C(870332), INT32_C(1101009), INT32_C(694773), (-INT32_C(794473)), (-INT32_C(3352830)), (-INT32_C(6013552)), (-INT32_C(6723486)), (-INT32_C(2956663)), INT32_C(6935890), INT32_C(22271456), INT32_C(39481218), INT32_C(53147793), INT32_C(58362415), INT32_C(53147793), INT32_C(39481218), INT32_C(22271456), INT32_C(6935890), (-INT32_C(2956663)), (-INT32_C(6723486)), (-INT32_C(6013552)), (-INT32_C(3352830)), (-INT32_C(794473)), INT32_C(694773), INT32_C(1101009), INT32_C(870332), INT32_C(462614), INT32_C(141950), (-INT32_C(23528)), (-INT32_C(71569)), (-INT32_C(62580)), (-INT32_C(39057)), (-INT32_C(19773)), (-INT32_C(8481)), (-INT32_C(3140)), (-INT32_C(1011)), (-INT32_C(284)), (-INT32_C(69)), (-INT32_C(15)), (-INT32_C(3)) };
 static const int32_t servo_vcm_memory_read_c[55] = { (-INT32_C(3)), (-INT32_C(21)), (-INT32_C(117)), (-INT32_C(555)), (-INT32_C(2272)), (-INT32_C(8092)), (-INT32_C(25121)), (-INT32_C(67849)), (-INT32_C(158180)), (-INT32_C(312453)), (-INT32_C(500641)), (-INT32_C(572554)), (-INT32_C(188221)), INT32_C(1135601), INT32_C(3700910), INT32_C(6962657), INT32_C(8808073), INT32_C(5558187), (-INT32_C(6355787)), (-INT32_C(26822644)), (-INT32_C(48108419)), (-INT32_C(53787885)), (-INT32_C(23653306)), INT32_C(55487117), INT32_C(178171650), INT32_C(315849743), INT32_C(425182347), INT32_C(466899320), INT32_C(425182347), INT32_C(315849743), INT32_C(178171650), INT32_C(55487117), (-INT32_C(23653306)), (-INT32_C(53787885)), (-INT32_C(48108419)), (-INT32_C(26822644)), (-INT32_C(6355787)), INT32_C(5558187), INT32_C(8808073), INT32_C(6962657), INT32_C(3700910), INT32_C(1135601), (-INT32_C(188221)), (-INT32_C(572554)), (-INT32_C(500641)), (-INT32_C(312453)), (-INT32_C(158180)), (-INT32_C(67849)), (-INT32_C(25121)), (-INT32_C(8092)), (-INT32_C(2272)), (-INT32_C(555)), (-INT32_C(117)), (-INT32_C(21)), (-INT32_C(3)) };
@@ -72,7 +51,7 @@ static const int32_t servo_vcm_dob_s9_c[5] = { INT32_C(682831340), (-INT32_C(133
 static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
 static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
-static const int32_t servo_pzt_memory_c[54] = { INT32_C(1073741824), (-INT32_C(1)), (-INT32_C(7)), (-INT32_C(35)), (-INT32_C(142)), (-INT32_C(506)), (-INT32_C(1570)), (-INT32_C(4241)), (-INT32_C(9886)), (-INT32_C(19528)), (-INT32_C(31290)), (-INT32_C(35785)), (-INT32_C(11764)), INT32_C(70975), INT32_C(231307), INT32_C(435166), INT32_C(550505), INT32_C(347387), (-INT32_C(397237)), (-INT32_C(1676415)), (-INT32_C(3006776)), (-INT32_C(3361743)), (-INT32_C(1478332)), INT32_C(3467945), INT32_C(11135728), INT32_C(19740609), INT32_C(26573897), INT32_C(29181207), INT32_C(26573897), INT32_C(19740609), INT32_C(11135728), INT32_C(3467945), (-INT32_C(1478332)), (-INT32_C(3361743)), (-INT32_C(3006776)), (-INT32_C(1676415)), (-INT32_C(397237)), INT32_C(347387), INT32_C(550505), INT32_C(435166), INT32_C(231307), INT32_C(70975), (-INT32_C(11764)), (-INT32_C(35785)), (-INT32_C(31290)), (-INT32_C(19528)), (-INT32_C(9886)), (-INT32_C(4241)), (-INT32_C(1570)), (-INT32_C(506)), (-INT32_C(142)), (-INT32_C(35)), (-INT32_C(7)), (-INT32_C(1)) };
+static const int32_t servo_pzt_memory_c[54] = { INT32_C(1073741824), (-INT32_C(1)), (-INT32_C(4)), (-INT32_C(17)), (-INT32_C(71)), (-INT32_C(253)), (-INT32_C(785)), (-INT32_C(2120)), (-INT32_C(4943)), (-INT32_C(9764)), (-INT32_C(15645)), (-INT32_C(17892)), (-INT32_C(5882)), INT32_C(35488), INT32_C(115653), INT32_C(217583), INT32_C(275252), INT32_C(173693), (-INT32_C(198618)), (-INT32_C(838208)), (-INT32_C(1503388)), (-INT32_C(1680871)), (-INT32_C(739166)), INT32_C(1733972), INT32_C(5567864), INT32_C(9870304), INT32_C(13286948), INT32_C(14590604), INT32_C(13286948), INT32_C(9870304), INT32_C(5567864), INT32_C(1733972), (-INT32_C(739166)), (-INT32_C(1680871)), (-INT32_C(1503388)), (-INT32_C(838208)), (-INT32_C(198618)), INT32_C(173693), INT32_C(275252), INT32_C(217583), INT32_C(115653), INT32_C(35488), (-INT32_C(5882)), (-INT32_C(17892)), (-INT32_C(15645)), (-INT32_C(9764)), (-INT32_C(4943)), (-INT32_C(2120)), (-INT32_C(785)), (-INT32_C(253)), (-INT32_C(71)), (-INT32_C(17)), (-INT32_C(4)), (-INT32_C(1)) };
 static const int32_t servo_pzt_memory_read_c[55] = { (-INT32_C(3)), (-INT32_C(21)), (-INT32_C(117)), (-INT32_C(555)), (-INT32_C(2272)), (-INT32_C(8092)), (-INT32_C(25121)), (-INT32_C(67849)), (-INT32_C(158180)), (-INT32_C(312453)), (-INT32_C(500641)), (-INT32_C(572554)), (-INT32_C(188221)), INT32_C(1135601), INT32_C(3700910), INT32_C(6962657), INT32_C(8808073), INT32_C(5558187), (-INT32_C(6355787)), (-INT32_C(26822644)), (-INT32_C(48108419)), (-INT32_C(53787885)), (-INT32_C(23653306)), INT32_C(55487117), INT32_C(178171650), INT32_C(315849743), INT32_C(425182347), INT32_C(466899320), INT32_C(425182347), INT32_C(315849743), INT32_C(178171650), INT32_C(55487117), (-INT32_C(23653306)), (-INT32_C(53787885)), (-INT32_C(48108419)), (-INT32_C(26822644)), (-INT32_C(6355787)), INT32_C(5558187), INT32_C(8808073), INT32_C(6962657), INT32_C(3700910), INT32_C(1135601), (-INT32_C(188221)), (-INT32_C(572554)), (-INT32_C(500641)), (-INT32_C(312453)), (-INT32_C(158180)), (-INT32_C(67849)), (-INT32_C(25121)), (-INT32_C(8092)), (-INT32_C(2272)), (-INT32_C(555)), (-INT32_C(117)), (-INT32_C(21)), (-INT32_C(3)) };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(971988612), (-INT32_C(928367026)), INT32_C(536724180) };
@@ -102,42 +81,22 @@ void servo_init(servo_state_t *s)
     }
     s->fb_error_p = 0;
     s->vcm_zpetc_fir_h[0] = 0;
-    s->vcm_zpetc_fir_h[1] = 0;
     s->vcm_zpetc_s1_h[0] = 0;
     s->vcm_zpetc_s1_h[1] = 0;
     s->vcm_zpetc_s2_h[0] = 0;
     s->vcm_zpetc_s3_h[0] = 0;
-    s->vcm_zpetc_s3_h[1] = 0;
     s->vcm_zpetc_s4_h[0] = 0;
     s->vcm_zpetc_s4_h[1] = 0;
     s->vcm_zpetc_s5_h[0] = 0;
     s->vcm_zpetc_s5_h[1] = 0;
     s->vcm_zpetc_s6_h[0] = 0;
+    s->vcm_zpetc_s6_h[1] = 0;
     s->vcm_zpetc_s7_h[0] = 0;
+    s->vcm_zpetc_s7_h[1] = 0;
     s->vcm_zpetc_s8_h[0] = 0;
     s->vcm_zpetc_s8_h[1] = 0;
     s->vcm_zpetc_s9_h[0] = 0;
     s->vcm_zpetc_s9_h[1] = 0;
-    s->vcm_zpetc_s10_h[0] = 0;
-    s->vcm_zpetc_s11_h[0] = 0;
-    s->vcm_zpetc_s11_h[1] = 0;
-    s->vcm_zpetc_s12_h[0] = 0;
-    s->vcm_zpetc_s12_h[1] = 0;
-    s->vcm_zpetc_s13_h[0] = 0;
-    s->vcm_zpetc_s13_h[1] = 0;
-    s->vcm_zpetc_s14_h[0] = 0;
-    s->vcm_zpetc_s15_h[0] = 0;
-    s->vcm_zpetc_s15_h[1] = 0;
-    s->vcm_zpetc_s16_h[0] = 0;
-    s->vcm_zpetc_s16_h[1] = 0;
-    s->vcm_zpetc_s17_h[0] = 0;
-    s->vcm_zpetc_s17_h[1] = 0;
-    s->vcm_zpetc_s18_h[0] = 0;
-    s->vcm_zpetc_s18_h[1] = 0;
-    s->vcm_zpetc_s19_h[0] = 0;
-    s->vcm_zpetc_s19_h[1] = 0;
-    s->vcm_zpetc_s20_h[0] = 0;
-    s->vcm_zpetc_s20_h[1] = 0;
     s->pzt_zpetc_fir_h[0] = 0;
     s->pzt_zpetc_fir_h[1] = 0;
     s->pzt_zpetc_s1_h[0] = 0;
@@ -145,29 +104,11 @@ void servo_init(servo_state_t *s)
     s->pzt_zpetc_s2_h[0] = 0;
     s->pzt_zpetc_s2_h[1] = 0;
     s->pzt_zpetc_s3_h[0] = 0;
+    s->pzt_zpetc_s3_h[1] = 0;
     s->pzt_zpetc_s4_h[0] = 0;
+    s->pzt_zpetc_s4_h[1] = 0;
     s->pzt_zpetc_s5_h[0] = 0;
     s->pzt_zpetc_s5_h[1] = 0;
-    s->pzt_zpetc_s6_h[0] = 0;
-    s->pzt_zpetc_s6_h[1] = 0;
-    s->pzt_zpetc_s7_h[0] = 0;
-    s->pzt_zpetc_s8_h[0] = 0;
-    s->pzt_zpetc_s9_h[0] = 0;
-    s->pzt_zpetc_s10_h[0] = 0;
-    s->pzt_zpetc_s10_h[1] = 0;
-    s->pzt_zpetc_s11_h[0] = 0;
-    s->pzt_zpetc_s11_h[1] = 0;
-    s->pzt_zpetc_s12_h[0] = 0;
-    s->pzt_zpetc_s12_h[1] = 0;
-    s->pzt_zpetc_s13_h[0] = 0;
-    s->pzt_zpetc_s13_h[1] = 0;
-    s->pzt_zpetc_s14_h[0] = 0;
-    s->pzt_zpetc_s14_h[1] = 0;
-    s->pzt_zpetc_s15_h[0] = 0;
-    s->pzt_zpetc_s15_h[1] = 0;
-    s->pzt_zpetc_s16_h[0] = 0;
-    s->pzt_zpetc_s16_h[1] = 0;
-    s->pzt_zpetc_s17_h[0] = 0;
     for (i = 0; i < 666; ++i) {
         s->vcm_memory_r[i] = 0;
     }
@@ -360,220 +301,109 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_zpetc_fir_c[82], fb_error_w[37]);   /* fb_error[n-119] (Q2.29) * coef Q0.31 */
     const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_zpetc_s1: second-order DF-I section 1 of 20 (block vcm_zpetc) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1884683582 (7.02099e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 5031706508131746668 < 2^63 */
+    /* vcm_zpetc_s1: first-order DF-I section 1 of 10 (block vcm_zpetc) */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1209108068 (9.00856e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 3208774825327181174 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_zpetc_s1_c[0], vcm_zpetc_fir, 1u);   /* vcm_zpetc_fir[n] (Q2.29) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[0]);   /* vcm_zpetc_fir[n-1] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[2], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[n-2] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[3], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[n-1] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[4], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[n-2] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[0], vcm_zpetc_fir);   /* vcm_zpetc_fir[n] (Q2.29) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[0]);   /* vcm_zpetc_fir[n-1] (Q2.29) * coef Q1.30 */
     const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_zpetc_s2: first-order DF-I section 2 of 20 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1282607709 (9.55617e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2754387104071468606 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
+    /* vcm_zpetc_s2: second-order DF-I section 2 of 10 (block vcm_zpetc) */
+    /*   value Q0.31 in units of 2e-05 m; |value| <= 1739655364 (1.62018e-05 m), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3351410162205942972 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 26) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], vcm_zpetc_s1);   /* vcm_zpetc_s1[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[n-1] (Q3.28) * coef Q0.31 */
-    const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], vcm_zpetc_s1);   /* vcm_zpetc_s1[n] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[n-1] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[n-2] (Q3.28) * coef Q2.29 */
+    const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 26u);
 
-    /* vcm_zpetc_s3: first-order DF-I section 3 of 20 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1745334913 (0.000130038 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3748085721797026235 < 2^63 */
+    /* vcm_zpetc_s3: first-order DF-I section 3 of 10 (block vcm_zpetc) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1699020628 (3.16467e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 3650970237471505800 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_zpetc_s3_c[0], vcm_zpetc_s2, 1u);   /* vcm_zpetc_s2[n] (Q3.28) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[n-1] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[2], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[n-1] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], vcm_zpetc_s2);   /* vcm_zpetc_s2[n] (Q0.31) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[n-1] (Q0.31) * coef Q1.30 */
     const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_zpetc_s4: second-order DF-I section 4 of 20 (block vcm_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1187428091 (0.000176941 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 2549993889156091479 < 2^63 */
+    /* vcm_zpetc_s4: first-order DF-I section 4 of 10 (block vcm_zpetc) */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1234770675 (9.19976e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 5685069060753933008 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[0], vcm_zpetc_s3);   /* vcm_zpetc_s3[n] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[2], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[3], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[n-2] (Q4.27) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[0], vcm_zpetc_s3);   /* vcm_zpetc_s3[n] (Q1.30) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[n-1] (Q1.30) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[2], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q3.28) * coef Q0.31 */
     const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_zpetc_s5: first-order DF-I section 5 of 20 (block vcm_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1650259292 (0.000245908 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 3546241200657154693 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
+    /* vcm_zpetc_s5: second-order DF-I section 5 of 10 (block vcm_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1517621762 (0.000904573 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 5927403968962235957 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_zpetc_s5_c[0], vcm_zpetc_s4, 1u);   /* vcm_zpetc_s4[n] (Q4.27) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q4.27) * coef Q0.31 */
-    const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[0], vcm_zpetc_s4);   /* vcm_zpetc_s4[n] (Q3.28) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q3.28) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[n-2] (Q3.28) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[3], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q6.25) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[4], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[n-2] (Q6.25) * coef Q1.30 */
+    const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
 
-    /* vcm_zpetc_s6: second-order DF-I section 6 of 20 (block vcm_zpetc) */
-    /*   value Q-1.32 in units of 2e-05 m; |value| <= 2058796422 (9.58702e-06 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 4581165757622189392 < 2^63 */
+    /* vcm_zpetc_s6: second-order DF-I section 6 of 10 (block vcm_zpetc) */
+    /*   value Q7.24 in units of 2e-05 m; |value| <= 1333061554 (0.00158913 m), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 4942667591367613214 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], vcm_zpetc_s5);   /* vcm_zpetc_s5[n] (Q6.25) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q6.25) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[n-2] (Q6.25) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[3], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[n-1] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[4], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[n-2] (Q7.24) * coef Q2.29 */
+    const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* vcm_zpetc_s7: second-order DF-I section 7 of 10 (block vcm_zpetc) */
+    /*   value Q8.23 in units of 2e-05 m; |value| <= 1191614795 (0.00284103 m), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4260884357054336201 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[0], vcm_zpetc_s6);   /* vcm_zpetc_s6[n] (Q7.24) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[1], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[n-1] (Q7.24) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[n-2] (Q7.24) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[3], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[4], s->vcm_zpetc_s7_h[1]);   /* vcm_zpetc_s7[n-2] (Q8.23) * coef Q2.29 */
+    const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
+
+    /* vcm_zpetc_s8: second-order DF-I section 8 of 10 (block vcm_zpetc) */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1172475975 (8.73563e-05 m), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4237307127380155658 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 24) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], vcm_zpetc_s5);   /* vcm_zpetc_s5[n] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[n-2] (Q4.27) * coef Q2.29 */
-    const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 24u);
+    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[0], vcm_zpetc_s7);   /* vcm_zpetc_s7[n] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[1], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[2], s->vcm_zpetc_s7_h[1]);   /* vcm_zpetc_s7[n-2] (Q8.23) * coef Q2.29 */
+    const int32_t vcm_zpetc_s8 = (int32_t)sg_rshift_half_up(acc, 24u);
 
-    /* vcm_zpetc_s7: first-order DF-I section 7 of 20 (block vcm_zpetc) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1302111407 (2.42537e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2901064099218368086 < 2^63 */
+    /* vcm_zpetc_s9: second-order DF-I section 9 of 10 (block vcm_zpetc) */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1684576813 (0.000125511 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 2820373704242922812 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[0], vcm_zpetc_s8);   /* vcm_zpetc_s8[n] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[1], s->vcm_zpetc_s8_h[0]);   /* vcm_zpetc_s8[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[2], s->vcm_zpetc_s8_h[1]);   /* vcm_zpetc_s8[n-2] (Q3.28) * coef Q1.30 */
+    const int32_t vcm_zpetc_s9 = (int32_t)sg_rshift_half_up(acc, 30u);
+
+    /* vcm_zpetc_s10: second-order DF-I section 10 of 10 (block vcm_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1974030422 (0.000294153 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 6636520683172379569 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[0], vcm_zpetc_s6);   /* vcm_zpetc_s6[n] (Q-1.32) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[1], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[n-1] (Q-1.32) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q1.30) * coef Q0.31 */
-    const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_zpetc_s8: first-order DF-I section 8 of 20 (block vcm_zpetc) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1115037532 (4.15384e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 2413287546144370949 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[0], vcm_zpetc_s7);   /* vcm_zpetc_s7[n] (Q1.30) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[1], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q1.30) * coef Q1.30 */
-    const int32_t vcm_zpetc_s8 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_zpetc_s9: second-order DF-I section 9 of 20 (block vcm_zpetc) */
-    /*   value Q-1.32 in units of 2e-05 m; |value| <= 1793898005 (8.35349e-06 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 4775797565755414430 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 27) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[0], vcm_zpetc_s8);   /* vcm_zpetc_s8[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[1], s->vcm_zpetc_s8_h[0]);   /* vcm_zpetc_s8[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[2], s->vcm_zpetc_s8_h[1]);   /* vcm_zpetc_s8[n-2] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[3], s->vcm_zpetc_s9_h[0]);   /* vcm_zpetc_s9[n-1] (Q-1.32) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[4], s->vcm_zpetc_s9_h[1]);   /* vcm_zpetc_s9[n-2] (Q-1.32) * coef Q4.27 */
-    const int32_t vcm_zpetc_s9 = (int32_t)sg_rshift_half_up(acc, 27u);
-
-    /* vcm_zpetc_s10: first-order DF-I section 10 of 20 (block vcm_zpetc) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1390418540 (5.17971e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 3436263220326615084 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[0], vcm_zpetc_s9);   /* vcm_zpetc_s9[n] (Q-1.32) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[1], s->vcm_zpetc_s9_h[0]);   /* vcm_zpetc_s9[n-1] (Q-1.32) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[2], s->vcm_zpetc_s10_h[0]);   /* vcm_zpetc_s10[n-1] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[0], vcm_zpetc_s9);   /* vcm_zpetc_s9[n] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[1], s->vcm_zpetc_s9_h[0]);   /* vcm_zpetc_s9[n-1] (Q3.28) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[2], s->vcm_zpetc_s9_h[1]);   /* vcm_zpetc_s9[n-2] (Q3.28) * coef Q1.30 */
     const int32_t vcm_zpetc_s10 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_zpetc_s11: first-order DF-I section 11 of 20 (block vcm_zpetc) */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1385880634 (0.000413025 m), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3564357353862685158 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s11_c[0], vcm_zpetc_s10);   /* vcm_zpetc_s10[n] (Q2.29) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s11_c[1], s->vcm_zpetc_s10_h[0]);   /* vcm_zpetc_s10[n-1] (Q2.29) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s11_c[2], s->vcm_zpetc_s11_h[0]);   /* vcm_zpetc_s11[n-1] (Q5.26) * coef Q0.31 */
-    const int32_t vcm_zpetc_s11 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_zpetc_s12: second-order DF-I section 12 of 20 (block vcm_zpetc) */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1290032198 (0.00038446 m), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 2954944705796491810 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 28) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[0], vcm_zpetc_s11);   /* vcm_zpetc_s11[n] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[1], s->vcm_zpetc_s11_h[0]);   /* vcm_zpetc_s11[n-1] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[2], s->vcm_zpetc_s11_h[1]);   /* vcm_zpetc_s11[n-2] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[3], s->vcm_zpetc_s12_h[0]);   /* vcm_zpetc_s12[n-1] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s12_c[4], s->vcm_zpetc_s12_h[1]);   /* vcm_zpetc_s12[n-2] (Q5.26) * coef Q3.28 */
-    const int32_t vcm_zpetc_s12 = (int32_t)sg_rshift_half_up(acc, 28u);
-
-    /* vcm_zpetc_s13: first-order DF-I section 13 of 20 (block vcm_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1959577983 (0.001168 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 3843950799702186794 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s13_c[0], vcm_zpetc_s12);   /* vcm_zpetc_s12[n] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s13_c[1], s->vcm_zpetc_s12_h[0]);   /* vcm_zpetc_s12[n-1] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s13_c[2], s->vcm_zpetc_s13_h[0]);   /* vcm_zpetc_s13[n-1] (Q6.25) * coef Q1.30 */
-    const int32_t vcm_zpetc_s13 = (int32_t)sg_rshift_half_up(acc, 30u);
-
-    /* vcm_zpetc_s14: second-order DF-I section 14 of 20 (block vcm_zpetc) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1256966694 (2.34128e-05 m), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 5386668050774160257 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 24) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s14_c[0], vcm_zpetc_s13);   /* vcm_zpetc_s13[n] (Q6.25) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s14_c[1], s->vcm_zpetc_s13_h[0]);   /* vcm_zpetc_s13[n-1] (Q6.25) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s14_c[2], s->vcm_zpetc_s13_h[1]);   /* vcm_zpetc_s13[n-2] (Q6.25) * coef Q2.29 */
-    const int32_t vcm_zpetc_s14 = (int32_t)sg_rshift_half_up(acc, 24u);
-
-    /* vcm_zpetc_s15: first-order DF-I section 15 of 20 (block vcm_zpetc) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1526013923 (5.68484e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 3309441369269637880 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s15_c[0], vcm_zpetc_s14);   /* vcm_zpetc_s14[n] (Q1.30) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s15_c[1], s->vcm_zpetc_s14_h[0]);   /* vcm_zpetc_s14[n-1] (Q1.30) * coef Q1.30 */
-    const int32_t vcm_zpetc_s15 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_zpetc_s16: second-order DF-I section 16 of 20 (block vcm_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 2033423594 (0.000303004 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 4295494447173291660 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[0], vcm_zpetc_s15);   /* vcm_zpetc_s15[n] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[1], s->vcm_zpetc_s15_h[0]);   /* vcm_zpetc_s15[n-1] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[2], s->vcm_zpetc_s15_h[1]);   /* vcm_zpetc_s15[n-2] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[3], s->vcm_zpetc_s16_h[0]);   /* vcm_zpetc_s16[n-1] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s16_c[4], s->vcm_zpetc_s16_h[1]);   /* vcm_zpetc_s16[n-2] (Q4.27) * coef Q2.29 */
-    const int32_t vcm_zpetc_s16 = (int32_t)sg_rshift_half_up(acc, 29u);
-
-    /* vcm_zpetc_s17: second-order DF-I section 17 of 20 (block vcm_zpetc) */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1377945573 (0.00041066 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 5120232238285932791 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[0], vcm_zpetc_s16);   /* vcm_zpetc_s16[n] (Q4.27) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[1], s->vcm_zpetc_s16_h[0]);   /* vcm_zpetc_s16[n-1] (Q4.27) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[2], s->vcm_zpetc_s16_h[1]);   /* vcm_zpetc_s16[n-2] (Q4.27) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[3], s->vcm_zpetc_s17_h[0]);   /* vcm_zpetc_s17[n-1] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s17_c[4], s->vcm_zpetc_s17_h[1]);   /* vcm_zpetc_s17[n-2] (Q5.26) * coef Q2.29 */
-    const int32_t vcm_zpetc_s17 = (int32_t)sg_rshift_half_up(acc, 29u);
-
-    /* vcm_zpetc_s18: second-order DF-I section 18 of 20 (block vcm_zpetc) */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1876561604 (0.000559259 m), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 3490362923956755721 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 28) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[0], vcm_zpetc_s17);   /* vcm_zpetc_s17[n] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[1], s->vcm_zpetc_s17_h[0]);   /* vcm_zpetc_s17[n-1] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[2], s->vcm_zpetc_s17_h[1]);   /* vcm_zpetc_s17[n-2] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[3], s->vcm_zpetc_s18_h[0]);   /* vcm_zpetc_s18[n-1] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s18_c[4], s->vcm_zpetc_s18_h[1]);   /* vcm_zpetc_s18[n-2] (Q5.26) * coef Q3.28 */
-    const int32_t vcm_zpetc_s18 = (int32_t)sg_rshift_half_up(acc, 28u);
-
-    /* vcm_zpetc_s19: second-order DF-I section 19 of 20 (block vcm_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1316956431 (0.000784967 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 6813035169857081143 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[0], vcm_zpetc_s18);   /* vcm_zpetc_s18[n] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[1], s->vcm_zpetc_s18_h[0]);   /* vcm_zpetc_s18[n-1] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[2], s->vcm_zpetc_s18_h[1]);   /* vcm_zpetc_s18[n-2] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[3], s->vcm_zpetc_s19_h[0]);   /* vcm_zpetc_s19[n-1] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s19_c[4], s->vcm_zpetc_s19_h[1]);   /* vcm_zpetc_s19[n-2] (Q6.25) * coef Q1.30 */
-    const int32_t vcm_zpetc_s19 = (int32_t)sg_rshift_half_up(acc, 30u);
-
-    /* vcm_zpetc_s20: second-order DF-I section 20 of 20 (block vcm_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 2025525294 (0.000301827 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 3322221346384016810 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 28) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[0], vcm_zpetc_s19);   /* vcm_zpetc_s19[n] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[1], s->vcm_zpetc_s19_h[0]);   /* vcm_zpetc_s19[n-1] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[2], s->vcm_zpetc_s19_h[1]);   /* vcm_zpetc_s19[n-2] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[3], s->vcm_zpetc_s20_h[0]);   /* vcm_zpetc_s20[n-1] (Q4.27) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s20_c[4], s->vcm_zpetc_s20_h[1]);   /* vcm_zpetc_s20[n-2] (Q4.27) * coef Q3.28 */
-    const int32_t vcm_zpetc_s20 = (int32_t)sg_rshift_half_up(acc, 28u);
 
     /* pzt_zpetc_fir: FIR prefilter, 155 taps (band split) (block pzt_zpetc) */
     /*   value Q6.25 in units of 2e-05 m; |value| <= 1111973148 (0.000662788 m), proved */
@@ -661,200 +491,81 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_pzt_zpetc_fir_c[78], fb_error_w[40]);   /* fb_error[n-116] (Q2.29) * coef Q4.27 */
     const int32_t pzt_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* pzt_zpetc_s1: second-order DF-I section 1 of 17 (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1299848011 (0.00077477 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 3462738182318615212 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
+    /* pzt_zpetc_s1: second-order DF-I section 1 of 6 (block pzt_zpetc) */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1889095825 (0.000281497 m), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 2535413895605674280 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 26) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_zpetc_s1_c[0], pzt_zpetc_fir, 1u);   /* pzt_zpetc_fir[n] (Q6.25) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[1], s->pzt_zpetc_fir_h[0]);   /* pzt_zpetc_fir[n-1] (Q6.25) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[2], s->pzt_zpetc_fir_h[1]);   /* pzt_zpetc_fir[n-2] (Q6.25) * coef Q0.31 */
-    const int32_t pzt_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[0], pzt_zpetc_fir);   /* pzt_zpetc_fir[n] (Q6.25) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[1], s->pzt_zpetc_fir_h[0]);   /* pzt_zpetc_fir[n-1] (Q6.25) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[2], s->pzt_zpetc_fir_h[1]);   /* pzt_zpetc_fir[n-2] (Q6.25) * coef Q3.28 */
+    const int32_t pzt_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 26u);
 
-    /* pzt_zpetc_s2: second-order DF-I section 2 of 17 (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1505679279 (0.000897455 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 5263672715908143884 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[0], pzt_zpetc_s1);   /* pzt_zpetc_s1[n] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[1], s->pzt_zpetc_s1_h[0]);   /* pzt_zpetc_s1[n-1] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[2], s->pzt_zpetc_s1_h[1]);   /* pzt_zpetc_s1[n-2] (Q6.25) * coef Q1.30 */
-    const int32_t pzt_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
-
-    /* pzt_zpetc_s3: second-order DF-I section 3 of 17 (block pzt_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1765433664 (0.000131535 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 6189418087271662390 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 27) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[0], pzt_zpetc_s2);   /* pzt_zpetc_s2[n] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[1], s->pzt_zpetc_s2_h[0]);   /* pzt_zpetc_s2[n-1] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[2], s->pzt_zpetc_s2_h[1]);   /* pzt_zpetc_s2[n-2] (Q6.25) * coef Q1.30 */
-    const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 27u);
-
-    /* pzt_zpetc_s4: first-order DF-I section 4 of 17 (block pzt_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1637833033 (0.000244056 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 3521821167465173093 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], pzt_zpetc_s3);   /* pzt_zpetc_s3[n] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
-    const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* pzt_zpetc_s5: first-order DF-I section 5 of 17 (block pzt_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 2132485307 (0.000317765 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4807069123618980226 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_zpetc_s5_c[0], pzt_zpetc_s4, 1u);   /* pzt_zpetc_s4[n] (Q4.27) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q4.27) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[n-1] (Q4.27) * coef Q0.31 */
-    const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* pzt_zpetc_s6: second-order DF-I section 6 of 17 (block pzt_zpetc) */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1391903582 (0.00041482 m), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 2989099145017332382 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[0], pzt_zpetc_s5);   /* pzt_zpetc_s5[n] (Q4.27) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[1], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[n-1] (Q4.27) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[2], s->pzt_zpetc_s5_h[1]);   /* pzt_zpetc_s5[n-2] (Q4.27) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[3], s->pzt_zpetc_s6_h[0]);   /* pzt_zpetc_s6[n-1] (Q5.26) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[4], s->pzt_zpetc_s6_h[1]);   /* pzt_zpetc_s6[n-2] (Q5.26) * coef Q0.31 */
-    const int32_t pzt_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* pzt_zpetc_s7: first-order DF-I section 7 of 17 (block pzt_zpetc) */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1874871251 (0.000558755 m), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 4028742381947399210 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_zpetc_s7_c[0], pzt_zpetc_s6, 1u);   /* pzt_zpetc_s6[n] (Q5.26) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s7_c[1], s->pzt_zpetc_s6_h[0]);   /* pzt_zpetc_s6[n-1] (Q5.26) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s7_c[2], s->pzt_zpetc_s7_h[0]);   /* pzt_zpetc_s7[n-1] (Q5.26) * coef Q0.31 */
-    const int32_t pzt_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* pzt_zpetc_s8: first-order DF-I section 8 of 17 (block pzt_zpetc) */
-    /*   value Q7.24 in units of 2e-05 m; |value| <= 1232260461 (0.00146897 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 2708007710374388151 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s8_c[0], pzt_zpetc_s7);   /* pzt_zpetc_s7[n] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s8_c[1], s->pzt_zpetc_s7_h[0]);   /* pzt_zpetc_s7[n-1] (Q5.26) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s8_c[2], s->pzt_zpetc_s8_h[0]);   /* pzt_zpetc_s8[n-1] (Q7.24) * coef Q0.31 */
-    const int32_t pzt_zpetc_s8 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* pzt_zpetc_s9: first-order DF-I section 9 of 17 (block pzt_zpetc) */
-    /*   value Q7.24 in units of 2e-05 m; |value| <= 1794943292 (0.00213974 m), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 3652771707236905998 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s9_c[0], pzt_zpetc_s8);   /* pzt_zpetc_s8[n] (Q7.24) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s9_c[1], s->pzt_zpetc_s8_h[0]);   /* pzt_zpetc_s8[n-1] (Q7.24) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s9_c[2], s->pzt_zpetc_s9_h[0]);   /* pzt_zpetc_s9[n-1] (Q7.24) * coef Q1.30 */
-    const int32_t pzt_zpetc_s9 = (int32_t)sg_rshift_half_up(acc, 30u);
-
-    /* pzt_zpetc_s10: first-order DF-I section 10 of 17 (block pzt_zpetc) */
-    /*   value Q8.23 in units of 2e-05 m; |value| <= 1674766774 (0.00399296 m), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 4130560417143688740 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s10_c[0], pzt_zpetc_s9);   /* pzt_zpetc_s9[n] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s10_c[1], s->pzt_zpetc_s9_h[0]);   /* pzt_zpetc_s9[n-1] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s10_c[2], s->pzt_zpetc_s10_h[0]);   /* pzt_zpetc_s10[n-1] (Q8.23) * coef Q1.30 */
-    const int32_t pzt_zpetc_s10 = (int32_t)sg_rshift_half_up(acc, 30u);
-
-    /* pzt_zpetc_s11: second-order DF-I section 11 of 17 (block pzt_zpetc) */
-    /*   value Q9.22 in units of 2e-05 m; |value| <= 1167708884 (0.00556807 m), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4164464890599239126 < 2^63 */
+    /* pzt_zpetc_s2: second-order DF-I section 2 of 6 (block pzt_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1224445760 (0.000729827 m), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 4276286348664548191 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[0], pzt_zpetc_s10);   /* pzt_zpetc_s10[n] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[1], s->pzt_zpetc_s10_h[0]);   /* pzt_zpetc_s10[n-1] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[2], s->pzt_zpetc_s10_h[1]);   /* pzt_zpetc_s10[n-2] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[3], s->pzt_zpetc_s11_h[0]);   /* pzt_zpetc_s11[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s11_c[4], s->pzt_zpetc_s11_h[1]);   /* pzt_zpetc_s11[n-2] (Q9.22) * coef Q2.29 */
-    const int32_t pzt_zpetc_s11 = (int32_t)sg_rshift_half_up(acc, 29u);
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[0], pzt_zpetc_s1);   /* pzt_zpetc_s1[n] (Q4.27) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[1], s->pzt_zpetc_s1_h[0]);   /* pzt_zpetc_s1[n-1] (Q4.27) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[2], s->pzt_zpetc_s1_h[1]);   /* pzt_zpetc_s1[n-2] (Q4.27) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[3], s->pzt_zpetc_s2_h[0]);   /* pzt_zpetc_s2[n-1] (Q6.25) * coef Q2.29 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[4], s->pzt_zpetc_s2_h[1]);   /* pzt_zpetc_s2[n-2] (Q6.25) * coef Q2.29 */
+    const int32_t pzt_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 29u);
 
-    /* pzt_zpetc_s12: second-order DF-I section 12 of 17 (block pzt_zpetc) */
-    /*   value Q9.22 in units of 2e-05 m; |value| <= 1458922492 (0.00695668 m), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 5231399003772956076 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
+    /* pzt_zpetc_s3: first-order DF-I section 3 of 6 (block pzt_zpetc) */
+    /*   value Q10.21 in units of 2e-05 m; |value| <= 1601212264 (0.0152704 m), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 3949592225168534312 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[0], pzt_zpetc_s11);   /* pzt_zpetc_s11[n] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[1], s->pzt_zpetc_s11_h[0]);   /* pzt_zpetc_s11[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[2], s->pzt_zpetc_s11_h[1]);   /* pzt_zpetc_s11[n-2] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[3], s->pzt_zpetc_s12_h[0]);   /* pzt_zpetc_s12[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s12_c[4], s->pzt_zpetc_s12_h[1]);   /* pzt_zpetc_s12[n-2] (Q9.22) * coef Q2.29 */
-    const int32_t pzt_zpetc_s12 = (int32_t)sg_rshift_half_up(acc, 29u);
+    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[0], pzt_zpetc_s2);   /* pzt_zpetc_s2[n] (Q6.25) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[1], s->pzt_zpetc_s2_h[0]);   /* pzt_zpetc_s2[n-1] (Q6.25) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[2], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[n-1] (Q10.21) * coef Q0.31 */
+    const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* pzt_zpetc_s13: second-order DF-I section 13 of 17 (block pzt_zpetc) */
-    /*   value Q13.18 in units of 2e-05 m; |value| <= 1638681494 (0.125021 m), proved */
-    /*   accumulator Q15.48, every partial sum |acc| <= 5781300171277391912 < 2^63 */
+    /* pzt_zpetc_s4: second-order DF-I section 4 of 6 (block pzt_zpetc) */
+    /*   value Q15.16 in units of 2e-05 m; |value| <= 1889194981 (0.576537 m), proved */
+    /*   accumulator Q17.46, every partial sum |acc| <= 6626912892814135261 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[0], pzt_zpetc_s12);   /* pzt_zpetc_s12[n] (Q9.22) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[1], s->pzt_zpetc_s12_h[0]);   /* pzt_zpetc_s12[n-1] (Q9.22) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[2], s->pzt_zpetc_s12_h[1]);   /* pzt_zpetc_s12[n-2] (Q9.22) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[3], s->pzt_zpetc_s13_h[0]);   /* pzt_zpetc_s13[n-1] (Q13.18) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s13_c[4], s->pzt_zpetc_s13_h[1]);   /* pzt_zpetc_s13[n-2] (Q13.18) * coef Q1.30 */
-    const int32_t pzt_zpetc_s13 = (int32_t)sg_rshift_half_up(acc, 30u);
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], pzt_zpetc_s3);   /* pzt_zpetc_s3[n] (Q10.21) * coef Q6.25 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[n-1] (Q10.21) * coef Q6.25 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[n-2] (Q10.21) * coef Q6.25 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[3], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q15.16) * coef Q1.30 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[4], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[n-2] (Q15.16) * coef Q1.30 */
+    const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
 
-    /* pzt_zpetc_s14: second-order DF-I section 14 of 17 (block pzt_zpetc) */
-    /*   value Q12.19 in units of 2e-05 m; |value| <= 1521424356 (0.0580377 m), proved */
-    /*   accumulator Q16.47, every partial sum |acc| <= 5359322130836365686 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 28) */
+    /* pzt_zpetc_s5: second-order DF-I section 5 of 6 (block pzt_zpetc) */
+    /*   value Q9.22 in units of 2e-05 m; |value| <= 1135212285 (0.00541311 m), proved */
+    /*   accumulator Q19.44, every partial sum |acc| <= 5027046961431111752 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 22) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[0], pzt_zpetc_s13);   /* pzt_zpetc_s13[n] (Q13.18) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[1], s->pzt_zpetc_s13_h[0]);   /* pzt_zpetc_s13[n-1] (Q13.18) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[2], s->pzt_zpetc_s13_h[1]);   /* pzt_zpetc_s13[n-2] (Q13.18) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[3], s->pzt_zpetc_s14_h[0]);   /* pzt_zpetc_s14[n-1] (Q12.19) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s14_c[4], s->pzt_zpetc_s14_h[1]);   /* pzt_zpetc_s14[n-2] (Q12.19) * coef Q3.28 */
-    const int32_t pzt_zpetc_s14 = (int32_t)sg_rshift_half_up(acc, 28u);
+    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[0], pzt_zpetc_s4);   /* pzt_zpetc_s4[n] (Q15.16) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q15.16) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[n-2] (Q15.16) * coef Q3.28 */
+    const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 22u);
 
-    /* pzt_zpetc_s15: second-order DF-I section 15 of 17 (block pzt_zpetc) */
-    /*   value Q12.19 in units of 2e-05 m; |value| <= 1318049984 (0.0502796 m), proved */
-    /*   accumulator Q15.48, every partial sum |acc| <= 6158113396559411968 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
+    /* pzt_zpetc_s6: second-order DF-I section 6 of 6 (block pzt_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1768787047 (0.00105428 m), proved */
+    /*   accumulator Q13.50, every partial sum |acc| <= 2973867541114946041 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 25) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[0], pzt_zpetc_s14);   /* pzt_zpetc_s14[n] (Q12.19) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[1], s->pzt_zpetc_s14_h[0]);   /* pzt_zpetc_s14[n-1] (Q12.19) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[2], s->pzt_zpetc_s14_h[1]);   /* pzt_zpetc_s14[n-2] (Q12.19) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[3], s->pzt_zpetc_s15_h[0]);   /* pzt_zpetc_s15[n-1] (Q12.19) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s15_c[4], s->pzt_zpetc_s15_h[1]);   /* pzt_zpetc_s15[n-2] (Q12.19) * coef Q2.29 */
-    const int32_t pzt_zpetc_s15 = (int32_t)sg_rshift_half_up(acc, 29u);
-
-    /* pzt_zpetc_s16: second-order DF-I section 16 of 17 (block pzt_zpetc) */
-    /*   value Q7.24 in units of 2e-05 m; |value| <= 1629170348 (0.00194212 m), proved */
-    /*   accumulator Q15.48, every partial sum |acc| <= 3511693780558478272 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 24) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s16_c[0], pzt_zpetc_s15);   /* pzt_zpetc_s15[n] (Q12.19) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s16_c[1], s->pzt_zpetc_s15_h[0]);   /* pzt_zpetc_s15[n-1] (Q12.19) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s16_c[2], s->pzt_zpetc_s15_h[1]);   /* pzt_zpetc_s15[n-2] (Q12.19) * coef Q2.29 */
-    const int32_t pzt_zpetc_s16 = (int32_t)sg_rshift_half_up(acc, 24u);
-
-    /* pzt_zpetc_s17: second-order DF-I section 17 of 17 (block pzt_zpetc) */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1637776407 (0.000488095 m), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 3688600205441366006 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 27) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[0], pzt_zpetc_s16);   /* pzt_zpetc_s16[n] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[1], s->pzt_zpetc_s16_h[0]);   /* pzt_zpetc_s16[n-1] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[2], s->pzt_zpetc_s16_h[1]);   /* pzt_zpetc_s16[n-2] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s17_c[3], s->pzt_zpetc_s17_h[0]);   /* pzt_zpetc_s17[n-1] (Q5.26) * coef Q4.27 */
-    const int32_t pzt_zpetc_s17 = (int32_t)sg_rshift_half_up(acc, 27u);
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[0], pzt_zpetc_s5);   /* pzt_zpetc_s5[n] (Q9.22) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[1], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[n-1] (Q9.22) * coef Q3.28 */
+    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[2], s->pzt_zpetc_s5_h[1]);   /* pzt_zpetc_s5[n-2] (Q9.22) * coef Q3.28 */
+    const int32_t pzt_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 25u);
 
     /* vcm_zpetc: sum */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 2025525295 (0.000301827 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4349782448549134336 < 2^63 */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1974030422 (0.000294153 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4239198052973281280 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], vcm_zpetc_s20, 1u);   /* vcm_zpetc_s20[n] (Q4.27) * coef Q1.30 * 2^1 */
+    acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], vcm_zpetc_s10, 1u);   /* vcm_zpetc_s10[n] (Q4.27) * coef Q1.30 * 2^1 */
     const int32_t vcm_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block vcm_memory) */
     /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4724215028226457600 < 2^63 */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4613630630503120896 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_memory_c[0], (s->learn_n >= INT32_C(600) ? vcm_zpetc : INT32_C(0)), 1u);   /* vcm_zpetc[n] (Q4.27) * coef Q1.30 * 2^1 */
@@ -913,66 +624,66 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_memory_c[53], vcm_memory_w[7]);   /* vcm_memory[n-326] (Q1.30) * coef Q3.28 */
     const int32_t vcm_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 28u), (-INT64_C(1073741824)), INT64_C(1073741824));
 
-    /* vcm_memory_read: memory read, 82 samples ahead of the phase, Q-filtered (block vcm_memory) */
+    /* vcm_memory_read: memory read, 83 samples ahead of the phase, Q-filtered (block vcm_memory) */
     /*   value Q1.30 in units of 2e-05 m; |value| <= 1394871462 (2.59815e-05 m), proved */
     /*   accumulator Q2.61, every partial sum |acc| <= 2995460656745938944 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_memory_read_c[0], vcm_memory_w[142]);   /* vcm_memory[n-191] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[1], vcm_memory_w[141]);   /* vcm_memory[n-192] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[2], vcm_memory_w[140]);   /* vcm_memory[n-193] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[3], vcm_memory_w[139]);   /* vcm_memory[n-194] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[4], vcm_memory_w[138]);   /* vcm_memory[n-195] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[5], vcm_memory_w[137]);   /* vcm_memory[n-196] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[6], vcm_memory_w[136]);   /* vcm_memory[n-197] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[7], vcm_memory_w[135]);   /* vcm_memory[n-198] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[8], vcm_memory_w[134]);   /* vcm_memory[n-199] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[9], vcm_memory_w[133]);   /* vcm_memory[n-200] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[10], vcm_memory_w[132]);   /* vcm_memory[n-201] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[11], vcm_memory_w[131]);   /* vcm_memory[n-202] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[12], vcm_memory_w[130]);   /* vcm_memory[n-203] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[13], vcm_memory_w[129]);   /* vcm_memory[n-204] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[14], vcm_memory_w[128]);   /* vcm_memory[n-205] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[15], vcm_memory_w[127]);   /* vcm_memory[n-206] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[16], vcm_memory_w[126]);   /* vcm_memory[n-207] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[17], vcm_memory_w[125]);   /* vcm_memory[n-208] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[18], vcm_memory_w[124]);   /* vcm_memory[n-209] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[19], vcm_memory_w[123]);   /* vcm_memory[n-210] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[20], vcm_memory_w[122]);   /* vcm_memory[n-211] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[21], vcm_memory_w[121]);   /* vcm_memory[n-212] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[22], vcm_memory_w[120]);   /* vcm_memory[n-213] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[23], vcm_memory_w[119]);   /* vcm_memory[n-214] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[24], vcm_memory_w[118]);   /* vcm_memory[n-215] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[25], vcm_memory_w[117]);   /* vcm_memory[n-216] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[26], vcm_memory_w[116]);   /* vcm_memory[n-217] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[27], vcm_memory_w[115]);   /* vcm_memory[n-218] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[28], vcm_memory_w[114]);   /* vcm_memory[n-219] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[29], vcm_memory_w[113]);   /* vcm_memory[n-220] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[30], vcm_memory_w[112]);   /* vcm_memory[n-221] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[31], vcm_memory_w[111]);   /* vcm_memory[n-222] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[32], vcm_memory_w[110]);   /* vcm_memory[n-223] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[33], vcm_memory_w[109]);   /* vcm_memory[n-224] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[34], vcm_memory_w[108]);   /* vcm_memory[n-225] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[35], vcm_memory_w[107]);   /* vcm_memory[n-226] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[36], vcm_memory_w[106]);   /* vcm_memory[n-227] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[37], vcm_memory_w[105]);   /* vcm_memory[n-228] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[38], vcm_memory_w[104]);   /* vcm_memory[n-229] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[39], vcm_memory_w[103]);   /* vcm_memory[n-230] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[40], vcm_memory_w[102]);   /* vcm_memory[n-231] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[41], vcm_memory_w[101]);   /* vcm_memory[n-232] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[42], vcm_memory_w[100]);   /* vcm_memory[n-233] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[43], vcm_memory_w[99]);   /* vcm_memory[n-234] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[44], vcm_memory_w[98]);   /* vcm_memory[n-235] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[45], vcm_memory_w[97]);   /* vcm_memory[n-236] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[46], vcm_memory_w[96]);   /* vcm_memory[n-237] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[47], vcm_memory_w[95]);   /* vcm_memory[n-238] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[48], vcm_memory_w[94]);   /* vcm_memory[n-239] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[49], vcm_memory_w[93]);   /* vcm_memory[n-240] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[50], vcm_memory_w[92]);   /* vcm_memory[n-241] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[51], vcm_memory_w[91]);   /* vcm_memory[n-242] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[52], vcm_memory_w[90]);   /* vcm_memory[n-243] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[53], vcm_memory_w[89]);   /* vcm_memory[n-244] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[54], vcm_memory_w[88]);   /* vcm_memory[n-245] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[0], vcm_memory_w[143]);   /* vcm_memory[n-190] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[1], vcm_memory_w[142]);   /* vcm_memory[n-191] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[2], vcm_memory_w[141]);   /* vcm_memory[n-192] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[3], vcm_memory_w[140]);   /* vcm_memory[n-193] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[4], vcm_memory_w[139]);   /* vcm_memory[n-194] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[5], vcm_memory_w[138]);   /* vcm_memory[n-195] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[6], vcm_memory_w[137]);   /* vcm_memory[n-196] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[7], vcm_memory_w[136]);   /* vcm_memory[n-197] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[8], vcm_memory_w[135]);   /* vcm_memory[n-198] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[9], vcm_memory_w[134]);   /* vcm_memory[n-199] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[10], vcm_memory_w[133]);   /* vcm_memory[n-200] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[11], vcm_memory_w[132]);   /* vcm_memory[n-201] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[12], vcm_memory_w[131]);   /* vcm_memory[n-202] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[13], vcm_memory_w[130]);   /* vcm_memory[n-203] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[14], vcm_memory_w[129]);   /* vcm_memory[n-204] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[15], vcm_memory_w[128]);   /* vcm_memory[n-205] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[16], vcm_memory_w[127]);   /* vcm_memory[n-206] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[17], vcm_memory_w[126]);   /* vcm_memory[n-207] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[18], vcm_memory_w[125]);   /* vcm_memory[n-208] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[19], vcm_memory_w[124]);   /* vcm_memory[n-209] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[20], vcm_memory_w[123]);   /* vcm_memory[n-210] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[21], vcm_memory_w[122]);   /* vcm_memory[n-211] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[22], vcm_memory_w[121]);   /* vcm_memory[n-212] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[23], vcm_memory_w[120]);   /* vcm_memory[n-213] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[24], vcm_memory_w[119]);   /* vcm_memory[n-214] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[25], vcm_memory_w[118]);   /* vcm_memory[n-215] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[26], vcm_memory_w[117]);   /* vcm_memory[n-216] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[27], vcm_memory_w[116]);   /* vcm_memory[n-217] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[28], vcm_memory_w[115]);   /* vcm_memory[n-218] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[29], vcm_memory_w[114]);   /* vcm_memory[n-219] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[30], vcm_memory_w[113]);   /* vcm_memory[n-220] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[31], vcm_memory_w[112]);   /* vcm_memory[n-221] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[32], vcm_memory_w[111]);   /* vcm_memory[n-222] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[33], vcm_memory_w[110]);   /* vcm_memory[n-223] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[34], vcm_memory_w[109]);   /* vcm_memory[n-224] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[35], vcm_memory_w[108]);   /* vcm_memory[n-225] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[36], vcm_memory_w[107]);   /* vcm_memory[n-226] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[37], vcm_memory_w[106]);   /* vcm_memory[n-227] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[38], vcm_memory_w[105]);   /* vcm_memory[n-228] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[39], vcm_memory_w[104]);   /* vcm_memory[n-229] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[40], vcm_memory_w[103]);   /* vcm_memory[n-230] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[41], vcm_memory_w[102]);   /* vcm_memory[n-231] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[42], vcm_memory_w[101]);   /* vcm_memory[n-232] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[43], vcm_memory_w[100]);   /* vcm_memory[n-233] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[44], vcm_memory_w[99]);   /* vcm_memory[n-234] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[45], vcm_memory_w[98]);   /* vcm_memory[n-235] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[46], vcm_memory_w[97]);   /* vcm_memory[n-236] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[47], vcm_memory_w[96]);   /* vcm_memory[n-237] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[48], vcm_memory_w[95]);   /* vcm_memory[n-238] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[49], vcm_memory_w[94]);   /* vcm_memory[n-239] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[50], vcm_memory_w[93]);   /* vcm_memory[n-240] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[51], vcm_memory_w[92]);   /* vcm_memory[n-241] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[52], vcm_memory_w[91]);   /* vcm_memory[n-242] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[53], vcm_memory_w[90]);   /* vcm_memory[n-243] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[54], vcm_memory_w[89]);   /* vcm_memory[n-244] (Q1.30) * coef Q0.31 */
     const int32_t vcm_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_in: sum */
@@ -1140,134 +851,134 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_zpetc: sum */
-    /*   value Q5.26 in units of 2e-05 m; |value| <= 1637776408 (0.000488095 m), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3517098054186434560 < 2^63 */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1768787047 (0.00105428 m), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 3798441261300449280 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], pzt_zpetc_s17, 1u);   /* pzt_zpetc_s17[n] (Q5.26) * coef Q1.30 * 2^1 */
+    acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], pzt_zpetc_s6, 1u);   /* pzt_zpetc_s6[n] (Q6.25) * coef Q1.30 * 2^1 */
     const int32_t pzt_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block pzt_memory) */
     /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3704314349393805312 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
+    /*   accumulator Q7.56, every partial sum |acc| <= 3892049400314200064 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 26), clamped to +-1073741824 (+-2e-05 m) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? pzt_zpetc : INT32_C(0)), 1u);   /* pzt_zpetc[n] (Q5.26) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[59]);   /* pzt_memory[n-274] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[58]);   /* pzt_memory[n-275] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[57]);   /* pzt_memory[n-276] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[56]);   /* pzt_memory[n-277] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[55]);   /* pzt_memory[n-278] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[54]);   /* pzt_memory[n-279] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[53]);   /* pzt_memory[n-280] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[52]);   /* pzt_memory[n-281] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[51]);   /* pzt_memory[n-282] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[50]);   /* pzt_memory[n-283] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[49]);   /* pzt_memory[n-284] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[48]);   /* pzt_memory[n-285] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[47]);   /* pzt_memory[n-286] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[14], pzt_memory_w[46]);   /* pzt_memory[n-287] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[15], pzt_memory_w[45]);   /* pzt_memory[n-288] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[16], pzt_memory_w[44]);   /* pzt_memory[n-289] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[17], pzt_memory_w[43]);   /* pzt_memory[n-290] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[18], pzt_memory_w[42]);   /* pzt_memory[n-291] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[19], pzt_memory_w[41]);   /* pzt_memory[n-292] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[20], pzt_memory_w[40]);   /* pzt_memory[n-293] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[21], pzt_memory_w[39]);   /* pzt_memory[n-294] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[22], pzt_memory_w[38]);   /* pzt_memory[n-295] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[23], pzt_memory_w[37]);   /* pzt_memory[n-296] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[24], pzt_memory_w[36]);   /* pzt_memory[n-297] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[25], pzt_memory_w[35]);   /* pzt_memory[n-298] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[26], pzt_memory_w[34]);   /* pzt_memory[n-299] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[27], pzt_memory_w[33]);   /* pzt_memory[n-300] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[28], pzt_memory_w[32]);   /* pzt_memory[n-301] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[29], pzt_memory_w[31]);   /* pzt_memory[n-302] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[30], pzt_memory_w[30]);   /* pzt_memory[n-303] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[31], pzt_memory_w[29]);   /* pzt_memory[n-304] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[32], pzt_memory_w[28]);   /* pzt_memory[n-305] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[33], pzt_memory_w[27]);   /* pzt_memory[n-306] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[34], pzt_memory_w[26]);   /* pzt_memory[n-307] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[35], pzt_memory_w[25]);   /* pzt_memory[n-308] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[36], pzt_memory_w[24]);   /* pzt_memory[n-309] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[37], pzt_memory_w[23]);   /* pzt_memory[n-310] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[38], pzt_memory_w[22]);   /* pzt_memory[n-311] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[39], pzt_memory_w[21]);   /* pzt_memory[n-312] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[40], pzt_memory_w[20]);   /* pzt_memory[n-313] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[41], pzt_memory_w[19]);   /* pzt_memory[n-314] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[42], pzt_memory_w[18]);   /* pzt_memory[n-315] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[43], pzt_memory_w[17]);   /* pzt_memory[n-316] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[44], pzt_memory_w[16]);   /* pzt_memory[n-317] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[45], pzt_memory_w[15]);   /* pzt_memory[n-318] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[46], pzt_memory_w[14]);   /* pzt_memory[n-319] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[47], pzt_memory_w[13]);   /* pzt_memory[n-320] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[48], pzt_memory_w[12]);   /* pzt_memory[n-321] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[49], pzt_memory_w[11]);   /* pzt_memory[n-322] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[50], pzt_memory_w[10]);   /* pzt_memory[n-323] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[51], pzt_memory_w[9]);   /* pzt_memory[n-324] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[52], pzt_memory_w[8]);   /* pzt_memory[n-325] (Q1.30) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_memory_c[53], pzt_memory_w[7]);   /* pzt_memory[n-326] (Q1.30) * coef Q4.27 */
-    const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
+    acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? pzt_zpetc : INT32_C(0)), 1u);   /* pzt_zpetc[n] (Q6.25) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[59]);   /* pzt_memory[n-274] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[58]);   /* pzt_memory[n-275] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[57]);   /* pzt_memory[n-276] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[56]);   /* pzt_memory[n-277] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[55]);   /* pzt_memory[n-278] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[54]);   /* pzt_memory[n-279] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[53]);   /* pzt_memory[n-280] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[52]);   /* pzt_memory[n-281] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[51]);   /* pzt_memory[n-282] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[50]);   /* pzt_memory[n-283] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[49]);   /* pzt_memory[n-284] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[48]);   /* pzt_memory[n-285] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[47]);   /* pzt_memory[n-286] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[14], pzt_memory_w[46]);   /* pzt_memory[n-287] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[15], pzt_memory_w[45]);   /* pzt_memory[n-288] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[16], pzt_memory_w[44]);   /* pzt_memory[n-289] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[17], pzt_memory_w[43]);   /* pzt_memory[n-290] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[18], pzt_memory_w[42]);   /* pzt_memory[n-291] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[19], pzt_memory_w[41]);   /* pzt_memory[n-292] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[20], pzt_memory_w[40]);   /* pzt_memory[n-293] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[21], pzt_memory_w[39]);   /* pzt_memory[n-294] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[22], pzt_memory_w[38]);   /* pzt_memory[n-295] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[23], pzt_memory_w[37]);   /* pzt_memory[n-296] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[24], pzt_memory_w[36]);   /* pzt_memory[n-297] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[25], pzt_memory_w[35]);   /* pzt_memory[n-298] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[26], pzt_memory_w[34]);   /* pzt_memory[n-299] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[27], pzt_memory_w[33]);   /* pzt_memory[n-300] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[28], pzt_memory_w[32]);   /* pzt_memory[n-301] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[29], pzt_memory_w[31]);   /* pzt_memory[n-302] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[30], pzt_memory_w[30]);   /* pzt_memory[n-303] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[31], pzt_memory_w[29]);   /* pzt_memory[n-304] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[32], pzt_memory_w[28]);   /* pzt_memory[n-305] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[33], pzt_memory_w[27]);   /* pzt_memory[n-306] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[34], pzt_memory_w[26]);   /* pzt_memory[n-307] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[35], pzt_memory_w[25]);   /* pzt_memory[n-308] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[36], pzt_memory_w[24]);   /* pzt_memory[n-309] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[37], pzt_memory_w[23]);   /* pzt_memory[n-310] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[38], pzt_memory_w[22]);   /* pzt_memory[n-311] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[39], pzt_memory_w[21]);   /* pzt_memory[n-312] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[40], pzt_memory_w[20]);   /* pzt_memory[n-313] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[41], pzt_memory_w[19]);   /* pzt_memory[n-314] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[42], pzt_memory_w[18]);   /* pzt_memory[n-315] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[43], pzt_memory_w[17]);   /* pzt_memory[n-316] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[44], pzt_memory_w[16]);   /* pzt_memory[n-317] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[45], pzt_memory_w[15]);   /* pzt_memory[n-318] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[46], pzt_memory_w[14]);   /* pzt_memory[n-319] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[47], pzt_memory_w[13]);   /* pzt_memory[n-320] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[48], pzt_memory_w[12]);   /* pzt_memory[n-321] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[49], pzt_memory_w[11]);   /* pzt_memory[n-322] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[50], pzt_memory_w[10]);   /* pzt_memory[n-323] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[51], pzt_memory_w[9]);   /* pzt_memory[n-324] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[52], pzt_memory_w[8]);   /* pzt_memory[n-325] (Q1.30) * coef Q5.26 */
+    acc = sg_mac(acc, servo_pzt_memory_c[53], pzt_memory_w[7]);   /* pzt_memory[n-326] (Q1.30) * coef Q5.26 */
+    const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 26u), (-INT64_C(1073741824)), INT64_C(1073741824));
 
-    /* pzt_memory_read: memory read, 82 samples ahead of the phase, Q-filtered (block pzt_memory) */
+    /* pzt_memory_read: memory read, 80 samples ahead of the phase, Q-filtered (block pzt_memory) */
     /*   value Q1.30 in units of 2e-05 m; |value| <= 1394871462 (2.59815e-05 m), proved */
     /*   accumulator Q2.61, every partial sum |acc| <= 2995460656745938944 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_memory_read_c[0], pzt_memory_w[142]);   /* pzt_memory[n-191] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[1], pzt_memory_w[141]);   /* pzt_memory[n-192] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[2], pzt_memory_w[140]);   /* pzt_memory[n-193] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[3], pzt_memory_w[139]);   /* pzt_memory[n-194] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[4], pzt_memory_w[138]);   /* pzt_memory[n-195] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[5], pzt_memory_w[137]);   /* pzt_memory[n-196] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[6], pzt_memory_w[136]);   /* pzt_memory[n-197] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[7], pzt_memory_w[135]);   /* pzt_memory[n-198] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[8], pzt_memory_w[134]);   /* pzt_memory[n-199] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[9], pzt_memory_w[133]);   /* pzt_memory[n-200] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[10], pzt_memory_w[132]);   /* pzt_memory[n-201] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[11], pzt_memory_w[131]);   /* pzt_memory[n-202] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[12], pzt_memory_w[130]);   /* pzt_memory[n-203] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[13], pzt_memory_w[129]);   /* pzt_memory[n-204] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[14], pzt_memory_w[128]);   /* pzt_memory[n-205] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[15], pzt_memory_w[127]);   /* pzt_memory[n-206] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[16], pzt_memory_w[126]);   /* pzt_memory[n-207] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[17], pzt_memory_w[125]);   /* pzt_memory[n-208] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[18], pzt_memory_w[124]);   /* pzt_memory[n-209] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[19], pzt_memory_w[123]);   /* pzt_memory[n-210] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[20], pzt_memory_w[122]);   /* pzt_memory[n-211] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[21], pzt_memory_w[121]);   /* pzt_memory[n-212] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[22], pzt_memory_w[120]);   /* pzt_memory[n-213] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[23], pzt_memory_w[119]);   /* pzt_memory[n-214] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[24], pzt_memory_w[118]);   /* pzt_memory[n-215] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[25], pzt_memory_w[117]);   /* pzt_memory[n-216] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[26], pzt_memory_w[116]);   /* pzt_memory[n-217] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[27], pzt_memory_w[115]);   /* pzt_memory[n-218] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[28], pzt_memory_w[114]);   /* pzt_memory[n-219] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[29], pzt_memory_w[113]);   /* pzt_memory[n-220] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[30], pzt_memory_w[112]);   /* pzt_memory[n-221] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[31], pzt_memory_w[111]);   /* pzt_memory[n-222] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[32], pzt_memory_w[110]);   /* pzt_memory[n-223] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[33], pzt_memory_w[109]);   /* pzt_memory[n-224] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[34], pzt_memory_w[108]);   /* pzt_memory[n-225] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[35], pzt_memory_w[107]);   /* pzt_memory[n-226] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[36], pzt_memory_w[106]);   /* pzt_memory[n-227] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[37], pzt_memory_w[105]);   /* pzt_memory[n-228] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[38], pzt_memory_w[104]);   /* pzt_memory[n-229] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[39], pzt_memory_w[103]);   /* pzt_memory[n-230] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[40], pzt_memory_w[102]);   /* pzt_memory[n-231] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[41], pzt_memory_w[101]);   /* pzt_memory[n-232] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[42], pzt_memory_w[100]);   /* pzt_memory[n-233] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[43], pzt_memory_w[99]);   /* pzt_memory[n-234] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[44], pzt_memory_w[98]);   /* pzt_memory[n-235] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[45], pzt_memory_w[97]);   /* pzt_memory[n-236] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[46], pzt_memory_w[96]);   /* pzt_memory[n-237] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[47], pzt_memory_w[95]);   /* pzt_memory[n-238] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[48], pzt_memory_w[94]);   /* pzt_memory[n-239] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[49], pzt_memory_w[93]);   /* pzt_memory[n-240] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[50], pzt_memory_w[92]);   /* pzt_memory[n-241] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[51], pzt_memory_w[91]);   /* pzt_memory[n-242] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[52], pzt_memory_w[90]);   /* pzt_memory[n-243] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[53], pzt_memory_w[89]);   /* pzt_memory[n-244] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[54], pzt_memory_w[88]);   /* pzt_memory[n-245] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[0], pzt_memory_w[140]);   /* pzt_memory[n-193] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[1], pzt_memory_w[139]);   /* pzt_memory[n-194] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[2], pzt_memory_w[138]);   /* pzt_memory[n-195] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[3], pzt_memory_w[137]);   /* pzt_memory[n-196] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[4], pzt_memory_w[136]);   /* pzt_memory[n-197] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[5], pzt_memory_w[135]);   /* pzt_memory[n-198] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[6], pzt_memory_w[134]);   /* pzt_memory[n-199] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[7], pzt_memory_w[133]);   /* pzt_memory[n-200] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[8], pzt_memory_w[132]);   /* pzt_memory[n-201] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[9], pzt_memory_w[131]);   /* pzt_memory[n-202] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[10], pzt_memory_w[130]);   /* pzt_memory[n-203] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[11], pzt_memory_w[129]);   /* pzt_memory[n-204] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[12], pzt_memory_w[128]);   /* pzt_memory[n-205] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[13], pzt_memory_w[127]);   /* pzt_memory[n-206] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[14], pzt_memory_w[126]);   /* pzt_memory[n-207] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[15], pzt_memory_w[125]);   /* pzt_memory[n-208] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[16], pzt_memory_w[124]);   /* pzt_memory[n-209] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[17], pzt_memory_w[123]);   /* pzt_memory[n-210] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[18], pzt_memory_w[122]);   /* pzt_memory[n-211] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[19], pzt_memory_w[121]);   /* pzt_memory[n-212] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[20], pzt_memory_w[120]);   /* pzt_memory[n-213] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[21], pzt_memory_w[119]);   /* pzt_memory[n-214] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[22], pzt_memory_w[118]);   /* pzt_memory[n-215] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[23], pzt_memory_w[117]);   /* pzt_memory[n-216] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[24], pzt_memory_w[116]);   /* pzt_memory[n-217] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[25], pzt_memory_w[115]);   /* pzt_memory[n-218] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[26], pzt_memory_w[114]);   /* pzt_memory[n-219] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[27], pzt_memory_w[113]);   /* pzt_memory[n-220] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[28], pzt_memory_w[112]);   /* pzt_memory[n-221] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[29], pzt_memory_w[111]);   /* pzt_memory[n-222] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[30], pzt_memory_w[110]);   /* pzt_memory[n-223] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[31], pzt_memory_w[109]);   /* pzt_memory[n-224] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[32], pzt_memory_w[108]);   /* pzt_memory[n-225] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[33], pzt_memory_w[107]);   /* pzt_memory[n-226] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[34], pzt_memory_w[106]);   /* pzt_memory[n-227] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[35], pzt_memory_w[105]);   /* pzt_memory[n-228] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[36], pzt_memory_w[104]);   /* pzt_memory[n-229] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[37], pzt_memory_w[103]);   /* pzt_memory[n-230] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[38], pzt_memory_w[102]);   /* pzt_memory[n-231] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[39], pzt_memory_w[101]);   /* pzt_memory[n-232] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[40], pzt_memory_w[100]);   /* pzt_memory[n-233] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[41], pzt_memory_w[99]);   /* pzt_memory[n-234] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[42], pzt_memory_w[98]);   /* pzt_memory[n-235] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[43], pzt_memory_w[97]);   /* pzt_memory[n-236] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[44], pzt_memory_w[96]);   /* pzt_memory[n-237] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[45], pzt_memory_w[95]);   /* pzt_memory[n-238] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[46], pzt_memory_w[94]);   /* pzt_memory[n-239] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[47], pzt_memory_w[93]);   /* pzt_memory[n-240] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[48], pzt_memory_w[92]);   /* pzt_memory[n-241] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[49], pzt_memory_w[91]);   /* pzt_memory[n-242] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[50], pzt_memory_w[90]);   /* pzt_memory[n-243] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[51], pzt_memory_w[89]);   /* pzt_memory[n-244] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[52], pzt_memory_w[88]);   /* pzt_memory[n-245] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[53], pzt_memory_w[87]);   /* pzt_memory[n-246] (Q1.30) * coef Q0.31 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[54], pzt_memory_w[86]);   /* pzt_memory[n-247] (Q1.30) * coef Q0.31 */
     const int32_t pzt_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_in: sum */
@@ -1379,73 +1090,35 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->fb_error_r[s->fb_error_p] = fb_error;
     s->fb_error_r[s->fb_error_p + INT32_C(156)] = fb_error;
     s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(156));
-    s->vcm_zpetc_fir_h[1] = s->vcm_zpetc_fir_h[0];
     s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
     s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
     s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
     s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
-    s->vcm_zpetc_s3_h[1] = s->vcm_zpetc_s3_h[0];
     s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
     s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
     s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
     s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
     s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
+    s->vcm_zpetc_s6_h[1] = s->vcm_zpetc_s6_h[0];
     s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
+    s->vcm_zpetc_s7_h[1] = s->vcm_zpetc_s7_h[0];
     s->vcm_zpetc_s7_h[0] = vcm_zpetc_s7;
     s->vcm_zpetc_s8_h[1] = s->vcm_zpetc_s8_h[0];
     s->vcm_zpetc_s8_h[0] = vcm_zpetc_s8;
     s->vcm_zpetc_s9_h[1] = s->vcm_zpetc_s9_h[0];
     s->vcm_zpetc_s9_h[0] = vcm_zpetc_s9;
-    s->vcm_zpetc_s10_h[0] = vcm_zpetc_s10;
-    s->vcm_zpetc_s11_h[1] = s->vcm_zpetc_s11_h[0];
-    s->vcm_zpetc_s11_h[0] = vcm_zpetc_s11;
-    s->vcm_zpetc_s12_h[1] = s->vcm_zpetc_s12_h[0];
-    s->vcm_zpetc_s12_h[0] = vcm_zpetc_s12;
-    s->vcm_zpetc_s13_h[1] = s->vcm_zpetc_s13_h[0];
-    s->vcm_zpetc_s13_h[0] = vcm_zpetc_s13;
-    s->vcm_zpetc_s14_h[0] = vcm_zpetc_s14;
-    s->vcm_zpetc_s15_h[1] = s->vcm_zpetc_s15_h[0];
-    s->vcm_zpetc_s15_h[0] = vcm_zpetc_s15;
-    s->vcm_zpetc_s16_h[1] = s->vcm_zpetc_s16_h[0];
-    s->vcm_zpetc_s16_h[0] = vcm_zpetc_s16;
-    s->vcm_zpetc_s17_h[1] = s->vcm_zpetc_s17_h[0];
-    s->vcm_zpetc_s17_h[0] = vcm_zpetc_s17;
-    s->vcm_zpetc_s18_h[1] = s->vcm_zpetc_s18_h[0];
-    s->vcm_zpetc_s18_h[0] = vcm_zpetc_s18;
-    s->vcm_zpetc_s19_h[1] = s->vcm_zpetc_s19_h[0];
-    s->vcm_zpetc_s19_h[0] = vcm_zpetc_s19;
-    s->vcm_zpetc_s20_h[1] = s->vcm_zpetc_s20_h[0];
-    s->vcm_zpetc_s20_h[0] = vcm_zpetc_s20;
     s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
     s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
     s->pzt_zpetc_s1_h[1] = s->pzt_zpetc_s1_h[0];
     s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
     s->pzt_zpetc_s2_h[1] = s->pzt_zpetc_s2_h[0];
     s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
+    s->pzt_zpetc_s3_h[1] = s->pzt_zpetc_s3_h[0];
     s->pzt_zpetc_s3_h[0] = pzt_zpetc_s3;
+    s->pzt_zpetc_s4_h[1] = s->pzt_zpetc_s4_h[0];
     s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
     s->pzt_zpetc_s5_h[1] = s->pzt_zpetc_s5_h[0];
     s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
-    s->pzt_zpetc_s6_h[1] = s->pzt_zpetc_s6_h[0];
-    s->pzt_zpetc_s6_h[0] = pzt_zpetc_s6;
-    s->pzt_zpetc_s7_h[0] = pzt_zpetc_s7;
-    s->pzt_zpetc_s8_h[0] = pzt_zpetc_s8;
-    s->pzt_zpetc_s9_h[0] = pzt_zpetc_s9;
-    s->pzt_zpetc_s10_h[1] = s->pzt_zpetc_s10_h[0];
-    s->pzt_zpetc_s10_h[0] = pzt_zpetc_s10;
-    s->pzt_zpetc_s11_h[1] = s->pzt_zpetc_s11_h[0];
-    s->pzt_zpetc_s11_h[0] = pzt_zpetc_s11;
-    s->pzt_zpetc_s12_h[1] = s->pzt_zpetc_s12_h[0];
-    s->pzt_zpetc_s12_h[0] = pzt_zpetc_s12;
-    s->pzt_zpetc_s13_h[1] = s->pzt_zpetc_s13_h[0];
-    s->pzt_zpetc_s13_h[0] = pzt_zpetc_s13;
-    s->pzt_zpetc_s14_h[1] = s->pzt_zpetc_s14_h[0];
-    s->pzt_zpetc_s14_h[0] = pzt_zpetc_s14;
-    s->pzt_zpetc_s15_h[1] = s->pzt_zpetc_s15_h[0];
-    s->pzt_zpetc_s15_h[0] = pzt_zpetc_s15;
-    s->pzt_zpetc_s16_h[1] = s->pzt_zpetc_s16_h[0];
-    s->pzt_zpetc_s16_h[0] = pzt_zpetc_s16;
-    s->pzt_zpetc_s17_h[0] = pzt_zpetc_s17;
     s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
     s->vcm_memory_r[s->vcm_memory_p + INT32_C(333)] = vcm_memory;
     s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(333));

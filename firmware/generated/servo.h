@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 7040 bytes of RAM per instance, of which 6588 in ring buffers:
+ * State: 6888 bytes of RAM per instance, of which 6588 in ring buffers:
  *   fb_error_r: 156 x int32, mirrored = 1252 bytes with its slot (fb_error)
  *   vcm_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (pzt_memory)
@@ -24,47 +24,26 @@
  *   vcm_2dof_model_s3 int32_t Q2.29 |x| <= 1073742947 x 2e-05 m: first-order DF-I section 3 of 3
  *   fb_error int32_t Q2.29 |x| <= 1610614397 x 2e-05 m: sum
  *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1549294870 x 2e-05 m: FIR prefilter, 157 taps (band split)
- *   vcm_zpetc_s1 int32_t Q2.29 |x| <= 1884683582 x 2e-05 m: second-order DF-I section 1 of 20
- *   vcm_zpetc_s2 int32_t Q3.28 |x| <= 1282607709 x 2e-05 m: first-order DF-I section 2 of 20
- *   vcm_zpetc_s3 int32_t Q3.28 |x| <= 1745334913 x 2e-05 m: first-order DF-I section 3 of 20
- *   vcm_zpetc_s4 int32_t Q4.27 |x| <= 1187428091 x 2e-05 m: second-order DF-I section 4 of 20
- *   vcm_zpetc_s5 int32_t Q4.27 |x| <= 1650259292 x 2e-05 m: first-order DF-I section 5 of 20
- *   vcm_zpetc_s6 int32_t Q-1.32 |x| <= 2058796422 x 2e-05 m: second-order DF-I section 6 of 20
- *   vcm_zpetc_s7 int32_t Q1.30 |x| <= 1302111407 x 2e-05 m: first-order DF-I section 7 of 20
- *   vcm_zpetc_s8 int32_t Q2.29 |x| <= 1115037532 x 2e-05 m: first-order DF-I section 8 of 20
- *   vcm_zpetc_s9 int32_t Q-1.32 |x| <= 1793898005 x 2e-05 m: second-order DF-I section 9 of 20
- *   vcm_zpetc_s10 int32_t Q2.29 |x| <= 1390418540 x 2e-05 m: first-order DF-I section 10 of 20
- *   vcm_zpetc_s11 int32_t Q5.26 |x| <= 1385880634 x 2e-05 m: first-order DF-I section 11 of 20
- *   vcm_zpetc_s12 int32_t Q5.26 |x| <= 1290032198 x 2e-05 m: second-order DF-I section 12 of 20
- *   vcm_zpetc_s13 int32_t Q6.25 |x| <= 1959577983 x 2e-05 m: first-order DF-I section 13 of 20
- *   vcm_zpetc_s14 int32_t Q1.30 |x| <= 1256966694 x 2e-05 m: second-order DF-I section 14 of 20
- *   vcm_zpetc_s15 int32_t Q2.29 |x| <= 1526013923 x 2e-05 m: first-order DF-I section 15 of 20
- *   vcm_zpetc_s16 int32_t Q4.27 |x| <= 2033423594 x 2e-05 m: second-order DF-I section 16 of 20
- *   vcm_zpetc_s17 int32_t Q5.26 |x| <= 1377945573 x 2e-05 m: second-order DF-I section 17 of 20
- *   vcm_zpetc_s18 int32_t Q5.26 |x| <= 1876561604 x 2e-05 m: second-order DF-I section 18 of 20
- *   vcm_zpetc_s19 int32_t Q6.25 |x| <= 1316956431 x 2e-05 m: second-order DF-I section 19 of 20
- *   vcm_zpetc_s20 int32_t Q4.27 |x| <= 2025525294 x 2e-05 m: second-order DF-I section 20 of 20
+ *   vcm_zpetc_s1 int32_t Q3.28 |x| <= 1209108068 x 2e-05 m: first-order DF-I section 1 of 10
+ *   vcm_zpetc_s2 int32_t Q0.31 |x| <= 1739655364 x 2e-05 m: second-order DF-I section 2 of 10
+ *   vcm_zpetc_s3 int32_t Q1.30 |x| <= 1699020628 x 2e-05 m: first-order DF-I section 3 of 10
+ *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1234770675 x 2e-05 m: first-order DF-I section 4 of 10
+ *   vcm_zpetc_s5 int32_t Q6.25 |x| <= 1517621762 x 2e-05 m: second-order DF-I section 5 of 10
+ *   vcm_zpetc_s6 int32_t Q7.24 |x| <= 1333061554 x 2e-05 m: second-order DF-I section 6 of 10
+ *   vcm_zpetc_s7 int32_t Q8.23 |x| <= 1191614795 x 2e-05 m: second-order DF-I section 7 of 10
+ *   vcm_zpetc_s8 int32_t Q3.28 |x| <= 1172475975 x 2e-05 m: second-order DF-I section 8 of 10
+ *   vcm_zpetc_s9 int32_t Q3.28 |x| <= 1684576813 x 2e-05 m: second-order DF-I section 9 of 10
+ *   vcm_zpetc_s10 int32_t Q4.27 |x| <= 1974030422 x 2e-05 m: second-order DF-I section 10 of 10
  *   pzt_zpetc_fir int32_t Q6.25 |x| <= 1111973148 x 2e-05 m: FIR prefilter, 155 taps (band split)
- *   pzt_zpetc_s1 int32_t Q6.25 |x| <= 1299848011 x 2e-05 m: second-order DF-I section 1 of 17
- *   pzt_zpetc_s2 int32_t Q6.25 |x| <= 1505679279 x 2e-05 m: second-order DF-I section 2 of 17
- *   pzt_zpetc_s3 int32_t Q3.28 |x| <= 1765433664 x 2e-05 m: second-order DF-I section 3 of 17
- *   pzt_zpetc_s4 int32_t Q4.27 |x| <= 1637833033 x 2e-05 m: first-order DF-I section 4 of 17
- *   pzt_zpetc_s5 int32_t Q4.27 |x| <= 2132485307 x 2e-05 m: first-order DF-I section 5 of 17
- *   pzt_zpetc_s6 int32_t Q5.26 |x| <= 1391903582 x 2e-05 m: second-order DF-I section 6 of 17
- *   pzt_zpetc_s7 int32_t Q5.26 |x| <= 1874871251 x 2e-05 m: first-order DF-I section 7 of 17
- *   pzt_zpetc_s8 int32_t Q7.24 |x| <= 1232260461 x 2e-05 m: first-order DF-I section 8 of 17
- *   pzt_zpetc_s9 int32_t Q7.24 |x| <= 1794943292 x 2e-05 m: first-order DF-I section 9 of 17
- *   pzt_zpetc_s10 int32_t Q8.23 |x| <= 1674766774 x 2e-05 m: first-order DF-I section 10 of 17
- *   pzt_zpetc_s11 int32_t Q9.22 |x| <= 1167708884 x 2e-05 m: second-order DF-I section 11 of 17
- *   pzt_zpetc_s12 int32_t Q9.22 |x| <= 1458922492 x 2e-05 m: second-order DF-I section 12 of 17
- *   pzt_zpetc_s13 int32_t Q13.18 |x| <= 1638681494 x 2e-05 m: second-order DF-I section 13 of 17
- *   pzt_zpetc_s14 int32_t Q12.19 |x| <= 1521424356 x 2e-05 m: second-order DF-I section 14 of 17
- *   pzt_zpetc_s15 int32_t Q12.19 |x| <= 1318049984 x 2e-05 m: second-order DF-I section 15 of 17
- *   pzt_zpetc_s16 int32_t Q7.24 |x| <= 1629170348 x 2e-05 m: second-order DF-I section 16 of 17
- *   pzt_zpetc_s17 int32_t Q5.26 |x| <= 1637776407 x 2e-05 m: second-order DF-I section 17 of 17
- *   vcm_zpetc int32_t Q4.27 |x| <= 2025525295 x 2e-05 m: sum
+ *   pzt_zpetc_s1 int32_t Q4.27 |x| <= 1889095825 x 2e-05 m: second-order DF-I section 1 of 6
+ *   pzt_zpetc_s2 int32_t Q6.25 |x| <= 1224445760 x 2e-05 m: second-order DF-I section 2 of 6
+ *   pzt_zpetc_s3 int32_t Q10.21 |x| <= 1601212264 x 2e-05 m: first-order DF-I section 3 of 6
+ *   pzt_zpetc_s4 int32_t Q15.16 |x| <= 1889194981 x 2e-05 m: second-order DF-I section 4 of 6
+ *   pzt_zpetc_s5 int32_t Q9.22 |x| <= 1135212285 x 2e-05 m: second-order DF-I section 5 of 6
+ *   pzt_zpetc_s6 int32_t Q6.25 |x| <= 1768787047 x 2e-05 m: second-order DF-I section 6 of 6
+ *   vcm_zpetc int32_t Q4.27 |x| <= 1974030422 x 2e-05 m: sum
  *   vcm_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (300 samples), learned feed-forward, clamped
- *   vcm_memory_read int32_t Q1.30 |x| <= 1394871462 x 2e-05 m: memory read, 82 samples ahead of the phase, Q-filtered
+ *   vcm_memory_read int32_t Q1.30 |x| <= 1394871462 x 2e-05 m: memory read, 83 samples ahead of the phase, Q-filtered
  *   vcm_in int32_t Q3.28 |x| <= 1154025065 x 2e-05 m: sum
  *   vcm_dob_p1 int32_t Q-19.50 |x| <= 1293212282 x 5 V: first-order parallel section 1 of 3
  *   vcm_dob_p2 int32_t Q3.28 |x| <= 1377103844 x 5 V: second-order parallel section 2 of 3
@@ -81,9 +60,9 @@
  *   vcm_dob_i2 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_i1 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
- *   pzt_zpetc int32_t Q5.26 |x| <= 1637776408 x 2e-05 m: sum
+ *   pzt_zpetc int32_t Q6.25 |x| <= 1768787047 x 2e-05 m: sum
  *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (300 samples), learned feed-forward, clamped
- *   pzt_memory_read int32_t Q1.30 |x| <= 1394871462 x 2e-05 m: memory read, 82 samples ahead of the phase, Q-filtered
+ *   pzt_memory_read int32_t Q1.30 |x| <= 1394871462 x 2e-05 m: memory read, 80 samples ahead of the phase, Q-filtered
  *   pzt_in int32_t Q3.28 |x| <= 1154025065 x 2e-05 m: sum
  *   pzt_lead_s1 int32_t Q5.26 |x| <= 1170531983 x 60 V: first-order DF-I section 1 of 1
  *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1471940033 x 5 V: first-order DF-I section 1 of 6
@@ -113,45 +92,22 @@ typedef struct {
     int32_t vcm_2dof_model_s3_h[1];   /* vcm_2dof_model_s3[n-1..n-1] */
     int32_t fb_error_r[312];   /* fb_error[n-1..n-156], mirrored ring buffer */
     int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-156] */
-    int32_t vcm_zpetc_fir_h[2];   /* vcm_zpetc_fir[n-1..n-2] */
+    int32_t vcm_zpetc_fir_h[1];   /* vcm_zpetc_fir[n-1..n-1] */
     int32_t vcm_zpetc_s1_h[2];   /* vcm_zpetc_s1[n-1..n-2] */
     int32_t vcm_zpetc_s2_h[1];   /* vcm_zpetc_s2[n-1..n-1] */
-    int32_t vcm_zpetc_s3_h[2];   /* vcm_zpetc_s3[n-1..n-2] */
+    int32_t vcm_zpetc_s3_h[1];   /* vcm_zpetc_s3[n-1..n-1] */
     int32_t vcm_zpetc_s4_h[2];   /* vcm_zpetc_s4[n-1..n-2] */
     int32_t vcm_zpetc_s5_h[2];   /* vcm_zpetc_s5[n-1..n-2] */
-    int32_t vcm_zpetc_s6_h[1];   /* vcm_zpetc_s6[n-1..n-1] */
-    int32_t vcm_zpetc_s7_h[1];   /* vcm_zpetc_s7[n-1..n-1] */
+    int32_t vcm_zpetc_s6_h[2];   /* vcm_zpetc_s6[n-1..n-2] */
+    int32_t vcm_zpetc_s7_h[2];   /* vcm_zpetc_s7[n-1..n-2] */
     int32_t vcm_zpetc_s8_h[2];   /* vcm_zpetc_s8[n-1..n-2] */
     int32_t vcm_zpetc_s9_h[2];   /* vcm_zpetc_s9[n-1..n-2] */
-    int32_t vcm_zpetc_s10_h[1];   /* vcm_zpetc_s10[n-1..n-1] */
-    int32_t vcm_zpetc_s11_h[2];   /* vcm_zpetc_s11[n-1..n-2] */
-    int32_t vcm_zpetc_s12_h[2];   /* vcm_zpetc_s12[n-1..n-2] */
-    int32_t vcm_zpetc_s13_h[2];   /* vcm_zpetc_s13[n-1..n-2] */
-    int32_t vcm_zpetc_s14_h[1];   /* vcm_zpetc_s14[n-1..n-1] */
-    int32_t vcm_zpetc_s15_h[2];   /* vcm_zpetc_s15[n-1..n-2] */
-    int32_t vcm_zpetc_s16_h[2];   /* vcm_zpetc_s16[n-1..n-2] */
-    int32_t vcm_zpetc_s17_h[2];   /* vcm_zpetc_s17[n-1..n-2] */
-    int32_t vcm_zpetc_s18_h[2];   /* vcm_zpetc_s18[n-1..n-2] */
-    int32_t vcm_zpetc_s19_h[2];   /* vcm_zpetc_s19[n-1..n-2] */
-    int32_t vcm_zpetc_s20_h[2];   /* vcm_zpetc_s20[n-1..n-2] */
     int32_t pzt_zpetc_fir_h[2];   /* pzt_zpetc_fir[n-1..n-2] */
     int32_t pzt_zpetc_s1_h[2];   /* pzt_zpetc_s1[n-1..n-2] */
     int32_t pzt_zpetc_s2_h[2];   /* pzt_zpetc_s2[n-1..n-2] */
-    int32_t pzt_zpetc_s3_h[1];   /* pzt_zpetc_s3[n-1..n-1] */
-    int32_t pzt_zpetc_s4_h[1];   /* pzt_zpetc_s4[n-1..n-1] */
+    int32_t pzt_zpetc_s3_h[2];   /* pzt_zpetc_s3[n-1..n-2] */
+    int32_t pzt_zpetc_s4_h[2];   /* pzt_zpetc_s4[n-1..n-2] */
     int32_t pzt_zpetc_s5_h[2];   /* pzt_zpetc_s5[n-1..n-2] */
-    int32_t pzt_zpetc_s6_h[2];   /* pzt_zpetc_s6[n-1..n-2] */
-    int32_t pzt_zpetc_s7_h[1];   /* pzt_zpetc_s7[n-1..n-1] */
-    int32_t pzt_zpetc_s8_h[1];   /* pzt_zpetc_s8[n-1..n-1] */
-    int32_t pzt_zpetc_s9_h[1];   /* pzt_zpetc_s9[n-1..n-1] */
-    int32_t pzt_zpetc_s10_h[2];   /* pzt_zpetc_s10[n-1..n-2] */
-    int32_t pzt_zpetc_s11_h[2];   /* pzt_zpetc_s11[n-1..n-2] */
-    int32_t pzt_zpetc_s12_h[2];   /* pzt_zpetc_s12[n-1..n-2] */
-    int32_t pzt_zpetc_s13_h[2];   /* pzt_zpetc_s13[n-1..n-2] */
-    int32_t pzt_zpetc_s14_h[2];   /* pzt_zpetc_s14[n-1..n-2] */
-    int32_t pzt_zpetc_s15_h[2];   /* pzt_zpetc_s15[n-1..n-2] */
-    int32_t pzt_zpetc_s16_h[2];   /* pzt_zpetc_s16[n-1..n-2] */
-    int32_t pzt_zpetc_s17_h[1];   /* pzt_zpetc_s17[n-1..n-1] */
     int32_t vcm_memory_r[666];   /* vcm_memory[n-1..n-333], mirrored ring buffer */
     int32_t vcm_memory_p;   /* vcm_memory_r: slot of vcm_memory[n-333] */
     int32_t vcm_in_h[2];   /* vcm_in[n-1..n-2] */
