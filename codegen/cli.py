@@ -129,7 +129,7 @@ def _summary_design(b: Build) -> str:
         paths = "; ".join(f"{a} preview {p['preview_steps']} ({len(p['unacceptable_zeros'])} zeros not inverted)"
                           for a, p in z["paths"].items())
         lines.append(f"  ZPET-FF ({z['paths']['vcm']['method']}): {paths}; memory {z['samples_per_revolution']} "
-                     f"samples/rev, VCM below {z['vcm_share']['cutoff_hz']:g} Hz, learning |Q(1 - kQH)| <= "
+                     f"samples/rev, VCM below {z['vcm_share']['cutoff_hz']:g} Hz, learning |Q(1 - kQ'H)| <= "
                      f"{z['convergence_factor_max']:.2f}, {z['memory_bytes']} bytes")
     bound = max(b.fixed.error_bound_lsb.values())
     lines.append(f"  fixed point: {len(b.program.ops)} ops, {b.program.state_bytes} bytes of state, "

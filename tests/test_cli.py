@@ -30,7 +30,11 @@ def test_design_json_contract(tmp_path):
     for loop in doc["loops"].values():
         assert {"gain_margin_db", "phase_margin_deg", "crossover_hz"} <= set(loop)
         assert loop["gain_margin_db"] >= 6.0 and loop["phase_margin_deg"] >= 30.0
-    assert set(doc["blocks"]) == {"vcm_2dof_model", "vcm_dob", "pzt_lead", "vcm_2dof_ff", "vcm_zpetc", "pzt_zpetc"}
+    assert set(doc["blocks"]) == {"vcm_2dof_model", "vcm_dob", "pzt_lead", "vcm_2dof_ff", "ff_error", "vcm_zpetc",
+                                  "pzt_zpetc"}
+    # the error's learning FIR Q Q', shared by both ZPETCs (zero phase: symmetric taps)
+    taps = doc["blocks"]["ff_error"]["prefilter_taps"]
+    assert len(taps) == doc["zpetc"]["prefilter_taps"] and taps == taps[::-1] and abs(sum(taps) - 1) < 1e-12
     _blocks_are_well_formed(doc)
     # the ZPET feed-forward (issue 4), of the reduced closed-loop models (vcm/pzt_model_order)
     for name, preview in (("vcm_zpetc", 5), ("pzt_zpetc", 3)):

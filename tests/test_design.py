@@ -10,7 +10,7 @@ import pytest
 
 from codegen.design.blocks import ControllerBlock, join_integrator, split_integrator
 from codegen.design.dualstage import design_pid_dual
-from codegen.design.loops import analyze_loop, delayed_plant_ss, block_ss, path_response
+from codegen.design.loops import delayed_plant_ss, block_ss, path_response
 from codegen.discretize import discretize_block, tustin_constant
 from codegen.errors import DesignError
 from codegen.lti import Zpk

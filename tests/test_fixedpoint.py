@@ -254,11 +254,16 @@ def test_network_is_the_designed_controller(built):
     function: one ADC code into the block's input, the block's share of the
     sum it writes, against the block's own state space, sample by sample
     (integrator chains included: their ramps are compared exactly).  The blocks
-    after a one-revolution memory are run without it (the memory would add
-    the impulse back into their input from the 185th sample on)."""
+    after a one-revolution memory are run without it and its read (the memory
+    would add the impulse back into their input from the 249th sample on); a
+    block fed by an FIR-only block (the ZPETCs, by the error's Q Q') is
+    compared with the two in series."""
     drive = built.drive
     controller = built.design.controller
-    memoryless = realize(dataclasses.replace(controller, memories=()), drive)
+    reads = {m.read for m in controller.memories}
+    sums = tuple((name, tuple(p for p in through if p not in reads)) for name, through in controller.sums)
+    memoryless = realize(dataclasses.replace(controller, memories=(), sums=sums), drive)
+    firs = {b.output: b for b in controller.blocks if b.kind == "fir"}
     n = 3000
     for block in controller.blocks:
         net = built.network if block.output.endswith("_zpetc") else memoryless
@@ -280,6 +285,8 @@ def test_network_is_the_designed_controller(built):
         want = np.asarray(ct.forced_response(block.ss(), U=u).outputs).ravel() / out_fs
         if block.prefilter:   # the ZPETC's split FIR runs before its sections
             want = np.convolve(want, block.prefilter)[:n]
+        if block.input in firs:
+            want = np.convolve(want, firs[block.input].prefilter)[:n]
         assert np.allclose(got, want, rtol=1e-6, atol=1e-9 * np.max(np.abs(want))), block.name
 
 

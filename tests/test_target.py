@@ -155,7 +155,15 @@ def test_pil_cli_budget(tmp_path):
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())
     assert doc["mismatches"] == 0 and doc["samples"] >= MIN_SAMPLES and doc["cpu_load"]["fraction"] <= 0.25
-    assert doc["instructions_per_second_order_section"] is None or doc["instructions_per_second_order_section"] > 0
+    # a figure exactly when the PID's ISR has a full second-order section (5 products) to measure
+    from codegen import config
+    from codegen.pipeline import build
+    b = build(config.load(ok))
+    labels = {op.name: op.label for op in b.fixed.ops}
+    full = [op for op in b.program.ops
+            if labels.get(op.name, "").startswith("second-order DF-I section") and len(op.terms) == 5]
+    per_section = doc["instructions_per_second_order_section"]
+    assert (per_section is None) if not full else (10 < per_section < 60)
     assert sum(v["instructions"] for v in doc["profile_by_kind"].values()) == pytest.approx(
         doc["isr_instructions"]["mean"], abs=1.0)
     proc = _cli("pil", str(over), "--samples", str(MIN_SAMPLES), "--cache-dir", str(tmp_path / "c"))

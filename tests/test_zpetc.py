@@ -185,13 +185,15 @@ def test_learning_converges_on_the_shipped_drive(built):
 
 
 def test_memories_are_in_the_isr_and_its_ram(built):
-    """Both memories, their reads and the FIR prefilters are ops of servo_step; the
-    ring buffers are in the state struct and counted in the header."""
+    """Both memories, their reads, the shared error FIR Q Q' and the share FIRs are ops of
+    servo_step; the ring buffers are in the state struct and counted in the header."""
     program = built.program
     kinds = {op.name: op.kind for op in program.ops}
+    taps = {op.name: len(op.taps) for op in built.network.ops}
+    assert kinds["ff_error_fir"] == "section" and taps["ff_error_fir"] == built.design.zpetc["prefilter_taps"]
     for a in ("vcm", "pzt"):
         assert kinds[f"{a}_memory"] == "memory"
-        assert kinds[f"{a}_memory_read"] == "section"
+        assert kinds[f"{a}_memory_read"] == "section" and taps[f"{a}_memory_read"] == 1   # no filter on the read
         assert kinds[f"{a}_zpetc_fir"] == "section"
     rings = {m.member: m for m in program.state_members if m.role == "ring"}
     assert rings["vcm_memory_r"].depth == 2 * (300 + 33) and rings["pzt_memory_r"].depth == 2 * 333   # mirrored

@@ -1,11 +1,13 @@
 """Stage 3, last step: the repetitive ZPET feed-forward on top of a designed feedback (Eq. 53-55).
 
 Signal flow it adds (``e`` is the signal the feedback read: ``error``, or the
-2DOF's ``fb_error``):
+2DOF's ``fb_error``; :mod:`codegen.design.learning` for the memory):
 
-    vcm_zpetc = C_v F e          pzt_zpetc = C_m' R e          (share FIR, then the causal ZPETC)
-    vcm_in    = e + v_v          pzt_in    = e + v_m           (v_i from the memories)
-    vcm      += C1v vcm_in       pzt      += C1m pzt_in        (the feedback, unchanged)
+    ff_error  = Q Q' e                               (one FIR, zero phase once centred)
+    vcm_zpetc = C_v F ff_error                       pzt_zpetc = C_m' R ff_error   (share FIR, then sections)
+    vcm_memory = clamp(k vcm_zpetc + Q vcm_memory[a revolution back]), and the same for the PZT
+    vcm_in    = e + vcm_memory_read                  pzt_in    = e + pzt_memory_read  (a revolution later)
+    vcm      += C1v vcm_in                           pzt      += C1m pzt_in      (the feedback, unchanged)
 
 The feedback blocks, their margins and the robustness figures are those of
 the design underneath: the feed-forward sits outside the loop (the memory
@@ -18,6 +20,7 @@ import dataclasses
 
 from ..spec import DriveSpec
 from .blocks import Branch, DiscreteBlock
+from ..lti import Zpk
 from .learning import design_memories
 from .model import Controller, Design
 from .zpetc import closed_loop_paths, invert_path
@@ -37,10 +40,16 @@ def add_zpetc(base: Design, drive: DriveSpec) -> Design:
     paths = closed_loop_paths((fb["vcm"], base.plants.vcm), (fb["pzt"], base.plants.pzt), drive.computation_delay)
     inverses = {a: invert_path(a, *paths[a][:1], spec, allowed, zpk_error=paths[a][1])
                 for a, allowed in (("vcm", 0), ("pzt", 2))}
-    memories, shares, report = design_memories(spec, inverses["vcm"], inverses["pzt"], source, drive.sample_rate_hz,
-                                       drive.adc.full_scale_m, drive.spindle_rpm)
-    zpetc_blocks = tuple(
-        DiscreteBlock(name=f"{a}_zpetc", kind=spec.method.value, input=source, output=f"{a}_zpetc",
+    memories, prefilter, shares, report = design_memories(spec, inverses["vcm"], inverses["pzt"], source,
+                                                          drive.sample_rate_hz, drive.adc.full_scale_m,
+                                                          drive.spindle_rpm)
+
+    error_fir = DiscreteBlock(name="ff_error", kind="fir", input=source, output="ff_error", fs_hz=drive.sample_rate_hz,
+                              branches=(Branch(Zpk.of([], [], 1.0, 1.0 / drive.sample_rate_hz)),), clamp=0.0,
+                              method=None, params={"taps": len(prefilter), "prefilter": "learning filter Q Q'"},
+                              prefilter=tuple(float(v) for v in prefilter))
+    zpetc_blocks = (error_fir,) + tuple(
+        DiscreteBlock(name=f"{a}_zpetc", kind=spec.method.value, input="ff_error", output=f"{a}_zpetc",
                       fs_hz=drive.sample_rate_hz, branches=(Branch(inv.causal),), clamp=0.0, method=None,
                       params=inv.as_json(), prefilter=tuple(float(v) for v in shares[a]))
         for a, inv in inverses.items())
@@ -49,8 +58,8 @@ def add_zpetc(base: Design, drive: DriveSpec) -> Design:
         if b is fb["vcm"]:
             blocks.extend(zpetc_blocks)
         blocks.append(dataclasses.replace(b, input=f"{b.output}_in") if any(b is x for x in fb.values()) else b)
-    sums = c.sums + tuple((f"{a}_zpetc", ()) for a in ("vcm", "pzt")) + \
-        tuple((f"{a}_in", (source,)) for a in ("vcm", "pzt"))
+    sums = c.sums + (("ff_error", ()),) + tuple((f"{a}_zpetc", ()) for a in ("vcm", "pzt")) + \
+        tuple((f"{a}_in", (source, f"{a}_memory_read")) for a in ("vcm", "pzt"))
     controller = Controller(tuple(blocks), sums, memories)
     comparisons = dict(base.comparisons)
     comparisons.setdefault("feedback", Controller(tuple(dataclasses.replace(b, input="error")

@@ -1,31 +1,45 @@
 """Stage 3, feed-forward: the one-revolution memory that feeds the ZPETC (thesis §5.2, Fig. 5.2, Eq. 53-55).
 
 The focus error of a spinning disc repeats every revolution (``N`` samples,
-from the spindle rpm and the sample rate).  Each path ``i`` keeps a memory of
-the feed-forward it has learned, one value per phase of the revolution, and
-updates it every revolution (repetitive learning, Tomizuka's ZPETC as the
-learning operator):
+from the spindle rpm and the sample rate).  Each path ``i`` keeps a memory
+of the feed-forward it has learned, one value per phase of the revolution,
+and updates it every revolution (repetitive learning, Tomizuka's ZPETC as
+the learning operator):
 
-    M_i,j = Q M_i,j-1 + k Q S_i C_i e_j           v_i,j = Q M_i,j-1
+    M_i,j = Q M_i,j-1 + k Q Q' S_i C_i e_j            v_i,j = M_i,j-1
 
-``e_j`` is revolution j's error, ``C_i`` the path's ZPET inverse
-(:mod:`codegen.design.zpetc`, applied ``P_i`` samples ahead: the samples are
-in the memory already), ``S_i`` its share of the band and ``Q`` a zero-phase
-low-pass that keeps the learning off the frequencies where the models are
-least reliable, and off the sensor noise that the inverse amplifies (the
-PZT path's has a gain near 2000 at Nyquist: unfiltered, 100 nm of sensor
-noise saturates its memory in the first revolution).  ``v_i`` is added to
-the input of path i's controller.
+``e_j`` is revolution j's error; ``Q`` a zero-phase low-pass (the learning
+filter: Herrmann, flatness K = 4) that keeps the learning off the frequencies
+where the models are least reliable; ``Q'`` a shorter one (K = 2, same
+cutoff) that keeps the sensor noise the inverses amplify (their gain rises
+toward Nyquist) out of the increment; ``S_i`` the path's share of the band
+and ``C_i`` its ZPET inverse (:mod:`codegen.design.zpetc`), applied ``P_i``
+samples ahead: the samples are in the memory already (the preview
+e(k + d + s) of Eq. 54-55).  ``v_i`` is added to the input of path i's
+controller.
 
-Why the memory holds the learned feed-forward and not the raw error: fed
-only the previous revolution's error, ``v_j = C e_j-1`` gives
-``e_j = e* - H e_j-1`` with ``H = G C ~ 1``, so ``e_j -> e* / (1 + H)``: half
-the residual, never near zero.  Accumulating (the internal model of a
-period) gives ``X_j = Q (1 - k Q H) X_j-1 + ...`` for the feed-forward's effect
-``X`` on the error, which converges to the disturbance itself wherever
-``|Q (1 - k Q H)| < 1`` (checked on a dense grid, up to Nyquist) and leaves
-``(1 - Q) / (1 - Q + k Q^2 H)`` of it at each harmonic (``Q`` = 1 to 1e-6
-there); here ``X_j = Q (1 - k Q H) X_j-1 + k Q^2 H e*``.
+The ISR runs it as one FIR ``y = Q Q' e`` (zero phase, centred: its output
+lags by half its length), each path's ``x_i = C_i S_i y`` (its share, a
+zero-phase FIR, then the inverse's sections) on that live stream, and each
+memory ``M_i[n] = clamp(k x_i[n] + (Q M_i)[n - N])``, read a revolution
+later with no filter.  With ``Q' = Q`` this is exactly the law ``M_j = Q
+M_j-1 + k Q S C e_j``, ``v = Q M`` with the read's Q moved into the
+increment (linear filters commute): one Q-FIR over each memory instead of
+two, and the shared ``Q Q'`` instead of two ``S_i Q``.  The inverse runs on
+the live error, not on the memory's output: the inverses have lightly
+damped poles (the PZT path's at 112.7 Hz, zeta 0.048: the VCM's mode seen
+through the loop), and fed the memory's output they ring for tens of
+milliseconds each time it changes (tried: 41 ms to the 1% band instead of 17).
+
+Why the memory accumulates and does not hold the raw error: fed only the
+previous revolution's error, ``v_j = C e_j-1`` gives ``e_j = e* - H e_j-1``
+with ``H = G C ~ 1``, so ``e_j -> e* / (1 + H)``: half the residual, never
+near zero.  Accumulating (the internal model of a period) gives, for the
+feed-forward's effect ``X = H M``, ``X_j = Q (1 - k Q' H) X_j-1 + k Q Q' H e*``,
+which converges wherever ``|Q (1 - k Q' H)| < 1`` (checked on a dense grid,
+up to Nyquist) and leaves ``(1 - Q) / (1 - Q + k Q Q' H)`` of the
+disturbance at each harmonic (``Q`` = 1 to 1e-6 there).  ``H = F T_v + (1 -
+F) T_m``, with ``T_i`` each path's ``G_i C_i z^P_i``.
 
 The band split (Fig. 5.2: a low-pass on the VCM path, none on the PZT's):
 the VCM takes ``F``, a zero-phase maximally flat low-pass (Herrmann), so it
@@ -33,7 +47,11 @@ gets no high-frequency content; the PZT takes ``1 - F``.  ``1 - F`` has an
 exact double zero at z = 1, which cancels the PZT path's (see zpetc):
 ``S_m C_m = R C_m'`` with ``R = (1 - F) / (z - 2 + z^-1)``, a polynomial
 (exact division), so the combined ``H = F T_v + (1 - F) T_m`` with both
-``T`` zero phase.
+``T`` zero phase.  The split has to be zero phase: a causal complementary
+pair (``F = P / D``, ``1 - F`` with the double zero) leaves ``|1 - F|`` at
+0.13 to 1.1 over 180-720 Hz for a 1.5 kHz split, so the PZT, whose stroke is
+a fraction of a micrometre, would be asked for the runout; the memory's
+preview makes the non-causal FIR free.
 
 Herrmann's maximally flat zero-phase FIR of order (K, L):
 ``H(x) = (1 - x)^L sum_{k<K} C(L-1+k, k) x^k``, ``x = (1 - cos w) / 2 =
@@ -51,12 +69,16 @@ from ..errors import ConfigError, DesignError
 from ..spec import ZpetcSpec
 from .zpetc import PathInverse
 
-__all__ = ["Memory", "herrmann_taps", "herrmann_order", "split_taps", "design_memories", "Q_FLATNESS"]
+__all__ = ["Memory", "herrmann_taps", "herrmann_order", "split_taps", "design_memories", "Q_FLATNESS",
+           "INCREMENT_FLATNESS"]
 
 #: Flatness K of the learning filter Q (2K - 1 zero derivatives at DC).
 Q_FLATNESS = 4
 
-#: Largest |Q (1 - k Q H)| accepted on the unit circle (a margin for model error).
+#: Flatness K of the increment's filter Q' (shorter: it only has to keep noise near Nyquist out).
+INCREMENT_FLATNESS = 2
+
+#: Largest |Q (1 - k Q' H)| accepted on the unit circle (a margin for model error).
 CONVERGENCE_LIMIT = 0.95
 
 
@@ -64,16 +86,16 @@ CONVERGENCE_LIMIT = 0.95
 class Memory:
     """One path's memory, as the ISR runs it (all taps in signal units, metres normalised alike).
 
-    Every sample: ``M[n] = clamp(sum_j learn[j] x[n - j] + sum_l q[l] M[n - (N - hq + l)])``
-    and ``v[n] = sum_l q[l] M[n - (N - lag - hq + l)]``, ``x`` the path's ZPETC
-    output (its share filter and inverse, so ``learn = (k,)``), ``hq = (len(q) -
-    1) / 2``; the memory lags the revolution's phase by ``lag`` samples
-    (preview plus half the share filter).
+    Every sample: ``M[n] = clamp(sum_j learn[j] x[n - j] + sum_l q[l] M[n - (N - hq + l)])``,
+    ``hq = (len(q) - 1) / 2``, ``x`` the path's ZPETC output (so ``learn =
+    (k,)``): slot n holds the phase ``n - lag`` (the preview plus half of each
+    FIR before it, ``Q Q'`` and the share).  ``read`` is the signal ``M[n - (N -
+    lag)]``: the phase n, a revolution back.
     """
 
     name: str
     source: str
-    target: str
+    read: str
     period: int
     learn: tuple[float, ...]
     q: tuple[float, ...]
@@ -87,8 +109,12 @@ class Memory:
 
     @property
     def depth(self) -> int:
-        """Samples of memory the ISR keeps (the deepest read)."""
+        """Samples of memory the ISR keeps (the deepest tap, its own recursion's)."""
         return self.period + self.half_q
+
+    @property
+    def read_delay(self) -> int:
+        return self.period - self.lag
 
 
 def _centered_add(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -144,66 +170,64 @@ def _response(taps: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 
 def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source: str, fs: float,
-                    adc_full_scale_m: float, rpm: float) -> tuple[tuple[Memory, Memory], dict[str, np.ndarray], dict]:
-    """Both memories, each path's share filter (the FIR its ZPETC block runs
-    first: F or R, centred on its middle tap), the convergence check and the
-    figures for the report.
+                    adc_full_scale_m: float, rpm: float) -> tuple[tuple[Memory, Memory], np.ndarray,
+                                                                  dict[str, np.ndarray], dict]:
+    """Both memories, the error's FIR ``Q Q'`` and each path's share of the band
+    (the FIR its ZPETC block runs first: F or R), each centred on its middle
+    tap, the convergence check and the figures for the report.
 
     Raises
     ------
     ConfigError
         A preview longer than the memory, or a memory over the RAM budget.
     DesignError
-        When the learning does not converge (``|Q (1 - k H)| >= 0.95`` somewhere).
+        When the learning does not converge (``|Q (1 - k Q' H)| >= 0.95`` somewhere).
     """
     n = spec.samples_per_revolution
     lf = herrmann_order(1, spec.vcm_cutoff_hz, fs)
-    lq = herrmann_order(Q_FLATNESS, spec.memory_cutoff_hz, fs)
     f, r = split_taps(lf)
-    q = herrmann_taps(Q_FLATNESS, lq)
-    hq = (len(q) - 1) // 2
-    # The increment is Q-filtered too: the PZT path's inverse has a gain of
-    # ~2000 near Nyquist, and sensor noise learned there would saturate the memory.
-    shares = {"vcm": np.convolve(f, q), "pzt": np.convolve(r, q)}
+    shares = {"vcm": f, "pzt": r}
+    q = herrmann_taps(Q_FLATNESS, herrmann_order(Q_FLATNESS, spec.memory_cutoff_hz, fs))
+    qi = herrmann_taps(INCREMENT_FLATNESS, herrmann_order(INCREMENT_FLATNESS, spec.memory_cutoff_hz, fs))
     k = spec.learning_gain
+    prefilter = np.convolve(q, qi)
+    prefilter = (prefilter + prefilter[::-1]) / 2     # exactly symmetric, as the taps it is made of
+    hq = (len(q) - 1) // 2
     memories = []
     for inv in (vcm, pzt):
-        share = shares[inv.actuator]
-        lag = inv.preview + (len(share) - 1) // 2
-        read = n - lag - hq
-        if read < 1:
+        filters = (len(prefilter) - 1) // 2 + (len(shares[inv.actuator]) - 1) // 2
+        lag = inv.preview + filters
+        if n - lag - hq < 1:
             raise ConfigError("drive.spindle_rpm", rpm,
                               f"the {inv.actuator} feed-forward needs {lag + hq} samples ahead (preview "
-                              f"{inv.preview}, filters {(len(share) - 1) // 2} + {hq}), more than the one-revolution "
-                              f"memory of {n} samples holds")
+                              f"{inv.preview}, filters {filters} + {hq}), more than the one-revolution memory of "
+                              f"{n} samples holds")
         memories.append(Memory(name=f"{inv.actuator}_memory", source=f"{inv.actuator}_zpetc",
-                               target=f"{inv.actuator}_in", period=n, learn=(k,),
+                               read=f"{inv.actuator}_memory_read", period=n, learn=(k,),
                                q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
                                gate=spec.learn_after_revolutions * n))
-    # Two memories and the error history the split FIRs read, each a mirrored ring (twice its
-    # length, codegen/lower.py) with its write slot.
-    ram = 4 * (sum(2 * m.depth + 1 for m in memories) + 2 * (max(len(v) for v in shares.values()) - 1) + 1)
+    # Two memories, the error history the FIR reads and that of the shares, each a mirrored ring
+    # (twice its length, codegen/lower.py) with its write slot.
+    ram = 4 * (sum(2 * m.depth + 1 for m in memories) + 2 * (len(prefilter) - 1) + 1
+               + 2 * (max(len(v) for v in shares.values()) - 1) + 1)
     if ram > spec.ram_budget_bytes:
         raise ConfigError("controller.zpetc.ram_budget_bytes", spec.ram_budget_bytes,
                           f"the memories need {ram} bytes ({n} samples per revolution, two paths, plus the "
-                          "filter histories)")
+                          "error history of the learning filter)")
+
+    def learning(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        fz = _response(f, z)
+        return fz * vcm.tracking(z) + (1 - fz) * pzt.tracking(z), _response(q, z), _response(qi, z)
 
     w = np.linspace(1e-5, math.pi, 20001)   # z = 1 itself is 0/0 in the PZT path (its DC zeros)
-    z = np.exp(1j * w)
-    fz = _response(f, z)
-    h = fz * vcm.tracking(z) + (1 - fz) * pzt.tracking(z)
-    qz = _response(q, z)
-    factor = np.abs(qz * (1 - k * qz * h))
+    h, qz, qiz = learning(np.exp(1j * w))
+    factor = np.abs(qz * (1 - k * qiz * h))
     worst = int(np.argmax(factor))
-    harmonics = np.arange(1, n // 2) * 2 * math.pi / n
-    zh = np.exp(1j * harmonics)
-    fh = _response(f, zh)
-    hh = fh * vcm.tracking(zh) + (1 - fh) * pzt.tracking(zh)
-    qh = _response(q, zh)
-    left = np.abs((1 - qh) / (1 - qh + k * qh * qh * hh))
+    hh, qh, qih = learning(np.exp(1j * np.arange(1, n // 2) * 2 * math.pi / n))
+    left = np.abs((1 - qh) / (1 - qh + k * qh * qih * hh))
     if factor[worst] >= CONVERGENCE_LIMIT:
         raise DesignError("controller.zpetc.learning_gain",
-                          f"the learning does not converge with margin: |Q (1 - k Q H)| = {factor[worst]:.3f} at "
+                          f"the learning does not converge with margin: |Q (1 - k Q' H)| = {factor[worst]:.3f} at "
                           f"{w[worst] * fs / (2 * math.pi):.0f} Hz (limit {CONVERGENCE_LIMIT}); lower the gain, "
                           "lower controller.zpetc.memory_cutoff_hz, change controller.zpetc.vcm_model_order or "
                           "pzt_model_order (0 inverts the full closed loop) or use method = \"zpetc\"")
@@ -215,8 +239,9 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         "learning_gain": k,
         "vcm_share": {"herrmann_k": 1, "herrmann_l": lf, "taps": len(f), "cutoff_hz": spec.vcm_cutoff_hz},
         "pzt_share_taps": len(r),
-        "prefilter_taps": {a: len(v) for a, v in shares.items()},
-        "q_filter": {"herrmann_k": Q_FLATNESS, "herrmann_l": lq, "taps": len(q), "cutoff_hz": spec.memory_cutoff_hz},
+        "q_filter": {"herrmann_k": Q_FLATNESS, "taps": len(q), "cutoff_hz": spec.memory_cutoff_hz},
+        "increment_filter": {"herrmann_k": INCREMENT_FLATNESS, "taps": len(qi), "cutoff_hz": spec.memory_cutoff_hz},
+        "prefilter_taps": len(prefilter),
         "convergence_factor_max": float(factor[worst]),
         "convergence_factor_at_hz": float(w[worst] * fs / (2 * math.pi)),
         "residual_factor_harmonics": {f"{m * spindle:g} Hz": float(left[m - 1]) for m in (1, 2, 3, 4, 10, 20)
@@ -228,4 +253,4 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         "memory_limit_m": spec.memory_limit * adc_full_scale_m,
         "source": source,
     }
-    return (memories[0], memories[1]), shares, report
+    return (memories[0], memories[1]), prefilter, shares, report

@@ -32,8 +32,8 @@ has one: one op of direct taps on the input's history):
   MEMORY op, ``M[n] = clamp(sum_j learn_j x[n-j] + sum_l q_l M[n-N+hq-l])``,
   clamped to its limit: its recursion has Q(1) = 1, a pole at every
   harmonic on the unit circle, so like an integrator it has no finite l1
-  norm and its clamp is its bound.  Its read, ``sum_l q_l M[n-(N-lag-hq)-l]``,
-  is a plain FIR section.
+  norm and its clamp is its bound.  Its read, ``M[n-(N-lag)]``, is a
+  one-tap section.
 
 Each actuator command is the sum of the outputs of the blocks that drive it.
 """
@@ -256,9 +256,10 @@ def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[l
     counts = {"s": 0, "p": 0}
     if block.prefilter:
         taps = [(Tap(src, j), c) for j, c in enumerate(block.prefilter) if c != 0.0]
+        what = block.params.get("prefilter", "band split")
         ops.append(Op(name=f"{block.name}_fir", kind=OpKind.SECTION, taps=tuple(t for t, _ in taps),
                       coefs=tuple(c for _, c in taps), block=block.name,
-                      label=f"FIR prefilter, {len(block.prefilter)} taps (band split)", domain="adc"))
+                      label=f"FIR prefilter, {len(block.prefilter)} taps ({what})", domain="adc"))
         src = ops[-1].name
 
     def name(kind: str) -> str:
@@ -319,11 +320,8 @@ def _memory_ops(memory, adc_full_scale_m: float) -> list[Op]:
     write = Op(name=memory.name, kind=OpKind.MEMORY, taps=tuple(taps), coefs=tuple(coefs), block=memory.name,
                label=f"one-revolution memory ({n} samples), learned feed-forward, clamped",
                domain="adc", clamp=memory.clamp_m / adc_full_scale_m, gate=memory.gate)
-    first = n - memory.lag - hq
-    read = Op(name=f"{memory.name}_read", kind=OpKind.SECTION,
-              taps=tuple(Tap(memory.name, first + i) for i in range(len(memory.q))), coefs=memory.q,
-              block=memory.name, label=f"memory read, {memory.lag} samples ahead of the phase, Q-filtered",
-              domain="adc")
+    read = Op(name=memory.read, kind=OpKind.SECTION, taps=(Tap(memory.name, memory.read_delay),), coefs=(1.0,),
+              block=memory.name, label="memory read: the phase n, a revolution back", domain="adc")
     return [write, read]
 
 
@@ -342,6 +340,7 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
     for name, passthrough in controller.sums:
         pending[name] = [(Tap(p, 0), 1.0) for p in passthrough]
     done = set(inputs)
+    reads = {m.read: m for m in controller.memories}
 
     def full_scale(domain: str) -> float:
         return drive.adc.full_scale_m if domain == "adc" else drive.dac[domain].full_scale
@@ -350,17 +349,19 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
         if signal in done:
             return
         terms = pending.pop(signal)
+        for tap, _ in terms:           # what the sum reads first: other sums, a memory's read
+            if tap.signal in reads and tap.signal not in done:
+                memory = reads[tap.signal]
+                materialise(memory.source)
+                ops.extend(_memory_ops(memory, drive.adc.full_scale_m))
+                done.update((memory.name, memory.read))
+            elif tap.signal in pending and tap.signal not in ACTUATORS:
+                materialise(tap.signal)
         ops.append(Op(name=signal, kind=OpKind.SECTION, taps=tuple(t for t, _ in terms),
                       coefs=tuple(c for _, c in terms), block="", label="sum", domain="adc"))
         done.add(signal)
 
     for block in controller.blocks:
-        for memory in controller.memories:
-            if memory.target == block.input and memory.name not in done:
-                materialise(memory.source)
-                ops.extend(_memory_ops(memory, drive.adc.full_scale_m))
-                pending[memory.target].append((Tap(f"{memory.name}_read", 0), 1.0))
-                done.add(memory.name)
         materialise(block.input)
         scale = full_scale(block.input_domain) / full_scale(block.output_domain)
         block_ops, contributions = _block_ops(block, scale, block.clamp / full_scale(block.output_domain))

@@ -14,7 +14,10 @@ static const int32_t servo_vcm_2dof_model_s1_c[5] = { (-INT32_C(1073741824)), IN
 static const int32_t servo_vcm_2dof_model_s2_c[3] = { INT32_C(1073741824), (-INT32_C(845956085)), INT32_C(955800850) };
 static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(955800850) };
 static const int32_t servo_fb_error_c[2] = { INT32_C(1073741824), INT32_C(1073741824) };
-static const int32_t servo_vcm_zpetc_fir_c[83] = { (-INT32_C(1)), (-INT32_C(3)), (-INT32_C(8)), (-INT32_C(20)), (-INT32_C(45)), (-INT32_C(98)), (-INT32_C(203)), (-INT32_C(400)), (-INT32_C(751)), (-INT32_C(1336)), (-INT32_C(2248)), (-INT32_C(3548)), (-INT32_C(5201)), (-INT32_C(6957)), (-INT32_C(8198)), (-INT32_C(7791)), (-INT32_C(4029)), INT32_C(5217), INT32_C(22021), INT32_C(47611), INT32_C(81573), INT32_C(121859), INT32_C(167089), INT32_C(223190), INT32_C(316608), INT32_C(515442), INT32_C(957753), INT32_C(1882614), INT32_C(3655103), INT32_C(6772524), INT32_C(11837835), INT32_C(19489468), INT32_C(30285511), INT32_C(44553841), INT32_C(62235098), INT32_C(82757363), INT32_C(104984727), INT32_C(127272628), INT32_C(147641074), INT32_C(164046968), INT32_C(174707205), INT32_C(178404679), INT32_C(174707205), INT32_C(164046968), INT32_C(147641074), INT32_C(127272628), INT32_C(104984727), INT32_C(82757363), INT32_C(62235098), INT32_C(44553841), INT32_C(30285511), INT32_C(19489468), INT32_C(11837835), INT32_C(6772524), INT32_C(3655103), INT32_C(1882614), INT32_C(957753), INT32_C(515442), INT32_C(316608), INT32_C(223190), INT32_C(167089), INT32_C(121859), INT32_C(81573), INT32_C(47611), INT32_C(22021), INT32_C(5217), (-INT32_C(4029)), (-INT32_C(7791)), (-INT32_C(8198)), (-INT32_C(6957)), (-INT32_C(5201)), (-INT32_C(3548)), (-INT32_C(2248)), (-INT32_C(1336)), (-INT32_C(751)), (-INT32_C(400)), (-INT32_C(203)), (-INT32_C(98)), (-INT32_C(45)), (-INT32_C(20)), (-INT32_C(8)), (-INT32_C(3)), (-INT32_C(1)) };
+static const int32_t servo_ff_error_fir_c[69] = { INT32_C(1), INT32_C(2), INT32_C(9), INT32_C(33), INT32_C(108), INT32_C(318), INT32_C(837), INT32_C(1954), INT32_C(3948), INT32_C(6571), INT32_C(7728), INT32_C(1171), (-INT32_C(25985)), (-INT32_C(92835)), (-INT32_C(215342)), (-INT32_C(381322)), (-INT32_C(509922)), (-INT32_C(415018)), INT32_C(179684), INT32_C(1509054), INT32_C(3484199), INT32_C(5333377), INT32_C(5406782), INT32_C(1507820), (-INT32_C(7973328)), (-INT32_C(22256663)), (-INT32_C(36469123)), (-INT32_C(41301989)), (-INT32_C(25136582)), INT32_C(21311726), INT32_C(99404175), INT32_C(198863609), INT32_C(298593015), INT32_C(372783105), INT32_C(400241411), INT32_C(372783105), INT32_C(298593015), INT32_C(198863609), INT32_C(99404175), INT32_C(21311726), (-INT32_C(25136582)), (-INT32_C(41301989)), (-INT32_C(36469123)), (-INT32_C(22256663)), (-INT32_C(7973328)), INT32_C(1507820), INT32_C(5406782), INT32_C(5333377), INT32_C(3484199), INT32_C(1509054), INT32_C(179684), (-INT32_C(415018)), (-INT32_C(509922)), (-INT32_C(381322)), (-INT32_C(215342)), (-INT32_C(92835)), (-INT32_C(25985)), INT32_C(1171), INT32_C(7728), INT32_C(6571), INT32_C(3948), INT32_C(1954), INT32_C(837), INT32_C(318), INT32_C(108), INT32_C(33), INT32_C(9), INT32_C(2), INT32_C(1) };
+static const int32_t servo_ff_error_s1_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_ff_error_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_vcm_zpetc_fir_c[57] = { INT32_C(2), INT32_C(7), INT32_C(25), INT32_C(88), INT32_C(295), INT32_C(925), INT32_C(2734), INT32_C(7631), INT32_C(20146), INT32_C(50365), INT32_C(119384), INT32_C(268614), INT32_C(574278), INT32_C(1167700), INT32_C(2260064), INT32_C(4166992), INT32_C(7323805), INT32_C(12278143), INT32_C(19645030), INT32_C(30013240), INT32_C(43803106), INT32_C(61093806), INT32_C(81458408), INT32_C(103859471), INT32_C(126657891), INT32_C(147767540), INT32_C(164949812), INT32_C(176196390), INT32_C(180111865), INT32_C(176196390), INT32_C(164949812), INT32_C(147767540), INT32_C(126657891), INT32_C(103859471), INT32_C(81458408), INT32_C(61093806), INT32_C(43803106), INT32_C(30013240), INT32_C(19645030), INT32_C(12278143), INT32_C(7323805), INT32_C(4166992), INT32_C(2260064), INT32_C(1167700), INT32_C(574278), INT32_C(268614), INT32_C(119384), INT32_C(50365), INT32_C(20146), INT32_C(7631), INT32_C(2734), INT32_C(925), INT32_C(295), INT32_C(88), INT32_C(25), INT32_C(7), INT32_C(2) };
 static const int32_t servo_vcm_zpetc_s1_c[2] = { INT32_C(1873189631), (-INT32_C(197929874)) };
 static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(936594816), (-INT32_C(1338892304)), INT32_C(496316535) };
 static const int32_t servo_vcm_zpetc_s3_c[2] = { INT32_C(1873189631), INT32_C(225484803) };
@@ -25,7 +28,7 @@ static const int32_t servo_vcm_zpetc_s7_c[5] = { INT32_C(468297408), (-INT32_C(9
 static const int32_t servo_vcm_zpetc_s8_c[3] = { INT32_C(936594816), (-INT32_C(1772340419)), INT32_C(847001755) };
 static const int32_t servo_vcm_zpetc_s9_c[3] = { INT32_C(1873189631), (-INT32_C(431746016)), INT32_C(100549637) };
 static const int32_t servo_vcm_zpetc_s10_c[3] = { INT32_C(1873189631), (-INT32_C(678796335)), INT32_C(1387591399) };
-static const int32_t servo_pzt_zpetc_fir_c[79] = { INT32_C(1), INT32_C(1), INT32_C(4), INT32_C(9), INT32_C(20), INT32_C(43), INT32_C(92), INT32_C(188), INT32_C(367), INT32_C(687), INT32_C(1228), INT32_C(2095), INT32_C(3396), INT32_C(5209), INT32_C(7509), INT32_C(10052), INT32_C(12235), INT32_C(12899), INT32_C(10082), INT32_C(597), (-INT32_C(20745)), (-INT32_C(62417)), (-INT32_C(137566)), (-INT32_C(263793)), (-INT32_C(458020)), (-INT32_C(723870)), (-INT32_C(1036409)), (-INT32_C(1346084)), (-INT32_C(1643877)), (-INT32_C(2131029)), (-INT32_C(3488887)), (-INT32_C(7136825)), (-INT32_C(15245794)), (-INT32_C(30251233)), (-INT32_C(53790750)), (-INT32_C(85370144)), (-INT32_C(121436132)), (-INT32_C(155593960)), (-INT32_C(180264113)), (-INT32_C(189279571)), (-INT32_C(180264113)), (-INT32_C(155593960)), (-INT32_C(121436132)), (-INT32_C(85370144)), (-INT32_C(53790750)), (-INT32_C(30251233)), (-INT32_C(15245794)), (-INT32_C(7136825)), (-INT32_C(3488887)), (-INT32_C(2131029)), (-INT32_C(1643877)), (-INT32_C(1346084)), (-INT32_C(1036409)), (-INT32_C(723870)), (-INT32_C(458020)), (-INT32_C(263793)), (-INT32_C(137566)), (-INT32_C(62417)), (-INT32_C(20745)), INT32_C(597), INT32_C(10082), INT32_C(12899), INT32_C(12235), INT32_C(10052), INT32_C(7509), INT32_C(5209), INT32_C(3396), INT32_C(2095), INT32_C(1228), INT32_C(687), INT32_C(367), INT32_C(188), INT32_C(92), INT32_C(43), INT32_C(20), INT32_C(9), INT32_C(4), INT32_C(1), INT32_C(1) };
+static const int32_t servo_pzt_zpetc_fir_c[53] = { (-INT32_C(1)), (-INT32_C(3)), (-INT32_C(10)), (-INT32_C(36)), (-INT32_C(120)), (-INT32_C(375)), (-INT32_C(1107)), (-INT32_C(3097)), (-INT32_C(8236)), (-INT32_C(20836)), (-INT32_C(50224)), (-INT32_C(115505)), (-INT32_C(253767)), (-INT32_C(533284)), (-INT32_C(1073237)), (-INT32_C(2070928)), (-INT32_C(3836002)), (-INT32_C(6828892)), (-INT32_C(11697608)), (-INT32_C(19304019)), (-INT32_C(30728793)), (-INT32_C(47244717)), (-INT32_C(70251858)), (-INT32_C(101175118)), (-INT32_C(141333848)), (-INT32_C(191801942)), (-INT32_C(253282310)), (-INT32_C(191801942)), (-INT32_C(141333848)), (-INT32_C(101175118)), (-INT32_C(70251858)), (-INT32_C(47244717)), (-INT32_C(30728793)), (-INT32_C(19304019)), (-INT32_C(11697608)), (-INT32_C(6828892)), (-INT32_C(3836002)), (-INT32_C(2070928)), (-INT32_C(1073237)), (-INT32_C(533284)), (-INT32_C(253767)), (-INT32_C(115505)), (-INT32_C(50224)), (-INT32_C(20836)), (-INT32_C(8236)), (-INT32_C(3097)), (-INT32_C(1107)), (-INT32_C(375)), (-INT32_C(120)), (-INT32_C(36)), (-INT32_C(10)), (-INT32_C(3)), (-INT32_C(1)) };
 static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(688560994), (-INT32_C(1082068693)), INT32_C(509473839) };
 static const int32_t servo_pzt_zpetc_s2_c[5] = { INT32_C(344280497), (-INT32_C(657490787)), INT32_C(324602139), INT32_C(982894186), (-INT32_C(463180365)) };
 static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(344280497), (-INT32_C(190282530)), INT32_C(2057846337) };
@@ -34,7 +37,7 @@ static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(688560994), (-INT32_C(1
 static const int32_t servo_pzt_zpetc_s6_c[3] = { INT32_C(688560994), (-INT32_C(1303683678)), INT32_C(627412973) };
 static const int32_t servo_vcm_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_memory_c[54] = { INT32_C(1073741824), (-INT32_C(3)), (-INT32_C(15)), (-INT32_C(69)), (-INT32_C(284)), (-INT32_C(1011)), (-INT32_C(3140)), (-INT32_C(8481)), (-INT32_C(19773)), (-INT32_C(39057)), (-INT32_C(62580)), (-INT32_C(71569)), (-INT32_C(23528)), INT32_C(141950), INT32_C(462614), INT32_C(870332), INT32_C(1101009), INT32_C(694773), (-INT32_C(794473)), (-INT32_C(3352830)), (-INT32_C(6013552)), (-INT32_C(6723486)), (-INT32_C(2956663)), INT32_C(6935890), INT32_C(22271456), INT32_C(39481218), INT32_C(53147793), INT32_C(58362415), INT32_C(53147793), INT32_C(39481218), INT32_C(22271456), INT32_C(6935890), (-INT32_C(2956663)), (-INT32_C(6723486)), (-INT32_C(6013552)), (-INT32_C(3352830)), (-INT32_C(794473)), INT32_C(694773), INT32_C(1101009), INT32_C(870332), INT32_C(462614), INT32_C(141950), (-INT32_C(23528)), (-INT32_C(71569)), (-INT32_C(62580)), (-INT32_C(39057)), (-INT32_C(19773)), (-INT32_C(8481)), (-INT32_C(3140)), (-INT32_C(1011)), (-INT32_C(284)), (-INT32_C(69)), (-INT32_C(15)), (-INT32_C(3)) };
-static const int32_t servo_vcm_memory_read_c[55] = { (-INT32_C(3)), (-INT32_C(21)), (-INT32_C(117)), (-INT32_C(555)), (-INT32_C(2272)), (-INT32_C(8092)), (-INT32_C(25121)), (-INT32_C(67849)), (-INT32_C(158180)), (-INT32_C(312453)), (-INT32_C(500641)), (-INT32_C(572554)), (-INT32_C(188221)), INT32_C(1135601), INT32_C(3700910), INT32_C(6962657), INT32_C(8808073), INT32_C(5558187), (-INT32_C(6355787)), (-INT32_C(26822644)), (-INT32_C(48108419)), (-INT32_C(53787885)), (-INT32_C(23653306)), INT32_C(55487117), INT32_C(178171650), INT32_C(315849743), INT32_C(425182347), INT32_C(466899320), INT32_C(425182347), INT32_C(315849743), INT32_C(178171650), INT32_C(55487117), (-INT32_C(23653306)), (-INT32_C(53787885)), (-INT32_C(48108419)), (-INT32_C(26822644)), (-INT32_C(6355787)), INT32_C(5558187), INT32_C(8808073), INT32_C(6962657), INT32_C(3700910), INT32_C(1135601), (-INT32_C(188221)), (-INT32_C(572554)), (-INT32_C(500641)), (-INT32_C(312453)), (-INT32_C(158180)), (-INT32_C(67849)), (-INT32_C(25121)), (-INT32_C(8092)), (-INT32_C(2272)), (-INT32_C(555)), (-INT32_C(117)), (-INT32_C(21)), (-INT32_C(3)) };
+static const int32_t servo_vcm_memory_read_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1203244116)), INT32_C(3543) };
 static const int32_t servo_vcm_dob_p2_c[4] = { INT32_C(130587726), (-INT32_C(124308429)), INT32_C(2008775032), (-INT32_C(939527188)) };
@@ -52,7 +55,7 @@ static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
 static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_pzt_memory_c[54] = { INT32_C(1073741824), (-INT32_C(1)), (-INT32_C(4)), (-INT32_C(17)), (-INT32_C(71)), (-INT32_C(253)), (-INT32_C(785)), (-INT32_C(2120)), (-INT32_C(4943)), (-INT32_C(9764)), (-INT32_C(15645)), (-INT32_C(17892)), (-INT32_C(5882)), INT32_C(35488), INT32_C(115653), INT32_C(217583), INT32_C(275252), INT32_C(173693), (-INT32_C(198618)), (-INT32_C(838208)), (-INT32_C(1503388)), (-INT32_C(1680871)), (-INT32_C(739166)), INT32_C(1733972), INT32_C(5567864), INT32_C(9870304), INT32_C(13286948), INT32_C(14590604), INT32_C(13286948), INT32_C(9870304), INT32_C(5567864), INT32_C(1733972), (-INT32_C(739166)), (-INT32_C(1680871)), (-INT32_C(1503388)), (-INT32_C(838208)), (-INT32_C(198618)), INT32_C(173693), INT32_C(275252), INT32_C(217583), INT32_C(115653), INT32_C(35488), (-INT32_C(5882)), (-INT32_C(17892)), (-INT32_C(15645)), (-INT32_C(9764)), (-INT32_C(4943)), (-INT32_C(2120)), (-INT32_C(785)), (-INT32_C(253)), (-INT32_C(71)), (-INT32_C(17)), (-INT32_C(4)), (-INT32_C(1)) };
-static const int32_t servo_pzt_memory_read_c[55] = { (-INT32_C(3)), (-INT32_C(21)), (-INT32_C(117)), (-INT32_C(555)), (-INT32_C(2272)), (-INT32_C(8092)), (-INT32_C(25121)), (-INT32_C(67849)), (-INT32_C(158180)), (-INT32_C(312453)), (-INT32_C(500641)), (-INT32_C(572554)), (-INT32_C(188221)), INT32_C(1135601), INT32_C(3700910), INT32_C(6962657), INT32_C(8808073), INT32_C(5558187), (-INT32_C(6355787)), (-INT32_C(26822644)), (-INT32_C(48108419)), (-INT32_C(53787885)), (-INT32_C(23653306)), INT32_C(55487117), INT32_C(178171650), INT32_C(315849743), INT32_C(425182347), INT32_C(466899320), INT32_C(425182347), INT32_C(315849743), INT32_C(178171650), INT32_C(55487117), (-INT32_C(23653306)), (-INT32_C(53787885)), (-INT32_C(48108419)), (-INT32_C(26822644)), (-INT32_C(6355787)), INT32_C(5558187), INT32_C(8808073), INT32_C(6962657), INT32_C(3700910), INT32_C(1135601), (-INT32_C(188221)), (-INT32_C(572554)), (-INT32_C(500641)), (-INT32_C(312453)), (-INT32_C(158180)), (-INT32_C(67849)), (-INT32_C(25121)), (-INT32_C(8092)), (-INT32_C(2272)), (-INT32_C(555)), (-INT32_C(117)), (-INT32_C(21)), (-INT32_C(3)) };
+static const int32_t servo_pzt_memory_read_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(971988612), (-INT32_C(928367026)), INT32_C(536724180) };
 static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1293434701), INT32_C(1911601700) };
@@ -76,10 +79,14 @@ void servo_init(servo_state_t *s)
     s->vcm_2dof_model_s1_h[1] = 0;
     s->vcm_2dof_model_s2_h[0] = 0;
     s->vcm_2dof_model_s3_h[0] = 0;
-    for (i = 0; i < 312; ++i) {
+    for (i = 0; i < 184; ++i) {
         s->fb_error_r[i] = 0;
     }
     s->fb_error_p = 0;
+    for (i = 0; i < 180; ++i) {
+        s->ff_error_r[i] = 0;
+    }
+    s->ff_error_p = 0;
     s->vcm_zpetc_fir_h[0] = 0;
     s->vcm_zpetc_s1_h[0] = 0;
     s->vcm_zpetc_s1_h[1] = 0;
@@ -156,7 +163,8 @@ void servo_init(servo_state_t *s)
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 {
     int64_t acc;
-    const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-156..n-1] */
+    const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-92..n-1] */
+    const int32_t *const ff_error_w = &s->ff_error_r[s->ff_error_p];   /* ff_error[n-90..n-1] */
     const int32_t *const vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory[n-333..n-1] */
     const int32_t *const pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory[n-333..n-1] */
 
@@ -211,99 +219,165 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac_shl(acc, servo_fb_error_c[1], vcm_2dof_model_s3, 1u);   /* vcm_2dof_model_s3[n] (Q2.29) * coef Q1.30 * 2^1 */
     const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_zpetc_fir: FIR prefilter, 157 taps (band split) (block vcm_zpetc) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1549294870 (5.77157e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 3459031174115757633 < 2^63 */
+    /* ff_error_fir: FIR prefilter, 93 taps (learning filter Q Q') (block ff_error) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1868986577 (6.96252e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 4327070328056119981 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], fb_error_w[119]);   /* fb_error[n-37] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], fb_error_w[118]);   /* fb_error[n-38] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], fb_error_w[117]);   /* fb_error[n-39] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[3], fb_error_w[116]);   /* fb_error[n-40] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[4], fb_error_w[115]);   /* fb_error[n-41] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[5], fb_error_w[114]);   /* fb_error[n-42] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[6], fb_error_w[113]);   /* fb_error[n-43] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[7], fb_error_w[112]);   /* fb_error[n-44] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[8], fb_error_w[111]);   /* fb_error[n-45] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[9], fb_error_w[110]);   /* fb_error[n-46] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[10], fb_error_w[109]);   /* fb_error[n-47] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[11], fb_error_w[108]);   /* fb_error[n-48] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[12], fb_error_w[107]);   /* fb_error[n-49] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[13], fb_error_w[106]);   /* fb_error[n-50] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[14], fb_error_w[105]);   /* fb_error[n-51] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[15], fb_error_w[104]);   /* fb_error[n-52] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[16], fb_error_w[103]);   /* fb_error[n-53] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[17], fb_error_w[102]);   /* fb_error[n-54] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[18], fb_error_w[101]);   /* fb_error[n-55] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[19], fb_error_w[100]);   /* fb_error[n-56] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[20], fb_error_w[99]);   /* fb_error[n-57] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[21], fb_error_w[98]);   /* fb_error[n-58] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[22], fb_error_w[97]);   /* fb_error[n-59] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[23], fb_error_w[96]);   /* fb_error[n-60] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[24], fb_error_w[95]);   /* fb_error[n-61] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[25], fb_error_w[94]);   /* fb_error[n-62] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[26], fb_error_w[93]);   /* fb_error[n-63] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[27], fb_error_w[92]);   /* fb_error[n-64] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[28], fb_error_w[91]);   /* fb_error[n-65] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[29], fb_error_w[90]);   /* fb_error[n-66] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[30], fb_error_w[89]);   /* fb_error[n-67] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[31], fb_error_w[88]);   /* fb_error[n-68] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[32], fb_error_w[87]);   /* fb_error[n-69] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[33], fb_error_w[86]);   /* fb_error[n-70] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[34], fb_error_w[85]);   /* fb_error[n-71] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[35], fb_error_w[84]);   /* fb_error[n-72] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[36], fb_error_w[83]);   /* fb_error[n-73] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[37], fb_error_w[82]);   /* fb_error[n-74] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[38], fb_error_w[81]);   /* fb_error[n-75] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[39], fb_error_w[80]);   /* fb_error[n-76] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[40], fb_error_w[79]);   /* fb_error[n-77] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[41], fb_error_w[78]);   /* fb_error[n-78] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[42], fb_error_w[77]);   /* fb_error[n-79] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[43], fb_error_w[76]);   /* fb_error[n-80] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[44], fb_error_w[75]);   /* fb_error[n-81] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[45], fb_error_w[74]);   /* fb_error[n-82] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[46], fb_error_w[73]);   /* fb_error[n-83] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[47], fb_error_w[72]);   /* fb_error[n-84] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[48], fb_error_w[71]);   /* fb_error[n-85] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[49], fb_error_w[70]);   /* fb_error[n-86] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[50], fb_error_w[69]);   /* fb_error[n-87] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[51], fb_error_w[68]);   /* fb_error[n-88] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[52], fb_error_w[67]);   /* fb_error[n-89] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[53], fb_error_w[66]);   /* fb_error[n-90] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[54], fb_error_w[65]);   /* fb_error[n-91] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[55], fb_error_w[64]);   /* fb_error[n-92] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[56], fb_error_w[63]);   /* fb_error[n-93] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[57], fb_error_w[62]);   /* fb_error[n-94] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[58], fb_error_w[61]);   /* fb_error[n-95] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[59], fb_error_w[60]);   /* fb_error[n-96] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[60], fb_error_w[59]);   /* fb_error[n-97] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[61], fb_error_w[58]);   /* fb_error[n-98] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[62], fb_error_w[57]);   /* fb_error[n-99] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[63], fb_error_w[56]);   /* fb_error[n-100] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[64], fb_error_w[55]);   /* fb_error[n-101] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[65], fb_error_w[54]);   /* fb_error[n-102] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[66], fb_error_w[53]);   /* fb_error[n-103] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[67], fb_error_w[52]);   /* fb_error[n-104] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[68], fb_error_w[51]);   /* fb_error[n-105] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[69], fb_error_w[50]);   /* fb_error[n-106] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[70], fb_error_w[49]);   /* fb_error[n-107] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[71], fb_error_w[48]);   /* fb_error[n-108] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[72], fb_error_w[47]);   /* fb_error[n-109] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[73], fb_error_w[46]);   /* fb_error[n-110] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[74], fb_error_w[45]);   /* fb_error[n-111] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[75], fb_error_w[44]);   /* fb_error[n-112] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[76], fb_error_w[43]);   /* fb_error[n-113] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[77], fb_error_w[42]);   /* fb_error[n-114] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[78], fb_error_w[41]);   /* fb_error[n-115] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[79], fb_error_w[40]);   /* fb_error[n-116] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[80], fb_error_w[39]);   /* fb_error[n-117] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[81], fb_error_w[38]);   /* fb_error[n-118] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[82], fb_error_w[37]);   /* fb_error[n-119] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[80]);   /* fb_error[n-12] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[79]);   /* fb_error[n-13] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[78]);   /* fb_error[n-14] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[3], fb_error_w[77]);   /* fb_error[n-15] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[4], fb_error_w[76]);   /* fb_error[n-16] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[75]);   /* fb_error[n-17] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[74]);   /* fb_error[n-18] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[73]);   /* fb_error[n-19] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[72]);   /* fb_error[n-20] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[71]);   /* fb_error[n-21] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[70]);   /* fb_error[n-22] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[69]);   /* fb_error[n-23] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[68]);   /* fb_error[n-24] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[67]);   /* fb_error[n-25] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[66]);   /* fb_error[n-26] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[65]);   /* fb_error[n-27] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[64]);   /* fb_error[n-28] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[17], fb_error_w[63]);   /* fb_error[n-29] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[18], fb_error_w[62]);   /* fb_error[n-30] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[19], fb_error_w[61]);   /* fb_error[n-31] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[20], fb_error_w[60]);   /* fb_error[n-32] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[21], fb_error_w[59]);   /* fb_error[n-33] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[22], fb_error_w[58]);   /* fb_error[n-34] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[23], fb_error_w[57]);   /* fb_error[n-35] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[24], fb_error_w[56]);   /* fb_error[n-36] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[25], fb_error_w[55]);   /* fb_error[n-37] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[26], fb_error_w[54]);   /* fb_error[n-38] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[27], fb_error_w[53]);   /* fb_error[n-39] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[28], fb_error_w[52]);   /* fb_error[n-40] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[29], fb_error_w[51]);   /* fb_error[n-41] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[30], fb_error_w[50]);   /* fb_error[n-42] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[31], fb_error_w[49]);   /* fb_error[n-43] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[32], fb_error_w[48]);   /* fb_error[n-44] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[33], fb_error_w[47]);   /* fb_error[n-45] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[34], fb_error_w[46]);   /* fb_error[n-46] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[35], fb_error_w[45]);   /* fb_error[n-47] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[36], fb_error_w[44]);   /* fb_error[n-48] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[37], fb_error_w[43]);   /* fb_error[n-49] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[38], fb_error_w[42]);   /* fb_error[n-50] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[39], fb_error_w[41]);   /* fb_error[n-51] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[40], fb_error_w[40]);   /* fb_error[n-52] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[41], fb_error_w[39]);   /* fb_error[n-53] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[42], fb_error_w[38]);   /* fb_error[n-54] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[43], fb_error_w[37]);   /* fb_error[n-55] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[44], fb_error_w[36]);   /* fb_error[n-56] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[45], fb_error_w[35]);   /* fb_error[n-57] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[46], fb_error_w[34]);   /* fb_error[n-58] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[47], fb_error_w[33]);   /* fb_error[n-59] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[48], fb_error_w[32]);   /* fb_error[n-60] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[49], fb_error_w[31]);   /* fb_error[n-61] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[50], fb_error_w[30]);   /* fb_error[n-62] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[51], fb_error_w[29]);   /* fb_error[n-63] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[52], fb_error_w[28]);   /* fb_error[n-64] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[53], fb_error_w[27]);   /* fb_error[n-65] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[54], fb_error_w[26]);   /* fb_error[n-66] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[55], fb_error_w[25]);   /* fb_error[n-67] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[56], fb_error_w[24]);   /* fb_error[n-68] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[57], fb_error_w[23]);   /* fb_error[n-69] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[58], fb_error_w[22]);   /* fb_error[n-70] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[59], fb_error_w[21]);   /* fb_error[n-71] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[60], fb_error_w[20]);   /* fb_error[n-72] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[61], fb_error_w[19]);   /* fb_error[n-73] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[62], fb_error_w[18]);   /* fb_error[n-74] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[63], fb_error_w[17]);   /* fb_error[n-75] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[64], fb_error_w[16]);   /* fb_error[n-76] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[65], fb_error_w[15]);   /* fb_error[n-77] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[66], fb_error_w[14]);   /* fb_error[n-78] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[67], fb_error_w[13]);   /* fb_error[n-79] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_ff_error_fir_c[68], fb_error_w[12]);   /* fb_error[n-80] (Q2.29) * coef Q0.31 */
+    const int32_t ff_error_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* ff_error_s1: gain 1 of 1 (block ff_error) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1868986577 (6.96252e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 4013618113512734720 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_ff_error_s1_c[0], ff_error_fir, 1u);   /* ff_error_fir[n] (Q2.29) * coef Q1.30 * 2^1 */
+    const int32_t ff_error_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* ff_error: sum */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1868986578 (6.96252e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 4013618113512734720 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac_shl(acc, servo_ff_error_c[0], ff_error_s1, 1u);   /* ff_error_s1[n] (Q2.29) * coef Q1.30 * 2^1 */
+    const int32_t ff_error = (int32_t)sg_rshift_half_up(acc, 31u);
+
+    /* vcm_zpetc_fir: FIR prefilter, 91 taps (band split) (block vcm_zpetc) */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1550039750 (5.77435e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 4013618117529204946 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
+    acc = 0;
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], ff_error_w[73]);   /* ff_error[n-17] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], ff_error_w[72]);   /* ff_error[n-18] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], ff_error_w[71]);   /* ff_error[n-19] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[3], ff_error_w[70]);   /* ff_error[n-20] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[4], ff_error_w[69]);   /* ff_error[n-21] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[5], ff_error_w[68]);   /* ff_error[n-22] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[6], ff_error_w[67]);   /* ff_error[n-23] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[7], ff_error_w[66]);   /* ff_error[n-24] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[8], ff_error_w[65]);   /* ff_error[n-25] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[9], ff_error_w[64]);   /* ff_error[n-26] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[10], ff_error_w[63]);   /* ff_error[n-27] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[11], ff_error_w[62]);   /* ff_error[n-28] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[12], ff_error_w[61]);   /* ff_error[n-29] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[13], ff_error_w[60]);   /* ff_error[n-30] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[14], ff_error_w[59]);   /* ff_error[n-31] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[15], ff_error_w[58]);   /* ff_error[n-32] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[16], ff_error_w[57]);   /* ff_error[n-33] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[17], ff_error_w[56]);   /* ff_error[n-34] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[18], ff_error_w[55]);   /* ff_error[n-35] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[19], ff_error_w[54]);   /* ff_error[n-36] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[20], ff_error_w[53]);   /* ff_error[n-37] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[21], ff_error_w[52]);   /* ff_error[n-38] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[22], ff_error_w[51]);   /* ff_error[n-39] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[23], ff_error_w[50]);   /* ff_error[n-40] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[24], ff_error_w[49]);   /* ff_error[n-41] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[25], ff_error_w[48]);   /* ff_error[n-42] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[26], ff_error_w[47]);   /* ff_error[n-43] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[27], ff_error_w[46]);   /* ff_error[n-44] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[28], ff_error_w[45]);   /* ff_error[n-45] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[29], ff_error_w[44]);   /* ff_error[n-46] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[30], ff_error_w[43]);   /* ff_error[n-47] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[31], ff_error_w[42]);   /* ff_error[n-48] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[32], ff_error_w[41]);   /* ff_error[n-49] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[33], ff_error_w[40]);   /* ff_error[n-50] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[34], ff_error_w[39]);   /* ff_error[n-51] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[35], ff_error_w[38]);   /* ff_error[n-52] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[36], ff_error_w[37]);   /* ff_error[n-53] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[37], ff_error_w[36]);   /* ff_error[n-54] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[38], ff_error_w[35]);   /* ff_error[n-55] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[39], ff_error_w[34]);   /* ff_error[n-56] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[40], ff_error_w[33]);   /* ff_error[n-57] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[41], ff_error_w[32]);   /* ff_error[n-58] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[42], ff_error_w[31]);   /* ff_error[n-59] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[43], ff_error_w[30]);   /* ff_error[n-60] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[44], ff_error_w[29]);   /* ff_error[n-61] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[45], ff_error_w[28]);   /* ff_error[n-62] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[46], ff_error_w[27]);   /* ff_error[n-63] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[47], ff_error_w[26]);   /* ff_error[n-64] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[48], ff_error_w[25]);   /* ff_error[n-65] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[49], ff_error_w[24]);   /* ff_error[n-66] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[50], ff_error_w[23]);   /* ff_error[n-67] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[51], ff_error_w[22]);   /* ff_error[n-68] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[52], ff_error_w[21]);   /* ff_error[n-69] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[53], ff_error_w[20]);   /* ff_error[n-70] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[54], ff_error_w[19]);   /* ff_error[n-71] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[55], ff_error_w[18]);   /* ff_error[n-72] (Q2.29) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[56], ff_error_w[17]);   /* ff_error[n-73] (Q2.29) * coef Q0.31 */
     const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_zpetc_s1: first-order DF-I section 1 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1209108068 (9.00856e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3208774825327181174 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1209345368 (9.01033e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 3210317560824065574 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s1_c[0], vcm_zpetc_fir);   /* vcm_zpetc_fir[n] (Q2.29) * coef Q1.30 */
@@ -311,8 +385,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_zpetc_s2: second-order DF-I section 2 of 10 (block vcm_zpetc) */
-    /*   value Q0.31 in units of 2e-05 m; |value| <= 1739655364 (1.62018e-05 m), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3351410162205942972 < 2^63 */
+    /*   value Q0.31 in units of 2e-05 m; |value| <= 1740904543 (1.62134e-05 m), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3352067911213274472 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 26) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], vcm_zpetc_s1);   /* vcm_zpetc_s1[n] (Q3.28) * coef Q2.29 */
@@ -321,8 +395,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 26u);
 
     /* vcm_zpetc_s3: first-order DF-I section 3 of 10 (block vcm_zpetc) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1699020628 (3.16467e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 3650970237471505800 < 2^63 */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1700832853 (3.16805e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 3653591857502295486 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], vcm_zpetc_s2);   /* vcm_zpetc_s2[n] (Q0.31) * coef Q1.30 */
@@ -330,8 +404,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_zpetc_s4: first-order DF-I section 4 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1234770675 (9.19976e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 5685069060753933008 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1234841470 (9.20029e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 5688518775408708878 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s4_c[0], vcm_zpetc_s3);   /* vcm_zpetc_s3[n] (Q1.30) * coef Q2.29 */
@@ -340,8 +414,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_zpetc_s5: second-order DF-I section 5 of 10 (block vcm_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1517621762 (0.000904573 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 5927403968962235957 < 2^63 */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1514604811 (0.000902775 m), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 5917881350002068972 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s5_c[0], vcm_zpetc_s4);   /* vcm_zpetc_s4[n] (Q3.28) * coef Q4.27 */
@@ -352,8 +426,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_zpetc_s6: second-order DF-I section 6 of 10 (block vcm_zpetc) */
-    /*   value Q7.24 in units of 2e-05 m; |value| <= 1333061554 (0.00158913 m), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 4942667591367613214 < 2^63 */
+    /*   value Q7.24 in units of 2e-05 m; |value| <= 1330438341 (0.00158601 m), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 4932884648309739053 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], vcm_zpetc_s5);   /* vcm_zpetc_s5[n] (Q6.25) * coef Q3.28 */
@@ -364,8 +438,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_zpetc_s7: second-order DF-I section 7 of 10 (block vcm_zpetc) */
-    /*   value Q8.23 in units of 2e-05 m; |value| <= 1191614795 (0.00284103 m), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4260884357054336201 < 2^63 */
+    /*   value Q8.23 in units of 2e-05 m; |value| <= 1189243789 (0.00283538 m), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4252459518405605805 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s7_c[0], vcm_zpetc_s6);   /* vcm_zpetc_s6[n] (Q7.24) * coef Q3.28 */
@@ -376,8 +450,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_zpetc_s8: second-order DF-I section 8 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1172475975 (8.73563e-05 m), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4237307127380155658 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1154498107 (8.60168e-05 m), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4228875979441243718 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 24) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s8_c[0], vcm_zpetc_s7);   /* vcm_zpetc_s7[n] (Q8.23) * coef Q2.29 */
@@ -386,8 +460,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s8 = (int32_t)sg_rshift_half_up(acc, 24u);
 
     /* vcm_zpetc_s9: second-order DF-I section 9 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1684576813 (0.000125511 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 2820373704242922812 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1658606904 (0.000123576 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 2777128207331228300 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s9_c[0], vcm_zpetc_s8);   /* vcm_zpetc_s8[n] (Q3.28) * coef Q1.30 */
@@ -396,8 +470,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_zpetc_s9 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_zpetc_s10: second-order DF-I section 10 of 10 (block vcm_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1974030422 (0.000294153 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 6636520683172379569 < 2^63 */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1948872868 (0.000290405 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 6534210217504869784 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_zpetc_s10_c[0], vcm_zpetc_s9);   /* vcm_zpetc_s9[n] (Q3.28) * coef Q1.30 */
@@ -405,95 +479,69 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_zpetc_s10_c[2], s->vcm_zpetc_s9_h[1]);   /* vcm_zpetc_s9[n-2] (Q3.28) * coef Q1.30 */
     const int32_t vcm_zpetc_s10 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* pzt_zpetc_fir: FIR prefilter, 155 taps (band split) (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1111973148 (0.000662788 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2432376108384740939 < 2^63 */
+    /* pzt_zpetc_fir: FIR prefilter, 89 taps (band split) (block pzt_zpetc) */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1114389296 (0.000664228 m), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2822075230416411832 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[0], fb_error_w[118]);   /* fb_error[n-38] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[1], fb_error_w[117]);   /* fb_error[n-39] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[2], fb_error_w[116]);   /* fb_error[n-40] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[3], fb_error_w[115]);   /* fb_error[n-41] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[4], fb_error_w[114]);   /* fb_error[n-42] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[5], fb_error_w[113]);   /* fb_error[n-43] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[6], fb_error_w[112]);   /* fb_error[n-44] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[7], fb_error_w[111]);   /* fb_error[n-45] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[8], fb_error_w[110]);   /* fb_error[n-46] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[9], fb_error_w[109]);   /* fb_error[n-47] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[10], fb_error_w[108]);   /* fb_error[n-48] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[11], fb_error_w[107]);   /* fb_error[n-49] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[12], fb_error_w[106]);   /* fb_error[n-50] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[13], fb_error_w[105]);   /* fb_error[n-51] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[14], fb_error_w[104]);   /* fb_error[n-52] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[15], fb_error_w[103]);   /* fb_error[n-53] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[16], fb_error_w[102]);   /* fb_error[n-54] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[17], fb_error_w[101]);   /* fb_error[n-55] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[18], fb_error_w[100]);   /* fb_error[n-56] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[19], fb_error_w[99]);   /* fb_error[n-57] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[20], fb_error_w[98]);   /* fb_error[n-58] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[21], fb_error_w[97]);   /* fb_error[n-59] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[22], fb_error_w[96]);   /* fb_error[n-60] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[23], fb_error_w[95]);   /* fb_error[n-61] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[24], fb_error_w[94]);   /* fb_error[n-62] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[25], fb_error_w[93]);   /* fb_error[n-63] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[26], fb_error_w[92]);   /* fb_error[n-64] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[27], fb_error_w[91]);   /* fb_error[n-65] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[28], fb_error_w[90]);   /* fb_error[n-66] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[29], fb_error_w[89]);   /* fb_error[n-67] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[30], fb_error_w[88]);   /* fb_error[n-68] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[31], fb_error_w[87]);   /* fb_error[n-69] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[32], fb_error_w[86]);   /* fb_error[n-70] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[33], fb_error_w[85]);   /* fb_error[n-71] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[34], fb_error_w[84]);   /* fb_error[n-72] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[35], fb_error_w[83]);   /* fb_error[n-73] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[36], fb_error_w[82]);   /* fb_error[n-74] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[37], fb_error_w[81]);   /* fb_error[n-75] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[38], fb_error_w[80]);   /* fb_error[n-76] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[39], fb_error_w[79]);   /* fb_error[n-77] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[40], fb_error_w[78]);   /* fb_error[n-78] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[41], fb_error_w[77]);   /* fb_error[n-79] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[42], fb_error_w[76]);   /* fb_error[n-80] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[43], fb_error_w[75]);   /* fb_error[n-81] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[44], fb_error_w[74]);   /* fb_error[n-82] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[45], fb_error_w[73]);   /* fb_error[n-83] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[46], fb_error_w[72]);   /* fb_error[n-84] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[47], fb_error_w[71]);   /* fb_error[n-85] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[48], fb_error_w[70]);   /* fb_error[n-86] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[49], fb_error_w[69]);   /* fb_error[n-87] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[50], fb_error_w[68]);   /* fb_error[n-88] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[51], fb_error_w[67]);   /* fb_error[n-89] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[52], fb_error_w[66]);   /* fb_error[n-90] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[53], fb_error_w[65]);   /* fb_error[n-91] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[54], fb_error_w[64]);   /* fb_error[n-92] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[55], fb_error_w[63]);   /* fb_error[n-93] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[56], fb_error_w[62]);   /* fb_error[n-94] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[57], fb_error_w[61]);   /* fb_error[n-95] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[58], fb_error_w[60]);   /* fb_error[n-96] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[59], fb_error_w[59]);   /* fb_error[n-97] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[60], fb_error_w[58]);   /* fb_error[n-98] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[61], fb_error_w[57]);   /* fb_error[n-99] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[62], fb_error_w[56]);   /* fb_error[n-100] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[63], fb_error_w[55]);   /* fb_error[n-101] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[64], fb_error_w[54]);   /* fb_error[n-102] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[65], fb_error_w[53]);   /* fb_error[n-103] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[66], fb_error_w[52]);   /* fb_error[n-104] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[67], fb_error_w[51]);   /* fb_error[n-105] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[68], fb_error_w[50]);   /* fb_error[n-106] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[69], fb_error_w[49]);   /* fb_error[n-107] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[70], fb_error_w[48]);   /* fb_error[n-108] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[71], fb_error_w[47]);   /* fb_error[n-109] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[72], fb_error_w[46]);   /* fb_error[n-110] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[73], fb_error_w[45]);   /* fb_error[n-111] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[74], fb_error_w[44]);   /* fb_error[n-112] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[75], fb_error_w[43]);   /* fb_error[n-113] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[76], fb_error_w[42]);   /* fb_error[n-114] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[77], fb_error_w[41]);   /* fb_error[n-115] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[78], fb_error_w[40]);   /* fb_error[n-116] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[0], ff_error_w[72]);   /* ff_error[n-18] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[1], ff_error_w[71]);   /* ff_error[n-19] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[2], ff_error_w[70]);   /* ff_error[n-20] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[3], ff_error_w[69]);   /* ff_error[n-21] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[4], ff_error_w[68]);   /* ff_error[n-22] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[5], ff_error_w[67]);   /* ff_error[n-23] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[6], ff_error_w[66]);   /* ff_error[n-24] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[7], ff_error_w[65]);   /* ff_error[n-25] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[8], ff_error_w[64]);   /* ff_error[n-26] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[9], ff_error_w[63]);   /* ff_error[n-27] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[10], ff_error_w[62]);   /* ff_error[n-28] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[11], ff_error_w[61]);   /* ff_error[n-29] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[12], ff_error_w[60]);   /* ff_error[n-30] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[13], ff_error_w[59]);   /* ff_error[n-31] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[14], ff_error_w[58]);   /* ff_error[n-32] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[15], ff_error_w[57]);   /* ff_error[n-33] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[16], ff_error_w[56]);   /* ff_error[n-34] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[17], ff_error_w[55]);   /* ff_error[n-35] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[18], ff_error_w[54]);   /* ff_error[n-36] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[19], ff_error_w[53]);   /* ff_error[n-37] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[20], ff_error_w[52]);   /* ff_error[n-38] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[21], ff_error_w[51]);   /* ff_error[n-39] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[22], ff_error_w[50]);   /* ff_error[n-40] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[23], ff_error_w[49]);   /* ff_error[n-41] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[24], ff_error_w[48]);   /* ff_error[n-42] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[25], ff_error_w[47]);   /* ff_error[n-43] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[26], ff_error_w[46]);   /* ff_error[n-44] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[27], ff_error_w[45]);   /* ff_error[n-45] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[28], ff_error_w[44]);   /* ff_error[n-46] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[29], ff_error_w[43]);   /* ff_error[n-47] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[30], ff_error_w[42]);   /* ff_error[n-48] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[31], ff_error_w[41]);   /* ff_error[n-49] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[32], ff_error_w[40]);   /* ff_error[n-50] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[33], ff_error_w[39]);   /* ff_error[n-51] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[34], ff_error_w[38]);   /* ff_error[n-52] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[35], ff_error_w[37]);   /* ff_error[n-53] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[36], ff_error_w[36]);   /* ff_error[n-54] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[37], ff_error_w[35]);   /* ff_error[n-55] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[38], ff_error_w[34]);   /* ff_error[n-56] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[39], ff_error_w[33]);   /* ff_error[n-57] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[40], ff_error_w[32]);   /* ff_error[n-58] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[41], ff_error_w[31]);   /* ff_error[n-59] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[42], ff_error_w[30]);   /* ff_error[n-60] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[43], ff_error_w[29]);   /* ff_error[n-61] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[44], ff_error_w[28]);   /* ff_error[n-62] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[45], ff_error_w[27]);   /* ff_error[n-63] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[46], ff_error_w[26]);   /* ff_error[n-64] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[47], ff_error_w[25]);   /* ff_error[n-65] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[48], ff_error_w[24]);   /* ff_error[n-66] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[49], ff_error_w[23]);   /* ff_error[n-67] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[50], ff_error_w[22]);   /* ff_error[n-68] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[51], ff_error_w[21]);   /* ff_error[n-69] (Q2.29) * coef Q4.27 */
+    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[52], ff_error_w[20]);   /* ff_error[n-70] (Q2.29) * coef Q4.27 */
     const int32_t pzt_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_zpetc_s1: second-order DF-I section 1 of 6 (block pzt_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1889095825 (0.000281497 m), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 2535413895605674280 < 2^63 */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1887489265 (0.000281258 m), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 2540922963179812128 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 26) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_zpetc_s1_c[0], pzt_zpetc_fir);   /* pzt_zpetc_fir[n] (Q6.25) * coef Q3.28 */
@@ -502,8 +550,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 26u);
 
     /* pzt_zpetc_s2: second-order DF-I section 2 of 6 (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1224445760 (0.000729827 m), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 4276286348664548191 < 2^63 */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1224926392 (0.000730113 m), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 4274850479881689543 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_zpetc_s2_c[0], pzt_zpetc_s1);   /* pzt_zpetc_s1[n] (Q4.27) * coef Q4.27 */
@@ -514,8 +562,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* pzt_zpetc_s3: first-order DF-I section 3 of 6 (block pzt_zpetc) */
-    /*   value Q10.21 in units of 2e-05 m; |value| <= 1601212264 (0.0152704 m), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 3949592225168534312 < 2^63 */
+    /*   value Q10.21 in units of 2e-05 m; |value| <= 1601206584 (0.0152703 m), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 3949837464698133216 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_zpetc_s3_c[0], pzt_zpetc_s2);   /* pzt_zpetc_s2[n] (Q6.25) * coef Q4.27 */
@@ -524,8 +572,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_zpetc_s4: second-order DF-I section 4 of 6 (block pzt_zpetc) */
-    /*   value Q15.16 in units of 2e-05 m; |value| <= 1889194981 (0.576537 m), proved */
-    /*   accumulator Q17.46, every partial sum |acc| <= 6626912892814135261 < 2^63 */
+    /*   value Q15.16 in units of 2e-05 m; |value| <= 1889201334 (0.576538 m), proved */
+    /*   accumulator Q17.46, every partial sum |acc| <= 6626931399262008662 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], pzt_zpetc_s3);   /* pzt_zpetc_s3[n] (Q10.21) * coef Q6.25 */
@@ -536,8 +584,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* pzt_zpetc_s5: second-order DF-I section 5 of 6 (block pzt_zpetc) */
-    /*   value Q9.22 in units of 2e-05 m; |value| <= 1135212285 (0.00541311 m), proved */
-    /*   accumulator Q19.44, every partial sum |acc| <= 5027046961431111752 < 2^63 */
+    /*   value Q9.22 in units of 2e-05 m; |value| <= 1087841077 (0.00518723 m), proved */
+    /*   accumulator Q19.44, every partial sum |acc| <= 5027063866424861552 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 22) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_zpetc_s5_c[0], pzt_zpetc_s4);   /* pzt_zpetc_s4[n] (Q15.16) * coef Q3.28 */
@@ -546,8 +594,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 22u);
 
     /* pzt_zpetc_s6: second-order DF-I section 6 of 6 (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1768787047 (0.00105428 m), proved */
-    /*   accumulator Q13.50, every partial sum |acc| <= 2973867541114946041 < 2^63 */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1148674093 (0.000684663 m), proved */
+    /*   accumulator Q13.50, every partial sum |acc| <= 2849771193924860881 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 25) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_zpetc_s6_c[0], pzt_zpetc_s5);   /* pzt_zpetc_s5[n] (Q9.22) * coef Q3.28 */
@@ -556,8 +604,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 25u);
 
     /* vcm_zpetc: sum */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1974030422 (0.000294153 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4239198052973281280 < 2^63 */
+    /*   value Q4.27 in units of 2e-05 m; |value| <= 1948872868 (0.000290405 m), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4185172617134604288 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], vcm_zpetc_s10, 1u);   /* vcm_zpetc_s10[n] (Q4.27) * coef Q1.30 * 2^1 */
@@ -565,7 +613,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block vcm_memory) */
     /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4613630630503120896 < 2^63 */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4559605194664443904 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_memory_c[0], (s->learn_n >= INT32_C(600) ? vcm_zpetc : INT32_C(0)), 1u);   /* vcm_zpetc[n] (Q4.27) * coef Q1.30 * 2^1 */
@@ -624,71 +672,17 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_memory_c[53], vcm_memory_w[7]);   /* vcm_memory[n-326] (Q1.30) * coef Q3.28 */
     const int32_t vcm_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 28u), (-INT64_C(1073741824)), INT64_C(1073741824));
 
-    /* vcm_memory_read: memory read, 83 samples ahead of the phase, Q-filtered (block vcm_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1394871462 (2.59815e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2995460656745938944 < 2^63 */
+    /* vcm_memory_read: memory read: the phase n, a revolution back (block vcm_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742900 (2e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2305843010287435776 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_memory_read_c[0], vcm_memory_w[143]);   /* vcm_memory[n-190] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[1], vcm_memory_w[142]);   /* vcm_memory[n-191] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[2], vcm_memory_w[141]);   /* vcm_memory[n-192] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[3], vcm_memory_w[140]);   /* vcm_memory[n-193] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[4], vcm_memory_w[139]);   /* vcm_memory[n-194] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[5], vcm_memory_w[138]);   /* vcm_memory[n-195] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[6], vcm_memory_w[137]);   /* vcm_memory[n-196] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[7], vcm_memory_w[136]);   /* vcm_memory[n-197] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[8], vcm_memory_w[135]);   /* vcm_memory[n-198] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[9], vcm_memory_w[134]);   /* vcm_memory[n-199] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[10], vcm_memory_w[133]);   /* vcm_memory[n-200] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[11], vcm_memory_w[132]);   /* vcm_memory[n-201] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[12], vcm_memory_w[131]);   /* vcm_memory[n-202] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[13], vcm_memory_w[130]);   /* vcm_memory[n-203] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[14], vcm_memory_w[129]);   /* vcm_memory[n-204] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[15], vcm_memory_w[128]);   /* vcm_memory[n-205] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[16], vcm_memory_w[127]);   /* vcm_memory[n-206] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[17], vcm_memory_w[126]);   /* vcm_memory[n-207] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[18], vcm_memory_w[125]);   /* vcm_memory[n-208] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[19], vcm_memory_w[124]);   /* vcm_memory[n-209] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[20], vcm_memory_w[123]);   /* vcm_memory[n-210] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[21], vcm_memory_w[122]);   /* vcm_memory[n-211] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[22], vcm_memory_w[121]);   /* vcm_memory[n-212] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[23], vcm_memory_w[120]);   /* vcm_memory[n-213] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[24], vcm_memory_w[119]);   /* vcm_memory[n-214] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[25], vcm_memory_w[118]);   /* vcm_memory[n-215] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[26], vcm_memory_w[117]);   /* vcm_memory[n-216] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[27], vcm_memory_w[116]);   /* vcm_memory[n-217] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[28], vcm_memory_w[115]);   /* vcm_memory[n-218] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[29], vcm_memory_w[114]);   /* vcm_memory[n-219] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[30], vcm_memory_w[113]);   /* vcm_memory[n-220] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[31], vcm_memory_w[112]);   /* vcm_memory[n-221] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[32], vcm_memory_w[111]);   /* vcm_memory[n-222] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[33], vcm_memory_w[110]);   /* vcm_memory[n-223] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[34], vcm_memory_w[109]);   /* vcm_memory[n-224] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[35], vcm_memory_w[108]);   /* vcm_memory[n-225] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[36], vcm_memory_w[107]);   /* vcm_memory[n-226] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[37], vcm_memory_w[106]);   /* vcm_memory[n-227] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[38], vcm_memory_w[105]);   /* vcm_memory[n-228] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[39], vcm_memory_w[104]);   /* vcm_memory[n-229] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[40], vcm_memory_w[103]);   /* vcm_memory[n-230] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[41], vcm_memory_w[102]);   /* vcm_memory[n-231] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[42], vcm_memory_w[101]);   /* vcm_memory[n-232] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[43], vcm_memory_w[100]);   /* vcm_memory[n-233] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[44], vcm_memory_w[99]);   /* vcm_memory[n-234] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[45], vcm_memory_w[98]);   /* vcm_memory[n-235] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[46], vcm_memory_w[97]);   /* vcm_memory[n-236] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[47], vcm_memory_w[96]);   /* vcm_memory[n-237] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[48], vcm_memory_w[95]);   /* vcm_memory[n-238] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[49], vcm_memory_w[94]);   /* vcm_memory[n-239] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[50], vcm_memory_w[93]);   /* vcm_memory[n-240] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[51], vcm_memory_w[92]);   /* vcm_memory[n-241] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[52], vcm_memory_w[91]);   /* vcm_memory[n-242] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[53], vcm_memory_w[90]);   /* vcm_memory[n-243] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[54], vcm_memory_w[89]);   /* vcm_memory[n-244] (Q1.30) * coef Q0.31 */
+    acc = sg_mac_shl(acc, servo_vcm_memory_read_c[0], vcm_memory_w[129], 1u);   /* vcm_memory[n-204] (Q1.30) * coef Q1.30 * 2^1 */
     const int32_t vcm_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1154025065 (8.59816e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2478249955395895296 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742924 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305845371445706752 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -696,8 +690,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_p1: first-order parallel section 1 of 3 (block vcm_dob) */
-    /*   value Q-19.50 in units of 5 V; |value| <= 1293212282 (5.74302e-06 V), proved */
-    /*   accumulator Q-18.81, every partial sum |acc| <= 2777152321280392030 < 2^63 */
+    /*   value Q-19.50 in units of 5 V; |value| <= 1203247334 (5.34349e-06 V), proved */
+    /*   accumulator Q-18.81, every partial sum |acc| <= 2583953974978316554 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q-21.52 * 2^1 */
@@ -705,8 +699,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_p1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_p2: second-order parallel section 2 of 3 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1377103844 (25.6506 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4354274872814729667 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1365750104 (25.4391 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 4300337006911359012 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q1.30 */
@@ -716,8 +710,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_dob_p3: second-order parallel section 3 of 3 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1930773165 (35.9635 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 5972340968600134347 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1932264704 (35.9912 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 5972902278197221728 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q1.30 */
@@ -727,8 +721,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_dob_s1: second-order DF-I section 1 of 9 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1469492336 (27.3714 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3155787095977115347 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1367296761 (25.4679 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2936248238400122467 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_s1_c[0], vcm_in, 1u);   /* vcm_in[n] (Q3.28) * coef Q1.30 * 2^1 */
@@ -738,8 +732,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s2: second-order DF-I section 2 of 9 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1881364088 (35.0431 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 4044678919672963400 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1750847045 (32.6121 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 3763397462473542022 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1, 1u);   /* vcm_dob_s1[n] (Q3.28) * coef Q1.30 * 2^1 */
@@ -750,8 +744,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s3: second-order DF-I section 3 of 9 (block vcm_dob) */
-    /*   value Q6.25 in units of 5 V; |value| <= 1243166517 (185.246 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2697025845223903368 < 2^63 */
+    /*   value Q6.25 in units of 5 V; |value| <= 1168623316 (174.138 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2509923391042765659 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s3_c[0], vcm_dob_s2);   /* vcm_dob_s2[n] (Q3.28) * coef Q3.28 */
@@ -760,8 +754,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s4: first-order DF-I section 4 of 9 (block vcm_dob) */
-    /*   value Q7.24 in units of 5 V; |value| <= 1205609742 (359.3 V), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 3924113173829408935 < 2^63 */
+    /*   value Q7.24 in units of 5 V; |value| <= 1145440114 (341.368 V), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 3695759209617053776 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q6.25) * coef Q1.30 */
@@ -770,8 +764,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s5: first-order DF-I section 5 of 9 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 1627793804 (970.241 V), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 3584997508827013378 < 2^63 */
+    /*   value Q8.23 in units of 5 V; |value| <= 1581517773 (942.658 V), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 3447689836379138967 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q7.24) * coef Q1.30 */
@@ -780,8 +774,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s6: second-order DF-I section 6 of 9 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 2104716690 (1254.51 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 7286102062868193744 < 2^63 */
+    /*   value Q8.23 in units of 5 V; |value| <= 2038160464 (1214.84 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 7069058684939481527 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s6_c[0], vcm_dob_s5);   /* vcm_dob_s5[n] (Q8.23) * coef Q2.29 */
@@ -792,8 +786,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s6 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_dob_s7: second-order DF-I section 7 of 9 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1448520691 (1726.77 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4994998442750105530 < 2^63 */
+    /*   value Q9.22 in units of 5 V; |value| <= 1403148953 (1672.68 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4837709261086818184 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s7_c[0], vcm_dob_s6);   /* vcm_dob_s6[n] (Q8.23) * coef Q3.28 */
@@ -804,8 +798,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_dob_s8: first-order DF-I section 8 of 9 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1132081477 (2699.09 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 3150650149378986392 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1108228617 (2642.22 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 3064269775341459452 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s8_c[0], vcm_dob_s7);   /* vcm_dob_s7[n] (Q9.22) * coef Q2.29 */
@@ -814,8 +808,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s8 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_dob_s9: second-order DF-I section 9 of 9 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1217370109 (2902.44 V), proved */
-    /*   accumulator Q13.50, every partial sum |acc| <= 4568561095209012231 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1257762316 (2998.74 V), proved */
+    /*   accumulator Q13.50, every partial sum |acc| <= 4556403810681491245 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s9_c[0], vcm_dob_s8);   /* vcm_dob_s8[n] (Q10.21) * coef Q2.29 */
@@ -827,7 +821,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2310083094217046489 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2309788123932244977 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     acc = s->vcm_dob_i2;
     acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i2_c[0], s->vcm_in_h[0]), 9u));   /* vcm_in[n-1] (Q3.28) * coef Q-11.42, product rounded by 2^9 */
@@ -835,7 +829,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4811025158248944564 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4797157718610644397 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     acc = s->vcm_dob_i1;
     acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i1_c[0], s->vcm_in_h[0]), 3u));   /* vcm_in[n-1] (Q3.28) * coef Q-5.36, product rounded by 2^3 */
@@ -851,8 +845,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_zpetc: sum */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1768787047 (0.00105428 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 3798441261300449280 < 2^63 */
+    /*   value Q6.25 in units of 2e-05 m; |value| <= 1148674094 (0.000684663 m), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2466758832672473088 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], pzt_zpetc_s6, 1u);   /* pzt_zpetc_s6[n] (Q6.25) * coef Q1.30 * 2^1 */
@@ -860,7 +854,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* pzt_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block pzt_memory) */
     /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 3892049400314200064 < 2^63 */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2560366973833707520 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 26), clamped to +-1073741824 (+-2e-05 m) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? pzt_zpetc : INT32_C(0)), 1u);   /* pzt_zpetc[n] (Q6.25) * coef Q1.30 * 2^1 */
@@ -919,71 +913,17 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_pzt_memory_c[53], pzt_memory_w[7]);   /* pzt_memory[n-326] (Q1.30) * coef Q5.26 */
     const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 26u), (-INT64_C(1073741824)), INT64_C(1073741824));
 
-    /* pzt_memory_read: memory read, 80 samples ahead of the phase, Q-filtered (block pzt_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1394871462 (2.59815e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2995460656745938944 < 2^63 */
+    /* pzt_memory_read: memory read: the phase n, a revolution back (block pzt_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742900 (2e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2305843010287435776 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_pzt_memory_read_c[0], pzt_memory_w[140]);   /* pzt_memory[n-193] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[1], pzt_memory_w[139]);   /* pzt_memory[n-194] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[2], pzt_memory_w[138]);   /* pzt_memory[n-195] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[3], pzt_memory_w[137]);   /* pzt_memory[n-196] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[4], pzt_memory_w[136]);   /* pzt_memory[n-197] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[5], pzt_memory_w[135]);   /* pzt_memory[n-198] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[6], pzt_memory_w[134]);   /* pzt_memory[n-199] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[7], pzt_memory_w[133]);   /* pzt_memory[n-200] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[8], pzt_memory_w[132]);   /* pzt_memory[n-201] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[9], pzt_memory_w[131]);   /* pzt_memory[n-202] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[10], pzt_memory_w[130]);   /* pzt_memory[n-203] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[11], pzt_memory_w[129]);   /* pzt_memory[n-204] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[12], pzt_memory_w[128]);   /* pzt_memory[n-205] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[13], pzt_memory_w[127]);   /* pzt_memory[n-206] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[14], pzt_memory_w[126]);   /* pzt_memory[n-207] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[15], pzt_memory_w[125]);   /* pzt_memory[n-208] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[16], pzt_memory_w[124]);   /* pzt_memory[n-209] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[17], pzt_memory_w[123]);   /* pzt_memory[n-210] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[18], pzt_memory_w[122]);   /* pzt_memory[n-211] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[19], pzt_memory_w[121]);   /* pzt_memory[n-212] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[20], pzt_memory_w[120]);   /* pzt_memory[n-213] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[21], pzt_memory_w[119]);   /* pzt_memory[n-214] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[22], pzt_memory_w[118]);   /* pzt_memory[n-215] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[23], pzt_memory_w[117]);   /* pzt_memory[n-216] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[24], pzt_memory_w[116]);   /* pzt_memory[n-217] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[25], pzt_memory_w[115]);   /* pzt_memory[n-218] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[26], pzt_memory_w[114]);   /* pzt_memory[n-219] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[27], pzt_memory_w[113]);   /* pzt_memory[n-220] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[28], pzt_memory_w[112]);   /* pzt_memory[n-221] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[29], pzt_memory_w[111]);   /* pzt_memory[n-222] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[30], pzt_memory_w[110]);   /* pzt_memory[n-223] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[31], pzt_memory_w[109]);   /* pzt_memory[n-224] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[32], pzt_memory_w[108]);   /* pzt_memory[n-225] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[33], pzt_memory_w[107]);   /* pzt_memory[n-226] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[34], pzt_memory_w[106]);   /* pzt_memory[n-227] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[35], pzt_memory_w[105]);   /* pzt_memory[n-228] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[36], pzt_memory_w[104]);   /* pzt_memory[n-229] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[37], pzt_memory_w[103]);   /* pzt_memory[n-230] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[38], pzt_memory_w[102]);   /* pzt_memory[n-231] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[39], pzt_memory_w[101]);   /* pzt_memory[n-232] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[40], pzt_memory_w[100]);   /* pzt_memory[n-233] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[41], pzt_memory_w[99]);   /* pzt_memory[n-234] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[42], pzt_memory_w[98]);   /* pzt_memory[n-235] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[43], pzt_memory_w[97]);   /* pzt_memory[n-236] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[44], pzt_memory_w[96]);   /* pzt_memory[n-237] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[45], pzt_memory_w[95]);   /* pzt_memory[n-238] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[46], pzt_memory_w[94]);   /* pzt_memory[n-239] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[47], pzt_memory_w[93]);   /* pzt_memory[n-240] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[48], pzt_memory_w[92]);   /* pzt_memory[n-241] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[49], pzt_memory_w[91]);   /* pzt_memory[n-242] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[50], pzt_memory_w[90]);   /* pzt_memory[n-243] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[51], pzt_memory_w[89]);   /* pzt_memory[n-244] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[52], pzt_memory_w[88]);   /* pzt_memory[n-245] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[53], pzt_memory_w[87]);   /* pzt_memory[n-246] (Q1.30) * coef Q0.31 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[54], pzt_memory_w[86]);   /* pzt_memory[n-247] (Q1.30) * coef Q0.31 */
+    acc = sg_mac_shl(acc, servo_pzt_memory_read_c[0], pzt_memory_w[126], 1u);   /* pzt_memory[n-207] (Q1.30) * coef Q1.30 * 2^1 */
     const int32_t pzt_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1154025065 (8.59816e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2478249955395895296 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742924 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305845371445706752 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -991,8 +931,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
-    /*   value Q5.26 in units of 60 V; |value| <= 1170531983 (1046.54 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2821310857942386322 < 2^63 */
+    /*   value Q5.26 in units of 60 V; |value| <= 1418301145 (1268.06 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2801729938966062524 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_lead_s1_c[0], pzt_in);   /* pzt_in[n] (Q3.28) * coef Q3.28 */
@@ -1059,8 +999,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_2dof_ff_s6 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_out: VCM command, DAC code */
-    /*   value Q18.13 in units of 5 V; |value| <= 4705307 (2871.89 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 2737245361685096936 < 2^63 */
+    /*   value Q18.13 in units of 5 V; |value| <= 4863213 (2968.27 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 2823821505087955864 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 39), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_dob_p1);   /* vcm_dob_p1[n] (Q-19.50) * coef Q29.2 */
@@ -1072,8 +1012,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 39u), (-INT64_C(8192)), INT64_C(8191));
 
     /* pzt_out: PZT command, DAC code */
-    /*   value Q18.13 in units of 60 V; |value| <= 142889 (1046.54 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 2513707089046536192 < 2^63 */
+    /*   value Q18.13 in units of 60 V; |value| <= 173134 (1268.06 V), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3045787312920199168 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
@@ -1088,8 +1028,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
     s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
     s->fb_error_r[s->fb_error_p] = fb_error;
-    s->fb_error_r[s->fb_error_p + INT32_C(156)] = fb_error;
-    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(156));
+    s->fb_error_r[s->fb_error_p + INT32_C(92)] = fb_error;
+    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(92));
+    s->ff_error_r[s->ff_error_p] = ff_error;
+    s->ff_error_r[s->ff_error_p + INT32_C(90)] = ff_error;
+    s->ff_error_p = sg_ring_next(s->ff_error_p, INT32_C(90));
     s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
     s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
     s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;

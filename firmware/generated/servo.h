@@ -8,8 +8,9 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 6888 bytes of RAM per instance, of which 6588 in ring buffers:
- *   fb_error_r: 156 x int32, mirrored = 1252 bytes with its slot (fb_error)
+ * State: 7104 bytes of RAM per instance, of which 6800 in ring buffers:
+ *   fb_error_r: 92 x int32, mirrored = 740 bytes with its slot (fb_error)
+ *   ff_error_r: 90 x int32, mirrored = 724 bytes with its slot (ff_error)
  *   vcm_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (pzt_memory)
  *
@@ -23,56 +24,59 @@
  *   vcm_2dof_model_s2 int32_t Q2.29 |x| <= 2076010920 x 2e-05 m: first-order DF-I section 2 of 3
  *   vcm_2dof_model_s3 int32_t Q2.29 |x| <= 1073742947 x 2e-05 m: first-order DF-I section 3 of 3
  *   fb_error int32_t Q2.29 |x| <= 1610614397 x 2e-05 m: sum
- *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1549294870 x 2e-05 m: FIR prefilter, 157 taps (band split)
- *   vcm_zpetc_s1 int32_t Q3.28 |x| <= 1209108068 x 2e-05 m: first-order DF-I section 1 of 10
- *   vcm_zpetc_s2 int32_t Q0.31 |x| <= 1739655364 x 2e-05 m: second-order DF-I section 2 of 10
- *   vcm_zpetc_s3 int32_t Q1.30 |x| <= 1699020628 x 2e-05 m: first-order DF-I section 3 of 10
- *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1234770675 x 2e-05 m: first-order DF-I section 4 of 10
- *   vcm_zpetc_s5 int32_t Q6.25 |x| <= 1517621762 x 2e-05 m: second-order DF-I section 5 of 10
- *   vcm_zpetc_s6 int32_t Q7.24 |x| <= 1333061554 x 2e-05 m: second-order DF-I section 6 of 10
- *   vcm_zpetc_s7 int32_t Q8.23 |x| <= 1191614795 x 2e-05 m: second-order DF-I section 7 of 10
- *   vcm_zpetc_s8 int32_t Q3.28 |x| <= 1172475975 x 2e-05 m: second-order DF-I section 8 of 10
- *   vcm_zpetc_s9 int32_t Q3.28 |x| <= 1684576813 x 2e-05 m: second-order DF-I section 9 of 10
- *   vcm_zpetc_s10 int32_t Q4.27 |x| <= 1974030422 x 2e-05 m: second-order DF-I section 10 of 10
- *   pzt_zpetc_fir int32_t Q6.25 |x| <= 1111973148 x 2e-05 m: FIR prefilter, 155 taps (band split)
- *   pzt_zpetc_s1 int32_t Q4.27 |x| <= 1889095825 x 2e-05 m: second-order DF-I section 1 of 6
- *   pzt_zpetc_s2 int32_t Q6.25 |x| <= 1224445760 x 2e-05 m: second-order DF-I section 2 of 6
- *   pzt_zpetc_s3 int32_t Q10.21 |x| <= 1601212264 x 2e-05 m: first-order DF-I section 3 of 6
- *   pzt_zpetc_s4 int32_t Q15.16 |x| <= 1889194981 x 2e-05 m: second-order DF-I section 4 of 6
- *   pzt_zpetc_s5 int32_t Q9.22 |x| <= 1135212285 x 2e-05 m: second-order DF-I section 5 of 6
- *   pzt_zpetc_s6 int32_t Q6.25 |x| <= 1768787047 x 2e-05 m: second-order DF-I section 6 of 6
- *   vcm_zpetc int32_t Q4.27 |x| <= 1974030422 x 2e-05 m: sum
+ *   ff_error_fir int32_t Q2.29 |x| <= 1868986577 x 2e-05 m: FIR prefilter, 93 taps (learning filter Q Q')
+ *   ff_error_s1 int32_t Q2.29 |x| <= 1868986577 x 2e-05 m: gain 1 of 1
+ *   ff_error int32_t Q2.29 |x| <= 1868986578 x 2e-05 m: sum
+ *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1550039750 x 2e-05 m: FIR prefilter, 91 taps (band split)
+ *   vcm_zpetc_s1 int32_t Q3.28 |x| <= 1209345368 x 2e-05 m: first-order DF-I section 1 of 10
+ *   vcm_zpetc_s2 int32_t Q0.31 |x| <= 1740904543 x 2e-05 m: second-order DF-I section 2 of 10
+ *   vcm_zpetc_s3 int32_t Q1.30 |x| <= 1700832853 x 2e-05 m: first-order DF-I section 3 of 10
+ *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1234841470 x 2e-05 m: first-order DF-I section 4 of 10
+ *   vcm_zpetc_s5 int32_t Q6.25 |x| <= 1514604811 x 2e-05 m: second-order DF-I section 5 of 10
+ *   vcm_zpetc_s6 int32_t Q7.24 |x| <= 1330438341 x 2e-05 m: second-order DF-I section 6 of 10
+ *   vcm_zpetc_s7 int32_t Q8.23 |x| <= 1189243789 x 2e-05 m: second-order DF-I section 7 of 10
+ *   vcm_zpetc_s8 int32_t Q3.28 |x| <= 1154498107 x 2e-05 m: second-order DF-I section 8 of 10
+ *   vcm_zpetc_s9 int32_t Q3.28 |x| <= 1658606904 x 2e-05 m: second-order DF-I section 9 of 10
+ *   vcm_zpetc_s10 int32_t Q4.27 |x| <= 1948872868 x 2e-05 m: second-order DF-I section 10 of 10
+ *   pzt_zpetc_fir int32_t Q6.25 |x| <= 1114389296 x 2e-05 m: FIR prefilter, 89 taps (band split)
+ *   pzt_zpetc_s1 int32_t Q4.27 |x| <= 1887489265 x 2e-05 m: second-order DF-I section 1 of 6
+ *   pzt_zpetc_s2 int32_t Q6.25 |x| <= 1224926392 x 2e-05 m: second-order DF-I section 2 of 6
+ *   pzt_zpetc_s3 int32_t Q10.21 |x| <= 1601206584 x 2e-05 m: first-order DF-I section 3 of 6
+ *   pzt_zpetc_s4 int32_t Q15.16 |x| <= 1889201334 x 2e-05 m: second-order DF-I section 4 of 6
+ *   pzt_zpetc_s5 int32_t Q9.22 |x| <= 1087841077 x 2e-05 m: second-order DF-I section 5 of 6
+ *   pzt_zpetc_s6 int32_t Q6.25 |x| <= 1148674093 x 2e-05 m: second-order DF-I section 6 of 6
+ *   vcm_zpetc int32_t Q4.27 |x| <= 1948872868 x 2e-05 m: sum
  *   vcm_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (300 samples), learned feed-forward, clamped
- *   vcm_memory_read int32_t Q1.30 |x| <= 1394871462 x 2e-05 m: memory read, 83 samples ahead of the phase, Q-filtered
- *   vcm_in int32_t Q3.28 |x| <= 1154025065 x 2e-05 m: sum
- *   vcm_dob_p1 int32_t Q-19.50 |x| <= 1293212282 x 5 V: first-order parallel section 1 of 3
- *   vcm_dob_p2 int32_t Q3.28 |x| <= 1377103844 x 5 V: second-order parallel section 2 of 3
- *   vcm_dob_p3 int32_t Q3.28 |x| <= 1930773165 x 5 V: second-order parallel section 3 of 3
- *   vcm_dob_s1 int32_t Q3.28 |x| <= 1469492336 x 5 V: second-order DF-I section 1 of 9
- *   vcm_dob_s2 int32_t Q3.28 |x| <= 1881364088 x 5 V: second-order DF-I section 2 of 9
- *   vcm_dob_s3 int32_t Q6.25 |x| <= 1243166517 x 5 V: second-order DF-I section 3 of 9
- *   vcm_dob_s4 int32_t Q7.24 |x| <= 1205609742 x 5 V: first-order DF-I section 4 of 9
- *   vcm_dob_s5 int32_t Q8.23 |x| <= 1627793804 x 5 V: first-order DF-I section 5 of 9
- *   vcm_dob_s6 int32_t Q8.23 |x| <= 2104716690 x 5 V: second-order DF-I section 6 of 9
- *   vcm_dob_s7 int32_t Q9.22 |x| <= 1448520691 x 5 V: second-order DF-I section 7 of 9
- *   vcm_dob_s8 int32_t Q10.21 |x| <= 1132081477 x 5 V: first-order DF-I section 8 of 9
- *   vcm_dob_s9 int32_t Q10.21 |x| <= 1217370109 x 5 V: second-order DF-I section 9 of 9
+ *   vcm_memory_read int32_t Q1.30 |x| <= 1073742900 x 2e-05 m: memory read: the phase n, a revolution back
+ *   vcm_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
+ *   vcm_dob_p1 int32_t Q-19.50 |x| <= 1203247334 x 5 V: first-order parallel section 1 of 3
+ *   vcm_dob_p2 int32_t Q3.28 |x| <= 1365750104 x 5 V: second-order parallel section 2 of 3
+ *   vcm_dob_p3 int32_t Q3.28 |x| <= 1932264704 x 5 V: second-order parallel section 3 of 3
+ *   vcm_dob_s1 int32_t Q3.28 |x| <= 1367296761 x 5 V: second-order DF-I section 1 of 9
+ *   vcm_dob_s2 int32_t Q3.28 |x| <= 1750847045 x 5 V: second-order DF-I section 2 of 9
+ *   vcm_dob_s3 int32_t Q6.25 |x| <= 1168623316 x 5 V: second-order DF-I section 3 of 9
+ *   vcm_dob_s4 int32_t Q7.24 |x| <= 1145440114 x 5 V: first-order DF-I section 4 of 9
+ *   vcm_dob_s5 int32_t Q8.23 |x| <= 1581517773 x 5 V: first-order DF-I section 5 of 9
+ *   vcm_dob_s6 int32_t Q8.23 |x| <= 2038160464 x 5 V: second-order DF-I section 6 of 9
+ *   vcm_dob_s7 int32_t Q9.22 |x| <= 1403148953 x 5 V: second-order DF-I section 7 of 9
+ *   vcm_dob_s8 int32_t Q10.21 |x| <= 1108228617 x 5 V: first-order DF-I section 8 of 9
+ *   vcm_dob_s9 int32_t Q10.21 |x| <= 1257762316 x 5 V: second-order DF-I section 9 of 9
  *   vcm_dob_i2 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_i1 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
- *   pzt_zpetc int32_t Q6.25 |x| <= 1768787047 x 2e-05 m: sum
+ *   pzt_zpetc int32_t Q6.25 |x| <= 1148674094 x 2e-05 m: sum
  *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (300 samples), learned feed-forward, clamped
- *   pzt_memory_read int32_t Q1.30 |x| <= 1394871462 x 2e-05 m: memory read, 80 samples ahead of the phase, Q-filtered
- *   pzt_in int32_t Q3.28 |x| <= 1154025065 x 2e-05 m: sum
- *   pzt_lead_s1 int32_t Q5.26 |x| <= 1170531983 x 60 V: first-order DF-I section 1 of 1
+ *   pzt_memory_read int32_t Q1.30 |x| <= 1073742900 x 2e-05 m: memory read: the phase n, a revolution back
+ *   pzt_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
+ *   pzt_lead_s1 int32_t Q5.26 |x| <= 1418301145 x 60 V: first-order DF-I section 1 of 1
  *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1471940033 x 5 V: first-order DF-I section 1 of 6
  *   vcm_2dof_ff_s2 int32_t Q2.29 |x| <= 1739954326 x 5 V: second-order DF-I section 2 of 6
  *   vcm_2dof_ff_s3 int32_t Q4.27 |x| <= 1169393981 x 5 V: first-order DF-I section 3 of 6
  *   vcm_2dof_ff_s4 int32_t Q6.25 |x| <= 1924374153 x 5 V: first-order DF-I section 4 of 6
  *   vcm_2dof_ff_s5 int32_t Q3.28 |x| <= 1716698391 x 5 V: second-order DF-I section 5 of 6
  *   vcm_2dof_ff_s6 int32_t Q4.27 |x| <= 1876417034 x 5 V: first-order DF-I section 6 of 6
- *   vcm_out int32_t Q18.13 |x| <= 4705307 x 5 V: VCM command, DAC code
- *   pzt_out int32_t Q18.13 |x| <= 142889 x 60 V: PZT command, DAC code
+ *   vcm_out int32_t Q18.13 |x| <= 4863213 x 5 V: VCM command, DAC code
+ *   pzt_out int32_t Q18.13 |x| <= 173134 x 60 V: PZT command, DAC code
  */
 #ifndef SERVO_H
 #define SERVO_H
@@ -90,8 +94,10 @@ typedef struct {
     int32_t vcm_2dof_model_s1_h[2];   /* vcm_2dof_model_s1[n-1..n-2] */
     int32_t vcm_2dof_model_s2_h[1];   /* vcm_2dof_model_s2[n-1..n-1] */
     int32_t vcm_2dof_model_s3_h[1];   /* vcm_2dof_model_s3[n-1..n-1] */
-    int32_t fb_error_r[312];   /* fb_error[n-1..n-156], mirrored ring buffer */
-    int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-156] */
+    int32_t fb_error_r[184];   /* fb_error[n-1..n-92], mirrored ring buffer */
+    int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-92] */
+    int32_t ff_error_r[180];   /* ff_error[n-1..n-90], mirrored ring buffer */
+    int32_t ff_error_p;   /* ff_error_r: slot of ff_error[n-90] */
     int32_t vcm_zpetc_fir_h[1];   /* vcm_zpetc_fir[n-1..n-1] */
     int32_t vcm_zpetc_s1_h[2];   /* vcm_zpetc_s1[n-1..n-2] */
     int32_t vcm_zpetc_s2_h[1];   /* vcm_zpetc_s2[n-1..n-1] */
