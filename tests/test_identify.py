@@ -150,6 +150,12 @@ def test_unstable_fits_are_flagged_and_reflected_by_the_cli(tmp_path):
     assert doc["unstable_poles"], "the fit of an unstable model must flag it"
     proc = _cli("identify", str(csv), "--order", "14", "--write-plant", str(tmp_path / "p.toml"))
     assert proc.returncode == 2 and "--reflect-unstable" in proc.stderr and not (tmp_path / "p.toml").exists()
+    # reflected alone: the magnitude is kept, the phase is not, and the figures say so
+    proc = _cli("identify", str(csv), "--order", "14", "--reflect-unstable", "--json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["reflected"] and doc["fit_percent"] < doc["fit_percent_before_reflection"]
+    assert doc["max_mag_error_db"] < 0.1 and doc["max_phase_error_deg"] > 10
     proc = _cli("identify", str(csv), "--order", "14", "--reflect-unstable", "--reduce", "4", "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     doc = json.loads(out.read_text())

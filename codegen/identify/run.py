@@ -41,9 +41,12 @@ def identify(data: Path, order: int, num_order: int | None = None, method: str =
     unstable = [[float(p.real), float(p.imag)] for p in model.poles if p.real >= 0]
     extra = dict(model.extra, unstable_poles=unstable)
     model = Identified(model.kind, model.method, model.num, model.den, model.fit_percent, model.notes, extra)
+    measured = frf_figures if isinstance(rec, FrfRecord) else time_figures
     if unstable and reflect:
+        before = model.fit_percent
         model, changed = _reflected(model)
-        model.extra["reflected"] = changed
+        model.extra.update(reflected=changed, fit_percent_before_reflection=before)
+        model = measured(model, rec)          # the phase changed: its fit is measured again
     if reduce_to is not None:
         n = len(model.den) - 1
         if not 1 <= reduce_to < n:
@@ -57,7 +60,7 @@ def identify(data: Path, order: int, num_order: int | None = None, method: str =
         reduced.extra["reduction"] = {"from_order": n, "to_order": reduce_to,
                                       "hankel_singular_values": [float(v) for v in red.hankel],
                                       "hinf_error_bound": red.bound, "fit_percent_before": model.fit_percent}
-        model = frf_figures(reduced, rec) if isinstance(rec, FrfRecord) else time_figures(reduced, rec)
+        model = measured(reduced, rec)
     return model
 
 
