@@ -129,11 +129,6 @@ class StateMember:
     role: str = "history"   #: 'history', 'integrator', 'ring' or 'position' (a ring's write slot)
 
     @property
-    def loop_init(self) -> bool:
-        """Zeroed by a loop in <prefix>_init (a ring), not member by member."""
-        return self.depth > RING_MIN_DEPTH
-
-    @property
     def bytes(self) -> int:
         return (8 if self.ctype == "int64_t" else 4) * max(self.depth, 1)
 

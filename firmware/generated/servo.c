@@ -69,95 +69,12 @@ static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
 void servo_init(servo_state_t *s)
 {
-    int32_t i;
-    s->vcm_dob_i2_h[0] = 0;
-    s->vcm_dob_i2 = 0;
-    s->vcm_dob_i1 = 0;
-    s->reference_h[0] = 0;
-    s->reference_h[1] = 0;
-    s->vcm_2dof_model_s1_h[0] = 0;
-    s->vcm_2dof_model_s1_h[1] = 0;
-    s->vcm_2dof_model_s2_h[0] = 0;
-    s->vcm_2dof_model_s3_h[0] = 0;
-    for (i = 0; i < 184; ++i) {
-        s->fb_error_r[i] = 0;
+    /* every member starts at 0, and so do the struct's padding bytes (state snapshots compare bytes) */
+    unsigned char *b = (unsigned char *)s;
+    unsigned char *const end = b + sizeof *s;
+    while (b < end) {
+        *b++ = 0u;
     }
-    s->fb_error_p = 0;
-    for (i = 0; i < 180; ++i) {
-        s->ff_error_r[i] = 0;
-    }
-    s->ff_error_p = 0;
-    s->vcm_zpetc_fir_h[0] = 0;
-    s->vcm_zpetc_s1_h[0] = 0;
-    s->vcm_zpetc_s1_h[1] = 0;
-    s->vcm_zpetc_s2_h[0] = 0;
-    s->vcm_zpetc_s3_h[0] = 0;
-    s->vcm_zpetc_s4_h[0] = 0;
-    s->vcm_zpetc_s4_h[1] = 0;
-    s->vcm_zpetc_s5_h[0] = 0;
-    s->vcm_zpetc_s5_h[1] = 0;
-    s->vcm_zpetc_s6_h[0] = 0;
-    s->vcm_zpetc_s6_h[1] = 0;
-    s->vcm_zpetc_s7_h[0] = 0;
-    s->vcm_zpetc_s7_h[1] = 0;
-    s->vcm_zpetc_s8_h[0] = 0;
-    s->vcm_zpetc_s8_h[1] = 0;
-    s->vcm_zpetc_s9_h[0] = 0;
-    s->vcm_zpetc_s9_h[1] = 0;
-    s->pzt_zpetc_fir_h[0] = 0;
-    s->pzt_zpetc_fir_h[1] = 0;
-    s->pzt_zpetc_s1_h[0] = 0;
-    s->pzt_zpetc_s1_h[1] = 0;
-    s->pzt_zpetc_s2_h[0] = 0;
-    s->pzt_zpetc_s2_h[1] = 0;
-    s->pzt_zpetc_s3_h[0] = 0;
-    s->pzt_zpetc_s3_h[1] = 0;
-    s->pzt_zpetc_s4_h[0] = 0;
-    s->pzt_zpetc_s4_h[1] = 0;
-    s->pzt_zpetc_s5_h[0] = 0;
-    s->pzt_zpetc_s5_h[1] = 0;
-    for (i = 0; i < 666; ++i) {
-        s->vcm_memory_r[i] = 0;
-    }
-    s->vcm_memory_p = 0;
-    s->vcm_in_h[0] = 0;
-    s->vcm_in_h[1] = 0;
-    s->vcm_dob_p1_h[0] = 0;
-    s->vcm_dob_p2_h[0] = 0;
-    s->vcm_dob_p2_h[1] = 0;
-    s->vcm_dob_p3_h[0] = 0;
-    s->vcm_dob_p3_h[1] = 0;
-    s->vcm_dob_s1_h[0] = 0;
-    s->vcm_dob_s1_h[1] = 0;
-    s->vcm_dob_s2_h[0] = 0;
-    s->vcm_dob_s2_h[1] = 0;
-    s->vcm_dob_s3_h[0] = 0;
-    s->vcm_dob_s4_h[0] = 0;
-    s->vcm_dob_s5_h[0] = 0;
-    s->vcm_dob_s5_h[1] = 0;
-    s->vcm_dob_s6_h[0] = 0;
-    s->vcm_dob_s6_h[1] = 0;
-    s->vcm_dob_s7_h[0] = 0;
-    s->vcm_dob_s7_h[1] = 0;
-    s->vcm_dob_s8_h[0] = 0;
-    s->vcm_dob_s8_h[1] = 0;
-    s->vcm_dob_s9_h[0] = 0;
-    s->vcm_dob_s9_h[1] = 0;
-    for (i = 0; i < 666; ++i) {
-        s->pzt_memory_r[i] = 0;
-    }
-    s->pzt_memory_p = 0;
-    s->pzt_in_h[0] = 0;
-    s->pzt_lead_s1_h[0] = 0;
-    s->vcm_2dof_ff_s1_h[0] = 0;
-    s->vcm_2dof_ff_s1_h[1] = 0;
-    s->vcm_2dof_ff_s2_h[0] = 0;
-    s->vcm_2dof_ff_s2_h[1] = 0;
-    s->vcm_2dof_ff_s3_h[0] = 0;
-    s->vcm_2dof_ff_s4_h[0] = 0;
-    s->vcm_2dof_ff_s4_h[1] = 0;
-    s->vcm_2dof_ff_s6_h[0] = 0;
-    s->learn_n = 0;
 }
 
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
