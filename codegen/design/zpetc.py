@@ -45,10 +45,10 @@ inverse is that of ``G_m / (z - 2 + z^-1)``.
 Reduced order (``controller.zpetc.vcm_model_order``, ``pzt_model_order``):
 the closed loops are of order 25 to 30 (plant, DOB, coprime controller,
 delay), and their exact inverse costs the ISR some 30 sections.  With an
-order r the model
-inverted is the balanced residualisation (:mod:`codegen.balance`) of ``G'``
-to r states: its DC gain is ``G'``'s exactly, its error within ``2
-sum(discarded Hankel singular values)`` (both reported).  Residualisation
+order r the model inverted is the balanced residualisation
+(:mod:`codegen.balance`) of ``G'`` to r states: its DC gain is ``G'``'s
+exactly, its error within ``2 sum(discarded Hankel singular values)``
+(both reported).  Residualisation
 gives the model a direct term, so its relative degree, and with it the
 preview ``d + s``, can be smaller than the full loop's.  Eq. 21-25 hold
 exactly for the model; on the full loop ``G C z^P`` is 1 at DC and departs
