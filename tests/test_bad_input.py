@@ -266,6 +266,14 @@ BAD_CONFIGS = [
                  id="memory-cutoff-too-high"),
     pytest.param(Bad(edited('method = "zpetc"', 'method = "zpetx"'), "controller.zpetc.method", "'zpetx'"),
                  id="unknown-zpetc-method"),
+    pytest.param(Bad(edited("pzt_model_order = 8", "pzt_model_order = -1"), "controller.zpetc.pzt_model_order", "-1",
+                     "at least 0"), id="negative-model-order"),
+    pytest.param(Bad(edited("vcm_model_order = 12", "vcm_model_order = 5"), "controller.zpetc.learning_gain",
+                     pattern=r"does not converge .* change controller\.zpetc\.vcm_model_order", argv=DESIGN),
+                 id="model-order-too-low-to-converge"),
+    pytest.param(Bad(edited("vcm_model_order = 12", "vcm_model_order = 27"), "controller.zpetc.vcm_model_order",
+                     pattern=r"27 is not below the closed loop's minimal order 26 \(of 29 poles\)", argv=DESIGN),
+                 id="model-order-not-a-reduction"),
     # scenarios
     pytest.param(Bad(with_scenario("sudden_disturbance", 'duration_s = 0.5\nsignals = [\n  { channel = '
                                    '"vcm_input", shape = "step", at_s = 0.02, until_s = 0.02, amplitude_fs = 0.04 },\n]'),

@@ -6,6 +6,8 @@ import math
 import subprocess
 import sys
 
+import numpy as np
+
 from conftest import EXAMPLE
 
 
@@ -32,9 +34,14 @@ def test_design_json_contract(tmp_path):
         assert loop["gain_margin_db"] >= 6.0 and loop["phase_margin_deg"] >= 30.0
     assert set(doc["blocks"]) == {"vcm_2dof_model", "vcm_dob", "pzt_lead", "vcm_2dof_ff", "ff_error", "vcm_zpetc",
                                   "pzt_zpetc"}
-    # the error's learning FIR Q Q', shared by both ZPETCs (zero phase: symmetric taps)
+    # the error's learning FIR Q Q', shared by both ZPETCs: the two Herrmann filters the report names
+    from codegen.design.learning import herrmann_taps
+    z = doc["zpetc"]
     taps = doc["blocks"]["ff_error"]["prefilter_taps"]
-    assert len(taps) == doc["zpetc"]["prefilter_taps"] and taps == taps[::-1] and abs(sum(taps) - 1) < 1e-12
+    want = np.convolve(herrmann_taps(z["q_filter"]["herrmann_k"], z["q_filter"]["herrmann_l"]),
+                       herrmann_taps(z["increment_filter"]["herrmann_k"], z["increment_filter"]["herrmann_l"]))
+    assert len(taps) == z["error_filter_taps"] == len(want) and abs(sum(taps) - 1) < 1e-12
+    np.testing.assert_allclose(taps, want, rtol=0, atol=1e-15)
     _blocks_are_well_formed(doc)
     # the ZPET feed-forward (issue 4), of the reduced closed-loop models (vcm/pzt_model_order)
     for name, preview in (("vcm_zpetc", 5), ("pzt_zpetc", 3)):

@@ -106,7 +106,6 @@ def test_reduced_order_inverse(built, actuator):
     hankel = np.sort(_hankel(g))[::-1]
     np.testing.assert_allclose(inv.reduction["hankel_singular_values"][:order + 2], hankel[:order + 2], rtol=1e-3)
     assert inv.reduction["error_bound"] == pytest.approx(2 * np.sum(hankel[order:]), abs=2e-4 * hankel[0])
-    assert inv.model.dc_gain() == pytest.approx(g.dc_gain(), rel=1e-12)
     exact = inv.model_tracking(Z)
     assert np.max(np.abs(exact.imag)) < 1e-9 * np.max(np.abs(exact))
     np.testing.assert_allclose(exact.real, inv.shaping(Z), rtol=1e-8, atol=1e-12)
@@ -114,6 +113,27 @@ def test_reduced_order_inverse(built, actuator):
     assert abs((g.at(one) * inv.causal.at(one))[0] - 1.0) < 1e-12
     sections = {b.name: len(b.branches[0].poles()) for b in built.design.controller.blocks}
     assert sections[f"{actuator}_zpetc"] == len(inv.causal.poles) < len(full.causal.poles)
+
+
+def test_balanced_residualisation_keeps_dc_and_its_bound():
+    """codegen.balance on a random stable discrete system, before any re-matching: the residualised
+    model has the system's DC gain, and its error on the unit circle is within 2 sum(discarded)."""
+    from codegen.balance import balance
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(10, 10))
+    a *= 0.95 / np.max(np.abs(np.linalg.eigvals(a)))
+    b, c, d = rng.normal(size=(10, 1)), rng.normal(size=(1, 10)), np.array([[0.3]])
+
+    def at(z, m):
+        am, bm, cm, dm = m
+        return (cm @ np.linalg.solve(z * np.eye(len(am)) - am, bm) + dm).item()
+    bal = balance(a, b, c, d, discrete=True)
+    for r in (2, 4, 6):
+        red = bal.residualised(r)
+        assert at(1.0, red) == pytest.approx(at(1.0, (a, b, c, d)), rel=1e-9)
+        err = max(abs(at(z, red) - at(z, (a, b, c, d))) for z in Z[::5])
+        assert 0 < err <= bal.bound(r) * (1 + 1e-9)
+        assert np.max(np.abs(np.linalg.eigvals(red[0]))) < 1.0
 
 
 def _hankel(g: Zpk) -> np.ndarray:
@@ -190,7 +210,7 @@ def test_memories_are_in_the_isr_and_its_ram(built):
     program = built.program
     kinds = {op.name: op.kind for op in program.ops}
     taps = {op.name: len(op.taps) for op in built.network.ops}
-    assert kinds["ff_error_fir"] == "section" and taps["ff_error_fir"] == built.design.zpetc["prefilter_taps"]
+    assert kinds["ff_error_fir"] == "section" and taps["ff_error_fir"] == built.design.zpetc["error_filter_taps"]
     for a in ("vcm", "pzt"):
         assert kinds[f"{a}_memory"] == "memory"
         assert kinds[f"{a}_memory_read"] == "section" and taps[f"{a}_memory_read"] == 1   # no filter on the read
@@ -236,3 +256,43 @@ def test_memories_learn_nothing_before_the_gate(built):
     counter = intmodel.state_trace(built.program, run)["learn_n"][:, 0]
     assert counter[0] == 1 and counter[gate - 1] == gate and counter[-1] == gate
     assert "sg_count_to(s->learn_n, INT32_C(600))" in built.files["servo.c"]
+
+
+@pytest.mark.parametrize("actuator", ["vcm", "pzt"])
+def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator):
+    """End to end through the float network, the phase bookkeeping (preview, the FIRs' centring, the
+    memory's lag and read delay): with a spindle-harmonic error and the memory learning from a late gate
+    (the inverses' slow poles settled), each read of the first learned revolution is exactly
+    k S C Q Q' e at the phase P samples ahead, the FIRs zero phase (to 1e-3; one sample off is 2e-2 at
+    the first harmonic)."""
+    from codegen import config
+    from codegen.design.learning import _response
+    from codegen.floatmodel import run_float
+    from codegen.pipeline import build
+    from conftest import example_text
+    text = example_text().replace("learn_after_revolutions = 2", "learn_after_revolutions = 60")
+    b = build(config.loads(text, "gated.toml"))
+    n_rev, gate = b.drive.controller.zpetc.samples_per_revolution, 60 * 300
+    blocks = {blk.name: blk for blk in b.design.controller.blocks}
+    memory = next(m for m in b.design.controller.memories if m.name == f"{actuator}_memory")
+    n = gate + n_rev
+    t = np.arange(n)
+    worst = 0.0
+    for harmonic in (1, 3, 8):
+        w = 2 * math.pi * harmonic / n_rev
+        codes = np.round(2000 * np.cos(w * t + 0.3)).astype(np.int16)      # the reads stay inside the clamp
+        values: dict[str, np.ndarray] = {}
+        run_float(b.network, np.stack([codes, np.zeros(n, np.int16)], axis=1), b.drive.fixed_point.rounding, values)
+        z = np.exp(1j * w)
+        zpetc = blocks[f"{actuator}_zpetc"]
+        gain = (b.drive.controller.zpetc.learning_gain * zpetc.branches[0].at(np.array([z]))[0]
+                * _response(np.array(zpetc.prefilter), z) * _response(np.array(blocks["ff_error"].prefilter), z)
+                * z ** zpetc.params["preview_steps"])
+        window = t[gate + memory.read_delay: gate + memory.read_delay + 250]     # reads of the first pass only
+        basis = (2000 / 2 ** (b.drive.adc.bits - 1)) * np.exp(1j * (w * window + 0.3))
+        # the read's component at the harmonic, least squares (the input's rounding, amplified by the
+        # PZT inverse, averages out); one sample of misalignment is a ratio w away from 1
+        re, im = np.linalg.lstsq(np.stack([basis.real, -basis.imag], axis=1), values[memory.read][window],
+                                 rcond=None)[0]
+        worst = max(worst, abs((re + 1j * im) / gain - 1.0))
+    assert worst < 1e-3, worst

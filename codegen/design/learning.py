@@ -187,21 +187,21 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     lf = herrmann_order(1, spec.vcm_cutoff_hz, fs)
     f, r = split_taps(lf)
     shares = {"vcm": f, "pzt": r}
-    q = herrmann_taps(Q_FLATNESS, herrmann_order(Q_FLATNESS, spec.memory_cutoff_hz, fs))
-    qi = herrmann_taps(INCREMENT_FLATNESS, herrmann_order(INCREMENT_FLATNESS, spec.memory_cutoff_hz, fs))
+    lq = herrmann_order(Q_FLATNESS, spec.memory_cutoff_hz, fs)
+    lqi = herrmann_order(INCREMENT_FLATNESS, spec.memory_cutoff_hz, fs)
+    q, qi = herrmann_taps(Q_FLATNESS, lq), herrmann_taps(INCREMENT_FLATNESS, lqi)
     k = spec.learning_gain
     prefilter = np.convolve(q, qi)
     prefilter = (prefilter + prefilter[::-1]) / 2     # exactly symmetric, as the taps it is made of
-    hq = (len(q) - 1) // 2
     memories = []
     for inv in (vcm, pzt):
         filters = (len(prefilter) - 1) // 2 + (len(shares[inv.actuator]) - 1) // 2
         lag = inv.preview + filters
-        if n - lag - hq < 1:
+        if n - lag < 1 or n - (len(q) - 1) < 1:     # the read, and the Q recursion's newest tap
             raise ConfigError("drive.spindle_rpm", rpm,
-                              f"the {inv.actuator} feed-forward needs {lag + hq} samples ahead (preview "
-                              f"{inv.preview}, filters {filters} + {hq}), more than the one-revolution memory of "
-                              f"{n} samples holds")
+                              f"the {inv.actuator} feed-forward needs {max(lag, len(q) - 1)} samples ahead (preview "
+                              f"{inv.preview}, filters {filters}; Q {len(q)} taps), more than the one-revolution "
+                              f"memory of {n} samples holds")
         memories.append(Memory(name=f"{inv.actuator}_memory", source=f"{inv.actuator}_zpetc",
                                read=f"{inv.actuator}_memory_read", period=n, learn=(k,),
                                q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
@@ -239,9 +239,10 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         "learning_gain": k,
         "vcm_share": {"herrmann_k": 1, "herrmann_l": lf, "taps": len(f), "cutoff_hz": spec.vcm_cutoff_hz},
         "pzt_share_taps": len(r),
-        "q_filter": {"herrmann_k": Q_FLATNESS, "taps": len(q), "cutoff_hz": spec.memory_cutoff_hz},
-        "increment_filter": {"herrmann_k": INCREMENT_FLATNESS, "taps": len(qi), "cutoff_hz": spec.memory_cutoff_hz},
-        "prefilter_taps": len(prefilter),
+        "q_filter": {"herrmann_k": Q_FLATNESS, "herrmann_l": lq, "taps": len(q), "cutoff_hz": spec.memory_cutoff_hz},
+        "increment_filter": {"herrmann_k": INCREMENT_FLATNESS, "herrmann_l": lqi, "taps": len(qi),
+                             "cutoff_hz": spec.memory_cutoff_hz},
+        "error_filter_taps": len(prefilter),
         "convergence_factor_max": float(factor[worst]),
         "convergence_factor_at_hz": float(w[worst] * fs / (2 * math.pi)),
         "residual_factor_harmonics": {f"{m * spindle:g} Hz": float(left[m - 1]) for m in (1, 2, 3, 4, 10, 20)

@@ -89,7 +89,8 @@ class PathInverse:
     z^-1)^(dc_zeros / 2)``, or its reduction), ``unacceptable`` the model's
     zeros not inverted (Eq. 17), ``causal`` the filter the ISR runs and
     ``preview`` the samples it is applied ahead of time.  ``shaping`` is what
-    ``G C z^P`` equals on the unit circle by construction (for the
+    the model's ``G' C z^P`` (:meth:`model_tracking`; at full order the loop's
+    too, :meth:`tracking`) equals on the unit circle by construction (for the
     invariants): ``|B_u|^2 / B_u(1)^2`` for ZPETC.  ``reduction`` says what the
     model reduction kept and its error (None at full order).
     """
@@ -118,7 +119,7 @@ class PathInverse:
         return self.model.at(z) * self.causal.at(z) * z ** self.preview
 
     def shaping(self, z: np.ndarray) -> np.ndarray:
-        """What :meth:`tracking` equals by construction (Eq. 21-22 for ZPETC)."""
+        """What :meth:`model_tracking` equals by construction (Eq. 21-22 for ZPETC)."""
         z = np.asarray(z, dtype=complex)
         u = np.array(self.unacceptable, dtype=complex)
         if self.method is ZpetcMethod.ZPETC:
@@ -186,27 +187,51 @@ def closed_loop_paths(vcm: Path, pzt: Path, delay: int) -> dict[str, tuple[Zpk, 
         return {name: _zpk_of(ct.series(sens, li), dt, name) for name, li in (("vcm", lv), ("pzt", lm))}
 
 
-def reduce_model(g: Zpk, order: int) -> tuple[Zpk, dict]:
+#: Slack on the reduction's error bound: the DC match and the zpk of the reduced model add rounding.
+BOUND_SLACK = 1e-6
+
+
+def reduce_model(g: Zpk, order: int, field: str) -> tuple[Zpk, dict]:
     """The balanced residualisation of ``g`` (stable) to ``order`` states.
 
     The DC gain is kept exactly; the report gives the Hankel singular values,
     the bound ``2 sum(discarded)`` on ``max |g - g_r|`` over the unit circle and
     that error as measured on a grid (both absolute, beside ``g``'s peak gain).
+
+    Raises
+    ------
+    DesignError
+        Naming ``field``: an order not below the loop's minimal order (but
+        below its number of poles: the caller inverts those whole), a
+        reduced model that is not stable, or one whose error breaks its bound
+        (the singular values there are below what double precision resolves).
     """
     sys = zpk_ss(g)
     bal = balance(sys.A, sys.B, sys.C, sys.D, discrete=True)
+    minimal = bal.a.shape[0]
+    if order >= minimal:
+        raise DesignError(field, f"{order} is not below the closed loop's minimal order {minimal} (of "
+                          f"{len(g.poles)} poles): choose an order below {minimal}, or at least {len(g.poles)} "
+                          "(or 0) to invert the full loop")
     a, b, c, d = bal.residualised(order)
+    poles = np.linalg.eigvals(a)
+    if np.max(np.abs(poles)) >= 1.0 - 1e-9:
+        raise DesignError(field, f"the reduced model of order {order} has a pole at |z| = "
+                          f"{np.max(np.abs(poles)):.6f}; choose another order")
     # Residualisation keeps the DC gain in exact arithmetic; (I - A22) has poles near z = 1 in it,
     # so the gain is matched to g's at DC (a correction of ~3e-8 on the shipped drive).
     probe = 1.0 + 0j
-    model = zpk_matching(invariant_zeros(a, b, c, d), np.linalg.eigvals(a), complex(g.at(np.array([probe]))[0]),
-                         probe, g.dt)
+    model = zpk_matching(invariant_zeros(a, b, c, d), poles, complex(g.at(np.array([probe]))[0]), probe, g.dt)
     grid = np.exp(1j * np.linspace(0.0, math.pi, 4001))
     full = g.at(grid)
+    error, bound, peak = float(np.max(np.abs(full - model.at(grid)))), bal.bound(order), float(np.max(np.abs(full)))
+    if error > bound + BOUND_SLACK * peak:
+        raise DesignError(field, f"the reduced model of order {order} is {error:.3g} from the loop, more than its "
+                          f"bound {bound:.3g}: its Hankel singular values are below what double precision "
+                          "resolves; choose a lower order or 0")
     return model, {"full_order": len(g.poles), "order": len(model.poles),
                    "hankel_singular_values": [float(f"{v:.4g}") for v in bal.hankel[:order + 4]],
-                   "error_bound": bal.bound(order), "error_max": float(np.max(np.abs(full - model.at(grid)))),
-                   "peak_gain": float(np.max(np.abs(full)))}
+                   "error_bound": bound, "error_max": error, "peak_gain": peak}
 
 
 def split_zeros(zeros, spec: ZpetcSpec) -> tuple[list[complex], list[complex]]:
@@ -240,8 +265,8 @@ def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, z
     model = Zpk.of(zeros + [0j] * m, g.poles, g.gain, g.dt)
     reduction = None
     order = spec.model_order(actuator)
-    if order and order < len(model.poles):
-        model, reduction = reduce_model(model, order)
+    if order and order < len(model.poles):       # a loop of that order or less is inverted whole
+        model, reduction = reduce_model(model, order, f"controller.zpetc.{actuator}_model_order")
     zeros, poles, gain_g = list(model.zeros), list(model.poles), model.gain
     acc, bad = split_zeros(zeros, spec)
     d = len(poles) - len(zeros)
