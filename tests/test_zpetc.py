@@ -197,11 +197,13 @@ def test_learning_converges_on_the_shipped_drive(built):
     z = built.design.zpetc
     assert z["samples_per_revolution"] == 300
     assert z["convergence_factor_max"] < 0.95
-    # what each spindle harmonic keeps of its disturbance once converged: (1 - Q) / (1 - Q + k Q^2 H)
+    # what each spindle harmonic keeps of its disturbance once converged: (1 - Q) / (1 - Q + k Q Q' H)
     for f, left in z["residual_factor_harmonics"].items():
         if float(f.split()[0]) <= 720.0:
             assert left < 1e-5, f
     assert z["memory_bytes"] <= z["ram_budget_bytes"]
+    # the reduced VCM model leaves its path within a degree of zero phase below 5 kHz; the PZT's more
+    assert 0 < z["tracking_phase_deg_max"]["vcm"] < 1 and z["tracking_phase_deg_max"]["pzt"] < 90
 
 
 def test_memories_are_in_the_isr_and_its_ram(built):

@@ -29,7 +29,7 @@ two, and the shared ``Q Q'`` instead of two ``S_i Q``.  The inverse runs on
 the live error, not on the memory's output: the inverses have lightly
 damped poles (the PZT path's at 112.7 Hz, zeta 0.048: the VCM's mode seen
 through the loop), and fed the memory's output they ring for tens of
-milliseconds each time it changes (tried: 41 ms to the 1% band instead of 17).
+milliseconds each time it changes (tried, not kept: it converged more than twice as slowly).
 
 Why the memory accumulates and does not hold the raw error: fed only the
 previous revolution's error, ``v_j = C e_j-1`` gives ``e_j = e* - H e_j-1``
@@ -48,10 +48,10 @@ exact double zero at z = 1, which cancels the PZT path's (see zpetc):
 ``S_m C_m = R C_m'`` with ``R = (1 - F) / (z - 2 + z^-1)``, a polynomial
 (exact division), so the combined ``H = F T_v + (1 - F) T_m`` with both
 ``T`` zero phase.  The split has to be zero phase: a causal complementary
-pair (``F = P / D``, ``1 - F`` with the double zero) leaves ``|1 - F|`` at
-0.13 to 1.1 over 180-720 Hz for a 1.5 kHz split, so the PZT, whose stroke is
-a fraction of a micrometre, would be asked for the runout; the memory's
-preview makes the non-causal FIR free.
+pair (``F = P / D``, ``1 - F`` with the double zero) cannot keep ``1 - F``
+small over the runout's harmonics (180-720 Hz) with a 1.5 kHz split, so the
+PZT, whose stroke is a fraction of a micrometre, would be asked for the
+runout; the memory's preview makes the non-causal FIR free.
 
 Herrmann's maximally flat zero-phase FIR of order (K, L):
 ``H(x) = (1 - x)^L sum_{k<K} C(L-1+k, k) x^k``, ``x = (1 - cos w) / 2 =
@@ -215,15 +215,16 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
                           f"the memories need {ram} bytes ({n} samples per revolution, two paths, plus the "
                           "error history of the learning filter)")
 
-    def learning(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def learning(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         fz = _response(f, z)
-        return fz * vcm.tracking(z) + (1 - fz) * pzt.tracking(z), _response(q, z), _response(qi, z)
+        t = {"vcm": vcm.tracking(z), "pzt": pzt.tracking(z)}
+        return fz * t["vcm"] + (1 - fz) * t["pzt"], _response(q, z), _response(qi, z), t
 
     w = np.linspace(1e-5, math.pi, 20001)   # z = 1 itself is 0/0 in the PZT path (its DC zeros)
-    h, qz, qiz = learning(np.exp(1j * w))
+    h, qz, qiz, tracking = learning(np.exp(1j * w))
     factor = np.abs(qz * (1 - k * qiz * h))
     worst = int(np.argmax(factor))
-    hh, qh, qih = learning(np.exp(1j * np.arange(1, n // 2) * 2 * math.pi / n))
+    hh, qh, qih, _ = learning(np.exp(1j * np.arange(1, n // 2) * 2 * math.pi / n))
     left = np.abs((1 - qh) / (1 - qh + k * qh * qih * hh))
     if factor[worst] >= CONVERGENCE_LIMIT:
         raise DesignError("controller.zpetc.learning_gain",
@@ -245,6 +246,11 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         "error_filter_taps": len(prefilter),
         "convergence_factor_max": float(factor[worst]),
         "convergence_factor_at_hz": float(w[worst] * fs / (2 * math.pi)),
+        # how far each path's G C z^P on the full loop is from zero phase in the learning band (0 to
+        # rounding for a full-order inverse; what a reduced model leaves, which the check above bounds)
+        "tracking_phase_deg_max": {a: float(np.degrees(np.max(np.abs(np.angle(t[w * fs / (2 * math.pi)
+                                                                                  <= spec.memory_cutoff_hz])))))
+                                   for a, t in tracking.items()},
         "residual_factor_harmonics": {f"{m * spindle:g} Hz": float(left[m - 1]) for m in (1, 2, 3, 4, 10, 20)
                                       if m - 1 < len(left)},
         "memory_lag_samples": {m.name: m.lag for m in memories},
