@@ -27,6 +27,12 @@ __all__ = ["STRICT_FLAGS", "BuiltHarness", "build_harness", "default_cache_dir",
 
 STRICT_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-pedantic", "-Werror")
 
+#: The host build's optimisation (after STRICT_FLAGS' -O2, so it wins): -O3 lets gcc unroll and
+#: vectorise the reference plants' fixed-order products, a third off the closed loop's time per
+#: sample (``servogen bench``).  It changes no result: -std=c99 keeps floating-point contraction off
+#: and gcc reassociates no floating-point sum without -ffast-math.
+HOST_FLAGS = ("-O3",)
+
 _CDEF = """
 typedef struct { int n; const double *a; const double *b; const double *c; double d; } sg_plant_t;
 typedef struct { long n; const double *target_m; const double *command_m; const double *vcm_input;
@@ -115,7 +121,7 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     cc_version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     import cffi
-    digest.update(" ".join(STRICT_FLAGS).encode() + cc_version.encode() + sys.version.encode()
+    digest.update(" ".join(STRICT_FLAGS + HOST_FLAGS).encode() + cc_version.encode() + sys.version.encode()
                   + cffi.__version__.encode() + prefix.encode())
     key = digest.hexdigest()[:20]
     root = (cache_dir or default_cache_dir()) / "cffi" / key
@@ -152,7 +158,7 @@ def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module
     objects = []
     for src in (work / f"{prefix}.c", host_dir() / "closed_loop.c"):
         obj = work / (src.stem + ".o")
-        compile_strict(cc, src, obj, include, defines)
+        compile_strict(cc, src, obj, include, defines, HOST_FLAGS)
         objects.append(str(obj))
     ffi = cffi.FFI()
     ffi.cdef(_CDEF)

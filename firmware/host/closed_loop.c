@@ -27,31 +27,54 @@
 #define SG_MAX_STATES 64
 #define SG_MAX_DELAY 16
 
-static double sg_output(const sg_plant_t *p, const double *x, double u)
+/* y = C x + D u.  Inlined with n a constant where sg_plant_step dispatches, so
+ * the loops unroll; the sums run in the same order whatever n is. */
+static inline double sg_output_n(const sg_plant_t *p, const double *x, double u, int n)
 {
     double y = p->d * u;
     int i;
-    for (i = 0; i < p->n; ++i) {
+    for (i = 0; i < n; ++i) {
         y += p->c[i] * x[i];
     }
     return y;
 }
 
-static void sg_advance(const sg_plant_t *p, double *x, double u)
+/* x <- A x + B u. */
+static inline void sg_advance_n(const sg_plant_t *p, double *x, double u, int n)
 {
     double next[SG_MAX_STATES];
     int i;
     int j;
-    for (i = 0; i < p->n; ++i) {
+    for (i = 0; i < n; ++i) {
         double acc = p->b[i] * u;
-        const double *row = p->a + (ptrdiff_t)i * p->n;
-        for (j = 0; j < p->n; ++j) {
+        const double *row = p->a + (ptrdiff_t)i * n;
+        for (j = 0; j < n; ++j) {
             acc += row[j] * x[j];
         }
         next[i] = acc;
     }
-    for (i = 0; i < p->n; ++i) {
+    for (i = 0; i < n; ++i) {
         x[i] = next[i];
+    }
+}
+
+static double sg_output(const sg_plant_t *p, const double *x, double u)
+{
+    switch (p->n) {
+    case 2: return sg_output_n(p, x, u, 2);
+    case 4: return sg_output_n(p, x, u, 4);
+    case 6: return sg_output_n(p, x, u, 6);
+    default: return sg_output_n(p, x, u, p->n);
+    }
+}
+
+static void sg_advance(const sg_plant_t *p, double *x, double u)
+{
+    switch (p->n) {
+    case 2: sg_advance_n(p, x, u, 2); break;
+    case 4: sg_advance_n(p, x, u, 4); break;
+    case 6: sg_advance_n(p, x, u, 6); break;
+    default: sg_advance_n(p, x, u, p->n); break;
     }
 }
 
@@ -66,15 +89,22 @@ static double sg_code_hi(int bits)
     return ldexp(1.0, bits - 1) - 1.0;
 }
 
-/* Round half up and clamp to a signed code in [lo, hi], without out-of-range conversions. */
+/* Round half up and clamp to a signed code in [lo, hi], without out-of-range conversions:
+ * floor(value / lsb + 1/2), clamped.  The floor is a truncation corrected by one below
+ * zero (libm's floor is a call on baseline x86-64, twice a sample here). */
 static int16_t sg_quantize(double value, double lsb, double lo, double hi)
 {
-    double code = floor(value / lsb + 0.5);
-    if (!(code >= lo)) {   /* also catches NaN */
-        code = lo;
+    double t = value / lsb + 0.5;
+    long code;
+    if (!(t >= lo)) {   /* also catches NaN */
+        return (int16_t)lo;
     }
-    if (code > hi) {
-        code = hi;
+    if (t >= hi + 1.0) {
+        return (int16_t)hi;
+    }
+    code = (long)t;     /* lo <= t < hi + 1: in range of long */
+    if ((double)code > t) {
+        code -= 1;
     }
     return (int16_t)code;
 }
