@@ -27,7 +27,7 @@
 #define SG_MAX_STATES 64
 #define SG_MAX_DELAY 16
 
-/* y = C x + D u.  Inlined with n a constant where sg_plant_step dispatches, so
+/* y = C x + D u.  Inlined with n a constant where sg_output and sg_advance dispatch, so
  * the loops unroll; the sums run in the same order whatever n is. */
 static inline double sg_output_n(const sg_plant_t *p, const double *x, double u, int n)
 {
