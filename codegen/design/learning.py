@@ -66,7 +66,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, DesignError
-from ..spec import ZpetcSpec
+from ..spec import ZpetcMethod, ZpetcSpec
 from .zpetc import PathInverse
 
 __all__ = ["Memory", "herrmann_taps", "herrmann_order", "split_taps", "design_memories", "Q_FLATNESS",
@@ -215,9 +215,13 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
                           f"the memories need {ram} bytes ({n} samples per revolution, two paths, plus the "
                           "error history of the learning filter)")
 
-    def learning(z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    def learning(z: np.ndarray, exact: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """H, Q, Q' and each path's tracking on ``z``; with ``exact`` naming a path, that path as if
+        its reduced model were the loop (what its model order costs)."""
         fz = _response(f, z)
         t = {"vcm": vcm.tracking(z), "pzt": pzt.tracking(z)}
+        if exact:
+            t[exact] = {"vcm": vcm, "pzt": pzt}[exact].model_tracking(z)
         return fz * t["vcm"] + (1 - fz) * t["pzt"], _response(q, z), _response(qi, z), t
 
     w = np.linspace(1e-5, math.pi, 20001)   # z = 1 itself is 0/0 in the PZT path (its DC zeros)
@@ -227,11 +231,21 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     hh, qh, qih, _ = learning(np.exp(1j * np.arange(1, n // 2) * 2 * math.pi / n))
     left = np.abs((1 - qh) / (1 - qh + k * qh * qih * hh))
     if factor[worst] >= CONVERGENCE_LIMIT:
+        where = (f"the learning does not converge with margin: |Q (1 - k Q' H)| = {factor[worst]:.3f} at "
+                 f"{w[worst] * fs / (2 * math.pi):.0f} Hz (limit {CONVERGENCE_LIMIT})")
+        for inv in (vcm, pzt):     # a reduced model that the learning would converge on is the cause
+            if inv.reduction is not None:
+                hx, qx, qix, _ = learning(np.exp(1j * w), inv.actuator)
+                if np.max(np.abs(qx * (1 - k * qix * hx))) < CONVERGENCE_LIMIT:
+                    raise DesignError(f"controller.zpetc.{inv.actuator}_model_order",
+                                      f"{where}, from the {inv.actuator} path's reduced model "
+                                      f"({len(inv.model.poles)} states): choose a higher order, or 0 to invert the "
+                                      "full closed loop")
+        rival = "" if spec.method is ZpetcMethod.ZPETC else ' or use method = "zpetc"'
         raise DesignError("controller.zpetc.learning_gain",
-                          f"the learning does not converge with margin: |Q (1 - k Q' H)| = {factor[worst]:.3f} at "
-                          f"{w[worst] * fs / (2 * math.pi):.0f} Hz (limit {CONVERGENCE_LIMIT}); lower the gain, "
-                          "lower controller.zpetc.memory_cutoff_hz, change controller.zpetc.vcm_model_order or "
-                          "pzt_model_order (0 inverts the full closed loop) or use method = \"zpetc\"")
+                          f"{where}; lower the gain, lower controller.zpetc.memory_cutoff_hz or change "
+                          f"controller.zpetc.vcm_model_order or pzt_model_order (0 inverts the full closed "
+                          f"loop){rival}")
     spindle = rpm / 60.0
     report = {
         "samples_per_revolution": n,
