@@ -47,7 +47,8 @@ import numpy as np
 from codegen.config import load
 from codegen.design.learning import (INCREMENT_FLATNESS, Q_FLATNESS, _response, herrmann_order, herrmann_taps,
                                      split_taps)
-from codegen.design.zpetc import _zpk_of, closed_loop_paths, invert_path
+from codegen.design.lifting import interpolating_boxcar, lifted_zpk
+from codegen.design.zpetc import closed_loop_paths, invert_path, zpk_of_ss
 from codegen.harness.build import build_harness
 from codegen.harness.loop import run_closed_loop_float
 from codegen.lti import zpk_ss
@@ -57,19 +58,6 @@ from codegen.verify.scenarios import sample
 
 CASES = ((1, 12, 8, 5000.0), (4, 12, 8, 5000.0), (4, 12, 8, 3000.0), (4, 8, 6, 3000.0), (6, 8, 6, 2500.0),
          (10, 8, 6, 1500.0), (10, 6, 4, 1500.0))
-
-
-def _input_boxcar(a, b, c, d, r):
-    """``G(z) (1/r) sum_{j<r} z^-j``: the input's last r - 1 values as extra states."""
-    n, m = a.shape[0], r - 1
-    a2, b2 = np.zeros((n + m, n + m)), np.zeros((n + m, 1))
-    a2[:n, :n], a2[:n, n:], b2[:n] = a, (b / r) @ np.ones((1, m)), b / r
-    b2[n, 0] = 1.0
-    for j in range(1, m):
-        a2[n + j, n + j - 1] = 1.0
-    c2 = np.zeros((1, n + m))
-    c2[0, :n], c2[0, n:] = c[0], d[0, 0] / r
-    return a2, b2, c2, d / r
 
 
 def _output_boxcar(a, b, c, d, r):
@@ -85,12 +73,6 @@ def _output_boxcar(a, b, c, d, r):
     return a2, b2, c2, d / r
 
 
-def _lift(a, b, c, d, r, fs_low):
-    """Input held r samples, output taken at the first of them: exact at fs / r."""
-    power = [np.linalg.matrix_power(a, j) for j in range(r + 1)]
-    return ct.ss(power[r], sum(power[r - 1 - j] @ b for j in range(r)), c, d, dt=1.0 / fs_low)
-
-
 def study(b, harness, r: int, vcm_order: int, pzt_order: int, q_cutoff: float, box: bool) -> None:
     drive = b.drive
     fs = drive.sample_rate_hz
@@ -103,10 +85,14 @@ def study(b, harness, r: int, vcm_order: int, pzt_order: int, q_cutoff: float, b
     full, inv = {}, {}
     for a, allowed in (("vcm", 0), ("pzt", 2)):
         s = zpk_ss(paths[a][0])
-        m = tuple(np.asarray(x, dtype=float) for x in (s.A, s.B, s.C, s.D))
-        full[a] = _input_boxcar(*m, r) if r > 1 else m
-        seen = _output_boxcar(*full[a], r) if (box and r > 1) else full[a]
-        g, err = _zpk_of(_lift(*seen, r, fs_low), 1.0 / fs_low, a)
+        full[a] = interpolating_boxcar(*(np.asarray(x, dtype=float) for x in (s.A, s.B, s.C, s.D)), r)
+        if box and r > 1:      # the error averaged over R samples before it is taken
+            sub = _output_boxcar(*full[a], r)
+            power = [np.linalg.matrix_power(sub[0], j) for j in range(r + 1)]
+            seen = ct.ss(power[r], sum(power[r - 1 - j] @ sub[1] for j in range(r)), sub[2], sub[3], dt=r / fs)
+            g, err = zpk_of_ss(seen, r / fs, a)
+        else:
+            g, err = lifted_zpk(paths[a][0], r, a)
         inv[a] = invert_path(a, g, spec, allowed, zpk_error=err)
     n_low = drive.samples_per_revolution / r
     if abs(n_low - round(n_low)) > 1e-9:

@@ -71,7 +71,7 @@ from ..lti import Zpk, cancel_common, invariant_zeros, zpk_matching, zpk_ss
 from ..spec import ZpetcMethod, ZpetcSpec
 from .loops import Path, paths_ss
 
-__all__ = ["PathInverse", "closed_loop_paths", "invert_path", "reduce_model", "split_zeros"]
+__all__ = ["PathInverse", "closed_loop_paths", "invert_path", "reduce_model", "split_zeros", "zpk_of_ss"]
 
 #: Relative distances at which a closed-loop pole and zero are taken to cancel (the best fit is kept).
 CANCEL_TOLS = (1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
@@ -148,7 +148,7 @@ class PathInverse:
                 "unacceptable_zeros": roots(self.unacceptable), "acceptable_zeros": roots(self.acceptable)}
 
 
-def _zpk_of(sys: ct.StateSpace, dt: float, name: str) -> tuple[Zpk, float]:
+def zpk_of_ss(sys: ct.StateSpace, dt: float, name: str) -> tuple[Zpk, float]:
     """The zpk of a SISO closed loop and its largest relative error against the state space.
 
     Eigenvalues and invariant zeros of a 30-state loop with clusters near
@@ -184,7 +184,7 @@ def closed_loop_paths(vcm: Path, pzt: Path, delay: int) -> dict[str, tuple[Zpk, 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         sens = ct.feedback(ct.ss([], [], [], [[1.0]], dt=dt), ct.parallel(lv, lm))
-        return {name: _zpk_of(ct.series(sens, li), dt, name) for name, li in (("vcm", lv), ("pzt", lm))}
+        return {name: zpk_of_ss(ct.series(sens, li), dt, name) for name, li in (("vcm", lv), ("pzt", lm))}
 
 
 #: Slack on the reduction's error bound: the DC match and the zpk of the reduced model add rounding.
