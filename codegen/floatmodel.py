@@ -34,8 +34,9 @@ def _shifted(x: np.ndarray, delay: int) -> np.ndarray:
 
 
 def _memory(op, u: np.ndarray) -> np.ndarray:
-    """``M[n] = clamp(u[n] + sum q M[n - d])``, in blocks of the shortest recursion delay."""
-    own = [(t.delay, c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name]
+    """``M[n] = clamp(u[n] + sum q M[n - d])``, in blocks of the shortest recursion delay (a low-rate
+    memory: ``u`` and the delays are in its computations)."""
+    own = [(t.delay // op.rate, c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name]
     step = min(d for d, _ in own)
     lim = float(op.clamp)
     out = np.zeros(len(u))
@@ -48,6 +49,16 @@ def _memory(op, u: np.ndarray) -> np.ndarray:
                 first = max(lo, 0)
                 acc[first - lo:] += c * out[first:stop - d]
         out[start:stop] = np.clip(acc, -lim, lim)
+    return out
+
+
+def held(y: np.ndarray, phase: int, rate: int, n: int) -> np.ndarray:
+    """A low-rate op's computations ``y`` (at calls phase, phase + rate, ...) as its value after each of
+    ``n`` calls: held between computations, 0 before the first."""
+    out = np.zeros(n, dtype=y.dtype)
+    idx = (np.arange(n) - phase) // rate
+    ok = idx >= 0
+    out[ok] = y[idx[ok]]
     return out
 
 
@@ -81,12 +92,19 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
             col = 0 if op.source == "error" else 1
             values[op.name] = np.clip(inputs[:, col].astype(float), -half, half - 1) / half
             continue
-        u = np.zeros(n)
-        for tap, c in op.input_taps():
+        calls = np.arange(op.phase, n, op.rate)     # the calls at which the op computes
+        u = np.zeros(len(calls))
+        for i, (tap, c) in enumerate(zip(op.taps, op.coefs)):
+            if tap.signal == op.name:
+                continue
             source = values
             if block_inputs is not None and op.block and net.op(tap.signal).block != op.block:
                 source = block_inputs
-            u += c * _shifted(source[tap.signal], tap.delay)
+            x = _shifted(source[tap.signal], tap.delay)[calls]
+            if op.kind is OpKind.INTERP:
+                x = x * np.array([row[i] for row in op.phase_coefs])[calls % net.rate]
+                c = 1.0
+            u += c * x
         if op.kind is OpKind.INTEGRATOR:
             lim = float(op.clamp)
             out = np.empty(n)
@@ -96,11 +114,14 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
                 out[i] = acc
             values[op.name] = out
         elif op.kind is OpKind.MEMORY:
-            u[:op.gate] = 0.0    # learns nothing before its gate
-            values[op.name] = _memory(op, u)
-        elif op.kind is OpKind.SECTION:
+            u[calls < op.gate] = 0.0    # learns nothing before its gate
+            values[op.name] = held(_memory(op, u), op.phase, op.rate, n)
+        elif op.kind in (OpKind.SECTION, OpKind.INTERP):
             den = op.denominator()
-            values[op.name] = lfilter([1.0], den, u) if len(den) > 1 else u
+            if op.rate > 1:      # the recursion counts computations
+                den = den[::op.rate]
+            y = lfilter([1.0], den, u) if len(den) > 1 else u
+            values[op.name] = held(y, op.phase, op.rate, n) if op.rate > 1 else y
         else:
             scale = float(1 << (net.dac_bits[op.source] - 1))
             col = 0 if op.source == "vcm" else 1

@@ -12,7 +12,10 @@ The ISR's data flow has no feedback between ops within a sample (each op
 reads earlier ops and its own past values), so the model runs op by op over
 the whole recording: the non-recursive part of each op with exact
 integer arrays, the recursion in a plain loop.  The result is the same as
-running sample by sample.
+running sample by sample.  A low-rate op runs over the calls at which it
+computes (its recursion counts those) and is then held, so every signal is
+an array of its value after each call, and every tap reads it ``delay``
+calls back.
 """
 from __future__ import annotations
 
@@ -50,17 +53,37 @@ def _delayed(values, delay: int) -> np.ndarray:
     return out
 
 
-def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.ndarray]:
-    """Each feed-forward term of ``op`` over the recording, exact, in C order.
+def _calls(op: IsrOp, n: int) -> np.ndarray:
+    """The calls at which ``op`` computes: all of them, or a low-rate op's every ``rate``-th."""
+    return np.arange(op.phase, n, op.rate)
 
-    A term is computed in int64 when ``|coefficient| * max|x|`` fits (it always
-    does for a proved op whose inputs kept their bounds), else in Python integers.
+
+def _held(y: np.ndarray, op: IsrOp, n: int) -> np.ndarray:
+    """A low-rate op's computations as its value after each call (held; 0 before the first)."""
+    if op.rate == 1:
+        return y
+    out = np.zeros(n, dtype=np.int64)
+    idx = (np.arange(n) - op.phase) // op.rate
+    ok = idx >= 0
+    out[ok] = np.asarray(y, dtype=np.int64)[idx[ok]]
+    return out
+
+
+def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.ndarray]:
+    """Each feed-forward term of ``op`` over the calls at which it computes, exact, in C order.
+
+    Every signal is read as its value after each call (a low-rate one held), ``delay``
+    calls back.  An interpolation's coefficient is its phase's (``n mod rate``).  A term
+    is computed in int64 when ``|coefficient| * max|x|`` fits (it always does for a
+    proved op whose inputs kept their bounds), else in Python integers.
     """
     out = []
-    for t in op.terms:
+    calls = _calls(op, n)
+    rows = np.array(op.phase_coefs, dtype=object) if op.phase_coefs else None
+    for i, t in enumerate(op.terms):
         if t.signal == op.name:
             continue
-        x = _delayed(signals[t.signal], t.delay)
+        x = _delayed(signals[t.signal], t.delay)[calls]
         peak = int(np.max(np.abs(x))) if len(x) else 0
         if t.wide:
             scale, rounded = 1 << t.shift, False
@@ -68,6 +91,13 @@ def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.nd
             scale, rounded = t.coef << t.shift, False
         else:
             scale, rounded = t.coef, True
+        if rows is not None:      # per phase: the largest is t.coef, so the int64 test below holds for all
+            scales = [int(r[i]) << t.shift for r in rows]
+            if max(abs(v) for v in scales) * peak <= _I64:
+                out.append(x * np.array(scales, dtype=np.int64)[calls % len(scales)])
+            else:
+                out.append(x.astype(object) * np.array(scales, dtype=object)[calls % len(scales)])
+            continue
         if abs(scale) * peak <= _I64:
             term = x * np.int64(scale)
         else:
@@ -151,10 +181,13 @@ def _rounded(values, shift: int, mode) -> np.ndarray:
 
 
 def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode) -> np.ndarray:
+    """A section's (or interpolation's) values at the calls it computes (its recursion counts those)."""
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
-    ff = _partial_sums(op, _terms(op, signals, n, mode), n, limit)
-    own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
+    terms = _terms(op, signals, n, mode)
+    n = len(_calls(op, n))
+    ff = _partial_sums(op, terms, n, limit)
+    own = [(t.delay // op.rate, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     shift = op.shift
     if not own:
         return _rounded(ff, shift, mode)
@@ -226,9 +259,11 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]
     every partial sum is checked in Python integers."""
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
-    ff = _partial_sums(op, _terms(op, signals, n, mode), n, limit)
-    ff[:op.gate] = 0    # before its gate the memory's inputs read as 0 (the C: learn_n < gate)
-    own = [(t.delay, t.coef << t.shift) for t in op.terms if t.signal == op.name]
+    calls = _calls(op, n)
+    ff = _partial_sums(op, _terms(op, signals, n, mode), len(calls), limit)
+    ff[calls < op.gate] = 0    # before its gate the memory's inputs read as 0 (the C: learn_n < gate)
+    own = [(t.delay // op.rate, t.coef << t.shift) for t in op.terms if t.signal == op.name]
+    n = len(calls)
     step = min(d for d, _ in own)
     peak_ff = max((abs(int(v)) for v in ff), default=0)
     fast = peak_ff + sum(abs(c) for _, c in own) * max(abs(op.lo), abs(op.hi)) <= limit
@@ -274,13 +309,14 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
             raise ProofViolation(f"{op.name}: a shift outside 0..{MAX_SHIFT} (undefined in the C runtime)")
         if op.kind == "input":
             signals[op.name] = np.clip(columns[op.field], op.lo, op.hi)
-        elif op.kind == "section":
-            signals[op.name] = _section(op, signals, n, mode)
-            _check(op, signals[op.name], op.bound)
+        elif op.kind in ("section", "interp"):
+            values = _section(op, signals, n, mode)
+            _check(op, values, op.bound)
+            signals[op.name] = _held(values, op, n)
         elif op.kind == "integrator":
             signals[op.name] = _integrator(op, signals, n, mode)
         elif op.kind == "memory":
-            signals[op.name] = _memory(op, signals, n, mode)
+            signals[op.name] = _held(_memory(op, signals, n, mode), op, n)
         else:
             acc = _partial_sums(op, _terms(op, signals, n, mode), n, op.acc_bound - _offset(op, mode))
             values = _rounded(acc, op.shift, mode)
@@ -300,30 +336,43 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     integrator its value; the learning counter ``learn_n`` ``min(k + 1, gate)``;
     a mirrored ring ``x_r`` of length L holds ``x[k']`` in slots
     ``k' mod L`` and ``k' mod L + L`` for the last L samples k', and its position member ``x_p``
-    the slot written next, ``(k + 1) mod L``.  The C state, copied out after
-    every sample by the host harness, must equal this bit for bit.
+    the slot written next, ``(k + 1) mod L``.  A low-rate signal's members count
+    its computations instead of samples, the newest (made by call k) first in a
+    history; the phase counter ``phase`` is ``(k + 1) mod rate``.  The C state,
+    copied out after every sample by the host harness, must equal this bit for bit.
     """
     n = len(result.outputs)
     stop = n if stop is None else stop
     ks = np.arange(start, stop)
     out = {}
+    ops = {op.name: op for op in program.ops}
     for m in program.state_members:
         if m.role == "counter":
             out[m.member] = np.minimum(ks + 1, program.learn_after)[:, None]
             continue
+        if m.role == "phase":
+            out[m.member] = ((ks + 1) % program.rate)[:, None]
+            continue
         if not m.signal:
             continue
         values = np.asarray(result.signals[m.signal], dtype=np.int64)
+        op = ops[m.signal]
+        # A low-rate signal's members count its computations: c = the newest one made by call k.
+        count = (ks - op.phase) // op.rate if op.rate > 1 else ks
+        if op.rate > 1:
+            values = values[op.phase::op.rate]
         if m.role == "position":
             length = next(o.depth for o in program.state_members if o.role == "ring" and o.signal == m.signal) // 2
-            out[m.member] = ((ks + 1) % length)[:, None]
+            out[m.member] = ((count + 1) % length)[:, None]
             continue
         depth = max(m.depth, 1)
         if m.role == "ring":   # mirrored: slots j and j + L both hold the value of slot j mod L
             length = depth // 2
             slots = np.arange(depth) % length
-            idx = ks[:, None] - ((ks[:, None] - slots[None, :]) % length)
+            idx = count[:, None] - ((count[:, None] - slots[None, :]) % length)
+        elif op.rate > 1:      # the newest computation first
+            idx = count[:, None] - np.arange(depth)[None, :]
         else:
             idx = ks[:, None] - np.arange(depth)[None, :]
-        out[m.member] = np.where(idx >= 0, values[np.clip(idx, 0, None)], 0)
+        out[m.member] = np.where(idx >= 0, values[np.clip(idx, 0, None)] if len(values) else 0, 0)
     return out

@@ -81,6 +81,11 @@ class IsrOp:
     coef_table_values: tuple[str, ...]
     doc: tuple[str, ...]
     gate: int = 0     #: memory only: its inputs read as 0 for the first ``gate`` samples after reset
+    rate: int = 1     #: low-rate ops: computed at calls n = phase (mod rate), held in ``history`` between
+    phase: int = 0
+    phase_coefs: tuple[tuple[int, ...], ...] = ()   #: interp: the coefficients of each phase (term order)
+    coef_rows_c: tuple[str, ...] = ()               #: interp: each phase's row of its table, as C
+    history_update: tuple[str, ...] = ()            #: low-rate ops: C statements storing the new value
 
 
 @dataclass(frozen=True)
@@ -108,6 +113,8 @@ class History:
     value: str = ""       #: ring only: the C expression written this sample
     length_c: str = ""    #: ring only: its length as a C literal
     window: str = ""      #: ring only: the pointer to x[n-depth] that the taps read through
+    rate: int = 1         #: a low-rate signal's: it holds computations (the newest at [0], or the
+    #: ring's last slot), written by its op as it computes, not after every op
 
 
 @dataclass(frozen=True)
@@ -157,6 +164,8 @@ class IsrProgram:
     runtime_version_str: str       #: e.g. '1.0.0'
     learn_after: int = 0           #: samples after reset before the memories learn (0: from the start)
     counter_updates: tuple[str, ...] = ()   #: C statements advancing the learning counter
+    rate: int = 1                  #: the low-rate ops' rate divisor (1: none)
+    segments: tuple = ()           #: the ops in order, as ("ops", ops) and ("phases", ((phase, ops), ...)) runs
 
     def op(self, name: str) -> IsrOp:
         for op in self.ops:
@@ -191,21 +200,27 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
 
 
 def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
-                  learn_after: int = 0) -> tuple[tuple[StateMember, ...], int]:
+                  learn_after: int = 0, rate: int = 1) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
         if h.ring:
-            rows.append((h.member, h.ctype, 2 * h.depth, h.signal,
-                         f"{h.signal}[n-1..n-{h.depth}], mirrored ring buffer", "ring"))
+            what = (f"{h.signal}: its last {h.depth} computations" if h.rate > 1
+                    else f"{h.signal}[n-1..n-{h.depth}]")
+            rows.append((h.member, h.ctype, 2 * h.depth, h.signal, f"{what}, mirrored ring buffer", "ring"))
             rows.append((h.position, "int32_t", 0, h.signal, f"{h.member}: slot of {h.signal}[n-{h.depth}]",
                          "position"))
+        elif h.rate > 1:
+            rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}: its last {h.depth} computation(s), "
+                         "the newest first", "history"))
         else:
             rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]", "history"))
     rows += [(op.name, "int64_t", 0, op.name, "integrator state", "integrator") for op in integrators]
     if learn_after:
         rows.append(("learn_n", "int32_t", 0, "", f"samples since reset, up to {learn_after}: the memories "
                      "learn from then on", "counter"))
+    if rate > 1:
+        rows.append(("phase", "int32_t", 0, "", f"n mod {rate}: which low-rate ops this call computes", "phase"))
     if not rows:
         rows = [("unused", "int32_t", 0, "", "no state: C forbids an empty struct", "")]
     rows.sort(key=lambda r: r[1] != "int64_t")   # stable: 64-bit members first
@@ -227,10 +242,18 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     units = _units(drive, fixed)
     word = {op.name: (64 if op.storage_bits == 64 else spec.state_bits) for op in fixed.ops}
 
+    rate = fixed.network.rate
+    low = {op.name for op in fixed.ops if op.rate > 1}
+    # Full-rate signals: the deepest delay read (samples).  Low-rate signals: how many of their
+    # computations are kept, the newest first (a tap rate * j back reads the j-th before the newest;
+    # the op's own recursion, read before it computes, the (j - 1)-th).
     depths: dict[str, int] = {}
     for op in fixed.ops:
         for t in op.taps:
-            if t.delay:
+            if t.signal in low:
+                j = t.delay // rate
+                depths[t.signal] = max(depths.get(t.signal, 0), j if t.signal == op.name else j + 1)
+            elif t.delay:
                 depths[t.signal] = max(depths.get(t.signal, 0), t.delay)
 
     learn_after = max([op.gate for op in fixed.ops if op.kind is OpKind.MEMORY] + [0])
@@ -241,7 +264,11 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             return text
         return f"(s->learn_n >= INT32_C({op.gate}) ? {text} : INT32_C(0))"
 
-    def operand(signal: str, delay: int) -> str:
+    def operand(signal: str, delay: int, reader: str = "") -> str:
+        if signal in low:
+            j = delay // rate - (1 if reader == signal else 0)
+            n = depths[signal]
+            return f"{signal}_w[{n - 1 - j}]" if n > RING_MIN_DEPTH else f"s->{signal}_h[{j}]"
         if delay and depths[signal] > RING_MIN_DEPTH:
             n = depths[signal]
             return f"{signal}_w[{n - delay}]"
@@ -249,11 +276,24 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             return f"s->{signal}_h[{delay - 1}]"
         return f"s->{signal}" if fixed.op(signal).kind is OpKind.INTEGRATOR else signal
 
+    def store(op) -> tuple[str, ...]:
+        """A low-rate op's new value into its history, as it computes (its readers follow it)."""
+        if op.name not in low or op.name not in depths:
+            return ()
+        n = depths[op.name]
+        if n > RING_MIN_DEPTH:
+            r, p_ = f"s->{op.name}_r", f"s->{op.name}_p"
+            return (f"{r}[{p_}] = {op.name};", f"{r}[{p_} + INT32_C({n})] = {op.name};",
+                    f"{p_} = sg_ring_next({p_}, INT32_C({n}));", f"{op.name}_w = &{r}[{p_}];")
+        h = f"s->{op.name}_h"
+        return tuple(f"{h}[{i}] = {h}[{i - 1}];" for i in range(n - 1, 0, -1)) + (f"{h}[0] = {op.name};",)
+
     ops: list[IsrOp] = []
     for op in fixed.ops:
         if not 0 <= op.shift <= MAX_SHIFT or not all(abs(k) <= MAX_SHIFT for k in op.shifts):
             raise AssertionError(f"{op.name}: a shift outside 0..{MAX_SHIFT} reached the lowering")
         table = f"{prefix}_{op.name}_c" if any(not w for w in op.wide) and op.coefs else ""
+        interp = op.kind is OpKind.INTERP
         values: list[str] = []
         terms: list[Term] = []
         for t, c, k, w in zip(op.taps, op.coefs, op.shifts, op.wide):
@@ -261,12 +301,14 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                 continue
             e = op.acc_frac_bits - frac[t.signal] - k
             when = "n" if t.delay == 0 else f"n-{t.delay}"
+            if t.signal in low:
+                when = f"{t.delay // rate} computation(s) back" if t.delay else "newest"
             if w:
                 terms.append(Term(t.signal, t.delay, c, k, True, "sg_add_shl" if k else "sg_add",
                                   operand(t.signal, t.delay) + (f", {k}u" if k else ""),
                                   f"{t.signal}[{when}] ({qformat(64, frac[t.signal])}), added exactly"))
                 continue
-            coef_c = f"{table}[{len(values)}]"
+            coef_c = f"{table}[s->phase][{len(values)}]" if interp else f"{table}[{len(values)}]"
             values.append(_c32(c))
             if k < 0:   # an integrator's input: the product rounded into the accumulator
                 terms.append(Term(t.signal, t.delay, c, k, False, "sg_add",
@@ -274,11 +316,16 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                   f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                                   f"coef {qformat(spec.coef_bits, e)}, product rounded by 2^{-k}"))
                 continue
-            x_c = operand(t.signal, t.delay) if t.signal == op.name else gated(op, operand(t.signal, t.delay))
+            x_c = operand(t.signal, t.delay, op.name) if t.signal == op.name else \
+                gated(op, operand(t.signal, t.delay, op.name))
             terms.append(Term(t.signal, t.delay, c, k, False, "sg_mac_shl" if k else "sg_mac",
                               f"{coef_c}, {x_c}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                               f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else "")))
+        rows_c: tuple[str, ...] = ()
+        if interp:    # the table's rows, one per phase, in term order (zero coefficients dropped alike)
+            keep = [i for i, c in enumerate(op.coefs) if c != 0]
+            rows_c = tuple("{ " + ", ".join(_c32(row[i]) for i in keep) + " }" for row in op.phase_coefs)
         scale, unit = units[op.name]
         w_op = word[op.name]
         doc = [f"{op.name}: {op.label}" + (f" (block {op.block})" if op.block else ""),
@@ -296,6 +343,10 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
         if op.kind is OpKind.INPUT:
             doc.append(f"  ADC code clamped to [{op.lo}, {op.hi}]")
+        if op.rate > 1:
+            doc.append(f"  computed at calls n = {op.phase} (mod {op.rate}), held in between")
+        if interp:
+            doc.append(f"  coefficients by phase (n mod {rate}): row s->phase of {table}")
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
         var = f"s->{op.name}" if op.kind is OpKind.INTEGRATOR else op.name
         wide_limits = (OpKind.INTEGRATOR, OpKind.OUTPUT, OpKind.MEMORY)
@@ -306,7 +357,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          acc_frac_bits=op.acc_frac_bits, bound=op.bound, acc_bound=op.acc_bound,
                          field=op.source if op.kind in (OpKind.INPUT, OpKind.OUTPUT) else "",
                          var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
-                         coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate))
+                         coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
+                         phase=op.phase, phase_coefs=op.phase_coefs, coef_rows_c=rows_c,
+                         history_update=store(op)))
 
     histories = []
     for op in fixed.ops:
@@ -316,15 +369,21 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         wide = op.kind is OpKind.INTEGRATOR
         if d > RING_MIN_DEPTH and not wide:
             histories.append(History(op.name, d, f"{op.name}_r", "int32_t", (), ring=True, position=f"{op.name}_p",
-                                     value=op.name, length_c=f"INT32_C({d})", window=f"{op.name}_w"))
+                                     value=op.name, length_c=f"INT32_C({d})", window=f"{op.name}_w",
+                                     rate=op.rate))
+            continue
+        if op.rate > 1:
+            histories.append(History(op.name, d, f"{op.name}_h", "int32_t", (), rate=op.rate))
             continue
         member = f"{op.name}_h"
         updates = [(f"s->{member}[{i}]", f"s->{member}[{i - 1}]") for i in range(d - 1, 0, -1)]
         updates.append((f"s->{member}[0]", f"s->{op.name}" if wide else op.name))
         histories.append(History(op.name, d, member, "int64_t" if wide else "int32_t", tuple(updates)))
     integrators = tuple(o for o in ops if o.kind == "integrator")
-    members, state_bytes = _state_layout(histories, integrators, learn_after)
+    members, state_bytes = _state_layout(histories, integrators, learn_after, rate)
     counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",) if learn_after else ()
+    if rate > 1:
+        counter_updates += (f"s->phase = sg_ring_next(s->phase, INT32_C({rate}));",)
     ring_bytes = sum(m.bytes for m in members if m.role in ("ring", "position"))
 
     formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
@@ -359,4 +418,26 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       runtime_version_c="{}L".format(RUNTIME_VERSION[0] * 10000 + RUNTIME_VERSION[1] * 100
                                                      + RUNTIME_VERSION[2]),
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
-                      learn_after=learn_after, counter_updates=counter_updates)
+                      learn_after=learn_after, counter_updates=counter_updates, rate=rate,
+                      segments=_segments(ops))
+
+
+def _segments(ops: list[IsrOp]) -> tuple:
+    """The ops as runs: full-rate ones in order, and each run of low-rate ones as its phases in order
+    (one ``switch`` on the phase counter in C); a run whose phases fall back starts a new one."""
+    out: list = []
+    for op in ops:
+        if op.rate == 1:
+            if not out or out[-1][0] != "ops":
+                out.append(("ops", []))
+            out[-1][1].append(op)
+            continue
+        if not out or out[-1][0] != "phases" or out[-1][1][-1][0] > op.phase:
+            out.append(("phases", []))
+        groups = out[-1][1]
+        if groups and groups[-1][0] == op.phase:
+            groups[-1][1].append(op)
+        else:
+            groups.append((op.phase, [op]))
+    return tuple((kind, tuple(items) if kind == "ops" else tuple((p, tuple(g)) for p, g in items))
+                 for kind, items in out)

@@ -10,6 +10,14 @@ node, and that bound is attained by the input ``s[n] = B sign(h[N - n])``.
 Summing over sources gives a bound that holds for *every* input sequence in
 range.
 
+Low-rate ops (``Network.rate`` > 1) compute, at each of their calls, a sample
+of the time-invariant network in which every op runs every sample and each
+tap reads :meth:`Network.as_of_delay` back (the delays counted from the
+period's first call), so their bounds are that network's.  An INTERP op
+(a low-rate signal interpolated to the full rate, with per-phase
+coefficients) is not time-invariant: like a memory it is a *source*, bounded
+by the triangle inequality on its inputs' bounds.
+
 The impulse responses are computed by running the network (scipy's
 ``lfilter``, float64) for ``L`` samples, with ``L`` chosen so the slowest mode
 has decayed by 1e-20; the remaining tail is bounded geometrically from the
@@ -26,7 +34,7 @@ from scipy.signal import lfilter, oaconvolve
 from ..errors import RealizationError
 from .network import Network, Op, OpKind
 
-__all__ = ["Source", "impulse_l1", "response_length", "simulate_impulses"]
+__all__ = ["Source", "SOURCE_KINDS", "impulse_l1", "response_length", "simulate_impulses"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +52,9 @@ def _radius(op: Op, coefs: tuple[float, ...]) -> float:
     return float(np.max(np.abs(np.roots(den)))) if len(den) > 1 else 0.0
 
 
+#: Ops whose value enters the bounds as a source of its own (with its own bound), not as a linear node.
+SOURCE_KINDS = (OpKind.INPUT, OpKind.INTEGRATOR, OpKind.MEMORY, OpKind.INTERP)
+
 #: Longest impulse response computed (samples); a slower network is refused.
 MAX_LENGTH = 1 << 22
 
@@ -52,7 +63,7 @@ def downstream(net: Network, src: Source) -> set[str]:
     """The ops an impulse at ``src`` reaches (its own op included)."""
     live = {src.op}
     for op in net.ops:
-        if op.kind in (OpKind.INPUT, OpKind.INTEGRATOR, OpKind.MEMORY):
+        if op.kind in SOURCE_KINDS:
             continue
         if any(t.signal in live for t in op.taps if t.signal != op.name):
             live.add(op.name)
@@ -107,17 +118,19 @@ def simulate_impulses(net: Network, coefs: dict[str, tuple[float, ...]], src: So
         if op.name not in live:
             signals[op.name] = zero
             continue
-        if op.kind in (OpKind.INPUT, OpKind.INTEGRATOR, OpKind.MEMORY):
+        if op.kind in SOURCE_KINDS:
             signals[op.name] = impulse      # the source's own value (a noise source is a linear node)
             continue
         noisy = src == Source(op.name, "noise")
         u = np.zeros(length)
         fir: dict[str, np.ndarray] = {}
-        for tap, c in zip(op.taps, coefs[op.name]):
+        delays = [net.as_of_delay(op, t) for t in op.taps]
+        for tap, delay, c in zip(op.taps, delays, coefs[op.name]):
             if tap.signal == op.name or tap.signal not in live:
                 continue
-            b = fir.setdefault(tap.signal, np.zeros(max(t.delay for t in op.taps if t.signal == tap.signal) + 1))
-            b[tap.delay] += c
+            b = fir.setdefault(tap.signal, np.zeros(max(d for t, d in zip(op.taps, delays)
+                                                        if t.signal == tap.signal) + 1))
+            b[delay] += c
         for signal, b in fir.items():   # the taps on one signal as one FIR (a 157-tap split filter)
             x = signals[signal]
             if len(b) > 32:

@@ -28,6 +28,8 @@ has one: one op of direct taps on the input's history):
   each clamped to the anti-windup limit (an integrator has an unbounded l1
   norm otherwise); the PID's ``r / (z - 1)`` is a chain of one.
 
+* low-rate ops (``Network.rate`` > 1) and INTERP ops: see :class:`Network`;
+
 * a one-revolution memory (:class:`codegen.design.learning.Memory`) is one
   MEMORY op, ``M[n] = clamp(sum_j learn_j x[n-j] + sum_l q_l M[n-N+hq-l])``,
   clamped to its limit: its recursion has Q(1) = 1, a pole at every
@@ -59,6 +61,7 @@ class OpKind(enum.Enum):
     SECTION = "section"        #: direct-form-I section (or a plain gain), rounded once
     INTEGRATOR = "integrator"  #: clamped accumulator I[n] = clamp(I[n-1] + sum c x)
     MEMORY = "memory"          #: clamped recursion over a revolution M[n] = clamp(sum c x + sum q M[n-d])
+    INTERP = "interp"          #: a low-rate signal interpolated to the full rate: coefficients per phase
     OUTPUT = "output"          #: sum of block outputs, rounded and saturated to the DAC
 
 
@@ -92,6 +95,9 @@ class Op:
     clamp: float | None = None
     source: str = ""
     gate: int = 0    #: MEMORY only: its taps on other ops count from this sample after reset on
+    rate: int = 1    #: 1, or the network's rate divisor R: computed at calls n = phase (mod R), held between
+    phase: int = 0
+    phase_coefs: tuple[tuple[float, ...], ...] = ()   #: INTERP only: the coefficients at call n, row n mod R
 
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
@@ -109,21 +115,57 @@ class Op:
 
 @dataclass(frozen=True)
 class Network:
+    """The ops in the order the ISR runs them.
+
+    ``rate`` > 1: the ops with ``op.rate == rate`` (*low-rate* ops) run only at
+    calls ``n = op.phase (mod rate)`` and hold their value in between.  A tap on
+    a low-rate signal reads its history of computations, ``delay / rate`` of them
+    back from the latest one made so far (so the op's own recursion, read
+    before it computes, reaches one computation less far); its delay is a
+    multiple of ``rate``, and only ops after it (and itself) read it.  A
+    low-rate op reads a full-rate signal ``delay >= phase`` samples back, and
+    full-rate ops read low-rate signals only through an INTERP op.
+    """
+
     ops: tuple[Op, ...]
     fs_hz: float
     adc_bits: int
     dac_bits: dict[str, int]
+    rate: int = 1
 
     def __post_init__(self) -> None:
-        seen: set[str] = set()
+        seen: dict[str, Op] = {}
         for op in self.ops:
+            if op.rate not in (1, self.rate) or not 0 <= op.phase < op.rate:
+                raise ValueError(f"op {op.name}: rate {op.rate}, phase {op.phase} in a network of rate {self.rate}")
+            if (op.kind is OpKind.INTERP) != bool(op.phase_coefs) or (
+                    op.phase_coefs and (op.rate != 1 or len(op.phase_coefs) != self.rate
+                                        or any(len(row) != len(op.taps) for row in op.phase_coefs))):
+                raise ValueError(f"op {op.name}: an INTERP op is full-rate with one row of coefficients per phase")
             for tap in op.taps:
+                src = op if tap.signal == op.name else seen.get(tap.signal)
                 if tap.signal == op.name:
-                    if tap.delay < 1:
+                    if tap.delay < max(1, op.rate):
                         raise ValueError(f"op {op.name} reads itself without delay")
-                elif tap.signal not in seen:
+                elif src is None:
                     raise ValueError(f"op {op.name} reads {tap.signal} before it is computed")
-            seen.add(op.name)
+                if src.rate > 1 and (tap.delay % src.rate or (op.rate == 1 and op.kind is not OpKind.INTERP)):
+                    raise ValueError(f"op {op.name} reads the low-rate {tap.signal} {tap.delay} samples back")
+                if op.rate > 1 and src.rate == 1 and tap.delay < op.phase:
+                    raise ValueError(f"op {op.name} (phase {op.phase}) reads {tap.signal} only {tap.delay} back")
+            seen[op.name] = op
+
+    def as_of_delay(self, op: Op, tap: Tap) -> int:
+        """How far back ``tap`` reads, counted from the call at which ``op``'s period starts (phase 0):
+        the delay of the time-invariant network whose samples the low-rate ops compute (the
+        worst-case bounds are that network's).  Full-rate ops: the tap's delay."""
+        if op.rate == 1 or tap.signal == op.name:
+            return tap.delay
+        src = self.op(tap.signal)
+        if src.rate == 1:
+            return tap.delay - op.phase
+        late = src.phase > op.phase      # not computed yet in this period: the previous period's
+        return tap.delay + (op.rate if late else 0)
 
     def op(self, name: str) -> Op:
         for op in self.ops:

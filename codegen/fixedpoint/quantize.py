@@ -24,6 +24,12 @@ Formats, op by op, from the worst-case bounds of
   bit lost in an integrator's increments would be integrated), clamped to its
   anti-windup limit; one op reads it, rounding it once to an int32 signal.
 * OUTPUT: the DAC code, f = dac_bits - 1, saturated to the DAC range.
+* INTERP: a section with one coefficient per tap and phase, all of a tap's
+  phases at one exponent (the shift is code, the coefficient a table entry);
+  its inputs are memories, and its bound the triangle inequality on their
+  clamps (it is a source of the bounds, :mod:`codegen.fixedpoint.bounds`).
+* Low-rate ops are quantised as any other: their bounds are those of the
+  time-invariant network they sample.
 
 The proof: with the formats fixed and the coefficients quantised, the bounds
 are recomputed *with the quantised coefficients and every rounding error as
@@ -88,6 +94,9 @@ class FixedOp:
     acc_bound: int = 0
     real_bound: float = 0.0
     gate: int = 0
+    rate: int = 1
+    phase: int = 0
+    phase_coefs: tuple[tuple[int, ...], ...] = ()   #: INTERP: the integer coefficients of each phase
 
     @property
     def shift(self) -> int:
@@ -142,17 +151,32 @@ class _Planner:
         self.err = max(abs(e) for e in rounding_error_range(spec.rounding))
 
     # ------------------------------------------------------------------ bounds
-    def value_sources(self) -> list[tuple[Source, float]]:
+    def value_sources(self, fixed: dict[str, FixedOp] | None = None) -> list[tuple[Source, float]]:
         out = []
         for op in self.net.ops:
             if op.kind is OpKind.INPUT:
                 out.append((Source(op.name, "value"), 1.0))
             elif op.kind in (OpKind.INTEGRATOR, OpKind.MEMORY):
                 out.append((Source(op.name, "value"), float(op.clamp)))
+            elif op.kind is OpKind.INTERP:
+                bound = (fixed[op.name].bound * 2.0 ** -fixed[op.name].frac_bits if fixed is not None
+                         else self.interp_bound(op))
+                out.append((Source(op.name, "value"), bound))
         return out
 
-    def bounds(self, coefs: dict[str, tuple[float, ...]], noise: dict[str, float]) -> dict[str, float]:
-        sources = self.value_sources() + [(Source(n, "noise"), b) for n, b in noise.items()]
+    def interp_bound(self, op: Op) -> float:
+        """max over phases of sum |c| * clamp of the memory each tap reads (normalised units)."""
+        clamps = []
+        for t in op.taps:
+            src = self.net.op(t.signal)
+            if src.kind is not OpKind.MEMORY:
+                raise RealizationError(f"{op.name}: an interpolation may only read memories, not {t.signal}")
+            clamps.append(float(src.clamp))
+        return max(sum(abs(c) * b for c, b in zip(row, clamps)) for row in op.phase_coefs)
+
+    def bounds(self, coefs: dict[str, tuple[float, ...]], noise: dict[str, float],
+               fixed: dict[str, FixedOp] | None = None) -> dict[str, float]:
+        sources = self.value_sources(fixed) + [(Source(n, "noise"), b) for n, b in noise.items()]
         l1 = impulse_l1(self.net, coefs, [s for s, _ in sources])
         return {op.name: sum(l1[s][op.name] * b for s, b in sources) * (1.0 + L1_SAFETY)
                 for op in self.net.ops if op.kind in (OpKind.SECTION, OpKind.OUTPUT)}
@@ -176,7 +200,7 @@ class _Planner:
                           else net.op(n).coefs) for n, f in fixed.items()}
             noise = {n: self.err * 2.0 ** -f.frac_bits for n, f in fixed.items()
                      if f.kind is OpKind.SECTION and f.shift > 0}
-            proven = self.bounds(qcoefs, noise)
+            proven = self.bounds(qcoefs, noise, fixed)
             over = [n for n, f in fixed.items() if f.kind is OpKind.SECTION
                     and math.ceil(proven[n] * 2.0 ** f.frac_bits) + 1 > self.smax]
             if not over:
@@ -258,6 +282,33 @@ class _Planner:
         return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
                        tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, -clamp, clamp, bound=clamp,
                        gate=op.gate)
+
+    def _interp(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
+        """An interpolation: its format from its bound (plus a rounding LSB), one exponent per tap over
+        its phases, 31 guard bits in the accumulator while the worst case fits it."""
+        f_out = self._frac_for(self.interp_bound(op)) - self.spec.headroom_bits
+        f_acc = f_out + 31
+        while f_acc >= f_out:
+            ints, shifts, table = [], [], []
+            for i, t in enumerate(op.taps):
+                c_max = max(abs(row[i]) for row in op.phase_coefs)
+                _, k = self._tap(c_max, frac[t.signal], f_acc)
+                shifts.append(k)
+                e = f_acc - frac[t.signal] - k
+                table.append([_qround(row[i] * 2.0 ** e) for row in op.phase_coefs])
+            rows = tuple(tuple(col[q] for col in table) for q in range(len(op.phase_coefs)))
+            worst = max(self._acc_worst(list(r), shifts, [bounds[t.signal] for t in op.taps], f_acc - f_out)
+                        for r in rows)
+            if worst <= self.amax and all(abs(c) <= self.cmax for r in rows for c in r):
+                ints = [max((r[i] for r in rows), key=abs) for i in range(len(op.taps))]
+                value = max(self._acc_worst(list(r), shifts, [bounds[t.signal] for t in op.taps], 0)
+                            for r in rows) >> (f_acc - f_out)
+                return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
+                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None,
+                               bound=value + 1, phase_coefs=rows)
+            f_acc -= 1
+        raise RealizationError(f"{op.name}: the interpolation's accumulator cannot hold its sum within "
+                               f"fixed_point.acc_bits = {self.spec.acc_bits}")
 
     def _chains(self) -> list[list[Op]]:
         """Integrators grouped by wide (int64) taps between them: one format per group."""
@@ -361,6 +412,10 @@ class _Planner:
                 fixed[op.name] = self._memory(op, frac, bounds)
                 frac[op.name] = fixed[op.name].frac_bits
                 bounds[op.name] = fixed[op.name].bound
+            elif op.kind is OpKind.INTERP:
+                fixed[op.name] = self._interp(op, frac, bounds)
+                frac[op.name] = fixed[op.name].frac_bits
+                bounds[op.name] = self.smax
             elif op.kind is OpKind.SECTION:
                 src = [fixed[t.signal] for t in op.taps if net.op(t.signal).kind is OpKind.INTEGRATOR]
                 fixed[op.name] = self._wide_section(op, frac, src[0]) if src else self._section(op, frac, bounds)
@@ -368,7 +423,7 @@ class _Planner:
                 bounds[op.name] = self.smax
             elif op.kind is OpKind.OUTPUT:
                 fixed[op.name] = self._output(op, frac, bounds)
-        return {op.name: fixed[op.name] for op in net.ops}
+        return {op.name: replace(fixed[op.name], rate=op.rate, phase=op.phase) for op in net.ops}
 
     # ------------------------------------------------------------------ proof
     def _finish(self, fixed: dict[str, FixedOp], proven: dict[str, float]) -> dict[str, FixedOp]:
@@ -379,11 +434,17 @@ class _Planner:
             if f.kind in (OpKind.SECTION, OpKind.OUTPUT):
                 real = proven[op.name]
                 bound = math.ceil(real * 2.0 ** f.frac_bits) + 1
+            elif f.kind is OpKind.INTERP:   # the triangle inequality on its inputs, each phase, then rounded
+                worst = max(self._acc_worst(list(r), list(f.shifts), [bounds[t.signal] for t in f.taps], 0)
+                            for r in f.phase_coefs)
+                bound = (worst >> f.shift) + 1
+                real = bound * 2.0 ** -f.frac_bits
             else:
                 bound = f.bound
                 real = bound * 2.0 ** -f.frac_bits
             bounds[op.name] = bound
             acc = 0
+            # an INTERP's coefs are each tap's largest over the phases: its worst case
             for t, c, k, w in zip(f.taps, f.coefs, f.shifts, f.wide):
                 tap_bound = bound if t.signal == op.name else bounds[t.signal]
                 acc += _term_bound(1 if w else c, k, tap_bound)
@@ -400,7 +461,7 @@ class _Planner:
             need = math.ceil(math.log2(acc + 1)) + 1 - self.spec.acc_bits
             raise RealizationError(f"{where}: its accumulator can reach {acc:.3e}, {need} bit(s) more than fixed_point."
                                    f"acc_bits = {self.spec.acc_bits}")
-        if f.kind is OpKind.SECTION and bound > self.smax:
+        if f.kind in (OpKind.SECTION, OpKind.INTERP) and bound > self.smax:
             need = math.ceil(math.log2(bound + 1)) + 1 - self.spec.state_bits
             raise RealizationError(f"{where}: its worst-case value needs {need} bit(s) more than fixed_point."
                                    f"state_bits = {self.spec.state_bits}")
@@ -486,7 +547,7 @@ def _error_bound_lsb(net: Network, fixed: dict[str, FixedOp], frac: dict[str, in
             hf = simulate_impulses(net, fcoefs, src, length)
             for out in outputs:
                 total[out.source] += float(np.sum(np.abs(hq[out.name] - hf[out.name]))) * 2.0 ** fixed[out.name].frac_bits
-        elif op.kind is OpKind.SECTION and fixed[op.name].shift > 0:
+        elif op.kind in (OpKind.SECTION, OpKind.INTERP) and fixed[op.name].shift > 0:
             src = Source(op.name, "noise")
             h = simulate_impulses(net, qcoefs, src, response_length(net, qcoefs, src)[0])
             scale = err * 2.0 ** -fixed[op.name].frac_bits
