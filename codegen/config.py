@@ -277,14 +277,16 @@ def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
 
 
 def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
-    nyquist = fs / 2
+    decimation = t.take_int("decimation", 1, lo=1, hi=64)
+    rate = fs / decimation
     method = t.take_enum("method", ZpetcMethod, ZpetcMethod.ZPETC)
     gain = t.take_float("learning_gain", 1.0, positive=True, hi=2.0)
     cutoffs = {}
     for key, default in (("memory_cutoff_hz", 5000.0), ("vcm_cutoff_hz", 1500.0)):
         value = t.take_float(key, default, positive=True)
-        if value >= nyquist / 2:
-            raise ConfigError(t.field(key), value, f"must be below a quarter of the sample rate ({nyquist / 2:g} Hz): "
+        if value >= rate / 4:
+            where = "the sample rate" if decimation == 1 else f"the learning's rate (fs / decimation = {rate:g} Hz)"
+            raise ConfigError(t.field(key), value, f"must be below a quarter of {where}, {rate / 4:g} Hz: "
                               "the zero-phase filter needs at least a few taps per period")
         cutoffs[key] = value
     limit = t.take_float("memory_limit", 1.0, positive=True, hi=4.0)
@@ -307,11 +309,14 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
     if n < 16:
         raise ConfigError("drive.spindle_rpm", rpm, f"one revolution is only {per_rev:.4g} samples; the memory "
                           "of controller.zpetc needs at least 16")
+    if n % decimation or n // decimation < 16:
+        raise ConfigError(t.field("decimation"), decimation, f"one revolution is {n} samples: the learning at "
+                          "fs / decimation needs a whole number of memory slots per revolution, at least 16")
     return ZpetcSpec(method=method, learning_gain=gain, memory_cutoff_hz=cutoffs["memory_cutoff_hz"],
                      vcm_cutoff_hz=cutoffs["vcm_cutoff_hz"], memory_limit=limit, oscillatory_radius=radius,
                      oscillatory_angle_deg=angle, ram_budget_bytes=budget, samples_per_revolution=int(n),
                      learn_after_revolutions=learn_after, vcm_model_order=orders["vcm"],
-                     pzt_model_order=orders["pzt"])
+                     pzt_model_order=orders["pzt"], decimation=decimation)
 
 
 def _robust(t: Table, fs: float) -> RobustSpec:

@@ -308,7 +308,11 @@ class ZpetcSpec:
     after reset (the loop's start-up transient is not periodic).
     ``vcm_model_order`` and ``pzt_model_order`` (0: the full closed loop)
     are the orders of the reduced models of the paths' closed loops that the
-    ZPETC inverts.
+    ZPETC inverts.  With ``decimation`` R > 1 the learning (the filters, the
+    inverses and the memories) runs at fs / R, on the closed loops as it sees
+    them there (:mod:`codegen.design.lifting`), and its output is interpolated
+    to the full rate; ``memory_cutoff_hz`` and ``vcm_cutoff_hz`` are then below
+    fs / 4R, and a revolution is N / R memory slots.
     """
 
     method: ZpetcMethod
@@ -323,6 +327,12 @@ class ZpetcSpec:
     learn_after_revolutions: int = 0
     vcm_model_order: int = 0
     pzt_model_order: int = 0
+    decimation: int = 1
+
+    @property
+    def slots_per_revolution(self) -> int:
+        """Memory slots per revolution: one per learning sample."""
+        return self.samples_per_revolution // self.decimation
 
     def model_order(self, actuator: str) -> int:
         return self.vcm_model_order if actuator == "vcm" else self.pzt_model_order

@@ -20,22 +20,22 @@ def paths(built):
 
 
 @pytest.mark.parametrize("actuator", ["vcm", "pzt"])
-@pytest.mark.parametrize("r", [1, 4, 10])
-def test_the_lifted_loop_is_the_interpolated_loop_subsampled(paths, actuator, r):
-    """A low-rate input, linearly interpolated to the full rate, through the full-rate loop and taken
-    every R samples, is the lifted loop's response to it (a random input: every phase at once)."""
+@pytest.mark.parametrize("r, phase", [(1, 0), (4, 0), (10, 0), (4, 1), (6, 3), (10, 5)])
+def test_the_lifted_loop_is_the_interpolated_loop_subsampled(paths, actuator, r, phase):
+    """A low-rate input changing at calls mR + phase, linearly interpolated to the full rate, through
+    the full-rate loop and taken at calls mR, is the lifted loop's response to it (a random input)."""
     g = paths[actuator]
     m = 400
     v = np.random.default_rng(5).standard_normal(m)
-    u = np.zeros(m * r)          # u[mR + q] = ((q + 1) v[m] + (R - 1 - q) v[m - 1]) / R
+    u = np.zeros(m * r + phase)   # u[mR + p + q] = ((q + 1) v[m] + (R - 1 - q) v[m - 1]) / R
     for q in range(r):
-        u[q::r] = ((q + 1) * v + (r - 1 - q) * np.concatenate([[0.0], v[:-1]])) / r
+        u[phase + q::r][:m] = ((q + 1) * v + (r - 1 - q) * np.concatenate([[0.0], v[:-1]])) / r
     s = zpk_ss(g)
     full = dlsim((s.A, s.B, s.C, s.D, g.dt), u)[1][:, 0]
-    low = lifted(g, r)
+    low = lifted(g, r, phase=phase)
     assert math.isclose(low.dt, r * g.dt)
     got = dlsim((low.A, low.B, low.C, low.D, low.dt), v)[1][:, 0]
-    assert np.allclose(got, full[::r], rtol=0, atol=1e-10 * np.max(np.abs(full)))
+    assert np.allclose(got, full[: m * r: r], rtol=0, atol=1e-10 * np.max(np.abs(full)))
 
 
 @pytest.mark.parametrize("r", [2, 4, 10])
@@ -56,6 +56,8 @@ def test_interpolation_keeps_the_pzt_paths_double_zero_at_one(built, paths, r):
     assert near[0] <= 1e-9 and near[1] > 1e-3
 
 
-def test_a_rate_divisor_below_one_is_refused(paths):
+def test_a_rate_divisor_below_one_or_a_phase_outside_the_period_is_refused(paths):
     with pytest.raises(ValueError, match="at least 1"):
         lifted(paths["vcm"], 0)
+    with pytest.raises(ValueError, match="phase in 0..3"):
+        lifted(paths["vcm"], 4, phase=4)

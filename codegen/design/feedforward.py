@@ -9,6 +9,11 @@ Signal flow it adds (``e`` is the signal the feedback read: ``error``, or the
     vcm_in    = e + vcm_memory_read                  pzt_in    = e + pzt_memory_read  (a revolution later)
     vcm      += C1v vcm_in                           pzt      += C1m pzt_in      (the feedback, unchanged)
 
+With ``controller.zpetc.decimation`` R > 1, everything from ``ff_error`` to the
+memories runs at fs / R (the blocks' ``fs_hz``) on the loops lifted to that
+rate (:mod:`codegen.design.lifting`), and each memory's read is its linear
+interpolation back to the full rate.
+
 The feedback blocks, their margins and the robustness figures are those of
 the design underneath: the feed-forward sits outside the loop (the memory
 is read one revolution late), and the learning's own stability is the
@@ -22,6 +27,7 @@ from ..spec import DriveSpec
 from .blocks import Branch, DiscreteBlock
 from ..lti import Zpk
 from .learning import design_memories
+from .lifting import lifted_zpk
 from .model import Controller, Design
 from .zpetc import closed_loop_paths, invert_path
 
@@ -38,19 +44,24 @@ def add_zpetc(base: Design, drive: DriveSpec) -> Design:
     if fb["pzt"].input != source:
         raise AssertionError("the VCM and PZT feedback read different signals")
     paths = closed_loop_paths((fb["vcm"], base.plants.vcm), (fb["pzt"], base.plants.pzt), drive.computation_delay)
+    rate = spec.decimation
+    fs = drive.sample_rate_hz / rate      # the learning's rate
+    # The calls (mod R) at which each memory is written: apart, so no call computes both.
+    phases = {"vcm": 0, "pzt": rate // 2 if rate >= 3 else 0}
+    if rate > 1:     # the loops as the learning sees them at fs / R: interpolated in, subsampled out
+        paths = {a: lifted_zpk(g, rate, a, phase=phases[a]) for a, (g, _) in paths.items()}
     inverses = {a: invert_path(a, *paths[a][:1], spec, allowed, zpk_error=paths[a][1])
                 for a, allowed in (("vcm", 0), ("pzt", 2))}
     memories, prefilter, shares, report = design_memories(spec, inverses["vcm"], inverses["pzt"], source,
-                                                          drive.sample_rate_hz, drive.adc.full_scale_m,
-                                                          drive.spindle_rpm)
+                                                          fs, drive.adc.full_scale_m, drive.spindle_rpm, phases)
 
-    error_fir = DiscreteBlock(name="ff_error", kind="fir", input=source, output="ff_error", fs_hz=drive.sample_rate_hz,
-                              branches=(Branch(Zpk.of([], [], 1.0, 1.0 / drive.sample_rate_hz)),), clamp=0.0,
+    error_fir = DiscreteBlock(name="ff_error", kind="fir", input=source, output="ff_error", fs_hz=fs,
+                              branches=(Branch(Zpk.of([], [], 1.0, 1.0 / fs)),), clamp=0.0,
                               method=None, params={"taps": len(prefilter), "prefilter": "learning filter Q Q'"},
                               prefilter=tuple(float(v) for v in prefilter))
     zpetc_blocks = (error_fir,) + tuple(
         DiscreteBlock(name=f"{a}_zpetc", kind=spec.method.value, input="ff_error", output=f"{a}_zpetc",
-                      fs_hz=drive.sample_rate_hz, branches=(Branch(inv.causal),), clamp=0.0, method=None,
+                      fs_hz=fs, branches=(Branch(inv.causal),), clamp=0.0, method=None,
                       params=inv.as_json(), prefilter=tuple(float(v) for v in shares[a]))
         for a, inv in inverses.items())
     blocks: list[DiscreteBlock] = []

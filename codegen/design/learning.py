@@ -90,7 +90,13 @@ class Memory:
     ``hq = (len(q) - 1) / 2``, ``x`` the path's ZPETC output (so ``learn =
     (k,)``): slot n holds the phase ``n - lag`` (the preview plus half of each
     FIR before it, ``Q Q'`` and the share).  ``read`` is the signal ``M[n - (N -
-    lag)]``: the phase n, a revolution back.
+    lag)]``: the phase n, a revolution back.  At a learning rate fs / R
+    (``rate`` = R) n counts the memory's writes, one per R samples, and ``lag``
+    includes one write more: the memory takes ``x`` of the previous learning
+    sample (the inverse finishes later in the period than the memory runs,
+    :func:`codegen.fixedpoint.network.realize`); ``read`` is then ``M`` linearly
+    interpolated to the full rate between ``M[n - (N - lag)]`` and the write
+    before it.
     """
 
     name: str
@@ -102,6 +108,8 @@ class Memory:
     lag: int
     clamp_m: float
     gate: int = 0     #: samples after reset before the memory learns (its increment is 0 until then)
+    rate: int = 1     #: > 1: the memory is written every rate-th sample, its period and lag count those
+    phase: int = 0    #: ... at the calls n = phase (mod rate)
 
     @property
     def half_q(self) -> int:
@@ -170,7 +178,8 @@ def _response(taps: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 
 def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source: str, fs: float,
-                    adc_full_scale_m: float, rpm: float) -> tuple[tuple[Memory, Memory], np.ndarray,
+                    adc_full_scale_m: float, rpm: float,
+                    phases: dict[str, int] | None = None) -> tuple[tuple[Memory, Memory], np.ndarray,
                                                                   dict[str, np.ndarray], dict]:
     """Both memories, the error's FIR ``Q Q'`` and each path's share of the band
     (the FIR its ZPETC block runs first: F or R), each centred on its middle
@@ -183,7 +192,8 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     DesignError
         When the learning does not converge (``|Q (1 - k Q' H)| >= 0.95`` somewhere).
     """
-    n = spec.samples_per_revolution
+    n = spec.slots_per_revolution
+    rate = spec.decimation
     lf = herrmann_order(1, spec.vcm_cutoff_hz, fs)
     f, r = split_taps(lf)
     shares = {"vcm": f, "pzt": r}
@@ -196,7 +206,7 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     memories = []
     for inv in (vcm, pzt):
         filters = (len(prefilter) - 1) // 2 + (len(shares[inv.actuator]) - 1) // 2
-        lag = inv.preview + filters
+        lag = inv.preview + filters + (1 if rate > 1 else 0)
         if n - lag < 1 or n - (len(q) - 1) < 1:     # the read, and the Q recursion's newest tap
             raise ConfigError("drive.spindle_rpm", rpm,
                               f"the {inv.actuator} feed-forward needs {max(lag, len(q) - 1)} samples ahead (preview "
@@ -205,11 +215,16 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         memories.append(Memory(name=f"{inv.actuator}_memory", source=f"{inv.actuator}_zpetc",
                                read=f"{inv.actuator}_memory_read", period=n, learn=(k,),
                                q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
-                               gate=spec.learn_after_revolutions * n))
+                               gate=spec.learn_after_revolutions * spec.samples_per_revolution, rate=rate,
+                               phase=(phases or {}).get(inv.actuator, 0)))
     # Two memories, the error history the FIR reads and that of the shares, each a mirrored ring
-    # (twice its length, codegen/lower.py) with its write slot.
-    ram = 4 * (sum(2 * m.depth + 1 for m in memories) + 2 * (len(prefilter) - 1) + 1
-               + 2 * (max(len(v) for v in shares.values()) - 1) + 1)
+    # (twice its length, codegen/lower.py) with its write slot when deeper than 8 (lower.RING_MIN_DEPTH;
+    # shallower ones are shift registers).  At fs / R the error's history is the full-rate one, R
+    # samples per tap, and the shares read the low-rate Q Q' output, newest included.
+    def ring(depth: int) -> int:
+        return 2 * depth + 1 if depth > 8 else 0
+    share_depth = max(len(v) for v in shares.values()) - (1 if rate == 1 else 0)
+    ram = 4 * (sum(ring(m.depth) for m in memories) + ring((len(prefilter) - 1) * rate) + ring(share_depth))
     if ram > spec.ram_budget_bytes:
         raise ConfigError("controller.zpetc.ram_budget_bytes", spec.ram_budget_bytes,
                           f"the memories need {ram} bytes ({n} samples per revolution, two paths, plus the "
@@ -248,9 +263,12 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
                           f"loop){rival}")
     spindle = rpm / 60.0
     report = {
-        "samples_per_revolution": n,
+        "samples_per_revolution": spec.samples_per_revolution,
+        "decimation": rate,
+        "learning_rate_hz": fs,
+        "slots_per_revolution": n,
         "revolution_s": n / fs,
-        "fractional_revolution": fs * 60.0 / rpm - n,
+        "fractional_revolution": fs * rate * 60.0 / rpm - spec.samples_per_revolution,
         "learning_gain": k,
         "vcm_share": {"herrmann_k": 1, "herrmann_l": lf, "taps": len(f), "cutoff_hz": spec.vcm_cutoff_hz},
         "pzt_share_taps": len(r),
@@ -268,7 +286,8 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         "residual_factor_harmonics": {f"{m * spindle:g} Hz": float(left[m - 1]) for m in (1, 2, 3, 4, 10, 20)
                                       if m - 1 < len(left)},
         "memory_lag_samples": {m.name: m.lag for m in memories},
-        "learn_after_samples": spec.learn_after_revolutions * n,
+        "memory_phase": {m.name: m.phase for m in memories},
+        "learn_after_samples": spec.learn_after_revolutions * spec.samples_per_revolution,
         "memory_bytes": ram,
         "ram_budget_bytes": spec.ram_budget_bytes,
         "memory_limit_m": spec.memory_limit * adc_full_scale_m,

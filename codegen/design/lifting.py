@@ -60,13 +60,18 @@ def interpolating_boxcar(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndar
     return a2, b2, c2, d / r
 
 
-def lifted(g: Zpk, r: int, hold: bool = False) -> ct.StateSpace:
+def lifted(g: Zpk, r: int, hold: bool = False, phase: int = 0) -> ct.StateSpace:
     """The loop ``v -> y`` at ``fs / r`` (module doc), as a state space with sample time ``r`` times ``g``'s.
 
+    ``phase`` p: the low-rate value changes at calls ``jR + p`` (its memory is written
+    there) while the error is still taken at calls ``jR``: the error sample ``y[m]``
+    then falls ``R - p`` calls into the hold of ``v[m - 1]``,
+    ``y[m] = C A^(R-p) s[m-1] + C sum_{j<R-p} A^(R-p-1-j) B v[m-1]``, one low-rate
+    delay and an output offset (realised with the previous output as an extra state).
     ``hold=True`` lifts a plain zero-order hold instead of the interpolation (for comparison).
     """
-    if r < 1:
-        raise ValueError(f"the rate divisor must be at least 1, not {r}")
+    if r < 1 or not 0 <= phase < r:
+        raise ValueError(f"the rate divisor must be at least 1 and the phase in 0..{r - 1}, not {r} and {phase}")
     s = zpk_ss(g)
     a, b, c, d = (np.asarray(x, dtype=float) for x in (s.A, s.B, s.C, s.D))
     if not hold:
@@ -75,10 +80,21 @@ def lifted(g: Zpk, r: int, hold: bool = False) -> ct.StateSpace:
     for _ in range(r):
         powers.append(powers[-1] @ a)
     b_r = sum(powers[r - 1 - j] @ b for j in range(r))
-    return ct.ss(powers[r], b_r, c, d, dt=r * g.dt)
+    if phase == 0:
+        return ct.ss(powers[r], b_r, c, d, dt=r * g.dt)
+    o = r - phase
+    c_o = c @ powers[o]
+    d_o = c @ sum(powers[o - 1 - j] @ b for j in range(o)) + d
+    n = a.shape[0]
+    a2 = np.zeros((n + 1, n + 1))
+    a2[:n, :n], a2[n, :n] = powers[r], c_o[0]
+    b2 = np.vstack([b_r, d_o])
+    c2 = np.zeros((1, n + 1))
+    c2[0, n] = 1.0
+    return ct.ss(a2, b2, c2, np.zeros((1, 1)), dt=r * g.dt)
 
 
-def lifted_zpk(g: Zpk, r: int, name: str) -> tuple[Zpk, float]:
+def lifted_zpk(g: Zpk, r: int, name: str, phase: int = 0) -> tuple[Zpk, float]:
     """:func:`lifted` as a zpk (poles, invariant zeros, cancellations, checked against the state
     space as the full-rate loops are), with its relative error."""
-    return zpk_of_ss(lifted(g, r), r * g.dt, name)
+    return zpk_of_ss(lifted(g, r, phase=phase), r * g.dt, name)

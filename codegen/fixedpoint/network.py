@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.signal import lfilter
@@ -353,18 +353,73 @@ def _part_ops(part, src: str, block: DiscreteBlock, scale: float, name, ops: lis
 
 
 def _memory_ops(memory, adc_full_scale_m: float) -> list[Op]:
-    """The MEMORY op and its read (normalised units: both sides are ADC-domain signals)."""
-    n, hq = memory.period, memory.half_q
-    taps = [Tap(memory.source, j) for j, c in enumerate(memory.learn) if c != 0.0]
+    """The MEMORY op and its read (normalised units: both sides are ADC-domain signals).
+
+    A low-rate memory (``memory.rate`` = R) is written at calls ``jR + p`` (p its
+    phase); its read is the linear interpolation between the slot a revolution back
+    and the one before it, ``((q + 1) M[j - d] + (R - 1 - q) M[j - d - 1]) / R`` at
+    call ``jR + p + q``: the low-rate signal held, then averaged over R calls, which
+    is what :mod:`codegen.design.lifting` lifts."""
+    n, hq, r = memory.period, memory.half_q, memory.rate
+    taps = [Tap(memory.source, j * r) for j, c in enumerate(memory.learn) if c != 0.0]
     coefs = [c for c in memory.learn if c != 0.0]
-    taps += [Tap(memory.name, n - hq + i) for i in range(len(memory.q))]
+    taps += [Tap(memory.name, (n - hq + i) * r) for i in range(len(memory.q))]
     coefs += list(memory.q)
+    what = f"{n} samples" if r == 1 else f"{n} slots, one per {r} samples"
     write = Op(name=memory.name, kind=OpKind.MEMORY, taps=tuple(taps), coefs=tuple(coefs), block=memory.name,
-               label=f"one-revolution memory ({n} samples), learned feed-forward, clamped",
-               domain="adc", clamp=memory.clamp_m / adc_full_scale_m, gate=memory.gate)
-    read = Op(name=memory.read, kind=OpKind.SECTION, taps=(Tap(memory.name, memory.read_delay),), coefs=(1.0,),
-              block=memory.name, label="memory read: the phase n, a revolution back", domain="adc")
+               label=f"one-revolution memory ({what}), learned feed-forward, clamped",
+               domain="adc", clamp=memory.clamp_m / adc_full_scale_m, gate=memory.gate, rate=r,
+               phase=memory.phase)
+    d = memory.read_delay
+    if r == 1:
+        read = Op(name=memory.read, kind=OpKind.SECTION, taps=(Tap(memory.name, d),), coefs=(1.0,),
+                  block=memory.name, label="memory read: the phase n, a revolution back", domain="adc")
+    else:
+        held = [(n_ - memory.phase) % r for n_ in range(r)]     # calls since the memory was written
+        rows = tuple(((q + 1) / r, (r - 1 - q) / r) for q in held)
+        read = Op(name=memory.read, kind=OpKind.INTERP, taps=(Tap(memory.name, d * r), Tap(memory.name, (d + 1) * r)),
+                  coefs=(1.0, (r - 1) / r), block=memory.name, domain="adc", phase_coefs=rows,
+                  label="memory read: the phase n, a revolution back, interpolated to the full rate")
     return [write, read]
+
+
+def _low_rate_schedule(ops: list[Op], rate: int) -> list[Op]:
+    """The low-rate ops moved together (where the first of them was) and given phases.
+
+    The worst call is what the CPU budget limits, so the work is spread: the memories
+    keep their phases (the design's) and run last, each taking its source from the
+    previous period (codegen.design.learning.Memory's lag counts it); the learning
+    chain keeps its order over non-decreasing phases, each op where the load so far
+    leaves it nearest the mean (its cost: its products).  An op that reads a full-rate
+    signal reads it ``phase`` samples further back, so it sees the period's first call.
+    """
+    low = [op for op in ops if op.rate > 1]
+    if not low:
+        return ops
+    memories = [op for op in low if op.kind is OpKind.MEMORY]
+    chain = [op for op in low if op.kind is not OpKind.MEMORY]
+    cost = {op.name: len(op.taps) + 3 for op in low}
+    load = [0.0] * rate
+    for m in memories:
+        load[m.phase] += cost[m.name]
+    mean = sum(cost.values()) / rate
+    full_rate = {op.name for op in ops if op.rate == 1}
+    phased, phase = [], 0
+    for op in chain:
+        while phase < rate - 1 and load[phase] > 0 and load[phase] + cost[op.name] / 2 > mean:
+            phase += 1
+        load[phase] += cost[op.name]
+        taps = tuple(Tap(t.signal, t.delay + phase) if t.signal in full_rate else t for t in op.taps)
+        phased.append(replace(op, taps=taps, phase=phase))
+    placed = {op.name: op for op in phased}
+    for m in memories:
+        src = placed[m.taps[0].signal]
+        if src.phase <= m.phase:
+            raise AssertionError(f"{m.name}: its source {src.name} runs at phase {src.phase}, not after the "
+                                 f"memory's {m.phase}")
+    first = next(i for i, op in enumerate(ops) if op.rate > 1)
+    rest = [op for op in ops if op.rate == 1]
+    return rest[:first] + phased + sorted(memories, key=lambda m: m.phase) + rest[first:]
 
 
 def realize(controller: Controller, drive: DriveSpec) -> Network:
@@ -383,6 +438,8 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
         pending[name] = [(Tap(p, 0), 1.0) for p in passthrough]
     done = set(inputs)
     reads = {m.read: m for m in controller.memories}
+    rate = max([m.rate for m in controller.memories] + [1])
+    low: set[str] = set()      # the low-rate signals (rate > 1: the learning at fs / rate)
 
     def full_scale(domain: str) -> float:
         return drive.adc.full_scale_m if domain == "adc" else drive.dac[domain].full_scale
@@ -399,14 +456,23 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                 done.update((memory.name, memory.read))
             elif tap.signal in pending and tap.signal not in ACTUATORS:
                 materialise(tap.signal)
+        slow = bool(terms) and all(t.signal in low for t, _ in terms)   # a sum of low-rate signals is one
         ops.append(Op(name=signal, kind=OpKind.SECTION, taps=tuple(t for t, _ in terms),
-                      coefs=tuple(c for _, c in terms), block="", label="sum", domain="adc"))
+                      coefs=tuple(c for _, c in terms), block="", label="sum", domain="adc",
+                      rate=rate if slow else 1))
+        if slow:
+            low.add(signal)
         done.add(signal)
 
     for block in controller.blocks:
         materialise(block.input)
         scale = full_scale(block.input_domain) / full_scale(block.output_domain)
         block_ops, contributions = _block_ops(block, scale, block.clamp / full_scale(block.output_domain))
+        if rate > 1 and abs(block.fs_hz * rate - drive.sample_rate_hz) <= 1e-9 * drive.sample_rate_hz:
+            block_ops = [replace(op, taps=tuple(Tap(t.signal, t.delay * rate) for t in op.taps), rate=rate)
+                         for op in block_ops]
+            low.update(op.name for op in block_ops)
+            contributions = [(Tap(t.signal, t.delay * rate), c) for t, c in contributions]
         ops.extend(block_ops)
         if block.output not in pending:
             raise ValueError(f"block {block.name} writes {block.output} after it was read")
@@ -416,5 +482,5 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
         ops.append(Op(name=f"{actuator}_out", kind=OpKind.OUTPUT, taps=tuple(t for t, _ in terms),
                       coefs=tuple(c for _, c in terms), block="",
                       label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
-    return Network(ops=tuple(ops), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
-                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS})
+    return Network(ops=tuple(_low_rate_schedule(ops, rate)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
+                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate)
