@@ -128,8 +128,11 @@ def _summary_design(b: Build) -> str:
     if z is not None:
         paths = "; ".join(f"{a} preview {p['preview_steps']} ({len(p['unacceptable_zeros'])} zeros not inverted)"
                           for a, p in z["paths"].items())
-        lines.append(f"  ZPET-FF ({z['paths']['vcm']['method']}): {paths}; memory {z['samples_per_revolution']} "
-                     f"samples/rev, VCM below {z['vcm_share']['cutoff_hz']:g} Hz, learning |Q(1 - kQ'H)| <= "
+        memory = (f"memory {z['samples_per_revolution']} samples/rev" if z["decimation"] == 1 else
+                  f"learning at {z['learning_rate_hz']:g} Hz (fs / {z['decimation']}), memory "
+                  f"{z['slots_per_revolution']} slots/rev")
+        lines.append(f"  ZPET-FF ({z['paths']['vcm']['method']}): {paths}; {memory}, VCM below "
+                     f"{z['vcm_share']['cutoff_hz']:g} Hz, learning |Q(1 - kQ'H)| <= "
                      f"{z['convergence_factor_max']:.2f}, {z['memory_bytes']} bytes")
     bound = max(b.fixed.error_bound_lsb.values())
     lines.append(f"  fixed point: {len(b.program.ops)} ops, {b.program.state_bytes} bytes of state, "

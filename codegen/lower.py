@@ -208,8 +208,9 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
             what = (f"{h.signal}: its last {h.depth} computations" if h.rate > 1
                     else f"{h.signal}[n-1..n-{h.depth}]")
             rows.append((h.member, h.ctype, 2 * h.depth, h.signal, f"{what}, mirrored ring buffer", "ring"))
-            rows.append((h.position, "int32_t", 0, h.signal, f"{h.member}: slot of {h.signal}[n-{h.depth}]",
-                         "position"))
+            oldest = (f"the oldest of its {h.depth} computations" if h.rate > 1
+                      else f"{h.signal}[n-{h.depth}]")
+            rows.append((h.position, "int32_t", 0, h.signal, f"{h.member}: slot of {oldest}", "position"))
         elif h.rate > 1:
             rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}: its last {h.depth} computation(s), "
                          "the newest first", "history"))

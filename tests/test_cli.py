@@ -44,11 +44,12 @@ def test_design_json_contract(tmp_path):
     np.testing.assert_allclose(taps, want, rtol=0, atol=1e-15)
     _blocks_are_well_formed(doc)
     # the ZPET feed-forward (issue 4), of the reduced closed-loop models (vcm/pzt_model_order)
-    for name, preview in (("vcm_zpetc", 5), ("pzt_zpetc", 3)):
+    for name, preview in (("vcm_zpetc", 2), ("pzt_zpetc", 3)):     # learning samples at fs / 10
         block = doc["blocks"][name]
         assert block["preview_steps"] == preview and isinstance(block["preview_steps"], int)
         assert block["unacceptable_zeros"] and all(math.hypot(*z) >= 1.0 for z in block["unacceptable_zeros"])
-    assert doc["zpetc"]["paths"]["vcm"]["preview_steps"] == 5
+    assert doc["zpetc"]["paths"]["vcm"]["preview_steps"] == 2
+    assert doc["zpetc"]["decimation"] == 10 and doc["zpetc"]["slots_per_revolution"] == 30
     assert doc["zpetc"]["paths"]["vcm"]["reduction"]["error_max"] <= doc["zpetc"]["paths"]["vcm"]["reduction"]["error_bound"]
     # The DOB's two zeros of 1 - g N_r at DC are two poles at exactly z = 1 (a double integrator).
     assert doc["blocks"]["vcm_dob"]["zpk"]["p"].count([1.0, 0.0]) == 2

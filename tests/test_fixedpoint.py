@@ -115,16 +115,24 @@ def _input_responses(built) -> dict[str, dict[str, np.ndarray]]:
 
 
 def _worst_inputs(built, node: str, responses=None) -> np.ndarray:
-    """ADC codes (error and reference) that drive `node` to its l1 bound at the last sample."""
+    """ADC codes (error and reference) that drive `node` to its l1 bound at the last sample.
+
+    A low-rate op's last value is the one it computed at its last call, which is the
+    time-invariant network's (the one its bounds are) at that call's period start:
+    the sequence is aligned to end there (zeros after)."""
     responses = _input_responses(built) if responses is None else responses
     half = 1 << (built.drive.adc.bits - 1)
+    op = built.network.op(node)
+    end = WORST_LENGTH - 1
+    if op.rate > 1:
+        end = (end - op.phase) // op.rate * op.rate     # the period start of its last computation
     columns = []
     for name in ("error", "reference"):
+        column = np.zeros(WORST_LENGTH, dtype=np.int16)
         if name in responses:
-            h = responses[name][node]
-            columns.append(np.where(h[::-1] >= 0, half - 1, -half).astype(np.int16))
-        else:
-            columns.append(np.zeros(WORST_LENGTH, dtype=np.int16))
+            h = responses[name][node][:end + 1]
+            column[:end + 1] = np.where(h[::-1] >= 0, half - 1, -half)
+        columns.append(column)
     return np.stack(columns, axis=1)
 
 
@@ -279,14 +287,17 @@ def test_network_is_the_designed_controller(built):
             if net.op(tap.signal).block == block.name:
                 x = values[tap.signal]
                 got[tap.delay:] += c * x[: n - tap.delay]
+        if sink.rate > 1:     # a low-rate block (the learning at fs / R): its computations, period by period
+            got = got[sink.phase::sink.rate]
+        m = len(got)
         out_fs = drive.dac[block.output].full_scale if block.output in ("vcm", "pzt") else drive.adc.full_scale_m
-        u = np.zeros(n)
+        u = np.zeros(m)
         u[0] = drive.adc.lsb_m
         want = np.asarray(ct.forced_response(block.ss(), U=u).outputs).ravel() / out_fs
         if block.prefilter:   # the ZPETC's split FIR runs before its sections
-            want = np.convolve(want, block.prefilter)[:n]
+            want = np.convolve(want, block.prefilter)[:m]
         if block.input in firs:
-            want = np.convolve(want, firs[block.input].prefilter)[:n]
+            want = np.convolve(want, firs[block.input].prefilter)[:m]
         assert np.allclose(got, want, rtol=1e-6, atol=1e-9 * np.max(np.abs(want))), block.name
 
 

@@ -65,6 +65,11 @@ def test_pil_is_bit_exact_with_the_host(built, harness, image):
     assert doc["cpu_load"]["mhz"] == built.drive.target.mcu_clock_mhz
     assert doc["cpu_load"]["fraction"] == pytest.approx(
         doc["isr_instructions"]["max"] * doc["fs_hz"] / (doc["cpu_load"]["mhz"] * 1e6))
+    # the complete shipped controller (the ZPET learning at fs / 10) within the budget (issue [4/5])
+    assert report.passed and doc["cpu_load"]["fraction"] <= built.drive.target.cpu_budget == 0.25
+    # the low-rate ops (in the switch on the phase) are charged to themselves, a tenth of their cost per call
+    assert {"vcm_memory", "pzt_memory", "ff_error_fir", "vcm_zpetc_s1"} <= set(doc["profile_by_op"])
+    assert 10 < doc["instructions_per_second_order_section"] < 40
 
 
 def test_pil_sees_a_wrong_image(built, harness, tmp_path):

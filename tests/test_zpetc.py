@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from codegen.design.learning import herrmann_taps, split_taps
+from codegen.design.lifting import lifted_zpk
 from codegen.design.loops import paths_ss
 from codegen.design.zpetc import closed_loop_paths, invert_path, split_zeros
 from codegen.lti import Zpk
@@ -38,11 +39,16 @@ def _closed_loop_ss(built, actuator: str) -> ct.StateSpace:
     return ct.series(sens, lv if actuator == "vcm" else lm)
 
 
-def _inverse(built, actuator: str, method: ZpetcMethod = ZpetcMethod.ZPETC, model_order: int = 0):
-    """The path's inverse; of the full closed loop unless ``model_order`` says otherwise."""
+def _inverse(built, actuator: str, method: ZpetcMethod = ZpetcMethod.ZPETC, model_order: int = 0,
+             shipped: bool = False):
+    """The path's inverse; of the full closed loop unless ``model_order`` says otherwise.  ``shipped``:
+    of the loop as the shipped learning sees it (lifted to fs / decimation, with its memory's phase)."""
     spec = dataclasses.replace(built.drive.controller.zpetc, method=method, **{f"{actuator}_model_order": model_order})
     vcm, pzt = _feedback_paths(built)
     g, err = closed_loop_paths(vcm, pzt, built.drive.computation_delay)[actuator]
+    if shipped and spec.decimation > 1:
+        phase = built.design.zpetc["memory_phase"][f"{actuator}_memory"]
+        g, err = lifted_zpk(g, spec.decimation, actuator, phase=phase)
     return invert_path(actuator, g, spec, 0 if actuator == "vcm" else 2, err)
 
 
@@ -81,11 +87,12 @@ def test_the_shipped_paths_and_their_previews(built):
         assert all(abs(a) < 1.0 for a in inv.acceptable)
         assert np.max(np.abs(inv.causal.poles)) < 1.0             # the inverse is stable
     assert _inverse(built, "pzt").dc_zeros == 2                   # the VCM DOB's two integrators
-    # the shipped drive inverts reduced models (vcm_/pzt_model_order): the same rule on the model
+    # the shipped drive inverts reduced models (vcm_/pzt_model_order) of the loops lifted to its learning
+    # rate: the same rule on the model
     blocks = {b.name: b for b in built.design.controller.blocks}
     for actuator in ("vcm", "pzt"):
         order = built.drive.controller.zpetc.model_order(actuator)
-        inv = _inverse(built, actuator, model_order=order)
+        inv = _inverse(built, actuator, model_order=order, shipped=True)
         d = len(inv.model.poles) - len(inv.model.zeros)
         assert inv.preview == d + len(inv.unacceptable) == blocks[f"{actuator}_zpetc"].params["preview_steps"]
         assert blocks[f"{actuator}_zpetc"].params["model_order"] == order
@@ -96,7 +103,7 @@ def test_reduced_order_inverse(built, actuator):
     """vcm_/pzt_model_order: the model is a balanced residualisation of G' within its Hankel-singular-
     value bound, with G''s DC gain; Eq. 21-25 hold exactly for it, and on the full loop G C z^P is 1 at DC."""
     order = built.drive.controller.zpetc.model_order(actuator)
-    full, inv = _inverse(built, actuator), _inverse(built, actuator, model_order=order)
+    full, inv = _inverse(built, actuator, shipped=True), _inverse(built, actuator, model_order=order, shipped=True)
     assert 0 < order < len(full.model.poles) and len(inv.model.poles) == order
     g = full.model                                    # G' of the full loop, as the full-order inverse sees it
     err = np.max(np.abs(g.at(Z) - inv.model.at(Z)))
@@ -196,14 +203,17 @@ def test_herrmann_filters_and_the_split():
 def test_learning_converges_on_the_shipped_drive(built):
     z = built.design.zpetc
     assert z["samples_per_revolution"] == 300
+    assert z["decimation"] == 10 and z["slots_per_revolution"] == 30 and z["learning_rate_hz"] == 5400.0
     assert z["convergence_factor_max"] < 0.95
-    # what each spindle harmonic keeps of its disturbance once converged: (1 - Q) / (1 - Q + k Q Q' H)
+    # what each spindle harmonic keeps of its disturbance once converged: (1 - Q) / (1 - Q + k Q Q' H);
+    # Q at 1.3 kHz and 5.4 kHz is no longer flat to 1e-5 at 720 Hz, but the 1% of the target holds
     for f, left in z["residual_factor_harmonics"].items():
         if float(f.split()[0]) <= 720.0:
-            assert left < 1e-5, f
+            assert left < 1e-2, f
+    assert z["residual_factor_harmonics"]["180 Hz"] < 1e-5
     assert z["memory_bytes"] <= z["ram_budget_bytes"]
-    # the reduced VCM model leaves its path within a degree of zero phase below 5 kHz; the PZT's more
-    assert 0 < z["tracking_phase_deg_max"]["vcm"] < 1 and z["tracking_phase_deg_max"]["pzt"] < 90
+    # the reduced models leave their paths within a few degrees of zero phase in the learning band
+    assert 0 < z["tracking_phase_deg_max"]["vcm"] < 10 and z["tracking_phase_deg_max"]["pzt"] < 30
 
 
 def test_memories_are_in_the_isr_and_its_ram(built):
@@ -213,17 +223,24 @@ def test_memories_are_in_the_isr_and_its_ram(built):
     kinds = {op.name: op.kind for op in program.ops}
     taps = {op.name: len(op.taps) for op in built.network.ops}
     assert kinds["ff_error_fir"] == "section" and taps["ff_error_fir"] == built.design.zpetc["error_filter_taps"]
+    rate = built.drive.controller.zpetc.decimation
     for a in ("vcm", "pzt"):
         assert kinds[f"{a}_memory"] == "memory"
-        assert kinds[f"{a}_memory_read"] == "section" and taps[f"{a}_memory_read"] == 1   # no filter on the read
+        # the read: no filter, only the linear interpolation of the learning at fs / 10 back to the full rate
+        assert kinds[f"{a}_memory_read"] == "interp" and taps[f"{a}_memory_read"] == 2
         assert kinds[f"{a}_zpetc_fir"] == "section"
+        assert program.op(f"{a}_memory").rate == program.op(f"{a}_zpetc_s1").rate == rate
+    half_q = built.design.zpetc["q_filter"]["taps"] // 2
     rings = {m.member: m for m in program.state_members if m.role == "ring"}
-    assert rings["vcm_memory_r"].depth == 2 * (300 + 33) and rings["pzt_memory_r"].depth == 2 * 333   # mirrored
+    depth = 30 + half_q      # computations: a revolution and half the Q recursion
+    assert rings["vcm_memory_r"].depth == 2 * depth and rings["pzt_memory_r"].depth == 2 * depth   # mirrored
     header = built.files["servo.h"]
     assert f"{program.ring_bytes} in ring buffers" in header
-    assert program.ring_bytes == built.design.zpetc["memory_bytes"]      # what the RAM budget was checked against
-    assert "vcm_memory_r: 333 x int32" in header
+    # what the RAM budget was checked against: a bound (the error FIR's phase is the scheduler's)
+    assert program.ring_bytes <= built.design.zpetc["memory_bytes"] <= program.ring_bytes + 8 * (rate - 1)
+    assert f"vcm_memory_r: {depth} x int32" in header
     assert "vcm_memory_w[" in built.files["servo.c"]   # taps read the mirrored window at constant offsets
+    assert "switch (s->phase)" in built.files["servo.c"]
 
 
 def test_periodic_disturbance_targets(report):
@@ -263,10 +280,12 @@ def test_memories_learn_nothing_before_the_gate(built):
 @pytest.mark.parametrize("actuator", ["vcm", "pzt"])
 def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator):
     """End to end through the float network, the phase bookkeeping (preview, the FIRs' centring, the
-    memory's lag and read delay): with a spindle-harmonic error and the memory learning from a late gate
-    (the inverses' slow poles settled), each read of the first learned revolution is exactly
-    k S C Q Q' e at the phase P samples ahead, the FIRs zero phase (to 1e-3; one sample off is 2e-2 at
-    the first harmonic)."""
+    memory's lag and read delay, and at fs / R the memory's phase, its source a period late and the
+    interpolation): with a spindle-harmonic error and the memory learning from a late gate (the
+    inverses' slow poles settled), the reads of the first learned revolution are exactly
+    k S C Q Q' e at the phase P learning samples ahead, the FIRs zero phase, times what the hold and
+    the interpolation do to the harmonic (to 1e-3; one learning sample off is 0.2 at the first
+    harmonic, one call 2e-2)."""
     from codegen import config
     from codegen.design.learning import _response
     from codegen.floatmodel import run_float
@@ -274,10 +293,16 @@ def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator):
     from conftest import example_text
     text = example_text().replace("learn_after_revolutions = 2", "learn_after_revolutions = 60")
     b = build(config.loads(text, "gated.toml"))
-    n_rev, gate = b.drive.controller.zpetc.samples_per_revolution, 60 * 300
+    spec = b.drive.controller.zpetc
+    n_rev, rate, gate = spec.samples_per_revolution, spec.decimation, 60 * 300
     blocks = {blk.name: blk for blk in b.design.controller.blocks}
     memory = next(m for m in b.design.controller.memories if m.name == f"{actuator}_memory")
-    n = gate + n_rev
+    assert memory.rate == rate
+    first = gate + (memory.phase - gate) % rate          # the memory's first learning call
+    # reads of slots of the first pass whose Q recursion still reads zeros (and of the slot before)
+    window = np.arange(first + (memory.read_delay + 2) * rate, first + (memory.read_delay + memory.period
+                                                                        - memory.half_q) * rate)
+    n = int(window[-1]) + 1
     t = np.arange(n)
     worst = 0.0
     for harmonic in (1, 3, 8):
@@ -285,16 +310,20 @@ def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator):
         codes = np.round(2000 * np.cos(w * t + 0.3)).astype(np.int16)      # the reads stay inside the clamp
         values: dict[str, np.ndarray] = {}
         run_float(b.network, np.stack([codes, np.zeros(n, np.int16)], axis=1), b.drive.fixed_point.rounding, values)
-        z = np.exp(1j * w)
+        zeta = np.exp(1j * w * rate)                 # the harmonic at the learning rate
         zpetc = blocks[f"{actuator}_zpetc"]
-        gain = (b.drive.controller.zpetc.learning_gain * zpetc.branches[0].at(np.array([z]))[0]
-                * _response(np.array(zpetc.prefilter), z) * _response(np.array(blocks["ff_error"].prefilter), z)
-                * z ** zpetc.params["preview_steps"])
-        window = t[gate + memory.read_delay: gate + memory.read_delay + 250]     # reads of the first pass only
+        gain = (spec.learning_gain * zpetc.branches[0].at(np.array([zeta]))[0]
+                * _response(np.array(zpetc.prefilter), zeta) * _response(np.array(blocks["ff_error"].prefilter), zeta)
+                * zeta ** zpetc.params["preview_steps"])
+        # held from the memory's phase, then interpolated: sum_q e^-jwq ((q + 1) + (R - 1 - q) zeta^-1) / R^2
+        q = np.arange(rate)
+        gain *= np.exp(-1j * w * memory.phase) * np.sum(np.exp(-1j * w * q) * ((q + 1) + (rate - 1 - q) / zeta)) / rate ** 2
         basis = (2000 / 2 ** (b.drive.adc.bits - 1)) * np.exp(1j * (w * window + 0.3))
         # the read's component at the harmonic, least squares (the input's rounding, amplified by the
-        # PZT inverse, averages out); one sample of misalignment is a ratio w away from 1
-        re, im = np.linalg.lstsq(np.stack([basis.real, -basis.imag], axis=1), values[memory.read][window],
-                                 rcond=None)[0]
+        # PZT inverse, averages out), beside the interpolation's images at j fs / R +- f
+        images = [np.exp(1j * (2 * math.pi * j / rate + sign * w) * window) for j in range(1, rate // 2 + 1)
+                  for sign in (1, -1)]
+        columns = [basis.real, -basis.imag] + [c for x in images for c in (x.real, x.imag)]
+        re, im = np.linalg.lstsq(np.stack(columns, axis=1), values[memory.read][window], rcond=None)[0][:2]
         worst = max(worst, abs((re + 1j * im) / gain - 1.0))
     assert worst < 1e-3, worst

@@ -208,10 +208,11 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         filters = (len(prefilter) - 1) // 2 + (len(shares[inv.actuator]) - 1) // 2
         lag = inv.preview + filters + (1 if rate > 1 else 0)
         if n - lag < 1 or n - (len(q) - 1) < 1:     # the read, and the Q recursion's newest tap
+            unit = "samples" if rate == 1 else f"slots (one per {rate} samples)"
             raise ConfigError("drive.spindle_rpm", rpm,
-                              f"the {inv.actuator} feed-forward needs {max(lag, len(q) - 1)} samples ahead (preview "
-                              f"{inv.preview}, filters {filters}; Q {len(q)} taps), more than the one-revolution "
-                              f"memory of {n} samples holds")
+                              f"the {inv.actuator} feed-forward needs {max(lag, len(q) - 1)} {unit.split()[0]} ahead "
+                              f"(preview {inv.preview}, filters {filters}; Q {len(q)} taps), more than the "
+                              f"one-revolution memory of {n} {unit} holds")
         memories.append(Memory(name=f"{inv.actuator}_memory", source=f"{inv.actuator}_zpetc",
                                read=f"{inv.actuator}_memory_read", period=n, learn=(k,),
                                q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
@@ -220,11 +221,14 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     # Two memories, the error history the FIR reads and that of the shares, each a mirrored ring
     # (twice its length, codegen/lower.py) with its write slot when deeper than 8 (lower.RING_MIN_DEPTH;
     # shallower ones are shift registers).  At fs / R the error's history is the full-rate one, R
-    # samples per tap, and the shares read the low-rate Q Q' output, newest included.
+    # samples per tap and up to R - 1 more (the FIR reads it as many samples further back as the
+    # phase it runs at: the network's scheduler's choice, so this is a bound), and the shares read
+    # the low-rate Q Q' output, newest included.
     def ring(depth: int) -> int:
         return 2 * depth + 1 if depth > 8 else 0
     share_depth = max(len(v) for v in shares.values()) - (1 if rate == 1 else 0)
-    ram = 4 * (sum(ring(m.depth) for m in memories) + ring((len(prefilter) - 1) * rate) + ring(share_depth))
+    ram = 4 * (sum(ring(m.depth) for m in memories) + ring((len(prefilter) - 1) * rate + rate - 1)
+               + ring(share_depth))
     if ram > spec.ram_budget_bytes:
         raise ConfigError("controller.zpetc.ram_budget_bytes", spec.ram_budget_bytes,
                           f"the memories need {ram} bytes ({n} samples per revolution, two paths, plus the "

@@ -60,6 +60,7 @@ class PilReport:
     profile: dict[str, float]         #: mean instructions per call charged to each op (profile.py)
     labels: dict[str, str]            #: each op's label ("second-order DF-I section 3 of 9", ...)
     coefficients: dict[str, int]      #: each op's products per call
+    rates: dict[str, int] | None = None   #: each op's rate divisor (a low-rate op runs every rate-th call)
 
     @property
     def samples(self) -> int:
@@ -95,8 +96,10 @@ class PilReport:
 
     @property
     def biquad_instructions(self) -> float | None:
-        """Mean instructions of a full second-order DF-I section (5 products, with its rounding)."""
-        full = [n for op, n in self.profile.items()
+        """Mean instructions of a full second-order DF-I section (5 products, with its rounding) each time
+        it runs (a low-rate one's mean per call times its rate)."""
+        rates = self.rates or {}
+        full = [n * rates.get(op, 1) for op, n in self.profile.items()
                 if self.labels.get(op, "").startswith("second-order DF-I section") and self.coefficients.get(op) == 5]
         return round(sum(full) / len(full), 1) if full else None
 
@@ -168,12 +171,13 @@ def pil(b: Build, harness: BuiltHarness, image: CrossImage, samples: int | None 
                      budget=drive.target.cpu_budget,
                      profile={op: n / calls for op, n in cpu.charged.items()},
                      labels={op.name: op.label for op in b.fixed.ops},
-                     coefficients={op.name: len(op.terms) for op in b.program.ops})
+                     coefficients={op.name: len(op.terms) for op in b.program.ops},
+                     rates={op.name: op.rate for op in b.program.ops})
 
 
 def _kind(label: str) -> str:
     """'second-order DF-I section 3 of 9' -> 'second-order DF-I section'."""
     label = label.split(",")[0]
-    label = re.sub(r" \(\d+ samples\).*$", "", label)
+    label = re.sub(r" \(\d+ (samples|slots)\b.*$", "", label)
     return re.sub(r" \d+ of \d+$", "", label)
 

@@ -24,7 +24,7 @@ __all__ = ["LineProfile", "HISTORIES", "ENTRY"]
 
 HISTORIES = "histories"
 ENTRY = "entry/exit"
-_OP_COMMENT = re.compile(r"^    /\* (\w+): ")
+_OP_COMMENT = re.compile(r"^ {4}(?: {4})?/\* (\w+): ")   # low-rate ops sit in a switch, 8 deep
 
 
 def _op_starts(c_text: str, op_names: set[str]) -> tuple[list[int], list[str], int, int]:

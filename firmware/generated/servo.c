@@ -14,30 +14,27 @@ static const int32_t servo_vcm_2dof_model_s1_c[5] = { (-INT32_C(1073741824)), IN
 static const int32_t servo_vcm_2dof_model_s2_c[3] = { INT32_C(1073741824), (-INT32_C(845956085)), INT32_C(955800850) };
 static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(955800850) };
 static const int32_t servo_fb_error_c[2] = { INT32_C(1073741824), INT32_C(1073741824) };
-static const int32_t servo_ff_error_fir_c[69] = { INT32_C(1), INT32_C(2), INT32_C(9), INT32_C(33), INT32_C(108), INT32_C(318), INT32_C(837), INT32_C(1954), INT32_C(3948), INT32_C(6571), INT32_C(7728), INT32_C(1171), (-INT32_C(25985)), (-INT32_C(92835)), (-INT32_C(215342)), (-INT32_C(381322)), (-INT32_C(509922)), (-INT32_C(415018)), INT32_C(179684), INT32_C(1509054), INT32_C(3484199), INT32_C(5333377), INT32_C(5406782), INT32_C(1507820), (-INT32_C(7973328)), (-INT32_C(22256663)), (-INT32_C(36469123)), (-INT32_C(41301989)), (-INT32_C(25136582)), INT32_C(21311726), INT32_C(99404175), INT32_C(198863609), INT32_C(298593015), INT32_C(372783105), INT32_C(400241411), INT32_C(372783105), INT32_C(298593015), INT32_C(198863609), INT32_C(99404175), INT32_C(21311726), (-INT32_C(25136582)), (-INT32_C(41301989)), (-INT32_C(36469123)), (-INT32_C(22256663)), (-INT32_C(7973328)), INT32_C(1507820), INT32_C(5406782), INT32_C(5333377), INT32_C(3484199), INT32_C(1509054), INT32_C(179684), (-INT32_C(415018)), (-INT32_C(509922)), (-INT32_C(381322)), (-INT32_C(215342)), (-INT32_C(92835)), (-INT32_C(25985)), INT32_C(1171), INT32_C(7728), INT32_C(6571), INT32_C(3948), INT32_C(1954), INT32_C(837), INT32_C(318), INT32_C(108), INT32_C(33), INT32_C(9), INT32_C(2), INT32_C(1) };
+static const int32_t servo_ff_error_fir_c[17] = { INT32_C(327680), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(20971520), INT32_C(1835008), (-INT32_C(117440512)), INT32_C(6291456), INT32_C(635437056), INT32_C(1061027840), INT32_C(635437056), INT32_C(6291456), (-INT32_C(117440512)), INT32_C(1835008), INT32_C(20971520), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(327680) };
 static const int32_t servo_ff_error_s1_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_ff_error_c[1] = { INT32_C(1073741824) };
-static const int32_t servo_vcm_zpetc_fir_c[57] = { INT32_C(2), INT32_C(7), INT32_C(25), INT32_C(88), INT32_C(295), INT32_C(925), INT32_C(2734), INT32_C(7631), INT32_C(20146), INT32_C(50365), INT32_C(119384), INT32_C(268614), INT32_C(574278), INT32_C(1167700), INT32_C(2260064), INT32_C(4166992), INT32_C(7323805), INT32_C(12278143), INT32_C(19645030), INT32_C(30013240), INT32_C(43803106), INT32_C(61093806), INT32_C(81458408), INT32_C(103859471), INT32_C(126657891), INT32_C(147767540), INT32_C(164949812), INT32_C(176196390), INT32_C(180111865), INT32_C(176196390), INT32_C(164949812), INT32_C(147767540), INT32_C(126657891), INT32_C(103859471), INT32_C(81458408), INT32_C(61093806), INT32_C(43803106), INT32_C(30013240), INT32_C(19645030), INT32_C(12278143), INT32_C(7323805), INT32_C(4166992), INT32_C(2260064), INT32_C(1167700), INT32_C(574278), INT32_C(268614), INT32_C(119384), INT32_C(50365), INT32_C(20146), INT32_C(7631), INT32_C(2734), INT32_C(925), INT32_C(295), INT32_C(88), INT32_C(25), INT32_C(7), INT32_C(2) };
-static const int32_t servo_vcm_zpetc_s1_c[2] = { INT32_C(1873189631), (-INT32_C(197929874)) };
-static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(936594816), (-INT32_C(1338892304)), INT32_C(496316535) };
-static const int32_t servo_vcm_zpetc_s3_c[2] = { INT32_C(1873189631), INT32_C(225484803) };
-static const int32_t servo_vcm_zpetc_s4_c[3] = { INT32_C(936594816), (-INT32_C(885041062)), INT32_C(2097613896) };
-static const int32_t servo_vcm_zpetc_s5_c[5] = { INT32_C(234148704), (-INT32_C(443752880)), INT32_C(217281731), INT32_C(2113476708), (-INT32_C(1063901202)) };
-static const int32_t servo_vcm_zpetc_s6_c[5] = { INT32_C(468297408), (-INT32_C(927767778)), INT32_C(459662569), INT32_C(1065889911), (-INT32_C(529216301)) };
-static const int32_t servo_vcm_zpetc_s7_c[5] = { INT32_C(468297408), (-INT32_C(909239981)), INT32_C(442913461), INT32_C(1036465784), (-INT32_C(502715607)) };
-static const int32_t servo_vcm_zpetc_s8_c[3] = { INT32_C(936594816), (-INT32_C(1772340419)), INT32_C(847001755) };
-static const int32_t servo_vcm_zpetc_s9_c[3] = { INT32_C(1873189631), (-INT32_C(431746016)), INT32_C(100549637) };
-static const int32_t servo_vcm_zpetc_s10_c[3] = { INT32_C(1873189631), (-INT32_C(678796335)), INT32_C(1387591399) };
-static const int32_t servo_pzt_zpetc_fir_c[53] = { (-INT32_C(1)), (-INT32_C(3)), (-INT32_C(10)), (-INT32_C(36)), (-INT32_C(120)), (-INT32_C(375)), (-INT32_C(1107)), (-INT32_C(3097)), (-INT32_C(8236)), (-INT32_C(20836)), (-INT32_C(50224)), (-INT32_C(115505)), (-INT32_C(253767)), (-INT32_C(533284)), (-INT32_C(1073237)), (-INT32_C(2070928)), (-INT32_C(3836002)), (-INT32_C(6828892)), (-INT32_C(11697608)), (-INT32_C(19304019)), (-INT32_C(30728793)), (-INT32_C(47244717)), (-INT32_C(70251858)), (-INT32_C(101175118)), (-INT32_C(141333848)), (-INT32_C(191801942)), (-INT32_C(253282310)), (-INT32_C(191801942)), (-INT32_C(141333848)), (-INT32_C(101175118)), (-INT32_C(70251858)), (-INT32_C(47244717)), (-INT32_C(30728793)), (-INT32_C(19304019)), (-INT32_C(11697608)), (-INT32_C(6828892)), (-INT32_C(3836002)), (-INT32_C(2070928)), (-INT32_C(1073237)), (-INT32_C(533284)), (-INT32_C(253767)), (-INT32_C(115505)), (-INT32_C(50224)), (-INT32_C(20836)), (-INT32_C(8236)), (-INT32_C(3097)), (-INT32_C(1107)), (-INT32_C(375)), (-INT32_C(120)), (-INT32_C(36)), (-INT32_C(10)), (-INT32_C(3)), (-INT32_C(1)) };
-static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(688560994), (-INT32_C(1082068693)), INT32_C(509473839) };
-static const int32_t servo_pzt_zpetc_s2_c[5] = { INT32_C(344280497), (-INT32_C(657490787)), INT32_C(324602139), INT32_C(982894186), (-INT32_C(463180365)) };
-static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(344280497), (-INT32_C(190282530)), INT32_C(2057846337) };
-static const int32_t servo_pzt_zpetc_s4_c[5] = { INT32_C(86070124), (-INT32_C(170735411)), INT32_C(84697843), INT32_C(2145954229), (-INT32_C(1072397268)) };
-static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(688560994), (-INT32_C(1329356955)), INT32_C(643028651) };
-static const int32_t servo_pzt_zpetc_s6_c[3] = { INT32_C(688560994), (-INT32_C(1303683678)), INT32_C(627412973) };
+static const int32_t servo_vcm_zpetc_fir_c[3] = { INT32_C(536870912), INT32_C(1073741824), INT32_C(536870912) };
+static const int32_t servo_vcm_zpetc_s1_c[3] = { INT32_C(1135981592), (-INT32_C(1455310789)), INT32_C(598160407) };
+static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1135981592), INT32_C(230160), INT32_C(1519130219) };
+static const int32_t servo_vcm_zpetc_s3_c[3] = { INT32_C(1135981592), INT32_C(538511612), INT32_C(529809701) };
+static const int32_t servo_vcm_zpetc_s4_c[5] = { INT32_C(567990796), (-INT32_C(1030864043)), INT32_C(485563613), INT32_C(989525659), (-INT32_C(472261686)) };
+static const int32_t servo_vcm_zpetc_s5_c[5] = { INT32_C(1135981592), (-INT32_C(395645759)), INT32_C(475720820), INT32_C(318729680), (-INT32_C(1963050485)) };
+static const int32_t servo_vcm_zpetc_s6_c[3] = { INT32_C(1135981592), INT32_C(241694431), (-INT32_C(724897808)) };
+static const int32_t servo_pzt_zpetc_fir_c[1] = { (-INT32_C(1073741824)) };
+static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1434257824), INT32_C(212361900), INT32_C(786309656) };
+static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1434257824), INT32_C(256145785), INT32_C(28640746) };
+static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(1434257824), (-INT32_C(206568904)), (-INT32_C(691502800)) };
+static const int32_t servo_pzt_zpetc_s4_c[5] = { INT32_C(89641114), (-INT32_C(159948081)), INT32_C(74207712), INT32_C(2109387021), (-INT32_C(1053709349)) };
+static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1434257824), (-INT32_C(1416576276)), INT32_C(612390397) };
 static const int32_t servo_vcm_zpetc_c[1] = { INT32_C(1073741824) };
-static const int32_t servo_vcm_memory_c[54] = { INT32_C(1073741824), (-INT32_C(3)), (-INT32_C(15)), (-INT32_C(69)), (-INT32_C(284)), (-INT32_C(1011)), (-INT32_C(3140)), (-INT32_C(8481)), (-INT32_C(19773)), (-INT32_C(39057)), (-INT32_C(62580)), (-INT32_C(71569)), (-INT32_C(23528)), INT32_C(141950), INT32_C(462614), INT32_C(870332), INT32_C(1101009), INT32_C(694773), (-INT32_C(794473)), (-INT32_C(3352830)), (-INT32_C(6013552)), (-INT32_C(6723486)), (-INT32_C(2956663)), INT32_C(6935890), INT32_C(22271456), INT32_C(39481218), INT32_C(53147793), INT32_C(58362415), INT32_C(53147793), INT32_C(39481218), INT32_C(22271456), INT32_C(6935890), (-INT32_C(2956663)), (-INT32_C(6723486)), (-INT32_C(6013552)), (-INT32_C(3352830)), (-INT32_C(794473)), INT32_C(694773), INT32_C(1101009), INT32_C(870332), INT32_C(462614), INT32_C(141950), (-INT32_C(23528)), (-INT32_C(71569)), (-INT32_C(62580)), (-INT32_C(39057)), (-INT32_C(19773)), (-INT32_C(8481)), (-INT32_C(3140)), (-INT32_C(1011)), (-INT32_C(284)), (-INT32_C(69)), (-INT32_C(15)), (-INT32_C(3)) };
-static const int32_t servo_vcm_memory_read_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(1310720)), INT32_C(3145728), INT32_C(7864320), (-INT32_C(26214400)), (-INT32_C(19660800)), INT32_C(157286400), INT32_C(294649856), INT32_C(157286400), (-INT32_C(19660800)), (-INT32_C(26214400)), INT32_C(7864320), INT32_C(3145728), (-INT32_C(1310720)) };
+static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(163840)), INT32_C(393216), INT32_C(983040), (-INT32_C(3276800)), (-INT32_C(2457600)), INT32_C(19660800), INT32_C(36831232), INT32_C(19660800), (-INT32_C(2457600)), (-INT32_C(3276800)), INT32_C(983040), INT32_C(393216), (-INT32_C(163840)) };
+static const int32_t servo_vcm_memory_read_c[10][2] = { { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) }, { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) } };
 static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1203244116)), INT32_C(3543) };
 static const int32_t servo_vcm_dob_p2_c[4] = { INT32_C(130587726), (-INT32_C(124308429)), INT32_C(2008775032), (-INT32_C(939527188)) };
@@ -53,9 +50,7 @@ static const int32_t servo_vcm_dob_s8_c[3] = { INT32_C(682831340), (-INT32_C(663
 static const int32_t servo_vcm_dob_s9_c[5] = { INT32_C(682831340), (-INT32_C(1332649378)), INT32_C(650661263), INT32_C(879712363), (-INT32_C(393746819)) };
 static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
-static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
-static const int32_t servo_pzt_memory_c[54] = { INT32_C(1073741824), (-INT32_C(1)), (-INT32_C(4)), (-INT32_C(17)), (-INT32_C(71)), (-INT32_C(253)), (-INT32_C(785)), (-INT32_C(2120)), (-INT32_C(4943)), (-INT32_C(9764)), (-INT32_C(15645)), (-INT32_C(17892)), (-INT32_C(5882)), INT32_C(35488), INT32_C(115653), INT32_C(217583), INT32_C(275252), INT32_C(173693), (-INT32_C(198618)), (-INT32_C(838208)), (-INT32_C(1503388)), (-INT32_C(1680871)), (-INT32_C(739166)), INT32_C(1733972), INT32_C(5567864), INT32_C(9870304), INT32_C(13286948), INT32_C(14590604), INT32_C(13286948), INT32_C(9870304), INT32_C(5567864), INT32_C(1733972), (-INT32_C(739166)), (-INT32_C(1680871)), (-INT32_C(1503388)), (-INT32_C(838208)), (-INT32_C(198618)), INT32_C(173693), INT32_C(275252), INT32_C(217583), INT32_C(115653), INT32_C(35488), (-INT32_C(5882)), (-INT32_C(17892)), (-INT32_C(15645)), (-INT32_C(9764)), (-INT32_C(4943)), (-INT32_C(2120)), (-INT32_C(785)), (-INT32_C(253)), (-INT32_C(71)), (-INT32_C(17)), (-INT32_C(4)), (-INT32_C(1)) };
-static const int32_t servo_pzt_memory_read_c[1] = { INT32_C(1073741824) };
+static const int32_t servo_pzt_memory_read_c[10][2] = { { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) }, { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) } };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(971988612), (-INT32_C(928367026)), INT32_C(536724180) };
 static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1293434701), INT32_C(1911601700) };
@@ -80,10 +75,9 @@ void servo_init(servo_state_t *s)
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 {
     int64_t acc;
-    const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-92..n-1] */
-    const int32_t *const ff_error_w = &s->ff_error_r[s->ff_error_p];   /* ff_error[n-90..n-1] */
-    const int32_t *const vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory[n-333..n-1] */
-    const int32_t *const pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory[n-333..n-1] */
+    const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-161..n-1] */
+    const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
+    const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
     /* error: focus error, ADC code */
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
@@ -136,470 +130,359 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac_shl(acc, servo_fb_error_c[1], vcm_2dof_model_s3, 1u);   /* vcm_2dof_model_s3[n] (Q2.29) * coef Q1.30 * 2^1 */
     const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* ff_error_fir: FIR prefilter, 93 taps (learning filter Q Q') (block ff_error) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1868986577 (6.96252e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 4327070328056119981 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[80]);   /* fb_error[n-12] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[79]);   /* fb_error[n-13] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[78]);   /* fb_error[n-14] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[3], fb_error_w[77]);   /* fb_error[n-15] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[4], fb_error_w[76]);   /* fb_error[n-16] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[75]);   /* fb_error[n-17] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[74]);   /* fb_error[n-18] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[73]);   /* fb_error[n-19] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[72]);   /* fb_error[n-20] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[71]);   /* fb_error[n-21] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[70]);   /* fb_error[n-22] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[69]);   /* fb_error[n-23] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[68]);   /* fb_error[n-24] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[67]);   /* fb_error[n-25] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[66]);   /* fb_error[n-26] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[65]);   /* fb_error[n-27] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[64]);   /* fb_error[n-28] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[17], fb_error_w[63]);   /* fb_error[n-29] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[18], fb_error_w[62]);   /* fb_error[n-30] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[19], fb_error_w[61]);   /* fb_error[n-31] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[20], fb_error_w[60]);   /* fb_error[n-32] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[21], fb_error_w[59]);   /* fb_error[n-33] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[22], fb_error_w[58]);   /* fb_error[n-34] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[23], fb_error_w[57]);   /* fb_error[n-35] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[24], fb_error_w[56]);   /* fb_error[n-36] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[25], fb_error_w[55]);   /* fb_error[n-37] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[26], fb_error_w[54]);   /* fb_error[n-38] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[27], fb_error_w[53]);   /* fb_error[n-39] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[28], fb_error_w[52]);   /* fb_error[n-40] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[29], fb_error_w[51]);   /* fb_error[n-41] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[30], fb_error_w[50]);   /* fb_error[n-42] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[31], fb_error_w[49]);   /* fb_error[n-43] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[32], fb_error_w[48]);   /* fb_error[n-44] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[33], fb_error_w[47]);   /* fb_error[n-45] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[34], fb_error_w[46]);   /* fb_error[n-46] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[35], fb_error_w[45]);   /* fb_error[n-47] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[36], fb_error_w[44]);   /* fb_error[n-48] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[37], fb_error_w[43]);   /* fb_error[n-49] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[38], fb_error_w[42]);   /* fb_error[n-50] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[39], fb_error_w[41]);   /* fb_error[n-51] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[40], fb_error_w[40]);   /* fb_error[n-52] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[41], fb_error_w[39]);   /* fb_error[n-53] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[42], fb_error_w[38]);   /* fb_error[n-54] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[43], fb_error_w[37]);   /* fb_error[n-55] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[44], fb_error_w[36]);   /* fb_error[n-56] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[45], fb_error_w[35]);   /* fb_error[n-57] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[46], fb_error_w[34]);   /* fb_error[n-58] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[47], fb_error_w[33]);   /* fb_error[n-59] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[48], fb_error_w[32]);   /* fb_error[n-60] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[49], fb_error_w[31]);   /* fb_error[n-61] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[50], fb_error_w[30]);   /* fb_error[n-62] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[51], fb_error_w[29]);   /* fb_error[n-63] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[52], fb_error_w[28]);   /* fb_error[n-64] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[53], fb_error_w[27]);   /* fb_error[n-65] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[54], fb_error_w[26]);   /* fb_error[n-66] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[55], fb_error_w[25]);   /* fb_error[n-67] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[56], fb_error_w[24]);   /* fb_error[n-68] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[57], fb_error_w[23]);   /* fb_error[n-69] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[58], fb_error_w[22]);   /* fb_error[n-70] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[59], fb_error_w[21]);   /* fb_error[n-71] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[60], fb_error_w[20]);   /* fb_error[n-72] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[61], fb_error_w[19]);   /* fb_error[n-73] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[62], fb_error_w[18]);   /* fb_error[n-74] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[63], fb_error_w[17]);   /* fb_error[n-75] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[64], fb_error_w[16]);   /* fb_error[n-76] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[65], fb_error_w[15]);   /* fb_error[n-77] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[66], fb_error_w[14]);   /* fb_error[n-78] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[67], fb_error_w[13]);   /* fb_error[n-79] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_ff_error_fir_c[68], fb_error_w[12]);   /* fb_error[n-80] (Q2.29) * coef Q0.31 */
-    const int32_t ff_error_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+    /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
+    switch (s->phase) {
+    case 1: {
 
-    /* ff_error_s1: gain 1 of 1 (block ff_error) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1868986577 (6.96252e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 4013618113512734720 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_ff_error_s1_c[0], ff_error_fir, 1u);   /* ff_error_fir[n] (Q2.29) * coef Q1.30 * 2^1 */
-    const int32_t ff_error_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* ff_error_fir: FIR prefilter, 17 taps (learning filter Q Q') (block ff_error) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820909 (6.86132e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242395225168805888 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 1 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[160]);   /* fb_error[n-1] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[150]);   /* fb_error[n-11] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[140]);   /* fb_error[n-21] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[3], fb_error_w[130]);   /* fb_error[n-31] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[4], fb_error_w[120]);   /* fb_error[n-41] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[110]);   /* fb_error[n-51] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[100]);   /* fb_error[n-61] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[90]);   /* fb_error[n-71] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[80]);   /* fb_error[n-81] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[70]);   /* fb_error[n-91] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[60]);   /* fb_error[n-101] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[50]);   /* fb_error[n-111] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[40]);   /* fb_error[n-121] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[30]);   /* fb_error[n-131] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[20]);   /* fb_error[n-141] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[10]);   /* fb_error[n-151] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[0]);   /* fb_error[n-161] (Q2.29) * coef Q0.31 */
+        const int32_t ff_error_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->ff_error_fir_h[0] = ff_error_fir;
+        break;
+    }
+    case 2: {
 
-    /* ff_error: sum */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1868986578 (6.96252e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 4013618113512734720 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_ff_error_c[0], ff_error_s1, 1u);   /* ff_error_s1[n] (Q2.29) * coef Q1.30 * 2^1 */
-    const int32_t ff_error = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* ff_error_s1: gain 1 of 1 (block ff_error) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820909 (6.86132e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3955280285695737856 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_ff_error_s1_c[0], s->ff_error_fir_h[0], 1u);   /* ff_error_fir[newest] (Q2.29) * coef Q1.30 * 2^1 */
+        const int32_t ff_error_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->ff_error_s1_h[0] = ff_error_s1;
 
-    /* vcm_zpetc_fir: FIR prefilter, 91 taps (band split) (block vcm_zpetc) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1550039750 (5.77435e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 4013618117529204946 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], ff_error_w[73]);   /* ff_error[n-17] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], ff_error_w[72]);   /* ff_error[n-18] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], ff_error_w[71]);   /* ff_error[n-19] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[3], ff_error_w[70]);   /* ff_error[n-20] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[4], ff_error_w[69]);   /* ff_error[n-21] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[5], ff_error_w[68]);   /* ff_error[n-22] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[6], ff_error_w[67]);   /* ff_error[n-23] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[7], ff_error_w[66]);   /* ff_error[n-24] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[8], ff_error_w[65]);   /* ff_error[n-25] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[9], ff_error_w[64]);   /* ff_error[n-26] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[10], ff_error_w[63]);   /* ff_error[n-27] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[11], ff_error_w[62]);   /* ff_error[n-28] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[12], ff_error_w[61]);   /* ff_error[n-29] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[13], ff_error_w[60]);   /* ff_error[n-30] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[14], ff_error_w[59]);   /* ff_error[n-31] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[15], ff_error_w[58]);   /* ff_error[n-32] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[16], ff_error_w[57]);   /* ff_error[n-33] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[17], ff_error_w[56]);   /* ff_error[n-34] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[18], ff_error_w[55]);   /* ff_error[n-35] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[19], ff_error_w[54]);   /* ff_error[n-36] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[20], ff_error_w[53]);   /* ff_error[n-37] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[21], ff_error_w[52]);   /* ff_error[n-38] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[22], ff_error_w[51]);   /* ff_error[n-39] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[23], ff_error_w[50]);   /* ff_error[n-40] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[24], ff_error_w[49]);   /* ff_error[n-41] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[25], ff_error_w[48]);   /* ff_error[n-42] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[26], ff_error_w[47]);   /* ff_error[n-43] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[27], ff_error_w[46]);   /* ff_error[n-44] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[28], ff_error_w[45]);   /* ff_error[n-45] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[29], ff_error_w[44]);   /* ff_error[n-46] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[30], ff_error_w[43]);   /* ff_error[n-47] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[31], ff_error_w[42]);   /* ff_error[n-48] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[32], ff_error_w[41]);   /* ff_error[n-49] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[33], ff_error_w[40]);   /* ff_error[n-50] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[34], ff_error_w[39]);   /* ff_error[n-51] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[35], ff_error_w[38]);   /* ff_error[n-52] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[36], ff_error_w[37]);   /* ff_error[n-53] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[37], ff_error_w[36]);   /* ff_error[n-54] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[38], ff_error_w[35]);   /* ff_error[n-55] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[39], ff_error_w[34]);   /* ff_error[n-56] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[40], ff_error_w[33]);   /* ff_error[n-57] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[41], ff_error_w[32]);   /* ff_error[n-58] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[42], ff_error_w[31]);   /* ff_error[n-59] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[43], ff_error_w[30]);   /* ff_error[n-60] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[44], ff_error_w[29]);   /* ff_error[n-61] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[45], ff_error_w[28]);   /* ff_error[n-62] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[46], ff_error_w[27]);   /* ff_error[n-63] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[47], ff_error_w[26]);   /* ff_error[n-64] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[48], ff_error_w[25]);   /* ff_error[n-65] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[49], ff_error_w[24]);   /* ff_error[n-66] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[50], ff_error_w[23]);   /* ff_error[n-67] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[51], ff_error_w[22]);   /* ff_error[n-68] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[52], ff_error_w[21]);   /* ff_error[n-69] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[53], ff_error_w[20]);   /* ff_error[n-70] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[54], ff_error_w[19]);   /* ff_error[n-71] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[55], ff_error_w[18]);   /* ff_error[n-72] (Q2.29) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_zpetc_fir_c[56], ff_error_w[17]);   /* ff_error[n-73] (Q2.29) * coef Q0.31 */
-    const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* ff_error: sum */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820910 (6.86132e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3955280285695737856 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_ff_error_c[0], s->ff_error_s1_h[0], 1u);   /* ff_error_s1[newest] (Q2.29) * coef Q1.30 * 2^1 */
+        const int32_t ff_error = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->ff_error_h[2] = s->ff_error_h[1];
+        s->ff_error_h[1] = s->ff_error_h[0];
+        s->ff_error_h[0] = ff_error;
 
-    /* vcm_zpetc_s1: first-order DF-I section 1 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1209345368 (9.01033e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3210317560824065574 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[0], vcm_zpetc_fir);   /* vcm_zpetc_fir[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[0]);   /* vcm_zpetc_fir[n-1] (Q2.29) * coef Q1.30 */
-    const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* vcm_zpetc_fir: FIR prefilter, 3 taps (band split) (block vcm_zpetc) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1738509058 (6.47645e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3955280287843221504 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], s->ff_error_h[0]);   /* ff_error[newest] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], s->ff_error_h[1]);   /* ff_error[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], s->ff_error_h[2]);   /* ff_error[2 computation(s) back] (Q2.29) * coef Q0.31 */
+        const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_fir_h[2] = s->vcm_zpetc_fir_h[1];
+        s->vcm_zpetc_fir_h[1] = s->vcm_zpetc_fir_h[0];
+        s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
+        break;
+    }
+    case 3: {
 
-    /* vcm_zpetc_s2: second-order DF-I section 2 of 10 (block vcm_zpetc) */
-    /*   value Q0.31 in units of 2e-05 m; |value| <= 1740904543 (1.62134e-05 m), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3352067911213274472 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 26) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], vcm_zpetc_s1);   /* vcm_zpetc_s1[n] (Q3.28) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[n-1] (Q3.28) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[n-2] (Q3.28) * coef Q2.29 */
-    const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 26u);
+        /* vcm_zpetc_s1: second-order DF-I section 1 of 6 (block vcm_zpetc) */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1772739373 (3.30198e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 5544892562269789160 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29) */
+        /*   computed at calls n = 3 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[0], s->vcm_zpetc_fir_h[0]);   /* vcm_zpetc_fir[newest] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[1 computation(s) back] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[2], s->vcm_zpetc_fir_h[2]);   /* vcm_zpetc_fir[2 computation(s) back] (Q2.29) * coef Q1.30 */
+        const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 29u);
+        s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
+        s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
 
-    /* vcm_zpetc_s3: first-order DF-I section 3 of 10 (block vcm_zpetc) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1700832853 (3.16805e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 3653591857502295486 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], vcm_zpetc_s2);   /* vcm_zpetc_s2[n] (Q0.31) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[n-1] (Q0.31) * coef Q1.30 */
-    const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* vcm_zpetc_s2: first-order DF-I section 2 of 6 (block vcm_zpetc) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1565157636 (5.83067e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4391885572255655604 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 3 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[newest] (Q1.30) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[1 computation(s) back] (Q1.30) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s2_h[2] = s->vcm_zpetc_s2_h[1];
+        s->vcm_zpetc_s2_h[1] = s->vcm_zpetc_s2_h[0];
+        s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
 
-    /* vcm_zpetc_s4: first-order DF-I section 4 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1234841470 (9.20029e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 5688518775408708878 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[0], vcm_zpetc_s3);   /* vcm_zpetc_s3[n] (Q1.30) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[n-1] (Q1.30) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s4_c[2], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q3.28) * coef Q0.31 */
-    const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* vcm_zpetc_s3: second-order DF-I section 3 of 6 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1497361967 (0.000111562 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 3450081524891474404 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 3 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[newest] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[1]);   /* vcm_zpetc_s2[1 computation(s) back] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[2], s->vcm_zpetc_s2_h[2]);   /* vcm_zpetc_s2[2 computation(s) back] (Q2.29) * coef Q1.30 */
+        const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s3_h[2] = s->vcm_zpetc_s3_h[1];
+        s->vcm_zpetc_s3_h[1] = s->vcm_zpetc_s3_h[0];
+        s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
+        break;
+    }
+    case 4: {
 
-    /* vcm_zpetc_s5: second-order DF-I section 5 of 10 (block vcm_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1514604811 (0.000902775 m), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 5917881350002068972 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[0], vcm_zpetc_s4);   /* vcm_zpetc_s4[n] (Q3.28) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[n-1] (Q3.28) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[n-2] (Q3.28) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[3], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s5_c[4], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[n-2] (Q6.25) * coef Q1.30 */
-    const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
+        /* vcm_zpetc_s4: second-order DF-I section 4 of 6 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1967700885 (0.000146605 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 5997489166044550865 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29) */
+        /*   computed at calls n = 4 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[0], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[newest] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[1 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[2], s->vcm_zpetc_s3_h[2]);   /* vcm_zpetc_s3[2 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[3], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[4], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q2.29 */
+        const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 29u);
+        s->vcm_zpetc_s4_h[2] = s->vcm_zpetc_s4_h[1];
+        s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
+        s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
 
-    /* vcm_zpetc_s6: second-order DF-I section 6 of 10 (block vcm_zpetc) */
-    /*   value Q7.24 in units of 2e-05 m; |value| <= 1330438341 (0.00158601 m), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 4932884648309739053 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], vcm_zpetc_s5);   /* vcm_zpetc_s5[n] (Q6.25) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[n-1] (Q6.25) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[n-2] (Q6.25) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[3], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[n-1] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s6_c[4], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[n-2] (Q7.24) * coef Q2.29 */
-    const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 29u);
+        /* vcm_zpetc_s5: second-order DF-I section 5 of 6 (block vcm_zpetc) */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1236195672 (0.000184208 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 6770587538082019039 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 4 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[0], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[newest] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[2]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[3], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[1 computation(s) back] (Q4.27) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[4], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[2 computation(s) back] (Q4.27) * coef Q0.31 */
+        const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
+        s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
+        break;
+    }
+    case 6: {
 
-    /* vcm_zpetc_s7: second-order DF-I section 7 of 10 (block vcm_zpetc) */
-    /*   value Q8.23 in units of 2e-05 m; |value| <= 1189243789 (0.00283538 m), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4252459518405605805 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[0], vcm_zpetc_s6);   /* vcm_zpetc_s6[n] (Q7.24) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[1], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[n-1] (Q7.24) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[n-2] (Q7.24) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[3], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s7_c[4], s->vcm_zpetc_s7_h[1]);   /* vcm_zpetc_s7[n-2] (Q8.23) * coef Q2.29 */
-    const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
+        /* vcm_zpetc_s6: first-order DF-I section 6 of 6 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955258159 (0.000145678 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 4524735018622928664 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 6 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s6_c[0], s->vcm_zpetc_s5_h[0], 1u);   /* vcm_zpetc_s5[newest] (Q4.27) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[1 computation(s) back] (Q4.27) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[1 computation(s) back] (Q3.28) * coef Q1.30 */
+        const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
 
-    /* vcm_zpetc_s8: second-order DF-I section 8 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1154498107 (8.60168e-05 m), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4228875979441243718 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 24) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[0], vcm_zpetc_s7);   /* vcm_zpetc_s7[n] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[1], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s8_c[2], s->vcm_zpetc_s7_h[1]);   /* vcm_zpetc_s7[n-2] (Q8.23) * coef Q2.29 */
-    const int32_t vcm_zpetc_s8 = (int32_t)sg_rshift_half_up(acc, 24u);
+        /* pzt_zpetc_fir: FIR prefilter, 1 taps (band split) (block pzt_zpetc) */
+        /*   value Q0.31 in units of 2e-05 m; |value| <= 1841820910 (1.71533e-05 m), proved */
+        /*   accumulator Q1.62, every partial sum |acc| <= 3955280287843221504 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 6 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_pzt_zpetc_fir_c[0], s->ff_error_h[0], 1u);   /* ff_error[newest] (Q2.29) * coef Q-1.32 * 2^1 */
+        const int32_t pzt_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_zpetc_fir_h[2] = s->pzt_zpetc_fir_h[1];
+        s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
+        s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
 
-    /* vcm_zpetc_s9: second-order DF-I section 9 of 10 (block vcm_zpetc) */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1658606904 (0.000123576 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 2777128207331228300 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[0], vcm_zpetc_s8);   /* vcm_zpetc_s8[n] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[1], s->vcm_zpetc_s8_h[0]);   /* vcm_zpetc_s8[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s9_c[2], s->vcm_zpetc_s8_h[1]);   /* vcm_zpetc_s8[n-2] (Q3.28) * coef Q1.30 */
-    const int32_t vcm_zpetc_s9 = (int32_t)sg_rshift_half_up(acc, 30u);
+        /* pzt_zpetc_s1: second-order DF-I section 1 of 5 (block pzt_zpetc) */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1900592794 (3.54013e-05 m), proved */
+        /*   accumulator Q2.61, every partial sum |acc| <= 4481020205711077624 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 6 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_zpetc_s1_c[0], s->pzt_zpetc_fir_h[0]);   /* pzt_zpetc_fir[newest] (Q0.31) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s1_c[1], s->pzt_zpetc_fir_h[1]);   /* pzt_zpetc_fir[1 computation(s) back] (Q0.31) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s1_c[2], s->pzt_zpetc_fir_h[2]);   /* pzt_zpetc_fir[2 computation(s) back] (Q0.31) * coef Q1.30 */
+        const int32_t pzt_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_zpetc_s1_h[2] = s->pzt_zpetc_s1_h[1];
+        s->pzt_zpetc_s1_h[1] = s->pzt_zpetc_s1_h[0];
+        s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
+        break;
+    }
+    case 7: {
 
-    /* vcm_zpetc_s10: second-order DF-I section 10 of 10 (block vcm_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1948872868 (0.000290405 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 6534210217504869784 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[0], vcm_zpetc_s9);   /* vcm_zpetc_s9[n] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[1], s->vcm_zpetc_s9_h[0]);   /* vcm_zpetc_s9[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_zpetc_s10_c[2], s->vcm_zpetc_s9_h[1]);   /* vcm_zpetc_s9[n-2] (Q3.28) * coef Q1.30 */
-    const int32_t vcm_zpetc_s10 = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* pzt_zpetc_s2: second-order DF-I section 2 of 5 (block pzt_zpetc) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1503338250 (5.60037e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3267203314753119694 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 7 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_zpetc_s2_c[0], s->pzt_zpetc_s1_h[0]);   /* pzt_zpetc_s1[newest] (Q1.30) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s2_c[1], s->pzt_zpetc_s1_h[1]);   /* pzt_zpetc_s1[1 computation(s) back] (Q1.30) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s2_c[2], s->pzt_zpetc_s1_h[2]);   /* pzt_zpetc_s1[2 computation(s) back] (Q1.30) * coef Q1.30 */
+        const int32_t pzt_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_zpetc_s2_h[1] = s->pzt_zpetc_s2_h[0];
+        s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
 
-    /* pzt_zpetc_fir: FIR prefilter, 89 taps (band split) (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1114389296 (0.000664228 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2822075230416411832 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[0], ff_error_w[72]);   /* ff_error[n-18] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[1], ff_error_w[71]);   /* ff_error[n-19] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[2], ff_error_w[70]);   /* ff_error[n-20] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[3], ff_error_w[69]);   /* ff_error[n-21] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[4], ff_error_w[68]);   /* ff_error[n-22] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[5], ff_error_w[67]);   /* ff_error[n-23] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[6], ff_error_w[66]);   /* ff_error[n-24] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[7], ff_error_w[65]);   /* ff_error[n-25] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[8], ff_error_w[64]);   /* ff_error[n-26] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[9], ff_error_w[63]);   /* ff_error[n-27] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[10], ff_error_w[62]);   /* ff_error[n-28] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[11], ff_error_w[61]);   /* ff_error[n-29] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[12], ff_error_w[60]);   /* ff_error[n-30] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[13], ff_error_w[59]);   /* ff_error[n-31] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[14], ff_error_w[58]);   /* ff_error[n-32] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[15], ff_error_w[57]);   /* ff_error[n-33] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[16], ff_error_w[56]);   /* ff_error[n-34] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[17], ff_error_w[55]);   /* ff_error[n-35] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[18], ff_error_w[54]);   /* ff_error[n-36] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[19], ff_error_w[53]);   /* ff_error[n-37] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[20], ff_error_w[52]);   /* ff_error[n-38] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[21], ff_error_w[51]);   /* ff_error[n-39] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[22], ff_error_w[50]);   /* ff_error[n-40] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[23], ff_error_w[49]);   /* ff_error[n-41] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[24], ff_error_w[48]);   /* ff_error[n-42] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[25], ff_error_w[47]);   /* ff_error[n-43] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[26], ff_error_w[46]);   /* ff_error[n-44] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[27], ff_error_w[45]);   /* ff_error[n-45] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[28], ff_error_w[44]);   /* ff_error[n-46] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[29], ff_error_w[43]);   /* ff_error[n-47] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[30], ff_error_w[42]);   /* ff_error[n-48] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[31], ff_error_w[41]);   /* ff_error[n-49] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[32], ff_error_w[40]);   /* ff_error[n-50] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[33], ff_error_w[39]);   /* ff_error[n-51] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[34], ff_error_w[38]);   /* ff_error[n-52] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[35], ff_error_w[37]);   /* ff_error[n-53] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[36], ff_error_w[36]);   /* ff_error[n-54] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[37], ff_error_w[35]);   /* ff_error[n-55] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[38], ff_error_w[34]);   /* ff_error[n-56] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[39], ff_error_w[33]);   /* ff_error[n-57] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[40], ff_error_w[32]);   /* ff_error[n-58] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[41], ff_error_w[31]);   /* ff_error[n-59] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[42], ff_error_w[30]);   /* ff_error[n-60] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[43], ff_error_w[29]);   /* ff_error[n-61] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[44], ff_error_w[28]);   /* ff_error[n-62] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[45], ff_error_w[27]);   /* ff_error[n-63] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[46], ff_error_w[26]);   /* ff_error[n-64] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[47], ff_error_w[25]);   /* ff_error[n-65] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[48], ff_error_w[24]);   /* ff_error[n-66] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[49], ff_error_w[23]);   /* ff_error[n-67] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[50], ff_error_w[22]);   /* ff_error[n-68] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[51], ff_error_w[21]);   /* ff_error[n-69] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_fir_c[52], ff_error_w[20]);   /* ff_error[n-70] (Q2.29) * coef Q4.27 */
-    const int32_t pzt_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* pzt_zpetc_s3: first-order DF-I section 3 of 5 (block pzt_zpetc) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1439800060 (5.36367e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 5618518003009623824 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 7 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_pzt_zpetc_s3_c[0], s->pzt_zpetc_s2_h[0], 1u);   /* pzt_zpetc_s2[newest] (Q2.29) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[1], s->pzt_zpetc_s2_h[1]);   /* pzt_zpetc_s2[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[2], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_zpetc_s3_h[2] = s->pzt_zpetc_s3_h[1];
+        s->pzt_zpetc_s3_h[1] = s->pzt_zpetc_s3_h[0];
+        s->pzt_zpetc_s3_h[0] = pzt_zpetc_s3;
+        break;
+    }
+    case 8: {
 
-    /* pzt_zpetc_s1: second-order DF-I section 1 of 6 (block pzt_zpetc) */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1887489265 (0.000281258 m), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 2540922963179812128 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 26) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[0], pzt_zpetc_fir);   /* pzt_zpetc_fir[n] (Q6.25) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[1], s->pzt_zpetc_fir_h[0]);   /* pzt_zpetc_fir[n-1] (Q6.25) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s1_c[2], s->pzt_zpetc_fir_h[1]);   /* pzt_zpetc_fir[n-2] (Q6.25) * coef Q3.28 */
-    const int32_t pzt_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 26u);
+        /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 2001380493 (0.00119292 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 6796762179060395742 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 8 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[newest] (Q2.29) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[1 computation(s) back] (Q2.29) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[2]);   /* pzt_zpetc_s3[2 computation(s) back] (Q2.29) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[3], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[1 computation(s) back] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[4], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[2 computation(s) back] (Q6.25) * coef Q1.30 */
+        const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->pzt_zpetc_s4_h[2] = s->pzt_zpetc_s4_h[1];
+        s->pzt_zpetc_s4_h[1] = s->pzt_zpetc_s4_h[0];
+        s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
 
-    /* pzt_zpetc_s2: second-order DF-I section 2 of 6 (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1224926392 (0.000730113 m), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 4274850479881689543 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[0], pzt_zpetc_s1);   /* pzt_zpetc_s1[n] (Q4.27) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[1], s->pzt_zpetc_s1_h[0]);   /* pzt_zpetc_s1[n-1] (Q4.27) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[2], s->pzt_zpetc_s1_h[1]);   /* pzt_zpetc_s1[n-2] (Q4.27) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[3], s->pzt_zpetc_s2_h[0]);   /* pzt_zpetc_s2[n-1] (Q6.25) * coef Q2.29 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s2_c[4], s->pzt_zpetc_s2_h[1]);   /* pzt_zpetc_s2[n-2] (Q6.25) * coef Q2.29 */
-    const int32_t pzt_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 29u);
+        /* pzt_zpetc_s5: second-order DF-I section 5 of 5 (block pzt_zpetc) */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165870456 (0.000694913 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 6931229951712407933 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 8 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[0], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[newest] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[1 computation(s) back] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s4_h[2]);   /* pzt_zpetc_s4[2 computation(s) back] (Q6.25) * coef Q1.30 */
+        const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
+        break;
+    }
+    case 9: {
 
-    /* pzt_zpetc_s3: first-order DF-I section 3 of 6 (block pzt_zpetc) */
-    /*   value Q10.21 in units of 2e-05 m; |value| <= 1601206584 (0.0152703 m), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 3949837464698133216 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[0], pzt_zpetc_s2);   /* pzt_zpetc_s2[n] (Q6.25) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[1], s->pzt_zpetc_s2_h[0]);   /* pzt_zpetc_s2[n-1] (Q6.25) * coef Q4.27 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s3_c[2], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[n-1] (Q10.21) * coef Q0.31 */
-    const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* vcm_zpetc: sum */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955258160 (0.000145678 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 4198884925144825856 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 9 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], s->vcm_zpetc_s6_h[0], 1u);   /* vcm_zpetc_s6[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        const int32_t vcm_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_h[0] = vcm_zpetc;
 
-    /* pzt_zpetc_s4: second-order DF-I section 4 of 6 (block pzt_zpetc) */
-    /*   value Q15.16 in units of 2e-05 m; |value| <= 1889201334 (0.576538 m), proved */
-    /*   accumulator Q17.46, every partial sum |acc| <= 6626931399262008662 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], pzt_zpetc_s3);   /* pzt_zpetc_s3[n] (Q10.21) * coef Q6.25 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[n-1] (Q10.21) * coef Q6.25 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[n-2] (Q10.21) * coef Q6.25 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[3], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q15.16) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s4_c[4], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[n-2] (Q15.16) * coef Q1.30 */
-    const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
+        /* pzt_zpetc: sum */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165870456 (0.000694913 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 2503687741020045312 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 9 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], s->pzt_zpetc_s5_h[0], 1u);   /* pzt_zpetc_s5[newest] (Q6.25) * coef Q1.30 * 2^1 */
+        const int32_t pzt_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_zpetc_h[0] = pzt_zpetc;
+        break;
+    }
+    default:
+        break;
+    }
 
-    /* pzt_zpetc_s5: second-order DF-I section 5 of 6 (block pzt_zpetc) */
-    /*   value Q9.22 in units of 2e-05 m; |value| <= 1087841077 (0.00518723 m), proved */
-    /*   accumulator Q19.44, every partial sum |acc| <= 5027063866424861552 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 22) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[0], pzt_zpetc_s4);   /* pzt_zpetc_s4[n] (Q15.16) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[n-1] (Q15.16) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[n-2] (Q15.16) * coef Q3.28 */
-    const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 22u);
+    /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
+    switch (s->phase) {
+    case 0: {
 
-    /* pzt_zpetc_s6: second-order DF-I section 6 of 6 (block pzt_zpetc) */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1148674093 (0.000684663 m), proved */
-    /*   accumulator Q13.50, every partial sum |acc| <= 2849771193924860881 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 25) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[0], pzt_zpetc_s5);   /* pzt_zpetc_s5[n] (Q9.22) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[1], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[n-1] (Q9.22) * coef Q3.28 */
-    acc = sg_mac(acc, servo_pzt_zpetc_s6_c[2], s->pzt_zpetc_s5_h[1]);   /* pzt_zpetc_s5[n-2] (Q9.22) * coef Q3.28 */
-    const int32_t pzt_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 25u);
+        /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 4978007662022098944 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
+        /*   computed at calls n = 0 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], (s->learn_n >= INT32_C(600) ? s->vcm_zpetc_h[0] : INT32_C(0)), 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q2.29 */
+        const int32_t vcm_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
+        s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
+        s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
+        vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
+        break;
+    }
+    case 5: {
 
-    /* vcm_zpetc: sum */
-    /*   value Q4.27 in units of 2e-05 m; |value| <= 1948872868 (0.000290405 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4185172617134604288 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], vcm_zpetc_s10, 1u);   /* vcm_zpetc_s10[n] (Q4.27) * coef Q1.30 * 2^1 */
-    const int32_t vcm_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+        /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 2601078081921744896 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 26), clamped to +-1073741824 (+-2e-05 m) */
+        /*   computed at calls n = 5 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? s->pzt_zpetc_h[0] : INT32_C(0)), 1u);   /* pzt_zpetc[newest] (Q6.25) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q5.26 */
+        const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 26u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
+        s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
+        s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
+        pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];
+        break;
+    }
+    default:
+        break;
+    }
 
-    /* vcm_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block vcm_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4559605194664443904 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
+    /* vcm_memory_read: memory read: the phase n, a revolution back, interpolated to the full rate (block vcm_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741825 (2e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4381101718365011968 < 2^63 */
+    /*   coefficients by phase (n mod 10): row s->phase of servo_vcm_memory_read_c */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_memory_c[0], (s->learn_n >= INT32_C(600) ? vcm_zpetc : INT32_C(0)), 1u);   /* vcm_zpetc[n] (Q4.27) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[59]);   /* vcm_memory[n-274] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[58]);   /* vcm_memory[n-275] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[57]);   /* vcm_memory[n-276] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[56]);   /* vcm_memory[n-277] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[55]);   /* vcm_memory[n-278] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[54]);   /* vcm_memory[n-279] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[53]);   /* vcm_memory[n-280] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[52]);   /* vcm_memory[n-281] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[51]);   /* vcm_memory[n-282] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[50]);   /* vcm_memory[n-283] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[49]);   /* vcm_memory[n-284] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[48]);   /* vcm_memory[n-285] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[47]);   /* vcm_memory[n-286] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[14], vcm_memory_w[46]);   /* vcm_memory[n-287] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[15], vcm_memory_w[45]);   /* vcm_memory[n-288] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[16], vcm_memory_w[44]);   /* vcm_memory[n-289] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[17], vcm_memory_w[43]);   /* vcm_memory[n-290] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[18], vcm_memory_w[42]);   /* vcm_memory[n-291] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[19], vcm_memory_w[41]);   /* vcm_memory[n-292] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[20], vcm_memory_w[40]);   /* vcm_memory[n-293] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[21], vcm_memory_w[39]);   /* vcm_memory[n-294] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[22], vcm_memory_w[38]);   /* vcm_memory[n-295] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[23], vcm_memory_w[37]);   /* vcm_memory[n-296] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[24], vcm_memory_w[36]);   /* vcm_memory[n-297] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[25], vcm_memory_w[35]);   /* vcm_memory[n-298] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[26], vcm_memory_w[34]);   /* vcm_memory[n-299] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[27], vcm_memory_w[33]);   /* vcm_memory[n-300] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[28], vcm_memory_w[32]);   /* vcm_memory[n-301] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[29], vcm_memory_w[31]);   /* vcm_memory[n-302] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[30], vcm_memory_w[30]);   /* vcm_memory[n-303] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[31], vcm_memory_w[29]);   /* vcm_memory[n-304] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[32], vcm_memory_w[28]);   /* vcm_memory[n-305] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[33], vcm_memory_w[27]);   /* vcm_memory[n-306] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[34], vcm_memory_w[26]);   /* vcm_memory[n-307] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[35], vcm_memory_w[25]);   /* vcm_memory[n-308] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[36], vcm_memory_w[24]);   /* vcm_memory[n-309] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[37], vcm_memory_w[23]);   /* vcm_memory[n-310] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[38], vcm_memory_w[22]);   /* vcm_memory[n-311] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[39], vcm_memory_w[21]);   /* vcm_memory[n-312] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[40], vcm_memory_w[20]);   /* vcm_memory[n-313] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[41], vcm_memory_w[19]);   /* vcm_memory[n-314] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[42], vcm_memory_w[18]);   /* vcm_memory[n-315] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[43], vcm_memory_w[17]);   /* vcm_memory[n-316] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[44], vcm_memory_w[16]);   /* vcm_memory[n-317] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[45], vcm_memory_w[15]);   /* vcm_memory[n-318] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[46], vcm_memory_w[14]);   /* vcm_memory[n-319] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[47], vcm_memory_w[13]);   /* vcm_memory[n-320] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[48], vcm_memory_w[12]);   /* vcm_memory[n-321] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[49], vcm_memory_w[11]);   /* vcm_memory[n-322] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[50], vcm_memory_w[10]);   /* vcm_memory[n-323] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[51], vcm_memory_w[9]);   /* vcm_memory[n-324] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[52], vcm_memory_w[8]);   /* vcm_memory[n-325] (Q1.30) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_memory_c[53], vcm_memory_w[7]);   /* vcm_memory[n-326] (Q1.30) * coef Q3.28 */
-    const int32_t vcm_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 28u), (-INT64_C(1073741824)), INT64_C(1073741824));
-
-    /* vcm_memory_read: memory read: the phase n, a revolution back (block vcm_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742900 (2e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2305843010287435776 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_memory_read_c[0], vcm_memory_w[129], 1u);   /* vcm_memory[n-204] (Q1.30) * coef Q1.30 * 2^1 */
+    acc = sg_mac_shl(acc, servo_vcm_memory_read_c[s->phase][0], vcm_memory_w[17], 1u);   /* vcm_memory[18 computation(s) back] (Q1.30) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_memory_read_c[s->phase][1], vcm_memory_w[16]);   /* vcm_memory[19 computation(s) back] (Q1.30) * coef Q0.31 */
     const int32_t vcm_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_in: sum */
     /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742924 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305845371445706752 < 2^63 */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305844794309476352 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -638,8 +521,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 30u);
 
     /* vcm_dob_s1: second-order DF-I section 1 of 9 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1367296761 (25.4679 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2936248238400122467 < 2^63 */
+    /*   value Q3.28 in units of 5 V; |value| <= 1367296762 (25.4679 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2936248238400126010 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_s1_c[0], vcm_in, 1u);   /* vcm_in[n] (Q3.28) * coef Q1.30 * 2^1 */
@@ -650,7 +533,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_s2: second-order DF-I section 2 of 9 (block vcm_dob) */
     /*   value Q3.28 in units of 5 V; |value| <= 1750847045 (32.6121 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3763397462473542022 < 2^63 */
+    /*   accumulator Q4.59, every partial sum |acc| <= 3763397465206113795 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1, 1u);   /* vcm_dob_s1[n] (Q3.28) * coef Q1.30 * 2^1 */
@@ -671,8 +554,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_s4: first-order DF-I section 4 of 9 (block vcm_dob) */
-    /*   value Q7.24 in units of 5 V; |value| <= 1145440114 (341.368 V), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 3695759209617053776 < 2^63 */
+    /*   value Q7.24 in units of 5 V; |value| <= 1145440115 (341.368 V), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 3695759210190009714 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q6.25) * coef Q1.30 */
@@ -682,7 +565,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_s5: first-order DF-I section 5 of 9 (block vcm_dob) */
     /*   value Q8.23 in units of 5 V; |value| <= 1581517773 (942.658 V), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 3447689836379138967 < 2^63 */
+    /*   accumulator Q9.54, every partial sum |acc| <= 3447689837745808964 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q7.24) * coef Q1.30 */
@@ -761,86 +644,18 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_add(acc, s->vcm_dob_i1);   /* vcm_dob_i1[n] (Q2.61), added exactly */
     const int32_t vcm_dob_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* pzt_zpetc: sum */
-    /*   value Q6.25 in units of 2e-05 m; |value| <= 1148674094 (0.000684663 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2466758832672473088 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
+    /* pzt_memory_read: memory read: the phase n, a revolution back, interpolated to the full rate (block pzt_memory) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741825 (2e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4381101718365011968 < 2^63 */
+    /*   coefficients by phase (n mod 10): row s->phase of servo_pzt_memory_read_c */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], pzt_zpetc_s6, 1u);   /* pzt_zpetc_s6[n] (Q6.25) * coef Q1.30 * 2^1 */
-    const int32_t pzt_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* pzt_memory: one-revolution memory (300 samples), learned feed-forward, clamped (block pzt_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2560366973833707520 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 26), clamped to +-1073741824 (+-2e-05 m) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? pzt_zpetc : INT32_C(0)), 1u);   /* pzt_zpetc[n] (Q6.25) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[59]);   /* pzt_memory[n-274] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[58]);   /* pzt_memory[n-275] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[57]);   /* pzt_memory[n-276] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[56]);   /* pzt_memory[n-277] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[55]);   /* pzt_memory[n-278] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[54]);   /* pzt_memory[n-279] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[53]);   /* pzt_memory[n-280] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[52]);   /* pzt_memory[n-281] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[51]);   /* pzt_memory[n-282] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[50]);   /* pzt_memory[n-283] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[49]);   /* pzt_memory[n-284] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[48]);   /* pzt_memory[n-285] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[47]);   /* pzt_memory[n-286] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[14], pzt_memory_w[46]);   /* pzt_memory[n-287] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[15], pzt_memory_w[45]);   /* pzt_memory[n-288] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[16], pzt_memory_w[44]);   /* pzt_memory[n-289] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[17], pzt_memory_w[43]);   /* pzt_memory[n-290] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[18], pzt_memory_w[42]);   /* pzt_memory[n-291] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[19], pzt_memory_w[41]);   /* pzt_memory[n-292] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[20], pzt_memory_w[40]);   /* pzt_memory[n-293] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[21], pzt_memory_w[39]);   /* pzt_memory[n-294] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[22], pzt_memory_w[38]);   /* pzt_memory[n-295] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[23], pzt_memory_w[37]);   /* pzt_memory[n-296] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[24], pzt_memory_w[36]);   /* pzt_memory[n-297] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[25], pzt_memory_w[35]);   /* pzt_memory[n-298] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[26], pzt_memory_w[34]);   /* pzt_memory[n-299] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[27], pzt_memory_w[33]);   /* pzt_memory[n-300] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[28], pzt_memory_w[32]);   /* pzt_memory[n-301] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[29], pzt_memory_w[31]);   /* pzt_memory[n-302] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[30], pzt_memory_w[30]);   /* pzt_memory[n-303] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[31], pzt_memory_w[29]);   /* pzt_memory[n-304] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[32], pzt_memory_w[28]);   /* pzt_memory[n-305] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[33], pzt_memory_w[27]);   /* pzt_memory[n-306] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[34], pzt_memory_w[26]);   /* pzt_memory[n-307] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[35], pzt_memory_w[25]);   /* pzt_memory[n-308] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[36], pzt_memory_w[24]);   /* pzt_memory[n-309] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[37], pzt_memory_w[23]);   /* pzt_memory[n-310] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[38], pzt_memory_w[22]);   /* pzt_memory[n-311] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[39], pzt_memory_w[21]);   /* pzt_memory[n-312] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[40], pzt_memory_w[20]);   /* pzt_memory[n-313] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[41], pzt_memory_w[19]);   /* pzt_memory[n-314] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[42], pzt_memory_w[18]);   /* pzt_memory[n-315] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[43], pzt_memory_w[17]);   /* pzt_memory[n-316] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[44], pzt_memory_w[16]);   /* pzt_memory[n-317] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[45], pzt_memory_w[15]);   /* pzt_memory[n-318] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[46], pzt_memory_w[14]);   /* pzt_memory[n-319] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[47], pzt_memory_w[13]);   /* pzt_memory[n-320] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[48], pzt_memory_w[12]);   /* pzt_memory[n-321] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[49], pzt_memory_w[11]);   /* pzt_memory[n-322] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[50], pzt_memory_w[10]);   /* pzt_memory[n-323] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[51], pzt_memory_w[9]);   /* pzt_memory[n-324] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[52], pzt_memory_w[8]);   /* pzt_memory[n-325] (Q1.30) * coef Q5.26 */
-    acc = sg_mac(acc, servo_pzt_memory_c[53], pzt_memory_w[7]);   /* pzt_memory[n-326] (Q1.30) * coef Q5.26 */
-    const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 26u), (-INT64_C(1073741824)), INT64_C(1073741824));
-
-    /* pzt_memory_read: memory read: the phase n, a revolution back (block pzt_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742900 (2e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2305843010287435776 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_memory_read_c[0], pzt_memory_w[126], 1u);   /* pzt_memory[n-207] (Q1.30) * coef Q1.30 * 2^1 */
+    acc = sg_mac_shl(acc, servo_pzt_memory_read_c[s->phase][0], pzt_memory_w[17], 1u);   /* pzt_memory[18 computation(s) back] (Q1.30) * coef Q1.30 * 2^1 */
+    acc = sg_mac(acc, servo_pzt_memory_read_c[s->phase][1], pzt_memory_w[16]);   /* pzt_memory[19 computation(s) back] (Q1.30) * coef Q0.31 */
     const int32_t pzt_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_in: sum */
     /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742924 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305845371445706752 < 2^63 */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305844794309476352 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -938,6 +753,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* histories: shift (or write the ring buffers) after every op has read them */
     s->learn_n = sg_count_to(s->learn_n, INT32_C(600));
+    s->phase = sg_ring_next(s->phase, INT32_C(10));
     s->reference_h[1] = s->reference_h[0];
     s->reference_h[0] = reference;
     s->vcm_2dof_model_s1_h[1] = s->vcm_2dof_model_s1_h[0];
@@ -945,43 +761,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
     s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
     s->fb_error_r[s->fb_error_p] = fb_error;
-    s->fb_error_r[s->fb_error_p + INT32_C(92)] = fb_error;
-    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(92));
-    s->ff_error_r[s->ff_error_p] = ff_error;
-    s->ff_error_r[s->ff_error_p + INT32_C(90)] = ff_error;
-    s->ff_error_p = sg_ring_next(s->ff_error_p, INT32_C(90));
-    s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
-    s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
-    s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
-    s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
-    s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
-    s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
-    s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
-    s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
-    s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
-    s->vcm_zpetc_s6_h[1] = s->vcm_zpetc_s6_h[0];
-    s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
-    s->vcm_zpetc_s7_h[1] = s->vcm_zpetc_s7_h[0];
-    s->vcm_zpetc_s7_h[0] = vcm_zpetc_s7;
-    s->vcm_zpetc_s8_h[1] = s->vcm_zpetc_s8_h[0];
-    s->vcm_zpetc_s8_h[0] = vcm_zpetc_s8;
-    s->vcm_zpetc_s9_h[1] = s->vcm_zpetc_s9_h[0];
-    s->vcm_zpetc_s9_h[0] = vcm_zpetc_s9;
-    s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
-    s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
-    s->pzt_zpetc_s1_h[1] = s->pzt_zpetc_s1_h[0];
-    s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
-    s->pzt_zpetc_s2_h[1] = s->pzt_zpetc_s2_h[0];
-    s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
-    s->pzt_zpetc_s3_h[1] = s->pzt_zpetc_s3_h[0];
-    s->pzt_zpetc_s3_h[0] = pzt_zpetc_s3;
-    s->pzt_zpetc_s4_h[1] = s->pzt_zpetc_s4_h[0];
-    s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
-    s->pzt_zpetc_s5_h[1] = s->pzt_zpetc_s5_h[0];
-    s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
-    s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
-    s->vcm_memory_r[s->vcm_memory_p + INT32_C(333)] = vcm_memory;
-    s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(333));
+    s->fb_error_r[s->fb_error_p + INT32_C(161)] = fb_error;
+    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(161));
     s->vcm_in_h[1] = s->vcm_in_h[0];
     s->vcm_in_h[0] = vcm_in;
     s->vcm_dob_p1_h[0] = vcm_dob_p1;
@@ -1006,9 +787,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_s9_h[1] = s->vcm_dob_s9_h[0];
     s->vcm_dob_s9_h[0] = vcm_dob_s9;
     s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
-    s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
-    s->pzt_memory_r[s->pzt_memory_p + INT32_C(333)] = pzt_memory;
-    s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(333));
     s->pzt_in_h[0] = pzt_in;
     s->pzt_lead_s1_h[0] = pzt_lead_s1;
     s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];

@@ -8,11 +8,10 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 7104 bytes of RAM per instance, of which 6800 in ring buffers:
- *   fb_error_r: 92 x int32, mirrored = 740 bytes with its slot (fb_error)
- *   ff_error_r: 90 x int32, mirrored = 724 bytes with its slot (ff_error)
- *   vcm_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (vcm_memory)
- *   pzt_memory_r: 333 x int32, mirrored = 2668 bytes with its slot (pzt_memory)
+ * State: 2224 bytes of RAM per instance, of which 1876 in ring buffers:
+ *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
+ *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
+ *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
  *
  * Q formats (CMSIS notation Qm.n: m integer bits, n fractional bits, plus sign;
  * m may be negative).  Values are normalised to the full scale in the last
@@ -24,38 +23,35 @@
  *   vcm_2dof_model_s2 int32_t Q2.29 |x| <= 2076010920 x 2e-05 m: first-order DF-I section 2 of 3
  *   vcm_2dof_model_s3 int32_t Q2.29 |x| <= 1073742947 x 2e-05 m: first-order DF-I section 3 of 3
  *   fb_error int32_t Q2.29 |x| <= 1610614397 x 2e-05 m: sum
- *   ff_error_fir int32_t Q2.29 |x| <= 1868986577 x 2e-05 m: FIR prefilter, 93 taps (learning filter Q Q')
- *   ff_error_s1 int32_t Q2.29 |x| <= 1868986577 x 2e-05 m: gain 1 of 1
- *   ff_error int32_t Q2.29 |x| <= 1868986578 x 2e-05 m: sum
- *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1550039750 x 2e-05 m: FIR prefilter, 91 taps (band split)
- *   vcm_zpetc_s1 int32_t Q3.28 |x| <= 1209345368 x 2e-05 m: first-order DF-I section 1 of 10
- *   vcm_zpetc_s2 int32_t Q0.31 |x| <= 1740904543 x 2e-05 m: second-order DF-I section 2 of 10
- *   vcm_zpetc_s3 int32_t Q1.30 |x| <= 1700832853 x 2e-05 m: first-order DF-I section 3 of 10
- *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1234841470 x 2e-05 m: first-order DF-I section 4 of 10
- *   vcm_zpetc_s5 int32_t Q6.25 |x| <= 1514604811 x 2e-05 m: second-order DF-I section 5 of 10
- *   vcm_zpetc_s6 int32_t Q7.24 |x| <= 1330438341 x 2e-05 m: second-order DF-I section 6 of 10
- *   vcm_zpetc_s7 int32_t Q8.23 |x| <= 1189243789 x 2e-05 m: second-order DF-I section 7 of 10
- *   vcm_zpetc_s8 int32_t Q3.28 |x| <= 1154498107 x 2e-05 m: second-order DF-I section 8 of 10
- *   vcm_zpetc_s9 int32_t Q3.28 |x| <= 1658606904 x 2e-05 m: second-order DF-I section 9 of 10
- *   vcm_zpetc_s10 int32_t Q4.27 |x| <= 1948872868 x 2e-05 m: second-order DF-I section 10 of 10
- *   pzt_zpetc_fir int32_t Q6.25 |x| <= 1114389296 x 2e-05 m: FIR prefilter, 89 taps (band split)
- *   pzt_zpetc_s1 int32_t Q4.27 |x| <= 1887489265 x 2e-05 m: second-order DF-I section 1 of 6
- *   pzt_zpetc_s2 int32_t Q6.25 |x| <= 1224926392 x 2e-05 m: second-order DF-I section 2 of 6
- *   pzt_zpetc_s3 int32_t Q10.21 |x| <= 1601206584 x 2e-05 m: first-order DF-I section 3 of 6
- *   pzt_zpetc_s4 int32_t Q15.16 |x| <= 1889201334 x 2e-05 m: second-order DF-I section 4 of 6
- *   pzt_zpetc_s5 int32_t Q9.22 |x| <= 1087841077 x 2e-05 m: second-order DF-I section 5 of 6
- *   pzt_zpetc_s6 int32_t Q6.25 |x| <= 1148674093 x 2e-05 m: second-order DF-I section 6 of 6
- *   vcm_zpetc int32_t Q4.27 |x| <= 1948872868 x 2e-05 m: sum
- *   vcm_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (300 samples), learned feed-forward, clamped
- *   vcm_memory_read int32_t Q1.30 |x| <= 1073742900 x 2e-05 m: memory read: the phase n, a revolution back
+ *   ff_error_fir int32_t Q2.29 |x| <= 1841820909 x 2e-05 m: FIR prefilter, 17 taps (learning filter Q Q')
+ *   ff_error_s1 int32_t Q2.29 |x| <= 1841820909 x 2e-05 m: gain 1 of 1
+ *   ff_error int32_t Q2.29 |x| <= 1841820910 x 2e-05 m: sum
+ *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1738509058 x 2e-05 m: FIR prefilter, 3 taps (band split)
+ *   vcm_zpetc_s1 int32_t Q1.30 |x| <= 1772739373 x 2e-05 m: second-order DF-I section 1 of 6
+ *   vcm_zpetc_s2 int32_t Q2.29 |x| <= 1565157636 x 2e-05 m: first-order DF-I section 2 of 6
+ *   vcm_zpetc_s3 int32_t Q3.28 |x| <= 1497361967 x 2e-05 m: second-order DF-I section 3 of 6
+ *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1967700885 x 2e-05 m: second-order DF-I section 4 of 6
+ *   vcm_zpetc_s5 int32_t Q4.27 |x| <= 1236195672 x 2e-05 m: second-order DF-I section 5 of 6
+ *   vcm_zpetc_s6 int32_t Q3.28 |x| <= 1955258159 x 2e-05 m: first-order DF-I section 6 of 6
+ *   pzt_zpetc_fir int32_t Q0.31 |x| <= 1841820910 x 2e-05 m: FIR prefilter, 1 taps (band split)
+ *   pzt_zpetc_s1 int32_t Q1.30 |x| <= 1900592794 x 2e-05 m: second-order DF-I section 1 of 5
+ *   pzt_zpetc_s2 int32_t Q2.29 |x| <= 1503338250 x 2e-05 m: second-order DF-I section 2 of 5
+ *   pzt_zpetc_s3 int32_t Q2.29 |x| <= 1439800060 x 2e-05 m: first-order DF-I section 3 of 5
+ *   pzt_zpetc_s4 int32_t Q6.25 |x| <= 2001380493 x 2e-05 m: second-order DF-I section 4 of 5
+ *   pzt_zpetc_s5 int32_t Q6.25 |x| <= 1165870456 x 2e-05 m: second-order DF-I section 5 of 5
+ *   vcm_zpetc int32_t Q3.28 |x| <= 1955258160 x 2e-05 m: sum
+ *   pzt_zpetc int32_t Q6.25 |x| <= 1165870456 x 2e-05 m: sum
+ *   vcm_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
+ *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
+ *   vcm_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
  *   vcm_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
  *   vcm_dob_p1 int32_t Q-19.50 |x| <= 1203247334 x 5 V: first-order parallel section 1 of 3
  *   vcm_dob_p2 int32_t Q3.28 |x| <= 1365750104 x 5 V: second-order parallel section 2 of 3
  *   vcm_dob_p3 int32_t Q3.28 |x| <= 1932264704 x 5 V: second-order parallel section 3 of 3
- *   vcm_dob_s1 int32_t Q3.28 |x| <= 1367296761 x 5 V: second-order DF-I section 1 of 9
+ *   vcm_dob_s1 int32_t Q3.28 |x| <= 1367296762 x 5 V: second-order DF-I section 1 of 9
  *   vcm_dob_s2 int32_t Q3.28 |x| <= 1750847045 x 5 V: second-order DF-I section 2 of 9
  *   vcm_dob_s3 int32_t Q6.25 |x| <= 1168623316 x 5 V: second-order DF-I section 3 of 9
- *   vcm_dob_s4 int32_t Q7.24 |x| <= 1145440114 x 5 V: first-order DF-I section 4 of 9
+ *   vcm_dob_s4 int32_t Q7.24 |x| <= 1145440115 x 5 V: first-order DF-I section 4 of 9
  *   vcm_dob_s5 int32_t Q8.23 |x| <= 1581517773 x 5 V: first-order DF-I section 5 of 9
  *   vcm_dob_s6 int32_t Q8.23 |x| <= 2038160464 x 5 V: second-order DF-I section 6 of 9
  *   vcm_dob_s7 int32_t Q9.22 |x| <= 1403148953 x 5 V: second-order DF-I section 7 of 9
@@ -64,9 +60,7 @@
  *   vcm_dob_i2 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_i1 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
- *   pzt_zpetc int32_t Q6.25 |x| <= 1148674094 x 2e-05 m: sum
- *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (300 samples), learned feed-forward, clamped
- *   pzt_memory_read int32_t Q1.30 |x| <= 1073742900 x 2e-05 m: memory read: the phase n, a revolution back
+ *   pzt_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
  *   pzt_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
  *   pzt_lead_s1 int32_t Q5.26 |x| <= 1418301145 x 60 V: first-order DF-I section 1 of 1
  *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1471940033 x 5 V: first-order DF-I section 1 of 6
@@ -94,28 +88,30 @@ typedef struct {
     int32_t vcm_2dof_model_s1_h[2];   /* vcm_2dof_model_s1[n-1..n-2] */
     int32_t vcm_2dof_model_s2_h[1];   /* vcm_2dof_model_s2[n-1..n-1] */
     int32_t vcm_2dof_model_s3_h[1];   /* vcm_2dof_model_s3[n-1..n-1] */
-    int32_t fb_error_r[184];   /* fb_error[n-1..n-92], mirrored ring buffer */
-    int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-92] */
-    int32_t ff_error_r[180];   /* ff_error[n-1..n-90], mirrored ring buffer */
-    int32_t ff_error_p;   /* ff_error_r: slot of ff_error[n-90] */
-    int32_t vcm_zpetc_fir_h[1];   /* vcm_zpetc_fir[n-1..n-1] */
-    int32_t vcm_zpetc_s1_h[2];   /* vcm_zpetc_s1[n-1..n-2] */
-    int32_t vcm_zpetc_s2_h[1];   /* vcm_zpetc_s2[n-1..n-1] */
-    int32_t vcm_zpetc_s3_h[1];   /* vcm_zpetc_s3[n-1..n-1] */
-    int32_t vcm_zpetc_s4_h[2];   /* vcm_zpetc_s4[n-1..n-2] */
-    int32_t vcm_zpetc_s5_h[2];   /* vcm_zpetc_s5[n-1..n-2] */
-    int32_t vcm_zpetc_s6_h[2];   /* vcm_zpetc_s6[n-1..n-2] */
-    int32_t vcm_zpetc_s7_h[2];   /* vcm_zpetc_s7[n-1..n-2] */
-    int32_t vcm_zpetc_s8_h[2];   /* vcm_zpetc_s8[n-1..n-2] */
-    int32_t vcm_zpetc_s9_h[2];   /* vcm_zpetc_s9[n-1..n-2] */
-    int32_t pzt_zpetc_fir_h[2];   /* pzt_zpetc_fir[n-1..n-2] */
-    int32_t pzt_zpetc_s1_h[2];   /* pzt_zpetc_s1[n-1..n-2] */
-    int32_t pzt_zpetc_s2_h[2];   /* pzt_zpetc_s2[n-1..n-2] */
-    int32_t pzt_zpetc_s3_h[2];   /* pzt_zpetc_s3[n-1..n-2] */
-    int32_t pzt_zpetc_s4_h[2];   /* pzt_zpetc_s4[n-1..n-2] */
-    int32_t pzt_zpetc_s5_h[2];   /* pzt_zpetc_s5[n-1..n-2] */
-    int32_t vcm_memory_r[666];   /* vcm_memory[n-1..n-333], mirrored ring buffer */
-    int32_t vcm_memory_p;   /* vcm_memory_r: slot of vcm_memory[n-333] */
+    int32_t fb_error_r[322];   /* fb_error[n-1..n-161], mirrored ring buffer */
+    int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-161] */
+    int32_t ff_error_fir_h[1];   /* ff_error_fir: its last 1 computation(s), the newest first */
+    int32_t ff_error_s1_h[1];   /* ff_error_s1: its last 1 computation(s), the newest first */
+    int32_t ff_error_h[3];   /* ff_error: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_fir_h[3];   /* vcm_zpetc_fir: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_s1_h[2];   /* vcm_zpetc_s1: its last 2 computation(s), the newest first */
+    int32_t vcm_zpetc_s2_h[3];   /* vcm_zpetc_s2: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_s3_h[3];   /* vcm_zpetc_s3: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_s4_h[3];   /* vcm_zpetc_s4: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_s5_h[2];   /* vcm_zpetc_s5: its last 2 computation(s), the newest first */
+    int32_t vcm_zpetc_s6_h[1];   /* vcm_zpetc_s6: its last 1 computation(s), the newest first */
+    int32_t pzt_zpetc_fir_h[3];   /* pzt_zpetc_fir: its last 3 computation(s), the newest first */
+    int32_t pzt_zpetc_s1_h[3];   /* pzt_zpetc_s1: its last 3 computation(s), the newest first */
+    int32_t pzt_zpetc_s2_h[2];   /* pzt_zpetc_s2: its last 2 computation(s), the newest first */
+    int32_t pzt_zpetc_s3_h[3];   /* pzt_zpetc_s3: its last 3 computation(s), the newest first */
+    int32_t pzt_zpetc_s4_h[3];   /* pzt_zpetc_s4: its last 3 computation(s), the newest first */
+    int32_t pzt_zpetc_s5_h[1];   /* pzt_zpetc_s5: its last 1 computation(s), the newest first */
+    int32_t vcm_zpetc_h[1];   /* vcm_zpetc: its last 1 computation(s), the newest first */
+    int32_t pzt_zpetc_h[1];   /* pzt_zpetc: its last 1 computation(s), the newest first */
+    int32_t vcm_memory_r[72];   /* vcm_memory: its last 36 computations, mirrored ring buffer */
+    int32_t vcm_memory_p;   /* vcm_memory_r: slot of the oldest of its 36 computations */
+    int32_t pzt_memory_r[72];   /* pzt_memory: its last 36 computations, mirrored ring buffer */
+    int32_t pzt_memory_p;   /* pzt_memory_r: slot of the oldest of its 36 computations */
     int32_t vcm_in_h[2];   /* vcm_in[n-1..n-2] */
     int32_t vcm_dob_p1_h[1];   /* vcm_dob_p1[n-1..n-1] */
     int32_t vcm_dob_p2_h[2];   /* vcm_dob_p2[n-1..n-2] */
@@ -129,8 +125,6 @@ typedef struct {
     int32_t vcm_dob_s7_h[2];   /* vcm_dob_s7[n-1..n-2] */
     int32_t vcm_dob_s8_h[2];   /* vcm_dob_s8[n-1..n-2] */
     int32_t vcm_dob_s9_h[2];   /* vcm_dob_s9[n-1..n-2] */
-    int32_t pzt_memory_r[666];   /* pzt_memory[n-1..n-333], mirrored ring buffer */
-    int32_t pzt_memory_p;   /* pzt_memory_r: slot of pzt_memory[n-333] */
     int32_t pzt_in_h[1];   /* pzt_in[n-1..n-1] */
     int32_t pzt_lead_s1_h[1];   /* pzt_lead_s1[n-1..n-1] */
     int32_t vcm_2dof_ff_s1_h[2];   /* vcm_2dof_ff_s1[n-1..n-2] */
@@ -139,6 +133,7 @@ typedef struct {
     int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4[n-1..n-2] */
     int32_t vcm_2dof_ff_s6_h[1];   /* vcm_2dof_ff_s6[n-1..n-1] */
     int32_t learn_n;   /* samples since reset, up to 600: the memories learn from then on */
+    int32_t phase;   /* n mod 10: which low-rate ops this call computes */
 } servo_state_t;
 
 /* Reset every state to zero (also the reset after a fault). */
