@@ -1,15 +1,17 @@
-"""A float study: the ZPET learning run at fs / R instead of fs (the way to the CPU budget of issue [4/5]).
+"""A float study: the ZPET learning run at fs / R instead of fs, for choosing ``controller.zpetc.decimation``.
 
     .venv/bin/python examples/multirate_learning_study.py            # the table below
     .venv/bin/python examples/multirate_learning_study.py 4 8 6 3000 # one case: R, model orders, Q cutoff
 
-Not the shipped path: the ISR runs the learning at the full 54 kHz, and its
-feed-forward costs two thirds of servo_step (README, "On the target").  The
-disturbance it learns is at 180-720 Hz, so the learning could run R times
-slower if the loop it inverts is the one it sees at that rate.  This study
-builds that design from the shipped drive's feedback and simulates it in
-float64 against the full-rate loop, so the next step (low-rate ops in the
-network, the ISR and the integer model) starts from measured figures:
+The study that led to the shipped ``decimation = 10`` (README, "The ZPET
+feed-forward"): at the full 54 kHz the learning was two thirds of servo_step,
+for a disturbance at 180-720 Hz.  It builds the learning at fs / R from the
+shipped drive's feedback and simulates it in float64 against the full-rate
+loop, quickly, for any R, model orders and Q cutoff (the cutoffs here may
+exceed the config's fs / 4R rule; both memories are written at the period's
+first call and take that period's inverse output, where the ISR writes the
+PZT's at R / 2 and takes the previous period's: the ISR's own figures come
+from ``servogen run`` and ``servogen pil``):
 
 * error: the full-rate focus error subsampled every R samples (``--box``:
   averaged over the last R first, an anti-alias boxcar);
