@@ -383,45 +383,6 @@ def _memory_ops(memory, adc_full_scale_m: float) -> list[Op]:
     return [write, read]
 
 
-def _low_rate_schedule(ops: list[Op], rate: int) -> list[Op]:
-    """The low-rate ops moved together (where the first of them was) and given phases.
-
-    The worst call is what the CPU budget limits, so the work is spread: the memories
-    keep their phases (the design's) and run last, each taking its source from the
-    previous period (codegen.design.learning.Memory's lag counts it); the learning
-    chain keeps its order over non-decreasing phases, each op where the load so far
-    leaves it nearest the mean (its cost: its products).  An op that reads a full-rate
-    signal reads it ``phase`` samples further back, so it sees the period's first call.
-    """
-    low = [op for op in ops if op.rate > 1]
-    if not low:
-        return ops
-    memories = [op for op in low if op.kind is OpKind.MEMORY]
-    chain = [op for op in low if op.kind is not OpKind.MEMORY]
-    cost = {op.name: len(op.taps) + 3 for op in low}
-    load = [0.0] * rate
-    for m in memories:
-        load[m.phase] += cost[m.name]
-    mean = sum(cost.values()) / rate
-    full_rate = {op.name for op in ops if op.rate == 1}
-    phased, phase = [], 0
-    for op in chain:
-        while phase < rate - 1 and load[phase] > 0 and load[phase] + cost[op.name] / 2 > mean:
-            phase += 1
-        load[phase] += cost[op.name]
-        taps = tuple(Tap(t.signal, t.delay + phase) if t.signal in full_rate else t for t in op.taps)
-        phased.append(replace(op, taps=taps, phase=phase))
-    placed = {op.name: op for op in phased}
-    for m in memories:
-        src = placed[m.taps[0].signal]
-        if src.phase <= m.phase:
-            raise AssertionError(f"{m.name}: its source {src.name} runs at phase {src.phase}, not after the "
-                                 f"memory's {m.phase}")
-    first = next(i for i, op in enumerate(ops) if op.rate > 1)
-    rest = [op for op in ops if op.rate == 1]
-    return rest[:first] + phased + sorted(memories, key=lambda m: m.phase) + rest[first:]
-
-
 def realize(controller: Controller, drive: DriveSpec) -> Network:
     """Build the ISR network of a controller (float, normalised units).
 
@@ -482,5 +443,6 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
         ops.append(Op(name=f"{actuator}_out", kind=OpKind.OUTPUT, taps=tuple(t for t, _ in terms),
                       coefs=tuple(c for _, c in terms), block="",
                       label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
-    return Network(ops=tuple(_low_rate_schedule(ops, rate)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
+    from .schedule import schedule_low_rate   # it builds on this module's Op: imported when used
+    return Network(ops=tuple(schedule_low_rate(ops, rate)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
                    dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate)

@@ -1,0 +1,53 @@
+"""Stage 5a, last step: which call of each period runs each low-rate op.
+
+With the ZPET learning at fs / R (``controller.zpetc.decimation``) the ISR's
+worst call is what the CPU budget limits, so the learning's work is spread
+over the R calls of its period; the semantics of the result are
+:class:`codegen.fixedpoint.network.Network`'s.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+from .network import Op, OpKind, Tap
+
+__all__ = ["schedule_low_rate"]
+
+
+def schedule_low_rate(ops: list[Op], rate: int) -> list[Op]:
+    """The low-rate ops moved together (where the first of them was) and given phases.
+
+    The worst call is what the CPU budget limits, so the work is spread: the memories
+    keep their phases (the design's) and run last, each taking its source from the
+    previous period (codegen.design.learning.Memory's lag counts it); the learning
+    chain keeps its order over non-decreasing phases, each op where the load so far
+    leaves it nearest the mean (its cost: its products).  An op that reads a full-rate
+    signal reads it ``phase`` samples further back, so it sees the period's first call.
+    """
+    low = [op for op in ops if op.rate > 1]
+    if not low:
+        return ops
+    memories = [op for op in low if op.kind is OpKind.MEMORY]
+    chain = [op for op in low if op.kind is not OpKind.MEMORY]
+    cost = {op.name: len(op.taps) + 3 for op in low}
+    load = [0.0] * rate
+    for m in memories:
+        load[m.phase] += cost[m.name]
+    mean = sum(cost.values()) / rate
+    full_rate = {op.name for op in ops if op.rate == 1}
+    phased, phase = [], 0
+    for op in chain:
+        while phase < rate - 1 and load[phase] > 0 and load[phase] + cost[op.name] / 2 > mean:
+            phase += 1
+        load[phase] += cost[op.name]
+        taps = tuple(Tap(t.signal, t.delay + phase) if t.signal in full_rate else t for t in op.taps)
+        phased.append(replace(op, taps=taps, phase=phase))
+    placed = {op.name: op for op in phased}
+    for m in memories:
+        src = placed[m.taps[0].signal]
+        if src.phase <= m.phase:
+            raise AssertionError(f"{m.name}: its source {src.name} runs at phase {src.phase}, not after the "
+                                 f"memory's {m.phase}")
+    first = next(i for i, op in enumerate(ops) if op.rate > 1)
+    rest = [op for op in ops if op.rate == 1]
+    return rest[:first] + phased + sorted(memories, key=lambda m: m.phase) + rest[first:]
