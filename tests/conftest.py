@@ -35,6 +35,18 @@ def pid_text() -> str:
     return text.replace('type = "robust"', 'type = "pid"')
 
 
+def full_rate_text() -> str:
+    """The shipped drive with its ZPET learning at the full rate (decimation = 1), as it shipped before
+    commit d538eb6: Q at 5 kHz, the split at 1.5 kHz, models of 12 and 8 states."""
+    text = example_text()
+    for old, new in (("decimation = 10", "decimation = 1"), ("vcm_cutoff_hz = 1300.0", "vcm_cutoff_hz = 1500.0"),
+                     ("memory_cutoff_hz = 1300.0", "memory_cutoff_hz = 5000.0"),
+                     ("vcm_model_order = 8", "vcm_model_order = 12"), ("pzt_model_order = 6", "pzt_model_order = 8")):
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    return text
+
+
 def needs(tool: str) -> None:
     """Skip the calling test, with the reason, when a toolchain binary is missing."""
     if shutil.which(tool) is None:

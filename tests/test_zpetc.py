@@ -277,12 +277,14 @@ def test_memories_learn_nothing_before_the_gate(built):
     assert "sg_count_to(s->learn_n, INT32_C(600))" in built.files["servo.c"]
 
 
+@pytest.mark.parametrize("rate", ["shipped", "full_rate"])
 @pytest.mark.parametrize("actuator", ["vcm", "pzt"])
-def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator):
+def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator, rate):
     """End to end through the float network, the phase bookkeeping (preview, the FIRs' centring, the
     memory's lag and read delay, and at fs / R the memory's phase, its source a period late and the
     interpolation): with a spindle-harmonic error and the memory learning from a late gate (the
-    inverses' slow poles settled), the reads of the first learned revolution are exactly
+    inverses' slow poles settled), the reads of the first learned revolution are exactly (shipped, and
+    with the learning at the full rate)
     k S C Q Q' e at the phase P learning samples ahead, the FIRs zero phase, times what the hold and
     the interpolation do to the harmonic (to 1e-3; one learning sample off is 0.2 at the first
     harmonic, one call 2e-2)."""
@@ -290,9 +292,9 @@ def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator):
     from codegen.design.learning import _response
     from codegen.floatmodel import run_float
     from codegen.pipeline import build
-    from conftest import example_text
-    text = example_text().replace("learn_after_revolutions = 2", "learn_after_revolutions = 60")
-    b = build(config.loads(text, "gated.toml"))
+    from conftest import example_text, full_rate_text
+    text = (example_text() if rate == "shipped" else full_rate_text())
+    b = build(config.loads(text.replace("learn_after_revolutions = 2", "learn_after_revolutions = 60"), "gated.toml"))
     spec = b.drive.controller.zpetc
     n_rev, rate, gate = spec.samples_per_revolution, spec.decimation, 60 * 300
     blocks = {blk.name: blk for blk in b.design.controller.blocks}
@@ -327,3 +329,28 @@ def test_the_memory_read_is_the_inverse_applied_ahead(tmp_path, actuator):
         re, im = np.linalg.lstsq(np.stack(columns, axis=1), values[memory.read][window], rcond=None)[0][:2]
         worst = max(worst, abs((re + 1j * im) / gain - 1.0))
     assert worst < 1e-3, worst
+
+
+def test_the_full_rate_learning_is_bit_exact_in_the_isr(tmp_path):
+    """decimation = 1 (the learning at 54 kHz, no low-rate op): the C ISR against the integer model on the
+    periodic scenario's closed loop, outputs and the whole state after every sample."""
+    from codegen import config, intmodel
+    from codegen.harness.build import build_harness
+    from codegen.harness.loop import replay_states, run_closed_loop
+    from codegen.pipeline import build
+    from codegen.verify.scenarios import sample
+    from conftest import full_rate_text
+    b = build(config.loads(full_rate_text(), "full_rate.toml"))
+    assert b.network.rate == 1 and b.design.zpetc["decimation"] == 1
+    assert b.program.op("vcm_memory_read").kind == "section" and "switch" not in b.files["servo.c"]
+    h = build_harness(b.files, b.drive.prefix, tmp_path)
+    scenario = next(s for s in b.drive.scenarios if s.name == "periodic_disturbance")
+    sig = sample(dataclasses.replace(scenario, duration_s=0.05), b.drive.sample_rate_hz)
+    rec = run_closed_loop(h, b.drive, b.plants.vcm, b.plants.pzt, sig)
+    model = intmodel.run(b.program, rec.isr_in)
+    assert np.array_equal(model.outputs, rec.isr_out)
+    assert np.any(model.signals["vcm_memory"])       # it learned
+    for start, out, states in replay_states(h, b.program, rec.isr_in):
+        expected = intmodel.state_trace(b.program, model, start, start + len(out))
+        for member, values in expected.items():
+            assert np.array_equal(values, states[member]), member
