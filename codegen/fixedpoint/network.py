@@ -42,6 +42,7 @@ Each actuator command is the sum of the outputs of the blocks that drive it.
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass, replace
 
@@ -97,7 +98,8 @@ class Op:
     gate: int = 0    #: MEMORY only: its taps on other ops count from this sample after reset on
     rate: int = 1    #: 1, or the network's rate divisor R: computed at calls n = phase (mod R), held between
     phase: int = 0
-    phase_coefs: tuple[tuple[float, ...], ...] = ()   #: INTERP only: the coefficients at call n, row n mod R
+    #: INTERP only: the coefficients at call n, row n mod R (``coefs`` then holds each tap's largest)
+    phase_coefs: tuple[tuple[float, ...], ...] = ()
 
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
@@ -167,11 +169,12 @@ class Network:
         late = src.phase > op.phase      # not computed yet in this period: the previous period's
         return tap.delay + (op.rate if late else 0)
 
+    @functools.cached_property
+    def _by_name(self) -> dict[str, Op]:
+        return {op.name: op for op in self.ops}
+
     def op(self, name: str) -> Op:
-        for op in self.ops:
-            if op.name == name:
-                return op
-        raise KeyError(name)
+        return self._by_name[name]
 
     def consumers(self, name: str) -> list[Op]:
         return [op for op in self.ops if op.name != name and any(t.signal == name for t in op.taps)]
