@@ -4,7 +4,8 @@ It runs the ops of :class:`~codegen.fixedpoint.network.Network` with the
 designed coefficients and no rounding, with the same input clamp, integrator
 and memory clamps and output saturation, and quantises the actuator commands to DAC codes
 with the configured rounding mode, so its outputs compare code for code with
-the fixed-point ISR.
+the fixed-point ISR.  Low-rate ops run over the calls at which they compute
+and are held in between, as in the ISR (:class:`codegen.fixedpoint.network.Network`).
 """
 from __future__ import annotations
 
@@ -52,7 +53,7 @@ def _memory(op, u: np.ndarray) -> np.ndarray:
     return out
 
 
-def held(y: np.ndarray, phase: int, rate: int, n: int) -> np.ndarray:
+def _held(y: np.ndarray, phase: int, rate: int, n: int) -> np.ndarray:
     """A low-rate op's computations ``y`` (at calls phase, phase + rate, ...) as its value after each of
     ``n`` calls: held between computations, 0 before the first."""
     out = np.zeros(n, dtype=y.dtype)
@@ -115,13 +116,13 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
             values[op.name] = out
         elif op.kind is OpKind.MEMORY:
             u[calls < op.gate] = 0.0    # learns nothing before its gate
-            values[op.name] = held(_memory(op, u), op.phase, op.rate, n)
+            values[op.name] = _held(_memory(op, u), op.phase, op.rate, n)
         elif op.kind in (OpKind.SECTION, OpKind.INTERP):
             den = op.denominator()
             if op.rate > 1:      # the recursion counts computations
                 den = den[::op.rate]
             y = lfilter([1.0], den, u) if len(den) > 1 else u
-            values[op.name] = held(y, op.phase, op.rate, n) if op.rate > 1 else y
+            values[op.name] = _held(y, op.phase, op.rate, n) if op.rate > 1 else y
         else:
             scale = float(1 << (net.dac_bits[op.source] - 1))
             col = 0 if op.source == "vcm" else 1
