@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from ..errors import RealizationError
 from .network import Op, OpKind, Tap
 
 __all__ = ["schedule_low_rate"]
@@ -45,9 +46,10 @@ def schedule_low_rate(ops: list[Op], rate: int) -> list[Op]:
     placed = {op.name: op for op in phased}
     for m in memories:
         src = placed[m.taps[0].signal]
-        if src.phase <= m.phase:
-            raise AssertionError(f"{m.name}: its source {src.name} runs at phase {src.phase}, not after the "
-                                 f"memory's {m.phase}")
+        if src.phase <= m.phase:    # the design's lag counts a period between them (learning.Memory)
+            raise RealizationError(f"{m.name}: its source {src.name} fits in phase {src.phase}, not after the "
+                                   f"memory's ({m.phase}): the learning is too short to spread over "
+                                   f"controller.zpetc.decimation = {rate} calls; choose a smaller decimation")
     first = next(i for i, op in enumerate(ops) if op.rate > 1)
     rest = [op for op in ops if op.rate == 1]
     return rest[:first] + phased + sorted(memories, key=lambda m: m.phase) + rest[first:]
