@@ -107,14 +107,28 @@ class History:
     depth: int
     member: str       #: state member name, e.g. 'error_h' (or 'vcm_memory_r' for a ring)
     ctype: str
-    updates: tuple[tuple[str, str], ...]   #: (target, source) assignments in order (shift register)
+    writes: tuple[str, ...]   #: C statements storing the new value (a shift, or the ring's two writes and advance)
     ring: bool = False
     position: str = ""    #: ring only: the state member holding the write slot
-    value: str = ""       #: ring only: the C expression written this sample
-    length_c: str = ""    #: ring only: its length as a C literal
     window: str = ""      #: ring only: the pointer to x[n-depth] that the taps read through
     rate: int = 1         #: a low-rate signal's: it holds computations (the newest at [0], or the
-    #: ring's last slot), written by its op as it computes, not after every op
+    #: ring's last slot), written by its op as it computes (re-pointing a ring's window), not after every op
+
+
+def _history(op, depth: int) -> History:
+    """The history of ``op``'s values and the statements that store a new one."""
+    wide = op.kind is OpKind.INTEGRATOR
+    value = f"s->{op.name}" if wide else op.name
+    if depth > RING_MIN_DEPTH and not wide:
+        r, p_, n = f"s->{op.name}_r", f"s->{op.name}_p", f"INT32_C({depth})"
+        writes = (f"{r}[{p_}] = {value};", f"{r}[{p_} + {n}] = {value};", f"{p_} = sg_ring_next({p_}, {n});")
+        if op.rate > 1:     # its readers follow it in this very call
+            writes += (f"{op.name}_w = &{r}[{p_}];",)
+        return History(op.name, depth, f"{op.name}_r", "int32_t", writes, ring=True, position=f"{op.name}_p",
+                       window=f"{op.name}_w", rate=op.rate)
+    h = f"s->{op.name}_h"
+    writes = tuple(f"{h}[{i}] = {h}[{i - 1}];" for i in range(depth - 1, 0, -1)) + (f"{h}[0] = {value};",)
+    return History(op.name, depth, f"{op.name}_h", "int64_t" if wide else "int32_t", writes, rate=op.rate)
 
 
 @dataclass(frozen=True)
@@ -277,17 +291,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             return f"s->{signal}_h[{delay - 1}]"
         return f"s->{signal}" if fixed.op(signal).kind is OpKind.INTEGRATOR else signal
 
-    def store(op) -> tuple[str, ...]:
-        """A low-rate op's new value into its history, as it computes (its readers follow it)."""
-        if op.name not in low or op.name not in depths:
-            return ()
-        n = depths[op.name]
-        if n > RING_MIN_DEPTH:
-            r, p_ = f"s->{op.name}_r", f"s->{op.name}_p"
-            return (f"{r}[{p_}] = {op.name};", f"{r}[{p_} + INT32_C({n})] = {op.name};",
-                    f"{p_} = sg_ring_next({p_}, INT32_C({n}));", f"{op.name}_w = &{r}[{p_}];")
-        h = f"s->{op.name}_h"
-        return tuple(f"{h}[{i}] = {h}[{i - 1}];" for i in range(n - 1, 0, -1)) + (f"{h}[0] = {op.name};",)
+    histories = [_history(op, depths[op.name]) for op in fixed.ops if op.name in depths]
+    # a low-rate op stores its value as it computes (its readers follow it), the rest after every op
+    stores = {h.signal: h.writes for h in histories if h.rate > 1}
 
     ops: list[IsrOp] = []
     for op in fixed.ops:
@@ -360,26 +366,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
                          coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
                          phase=op.phase, phase_coefs=op.phase_coefs, coef_rows_c=rows_c,
-                         history_update=store(op)))
+                         history_update=stores.get(op.name, ())))
 
-    histories = []
-    for op in fixed.ops:
-        if op.name not in depths:
-            continue
-        d = depths[op.name]
-        wide = op.kind is OpKind.INTEGRATOR
-        if d > RING_MIN_DEPTH and not wide:
-            histories.append(History(op.name, d, f"{op.name}_r", "int32_t", (), ring=True, position=f"{op.name}_p",
-                                     value=op.name, length_c=f"INT32_C({d})", window=f"{op.name}_w",
-                                     rate=op.rate))
-            continue
-        if op.rate > 1:
-            histories.append(History(op.name, d, f"{op.name}_h", "int32_t", (), rate=op.rate))
-            continue
-        member = f"{op.name}_h"
-        updates = [(f"s->{member}[{i}]", f"s->{member}[{i - 1}]") for i in range(d - 1, 0, -1)]
-        updates.append((f"s->{member}[0]", f"s->{op.name}" if wide else op.name))
-        histories.append(History(op.name, d, member, "int64_t" if wide else "int32_t", tuple(updates)))
     integrators = tuple(o for o in ops if o.kind == "integrator")
     members, state_bytes = _state_layout(histories, integrators, learn_after, rate)
     counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",) if learn_after else ()
