@@ -91,7 +91,7 @@ def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.nd
             scale, rounded = t.coef << t.shift, False
         else:
             scale, rounded = t.coef, True
-        if rows is not None:      # per phase: the largest is t.coef, so the int64 test below holds for all
+        if rows is not None:      # an interpolation: the scale of the call's phase (rows in term order)
             scales = [int(r[i]) << t.shift for r in rows]
             if max(abs(v) for v in scales) * peak <= _I64:
                 out.append(x * np.array(scales, dtype=np.int64)[calls % len(scales)])

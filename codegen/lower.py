@@ -329,10 +329,10 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                               f"{coef_c}, {x_c}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                               f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else "")))
-        rows_c: tuple[str, ...] = ()
-        if interp:    # the table's rows, one per phase, in term order (zero coefficients dropped alike)
-            keep = [i for i, c in enumerate(op.coefs) if c != 0]
-            rows_c = tuple("{ " + ", ".join(_c32(row[i]) for i in keep) + " }" for row in op.phase_coefs)
+        # an interpolation's rows, one per phase, in term order (the taps whose terms were dropped dropped too)
+        keep = [i for i, c in enumerate(op.coefs) if c != 0]
+        phase_coefs = tuple(tuple(row[i] for i in keep) for row in op.phase_coefs)
+        rows_c = tuple("{ " + ", ".join(_c32(c) for c in row) + " }" for row in phase_coefs)
         scale, unit = units[op.name]
         w_op = word[op.name]
         doc = [f"{op.name}: {op.label}" + (f" (block {op.block})" if op.block else ""),
@@ -365,7 +365,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          field=op.source if op.kind in (OpKind.INPUT, OpKind.OUTPUT) else "",
                          var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
                          coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
-                         phase=op.phase, phase_coefs=op.phase_coefs, coef_rows_c=rows_c,
+                         phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
                          history_update=stores.get(op.name, ())))
 
     integrators = tuple(o for o in ops if o.kind == "integrator")

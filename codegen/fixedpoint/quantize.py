@@ -289,7 +289,7 @@ class _Planner:
         f_out = self._frac_for(self.interp_bound(op)) - self.spec.headroom_bits
         f_acc = f_out + 31
         while f_acc >= f_out:
-            ints, shifts, table = [], [], []
+            shifts, table = [], []
             for i, t in enumerate(op.taps):
                 c_max = max(abs(row[i]) for row in op.phase_coefs)
                 _, k = self._tap(c_max, frac[t.signal], f_acc)
@@ -434,12 +434,7 @@ class _Planner:
             if f.kind in (OpKind.SECTION, OpKind.OUTPUT):
                 real = proven[op.name]
                 bound = math.ceil(real * 2.0 ** f.frac_bits) + 1
-            elif f.kind is OpKind.INTERP:   # the triangle inequality on its inputs, each phase, then rounded
-                worst = max(self._acc_worst(list(r), list(f.shifts), [bounds[t.signal] for t in f.taps], 0)
-                            for r in f.phase_coefs)
-                bound = (worst >> f.shift) + 1
-                real = bound * 2.0 ** -f.frac_bits
-            else:
+            else:    # a clamp, or an INTERP's triangle inequality on the memories it reads (_interp)
                 bound = f.bound
                 real = bound * 2.0 ** -f.frac_bits
             bounds[op.name] = bound
