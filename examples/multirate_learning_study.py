@@ -43,13 +43,12 @@ import math
 import tempfile
 from pathlib import Path
 
-import control as ct
 import numpy as np
 
 from codegen.config import load
 from codegen.design.learning import (INCREMENT_FLATNESS, Q_FLATNESS, _response, herrmann_order, herrmann_taps,
                                      split_taps)
-from codegen.design.lifting import interpolating_boxcar, lifted_zpk
+from codegen.design.lifting import held_lift, interpolating_boxcar, lifted_zpk
 from codegen.design.zpetc import closed_loop_paths, invert_path, zpk_of_ss
 from codegen.harness.build import build_harness
 from codegen.harness.loop import run_closed_loop_float
@@ -89,10 +88,7 @@ def study(b, harness, r: int, vcm_order: int, pzt_order: int, q_cutoff: float, b
         s = zpk_ss(paths[a][0])
         full[a] = interpolating_boxcar(*(np.asarray(x, dtype=float) for x in (s.A, s.B, s.C, s.D)), r)
         if box and r > 1:      # the error averaged over R samples before it is taken
-            sub = _output_boxcar(*full[a], r)
-            power = [np.linalg.matrix_power(sub[0], j) for j in range(r + 1)]
-            seen = ct.ss(power[r], sum(power[r - 1 - j] @ sub[1] for j in range(r)), sub[2], sub[3], dt=r / fs)
-            g, err = zpk_of_ss(seen, r / fs, a)
+            g, err = zpk_of_ss(held_lift(*_output_boxcar(*full[a], r), r, r / fs), r / fs, a)
         else:
             g, err = lifted_zpk(paths[a][0], r, a)
         inv[a] = invert_path(a, g, spec, allowed, zpk_error=err)

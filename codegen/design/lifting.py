@@ -38,7 +38,7 @@ import numpy as np
 from ..lti import Zpk, zpk_ss
 from .zpetc import zpk_of_ss
 
-__all__ = ["interpolating_boxcar", "lifted", "lifted_zpk"]
+__all__ = ["interpolating_boxcar", "held_lift", "lifted", "lifted_zpk"]
 
 
 def interpolating_boxcar(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
@@ -60,6 +60,32 @@ def interpolating_boxcar(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndar
     return a2, b2, c2, d / r
 
 
+def held_lift(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, r: int,
+              dt: float) -> ct.StateSpace:
+    """A (SISO) full-rate system with its input held ``r`` samples and its output taken at the first of
+    them: ``(A^r, sum_{j<r} A^(r-1-j) B, C, D)``, exact at sample time ``dt``."""
+    return _lift(a, b, c, d, r, 0, dt)
+
+
+def _lift(a, b, c, d, r: int, phase: int, dt: float) -> ct.StateSpace:
+    powers = [np.eye(a.shape[0])]
+    for _ in range(r):
+        powers.append(powers[-1] @ a)
+    b_r = sum(powers[r - 1 - j] @ b for j in range(r))
+    if phase == 0:
+        return ct.ss(powers[r], b_r, c, d, dt=dt)
+    o = r - phase
+    c_o = c @ powers[o]
+    d_o = c @ sum(powers[o - 1 - j] @ b for j in range(o)) + d
+    n = a.shape[0]
+    a2 = np.zeros((n + 1, n + 1))
+    a2[:n, :n], a2[n, :n] = powers[r], c_o[0]
+    b2 = np.vstack([b_r, d_o])
+    c2 = np.zeros((1, n + 1))
+    c2[0, n] = 1.0
+    return ct.ss(a2, b2, c2, np.zeros((1, 1)), dt=dt)
+
+
 def lifted(g: Zpk, r: int, hold: bool = False, phase: int = 0) -> ct.StateSpace:
     """The loop ``v -> y`` at ``fs / r`` (module doc), as a state space with sample time ``r`` times ``g``'s.
 
@@ -76,22 +102,7 @@ def lifted(g: Zpk, r: int, hold: bool = False, phase: int = 0) -> ct.StateSpace:
     a, b, c, d = (np.asarray(x, dtype=float) for x in (s.A, s.B, s.C, s.D))
     if not hold:
         a, b, c, d = interpolating_boxcar(a, b, c, d, r)
-    powers = [np.eye(a.shape[0])]
-    for _ in range(r):
-        powers.append(powers[-1] @ a)
-    b_r = sum(powers[r - 1 - j] @ b for j in range(r))
-    if phase == 0:
-        return ct.ss(powers[r], b_r, c, d, dt=r * g.dt)
-    o = r - phase
-    c_o = c @ powers[o]
-    d_o = c @ sum(powers[o - 1 - j] @ b for j in range(o)) + d
-    n = a.shape[0]
-    a2 = np.zeros((n + 1, n + 1))
-    a2[:n, :n], a2[n, :n] = powers[r], c_o[0]
-    b2 = np.vstack([b_r, d_o])
-    c2 = np.zeros((1, n + 1))
-    c2[0, n] = 1.0
-    return ct.ss(a2, b2, c2, np.zeros((1, 1)), dt=r * g.dt)
+    return _lift(a, b, c, d, r, phase, r * g.dt)
 
 
 def lifted_zpk(g: Zpk, r: int, name: str, phase: int = 0) -> tuple[Zpk, float]:
