@@ -179,11 +179,13 @@ def _response(taps: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source: str, fs: float,
                     adc_full_scale_m: float, rpm: float,
-                    phases: dict[str, int] | None = None) -> tuple[tuple[Memory, Memory], np.ndarray,
+                    phases: dict[str, int]) -> tuple[tuple[Memory, Memory], np.ndarray,
                                                                   dict[str, np.ndarray], dict]:
     """Both memories, the error's FIR ``Q Q'`` and each path's share of the band
     (the FIR its ZPETC block runs first: F or R), each centred on its middle
-    tap, the convergence check and the figures for the report.
+    tap, the convergence check and the figures for the report.  ``fs`` is the
+    learning's rate (fs / decimation); ``phases`` the call (mod decimation) at
+    which each path's memory is written.
 
     Raises
     ------
@@ -208,16 +210,16 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         filters = (len(prefilter) - 1) // 2 + (len(shares[inv.actuator]) - 1) // 2
         lag = inv.preview + filters + (1 if rate > 1 else 0)
         if n - lag < 1 or n - (len(q) - 1) < 1:     # the read, and the Q recursion's newest tap
-            unit = "samples" if rate == 1 else f"slots (one per {rate} samples)"
+            unit, per = ("samples", "") if rate == 1 else ("slots", f" (one per {rate} samples)")
             raise ConfigError("drive.spindle_rpm", rpm,
-                              f"the {inv.actuator} feed-forward needs {max(lag, len(q) - 1)} {unit.split()[0]} ahead "
+                              f"the {inv.actuator} feed-forward needs {max(lag, len(q) - 1)} {unit} ahead "
                               f"(preview {inv.preview}, filters {filters}; Q {len(q)} taps), more than the "
-                              f"one-revolution memory of {n} {unit} holds")
+                              f"one-revolution memory of {n} {unit}{per} holds")
         memories.append(Memory(name=f"{inv.actuator}_memory", source=f"{inv.actuator}_zpetc",
                                read=f"{inv.actuator}_memory_read", period=n, learn=(k,),
                                q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
                                gate=spec.learn_after_revolutions * spec.samples_per_revolution, rate=rate,
-                               phase=(phases or {}).get(inv.actuator, 0)))
+                               phase=phases[inv.actuator]))
     # Two memories, the error history the FIR reads and that of the shares, each a mirrored ring
     # (twice its length, codegen/lower.py) with its write slot when deeper than 8 (lower.RING_MIN_DEPTH;
     # shallower ones are shift registers).  At fs / R the error's history is the full-rate one, R
