@@ -11,6 +11,20 @@ Glover; Al-Saggaf and Franklin for discrete time).  Residualisation also
 keeps the DC gain exactly, which the ZPET inverse needs (its ``DC gain 1``,
 Eq. 21).
 
+Accuracy.  A Hankel singular value computed from the Gramians of a
+realisation carries an error of about ``eps ||Wc|| ||Wo|| / sigma_1``
+(relative): on the lifted closed loops of the ZPET feed-forward
+``||Wc|| ||Wo||`` is 3e4 times ``sigma_1^2``, and one pass gave them to 1e-6
+only (and to 1e-8 with a diagonal scaling first), so that another BLAS
+kernel moved the reduced model's zeros by 1e-7.  The method is therefore run
+twice: the first pass balances the realisation approximately and drops the
+states whose singular value is rounding (below ``MINIMAL_TOL`` of the
+largest: uncontrollable or unobservable modes, so any input is accepted);
+the second pass starts from a realisation whose Gramians are already nearly
+equal and diagonal, and resolves the singular values to ~1e-12 (measured
+across kernels).  Any non-singular transformation leaves the transfer
+function alone, so the first pass's own errors cost nothing.
+
 Used by :mod:`codegen.identify.reduce` (the thesis' high-order fits, continuous)
 and :mod:`codegen.design.zpetc` (the closed loops it inverts, discrete).
 """
@@ -21,7 +35,10 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-__all__ = ["Balanced", "balance"]
+__all__ = ["Balanced", "balance", "MINIMAL_TOL"]
+
+#: Hankel singular values below this fraction of the largest are rounding: their states are dropped.
+MINIMAL_TOL = 1e-14
 
 
 def _sqrt_psd(m: np.ndarray) -> np.ndarray:
@@ -31,7 +48,13 @@ def _sqrt_psd(m: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Balanced:
-    """A balanced realisation ``(a, b, c, d)`` and its Hankel singular values (descending)."""
+    """A balanced realisation ``(a, b, c, d)`` and its Hankel singular values (descending).
+
+    ``states_in`` is the order of the realisation given to :func:`balance`; the balanced one
+    keeps the states whose singular value is above ``MINIMAL_TOL`` of the largest (its order
+    is the system's minimal order, to rounding).  ``dropped_max`` is the largest singular value
+    dropped, relative to the largest (0 if none).
+    """
 
     a: np.ndarray
     b: np.ndarray
@@ -39,6 +62,12 @@ class Balanced:
     d: np.ndarray
     hankel: np.ndarray
     discrete: bool
+    states_in: int = 0
+    dropped_max: float = 0.0
+
+    @property
+    def order(self) -> int:
+        return int(self.a.shape[0])
 
     def bound(self, order: int) -> float:
         """The H-infinity error bound of keeping ``order`` states: 2 * sum of the others."""
@@ -59,8 +88,27 @@ class Balanced:
         return a11 + a12 @ x21, b1 + a12 @ x2b, c1 + c2 @ x21, self.d + c2 @ x2b
 
 
+def _gramian_factors(a, b, c, lyap) -> tuple[np.ndarray, np.ndarray]:
+    return _sqrt_psd(lyap(a, b @ b.T)), _sqrt_psd(lyap(a.T, c.T @ c))
+
+
+def _square_root_pass(a, b, c, lyap, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """One square-root balancing keeping the singular values above ``tol`` (relative to the
+    largest): ``(T, Ti)``, every singular value, and the Gramians' resolution floor
+    ``eps ||Wc|| ||Wo|| / sigma_1^2`` (below it the singular values are rounding)."""
+    lc, lo = _gramian_factors(a, b, c, lyap)
+    u, s, vt = np.linalg.svd(lo.T @ lc)
+    if s[0] <= 0.0:
+        raise ValueError("the model has no controllable and observable state")
+    floor = float(np.finfo(float).eps) * float(np.linalg.norm(lc, 2) ** 2 * np.linalg.norm(lo, 2) ** 2) / s[0] ** 2
+    keep = s > s[0] * max(tol, floor)
+    sr = s[keep] ** -0.5
+    return lc @ vt[keep].T * sr, (sr[:, None] * u[:, keep].T) @ lo.T, s, floor
+
+
 def balance(a, b, c, d, discrete: bool) -> Balanced:
-    """The balanced realisation of a stable (A, B, C, D).
+    """The balanced realisation of a stable (A, B, C, D), its uncontrollable and unobservable
+    states (to rounding) removed: two square-root passes (module doc).
 
     Raises
     ------
@@ -70,21 +118,21 @@ def balance(a, b, c, d, discrete: bool) -> Balanced:
     a, b, c, d = (np.atleast_2d(np.asarray(x, float)) for x in (a, b, c, d))
     b = b.reshape(a.shape[0], -1)
     c = c.reshape(-1, a.shape[0])
+    n = a.shape[0]
     eig = np.linalg.eigvals(a)
     if (np.max(np.abs(eig)) >= 1.0) if discrete else (np.max(eig.real) >= 0):
         raise ValueError("balanced reduction needs a stable model: reflect the unstable modes first")
     lyap = sla.solve_discrete_lyapunov if discrete else (lambda m, q: sla.solve_continuous_lyapunov(m, -q))
-    # A cascade of sections with poles near z = 1 has Gramians of condition 1e22 or more, and their
-    # Hankel singular values come out 0.1% wrong.  A diagonal state scaling that equalises the two
-    # Gramians' diagonals (which leaves the singular values alone) brings that to 1e17 and 8 digits.
-    for _ in range(2):
-        dc, do = np.abs(np.diag(lyap(a, b @ b.T))), np.abs(np.diag(lyap(a.T, c.T @ c)))
-        scale = np.where((dc > 0) & (do > 0), (do / np.where(dc > 0, dc, 1.0)) ** 0.25, 1.0)
-        a, b, c = scale[:, None] * a / scale[None, :], scale[:, None] * b, c / scale[None, :]
-    lc, lo = _sqrt_psd(lyap(a, b @ b.T)), _sqrt_psd(lyap(a.T, c.T @ c))
-    u, s, vt = np.linalg.svd(lo.T @ lc)
-    keep = s > s[0] * 1e-14            # the rest are unobservable or uncontrollable to rounding
-    sr = s[keep] ** -0.5
-    t = lc @ vt[keep].T * sr
-    ti = (sr[:, None] * u[:, keep].T) @ lo.T
-    return Balanced(ti @ a @ t, ti @ b, c @ t, d, s, discrete)
+    # A diagonal (power-of-two, so exact) scaling first: the realisations given here mix states
+    # of very different size (a plant in metres beside a controller's sections).
+    _, (scale, _perm) = sla.matrix_balance(a, permute=False, separate=True)
+    a, b, c = a * scale[None, :] / scale[:, None], b / scale[:, None], c * scale[None, :]
+    # Pass 1: states below what these Gramians resolve are dropped (their singular values, and
+    # so their balanced coordinates, are rounding: kept, they can even come out unstable).
+    t, ti, s1, floor = _square_root_pass(a, b, c, lyap, MINIMAL_TOL)
+    a, b, c = ti @ a @ t, ti @ b, c @ t
+    t, ti, s, _floor = _square_root_pass(a, b, c, lyap, MINIMAL_TOL)
+    keep = s > s[0] * MINIMAL_TOL
+    dropped = [v for v in s1 / s1[0] if v <= max(MINIMAL_TOL, floor)] + [v for v in s[~keep] / s[0]]
+    return Balanced(ti @ a @ t, ti @ b, c @ t, d, s[keep], discrete, states_in=n,
+                    dropped_max=float(max(dropped, default=0.0)))

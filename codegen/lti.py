@@ -7,6 +7,7 @@ State spaces are assembled from first- and second-order sections in series.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import control as ct
@@ -14,7 +15,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.signal as ss
 
-__all__ = ["Zpk", "PoleResidue", "pole_residue_of_ss", "zpk_ss", "integrator_ss", "sections_of",
+__all__ = ["Zpk", "Ss", "PoleResidue", "pole_residue_of_ss", "zpk_ss", "integrator_ss", "sections_of",
            "section_groups", "match_roots", "pencil_zeros", "invariant_zeros", "cancel_common", "zpk_matching"]
 
 
@@ -96,6 +97,34 @@ def match_roots(roots: np.ndarray) -> list[tuple[complex, ...]]:
     return groups
 
 
+#: Real roots closer than this (on the unit-disc scale) go into one section together.
+CLUSTER_GAP = 1e-3
+
+
+def _clustered(groups: list[tuple[complex, ...]], what: str) -> list[tuple[complex, ...]]:
+    """Real roots within ``CLUSTER_GAP`` of each other paired into one group, like a conjugate pair.
+
+    Two real roots a distance g apart are each found with an error of about eps / g, their sum and
+    product with about eps: kept in one section, its coefficients are as accurate as the
+    transfer function (the DOB term has zeros at 4.8e-7 and -6.8e-7, each 4e-4 uncertain).
+    Exactly equal roots (repeated by construction) need no grouping.
+    """
+    from .numerics import decide
+    reals = sorted(g[0].real for g in groups if len(g) == 1)
+    out = [g for g in groups if len(g) == 2]
+    i = 0
+    while i < len(reals):
+        if i + 1 < len(reals) and reals[i + 1] != reals[i] and not decide(
+                f"{what}: real roots {i + 1} and {i + 2} of {len(reals)}, gap against the cluster gap",
+                "controller", reals[i + 1] - reals[i], CLUSTER_GAP, scale=1.0):
+            out.append((complex(reals[i]), complex(reals[i + 1])))
+            i += 2
+        else:
+            out.append((complex(reals[i]),))
+            i += 1
+    return out
+
+
 def section_groups(zpk: Zpk) -> list[tuple[tuple[complex, ...], list[complex]]]:
     """Poles and zeros grouped into first- and second-order sections.
 
@@ -116,8 +145,8 @@ def section_groups(zpk: Zpk) -> list[tuple[tuple[complex, ...], list[complex]]]:
         poles.remove(0j)
         inner = Zpk(tuple(zeros), tuple(poles), rest.gain, rest.dt)
         return section_groups(inner) + [((0j,), [1.0 + 0j])]
-    pole_groups = sorted(match_roots(rest.p), key=lambda g: abs(g[0]))
-    zero_groups = match_roots(rest.z)
+    pole_groups = sorted(_clustered(match_roots(rest.p), "sections: poles"), key=lambda g: max(abs(v) for v in g))
+    zero_groups = _clustered(match_roots(rest.z), "sections: zeros")
     complex_zeros = [g for g in zero_groups if len(g) == 2]
     real_zeros = [g[0] for g in zero_groups if len(g) == 1]
     # Pair from the pole closest to the unit circle down (it matters most).
@@ -149,7 +178,7 @@ def section_groups(zpk: Zpk) -> list[tuple[tuple[complex, ...], list[complex]]]:
         # noise gain; two slow poles would amplify its rounding ~1/(1-p)^2).
         singles = sorted((i for i in order if len(pole_groups[i]) == 1 and not assigned[i]),
                          key=lambda i: abs(pole_groups[i][0]))
-        for pair in complex_zeros:
+        for pair in sorted(complex_zeros, key=lambda g: max(abs(v) for v in g)):   # the smallest with the fastest
             if len(singles) < 2:
                 raise ValueError("cannot section the zeros: improper transfer function")
             i, k = singles.pop(0), singles.pop(0)
@@ -175,20 +204,57 @@ def sections_of(zpk: Zpk) -> np.ndarray:
                       analog=analog) if zpk.poles or zpk.zeros else np.array([[zpk.gain, 0, 0, 1, 0, 0]])
 
 
+def _section_ss(poles: tuple[complex, ...], zeros: list[complex]) -> tuple[np.ndarray, ...]:
+    """``prod(x - z) / prod(x - p)`` (one or two poles, no more zeros than poles) in a well-conditioned form.
+
+    A complex pair ``sigma +- j w`` is the rotation block ``[[sigma, w], [-w, sigma]]`` (a normal
+    matrix: its eigenvalues are as well conditioned as eigenvalues get); real poles are a
+    lower-triangular chain (well defined even for a repeated pole).  The strictly proper part's
+    numerator is formed from the roots' sums and products, and B and C are balanced in size.
+    """
+    d = 1.0 if len(zeros) == len(poles) else 0.0
+    if len(poles) == 1:
+        p = poles[0].real
+        r = (p - zeros[0].real) if zeros else 1.0
+        beta = math.sqrt(abs(r)) or 1.0
+        return np.array([[p]]), np.array([[beta]]), np.array([[r / beta]]), np.array([[d]])
+    s1, s2 = (poles[0] + poles[1]).real, (poles[0] * poles[1]).real
+    if len(zeros) == 2:
+        n1, n0 = s1 - (zeros[0] + zeros[1]).real, (zeros[0] * zeros[1]).real - s2
+    elif len(zeros) == 1:
+        n1, n0 = 1.0, -zeros[0].real
+    else:
+        n1, n0 = 0.0, 1.0
+    top = poles[0] if poles[0].imag >= 0 else poles[1]
+    if top.imag != 0.0:
+        sigma, w = top.real, top.imag
+        a = np.array([[sigma, w], [-w, sigma]])
+        c = np.array([n1, -(n0 + n1 * sigma) / w])
+    else:
+        p1, p2 = poles[0].real, poles[1].real
+        a = np.array([[p1, 0.0], [1.0, p2]])
+        c = np.array([n1, n0 + n1 * p2])
+    beta = math.sqrt(float(np.max(np.abs(c)))) or 1.0
+    return a, np.array([[beta], [0.0]]), (c / beta).reshape(1, 2), np.array([[d]])
+
+
 def zpk_ss(zpk: Zpk) -> ct.StateSpace:
     """A python-control state space of ``zpk`` built as a series of sections.
 
     Each section (:func:`section_groups`) is realised on its own (at most 2
-    states), so no polynomial of degree above two is ever formed.
+    states, :func:`_section_ss`), so no polynomial of degree above two is ever
+    formed; the gain is applied at the output.
     """
     dt = 0 if zpk.dt is None else zpk.dt
-    sys = ct.ss([], [], [], [[zpk.gain]], dt=dt)
+    a, b, c, d = np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[1.0]])
     for poles, zeros in section_groups(zpk):
-        num = np.real(np.poly(zeros)) if zeros else np.array([1.0])
-        den = np.real(np.poly(poles))
-        a, b, c, d = ss.tf2ss(num, den)
-        sys = ct.series(sys, ct.ss(a, b, c, d, dt=dt))
-    return sys
+        a2, b2, c2, d2 = _section_ss(tuple(poles), list(zeros))
+        n, m = a.shape[0], a2.shape[0]
+        a = np.block([[a, np.zeros((n, m))], [b2 @ c, a2]])
+        b = np.vstack([b, b2 @ d])
+        c = np.hstack([d2 @ c, c2])
+        d = d2 @ d
+    return ct.ss(a, b, zpk.gain * c, zpk.gain * d, dt=dt)
 
 
 def integrator_ss(residue: float, dt: float | None) -> ct.StateSpace:
@@ -234,6 +300,52 @@ def invariant_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) 
     sb = float(np.linalg.norm(b)) or 1.0
     sc = max(float(np.linalg.norm(c)), abs(float(d[0, 0]))) or 1.0
     return pencil_zeros(a, b / sb, c / sc, d / (sb * sc)).astype(complex)
+
+
+@dataclass(frozen=True)
+class Ss:
+    """A discrete SISO state space (a, b, c, d) with sample time dt."""
+
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    d: np.ndarray
+    dt: float
+
+    @property
+    def n(self) -> int:
+        return self.a.shape[0]
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        z = np.atleast_1d(np.asarray(z, dtype=complex))
+        if self.n == 0:
+            return np.full(z.shape, self.d[0, 0], dtype=complex)
+        mats = z[:, None, None] * np.eye(self.n)[None] - self.a[None]
+        x = np.linalg.solve(mats, np.broadcast_to(self.b, (len(z), self.n, 1)).astype(complex))
+        return (self.c @ x)[:, 0, 0] + self.d[0, 0]
+
+    def response(self, w: np.ndarray) -> np.ndarray:
+        return self.at(np.exp(1j * np.asarray(w, dtype=float) * self.dt))
+
+    def ct(self) -> ct.StateSpace:
+        return ct.ss(self.a, self.b, self.c, self.d, dt=self.dt)
+
+    def inverse(self) -> "Ss":
+        """1 / self for a biproper system (d != 0)."""
+        di = 1.0 / self.d[0, 0]
+        return Ss(self.a - self.b @ self.c * di, self.b * di, -self.c * di, np.array([[di]]), self.dt)
+
+    def zeros(self) -> np.ndarray:
+        """Invariant zeros (:func:`invariant_zeros`): the ZOH sampling zeros of a
+        relative-degree-3 plant at 54 kHz rest on Markov parameters 1e-9 of the
+        state scale, so the pencil is scaled first."""
+        return invariant_zeros(self.a, self.b, self.c, self.d)
+
+    def dc_gain(self) -> float:
+        """G(1), from the state space (the poles must stay away from z = 1)."""
+        if self.n == 0:
+            return float(self.d[0, 0])
+        return float((self.d + self.c @ np.linalg.solve(np.eye(self.n) - self.a, self.b))[0, 0])
 
 
 @dataclass(frozen=True)

@@ -31,51 +31,11 @@ import numpy as np
 import scipy.signal as sig
 
 from ..errors import DesignError
-from ..lti import Zpk, invariant_zeros
+from ..lti import Ss, Zpk
 from ..plant import ConditionedPlant
 from ..spec import GainMethod, GainSpec
 
 __all__ = ["Ss", "Coprime", "delayed_plant", "feedback_gain", "observer_gain", "factorize"]
-
-
-@dataclass(frozen=True)
-class Ss:
-    """A discrete SISO state space (a, b, c, d) with sample time dt."""
-
-    a: np.ndarray
-    b: np.ndarray
-    c: np.ndarray
-    d: np.ndarray
-    dt: float
-
-    @property
-    def n(self) -> int:
-        return self.a.shape[0]
-
-    def at(self, z: np.ndarray) -> np.ndarray:
-        z = np.atleast_1d(np.asarray(z, dtype=complex))
-        if self.n == 0:
-            return np.full(z.shape, self.d[0, 0], dtype=complex)
-        mats = z[:, None, None] * np.eye(self.n)[None] - self.a[None]
-        x = np.linalg.solve(mats, np.broadcast_to(self.b, (len(z), self.n, 1)).astype(complex))
-        return (self.c @ x)[:, 0, 0] + self.d[0, 0]
-
-    def response(self, w: np.ndarray) -> np.ndarray:
-        return self.at(np.exp(1j * np.asarray(w, dtype=float) * self.dt))
-
-    def ct(self) -> ct.StateSpace:
-        return ct.ss(self.a, self.b, self.c, self.d, dt=self.dt)
-
-    def inverse(self) -> "Ss":
-        """1 / self for a biproper system (d != 0)."""
-        di = 1.0 / self.d[0, 0]
-        return Ss(self.a - self.b @ self.c * di, self.b * di, -self.c * di, np.array([[di]]), self.dt)
-
-    def zeros(self) -> np.ndarray:
-        """Invariant zeros (:func:`codegen.lti.invariant_zeros`): the ZOH sampling
-        zeros of a relative-degree-3 plant at 54 kHz rest on Markov parameters
-        1e-9 of the state scale, so the pencil is scaled first."""
-        return invariant_zeros(self.a, self.b, self.c, self.d)
 
 
 def delayed_plant(plant: ConditionedPlant, delay: int) -> Ss:
@@ -129,8 +89,10 @@ def _uncontrollable(a: np.ndarray, b: np.ndarray) -> list[complex]:
 
 
 def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int, dt: float,
-          weight: np.ndarray, field: str, what: str) -> np.ndarray:
-    """K with a - b K stable (pole placement or LQR)."""
+          weight: np.ndarray, field: str, what: str) -> tuple[np.ndarray, np.ndarray]:
+    """K with a - b K stable (pole placement or LQR), and the poles of a - b K: the targets
+    themselves for pole placement (exact, the delay states' at exactly z = 0), the eigenvalues
+    for LQR."""
     bad = _uncontrollable(a, b)
     if bad:
         lam = bad[0]
@@ -146,24 +108,25 @@ def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int
         got = np.sort_complex(np.linalg.eigvals(a - b @ res.gain_matrix))
         if np.max(np.abs(got - np.sort_complex(poles))) > 1e-6:
             raise DesignError(field, "pole placement could not reach the targets accurately")
-        return res.gain_matrix
+        return res.gain_matrix, poles
     try:
         k, _s, _e = ct.dlqr(a, b, spec.q * weight, np.array([[spec.r]]), method="scipy")
     except Exception as exc:  # scipy raises several types (LinAlgError, ValueError)
         raise DesignError(field, f"the LQR problem has no stabilising solution ({exc})") from None
-    return np.asarray(k)
+    k = np.asarray(k)
+    return k, np.linalg.eigvals(a - b @ k)
 
 
-def feedback_gain(p: Ss, spec: GainSpec, n_plant: int, delay: int, field: str) -> np.ndarray:
-    """F (1 x n) with A + B F stable."""
-    k = _gain(p.a, p.b, spec, n_plant, delay, p.dt, p.c.T @ p.c, field, "uncontrollable")
-    return -k
+def feedback_gain(p: Ss, spec: GainSpec, n_plant: int, delay: int, field: str) -> tuple[np.ndarray, np.ndarray]:
+    """F (1 x n) with A + B F stable, and the poles of A + B F (see :func:`_gain`)."""
+    k, poles = _gain(p.a, p.b, spec, n_plant, delay, p.dt, p.c.T @ p.c, field, "uncontrollable")
+    return -k, poles
 
 
-def observer_gain(p: Ss, spec: GainSpec, n_plant: int, delay: int, field: str) -> np.ndarray:
-    """L (n x 1) with A + L C stable (the dual problem)."""
-    k = _gain(p.a.T, p.c.T, spec, n_plant, delay, p.dt, p.b @ p.b.T, field, "unobservable")
-    return -k.T
+def observer_gain(p: Ss, spec: GainSpec, n_plant: int, delay: int, field: str) -> tuple[np.ndarray, np.ndarray]:
+    """L (n x 1) with A + L C stable (the dual problem), and the poles of A + L C."""
+    k, poles = _gain(p.a.T, p.c.T, spec, n_plant, delay, p.dt, p.b @ p.b.T, field, "unobservable")
+    return -k.T, poles
 
 
 @dataclass(frozen=True)
@@ -182,6 +145,10 @@ class Coprime:
     zeros_inside: tuple[complex, ...]
     zeros_outside: tuple[complex, ...]
     nr: np.ndarray         #: N_r in ascending powers of z^-1
+    #: Poles of A + B F (those of N and D) and of A + L C (of X and Y): the placed targets, exactly
+    #: (the delay states' at z = 0), or the eigenvalues for an LQR gain.
+    feedback_poles: tuple[complex, ...] = ()
+    observer_poles: tuple[complex, ...] = ()
 
     def nr_at(self, z: np.ndarray) -> np.ndarray:
         return np.polyval(self.nr[::-1], 1.0 / np.asarray(z, dtype=complex))
@@ -192,7 +159,7 @@ class Coprime:
         Its zeros are N's zeros inside the unit circle and, from 1 / N_r,
         ``relative_degree + len(zeros_outside)`` zeros at z = 0.
         """
-        poles = np.linalg.eigvals(self.n.a)
+        poles = np.array(self.feedback_poles, dtype=complex) if self.feedback_poles else np.linalg.eigvals(self.n.a)
         zeros = self.zeros_inside + (0j,) * (self.relative_degree + len(self.zeros_outside))
         shape = Zpk.of(zeros, poles, 1.0, self.n.dt)
         probe = np.array([np.exp(0.37j)])
@@ -203,8 +170,11 @@ class Coprime:
         return float(np.max(np.abs(self.x.at(z) * self.n.at(z) + self.y.at(z) * self.d.at(z) - 1.0)))
 
 
-def factorize(p: Ss, f: np.ndarray, l: np.ndarray) -> Coprime:
-    """The doubly coprime factors for stabilising F and L, and the split of N."""
+def factorize(p: Ss, f: np.ndarray, l: np.ndarray, feedback_poles=(), observer_poles=()) -> Coprime:
+    """The doubly coprime factors for stabilising F and L, and the split of N.
+
+    ``feedback_poles`` and ``observer_poles``: the poles F and L place (:func:`feedback_gain`), kept
+    exactly for the factors' zpk forms (default: the eigenvalues)."""
     a, b, c, d = p.a, p.b, p.c, p.d
     one = np.eye(1)
     n_ss = Ss(a + b @ f, b, c + d @ f, d, p.dt)
@@ -221,4 +191,6 @@ def factorize(p: Ss, f: np.ndarray, l: np.ndarray) -> Coprime:
     for zu in outside:
         nr = np.convolve(nr, np.array([1.0, -zu]) / (1.0 - zu))
     return Coprime(plant=p, f=f, l=l, n=n_ss, d=d_ss, x=x_ss, y=y_ss, central=central,
-                   relative_degree=rd, zeros_inside=inside, zeros_outside=outside, nr=np.real(nr))
+                   relative_degree=rd, zeros_inside=inside, zeros_outside=outside, nr=np.real(nr),
+                   feedback_poles=tuple(complex(v) for v in feedback_poles),
+                   observer_poles=tuple(complex(v) for v in observer_poles))

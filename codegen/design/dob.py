@@ -29,11 +29,11 @@ bound (and would break the proof's feed-forward structure).
 """
 from __future__ import annotations
 
-import control as ct
-import numpy as np
-import scipy.linalg as sla
+import math
 
-from ..lti import Zpk, invariant_zeros, pole_residue_of_ss, zpk_ss
+import numpy as np
+
+from ..lti import Zpk, pole_residue_of_ss, zpk_ss
 from .blocks import Branch, IntegratorChain
 from .coprime import Coprime
 from .qfilter import QFilter
@@ -41,76 +41,81 @@ from .qfilter import QFilter
 __all__ = ["dob_branches", "youla_response"]
 
 
-def _poly_ratio_zpk(num: np.ndarray, den: np.ndarray, dt: float) -> Zpk:
-    """num(x)/den(x) (ascending in x = z^-1, den[0] != 0) as a zpk in z."""
-    length = max(len(num), len(den))
-    n = np.pad(np.asarray(num, dtype=float), (0, length - len(num)))
-    d = np.pad(np.asarray(den, dtype=float), (0, length - len(den)))
-    lead = np.flatnonzero(n)[0]
-    return Zpk.of(np.roots(n[lead:]) if length - lead > 1 else [], np.roots(d) if length > 1 else [],
-                  n[lead] / d[0], dt)
+def _cancel_at_zero(zeros: list[complex], poles: list[complex]) -> tuple[list[complex], list[complex]]:
+    """Roots at exactly z = 0 cancelled in pairs (counted structurally, never by a tolerance)."""
+    nz, npl = sum(1 for v in zeros if v == 0), sum(1 for v in poles if v == 0)
+    m = min(nz, npl)
+    zs = [v for v in zeros if v != 0] + [0j] * (nz - m)
+    ps = [v for v in poles if v != 0] + [0j] * (npl - m)
+    return zs, ps
+
+
+def dob_h0(cp: Coprime, q: QFilter) -> Zpk:
+    """``H0 = b / (c_hat N_mp Y)``, the DOB term without its k factors z / (z - 1) (Eq. 5).
+
+    Every root is known: the Q-filter's (its Nyquist zeros at exactly -1), N's (N_mp's poles are
+    the placed feedback poles, its zeros N's zeros inside the unit circle and the delays of N_r at
+    z = 0) and Y's (its poles the placed observer poles, its zeros the central controller's poles).
+    The placed delay poles at exactly z = 0 and N_r's delays cancel exactly, by count.
+    """
+    dt = cp.n.dt
+    ratio = q.dob_ratio(dt)
+    n_mp = cp.n_mp()
+    y_zeros = np.linalg.eigvals(cp.central.a)             # zeros of Y: the central controller's poles
+    y_poles = np.array(cp.observer_poles, dtype=complex) if cp.observer_poles else \
+        np.linalg.eigvals(cp.plant.a + cp.l @ cp.plant.c)
+    zeros, poles = _cancel_at_zero(list(ratio.z) + list(n_mp.p) + list(y_poles),
+                                   list(ratio.p) + list(n_mp.z) + list(y_zeros))
+    return Zpk.of(zeros, poles, ratio.gain / n_mp.gain, dt)
+
+
+def _taylor_at_one(g: Zpk, count: int) -> list[float]:
+    """The first ``count`` Taylor coefficients of ``g`` at z = 1, from its roots.
+
+    ``g(1 + t) = g(1) exp(S(t))`` with ``S = sum_roots +-log(1 + t u)``, ``u = 1 / (1 - root)``
+    (+ for zeros, - for poles): ``s_n = (-1)^(n+1) / n (sum_zeros u^n - sum_poles u^n)``, and the
+    coefficients of the exponential by ``e_n = (1/n) sum_j j s_j e_(n-j)``.  Only products and
+    sums of the roots, which are accurate: solving with ``I - A`` of a realisation was not (the
+    poles within 0.013 of z = 1 of the DOB term put its residues 1e-10 off).
+    """
+    u_z = 1.0 / (1.0 - g.z)
+    u_p = 1.0 / (1.0 - g.p)
+    s = [0.0] + [((-1.0) ** (n + 1) / n) * complex(np.sum(u_z ** n) - np.sum(u_p ** n)) for n in range(1, count)]
+    e = [1.0 + 0j]
+    for n in range(1, count):
+        e.append(sum(j * s[j] * e[n - j] for j in range(1, n + 1)) / n)
+    g1 = g.dc_gain()
+    return [float(np.real(g1 * v)) for v in e]
 
 
 def split_integrators(h0: Zpk, k: int) -> tuple[tuple[float, ...], Zpk]:
-    """``H0 (z/(z-1))^k = sum_m r_m / (z - 1)^m + rest(z)``, exactly, by a similarity transform.
+    """``H0 (z/(z-1))^k = sum_m r_m / (z - 1)^m + rest(z)``, exactly, with no eigen-decomposition.
 
-    The series realisation of H0 and the k accumulator stages is brought to
-    real Schur form with the k eigenvalues at 1 first, then block-diagonalised
-    by solving a Sylvester equation (well conditioned: H0's poles stay away
-    from 1).  The unit block is ``I + N`` with N nilpotent, so its transfer is
-    ``sum_j C N^j B / (z - 1)^(j+1)`` and ``r_m = C N^(m-1) B``.  The other block is
-    ``rest``; its zeros are its invariant zeros (:func:`codegen.lti.invariant_zeros`), its poles H0's own.
+    With a realisation ``(A, B, C, D)`` of H0 (poles away from z = 1) and ``M = (I - A)^-1``,
+    ``(G(z) - G(1)) / (z - 1) = (A, -M B, C, 0)`` for any such G, so the Taylor coefficients of
+    H0 at z = 1 are ``h_0 = H0(1)``, ``h_j = C (-M)^j M B``, and writing ``(z/(z-1))^k = sum_i
+    C(k, i) (z - 1)^-i``:
+
+        r_m = sum_{i >= m} C(k, i) h_{i-m}          rest = (A, (I - M)^k B, C, D)
+
+    The rest has H0's poles and realisation; only its input vector changes.  Its zeros are the
+    eigenvalues of ``A - B C / D`` (H0 is biproper: g, N_mp and Y are), its gain D.
     """
     dt = h0.dt
     sys = zpk_ss(h0)
-    for _ in range(k):
-        sys = ct.series(sys, ct.ss([[1.0]], [[1.0]], [[1.0]], [[1.0]], dt=dt))
     a, b, c, d = (np.asarray(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
-    t, z, dim = sla.schur(a, output="real", sort=lambda re, im: abs(re - 1.0) < 1e-9 and abs(im) < 1e-9)
-    if dim != k:
-        raise ArithmeticError(f"expected {k} poles at z = 1, found {dim}")
-    t11, t12, t22 = t[:k, :k], t[:k, k:], t[k:, k:]
-    x = sla.solve_sylvester(t11, -t22, -t12)
-    bz, cz = z.T @ b, c @ z
-    b1, b2 = bz[:k] - x @ bz[k:], bz[k:]
-    c1, c2 = cz[:, :k], cz[:, :k] @ x + cz[:, k:]
-    nil = t11 - np.eye(k)
-    residues = tuple(float((c1 @ np.linalg.matrix_power(nil, m - 1) @ b1)[0, 0]) for m in range(1, k + 1))
-    if abs(d[0, 0]) > 1e-12 * np.linalg.norm(b2) * np.linalg.norm(c2):
-        # Biproper: the zeros are the poles of the inverse, eig(A - B C / D).
-        zeros = list(np.linalg.eigvals(t22 - b2 @ c2 / d[0, 0]).astype(complex))
-    else:
-        zeros = list(invariant_zeros(t22, b2, c2, np.asarray(d, dtype=float).reshape(1, 1)))
-    poles = list(h0.p)
-    check = np.exp(1j * np.linspace(0.01, 3.1, 200))
-    want = np.array([(c2 @ np.linalg.solve(v * np.eye(t22.shape[0]) - t22, b2) + d)[0, 0] for v in check])
-
-    def fitted(zs: list, ps: list) -> tuple[Zpk, float]:
-        shape = Zpk.of(zs, ps, 1.0, dt).at(check)
-        gain = float(np.real(np.vdot(shape, want) / np.vdot(shape, shape)))
-        rest = Zpk.of(zs, ps, gain, dt)
-        return rest, float(np.max(np.abs(rest.at(check) - want) / np.abs(want)))
-
-    rest, err = fitted(zeros, poles)
-    # H0's poles at z = 0 (N_r's delays) come back with zeros scattered ~1e-3 around
-    # them (a multiple root): the same delays.  Cancel them when that leaves the
-    # response unchanged.
-    at_zero = [p for p in poles if abs(p) < 1e-9]
-    near = sorted((zr for zr in zeros if abs(zr) < 1e-2), key=abs)
-    m = min(len(at_zero), len(near))
-    if m:
-        zs = list(zeros)
-        for zr in near[:m]:
-            zs.remove(zr)
-        ps = list(poles)
-        for p in at_zero[:m]:
-            ps.remove(p)
-        trial, trial_err = fitted(zs, ps)
-        if trial_err < max(1e-7, 10 * err):
-            rest, err = trial, trial_err
-    if err > 1e-6:
-        raise ArithmeticError(f"the rest of the DOB term is not reproduced by its zpk ({err:.2e})")
-    return residues, rest
+    n = a.shape[0]
+    m = np.linalg.inv(np.eye(n) - a)
+    h = _taylor_at_one(h0, k)
+    residues = tuple(sum(math.comb(k, i) * h[i - mm] for i in range(mm, k + 1) if i - mm < len(h))
+                     for mm in range(1, k + 1))
+    b_rest = b
+    for _ in range(k):
+        b_rest = b_rest - m @ b_rest
+    if d[0, 0] == 0.0:
+        raise ArithmeticError("the DOB term is strictly proper: its rest has no biproper zpk")
+    zeros = np.linalg.eigvals(a - b_rest @ c / d[0, 0])
+    return residues, Zpk.of(zeros, h0.poles, float(d[0, 0]), dt)
 
 
 def dob_branches(cp: Coprime, q: QFilter | None) -> tuple:
@@ -128,13 +133,7 @@ def dob_branches(cp: Coprime, q: QFilter | None) -> tuple:
     central = pole_residue_of_ss(cp.central.a, cp.central.b, cp.central.c, cp.central.d, dt)
     if q is None:
         return (Branch(central),)
-    bc = _poly_ratio_zpk(q.b, q.c_hat, dt)
-    n_mp = cp.n_mp()
-    y_zeros = np.linalg.eigvals(cp.central.a)            # zeros of Y
-    y_poles = np.linalg.eigvals(cp.plant.a + cp.l @ cp.plant.c)
-    h0 = Zpk.of(np.concatenate([bc.z, n_mp.p, y_poles]), np.concatenate([bc.p, n_mp.z, y_zeros]),
-                bc.gain / n_mp.gain, dt)
-    residues, rest = split_integrators(h0, q.zeros_at_dc)
+    residues, rest = split_integrators(dob_h0(cp, q), q.zeros_at_dc)
     return (Branch(central), Branch(rest), IntegratorChain(residues))
 
 

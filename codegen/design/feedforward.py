@@ -27,9 +27,9 @@ from ..spec import DriveSpec
 from .blocks import Branch, DiscreteBlock
 from ..lti import Zpk
 from .learning import design_memories
-from .lifting import lifted_zpk
+from .lifting import lifted
 from .model import Controller, Design
-from .zpetc import closed_loop_paths, invert_path
+from .zpetc import PathLoop, closed_loops, invert_path
 
 __all__ = ["add_zpetc"]
 
@@ -43,15 +43,14 @@ def add_zpetc(base: Design, drive: DriveSpec) -> Design:
     source = fb["vcm"].input
     if fb["pzt"].input != source:
         raise AssertionError("the VCM and PZT feedback read different signals")
-    paths = closed_loop_paths((fb["vcm"], base.plants.vcm), (fb["pzt"], base.plants.pzt), drive.computation_delay)
+    paths = closed_loops((fb["vcm"], base.plants.vcm), (fb["pzt"], base.plants.pzt), drive.computation_delay)
     rate = spec.decimation
     fs = drive.sample_rate_hz / rate      # the learning's rate
     # The calls (mod R) at which each memory is written: apart, so no call computes both.
     phases = {"vcm": 0, "pzt": rate // 2 if rate >= 3 else 0}
     if rate > 1:     # the loops as the learning sees them at fs / R: interpolated in, subsampled out
-        paths = {a: lifted_zpk(g, rate, a, phase=phases[a]) for a, (g, _) in paths.items()}
-    inverses = {a: invert_path(a, *paths[a][:1], spec, allowed, zpk_error=paths[a][1])
-                for a, allowed in (("vcm", 0), ("pzt", 2))}
+        paths = {a: PathLoop(a, lifted(p.sys, rate, phase=phases[a]), p.dc_zeros) for a, p in paths.items()}
+    inverses = {a: invert_path(a, paths[a], spec, allowed) for a, allowed in (("vcm", 0), ("pzt", 2))}
     memories, prefilter, shares, report = design_memories(spec, inverses["vcm"], inverses["pzt"], source,
                                                           fs, drive.adc.full_scale_m, drive.spindle_rpm, phases)
 

@@ -31,11 +31,12 @@ DOB controller and must lie inside the unit circle.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import DesignError
+from ..lti import Zpk
 from ..spec import QFilterSpec
 
 __all__ = ["QFilter", "design_q_filter"]
@@ -43,13 +44,35 @@ __all__ = ["QFilter", "design_q_filter"]
 
 @dataclass(frozen=True)
 class QFilter:
-    """g = b(x) / a(x), ascending powers of x = z^-1 (b includes the extra delay)."""
+    """g = b(x) / a(x), ascending powers of x = z^-1 (b includes the extra delay).
+
+    ``b = (1 + x)^nyquist_zeros * b_solved``: the Nyquist zeros are kept as a count, so that
+    they stay exactly at z = -1 in every zpk form (an r-fold root found numerically from the
+    expanded polynomial is off by eps^(1/r), 5e-6 for r = 3).
+    """
 
     b: np.ndarray
     a: np.ndarray
     zeros_at_dc: int
     c_hat: np.ndarray        #: (a - b n_r) / (1 - x)^k, ascending in x, c_hat(0) = 1
     cutoff_hz: float
+    nyquist_zeros: int = 0
+    b_solved: np.ndarray = field(default_factory=lambda: np.ones(1))
+
+    def dob_ratio(self, dt: float) -> Zpk:
+        """``g / (1 - g N_r) * (1 - z^-1)^k = b(x) / c_hat(x)`` as a zpk in z, with its
+        ``nyquist_zeros`` at exactly z = -1 and its zeros or poles at z = 0 counted, not found."""
+        b = np.trim_zeros(np.asarray(self.b_solved, dtype=float), "b")
+        lead = int(np.flatnonzero(b)[0])
+        core = b[lead:]                                     # descending in z once read backwards in x
+        c = np.trim_zeros(np.asarray(self.c_hat, dtype=float), "b")
+        # b(x) = (z + 1)^r btilde(z) / z^(r + len(b) - 1),   c_hat(x) = chat(z) / z^(len(c) - 1)
+        at_zero = (len(c) - 1) - (self.nyquist_zeros + len(b) - 1)
+        zeros = [-1.0] * self.nyquist_zeros + list(np.roots(core) if len(core) > 1 else [])
+        poles = list(np.roots(c) if len(c) > 1 else [])
+        zeros += [0.0] * max(at_zero, 0)
+        poles += [0.0] * max(-at_zero, 0)
+        return Zpk.of(zeros, poles, core[0] / c[0], dt)
 
     def at(self, z: np.ndarray) -> np.ndarray:
         x = 1.0 / np.asarray(z, dtype=complex)
@@ -124,7 +147,8 @@ def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, f
         if abs(rem) > 1e-9 * np.max(np.abs(c)):
             raise ArithmeticError("1 - g N_r did not have the zeros at z = 1 it was solved for")
         c_hat = quotient
-    q = QFilter(b=b_full, a=a, zeros_at_dc=k, c_hat=np.trim_zeros(c_hat, "b"), cutoff_hz=spec.cutoff_hz)
+    q = QFilter(b=b_full, a=a, zeros_at_dc=k, c_hat=np.trim_zeros(c_hat, "b"), cutoff_hz=spec.cutoff_hz,
+                nyquist_zeros=r, b_solved=b)
     roots = q.c_hat_roots()
     if len(roots) and np.max(np.abs(roots)) >= 1.0:
         worst = roots[np.argmax(np.abs(roots))]

@@ -58,9 +58,9 @@ def factor_actuator(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopS
     base = f"controller.robust.{actuator}"
     delay = drive.computation_delay
     p = delayed_plant(plant, delay)
-    f = feedback_gain(p, spec.feedback, plant.order, delay, f"{base}.feedback_{spec.feedback.method.value}")
-    l = observer_gain(p, spec.observer, plant.order, delay, f"{base}.observer_{spec.observer.method.value}")
-    cp = factorize(p, f, l)
+    f, f_poles = feedback_gain(p, spec.feedback, plant.order, delay, f"{base}.feedback_{spec.feedback.method.value}")
+    l, l_poles = observer_gain(p, spec.observer, plant.order, delay, f"{base}.observer_{spec.observer.method.value}")
+    cp = factorize(p, f, l, f_poles, l_poles)
     radius = float(np.max(np.abs(np.linalg.eigvals(cp.central.a))))
     if radius >= 1.0:
         raise DesignError(f"{base}.observer_{spec.observer.method.value}",

@@ -6,12 +6,19 @@ path ``i``'s controller reaches the spot through the path's closed loop
     G_i = L_i / (1 + L_v + L_m),      L_i = C_i z^-d P_i          (Eq. 14, 54-55)
 
 (the actuator input is no place for it: there ``P_i S`` has the VCM DOB's
-double zero at z = 1, which nothing can invert).  ``G_i`` is assembled as a
-state space with python-control; its poles are the closed-loop eigenvalues,
-its zeros the invariant zeros of the scaled pencil (:func:`codegen.lti.invariant_zeros`),
-and pole-zero pairs that the interconnection leaves (the plant's and the
-controller's own modes, uncontrollable from ``v_i``) cancel.  The zpk is then
-checked against the state space on a frequency grid.
+double zero at z = 1, which nothing can invert).
+
+Numerics.  ``G_i`` is never put in zpk form: a closed loop of 30 states with
+poles clustered near z = 1 has no well-conditioned zeros, and cancelling its
+uncontrollable modes' poles against zeros by a tolerance picked another
+design on another BLAS kernel (issue [1/4]).  Instead, in state space
+throughout: the interconnection of both paths (one realisation, the states
+of the two controllers and plants once each), balanced (two square-root
+passes, :mod:`codegen.balance`: the uncontrollable and unobservable modes go,
+and ``A^R`` of a balanced realisation does not grow), lifted to the
+learning's rate (:mod:`codegen.design.lifting`), its zeros at z = 1 divided
+out exactly (:func:`divide_dc_zeros`), balanced again and reduced.  Zeros are
+computed only of the small model that is inverted.
 
 Writing ``G = k prod(z - a) prod(z - u) / prod(z - p)`` with the acceptable
 zeros ``a`` (inside the unit circle and not oscillatory) and the unacceptable
@@ -37,15 +44,17 @@ phase error).
 
 A zero exactly at z = 1 makes ``B_u(1) = 0``: no inverse of that path has a
 DC gain.  The PZT path always has two (the VCM's two DOB integrators make
-``1 + L`` infinite at DC).  They are not inverted but handed to the
+``1 + L`` infinite at DC): their number is structural (the integrators of
+the other path's controller less this path's own), and checked on the state
+space.  They are not inverted but handed to the
 frequency split (:mod:`codegen.design.learning`): the PZT's share ``1 - F``
 of the correction has a double zero at z = 1 of its own, so the PZT path's
 inverse is that of ``G_m / (z - 2 + z^-1)``.
 
 Reduced order (``controller.zpetc.vcm_model_order``, ``pzt_model_order``):
-the closed loops are of order 25 to 30 (plant, DOB, coprime controller,
-delay), and their exact inverse costs the ISR some 30 sections.  With an
-order r the model inverted is the balanced residualisation
+the closed loops are of order 20 to 30 once minimal (plant, DOB, coprime
+controller, delay), and their exact inverse costs the ISR some 30 sections.
+With an order r the model inverted is the balanced residualisation
 (:mod:`codegen.balance`) of ``G'`` to r states: its DC gain is ``G'``'s
 exactly, its error within ``2 sum(discarded Hankel singular values)``
 (both reported).  Residualisation
@@ -59,52 +68,65 @@ bounds and the memory absorbs.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
-import control as ct
 import numpy as np
+import scipy.linalg as sla
 
-from ..balance import balance
+from ..balance import Balanced, balance
 from ..errors import DesignError
-from ..lti import Zpk, cancel_common, invariant_zeros, zpk_matching, zpk_ss
+from ..lti import Ss, Zpk, invariant_zeros
+from ..numerics import decide
 from ..spec import ZpetcMethod, ZpetcSpec
-from .loops import Path, paths_ss
+from .blocks import IntegratorChain
+from .loops import Path, block_ss, delayed_plant_ss
 
-__all__ = ["PathInverse", "closed_loop_paths", "invert_path", "reduce_model", "split_zeros", "zpk_of_ss"]
+__all__ = ["PathLoop", "PathInverse", "closed_loops", "divide_dc_zeros", "invert_path", "split_zeros"]
 
-#: Relative distances at which a closed-loop pole and zero are taken to cancel (the best fit is kept).
-CANCEL_TOLS = (1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4)
+#: Largest ``|G(1)|`` (relative to the size of its terms) taken as the structural zero it must be.
+DC_ZERO_TOL = 1e-9
 
-#: Largest relative mismatch accepted between the zpk and the state space of a closed loop.
-ZPK_CHECK_TOL = 1e-4
+#: Smallest Hankel singular value (relative to the largest) a reduced model may keep: below it the
+#: balanced coordinates are not resolved in double precision.
+ORDER_FLOOR = 1e-9
+
+
+@dataclass(frozen=True)
+class PathLoop:
+    """``G_i`` of one path as a (balanced) state space, and its zeros at z = 1 (by structure)."""
+
+    actuator: str
+    sys: Ss
+    dc_zeros: int
+
+    def at(self, z: np.ndarray) -> np.ndarray:
+        return self.sys.at(z)
 
 
 @dataclass(frozen=True)
 class PathInverse:
     """One path's feed-forward inverse.
 
-    ``closed_loop`` is ``G_i`` (zpk), ``dc_zeros`` the zeros at z = 1 left to
-    the split (0 or 2), ``model`` what was inverted (``G' = G / (z - 2 +
-    z^-1)^(dc_zeros / 2)``, or its reduction), ``unacceptable`` the model's
-    zeros not inverted (Eq. 17), ``causal`` the filter the ISR runs and
-    ``preview`` the samples it is applied ahead of time.  ``shaping`` is what
-    the model's ``G' C z^P`` (:meth:`model_tracking`; at full order the loop's
-    too, :meth:`tracking`) equals on the unit circle by construction (for the
-    invariants): ``|B_u|^2 / B_u(1)^2`` for ZPETC.  ``reduction`` says what the
-    model reduction kept and its error (None at full order).
+    ``closed_loop`` is ``G_i`` (at the learning's rate), ``dc_zeros`` its zeros at z = 1 left
+    to the split (0 or 2), ``model`` what was inverted (``G' = G / (z - 2 + z^-1)^(dc_zeros /
+    2)``, or its reduction), ``unacceptable`` the model's zeros not inverted (Eq. 17),
+    ``causal`` the filter the ISR runs and ``preview`` the samples it is applied ahead of time.
+    ``shaping`` is what the model's ``G' C z^P`` (:meth:`model_tracking`; at full order the
+    loop's too, :meth:`tracking`) equals on the unit circle by construction (for the
+    invariants): ``|B_u|^2 / B_u(1)^2`` for ZPETC.  ``reduction`` says what the model
+    reduction kept and its error (None at full order); ``minimal_order`` is the loop's.
     """
 
     actuator: str
     method: ZpetcMethod
-    closed_loop: Zpk
-    zpk_error: float
+    closed_loop: PathLoop
     dc_zeros: int
     acceptable: tuple[complex, ...]
     unacceptable: tuple[complex, ...]
     causal: Zpk
     preview: int
     model: Zpk
+    minimal_order: int
     reduction: dict | None = None
 
     def tracking(self, z: np.ndarray) -> np.ndarray:
@@ -140,111 +162,160 @@ class PathInverse:
     def as_json(self) -> dict:
         roots = lambda v: [[float(np.real(x)), float(np.imag(x))] for x in v]   # noqa: E731
         return {"method": self.method.value, "preview_steps": self.preview,
-                "closed_loop_order": len(self.closed_loop.poles),
+                "closed_loop_states": self.closed_loop.sys.n, "closed_loop_minimal_order": self.minimal_order,
                 "model_order": len(self.model.poles), "reduction": self.reduction,
-                "closed_loop_zpk_error": self.zpk_error,
-                "closed_loop_zeros": roots(self.closed_loop.zeros),
                 "zeros_at_dc_left_to_the_split": self.dc_zeros,
+                "model_poles": roots(self.model.poles), "model_zeros": roots(self.model.zeros),
                 "unacceptable_zeros": roots(self.unacceptable), "acceptable_zeros": roots(self.acceptable)}
 
 
-def zpk_of_ss(sys: ct.StateSpace, dt: float, name: str) -> tuple[Zpk, float]:
-    """The zpk of a SISO closed loop and its largest relative error against the state space.
+# --------------------------------------------------------------------------- the closed loops
+def _ss(sys) -> tuple[np.ndarray, ...]:
+    return tuple(np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
 
-    Eigenvalues and invariant zeros of a 30-state loop with clusters near
-    z = 1 carry errors of order 1e-8 to 1e-6, so an uncontrollable mode's pole
-    and zero do not coincide exactly.  Each cancellation tolerance in
-    :data:`CANCEL_TOLS` is tried and the zpk that best matches the state
-    space on a log grid (1e-4 rad to Nyquist) is kept.
+
+def _integrators(block) -> int:
+    return sum(len(b.residues) for b in block.branches if isinstance(b, IntegratorChain))
+
+
+def closed_loops(vcm: Path, pzt: Path, delay: int) -> dict[str, PathLoop]:
+    """``G_i = L_i / (1 + L_v + L_m)`` of each path (Eq. 54-55), one realisation for both.
+
+    One interconnection carries both: path i's controller reads ``e + v_i`` with ``e = -y``,
+    ``y`` the sum of both delayed plants' outputs; its states are each controller's and each
+    plant's, once.  The loop is strictly proper (the computation delay), so ``D = 0``.  Each
+    path's zeros at z = 1 are the other path's integrators less its own (``1 + L`` is infinite
+    at DC as ``(z - 1)^-k``).
     """
-    a, b, c, d = (np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
-    eig, zer = np.linalg.eigvals(a), invariant_zeros(a, b, c, d)
-    grid = np.exp(1j * np.geomspace(1e-4, math.pi * 0.999, 300))
-    want = np.array([complex(np.asarray(sys(x)).ravel()[0]) for x in grid])
-    probe = np.exp(0.0123j)
-    ref = complex(np.asarray(sys(probe)).ravel()[0])
-    best = None
-    for tol in CANCEL_TOLS:
-        poles, zeros = cancel_common(eig, zer, tol)
-        zpk = zpk_matching(zeros, poles, ref, probe, dt)
-        err = float(np.max(np.abs(zpk.at(grid) - want) / np.abs(want)))
-        if best is None or err < best[1]:
-            best = (zpk, err)
-    assert best is not None
-    if best[1] > ZPK_CHECK_TOL:
-        raise DesignError("controller.zpetc", f"the {name} path's closed loop has no accurate zpk form "
-                          f"(relative error {best[1]:.2e}): its zeros are too ill-conditioned to invert")
-    return best
-
-
-def closed_loop_paths(vcm: Path, pzt: Path, delay: int) -> dict[str, tuple[Zpk, float]]:
-    """``G_i = L_i / (1 + L_v + L_m)`` of each path, as zpk, with its relative error (Eq. 54-55)."""
     dt = 1.0 / vcm[0].fs_hz
-    lv, lm = paths_ss([vcm], delay), paths_ss([pzt], delay)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        sens = ct.feedback(ct.ss([], [], [], [[1.0]], dt=dt), ct.parallel(lv, lm))
-        return {name: zpk_of_ss(ct.series(sens, li), dt, name) for name, li in (("vcm", lv), ("pzt", lm))}
+    parts = []
+    for block, plant in (vcm, pzt):
+        import control as ct
+        parts.append(_ss(ct.series(block_ss(block), delayed_plant_ss(plant, delay))))
+    (av, bv, cv, dv), (am, bm, cm, dm) = parts
+    if dv[0, 0] != 0.0 or dm[0, 0] != 0.0:
+        raise AssertionError("a delayed path has a direct feedthrough")
+    nv, nm = av.shape[0], am.shape[0]
+    a = np.block([[av, np.zeros((nv, nm))], [np.zeros((nm, nv)), am]])
+    b_all = np.vstack([bv, bm])
+    c = np.hstack([cv, cm])
+    a = a - b_all @ c
+    inputs = {"vcm": np.vstack([bv, np.zeros((nm, 1))]), "pzt": np.vstack([np.zeros((nv, 1)), bm])}
+    ints = {"vcm": _integrators(vcm[0]), "pzt": _integrators(pzt[0])}
+    other = {"vcm": "pzt", "pzt": "vcm"}
+    # power-of-two (exact) state scaling: the plants' states in metres beside the controllers'
+    _, (scale, _perm) = sla.matrix_balance(a, permute=False, separate=True)
+    a, c = a * scale[None, :] / scale[:, None], c * scale[None, :]
+    return {name: PathLoop(name, Ss(a, b / scale[:, None], c, np.zeros((1, 1)), dt),
+                           max(0, ints[other[name]] - ints[name])) for name, b in inputs.items()}
 
 
-#: Slack on the reduction's error bound: the DC match and the zpk of the reduced model add rounding.
-BOUND_SLACK = 1e-6
+def divide_dc_zeros(sys: Ss, count: int, what: str) -> Ss:
+    """``G z^m / (z - 1)^(2m)`` for ``count = 2m`` zeros of G at z = 1, exactly.
 
-
-def reduce_model(g: Zpk, order: int, field: str) -> tuple[Zpk, dict]:
-    """The balanced residualisation of ``g`` (stable) to ``order`` states.
-
-    The DC gain is kept exactly; the report gives the Hankel singular values,
-    the bound ``2 sum(discarded)`` on ``max |g - g_r|`` over the unit circle and
-    that error as measured on a grid (both absolute, beside ``g``'s peak gain).
-
-    Raises
-    ------
-    DesignError
-        Naming ``field``: an order not below the loop's minimal order (but
-        below its number of poles: the caller inverts those whole), a
-        reduced model that is not stable, or one whose error breaks its bound
-        (the singular values there are below what double precision resolves).
+    For any ``G = (A, B, C, D)`` with its poles off z = 1 and ``M = (I - A)^-1``,
+    ``(G(z) - G(1)) / (z - 1) = (A, -M B, C, 0)``: where ``G(1) = 0`` (checked, relative to
+    the size of its terms) that is ``G / (z - 1)``, on the same A.  And ``z (A, B, C, 0) =
+    (A, B, C A, C B)``.  The result is strictly proper like G with one more delay per pair:
+    its D, a combination that is zero by structure, is set to 0.
     """
-    sys = zpk_ss(g)
-    bal = balance(sys.A, sys.B, sys.C, sys.D, discrete=True)
-    minimal = bal.a.shape[0]
-    if order >= minimal:
-        raise DesignError(field, f"{order} is not below the closed loop's minimal order {minimal} (of "
-                          f"{len(g.poles)} poles): choose an order below {minimal}, or at least {len(g.poles)} "
-                          "(or 0) to invert the full loop")
-    a, b, c, d = bal.residualised(order)
+    a, b, c, d = sys.a, sys.b, sys.c, sys.d
+    m = np.linalg.inv(np.eye(sys.n) - a)
+    for i in range(count):
+        v = m @ b
+        value = float((d + c @ v)[0, 0])
+        size = abs(float(d[0, 0])) + float(np.linalg.norm(c)) * float(np.linalg.norm(v))
+        if not decide(f"{what}: zero {i + 1} of {count} at z = 1, |G(1)| against its terms' size",
+                      "controller.zpetc", abs(value) / size, DC_ZERO_TOL, above=False):
+            raise DesignError("controller.zpetc.method", f"{what}: the closed loop should have {count} zeros at "
+                              f"z = 1 (its controllers' integrators) but zero {i + 1} is not there (|G(1)| = "
+                              f"{abs(value) / size:.3g} of its terms)")
+        b, d = -v, np.zeros((1, 1))
+        if i % 2 == 1:           # a pair divided out: times z
+            b, c, d = b, c @ a, np.zeros((1, 1))
+    return Ss(a, b, c, d, sys.dt)
+
+
+# --------------------------------------------------------------------------- the model
+def _zpk(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dc: float, dt: float, what: str) -> Zpk:
+    """Poles, zeros and gain of a small model; the gain matches the DC gain ``dc`` exactly.
+
+    A direct term that is not negligible (it is not where the model is a residualisation) makes
+    every zero finite: the eigenvalues of ``A - B C / D``.  Otherwise the invariant zeros of the
+    pencil, the infinite ones counted off (the relative degree).
+    """
+    size = float(np.linalg.norm(c)) * float(np.linalg.norm(b))
+    biproper = decide(f"{what}: direct term against |C| |B|", "controller.zpetc", abs(float(d[0, 0])) / size,
+                      1e-12, scale=1.0)
+    zeros = np.linalg.eigvals(a - b @ c / d[0, 0]) if biproper else invariant_zeros(a, b, c, d)
     poles = np.linalg.eigvals(a)
-    if np.max(np.abs(poles)) >= 1.0 - 1e-9:
-        raise DesignError(field, f"the reduced model of order {order} has a pole at |z| = "
-                          f"{np.max(np.abs(poles)):.6f}; choose another order")
-    # Residualisation keeps the DC gain in exact arithmetic; (I - A22) has poles near z = 1 in it,
-    # so the gain is matched to g's at DC (a correction of ~3e-8 on the shipped drive).
-    probe = 1.0 + 0j
-    model = zpk_matching(invariant_zeros(a, b, c, d), poles, complex(g.at(np.array([probe]))[0]), probe, g.dt)
+    shape = Zpk.of(zeros, poles, 1.0, dt).at(np.array([1.0]))[0]
+    return Zpk.of(zeros, poles, float(np.real(dc / shape)), dt)
+
+
+def _model(g: Ss, order: int, field: str, what: str) -> tuple[Zpk, dict | None, Balanced]:
+    """The model to invert: ``g`` balanced (minimal), whole or residualised to ``order`` states."""
+    bal = balance(g.a, g.b, g.c, g.d, discrete=True)
+    dc = g.dc_gain()
+    if not order or order >= g.n:
+        return _zpk(bal.a, bal.b, bal.c, bal.d, dc, g.dt, what), None, bal
+    if order >= bal.order:
+        raise DesignError(field, f"{order} is not below the closed loop's minimal order {bal.order} (of "
+                          f"{g.n} states): choose an order below {bal.order}, or at least {g.n} "
+                          "(or 0) to invert the full loop")
+    resolved = decide(f"{what}: Hankel singular value {order} of {bal.order}, relative to the largest", field,
+                      bal.hankel[order - 1] / bal.hankel[0], ORDER_FLOOR, scale=1.0)
+    if not resolved:
+        raise DesignError(field, f"a model of order {order} keeps a Hankel singular value of "
+                          f"{bal.hankel[order - 1] / bal.hankel[0]:.3g} of the largest, below what double precision "
+                          "resolves in the balanced coordinates; choose a lower order or 0")
+    a, b, c, d = bal.residualised(order)
+    radius = float(np.max(np.abs(np.linalg.eigvals(a))))
+    if not decide(f"{what}: reduced model's largest pole radius", field, radius, 1.0, above=False):
+        raise DesignError(field, f"the reduced model of order {order} has a pole at |z| = {radius:.6f}; choose "
+                          "another order")
+    model = _zpk(a, b, c, d, dc, g.dt, what)
     grid = np.exp(1j * np.linspace(0.0, math.pi, 4001))
     full = g.at(grid)
     error, bound, peak = float(np.max(np.abs(full - model.at(grid)))), bal.bound(order), float(np.max(np.abs(full)))
-    if error > bound + BOUND_SLACK * peak:
+    if not decide(f"{what}: reduction error against its bound 2 sum(discarded), of the peak gain", field,
+                  (error - bound) / peak, BOUND_SLACK, above=False):
         raise DesignError(field, f"the reduced model of order {order} is {error:.3g} from the loop, more than its "
                           f"bound {bound:.3g}: its Hankel singular values are below what double precision "
                           "resolves; choose a lower order or 0")
-    return model, {"full_order": len(g.poles), "order": len(model.poles),
+    return model, {"full_order": bal.order, "order": order,
                    "hankel_singular_values": [float(f"{v:.4g}") for v in bal.hankel[:order + 4]],
-                   "error_bound": bound, "error_max": error, "peak_gain": peak}
+                   "error_bound": bound, "error_max": error, "peak_gain": peak}, bal
 
 
-def split_zeros(zeros, spec: ZpetcSpec) -> tuple[list[complex], list[complex]]:
+#: Slack on the reduction's error bound (relative to the peak gain): the DC match and the zpk add rounding.
+BOUND_SLACK = 1e-6
+
+
+def split_zeros(zeros, spec: ZpetcSpec, what: str = "zpetc") -> tuple[list[complex], list[complex]]:
     """Acceptable and unacceptable zeros (Eq. 17), conjugate pairs kept together."""
     acc, bad = [], []
-    for z in zeros:
-        oscillatory = abs(z) >= spec.oscillatory_radius and abs(math.degrees(np.angle(z))) >= spec.oscillatory_angle_deg
-        (bad if abs(z) >= 1.0 - 1e-12 or oscillatory else acc).append(complex(z))
+    for i, z in enumerate(_ordered(zeros)):
+        key = f"{what}: zero {i + 1} of {len(zeros)}"
+        outside = decide(f"{key}, |z| against the unit circle", "controller.zpetc.method", abs(z), 1.0, scale=abs(z))
+        oscillatory = (decide(f"{key}, |z| against oscillatory_zeros.radius",
+                              "controller.zpetc.oscillatory_zeros.radius", abs(z), spec.oscillatory_radius,
+                              scale=abs(z))
+                       and decide(f"{key}, |arg z| against oscillatory_zeros.angle_deg",
+                                  "controller.zpetc.oscillatory_zeros.angle_deg", abs(math.degrees(np.angle(z))),
+                                  spec.oscillatory_angle_deg, scale=180.0))
+        (bad if outside or oscillatory else acc).append(complex(z))
     return acc, bad
 
 
-def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, zpk_error: float = 0.0) -> PathInverse:
-    """The causal part and preview of the chosen inverse of ``g``.
+def _ordered(zeros) -> list[complex]:
+    """Roots in a deterministic order: by magnitude, then the upper member of a pair first."""
+    return sorted((complex(z) for z in zeros), key=lambda z: (abs(z), -z.imag, z.real))
+
+
+# --------------------------------------------------------------------------- the inverse
+def invert_path(actuator: str, loop: PathLoop, spec: ZpetcSpec, dc_zeros_allowed: int) -> PathInverse:
+    """The causal part and preview of the chosen inverse of the path's closed loop.
 
     Raises
     ------
@@ -252,28 +323,19 @@ def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, z
         For zeros at z = 1 beyond what the split removes, or a ZMETC of a
         zero on the unit circle.
     """
-    zeros = list(g.zeros)
-    dc = [i for i, z in enumerate(zeros) if abs(z - 1.0) <= 1e-6]
-    if len(dc) not in (0, dc_zeros_allowed) or len(dc) % 2:
+    what = f"zpetc {actuator} path"
+    dc = loop.dc_zeros
+    if dc not in (0, dc_zeros_allowed) or dc % 2:
         raise DesignError("controller.zpetc.method",
-                          f"the {actuator} path's closed loop has {len(dc)} zero(s) at z = 1, so its inverse has "
+                          f"the {actuator} path's closed loop has {dc} zero(s) at z = 1, so its inverse has "
                           f"no DC gain; the VCM/PZT split removes exactly {dc_zeros_allowed} from this path")
-    for i in reversed(dc):
-        zeros.pop(i)
-    # G' = G / (z - 2 + z^-1)^(m): m zeros at the origin, relative degree + m.
-    m = len(dc) // 2
-    model = Zpk.of(zeros + [0j] * m, g.poles, g.gain, g.dt)
-    reduction = None
-    order = spec.model_order(actuator)
-    if order and order < len(model.poles):       # a loop of that order or less is inverted whole
-        model, reduction = reduce_model(model, order, f"controller.zpetc.{actuator}_model_order")
+    g = divide_dc_zeros(loop.sys, dc, what) if dc else loop.sys
+    model, reduction, bal = _model(g, spec.model_order(actuator), f"controller.zpetc.{actuator}_model_order", what)
     zeros, poles, gain_g = list(model.zeros), list(model.poles), model.gain
-    acc, bad = split_zeros(zeros, spec)
+    acc, bad = split_zeros(zeros, spec, what)
     d = len(poles) - len(zeros)
     u = np.array(bad, dtype=complex)
     bu1 = float(np.real(np.prod(1 - u))) if len(u) else 1.0
-    if abs(bu1) < 1e-9:
-        raise DesignError("controller.zpetc.method", f"the {actuator} path has an unacceptable zero at z = 1")
     s = len(bad)
     if spec.method is ZpetcMethod.ZPETC:
         c_zeros = poles + [1 / x for x in bad]
@@ -286,7 +348,8 @@ def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, z
     else:
         mirrored, kept = [], []
         for x in bad:
-            if abs(abs(x) - 1.0) <= 1e-9:
+            if not decide(f"{what}: |{x.real:.4g}{x.imag:+.4g}j| against the unit circle (ZMETC mirrors it)",
+                          "controller.zpetc.method", abs(abs(x) - 1.0), 1e-9, scale=abs(x)):
                 raise DesignError("controller.zpetc.method", f"the {actuator} path has a zero on the unit circle "
                                   f"({x.real:.6g}{x.imag:+.6g}j): ZMETC would put a pole there; use zpetc")
             (mirrored if abs(x) > 1 else kept).append(x)
@@ -296,6 +359,6 @@ def invert_path(actuator: str, g: Zpk, spec: ZpetcSpec, dc_zeros_allowed: int, z
         gain = float(np.real(np.prod(1 - mm))) / (gain_g * bu1) if s else 1.0 / gain_g
         preview = d
     causal = Zpk.of(c_zeros, c_poles, gain, g.dt)
-    return PathInverse(actuator=actuator, method=spec.method, closed_loop=g, zpk_error=zpk_error, dc_zeros=len(dc),
+    return PathInverse(actuator=actuator, method=spec.method, closed_loop=loop, dc_zeros=dc,
                        acceptable=tuple(acc), unacceptable=tuple(bad), causal=causal, preview=preview,
-                       model=model, reduction=reduction)
+                       model=model, minimal_order=bal.order, reduction=reduction)
