@@ -10,13 +10,14 @@ import pytest
 import scipy.signal as sig
 
 from codegen import config
+from codegen.identify.data import FrfRecord, TimeRecord
 from codegen.identify.excite import excitation
 from codegen.identify.experiments import (PZT14, VCM9, errors_against, frf_experiment, modal_of, resonances_hz,
                                           time_experiment)
 from codegen.identify.frf import fit_frf
 from codegen.identify.pzt import bimorph, materials
 from codegen.identify.reduce import Reduced, balanced_truncation
-from codegen.identify.timedomain import identify_time, rls
+from codegen.identify.timedomain import identify_time, rls, rls_recursion
 from codegen.plant import model_poles_zeros, model_response
 
 from conftest import EXAMPLE, example_text
@@ -118,6 +119,58 @@ def test_rls_tracks_a_drifting_plant(plants):
     b1, a1, _ = rls(rec.y, rec.u, 4, forgetting=1.0)
     assert abs(gain(b, a) / truth - 1) < 0.03
     assert abs(gain(b1, a1) / truth - 1) > 0.05
+
+
+def _nudged(x: np.ndarray, seed: int = 0) -> np.ndarray:
+    """x with every value moved by 4 ulps, up or down at random: the size of another BLAS kernel's rounding."""
+    return x * (1 + 4 * np.finfo(float).eps * np.random.default_rng(seed).choice([-1.0, 1.0], size=np.shape(x)))
+
+
+def _coefficient_change(m1, m2) -> float:
+    """The largest relative change of a numerator or denominator coefficient between two models."""
+    c1, c2 = np.concatenate([m1.num, m1.den]), np.concatenate([m2.num, m2.den])
+    return float(np.max(np.abs(c1 - c2) / np.maximum(np.abs(c1), 1e-300)))
+
+
+def test_rls_covariance_stays_positive_definite_and_the_estimate_is_eq_47(plants):
+    """The drifting record above, lambda = 0.995, 40000 samples.  P = U diag(d) U' stays symmetric positive
+    definite and the inverse of the weighted information matrix, the last estimate is the minimiser of Eq. 47
+    (plus the prior lambda^N |theta|^2 / p0), and data moved by a few ulps move it by less than 1e-9 relative.
+    The update of Eq. 48 on P itself failed all of these: its rounding outside the symmetric matrices grew by
+    1/lambda a sample, P ended near 1e77 and indefinite, and the gain at 1 kHz came out 12% to 116% off with
+    the BLAS kernel (OPENBLAS_CORETYPE)."""
+    rec = time_experiment(plants["pzt"], 20000.0, 40000, seed=9, noise=0.01, drift=0.8)
+    lam, p0, n = 0.995, 1e6, 4
+    k = np.arange(n, len(rec.y))
+    phi = np.column_stack([-rec.y[k - i] for i in range(1, n + 1)] + [rec.u[k - j] for j in range(n + 1)])
+    phi = phi / np.sqrt(np.mean(phi ** 2, axis=0))
+    history, u, d = rls_recursion(phi, rec.y[n:], lam, p0)
+    assert np.all(d > 0) and np.array_equal(np.tril(u), np.eye(len(d)))
+    weights = lam ** ((len(phi) - 1 - np.arange(len(phi))) / 2)
+    rows = np.vstack([phi * weights[:, None], np.sqrt(lam ** len(phi) / p0) * np.eye(len(d))])
+    theta, *_ = np.linalg.lstsq(rows, np.concatenate([rec.y[n:] * weights, np.zeros(len(d))]), rcond=None)
+    assert np.max(np.abs(history[-1] - theta)) <= 1e-9 * np.max(np.abs(theta))
+    assert np.max(np.abs((u * d) @ u.T @ (rows.T @ rows) - np.eye(len(d)))) <= 1e-9
+    b, a, _ = rls(rec.y, rec.u, n, forgetting=lam)
+    b2, a2, _ = rls(_nudged(rec.y), rec.u, n, forgetting=lam)
+    assert np.max(np.abs(np.concatenate([b2 - b, a2 - a]) / np.abs(np.concatenate([b, a])))) < 1e-9
+
+
+@pytest.mark.parametrize("method", ["frf", "oe", "arx"])
+def test_estimates_do_not_move_with_the_rounding(plants, method):
+    """The VCM's FRF fit (numerator order 4: its top coefficients barely determined), its OE model and its
+    decimated ARX model: data moved by a few ulps move no coefficient by more than 1e-9 relative.  With
+    finite-difference Jacobians and the optimisers' stop on the cost they moved by 1e-8 (FRF), 3e-8 (OE) and
+    2e-6 (ARX, through the FRF fit that makes it continuous), and by as much with the BLAS kernel."""
+    if method == "frf":
+        rec = frf_experiment(plants["vcm"], 10, 5000, points=300, noise=0.01, seed=7)
+        moved = FrfRecord(rec.f_hz, _nudged(rec.h.real) + 1j * _nudged(rec.h.imag, 1), None)
+        fit = lambda r: fit_frf(r, 4)
+    else:
+        rec = time_experiment(plants["vcm"], 20000.0, 40000, seed=3 if method == "oe" else 4, hold=4)
+        moved = TimeRecord(rec.t, rec.u, _nudged(rec.y))
+        fit = lambda r: identify_time(r, 4, method=method)
+    assert _coefficient_change(fit(rec), fit(moved)) < 1e-9
 
 
 # --------------------------------------------------------------------------- reduction and checks

@@ -7,7 +7,10 @@ For checking an identification set-up before the bench: the tests and
   complex relative noise ``H (1 + e (n1 + j n2) / sqrt(2))``;
 * :func:`time_experiment`: a random-binary input (held ``hold`` samples),
   the model's exact ZOH response, an optional gain drift halfway, and white
-  output noise of ``noise`` times the output's standard deviation;
+  output noise of ``noise`` times the output's standard deviation; the
+  response is simulated mode by mode (poles and residues of the printed
+  polynomials, found after frequency scaling), never through a polynomial in
+  z with its roots crowding z = 1;
 * :func:`errors_against`: the worst magnitude (dB) and phase (deg) errors over
   a band, and the worst relative error of the lightly damped resonances;
 * :func:`thesis_high_order`: the printed 9th-order VCM and 14th-order PZT of
@@ -16,13 +19,13 @@ For checking an identification set-up before the bench: the tests and
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal as sig
 
 from ..plant import model_poles_zeros, model_response
 from ..spec import PlantModel, TfModel
 from .data import FrfRecord, TimeRecord
 from .model import Identified
 from .reduce import Reduced, modal_ss, reflect_unstable
+from .timedomain import simulate_modes
 
 __all__ = ["VCM9", "PZT14", "frf_experiment", "time_experiment", "resonances_hz", "errors_against",
            "modal_of"]
@@ -47,13 +50,34 @@ def frf_experiment(model: PlantModel, f_lo: float, f_hi: float, points: int = 30
     return FrfRecord(f, noisy, coherence)
 
 
+def _modes_of(model: TfModel) -> tuple[np.ndarray, np.ndarray, float]:
+    """Poles (Im >= 0), residues and feedthrough of a printed transfer function with distinct poles.
+
+    Parameters
+    ----------
+    model : TfModel
+        ``num(s) / den(s)``, descending powers.
+
+    Returns
+    -------
+    p, r : ndarray of complex
+        ``r_i = k prod(p_i - z) / prod_{j != i}(p_i - p_j)``, ``k`` the ratio of
+        the leading coefficients.
+    d : float
+        ``k`` if the model is biproper, else 0.
+    """
+    poles, zeros = model_poles_zeros(model)
+    k = float(np.trim_zeros(np.asarray(model.num, dtype=float), "f")[0] / model.den[0])
+    keep = np.flatnonzero(poles.imag >= 0)
+    r = np.array([k * np.prod(poles[i] - zeros) / np.prod(poles[i] - np.delete(poles, i)) for i in keep])
+    return poles[keep], r, k if len(zeros) == len(poles) else 0.0
+
+
 def time_experiment(model: TfModel, fs: float, n: int, seed: int, noise: float = 0.02, hold: int = 1,
                     drift: float | None = None) -> TimeRecord:
     rng = np.random.default_rng(seed)
     u = np.repeat(rng.choice([-1.0, 1.0], n // hold + 1), hold)[:n]
-    num, den = np.array(model.num), np.array(model.den)
-    b, a, _ = sig.cont2discrete((num / den[0], den / den[0]), 1 / fs, method="zoh")
-    y = sig.lfilter(np.ravel(b), a, u)
+    y = simulate_modes(*_modes_of(model), u, 1 / fs)
     if drift is not None:
         y = y * np.where(np.arange(n) < n // 2, 1.0, drift)
     y = y + noise * np.std(y) * rng.normal(size=n)

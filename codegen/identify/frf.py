@@ -7,8 +7,12 @@
    response spans decades) and, when the data has a coherence column, by
    ``sqrt(gamma^2 / (1 - gamma^2))``, the inverse of the estimate's relative
    standard deviation (Bendat and Piersol, ch. 9).
-2. A Gauss-Newton polish (``scipy.optimize.least_squares``) of the same
-   weighted complex error in the coefficients, started from SK.
+2. A Gauss-Newton polish of the same weighted complex error in the
+   coefficients, started from SK: Levenberg-Marquardt
+   (``scipy.optimize.least_squares``), then Gauss-Newton steps to the
+   rounding level (:func:`codegen.identify.lsq.refine`), both with the exact
+   Jacobian, so that the model is the minimiser itself and not wherever a
+   stop on the cost left it (which moved with the BLAS kernel).
 
 The polynomials are fitted in the scaled variable ``s / w0``, with ``w0`` the
 geometric mean of the measured band, so that no power of s spans more than a
@@ -23,6 +27,7 @@ from scipy.optimize import least_squares
 
 from ..errors import ConfigError
 from .data import FrfRecord
+from .lsq import refine
 from .model import Identified, fit_percent
 
 __all__ = ["fit_frf", "frf_figures"]
@@ -48,6 +53,60 @@ def _lstsq(rows: np.ndarray, rhs: np.ndarray) -> np.ndarray:
 def _split(x: np.ndarray, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Unknowns -> (num ascending, den ascending with the monic s^n)."""
     return x[: m + 1], np.concatenate([x[m + 1:], [1.0]])
+
+
+def _polish(x0: np.ndarray, sp_num: np.ndarray, sp_den: np.ndarray, h: np.ndarray, weight: np.ndarray,
+            m: int, n: int):
+    """The minimiser of the weighted error ``(N(s) / D(s) - H) w``, from the SK estimate ``x0``.
+
+    Parameters
+    ----------
+    x0 : ndarray
+        The unknowns (numerator ascending, then the denominator's but its monic
+        top coefficient), in the scaled variable.
+    sp_num, sp_den : ndarray
+        Powers of the scaled ``s`` at the measured frequencies, ascending.
+    h, weight : ndarray
+        The measured response and the weight of each point.
+    m, n : int
+        Numerator and denominator orders.
+
+    Returns
+    -------
+    ndarray
+        The unknowns at the stationary point of the weighted error.
+
+    Notes
+    -----
+    Levenberg-Marquardt (MINPACK's ``lmder``; J. J. Moré, "The
+    Levenberg-Marquardt algorithm: implementation and theory", Lecture Notes in
+    Mathematics 630, 1978) to tolerances of a few eps, then Gauss-Newton to the
+    rounding level (:func:`codegen.identify.lsq.refine`), both with the
+    exact Jacobian ``dE/db_i = s^i w / D``, ``dE/da_i = -N s^i w / D^2``.
+    A finite-difference Jacobian (steps of sqrt(eps)) and a stop on the cost
+    left the model where that approximate gradient happened to vanish, 1e-8
+    (relative) from the minimiser and, with it, dependent on the BLAS kernel;
+    the model is now the stationary point itself, a function of the data
+    alone.
+    """
+    def parts(p: np.ndarray):
+        b, a = _split(p, m, n)
+        return sp_num @ b, sp_den @ a
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        num, den = parts(p)
+        e = (num / den - h) * weight
+        return np.concatenate([e.real, e.imag])
+
+    def jacobian(p: np.ndarray) -> np.ndarray:
+        num, den = parts(p)
+        jac = np.hstack([sp_num * (weight / den)[:, None], sp_den[:, :n] * (-num * weight / den ** 2)[:, None]])
+        return np.vstack([jac.real, jac.imag])
+
+    tol = 16 * np.finfo(float).eps
+    sol = least_squares(residual, x0, jac=jacobian, method="lm", x_scale="jac", ftol=tol, xtol=tol, gtol=tol,
+                        max_nfev=200 * (len(x0) + 1))
+    return refine(residual, jacobian, sol.x)
 
 
 def fit_frf(rec: FrfRecord, order: int, num_order: int | None = None, iterations: int = 30) -> Identified:
@@ -81,13 +140,7 @@ def fit_frf(rec: FrfRecord, order: int, num_order: int | None = None, iterations
         x = new
         denom = sp_den @ _split(x, m, n)[1]
 
-    def residual(p: np.ndarray) -> np.ndarray:
-        b, a = _split(p, m, n)
-        e = (sp_num @ b / (sp_den @ a) - h) * weight
-        return np.concatenate([e.real, e.imag])
-
-    sol = least_squares(residual, x, method="lm", x_scale="jac", max_nfev=200 * (unknowns + 1))
-    b, a = _split(sol.x, m, n)
+    b, a = _split(_polish(x, sp_num, sp_den, h, weight, m, n), m, n)
     # Back to s: coefficient i of the scaled variable is divided by w0^i; descending order.
     num = (b / w0 ** np.arange(m + 1))[::-1]
     den = (a / w0 ** np.arange(n + 1))[::-1]
