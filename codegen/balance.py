@@ -35,10 +35,19 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-__all__ = ["Balanced", "balance", "MINIMAL_TOL"]
+__all__ = ["Balanced", "balance", "MINIMAL_TOL", "RESOLVED"]
 
 #: Hankel singular values below this fraction of the largest are rounding: their states are dropped.
 MINIMAL_TOL = 1e-14
+
+#: States whose singular value is below this fraction of the largest are truncated, not residualised.
+#: Their balanced coordinates carry errors of about eps / sigma (relative), and residualisation
+#: takes their couplings at full weight: residualised over the states down to 1e-10 of the
+#: largest, the full-rate VCM loop's model moved by 5e-7 between BLAS kernels, and the lifted
+#: one's by 8e-11 over those down to 1e-8; truncating below 1e-6 first (an error of at most
+#: 2 sum(sigma), 5e-7 of the largest on the shipped drive, against the reduction's own 1e-2)
+#: brought them to 1e-9 and 1e-11.
+RESOLVED = 1e-6
 
 
 def _sqrt_psd(m: np.ndarray) -> np.ndarray:
@@ -77,12 +86,18 @@ class Balanced:
         r = int(order)
         return self.a[:r, :r], self.b[:r], self.c[:, :r], self.d
 
+    def resolved(self) -> int:
+        """How many states have balanced coordinates that double precision resolves: those whose
+        singular value is above ``RESOLVED`` of the largest (module doc)."""
+        return int(np.sum(self.hankel > RESOLVED * self.hankel[0]))
+
     def residualised(self, order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The first ``order`` states, the others at their steady state (``x2 = A22 x2 + ...`` with
-        x2 constant in discrete time, ``dx2/dt = 0`` in continuous): the DC gain is kept exactly."""
-        r = int(order)
-        a11, a12, a21, a22 = self.a[:r, :r], self.a[:r, r:], self.a[r:, :r], self.a[r:, r:]
-        b1, b2, c1, c2 = self.b[:r], self.b[r:], self.c[:, :r], self.c[:, r:]
+        """The first ``order`` states, the other resolved ones at their steady state (``x2 = A22 x2
+        + ...`` with x2 constant in discrete time, ``dx2/dt = 0`` in continuous): the DC gain is kept
+        to within ``2 sum`` of the unresolved singular values, which are truncated first."""
+        r, m = int(order), max(self.resolved(), int(order))
+        a11, a12, a21, a22 = self.a[:r, :r], self.a[:r, r:m], self.a[r:m, :r], self.a[r:m, r:m]
+        b1, b2, c1, c2 = self.b[:r], self.b[r:m], self.c[:, :r], self.c[:, r:m]
         m = (np.eye(len(a22)) - a22) if self.discrete else -a22
         x21, x2b = np.linalg.solve(m, a21), np.linalg.solve(m, b2)
         return a11 + a12 @ x21, b1 + a12 @ x2b, c1 + c2 @ x21, self.d + c2 @ x2b

@@ -350,22 +350,37 @@ class Ss:
 
 @dataclass(frozen=True)
 class PoleResidue:
-    """``direct + sum_i residue_i / (x - pole_i)`` over simple poles, plus the
-    conjugate term of every complex pole (only the upper-half-plane member of
-    a pair is stored).  The parallel form of a stable transfer function."""
+    """The parallel form of a stable transfer function: ``direct`` plus one term per real pole
+    or complex pole pair (only the upper-half-plane member of a pair is stored).
+
+    ``numerators[i]`` is ``(r,)`` for a real pole, the term ``r / (x - p)``, and ``(n1, n0)``
+    for a pair, the term ``(n1 x + n0) / ((x - p)(x - conj p))``.  A pair is kept as its
+    numerator, not as a residue ``r = (n1 p + n0) / (p - conj p)``: for a pair close to the real
+    axis that division loses ``|p| / Im p`` of the numerator's accuracy (the central controller's
+    pair at 0.9354 +- 0.0036j: 260 times), and the sections the ISR runs need the numerator.
+    """
 
     direct: float
     poles: tuple[complex, ...]
-    residues: tuple[complex, ...]
+    numerators: tuple[tuple[float, ...], ...]
     dt: float | None = None
+
+    @property
+    def residues(self) -> tuple[complex, ...]:
+        """The residue of each stored pole (for reports)."""
+        out = []
+        for p, n in zip(self.poles, self.numerators):
+            out.append(complex(n[0]) if p.imag == 0.0 else (n[0] * p + n[1]) / (p - np.conj(p)))
+        return tuple(out)
 
     def at(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=complex)
         out = np.full(x.shape, self.direct, dtype=complex)
-        for p, r in zip(self.poles, self.residues):
-            out = out + r / (x - p)
-            if p.imag != 0.0:
-                out = out + np.conj(r) / (x - np.conj(p))
+        for p, n in zip(self.poles, self.numerators):
+            if p.imag == 0.0:
+                out = out + n[0] / (x - p.real)
+            else:
+                out = out + (n[0] * x + n[1]) / ((x - p) * (x - np.conj(p)))
         return out
 
     def response(self, w: np.ndarray) -> np.ndarray:
@@ -381,53 +396,86 @@ class PoleResidue:
         return np.array(out, dtype=complex)
 
     def ss(self) -> ct.StateSpace:
-        """Block-diagonal real realisation: one state per real pole, two per pair."""
+        """Block-diagonal real realisation: one state per real pole, two per pair (a rotation block)."""
         dt = 0 if self.dt is None else self.dt
-        blocks, bs, cs = [], [], []
-        for p, r in zip(self.poles, self.residues):
+        a, b, c = np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0))
+        for p, n in zip(self.poles, self.numerators):
             if p.imag == 0.0:
-                blocks.append(np.array([[p.real]]))
-                bs.append([1.0])
-                cs.append([r.real])
+                ai, bi, ci, _ = _section_ss((p,), [])
+                ci = ci * n[0]
             else:
-                # r/(x-p) + conj: A = [[Re p, Im p], [-Im p, Re p]], B = [1, 0], C = [2 Re r, -2 Im r]
-                blocks.append(np.array([[p.real, p.imag], [-p.imag, p.real]]))
-                bs.append([1.0, 0.0])
-                cs.append([2 * r.real, 2 * r.imag])
-        if not blocks:
-            return ct.ss([], [], [], [[self.direct]], dt=dt)
-        a = sla.block_diag(*blocks)
-        b = np.concatenate([np.atleast_1d(v) for v in bs]).reshape(-1, 1)
-        c = np.concatenate([np.atleast_1d(v) for v in cs]).reshape(1, -1)
+                # (n1 x + n0) / ((x - p)(x - conj p)) = n1 (x - z0) / (...) with z0 = -n0 / n1, or n0 / (...)
+                ai, bi, ci, _ = _section_ss((p, np.conj(p)), [complex(-n[1] / n[0])] if n[0] else [])
+                ci = ci * (n[0] if n[0] else n[1])
+            k, m = a.shape[0], ai.shape[0]
+            a = np.block([[a, np.zeros((k, m))], [np.zeros((m, k)), ai]])
+            b, c = np.vstack([b, bi]), np.hstack([c, ci])
         return ct.ss(a, b, c, [[self.direct]], dt=dt)
+
+
+def _block_diagonalised(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> list[tuple[np.ndarray, ...]]:
+    """``(A_i, B_i, C_i)`` of the 1x1 and 2x2 diagonal blocks after real Schur form and Sylvester
+    decoupling (Bavely and Stewart 1979): each block's transfer function is its term of the
+    parallel form, found through its invariant subspace, not through eigenvectors (the central
+    controllers' are conditioned 3.5e4)."""
+    # power-of-two state scaling first (exact): the central controllers' realisations span 1e-7..1e3
+    _, (scale, _perm) = sla.matrix_balance(a, permute=False, separate=True)
+    a, b, c = a * scale[None, :] / scale[:, None], b / scale[:, None], c * scale[None, :]
+    t, z = sla.schur(a, output="real")
+    bt, ct_ = z.T @ b, c @ z
+    n = t.shape[0]
+    sizes, i = [], 0
+    while i < n:
+        size = 2 if i + 1 < n and t[i + 1, i] != 0.0 else 1
+        sizes.append(size)
+        i += size
+    blocks = []
+    start = 0
+    for size in sizes:
+        end = start + size
+        t11, t12, t22 = t[start:end, start:end], t[start:end, end:], t[end:, end:]
+        if t22.size:
+            # [[I, -X], [0, I]] T [[I, X], [0, I]] with T11 X - X T22 = -T12 decouples the first block
+            x = sla.solve_sylvester(t11, -t22, -t12)
+            b1 = bt[start:end] - x @ bt[end:]
+            c_rest = ct_[:, end:] + ct_[:, start:end] @ x
+        else:
+            b1, c_rest = bt[start:end], ct_[:, end:]
+        blocks.append((t11, b1, ct_[:, start:end]))
+        ct_ = np.hstack([ct_[:, :end], c_rest])
+        start = end
+    return blocks
 
 
 def pole_residue_of_ss(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
                        dt: float | None, min_gap: float = 1e-7) -> PoleResidue:
-    """Parallel form of a SISO state space with simple poles (eigen-decomposition).
+    """Parallel form of a SISO state space with simple poles (:func:`_block_diagonalised`).
 
     Raises
     ------
     ArithmeticError
-        If two poles are closer than ``min_gap`` (relative): the residues
-        would be meaningless.
+        If two poles are closer than ``min_gap`` (relative): the decoupling would be meaningless.
     """
-    vals, vecs = np.linalg.eig(a)
+    vals = np.linalg.eigvals(a)
     n = len(vals)
     scale = max(1.0, float(np.max(np.abs(vals)))) if n else 1.0
     for i in range(n):
         for j in range(i + 1, n):
             if abs(vals[i] - vals[j]) < min_gap * scale:
                 raise ArithmeticError(f"repeated pole {vals[i]:.9g}: no parallel (residue) form")
-    left = np.linalg.solve(vecs, b[:, 0])
-    right = c[0, :] @ vecs
-    res = right * left
-    poles, residues = [], []
-    for p, r in zip(vals, res):
-        if abs(p.imag) <= 1e-12 * scale:
-            poles.append(complex(p.real, 0.0))
-            residues.append(complex(r.real, 0.0))
-        elif p.imag > 0:
-            poles.append(complex(p))
-            residues.append(complex(r))
-    return PoleResidue(float(np.real(d[0, 0])), tuple(poles), tuple(residues), dt)
+    poles, numerators = [], []
+    for ai, bi, ci in _block_diagonalised(np.asarray(a, float), np.asarray(b, float), np.asarray(c, float)):
+        if ai.shape[0] == 1:
+            poles.append(complex(ai[0, 0], 0.0))
+            numerators.append((float((ci @ bi)[0, 0]),))
+        else:
+            w = np.linalg.eigvals(ai)
+            top = w[0] if w[0].imag > 0 else w[1]
+            # C adj(xI - A) B = C B x + C (A - tr(A) I) B
+            n1 = float((ci @ bi)[0, 0])
+            n0 = float((ci @ (ai - np.trace(ai) * np.eye(2)) @ bi)[0, 0])
+            poles.append(complex(top))
+            numerators.append((n1, n0))
+    order = sorted(range(len(poles)), key=lambda k: (abs(poles[k]), -poles[k].imag))
+    return PoleResidue(float(np.real(d[0, 0])), tuple(poles[k] for k in order),
+                       tuple(numerators[k] for k in order), dt)

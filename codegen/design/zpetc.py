@@ -86,6 +86,10 @@ __all__ = ["PathLoop", "PathInverse", "closed_loops", "divide_dc_zeros", "invert
 #: Largest ``|G(1)|`` (relative to the size of its terms) taken as the structural zero it must be.
 DC_ZERO_TOL = 1e-9
 
+#: A direct term below this (relative to |C| |B|) is the zero it is by structure (a model that is not
+#: a residualisation: the full loop); above it every zero of the model is finite.
+DIRECT_TERM_TOL = 1e-9
+
 #: Smallest Hankel singular value (relative to the largest) a reduced model may keep: below it the
 #: balanced coordinates are not resolved in double precision.
 ORDER_FLOOR = 1e-9
@@ -246,7 +250,7 @@ def _zpk(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dc: float, 
     """
     size = float(np.linalg.norm(c)) * float(np.linalg.norm(b))
     biproper = decide(f"{what}: direct term against |C| |B|", "controller.zpetc", abs(float(d[0, 0])) / size,
-                      1e-12, scale=1.0)
+                      DIRECT_TERM_TOL)
     zeros = np.linalg.eigvals(a - b @ c / d[0, 0]) if biproper else invariant_zeros(a, b, c, d)
     poles = np.linalg.eigvals(a)
     shape = Zpk.of(zeros, poles, 1.0, dt).at(np.array([1.0]))[0]
@@ -329,22 +333,19 @@ def invert_path(actuator: str, loop: PathLoop, spec: ZpetcSpec, dc_zeros_allowed
         raise DesignError("controller.zpetc.method",
                           f"the {actuator} path's closed loop has {dc} zero(s) at z = 1, so its inverse has "
                           f"no DC gain; the VCM/PZT split removes exactly {dc_zeros_allowed} from this path")
+    # Divided before any balancing: a balanced realisation reaches G's double zero at z = 1 by
+    # cancellation, and its G(1) = 0 only to 1e-4 of the terms (measured), where the structure of
+    # the interconnection's own realisation gives it to 1e-16.
     g = divide_dc_zeros(loop.sys, dc, what) if dc else loop.sys
     model, reduction, bal = _model(g, spec.model_order(actuator), f"controller.zpetc.{actuator}_model_order", what)
-    zeros, poles, gain_g = list(model.zeros), list(model.poles), model.gain
+    zeros, poles = list(model.zeros), list(model.poles)
     acc, bad = split_zeros(zeros, spec, what)
     d = len(poles) - len(zeros)
-    u = np.array(bad, dtype=complex)
-    bu1 = float(np.real(np.prod(1 - u))) if len(u) else 1.0
     s = len(bad)
     if spec.method is ZpetcMethod.ZPETC:
-        c_zeros = poles + [1 / x for x in bad]
-        c_poles = acc + [0j] * (d + 2 * s)
-        gain = float(np.real(np.prod(-u))) / (gain_g * bu1 ** 2) if s else 1.0 / gain_g
-        preview = d + s
+        c_zeros, c_poles, preview = poles + [1 / x for x in bad], acc + [0j] * (d + 2 * s), d + s
     elif spec.method is ZpetcMethod.NPZ_IGNORE:
-        c_zeros, c_poles = poles, acc + [0j] * (d + s)
-        gain, preview = 1.0 / (gain_g * bu1), d
+        c_zeros, c_poles, preview = poles, acc + [0j] * (d + s), d
     else:
         mirrored, kept = [], []
         for x in bad:
@@ -353,11 +354,11 @@ def invert_path(actuator: str, loop: PathLoop, spec: ZpetcSpec, dc_zeros_allowed
                 raise DesignError("controller.zpetc.method", f"the {actuator} path has a zero on the unit circle "
                                   f"({x.real:.6g}{x.imag:+.6g}j): ZMETC would put a pole there; use zpetc")
             (mirrored if abs(x) > 1 else kept).append(x)
-        mir = [1 / np.conj(x) for x in mirrored]
-        c_zeros, c_poles = poles, acc + mir + [0j] * (d + len(kept))
-        mm = np.array(mir, dtype=complex)
-        gain = float(np.real(np.prod(1 - mm))) / (gain_g * bu1) if s else 1.0 / gain_g
-        preview = d
+        c_zeros, c_poles, preview = poles, acc + [1 / np.conj(x) for x in mirrored] + [0j] * (d + len(kept)), d
+    # All three have G' C z^P = 1 at DC (Eq. 21): the gain is that, from G''s DC gain, which the
+    # state space gives accurately (the model's zpk gain carries the error of a zero near infinity:
+    # the VCM model's u = -4936, 1e-11 relative, from its small direct term).
+    gain = 1.0 / (g.dc_gain() * np.real(Zpk.of(c_zeros, c_poles, 1.0, g.dt).at(np.array([1.0]))[0]))
     causal = Zpk.of(c_zeros, c_poles, gain, g.dt)
     return PathInverse(actuator=actuator, method=spec.method, closed_loop=loop, dc_zeros=dc,
                        acceptable=tuple(acc), unacceptable=tuple(bad), causal=causal, preview=preview,

@@ -259,17 +259,16 @@ def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]]) -> list[tupl
 def _parallel(rest: PoleResidue, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """(b, a) in powers of z^-1 for each parallel section of a pole-residue ``rest``.
 
-    r/(z - p) = r z^-1 / (1 - p z^-1); a pair r/(z - p) + conj is
-    (2 Re r z^-1 - 2 Re(r conj p) z^-2) / (1 - 2 Re p z^-1 + |p|^2 z^-2).
+    r/(z - p) = r z^-1 / (1 - p z^-1); a pair (n1 z + n0) / ((z - p)(z - conj p)) is
+    (n1 z^-1 + n0 z^-2) / (1 - 2 Re p z^-1 + |p|^2 z^-2).
     """
     out = []
-    for p, r in sorted(zip(rest.poles, rest.residues), key=lambda pr: abs(pr[0])):
-        r = r * scale
+    for p, n in sorted(zip(rest.poles, rest.numerators), key=lambda pn: abs(pn[0])):
         if p.imag == 0.0:
-            out.append((np.array([0.0, r.real]), np.array([1.0, -p.real])))
+            out.append((np.array([0.0, n[0] * scale]), np.array([1.0, -p.real])))
         else:
-            out.append((np.array([0.0, 2 * r.real, -2 * (r * np.conj(p)).real]),
-                        np.array([1.0, -2 * p.real, abs(p) ** 2])))
+            out.append((np.array([0.0, n[0] * scale, n[1] * scale]),
+                        np.array([1.0, -2 * p.real, p.real ** 2 + p.imag ** 2])))
     return out
 
 
