@@ -48,11 +48,11 @@ import numpy as np
 from codegen.config import load
 from codegen.design.learning import (INCREMENT_FLATNESS, Q_FLATNESS, _response, herrmann_order, herrmann_taps,
                                      split_taps)
-from codegen.design.lifting import held_lift, interpolating_boxcar, lifted_zpk
-from codegen.design.zpetc import closed_loop_paths, invert_path, zpk_of_ss
+from codegen.design.lifting import interpolating_boxcar, lifted
+from codegen.design.zpetc import PathLoop, closed_loops, invert_path
 from codegen.harness.build import build_harness
 from codegen.harness.loop import run_closed_loop_float
-from codegen.lti import zpk_ss
+from codegen.lti import Ss, zpk_ss
 from codegen.pipeline import build
 from codegen.verify.run import _synchronous
 from codegen.verify.scenarios import sample
@@ -82,16 +82,16 @@ def study(b, harness, r: int, vcm_order: int, pzt_order: int, q_cutoff: float, b
                                memory_cutoff_hz=q_cutoff)
     c = b.design.controller
     fb = {a: c.feedback(a) for a in ("vcm", "pzt")}
-    paths = closed_loop_paths((fb["vcm"], b.plants.vcm), (fb["pzt"], b.plants.pzt), drive.computation_delay)
+    paths = closed_loops((fb["vcm"], b.plants.vcm), (fb["pzt"], b.plants.pzt), drive.computation_delay)
     full, inv = {}, {}
     for a, allowed in (("vcm", 0), ("pzt", 2)):
-        s = zpk_ss(paths[a][0])
-        full[a] = interpolating_boxcar(*(np.asarray(x, dtype=float) for x in (s.A, s.B, s.C, s.D)), r)
+        s = paths[a].sys
+        full[a] = interpolating_boxcar(s.a, s.b, s.c, s.d, r)
         if box and r > 1:      # the error averaged over R samples before it is taken
-            g, err = zpk_of_ss(held_lift(*_output_boxcar(*full[a], r), r, r / fs), r / fs, a)
+            g = lifted(Ss(*_output_boxcar(*full[a], r), 1 / fs), r, hold=True)
         else:
-            g, err = lifted_zpk(paths[a][0], r, a)
-        inv[a] = invert_path(a, g, spec, allowed, zpk_error=err)
+            g = lifted(s, r)
+        inv[a] = invert_path(a, PathLoop(a, g, paths[a].dc_zeros), spec, allowed)
     n_low = drive.samples_per_revolution / r
     if abs(n_low - round(n_low)) > 1e-9:
         print(f"R = {r}: a revolution is {n_low:g} low-rate samples, not whole")

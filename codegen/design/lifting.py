@@ -34,7 +34,28 @@ import numpy as np
 
 from ..lti import Ss
 
-__all__ = ["lifted"]
+__all__ = ["lifted", "interpolating_boxcar"]
+
+
+def interpolating_boxcar(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                         r: int) -> tuple[np.ndarray, ...]:
+    """``G(z) (1/r) sum_{j<r} z^-j`` (SISO) at the full rate, the input's last ``r - 1`` values as
+    extra states: the interpolation as a full-rate filter of the held input (for simulations,
+    ``examples/multirate_learning_study.py``; :func:`lifted` needs only one extra state)."""
+    n, m = a.shape[0], r - 1
+    if m == 0:
+        return a, b, c, d
+    a2, b2 = np.zeros((n + m, n + m)), np.zeros((n + m, 1))
+    a2[:n, :n] = a
+    a2[:n, n:] = (b / r) @ np.ones((1, m))
+    b2[:n] = b / r
+    b2[n, 0] = 1.0
+    for j in range(1, m):
+        a2[n + j, n + j - 1] = 1.0
+    c2 = np.zeros((1, n + m))
+    c2[0, :n] = c[0]
+    c2[0, n:] = d[0, 0] / r
+    return a2, b2, c2, d / r
 
 
 def _weighted_sum(powers: list[np.ndarray], b: np.ndarray, last: int, weights) -> np.ndarray:

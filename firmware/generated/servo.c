@@ -18,18 +18,18 @@ static const int32_t servo_ff_error_fir_c[17] = { INT32_C(327680), (-INT32_C(209
 static const int32_t servo_ff_error_s1_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_ff_error_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_zpetc_fir_c[3] = { INT32_C(536870912), INT32_C(1073741824), INT32_C(536870912) };
-static const int32_t servo_vcm_zpetc_s1_c[3] = { INT32_C(1135981592), (-INT32_C(1455310789)), INT32_C(598160407) };
-static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1135981592), INT32_C(230160), INT32_C(1519130219) };
-static const int32_t servo_vcm_zpetc_s3_c[3] = { INT32_C(1135981592), INT32_C(538511612), INT32_C(529809701) };
-static const int32_t servo_vcm_zpetc_s4_c[5] = { INT32_C(567990796), (-INT32_C(1030864043)), INT32_C(485563613), INT32_C(989525659), (-INT32_C(472261686)) };
-static const int32_t servo_vcm_zpetc_s5_c[5] = { INT32_C(1135981592), (-INT32_C(395645759)), INT32_C(475720820), INT32_C(318729680), (-INT32_C(1963050485)) };
-static const int32_t servo_vcm_zpetc_s6_c[3] = { INT32_C(1135981592), INT32_C(241694431), (-INT32_C(724897808)) };
+static const int32_t servo_vcm_zpetc_s1_c[3] = { INT32_C(1135981754), (-INT32_C(1455310977)), INT32_C(598160097) };
+static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1135981754), INT32_C(230139), INT32_C(1519133542) };
+static const int32_t servo_vcm_zpetc_s3_c[3] = { INT32_C(1135981754), INT32_C(538510392), INT32_C(529809041) };
+static const int32_t servo_vcm_zpetc_s4_c[5] = { INT32_C(567990877), (-INT32_C(1030864773)), INT32_C(485564157), INT32_C(989526036), (-INT32_C(472262016)) };
+static const int32_t servo_vcm_zpetc_s5_c[5] = { INT32_C(1135981754), (-INT32_C(395644928)), INT32_C(475719691), INT32_C(318729353), (-INT32_C(1963050650)) };
+static const int32_t servo_vcm_zpetc_s6_c[3] = { INT32_C(1135981754), INT32_C(241694532), (-INT32_C(724898716)) };
 static const int32_t servo_pzt_zpetc_fir_c[1] = { (-INT32_C(1073741824)) };
-static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1434257824), INT32_C(212361900), INT32_C(786309656) };
-static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1434257824), INT32_C(256145785), INT32_C(28640746) };
-static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(1434257824), (-INT32_C(206568904)), (-INT32_C(691502800)) };
-static const int32_t servo_pzt_zpetc_s4_c[5] = { INT32_C(89641114), (-INT32_C(159948081)), INT32_C(74207712), INT32_C(2109387021), (-INT32_C(1053709349)) };
-static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1434257824), (-INT32_C(1416576276)), INT32_C(612390397) };
+static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1434257924), INT32_C(212362235), INT32_C(786309503) };
+static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1434257924), INT32_C(256145711), INT32_C(28640647) };
+static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(1434257924), (-INT32_C(206568415)), (-INT32_C(691504865)) };
+static const int32_t servo_pzt_zpetc_s4_c[5] = { INT32_C(89641120), (-INT32_C(159948083)), INT32_C(74207708), INT32_C(2109387053), (-INT32_C(1053709376)) };
+static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1434257924), (-INT32_C(1416575899)), INT32_C(612390039) };
 static const int32_t servo_vcm_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(1310720)), INT32_C(3145728), INT32_C(7864320), (-INT32_C(26214400)), (-INT32_C(19660800)), INT32_C(157286400), INT32_C(294649856), INT32_C(157286400), (-INT32_C(19660800)), (-INT32_C(26214400)), INT32_C(7864320), INT32_C(3145728), (-INT32_C(1310720)) };
@@ -39,15 +39,13 @@ static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(53687091
 static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1203244116)), INT32_C(3543) };
 static const int32_t servo_vcm_dob_p2_c[4] = { INT32_C(130587726), (-INT32_C(124308429)), INT32_C(2008775032), (-INT32_C(939527188)) };
 static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(20356303), (-INT32_C(29566009)), INT32_C(2065104606), (-INT32_C(998294801)) };
-static const int32_t servo_vcm_dob_s1_c[4] = { INT32_C(1365662680), INT32_C(3260109), INT32_C(1486), INT32_C(3543) };
-static const int32_t servo_vcm_dob_s2_c[5] = { INT32_C(1365662680), (-INT32_C(1244927)), INT32_C(1486), INT32_C(13840443), INT32_C(1672578) };
-static const int32_t servo_vcm_dob_s3_c[3] = { INT32_C(341415670), INT32_C(714752737), INT32_C(377379656) };
-static const int32_t servo_vcm_dob_s4_c[3] = { INT32_C(1365662680), INT32_C(1235237415), (-INT32_C(572955938)) };
-static const int32_t servo_vcm_dob_s5_c[3] = { INT32_C(1365662680), (-INT32_C(1007317)), INT32_C(1190154945) };
-static const int32_t servo_vcm_dob_s6_c[5] = { INT32_C(682831340), (-INT32_C(1283485518)), INT32_C(603684089), INT32_C(1004387516), (-INT32_C(469763594)) };
-static const int32_t servo_vcm_dob_s7_c[5] = { INT32_C(341415670), (-INT32_C(658758451)), INT32_C(318910648), INT32_C(1032552303), (-INT32_C(499147401)) };
-static const int32_t servo_vcm_dob_s8_c[3] = { INT32_C(682831340), (-INT32_C(663591790)), INT32_C(1060284450) };
-static const int32_t servo_vcm_dob_s9_c[5] = { INT32_C(682831340), (-INT32_C(1332649378)), INT32_C(650661263), INT32_C(879712363), (-INT32_C(393746819)) };
+static const int32_t servo_vcm_dob_s1_c[4] = { INT32_C(1462798351), INT32_C(587), (-INT32_C(53406364)), INT32_C(88) };
+static const int32_t servo_vcm_dob_s2_c[5] = { INT32_C(731399175), INT32_C(1531182100), INT32_C(808443178), (-INT32_C(505705588)), INT32_C(17942622) };
+static const int32_t servo_vcm_dob_s3_c[3] = { INT32_C(365699588), INT32_C(330774077), INT32_C(1190154945) };
+static const int32_t servo_vcm_dob_s4_c[5] = { INT32_C(731399175), (-INT32_C(1374776163)), INT32_C(646622408), INT32_C(1004387516), (-INT32_C(469763594)) };
+static const int32_t servo_vcm_dob_s5_c[5] = { INT32_C(365699588), (-INT32_C(705614051)), INT32_C(341593848), INT32_C(1032552303), (-INT32_C(499147401)) };
+static const int32_t servo_vcm_dob_s6_c[3] = { INT32_C(1462798351), (-INT32_C(1421582343)), INT32_C(1060284450) };
+static const int32_t servo_vcm_dob_s7_c[5] = { INT32_C(365699588), (-INT32_C(713718454)), INT32_C(348470466), INT32_C(879712363), (-INT32_C(393746819)) };
 static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
 static const int32_t servo_pzt_memory_read_c[10][2] = { { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) }, { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) } };
@@ -203,8 +201,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 3: {
 
         /* vcm_zpetc_s1: second-order DF-I section 1 of 6 (block vcm_zpetc) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1772739373 (3.30198e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 5544892562269789160 < 2^63 */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1772739662 (3.30198e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 5544892631810151480 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29) */
         /*   computed at calls n = 3 (mod 10), held in between */
         acc = 0;
@@ -216,8 +214,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
 
         /* vcm_zpetc_s2: first-order DF-I section 2 of 6 (block vcm_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1565157636 (5.83067e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4391885572255655604 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1565162691 (5.83069e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4391899030816023512 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 3 (mod 10), held in between */
         acc = 0;
@@ -230,8 +228,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
 
         /* vcm_zpetc_s3: second-order DF-I section 3 of 6 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1497361967 (0.000111562 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 3450081524891474404 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1497366951 (0.000111563 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 3450089978693156041 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 3 (mod 10), held in between */
         acc = 0;
@@ -247,8 +245,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 4: {
 
         /* vcm_zpetc_s4: second-order DF-I section 4 of 6 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1967700885 (0.000146605 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 5997489166044550865 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1967701846 (0.000146605 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 5997504379661177905 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
@@ -263,8 +261,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
 
         /* vcm_zpetc_s5: second-order DF-I section 5 of 6 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1236195672 (0.000184208 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 6770587538082019039 < 2^63 */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1236197342 (0.000184208 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 6770589539524598408 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
@@ -281,8 +279,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 6: {
 
         /* vcm_zpetc_s6: first-order DF-I section 6 of 6 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955258159 (0.000145678 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 4524735018622928664 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955260213 (0.000145678 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 4524743006131387100 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -305,8 +303,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
 
         /* pzt_zpetc_s1: second-order DF-I section 1 of 5 (block pzt_zpetc) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1900592794 (3.54013e-05 m), proved */
-        /*   accumulator Q2.61, every partial sum |acc| <= 4481020205711077624 < 2^63 */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1900593034 (3.54013e-05 m), proved */
+        /*   accumulator Q2.61, every partial sum |acc| <= 4481020725104574244 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -322,8 +320,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 7: {
 
         /* pzt_zpetc_s2: second-order DF-I section 2 of 5 (block pzt_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1503338250 (5.60037e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 3267203314753119694 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1503338394 (5.60037e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3267203588580473412 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -335,8 +333,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
 
         /* pzt_zpetc_s3: first-order DF-I section 3 of 5 (block pzt_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1439800060 (5.36367e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 5618518003009623824 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1439799547 (5.36367e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 5618520629802131601 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -352,8 +350,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 8: {
 
         /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 2001380493 (0.00119292 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 6796762179060395742 < 2^63 */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 2001383216 (0.00119292 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 6796770749904805893 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
@@ -368,8 +366,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
 
         /* pzt_zpetc_s5: second-order DF-I section 5 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165870456 (0.000694913 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 6931229951712407933 < 2^63 */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165872276 (0.000694914 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 6931238111194371104 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
@@ -383,8 +381,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 9: {
 
         /* vcm_zpetc: sum */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955258160 (0.000145678 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 4198884925144825856 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955260214 (0.000145678 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 4198889336076238848 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 9 (mod 10), held in between */
         acc = 0;
@@ -393,8 +391,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_h[0] = vcm_zpetc;
 
         /* pzt_zpetc: sum */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165870456 (0.000694913 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 2503687741020045312 < 2^63 */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165872276 (0.000694914 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 2503691649440284672 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 9 (mod 10), held in between */
         acc = 0;
@@ -413,7 +411,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
         /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 4978007662022098944 < 2^63 */
+        /*   accumulator Q4.59, every partial sum |acc| <= 4978012072953511936 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
         acc = 0;
@@ -442,7 +440,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
         /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 2601078081921744896 < 2^63 */
+        /*   accumulator Q7.56, every partial sum |acc| <= 2601081990341984256 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 26), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 5 (mod 10), held in between */
         acc = 0;
@@ -520,104 +518,84 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_dob_p3_c[3], s->vcm_dob_p3_h[1]);   /* vcm_dob_p3[n-2] (Q3.28) * coef Q1.30 */
     const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 30u);
 
-    /* vcm_dob_s1: second-order DF-I section 1 of 9 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1367296762 (25.4679 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2936248238400126010 < 2^63 */
+    /* vcm_dob_s1: second-order DF-I section 1 of 7 (block vcm_dob) */
+    /*   value Q3.28 in units of 5 V; |value| <= 1481882818 (27.6022 V), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 3220481492200216596 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_s1_c[0], vcm_in, 1u);   /* vcm_in[n] (Q3.28) * coef Q1.30 * 2^1 */
     acc = sg_mac(acc, servo_vcm_dob_s1_c[1], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[2], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[3], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[2], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s1_c[3], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q3.28) * coef Q0.31 */
     const int32_t vcm_dob_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_s2: second-order DF-I section 2 of 9 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1750847045 (32.6121 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3763397465206113795 < 2^63 */
+    /* vcm_dob_s2: second-order DF-I section 2 of 7 (block vcm_dob) */
+    /*   value Q5.26 in units of 5 V; |value| <= 1790650476 (133.414 V), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 5488569288125338338 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1, 1u);   /* vcm_dob_s1[n] (Q3.28) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[1], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[2], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[3], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[4], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q3.28) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1);   /* vcm_dob_s1[n] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[1], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[2], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q3.28) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[3], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q5.26) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_s2_c[4], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q5.26) * coef Q0.31 */
     const int32_t vcm_dob_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_s3: second-order DF-I section 3 of 9 (block vcm_dob) */
-    /*   value Q6.25 in units of 5 V; |value| <= 1168623316 (174.138 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2509923391042765659 < 2^63 */
+    /* vcm_dob_s3: first-order DF-I section 3 of 7 (block vcm_dob) */
+    /*   value Q8.23 in units of 5 V; |value| <= 1201461878 (716.127 V), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 2677066696158143074 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[0], vcm_dob_s2);   /* vcm_dob_s2[n] (Q3.28) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[1], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q3.28) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[2], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q3.28) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[0], vcm_dob_s2);   /* vcm_dob_s2[n] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[1], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q5.26) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s3_c[2], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q8.23) * coef Q0.31 */
     const int32_t vcm_dob_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_s4: first-order DF-I section 4 of 9 (block vcm_dob) */
-    /*   value Q7.24 in units of 5 V; |value| <= 1145440115 (341.368 V), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 3695759210190009714 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[1], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q6.25) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[2], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q7.24) * coef Q0.31 */
-    const int32_t vcm_dob_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_dob_s5: first-order DF-I section 5 of 9 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 1581517773 (942.658 V), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 3447689837745808964 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q7.24) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[1], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q7.24) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[2], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q8.23) * coef Q0.31 */
-    const int32_t vcm_dob_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_dob_s6: second-order DF-I section 6 of 9 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 2038160464 (1214.84 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 7069058684939481527 < 2^63 */
+    /* vcm_dob_s4: second-order DF-I section 4 of 7 (block vcm_dob) */
+    /*   value Q8.23 in units of 5 V; |value| <= 1658499425 (988.543 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 5752260318229874194 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[0], vcm_dob_s5);   /* vcm_dob_s5[n] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[1], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[2], s->vcm_dob_s5_h[1]);   /* vcm_dob_s5[n-2] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[3], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[4], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q8.23) * coef Q2.29 */
-    const int32_t vcm_dob_s6 = (int32_t)sg_rshift_half_up(acc, 29u);
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[1], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[2], s->vcm_dob_s3_h[1]);   /* vcm_dob_s3[n-2] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[3], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q8.23) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s4_c[4], s->vcm_dob_s4_h[1]);   /* vcm_dob_s4[n-2] (Q8.23) * coef Q2.29 */
+    const int32_t vcm_dob_s4 = (int32_t)sg_rshift_half_up(acc, 29u);
 
-    /* vcm_dob_s7: second-order DF-I section 7 of 9 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1403148953 (1672.68 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4837709261086818184 < 2^63 */
+    /* vcm_dob_s5: second-order DF-I section 5 of 7 (block vcm_dob) */
+    /*   value Q9.22 in units of 5 V; |value| <= 1222986679 (1457.91 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4216554589256373447 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[0], vcm_dob_s6);   /* vcm_dob_s6[n] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[1], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[2], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[3], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[4], s->vcm_dob_s7_h[1]);   /* vcm_dob_s7[n-2] (Q9.22) * coef Q2.29 */
-    const int32_t vcm_dob_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[1], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[2], s->vcm_dob_s4_h[1]);   /* vcm_dob_s4[n-2] (Q8.23) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[3], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s5_c[4], s->vcm_dob_s5_h[1]);   /* vcm_dob_s5[n-2] (Q9.22) * coef Q2.29 */
+    const int32_t vcm_dob_s5 = (int32_t)sg_rshift_half_up(acc, 29u);
 
-    /* vcm_dob_s8: first-order DF-I section 8 of 9 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1108228617 (2642.22 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 3064269775341459452 < 2^63 */
+    /* vcm_dob_s6: first-order DF-I section 6 of 7 (block vcm_dob) */
+    /*   value Q9.22 in units of 5 V; |value| <= 2069275705 (2466.77 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 5721580019237933388 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s8_c[0], vcm_dob_s7);   /* vcm_dob_s7[n] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s8_c[1], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s8_c[2], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q10.21) * coef Q1.30 */
-    const int32_t vcm_dob_s8 = (int32_t)sg_rshift_half_up(acc, 30u);
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[0], vcm_dob_s5);   /* vcm_dob_s5[n] (Q9.22) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[1], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q9.22) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_s6_c[2], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q9.22) * coef Q1.30 */
+    const int32_t vcm_dob_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
 
-    /* vcm_dob_s9: second-order DF-I section 9 of 9 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1257762316 (2998.74 V), proved */
-    /*   accumulator Q13.50, every partial sum |acc| <= 4556403810681491245 < 2^63 */
+    /* vcm_dob_s7: second-order DF-I section 7 of 7 (block vcm_dob) */
+    /*   value Q10.21 in units of 5 V; |value| <= 1257762324 (2998.74 V), proved */
+    /*   accumulator Q13.50, every partial sum |acc| <= 4556403979592992564 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[0], vcm_dob_s8);   /* vcm_dob_s8[n] (Q10.21) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[1], s->vcm_dob_s8_h[0]);   /* vcm_dob_s8[n-1] (Q10.21) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[2], s->vcm_dob_s8_h[1]);   /* vcm_dob_s8[n-2] (Q10.21) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[3], s->vcm_dob_s9_h[0]);   /* vcm_dob_s9[n-1] (Q10.21) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s9_c[4], s->vcm_dob_s9_h[1]);   /* vcm_dob_s9[n-2] (Q10.21) * coef Q2.29 */
-    const int32_t vcm_dob_s9 = (int32_t)sg_rshift_half_up(acc, 29u);
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[0], vcm_dob_s6);   /* vcm_dob_s6[n] (Q9.22) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[1], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q9.22) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[2], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q9.22) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[3], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q10.21) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_dob_s7_c[4], s->vcm_dob_s7_h[1]);   /* vcm_dob_s7[n-2] (Q10.21) * coef Q2.29 */
+    const int32_t vcm_dob_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
@@ -732,13 +710,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 4863213 (2968.27 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 2823821505087955864 < 2^63 */
+    /*   accumulator Q11.52, every partial sum |acc| <= 2823821522267825048 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 39), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_dob_p1);   /* vcm_dob_p1[n] (Q-19.50) * coef Q29.2 */
     acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p2);   /* vcm_dob_p2[n] (Q3.28) * coef Q7.24 */
     acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p3);   /* vcm_dob_p3[n] (Q3.28) * coef Q7.24 */
-    acc = sg_mac_shl(acc, servo_vcm_out_c[3], vcm_dob_s9, 1u);   /* vcm_dob_s9[n] (Q10.21) * coef Q1.30 * 2^1 */
+    acc = sg_mac_shl(acc, servo_vcm_out_c[3], vcm_dob_s7, 1u);   /* vcm_dob_s7[n] (Q10.21) * coef Q1.30 * 2^1 */
     acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q9.22 */
     acc = sg_mac(acc, servo_vcm_out_c[5], vcm_2dof_ff_s6);   /* vcm_2dof_ff_s6[n] (Q4.27) * coef Q6.25 */
     out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 39u), (-INT64_C(8192)), INT64_C(8191));
@@ -774,7 +752,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_s1_h[0] = vcm_dob_s1;
     s->vcm_dob_s2_h[1] = s->vcm_dob_s2_h[0];
     s->vcm_dob_s2_h[0] = vcm_dob_s2;
+    s->vcm_dob_s3_h[1] = s->vcm_dob_s3_h[0];
     s->vcm_dob_s3_h[0] = vcm_dob_s3;
+    s->vcm_dob_s4_h[1] = s->vcm_dob_s4_h[0];
     s->vcm_dob_s4_h[0] = vcm_dob_s4;
     s->vcm_dob_s5_h[1] = s->vcm_dob_s5_h[0];
     s->vcm_dob_s5_h[0] = vcm_dob_s5;
@@ -782,10 +762,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_s6_h[0] = vcm_dob_s6;
     s->vcm_dob_s7_h[1] = s->vcm_dob_s7_h[0];
     s->vcm_dob_s7_h[0] = vcm_dob_s7;
-    s->vcm_dob_s8_h[1] = s->vcm_dob_s8_h[0];
-    s->vcm_dob_s8_h[0] = vcm_dob_s8;
-    s->vcm_dob_s9_h[1] = s->vcm_dob_s9_h[0];
-    s->vcm_dob_s9_h[0] = vcm_dob_s9;
     s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
     s->pzt_in_h[0] = pzt_in;
     s->pzt_lead_s1_h[0] = pzt_lead_s1;
