@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from .errors import NO_VALUE, ConfigError
+from .numerics import decide
 from .plant import model_poles_zeros
 from .resources import default_config
 from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
@@ -236,7 +237,11 @@ def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> No
                           "its coefficients span too many decades") from None
     if not (np.all(np.isfinite(poles)) and np.all(np.isfinite(zeros))):
         raise ConfigError(field, NO_VALUE, f"the {plant} model has non-finite poles or zeros")
-    bad = [p for p in poles if p.real >= 0.0 and p.imag >= 0.0]
+    ordered = sorted((complex(p) for p in poles), key=lambda p: (abs(p), -p.imag))
+    # a pole at exactly s = 0 is structural (a zero trailing coefficient, a zero in the list): no decision
+    bad = [p for i, p in enumerate(ordered) if p.imag >= 0.0 and (p == 0 or not decide(
+        f"{path}: pole {i + 1} of {len(ordered)}, real part against 0 (stable)", field, p.real, 0.0, scale=abs(p),
+        above=False))]
     if bad:
         p = max(bad, key=lambda q: q.real)
         f_hz = abs(p) / (2 * math.pi)

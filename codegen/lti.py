@@ -125,6 +125,17 @@ def _clustered(groups: list[tuple[complex, ...]], what: str) -> list[tuple[compl
     return out
 
 
+def _nearest(values: list[complex], centre: complex, what: str) -> int:
+    """Index of the value nearest ``centre``; a near tie with a different value is a decision
+    (an exact tie, a repeated root, is not: either gives the same section)."""
+    from .numerics import decide
+    dist = [abs(v - centre) for v in values]
+    order = sorted(range(len(values)), key=lambda i: (dist[i], values[i].real, values[i].imag))
+    if len(order) > 1 and values[order[1]] != values[order[0]]:
+        decide(f"{what}: nearest against second nearest", "controller", dist[order[1]] - dist[order[0]], 0.0)
+    return order[0]
+
+
 def section_groups(zpk: Zpk) -> list[tuple[tuple[complex, ...], list[complex]]]:
     """Poles and zeros grouped into first- and second-order sections.
 
@@ -151,23 +162,25 @@ def section_groups(zpk: Zpk) -> list[tuple[tuple[complex, ...], list[complex]]]:
     real_zeros = [g[0] for g in zero_groups if len(g) == 1]
     # Pair from the pole closest to the unit circle down (it matters most).
     assigned: dict[int, list[complex]] = {}
-    order = sorted(range(len(pole_groups)), key=lambda i: -abs(pole_groups[i][0]))
+    order = sorted(range(len(pole_groups)), key=lambda i: (-max(abs(v) for v in pole_groups[i]),
+                                                          -pole_groups[i][0].imag, pole_groups[i][0].real))
     merged: set[int] = set()
-    for i in order:
+    for rank, i in enumerate(order):
         group = pole_groups[i]
         centre = group[0]
+        what = f"sections: pole group {rank + 1} of {len(order)}"
         if len(group) == 2:
             if complex_zeros:
-                j = int(np.argmin([abs(g[0] - centre) for g in complex_zeros]))
+                j = _nearest([g[0] for g in complex_zeros], centre, f"{what}, its zero pair")
                 assigned[i] = list(complex_zeros.pop(j))
             else:
                 take = []
                 for _ in range(min(2, len(real_zeros))):
-                    j = int(np.argmin([abs(z - centre) for z in real_zeros]))
+                    j = _nearest(real_zeros, centre, f"{what}, its real zero {len(take) + 1}")
                     take.append(real_zeros.pop(j))
                 assigned[i] = take
         elif real_zeros:
-            j = int(np.argmin([abs(z - centre) for z in real_zeros]))
+            j = _nearest(real_zeros, centre, f"{what}, its real zero")
             assigned[i] = [real_zeros.pop(j)]
         else:
             assigned[i] = []
@@ -281,7 +294,14 @@ def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, rto
     e = np.zeros_like(m)
     e[:n, :n] = np.eye(n)
     alpha, beta = sla.eigvals(m, e, homogeneous_eigvals=True)
-    finite = np.abs(beta) > rtol * np.abs(alpha)
+    from .numerics import decide
+    ratio = np.abs(beta) / np.maximum(np.abs(alpha), np.finfo(float).tiny)
+    order = np.argsort(-ratio, kind="stable")
+    finite = np.zeros(len(alpha), dtype=bool)
+    for rank, i in enumerate(order):
+        # |beta| / |alpha| is 1/|zero| for a finite zero and rounding for an infinite one
+        finite[i] = decide(f"invariant zeros: pencil eigenvalue {rank + 1} of {len(alpha)}, |beta| / |alpha| against "
+                           f"{rtol:g} (a finite zero or one at infinity)", "controller", min(ratio[i], 1e300), rtol)
     vals = alpha[finite] / beta[finite]
     return vals[np.argsort(np.abs(vals))]
 

@@ -29,6 +29,7 @@ import scipy.linalg as sla
 import scipy.signal as ss
 
 from .errors import DesignError
+from .numerics import decide
 from .lti import invariant_zeros
 from .spec import ModalModel, PlantModel, PlantSpec, SsModel, TfModel, ZpkModel
 
@@ -137,11 +138,13 @@ def _scaled_roots(coefs: tuple[float, ...]) -> tuple[np.ndarray, float]:
 def _pair_conjugates(roots: np.ndarray) -> np.ndarray:
     """Make numerically conjugate roots exact conjugates (and real roots real)."""
     out = []
-    rest = list(np.asarray(roots, dtype=complex))
+    rest = sorted((complex(v) for v in np.asarray(roots, dtype=complex)), key=lambda v: (abs(v), -v.imag))
+    count = len(rest)
     while rest:
         r = rest.pop(0)
-        tol = 1e-9 * max(abs(r), 1e-300)
-        if abs(r.imag) <= tol:
+        if r.imag == 0.0 or not decide(f"plant roots: root {count - len(rest)} of {count}, |imaginary part| against "
+                                       "1e-9 of its magnitude (a real root or a pair)", "plants",
+                                       abs(r.imag) / max(abs(r), 1e-300), 1e-9):
             out.append(complex(r.real, 0.0))
             continue
         j = int(np.argmin([abs(q - np.conj(r)) for q in rest]))
@@ -315,7 +318,10 @@ def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
     unit = spec.output_unit_m
     scale = np.max(np.abs(poles))
     gaps = np.abs(poles[:, None] - poles[None, :]) + np.eye(len(poles)) * scale
-    distinct = bool(np.min(gaps) > 1e-7 * scale)
+    gap = float(np.min(gaps)) / scale
+    # exactly repeated poles (as given) need no decision; distinct ones get the modal form
+    distinct = gap > 0.0 and decide(f"plants.{spec.name}: closest two poles, relative gap against 1e-7 "
+                                     "(modal form or balanced cascade)", f"plants.{spec.name}", gap, 1e-7)
     if distinct:
         a, b, c, d = _modal_realisation(zeros, poles, gain)
         form = "modal"
@@ -331,7 +337,8 @@ def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
     real = _ss_response(a, b, c, d, 1j * w)
     floor = 1e-12 * np.max(np.abs(given))
     error = float(np.max(np.abs(real - given) / (np.abs(given) + floor)))
-    if error > 1e-6:
+    if not decide(f"plants.{spec.name}: realisation against the given model, relative", f"plants.{spec.name}",
+                  error, 1e-6, above=False):
         raise DesignError(f"plants.{spec.name}",
                           f"the conditioned realisation departs from the given model by {error:.2e} "
                           "(relative) in frequency response; the model is too ill-posed to realise")

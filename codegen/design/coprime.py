@@ -31,6 +31,7 @@ import numpy as np
 import scipy.signal as sig
 
 from ..errors import DesignError
+from ..numerics import decide
 from ..lti import Ss, Zpk
 from ..plant import ConditionedPlant
 from ..spec import GainMethod, GainSpec
@@ -70,7 +71,8 @@ def _z_poles(spec: GainSpec, n_plant: int, delay: int, dt: float, field: str) ->
     out = np.array(out + [0.0] * delay, dtype=complex)
     for i in range(len(out)):
         for j in range(i + 1, len(out)):
-            if abs(out[i] - out[j]) < 1e-9:
+            if out[i] == out[j] or not decide(f"{field}: targets {i + 1} and {j + 1}, distance against 1e-9", field,
+                                              abs(out[i] - out[j]), 1e-9):
                 raise DesignError(field, "two pole targets coincide; single-input pole placement needs "
                                   "distinct poles")
     return out
@@ -81,9 +83,11 @@ def _uncontrollable(a: np.ndarray, b: np.ndarray) -> list[complex]:
     bad = []
     b = b / np.linalg.norm(b)   # the test must not depend on the output's unit (m vs mm)
     scale = max(np.linalg.norm(a, 2), 1.0)
-    for lam in np.linalg.eigvals(a):
+    eig = sorted((complex(v) for v in np.linalg.eigvals(a)), key=lambda v: (abs(v), -v.imag))
+    for i, lam in enumerate(eig):
         m = np.hstack([lam * np.eye(a.shape[0]) - a, b])
-        if np.linalg.svd(m, compute_uv=False)[-1] < 1e-10 * scale:
+        if not decide(f"coprime: mode {i + 1} of {len(eig)}, PBH rank test against 1e-10 of ||A||", "controller.robust",
+                      np.linalg.svd(m, compute_uv=False)[-1] / scale, 1e-10):
             bad.append(complex(lam))
     return bad
 
@@ -106,7 +110,8 @@ def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise DesignError(field, f"pole placement failed ({exc})") from None
         got = np.sort_complex(np.linalg.eigvals(a - b @ res.gain_matrix))
-        if np.max(np.abs(got - np.sort_complex(poles))) > 1e-6:
+        if not decide(f"{field}: pole placement's largest miss against 1e-6", field,
+                      float(np.max(np.abs(got - np.sort_complex(poles)))), 1e-6, above=False):
             raise DesignError(field, "pole placement could not reach the targets accurately")
         return res.gain_matrix, poles
     try:
@@ -182,10 +187,12 @@ def factorize(p: Ss, f: np.ndarray, l: np.ndarray, feedback_poles=(), observer_p
     x_ss = Ss(a + l @ c, l, f, np.zeros((1, 1)), p.dt)
     y_ss = Ss(a + l @ c, -(b + l @ d), f, one, p.dt)
     central = Ss(a + l @ c + (b + l @ d) @ f, l, f, np.zeros((1, 1)), p.dt)
-    zeros = n_ss.zeros()
+    zeros = sorted((complex(z) for z in n_ss.zeros()), key=lambda z: (abs(z), -z.imag))
     rd = p.n - len(zeros)
-    inside = tuple(complex(z) for z in zeros if abs(z) < 1.0)
-    outside = tuple(complex(z) for z in zeros if abs(z) >= 1.0)
+    inside = tuple(z for i, z in enumerate(zeros) if decide(
+        f"coprime: zero {i + 1} of {len(zeros)} of N, |z| against the unit circle (inverted by the DOB or not)",
+        "controller.robust", abs(z), 1.0, scale=abs(z), above=False))
+    outside = tuple(z for z in zeros if z not in inside)
     nr = np.zeros(rd + 1)
     nr[rd] = 1.0
     for zu in outside:

@@ -27,6 +27,7 @@ import numpy as np
 
 from ..discretize import discretize_block
 from ..errors import DesignError
+from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..spec import DriveSpec, PerActuator
 from .loops import LoopMargins, analyze_loop, loop_grid, path_response
@@ -71,7 +72,8 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
     lv = path_response(vcm_path, delay, grid)
     lm = path_response(pzt_path, delay, grid)
     handoff = _handoff(grid, lv, lm)
-    if handoff >= loops["dual"].crossover_hz:
+    if not decide("PID: hand-off frequency against the dual crossover (Hz)", "controller.pid.pzt.crossover_hz",
+                  handoff, loops["dual"].crossover_hz, scale=loops["dual"].crossover_hz, above=False):
         raise DesignError("controller.pid.pzt.crossover_hz",
                           f"the PZT path does not take the high frequencies: |Cv*Pv| exceeds |Cm*Pm| "
                           f"up to {handoff:.1f} Hz, above the dual crossover "
@@ -83,19 +85,28 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
                   sensitivity_db_at_100_rad_s=20 * math.log10(s100), continuous=(vcm, pzt))
 
 
+#: The PID tuning meets its phase-margin target exactly (to 1e-12 deg): the floor holds to this.
+PM_TOLERANCE_DEG = 1e-6
+
+
 def _check_floors(actuator: str, m: LoopMargins, pm_floor: float, gm_floor: float, what: str) -> None:
     base = f"controller.pid.{actuator}"
     if not m.closed_loop_stable:
         raise DesignError(f"{base}.crossover_hz", f"{what} is unstable in closed loop (largest closed-loop "
                           f"pole |z| = {m.max_closed_loop_pole:.6f}); change the crossover or the margins")
-    for f_hz, pm in zip(m.crossovers_hz, m.phase_margins_deg):
-        if abs(pm) < pm_floor - 1e-6:
+    for i, (f_hz, pm) in enumerate(zip(m.crossovers_hz, m.phase_margins_deg)):
+        if not decide(f"{what}: phase margin at crossover {i + 1} against its floor (deg)", f"{base}.phase_margin_deg",
+                      abs(pm), pm_floor - PM_TOLERANCE_DEG, scale=180.0):
             raise DesignError(f"{base}.phase_margin_deg", f"{what} crosses 0 dB at {f_hz:.1f} Hz with "
                               f"{pm:.1f} deg of phase margin, below the floor of {pm_floor:g} deg")
-    if m.gain_margin_db < gm_floor:
+    if math.isfinite(m.gain_margin_db) and not decide(f"{what}: gain margin against its floor (dB)",
+                                                      f"{base}.gain_margin_db", m.gain_margin_db, gm_floor,
+                                                      scale=max(abs(m.gain_margin_db), 1.0)):
         raise DesignError(f"{base}.gain_margin_db", f"{what} has {m.gain_margin_db:.1f} dB of gain margin, "
                           f"below the floor of {gm_floor:g} dB")
-    if m.gain_reduction_margin_db is not None and m.gain_reduction_margin_db < gm_floor:
+    if m.gain_reduction_margin_db is not None and not decide(
+            f"{what}: gain reduction margin against its floor (dB)", f"{base}.gain_margin_db",
+            m.gain_reduction_margin_db, gm_floor, scale=max(abs(m.gain_reduction_margin_db), 1.0)):
         raise DesignError(f"{base}.gain_margin_db", f"{what} is conditionally stable with only "
                           f"{m.gain_reduction_margin_db:.1f} dB of gain reduction margin, below the floor "
                           f"of {gm_floor:g} dB")

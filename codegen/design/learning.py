@@ -66,6 +66,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, DesignError
+from ..numerics import decide
 from ..spec import ZpetcMethod, ZpetcSpec
 from .zpetc import PathInverse
 
@@ -156,8 +157,10 @@ def _herrmann_gain(k: int, l: int, w: float) -> float:
 def herrmann_order(k: int, cutoff_hz: float, fs: float) -> int:
     """The L whose -3 dB frequency is nearest ``cutoff_hz`` (flatness K fixed)."""
     w = 2 * math.pi * cutoff_hz / fs
-    best = min(range(1, 400), key=lambda l: abs(_herrmann_gain(k, l, w) - 1 / math.sqrt(2)))
-    return best
+    miss = sorted((abs(_herrmann_gain(k, l, w) - 1 / math.sqrt(2)), l) for l in range(1, 400))
+    decide(f"Herrmann K = {k} at {cutoff_hz:g} Hz: the nearest -3 dB order against the next", "controller.zpetc",
+           miss[1][0] - miss[0][0], 0.0)
+    return miss[0][1]
 
 
 def split_taps(l: int) -> tuple[np.ndarray, np.ndarray]:
@@ -251,7 +254,8 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     worst = int(np.argmax(factor))
     hh, qh, qih, _ = learning(np.exp(1j * np.arange(1, n // 2) * 2 * math.pi / n))
     left = np.abs((1 - qh) / (1 - qh + k * qh * qih * hh))
-    if factor[worst] >= CONVERGENCE_LIMIT:
+    if not decide("zpetc: learning convergence factor max |Q (1 - k Q' H)| against its limit",
+                  "controller.zpetc.learning_gain", float(factor[worst]), CONVERGENCE_LIMIT, above=False):
         where = (f"the learning does not converge with margin: |Q (1 - k Q' H)| = {factor[worst]:.3f} at "
                  f"{w[worst] * fs / (2 * math.pi):.0f} Hz (limit {CONVERGENCE_LIMIT})")
         for inv in (vcm, pzt):     # a reduced model that the learning would converge on is the cause

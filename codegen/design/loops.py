@@ -26,6 +26,7 @@ import control as ct
 import numpy as np
 from scipy.optimize import brentq
 
+from ..numerics import decide
 from ..plant import ConditionedPlant
 from .blocks import DiscreteBlock
 
@@ -139,6 +140,7 @@ def analyze_loop(paths: Sequence[Path], delay: int, fs_hz: float,
     ol = paths_ss(paths, delay)
     cl = ct.feedback(ol, 1)
     radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A))))) if cl.nstates else 0.0
+    stable = decide("loop: largest closed-loop pole radius against 1", "controller", radius, 1.0, above=False)
     return LoopMargins(
         gain_margin_db=20 * math.log10(min(upper)) if upper else math.inf,
         gain_reduction_margin_db=-20 * math.log10(max(lower)) if lower else None,
@@ -148,7 +150,7 @@ def analyze_loop(paths: Sequence[Path], delay: int, fs_hz: float,
         phase_margins_deg=pms,
         phase_crossovers_hz=tuple(float(x) / (2 * math.pi) for x in w180),
         max_sensitivity_db=float(20 * np.log10(np.max(sens))),
-        closed_loop_stable=radius < 1.0,
+        closed_loop_stable=stable,
         max_closed_loop_pole=radius,
     )
 

@@ -35,6 +35,7 @@ import numpy as np
 
 from ..discretize import discretize_block
 from ..errors import DesignError
+from ..numerics import decide
 from ..lti import Zpk
 from ..plant import ConditionedPlant
 from ..spec import PidLoopSpec
@@ -87,7 +88,8 @@ def _params_for(value: complex, wc: float, loop: PidLoopSpec, field: str) -> Pid
     wi = wc / beta if beta else 0.0
     pi_at = 1.0 - 1j * (wi / wc)
     lead = math.degrees(math.remainder(np.angle(value) - np.angle(pi_at), 2 * math.pi))
-    if abs(lead) > loop.max_phase_deg:
+    if not decide(f"{field}: lead/lag angle against max_phase_deg", field.rsplit(".", 1)[0] + ".max_phase_deg",
+                  abs(lead), loop.max_phase_deg, scale=180.0, above=False):
         raise DesignError(field, f"reaching {loop.phase_margin_deg:g} deg of phase margin at "
                           f"{loop.crossover_hz:g} Hz needs {lead:+.1f} deg from the lead/lag network, "
                           f"beyond max_phase_deg = {loop.max_phase_deg:g}; move the crossover or "

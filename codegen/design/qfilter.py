@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DesignError
+from ..numerics import decide
 from ..lti import Zpk
 from ..spec import QFilterSpec
 
@@ -150,7 +151,8 @@ def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, f
     q = QFilter(b=b_full, a=a, zeros_at_dc=k, c_hat=np.trim_zeros(c_hat, "b"), cutoff_hz=spec.cutoff_hz,
                 nyquist_zeros=r, b_solved=b)
     roots = q.c_hat_roots()
-    if len(roots) and np.max(np.abs(roots)) >= 1.0:
+    if len(roots) and not decide(f"{field}: largest root of c_hat (a DOB controller pole) against the unit circle",
+                                 f"{field}.cutoff_hz", float(np.max(np.abs(roots))), 1.0, above=False):
         worst = roots[np.argmax(np.abs(roots))]
         raise DesignError(f"{field}.cutoff_hz", f"1 - g N_r has a zero at z = {worst:.6g} (|z| = {abs(worst):.4f}), "
                           "outside the unit circle: the DOB controller would be unstable; lower the "

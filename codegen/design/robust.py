@@ -26,6 +26,7 @@ import math
 import control as ct
 import numpy as np
 
+from ..numerics import decide
 from ..plant import ConditionedPlant, condition
 from ..spec import PlantSpec, RobustnessSpec, ZpkModel
 from .blocks import DiscreteBlock
@@ -88,7 +89,9 @@ def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime
         for paths in ([(vcm_block, pert)], [(vcm_block, pert), pzt_path]):
             cl = ct.feedback(paths_ss(paths, delay), 1)
             radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A)))))
-            all_stable &= radius < 1.0
+            all_stable &= decide(f"robustness: Ks scaled by {s:.6g}, {'VCM' if len(paths) == 1 else 'dual'} loop's largest "
+                                 "closed-loop pole radius against 1", "controller.robust.robustness.ks_scale",
+                                 radius, 1.0, above=False)
             max_pole = max(max_pole, radius)
     # Eq. 11-13 with the nominal dual loop's sensitivity.
     w0 = abs(pole)

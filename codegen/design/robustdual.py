@@ -34,6 +34,7 @@ import control as ct
 import numpy as np
 
 from ..errors import DesignError
+from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..discretize import discretize_block
 from ..spec import DriveSpec, PerActuator, RobustLoopSpec
@@ -62,7 +63,8 @@ def factor_actuator(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopS
     l, l_poles = observer_gain(p, spec.observer, plant.order, delay, f"{base}.observer_{spec.observer.method.value}")
     cp = factorize(p, f, l, f_poles, l_poles)
     radius = float(np.max(np.abs(np.linalg.eigvals(cp.central.a))))
-    if radius >= 1.0:
+    if not decide(f"{base}: central controller X/Y's largest pole radius against 1", f"{base}.observer_"
+                  f"{spec.observer.method.value}", radius, 1.0, above=False):
         raise DesignError(f"{base}.observer_{spec.observer.method.value}",
                           f"the central controller X/Y is unstable (pole at |z| = {radius:.4f}); its "
                           "closed form would have no worst-case bound: choose other feedback or observer poles")
@@ -108,19 +110,28 @@ def _params(cp: Coprime, q: QFilter | None) -> dict:
     return out
 
 
+#: The PID tuning meets its phase-margin target exactly (to 1e-12 deg): the floor holds to this.
+PM_TOLERANCE_DEG = 1e-6
+
+
 def _check(name: str, m: LoopMargins, gm_floor: float, pm_floor: float, need_stable: bool) -> None:
     if need_stable and not m.closed_loop_stable:
         raise DesignError("controller.robust", f"the {name} loop is unstable in closed loop (pole at |z| = "
                           f"{m.max_closed_loop_pole:.6f})")
-    for f_hz, pm in zip(m.crossovers_hz, m.phase_margins_deg):
-        if abs(pm) < pm_floor - 1e-6:
+    for i, (f_hz, pm) in enumerate(zip(m.crossovers_hz, m.phase_margins_deg)):
+        if not decide(f"the {name} loop: phase margin at crossover {i + 1} against its floor (deg)",
+                      "controller.robust.phase_margin_deg", abs(pm), pm_floor - PM_TOLERANCE_DEG, scale=180.0):
             raise DesignError("controller.robust.phase_margin_deg",
                               f"the {name} loop crosses 0 dB at {f_hz:.1f} Hz with {pm:.1f} deg of phase margin, "
                               f"below the floor of {pm_floor:g} deg")
-    if m.gain_margin_db < gm_floor:
+    if math.isfinite(m.gain_margin_db) and not decide(f"the {name} loop: gain margin against its floor (dB)",
+                                                      "controller.robust.gain_margin_db", m.gain_margin_db, gm_floor,
+                                                      scale=max(abs(m.gain_margin_db), 1.0)):
         raise DesignError("controller.robust.gain_margin_db", f"the {name} loop has {m.gain_margin_db:.1f} dB "
                           f"of gain margin, below the floor of {gm_floor:g} dB")
-    if m.gain_reduction_margin_db is not None and m.gain_reduction_margin_db < gm_floor:
+    if m.gain_reduction_margin_db is not None and not decide(
+            f"the {name} loop: gain reduction margin against its floor (dB)", "controller.robust.gain_margin_db",
+            m.gain_reduction_margin_db, gm_floor, scale=max(abs(m.gain_reduction_margin_db), 1.0)):
         raise DesignError("controller.robust.gain_margin_db", f"the {name} loop is conditionally stable with "
                           f"{m.gain_reduction_margin_db:.1f} dB of gain reduction margin, below the floor of "
                           f"{gm_floor:g} dB")

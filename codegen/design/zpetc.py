@@ -267,7 +267,7 @@ def _model(g: Ss, order: int, field: str, what: str) -> tuple[Zpk, dict | None, 
         raise DesignError(field, f"{order} is not below the closed loop's minimal order {bal.order} (of "
                           f"{g.n} states): choose an order below {bal.order}, or at least {g.n} "
                           "(or 0) to invert the full loop")
-    resolved = decide(f"{what}: Hankel singular value {order} of {bal.order}, relative to the largest", field,
+    resolved = decide(f"{what}: Hankel singular value {order}, relative to the largest", field,
                       bal.hankel[order - 1] / bal.hankel[0], ORDER_FLOOR, scale=1.0)
     if not resolved:
         raise DesignError(field, f"a model of order {order} keeps a Hankel singular value of "

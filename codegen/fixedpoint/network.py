@@ -52,6 +52,7 @@ from scipy.signal import lfilter
 from ..design.blocks import DiscreteBlock, IntegratorChain
 from ..design.model import Controller
 from ..lti import PoleResidue, Zpk, section_groups
+from ..numerics import decide
 from ..spec import ACTUATORS, DriveSpec
 
 __all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
@@ -100,6 +101,11 @@ class Op:
     phase: int = 0
     #: INTERP only: the coefficients at call n, row n mod R (``coefs`` then holds each tap's largest)
     phase_coefs: tuple[tuple[float, ...], ...] = ()
+    #: SECTION: the size its input coefficients are accurate relative to (the section's largest, or a
+    #: parallel branch's largest numerator): quantisation keeps ``COEF_GUARD_BITS`` below it and no
+    #: more, so the C does not carry a coefficient's rounding noise.  0: each coefficient to itself.
+    #: Its recursion coefficients are accurate relative to the leading 1 of ``1 - sum a z^-d``.
+    coef_ref: float = 0.0
 
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
@@ -183,27 +189,45 @@ class Network:
         return max([t.delay for op in self.ops for t in op.taps if t.signal == name] + [0])
 
 
+def _monic(roots) -> list:
+    """``prod (x - r)`` in powers of x^-1 (descending in x), exactly, for a real set of at most two roots."""
+    import mpmath as mp
+    rs = [mp.mpc(complex(r).real, complex(r).imag) for r in roots]
+    if not rs:
+        return [mp.mpf(1)]
+    if len(rs) == 1:
+        return [mp.mpf(1), -rs[0].real]
+    return [mp.mpf(1), -(rs[0] + rs[1]).real, (rs[0] * rs[1]).real]
+
+
 def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(b, a) in powers of z^-1 for each cascade section of a zpk part, gain included."""
+    """(b, a) in powers of z^-1 for each cascade section of a zpk part, gain included.
+
+    Each section's polynomials are expanded from its (at most two) roots, and its share of the
+    gain taken, in 40-digit arithmetic (mpmath) and rounded once: the generated coefficients are
+    then functions of the roots alone, with no dependence on how a BLAS orders a product's sum.
+    """
+    import mpmath as mp
     try:
         groups = section_groups(rest)
     except ValueError:
         raise ValueError(f"block {block_name}: cannot section its zeros (improper part)") from None
     n = max(len(groups), 1)
     total = rest.gain * scale
-    each = abs(total) ** (1.0 / n)
     if not groups:
         return [(np.array([total]), np.array([1.0]))]
-    sections = []
-    for poles, zeros in groups:
-        a = np.real(np.poly(poles))
-        b = np.real(np.poly(zeros)) if zeros else np.array([1.0])
-        sections.append((each * np.concatenate([np.zeros(len(poles) - len(zeros)), b]), a))
+    with mp.workdps(40):
+        each = mp.root(abs(mp.mpf(rest.gain) * mp.mpf(scale)), n)
+        sections = []
+        for poles, zeros in groups:
+            a = np.array([float(v) for v in _monic(poles)])
+            b = [mp.mpf(0)] * (len(poles) - len(zeros)) + _monic(zeros)
+            sections.append((np.array([float(each * v) for v in b]), a))
     # A pure difference x[n] - x[n-1] (exact zero at z = 1) stays last: whatever
     # dead band the recursive sections before it settle in, a constant input
     # then gives exactly zero out (the DOB integrators downstream integrate it).
     last = sections.pop() if groups[-1] == ((0j,), [1.0 + 0j]) else None
-    sections = _order_for_noise(sections) + ([last] if last is not None else [])
+    sections = _order_for_noise(sections, f"block {block_name}") + ([last] if last is not None else [])
     b0, a0 = sections[0]
     sections[0] = (b0 * (np.sign(total) or 1.0), a0)
     return sections
@@ -231,7 +255,7 @@ def _noise_cost(sections: list[tuple[np.ndarray, np.ndarray]], length: int) -> f
     return cost
 
 
-def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]]) -> list[tuple[np.ndarray, np.ndarray]]:
+def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]], what: str) -> list[tuple[np.ndarray, np.ndarray]]:
     """Reorder a cascade by adjacent swaps while the rounding-noise cost falls.
 
     Starts from increasing pole radius (scipy's ``zpk2sos`` order); a cascade of
@@ -245,13 +269,14 @@ def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]]) -> list[tupl
     length = int(min(max(256, 4 * math.ceil(math.log(1e-9) / math.log(max(radius, 1e-3)))), horizon))
     best = list(sections)
     cost = _noise_cost(best, length)
-    improved = True
+    improved, sweep = True, 0
     while improved:
-        improved = False
+        improved, sweep = False, sweep + 1
         for i in range(len(best) - 1):
             trial = best[:i] + [best[i + 1], best[i]] + best[i + 2:]
             c = _noise_cost(trial, length)
-            if c < cost * (1 - 1e-9):
+            if decide(f"{what}: noise order, sweep {sweep}, swap {i + 1}: relative cost gain against 1e-9",
+                      "controller", 1.0 - c / cost, 1e-9):
                 best, cost, improved = trial, c, True
     return best
 
@@ -273,7 +298,7 @@ def _parallel(rest: PoleResidue, scale: float) -> list[tuple[np.ndarray, np.ndar
 
 
 def _section_op(name: str, source: str, b: np.ndarray, a: np.ndarray, block: DiscreteBlock,
-                label: str) -> Op:
+                label: str, coef_ref: float | None = None) -> Op:
     taps, coefs = [], []
     for d, c in enumerate(b):
         if c != 0.0:
@@ -283,8 +308,9 @@ def _section_op(name: str, source: str, b: np.ndarray, a: np.ndarray, block: Dis
         if c != 0.0:
             taps.append(Tap(name, d))
             coefs.append(float(-c))
+    ref = float(np.max(np.abs(b))) if coef_ref is None else coef_ref
     return Op(name=name, kind=OpKind.SECTION, taps=tuple(taps), coefs=tuple(coefs), block=block.name,
-              label=label, domain=block.output_domain)
+              label=label, domain=block.output_domain, coef_ref=ref)
 
 
 def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[list[Op], list[tuple[Tap, float]]]:
@@ -338,9 +364,11 @@ def _part_ops(part, src: str, block: DiscreteBlock, scale: float, name, ops: lis
     if isinstance(part, PoleResidue):
         feed = [(Tap(src, 0), part.direct * scale)] if part.direct else []
         sections = _parallel(part, scale)
+        branch_ref = max(float(np.max(np.abs(b))) for b, _ in sections) if sections else 0.0
         for i, (b, a) in enumerate(sections, start=1):
             order = "first" if len(a) == 2 else "second"
-            op = _section_op(name("p"), src, b, a, block, f"{order}-order parallel section {i} of {len(sections)}")
+            op = _section_op(name("p"), src, b, a, block, f"{order}-order parallel section {i} of {len(sections)}",
+                             coef_ref=branch_ref)
             ops.append(op)
             feed.append((Tap(op.name, 0), 1.0))
         return feed

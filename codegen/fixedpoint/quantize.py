@@ -47,6 +47,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import RealizationError
+from ..numerics import note
 from ..spec import FixedPointSpec
 from .arith import rounding_error_range, word_max
 from .bounds import Source, impulse_l1, response_length, simulate_impulses
@@ -60,6 +61,12 @@ L1_SAFETY = 1e-6
 #: Largest right or left shift the generated code may use (the runtime's
 #: primitives are defined for 0 <= s <= 62).
 MAX_SHIFT = 62
+
+#: Bits a section's coefficient keeps below its reference (``Op.coef_ref``): a coefficient far
+#: smaller than its section's largest is known only to the section's accuracy (the central
+#: controller's residue of 0.067 beside 7e4: 4e-11 of itself between BLAS kernels, 4e-17 of the
+#: branch), and quantised to 31 bits of itself the C would carry that noise.
+COEF_GUARD_BITS = 8
 
 
 @dataclass(frozen=True)
@@ -215,7 +222,8 @@ class _Planner:
         return math.floor(math.log2((self.smax - 2) / bound))
 
     # ------------------------------------------------------------------ taps
-    def _tap(self, c: float, f_tap: int, f_acc: int, round_product: bool = False) -> tuple[int, int]:
+    def _tap(self, c: float, f_tap: int, f_acc: int, round_product: bool = False,
+             ref: float = 0.0) -> tuple[int, int]:
         """(C, k) with c ~ C 2^-e at full precision, k = f_acc - f_tap - e.
 
         k >= 0 aligns the product exactly; with ``round_product`` (integrator
@@ -227,6 +235,8 @@ class _Planner:
         e = math.floor(math.log2(self.cmax / abs(c)))
         if _qround(abs(c) * 2.0 ** e) > self.cmax:
             e -= 1
+        if ref > abs(c):        # no finer than its reference allows (COEF_GUARD_BITS below it)
+            e = min(e, math.floor(math.log2(self.cmax / ref)) + COEF_GUARD_BITS)
         if not round_product:
             e = min(e, f_acc - f_tap)
         e = max(e, f_acc - f_tap - MAX_SHIFT)
@@ -251,7 +261,8 @@ class _Planner:
         while shrink_out or f_acc >= f_out:
             f_out = min(f_out, f_acc)
             tf = [f_out if t.signal == op.name else frac[t.signal] for t in op.taps]
-            pairs = [self._tap(c, f, f_acc) for c, f in zip(op.coefs, tf)]
+            refs = [1.0 if t.signal == op.name else op.coef_ref for t in op.taps] if op.coef_ref else [0.0] * len(tf)
+            pairs = [self._tap(c, f, f_acc, ref=r) for c, f, r in zip(op.coefs, tf, refs)]
             ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
             tb = [own_bound if t.signal == op.name else bounds[t.signal] for t in op.taps]
             if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
@@ -551,6 +562,26 @@ def _error_bound_lsb(net: Network, fixed: dict[str, FixedOp], frac: dict[str, in
     return total
 
 
+def _note_quantisation(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int], planner: _Planner) -> None:
+    """Record every coefficient's rounding (``C = round(c 2^e)``: the distance of ``c 2^e`` from a
+    rounding boundary, in LSB) and every section's format (``log2`` of the room its proved bound
+    leaves, against the integer it is floored to), for :mod:`codegen.numerics.sensitivity`."""
+    for op in net.ops:
+        f = fixed[op.name]
+        if op.kind in (OpKind.SECTION, OpKind.OUTPUT, OpKind.MEMORY, OpKind.INTEGRATOR) and op.kind is not OpKind.INPUT:
+            for i, (t, c, k, w) in enumerate(zip(f.taps, op.coefs, f.shifts, f.wide)):
+                if w or c == 0.0:
+                    continue
+                e = f.acc_frac_bits - frac[t.signal] - k
+                v = abs(c) * 2.0 ** e
+                note(f"{op.name}: coefficient {i + 1} of {len(f.taps)}, |c| 2^e against its rounding boundary",
+                     "fixed_point.coef_bits", v, math.floor(v) + 0.5, scale=v)
+        if op.kind is OpKind.SECTION and f.real_bound > 0.0 and not any(f.wide):
+            room = math.log2((planner.smax - 2) / f.real_bound)
+            note(f"{op.name}: log2 of the room its bound leaves, against the nearest integer",
+                 "fixed_point.state_bits", room, float(round(room)), scale=abs(room))
+
+
 def quantize(net: Network, spec: FixedPointSpec) -> FixedNetwork:
     """Choose every Q format, quantise every coefficient and prove no overflow.
 
@@ -563,6 +594,7 @@ def quantize(net: Network, spec: FixedPointSpec) -> FixedNetwork:
     planner = _Planner(net, spec)
     fixed = planner.plan()
     frac = {n: f.frac_bits for n, f in fixed.items()}
+    _note_quantisation(net, fixed, frac, planner)
     resp_err = _block_error(net, fixed, frac)
     for block, rel in resp_err.items():
         if rel > 1e-4:

@@ -5,6 +5,6 @@
 * :mod:`.sensitivity`: the design redone on perturbed plants; the coefficients' largest relative
   change and each decision's measured error and margin (``design --json`` ``numerics``).
 """
-from .decisions import Decision, DecisionLog, decide, recording
+from .decisions import Decision, DecisionLog, decide, note, recording
 
-__all__ = ["Decision", "DecisionLog", "decide", "recording"]
+__all__ = ["Decision", "DecisionLog", "decide", "note", "recording"]

@@ -33,7 +33,7 @@ import numpy as np
 
 from ..errors import DesignError
 
-__all__ = ["Decision", "DecisionLog", "decide", "recording", "ERROR_FLOOR", "MARGIN_FACTOR"]
+__all__ = ["Decision", "DecisionLog", "decide", "note", "recording", "ERROR_FLOOR", "MARGIN_FACTOR"]
 
 #: The smallest numerical error assumed of any computed value, relative to its scale (64 ulps).
 ERROR_FLOOR = 64 * float(np.finfo(float).eps)
@@ -52,6 +52,9 @@ class Decision:
     value: float
     threshold: float
     scale: float
+    #: ``"design"`` (a threshold that chooses the design: checked against MARGIN_FACTOR), or
+    #: ``"quantisation"`` (a coefficient's rounding or a format's exponent: reported, item 3)
+    kind: str = "design"
 
     @property
     def distance(self) -> float:
@@ -93,6 +96,15 @@ def recording() -> Iterator[DecisionLog]:
         yield log
     finally:
         _LOG.reset(token)
+
+
+def note(what: str, field: str, value: float, threshold: float, scale: float = 1.0) -> None:
+    """Record a quantisation decision (a rounding, an exponent) without the margin check: its
+    threshold is a rounding boundary, which some coefficient always lies near
+    (:mod:`codegen.numerics.sensitivity` reports the closest against its measured spread)."""
+    log = _LOG.get()
+    if log is not None:
+        log.items.append(Decision(what, field, float(value), float(threshold), abs(float(scale)), "quantisation"))
 
 
 def decide(what: str, field: str, value: float, threshold: float, scale: float = 1.0,
