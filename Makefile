@@ -3,12 +3,13 @@
 #   make test   the whole test suite, in the same venv
 #   make cross  the shipped ISR and its test image for a Cortex-M4 (flash and RAM printed)
 #   make pil    that image in an emulated Cortex-M4 against the host build (exit 1 on a mismatch or over budget)
+#   make kernels  the shipped drive's C generated under every OpenBLAS kernel: byte-identical, or exit 1
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test generate design cross pil toolchains clean
+.PHONY: run test generate design cross pil kernels toolchains clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -24,6 +25,11 @@ test: $(STAMP)
 
 design: $(STAMP)
 	$(BIN)/servogen design
+
+# The shipped drive's C under each OpenBLAS kernel (Prescott ... Zen, SkylakeX where the CPU runs it),
+# one thread and OpenBLAS's own count: every one equal to firmware/generated/, byte for byte.
+kernels: $(STAMP)
+	$(BIN)/python -m codegen.numerics.kernels
 
 # Refresh the committed C for the shipped drive (a test fails when it is stale).
 generate: $(STAMP)

@@ -18,7 +18,8 @@ from . import __version__, config
 from .errors import ConfigError, ServogenError
 from .harness.build import build_harness, default_cache_dir
 from .output import commit_files, json_text, staged_dir, write_json
-from .pipeline import Build, build
+from .numerics.sensitivity import Numerics
+from .pipeline import Build, build, numerics
 from .report import design_json
 from .resources import runtime_dir
 
@@ -103,11 +104,27 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _load(path: str | None) -> Build:
-    return build(config.load(path))
+def _load(path: str | None) -> tuple[Build, Numerics]:
+    """Build the drive and measure its numerics; refuse it (exit 2) where a decision could flip."""
+    b = build(config.load(path))
+    measured = numerics(b)
+    measured.check()
+    return b, measured
 
 
-def _summary_design(b: Build) -> str:
+def _summary_numerics(n: Numerics) -> str:
+    closest, rounding = n.closest, n.closest_rounding
+    text = (f"  numerics: block coefficients move by at most {n.max_coefficient_sensitivity:.2g} (relative, {n.worst_op})"
+            f" when the plants move by {n.ulps} ulps; {len(n.decisions)} decisions")
+    if closest is not None:
+        text += f", the closest {closest.margin:.3g} times its error from its threshold ({closest.what})"
+    if rounding is not None:
+        text += (f"; the coefficient nearest its rounding boundary is {abs(rounding.value - rounding.threshold):.2g} LSB"
+                 f" from it, {rounding.margin:.3g} times its spread")
+    return text
+
+
+def _summary_design(b: Build, n: Numerics | None = None) -> str:
     lines = [f"servogen {__version__}: drive '{b.drive.name}', {b.drive.sample_rate_hz:g} Hz, "
              f"delay {b.drive.computation_delay} sample(s), controller {b.drive.controller.type.value}"]
     for name, m in b.design.loops.items():
@@ -137,6 +154,8 @@ def _summary_design(b: Build) -> str:
     bound = max(b.fixed.error_bound_lsb.values())
     lines.append(f"  fixed point: {len(b.program.ops)} ops, {b.program.state_bytes} bytes of state, "
                  f"worst-case fixed-vs-float error {bound:.2e} LSB before the DAC rounding")
+    if n is not None:
+        lines.append(_summary_numerics(n))
     return "\n".join(lines)
 
 
@@ -201,27 +220,27 @@ def _check_paths(args: argparse.Namespace) -> None:
 def _run(args: argparse.Namespace) -> int:
     _check_paths(args)
     if args.command == "design":
-        b = _load(args.config)
+        b, n = _load(args.config)
         if args.json:
-            write_json(args.json, design_json(b))
+            write_json(args.json, design_json(b, n))
         if args.json != "-":
-            print(_summary_design(b))
+            print(_summary_design(b, n))
         return EXIT_OK
     if args.command == "generate":
-        b = _load(args.config)
+        b, n = _load(args.config)
         files: dict[Path, str | bytes] = {Path(args.output) / name: text for name, text in b.files.items()}
         if args.with_runtime:
             files[Path(args.output) / "servogen_fixed.h"] = (runtime_dir() / "servogen_fixed.h").read_bytes()
         if args.json and args.json != "-":
-            files[Path(args.json)] = json_text(design_json(b))
+            files[Path(args.json)] = json_text(design_json(b, n))
         commit_files(files)   # all of them, or none
         if args.json == "-":
-            write_json("-", design_json(b))
+            write_json("-", design_json(b, n))
         else:
             print(f"wrote {', '.join(sorted(p.name for p in files))} to {args.output}")
         return EXIT_OK
     if args.command == "verify":
-        b = _load(args.config)
+        b, n = _load(args.config)
         if args.dump:
             with staged_dir(Path(args.dump)) as work:
                 report = _verify(b, args.cache_dir, work)
@@ -232,7 +251,7 @@ def _run(args: argparse.Namespace) -> int:
             if args.json:
                 write_json(args.json, report.as_json())
         if args.json != "-":
-            print(_summary_design(b))
+            print(_summary_design(b, n))
             print(_summary_verify(report))
         return EXIT_OK if report.passed else EXIT_FAILED
     if args.command == "bench":
@@ -256,7 +275,7 @@ def _run(args: argparse.Namespace) -> int:
         from .identify.excite import excite_command
         return excite_command(args)
     # run
-    b = _load(args.config)
+    b, n = _load(args.config)
     out = Path(args.out) if args.out else Path("build") / b.drive.name
     if out.exists() and not out.is_dir():   # the default build/<drive> is known only now
         raise ConfigError("--out", str(out), "exists and is not a directory")
@@ -264,11 +283,11 @@ def _run(args: argparse.Namespace) -> int:
         for name, text in b.files.items():
             (work / name).write_text(text, encoding="utf-8")
         shutil.copy(runtime_dir() / "servogen_fixed.h", work / "servogen_fixed.h")
-        write_json(str(work / "design.json"), design_json(b))
+        write_json(str(work / "design.json"), design_json(b, n))
         (work / "dump").mkdir()
         report = _verify(b, args.cache_dir, work / "dump")
         write_json(str(work / "verify.json"), report.as_json())
-    print(_summary_design(b))
+    print(_summary_design(b, n))
     print(_summary_verify(report))
     print(f"  wrote {out}/: {', '.join(sorted(b.files))}, servogen_fixed.h, design.json, verify.json, dump/")
     return EXIT_OK if report.passed else EXIT_FAILED

@@ -7,6 +7,7 @@ import numpy as np
 
 from . import __version__
 from .lti import Zpk, sections_of
+from .numerics.sensitivity import Numerics
 from .pipeline import Build
 
 __all__ = ["design_json", "roots_json"]
@@ -24,8 +25,8 @@ def _zpk_json(z: Zpk) -> dict:
     return {"z": roots_json(z.zeros), "p": roots_json(z.poles), "k": float(z.gain)}
 
 
-def design_json(b: Build) -> dict:
-    """``servogen design --json``."""
+def design_json(b: Build, numerics: Numerics | None = None) -> dict:
+    """``servogen design --json`` (``numerics``: the numerics stage's figures, when measured)."""
     d = b.design
     blocks = {}
     for disc in d.controller.blocks:
@@ -79,6 +80,8 @@ def design_json(b: Build) -> dict:
         doc["robust"] = _plain(d.robust)
     if d.zpetc is not None:
         doc["zpetc"] = _plain(d.zpetc)
+    if numerics is not None:
+        doc["numerics"] = _plain(numerics.as_json())
     if d.thesis_table:
         doc["thesis_comparison"] = [{"quantity": q, "thesis": t, "servogen": s} for q, t, s in d.thesis_table]
     return doc

@@ -31,6 +31,7 @@ ramp exactly, so both zeros stay.
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg as sla
 
 from ..lti import Ss
 
@@ -63,6 +64,14 @@ def _weighted_sum(powers: list[np.ndarray], b: np.ndarray, last: int, weights) -
     return sum((powers[last - 1 - q] @ b * w for q, w in zip(range(last), weights)), np.zeros_like(b))
 
 
+def _scaled(g: Ss) -> Ss:
+    """``g`` after a power-of-two (exact) diagonal state scaling: A^R and the sums B_v, B_w put the
+    plant's and the controller's states in very different sizes (on the shipped drive cond(I - A)
+    goes from 1.3e10 to 7.8e4, and the PZT path's model's spread between BLAS kernels 5x down)."""
+    _, (scale, _perm) = sla.matrix_balance(g.a, permute=False, separate=True)
+    return Ss(g.a * scale[None, :] / scale[:, None], g.b / scale[:, None], g.c * scale[None, :], g.d, g.dt)
+
+
 def lifted(g: Ss, r: int, hold: bool = False, phase: int = 0) -> Ss:
     """The loop ``v -> y`` at ``fs / r`` (module doc), sample time ``r`` times ``g``'s.
 
@@ -84,7 +93,7 @@ def lifted(g: Ss, r: int, hold: bool = False, phase: int = 0) -> Ss:
     bv, bw = _weighted_sum(powers, b, r, now), _weighted_sum(powers, b, r, before)
     if phase == 0:
         al = np.block([[powers[r], bw], [np.zeros((1, n + 1))]])
-        return Ss(al, np.vstack([bv, [[1.0]]]), np.hstack([c, d * before[0]]), d * now[0], r * g.dt)
+        return _scaled(Ss(al, np.vstack([bv, [[1.0]]]), np.hstack([c, d * before[0]]), d * now[0], r * g.dt))
     o = r - phase                     # the error sample, o calls into the hold of v[m]
     co = c @ powers[o]
     dv = c @ _weighted_sum(powers, b, o, now) + d * now[o]
@@ -94,4 +103,4 @@ def lifted(g: Ss, r: int, hold: bool = False, phase: int = 0) -> Ss:
     al[n + 1, :n], al[n + 1, n] = co[0], dw[0, 0]
     cl = np.zeros((1, n + 2))
     cl[0, n + 1] = 1.0
-    return Ss(al, np.vstack([bv, [[1.0]], dv]), cl, np.zeros((1, 1)), r * g.dt)
+    return _scaled(Ss(al, np.vstack([bv, [[1.0]], dv]), cl, np.zeros((1, 1)), r * g.dt))

@@ -8,7 +8,9 @@ realisation and the quantisation.  Then:
 * **coefficient sensitivity**: for every op of the network, the largest change
   of its coefficients, relative to the largest of them (its input taps and its
   recursion taps, the latter with the implicit leading 1 of ``1 - sum a z^-d``,
-  taken apart: a coefficient is as accurate as its polynomial, not as itself);
+  taken apart: a coefficient is as accurate as its polynomial, not as itself;
+  a parallel branch's sections against the branch's largest numerator,
+  ``Op.coef_ref``, the size they are quantised against);
   the largest over the ops is ``max_coefficient_sensitivity`` (target on the
   shipped drive: 1e-10);
 * **decisions** (:mod:`codegen.numerics.decisions`): each design decision's
@@ -118,23 +120,25 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def coefficient_groups(net: Network) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Each op's input taps and recursion taps (the latter with the leading 1 of its denominator)."""
+def coefficient_groups(net: Network) -> dict[str, tuple[np.ndarray, np.ndarray, float]]:
+    """Each op's input taps, its recursion taps (with the leading 1 of its denominator), and the
+    size its input taps are accurate relative to (``Op.coef_ref``, or their largest)."""
     out = {}
     for op in net.ops:
         own = [c for t, c in zip(op.taps, op.coefs) if t.signal == op.name]
-        ins = [c for t, c in zip(op.taps, op.coefs) if t.signal != op.name]
-        out[op.name] = (np.array(ins, dtype=float), np.array(([1.0] + own) if own else [], dtype=float))
+        ins = np.array([c for t, c in zip(op.taps, op.coefs) if t.signal != op.name], dtype=float)
+        ref = max(op.coef_ref, float(np.max(np.abs(ins))) if ins.size else 0.0)
+        out[op.name] = (ins, np.array(([1.0] + own) if own else [], dtype=float), ref)
     return out
 
 
-def _op_change(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> float:
+def _op_change(a: tuple[np.ndarray, np.ndarray, float], b: tuple[np.ndarray, np.ndarray, float]) -> float:
     worst = 0.0
-    for x, y in zip(a, b):
+    for x, y, ref in ((a[0], b[0], a[2]), (a[1], b[1], 1.0)):
         if x.shape != y.shape:
             return math.inf
-        if x.size and np.max(np.abs(x)) > 0:
-            worst = max(worst, float(np.max(np.abs(x - y)) / np.max(np.abs(x))))
+        if x.size and ref > 0:
+            worst = max(worst, float(np.max(np.abs(x - y)) / ref))
     return worst
 
 

@@ -36,7 +36,7 @@ static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(1
 static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(163840)), INT32_C(393216), INT32_C(983040), (-INT32_C(3276800)), (-INT32_C(2457600)), INT32_C(19660800), INT32_C(36831232), INT32_C(19660800), (-INT32_C(2457600)), (-INT32_C(3276800)), INT32_C(983040), INT32_C(393216), (-INT32_C(163840)) };
 static const int32_t servo_vcm_memory_read_c[10][2] = { { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) }, { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) } };
 static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
-static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1203244116)), INT32_C(3543) };
+static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1175043)), INT32_C(3543) };
 static const int32_t servo_vcm_dob_p2_c[4] = { INT32_C(130587726), (-INT32_C(124308429)), INT32_C(2008775032), (-INT32_C(939527188)) };
 static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(20356303), (-INT32_C(29566009)), INT32_C(2065104606), (-INT32_C(998294801)) };
 static const int32_t servo_vcm_dob_s1_c[4] = { INT32_C(1462798351), INT32_C(587), (-INT32_C(53406364)), INT32_C(88) };
@@ -488,11 +488,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_p1: first-order parallel section 1 of 3 (block vcm_dob) */
-    /*   value in units of 5 V; |value| <= 1203247334 (5.34349e-06 V), proved */
-    /*   accumulator, every partial sum |acc| <= 2583953974978316554 < 2^63 */
+    /*   value in units of 5 V; |value| <= 1203247250 (5.34349e-06 V), proved */
+    /*   accumulator, every partial sum |acc| <= 2583953794589207710 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q-21.52 * 2^1 */
+    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 11u);   /* vcm_in[n-1] (Q3.28) * coef Q-11.42 * 2^11 */
     acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q-19.50) * coef Q0.31 */
     const int32_t vcm_dob_p1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
@@ -710,7 +710,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 4863213 (2968.27 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 2823821522267825048 < 2^63 */
+    /*   accumulator Q11.52, every partial sum |acc| <= 2823821522267824712 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 39), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_dob_p1);   /* vcm_dob_p1[n] (Q-19.50) * coef Q29.2 */

@@ -45,7 +45,7 @@
  *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
  *   vcm_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
  *   vcm_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
- *   vcm_dob_p1 int32_t Q-19.50 |x| <= 1203247334 x 5 V: first-order parallel section 1 of 3
+ *   vcm_dob_p1 int32_t Q-19.50 |x| <= 1203247250 x 5 V: first-order parallel section 1 of 3
  *   vcm_dob_p2 int32_t Q3.28 |x| <= 1365750104 x 5 V: second-order parallel section 2 of 3
  *   vcm_dob_p3 int32_t Q3.28 |x| <= 1932264704 x 5 V: second-order parallel section 3 of 3
  *   vcm_dob_s1 int32_t Q3.28 |x| <= 1481882818 x 5 V: second-order DF-I section 1 of 7
