@@ -277,12 +277,15 @@ def integrator_ss(residue: float, dt: float | None) -> ct.StateSpace:
     return ct.ss([[1.0]], [[1.0]], [[residue]], [[0.0]], dt=dt)
 
 
-def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, rtol: float = 1e-8) -> np.ndarray:
+def pencil_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
     """Finite invariant zeros of a SISO (a, b, c, d): eigenvalues of the Rosenbrock pencil.
 
     The pencil also has as many infinite eigenvalues as the relative degree.
     QZ returns them as pairs (alpha, beta) with beta = 0, or nearly so under
-    rounding; a zero is kept when ``|beta| > rtol |alpha|``.  Counting the
+    rounding; a zero is kept when ``|beta| > rtol |alpha|``, i.e. within ``1 / rtol`` (1e6) of the
+    pencil's scale (its poles near the unit disc): rounding put the infinite eigenvalues of a
+    relative-degree-3 plant's pencil at 1.4e-8 (a zero at 7e7, and 8e10 rad/s once unscaled), where
+    a threshold of 1e-8 took them for zeros.  Counting the
     finite zeros from the Markov parameters instead (the first non-negligible
     c a^k b) fails on the coprime factors: their A is far from normal
     (||A|| = 1900 with every eigenvalue inside the unit circle) and the ZOH

@@ -258,21 +258,24 @@ def _zpk(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dc: float, 
 
 
 def _model(g: Ss, order: int, field: str, what: str) -> tuple[Zpk, dict | None, Balanced]:
-    """The model to invert: ``g`` balanced (minimal), whole or residualised to ``order`` states."""
+    """The model to invert: ``g`` balanced (minimal), whole or residualised to ``order`` states.
+
+    An order is resolvable when its last Hankel singular value is above ``ORDER_FLOOR`` of the
+    largest: below it the balanced coordinates are rounding.  (The number of states the balancing
+    keeps, the minimal order to rounding, is not a threshold a design may rest on: the states near
+    the Gramians' resolution floor come and go with the BLAS kernel.)
+    """
     bal = balance(g.a, g.b, g.c, g.d, discrete=True)
     dc = g.dc_gain()
     if not order or order >= g.n:
         return _zpk(bal.a, bal.b, bal.c, bal.d, dc, g.dt, what), None, bal
-    if order >= bal.order:
-        raise DesignError(field, f"{order} is not below the closed loop's minimal order {bal.order} (of "
-                          f"{g.n} states): choose an order below {bal.order}, or at least {g.n} "
-                          "(or 0) to invert the full loop")
-    resolved = decide(f"{what}: Hankel singular value {order}, relative to the largest", field,
-                      bal.hankel[order - 1] / bal.hankel[0], ORDER_FLOOR, scale=1.0)
-    if not resolved:
-        raise DesignError(field, f"a model of order {order} keeps a Hankel singular value of "
-                          f"{bal.hankel[order - 1] / bal.hankel[0]:.3g} of the largest, below what double precision "
-                          "resolves in the balanced coordinates; choose a lower order or 0")
+    rel = bal.hankel / bal.hankel[0]
+    resolvable = int(np.sum(rel > ORDER_FLOOR))        # (for the message; the decision is the order's own)
+    if order > len(rel) or not decide(f"{what}: Hankel singular value {order} (the model's last), relative to the "
+                                      "largest, against the order floor", field, rel[order - 1], ORDER_FLOOR):
+        raise DesignError(field, f"{order} is above the closed loop's resolvable order {resolvable} (its Hankel "
+                          f"singular values above {ORDER_FLOOR:g} of the largest; {g.n} states): choose an order "
+                          f"of at most {resolvable}, or at least {g.n} (or 0) to invert the full loop")
     a, b, c, d = bal.residualised(order)
     radius = float(np.max(np.abs(np.linalg.eigvals(a))))
     if not decide(f"{what}: reduced model's largest pole radius", field, radius, 1.0, above=False):
@@ -287,7 +290,7 @@ def _model(g: Ss, order: int, field: str, what: str) -> tuple[Zpk, dict | None, 
         raise DesignError(field, f"the reduced model of order {order} is {error:.3g} from the loop, more than its "
                           f"bound {bound:.3g}: its Hankel singular values are below what double precision "
                           "resolves; choose a lower order or 0")
-    return model, {"full_order": bal.order, "order": order,
+    return model, {"resolvable_order": resolvable, "order": order,
                    "hankel_singular_values": [float(f"{v:.4g}") for v in bal.hankel[:order + 4]],
                    "error_bound": bound, "error_max": error, "peak_gain": peak}, bal
 

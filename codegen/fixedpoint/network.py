@@ -106,6 +106,9 @@ class Op:
     #: more, so the C does not carry a coefficient's rounding noise.  0: each coefficient to itself.
     #: Its recursion coefficients are accurate relative to the leading 1 of ``1 - sum a z^-d``.
     coef_ref: float = 0.0
+    #: The coefficients in 40-digit arithmetic (mpmath) where they were computed so (cascade
+    #: sections: from their roots), one per tap or None; quantisation rounds from these.
+    exact: tuple = ()
 
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
@@ -189,6 +192,17 @@ class Network:
         return max([t.delay for op in self.ops for t in op.taps if t.signal == name] + [0])
 
 
+@dataclass(frozen=True)
+class _Section:
+    """One cascade section: ``b``, ``a`` in powers of z^-1 (float, for analysis) and the same
+    coefficients in 40-digit arithmetic (``exact_b``, ``exact_a``), which quantisation rounds from."""
+
+    b: np.ndarray
+    a: np.ndarray
+    exact_b: tuple = ()
+    exact_a: tuple = ()
+
+
 def _monic(roots) -> list:
     """``prod (x - r)`` in powers of x^-1 (descending in x), exactly, for a real set of at most two roots."""
     import mpmath as mp
@@ -200,12 +214,14 @@ def _monic(roots) -> list:
     return [mp.mpf(1), -(rs[0] + rs[1]).real, (rs[0] * rs[1]).real]
 
 
-def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(b, a) in powers of z^-1 for each cascade section of a zpk part, gain included.
+def _cascade(rest: Zpk, block_name: str, scale: float) -> list[_Section]:
+    """The cascade sections of a zpk part, gain included (``b``, ``a`` in powers of z^-1).
 
     Each section's polynomials are expanded from its (at most two) roots, and its share of the
-    gain taken, in 40-digit arithmetic (mpmath) and rounded once: the generated coefficients are
-    then functions of the roots alone, with no dependence on how a BLAS orders a product's sum.
+    gain taken, in 40-digit arithmetic (mpmath), kept exactly and rounded once to float: the
+    generated coefficients are functions of the roots alone, with no dependence on how a BLAS
+    orders a product's sum, and quantisation rounds them from the 40-digit values (a float
+    first would round twice: issue [1/4] item 3).
     """
     import mpmath as mp
     try:
@@ -215,21 +231,24 @@ def _cascade(rest: Zpk, block_name: str, scale: float) -> list[tuple[np.ndarray,
     n = max(len(groups), 1)
     total = rest.gain * scale
     if not groups:
-        return [(np.array([total]), np.array([1.0]))]
+        return [_Section(np.array([total]), np.array([1.0]))]
+    sign = -1 if total < 0 else 1
+    sections = []
     with mp.workdps(40):
         each = mp.root(abs(mp.mpf(rest.gain) * mp.mpf(scale)), n)
-        sections = []
         for poles, zeros in groups:
-            a = np.array([float(v) for v in _monic(poles)])
-            b = [mp.mpf(0)] * (len(poles) - len(zeros)) + _monic(zeros)
-            sections.append((np.array([float(each * v) for v in b]), a))
+            a = _monic(poles)
+            b = [mp.mpf(0)] * (len(poles) - len(zeros)) + [each * v for v in _monic(zeros)]
+            sections.append(_Section(np.array([float(v) for v in b]), np.array([float(v) for v in a]),
+                                     tuple(b), tuple(a)))
     # A pure difference x[n] - x[n-1] (exact zero at z = 1) stays last: whatever
     # dead band the recursive sections before it settle in, a constant input
     # then gives exactly zero out (the DOB integrators downstream integrate it).
     last = sections.pop() if groups[-1] == ((0j,), [1.0 + 0j]) else None
-    sections = _order_for_noise(sections, f"block {block_name}") + ([last] if last is not None else [])
-    b0, a0 = sections[0]
-    sections[0] = (b0 * (np.sign(total) or 1.0), a0)
+    order = _order_for_noise([(x.b, x.a) for x in sections], f"block {block_name}")
+    sections = [sections[i] for i in order] + ([last] if last is not None else [])
+    first = sections[0]
+    sections[0] = _Section(first.b * sign, first.a, tuple(-v if sign < 0 else v for v in first.exact_b), first.exact_a)
     return sections
 
 
@@ -255,26 +274,26 @@ def _noise_cost(sections: list[tuple[np.ndarray, np.ndarray]], length: int) -> f
     return cost
 
 
-def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]], what: str) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Reorder a cascade by adjacent swaps while the rounding-noise cost falls.
+def _order_for_noise(sections: list[tuple[np.ndarray, np.ndarray]], what: str) -> list[int]:
+    """The order (a permutation) that adjacent swaps reach while the rounding-noise cost falls.
 
     Starts from increasing pole radius (scipy's ``zpk2sos`` order); a cascade of
     one section is left alone.
     """
     if len(sections) < 2:
-        return sections
+        return list(range(len(sections)))
     radius = max(float(np.max(np.abs(np.roots(a)))) if len(a) > 1 else 0.0 for _, a in sections)
     # A heuristic only (the proof is separate): long cascades (a ZPETC) get a shorter horizon.
     horizon = 1 << 15 if len(sections) <= 8 else 1 << 12
     length = int(min(max(256, 4 * math.ceil(math.log(1e-9) / math.log(max(radius, 1e-3)))), horizon))
-    best = list(sections)
-    cost = _noise_cost(best, length)
+    best = list(range(len(sections)))
+    cost = _noise_cost([sections[i] for i in best], length)
     improved, sweep = True, 0
     while improved:
         improved, sweep = False, sweep + 1
         for i in range(len(best) - 1):
             trial = best[:i] + [best[i + 1], best[i]] + best[i + 2:]
-            c = _noise_cost(trial, length)
+            c = _noise_cost([sections[j] for j in trial], length)
             if decide(f"{what}: noise order, sweep {sweep}, swap {i + 1}: relative cost gain against 1e-9",
                       "controller", 1.0 - c / cost, 1e-9):
                 best, cost, improved = trial, c, True
@@ -298,19 +317,22 @@ def _parallel(rest: PoleResidue, scale: float) -> list[tuple[np.ndarray, np.ndar
 
 
 def _section_op(name: str, source: str, b: np.ndarray, a: np.ndarray, block: DiscreteBlock,
-                label: str, coef_ref: float | None = None) -> Op:
-    taps, coefs = [], []
+                label: str, coef_ref: float | None = None, exact_b: tuple = (), exact_a: tuple = ()) -> Op:
+    taps, coefs, exact = [], [], []
     for d, c in enumerate(b):
         if c != 0.0:
             taps.append(Tap(source, d))
             coefs.append(float(c))
+            exact.append(exact_b[d] if exact_b else None)
     for d, c in enumerate(a[1:], start=1):
         if c != 0.0:
             taps.append(Tap(name, d))
             coefs.append(float(-c))
+            exact.append(-exact_a[d] if exact_a else None)
     ref = float(np.max(np.abs(b))) if coef_ref is None else coef_ref
     return Op(name=name, kind=OpKind.SECTION, taps=tuple(taps), coefs=tuple(coefs), block=block.name,
-              label=label, domain=block.output_domain, coef_ref=ref)
+              label=label, domain=block.output_domain, coef_ref=ref,
+              exact=tuple(exact) if exact_b or exact_a else ())
 
 
 def _block_ops(block: DiscreteBlock, scale: float, clamp_norm: float) -> tuple[list[Op], list[tuple[Tap, float]]]:
@@ -374,9 +396,10 @@ def _part_ops(part, src: str, block: DiscreteBlock, scale: float, name, ops: lis
         return feed
     sections = _cascade(part, block.name, scale)
     prev = src
-    for i, (b, a) in enumerate(sections, start=1):
-        label = {0: "gain", 1: "first-order DF-I section", 2: "second-order DF-I section"}[len(a) - 1]
-        op = _section_op(name("s"), prev, b, a, block, f"{label} {i} of {len(sections)}")
+    for i, sec in enumerate(sections, start=1):
+        label = {0: "gain", 1: "first-order DF-I section", 2: "second-order DF-I section"}[len(sec.a) - 1]
+        op = _section_op(name("s"), prev, sec.b, sec.a, block, f"{label} {i} of {len(sections)}",
+                         exact_b=sec.exact_b, exact_a=sec.exact_a)
         ops.append(op)
         prev = op.name
     return [(Tap(prev, 0), 1.0)]

@@ -142,6 +142,17 @@ def _qround(x: float) -> int:
     return int(math.copysign(math.floor(abs(x) + 0.5), x))
 
 
+def _qround_scaled(c: float, exact, e: int) -> int:
+    """``_qround(c 2^e)``, from the coefficient's 40-digit value when it has one (``exact``): a
+    float first would round twice, and a value within 2^-53 of a half-integer could go either way."""
+    if exact is None:
+        return _qround(c * 2.0 ** e)
+    import mpmath as mp
+    with mp.workdps(40):
+        x = mp.ldexp(mp.mpf(exact), e)
+        return int(mp.sign(x) * mp.floor(abs(x) + mp.mpf(0.5)))
+
+
 def _term_bound(c: int, k: int, tap_bound: int) -> int:
     """Bound on one term: |C X 2^k|, or for k < 0 the product rounded by 2^-k."""
     product = abs(c) * tap_bound
@@ -223,7 +234,7 @@ class _Planner:
 
     # ------------------------------------------------------------------ taps
     def _tap(self, c: float, f_tap: int, f_acc: int, round_product: bool = False,
-             ref: float = 0.0) -> tuple[int, int]:
+             ref: float = 0.0, exact=None) -> tuple[int, int]:
         """(C, k) with c ~ C 2^-e at full precision, k = f_acc - f_tap - e.
 
         k >= 0 aligns the product exactly; with ``round_product`` (integrator
@@ -233,7 +244,7 @@ class _Planner:
         if c == 0.0:
             return 0, 0
         e = math.floor(math.log2(self.cmax / abs(c)))
-        if _qround(abs(c) * 2.0 ** e) > self.cmax:
+        if abs(_qround_scaled(c, exact, e)) > self.cmax:
             e -= 1
         if ref > abs(c):        # no finer than its reference allows (COEF_GUARD_BITS below it)
             e = min(e, math.floor(math.log2(self.cmax / ref)) + COEF_GUARD_BITS)
@@ -241,7 +252,7 @@ class _Planner:
             e = min(e, f_acc - f_tap)
         e = max(e, f_acc - f_tap - MAX_SHIFT)
         e = min(e, f_acc - f_tap + MAX_SHIFT)
-        return _qround(c * 2.0 ** e), f_acc - f_tap - e
+        return _qround_scaled(c, exact, e), f_acc - f_tap - e
 
     def _acc_worst(self, ints: list[int], shifts: list[int], tap_bounds: list[int], shift: int) -> int:
         return sum(_term_bound(c, k, b) for c, k, b in zip(ints, shifts, tap_bounds)) + \
@@ -262,7 +273,8 @@ class _Planner:
             f_out = min(f_out, f_acc)
             tf = [f_out if t.signal == op.name else frac[t.signal] for t in op.taps]
             refs = [1.0 if t.signal == op.name else op.coef_ref for t in op.taps] if op.coef_ref else [0.0] * len(tf)
-            pairs = [self._tap(c, f, f_acc, ref=r) for c, f, r in zip(op.coefs, tf, refs)]
+            exact = op.exact or (None,) * len(tf)
+            pairs = [self._tap(c, f, f_acc, ref=r, exact=x) for c, f, r, x in zip(op.coefs, tf, refs, exact)]
             ints, shifts = [p[0] for p in pairs], [p[1] for p in pairs]
             tb = [own_bound if t.signal == op.name else bounds[t.signal] for t in op.taps]
             if self._acc_worst(ints, shifts, tb, f_acc - f_out) <= self.amax:
@@ -562,18 +574,20 @@ def _error_bound_lsb(net: Network, fixed: dict[str, FixedOp], frac: dict[str, in
     return total
 
 
-def _note_quantisation(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int], planner: _Planner) -> None:
+def _note_quantisation(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int], planner: "_Planner") -> None:
     """Record every coefficient's rounding (``C = round(c 2^e)``: the distance of ``c 2^e`` from a
     rounding boundary, in LSB) and every section's format (``log2`` of the room its proved bound
     leaves, against the integer it is floored to), for :mod:`codegen.numerics.sensitivity`."""
+    import mpmath as mp
     for op in net.ops:
         f = fixed[op.name]
-        if op.kind in (OpKind.SECTION, OpKind.OUTPUT, OpKind.MEMORY, OpKind.INTEGRATOR) and op.kind is not OpKind.INPUT:
-            for i, (t, c, k, w) in enumerate(zip(f.taps, op.coefs, f.shifts, f.wide)):
+        if op.kind in (OpKind.SECTION, OpKind.OUTPUT, OpKind.MEMORY, OpKind.INTEGRATOR):
+            exact = op.exact or (None,) * len(op.coefs)
+            for i, (t, c, k, w, x) in enumerate(zip(f.taps, op.coefs, f.shifts, f.wide, exact)):
                 if w or c == 0.0:
                     continue
                 e = f.acc_frac_bits - frac[t.signal] - k
-                v = abs(c) * 2.0 ** e
+                v = abs(c) * 2.0 ** e if x is None else float(abs(mp.ldexp(x, e)))
                 note(f"{op.name}: coefficient {i + 1} of {len(f.taps)}, |c| 2^e against its rounding boundary",
                      "fixed_point.coef_bits", v, math.floor(v) + 0.5, scale=v)
         if op.kind is OpKind.SECTION and f.real_bound > 0.0 and not any(f.wide):
