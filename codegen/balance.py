@@ -30,10 +30,13 @@ and :mod:`codegen.design.zpetc` (the closed loops it inverts, discrete).
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+
+from .numerics import exact
 
 __all__ = ["Balanced", "balance", "MINIMAL_TOL", "RESOLVED"]
 
@@ -50,9 +53,43 @@ MINIMAL_TOL = 1e-14
 RESOLVED = 1e-6
 
 
-def _sqrt_psd(m: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eigh((m + m.T) / 2)
-    return v * np.sqrt(np.clip(w, 0, None))
+class _Float:
+    """numpy / scipy (LAPACK): continuous time (the identification's reductions)."""
+
+    matmul = staticmethod(np.matmul)
+    solve = staticmethod(np.linalg.solve)
+    svd = staticmethod(np.linalg.svd)
+    eigvals = staticmethod(np.linalg.eigvals)
+
+    @staticmethod
+    def sqrt_psd(m: np.ndarray) -> np.ndarray:
+        w, v = np.linalg.eigh((m + m.T) / 2)
+        return v * np.sqrt(np.clip(w, 0, None))
+
+    @staticmethod
+    def scaling(a: np.ndarray) -> np.ndarray:
+        return sla.matrix_balance(a, permute=False, separate=True)[1][0]
+
+    @staticmethod
+    def lyap(a: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return sla.solve_continuous_lyapunov(a, -q)
+
+
+class _Exact:
+    """:mod:`codegen.numerics.exact`: the same digits on every machine (discrete time: the
+    ZPETC's closed loops, whose model reaches the generated C)."""
+
+    matmul = staticmethod(exact.matmul)
+    solve = staticmethod(exact.solve)
+    svd = staticmethod(exact.svd)
+    eigvals = staticmethod(exact.eigvals)
+    sqrt_psd = staticmethod(exact.sqrt_psd)
+    scaling = staticmethod(exact.power_of_two_scaling)
+    lyap = staticmethod(exact.lyap_discrete)
+
+
+def _frobenius2(m: np.ndarray) -> float:
+    return math.fsum((np.asarray(m, dtype=float) ** 2).ravel().tolist())
 
 
 @dataclass(frozen=True)
@@ -95,59 +132,75 @@ class Balanced:
         """The first ``order`` states, the other resolved ones at their steady state (``x2 = A22 x2
         + ...`` with x2 constant in discrete time, ``dx2/dt = 0`` in continuous): the DC gain is kept
         to within ``2 sum`` of the unresolved singular values, which are truncated first."""
+        ops = _Exact if self.discrete else _Float
         r, m = int(order), max(self.resolved(), int(order))
         a11, a12, a21, a22 = self.a[:r, :r], self.a[:r, r:m], self.a[r:m, :r], self.a[r:m, r:m]
         b1, b2, c1, c2 = self.b[:r], self.b[r:m], self.c[:, :r], self.c[:, r:m]
-        m = (np.eye(len(a22)) - a22) if self.discrete else -a22
-        x21, x2b = np.linalg.solve(m, a21), np.linalg.solve(m, b2)
-        return a11 + a12 @ x21, b1 + a12 @ x2b, c1 + c2 @ x21, self.d + c2 @ x2b
+        if m == r:
+            return a11, b1, c1, self.d
+        m22 = (np.eye(len(a22)) - a22) if self.discrete else -a22
+        x21, x2b = ops.solve(m22, a21), ops.solve(m22, b2)
+        return (a11 + ops.matmul(a12, x21), b1 + ops.matmul(a12, x2b), c1 + ops.matmul(c2, x21),
+                self.d + ops.matmul(c2, x2b))
 
 
-def _gramian_factors(a, b, c, lyap) -> tuple[np.ndarray, np.ndarray]:
-    return _sqrt_psd(lyap(a, b @ b.T)), _sqrt_psd(lyap(a.T, c.T @ c))
-
-
-def _square_root_pass(a, b, c, lyap, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def _square_root_pass(a, b, c, ops, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """One square-root balancing keeping the singular values above ``tol`` (relative to the
     largest): ``(T, Ti)``, every singular value, and the Gramians' resolution floor
-    ``eps ||Wc|| ||Wo|| / sigma_1^2`` (below it the singular values are rounding)."""
-    lc, lo = _gramian_factors(a, b, c, lyap)
-    u, s, vt = np.linalg.svd(lo.T @ lc)
+    ``eps ||Wc|| ||Wo|| / sigma_1^2`` (Frobenius norms; below it the singular values are rounding)."""
+    lc = ops.sqrt_psd(ops.lyap(a, ops.matmul(b, b.T)))
+    lo = ops.sqrt_psd(ops.lyap(a.T, ops.matmul(c.T, c)))
+    u, s, vt = ops.svd(ops.matmul(lo.T, lc))
     if s[0] <= 0.0:
         raise ValueError("the model has no controllable and observable state")
-    floor = float(np.finfo(float).eps) * float(np.linalg.norm(lc, 2) ** 2 * np.linalg.norm(lo, 2) ** 2) / s[0] ** 2
+    floor = float(np.finfo(float).eps) * _frobenius2(lc) * _frobenius2(lo) / s[0] ** 2
     keep = s > s[0] * max(tol, floor)
     sr = s[keep] ** -0.5
-    return lc @ vt[keep].T * sr, (sr[:, None] * u[:, keep].T) @ lo.T, s, floor
+    return ops.matmul(lc, vt[keep].T) * sr, ops.matmul(sr[:, None] * u[:, keep].T, lo.T), s, floor
 
 
-def balance(a, b, c, d, discrete: bool) -> Balanced:
-    """The balanced realisation of a stable (A, B, C, D), its uncontrollable and unobservable
-    states (to rounding) removed: two square-root passes (module doc).
+def balance(a, b, c, d, discrete: bool, keep_above: float = MINIMAL_TOL) -> Balanced:
+    """The balanced realisation of a stable (A, B, C, D), its states with Hankel singular values
+    below ``keep_above`` of the largest truncated (by default its uncontrollable and unobservable
+    ones, to rounding): two square-root passes (module doc).  Discrete time runs on
+    :mod:`codegen.numerics.exact`'s kernels (its result reaches the generated C), continuous on
+    LAPACK.
+
+    A ``keep_above`` well above rounding (the ZPETC's ``RESOLVED``) makes the result independent
+    of the rounding: every state kept is resolved, and which are kept is a decision with margin
+    (recorded for the two singular values around the cut).
 
     Raises
     ------
     ValueError
         When the model is not stable (no Gramians).
     """
+    ops = _Exact if discrete else _Float
     a, b, c, d = (np.atleast_2d(np.asarray(x, float)) for x in (a, b, c, d))
     b = b.reshape(a.shape[0], -1)
     c = c.reshape(-1, a.shape[0])
     n = a.shape[0]
-    eig = np.linalg.eigvals(a)
+    eig = np.linalg.eigvals(a)      # a check only: the kernels below fail on an unstable A anyway
     if (np.max(np.abs(eig)) >= 1.0) if discrete else (np.max(eig.real) >= 0):
         raise ValueError("balanced reduction needs a stable model: reflect the unstable modes first")
-    lyap = sla.solve_discrete_lyapunov if discrete else (lambda m, q: sla.solve_continuous_lyapunov(m, -q))
     # A diagonal (power-of-two, so exact) scaling first: the realisations given here mix states
     # of very different size (a plant in metres beside a controller's sections).
-    _, (scale, _perm) = sla.matrix_balance(a, permute=False, separate=True)
+    scale = ops.scaling(a)
     a, b, c = a * scale[None, :] / scale[:, None], b / scale[:, None], c * scale[None, :]
     # Pass 1: states below what these Gramians resolve are dropped (their singular values, and
     # so their balanced coordinates, are rounding: kept, they can even come out unstable).
-    t, ti, s1, floor = _square_root_pass(a, b, c, lyap, MINIMAL_TOL)
-    a, b, c = ti @ a @ t, ti @ b, c @ t
-    t, ti, s, _floor = _square_root_pass(a, b, c, lyap, MINIMAL_TOL)
+    t, ti, s1, floor = _square_root_pass(a, b, c, ops, keep_above)
+    if keep_above > MINIMAL_TOL:
+        from .numerics import decide
+        rel = s1 / s1[0]
+        kept = int(np.sum(rel > max(keep_above, floor)))
+        for i in (kept - 1, kept):
+            if 0 <= i < len(rel):
+                decide(f"balanced truncation: Hankel singular value {i + 1}, relative to the largest, against "
+                       f"{keep_above:g}", "controller.zpetc", float(rel[i]), keep_above, scale=1.0)
+    a, b, c = ops.matmul(ops.matmul(ti, a), t), ops.matmul(ti, b), ops.matmul(c, t)
+    t, ti, s, _floor = _square_root_pass(a, b, c, ops, MINIMAL_TOL)
     keep = s > s[0] * MINIMAL_TOL
-    dropped = [v for v in s1 / s1[0] if v <= max(MINIMAL_TOL, floor)] + [v for v in s[~keep] / s[0]]
-    return Balanced(ti @ a @ t, ti @ b, c @ t, d, s[keep], discrete, states_in=n,
-                    dropped_max=float(max(dropped, default=0.0)))
+    dropped = [v for v in s1 / s1[0] if v <= max(keep_above, floor)] + [v for v in s[~keep] / s[0]]
+    return Balanced(ops.matmul(ops.matmul(ti, a), t), ops.matmul(ti, b), ops.matmul(c, t), d, s[keep], discrete,
+                    states_in=n, dropped_max=float(max(dropped, default=0.0)))

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.signal as ss
 
-__all__ = ["Zpk", "Ss", "PoleResidue", "pole_residue_of_ss", "zpk_ss", "integrator_ss", "sections_of",
+__all__ = ["Zpk", "Ss", "PoleResidue", "pole_residue_of_ss", "exact_pole_residue", "zpk_ss", "integrator_ss", "sections_of",
            "section_groups", "match_roots", "pencil_zeros", "invariant_zeros", "cancel_common", "zpk_matching"]
 
 
@@ -365,10 +365,12 @@ class Ss:
         return invariant_zeros(self.a, self.b, self.c, self.d)
 
     def dc_gain(self) -> float:
-        """G(1), from the state space (the poles must stay away from z = 1)."""
+        """G(1), from the state space (the poles must stay away from z = 1), with the
+        machine-independent kernels of :mod:`codegen.numerics.exact`."""
+        from .numerics import exact
         if self.n == 0:
             return float(self.d[0, 0])
-        return float((self.d + self.c @ np.linalg.solve(np.eye(self.n) - self.a, self.b))[0, 0])
+        return float((self.d + exact.matmul(self.c, exact.solve(np.eye(self.n) - self.a, self.b)))[0, 0])
 
 
 @dataclass(frozen=True)
@@ -468,6 +470,37 @@ def _block_diagonalised(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> list[tup
         ct_ = np.hstack([ct_[:, :end], c_rest])
         start = end
     return blocks
+
+
+def exact_pole_residue(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dt: float | None) -> PoleResidue:
+    """Parallel form of a small SISO state space with simple poles, in 40-digit arithmetic
+    (mpmath's eigenvectors: the residues ``(C v)(w B) / (w v)``, each pair's numerator
+    ``(2 Re r, -2 Re(r conj p))``), rounded once: the same on every machine (the central
+    controller X/Y of the shipped drive, 5 states, eigenvectors conditioned 3.5e4)."""
+    import mpmath as mp
+    from .numerics import exact
+    n = a.shape[0]
+    with mp.workdps(exact.DPS):
+        A = mp.matrix([[mp.mpf(float(x)) for x in row] for row in a])
+        B = mp.matrix([[mp.mpf(float(x))] for x in np.ravel(b)])
+        C = mp.matrix([[mp.mpf(float(x)) for x in np.ravel(c)]])
+        vals, left, right = mp.eig(A, left=True, right=True)
+        terms = []
+        for i in range(n):
+            v, w = right[:, i], left[i, :]
+            r = (C * v)[0] * (w * B)[0] / (w * v)[0]
+            terms.append((vals[i], r))
+        poles, numerators = [], []
+        for p, r in terms:
+            pc = complex(p)
+            if abs(pc.imag) <= 1e-25 * max(abs(pc), 1e-300):
+                poles.append(complex(pc.real, 0.0))
+                numerators.append((float(mp.re(r)),))
+            elif pc.imag > 0:
+                poles.append(pc)
+                numerators.append((float(2 * mp.re(r)), float(-2 * mp.re(r * mp.conj(p)))))
+    order = sorted(range(len(poles)), key=lambda k: (abs(poles[k]), -poles[k].imag))
+    return PoleResidue(float(np.real(d[0, 0])), tuple(poles[k] for k in order), tuple(numerators[k] for k in order), dt)
 
 
 def pole_residue_of_ss(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,

@@ -29,7 +29,7 @@ import scipy.linalg as sla
 import scipy.signal as ss
 
 from .errors import DesignError
-from .numerics import decide
+from .numerics import decide, exact
 from .lti import invariant_zeros
 from .spec import ModalModel, PlantModel, PlantSpec, SsModel, TfModel, ZpkModel
 
@@ -84,7 +84,7 @@ class ConditionedPlant:
 
     @property
     def dc_gain(self) -> float:
-        return float((self.d - self.c @ np.linalg.solve(self.a, self.b))[0, 0])
+        return float((self.d - exact.matmul(self.c, exact.solve(self.a, self.b)))[0, 0])
 
     def response(self, w: np.ndarray) -> np.ndarray:
         """Continuous frequency response at w (rad/s), in m per input unit."""
@@ -94,6 +94,13 @@ class ConditionedPlant:
         """Frequency response of the ZOH reference plant at w (rad/s)."""
         z = np.exp(1j * np.asarray(w, dtype=float) / self.fs_hz)
         return _ss_response(self.ad, self.bd, self.cd, self.dd, z)
+
+    def dresponse_exact(self, w: float) -> complex:
+        """:meth:`dresponse` at one frequency with the machine-independent kernels
+        (:mod:`codegen.numerics.exact`): what a design tuned at that frequency is computed from."""
+        z = exact.exp_complex(1j * float(w) / self.fs_hz)
+        x = exact.solve_complex(z * np.eye(self.order) - self.ad, self.bd)
+        return complex((exact.matmul(self.cd, x.real) + 1j * exact.matmul(self.cd, x.imag))[0, 0]) + self.dd[0, 0]
 
 
 # --------------------------------------------------------------------------- roots
@@ -131,7 +138,7 @@ def _scaled_roots(coefs: tuple[float, ...]) -> tuple[np.ndarray, float]:
     core = c[: len(c) - nz]
     log_w0 = _log_w0(tuple(core))
     scaled, _ = _scaled(tuple(core), log_w0)
-    roots = np.roots(scaled) * np.exp(log_w0) if len(core) > 1 else np.zeros(0)
+    roots = exact.roots(scaled) * np.exp(log_w0) if len(core) > 1 else np.zeros(0)
     return np.concatenate([np.asarray(roots, dtype=complex), np.zeros(nz, dtype=complex)]), float(np.exp(log_w0))
 
 
@@ -173,7 +180,7 @@ def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(model, ZpkModel):
         return np.array(model.poles, dtype=complex), np.array(model.zeros, dtype=complex)
     a, b, c, d = _given_ss(model)
-    return _pair_conjugates(np.linalg.eigvals(a)), ss_zeros(a, b, c, d)
+    return _pair_conjugates(exact.eigvals(a)), ss_zeros(a, b, c, d)
 
 
 def _given_ss(model: ModalModel | SsModel) -> tuple[np.ndarray, ...]:
@@ -349,7 +356,7 @@ def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
         "eigenvectors": float(np.linalg.cond(evecs)),
         "response_error": error,
     }
-    ad, bd, cd, dd, _ = ss.cont2discrete((a, b, c, d), 1.0 / fs_hz, method="zoh")
+    ad, bd, cd, dd = _zoh(a, b, c, d, 1.0 / fs_hz)
     arrays = [np.array(x, dtype=float) for x in (a, b, c, d, ad, bd, cd, dd)]
     for arr in arrays:
         arr.setflags(write=False)
@@ -359,6 +366,17 @@ def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
     poles.setflags(write=False)
     return ConditionedPlant(spec.name, zeros, poles, gain * unit, *arrays, fs_hz=fs_hz,
                             form=form, conditioning=cond)
+
+
+def _zoh(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, t: float) -> tuple[np.ndarray, ...]:
+    """The exact zero-order-hold discretisation, ``[[Ad, Bd], [0, I]] = exp([[A, B], [0, 0]] T)``, in
+    40 digits (:func:`codegen.numerics.exact.expm`): the reference plant and every factor designed
+    on it are then the same to the last bit on every machine."""
+    n = a.shape[0]
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n], aug[:n, n:] = a * t, b * t
+    e = exact.expm(aug)
+    return e[:n, :n], e[:n, n:], np.array(c, dtype=float), np.array(d, dtype=float)
 
 
 def _companion_condition(model: PlantModel) -> float | None:

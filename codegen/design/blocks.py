@@ -19,6 +19,7 @@ import control as ct
 import numpy as np
 
 from ..lti import PoleResidue, Zpk, cancel_common, invariant_zeros, zpk_matching, zpk_ss
+from ..numerics import exact
 from ..spec import ACTUATORS, Discretization
 
 __all__ = ["ControllerBlock", "DiscreteBlock", "Branch", "IntegratorChain", "Part", "part_ss", "add_constant",
@@ -204,7 +205,7 @@ class DiscreteBlock:
 
 
 def _poly(roots: tuple[complex, ...]) -> np.ndarray:
-    return np.real_if_close(np.poly(np.array(roots, dtype=complex))) if roots else np.array([1.0])
+    return exact.poly(roots) if roots else np.array([1.0])
 
 
 def add_constant(zpk: Zpk, constant: float) -> Zpk:
@@ -215,7 +216,7 @@ def add_constant(zpk: Zpk, constant: float) -> Zpk:
     den = _poly(zpk.poles)
     num = np.polyadd(num, constant * den)
     num = np.trim_zeros(np.real(num), "f")
-    return Zpk.of(np.roots(num), zpk.poles, num[0] / den[0], zpk.dt)
+    return Zpk.of(exact.roots(num), zpk.poles, num[0] / den[0], zpk.dt)
 
 
 def join_integrator(residue: float, rest: Zpk, pole: float) -> Zpk:
@@ -224,9 +225,9 @@ def join_integrator(residue: float, rest: Zpk, pole: float) -> Zpk:
         return rest
     num = rest.gain * _poly(rest.zeros)
     den = _poly(rest.poles)
-    total_num = np.polyadd(np.polymul(num, [1.0, -pole]), residue * den)
+    total_num = np.polyadd(exact.polymul(num, [1.0, -pole]), residue * den)
     total_num = np.trim_zeros(np.real(total_num), "f")
-    return Zpk.of(np.roots(total_num), rest.poles + (complex(pole),), total_num[0], rest.dt)
+    return Zpk.of(exact.roots(total_num), rest.poles + (complex(pole),), total_num[0], rest.dt)
 
 
 def split_integrator(total: Zpk, pole: float) -> tuple[float, Zpk]:
@@ -246,4 +247,4 @@ def split_integrator(total: Zpk, pole: float) -> tuple[float, Zpk]:
     quotient = np.trim_zeros(quotient, "f")
     if len(quotient) == 0:
         return residue, Zpk.of([], poles, 0.0, total.dt)
-    return residue, Zpk.of(np.roots(quotient), poles, quotient[0], total.dt)
+    return residue, Zpk.of(exact.roots(quotient), poles, quotient[0], total.dt)

@@ -28,10 +28,9 @@ from dataclasses import dataclass
 
 import control as ct
 import numpy as np
-import scipy.signal as sig
 
 from ..errors import DesignError
-from ..numerics import decide
+from ..numerics import decide, exact
 from ..lti import Ss, Zpk
 from ..plant import ConditionedPlant
 from ..spec import GainMethod, GainSpec
@@ -64,10 +63,11 @@ def _z_poles(spec: GainSpec, n_plant: int, delay: int, dt: float, field: str) ->
     for p in spec.poles:
         w = 2 * math.pi * p.freq_hz
         if p.damping is None:
-            out.append(complex(math.exp(-w * dt)))
+            out.append(exact.exp_complex(-w * dt))
         else:
             s = complex(-p.damping * w, w * math.sqrt(1.0 - p.damping ** 2))
-            out.extend([np.exp(s * dt), np.exp(np.conj(s) * dt)])
+            top = exact.exp_complex(s * dt)
+            out.extend([top, top.conjugate()])
     out = np.array(out + [0.0] * delay, dtype=complex)
     for i in range(len(out)):
         for j in range(i + 1, len(out)):
@@ -105,21 +105,43 @@ def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int
                           "no gain can move it (a pole the model's zeros cancel: remove the pair from the model)")
     if spec.method is GainMethod.POLES:
         poles = _z_poles(spec, n_plant, delay, dt, field)
-        try:
-            res = sig.place_poles(a, b, poles)
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            raise DesignError(field, f"pole placement failed ({exc})") from None
-        got = np.sort_complex(np.linalg.eigvals(a - b @ res.gain_matrix))
+        k = _ackermann(a, b, poles)
+        got = np.sort_complex(np.linalg.eigvals(a - np.outer(b[:, 0], k[0])))
         if not decide(f"{field}: pole placement's largest miss against 1e-6", field,
                       float(np.max(np.abs(got - np.sort_complex(poles)))), 1e-6, above=False):
             raise DesignError(field, "pole placement could not reach the targets accurately")
-        return res.gain_matrix, poles
+        return k, poles
     try:
         k, _s, _e = ct.dlqr(a, b, spec.q * weight, np.array([[spec.r]]), method="scipy")
     except Exception as exc:  # scipy raises several types (LinAlgError, ValueError)
         raise DesignError(field, f"the LQR problem has no stabilising solution ({exc})") from None
     k = np.asarray(k)
     return k, np.linalg.eigvals(a - b @ k)
+
+
+def _ackermann(a: np.ndarray, b: np.ndarray, poles: np.ndarray) -> np.ndarray:
+    """The single-input K with eig(A - B K) = ``poles``: Ackermann's formula ``K = e_n'
+    [B, AB, ..., A^(n-1) B]^-1 phi(A)``, ``phi`` the target polynomial, in 60-digit arithmetic (the
+    controllability matrix of a plant sampled at 54 kHz has a condition number near 1e20, and in
+    double precision the formula is hopeless; in 60 digits it is exact to double, and the same
+    on every machine, which a QR-based placement on LAPACK is not)."""
+    import mpmath as mp
+    n = a.shape[0]
+    with mp.workdps(60):
+        A = mp.matrix([[mp.mpf(float(x)) for x in row] for row in a])
+        col = mp.matrix([[mp.mpf(float(x))] for x in b[:, 0]])
+        ctrb = mp.matrix(n, n)
+        for j in range(n):
+            for i in range(n):
+                ctrb[i, j] = col[i]
+            col = A * col
+        phi = mp.eye(n)
+        for p in poles:
+            phi = phi * (A - mp.mpc(complex(p).real, complex(p).imag) * mp.eye(n))
+        last = mp.matrix(1, n)
+        last[0, n - 1] = 1
+        k = last * mp.inverse(ctrb) * phi
+        return np.array([[float(mp.re(k[0, j])) for j in range(n)]])
 
 
 def feedback_gain(p: Ss, spec: GainSpec, n_plant: int, delay: int, field: str) -> tuple[np.ndarray, np.ndarray]:
@@ -167,12 +189,26 @@ class Coprime:
         poles = np.array(self.feedback_poles, dtype=complex) if self.feedback_poles else np.linalg.eigvals(self.n.a)
         zeros = self.zeros_inside + (0j,) * (self.relative_degree + len(self.zeros_outside))
         shape = Zpk.of(zeros, poles, 1.0, self.n.dt)
-        probe = np.array([np.exp(0.37j)])
-        gain = (self.n.at(probe)[0] / self.nr_at(probe)[0]) / shape.at(probe)[0]
+        probe = complex(np.exp(0.37j))
+        x = exact.solve_complex(probe * np.eye(self.n.n) - self.n.a, self.n.b)
+        n_at = complex((exact.matmul(self.n.c, x.real) + 1j * exact.matmul(self.n.c, x.imag))[0, 0]) + self.n.d[0, 0]
+        gain = (n_at / self.nr_at(np.array([probe]))[0]) / shape.at(np.array([probe]))[0]
         return Zpk.of(zeros, poles, float(np.real(gain)), self.n.dt)
 
     def bezout_error(self, z: np.ndarray) -> float:
         return float(np.max(np.abs(self.x.at(z) * self.n.at(z) + self.y.at(z) * self.d.at(z) - 1.0)))
+
+
+def _nr(rd: int, outside: tuple[complex, ...]) -> np.ndarray:
+    """``N_r = x^rd prod (1 - z_u x) / (1 - z_u)`` in ascending powers of ``x = z^-1``, expanded in
+    40 digits (a complex pair's product is real)."""
+    import mpmath as mp
+    with mp.workdps(40):
+        c = [mp.mpc(0)] * rd + [mp.mpc(1)]
+        for zu in outside:
+            u = mp.mpc(zu.real, zu.imag)
+            c = [(a - u * b) / (1 - u) for a, b in zip(c + [mp.mpc(0)], [mp.mpc(0)] + c)]
+        return np.array([float(x.real) for x in c])
 
 
 def factorize(p: Ss, f: np.ndarray, l: np.ndarray, feedback_poles=(), observer_poles=()) -> Coprime:
@@ -182,21 +218,21 @@ def factorize(p: Ss, f: np.ndarray, l: np.ndarray, feedback_poles=(), observer_p
     exactly for the factors' zpk forms (default: the eigenvalues)."""
     a, b, c, d = p.a, p.b, p.c, p.d
     one = np.eye(1)
-    n_ss = Ss(a + b @ f, b, c + d @ f, d, p.dt)
-    d_ss = Ss(a + b @ f, b, f, one, p.dt)
-    x_ss = Ss(a + l @ c, l, f, np.zeros((1, 1)), p.dt)
-    y_ss = Ss(a + l @ c, -(b + l @ d), f, one, p.dt)
-    central = Ss(a + l @ c + (b + l @ d) @ f, l, f, np.zeros((1, 1)), p.dt)
-    zeros = sorted((complex(z) for z in n_ss.zeros()), key=lambda z: (abs(z), -z.imag))
+    # rank-one products elementwise (np.outer): one rounded product per entry, on every machine
+    bf, lc = np.outer(b[:, 0], f[0]), np.outer(l[:, 0], c[0])
+    n_ss = Ss(a + bf, b, c + d @ f, d, p.dt)
+    d_ss = Ss(a + bf, b, f, one, p.dt)
+    x_ss = Ss(a + lc, l, f, np.zeros((1, 1)), p.dt)
+    y_ss = Ss(a + lc, -(b + l * d[0, 0]), f, one, p.dt)
+    central = Ss(a + lc + np.outer((b + l * d[0, 0])[:, 0], f[0]), l, f, np.zeros((1, 1)), p.dt)
+    # N's zeros are the plant's (F moves none): found on the plant itself, in 40 digits
+    zeros = sorted((complex(z) for z in exact.siso_zeros(a, b, c, d)), key=lambda z: (abs(z), -z.imag))
     rd = p.n - len(zeros)
     inside = tuple(z for i, z in enumerate(zeros) if decide(
         f"coprime: zero {i + 1} of {len(zeros)} of N, |z| against the unit circle (inverted by the DOB or not)",
         "controller.robust", abs(z), 1.0, scale=abs(z), above=False))
     outside = tuple(z for z in zeros if z not in inside)
-    nr = np.zeros(rd + 1)
-    nr[rd] = 1.0
-    for zu in outside:
-        nr = np.convolve(nr, np.array([1.0, -zu]) / (1.0 - zu))
+    nr = _nr(rd, outside)
     return Coprime(plant=p, f=f, l=l, n=n_ss, d=d_ss, x=x_ss, y=y_ss, central=central,
                    relative_degree=rd, zeros_inside=inside, zeros_outside=outside, nr=np.real(nr),
                    feedback_poles=tuple(complex(v) for v in feedback_poles),

@@ -33,7 +33,8 @@ import math
 
 import numpy as np
 
-from ..lti import Zpk, pole_residue_of_ss, zpk_ss
+from ..lti import Zpk, exact_pole_residue, zpk_ss
+from ..numerics import exact
 from .blocks import Branch, IntegratorChain
 from .coprime import Coprime
 from .qfilter import QFilter
@@ -61,9 +62,9 @@ def dob_h0(cp: Coprime, q: QFilter) -> Zpk:
     dt = cp.n.dt
     ratio = q.dob_ratio(dt)
     n_mp = cp.n_mp()
-    y_zeros = np.linalg.eigvals(cp.central.a)             # zeros of Y: the central controller's poles
+    y_zeros = exact.eigvals(cp.central.a)                 # zeros of Y: the central controller's poles
     y_poles = np.array(cp.observer_poles, dtype=complex) if cp.observer_poles else \
-        np.linalg.eigvals(cp.plant.a + cp.l @ cp.plant.c)
+        exact.eigvals(cp.plant.a + np.outer(cp.l[:, 0], cp.plant.c[0]))
     zeros, poles = _cancel_at_zero(list(ratio.z) + list(n_mp.p) + list(y_poles),
                                    list(ratio.p) + list(n_mp.z) + list(y_zeros))
     return Zpk.of(zeros, poles, ratio.gain / n_mp.gain, dt)
@@ -105,16 +106,16 @@ def split_integrators(h0: Zpk, k: int) -> tuple[tuple[float, ...], Zpk]:
     sys = zpk_ss(h0)
     a, b, c, d = (np.asarray(x, dtype=float) for x in (sys.A, sys.B, sys.C, sys.D))
     n = a.shape[0]
-    m = np.linalg.inv(np.eye(n) - a)
+    m = exact.inv(np.eye(n) - a)
     h = _taylor_at_one(h0, k)
     residues = tuple(sum(math.comb(k, i) * h[i - mm] for i in range(mm, k + 1) if i - mm < len(h))
                      for mm in range(1, k + 1))
     b_rest = b
     for _ in range(k):
-        b_rest = b_rest - m @ b_rest
+        b_rest = b_rest - exact.matmul(m, b_rest)
     if d[0, 0] == 0.0:
         raise ArithmeticError("the DOB term is strictly proper: its rest has no biproper zpk")
-    zeros = np.linalg.eigvals(a - b_rest @ c / d[0, 0])
+    zeros = exact.eigvals(a - np.outer(b_rest[:, 0], c[0]) / d[0, 0])
     return residues, Zpk.of(zeros, h0.poles, float(d[0, 0]), dt)
 
 
@@ -130,7 +131,7 @@ def dob_branches(cp: Coprime, q: QFilter | None) -> tuple:
         If the central controller has repeated poles (no parallel form).
     """
     dt = cp.n.dt
-    central = pole_residue_of_ss(cp.central.a, cp.central.b, cp.central.c, cp.central.d, dt)
+    central = exact_pole_residue(cp.central.a, cp.central.b, cp.central.c, cp.central.d, dt)
     if q is None:
         return (Branch(central),)
     residues, rest = split_integrators(dob_h0(cp, q), q.zeros_at_dc)

@@ -30,7 +30,7 @@ from ..errors import DesignError
 from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..spec import DriveSpec, PerActuator
-from .loops import LoopMargins, analyze_loop, loop_grid, path_response
+from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response
 from .model import Controller, Design
 from .pid import tune_pid
 
@@ -54,7 +54,7 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
     vcm_d = discretize_block(vcm, fs)
     vcm_path = (vcm_d, plants.vcm)
     pzt = tune_pid("pzt", loops_spec.pzt, plants.pzt, delay, clamp.pzt,
-                   other=lambda w: path_response(vcm_path, delay, w))
+                   other=lambda w: np.array([path_response_exact(vcm_path, delay, float(w[0]))]))
     pzt_d = discretize_block(pzt, fs)
     pzt_path = (pzt_d, plants.pzt)
 

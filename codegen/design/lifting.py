@@ -30,10 +30,12 @@ ramp exactly, so both zeros stay.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
-import scipy.linalg as sla
 
 from ..lti import Ss
+from ..numerics import exact
 
 __all__ = ["lifted", "interpolating_boxcar"]
 
@@ -60,15 +62,20 @@ def interpolating_boxcar(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndar
 
 
 def _weighted_sum(powers: list[np.ndarray], b: np.ndarray, last: int, weights) -> np.ndarray:
-    """``sum_{q < last} A^(last - 1 - q) B weights[q]``."""
-    return sum((powers[last - 1 - q] @ b * w for q, w in zip(range(last), weights)), np.zeros_like(b))
+    """``sum_{q < last} A^(last - 1 - q) B weights[q]``, each term's entries summed with ``math.fsum``."""
+    terms = [exact.matmul(powers[last - 1 - q], b) * w for q, w in zip(range(last), weights)]
+    out = np.zeros_like(b)
+    for i in range(b.shape[0]):
+        for j in range(b.shape[1]):
+            out[i, j] = math.fsum(t[i, j] for t in terms)
+    return out
 
 
 def _scaled(g: Ss) -> Ss:
     """``g`` after a power-of-two (exact) diagonal state scaling: A^R and the sums B_v, B_w put the
     plant's and the controller's states in very different sizes (on the shipped drive cond(I - A)
     goes from 1.3e10 to 7.8e4, and the PZT path's model's spread between BLAS kernels 5x down)."""
-    _, (scale, _perm) = sla.matrix_balance(g.a, permute=False, separate=True)
+    scale = exact.power_of_two_scaling(g.a)
     return Ss(g.a * scale[None, :] / scale[:, None], g.b / scale[:, None], g.c * scale[None, :], g.d, g.dt)
 
 
@@ -87,7 +94,7 @@ def lifted(g: Ss, r: int, hold: bool = False, phase: int = 0) -> Ss:
     n = a.shape[0]
     powers = [np.eye(n)]
     for _ in range(r):
-        powers.append(powers[-1] @ a)
+        powers.append(exact.matmul(powers[-1], a))
     now = [1.0] * r if hold else [(q + 1) / r for q in range(r)]      # weight of v[m] at call q of its hold
     before = [0.0] * r if hold else [(r - 1 - q) / r for q in range(r)]   # ... and of v[m - 1]
     bv, bw = _weighted_sum(powers, b, r, now), _weighted_sum(powers, b, r, before)
@@ -95,9 +102,9 @@ def lifted(g: Ss, r: int, hold: bool = False, phase: int = 0) -> Ss:
         al = np.block([[powers[r], bw], [np.zeros((1, n + 1))]])
         return _scaled(Ss(al, np.vstack([bv, [[1.0]]]), np.hstack([c, d * before[0]]), d * now[0], r * g.dt))
     o = r - phase                     # the error sample, o calls into the hold of v[m]
-    co = c @ powers[o]
-    dv = c @ _weighted_sum(powers, b, o, now) + d * now[o]
-    dw = c @ _weighted_sum(powers, b, o, before) + d * before[o]
+    co = exact.matmul(c, powers[o])
+    dv = exact.matmul(c, _weighted_sum(powers, b, o, now)) + d * now[o]
+    dw = exact.matmul(c, _weighted_sum(powers, b, o, before)) + d * before[o]
     al = np.zeros((n + 2, n + 2))
     al[:n, :n], al[:n, n:n + 1] = powers[r], bw
     al[n + 1, :n], al[n + 1, n] = co[0], dw[0, 0]

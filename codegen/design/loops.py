@@ -104,6 +104,14 @@ def path_response(path: Path, delay: int, w: np.ndarray) -> np.ndarray:
     return block.response(w) * plant.dresponse(w) * np.exp(-1j * w * delay / plant.fs_hz)
 
 
+def path_response_exact(path: Path, delay: int, w: float) -> complex:
+    """:func:`path_response` at one frequency, machine-independent (a design is tuned on it)."""
+    from ..numerics import exact
+    block, plant = path
+    return complex(block.response(np.array([w]))[0]) * plant.dresponse_exact(w) * \
+        exact.exp_complex(-1j * w * delay / plant.fs_hz)
+
+
 def analyze_loop(paths: Sequence[Path], delay: int, fs_hz: float,
                  grid: np.ndarray | None = None) -> LoopMargins:
     """Margins and closed-loop stability of ``L = sum over paths`` (negative feedback)."""

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..discretize import discretize_block
 from ..errors import DesignError
-from ..numerics import decide
+from ..numerics import decide, exact
 from ..lti import Zpk
 from ..plant import ConditionedPlant
 from ..spec import PidLoopSpec
@@ -133,7 +133,7 @@ def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: i
     wc = 2 * math.pi * loop.crossover_hz
     w = np.array([wc])
     fs = plant.fs_hz
-    h = plant.dresponse(w)[0] * np.exp(-1j * wc * delay / fs)
+    h = plant.dresponse_exact(wc) * exact.exp_complex(-1j * wc * delay / fs)
     target = np.exp(1j * math.radians(-180.0 + loop.phase_margin_deg))
     if other is not None:
         target = target - other(w)[0]

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import DesignError
-from ..numerics import decide
+from ..numerics import decide, exact
 from ..lti import Zpk
 from ..spec import QFilterSpec
 
@@ -69,8 +69,8 @@ class QFilter:
         c = np.trim_zeros(np.asarray(self.c_hat, dtype=float), "b")
         # b(x) = (z + 1)^r btilde(z) / z^(r + len(b) - 1),   c_hat(x) = chat(z) / z^(len(c) - 1)
         at_zero = (len(c) - 1) - (self.nyquist_zeros + len(b) - 1)
-        zeros = [-1.0] * self.nyquist_zeros + list(np.roots(core) if len(core) > 1 else [])
-        poles = list(np.roots(c) if len(c) > 1 else [])
+        zeros = [-1.0] * self.nyquist_zeros + list(exact.roots(core) if len(core) > 1 else [])
+        poles = list(exact.roots(c) if len(c) > 1 else [])
         zeros += [0.0] * max(at_zero, 0)
         poles += [0.0] * max(-at_zero, 0)
         return Zpk.of(zeros, poles, core[0] / c[0], dt)
@@ -81,11 +81,11 @@ class QFilter:
 
     def c_hat_roots(self) -> np.ndarray:
         """Roots (in z) of c_hat: ascending in x is descending in z."""
-        return np.roots(self.c_hat) if len(self.c_hat) > 1 else np.zeros(0)
+        return exact.roots(self.c_hat) if len(self.c_hat) > 1 else np.zeros(0)
 
 
 def _derivative_at_one(coefs: np.ndarray, j: int) -> float:
-    return float(sum(c * math.perm(i, j) for i, c in enumerate(coefs) if i >= j))
+    return math.fsum(c * math.perm(i, j) for i, c in enumerate(coefs) if i >= j)
 
 
 def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, fs_hz: float,
@@ -119,12 +119,12 @@ def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, f
                           f"zeros_at_dc {k} need at least {r + k - 1} poles")
     nyquist = np.array([1.0])
     for _ in range(r):
-        nyquist = np.convolve(nyquist, [1.0, 1.0])
-    nq = np.convolve(nyquist, nr)                          # (1 + x)^r n_r
+        nyquist = exact.polymul(nyquist, [1.0, 1.0])
+    nq = exact.polymul(nyquist, nr)                          # (1 + x)^r n_r
     p = math.exp(-2 * math.pi * spec.cutoff_hz / fs_hz)
     a = np.array([1.0])
     for _ in range(spec.order):
-        a = np.convolve(a, [1.0, -p])
+        a = exact.polymul(a, [1.0, -p])
     m = np.zeros((k, k))
     # d^j/dx^j (1 - p x)^order at x = 1, in closed form: summing a's
     # coefficients instead cancels 5 decades for a 1.5 kHz cutoff at 54 kHz
@@ -133,12 +133,12 @@ def design_q_filter(spec: QFilterSpec, nr: np.ndarray, n_relative_degree: int, f
     for i in range(k):
         unit = np.zeros(i + 1)
         unit[i] = 1.0
-        prod = np.convolve(unit, nq)
+        prod = exact.polymul(unit, nq)
         for j in range(k):
             m[j, i] = _derivative_at_one(prod, j)
-    b = np.linalg.solve(m, rhs)
-    b_full = np.convolve(nyquist, b)
-    bn = np.convolve(b, nq)
+    b = exact.solve(m, rhs)
+    b_full = exact.polymul(nyquist, b)
+    bn = exact.polymul(b, nq)
     c = np.zeros(max(len(a), len(bn)))
     c[: len(a)] += a
     c[: len(bn)] -= bn

@@ -43,7 +43,7 @@ from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_
 from .dob import dob_branches
 from .dualstage import _handoff, design_pid_dual, handoff_crossings
 from .pid import tune_pid
-from .loops import LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
+from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
 from .qfilter import QFilter, design_q_filter
 from .robust import robust_report
@@ -160,7 +160,7 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
                       "pzt", loop.anti_windup, _params(cp, q)), cp
     delay = drive.computation_delay
     cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
-                    other=lambda w: path_response((vcm, plants.vcm), delay, w), field_prefix="controller.robust.pzt")
+                    other=lambda w: np.array([path_response_exact((vcm, plants.vcm), delay, float(w[0]))]), field_prefix="controller.robust.pzt")
     block = discretize_block(cont, drive.sample_rate_hz)
     return dataclasses.replace(block, name="pzt_lead" + name_suffix, kind="lead", input=source), None
 

@@ -25,6 +25,7 @@ import math
 import numpy as np
 
 from ..lti import Zpk
+from ..numerics import exact
 from ..spec import ReferenceModelSpec
 from .coprime import Coprime
 
@@ -52,16 +53,16 @@ def model_error_block(cp: Coprime, rm: Zpk) -> Zpk:
     # In x = z^-1: N_r(x) (1 - p)^n / (1 - p x)^n - 1 = [ (1-p)^n N_r(x) - (1 - p x)^n ] / (1 - p x)^n
     den = np.array([1.0])
     for _ in range(n):
-        den = np.convolve(den, [1.0, -p])
+        den = exact.polymul(den, [1.0, -p])
     num = np.zeros(max(len(den), len(cp.nr)))
     num[: len(cp.nr)] += (1.0 - p) ** n * cp.nr
     num[: len(den)] -= den
     length = len(num)
-    quotient = np.cumsum(num)[:-1]            # num = (1 - x) quotient, remainder sum(num) = 0
-    if abs(np.sum(num)) > 1e-12 * np.max(np.abs(num)):
+    quotient = np.array([math.fsum(num[:i + 1]) for i in range(len(num) - 1)])   # num = (1 - x) quotient
+    if abs(math.fsum(num)) > 1e-12 * np.max(np.abs(num)):
         raise ArithmeticError("N_r R_m - 1 has no zero at z = 1")
     lead = np.flatnonzero(np.abs(quotient) > 1e-15 * np.max(np.abs(quotient)))[0]
-    zeros = np.concatenate([[1.0], np.roots(quotient[lead:])])
+    zeros = np.concatenate([[1.0], exact.roots(quotient[lead:])])
     poles = np.concatenate([[p] * n, np.zeros(length - 1 - n)])
     return Zpk.of(zeros, poles, quotient[lead], dt)
 
@@ -74,7 +75,7 @@ def feedforward_block(cp: Coprime, rm: Zpk, plant_poles: np.ndarray, plant_dc_ga
     dt = rm.dt
     n_plant = len(plant_poles)
     inside = np.array(cp.zeros_inside, dtype=complex)
-    zeros = np.concatenate([np.exp(plant_poles * dt), rm.z])
+    zeros = np.concatenate([[exact.exp_complex(p * dt) for p in plant_poles], rm.z])
     poles = np.concatenate([inside, np.zeros(n_plant - len(inside)), rm.p])
     shape = Zpk.of(zeros, poles, 1.0, dt)
     gain = 1.0 / (plant_dc_gain * np.real(shape.at(np.array([1.0]))[0]))

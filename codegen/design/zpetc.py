@@ -71,12 +71,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 
-from ..balance import Balanced, balance
+from ..balance import RESOLVED, Balanced, balance
 from ..errors import DesignError
 from ..lti import Ss, Zpk, invariant_zeros
-from ..numerics import decide
+from ..numerics import decide, exact
 from ..spec import ZpetcMethod, ZpetcSpec
 from .blocks import IntegratorChain
 from .loops import Path, block_ss, delayed_plant_ss
@@ -90,9 +89,18 @@ DC_ZERO_TOL = 1e-9
 #: a residualisation: the full loop); above it every zero of the model is finite.
 DIRECT_TERM_TOL = 1e-9
 
-#: Smallest Hankel singular value (relative to the largest) a reduced model may keep: below it the
-#: balanced coordinates are not resolved in double precision.
-ORDER_FLOOR = 1e-9
+#: Smallest Hankel singular value (relative to the largest) a reduced model may keep: the balancing
+#: keeps only the states above ``codegen.balance.RESOLVED`` (1e-6), which double precision resolves.
+ORDER_FLOOR = RESOLVED
+
+#: The "full loop" (model order 0) keeps every state down to this fraction of the largest Hankel
+#: singular value: the loop to within 2 sum(sigma) of the rest (6e-11 of the peak on the shipped
+#: drive), and above the Gramians' resolution floor (2e-12 to 9e-11 of the largest on the shipped
+#: and full-rate loops), so that which states are kept is a decision with margin (the nearest
+#: singular values, 1.3e-10 and 5.1e-11, are 2.2e3 and 3.5e3 times the floor of 64 ulps from it).
+#: A cut at ``RESOLVED`` would move the inverse's zeros (two spurious unacceptable zeros on the
+#: shipped VCM path); one at 1e-9 leaves the PZT path's inverse 1.4e-9 of its peak from zero phase.
+FULL_FLOOR = 1e-10
 
 
 @dataclass(frozen=True)
@@ -203,12 +211,12 @@ def closed_loops(vcm: Path, pzt: Path, delay: int) -> dict[str, PathLoop]:
     a = np.block([[av, np.zeros((nv, nm))], [np.zeros((nm, nv)), am]])
     b_all = np.vstack([bv, bm])
     c = np.hstack([cv, cm])
-    a = a - b_all @ c
+    a = a - np.outer(b_all[:, 0], c[0])        # elementwise: one rounded product per entry
     inputs = {"vcm": np.vstack([bv, np.zeros((nm, 1))]), "pzt": np.vstack([np.zeros((nv, 1)), bm])}
     ints = {"vcm": _integrators(vcm[0]), "pzt": _integrators(pzt[0])}
     other = {"vcm": "pzt", "pzt": "vcm"}
     # power-of-two (exact) state scaling: the plants' states in metres beside the controllers'
-    _, (scale, _perm) = sla.matrix_balance(a, permute=False, separate=True)
+    scale = exact.power_of_two_scaling(a)
     a, c = a * scale[None, :] / scale[:, None], c * scale[None, :]
     return {name: PathLoop(name, Ss(a, b / scale[:, None], c, np.zeros((1, 1)), dt),
                            max(0, ints[other[name]] - ints[name])) for name, b in inputs.items()}
@@ -224,10 +232,10 @@ def divide_dc_zeros(sys: Ss, count: int, what: str) -> Ss:
     its D, a combination that is zero by structure, is set to 0.
     """
     a, b, c, d = sys.a, sys.b, sys.c, sys.d
-    m = np.linalg.inv(np.eye(sys.n) - a)
+    m = exact.inv(np.eye(sys.n) - a)
     for i in range(count):
-        v = m @ b
-        value = float((d + c @ v)[0, 0])
+        v = exact.matmul(m, b)
+        value = float((d + exact.matmul(c, v))[0, 0])
         size = abs(float(d[0, 0])) + float(np.linalg.norm(c)) * float(np.linalg.norm(v))
         if not decide(f"{what}: zero {i + 1} of {count} at z = 1, |G(1)| against its terms' size",
                       "controller.zpetc", abs(value) / size, DC_ZERO_TOL, above=False):
@@ -236,7 +244,7 @@ def divide_dc_zeros(sys: Ss, count: int, what: str) -> Ss:
                               f"{abs(value) / size:.3g} of its terms)")
         b, d = -v, np.zeros((1, 1))
         if i % 2 == 1:           # a pair divided out: times z
-            b, c, d = b, c @ a, np.zeros((1, 1))
+            b, c, d = b, exact.matmul(c, a), np.zeros((1, 1))
     return Ss(a, b, c, d, sys.dt)
 
 
@@ -251,8 +259,9 @@ def _zpk(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dc: float, 
     size = float(np.linalg.norm(c)) * float(np.linalg.norm(b))
     biproper = decide(f"{what}: direct term against |C| |B|", "controller.zpetc", abs(float(d[0, 0])) / size,
                       DIRECT_TERM_TOL)
-    zeros = np.linalg.eigvals(a - b @ c / d[0, 0]) if biproper else invariant_zeros(a, b, c, d)
-    poles = np.linalg.eigvals(a)
+    # in 40 digits (codegen.numerics.exact): these roots are the inverse's sections
+    zeros = exact.eigvals(a - np.outer(b[:, 0], c[0]) / d[0, 0]) if biproper else invariant_zeros(a, b, c, d)
+    poles = exact.eigvals(a)
     shape = Zpk.of(zeros, poles, 1.0, dt).at(np.array([1.0]))[0]
     return Zpk.of(zeros, poles, float(np.real(dc / shape)), dt)
 
@@ -261,13 +270,15 @@ def _model(g: Ss, order: int, field: str, what: str) -> tuple[Zpk, dict | None, 
     """The model to invert: ``g`` balanced (minimal), whole or residualised to ``order`` states.
 
     An order is resolvable when its last Hankel singular value is above ``ORDER_FLOOR`` of the
-    largest: below it the balanced coordinates are rounding.  (The number of states the balancing
-    keeps, the minimal order to rounding, is not a threshold a design may rest on: the states near
-    the Gramians' resolution floor come and go with the BLAS kernel.)
+    largest: the residualisation runs over those states only (module ``codegen.balance``,
+    ``RESOLVED``).  The whole loop keeps its states down to ``FULL_FLOOR``.  Neither count rests
+    on the Gramians' resolution floor (the minimal order to rounding, which moves with the
+    rounding): both cuts are decisions with margin, recorded by :func:`codegen.balance.balance`.
     """
-    bal = balance(g.a, g.b, g.c, g.d, discrete=True)
+    whole = not order or order >= g.n
+    bal = balance(g.a, g.b, g.c, g.d, discrete=True, keep_above=FULL_FLOOR if whole else RESOLVED)
     dc = g.dc_gain()
-    if not order or order >= g.n:
+    if whole:
         return _zpk(bal.a, bal.b, bal.c, bal.d, dc, g.dt, what), None, bal
     rel = bal.hankel / bal.hankel[0]
     resolvable = int(np.sum(rel > ORDER_FLOOR))        # (for the message; the decision is the order's own)
