@@ -121,6 +121,9 @@ def _summary_numerics(n: Numerics) -> str:
     if rounding is not None:
         text += (f"; the coefficient nearest its rounding boundary is {abs(rounding.value - rounding.threshold):.2g} LSB"
                  f" from it, {rounding.margin:.3g} times its spread")
+        if rounding.margin < 1.0:
+            text += (" (within its spread: a change of the plants in their last digits changes the C; the same "
+                     "plants give the same C on every machine)")
     return text
 
 

@@ -279,7 +279,7 @@ BAD_CONFIGS = [
                      pattern=r"does not converge .*; lower the gain.*full closed loop\)$", argv=DESIGN),
                  id="learning-gain-too-high-to-converge"),
     pytest.param(Bad(edited("vcm_model_order = 8", "vcm_model_order = 19"), "controller.zpetc.vcm_model_order",
-                     pattern=r"19 is above the closed loop's resolvable order 17 \(its Hankel singular values above 1e-09 of "
+                     pattern=r"19 is above the closed loop's resolvable order 14 \(its Hankel singular values above 1e-06 of "
                              r"the largest; 31 states\)", argv=DESIGN),
                  id="model-order-not-a-reduction"),
     # scenarios

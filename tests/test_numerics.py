@@ -175,17 +175,21 @@ def test_zpk_state_spaces_are_the_zpk():
     assert np.max(np.abs(got - g.at(Z))) < 1e-12 * np.max(np.abs(g.at(Z)))
 
 
-def test_a_design_whose_coefficients_move_across_a_rounding_boundary_is_refused(tmp_path):
-    """The full-rate learning (models of 12 and 8 states of the 54 kHz loops, conftest.full_rate_text)
-    moves its ZPETC coefficients by LSBs when the plants move by 4 ulps: servogen design says so and
-    exits 2, naming fixed_point.coef_bits, rather than emit C that another machine would not."""
-    import subprocess
-    import sys
-    from conftest import full_rate_text
-    path = tmp_path / "full_rate.toml"
-    path.write_text(full_rate_text(), encoding="utf-8")
-    proc = subprocess.run([sys.executable, "-m", "codegen", "design", str(path)], capture_output=True, text=True)
-    assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
-    line, = proc.stderr.strip().splitlines()
-    assert line.startswith("servogen: error: fixed_point.coef_bits: ")
-    assert "the generated C could differ between machines" in line
+@pytest.mark.parametrize("which", ["full_rate", "pid"])
+def test_the_same_config_gives_the_same_c_under_two_kernels(tmp_path, which):
+    """The full-rate learning (models of 12 and 8 states of the 54 kHz loops, conftest.full_rate_text) is
+    the worst-conditioned design servogen has a test for: its ZPETC coefficients move by LSBs when the
+    plants move by 4 ulps.  Its route is deterministic all the same (no BLAS or LAPACK reaches a
+    coefficient), so the same config gives the same C under two OpenBLAS kernels, as the PID baseline
+    does (issue [1/4] item 3; ``make kernels`` runs every kernel on the shipped drive)."""
+    import conftest
+    from codegen.numerics.kernels import _generate, _runs
+    path = tmp_path / f"{which}.toml"
+    path.write_text(conftest.full_rate_text() if which == "full_rate" else conftest.pid_text(), encoding="utf-8")
+    kernels = [k for k in ("Prescott", "Sandybridge", "Haswell") if _runs(k)][:2]
+    if len(kernels) < 2:
+        pytest.skip(f"numpy runs on fewer than two OpenBLAS kernels here ({kernels})")
+    got = [_generate(str(path), k, "1", tmp_path / k) for k in kernels]
+    for files, error in got:
+        assert not error and set(files) == {"servo.c", "servo.h"}
+    assert got[0][0] == got[1][0], f"the {which} C differs between {kernels[0]} and {kernels[1]}"

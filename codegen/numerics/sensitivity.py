@@ -21,10 +21,14 @@ realisation and the quantisation.  Then:
   decision taken in one run and not in another (a branch that flipped) is
   refused too;
 * **quantisation**: each coefficient's distance from its rounding boundary
-  against its measured spread, both in LSB; the closest is reported (it is
-  what could make two machines emit different C), and one closer than
-  ``ROUNDING_GUARD`` times its spread is refused: rounding it either way would
-  be a choice another machine might not make (issue [1/4] item 3).
+  against its measured spread, both in LSB; the closest is reported.  It is
+  a conditioning figure, not a machine risk: every value that reaches a
+  coefficient is computed by the deterministic route (IEEE-754 elementwise
+  operations, ``math.fsum`` and 40-digit mpmath, :mod:`codegen.numerics.exact`;
+  no BLAS or LAPACK), so the same config rounds the same way on every CPU and
+  library (``make kernels`` checks it).  A ratio below 1 says that a change of
+  the plant in its last digits would change the C (the full-rate learning's
+  ZPETC coefficients move by LSBs), not that two machines would.
 """
 from __future__ import annotations
 
@@ -40,19 +44,10 @@ from ..spec import DriveSpec
 from .decisions import ERROR_FLOOR, MARGIN_FACTOR, Decision, DecisionLog
 from .perturb import ULPS, perturbed_drive
 
-__all__ = ["Numerics", "DecisionReport", "measure", "coefficient_groups", "PERTURBATIONS", "ROUNDING_GUARD"]
+__all__ = ["Numerics", "DecisionReport", "measure", "coefficient_groups", "PERTURBATIONS"]
 
 #: Perturbed designs the figures are measured over (seeds 0, 1, 2).
 PERTURBATIONS = 3
-
-#: A coefficient (or a format's exponent) closer to its rounding boundary than this many times its
-#: measured spread is refused: another machine could round it the other way.  The spread measured is
-#: the design's under ulp-perturbed plants, which on the shipped drive is what the BLAS kernels do
-#: to it too (0.047 against 0.048 LSB on the worst ZPETC coefficient); at 1 a design is refused where
-#: a kernel would as likely as not round it apart (the full-rate learning's coefficients, spread by
-#: 2 LSB), and not where that is merely possible (an identified drive's at 1.7).
-ROUNDING_GUARD = 1.0
-
 
 @dataclass(frozen=True)
 class DecisionReport:
@@ -109,13 +104,6 @@ class Numerics:
             raise DesignError(worst.field, f"{worst.what}: the value {worst.value:.12g} is {worst.margin:.3g} times its "
                               f"numerical error ({worst.error:.3g}) from the threshold {worst.threshold:.12g}, less than "
                               f"{MARGIN_FACTOR:g}: the design would differ between machines; change this setting")
-        rounding = self.closest_rounding
-        if rounding is not None and rounding.margin < ROUNDING_GUARD:
-            raise DesignError(rounding.field, f"{rounding.what}: {rounding.value:.14g} lies "
-                              f"{abs(rounding.value - rounding.threshold):.3g} LSB from {rounding.threshold:.14g} and "
-                              f"moves by {rounding.error:.3g} LSB when the plants move by {self.ulps} ulps (it must stay "
-                              f"{ROUNDING_GUARD:g} times that from it): the generated C could differ "
-                              "between machines (the design is too ill-conditioned here: see the README, \"Numerics\")")
 
     def as_json(self) -> dict:
         closest, rounding = self.closest, self.closest_rounding
