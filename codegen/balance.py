@@ -155,7 +155,7 @@ def _square_root_pass(a, b, c, ops, tol: float) -> tuple[np.ndarray, np.ndarray,
         raise ValueError("the model has no controllable and observable state")
     floor = float(np.finfo(float).eps) * _frobenius2(lc) * _frobenius2(lo) / s[0] ** 2
     keep = s > s[0] * max(tol, floor)
-    sr = s[keep] ** -0.5
+    sr = 1.0 / np.sqrt(s[keep])          # correctly rounded (a power goes through the C library's pow)
     return ops.matmul(lc, vt[keep].T) * sr, ops.matmul(sr[:, None] * u[:, keep].T, lo.T), s, floor
 
 

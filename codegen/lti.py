@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 import control as ct
+import mpmath as mp
 import numpy as np
 import scipy.linalg as sla
 import scipy.signal as ss
@@ -54,13 +55,30 @@ class Zpk:
             out = out / (x - pr)
         return out
 
+    def at_mp(self, x):
+        """:meth:`at` at one point in mpmath (``x`` an ``mp.mpc``, in the caller's precision): pure
+        Python arithmetic, the same digits on every machine (numpy's complex multiply uses FMA where
+        the CPU has it)."""
+        out = mp.mpc(self.gain)
+        for zr in self.zeros:
+            out *= x - mp.mpc(zr.real, zr.imag)
+        for pr in self.poles:
+            out /= x - mp.mpc(pr.real, pr.imag)
+        return out
+
     def response(self, w: np.ndarray) -> np.ndarray:
         """Frequency response at w (rad/s)."""
         w = np.asarray(w, dtype=float)
         return self.at(1j * w if self.dt is None else np.exp(1j * w * self.dt))
 
     def dc_gain(self) -> float:
-        return float(np.real(self.at(np.array([0.0 if self.dt is None else 1.0]))[0]))
+        return self.at_exact(0.0 if self.dt is None else 1.0).real
+
+    def at_exact(self, x: complex) -> complex:
+        """:meth:`at` at one point in 40 digits, rounded once (:meth:`at_mp`)."""
+        x = complex(x)
+        with mp.workdps(40):
+            return complex(self.at_mp(mp.mpc(x.real, x.imag)))
 
 
 def cancel_common(poles, zeros, tol: float) -> tuple[list[complex], list[complex]]:
@@ -406,6 +424,17 @@ class PoleResidue:
                 out = out + n[0] / (x - p.real)
             else:
                 out = out + (n[0] * x + n[1]) / ((x - p) * (x - np.conj(p)))
+        return out
+
+    def at_mp(self, x):
+        """:meth:`at` at one point in mpmath (as :meth:`Zpk.at_mp`)."""
+        out = mp.mpc(self.direct)
+        for p, n in zip(self.poles, self.numerators):
+            if p.imag == 0.0:
+                out += mp.mpf(float(n[0])) / (x - mp.mpf(p.real))
+            else:
+                pm = mp.mpc(p.real, p.imag)
+                out += (mp.mpf(float(n[0])) * x + mp.mpf(float(n[1]))) / ((x - pm) * (x - mp.conj(pm)))
         return out
 
     def response(self, w: np.ndarray) -> np.ndarray:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mpmath as mp
 import numpy as np
 import scipy.linalg as sla
 import scipy.signal as ss
@@ -111,7 +112,7 @@ def _log_w0(coefs: tuple[float, ...]) -> float:
     m = len(core) - 1
     if m <= 0:
         return 0.0
-    return (np.log(abs(core[-1])) - np.log(abs(core[0]))) / m
+    return (exact.log(abs(core[-1])) - exact.log(abs(core[0]))) / m
 
 
 def _scaled(coefs: tuple[float, ...], log_w0: float) -> tuple[np.ndarray, float]:
@@ -124,9 +125,9 @@ def _scaled(coefs: tuple[float, ...], log_w0: float) -> tuple[np.ndarray, float]
     n = len(c) - 1
     nz = c != 0.0
     logs = np.full(len(c), -np.inf)
-    logs[nz] = np.log(np.abs(c[nz])) + np.arange(n, -1, -1)[nz] * log_w0
+    logs[nz] = np.array([exact.log(abs(v)) for v in c[nz]]) + np.arange(n, -1, -1)[nz] * log_w0
     top = float(np.max(logs))
-    return np.sign(c) * np.exp(logs - top), top
+    return np.sign(c) * np.array([exact.exp(v) if v > -np.inf else 0.0 for v in logs - top]), top
 
 
 def _scaled_roots(coefs: tuple[float, ...]) -> tuple[np.ndarray, float]:
@@ -138,8 +139,8 @@ def _scaled_roots(coefs: tuple[float, ...]) -> tuple[np.ndarray, float]:
     core = c[: len(c) - nz]
     log_w0 = _log_w0(tuple(core))
     scaled, _ = _scaled(tuple(core), log_w0)
-    roots = exact.roots(scaled) * np.exp(log_w0) if len(core) > 1 else np.zeros(0)
-    return np.concatenate([np.asarray(roots, dtype=complex), np.zeros(nz, dtype=complex)]), float(np.exp(log_w0))
+    roots = exact.roots(scaled) * exact.exp(log_w0) if len(core) > 1 else np.zeros(0)
+    return np.concatenate([np.asarray(roots, dtype=complex), np.zeros(nz, dtype=complex)]), exact.exp(log_w0)
 
 
 def _pair_conjugates(roots: np.ndarray) -> np.ndarray:
@@ -262,14 +263,17 @@ def _modal_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tup
         if p.imag < 0:
             continue
         others = np.delete(poles, i)
-        r = gain * np.prod(p - zeros) / np.prod(p - others)
+        with mp.workdps(exact.DPS):    # 40 digits: numpy's complex products are CPU-dispatched (FMA)
+            pm = mp.mpc(p.real, p.imag)
+            r = complex(mp.mpf(float(gain)) * mp.fprod(pm - mp.mpc(z.real, z.imag) for z in zeros)
+                        / mp.fprod(pm - mp.mpc(o.real, o.imag) for o in others))
         if p.imag == 0.0:
             g = np.sqrt(abs(r.real)) or 1.0
             blocks.append(np.array([[p.real]]))
             bs.append(np.array([g]))
             cs.append(np.array([r.real / g]))
         else:
-            g = np.sqrt(2 * abs(r)) or 1.0
+            g = np.sqrt(2 * exact.cabs(r)) or 1.0
             blocks.append(np.array([[p.real, p.imag], [-p.imag, p.real]]))
             bs.append(np.array([g, 0.0]))
             cs.append(np.array([2 * r.real / g, 2 * r.imag / g]))

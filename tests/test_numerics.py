@@ -183,13 +183,17 @@ def test_the_same_config_gives_the_same_c_under_two_kernels(tmp_path, which):
     coefficient), so the same config gives the same C under two OpenBLAS kernels, as the PID baseline
     does (issue [1/4] item 3; ``make kernels`` runs every kernel on the shipped drive)."""
     import conftest
-    from codegen.numerics.kernels import _generate, _runs
+    from codegen.numerics.kernels import NUMPY_DISPATCH, _generate, _runs, _supported
     path = tmp_path / f"{which}.toml"
     path.write_text(conftest.full_rate_text() if which == "full_rate" else conftest.pid_text(), encoding="utf-8")
     kernels = [k for k in ("Prescott", "Sandybridge", "Haswell") if _runs(k)][:2]
     if len(kernels) < 2:
         pytest.skip(f"numpy runs on fewer than two OpenBLAS kernels here ({kernels})")
     got = [_generate(str(path), k, "1", tmp_path / k) for k in kernels]
+    if _supported(NUMPY_DISPATCH[0]):      # and numpy's dispatch reduced: its complex multiply without FMA
+        got.append(_generate(str(path), None, "1", tmp_path / "numpy", NUMPY_DISPATCH[0]))
+        kernels.append(f"numpy without {_supported(NUMPY_DISPATCH[0])}")
     for files, error in got:
         assert not error and set(files) == {"servo.c", "servo.h"}
-    assert got[0][0] == got[1][0], f"the {which} C differs between {kernels[0]} and {kernels[1]}"
+    for k, (files, _error) in zip(kernels[1:], got[1:]):
+        assert files == got[0][0], f"the {which} C differs between {kernels[0]} and {k}"

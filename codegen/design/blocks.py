@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Union
 
 import control as ct
+import mpmath as mp
 import numpy as np
 
 from ..lti import PoleResidue, Zpk, cancel_common, invariant_zeros, zpk_matching, zpk_ss
@@ -88,6 +89,9 @@ class Branch:
     def at(self, z: np.ndarray) -> np.ndarray:
         return self.part.at(np.asarray(z, dtype=complex))
 
+    def at_mp(self, z):
+        return self.part.at_mp(z)
+
     def ss(self, dt: float) -> ct.StateSpace:
         return part_ss(self.part)
 
@@ -111,6 +115,9 @@ class IntegratorChain:
         z = np.asarray(z, dtype=complex)
         return sum((r / (z - 1.0) ** m for m, r in enumerate(self.residues, start=1)),
                    np.zeros(z.shape, dtype=complex))
+
+    def at_mp(self, z):
+        return mp.fsum(mp.mpf(float(r)) / (z - 1) ** m for m, r in enumerate(self.residues, start=1))
 
     def ss(self, dt: float) -> ct.StateSpace:
         k = len(self.residues)
@@ -176,6 +183,16 @@ class DiscreteBlock:
 
     def response(self, w: np.ndarray) -> np.ndarray:
         return self.at(np.exp(1j * np.asarray(w, dtype=float) / self.fs_hz))
+
+    def response_exact(self, w: float) -> complex:
+        """:meth:`response` at one frequency in 40 digits, rounded once: what a design is tuned on
+        (the same on every machine; numpy's complex arithmetic and exp are not)."""
+        with mp.workdps(exact.DPS):
+            z = mp.exp(mp.mpc(0, float(w) / self.fs_hz))
+            out = mp.fsum(b.at_mp(z) for b in self.branches)
+            if self.prefilter:
+                out *= mp.fsum(mp.mpf(float(c)) * z ** -j for j, c in enumerate(self.prefilter))
+            return complex(out)
 
     def ss(self) -> ct.StateSpace:
         t = 1.0 / self.fs_hz

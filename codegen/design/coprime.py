@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 import control as ct
+import mpmath as mp
 import numpy as np
 
 from ..errors import DesignError
@@ -189,10 +190,15 @@ class Coprime:
         poles = np.array(self.feedback_poles, dtype=complex) if self.feedback_poles else np.linalg.eigvals(self.n.a)
         zeros = self.zeros_inside + (0j,) * (self.relative_degree + len(self.zeros_outside))
         shape = Zpk.of(zeros, poles, 1.0, self.n.dt)
-        probe = complex(np.exp(0.37j))
+        probe = exact.exp_complex(0.37j)
         x = exact.solve_complex(probe * np.eye(self.n.n) - self.n.a, self.n.b)
         n_at = complex((exact.matmul(self.n.c, x.real) + 1j * exact.matmul(self.n.c, x.imag))[0, 0]) + self.n.d[0, 0]
-        gain = (n_at / self.nr_at(np.array([probe]))[0]) / shape.at(np.array([probe]))[0]
+        with mp.workdps(exact.DPS):
+            x = 1 / mp.mpc(probe.real, probe.imag)
+            nr = mp.mpc(0)
+            for coef in self.nr[::-1]:          # Horner in 1 / z
+                nr = nr * x + mp.mpf(float(coef))
+            gain = complex(mp.mpc(n_at.real, n_at.imag) / nr / shape.at_mp(mp.mpc(probe.real, probe.imag)))
         return Zpk.of(zeros, poles, float(np.real(gain)), self.n.dt)
 
     def bezout_error(self, z: np.ndarray) -> float:

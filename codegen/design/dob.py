@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 
+import mpmath as mp
 import numpy as np
 
 from ..lti import Zpk, exact_pole_residue, zpk_ss
@@ -79,14 +80,17 @@ def _taylor_at_one(g: Zpk, count: int) -> list[float]:
     sums of the roots, which are accurate: solving with ``I - A`` of a realisation was not (the
     poles within 0.013 of z = 1 of the DOB term put its residues 1e-10 off).
     """
-    u_z = 1.0 / (1.0 - g.z)
-    u_p = 1.0 / (1.0 - g.p)
-    s = [0.0] + [((-1.0) ** (n + 1) / n) * complex(np.sum(u_z ** n) - np.sum(u_p ** n)) for n in range(1, count)]
-    e = [1.0 + 0j]
-    for n in range(1, count):
-        e.append(sum(j * s[j] * e[n - j] for j in range(1, n + 1)) / n)
-    g1 = g.dc_gain()
-    return [float(np.real(g1 * v)) for v in e]
+    # in 40 digits (codegen.numerics.exact): numpy's complex powers and sums are CPU-dispatched
+    with mp.workdps(exact.DPS):
+        u_z = [1 / (1 - mp.mpc(r.real, r.imag)) for r in g.z]
+        u_p = [1 / (1 - mp.mpc(r.real, r.imag)) for r in g.p]
+        s = [mp.mpc(0)] + [mp.mpf((-1) ** (n + 1)) / n * (mp.fsum(u ** n for u in u_z) - mp.fsum(u ** n for u in u_p))
+                           for n in range(1, count)]
+        e = [mp.mpc(1)]
+        for n in range(1, count):
+            e.append(mp.fsum(j * s[j] * e[n - j] for j in range(1, n + 1)) / n)
+        g1 = g.at_mp(mp.mpc(1))
+        return [float((g1 * v).real) for v in e]
 
 
 def split_integrators(h0: Zpk, k: int) -> tuple[tuple[float, ...], Zpk]:

@@ -66,7 +66,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError, DesignError
-from ..numerics import decide
+from ..numerics import decide, exact
 from ..spec import ZpetcMethod, ZpetcSpec
 from .zpetc import PathInverse
 
@@ -141,11 +141,11 @@ def herrmann_taps(k: int, l: int) -> np.ndarray:
     out = np.zeros(1)
     bl = np.array([1.0])
     for _ in range(l):
-        bl = np.convolve(bl, b)
+        bl = exact.polymul(bl, b)
     xk = np.array([1.0])
     for i in range(k):
-        out = _centered_add(out, math.comb(l - 1 + i, i) * np.convolve(bl, xk))
-        xk = np.convolve(xk, x)
+        out = _centered_add(out, math.comb(l - 1 + i, i) * exact.polymul(bl, xk))
+        xk = exact.polymul(xk, x)
     return (out + out[::-1]) / 2   # exactly symmetric: zero phase to the last bit
 
 
@@ -206,7 +206,7 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
     lqi = herrmann_order(INCREMENT_FLATNESS, spec.memory_cutoff_hz, fs)
     q, qi = herrmann_taps(Q_FLATNESS, lq), herrmann_taps(INCREMENT_FLATNESS, lqi)
     k = spec.learning_gain
-    prefilter = np.convolve(q, qi)
+    prefilter = exact.polymul(q, qi)
     prefilter = (prefilter + prefilter[::-1]) / 2     # exactly symmetric, as the taps it is made of
     memories = []
     for inv in (vcm, pzt):

@@ -108,7 +108,7 @@ def path_response_exact(path: Path, delay: int, w: float) -> complex:
     """:func:`path_response` at one frequency, machine-independent (a design is tuned on it)."""
     from ..numerics import exact
     block, plant = path
-    return complex(block.response(np.array([w]))[0]) * plant.dresponse_exact(w) * \
+    return block.response_exact(w) * plant.dresponse_exact(w) * \
         exact.exp_complex(-1j * w * delay / plant.fs_hz)
 
 

@@ -87,18 +87,19 @@ def _params_for(value: complex, wc: float, loop: PidLoopSpec, field: str) -> Pid
     beta = loop.integrator_ratio
     wi = wc / beta if beta else 0.0
     pi_at = 1.0 - 1j * (wi / wc)
-    lead = math.degrees(math.remainder(np.angle(value) - np.angle(pi_at), 2 * math.pi))
+    lead = math.degrees(math.remainder(exact.atan2(value.imag, value.real) - exact.atan2(pi_at.imag, pi_at.real),
+                                       2 * math.pi))
     if not decide(f"{field}: lead/lag angle against max_phase_deg", field.rsplit(".", 1)[0] + ".max_phase_deg",
                   abs(lead), loop.max_phase_deg, scale=180.0, above=False):
         raise DesignError(field, f"reaching {loop.phase_margin_deg:g} deg of phase margin at "
                           f"{loop.crossover_hz:g} Hz needs {lead:+.1f} deg from the lead/lag network, "
                           f"beyond max_phase_deg = {loop.max_phase_deg:g}; move the crossover or "
                           "lower the phase margin")
-    s = math.sin(math.radians(lead))
+    s = exact.sin(math.radians(lead))
     a = (1.0 + s) / (1.0 - s)
     wz, wp = wc / math.sqrt(a), wc * math.sqrt(a)
     lead_at = (1 + 1j * wc / wz) / (1 + 1j * wc / wp)
-    gain = abs(value) / abs(pi_at * lead_at)
+    gain = exact.cabs(value) / exact.cabs(pi_at * lead_at)
     return PidParameters(gain=gain, wi=wi, wz=wz, wp=wp, lead_deg=lead)
 
 
@@ -134,7 +135,7 @@ def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: i
     w = np.array([wc])
     fs = plant.fs_hz
     h = plant.dresponse_exact(wc) * exact.exp_complex(-1j * wc * delay / fs)
-    target = np.exp(1j * math.radians(-180.0 + loop.phase_margin_deg))
+    target = exact.exp_complex(1j * math.radians(-180.0 + loop.phase_margin_deg))
     if other is not None:
         target = target - other(w)[0]
     required = target / h
@@ -142,9 +143,9 @@ def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: i
     for _ in range(60):
         params = _params_for(guess, wc, loop, field)
         block = pid_block(f"{actuator}_pid", actuator, params, loop, clamp)
-        got = discretize_block(block, fs).response(w)[0]
+        got = discretize_block(block, fs).response_exact(wc)
         ratio = required / got
-        if abs(ratio - 1.0) < 1e-12:
+        if exact.cabs(ratio - 1.0) < 1e-12:
             return block
         guess = guess * ratio
     raise DesignError(field, f"the {loop.discretization.value} discretisation does not converge to the "

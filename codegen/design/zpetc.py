@@ -262,7 +262,7 @@ def _zpk(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, dc: float, 
     # in 40 digits (codegen.numerics.exact): these roots are the inverse's sections
     zeros = exact.eigvals(a - np.outer(b[:, 0], c[0]) / d[0, 0]) if biproper else invariant_zeros(a, b, c, d)
     poles = exact.eigvals(a)
-    shape = Zpk.of(zeros, poles, 1.0, dt).at(np.array([1.0]))[0]
+    shape = Zpk.of(zeros, poles, 1.0, dt).at_exact(1.0)
     return Zpk.of(zeros, poles, float(np.real(dc / shape)), dt)
 
 
@@ -368,11 +368,11 @@ def invert_path(actuator: str, loop: PathLoop, spec: ZpetcSpec, dc_zeros_allowed
                 raise DesignError("controller.zpetc.method", f"the {actuator} path has a zero on the unit circle "
                                   f"({x.real:.6g}{x.imag:+.6g}j): ZMETC would put a pole there; use zpetc")
             (mirrored if abs(x) > 1 else kept).append(x)
-        c_zeros, c_poles, preview = poles, acc + [1 / np.conj(x) for x in mirrored] + [0j] * (d + len(kept)), d
+        c_zeros, c_poles, preview = poles, acc + [1 / complex(x).conjugate() for x in mirrored] + [0j] * (d + len(kept)), d
     # All three have G' C z^P = 1 at DC (Eq. 21): the gain is that, from G''s DC gain, which the
     # state space gives accurately (the model's zpk gain carries the error of a zero near infinity:
     # the VCM model's u = -4936, 1e-11 relative, from its small direct term).
-    gain = 1.0 / (g.dc_gain() * np.real(Zpk.of(c_zeros, c_poles, 1.0, g.dt).at(np.array([1.0]))[0]))
+    gain = 1.0 / (g.dc_gain() * Zpk.of(c_zeros, c_poles, 1.0, g.dt).at_exact(1.0).real)
     causal = Zpk.of(c_zeros, c_poles, gain, g.dt)
     return PathInverse(actuator=actuator, method=spec.method, closed_loop=loop, dc_zeros=dc,
                        acceptable=tuple(acc), unacceptable=tuple(bad), causal=causal, preview=preview,

@@ -29,7 +29,8 @@ import mpmath as mp
 import numpy as np
 
 __all__ = ["matmul", "solve", "inv", "solve_complex", "lyap_discrete", "eigh", "sqrt_psd", "svd", "eigvals",
-           "roots", "siso_zeros", "expm", "exp_complex", "power_of_two_scaling", "polymul", "poly", "DPS"]
+           "roots", "siso_zeros", "expm", "exp_complex", "exp", "log", "sin", "atan2", "cabs", "power_of_two_scaling",
+           "polymul", "poly", "DPS"]
 
 #: Digits of the extended-precision steps (eigenvalues, roots, matrix exponentials).
 DPS = 40
@@ -310,3 +311,33 @@ def exp_complex(x: complex) -> complex:
     """``e^x`` in 40 digits, rounded (numpy's exp is vectorised differently on different CPUs)."""
     with mp.workdps(DPS):
         return complex(mp.exp(mp.mpc(complex(x).real, complex(x).imag)))
+
+
+# Scalar functions: the C library's exp, log, sin, atan2 and hypot are not correctly rounded, and
+# glibc picks an FMA variant of them where the CPU has FMA; these are computed in 40 digits and
+# rounded, so they are the same everywhere.
+def exp(x: float) -> float:
+    with mp.workdps(DPS):
+        return float(mp.exp(mp.mpf(float(x))))
+
+
+def log(x: float) -> float:
+    with mp.workdps(DPS):
+        return float(mp.log(mp.mpf(float(x))))
+
+
+def sin(x: float) -> float:
+    with mp.workdps(DPS):
+        return float(mp.sin(mp.mpf(float(x))))
+
+
+def atan2(y: float, x: float) -> float:
+    with mp.workdps(DPS):
+        return float(mp.atan2(mp.mpf(float(y)), mp.mpf(float(x))))
+
+
+def cabs(z: complex) -> float:
+    """``|z|`` (Python's abs of a complex calls the C library's hypot)."""
+    z = complex(z)
+    with mp.workdps(DPS):
+        return float(mp.sqrt(mp.mpf(z.real) ** 2 + mp.mpf(z.imag) ** 2))

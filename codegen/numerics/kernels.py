@@ -2,7 +2,9 @@
 
 A BLAS kernel changes only the order of floating-point operations, so a
 different CPU is reproduced on one machine by choosing OpenBLAS's kernel
-(``OPENBLAS_CORETYPE``) and its thread count (``OPENBLAS_NUM_THREADS``).  Each
+(``OPENBLAS_CORETYPE``) and its thread count (``OPENBLAS_NUM_THREADS``), and
+numpy's own dispatch reduced to a CPU without AVX2 and FMA
+(``NPY_DISABLE_CPU_FEATURES``: numpy's complex arithmetic fuses with FMA there).  Each
 combination generates the drive's C in a fresh process; every result must equal
 the reference (``firmware/generated/`` for the shipped drive, else the first
 kernel's) byte for byte.  A kernel the CPU cannot run (SkylakeX without
@@ -31,6 +33,11 @@ KERNELS = ("Prescott", "Nehalem", "Sandybridge", "Haswell", "Zen", "SkylakeX")
 #: ``OPENBLAS_NUM_THREADS``: one, and unset (OpenBLAS's own choice: the machine's cores).
 THREADS = ("1", None)
 
+#: numpy's own CPU dispatch, reduced as on a CPU without AVX2 and FMA (``NPY_DISABLE_CPU_FEATURES``):
+#: numpy's complex multiply, powers and transcendental functions take other code paths (its AVX2
+#: complex multiply fuses with FMA), which BLAS kernels do not reproduce.  Run with the default kernel.
+NUMPY_DISPATCH = ("X86_V3 X86_V4 AVX2 FMA3 AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR",)
+
 _PROBE = "import numpy as np; a = np.arange(256.0).reshape(16, 16); print(float((a @ a).sum()))"
 
 _GENERATE = """
@@ -43,12 +50,24 @@ for name, text in sorted(b.files.items()):
 """
 
 
-def _env(kernel: str, threads: str | None) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("OPENBLAS_")}
-    env["OPENBLAS_CORETYPE"] = kernel
+def _env(kernel: str | None, threads: str | None, disabled: str | None = None) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("OPENBLAS_", "NPY_"))}
+    if kernel is not None:
+        env["OPENBLAS_CORETYPE"] = kernel
     if threads is not None:
         env["OPENBLAS_NUM_THREADS"] = threads
+    if disabled is not None:
+        env["NPY_DISABLE_CPU_FEATURES"] = _supported(disabled)
     return env
+
+
+def _supported(features: str) -> str:
+    """The features of ``features`` that numpy dispatches to here (it refuses to disable others)."""
+    try:                            # numpy 2 (its features grouped: X86_V3 ...), numpy 1 (AVX2, FMA3 ...)
+        from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    except ImportError:
+        from numpy.core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+    return " ".join(f for f in features.split() if f in __cpu_dispatch__ and __cpu_features__.get(f))
 
 
 def _runs(kernel: str) -> bool:
@@ -57,9 +76,10 @@ def _runs(kernel: str) -> bool:
     return proc.returncode == 0
 
 
-def _generate(config: str, kernel: str, threads: str | None, out: Path) -> tuple[dict[str, bytes], str]:
+def _generate(config: str, kernel: str | None, threads: str | None, out: Path,
+              disabled: str | None = None) -> tuple[dict[str, bytes], str]:
     out.mkdir(parents=True)
-    proc = subprocess.run([sys.executable, "-c", _GENERATE, config, str(out)], env=_env(kernel, threads),
+    proc = subprocess.run([sys.executable, "-c", _GENERATE, config, str(out)], env=_env(kernel, threads, disabled),
                           capture_output=True, text=True)
     if proc.returncode != 0:
         return {}, (proc.stderr.strip().splitlines() or ["failed"])[-1]
@@ -94,14 +114,21 @@ def main(argv: list[str] | None = None) -> int:
             kernels.append(k)
         else:
             print(f"  {k:12s} skipped: numpy does not run on this kernel here (the CPU lacks its instructions)")
-    cases = [(k, t) for k in kernels for t in THREADS]
+    cases: list[tuple[str | None, str | None, str | None]] = [(k, t, None) for k in kernels for t in THREADS]
+    for disabled in NUMPY_DISPATCH:
+        if _supported(disabled):
+            cases.append((None, "1", disabled))
+        else:
+            print("  numpy dispatch skipped: this CPU has none of the features to disable")
     with tempfile.TemporaryDirectory(prefix="servogen-kernels-") as tmp:
         with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
             results = list(pool.map(lambda case: _generate(config, case[0], case[1],
-                                                           Path(tmp) / f"{case[0]}-{case[1] or 'auto'}"), cases))
+                                                           Path(tmp) / f"{case[0]}-{case[1] or 'auto'}-{bool(case[2])}",
+                                                           case[2]), cases))
     failed = False
-    for (kernel, threads), (files, error) in zip(cases, results):
-        label = f"{kernel:12s} threads {threads or 'auto':4s}"
+    for (kernel, threads, disabled), (files, error) in zip(cases, results):
+        label = (f"{kernel:12s} threads {threads or 'auto':4s}" if disabled is None else
+                 f"numpy without {_supported(disabled)}")
         if error:
             print(f"  {label} FAILED to generate: {error}")
             failed = True
@@ -111,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
         differing = sorted(name for name in set(reference) | set(files) if reference.get(name) != files.get(name))
         print(f"  {label} {'identical' if not differing else 'DIFFERS in ' + ', '.join(differing)}")
         failed |= bool(differing)
-    print(f"servogen kernels: {config}: {len(cases)} generations on {len(kernels)} kernels, "
+    print(f"servogen kernels: {config}: {len(cases)} generations on {len(kernels)} kernels and numpy's reduced "
+          "dispatch, "
           f"{'FAIL: the generated C depends on the BLAS kernel' if failed else 'all byte-identical'}")
     return 1 if failed else 0
 
