@@ -144,7 +144,8 @@ class Balanced:
                 self.d + ops.matmul(c2, x2b))
 
 
-def _square_root_pass(a, b, c, ops, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def _square_root_pass(a, b, c, ops, tol: float,
+                      floor_factor: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """One square-root balancing keeping the singular values above ``tol`` (relative to the
     largest): ``(T, Ti)``, every singular value, and the Gramians' resolution floor
     ``eps ||Wc|| ||Wo|| / sigma_1^2`` (Frobenius norms; below it the singular values are rounding)."""
@@ -154,12 +155,12 @@ def _square_root_pass(a, b, c, ops, tol: float) -> tuple[np.ndarray, np.ndarray,
     if s[0] <= 0.0:
         raise ValueError("the model has no controllable and observable state")
     floor = float(np.finfo(float).eps) * _frobenius2(lc) * _frobenius2(lo) / s[0] ** 2
-    keep = s > s[0] * max(tol, floor)
+    keep = s > s[0] * max(tol, floor_factor * floor)
     sr = 1.0 / np.sqrt(s[keep])          # correctly rounded (a power goes through the C library's pow)
     return ops.matmul(lc, vt[keep].T) * sr, ops.matmul(sr[:, None] * u[:, keep].T, lo.T), s, floor
 
 
-def balance(a, b, c, d, discrete: bool, keep_above: float = MINIMAL_TOL) -> Balanced:
+def balance(a, b, c, d, discrete: bool, keep_above: float = MINIMAL_TOL, floor_factor: float = 1.0) -> Balanced:
     """The balanced realisation of a stable (A, B, C, D), its states with Hankel singular values
     below ``keep_above`` of the largest truncated (by default its uncontrollable and unobservable
     ones, to rounding): two square-root passes (module doc).  Discrete time runs on
@@ -168,7 +169,9 @@ def balance(a, b, c, d, discrete: bool, keep_above: float = MINIMAL_TOL) -> Bala
 
     A ``keep_above`` well above rounding (the ZPETC's ``RESOLVED``) makes the result independent
     of the rounding: every state kept is resolved, and which are kept is a decision with margin
-    (recorded for the two singular values around the cut).
+    (recorded for the two singular values around the cut).  ``floor_factor`` raises the cut to that
+    many times the Gramians' resolution floor where that is higher (the whole-loop inverse: the
+    floor of the full-rate loops, 4e-11 to 9e-11, lies above the 1e-10 that suits the lifted ones).
 
     Raises
     ------
@@ -189,18 +192,20 @@ def balance(a, b, c, d, discrete: bool, keep_above: float = MINIMAL_TOL) -> Bala
     a, b, c = a * scale[None, :] / scale[:, None], b / scale[:, None], c * scale[None, :]
     # Pass 1: states below what these Gramians resolve are dropped (their singular values, and
     # so their balanced coordinates, are rounding: kept, they can even come out unstable).
-    t, ti, s1, floor = _square_root_pass(a, b, c, ops, keep_above)
+    t, ti, s1, floor = _square_root_pass(a, b, c, ops, keep_above, floor_factor)
+    cut = max(keep_above, floor_factor * floor)
     if keep_above > MINIMAL_TOL:
         from .numerics import decide
         rel = s1 / s1[0]
-        kept = int(np.sum(rel > max(keep_above, floor)))
+        kept = int(np.sum(rel > cut))
+        against = f"{keep_above:g}" if floor_factor == 1.0 else f"max({keep_above:g}, {floor_factor:g} x the floor)"
         for i in (kept - 1, kept):
             if 0 <= i < len(rel):
                 decide(f"balanced truncation: Hankel singular value {i + 1}, relative to the largest, against "
-                       f"{keep_above:g}", "controller.zpetc", float(rel[i]), keep_above, scale=1.0)
+                       f"{against}", "controller.zpetc", float(rel[i]), cut, scale=1.0)
     a, b, c = ops.matmul(ops.matmul(ti, a), t), ops.matmul(ti, b), ops.matmul(c, t)
     t, ti, s, _floor = _square_root_pass(a, b, c, ops, MINIMAL_TOL)
     keep = s > s[0] * MINIMAL_TOL
-    dropped = [v for v in s1 / s1[0] if v <= max(keep_above, floor)] + [v for v in s[~keep] / s[0]]
+    dropped = [v for v in s1 / s1[0] if v <= cut] + [v for v in s[~keep] / s[0]]
     return Balanced(ops.matmul(ops.matmul(ti, a), t), ops.matmul(ti, b), ops.matmul(c, t), d, s[keep], discrete,
                     states_in=n, dropped_max=float(max(dropped, default=0.0)))

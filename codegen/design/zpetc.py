@@ -93,14 +93,17 @@ DIRECT_TERM_TOL = 1e-9
 #: keeps only the states above ``codegen.balance.RESOLVED`` (1e-6), which double precision resolves.
 ORDER_FLOOR = RESOLVED
 
-#: The "full loop" (model order 0) keeps every state down to this fraction of the largest Hankel
-#: singular value: the loop to within 2 sum(sigma) of the rest (6e-11 of the peak on the shipped
-#: drive), and above the Gramians' resolution floor (2e-12 to 9e-11 of the largest on the shipped
-#: and full-rate loops), so that which states are kept is a decision with margin (the nearest
-#: singular values, 1.3e-10 and 5.1e-11, are 2.2e3 and 3.5e3 times the floor of 64 ulps from it).
-#: A cut at ``RESOLVED`` would move the inverse's zeros (two spurious unacceptable zeros on the
-#: shipped VCM path); one at 1e-9 leaves the PZT path's inverse 1.4e-9 of its peak from zero phase.
+#: The "full loop" (model order 0) keeps every state whose Hankel singular value is above
+#: ``FULL_FLOOR`` of the largest and ``FULL_FLOOR_FACTOR`` times the Gramians' resolution floor
+#: (``eps ||Wc|| ||Wo|| / sigma_1^2``: 2.5e-12 and 3.9e-12 on the shipped drive's lifted loops,
+#: 9.1e-11 and 4.1e-11 on its 54 kHz loops).  Below that the singular values are not resolved (the
+#: full-rate PZT loop's 22nd, 8.8e-11, moved from 5.1e-11 with a change of the design's last digits),
+#: so which states are kept would not be a decision with margin.  The cuts fall between 1.65e-8 and
+#: 1.5e-10 (VCM) and 7.7e-10 and 4.0e-11 (PZT) lifted, 6.1e-8 and 1.7e-9, 5.9e-8 and 9.8e-10 at
+#: 54 kHz.  A cut at ``RESOLVED`` would move the inverse's zeros (two spurious unacceptable zeros on
+#: the shipped VCM path); one at 1e-9 leaves the lifted PZT inverse 1.4e-9 of its peak off zero phase.
 FULL_FLOOR = 1e-10
+FULL_FLOOR_FACTOR = 100.0
 
 
 @dataclass(frozen=True)
@@ -276,7 +279,8 @@ def _model(g: Ss, order: int, field: str, what: str) -> tuple[Zpk, dict | None, 
     rounding): both cuts are decisions with margin, recorded by :func:`codegen.balance.balance`.
     """
     whole = not order or order >= g.n
-    bal = balance(g.a, g.b, g.c, g.d, discrete=True, keep_above=FULL_FLOOR if whole else RESOLVED)
+    bal = (balance(g.a, g.b, g.c, g.d, discrete=True, keep_above=FULL_FLOOR, floor_factor=FULL_FLOOR_FACTOR)
+           if whole else balance(g.a, g.b, g.c, g.d, discrete=True, keep_above=RESOLVED))
     dc = g.dc_gain()
     if whole:
         return _zpk(bal.a, bal.b, bal.c, bal.d, dc, g.dt, what), None, bal
