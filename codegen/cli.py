@@ -19,7 +19,7 @@ from .errors import ConfigError, ServogenError
 from .harness.build import build_harness, default_cache_dir
 from .output import commit_files, json_text, staged_dir, write_json
 from .numerics.sensitivity import Numerics
-from .pipeline import Build, build, numerics
+from .pipeline import Build, checked_build
 from .report import design_json
 from .resources import runtime_dir
 
@@ -106,8 +106,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _load(path: str | None) -> tuple[Build, Numerics]:
     """Build the drive and measure its numerics; refuse it (exit 2) where a decision could flip."""
-    b = build(config.load(path))
-    measured = numerics(b)
+    b, measured = checked_build(config.load(path))
     measured.check()
     return b, measured
 

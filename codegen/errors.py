@@ -9,8 +9,13 @@ from __future__ import annotations
 __all__ = ["ServogenError", "ConfigError", "DesignError", "RealizationError", "ToolchainError",
            "NO_VALUE"]
 
+class _NoValue:
+    def __reduce__(self):     # pickled by name: still ``NO_VALUE`` in another process
+        return "NO_VALUE"
+
+
 #: Pass as ``value`` when the message should name only the field.
-NO_VALUE = object()
+NO_VALUE = _NoValue()
 
 
 class ServogenError(Exception):
@@ -37,13 +42,20 @@ class ConfigError(ServogenError):
         shown = "" if value is NO_VALUE else f" = {_short(value)}"
         super().__init__(f"{field}{shown}: {reason}")
 
+    def __reduce__(self):    # picklable, so that a worker process can raise it (pipeline.checked_build)
+        return (type(self), (self.field, self.value, self.reason))
+
 
 class DesignError(ServogenError):
     """The design targets cannot be met; names the config field behind it."""
 
     def __init__(self, field: str, reason: str):
         self.field = field
+        self.reason = reason
         super().__init__(f"{field}: {reason}")
+
+    def __reduce__(self):
+        return (type(self), (self.field, self.reason))
 
 
 class RealizationError(ServogenError):

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.signal as ss
 
-__all__ = ["Zpk", "Ss", "PoleResidue", "pole_residue_of_ss", "exact_pole_residue", "zpk_ss", "integrator_ss", "sections_of",
+__all__ = ["ss_response", "Zpk", "Ss", "PoleResidue", "pole_residue_of_ss", "exact_pole_residue", "zpk_ss", "integrator_ss", "sections_of",
            "section_groups", "match_roots", "pencil_zeros", "invariant_zeros", "cancel_common", "zpk_matching"]
 
 
@@ -343,6 +343,50 @@ def invariant_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) 
     return pencil_zeros(a, b / sb, c / sc, d / (sb * sc)).astype(complex)
 
 
+def ss_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, points: np.ndarray,
+                chunk: int = 2048) -> np.ndarray:
+    """``C (x I - A)^-1 B + D`` of a SISO state space at complex points ``x``: A reduced once to
+    upper Hessenberg form ``H = Q' A Q`` (LAPACK), then every ``(x I - H) y = Q' B`` solved by
+    Gaussian elimination with partial pivoting (the only candidate a row below), vectorised over
+    the points: O(n^2) a point instead of a dense solve's O(n^3), and as backward stable.  For
+    responses that are checked or reported; the coefficient path has its own
+    (:mod:`codegen.numerics.exact`)."""
+    pts = np.atleast_1d(np.asarray(points, dtype=complex))
+    n = a.shape[0]
+    d0 = complex(np.asarray(d).reshape(-1)[0])
+    if n == 0:
+        return np.full(pts.shape, d0, dtype=complex)
+    # a diagonal (power-of-two) balancing first: an orthogonal reduction of a matrix whose states
+    # differ in size by decades would lose the small ones (the coprime factors' Bezout check went
+    # from 6e-15 to 1.5e-11 without it)
+    ab, (scale, _perm) = sla.matrix_balance(np.asarray(a, dtype=float), permute=False, separate=True)
+    h, q = sla.hessenberg(ab, calc_q=True)
+    bh = q.T @ (np.asarray(b, dtype=float).reshape(n) / scale)
+    ch = (np.asarray(c, dtype=float).reshape(n) * scale) @ q
+    out = np.empty(pts.shape, dtype=complex)
+    for lo in range(0, len(pts), chunk):
+        x = pts[lo:lo + chunk]
+        # rows of the augmented system [x I - H | Q'B], the points along the last (contiguous) axis
+        u = np.empty((n, n + 1, len(x)), dtype=complex)
+        u[:, :n, :] = -h[:, :, None]
+        u[np.arange(n), np.arange(n), :] += x[None, :]
+        u[:, n, :] = bh[:, None]
+        for k in range(n - 1):
+            swap = np.abs(u[k + 1, k]) > np.abs(u[k, k])
+            if np.any(swap):
+                top = np.where(swap, u[k + 1, k:], u[k, k:])
+                u[k + 1, k:] = np.where(swap, u[k, k:], u[k + 1, k:])
+                u[k, k:] = top
+            piv = u[k, k]
+            ratio = np.divide(u[k + 1, k], piv, out=np.zeros(len(x), dtype=complex), where=piv != 0)
+            u[k + 1, k:] -= ratio[None, :] * u[k, k:]
+        y = np.empty((n, len(x)), dtype=complex)
+        for k in range(n - 1, -1, -1):
+            y[k] = (u[k, n] - np.einsum("ij,ij->j", u[k, k + 1:n], y[k + 1:])) / u[k, k]
+        out[lo:lo + chunk] = ch @ y + d0
+    return out
+
+
 @dataclass(frozen=True)
 class Ss:
     """A discrete SISO state space (a, b, c, d) with sample time dt."""
@@ -358,12 +402,7 @@ class Ss:
         return self.a.shape[0]
 
     def at(self, z: np.ndarray) -> np.ndarray:
-        z = np.atleast_1d(np.asarray(z, dtype=complex))
-        if self.n == 0:
-            return np.full(z.shape, self.d[0, 0], dtype=complex)
-        mats = z[:, None, None] * np.eye(self.n)[None] - self.a[None]
-        x = np.linalg.solve(mats, np.broadcast_to(self.b, (len(z), self.n, 1)).astype(complex))
-        return (self.c @ x)[:, 0, 0] + self.d[0, 0]
+        return ss_response(self.a, self.b, self.c, self.d, z)
 
     def response(self, w: np.ndarray) -> np.ndarray:
         return self.at(np.exp(1j * np.asarray(w, dtype=float) * self.dt))

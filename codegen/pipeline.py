@@ -6,7 +6,9 @@
     realize            Design         -> Network              (float ops, normalised units)
     quantize           Network        -> FixedNetwork         (Q formats, integer coefficients, proof)
     numerics           Build          -> Numerics             (the design redone on ulp-perturbed plants:
-                                                               coefficient sensitivity, decision margins)
+                                                               coefficient sensitivity, decision margins;
+                                                               ``checked_build`` runs those designs in
+                                                               worker processes beside the nominal one)
     lower              FixedNetwork   -> IsrProgram           (the one description of the ISR)
     render             IsrProgram     -> {<prefix>.h, <prefix>.c}
     build_harness      C files        -> compiled closed loop (cffi)
@@ -14,8 +16,14 @@
 """
 from __future__ import annotations
 
+import multiprocessing
+import os
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Iterator
+
+from threadpoolctl import threadpool_limits
 
 from .design import design
 from .design.model import Design
@@ -23,12 +31,12 @@ from .fixedpoint.network import Network, realize
 from .fixedpoint.quantize import FixedNetwork, quantize
 from .lower import IsrProgram, lower
 from .numerics import DecisionLog, recording
-from .numerics.sensitivity import Numerics, measure
+from .numerics.sensitivity import Numerics, measure, perturbed_drives
 from .plant import ConditionedPlant, condition
 from .render import render
 from .spec import ACTUATORS, DriveSpec, PerActuator
 
-__all__ = ["Build", "build", "numerics"]
+__all__ = ["Build", "build", "numerics", "checked_build"]
 
 
 @dataclass(frozen=True)
@@ -68,9 +76,47 @@ def build(drive: DriveSpec) -> Build:
                  program=program, files=files, seconds={"design": t1 - t0, "generate": t2 - t1}, decisions=log)
 
 
+def _redo(drive: DriveSpec) -> tuple[Network, DecisionLog]:
+    """A perturbed design, as the numerics stage needs it: its network and its decisions."""
+    _plants, _design, network, _fixed, log = _designed(drive)
+    return network, log
+
+
 def numerics(b: Build) -> Numerics:
-    """The numerics stage (:mod:`codegen.numerics.sensitivity`) of a build."""
-    def redo(perturbed: DriveSpec):
-        _plants, _design, network, _fixed, log = _designed(perturbed)
-        return network, log
-    return measure(b.drive, b.network, b.decisions, redo)
+    """The numerics stage (:mod:`codegen.numerics.sensitivity`) of a build, in this process."""
+    return measure(b.network, b.decisions, [_redo(d) for d in perturbed_drives(b.drive)])
+
+
+@contextmanager
+def _workers(count: int) -> Iterator[multiprocessing.pool.Pool | None]:
+    """``count`` forked worker processes, or None where forking is not possible or not worth it
+    (one core, a daemon process such as a sweep's worker, a platform without fork)."""
+    if (count < 1 or (os.cpu_count() or 1) < 2 or multiprocessing.current_process().daemon
+            or "fork" not in multiprocessing.get_all_start_methods()):
+        yield None
+        return
+    pool = multiprocessing.get_context("fork").Pool(count, initializer=_one_blas_thread)
+    try:
+        yield pool
+    finally:
+        pool.terminate()     # an error in the nominal design does not wait for the others
+        pool.join()
+
+
+def _one_blas_thread() -> None:
+    """A worker's BLAS runs one thread: the matrices are small, and spinning BLAS threads of four
+    processes on two cores made the stage 1.4x slower.  (The nominal design keeps the caller's
+    setting, which ``make kernels`` varies.)"""
+    threadpool_limits(limits=1)
+
+
+def checked_build(drive: DriveSpec) -> tuple[Build, Numerics]:
+    """:func:`build` and its :func:`numerics`, the perturbed designs run in worker processes while
+    the nominal one runs here: the same computations, so the same figures, in about half the time
+    on two cores."""
+    perturbed = perturbed_drives(drive)
+    with _workers(len(perturbed)) as pool:
+        pending = pool.map_async(_redo, perturbed, chunksize=1) if pool is not None else None
+        b = build(drive)
+        runs = pending.get() if pending is not None else [_redo(d) for d in perturbed]
+    return b, measure(b.network, b.decisions, runs)

@@ -31,7 +31,7 @@ import scipy.signal as ss
 
 from .errors import DesignError
 from .numerics import decide, exact
-from .lti import invariant_zeros
+from .lti import invariant_zeros, ss_response
 from .spec import ModalModel, PlantModel, PlantSpec, SsModel, TfModel, ZpkModel
 
 __all__ = ["ConditionedPlant", "condition", "model_poles_zeros", "model_response", "ss_zeros"]
@@ -203,11 +203,7 @@ def _given_ss(model: ModalModel | SsModel) -> tuple[np.ndarray, ...]:
 # --------------------------------------------------------------------------- responses
 def _ss_response(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
                  points: np.ndarray) -> np.ndarray:
-    n = a.shape[0]
-    pts = np.atleast_1d(points)
-    mats = pts[:, None, None] * np.eye(n)[None] - a[None]
-    x = np.linalg.solve(mats, np.broadcast_to(b, (len(pts), n, 1)).astype(complex))
-    return (c @ x)[:, 0, 0] + d[0, 0]
+    return ss_response(a, b, c, d, points)
 
 
 def model_response(model: PlantModel, w: np.ndarray) -> np.ndarray:
@@ -305,7 +301,7 @@ def _balanced_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> 
     return ti @ a @ t, ti @ b, c @ t, d
 
 
-def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
+def condition(spec: PlantSpec, fs_hz: float, exact_zoh: bool = True) -> ConditionedPlant:
     """Build the well-conditioned realisation and ZOH reference of one plant.
 
     Parameters
@@ -314,6 +310,9 @@ def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
         Validated model (stable, proper, real).
     fs_hz : float
         Sample rate of the drive.
+    exact_zoh : bool
+        The ZOH in 40 digits (the default: every plant a coefficient is designed on), or by
+        LAPACK's ``expm`` (a plant that is only checked against, such as the robust sweep's).
 
     Returns
     -------
@@ -360,7 +359,7 @@ def condition(spec: PlantSpec, fs_hz: float) -> ConditionedPlant:
         "eigenvectors": float(np.linalg.cond(evecs)),
         "response_error": error,
     }
-    ad, bd, cd, dd = _zoh(a, b, c, d, 1.0 / fs_hz)
+    ad, bd, cd, dd = _zoh(a, b, c, d, 1.0 / fs_hz) if exact_zoh else _zoh_lapack(a, b, c, d, 1.0 / fs_hz)
     arrays = [np.array(x, dtype=float) for x in (a, b, c, d, ad, bd, cd, dd)]
     for arr in arrays:
         arr.setflags(write=False)
@@ -380,6 +379,15 @@ def _zoh(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, t: float) -
     aug = np.zeros((n + 1, n + 1))
     aug[:n, :n], aug[:n, n:] = a * t, b * t
     e = exact.expm(aug)
+    return e[:n, :n], e[:n, n:], np.array(c, dtype=float), np.array(d, dtype=float)
+
+
+def _zoh_lapack(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, t: float) -> tuple[np.ndarray, ...]:
+    """:func:`_zoh` by ``scipy.linalg.expm`` (rounding that depends on the BLAS kernel)."""
+    n = a.shape[0]
+    aug = np.zeros((n + 1, n + 1))
+    aug[:n, :n], aug[:n, n:] = a * t, b * t
+    e = sla.expm(aug)
     return e[:n, :n], e[:n, n:], np.array(c, dtype=float), np.array(d, dtype=float)
 
 

@@ -25,7 +25,7 @@ from codegen.numerics import decide, recording
 from codegen.numerics.decisions import Decision, DecisionLog
 from codegen.numerics.perturb import ULPS, perturbed_drive
 from codegen.numerics.sensitivity import Numerics, measure
-from codegen.pipeline import numerics
+from codegen.pipeline import checked_build, numerics
 
 Z = np.exp(1j * np.linspace(1e-3, math.pi * 0.999, 500))
 
@@ -60,6 +60,24 @@ def test_design_json_reports_the_numerics(tmp_path, built):
     assert doc["closest_rounding"]["distance_lsb"] <= 0.5
 
 
+def test_the_numerics_stage_in_worker_processes_gives_the_serial_figures(pid_drive, pid_built):
+    """``checked_build`` (the CLI's path) forks the perturbed designs off: the same C and the same
+    numerics, figure for figure, as the build and the stage run one after the other here."""
+    b, n = checked_build(pid_drive)
+    assert b.files == pid_built.files
+    assert n == numerics(pid_built)
+
+
+def test_an_error_in_a_worker_reaches_the_user_as_the_same_one_line():
+    import pickle
+    from codegen.errors import NO_VALUE, ConfigError
+    for err in (DesignError("controller.x", "too close"), ConfigError("plants.vcm.a", [1.0, 2.0], "bad"),
+                ConfigError("plants.vcm", NO_VALUE, "missing")):
+        back = pickle.loads(pickle.dumps(err))
+        assert type(back) is type(err) and str(back) == str(err) and back.field == err.field
+    assert str(pickle.loads(pickle.dumps(ConfigError("plants.vcm", NO_VALUE, "missing")))) == "plants.vcm: missing"
+
+
 def test_a_perturbed_drive_moves_every_plant_number_by_at_most_a_few_ulps(drive):
     other = perturbed_drive(drive, 1)
     for a in ("vcm", "pzt"):
@@ -83,11 +101,11 @@ def test_the_numerics_check_refuses_a_decision_its_measured_error_could_flip(dri
     that a perturbed run takes differently is refused as flipped."""
     log = DecisionLog([Decision("margin", "controller.zpetc.learning_gain", 0.95 - 1e-9, 0.95, 1.0)])
     moved = DecisionLog([Decision("margin", "controller.zpetc.learning_gain", 0.95 - 1e-9 + 1e-11, 0.95, 1.0)])
-    n = measure(drive, _net(), log, lambda d: (_net(), moved))
+    n = measure(_net(), log, [(_net(), moved)])
     assert 90 < n.closest.margin < 110
     with pytest.raises(DesignError, match=r"controller\.zpetc\.learning_gain: margin: .* times its numerical error"):
         n.check()
-    flipped = measure(drive, _net(), log, lambda d: (_net(), DecisionLog()))
+    flipped = measure(_net(), log, [(_net(), DecisionLog())])
     with pytest.raises(DesignError, match="taken differently when the plant moves"):
         flipped.check()
 

@@ -151,3 +151,28 @@ def test_every_form_loads_from_a_config_and_designs(form):
     w = grid(ref)
     assert np.allclose(b.plants.pzt.response(w), ref.response(w), rtol=1e-8)
     assert b.design.loops["dual"].phase_margin_deg == pytest.approx(45.0, abs=1e-6)
+
+
+def test_the_hessenberg_response_equals_a_dense_solve_on_a_badly_scaled_system():
+    """``lti.ss_response`` (Hessenberg once, then O(n^2) a point) against numpy's dense solve at
+    every point, on a 30-state system whose states differ in size by 1e12 (as a plant in metres
+    beside a controller's sections), up to and at its resonances."""
+    from codegen.lti import ss_response
+    rng = np.random.default_rng(3)
+    n = 30
+    poles = 0.999 * np.exp(1j * np.linspace(0.01, 3.0, n // 2))
+    a = np.zeros((n, n))
+    for k, p in enumerate(poles):
+        a[2 * k:2 * k + 2, 2 * k:2 * k + 2] = [[p.real, p.imag], [-p.imag, p.real]]
+    mix = np.eye(n) + 0.3 * np.triu(rng.standard_normal((n, n)), 1)
+    grade = np.logspace(0, 12, n)
+    t = mix * grade[None, :]
+    a = np.linalg.solve(t, a @ t)
+    b, c, d = rng.standard_normal((n, 1)), rng.standard_normal((1, n)), np.array([[0.5]])
+    z = np.concatenate([np.exp(1j * np.linspace(0.0, np.pi, 3001)), poles * 1.0001])
+    dense = np.linalg.solve(z[:, None, None] * np.eye(n)[None] - a[None],
+                            np.broadcast_to(b, (len(z), n, 1)).astype(complex))
+    ref = (c @ dense)[:, 0, 0] + d[0, 0]
+    got = ss_response(a, b, c, d, z, chunk=700)
+    assert np.max(np.abs(got - ref) / np.abs(ref)) < 1e-9
+    assert ss_response(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), d, z[:3]).tolist() == [0.5] * 3

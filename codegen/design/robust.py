@@ -48,7 +48,8 @@ def dominant_mode(plant: ConditionedPlant, hint_hz: float | None) -> complex:
 
 
 def perturbed_plant(plant: ConditionedPlant, pole: complex, ks_scale: float, output_unit_m: float) -> ConditionedPlant:
-    """The plant with the dominant mode's spring constant scaled by ``ks_scale``."""
+    """The plant with the dominant mode's spring constant scaled by ``ks_scale`` (its ZOH by LAPACK:
+    the perturbed plants are checked against, never designed on)."""
     w0 = abs(pole)
     zeta = -pole.real / w0
     roots = np.roots([1.0, 2 * zeta * w0, ks_scale * w0 ** 2])
@@ -62,7 +63,7 @@ def perturbed_plant(plant: ConditionedPlant, pole: complex, ks_scale: float, out
         else:
             poles.append(complex(p))
     model = ZpkModel(tuple(complex(z) for z in plant.zeros), tuple(poles), plant.gain / output_unit_m)
-    return condition(PlantSpec(plant.name, model, output_unit_m, "V"), plant.fs_hz)
+    return condition(PlantSpec(plant.name, model, output_unit_m, "V"), plant.fs_hz, exact_zoh=False)
 
 
 def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime, q: QFilter | None,

@@ -14,8 +14,8 @@ from operations whose results IEEE 754 fixes exactly:
 
 The algorithms are the classical ones, chosen for being deterministic rather
 than fast: Gaussian elimination with partial pivoting, Smith's doubling for the
-discrete Lyapunov equation, cyclic Jacobi for symmetric eigenproblems and
-one-sided (Hestenes) Jacobi for the SVD (Golub and Van Loan, *Matrix
+discrete Lyapunov equation, Jacobi for symmetric eigenproblems and one-sided
+(Hestenes) Jacobi for the SVD, both in parallel (round-robin) order (Golub and Van Loan, *Matrix
 Computations*, 4th ed., §3.4, §7.6.2 for Smith, §8.5, §8.6.3).  At the
 sizes of the design (up to 40 states) they take milliseconds to a second.
 They are not a BLAS: nothing outside the coefficient path uses them.
@@ -94,32 +94,61 @@ def lyap_discrete(a: np.ndarray, q: np.ndarray) -> np.ndarray:
     raise np.linalg.LinAlgError("lyap_discrete: the doubling did not converge (is A stable?)")
 
 
+def _round_robin(n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The rounds of a round-robin tournament on n indices (n - 1 rounds of n // 2 disjoint pairs,
+    every pair once; a bye for odd n): one sweep of parallel-ordered Jacobi (Golub and Van Loan
+    §8.5.5, Brent and Luk's ordering)."""
+    m = n + (n % 2)
+    players = list(range(m))
+    rounds = []
+    for _ in range(m - 1):
+        pairs = [(min(players[k], players[m - 1 - k]), max(players[k], players[m - 1 - k])) for k in range(m // 2)]
+        pairs = [(p, q) for p, q in pairs if q < n]
+        rounds.append((np.array([p for p, _ in pairs], dtype=int), np.array([q for _, q in pairs], dtype=int)))
+        players = [players[0], players[-1]] + players[1:-1]
+    return rounds
+
+
+def _rotation(tau: float) -> tuple[float, float]:
+    """``(c, s)`` of the Jacobi rotation with ``cot 2 theta = tau`` (the smaller angle)."""
+    t = (1.0 if tau >= 0 else -1.0) / (abs(tau) + math.hypot(1.0, tau))
+    c = 1.0 / math.hypot(1.0, t)
+    return c, t * c
+
+
 def eigh(s: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues (descending) and eigenvectors of a symmetric matrix by cyclic Jacobi rotations
-    (Golub and Van Loan, Alg. 8.5.3), rotations in the order (0,1), (0,2), ... every sweep."""
+    """Eigenvalues (descending) and eigenvectors of a symmetric matrix by Jacobi rotations in
+    parallel order (:func:`_round_robin`): each round's n/2 rotations touch disjoint rows and
+    columns, so they are applied at once, elementwise; a pair already below rounding is not
+    rotated.  Converged when every off-diagonal entry is below 1e-18 of the geometric mean of
+    its two diagonal entries."""
     a = np.array((np.asarray(s, dtype=float) + np.asarray(s, dtype=float).T) / 2)
     n = a.shape[0]
     v = np.eye(n)
+    rounds = _round_robin(n)
     for _ in range(sweeps):
-        off = a - np.diag(np.diag(a))
-        # converged when every off-diagonal entry is below rounding of its two diagonal entries
-        if np.all(np.abs(off) <= 1e-18 * np.sqrt(np.abs(np.outer(np.diag(a), np.diag(a))))):
+        rotated = False
+        for p, q in rounds:
+            if p.size == 0:
+                continue
+            apq, app, aqq = a[p, q].tolist(), a[p, p].tolist(), a[q, q].tolist()
+            cs, ss = [], []
+            for x, xp, xq in zip(apq, app, aqq):
+                if x == 0.0 or abs(x) <= 1e-18 * math.sqrt(abs(xp * xq)):
+                    cs.append(1.0), ss.append(0.0)
+                else:
+                    c, sn = _rotation((xq - xp) / (2.0 * x))
+                    cs.append(c), ss.append(sn)
+                    rotated = True
+            c, sn = np.array(cs), np.array(ss)
+            rp, rq = a[p], a[q]
+            a[p], a[q] = c[:, None] * rp - sn[:, None] * rq, sn[:, None] * rp + c[:, None] * rq
+            cp, cq = a[:, p], a[:, q]
+            a[:, p], a[:, q] = c * cp - sn * cq, sn * cp + c * cq
+            vp, vq = v[:, p], v[:, q]
+            v[:, p], v[:, q] = c * vp - sn * vq, sn * vp + c * vq
+        if not rotated:
             break
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                apq = a[p, q]
-                if abs(apq) <= 1e-300 * max(abs(a[p, p]), abs(a[q, q]), 1e-300) or apq == 0.0:
-                    continue
-                tau = (a[q, q] - a[p, p]) / (2.0 * apq)
-                t = (1.0 if tau >= 0 else -1.0) / (abs(tau) + math.hypot(1.0, tau))
-                c = 1.0 / math.hypot(1.0, t)
-                sn = t * c
-                rp, rq = a[p].copy(), a[q].copy()
-                a[p], a[q] = c * rp - sn * rq, sn * rp + c * rq
-                cp, cq = a[:, p].copy(), a[:, q].copy()
-                a[:, p], a[:, q] = c * cp - sn * cq, sn * cp + c * cq
-                vp, vq = v[:, p].copy(), v[:, q].copy()
-                v[:, p], v[:, q] = c * vp - sn * vq, sn * vp + c * vq
     w = np.diag(a).copy()
     order = np.argsort(-w, kind="stable")
     return w[order], v[:, order]
@@ -133,28 +162,35 @@ def sqrt_psd(w: np.ndarray) -> np.ndarray:
 
 def svd(m: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``U, s, V'`` (s descending) by one-sided Jacobi (Hestenes): columns rotated pairwise until
-    orthogonal (Golub and Van Loan §8.6.3); s are their norms."""
+    orthogonal (Golub and Van Loan §8.6.3), in parallel order (:func:`_round_robin`, disjoint
+    column pairs at once); the inner products by ``math.fsum``; s are the columns' norms.  A pair
+    is orthogonal when ``|a_p' a_q| <= rows eps |a_p| |a_q|`` (Demmel and Veselic's tolerance:
+    rounding leaves about eps of it after every rotation, so a tighter one never stops)."""
     a = np.array(m, dtype=float)
     n = a.shape[1]
+    tol = a.shape[0] * float(np.finfo(float).eps)
     v = np.eye(n)
+    rounds = _round_robin(n)
     for _ in range(sweeps):
         rotated = False
-        for p in range(n - 1):
-            for q in range(p + 1, n):
-                alpha = math.fsum((a[:, p] * a[:, p]).tolist())
-                beta = math.fsum((a[:, q] * a[:, q]).tolist())
-                gamma = math.fsum((a[:, p] * a[:, q]).tolist())
-                if gamma == 0.0 or abs(gamma) <= 1e-17 * math.sqrt(alpha * beta):
-                    continue
-                rotated = True
-                zeta = (beta - alpha) / (2.0 * gamma)
-                t = (1.0 if zeta >= 0 else -1.0) / (abs(zeta) + math.hypot(1.0, zeta))
-                c = 1.0 / math.hypot(1.0, t)
-                sn = c * t
-                ap, aq = a[:, p].copy(), a[:, q].copy()
-                a[:, p], a[:, q] = c * ap - sn * aq, sn * ap + c * aq
-                vp, vq = v[:, p].copy(), v[:, q].copy()
-                v[:, p], v[:, q] = c * vp - sn * vq, sn * vp + c * vq
+        for p, q in rounds:
+            if p.size == 0:
+                continue
+            ap, aq = a[:, p], a[:, q]
+            app, aqq, apq = (ap * ap).T.tolist(), (aq * aq).T.tolist(), (ap * aq).T.tolist()
+            cs, ss = [], []
+            for xpp, xqq, xpq in zip(app, aqq, apq):
+                alpha, beta, gamma = math.fsum(xpp), math.fsum(xqq), math.fsum(xpq)
+                if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
+                    cs.append(1.0), ss.append(0.0)
+                else:
+                    c, sn = _rotation((beta - alpha) / (2.0 * gamma))
+                    cs.append(c), ss.append(sn)
+                    rotated = True
+            c, sn = np.array(cs), np.array(ss)
+            a[:, p], a[:, q] = c * ap - sn * aq, sn * ap + c * aq
+            vp, vq = v[:, p], v[:, q]
+            v[:, p], v[:, q] = c * vp - sn * vq, sn * vp + c * vq
         if not rotated:
             break
     s = np.array([math.sqrt(math.fsum((a[:, j] * a[:, j]).tolist())) for j in range(n)])

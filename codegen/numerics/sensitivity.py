@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable
+from typing import Sequence
 
 import numpy as np
 
@@ -44,7 +44,7 @@ from ..spec import DriveSpec
 from .decisions import ERROR_FLOOR, MARGIN_FACTOR, Decision, DecisionLog
 from .perturb import ULPS, perturbed_drive
 
-__all__ = ["Numerics", "DecisionReport", "measure", "coefficient_groups", "PERTURBATIONS"]
+__all__ = ["Numerics", "DecisionReport", "measure", "perturbed_drives", "coefficient_groups", "PERTURBATIONS"]
 
 #: Perturbed designs the figures are measured over (seeds 0, 1, 2).
 PERTURBATIONS = 3
@@ -147,17 +147,21 @@ def _op_change(a: tuple[np.ndarray, np.ndarray, float], b: tuple[np.ndarray, np.
     return worst
 
 
-def measure(drive: DriveSpec, network: Network, log: DecisionLog,
-            redo: Callable[[DriveSpec], tuple[Network, DecisionLog]]) -> Numerics:
-    """The figures of the module doc for the design ``network`` (with its decision ``log``) of
-    ``drive``; ``redo`` designs, realises and quantises a drive, recording its decisions."""
+def perturbed_drives(drive: DriveSpec) -> tuple[DriveSpec, ...]:
+    """The ``PERTURBATIONS`` drives the design is redone on (seeds 0, 1, ...)."""
+    return tuple(perturbed_drive(drive, seed) for seed in range(PERTURBATIONS))
+
+
+def measure(network: Network, log: DecisionLog, runs: Sequence[tuple[Network, DecisionLog]]) -> Numerics:
+    """The figures of the module doc for the design ``network`` (with its decision ``log``), from
+    ``runs``: the network and the decisions of the design redone on each of
+    :func:`perturbed_drives`."""
     nominal = coefficient_groups(network)
     keyed = log.keyed()
     change = {name: 0.0 for name in nominal}
     errors = {key: 0.0 for key in keyed}
     flipped: list[str] = []
-    for seed in range(PERTURBATIONS):
-        net, other_log = redo(perturbed_drive(drive, seed))
+    for net, other_log in runs:
         groups = coefficient_groups(net)
         for name, g in nominal.items():
             change[name] = max(change[name], _op_change(g, groups[name]) if name in groups else math.inf)
@@ -171,7 +175,7 @@ def measure(drive: DriveSpec, network: Network, log: DecisionLog,
         flipped += [key for key, d in other.items() if key not in keyed and d.kind == "design"]
     reports = [_report(d, errors[key]) for key, d in keyed.items()]
     worst_op = max(change, key=lambda k: change[k]) if change else ""
-    return Numerics(ulps=ULPS, perturbations=PERTURBATIONS,
+    return Numerics(ulps=ULPS, perturbations=len(runs),
                     max_coefficient_sensitivity=change.get(worst_op, 0.0), worst_op=worst_op,
                     sensitivity_by_op={k: v for k, v in change.items() if v > 0.0},
                     decisions=tuple(r for r in reports if r.kind == "design"),
