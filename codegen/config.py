@@ -18,8 +18,8 @@ from .errors import NO_VALUE, ConfigError
 from .numerics import decide
 from .plant import model_poles_zeros
 from .resources import default_config
-from .spec import (ACTUATORS, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
-                   Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode,
+from .spec import (ACTUATORS, AUTO_NOTCHES, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
+                   Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec,
                    PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
                    ScenarioSpec, Shape, SignalSpec, SsModel, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
@@ -273,12 +273,43 @@ def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
     if ctype is ControllerType.ROBUST or t.has("robust"):
         robust = _robust(t.take_table("robust"), fs)
     zpetc = _zpetc(t.take_table("zpetc"), fs, rpm) if t.has("zpetc") else None
+    notches = _notches(t.take_table("notches", {}), fs)
     t.done()
     if loops.pzt.crossover_hz <= loops.vcm.crossover_hz:
         raise ConfigError("controller.pid.pzt.crossover_hz", loops.pzt.crossover_hz,
                           f"the dual-loop crossover must lie above the VCM crossover "
                           f"({loops.vcm.crossover_hz:g} Hz): the PZT takes the high frequencies")
-    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust, zpetc=zpetc)
+    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust, zpetc=zpetc, notches=notches)
+
+
+def _notches(t: Table, fs: float) -> PerActuator:
+    """``[controller.notches]``: per actuator, ``"auto"`` or a list of ``{freq_hz, depth_db,
+    width_hz}`` (every feedback design of that actuator gets them)."""
+    out = []
+    for a in ACTUATORS:
+        raw = t.take_raw(a, [])
+        if isinstance(raw, str):
+            if raw != AUTO_NOTCHES:
+                raise ConfigError(t.field(a), raw, f'expected "{AUTO_NOTCHES}" or an array of '
+                                  "{ freq_hz, depth_db, width_hz } tables")
+            out.append(AUTO_NOTCHES)
+            continue
+        items = []
+        for item in t.take_tables(a, []):
+            f = item.take_float("freq_hz", positive=True)
+            if f >= 0.5 * fs:
+                raise ConfigError(item.field("freq_hz"), f, f"must lie below Nyquist ({0.5 * fs:g} Hz): notch a "
+                                  f"mode above it at its alias |f - k fs|")
+            depth = item.take_float("depth_db", lo=-80.0, hi=-1.0)
+            width = item.take_float("width_hz", positive=True)
+            if width >= f:
+                raise ConfigError(item.field("width_hz"), width, f"must be less than freq_hz ({f:g} Hz): a wider "
+                                  "notch is not a resonant section")
+            item.done()
+            items.append(NotchSpec(freq_hz=f, depth_db=depth, width_hz=width))
+        out.append(tuple(items))
+    t.done()
+    return PerActuator(*out)
 
 
 def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:

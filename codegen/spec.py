@@ -18,7 +18,7 @@ __all__ = [
     "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
     "QFilterType", "GainMethod", "PoleTarget", "GainSpec", "QFilterSpec", "ReferenceModelSpec",
     "RobustLoopSpec", "RobustnessSpec", "RobustSpec", "ZpetcMethod", "ZpetcSpec",
-    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator",
+    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES",
 ]
 
 #: The two actuators of the dual-stage loop, in the order used everywhere.
@@ -339,6 +339,20 @@ class ZpetcSpec:
 
 
 @dataclass(frozen=True)
+class NotchSpec:
+    """A notch on a feedback path (:mod:`codegen.design.notch`): its centre, its gain there
+    (dB, negative) and its -3 dB width."""
+
+    freq_hz: float
+    depth_db: float
+    width_hz: float
+
+
+#: ``notches = "auto"``: placed from the plant's lightly damped modes.
+AUTO_NOTCHES = "auto"
+
+
+@dataclass(frozen=True)
 class ControllerSpec:
     """``type`` selects the controller emitted as C; the PID baseline is always
     designed too (it is the comparison of ``verify``).  ``zpetc`` adds the
@@ -348,6 +362,8 @@ class ControllerSpec:
     pid: PidSpec
     robust: RobustSpec | None
     zpetc: ZpetcSpec | None = None
+    #: per actuator: the notches of its feedback (every design's), or ``AUTO_NOTCHES``
+    notches: PerActuator[tuple[NotchSpec, ...] | str] = PerActuator((), ())
 
 
 @dataclass(frozen=True)

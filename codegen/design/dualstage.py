@@ -32,6 +32,7 @@ from ..plant import ConditionedPlant
 from ..spec import DriveSpec, PerActuator
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response
 from .model import Controller, Design
+from .notch import apply_notches, feedback_notches, notches_response_exact
 from .pid import tune_pid
 
 __all__ = ["design_pid_dual"]
@@ -50,12 +51,16 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
     fs = drive.sample_rate_hz
     clamp = PerActuator(*(loops_spec[a].anti_windup * drive.dac[a].full_scale for a in ("vcm", "pzt")))
 
-    vcm = tune_pid("vcm", loops_spec.vcm, plants.vcm, delay, clamp.vcm)
-    vcm_d = discretize_block(vcm, fs)
+    notch_v, info_v = feedback_notches(drive, plants.vcm, "vcm", loops_spec.vcm.crossover_hz)
+    notch_m, info_m = feedback_notches(drive, plants.pzt, "pzt", loops_spec.pzt.crossover_hz)
+    wc_v, wc_m = (2 * math.pi * loops_spec[a].crossover_hz for a in ("vcm", "pzt"))
+    vcm = tune_pid("vcm", loops_spec.vcm, plants.vcm, delay, clamp.vcm, series=notches_response_exact(notch_v, wc_v))
+    vcm_d = apply_notches(discretize_block(vcm, fs), notch_v, "controller.notches.vcm")
     vcm_path = (vcm_d, plants.vcm)
     pzt = tune_pid("pzt", loops_spec.pzt, plants.pzt, delay, clamp.pzt,
-                   other=lambda w: np.array([path_response_exact(vcm_path, delay, float(w[0]))]))
-    pzt_d = discretize_block(pzt, fs)
+                   other=lambda w: np.array([path_response_exact(vcm_path, delay, float(w[0]))]),
+                   series=notches_response_exact(notch_m, wc_m))
+    pzt_d = apply_notches(discretize_block(pzt, fs), notch_m, "controller.notches.pzt")
     pzt_path = (pzt_d, plants.pzt)
 
     grid = loop_grid(fs)
@@ -82,7 +87,8 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
     s100 = 1.0 / abs(1.0 + path_response(vcm_path, delay, w100)[0] + path_response(pzt_path, delay, w100)[0])
     return Design(drive=drive, plants=plants, controller=Controller((vcm_d, pzt_d)), loops=loops,
                   handoff_hz=handoff, handoff_crossings_hz=handoff_crossings(grid, lv, lm),
-                  sensitivity_db_at_100_rad_s=20 * math.log10(s100), continuous=(vcm, pzt))
+                  sensitivity_db_at_100_rad_s=20 * math.log10(s100), continuous=(vcm, pzt),
+                  notches={"vcm": list(info_v), "pzt": list(info_m)})
 
 
 #: The PID tuning meets its phase-margin target exactly (to 1e-12 deg): the floor holds to this.

@@ -91,7 +91,8 @@ class Design:
     ``continuous`` keeps the continuous blocks a discretised design came from
     (the PID); ``robust`` the checks of thesis Eq. 8-13 and ``comparisons``
     the float controllers ``verify`` runs beside the fixed-point one;
-    ``zpetc`` the feed-forward's figures (paths, preview, convergence).
+    ``zpetc`` the feed-forward's figures (paths, preview, convergence); ``notches`` per actuator
+    the notches of its feedback, as placed (:mod:`codegen.design.notch`).
     """
 
     drive: DriveSpec
@@ -106,3 +107,4 @@ class Design:
     thesis_table: tuple[tuple[str, str, str], ...] = ()
     handoff_crossings_hz: tuple[float, ...] = ()
     zpetc: dict | None = None
+    notches: dict = field(default_factory=dict)

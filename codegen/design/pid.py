@@ -105,7 +105,7 @@ def _params_for(value: complex, wc: float, loop: PidLoopSpec, field: str) -> Pid
 
 def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: int,
              clamp: float, other: Callable[[np.ndarray], np.ndarray] | None = None,
-             field_prefix: str | None = None) -> ControllerBlock:
+             field_prefix: str | None = None, series: complex = 1.0) -> ControllerBlock:
     """Tune one PID so the discrete loop crosses 0 dB at the target with the target phase.
 
     Parameters
@@ -124,6 +124,9 @@ def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: i
         PZT), added before matching the target.
     field_prefix : str, optional
         Config path of ``loop``, for messages (default ``controller.pid.<actuator>``).
+    series : complex
+        What the block will be multiplied by, at the crossover (its notches,
+        :func:`codegen.design.notch.notches_response_exact`): the tuning sees it.
 
     Raises
     ------
@@ -134,7 +137,7 @@ def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: i
     wc = 2 * math.pi * loop.crossover_hz
     w = np.array([wc])
     fs = plant.fs_hz
-    h = plant.dresponse_exact(wc) * exact.exp_complex(-1j * wc * delay / fs)
+    h = plant.dresponse_exact(wc) * exact.exp_complex(-1j * wc * delay / fs) * complex(series)
     target = exact.exp_complex(1j * math.radians(-180.0 + loop.phase_margin_deg))
     if other is not None:
         target = target - other(w)[0]

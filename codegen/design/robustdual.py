@@ -42,6 +42,7 @@ from .blocks import Branch, DiscreteBlock
 from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_gain
 from .dob import dob_branches
 from .dualstage import _handoff, design_pid_dual, handoff_crossings
+from .notch import apply_notches, feedback_notches, notches_response_exact
 from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
@@ -148,21 +149,38 @@ def _settling(sys: ct.StateSpace, fs: float, band: float = 0.02) -> float | None
 
 
 def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: DiscreteBlock, source: str,
-               name_suffix: str = "") -> tuple[DiscreteBlock, Coprime | None]:
-    """The PZT controller, designed against the dual loop with ``vcm`` closing the VCM path."""
+               name_suffix: str = "") -> tuple[DiscreteBlock, Coprime | None, tuple[dict, ...]]:
+    """The PZT controller, designed against the dual loop with ``vcm`` closing the VCM path, with
+    its notches (and what they are)."""
     spec = drive.controller.robust
     assert spec is not None
     loop = spec.pzt
+    field = "controller.notches.pzt"
     if isinstance(loop, RobustLoopSpec):
+        notches, info = feedback_notches(drive, plants.pzt, "pzt", drive.controller.pid.loops.pzt.crossover_hz)
         cp, q = factor_actuator(drive, plants.pzt, loop, "pzt")
         name = ("pzt_dob" if q is not None else "pzt_robust") + name_suffix
-        return _block(name, "dob" if q is not None else "coprime", source, "pzt", _branches(cp, q, "pzt"), drive,
-                      "pzt", loop.anti_windup, _params(cp, q)), cp
+        block = _block(name, "dob" if q is not None else "coprime", source, "pzt", _branches(cp, q, "pzt"), drive,
+                       "pzt", loop.anti_windup, _params(cp, q))
+        return apply_notches(block, notches, field), cp, info
     delay = drive.computation_delay
+    notches, info = feedback_notches(drive, plants.pzt, "pzt", loop.crossover_hz)
     cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
-                    other=lambda w: np.array([path_response_exact((vcm, plants.vcm), delay, float(w[0]))]), field_prefix="controller.robust.pzt")
-    block = discretize_block(cont, drive.sample_rate_hz)
-    return dataclasses.replace(block, name="pzt_lead" + name_suffix, kind="lead", input=source), None
+                    other=lambda w: np.array([path_response_exact((vcm, plants.vcm), delay, float(w[0]))]), field_prefix="controller.robust.pzt",
+                    series=notches_response_exact(notches, 2 * math.pi * loop.crossover_hz))
+    block = apply_notches(discretize_block(cont, drive.sample_rate_hz), notches, field)
+    return dataclasses.replace(block, name="pzt_lead" + name_suffix, kind="lead", input=source), None, info
+
+
+def _vcm_notches(drive: DriveSpec, plants: PerActuator[ConditionedPlant],
+                 q: QFilter | None) -> tuple[tuple, tuple[dict, ...]]:
+    """The VCM feedback's notches; under "auto" for a loop crossing over near the Q-filter's
+    cutoff (the DOB's bandwidth), or the PID's crossover without one."""
+    spec = drive.controller.robust
+    assert spec is not None
+    crossover = (spec.vcm.q_filter.cutoff_hz if q is not None and spec.vcm.q_filter is not None
+                 else drive.controller.pid.loops.vcm.crossover_hz)
+    return feedback_notches(drive, plants.vcm, "vcm", crossover)
 
 
 def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
@@ -181,9 +199,12 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     rm_spec = spec.vcm.reference_model
     source = "fb_error" if rm_spec is not None else "error"
     cp_v, q_v = factor_actuator(drive, plants.vcm, spec.vcm, "vcm")
-    vcm_fb = _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
-                    source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup, _params(cp_v, q_v))
-    pzt_fb, _cp_m = _pzt_block(drive, plants, vcm_fb, source)
+    notch_v, info_v = _vcm_notches(drive, plants, q_v)
+    vcm_fb = apply_notches(
+        _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
+               source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup, _params(cp_v, q_v)),
+        notch_v, "controller.notches.vcm")
+    pzt_fb, _cp_m, info_m = _pzt_block(drive, plants, vcm_fb, source)
     if rm_spec is not None:
         _check_reference_order(rm_spec.order, plants.vcm)
         rm = reference_model(rm_spec, 1.0 / fs)
@@ -223,10 +244,10 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     comparisons = {"pid": pid.controller,
                    "feedback": Controller(tuple(dataclasses.replace(b, input="error") for b in (vcm_fb, pzt_fb)))}
     notes = []
-    vcm_central = _block("vcm_central", "coprime", "error", "vcm", _branches(cp_v, None, "vcm"), drive, "vcm",
-                         spec.vcm.anti_windup, {})
+    vcm_central = apply_notches(_block("vcm_central", "coprime", "error", "vcm", _branches(cp_v, None, "vcm"), drive,
+                                       "vcm", spec.vcm.anti_windup, {}), notch_v, "controller.notches.vcm")
     try:
-        pzt_central, _ = _pzt_block(drive, plants, vcm_central, "error", "_central")
+        pzt_central, _, _ = _pzt_block(drive, plants, vcm_central, "error", "_central")
         central_loop = analyze_loop([(vcm_central, plants.vcm), (pzt_central, plants.pzt)], delay, fs, grid)
         if central_loop.closed_loop_stable:
             comparisons["robust"] = Controller((vcm_central, pzt_central))
@@ -260,7 +281,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     return Design(drive=drive, plants=plants, controller=controller, loops=loops, handoff_hz=handoff,
                   handoff_crossings_hz=crossings,
                   sensitivity_db_at_100_rad_s=20 * math.log10(s100), robust=robust, comparisons=comparisons,
-                  thesis_table=table)
+                  thesis_table=table, notches={"vcm": list(info_v), "pzt": list(info_m)})
 
 
 def _check_reference_order(order: int, plant: ConditionedPlant) -> None:
