@@ -184,10 +184,18 @@ def _check_conjugates(roots: tuple[complex, ...], name: str) -> None:
 def _modal(t: Table) -> ModalModel:
     modes = []
     for mt in t.take_tables("modes"):
-        modes.append(Mode(freq_hz=mt.take_float("freq_hz", positive=True),
-                          damping=mt.take_float("damping", positive=True),
-                          gain=mt.take_float("gain")))
+        f = mt.take_float("freq_hz", nonneg=True)
+        if f == 0.0:       # the rigid-body mode, gain / s^2
+            damping = mt.take_float("damping", 0.0)
+            if damping != 0.0:
+                raise ConfigError(mt.field("damping"), damping, "a rigid-body mode (freq_hz = 0) is gain / s^2 and "
+                                  "has no damping; give friction as a real pole in a tf or zpk model")
+        else:
+            damping = mt.take_float("damping", positive=True)
+        modes.append(Mode(freq_hz=f, damping=damping, gain=mt.take_float("gain")))
         mt.done()
+    if sum(m.freq_hz == 0.0 for m in modes) > 1:
+        raise ConfigError(t.field("modes"), NO_VALUE, "at most one rigid-body mode (freq_hz = 0)")
     if not modes:
         raise ConfigError(t.field("modes"), [], "a modal plant needs at least one mode")
     gain = t.take_float("gain", 1.0)
@@ -225,8 +233,8 @@ def _vector(t: Table, key: str, n: int) -> tuple[float, ...]:
 
 
 def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> None:
-    """Every pole strictly in the left half plane and within the range a ZOH at
-    ``fs`` can represent; report unstable mode pairs by frequency."""
+    """Every pole strictly in the left half plane, or one or two exactly at s = 0 (a rigid body),
+    and within the range a ZOH at ``fs`` can represent; report unstable mode pairs by frequency."""
     field = f"{path}.{ {'tf': 'den', 'zpk': 'poles', 'modal': 'modes', 'ss': 'a'}[form] }"
     plant = path.split(".")[-1].upper()
     try:
@@ -238,8 +246,16 @@ def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> No
     if not (np.all(np.isfinite(poles)) and np.all(np.isfinite(zeros))):
         raise ConfigError(field, NO_VALUE, f"the {plant} model has non-finite poles or zeros")
     ordered = sorted((complex(p) for p in poles), key=lambda p: (abs(p), -p.imag))
-    # a pole at exactly s = 0 is structural (a zero trailing coefficient, a zero in the list): no decision
-    bad = [p for i, p in enumerate(ordered) if p.imag >= 0.0 and (p == 0 or not decide(
+    # A pole at exactly s = 0 is structural (a zero trailing coefficient, a zero in the list, a
+    # rigid-body mode): no decision.  One or two of them are a rigid body (an integrator or a
+    # double integrator), which the coprime factorisation and every loop handle; more are refused.
+    at_zero = sum(1 for p in ordered if p == 0)
+    if at_zero > 2:
+        raise ConfigError(field, NO_VALUE, f"the {plant} model has {at_zero} poles at s = 0; servogen takes a rigid "
+                          "body (one or two, as a force-driven mass is), not more")
+    if at_zero and any(z == 0 for z in zeros):
+        raise ConfigError(field, NO_VALUE, f"the {plant} model has a pole and a zero at s = 0; cancel them")
+    bad = [p for i, p in enumerate(ordered) if p.imag >= 0.0 and p != 0 and (not decide(
         f"{path}: pole {i + 1} of {len(ordered)}, real part against 0 (stable)", field, p.real, 0.0, scale=abs(p),
         above=False))]
     if bad:
@@ -250,15 +266,14 @@ def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> No
                     f"damping {-p.real / abs(p):.4f})")
         elif p.imag > 0:
             what = f"has an undamped mode pair at {f_hz:.2f} Hz (poles on the imaginary axis)"
-        elif p.real == 0.0:
-            what = "has a pole at s = 0 (not asymptotically stable)"
         else:
             what = f"has an unstable real pole at s = {p.real:.6g} rad/s ({f_hz:.2f} Hz)"
-        raise ConfigError(field, NO_VALUE, f"the {plant} model {what}; servogen needs a stable plant "
-                          "(refit it, or mirror the pole into the left half plane)")
+        raise ConfigError(field, NO_VALUE, f"the {plant} model {what}; servogen needs a stable plant, or a "
+                          "rigid body (poles at s = 0) with stable modes (refit it, or mirror the pole into the left "
+                          "half plane)")
     w_fs = 2 * math.pi * fs
     for p in poles:
-        if not 1e-9 * w_fs <= abs(p) <= 1e6 * w_fs:
+        if p != 0 and not 1e-9 * w_fs <= abs(p) <= 1e6 * w_fs:
             raise ConfigError(field, NO_VALUE, f"the {plant} model has a pole at {abs(p) / (2 * math.pi):.4g} Hz, "
                               f"outside what a {fs:g} Hz loop can represent (1e-9 to 1e6 times the sample rate)")
 
@@ -365,7 +380,8 @@ def _robust(t: Table, fs: float) -> RobustSpec:
     robustness = RobustnessSpec(
         ks_scale=(ks[0], ks[1]), ks_points=rt.take_int("ks_points", 41, lo=3, hi=1001),
         dominant_mode_hz=rt.take_optional_float("dominant_mode_hz", positive=True, hi=fs / 2),
-        epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm)
+        epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm,
+        perturb=rt.take_str("perturb", "auto", pattern="auto|spring|gain", what="'auto', 'spring' or 'gain'"))
     rt.done()
     vcm = _robust_loop(t.take_table("vcm"), "vcm", fs)
     pt = t.take_table("pzt")

@@ -24,6 +24,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import mpmath as mp
 import numpy as np
 import scipy.linalg as sla
@@ -84,7 +86,24 @@ class ConditionedPlant:
         return self.a.shape[0]
 
     @property
+    def rigid_body(self) -> int:
+        """Poles at s = 0 (1 or 2 for a rigid body; the first states of the realisation)."""
+        return int(np.sum(self.poles == 0))
+
+    @property
+    def rigid_gain(self) -> float:
+        """``lim s^m P(s)`` at s = 0 for ``m = rigid_body`` poles there (m/unit/s^m): a mass's
+        force constant over its mass; 0 for a plant without a rigid body."""
+        m = self.rigid_body
+        if not m:
+            return 0.0
+        return float(self.c[0, 0] * self.b[m - 1, 0] * (self.a[0, 1] if m == 2 else 1.0))
+
+    @property
     def dc_gain(self) -> float:
+        """P(0); infinite (signed) for a rigid body."""
+        if self.rigid_body:
+            return math.copysign(math.inf, self.rigid_gain)
         return float((self.d - exact.matmul(self.c, exact.solve(self.a, self.b)))[0, 0])
 
     def response(self, w: np.ndarray) -> np.ndarray:
@@ -181,6 +200,14 @@ def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(model, ZpkModel):
         return np.array(model.poles, dtype=complex), np.array(model.zeros, dtype=complex)
     a, b, c, d = _given_ss(model)
+    if isinstance(model, ModalModel):
+        # each mode's poles from its own quadratic (a rigid-body mode's two exactly at 0; the
+        # eigenvalues of its Jordan block would be 1e-20 off in 40 digits)
+        poles = []
+        for mode in model.modes:
+            w = 2 * np.pi * mode.freq_hz
+            poles.extend([0j, 0j] if w == 0.0 else exact.roots([1.0, 2 * mode.damping * w, w * w]))
+        return _pair_conjugates(np.array(poles, dtype=complex)), ss_zeros(a, b, c, d)
     return _pair_conjugates(exact.eigvals(a)), ss_zeros(a, b, c, d)
 
 
@@ -192,6 +219,12 @@ def _given_ss(model: ModalModel | SsModel) -> tuple[np.ndarray, ...]:
     blocks, bs, cs = [], [], []
     for mode in model.modes:
         w = 2 * np.pi * mode.freq_hz
+        if w == 0.0:
+            # g / s^2: a double integrator
+            blocks.append(np.array([[0.0, 1.0], [0.0, 0.0]]))
+            bs.append(np.array([0.0, 1.0]))
+            cs.append(np.array([model.gain * mode.gain, 0.0]))
+            continue
         # g w^2 / (s^2 + 2 zeta w s + w^2): companion form scaled by w (entries ~ w).
         blocks.append(np.array([[0.0, w], [-w, -2 * mode.damping * w]]))
         bs.append(np.array([0.0, 1.0]))
@@ -227,7 +260,10 @@ def model_response(model: PlantModel, w: np.ndarray) -> np.ndarray:
         out = np.full(s.shape, model.feedthrough, dtype=complex)
         for mode in model.modes:
             wn = 2 * np.pi * mode.freq_hz
-            out += model.gain * mode.gain * wn**2 / (s**2 + 2 * mode.damping * wn * s + wn**2)
+            if wn == 0.0:        # the rigid-body mode: gain / s^2
+                out += model.gain * mode.gain / s**2
+            else:
+                out += model.gain * mode.gain * wn**2 / (s**2 + 2 * mode.damping * wn * s + wn**2)
         return out
     a, b, c, d = _given_ss(model)
     return _ss_response(a, b, c, d, s)
@@ -250,13 +286,42 @@ def _zpk_of(model: PlantModel) -> tuple[np.ndarray, np.ndarray, float]:
     return zeros, poles, gain
 
 
+def _rigid_block(zeros: np.ndarray, poles: np.ndarray, gain: float, scale: float) -> tuple[np.ndarray, ...]:
+    """The rigid-body part ``c_m / s^m + ... + c_1 / s`` (m = 1 or 2 poles at s = 0) of the partial
+    fractions, from the Laurent coefficients at 0 in 40 digits: ``c_m = k prod(-z) / prod(-p)``
+    over the other poles, and for m = 2 ``c_1 = c_2 (sum 1/p - sum 1/z)`` (the log-derivative).
+    Realised as a chain ``x1' = w x2, x2' = g u`` (position and velocity states), w the plant's
+    frequency scale and g balancing the two states."""
+    others = [p for p in poles if p != 0]
+    m = len(poles) - len(others)
+    with mp.workdps(exact.DPS):
+        mz = [mp.mpc(z.real, z.imag) for z in zeros]
+        mo = [mp.mpc(p.real, p.imag) for p in others]
+        top = mp.mpf(float(gain)) * mp.fprod(-z for z in mz) / mp.fprod(-p for p in mo)
+        slope = top * (mp.fsum(1 / p for p in mo) - mp.fsum(1 / z for z in mz)) if m == 2 else mp.mpf(0)
+        c_top, c_one = float(mp.re(top)), float(mp.re(slope))
+    if m == 1:
+        g = math.sqrt(abs(c_top)) or 1.0
+        return np.array([[0.0]]), np.array([g]), np.array([c_top / g])
+    w = scale
+    g = math.sqrt(abs(c_top) / w) or 1.0
+    return (np.array([[0.0, w], [0.0, 0.0]]), np.array([0.0, g]), np.array([c_top / (w * g), c_one / g]))
+
+
 def _modal_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tuple[np.ndarray, ...]:
-    """Real modal form from distinct poles via partial fractions."""
+    """Real modal form from distinct poles via partial fractions (a rigid body's poles at s = 0
+    first, :func:`_rigid_block`)."""
     n, m = len(poles), len(zeros)
     d = gain if m == n else 0.0
     blocks, bs, cs = [], [], []
+    if np.any(poles == 0):
+        # the frequency scale: the power of two nearest the largest other pole (exact, machine-free)
+        moving = [exact.cabs(complex(p)) for p in poles if p != 0]
+        scale = math.ldexp(1.0, math.frexp(max(moving))[1]) if moving else 1.0
+        ar, br, cr = _rigid_block(zeros, poles, gain, scale)
+        blocks.append(ar), bs.append(br), cs.append(cr)
     for i, p in enumerate(poles):
-        if p.imag < 0:
+        if p.imag < 0 or p == 0:
             continue
         others = np.delete(poles, i)
         with mp.workdps(exact.DPS):    # 40 digits: numpy's complex products are CPU-dispatched (FMA)
@@ -326,21 +391,27 @@ def condition(spec: PlantSpec, fs_hz: float, exact_zoh: bool = True) -> Conditio
     """
     zeros, poles, gain = _zpk_of(spec.model)
     unit = spec.output_unit_m
-    scale = np.max(np.abs(poles))
-    gaps = np.abs(poles[:, None] - poles[None, :]) + np.eye(len(poles)) * scale
-    gap = float(np.min(gaps)) / scale
+    rigid = int(np.sum(poles == 0))
+    moving = poles[poles != 0]
+    scale = float(np.max(np.abs(moving))) if len(moving) else 1.0
+    gaps = np.abs(moving[:, None] - moving[None, :]) + np.eye(len(moving)) * scale
+    gap = float(np.min(gaps)) / scale if len(moving) > 1 else 1.0
     # exactly repeated poles (as given) need no decision; distinct ones get the modal form
-    distinct = gap > 0.0 and decide(f"plants.{spec.name}: closest two poles, relative gap against 1e-7 "
-                                     "(modal form or balanced cascade)", f"plants.{spec.name}", gap, 1e-7)
+    distinct = gap > 0.0 and (len(moving) < 2 or decide(
+        f"plants.{spec.name}: closest two poles, relative gap against 1e-7 (modal form or balanced cascade)",
+        f"plants.{spec.name}", gap, 1e-7))
     if distinct:
         a, b, c, d = _modal_realisation(zeros, poles, gain)
-        form = "modal"
+        form = "modal" if not rigid else "rigid body + modal"
+    elif rigid:
+        raise DesignError(f"plants.{spec.name}", "a rigid body with repeated modes: give the modes distinct "
+                          "(a relative gap of at least 1e-7)")
     else:
         a, b, c, d = _balanced_realisation(zeros, poles, gain)
         form = "balanced"
     c, d = c * unit, d * unit
 
-    lo_w = 1e-2 * float(np.min(np.abs(poles)))
+    lo_w = 1e-2 * (float(np.min(np.abs(moving))) if len(moving) else 2 * np.pi * 1.0)
     hi_w = 1e2 * float(np.max(np.abs(np.concatenate([poles, zeros]))))
     w = np.logspace(np.log10(lo_w), np.log10(hi_w), 1500)
     given = model_response(spec.model, w) * unit
@@ -353,7 +424,8 @@ def condition(spec: PlantSpec, fs_hz: float, exact_zoh: bool = True) -> Conditio
                           f"the conditioned realisation departs from the given model by {error:.2e} "
                           "(relative) in frequency response; the model is too ill-posed to realise")
 
-    evals, evecs = np.linalg.eig(a)
+    # (of the modal part: a rigid body's Jordan block has no eigenvector basis)
+    evals, evecs = np.linalg.eig(a[rigid:, rigid:]) if a.shape[0] > rigid else (None, np.eye(1))
     cond = {
         "raw_companion": _companion_condition(spec.model),
         "eigenvectors": float(np.linalg.cond(evecs)),

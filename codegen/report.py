@@ -50,7 +50,8 @@ def design_json(b: Build, numerics: Numerics | None = None) -> dict:
             blocks[disc.name]["unacceptable_zeros"] = disc.params["unacceptable_zeros"]
     plants = {}
     for name, p in b.plants.items():
-        plants[name] = {"form": p.form, "order": p.order, "dc_gain_m_per_unit": p.dc_gain,
+        plants[name] = {"form": p.form, "order": p.order, "dc_gain_m_per_unit": _num(p.dc_gain),
+                        "rigid_body_poles": p.rigid_body, "rigid_body_gain": p.rigid_gain,
                         "poles": roots_json(p.poles), "zeros": roots_json(p.zeros),
                         "conditioning": {k: (_num(v) if v is not None else None) for k, v in p.conditioning.items()}}
     fixed = b.fixed

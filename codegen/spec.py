@@ -270,6 +270,9 @@ class RobustnessSpec:
     epsilon: float
     gain_margin_db: float
     phase_margin_deg: float
+    #: what ``ks_scale`` scales: "spring" (the dominant mode's spring constant), "gain" (the whole
+    #: VCM gain: force constant / mass), "auto" (gain for a rigid body, else spring)
+    perturb: str = "auto"
 
 
 @dataclass(frozen=True)

@@ -181,6 +181,12 @@ class Coprime:
     def nr_at(self, z: np.ndarray) -> np.ndarray:
         return np.polyval(self.nr[::-1], 1.0 / np.asarray(z, dtype=complex))
 
+    def nr_at_exact(self, z: complex) -> complex:
+        """:meth:`nr_at` at one point in 40 digits, rounded once."""
+        with mp.workdps(exact.DPS):
+            x = 1 / mp.mpc(complex(z).real, complex(z).imag)
+            return complex(mp.fsum(mp.mpf(float(c)) * x ** k for k, c in enumerate(self.nr)))
+
     def n_mp(self) -> Zpk:
         """N / N_r: biproper, stable and minimum phase.
 

@@ -34,7 +34,7 @@ from .coprime import Coprime
 from .loops import path_response, paths_ss
 from .qfilter import QFilter
 
-__all__ = ["dominant_mode", "perturbed_plant", "robust_report"]
+__all__ = ["dominant_mode", "perturbation", "perturbed_plant", "gain_perturbed_plant", "robust_report"]
 
 
 def dominant_mode(plant: ConditionedPlant, hint_hz: float | None) -> complex:
@@ -45,6 +45,21 @@ def dominant_mode(plant: ConditionedPlant, hint_hz: float | None) -> complex:
     if hint_hz is None:
         return min(pairs, key=abs)
     return min(pairs, key=lambda p: abs(abs(p) - 2 * math.pi * hint_hz))
+
+
+def perturbation(plant: ConditionedPlant, spec: RobustnessSpec) -> str:
+    """What the sweep scales: ``spec.perturb``, with "auto" the gain for a rigid body (it has no
+    spring) and the dominant mode's spring constant otherwise."""
+    if spec.perturb != "auto":
+        return spec.perturb
+    return "gain" if plant.rigid_body else "spring"
+
+
+def gain_perturbed_plant(plant: ConditionedPlant, scale: float, output_unit_m: float) -> ConditionedPlant:
+    """The plant with its gain scaled by ``scale`` (force constant / mass; ZOH by LAPACK)."""
+    model = ZpkModel(tuple(complex(z) for z in plant.zeros), tuple(complex(p) for p in plant.poles),
+                     plant.gain * scale / output_unit_m)
+    return condition(PlantSpec(plant.name, model, output_unit_m, "V"), plant.fs_hz, exact_zoh=False)
 
 
 def perturbed_plant(plant: ConditionedPlant, pole: complex, ks_scale: float, output_unit_m: float) -> ConditionedPlant:
@@ -71,7 +86,8 @@ def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime
                   spec: RobustnessSpec, grid: np.ndarray) -> dict:
     """Eq. 8-13 for the VCM path, with the dual closed loop's sweep."""
     fs = vcm_plant.fs_hz
-    pole = dominant_mode(vcm_plant, spec.dominant_mode_hz)
+    kind = perturbation(vcm_plant, spec)
+    pole = dominant_mode(vcm_plant, spec.dominant_mode_hz) if kind == "spring" else None
     z = np.exp(1j * grid / fs)
     n, x, y, d = cp.n.at(z), cp.x.at(z), cp.y.at(z), cp.d.at(z)
     p_nominal = vcm_plant.dresponse(grid)
@@ -81,7 +97,8 @@ def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime
     all_stable = True
     max_pole = 0.0
     for s in scales:
-        pert = perturbed_plant(vcm_plant, pole, float(s), output_unit_m)
+        pert = (perturbed_plant(vcm_plant, pole, float(s), output_unit_m) if pole is not None
+                else gain_perturbed_plant(vcm_plant, float(s), output_unit_m))
         e = pert.dresponse(grid) / p_nominal - 1.0
         e_in = y * d * e / (1.0 + n * x * e)
         norm = float(np.max(np.abs(e_in * loop_filter)))
@@ -90,19 +107,26 @@ def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime
         for paths in ([(vcm_block, pert)], [(vcm_block, pert), pzt_path]):
             cl = ct.feedback(paths_ss(paths, delay), 1)
             radius = float(np.max(np.abs(np.linalg.eigvals(np.asarray(cl.A)))))
-            all_stable &= decide(f"robustness: Ks scaled by {s:.6g}, {'VCM' if len(paths) == 1 else 'dual'} loop's largest "
+            all_stable &= decide(f"robustness: {'Ks' if pole is not None else 'gain'} scaled by {s:.6g}, "
+                                 f"{'VCM' if len(paths) == 1 else 'dual'} loop's largest "
                                  "closed-loop pole radius against 1", "controller.robust.robustness.ks_scale",
                                  radius, 1.0, above=False)
             max_pole = max(max_pole, radius)
-    # Eq. 11-13 with the nominal dual loop's sensitivity.
-    w0 = abs(pole)
-    zeta = -pole.real / w0
+    # Eq. 11-13 with the nominal dual loop's sensitivity: P_hat the dominant mode, or for a rigid
+    # body its rigid-body term k / s^m
     s_jw = 1j * grid
-    p_hat = vcm_plant.dc_gain * w0 ** 2 / (s_jw ** 2 + 2 * zeta * w0 * s_jw + w0 ** 2)
+    if pole is not None:
+        w0 = abs(pole)
+        zeta = -pole.real / w0
+        p_hat = vcm_plant.dc_gain * w0 ** 2 / (s_jw ** 2 + 2 * zeta * w0 * s_jw + w0 ** 2)
+    else:
+        w0, zeta = 0.0, 0.0
+        p_hat = vcm_plant.rigid_gain / s_jw ** vcm_plant.rigid_body
     loop = path_response((vcm_block, vcm_plant), delay, grid) + path_response(pzt_path, delay, grid)
     sens = 1.0 / (1.0 + loop)
     dist_si = float(np.max(np.abs(p_hat * sens)))
     return {
+        "perturbed": "spring constant of the dominant mode" if pole is not None else "plant gain",
         "ks_scale": [float(spec.ks_scale[0]), float(spec.ks_scale[1])],
         "ks_points": spec.ks_points,
         "dominant_mode_hz": w0 / (2 * math.pi),

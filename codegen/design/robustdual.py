@@ -212,7 +212,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
         model = _block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
                        (Branch(model_error_block(cp_v, rm)),), drive, "vcm", 1.0, info)
         ff = _block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
-                    (Branch(feedforward_block(cp_v, rm, plants.vcm.poles, plants.vcm.dc_gain)),), drive, "vcm",
+                    (Branch(feedforward_block(cp_v, rm, plants.vcm, delay)),), drive, "vcm",
                     1.0, info)
         controller = Controller((model, vcm_fb, pzt_fb, ff), (("fb_error", ("error",)),))
     else:
@@ -235,7 +235,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     handoff, crossings = _handoff(grid, lv, lm), handoff_crossings(grid, lv, lm)
     robust = robust_report(plants.vcm, drive.plants.vcm.output_unit_m, cp_v, q_v, vcm_fb, pzt_path, delay, rob,
                            grid)
-    robust["pzt_stroke_m"] = abs(plants.pzt.dc_gain) * drive.dac.pzt.full_scale
+    robust["pzt_stroke_m"] = abs(plants.pzt.dc_gain) * drive.dac.pzt.full_scale if not plants.pzt.rigid_body else None
     if not robust["all_stable"]:
         raise DesignError("controller.robust.robustness.ks_scale",
                           f"a closed loop with the VCM spring constant scaled within {list(rob.ks_scale)} is "

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..lti import Zpk
 from ..numerics import exact
+from ..plant import ConditionedPlant
 from ..spec import ReferenceModelSpec
 from .coprime import Coprime
 
@@ -67,16 +68,25 @@ def model_error_block(cp: Coprime, rm: Zpk) -> Zpk:
     return Zpk.of(zeros, poles, quotient[lead], dt)
 
 
-def feedforward_block(cp: Coprime, rm: Zpk, plant_poles: np.ndarray, plant_dc_gain: float) -> Zpk:
+def feedforward_block(cp: Coprime, rm: Zpk, plant: ConditionedPlant, delay: int) -> Zpk:
     """D R = R_m N_r / P: zeros at the plant's poles, poles at N's inside zeros (and z = 0).
 
-    The gain is fixed by the DC condition D R (1) = 1 / P(1) (G_ry(1) = 1).
+    The gain is fixed by the DC condition D R (1) = 1 / P(1) (G_ry(1) = 1); for a rigid body
+    (P(1) infinite, D R has zeros at z = 1) by ``D R = R_m N_r / P`` at a quarter of the reference
+    model's bandwidth, on the delayed ZOH plant, in 40 digits.
     """
     dt = rm.dt
+    plant_poles = plant.poles
     n_plant = len(plant_poles)
     inside = np.array(cp.zeros_inside, dtype=complex)
     zeros = np.concatenate([[exact.exp_complex(p * dt) for p in plant_poles], rm.z])
     poles = np.concatenate([inside, np.zeros(n_plant - len(inside)), rm.p])
     shape = Zpk.of(zeros, poles, 1.0, dt)
-    gain = 1.0 / (plant_dc_gain * np.real(shape.at(np.array([1.0]))[0]))
-    return Zpk.of(zeros, poles, gain, dt)
+    if not plant.rigid_body:
+        gain = 1.0 / (plant.dc_gain * shape.at_exact(1.0).real)
+        return Zpk.of(zeros, poles, gain, dt)
+    w = 0.25 * -math.log(rm.poles[0].real) / dt          # rad/s: a quarter of the model's bandwidth
+    z = exact.exp_complex(1j * w * dt)
+    p_delayed = plant.dresponse_exact(w) * exact.exp_complex(-1j * w * delay * dt)
+    wanted = rm.at_exact(z) * cp.nr_at_exact(z) / p_delayed
+    return Zpk.of(zeros, poles, (wanted / shape.at_exact(z)).real, dt)
