@@ -200,6 +200,9 @@ def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(model, ZpkModel):
         return np.array(model.poles, dtype=complex), np.array(model.zeros, dtype=complex)
     a, b, c, d = _given_ss(model)
+    blocks = _diagonal_blocks(a) if isinstance(model, SsModel) else None
+    if blocks is not None and (block_poles := _block_poles(a, blocks)) is not None:
+        return _pair_conjugates(block_poles), ss_zeros(a, b, c, d)
     if isinstance(model, ModalModel):
         # each mode's poles from its own quadratic (a rigid-body mode's two exactly at 0; the
         # eigenvalues of its Jordan block would be 1e-20 off in 40 digits)
@@ -315,11 +318,9 @@ def _modal_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tup
     d = gain if m == n else 0.0
     blocks, bs, cs = [], [], []
     if np.any(poles == 0):
-        # the frequency scale: the power of two nearest the largest other pole (exact, machine-free)
-        moving = [exact.cabs(complex(p)) for p in poles if p != 0]
-        scale = math.ldexp(1.0, math.frexp(max(moving))[1]) if moving else 1.0
-        ar, br, cr = _rigid_block(zeros, poles, gain, scale)
+        ar, br, cr = _rigid_block(zeros, poles, gain, _frequency_scale(poles))
         blocks.append(ar), bs.append(br), cs.append(cr)
+    terms = []
     for i, p in enumerate(poles):
         if p.imag < 0 or p == 0:
             continue
@@ -328,18 +329,175 @@ def _modal_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tup
             pm = mp.mpc(p.real, p.imag)
             r = complex(mp.mpf(float(gain)) * mp.fprod(pm - mp.mpc(z.real, z.imag) for z in zeros)
                         / mp.fprod(pm - mp.mpc(o.real, o.imag) for o in others))
+        terms.append((complex(p), r))
+    return _assembled(blocks, bs, cs, terms, d)
+
+
+def _frequency_scale(poles) -> float:
+    """The power of two nearest the largest non-zero pole magnitude (exact, machine-free)."""
+    moving = [exact.cabs(complex(p)) for p in poles if p != 0]
+    return math.ldexp(1.0, math.frexp(max(moving))[1]) if moving else 1.0
+
+
+def _assembled(blocks: list, bs: list, cs: list, terms: list[tuple[complex, complex]],
+               d: float) -> tuple[np.ndarray, ...]:
+    """The modal form: ``blocks`` (a rigid body's, if any) then one block per term ``(p, r)``, a
+    real pole or the upper member of a pair with its residue: ``[[Re p, Im p], [-Im p, Re p]]``,
+    ``b = (g, 0)``, ``c = (2 Re r, 2 Im r) / g`` with ``g = sqrt(2 |r|)`` balancing b and c."""
+    for p, r in terms:
         if p.imag == 0.0:
-            g = np.sqrt(abs(r.real)) or 1.0
+            g = math.sqrt(abs(r.real)) or 1.0
             blocks.append(np.array([[p.real]]))
             bs.append(np.array([g]))
             cs.append(np.array([r.real / g]))
         else:
-            g = np.sqrt(2 * exact.cabs(r)) or 1.0
+            g = math.sqrt(2 * exact.cabs(r)) or 1.0
             blocks.append(np.array([[p.real, p.imag], [-p.imag, p.real]]))
             bs.append(np.array([g, 0.0]))
             cs.append(np.array([2 * r.real / g, 2 * r.imag / g]))
     return sla.block_diag(*blocks), np.concatenate(bs).reshape(-1, 1), \
         np.concatenate(cs).reshape(1, -1), np.array([[d]])
+
+
+def _modal_of_modes(model: ModalModel) -> tuple[np.ndarray, ...]:
+    """A modal model realised from its modes, which are its partial fractions: each mode's poles
+    and residue in closed form (``G w^2 / (s^2 + 2 zeta w s + w^2)`` has the residue
+    ``-j G w / (2 sqrt(1 - zeta^2))`` at ``-zeta w + j w sqrt(1 - zeta^2)``), the rigid-body mode
+    as :func:`_rigid_block`'s chain.  No zeros are computed: a 32-state plant's zeros are as
+    ill-conditioned as its residues are not.  Returns ``(a, b, c, d, poles)``."""
+    blocks, bs, cs, terms, poles = [], [], [], [], []
+    modes = sorted(model.modes, key=lambda m: m.freq_hz != 0.0)     # the rigid body's states first
+    ws = [2 * math.pi * m.freq_hz for m in modes]
+    scale = _frequency_scale([w for w in ws if w > 0]) if any(w > 0 for w in ws) else 1.0
+    for mode, w in zip(modes, ws):
+        gain = model.gain * mode.gain
+        if w == 0.0:
+            g = math.sqrt(abs(gain) / scale) or 1.0
+            blocks.append(np.array([[0.0, scale], [0.0, 0.0]]))
+            bs.append(np.array([0.0, g]))
+            cs.append(np.array([gain / (scale * g), 0.0]))
+            poles += [0j, 0j]
+            continue
+        zeta = mode.damping
+        if zeta < 1.0:
+            root = math.sqrt((1.0 - zeta) * (1.0 + zeta))
+            p = complex(-zeta * w, w * root)
+            terms.append((p, complex(0.0, -gain * w / (2.0 * root))))
+            poles += [p, p.conjugate()]
+        elif zeta > 1.0:
+            root = math.sqrt((zeta - 1.0) * (zeta + 1.0))
+            p1, p2 = -zeta * w + w * root, -zeta * w - w * root
+            r1 = gain * w * w / (p1 - p2)
+            terms += [(complex(p1), complex(r1)), (complex(p2), complex(-r1))]
+            poles += [complex(p1), complex(p2)]
+        else:
+            raise DesignError("plants", f"a mode at {mode.freq_hz:g} Hz with damping exactly 1 is a repeated real pole; "
+                              "give 0.999 or 1.001")
+    a, b, c, d = _assembled(blocks, bs, cs, terms, model.feedthrough)
+    return a, b, c, d, np.array(poles, dtype=complex)
+
+
+def _diagonal_blocks(a: np.ndarray) -> list[tuple[int, int]] | None:
+    """The 1x1 and 2x2 diagonal blocks of a block-diagonal A (every other entry exactly 0), as
+    ``(start, size)``; None if A is not of that form."""
+    n = a.shape[0]
+    blocks, i = [], 0
+    while i < n:
+        size = 2 if i + 1 < n and (a[i, i + 1] != 0.0 or a[i + 1, i] != 0.0) else 1
+        blocks.append((i, size))
+        i += size
+    mask = np.ones_like(a, dtype=bool)
+    for start, size in blocks:
+        mask[start:start + size, start:start + size] = False
+    return blocks if not np.any(a[mask] != 0.0) else None
+
+
+def _block_poles(a: np.ndarray, blocks: list[tuple[int, int]]) -> np.ndarray | None:
+    """The eigenvalues of a block-diagonal A, block by block in closed form (40 digits): a
+    nilpotent block's exactly 0 (mp's eigenvalues of a Jordan block would be 1e-20 off).  None
+    where a 2x2 block has a repeated non-zero eigenvalue."""
+    out = []
+    with mp.workdps(exact.DPS):
+        for start, size in blocks:
+            if size == 1:
+                out.append(complex(float(a[start, start])))
+                continue
+            m11, m12, m21, m22 = (mp.mpf(float(a[start + i, start + j])) for i, j in ((0, 0), (0, 1), (1, 0), (1, 1)))
+            half, disc = (m11 + m22) / 2, (m11 - m22) ** 2 / 4 + m12 * m21
+            if disc == 0:
+                if half != 0:
+                    return None
+                out += [0j, 0j]
+            elif disc < 0:
+                top = complex(mp.mpc(half, mp.sqrt(-disc)))
+                out += [top, top.conjugate()]
+            else:
+                out += [complex(float(half + mp.sqrt(disc))), complex(float(half - mp.sqrt(disc)))]
+    return np.array(out, dtype=complex)
+
+
+def _modal_of_blocks(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
+                     blocks: list[tuple[int, int]]) -> tuple[np.ndarray, ...] | None:
+    """A block-diagonal state space taken as the modal form it is: each block's poles and
+    residues in closed form (``c adj(p I - M) b / (p - p')`` for a 2x2 block M), in 40 digits, then
+    the same balanced blocks as any modal realisation (:func:`_assembled`).  A rigid body is a
+    zero 1x1 block (``c b / s``) or a nilpotent 2x2 one (``c b / s + c M b / s^2``), realised as
+    :func:`_rigid_block`'s chain.  None where a block has a repeated non-zero eigenvalue (the
+    general route takes it).  Returns ``(a, b, c, d, poles)``."""
+    terms, poles = [], []
+    laurent = [mp.mpf(0), mp.mpf(0)]      # coefficients of 1/s and 1/s^2
+    rigid = 0
+    with mp.workdps(exact.DPS):
+        for start, size in blocks:
+            bb = [mp.mpf(float(x)) for x in b[start:start + size, 0]]
+            cc = [mp.mpf(float(x)) for x in c[0, start:start + size]]
+            if size == 1:
+                p = float(a[start, start])
+                if p == 0.0:
+                    laurent[0] += cc[0] * bb[0]
+                    rigid += 1
+                    continue
+                terms.append((complex(p), complex(float(cc[0] * bb[0]))))
+                poles.append(complex(p))
+                continue
+            m = [[mp.mpf(float(a[start + i, start + j])) for j in range(2)] for i in range(2)]
+            half = (m[0][0] + m[1][1]) / 2
+            disc = (m[0][0] - m[1][1]) ** 2 / 4 + m[0][1] * m[1][0]
+            if disc == 0:
+                if half != 0:
+                    return None
+                laurent[0] += mp.fsum(cc[i] * bb[i] for i in range(2))
+                laurent[1] += mp.fsum(cc[i] * m[i][j] * bb[j] for i in range(2) for j in range(2))
+                rigid += 2
+                continue
+
+            def residue(pp, other):
+                adj = ((pp - m[1][1], m[0][1]), (m[1][0], pp - m[0][0]))
+                num = mp.fsum(cc[i] * adj[i][j] * bb[j] for i in range(2) for j in range(2))
+                return num / (pp - other)
+
+            if disc < 0:
+                pp = mp.mpc(half, mp.sqrt(-disc))
+                pc = complex(pp)
+                terms.append((pc, complex(residue(pp, mp.conj(pp)))))
+                poles += [pc, pc.conjugate()]
+            else:
+                p1, p2 = half + mp.sqrt(disc), half - mp.sqrt(disc)
+                terms += [(complex(float(p1)), complex(residue(p1, p2))), (complex(float(p2)), complex(residue(p2, p1)))]
+                poles += [complex(float(p1)), complex(float(p2))]
+        l1, l2 = float(laurent[0]), float(laurent[1])
+    blocks_out, bs, cs = [], [], []
+    if rigid == 1:
+        g = math.sqrt(abs(l1)) or 1.0
+        blocks_out, bs, cs = [np.array([[0.0]])], [np.array([g])], [np.array([l1 / g])]
+    elif rigid == 2:
+        w = _frequency_scale(poles) if poles else 1.0
+        g = math.sqrt(abs(l2) / w) or 1.0
+        blocks_out, bs, cs = [np.array([[0.0, w], [0.0, 0.0]])], [np.array([0.0, g])], [np.array([l2 / (w * g), l1 / g])]
+    elif rigid:
+        return None
+    aa, ab, ac, ad = _assembled(blocks_out, bs, cs, terms, float(d[0, 0]))
+    return aa, ab, ac, ad, np.array([0j] * rigid + poles, dtype=complex)
 
 
 def _balanced_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tuple[np.ndarray, ...]:
@@ -400,7 +558,16 @@ def condition(spec: PlantSpec, fs_hz: float, exact_zoh: bool = True) -> Conditio
     distinct = gap > 0.0 and (len(moving) < 2 or decide(
         f"plants.{spec.name}: closest two poles, relative gap against 1e-7 (modal form or balanced cascade)",
         f"plants.{spec.name}", gap, 1e-7))
-    if distinct:
+    given = _given_ss(spec.model) if isinstance(spec.model, SsModel) else None
+    blocks = _diagonal_blocks(given[0]) if given is not None else None
+    as_blocks = _modal_of_blocks(*given, blocks) if blocks is not None else None
+    if isinstance(spec.model, ModalModel):
+        a, b, c, d, poles = _modal_of_modes(spec.model)
+        form = "modal, as given" if not rigid else "rigid body + modal, as given"
+    elif as_blocks is not None:
+        a, b, c, d, poles = as_blocks
+        form = "block-diagonal, as given"
+    elif distinct:
         a, b, c, d = _modal_realisation(zeros, poles, gain)
         form = "modal" if not rigid else "rigid body + modal"
     elif rigid:

@@ -21,6 +21,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import control as ct
@@ -55,11 +56,14 @@ def perturbation(plant: ConditionedPlant, spec: RobustnessSpec) -> str:
     return "gain" if plant.rigid_body else "spring"
 
 
-def gain_perturbed_plant(plant: ConditionedPlant, scale: float, output_unit_m: float) -> ConditionedPlant:
-    """The plant with its gain scaled by ``scale`` (force constant / mass; ZOH by LAPACK)."""
-    model = ZpkModel(tuple(complex(z) for z in plant.zeros), tuple(complex(p) for p in plant.poles),
-                     plant.gain * scale / output_unit_m)
-    return condition(PlantSpec(plant.name, model, output_unit_m, "V"), plant.fs_hz, exact_zoh=False)
+def gain_perturbed_plant(plant: ConditionedPlant, scale: float) -> ConditionedPlant:
+    """The plant with its gain scaled by ``scale`` (force constant / mass): its output matrices
+    scaled, the realisation and its ZOH otherwise the same (no zeros recomputed, which a
+    32-state plant could not afford)."""
+    c, d, cd, dd = (np.array(x, dtype=float) * scale for x in (plant.c, plant.d, plant.cd, plant.dd))
+    for x in (c, d, cd, dd):
+        x.setflags(write=False)
+    return dataclasses.replace(plant, gain=plant.gain * scale, c=c, d=d, cd=cd, dd=dd)
 
 
 def perturbed_plant(plant: ConditionedPlant, pole: complex, ks_scale: float, output_unit_m: float) -> ConditionedPlant:
@@ -98,7 +102,7 @@ def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime
     max_pole = 0.0
     for s in scales:
         pert = (perturbed_plant(vcm_plant, pole, float(s), output_unit_m) if pole is not None
-                else gain_perturbed_plant(vcm_plant, float(s), output_unit_m))
+                else gain_perturbed_plant(vcm_plant, float(s)))
         e = pert.dresponse(grid) / p_nominal - 1.0
         e_in = y * d * e / (1.0 + n * x * e)
         norm = float(np.max(np.abs(e_in * loop_filter)))
