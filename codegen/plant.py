@@ -206,10 +206,7 @@ def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(model, ModalModel):
         # each mode's poles from its own quadratic (a rigid-body mode's two exactly at 0; the
         # eigenvalues of its Jordan block would be 1e-20 off in 40 digits)
-        poles = []
-        for mode in model.modes:
-            w = 2 * np.pi * mode.freq_hz
-            poles.extend([0j, 0j] if w == 0.0 else exact.roots([1.0, 2 * mode.damping * w, w * w]))
+        poles = [p for mode in model.modes for p in _mode_poles(mode)]
         return _pair_conjugates(np.array(poles, dtype=complex)), ss_zeros(a, b, c, d)
     return _pair_conjugates(exact.eigvals(a)), ss_zeros(a, b, c, d)
 
@@ -359,6 +356,20 @@ def _assembled(blocks: list, bs: list, cs: list, terms: list[tuple[complex, comp
         np.concatenate(cs).reshape(1, -1), np.array([[d]])
 
 
+def _mode_poles(mode) -> list[complex]:
+    """The two poles of a mode in closed form (``-zeta w +- j w sqrt(1 - zeta^2)``, or the real
+    pair when overdamped; a rigid-body mode's two at 0), with no squaring of w to underflow."""
+    w = 2 * math.pi * mode.freq_hz
+    zeta = mode.damping
+    if w == 0.0:
+        return [0j, 0j]
+    if zeta < 1.0:
+        p = complex(-zeta * w, w * math.sqrt((1.0 - zeta) * (1.0 + zeta)))
+        return [p, p.conjugate()]
+    root = math.sqrt((zeta - 1.0) * (zeta + 1.0))
+    return [complex(-zeta * w + w * root), complex(-zeta * w - w * root)]
+
+
 def _modal_of_modes(model: ModalModel) -> tuple[np.ndarray, ...]:
     """A modal model realised from its modes, which are its partial fractions: each mode's poles
     and residue in closed form (``G w^2 / (s^2 + 2 zeta w s + w^2)`` has the residue
@@ -380,16 +391,14 @@ def _modal_of_modes(model: ModalModel) -> tuple[np.ndarray, ...]:
             continue
         zeta = mode.damping
         if zeta < 1.0:
-            root = math.sqrt((1.0 - zeta) * (1.0 + zeta))
-            p = complex(-zeta * w, w * root)
-            terms.append((p, complex(0.0, -gain * w / (2.0 * root))))
+            p, _ = _mode_poles(mode)
+            terms.append((p, complex(0.0, -gain * w / (2.0 * math.sqrt((1.0 - zeta) * (1.0 + zeta))))))
             poles += [p, p.conjugate()]
         elif zeta > 1.0:
-            root = math.sqrt((zeta - 1.0) * (zeta + 1.0))
-            p1, p2 = -zeta * w + w * root, -zeta * w - w * root
-            r1 = gain * w * w / (p1 - p2)
-            terms += [(complex(p1), complex(r1)), (complex(p2), complex(-r1))]
-            poles += [complex(p1), complex(p2)]
+            p1, p2 = _mode_poles(mode)
+            r1 = gain * w * w / (p1.real - p2.real)
+            terms += [(p1, complex(r1)), (p2, complex(-r1))]
+            poles += [p1, p2]
         else:
             raise DesignError("plants", f"a mode at {mode.freq_hz:g} Hz with damping exactly 1 is a repeated real pole; "
                               "give 0.999 or 1.001")

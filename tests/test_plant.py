@@ -144,7 +144,7 @@ def test_every_form_loads_from_a_config_and_designs(form):
     drive = config.loads(text[:start] + pzt + text[end:])
     if form == "modal":
         p = condition(drive.plants.pzt, FS)
-        assert p.form == "modal" and p.dc_gain == pytest.approx(6.376e-8, rel=1e-12)
+        assert p.form == "modal, as given" and p.dc_gain == pytest.approx(6.376e-8, rel=1e-12)
         return
     b = build(drive)
     assert b.design.loops["dual"].closed_loop_stable
