@@ -281,8 +281,21 @@ def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> No
 # --------------------------------------------------------------------------- controller
 def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
     ctype = t.take_enum("type", ControllerType)
-    pid_t = t.take_table("pid")
-    loops = PerActuator(*(_pid_loop(pid_t.take_table(a), a) for a in ACTUATORS))
+    bandwidth = t.take_optional_float("bandwidth_hz", positive=True, hi=fs / 2)
+    pid_t = t.take_table("pid", {})
+    chosen: list[str] = []
+    loops_list = []
+    for a in ACTUATORS:
+        if pid_t.has(a):
+            loops_list.append(_pid_loop(pid_t.take_table(a), a))
+            continue
+        if bandwidth is None:
+            raise ConfigError(pid_t.field(a), NO_VALUE, "required without controller.bandwidth_hz: give the PID "
+                              "baseline's table, or a target bandwidth to derive it from")
+        table, why = _pid_defaults(a, bandwidth)
+        loops_list.append(_pid_loop(Table(table, pid_t.field(a)), a))
+        chosen.append(why)
+    loops = PerActuator(*loops_list)
     pid_t.done()
     robust = None
     if ctype is ControllerType.ROBUST or t.has("robust"):
@@ -294,7 +307,26 @@ def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
         raise ConfigError("controller.pid.pzt.crossover_hz", loops.pzt.crossover_hz,
                           f"the dual-loop crossover must lie above the VCM crossover "
                           f"({loops.vcm.crossover_hz:g} Hz): the PZT takes the high frequencies")
-    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust, zpetc=zpetc, notches=notches)
+    return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust, zpetc=zpetc, notches=notches,
+                          bandwidth_hz=bandwidth, defaults=tuple(chosen))
+
+
+#: The PID baseline derived from ``controller.bandwidth_hz`` (the dual loop's crossover): the VCM
+#: a decade below it (the shipped drive's 150 Hz under 1.5 kHz), the phase margins of the shipped
+#: tables, the VCM with its integrator an octave under its crossover, the PZT without one.
+PID_DEFAULTS = {"vcm": {"ratio": 0.1, "phase_margin_deg": 40.0, "integrator_ratio": 8.0},
+                "pzt": {"ratio": 1.0, "phase_margin_deg": 45.0, "integrator_ratio": 0.0}}
+
+
+def _pid_defaults(actuator: str, bandwidth: float) -> tuple[dict, str]:
+    d = PID_DEFAULTS[actuator]
+    table = {"crossover_hz": d["ratio"] * bandwidth, "phase_margin_deg": d["phase_margin_deg"],
+             "integrator_ratio": d["integrator_ratio"]}
+    what = "the VCM loop" if actuator == "vcm" else "the dual loop"
+    why = (f"controller.pid.{actuator}: {what} at {table['crossover_hz']:g} Hz "
+           f"({d['ratio']:g} x bandwidth_hz), phase margin {d['phase_margin_deg']:g} deg, "
+           + (f"integrator at crossover / {d['integrator_ratio']:g}" if d["integrator_ratio"] else "no integrator"))
+    return table, why
 
 
 def _notches(t: Table, fs: float) -> PerActuator:

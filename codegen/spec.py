@@ -367,6 +367,10 @@ class ControllerSpec:
     zpetc: ZpetcSpec | None = None
     #: per actuator: the notches of its feedback (every design's), or ``AUTO_NOTCHES``
     notches: PerActuator[tuple[NotchSpec, ...] | str] = PerActuator((), ())
+    #: the dual loop's target crossover, from which absent tables are derived
+    bandwidth_hz: float | None = None
+    #: what was derived from it, and how (``servogen design`` prints them)
+    defaults: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -171,3 +171,25 @@ def test_every_discretisation_gives_a_stable_design(drive, built, method):
     assert d.loops["dual"].closed_loop_stable and d.loops["vcm"].closed_loop_stable
     lv = d.loops["vcm"]
     assert lv.phase_margin_deg == pytest.approx(40.0, abs=1e-6)
+
+
+def test_without_pid_tables_the_baseline_is_derived_from_the_bandwidth(pid_built):
+    """``controller.bandwidth_hz`` instead of the ``[controller.pid.*]`` tables: the shipped PID's
+    values (VCM a decade below the 1.5 kHz dual crossover, 40 and 45 deg), so the same C; what
+    was derived is listed; without either, the missing table is named."""
+    import re
+    from codegen import config
+    from codegen.errors import ConfigError
+    from codegen.pipeline import build
+    from conftest import pid_text
+    text = pid_text()
+    for a in ("vcm", "pzt"):
+        start = text.index(f"[controller.pid.{a}]")
+        text = text[:start] + text[text.index("\n[", start + 1) + 1:]
+    derived = re.sub(r'(?m)^type = "pid"$', 'type = "pid"\nbandwidth_hz = 1500.0', text)
+    drive = config.loads(derived)
+    assert [re.match(r"controller\.pid\.(\w+):", w).group(1) for w in drive.controller.defaults] == ["vcm", "pzt"]
+    assert "150 Hz (0.1 x bandwidth_hz)" in drive.controller.defaults[0]
+    assert build(drive).files == pid_built.files
+    with pytest.raises(ConfigError, match=r"^controller\.pid\.vcm: required without controller\.bandwidth_hz"):
+        config.loads(text)
