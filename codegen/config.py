@@ -496,10 +496,11 @@ def _pid_loop(t: Table, actuator: str) -> PidLoopSpec:
     disc = t.take_enum("discretization", Discretization, Discretization.TUSTIN.value)
     prewarp = t.take_float("prewarp_hz", crossover, positive=True)
     anti_windup = t.take_float("anti_windup", 1.0, lo=1e-3, hi=4.0)
+    sections = t.take_int("lead_sections", 1, lo=1, hi=2)
     t.done()
     return PidLoopSpec(crossover_hz=crossover, phase_margin_deg=pm, gain_margin_db=gm,
                        integrator_ratio=ratio, max_phase_deg=max_phase, discretization=disc,
-                       prewarp_hz=prewarp, anti_windup=anti_windup)
+                       prewarp_hz=prewarp, anti_windup=anti_windup, lead_sections=sections)
 
 
 def _fixed_point(t: Table) -> FixedPointSpec:

@@ -195,6 +195,7 @@ class PidLoopSpec:
     discretization: Discretization
     prewarp_hz: float          #: Tustin prewarp / matched gain frequency (defaults to crossover)
     anti_windup: float         #: integrator clamp as a fraction of the DAC full scale
+    lead_sections: int = 1     #: identical lead/lag sections sharing the phase (2: a flat actuator's lag)
 
 
 @dataclass(frozen=True)

@@ -193,3 +193,32 @@ def test_without_pid_tables_the_baseline_is_derived_from_the_bandwidth(pid_built
     assert build(drive).files == pid_built.files
     with pytest.raises(ConfigError, match=r"^controller\.pid\.vcm: required without controller\.bandwidth_hz"):
         config.loads(text)
+
+
+def test_two_lead_sections_share_the_phase_and_meet_the_targets_exactly():
+    """``lead_sections = 2``: the lead/lag angle split between two identical sections (up to twice
+    max_phase_deg: a flat actuator's lag), the block exactly ``K (1 + wi/s) L(s)^2`` split as
+    ``K wi / s + rest``, and the tuning still meets the crossover and the phase margin."""
+    import re
+    from codegen import config
+    from codegen.design.pid import pid_block
+    from codegen.pipeline import build
+    from conftest import pid_text
+    text = pid_text()
+    start = text.index("[controller.pid.pzt]")
+    text = text[:start] + re.sub(r"(?m)^discretization = \"tustin\"$", 'discretization = "tustin"\nlead_sections = 2',
+                                 text[start:], count=1)
+    b = build(config.loads(text))
+    pzt = next(c for c in b.design.continuous if c.output == "pzt")
+    series = pzt.params["series"]
+    assert series["lead_sections"] == 2 and pzt.params["parallel"] is None
+    k, wz, wp = series["gain"], 2 * math.pi * series["lead_zero_hz"], 2 * math.pi * series["lead_pole_hz"]
+    wi = 2 * math.pi * series["integrator_corner_hz"]
+    w = 2 * math.pi * np.geomspace(10.0, 2e4, 300)
+    s = 1j * w
+    want = k * (1 + wi / s) * ((1 + s / wz) / (1 + s / wp)) ** 2
+    assert np.max(np.abs(pzt.response(w) / want - 1)) < 1e-12
+    dual = b.design.loops["dual"]
+    assert dual.crossover_hz == pytest.approx(1500.0, rel=1e-6)
+    assert dual.phase_margin_deg == pytest.approx(45.0, abs=1e-3)
+    assert pid_block is not None

@@ -53,9 +53,12 @@ class PidParameters:
     wz: float
     wp: float
     lead_deg: float
+    sections: int = 1
 
-    def parallel_form(self) -> dict:
-        """kp, ki, kd, derivative filter pole: C = kp + ki/s + kd s/(1 + s/wp)."""
+    def parallel_form(self) -> dict | None:
+        """kp, ki, kd, derivative filter pole: C = kp + ki/s + kd s/(1 + s/wp) (one section only)."""
+        if self.sections != 1:
+            return None
         k, wi, wz, wp = self.gain, self.wi, self.wz, self.wp
         # K(1 + wi/s)(1 + s/wz)/(1 + s/wp) = ki/s + kp + kd s/(1 + s/wp)
         ki = k * wi
@@ -71,14 +74,26 @@ def pid_block(name: str, actuator: str, params: PidParameters, loop: PidLoopSpec
     rest(s) = K (wp/wz) (s + wz + wi (1 - wz/wp)) / (s + wp)
     """
     k, wi, wz, wp = params.gain, params.wi, params.wz, params.wp
-    rest = Zpk.of([-(wz + wi * (1.0 - wz / wp))], [-wp], k * wp / wz)
+    if params.sections == 1:
+        rest = Zpk.of([-(wz + wi * (1.0 - wz / wp))], [-wp], k * wp / wz)
+    else:
+        # C = K (s + wi) (1 + s/wz)^n / (s (1 + s/wp)^n): rest = C - K wi / s
+        #   = K [(s + wi) (1 + s/wz)^n - wi (1 + s/wp)^n] / s / (1 + s/wp)^n, the bracket's
+        #   constant term cancelling exactly (its coefficients in fsum products, roots in 40 digits)
+        n = params.sections
+        top, bottom = np.array([1.0]), np.array([1.0])
+        for _ in range(n):
+            top, bottom = exact.polymul(top, [1.0 / wz, 1.0]), exact.polymul(bottom, [1.0 / wp, 1.0])
+        bracket = np.polysub(exact.polymul([1.0, wi], top), wi * bottom)[:-1]     # / s
+        bracket = np.trim_zeros(bracket, "f")
+        rest = Zpk.of(exact.roots(bracket), [-wp] * n, k * bracket[0] * wp ** n)
     return ControllerBlock(name=name, kind="pid", input="error", output=actuator,
                            integrator=k * wi, rest=rest, method=loop.discretization,
                            prewarp_hz=loop.prewarp_hz, clamp=clamp,
                            params={"series": {"gain": k, "integrator_corner_hz": wi / (2 * math.pi),
                                               "lead_zero_hz": wz / (2 * math.pi),
                                               "lead_pole_hz": wp / (2 * math.pi),
-                                              "lead_deg": params.lead_deg},
+                                              "lead_deg": params.lead_deg, "lead_sections": params.sections},
                                    "parallel": params.parallel_form()})
 
 
@@ -90,17 +105,20 @@ def _params_for(value: complex, wc: float, loop: PidLoopSpec, field: str) -> Pid
     lead = math.degrees(math.remainder(exact.atan2(value.imag, value.real) - exact.atan2(pi_at.imag, pi_at.real),
                                        2 * math.pi))
     if not decide(f"{field}: lead/lag angle against max_phase_deg", field.rsplit(".", 1)[0] + ".max_phase_deg",
-                  abs(lead), loop.max_phase_deg, scale=180.0, above=False):
+                  abs(lead), loop.max_phase_deg * loop.lead_sections, scale=180.0, above=False):
         raise DesignError(field, f"reaching {loop.phase_margin_deg:g} deg of phase margin at "
                           f"{loop.crossover_hz:g} Hz needs {lead:+.1f} deg from the lead/lag network, "
-                          f"beyond max_phase_deg = {loop.max_phase_deg:g}; move the crossover or "
-                          "lower the phase margin")
-    s = exact.sin(math.radians(lead))
+                          f"beyond max_phase_deg = {loop.max_phase_deg:g}"
+                          + (f" x {loop.lead_sections} sections" if loop.lead_sections > 1 else
+                             " (lead_sections = 2 shares it between two sections)")
+                          + "; move the crossover or lower the phase margin")
+    n = loop.lead_sections
+    s = exact.sin(math.radians(lead / n))
     a = (1.0 + s) / (1.0 - s)
     wz, wp = wc / math.sqrt(a), wc * math.sqrt(a)
-    lead_at = (1 + 1j * wc / wz) / (1 + 1j * wc / wp)
+    lead_at = ((1 + 1j * wc / wz) / (1 + 1j * wc / wp)) ** n
     gain = exact.cabs(value) / exact.cabs(pi_at * lead_at)
-    return PidParameters(gain=gain, wi=wi, wz=wz, wp=wp, lead_deg=lead)
+    return PidParameters(gain=gain, wi=wi, wz=wz, wp=wp, lead_deg=lead, sections=n)
 
 
 def tune_pid(actuator: str, loop: PidLoopSpec, plant: ConditionedPlant, delay: int,
