@@ -144,6 +144,12 @@ def _summary_design(b: Build, n: Numerics | None = None) -> str:
         for notch in chosen:
             lines.append(f"  {actuator} notch at {notch['freq_hz']:.5g} Hz, {notch['measured_depth_db']:.1f} dB, "
                          f"{notch['width_hz']:.4g} Hz wide: {notch['why']}")
+    for case in b.design.cases:
+        figures = "; ".join(
+            f"{name} {m['crossover_hz']:.0f} Hz / {abs(m['phase_margin_deg']):.1f} deg / "
+            + (f"{m['gain_margin_db']:.1f} dB" if m["gain_margin_db"] is not None else "inf")
+            for name, m in case["loops"].items() if name != "pzt")
+        lines.append(f"  case {case['name']}: {figures}, stable")
     if b.design.thesis_table:
         width = max(len(q) for q, _, _ in b.design.thesis_table)
         lines.append(f"  {'thesis figure'.ljust(width)}  {'thesis':28s}  servogen")

@@ -19,7 +19,7 @@ from .numerics import decide
 from .plant import model_poles_zeros
 from .resources import default_config
 from .spec import (ACTUATORS, AUTO_NOTCHES, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
-                   Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec,
+                   Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
                    PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
                    ScenarioSpec, Shape, SignalSpec, SsModel, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
@@ -87,6 +87,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     target_t.done()
 
     scenarios = _scenarios(root.take_table("verify", {}), adc, dac, rpm)
+    cases = _cases(root.take_table("robustness", {}), plants)
     root.done()
 
     for actuator, loop in controller.pid.loops.items():
@@ -98,7 +99,40 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
                                   f"must be below the Nyquist frequency {nyquist:g} Hz")
     return DriveSpec(name=name, sample_rate_hz=fs, computation_delay=delay, spindle_rpm=rpm,
                      adc=adc, dac=dac, plants=plants, controller=controller,
-                     fixed_point=fixed, prefix=prefix, scenarios=scenarios, target=target)
+                     fixed_point=fixed, prefix=prefix, scenarios=scenarios, target=target, cases=cases)
+
+
+def _cases(t: Table, plants: PerActuator[PlantSpec]) -> tuple[RobustnessCase, ...]:
+    """``[robustness] cases = [{name, vcm = {freq_scale, damping_scale, gain_scale, keep_dc_gain},
+    pzt = {...}}]``: named plant cases every loop is checked on (``codegen.design.cases``)."""
+    out, names = [], set()
+    for item in t.take_tables("cases", []):
+        name = item.take_str("name", pattern=_DRIVE_NAME, what="a name of letters, digits, '_', '.', '-'")
+        if name in names:
+            raise ConfigError(item.field("name"), name, "names a case already given")
+        names.add(name)
+        variations = []
+        for a in ACTUATORS:
+            v = item.take_table(a, {})
+            var = PlantVariation(freq_scale=v.take_float("freq_scale", 1.0, lo=0.2, hi=5.0),
+                                 damping_scale=v.take_float("damping_scale", 1.0, lo=0.1, hi=10.0),
+                                 gain_scale=v.take_float("gain_scale", 1.0, lo=0.1, hi=10.0),
+                                 keep_dc_gain=v.take_bool("keep_dc_gain", False))
+            v.done()
+            moved = var.freq_scale != 1.0 or var.damping_scale != 1.0
+            if moved and not isinstance(plants[a].model, ModalModel):
+                raise ConfigError(v.field("freq_scale" if var.freq_scale != 1.0 else "damping_scale"),
+                                  var.freq_scale if var.freq_scale != 1.0 else var.damping_scale,
+                                  f"scales the modes of a modal plant; plants.{a} is given as "
+                                  f"{_FORM_NAMES[type(plants[a].model)]} (its gain_scale applies to any form)")
+            variations.append(var)
+        item.done()
+        out.append(RobustnessCase(name=name, vcm=variations[0], pzt=variations[1]))
+    t.done()
+    return tuple(out)
+
+
+_FORM_NAMES = {TfModel: "tf", ZpkModel: "zpk", ModalModel: "modal", SsModel: "ss"}
 
 
 # --------------------------------------------------------------------------- converters

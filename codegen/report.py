@@ -67,6 +67,7 @@ def design_json(b: Build, numerics: Numerics | None = None) -> dict:
         "sensitivity_db_at_100_rad_s": d.sensitivity_db_at_100_rad_s,
         "blocks": blocks,
         "notches": _plain(d.notches),
+        "cases": _plain(list(d.cases)),
         "plants": plants,
         "fixed_point": {
             "coef_bits": fixed.spec.coef_bits, "state_bits": fixed.spec.state_bits,

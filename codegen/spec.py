@@ -18,7 +18,7 @@ __all__ = [
     "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
     "QFilterType", "GainMethod", "PoleTarget", "GainSpec", "QFilterSpec", "ReferenceModelSpec",
     "RobustLoopSpec", "RobustnessSpec", "RobustSpec", "ZpetcMethod", "ZpetcSpec",
-    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES",
+    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES", "PlantVariation", "RobustnessCase",
 ]
 
 #: The two actuators of the dual-stage loop, in the order used everywhere.
@@ -427,6 +427,28 @@ class ScenarioSpec:
 
 # --------------------------------------------------------------------------- the drive
 @dataclass(frozen=True)
+class PlantVariation:
+    """How one plant differs in a robustness case: every mode's frequency and damping scaled
+    (its stiffness: the residue ``g w^2`` kept, so the DC gain moves by ``1 / freq_scale^2``,
+    unless ``keep_dc_gain``), and the whole gain scaled."""
+
+    freq_scale: float = 1.0
+    damping_scale: float = 1.0
+    gain_scale: float = 1.0
+    keep_dc_gain: bool = False
+
+
+@dataclass(frozen=True)
+class RobustnessCase:
+    """A named plant case of ``[robustness] cases`` (a temperature, a production corner): the
+    designed controller must keep every loop stable with its margin floors on it."""
+
+    name: str
+    vcm: PlantVariation
+    pzt: PlantVariation
+
+
+@dataclass(frozen=True)
 class DriveSpec:
     name: str
     sample_rate_hz: float
@@ -440,6 +462,7 @@ class DriveSpec:
     prefix: str
     scenarios: tuple[ScenarioSpec, ...]
     target: TargetSpec = TargetSpec(mcu_clock_mhz=168.0, cpu_budget=0.25)
+    cases: tuple[RobustnessCase, ...] = ()
 
     @property
     def sample_time_s(self) -> float:

@@ -92,7 +92,8 @@ class Design:
     (the PID); ``robust`` the checks of thesis Eq. 8-13 and ``comparisons``
     the float controllers ``verify`` runs beside the fixed-point one;
     ``zpetc`` the feed-forward's figures (paths, preview, convergence); ``notches`` per actuator
-    the notches of its feedback, as placed (:mod:`codegen.design.notch`).
+    the notches of its feedback, as placed (:mod:`codegen.design.notch`); ``cases`` the loops on
+    each ``[robustness] cases`` plant (:mod:`codegen.design.cases`).
     """
 
     drive: DriveSpec
@@ -108,3 +109,4 @@ class Design:
     handoff_crossings_hz: tuple[float, ...] = ()
     zpetc: dict | None = None
     notches: dict = field(default_factory=dict)
+    cases: tuple[dict, ...] = ()
