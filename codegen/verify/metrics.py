@@ -120,7 +120,7 @@ def saturation(m: MetricInput) -> dict:
         hi, lo = (1 << (bits - 1)) - 1, -(1 << (bits - 1))
         codes = m.record.isr_out[:, col].astype(np.int64)
         exact = m.float_exact[:, col]
-        out[f"{actuator}_saturated_fraction"] = round(float(np.mean((codes == hi) | (codes == lo))), 6)
+        out[f"{actuator}_saturated_fraction"] = _rail_fraction(m, actuator)
         wraps += int(np.sum((exact > hi + 1) & (codes != hi)) + np.sum((exact < lo - 1) & (codes != lo)))
     out["wrapped_samples"] = wraps
     ends = [s.until_s for s in m.scenario.signals if s.until_s is not None]
@@ -142,9 +142,19 @@ METRICS: dict[str, Callable[[MetricInput], dict]] = {
 METRIC_NAMES = frozenset(METRICS)
 
 
+def _rail_fraction(m: MetricInput, actuator: str) -> float:
+    """The fraction of samples the actuator's DAC code sits on a rail."""
+    bits = m.drive.dac[actuator].bits
+    codes = m.record.isr_out[:, ("vcm", "pzt").index(actuator)].astype(np.int64)
+    return round(float(np.mean((codes == (1 << (bits - 1)) - 1) | (codes == -(1 << (bits - 1))))), 6)
+
+
 def compute(m: MetricInput) -> dict:
+    """The error's RMS and peak and the PZT's time on its rails in every scenario (a fine actuator
+    that saturates outside the saturation scenario is a design error), then the scenario's metrics."""
     out: dict = {"error_rms_m": float(np.sqrt(np.mean(m.record.error_m ** 2))),
-                 "error_peak_m": float(np.max(np.abs(m.record.error_m)))}
+                 "error_peak_m": float(np.max(np.abs(m.record.error_m))),
+                 "pzt_saturated_fraction": _rail_fraction(m, "pzt")}
     for name in m.scenario.metrics:
         out.update(METRICS[name](m))
     return out
