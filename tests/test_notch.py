@@ -150,3 +150,23 @@ def test_the_notched_isr_is_bit_exact(which, request, cache_dir):
         b.drive, scenarios=tuple(s for s in b.drive.scenarios if s.name == "step")))
     report = verify(short, build_harness(b.files, b.drive.prefix, cache_dir))
     assert report.total_mismatches == 0 and report.max_lsb <= 1 and report.total_samples > 0
+
+
+def test_auto_notches_only_the_modes_the_loop_reaches():
+    """A lightly damped mode is a candidate; it gets a notch only where the loop designed without
+    automatic notches reaches -12 dB (or, on the PID's VCM path, rises over the PZT path): the
+    shipped PZT's 8.45 kHz mode (the loop reaches +1.5 dB there) is notched, the same mode made
+    1000 times weaker is not."""
+    from codegen.plant import condition
+    text = _with(example_text(), '[controller.notches]\npzt = "auto"\n\n')
+    b = build(config.loads(text))
+    [notch] = b.design.notches["pzt"]
+    assert round(notch["freq_hz"]) == 8454 and "without it the path's loop gain is 1.5 dB" in notch["why"]
+    weak = ('[plants.pzt]\nform = "modal"\nmodes = [{ freq_hz = 1294.0, damping = 0.03, gain = 0.9 }, '
+            '{ freq_hz = 8450.0, damping = 0.03, gain = 1e-4 }]\ngain = 6.376e-5\noutput_unit_m = 1e-3\n'
+            'input_unit = "V"\n\n')
+    text = text[:text.index("[plants.pzt]")] + weak + text[text.index("[controller]"):]
+    drive = config.loads(text)
+    from codegen.design.notch import auto_notches
+    assert [round(n.freq_hz) for n, _ in auto_notches(condition(drive.plants.pzt, FS), 1500.0)] == [8450]
+    assert build(drive).design.notches["pzt"] == []

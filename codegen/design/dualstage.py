@@ -27,12 +27,12 @@ import numpy as np
 
 from ..discretize import discretize_block
 from ..errors import DesignError
-from ..numerics import decide
+from ..numerics import decide, exact
 from ..plant import ConditionedPlant
 from ..spec import DriveSpec, PerActuator
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response
 from .model import Controller, Design
-from .notch import apply_notches, feedback_notches, notches_response_exact
+from .notch import apply_notches, feedback_notches, is_auto, notches_response_exact
 from .pid import tune_pid
 
 __all__ = ["design_pid_dual"]
@@ -51,17 +51,13 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
     fs = drive.sample_rate_hz
     clamp = PerActuator(*(loops_spec[a].anti_windup * drive.dac[a].full_scale for a in ("vcm", "pzt")))
 
-    notch_v, info_v = feedback_notches(drive, plants.vcm, "vcm", loops_spec.vcm.crossover_hz)
-    notch_m, info_m = feedback_notches(drive, plants.pzt, "pzt", loops_spec.pzt.crossover_hz)
-    wc_v, wc_m = (2 * math.pi * loops_spec[a].crossover_hz for a in ("vcm", "pzt"))
-    vcm = tune_pid("vcm", loops_spec.vcm, plants.vcm, delay, clamp.vcm, series=notches_response_exact(notch_v, wc_v))
-    vcm_d = apply_notches(discretize_block(vcm, fs), notch_v, "controller.notches.vcm")
-    vcm_path = (vcm_d, plants.vcm)
-    pzt = tune_pid("pzt", loops_spec.pzt, plants.pzt, delay, clamp.pzt,
-                   other=lambda w: np.array([path_response_exact(vcm_path, delay, float(w[0]))]),
-                   series=notches_response_exact(notch_m, wc_m))
-    pzt_d = apply_notches(discretize_block(pzt, fs), notch_m, "controller.notches.pzt")
-    pzt_path = (pzt_d, plants.pzt)
+    gains: dict[str, object] = {"vcm": None, "pzt": None}
+    if is_auto(drive, "vcm") or is_auto(drive, "pzt"):
+        # a first pass without the automatic notches tells them where the loop reaches a mode
+        first = _tuned(drive, plants, clamp, {a: None for a in ("vcm", "pzt")})
+        gains = _path_gains((first[1], plants.vcm), (first[3], plants.pzt), delay)
+    vcm, vcm_d, pzt, pzt_d, info_v, info_m = _tuned(drive, plants, clamp, gains)
+    vcm_path, pzt_path = (vcm_d, plants.vcm), (pzt_d, plants.pzt)
 
     grid = loop_grid(fs)
     loops = {
@@ -89,6 +85,41 @@ def design_pid_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> 
                   handoff_hz=handoff, handoff_crossings_hz=handoff_crossings(grid, lv, lm),
                   sensitivity_db_at_100_rad_s=20 * math.log10(s100), continuous=(vcm, pzt),
                   notches={"vcm": list(info_v), "pzt": list(info_m)})
+
+
+def _path_gains(vcm_path, pzt_path, delay: int) -> dict:
+    """What the PID's automatic notches are placed by (:func:`codegen.design.notch.feedback_notches`):
+    the PZT path's loop gain; for the VCM path also its gain over the PZT path's, since the dual
+    loop needs the PZT path on top above the dual crossover (the hand-off check)."""
+    from .notch import AUTO_LOOP_GAIN
+
+    def vcm(w: float) -> tuple[float, str]:
+        lv = exact.cabs(path_response_exact(vcm_path, delay, float(w)))
+        lm = exact.cabs(path_response_exact(pzt_path, delay, float(w)))
+        over = AUTO_LOOP_GAIN * lv / lm if lm > 0 else math.inf
+        return (lv, "the VCM path's loop gain") if lv >= over else (over, f"{AUTO_LOOP_GAIN:g} |Cv Pv| / |Cm Pm|")
+
+    def pzt(w: float) -> tuple[float, str]:
+        return exact.cabs(path_response_exact(pzt_path, delay, float(w))), "the PZT path's loop gain"
+    return {"vcm": vcm, "pzt": pzt}
+
+
+def _tuned(drive: DriveSpec, plants: PerActuator[ConditionedPlant], clamp: PerActuator, gains: dict) -> tuple:
+    """The two PIDs tuned with their notches (``gains``: each path's loop gain for the automatic
+    ones, :func:`codegen.design.notch.feedback_notches`)."""
+    loops_spec = drive.controller.pid.loops
+    delay, fs = drive.computation_delay, drive.sample_rate_hz
+    notch_v, info_v = feedback_notches(drive, plants.vcm, "vcm", loops_spec.vcm.crossover_hz, gains["vcm"])
+    notch_m, info_m = feedback_notches(drive, plants.pzt, "pzt", loops_spec.pzt.crossover_hz, gains["pzt"])
+    wc_v, wc_m = (2 * math.pi * loops_spec[a].crossover_hz for a in ("vcm", "pzt"))
+    vcm = tune_pid("vcm", loops_spec.vcm, plants.vcm, delay, clamp.vcm, series=notches_response_exact(notch_v, wc_v))
+    vcm_d = apply_notches(discretize_block(vcm, fs), notch_v, "controller.notches.vcm")
+    vcm_path = (vcm_d, plants.vcm)
+    pzt = tune_pid("pzt", loops_spec.pzt, plants.pzt, delay, clamp.pzt,
+                   other=lambda w: np.array([path_response_exact(vcm_path, delay, float(w[0]))]),
+                   series=notches_response_exact(notch_m, wc_m))
+    pzt_d = apply_notches(discretize_block(pzt, fs), notch_m, "controller.notches.pzt")
+    return vcm, vcm_d, pzt, pzt_d, info_v, info_m
 
 
 #: The PID tuning meets its phase-margin target exactly (to 1e-12 deg): the floor holds to this.

@@ -23,7 +23,8 @@ like the parallel ones.  Nothing is fitted.
 
 ``"auto"`` places one notch on each lightly damped mode of the plant (damping below
 ``AUTO_DAMPING``) whose frequency, aliased into the Nyquist band, lies between ``AUTO_ABOVE``
-times the loop's crossover and Nyquist: deep enough to cancel the mode's resonant peak
+times the loop's crossover and Nyquist, and where the loop designed without automatic notches
+reaches ``AUTO_LOOP_GAIN`` (so a design takes two passes): deep enough to cancel the mode's resonant peak
 (``1 / (2 zeta)``, between ``AUTO_DEPTH_DB``), and ``AUTO_WIDTH`` times the mode's half-power
 bandwidth wide (the mode moves from drive to drive).
 """
@@ -31,20 +32,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Callable
 
 import mpmath as mp
 import numpy as np
 
 from ..errors import DesignError
 from ..lti import PoleResidue, Zpk
-from ..numerics import exact
+from ..numerics import decide, exact
 from ..plant import ConditionedPlant
 from ..spec import NotchSpec
 from .blocks import Branch, DiscreteBlock, IntegratorChain
 
-__all__ = ["notch_zpk", "apply_notches", "feedback_notches", "auto_notches", "notches_response_exact", "AUTO_DAMPING",
+__all__ = ["notch_zpk", "apply_notches", "feedback_notches", "is_auto", "AUTO_LOOP_GAIN", "auto_notches", "notches_response_exact", "AUTO_DAMPING",
            "AUTO_ABOVE", "AUTO_DEPTH_DB", "AUTO_WIDTH"]
 
+#: ... and when the loop designed without it reaches this gain there (-12 dB: 6 dB of gain margin
+#: and 6 more for the mode's spread).
+AUTO_LOOP_GAIN = 0.25
 #: A zpk branch with more poles than this takes the notch as sections of its own cascade.
 CASCADE_ABOVE = 2
 #: Modes with less damping than this get a notch under ``"auto"`` (a resonant peak of 14 dB).
@@ -218,14 +223,33 @@ def apply_notches(block: DiscreteBlock, notches: tuple[Zpk, ...], field: str) ->
     return dataclasses.replace(block, branches=tuple(branches))
 
 
-def feedback_notches(drive, plant: ConditionedPlant, actuator: str,
-                     crossover_hz: float) -> tuple[tuple[Zpk, ...], tuple[dict, ...]]:
-    """The discrete notches of ``actuator``'s feedback (``controller.notches.<actuator>``; under
-    ``"auto"`` placed for a loop crossing over at ``crossover_hz``), and what was chosen and why."""
+def is_auto(drive, actuator: str) -> bool:
     from ..spec import AUTO_NOTCHES
+    return drive.controller.notches[actuator] == AUTO_NOTCHES
+
+
+def feedback_notches(drive, plant: ConditionedPlant, actuator: str, crossover_hz: float,
+                     path_gain: Callable[[float], tuple[float, str]] | None = None) -> tuple[tuple[Zpk, ...], tuple[dict, ...]]:
+    """The discrete notches of ``actuator``'s feedback (``controller.notches.<actuator>``; under
+    ``"auto"`` placed for a loop crossing over at ``crossover_hz``), and what was chosen and why.
+
+    ``path_gain`` (at w rad/s: a measure of the path designed without its automatic notches, in
+    40 digits, and what it is; ``|C P|``, or for the PID's VCM path the larger of that and
+    ``AUTO_LOOP_GAIN |Cv Pv| / |Cm Pm|``, the hand-off) keeps an automatic notch only where the
+    measure reaches ``AUTO_LOOP_GAIN``: a mode the loop does not reach needs no notch and costs the
+    ISR nothing.  With ``path_gain`` None (the first pass of a design) "auto" places none."""
     given = drive.controller.notches[actuator]
-    if given == AUTO_NOTCHES:
-        chosen = auto_notches(plant, crossover_hz)
+    if is_auto(drive, actuator) and path_gain is None:
+        return (), ()
+    if is_auto(drive, actuator):
+        chosen = []
+        for spec, why in auto_notches(plant, crossover_hz):
+            gain, what = path_gain(2 * math.pi * spec.freq_hz)
+            if decide(f"controller.notches.{actuator}: {what} at the {spec.freq_hz:.6g} Hz mode against "
+                      f"{AUTO_LOOP_GAIN:g} (notch it or not)", f"controller.notches.{actuator}", gain, AUTO_LOOP_GAIN,
+                      scale=max(gain, AUTO_LOOP_GAIN)):
+                chosen.append((spec, f"{why}; without it {what} is {20 * math.log10(gain):.1f} dB there"))
+        chosen = tuple(chosen)
     else:
         chosen = tuple((n, "configured") for n in given)
     zpks, info = [], []

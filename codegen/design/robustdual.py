@@ -34,7 +34,7 @@ import control as ct
 import numpy as np
 
 from ..errors import DesignError
-from ..numerics import decide
+from ..numerics import decide, exact
 from ..plant import ConditionedPlant
 from ..discretize import discretize_block
 from ..spec import DriveSpec, PerActuator, RobustLoopSpec
@@ -42,7 +42,7 @@ from .blocks import Branch, DiscreteBlock
 from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_gain
 from .dob import dob_branches
 from .dualstage import _handoff, design_pid_dual, handoff_crossings
-from .notch import apply_notches, feedback_notches, notches_response_exact
+from .notch import apply_notches, feedback_notches, is_auto, notches_response_exact
 from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
@@ -156,31 +156,46 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
     assert spec is not None
     loop = spec.pzt
     field = "controller.notches.pzt"
+    delay = drive.computation_delay
+    crossover = loop.crossover_hz if not isinstance(loop, RobustLoopSpec) else drive.controller.pid.loops.pzt.crossover_hz
     if isinstance(loop, RobustLoopSpec):
-        notches, info = feedback_notches(drive, plants.pzt, "pzt", drive.controller.pid.loops.pzt.crossover_hz)
         cp, q = factor_actuator(drive, plants.pzt, loop, "pzt")
         name = ("pzt_dob" if q is not None else "pzt_robust") + name_suffix
         block = _block(name, "dob" if q is not None else "coprime", source, "pzt", _branches(cp, q, "pzt"), drive,
                        "pzt", loop.anti_windup, _params(cp, q))
+        notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, _path_gain(block, plants.pzt, delay))
         return apply_notches(block, notches, field), cp, info
-    delay = drive.computation_delay
-    notches, info = feedback_notches(drive, plants.pzt, "pzt", loop.crossover_hz)
-    cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
-                    other=lambda w: np.array([path_response_exact((vcm, plants.vcm), delay, float(w[0]))]), field_prefix="controller.robust.pzt",
-                    series=notches_response_exact(notches, 2 * math.pi * loop.crossover_hz))
-    block = apply_notches(discretize_block(cont, drive.sample_rate_hz), notches, field)
+
+    def lead(gain):
+        notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, gain)
+        cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
+                        other=lambda w: np.array([path_response_exact((vcm, plants.vcm), delay, float(w[0]))]),
+                        field_prefix="controller.robust.pzt",
+                        series=notches_response_exact(notches, 2 * math.pi * loop.crossover_hz))
+        return apply_notches(discretize_block(cont, drive.sample_rate_hz), notches, field), info
+
+    block, info = lead(None)
+    if is_auto(drive, "pzt"):      # a second pass, told where the first one's loop reaches a mode
+        block, info = lead(_path_gain(block, plants.pzt, delay))
     return dataclasses.replace(block, name="pzt_lead" + name_suffix, kind="lead", input=source), None, info
 
 
-def _vcm_notches(drive: DriveSpec, plants: PerActuator[ConditionedPlant],
-                 q: QFilter | None) -> tuple[tuple, tuple[dict, ...]]:
+def _path_gain(block: DiscreteBlock, plant: ConditionedPlant, delay: int):
+    """``|C P|`` of one path at w rad/s, in 40 digits (what an automatic notch is placed by)."""
+    return lambda w: (exact.cabs(path_response_exact((block, plant), delay, float(w))), "the path's loop gain")
+
+
+def _vcm_notches(drive: DriveSpec, plants: PerActuator[ConditionedPlant], q: QFilter | None,
+                 block: DiscreteBlock) -> tuple[tuple, tuple[dict, ...]]:
     """The VCM feedback's notches; under "auto" for a loop crossing over near the Q-filter's
-    cutoff (the DOB's bandwidth), or the PID's crossover without one."""
+    cutoff (the DOB's bandwidth), or the PID's crossover without one, where the un-notched
+    ``block``'s loop reaches the mode."""
     spec = drive.controller.robust
     assert spec is not None
     crossover = (spec.vcm.q_filter.cutoff_hz if q is not None and spec.vcm.q_filter is not None
                  else drive.controller.pid.loops.vcm.crossover_hz)
-    return feedback_notches(drive, plants.vcm, "vcm", crossover)
+    return feedback_notches(drive, plants.vcm, "vcm", crossover,
+                            _path_gain(block, plants.vcm, drive.computation_delay))
 
 
 def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
@@ -199,11 +214,11 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     rm_spec = spec.vcm.reference_model
     source = "fb_error" if rm_spec is not None else "error"
     cp_v, q_v = factor_actuator(drive, plants.vcm, spec.vcm, "vcm")
-    notch_v, info_v = _vcm_notches(drive, plants, q_v)
-    vcm_fb = apply_notches(
-        _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
-               source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup, _params(cp_v, q_v)),
-        notch_v, "controller.notches.vcm")
+    vcm_plain = _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
+                       source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup,
+                       _params(cp_v, q_v))
+    notch_v, info_v = _vcm_notches(drive, plants, q_v, vcm_plain)
+    vcm_fb = apply_notches(vcm_plain, notch_v, "controller.notches.vcm")
     pzt_fb, _cp_m, info_m = _pzt_block(drive, plants, vcm_fb, source)
     if rm_spec is not None:
         _check_reference_order(rm_spec.order, plants.vcm)
