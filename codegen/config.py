@@ -333,7 +333,7 @@ def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
     pid_t.done()
     robust = None
     if ctype is ControllerType.ROBUST or t.has("robust"):
-        robust = _robust(t.take_table("robust"), fs)
+        robust = _robust(t.take_table("robust"), fs, bandwidth, chosen)
     zpetc = _zpetc(t.take_table("zpetc"), fs, rpm) if t.has("zpetc") else None
     notches = _notches(t.take_table("notches", {}), fs)
     t.done()
@@ -436,7 +436,10 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
                      pzt_model_order=orders["pzt"], decimation=decimation)
 
 
-def _robust(t: Table, fs: float) -> RobustSpec:
+def _robust(t: Table, fs: float, bandwidth: float | None = None, chosen: list[str] | None = None) -> RobustSpec:
+    """``[controller.robust]``; its ``pzt`` table derived from ``bandwidth`` when left out (what was
+    derived appended to ``chosen``)."""
+    chosen = [] if chosen is None else chosen
     gm = t.take_float("gain_margin_db", 6.0, lo=0.0, hi=40.0)
     pm = t.take_float("phase_margin_deg", 30.0, lo=5.0, hi=89.0)
     rt = t.take_table("robustness", {})
@@ -450,11 +453,22 @@ def _robust(t: Table, fs: float) -> RobustSpec:
         perturb=rt.take_str("perturb", "auto", pattern="auto|spring|gain", what="'auto', 'spring' or 'gain'"))
     rt.done()
     vcm = _robust_loop(t.take_table("vcm"), "vcm", fs)
-    pt = t.take_table("pzt")
+    if t.has("pzt") or bandwidth is None:
+        pt = t.take_table("pzt")
+    else:
+        # derived from controller.bandwidth_hz: the lead on the dual loop, as the shipped drive's
+        pt = Table(dict(ROBUST_PZT_DEFAULTS, crossover_hz=bandwidth), t.field("pzt"))
+        chosen.append(f"controller.robust.pzt: the lead on the dual loop at {bandwidth:g} Hz (bandwidth_hz), "
+                      f"phase margin {ROBUST_PZT_DEFAULTS['phase_margin_deg']:g} deg, at most "
+                      f"{ROBUST_PZT_DEFAULTS['max_phase_deg']:g} deg of lead")
     design = pt.take_str("design", "coprime", pattern="coprime|lead", what="'coprime' or 'lead'")
     pzt = _robust_loop(pt, "pzt", fs) if design == "coprime" else _pid_loop(pt, "pzt")
     t.done()
     return RobustSpec(vcm=vcm, pzt=pzt, robustness=robustness)
+
+
+#: ``[controller.robust.pzt]`` derived from ``controller.bandwidth_hz`` (the shipped drive's values).
+ROBUST_PZT_DEFAULTS = {"design": "lead", "phase_margin_deg": 40.0, "max_phase_deg": 80.0}
 
 
 def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:

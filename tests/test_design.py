@@ -222,3 +222,23 @@ def test_two_lead_sections_share_the_phase_and_meet_the_targets_exactly():
     assert dual.crossover_hz == pytest.approx(1500.0, rel=1e-6)
     assert dual.phase_margin_deg == pytest.approx(45.0, abs=1e-3)
     assert pid_block is not None
+
+
+def test_the_robust_pzt_lead_is_derived_from_the_bandwidth_too():
+    """The shipped robust drive with its PID tables and ``[controller.robust.pzt]`` left out and
+    ``bandwidth_hz = 1500``: the shipped C (``firmware/generated``), and the three derived tables
+    listed."""
+    import re
+    from codegen import config
+    from codegen.pipeline import build
+    from conftest import ROOT, example_text
+    text = example_text()
+    for table in ("[controller.pid.vcm]", "[controller.pid.pzt]", "[controller.robust.pzt]"):
+        start = text.index(table)
+        text = text[:start] + text[text.index("\n[", start + 1) + 1:]
+    text = re.sub(r'(?m)^type = "robust"$', 'type = "robust"\nbandwidth_hz = 1500.0', text)
+    drive = config.loads(text)
+    assert [w.split(":")[0] for w in drive.controller.defaults] == \
+        ["controller.pid.vcm", "controller.pid.pzt", "controller.robust.pzt"]
+    files = build(drive).files
+    assert files == {name: (ROOT / "firmware" / "generated" / name).read_text(encoding="utf-8") for name in files}
