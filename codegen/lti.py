@@ -76,8 +76,9 @@ class Zpk:
 
     def at_exact(self, x: complex) -> complex:
         """:meth:`at` at one point in 40 digits, rounded once (:meth:`at_mp`)."""
+        from .numerics.exact import DPS
         x = complex(x)
-        with mp.workdps(40):
+        with mp.workdps(DPS):
             return complex(self.at_mp(mp.mpc(x.real, x.imag)))
 
 

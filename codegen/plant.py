@@ -290,8 +290,7 @@ def _rigid_block(zeros: np.ndarray, poles: np.ndarray, gain: float, scale: float
     """The rigid-body part ``c_m / s^m + ... + c_1 / s`` (m = 1 or 2 poles at s = 0) of the partial
     fractions, from the Laurent coefficients at 0 in 40 digits: ``c_m = k prod(-z) / prod(-p)``
     over the other poles, and for m = 2 ``c_1 = c_2 (sum 1/p - sum 1/z)`` (the log-derivative).
-    Realised as a chain ``x1' = w x2, x2' = g u`` (position and velocity states), w the plant's
-    frequency scale and g balancing the two states."""
+    Realised as :func:`_rigid_chain`, w the plant's frequency scale."""
     others = [p for p in poles if p != 0]
     m = len(poles) - len(others)
     with mp.workdps(exact.DPS):
@@ -300,12 +299,18 @@ def _rigid_block(zeros: np.ndarray, poles: np.ndarray, gain: float, scale: float
         top = mp.mpf(float(gain)) * mp.fprod(-z for z in mz) / mp.fprod(-p for p in mo)
         slope = top * (mp.fsum(1 / p for p in mo) - mp.fsum(1 / z for z in mz)) if m == 2 else mp.mpf(0)
         c_top, c_one = float(mp.re(top)), float(mp.re(slope))
+    return _rigid_chain(m, c_top, c_one, scale)
+
+
+def _rigid_chain(m: int, top: float, one: float, w: float) -> tuple[np.ndarray, ...]:
+    """``top / s^m + one / s`` (m = 2; for m = 1 just ``top / s``) as the chain ``x1' = w x2,
+    x2' = g u``, ``y = top / (w g) x1 + one / g x2`` (position and velocity states, g balancing
+    them), or ``x' = g u``, ``y = top / g x``."""
     if m == 1:
-        g = math.sqrt(abs(c_top)) or 1.0
-        return np.array([[0.0]]), np.array([g]), np.array([c_top / g])
-    w = scale
-    g = math.sqrt(abs(c_top) / w) or 1.0
-    return (np.array([[0.0, w], [0.0, 0.0]]), np.array([0.0, g]), np.array([c_top / (w * g), c_one / g]))
+        g = math.sqrt(abs(top)) or 1.0
+        return np.array([[0.0]]), np.array([g]), np.array([top / g])
+    g = math.sqrt(abs(top) / w) or 1.0
+    return np.array([[0.0, w], [0.0, 0.0]]), np.array([0.0, g]), np.array([top / (w * g), one / g])
 
 
 def _modal_realisation(zeros: np.ndarray, poles: np.ndarray, gain: float) -> tuple[np.ndarray, ...]:
@@ -383,10 +388,8 @@ def _modal_of_modes(model: ModalModel) -> tuple[np.ndarray, ...]:
     for mode, w in zip(modes, ws):
         gain = model.gain * mode.gain
         if w == 0.0:
-            g = math.sqrt(abs(gain) / scale) or 1.0
-            blocks.append(np.array([[0.0, scale], [0.0, 0.0]]))
-            bs.append(np.array([0.0, g]))
-            cs.append(np.array([gain / (scale * g), 0.0]))
+            ar, br, cr = _rigid_chain(2, gain, 0.0, scale)
+            blocks.append(ar), bs.append(br), cs.append(cr)
             poles += [0j, 0j]
             continue
         zeta = mode.damping
@@ -495,16 +498,12 @@ def _modal_of_blocks(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray,
                 terms += [(complex(float(p1)), complex(residue(p1, p2))), (complex(float(p2)), complex(residue(p2, p1)))]
                 poles += [complex(float(p1)), complex(float(p2))]
         l1, l2 = float(laurent[0]), float(laurent[1])
-    blocks_out, bs, cs = [], [], []
-    if rigid == 1:
-        g = math.sqrt(abs(l1)) or 1.0
-        blocks_out, bs, cs = [np.array([[0.0]])], [np.array([g])], [np.array([l1 / g])]
-    elif rigid == 2:
-        w = _frequency_scale(poles) if poles else 1.0
-        g = math.sqrt(abs(l2) / w) or 1.0
-        blocks_out, bs, cs = [np.array([[0.0, w], [0.0, 0.0]])], [np.array([0.0, g])], [np.array([l2 / (w * g), l1 / g])]
-    elif rigid:
+    if rigid > 2:
         return None
+    blocks_out, bs, cs = [], [], []
+    if rigid:
+        ar, br, cr = _rigid_chain(rigid, l1 if rigid == 1 else l2, l1, _frequency_scale(poles) if poles else 1.0)
+        blocks_out, bs, cs = [ar], [br], [cr]
     aa, ab, ac, ad = _assembled(blocks_out, bs, cs, terms, float(d[0, 0]))
     return aa, ab, ac, ad, np.array([0j] * rigid + poles, dtype=complex)
 
@@ -607,7 +606,7 @@ def condition(spec: PlantSpec, fs_hz: float, exact_zoh: bool = True) -> Conditio
         "eigenvectors": float(np.linalg.cond(evecs)),
         "response_error": error,
     }
-    ad, bd, cd, dd = _zoh(a, b, c, d, 1.0 / fs_hz) if exact_zoh else _zoh_lapack(a, b, c, d, 1.0 / fs_hz)
+    ad, bd, cd, dd = _zoh(a, b, c, d, 1.0 / fs_hz, exact.expm if exact_zoh else sla.expm)
     arrays = [np.array(x, dtype=float) for x in (a, b, c, d, ad, bd, cd, dd)]
     for arr in arrays:
         arr.setflags(write=False)
@@ -619,23 +618,16 @@ def condition(spec: PlantSpec, fs_hz: float, exact_zoh: bool = True) -> Conditio
                             form=form, conditioning=cond)
 
 
-def _zoh(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, t: float) -> tuple[np.ndarray, ...]:
+def _zoh(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, t: float,
+         expm=exact.expm) -> tuple[np.ndarray, ...]:
     """The exact zero-order-hold discretisation, ``[[Ad, Bd], [0, I]] = exp([[A, B], [0, 0]] T)``, in
     40 digits (:func:`codegen.numerics.exact.expm`): the reference plant and every factor designed
-    on it are then the same to the last bit on every machine."""
+    on it are then the same to the last bit on every machine.  (``expm = scipy.linalg.expm`` for a
+    plant that is only checked against.)"""
     n = a.shape[0]
     aug = np.zeros((n + 1, n + 1))
     aug[:n, :n], aug[:n, n:] = a * t, b * t
-    e = exact.expm(aug)
-    return e[:n, :n], e[:n, n:], np.array(c, dtype=float), np.array(d, dtype=float)
-
-
-def _zoh_lapack(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray, t: float) -> tuple[np.ndarray, ...]:
-    """:func:`_zoh` by ``scipy.linalg.expm`` (rounding that depends on the BLAS kernel)."""
-    n = a.shape[0]
-    aug = np.zeros((n + 1, n + 1))
-    aug[:n, :n], aug[:n, n:] = a * t, b * t
-    e = sla.expm(aug)
+    e = expm(aug)
     return e[:n, :n], e[:n, n:], np.array(c, dtype=float), np.array(d, dtype=float)
 
 

@@ -201,7 +201,6 @@ def test_two_lead_sections_share_the_phase_and_meet_the_targets_exactly():
     ``K wi / s + rest``, and the tuning still meets the crossover and the phase margin."""
     import re
     from codegen import config
-    from codegen.design.pid import pid_block
     from codegen.pipeline import build
     from conftest import pid_text
     text = pid_text()
@@ -221,7 +220,6 @@ def test_two_lead_sections_share_the_phase_and_meet_the_targets_exactly():
     dual = b.design.loops["dual"]
     assert dual.crossover_hz == pytest.approx(1500.0, rel=1e-6)
     assert dual.phase_margin_deg == pytest.approx(45.0, abs=1e-3)
-    assert pid_block is not None
 
 
 def test_the_robust_pzt_lead_is_derived_from_the_bandwidth_too():

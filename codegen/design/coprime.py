@@ -184,8 +184,15 @@ class Coprime:
     def nr_at_exact(self, z: complex) -> complex:
         """:meth:`nr_at` at one point in 40 digits, rounded once."""
         with mp.workdps(exact.DPS):
-            x = 1 / mp.mpc(complex(z).real, complex(z).imag)
-            return complex(mp.fsum(mp.mpf(float(c)) * x ** k for k, c in enumerate(self.nr)))
+            return complex(self._nr_mp(mp.mpc(complex(z).real, complex(z).imag)))
+
+    def _nr_mp(self, z):
+        """N_r at ``z`` (an ``mp.mpc``) in the caller's precision: Horner in 1 / z."""
+        x = 1 / z
+        nr = mp.mpc(0)
+        for coef in self.nr[::-1]:
+            nr = nr * x + mp.mpf(float(coef))
+        return nr
 
     def n_mp(self) -> Zpk:
         """N / N_r: biproper, stable and minimum phase.
@@ -200,11 +207,8 @@ class Coprime:
         x = exact.solve_complex(probe * np.eye(self.n.n) - self.n.a, self.n.b)
         n_at = complex((exact.matmul(self.n.c, x.real) + 1j * exact.matmul(self.n.c, x.imag))[0, 0]) + self.n.d[0, 0]
         with mp.workdps(exact.DPS):
-            x = 1 / mp.mpc(probe.real, probe.imag)
-            nr = mp.mpc(0)
-            for coef in self.nr[::-1]:          # Horner in 1 / z
-                nr = nr * x + mp.mpf(float(coef))
-            gain = complex(mp.mpc(n_at.real, n_at.imag) / nr / shape.at_mp(mp.mpc(probe.real, probe.imag)))
+            at = mp.mpc(probe.real, probe.imag)
+            gain = complex(mp.mpc(n_at.real, n_at.imag) / self._nr_mp(at) / shape.at_mp(at))
         return Zpk.of(zeros, poles, float(np.real(gain)), self.n.dt)
 
     def bezout_error(self, z: np.ndarray) -> float:

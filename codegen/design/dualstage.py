@@ -27,12 +27,12 @@ import numpy as np
 
 from ..discretize import discretize_block
 from ..errors import DesignError
-from ..numerics import decide, exact
+from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..spec import DriveSpec, PerActuator
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response
 from .model import Controller, Design
-from .notch import apply_notches, feedback_notches, is_auto, notches_response_exact
+from .notch import AUTO_LOOP_GAIN, apply_notches, feedback_notches, is_auto, notches_response_exact, path_gain
 from .pid import tune_pid
 
 __all__ = ["design_pid_dual"]
@@ -91,16 +91,14 @@ def _path_gains(vcm_path, pzt_path, delay: int) -> dict:
     """What the PID's automatic notches are placed by (:func:`codegen.design.notch.feedback_notches`):
     the PZT path's loop gain; for the VCM path also its gain over the PZT path's, since the dual
     loop needs the PZT path on top above the dual crossover (the hand-off check)."""
-    from .notch import AUTO_LOOP_GAIN
+    vcm_gain = path_gain(vcm_path, delay, "the VCM path's loop gain")
+    pzt = path_gain(pzt_path, delay, "the PZT path's loop gain")
 
     def vcm(w: float) -> tuple[float, str]:
-        lv = exact.cabs(path_response_exact(vcm_path, delay, float(w)))
-        lm = exact.cabs(path_response_exact(pzt_path, delay, float(w)))
+        lv, what = vcm_gain(w)
+        lm, _ = pzt(w)
         over = AUTO_LOOP_GAIN * lv / lm if lm > 0 else math.inf
-        return (lv, "the VCM path's loop gain") if lv >= over else (over, f"{AUTO_LOOP_GAIN:g} |Cv Pv| / |Cm Pm|")
-
-    def pzt(w: float) -> tuple[float, str]:
-        return exact.cabs(path_response_exact(pzt_path, delay, float(w))), "the PZT path's loop gain"
+        return (lv, what) if lv >= over else (over, f"{AUTO_LOOP_GAIN:g} |Cv Pv| / |Cm Pm|")
     return {"vcm": vcm, "pzt": pzt}
 
 

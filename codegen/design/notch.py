@@ -44,7 +44,7 @@ from ..plant import ConditionedPlant
 from ..spec import NotchSpec
 from .blocks import Branch, DiscreteBlock, IntegratorChain
 
-__all__ = ["notch_zpk", "apply_notches", "feedback_notches", "is_auto", "AUTO_LOOP_GAIN", "auto_notches", "notches_response_exact", "AUTO_DAMPING",
+__all__ = ["notch_zpk", "apply_notches", "feedback_notches", "path_gain", "is_auto", "AUTO_LOOP_GAIN", "auto_notches", "notches_response_exact", "AUTO_DAMPING",
            "AUTO_ABOVE", "AUTO_DEPTH_DB", "AUTO_WIDTH"]
 
 #: ... and when the loop designed without it reaches this gain there (-12 dB: 6 dB of gain margin
@@ -183,11 +183,19 @@ def apply_notches(block: DiscreteBlock, notches: tuple[Zpk, ...], field: str) ->
     if block.prefilter:
         raise ValueError("a notch goes on a feedback block, not a prefiltered feed-forward")
     n = _product(notches)
+    # a cascade of more than two poles takes the notch into its own sections: re-expanding it
+    # would mean roots of its numerator, as ill-conditioned as the cascade form avoids (the DOB
+    # term's 12 poles cluster near z = 0.95: 1e-8 off)
+    cascaded = [isinstance(b, Branch) and isinstance(b.part, Zpk) and len(b.part.poles) > CASCADE_ABOVE
+                for b in block.branches]
     branches: list = []
     with mp.workdps(exact.DPS):
-        for b in block.branches:
+        for b, cascade in zip(block.branches, cascaded):
             try:
-                if isinstance(b, IntegratorChain):
+                if cascade:
+                    branches.append(Branch(Zpk(b.part.zeros + n.zeros, b.part.poles + n.poles, b.part.gain * n.gain,
+                                               b.part.dt)))
+                elif isinstance(b, IntegratorChain):
                     branches.append(IntegratorChain(_chain_residues(b, n)))
                 elif isinstance(b.part, PoleResidue):
                     branches.append(Branch(_notched_pole_residue(b.part, n)))
@@ -195,14 +203,6 @@ def apply_notches(block: DiscreteBlock, notches: tuple[Zpk, ...], field: str) ->
                     branches.append(Branch(_notched_zpk(b.part, n)))
             except ValueError as exc:
                 raise DesignError(field, f"cannot apply the notches to {block.name}: {exc}") from None
-        # a cascade of more than two poles takes the notch into its own sections: re-expanding it
-        # would mean roots of its numerator, as ill-conditioned as the cascade form avoids (the
-        # DOB term's 12 poles cluster near z = 0.95: 1e-8 off)
-        cascaded = [isinstance(b, Branch) and isinstance(b.part, Zpk) and len(b.part.poles) > CASCADE_ABOVE
-                    for b in block.branches]
-        for k, b in enumerate(block.branches):
-            if cascaded[k]:
-                branches[k] = Branch(Zpk(b.part.zeros + n.zeros, b.part.poles + n.poles, b.part.gain * n.gain, b.part.dt))
         rest = [b for b, c in zip(block.branches, cascaded) if not c]
         if not rest:
             return dataclasses.replace(block, branches=tuple(branches))
@@ -221,6 +221,13 @@ def apply_notches(block: DiscreteBlock, notches: tuple[Zpk, ...], field: str) ->
                 numerators.append(_pair_numerator(r, q))
     branches.append(Branch(PoleResidue(0.0, tuple(poles), tuple(numerators), n.dt)))
     return dataclasses.replace(block, branches=tuple(branches))
+
+
+def path_gain(path, delay: int, what: str) -> Callable[[float], tuple[float, str]]:
+    """``|C P|`` of one path (block, plant) at w rad/s, in 40 digits, named ``what``: the measure an
+    automatic notch is placed by (:func:`feedback_notches`)."""
+    from .loops import path_response_exact
+    return lambda w: (exact.cabs(path_response_exact(path, delay, float(w))), what)
 
 
 def is_auto(drive, actuator: str) -> bool:

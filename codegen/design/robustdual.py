@@ -34,7 +34,7 @@ import control as ct
 import numpy as np
 
 from ..errors import DesignError
-from ..numerics import decide, exact
+from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..discretize import discretize_block
 from ..spec import DriveSpec, PerActuator, RobustLoopSpec
@@ -42,7 +42,7 @@ from .blocks import Branch, DiscreteBlock
 from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_gain
 from .dob import dob_branches
 from .dualstage import _handoff, design_pid_dual, handoff_crossings
-from .notch import apply_notches, feedback_notches, is_auto, notches_response_exact
+from .notch import apply_notches, feedback_notches, is_auto, notches_response_exact, path_gain
 from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
@@ -181,8 +181,7 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
 
 
 def _path_gain(block: DiscreteBlock, plant: ConditionedPlant, delay: int):
-    """``|C P|`` of one path at w rad/s, in 40 digits (what an automatic notch is placed by)."""
-    return lambda w: (exact.cabs(path_response_exact((block, plant), delay, float(w))), "the path's loop gain")
+    return path_gain((block, plant), delay, "the path's loop gain")
 
 
 def _vcm_notches(drive: DriveSpec, plants: PerActuator[ConditionedPlant], q: QFilter | None,

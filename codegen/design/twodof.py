@@ -85,7 +85,7 @@ def feedforward_block(cp: Coprime, rm: Zpk, plant: ConditionedPlant, delay: int)
     if not plant.rigid_body:
         gain = 1.0 / (plant.dc_gain * shape.at_exact(1.0).real)
         return Zpk.of(zeros, poles, gain, dt)
-    w = 0.25 * -math.log(rm.poles[0].real) / dt          # rad/s: a quarter of the model's bandwidth
+    w = 0.25 * -exact.log(rm.poles[0].real) / dt         # rad/s: a quarter of the model's bandwidth
     z = exact.exp_complex(1j * w * dt)
     p_delayed = plant.dresponse_exact(w) * exact.exp_complex(-1j * w * delay * dt)
     wanted = rm.at_exact(z) * cp.nr_at_exact(z) / p_delayed

@@ -116,6 +116,29 @@ def _rotation(tau: float) -> tuple[float, float]:
     return c, t * c
 
 
+def _rotations(off: list[float], left: list[float], right: list[float],
+               tol: float) -> tuple[np.ndarray, np.ndarray, bool]:
+    """One round's rotations, pair by pair: for the off-diagonal term ``off`` between diagonal
+    terms ``left`` and ``right`` (of A, or of the columns' Gram matrix), none (c = 1, s = 0) where
+    ``|off| <= tol sqrt(|left right|)``, else :func:`_rotation` of ``(right - left) / (2 off)``;
+    and whether any pair was rotated."""
+    cs, ss, rotated = [], [], False
+    for x, xp, xq in zip(off, left, right):
+        if x == 0.0 or abs(x) <= tol * math.sqrt(abs(xp * xq)):
+            cs.append(1.0), ss.append(0.0)
+        else:
+            c, sn = _rotation((xq - xp) / (2.0 * x))
+            cs.append(c), ss.append(sn)
+            rotated = True
+    return np.array(cs), np.array(ss), rotated
+
+
+def _rotate_columns(m: np.ndarray, p: np.ndarray, q: np.ndarray, c: np.ndarray, sn: np.ndarray) -> None:
+    """Columns p and q of ``m`` rotated in place, every pair at once (elementwise)."""
+    cp, cq = m[:, p], m[:, q]
+    m[:, p], m[:, q] = c * cp - sn * cq, sn * cp + c * cq
+
+
 def eigh(s: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues (descending) and eigenvectors of a symmetric matrix by Jacobi rotations in
     parallel order (:func:`_round_robin`): each round's n/2 rotations touch disjoint rows and
@@ -131,22 +154,12 @@ def eigh(s: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray]:
         for p, q in rounds:
             if p.size == 0:
                 continue
-            apq, app, aqq = a[p, q].tolist(), a[p, p].tolist(), a[q, q].tolist()
-            cs, ss = [], []
-            for x, xp, xq in zip(apq, app, aqq):
-                if x == 0.0 or abs(x) <= 1e-18 * math.sqrt(abs(xp * xq)):
-                    cs.append(1.0), ss.append(0.0)
-                else:
-                    c, sn = _rotation((xq - xp) / (2.0 * x))
-                    cs.append(c), ss.append(sn)
-                    rotated = True
-            c, sn = np.array(cs), np.array(ss)
+            c, sn, any_ = _rotations(a[p, q].tolist(), a[p, p].tolist(), a[q, q].tolist(), 1e-18)
+            rotated |= any_
             rp, rq = a[p], a[q]
             a[p], a[q] = c[:, None] * rp - sn[:, None] * rq, sn[:, None] * rp + c[:, None] * rq
-            cp, cq = a[:, p], a[:, q]
-            a[:, p], a[:, q] = c * cp - sn * cq, sn * cp + c * cq
-            vp, vq = v[:, p], v[:, q]
-            v[:, p], v[:, q] = c * vp - sn * vq, sn * vp + c * vq
+            _rotate_columns(a, p, q, c, sn)
+            _rotate_columns(v, p, q, c, sn)
         if not rotated:
             break
     w = np.diag(a).copy()
@@ -177,20 +190,11 @@ def svd(m: np.ndarray, sweeps: int = 60) -> tuple[np.ndarray, np.ndarray, np.nda
             if p.size == 0:
                 continue
             ap, aq = a[:, p], a[:, q]
-            app, aqq, apq = (ap * ap).T.tolist(), (aq * aq).T.tolist(), (ap * aq).T.tolist()
-            cs, ss = [], []
-            for xpp, xqq, xpq in zip(app, aqq, apq):
-                alpha, beta, gamma = math.fsum(xpp), math.fsum(xqq), math.fsum(xpq)
-                if gamma == 0.0 or abs(gamma) <= tol * math.sqrt(alpha * beta):
-                    cs.append(1.0), ss.append(0.0)
-                else:
-                    c, sn = _rotation((beta - alpha) / (2.0 * gamma))
-                    cs.append(c), ss.append(sn)
-                    rotated = True
-            c, sn = np.array(cs), np.array(ss)
-            a[:, p], a[:, q] = c * ap - sn * aq, sn * ap + c * aq
-            vp, vq = v[:, p], v[:, q]
-            v[:, p], v[:, q] = c * vp - sn * vq, sn * vp + c * vq
+            dots = [[math.fsum(col) for col in (x * y).T.tolist()] for x, y in ((ap, aq), (ap, ap), (aq, aq))]
+            c, sn, any_ = _rotations(*dots, tol)
+            rotated |= any_
+            _rotate_columns(a, p, q, c, sn)
+            _rotate_columns(v, p, q, c, sn)
         if not rotated:
             break
     s = np.array([math.sqrt(math.fsum((a[:, j] * a[:, j]).tolist())) for j in range(n)])

@@ -90,9 +90,7 @@ def residual(m: MetricInput) -> dict:
     peak = float(np.max(np.abs(m.signals.target_m))) or float(np.max(np.abs(err)))
     idx = _settle_index(err, 0.01 * peak, 0)
     revs = [err[int(round(j * per_rev)):int(round((j + 1) * per_rev))] for j in range(8)]
-    bits = m.drive.dac.vcm.bits
-    vcm = m.record.isr_out[:, 0].astype(np.int64)
-    rail = (vcm == (1 << (bits - 1)) - 1) | (vcm == -(1 << (bits - 1)))
+    rail = _on_rail(m, "vcm")
     return {"residual_rms": float(np.sqrt(np.mean(err[n - take:] ** 2))),
             "converged_time_s": _time(idx, 0, m.drive.sample_rate_hz),
             "revolutions": round(take / per_rev, 3),
@@ -142,11 +140,16 @@ METRICS: dict[str, Callable[[MetricInput], dict]] = {
 METRIC_NAMES = frozenset(METRICS)
 
 
-def _rail_fraction(m: MetricInput, actuator: str) -> float:
-    """The fraction of samples the actuator's DAC code sits on a rail."""
+def _on_rail(m: MetricInput, actuator: str) -> np.ndarray:
+    """Per sample: the actuator's DAC code at one of its rails."""
     bits = m.drive.dac[actuator].bits
     codes = m.record.isr_out[:, ("vcm", "pzt").index(actuator)].astype(np.int64)
-    return round(float(np.mean((codes == (1 << (bits - 1)) - 1) | (codes == -(1 << (bits - 1))))), 6)
+    return (codes == (1 << (bits - 1)) - 1) | (codes == -(1 << (bits - 1)))
+
+
+def _rail_fraction(m: MetricInput, actuator: str) -> float:
+    """The fraction of samples the actuator's DAC code sits on a rail."""
+    return round(float(np.mean(_on_rail(m, actuator))), 6)
 
 
 def compute(m: MetricInput) -> dict:
