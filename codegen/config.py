@@ -21,7 +21,7 @@ from .resources import default_config
 from .spec import (ACTUATORS, AUTO_NOTCHES, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
                    PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
-                   QFilterType, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
+                   QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
                    ScenarioSpec, Shape, SignalSpec, SsModel, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
 from .tomlreader import Table, check_float
 from .verify.metrics import METRIC_NAMES
@@ -503,9 +503,20 @@ def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:
         ref = ReferenceModelSpec(bandwidth_hz=bw, order=rmt.take_int("order", 4, lo=1, hi=8))
         rmt.done()
     anti_windup = t.take_float("anti_windup", 1.0, lo=1e-3, hi=4.0)
+    reduction = _reduction(t)
     t.done()
     return RobustLoopSpec(feedback=feedback, observer=observer, q_filter=q, reference_model=ref,
-                          anti_windup=anti_windup)
+                          anti_windup=anti_windup, reduction=reduction)
+
+
+def _reduction(t: Table) -> ReductionSpec:
+    """``reduced_order = "auto" | "full" | N`` and ``reduction_tolerance`` of a robust loop."""
+    raw = t.take_raw("reduced_order", "auto")
+    if isinstance(raw, bool) or not (raw in ("auto", "full") or (isinstance(raw, int) and 1 <= raw <= 40)):
+        raise ConfigError(t.field("reduced_order"), raw, "expected \"auto\", \"full\" or a number of states "
+                          "from 1 to 40")
+    tol = t.take_float("reduction_tolerance", 0.1, positive=True, hi=0.5)
+    return ReductionSpec(order=raw, tolerance=tol)
 
 
 def _gain(t: Table, what: str, fs: float) -> GainSpec:

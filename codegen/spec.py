@@ -253,12 +253,25 @@ class ReferenceModelSpec:
 
 
 @dataclass(frozen=True)
+class ReductionSpec:
+    """Order reduction of a robust feedback block (:mod:`codegen.design.reduce`).
+
+    ``order``: ``"auto"`` (the lowest order whose error, seen through the closed loops, stays
+    within ``tolerance``), ``"full"`` (no reduction), or a number of stable states to keep.
+    """
+
+    order: Union[str, int] = "auto"
+    tolerance: float = 0.1
+
+
+@dataclass(frozen=True)
 class RobustLoopSpec:
     feedback: GainSpec
     observer: GainSpec
     q_filter: QFilterSpec | None
     reference_model: ReferenceModelSpec | None
     anti_windup: float
+    reduction: ReductionSpec = ReductionSpec()
 
 
 @dataclass(frozen=True)

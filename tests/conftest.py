@@ -35,6 +35,13 @@ def pid_text() -> str:
     return text.replace('type = "robust"', 'type = "pid"')
 
 
+def full_order_text() -> str:
+    """The shipped drive with its VCM controller at full order (Eq. 5 as designed, not reduced)."""
+    text = example_text()
+    assert text.count('reduced_order = "auto"') == 1
+    return text.replace('reduced_order = "auto"', 'reduced_order = "full"')
+
+
 def full_rate_text() -> str:
     """The shipped drive with its ZPET learning at the full rate (decimation = 1), as it shipped before
     commit d538eb6: Q at 5 kHz, the split at 1.5 kHz, models of 12 and 8 states."""

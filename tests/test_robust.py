@@ -22,12 +22,18 @@ from codegen.design.robust import dominant_mode, perturbed_plant
 from codegen.design.robustdual import factor_actuator
 from codegen.errors import DesignError
 from codegen.pipeline import build
-from conftest import example_text
+from conftest import example_text, full_order_text
 
 
 @pytest.fixture(scope="module")
 def vcm_factors(built):
     return factor_actuator(built.drive, built.plants.vcm, built.drive.controller.robust.vcm, "vcm")
+
+
+@pytest.fixture(scope="module")
+def full_order():
+    """The shipped drive with the VCM controller as Eq. 5 gives it (no order reduction)."""
+    return build(config.loads(full_order_text()))
 
 
 def _unit_circle(fs: float, lo_hz: float = 0.1, points: int = 3000) -> np.ndarray:
@@ -56,10 +62,11 @@ def test_bezout_identity_over_frequency(built, vcm_factors):
     assert len(cp.zeros_outside) >= 1
 
 
-def test_dob_block_is_eq5(built, vcm_factors):
-    """The realised VCM controller (pole-residue central part, zpk rest and the
+def test_dob_block_is_eq5(full_order, vcm_factors):
+    """The realised VCM controller at full order (pole-residue central part, zpk rest and the
     integrator chain the ISR runs) is Eq. 5, C = X/Y + g / (N_mp Y (1 - g N_r)),
     and the Youla form (X + Q D) / (Y - Q N) with Q = Y g / N_mp."""
+    built = full_order
     cp, q = vcm_factors
     block = built.design.controller.block("vcm_dob")
     z = _unit_circle(built.drive.sample_rate_hz, lo_hz=1.0)
@@ -82,9 +89,10 @@ def test_dob_block_is_eq5(built, vcm_factors):
     assert q.at(np.array([1.0]))[0] == pytest.approx(1.0, abs=1e-10)
 
 
-def test_sensitivity_is_d_y_one_minus_g_nr(built, vcm_factors):
-    """S = 1 / (1 + C P) = D Y (1 - g N_r) (Eq. 6, 13), and |S| falls 40 dB per
+def test_sensitivity_is_d_y_one_minus_g_nr(full_order, vcm_factors):
+    """S = 1 / (1 + C P) = D Y (1 - g N_r) (Eq. 6, 13) at full order, and |S| falls 40 dB per
     decade at low frequency (two zeros at DC)."""
+    built = full_order
     cp, q = vcm_factors
     fs = built.drive.sample_rate_hz
     z = _unit_circle(fs, lo_hz=1.0)

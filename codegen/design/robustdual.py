@@ -47,6 +47,7 @@ from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
 from .qfilter import QFilter, design_q_filter
+from .reduce import reduce_block
 from .robust import robust_report
 from .twodof import feedforward_block, model_error_block, reference_model
 
@@ -217,8 +218,20 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
                        source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup,
                        _params(cp_v, q_v))
     notch_v, info_v = _vcm_notches(drive, plants, q_v, vcm_plain)
-    vcm_fb = apply_notches(vcm_plain, notch_v, "controller.notches.vcm")
+
+    def finish_v(block: DiscreteBlock) -> DiscreteBlock:
+        return apply_notches(block, notch_v, "controller.notches.vcm")
+
+    grid = loop_grid(fs)
+    vcm_fb = finish_v(vcm_plain)
     pzt_fb, _cp_m, info_m = _pzt_block(drive, plants, vcm_fb, source)
+    # the reduction is judged in the loops the full design closes; the PZT is then designed
+    # again against the reduced VCM, which is what it runs beside
+    reduced, reduction_v = reduce_block(vcm_plain, plants.vcm, ([], [(pzt_fb, plants.pzt)]), finish_v, delay,
+                                        spec.vcm.reduction, "controller.robust.vcm.reduced_order", grid)
+    if reduced is not vcm_plain:
+        vcm_fb = finish_v(reduced)
+        pzt_fb, _cp_m, info_m = _pzt_block(drive, plants, vcm_fb, source)
     if rm_spec is not None:
         _check_reference_order(rm_spec.order, plants.vcm)
         rm = reference_model(rm_spec, 1.0 / fs)
@@ -232,7 +245,6 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     else:
         controller = Controller((vcm_fb, pzt_fb))
 
-    grid = loop_grid(fs)
     vcm_path = (vcm_fb, plants.vcm)
     pzt_path = (pzt_fb, plants.pzt)
     loops = {"vcm": analyze_loop([vcm_path], delay, fs, grid),
@@ -249,6 +261,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     handoff, crossings = _handoff(grid, lv, lm), handoff_crossings(grid, lv, lm)
     robust = robust_report(plants.vcm, drive.plants.vcm.output_unit_m, cp_v, q_v, vcm_fb, pzt_path, delay, rob,
                            grid)
+    robust["reduction"] = {"vcm": reduction_v}
     robust["pzt_stroke_m"] = abs(plants.pzt.dc_gain) * drive.dac.pzt.full_scale if not plants.pzt.rigid_body else None
     if not robust["all_stable"]:
         raise DesignError("controller.robust.robustness.ks_scale",

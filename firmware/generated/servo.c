@@ -18,46 +18,42 @@ static const int32_t servo_ff_error_fir_c[17] = { INT32_C(327680), (-INT32_C(209
 static const int32_t servo_ff_error_s1_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_ff_error_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_zpetc_fir_c[3] = { INT32_C(536870912), INT32_C(1073741824), INT32_C(536870912) };
-static const int32_t servo_vcm_zpetc_s1_c[3] = { INT32_C(1135981754), (-INT32_C(1455310977)), INT32_C(598160097) };
-static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1135981754), INT32_C(230139), INT32_C(1519133542) };
-static const int32_t servo_vcm_zpetc_s3_c[3] = { INT32_C(1135981754), INT32_C(538510392), INT32_C(529809041) };
-static const int32_t servo_vcm_zpetc_s4_c[5] = { INT32_C(567990877), (-INT32_C(1030864773)), INT32_C(485564157), INT32_C(989526036), (-INT32_C(472262016)) };
-static const int32_t servo_vcm_zpetc_s5_c[5] = { INT32_C(1135981754), (-INT32_C(395644928)), INT32_C(475719691), INT32_C(318729353), (-INT32_C(1963050650)) };
-static const int32_t servo_vcm_zpetc_s6_c[3] = { INT32_C(1135981754), INT32_C(241694532), (-INT32_C(724898716)) };
+static const int32_t servo_vcm_zpetc_s1_c[2] = { INT32_C(1126926717), INT32_C(121858) };
+static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1126926717), (-INT32_C(885092694)), INT32_C(1830378262) };
+static const int32_t servo_vcm_zpetc_s3_c[5] = { INT32_C(281731679), (-INT32_C(468286533)), INT32_C(205130295), INT32_C(953674673), (-INT32_C(439848258)) };
+static const int32_t servo_vcm_zpetc_s4_c[2] = { INT32_C(1126926717), (-INT32_C(914381858)) };
+static const int32_t servo_vcm_zpetc_s5_c[3] = { INT32_C(1126926717), (-INT32_C(1167004080)), INT32_C(713914220) };
+static const int32_t servo_vcm_zpetc_s6_c[5] = { INT32_C(563463358), INT32_C(214929644), INT32_C(266136179), INT32_C(146977373), (-INT32_C(973514661)) };
+static const int32_t servo_vcm_zpetc_s7_c[3] = { INT32_C(1126926717), INT32_C(240630108), (-INT32_C(777142455)) };
 static const int32_t servo_pzt_zpetc_fir_c[1] = { (-INT32_C(1073741824)) };
-static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1434257924), INT32_C(212362235), INT32_C(786309503) };
-static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1434257924), INT32_C(256145711), INT32_C(28640647) };
-static const int32_t servo_pzt_zpetc_s3_c[3] = { INT32_C(1434257924), (-INT32_C(206568415)), (-INT32_C(691504865)) };
-static const int32_t servo_pzt_zpetc_s4_c[5] = { INT32_C(89641120), (-INT32_C(159948083)), INT32_C(74207708), INT32_C(2109387053), (-INT32_C(1053709376)) };
-static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1434257924), (-INT32_C(1416575899)), INT32_C(612390039) };
+static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1439377933), (-INT32_C(27493092)), INT32_C(2203081) };
+static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1439377933), INT32_C(273494256), INT32_C(626757652) };
+static const int32_t servo_pzt_zpetc_s3_c[5] = { INT32_C(89961121), (-INT32_C(157476903)), INT32_C(72088130), INT32_C(2103785122), (-INT32_C(1048278457)) };
+static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1439377933), (-INT32_C(1120838065)), INT32_C(386764799) };
+static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(229230381), (-INT32_C(762737978)) };
 static const int32_t servo_vcm_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(1310720)), INT32_C(3145728), INT32_C(7864320), (-INT32_C(26214400)), (-INT32_C(19660800)), INT32_C(157286400), INT32_C(294649856), INT32_C(157286400), (-INT32_C(19660800)), (-INT32_C(26214400)), INT32_C(7864320), INT32_C(3145728), (-INT32_C(1310720)) };
-static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(163840)), INT32_C(393216), INT32_C(983040), (-INT32_C(3276800)), (-INT32_C(2457600)), INT32_C(19660800), INT32_C(36831232), INT32_C(19660800), (-INT32_C(2457600)), (-INT32_C(3276800)), INT32_C(983040), INT32_C(393216), (-INT32_C(163840)) };
+static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
 static const int32_t servo_vcm_memory_read_c[10][2] = { { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) }, { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) } };
 static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
-static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1175043)), INT32_C(3543) };
-static const int32_t servo_vcm_dob_p2_c[4] = { INT32_C(130587726), (-INT32_C(124308429)), INT32_C(2008775032), (-INT32_C(939527188)) };
-static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(20356303), (-INT32_C(29566009)), INT32_C(2065104606), (-INT32_C(998294801)) };
-static const int32_t servo_vcm_dob_s1_c[4] = { INT32_C(1462798351), INT32_C(587), (-INT32_C(53406364)), INT32_C(88) };
-static const int32_t servo_vcm_dob_s2_c[5] = { INT32_C(731399175), INT32_C(1531182100), INT32_C(808443178), (-INT32_C(505705588)), INT32_C(17942622) };
-static const int32_t servo_vcm_dob_s3_c[3] = { INT32_C(365699588), INT32_C(330774077), INT32_C(1190154945) };
-static const int32_t servo_vcm_dob_s4_c[5] = { INT32_C(731399175), (-INT32_C(1374776163)), INT32_C(646622408), INT32_C(1004387516), (-INT32_C(469763594)) };
-static const int32_t servo_vcm_dob_s5_c[5] = { INT32_C(365699588), (-INT32_C(705614051)), INT32_C(341593848), INT32_C(1032552303), (-INT32_C(499147401)) };
-static const int32_t servo_vcm_dob_s6_c[3] = { INT32_C(1462798351), (-INT32_C(1421582343)), INT32_C(1060284450) };
-static const int32_t servo_vcm_dob_s7_c[5] = { INT32_C(365699588), (-INT32_C(713718454)), INT32_C(348470466), INT32_C(879712363), (-INT32_C(393746819)) };
+static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1207362775)), INT32_C(73263510) };
+static const int32_t servo_vcm_dob_p2_c[2] = { INT32_C(1624400838), (-INT32_C(679558994)) };
+static const int32_t servo_vcm_dob_p3_c[2] = { INT32_C(1676015105), INT32_C(1186260533) };
+static const int32_t servo_vcm_dob_p4_c[4] = { (-INT32_C(117086393)), (-INT32_C(13437815)), INT32_C(1760022932), (-INT32_C(787721686)) };
+static const int32_t servo_vcm_dob_p5_c[2] = { INT32_C(45638876), INT32_C(2122920310) };
 static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
 static const int32_t servo_pzt_memory_read_c[10][2] = { { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) }, { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) } };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
-static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(971988612), (-INT32_C(928367026)), INT32_C(536724180) };
+static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
 static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1293434701), INT32_C(1911601700) };
 static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(646717351), (-INT32_C(1292641584)), INT32_C(646033605), INT32_C(83665360), INT32_C(31876364) };
 static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(646717351), INT32_C(1911601700) };
 static const int32_t servo_vcm_2dof_ff_s4_c[2] = { INT32_C(646717351), INT32_C(1911601700) };
 static const int32_t servo_vcm_2dof_ff_s5_c[3] = { INT32_C(646717351), (-INT32_C(1274798018)), INT32_C(628374781) };
 static const int32_t servo_vcm_2dof_ff_s6_c[2] = { INT32_C(1293434701), INT32_C(2120568901) };
-static const int32_t servo_vcm_out_c[6] = { INT32_C(4), INT32_C(16777216), INT32_C(16777216), INT32_C(1073741824), INT32_C(4194304), INT32_C(33554432) };
+static const int32_t servo_vcm_out_c[8] = { INT32_C(73060419), INT32_C(536870912), INT32_C(67108864), INT32_C(1073741824), INT32_C(1073741824), INT32_C(4194304), INT32_C(2097152), INT32_C(16777216) };
 static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
 void servo_init(servo_state_t *s)
@@ -193,102 +189,112 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], s->ff_error_h[1]);   /* ff_error[1 computation(s) back] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], s->ff_error_h[2]);   /* ff_error[2 computation(s) back] (Q2.29) * coef Q0.31 */
         const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_fir_h[2] = s->vcm_zpetc_fir_h[1];
         s->vcm_zpetc_fir_h[1] = s->vcm_zpetc_fir_h[0];
         s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
         break;
     }
     case 3: {
 
-        /* vcm_zpetc_s1: second-order DF-I section 1 of 6 (block vcm_zpetc) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1772739662 (3.30198e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 5544892631810151480 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 29) */
-        /*   computed at calls n = 3 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[0], s->vcm_zpetc_fir_h[0]);   /* vcm_zpetc_fir[newest] (Q2.29) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[1 computation(s) back] (Q2.29) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[2], s->vcm_zpetc_fir_h[2]);   /* vcm_zpetc_fir[2 computation(s) back] (Q2.29) * coef Q1.30 */
-        const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 29u);
-        s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
-        s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
-
-        /* vcm_zpetc_s2: first-order DF-I section 2 of 6 (block vcm_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1565162691 (5.83069e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4391899030816023512 < 2^63 */
+        /* vcm_zpetc_s1: first-order DF-I section 1 of 7 (block vcm_zpetc) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1824708758 (6.79757e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3918556462723936760 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 3 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[newest] (Q1.30) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[1 computation(s) back] (Q1.30) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s1_c[0], s->vcm_zpetc_fir_h[0], 1u);   /* vcm_zpetc_fir[newest] (Q2.29) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
+        s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
+
+        /* vcm_zpetc_s2: first-order DF-I section 2 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1251285777 (9.32281e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 5961675727362022936 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 3 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[newest] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[1 computation(s) back] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[1 computation(s) back] (Q3.28) * coef Q0.31 */
         const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
         s->vcm_zpetc_s2_h[2] = s->vcm_zpetc_s2_h[1];
         s->vcm_zpetc_s2_h[1] = s->vcm_zpetc_s2_h[0];
         s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
 
-        /* vcm_zpetc_s3: second-order DF-I section 3 of 6 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1497366951 (0.000111563 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 3450089978693156041 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
+        /* vcm_zpetc_s3: second-order DF-I section 3 of 7 (block vcm_zpetc) */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1131639690 (0.000168627 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 2772129599645051785 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29) */
         /*   computed at calls n = 3 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[newest] (Q2.29) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[1]);   /* vcm_zpetc_s2[1 computation(s) back] (Q2.29) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[2], s->vcm_zpetc_s2_h[2]);   /* vcm_zpetc_s2[2 computation(s) back] (Q2.29) * coef Q1.30 */
-        const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_s3_h[2] = s->vcm_zpetc_s3_h[1];
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[newest] (Q3.28) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[1]);   /* vcm_zpetc_s2[1 computation(s) back] (Q3.28) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[2], s->vcm_zpetc_s2_h[2]);   /* vcm_zpetc_s2[2 computation(s) back] (Q3.28) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[3], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[4], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[2 computation(s) back] (Q4.27) * coef Q2.29 */
+        const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 29u);
         s->vcm_zpetc_s3_h[1] = s->vcm_zpetc_s3_h[0];
         s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
         break;
     }
     case 4: {
 
-        /* vcm_zpetc_s4: second-order DF-I section 4 of 6 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1967701846 (0.000146605 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 5997504379661177905 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 29) */
+        /* vcm_zpetc_s4: first-order DF-I section 4 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1437672877 (0.000107115 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 3585300804222810392 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[0], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[newest] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[1 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[2], s->vcm_zpetc_s3_h[2]);   /* vcm_zpetc_s3[2 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[3], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[4], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q2.29 */
-        const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 29u);
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s4_c[0], s->vcm_zpetc_s3_h[0], 1u);   /* vcm_zpetc_s3[newest] (Q4.27) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q0.31 */
+        const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
         s->vcm_zpetc_s4_h[2] = s->vcm_zpetc_s4_h[1];
         s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
         s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
 
-        /* vcm_zpetc_s5: second-order DF-I section 5 of 6 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1236197342 (0.000184208 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 6770589539524598408 < 2^63 */
+        /* vcm_zpetc_s5: second-order DF-I section 5 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1202775035 (8.96137e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 5944449175631800542 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[0], s->vcm_zpetc_s4_h[0]);   /* vcm_zpetc_s4[newest] (Q3.28) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[2]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[3], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[1 computation(s) back] (Q4.27) * coef Q0.31 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[4], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[2 computation(s) back] (Q4.27) * coef Q0.31 */
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s5_c[0], s->vcm_zpetc_s4_h[0], 1u);   /* vcm_zpetc_s4[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[2]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q0.31 */
         const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s5_h[2] = s->vcm_zpetc_s5_h[1];
         s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
         s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
+
+        /* vcm_zpetc_s6: second-order DF-I section 6 of 7 (block vcm_zpetc) */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1228292028 (0.00018303 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 2632625055572372199 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 4 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[newest] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[1 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s5_h[2]);   /* vcm_zpetc_s5[2 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[3], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[1 computation(s) back] (Q4.27) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[4], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[2 computation(s) back] (Q4.27) * coef Q1.30 */
+        const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_zpetc_s6_h[1] = s->vcm_zpetc_s6_h[0];
+        s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
         break;
     }
     case 6: {
 
-        /* vcm_zpetc_s6: first-order DF-I section 6 of 6 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955260213 (0.000145678 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 4524743006131387100 < 2^63 */
+        /* vcm_zpetc_s7: first-order DF-I section 7 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1872383818 (0.000139503 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 4519063206175467278 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_s6_c[0], s->vcm_zpetc_s5_h[0], 1u);   /* vcm_zpetc_s5[newest] (Q4.27) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[1 computation(s) back] (Q4.27) * coef Q0.31 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[1 computation(s) back] (Q3.28) * coef Q1.30 */
-        const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s7_c[0], s->vcm_zpetc_s6_h[0], 1u);   /* vcm_zpetc_s6[newest] (Q4.27) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s7_c[1], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[1 computation(s) back] (Q4.27) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[1 computation(s) back] (Q3.28) * coef Q1.30 */
+        const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_zpetc_s7_h[0] = vcm_zpetc_s7;
 
         /* pzt_zpetc_fir: FIR prefilter, 1 taps (band split) (block pzt_zpetc) */
         /*   value Q0.31 in units of 2e-05 m; |value| <= 1841820910 (1.71533e-05 m), proved */
@@ -303,8 +309,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
 
         /* pzt_zpetc_s1: second-order DF-I section 1 of 5 (block pzt_zpetc) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1900593034 (3.54013e-05 m), proved */
-        /*   accumulator Q2.61, every partial sum |acc| <= 4481020725104574244 < 2^63 */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1219371776 (2.27126e-05 m), proved */
+        /*   accumulator Q2.61, every partial sum |acc| <= 2705771407844098284 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -320,8 +326,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 7: {
 
         /* pzt_zpetc_s2: second-order DF-I section 2 of 5 (block pzt_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1503338394 (5.60037e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 3267203588580473412 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1206784018 (4.49562e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 2852878595476509440 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -329,19 +335,22 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_pzt_zpetc_s2_c[1], s->pzt_zpetc_s1_h[1]);   /* pzt_zpetc_s1[1 computation(s) back] (Q1.30) * coef Q1.30 */
         acc = sg_mac(acc, servo_pzt_zpetc_s2_c[2], s->pzt_zpetc_s1_h[2]);   /* pzt_zpetc_s1[2 computation(s) back] (Q1.30) * coef Q1.30 */
         const int32_t pzt_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_zpetc_s2_h[2] = s->pzt_zpetc_s2_h[1];
         s->pzt_zpetc_s2_h[1] = s->pzt_zpetc_s2_h[0];
         s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
 
-        /* pzt_zpetc_s3: first-order DF-I section 3 of 5 (block pzt_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1439799547 (5.36367e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 5618520629802131601 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
+        /* pzt_zpetc_s3: second-order DF-I section 3 of 5 (block pzt_zpetc) */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1625487626 (0.000968866 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 5509239400546851138 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_pzt_zpetc_s3_c[0], s->pzt_zpetc_s2_h[0], 1u);   /* pzt_zpetc_s2[newest] (Q2.29) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[1], s->pzt_zpetc_s2_h[1]);   /* pzt_zpetc_s2[1 computation(s) back] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[2], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[1 computation(s) back] (Q2.29) * coef Q0.31 */
-        const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[0], s->pzt_zpetc_s2_h[0]);   /* pzt_zpetc_s2[newest] (Q2.29) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[1], s->pzt_zpetc_s2_h[1]);   /* pzt_zpetc_s2[1 computation(s) back] (Q2.29) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[2], s->pzt_zpetc_s2_h[2]);   /* pzt_zpetc_s2[2 computation(s) back] (Q2.29) * coef Q5.26 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[3], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[1 computation(s) back] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s3_c[4], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[2 computation(s) back] (Q6.25) * coef Q1.30 */
+        const int32_t pzt_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 30u);
         s->pzt_zpetc_s3_h[2] = s->pzt_zpetc_s3_h[1];
         s->pzt_zpetc_s3_h[1] = s->pzt_zpetc_s3_h[0];
         s->pzt_zpetc_s3_h[0] = pzt_zpetc_s3;
@@ -350,53 +359,50 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 8: {
 
         /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 2001383216 (0.00119292 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 6796770749904805893 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 2135600611 (0.000636459 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 4790280819851553378 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[newest] (Q2.29) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[1 computation(s) back] (Q2.29) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[2]);   /* pzt_zpetc_s3[2 computation(s) back] (Q2.29) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[3], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[1 computation(s) back] (Q6.25) * coef Q1.30 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[4], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[2 computation(s) back] (Q6.25) * coef Q1.30 */
-        const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->pzt_zpetc_s4_h[2] = s->pzt_zpetc_s4_h[1];
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[newest] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[1 computation(s) back] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[2]);   /* pzt_zpetc_s3[2 computation(s) back] (Q6.25) * coef Q1.30 */
+        const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 29u);
         s->pzt_zpetc_s4_h[1] = s->pzt_zpetc_s4_h[0];
         s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
 
-        /* pzt_zpetc_s5: second-order DF-I section 5 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165872276 (0.000694914 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 6931238111194371104 < 2^63 */
+        /* pzt_zpetc_s5: first-order DF-I section 5 of 5 (block pzt_zpetc) */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 1946738680 (0.000580173 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 5048332459912539806 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[0], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[newest] (Q6.25) * coef Q1.30 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[1 computation(s) back] (Q6.25) * coef Q1.30 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s4_h[2]);   /* pzt_zpetc_s4[2 computation(s) back] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[0], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[newest] (Q5.26) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[1 computation(s) back] (Q5.26) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[1 computation(s) back] (Q5.26) * coef Q1.30 */
         const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
         s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
+
+        /* vcm_zpetc: sum */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1872383818 (0.000139503 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 4020913633008549888 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 8 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], s->vcm_zpetc_s7_h[0], 1u);   /* vcm_zpetc_s7[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        const int32_t vcm_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_h[0] = vcm_zpetc;
         break;
     }
     case 9: {
 
-        /* vcm_zpetc: sum */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1955260214 (0.000145678 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 4198889336076238848 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 9 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], s->vcm_zpetc_s6_h[0], 1u);   /* vcm_zpetc_s6[newest] (Q3.28) * coef Q1.30 * 2^1 */
-        const int32_t vcm_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_h[0] = vcm_zpetc;
-
         /* pzt_zpetc: sum */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1165872276 (0.000694914 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 2503691649440284672 < 2^63 */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 1946738681 (0.000580173 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 4180589483302846464 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 9 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], s->pzt_zpetc_s5_h[0], 1u);   /* pzt_zpetc_s5[newest] (Q6.25) * coef Q1.30 * 2^1 */
+        acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], s->pzt_zpetc_s5_h[0], 1u);   /* pzt_zpetc_s5[newest] (Q5.26) * coef Q1.30 * 2^1 */
         const int32_t pzt_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
         s->pzt_zpetc_h[0] = pzt_zpetc;
         break;
@@ -411,7 +417,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
         /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 4978012072953511936 < 2^63 */
+        /*   accumulator Q4.59, every partial sum |acc| <= 4800036367738339328 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
         acc = 0;
@@ -440,25 +446,25 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
         /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 2601081990341984256 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 26), clamped to +-1073741824 (+-2e-05 m) */
+        /*   accumulator Q6.57, every partial sum |acc| <= 4375370168327471104 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 5 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? s->pzt_zpetc_h[0] : INT32_C(0)), 1u);   /* pzt_zpetc[newest] (Q6.25) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q5.26 */
-        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q5.26 */
-        const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 26u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? s->pzt_zpetc_h[0] : INT32_C(0)), 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
+        const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
         s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
         s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
         s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
@@ -487,115 +493,52 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_in_c[1], vcm_memory_read);   /* vcm_memory_read[n] (Q1.30) * coef Q2.29 */
     const int32_t vcm_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_p1: first-order parallel section 1 of 3 (block vcm_dob) */
-    /*   value in units of 5 V; |value| <= 1203247250 (5.34349e-06 V), proved */
-    /*   accumulator, every partial sum |acc| <= 2583953794589207710 < 2^63 */
+    /* vcm_dob_p1: first-order parallel section 1 of 5 (block vcm_dob) */
+    /*   value Q9.22 in units of 5 V; |value| <= 1249965855 (1490.08 V), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 2684371359705701074 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 11u);   /* vcm_in[n-1] (Q3.28) * coef Q-11.42 * 2^11 */
-    acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q-19.50) * coef Q0.31 */
+    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q9.22) * coef Q0.31 */
     const int32_t vcm_dob_p1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_p2: second-order parallel section 2 of 3 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1365750104 (25.4391 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 4300337006911359012 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[2], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[3], s->vcm_dob_p2_h[1]);   /* vcm_dob_p2[n-2] (Q3.28) * coef Q1.30 */
-    const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 30u);
-
-    /* vcm_dob_p3: second-order parallel section 3 of 3 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1932264704 (35.9912 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 5972902278197221728 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[2], s->vcm_dob_p3_h[0]);   /* vcm_dob_p3[n-1] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[3], s->vcm_dob_p3_h[1]);   /* vcm_dob_p3[n-2] (Q3.28) * coef Q1.30 */
-    const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 30u);
-
-    /* vcm_dob_s1: second-order DF-I section 1 of 7 (block vcm_dob) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1481882818 (27.6022 V), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 3220481492200216596 < 2^63 */
+    /* vcm_dob_p2: first-order parallel section 2 of 5 (block vcm_dob) */
+    /*   value Q6.25 in units of 5 V; |value| <= 2089377276 (311.341 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 4908232931923102792 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_s1_c[0], vcm_in, 1u);   /* vcm_in[n] (Q3.28) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[1], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[2], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s1_c[3], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q3.28) * coef Q0.31 */
-    const int32_t vcm_dob_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac_shl(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q4.27 * 2^1 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q6.25) * coef Q0.31 */
+    const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_s2: second-order DF-I section 2 of 7 (block vcm_dob) */
-    /*   value Q5.26 in units of 5 V; |value| <= 1790650476 (133.414 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 5488569288125338338 < 2^63 */
+    /* vcm_dob_p3: first-order parallel section 3 of 5 (block vcm_dob) */
+    /*   value Q10.21 in units of 5 V; |value| <= 1859670994 (4433.8 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4005663665131688646 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[0], vcm_dob_s1);   /* vcm_dob_s1[n] (Q3.28) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[1], s->vcm_dob_s1_h[0]);   /* vcm_dob_s1[n-1] (Q3.28) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[2], s->vcm_dob_s1_h[1]);   /* vcm_dob_s1[n-2] (Q3.28) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[3], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q5.26) * coef Q0.31 */
-    acc = sg_mac(acc, servo_vcm_dob_s2_c[4], s->vcm_dob_s2_h[1]);   /* vcm_dob_s2[n-2] (Q5.26) * coef Q0.31 */
-    const int32_t vcm_dob_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->vcm_dob_p3_h[0]);   /* vcm_dob_p3[n-1] (Q10.21) * coef Q0.31 */
+    const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_dob_s3: first-order DF-I section 3 of 7 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 1201461878 (716.127 V), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 2677066696158143074 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[0], vcm_dob_s2);   /* vcm_dob_s2[n] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[1], s->vcm_dob_s2_h[0]);   /* vcm_dob_s2[n-1] (Q5.26) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s3_c[2], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q8.23) * coef Q0.31 */
-    const int32_t vcm_dob_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_dob_s4: second-order DF-I section 4 of 7 (block vcm_dob) */
-    /*   value Q8.23 in units of 5 V; |value| <= 1658499425 (988.543 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 5752260318229874194 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[0], vcm_dob_s3);   /* vcm_dob_s3[n] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[1], s->vcm_dob_s3_h[0]);   /* vcm_dob_s3[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[2], s->vcm_dob_s3_h[1]);   /* vcm_dob_s3[n-2] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[3], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q8.23) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s4_c[4], s->vcm_dob_s4_h[1]);   /* vcm_dob_s4[n-2] (Q8.23) * coef Q2.29 */
-    const int32_t vcm_dob_s4 = (int32_t)sg_rshift_half_up(acc, 29u);
-
-    /* vcm_dob_s5: second-order DF-I section 5 of 7 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1222986679 (1457.91 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4216554589256373447 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[0], vcm_dob_s4);   /* vcm_dob_s4[n] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[1], s->vcm_dob_s4_h[0]);   /* vcm_dob_s4[n-1] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[2], s->vcm_dob_s4_h[1]);   /* vcm_dob_s4[n-2] (Q8.23) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[3], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s5_c[4], s->vcm_dob_s5_h[1]);   /* vcm_dob_s5[n-2] (Q9.22) * coef Q2.29 */
-    const int32_t vcm_dob_s5 = (int32_t)sg_rshift_half_up(acc, 29u);
-
-    /* vcm_dob_s6: first-order DF-I section 6 of 7 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 2069275705 (2466.77 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 5721580019237933388 < 2^63 */
+    /* vcm_dob_p4: second-order parallel section 4 of 5 (block vcm_dob) */
+    /*   value Q10.21 in units of 5 V; |value| <= 1840050503 (4387.02 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4828128211154017958 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[0], vcm_dob_s5);   /* vcm_dob_s5[n] (Q9.22) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[1], s->vcm_dob_s5_h[0]);   /* vcm_dob_s5[n-1] (Q9.22) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_s6_c[2], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q9.22) * coef Q1.30 */
-    const int32_t vcm_dob_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
+    acc = sg_mac(acc, servo_vcm_dob_p4_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q8.23 */
+    acc = sg_mac(acc, servo_vcm_dob_p4_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q8.23 */
+    acc = sg_mac(acc, servo_vcm_dob_p4_c[2], s->vcm_dob_p4_h[0]);   /* vcm_dob_p4[n-1] (Q10.21) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p4_c[3], s->vcm_dob_p4_h[1]);   /* vcm_dob_p4[n-2] (Q10.21) * coef Q1.30 */
+    const int32_t vcm_dob_p4 = (int32_t)sg_rshift_half_up(acc, 30u);
 
-    /* vcm_dob_s7: second-order DF-I section 7 of 7 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1257762324 (2998.74 V), proved */
-    /*   accumulator Q13.50, every partial sum |acc| <= 4556403979592992564 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
+    /* vcm_dob_p5: first-order parallel section 5 of 5 (block vcm_dob) */
+    /*   value Q2.29 in units of 5 V; |value| <= 1266963063 (11.7995 V), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 2738666039700564778 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[0], vcm_dob_s6);   /* vcm_dob_s6[n] (Q9.22) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[1], s->vcm_dob_s6_h[0]);   /* vcm_dob_s6[n-1] (Q9.22) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[2], s->vcm_dob_s6_h[1]);   /* vcm_dob_s6[n-2] (Q9.22) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[3], s->vcm_dob_s7_h[0]);   /* vcm_dob_s7[n-1] (Q10.21) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_dob_s7_c[4], s->vcm_dob_s7_h[1]);   /* vcm_dob_s7[n-2] (Q10.21) * coef Q2.29 */
-    const int32_t vcm_dob_s7 = (int32_t)sg_rshift_half_up(acc, 29u);
+    acc = sg_mac(acc, servo_vcm_dob_p5_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
+    acc = sg_mac(acc, servo_vcm_dob_p5_c[1], s->vcm_dob_p5_h[0]);   /* vcm_dob_p5[n-1] (Q2.29) * coef Q0.31 */
+    const int32_t vcm_dob_p5 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
@@ -641,8 +584,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
-    /*   value Q5.26 in units of 60 V; |value| <= 1418301145 (1268.06 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2801729938966062524 < 2^63 */
+    /*   value Q5.26 in units of 60 V; |value| <= 1415808746 (1265.83 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2798700748975037010 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_lead_s1_c[0], pzt_in);   /* pzt_in[n] (Q3.28) * coef Q3.28 */
@@ -709,21 +652,23 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_2dof_ff_s6 = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_out: VCM command, DAC code */
-    /*   value Q18.13 in units of 5 V; |value| <= 4863213 (2968.27 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 2823821522267824712 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 39), saturated to [-8192, 8191] */
+    /*   value Q18.13 in units of 5 V; |value| <= 4863546 (2968.47 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4901326882046664676 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 38), saturated to [-8192, 8191] */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_out_c[0], vcm_dob_p1);   /* vcm_dob_p1[n] (Q-19.50) * coef Q29.2 */
-    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p2);   /* vcm_dob_p2[n] (Q3.28) * coef Q7.24 */
-    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p3);   /* vcm_dob_p3[n] (Q3.28) * coef Q7.24 */
-    acc = sg_mac_shl(acc, servo_vcm_out_c[3], vcm_dob_s7, 1u);   /* vcm_dob_s7[n] (Q10.21) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q9.22 */
-    acc = sg_mac(acc, servo_vcm_out_c[5], vcm_2dof_ff_s6);   /* vcm_2dof_ff_s6[n] (Q4.27) * coef Q6.25 */
-    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 39u), (-INT64_C(8192)), INT64_C(8191));
+    acc = sg_mac(acc, servo_vcm_out_c[0], vcm_in);   /* vcm_in[n] (Q3.28) * coef Q8.23 */
+    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p1);   /* vcm_dob_p1[n] (Q9.22) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p2);   /* vcm_dob_p2[n] (Q6.25) * coef Q5.26 */
+    acc = sg_mac(acc, servo_vcm_out_c[3], vcm_dob_p3);   /* vcm_dob_p3[n] (Q10.21) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_p4);   /* vcm_dob_p4[n] (Q10.21) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_out_c[5], vcm_dob_p5);   /* vcm_dob_p5[n] (Q2.29) * coef Q9.22 */
+    acc = sg_mac(acc, servo_vcm_out_c[6], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q10.21 */
+    acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_s6);   /* vcm_2dof_ff_s6[n] (Q4.27) * coef Q7.24 */
+    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 38u), (-INT64_C(8192)), INT64_C(8191));
 
     /* pzt_out: PZT command, DAC code */
-    /*   value Q18.13 in units of 60 V; |value| <= 173134 (1268.06 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3045787312920199168 < 2^63 */
+    /*   value Q18.13 in units of 60 V; |value| <= 172830 (1265.83 V), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3040434926823407616 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
@@ -744,24 +689,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_in_h[1] = s->vcm_in_h[0];
     s->vcm_in_h[0] = vcm_in;
     s->vcm_dob_p1_h[0] = vcm_dob_p1;
-    s->vcm_dob_p2_h[1] = s->vcm_dob_p2_h[0];
     s->vcm_dob_p2_h[0] = vcm_dob_p2;
-    s->vcm_dob_p3_h[1] = s->vcm_dob_p3_h[0];
     s->vcm_dob_p3_h[0] = vcm_dob_p3;
-    s->vcm_dob_s1_h[1] = s->vcm_dob_s1_h[0];
-    s->vcm_dob_s1_h[0] = vcm_dob_s1;
-    s->vcm_dob_s2_h[1] = s->vcm_dob_s2_h[0];
-    s->vcm_dob_s2_h[0] = vcm_dob_s2;
-    s->vcm_dob_s3_h[1] = s->vcm_dob_s3_h[0];
-    s->vcm_dob_s3_h[0] = vcm_dob_s3;
-    s->vcm_dob_s4_h[1] = s->vcm_dob_s4_h[0];
-    s->vcm_dob_s4_h[0] = vcm_dob_s4;
-    s->vcm_dob_s5_h[1] = s->vcm_dob_s5_h[0];
-    s->vcm_dob_s5_h[0] = vcm_dob_s5;
-    s->vcm_dob_s6_h[1] = s->vcm_dob_s6_h[0];
-    s->vcm_dob_s6_h[0] = vcm_dob_s6;
-    s->vcm_dob_s7_h[1] = s->vcm_dob_s7_h[0];
-    s->vcm_dob_s7_h[0] = vcm_dob_s7;
+    s->vcm_dob_p4_h[1] = s->vcm_dob_p4_h[0];
+    s->vcm_dob_p4_h[0] = vcm_dob_p4;
+    s->vcm_dob_p5_h[0] = vcm_dob_p5;
     s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
     s->pzt_in_h[0] = pzt_in;
     s->pzt_lead_s1_h[0] = pzt_lead_s1;

@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2216 bytes of RAM per instance, of which 1876 in ring buffers:
+ * State: 2168 bytes of RAM per instance, of which 1876 in ring buffers:
  *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -27,48 +27,44 @@
  *   ff_error_s1 int32_t Q2.29 |x| <= 1841820909 x 2e-05 m: gain 1 of 1
  *   ff_error int32_t Q2.29 |x| <= 1841820910 x 2e-05 m: sum
  *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1738509058 x 2e-05 m: FIR prefilter, 3 taps (band split)
- *   vcm_zpetc_s1 int32_t Q1.30 |x| <= 1772739662 x 2e-05 m: second-order DF-I section 1 of 6
- *   vcm_zpetc_s2 int32_t Q2.29 |x| <= 1565162691 x 2e-05 m: first-order DF-I section 2 of 6
- *   vcm_zpetc_s3 int32_t Q3.28 |x| <= 1497366951 x 2e-05 m: second-order DF-I section 3 of 6
- *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1967701846 x 2e-05 m: second-order DF-I section 4 of 6
- *   vcm_zpetc_s5 int32_t Q4.27 |x| <= 1236197342 x 2e-05 m: second-order DF-I section 5 of 6
- *   vcm_zpetc_s6 int32_t Q3.28 |x| <= 1955260213 x 2e-05 m: first-order DF-I section 6 of 6
+ *   vcm_zpetc_s1 int32_t Q2.29 |x| <= 1824708758 x 2e-05 m: first-order DF-I section 1 of 7
+ *   vcm_zpetc_s2 int32_t Q3.28 |x| <= 1251285777 x 2e-05 m: first-order DF-I section 2 of 7
+ *   vcm_zpetc_s3 int32_t Q4.27 |x| <= 1131639690 x 2e-05 m: second-order DF-I section 3 of 7
+ *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1437672877 x 2e-05 m: first-order DF-I section 4 of 7
+ *   vcm_zpetc_s5 int32_t Q3.28 |x| <= 1202775035 x 2e-05 m: second-order DF-I section 5 of 7
+ *   vcm_zpetc_s6 int32_t Q4.27 |x| <= 1228292028 x 2e-05 m: second-order DF-I section 6 of 7
+ *   vcm_zpetc_s7 int32_t Q3.28 |x| <= 1872383818 x 2e-05 m: first-order DF-I section 7 of 7
  *   pzt_zpetc_fir int32_t Q0.31 |x| <= 1841820910 x 2e-05 m: FIR prefilter, 1 taps (band split)
- *   pzt_zpetc_s1 int32_t Q1.30 |x| <= 1900593034 x 2e-05 m: second-order DF-I section 1 of 5
- *   pzt_zpetc_s2 int32_t Q2.29 |x| <= 1503338394 x 2e-05 m: second-order DF-I section 2 of 5
- *   pzt_zpetc_s3 int32_t Q2.29 |x| <= 1439799547 x 2e-05 m: first-order DF-I section 3 of 5
- *   pzt_zpetc_s4 int32_t Q6.25 |x| <= 2001383216 x 2e-05 m: second-order DF-I section 4 of 5
- *   pzt_zpetc_s5 int32_t Q6.25 |x| <= 1165872276 x 2e-05 m: second-order DF-I section 5 of 5
- *   vcm_zpetc int32_t Q3.28 |x| <= 1955260214 x 2e-05 m: sum
- *   pzt_zpetc int32_t Q6.25 |x| <= 1165872276 x 2e-05 m: sum
+ *   pzt_zpetc_s1 int32_t Q1.30 |x| <= 1219371776 x 2e-05 m: second-order DF-I section 1 of 5
+ *   pzt_zpetc_s2 int32_t Q2.29 |x| <= 1206784018 x 2e-05 m: second-order DF-I section 2 of 5
+ *   pzt_zpetc_s3 int32_t Q6.25 |x| <= 1625487626 x 2e-05 m: second-order DF-I section 3 of 5
+ *   pzt_zpetc_s4 int32_t Q5.26 |x| <= 2135600611 x 2e-05 m: second-order DF-I section 4 of 5
+ *   pzt_zpetc_s5 int32_t Q5.26 |x| <= 1946738680 x 2e-05 m: first-order DF-I section 5 of 5
+ *   vcm_zpetc int32_t Q3.28 |x| <= 1872383818 x 2e-05 m: sum
+ *   pzt_zpetc int32_t Q5.26 |x| <= 1946738681 x 2e-05 m: sum
  *   vcm_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
  *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
  *   vcm_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
  *   vcm_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
- *   vcm_dob_p1 int32_t Q-19.50 |x| <= 1203247250 x 5 V: first-order parallel section 1 of 3
- *   vcm_dob_p2 int32_t Q3.28 |x| <= 1365750104 x 5 V: second-order parallel section 2 of 3
- *   vcm_dob_p3 int32_t Q3.28 |x| <= 1932264704 x 5 V: second-order parallel section 3 of 3
- *   vcm_dob_s1 int32_t Q3.28 |x| <= 1481882818 x 5 V: second-order DF-I section 1 of 7
- *   vcm_dob_s2 int32_t Q5.26 |x| <= 1790650476 x 5 V: second-order DF-I section 2 of 7
- *   vcm_dob_s3 int32_t Q8.23 |x| <= 1201461878 x 5 V: first-order DF-I section 3 of 7
- *   vcm_dob_s4 int32_t Q8.23 |x| <= 1658499425 x 5 V: second-order DF-I section 4 of 7
- *   vcm_dob_s5 int32_t Q9.22 |x| <= 1222986679 x 5 V: second-order DF-I section 5 of 7
- *   vcm_dob_s6 int32_t Q9.22 |x| <= 2069275705 x 5 V: first-order DF-I section 6 of 7
- *   vcm_dob_s7 int32_t Q10.21 |x| <= 1257762324 x 5 V: second-order DF-I section 7 of 7
+ *   vcm_dob_p1 int32_t Q9.22 |x| <= 1249965855 x 5 V: first-order parallel section 1 of 5
+ *   vcm_dob_p2 int32_t Q6.25 |x| <= 2089377276 x 5 V: first-order parallel section 2 of 5
+ *   vcm_dob_p3 int32_t Q10.21 |x| <= 1859670994 x 5 V: first-order parallel section 3 of 5
+ *   vcm_dob_p4 int32_t Q10.21 |x| <= 1840050503 x 5 V: second-order parallel section 4 of 5
+ *   vcm_dob_p5 int32_t Q2.29 |x| <= 1266963063 x 5 V: first-order parallel section 5 of 5
  *   vcm_dob_i2 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_i1 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
  *   pzt_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
  *   pzt_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
- *   pzt_lead_s1 int32_t Q5.26 |x| <= 1418301145 x 60 V: first-order DF-I section 1 of 1
+ *   pzt_lead_s1 int32_t Q5.26 |x| <= 1415808746 x 60 V: first-order DF-I section 1 of 1
  *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1471940033 x 5 V: first-order DF-I section 1 of 6
  *   vcm_2dof_ff_s2 int32_t Q2.29 |x| <= 1739954326 x 5 V: second-order DF-I section 2 of 6
  *   vcm_2dof_ff_s3 int32_t Q4.27 |x| <= 1169393981 x 5 V: first-order DF-I section 3 of 6
  *   vcm_2dof_ff_s4 int32_t Q6.25 |x| <= 1924374153 x 5 V: first-order DF-I section 4 of 6
  *   vcm_2dof_ff_s5 int32_t Q3.28 |x| <= 1716698391 x 5 V: second-order DF-I section 5 of 6
  *   vcm_2dof_ff_s6 int32_t Q4.27 |x| <= 1876417034 x 5 V: first-order DF-I section 6 of 6
- *   vcm_out int32_t Q18.13 |x| <= 4863213 x 5 V: VCM command, DAC code
- *   pzt_out int32_t Q18.13 |x| <= 173134 x 60 V: PZT command, DAC code
+ *   vcm_out int32_t Q18.13 |x| <= 4863546 x 5 V: VCM command, DAC code
+ *   pzt_out int32_t Q18.13 |x| <= 172830 x 60 V: PZT command, DAC code
  */
 #ifndef SERVO_H
 #define SERVO_H
@@ -91,18 +87,19 @@ typedef struct {
     int32_t ff_error_fir_h[1];   /* ff_error_fir: its last 1 computation(s), the newest first */
     int32_t ff_error_s1_h[1];   /* ff_error_s1: its last 1 computation(s), the newest first */
     int32_t ff_error_h[3];   /* ff_error: its last 3 computation(s), the newest first */
-    int32_t vcm_zpetc_fir_h[3];   /* vcm_zpetc_fir: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_fir_h[2];   /* vcm_zpetc_fir: its last 2 computation(s), the newest first */
     int32_t vcm_zpetc_s1_h[2];   /* vcm_zpetc_s1: its last 2 computation(s), the newest first */
     int32_t vcm_zpetc_s2_h[3];   /* vcm_zpetc_s2: its last 3 computation(s), the newest first */
-    int32_t vcm_zpetc_s3_h[3];   /* vcm_zpetc_s3: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_s3_h[2];   /* vcm_zpetc_s3: its last 2 computation(s), the newest first */
     int32_t vcm_zpetc_s4_h[3];   /* vcm_zpetc_s4: its last 3 computation(s), the newest first */
-    int32_t vcm_zpetc_s5_h[2];   /* vcm_zpetc_s5: its last 2 computation(s), the newest first */
-    int32_t vcm_zpetc_s6_h[1];   /* vcm_zpetc_s6: its last 1 computation(s), the newest first */
+    int32_t vcm_zpetc_s5_h[3];   /* vcm_zpetc_s5: its last 3 computation(s), the newest first */
+    int32_t vcm_zpetc_s6_h[2];   /* vcm_zpetc_s6: its last 2 computation(s), the newest first */
+    int32_t vcm_zpetc_s7_h[1];   /* vcm_zpetc_s7: its last 1 computation(s), the newest first */
     int32_t pzt_zpetc_fir_h[3];   /* pzt_zpetc_fir: its last 3 computation(s), the newest first */
     int32_t pzt_zpetc_s1_h[3];   /* pzt_zpetc_s1: its last 3 computation(s), the newest first */
-    int32_t pzt_zpetc_s2_h[2];   /* pzt_zpetc_s2: its last 2 computation(s), the newest first */
+    int32_t pzt_zpetc_s2_h[3];   /* pzt_zpetc_s2: its last 3 computation(s), the newest first */
     int32_t pzt_zpetc_s3_h[3];   /* pzt_zpetc_s3: its last 3 computation(s), the newest first */
-    int32_t pzt_zpetc_s4_h[3];   /* pzt_zpetc_s4: its last 3 computation(s), the newest first */
+    int32_t pzt_zpetc_s4_h[2];   /* pzt_zpetc_s4: its last 2 computation(s), the newest first */
     int32_t pzt_zpetc_s5_h[1];   /* pzt_zpetc_s5: its last 1 computation(s), the newest first */
     int32_t vcm_zpetc_h[1];   /* vcm_zpetc: its last 1 computation(s), the newest first */
     int32_t pzt_zpetc_h[1];   /* pzt_zpetc: its last 1 computation(s), the newest first */
@@ -112,15 +109,10 @@ typedef struct {
     int32_t pzt_memory_p;   /* pzt_memory_r: slot of the oldest of its 36 computations */
     int32_t vcm_in_h[2];   /* vcm_in[n-1..n-2] */
     int32_t vcm_dob_p1_h[1];   /* vcm_dob_p1[n-1..n-1] */
-    int32_t vcm_dob_p2_h[2];   /* vcm_dob_p2[n-1..n-2] */
-    int32_t vcm_dob_p3_h[2];   /* vcm_dob_p3[n-1..n-2] */
-    int32_t vcm_dob_s1_h[2];   /* vcm_dob_s1[n-1..n-2] */
-    int32_t vcm_dob_s2_h[2];   /* vcm_dob_s2[n-1..n-2] */
-    int32_t vcm_dob_s3_h[2];   /* vcm_dob_s3[n-1..n-2] */
-    int32_t vcm_dob_s4_h[2];   /* vcm_dob_s4[n-1..n-2] */
-    int32_t vcm_dob_s5_h[2];   /* vcm_dob_s5[n-1..n-2] */
-    int32_t vcm_dob_s6_h[2];   /* vcm_dob_s6[n-1..n-2] */
-    int32_t vcm_dob_s7_h[2];   /* vcm_dob_s7[n-1..n-2] */
+    int32_t vcm_dob_p2_h[1];   /* vcm_dob_p2[n-1..n-1] */
+    int32_t vcm_dob_p3_h[1];   /* vcm_dob_p3[n-1..n-1] */
+    int32_t vcm_dob_p4_h[2];   /* vcm_dob_p4[n-1..n-2] */
+    int32_t vcm_dob_p5_h[1];   /* vcm_dob_p5[n-1..n-1] */
     int32_t pzt_in_h[1];   /* pzt_in[n-1..n-1] */
     int32_t pzt_lead_s1_h[1];   /* pzt_lead_s1[n-1..n-1] */
     int32_t vcm_2dof_ff_s1_h[2];   /* vcm_2dof_ff_s1[n-1..n-2] */
