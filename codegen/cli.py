@@ -146,9 +146,11 @@ def _summary_design(b: Build, n: Numerics | None = None) -> str:
                          f"{notch['width_hz']:.4g} Hz wide: {notch['why']}")
     for actuator, red in (b.design.robust or {}).get("reduction", {}).items():
         if red["states_after"] < red["states_before"]:
-            lines.append(f"  {actuator} feedback reduced from {red['states_before']} to {red['states_after']} stable "
-                         f"states (+{red['integrators']} integrators): loop-weighted error {red['rho']:.3f} at "
-                         f"{red['rho_at_hz']:.0f} Hz (tolerance {red['tolerance']:g})")
+            what = (f"{actuator} feedback" if actuator in ("vcm", "pzt") else actuator) + " reduced"
+            chain = f" (+{red['integrators']} integrators)" if red["integrators"] else ""
+            weight = "loop-weighted" if actuator in ("vcm", "pzt") else "reference-response"
+            lines.append(f"  {what} from {red['states_before']} to {red['states_after']} stable states{chain}: "
+                         f"{weight} error {red['rho']:.3f} at {red['rho_at_hz']:.0f} Hz (tolerance {red['tolerance']:g})")
     for case in b.design.cases:
         figures = "; ".join(
             f"{name} {m['crossover_hz']:.0f} Hz / {abs(m['phase_margin_deg']):.1f} deg / "

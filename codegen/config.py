@@ -510,13 +510,15 @@ def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:
 
 
 def _reduction(t: Table) -> ReductionSpec:
-    """``reduced_order = "auto" | "full" | N`` and ``reduction_tolerance`` of a robust loop."""
+    """``reduced_order = "auto" | "full" | N``, ``reduction_tolerance`` and
+    ``feedforward_reduction_tolerance`` of a robust loop."""
     raw = t.take_raw("reduced_order", "auto")
     if isinstance(raw, bool) or not (raw in ("auto", "full") or (isinstance(raw, int) and 1 <= raw <= 40)):
         raise ConfigError(t.field("reduced_order"), raw, "expected \"auto\", \"full\" or a number of states "
                           "from 1 to 40")
     tol = t.take_float("reduction_tolerance", 0.1, positive=True, hi=0.5)
-    return ReductionSpec(order=raw, tolerance=tol)
+    ff = t.take_float("feedforward_reduction_tolerance", 0.02, positive=True, hi=0.5)
+    return ReductionSpec(order=raw, tolerance=tol, feedforward_tolerance=ff)
 
 
 def _gain(t: Table, what: str, fs: float) -> GainSpec:

@@ -16,7 +16,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.signal as ss
 
-__all__ = ["ss_response", "Zpk", "Ss", "PoleResidue", "pole_residue_of_ss", "exact_pole_residue", "zpk_ss", "integrator_ss", "sections_of",
+__all__ = ["cancel_at_zero", "ss_response", "Zpk", "Ss", "PoleResidue", "pole_residue_of_ss", "exact_pole_residue", "zpk_ss", "integrator_ss", "sections_of",
            "section_groups", "match_roots", "pencil_zeros", "invariant_zeros", "cancel_common", "zpk_matching"]
 
 
@@ -604,3 +604,12 @@ def pole_residue_of_ss(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarra
     order = sorted(range(len(poles)), key=lambda k: (abs(poles[k]), -poles[k].imag))
     return PoleResidue(float(np.real(d[0, 0])), tuple(poles[k] for k in order),
                        tuple(numerators[k] for k in order), dt)
+
+
+def cancel_at_zero(zeros: list[complex], poles: list[complex]) -> tuple[list[complex], list[complex]]:
+    """Roots at exactly z = 0 cancelled in pairs (counted structurally, never by a tolerance)."""
+    nz, npl = sum(1 for v in zeros if v == 0), sum(1 for v in poles if v == 0)
+    m = min(nz, npl)
+    zs = [v for v in zeros if v != 0] + [0j] * (nz - m)
+    ps = [v for v in poles if v != 0] + [0j] * (npl - m)
+    return zs, ps

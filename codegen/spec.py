@@ -258,10 +258,14 @@ class ReductionSpec:
 
     ``order``: ``"auto"`` (the lowest order whose error, seen through the closed loops, stays
     within ``tolerance``), ``"full"`` (no reduction), or a number of stable states to keep.
+    ``feedforward_tolerance``: the 2DOF feed-forward's reduction (under ``"auto"`` or a number;
+    none under ``"full"``) may change the reference response by at most this much per unit of
+    reference.
     """
 
     order: Union[str, int] = "auto"
     tolerance: float = 0.1
+    feedforward_tolerance: float = 0.02
 
 
 @dataclass(frozen=True)

@@ -270,17 +270,19 @@ BAD_CONFIGS = [
                  id="decimation-not-dividing-the-revolution"),
     pytest.param(Bad(edited('method = "zpetc"', 'method = "zpetx"'), "controller.zpetc.method", "'zpetx'"),
                  id="unknown-zpetc-method"),
+    pytest.param(Bad(edited("reduction_tolerance = 0.1", "reduction_tolerance = 0.9"),
+                     "controller.robust.vcm.reduction_tolerance", "0.9"), id="reduction-tolerance-too-loose"),
     pytest.param(Bad(edited("pzt_model_order = 6", "pzt_model_order = -1"), "controller.zpetc.pzt_model_order", "-1",
                      "at least 0"), id="negative-model-order"),
-    pytest.param(Bad(edited("vcm_model_order = 8", "vcm_model_order = 5"), "controller.zpetc.vcm_model_order",
-                     pattern=r"does not converge .*, from the vcm path's reduced model \(5 states\)", argv=DESIGN),
+    pytest.param(Bad(edited("vcm_model_order = 8", "vcm_model_order = 1"), "controller.zpetc.vcm_model_order",
+                     pattern=r"does not converge .*, from the vcm path's reduced model \(1 states\)", argv=DESIGN),
                  id="model-order-too-low-to-converge"),
     pytest.param(Bad(edited("learning_gain = 1.0", "learning_gain = 2.0"), "controller.zpetc.learning_gain",
                      pattern=r"does not converge .*; lower the gain.*full closed loop\)$", argv=DESIGN),
                  id="learning-gain-too-high-to-converge"),
-    pytest.param(Bad(edited("vcm_model_order = 8", "vcm_model_order = 19"), "controller.zpetc.vcm_model_order",
-                     pattern=r"19 is above the closed loop's resolvable order 14 \(its Hankel singular values above 1e-06 of "
-                             r"the largest; 31 states\)", argv=DESIGN),
+    pytest.param(Bad(edited("vcm_model_order = 8", "vcm_model_order = 15"), "controller.zpetc.vcm_model_order",
+                     pattern=r"15 is above the closed loop's resolvable order 12 \(its Hankel singular values above 1e-06 of "
+                             r"the largest; 20 states\)", argv=DESIGN),
                  id="model-order-not-a-reduction"),
     # scenarios
     pytest.param(Bad(with_scenario("sudden_disturbance", 'duration_s = 0.5\nsignals = [\n  { channel = '

@@ -283,8 +283,12 @@ def test_network_is_the_designed_controller(built):
         sink = next(op for op in net.ops if op.name == (f"{block.output}_out" if block.output in ("vcm", "pzt")
                                                         else block.output))
         got = np.zeros(n)
+        # the block's own ops, and the signal it reads where a direct term taps it into the sink
+        # (a parallel part's feed-through: the reduced VCM feedback's)
+        own = {op.name for op in net.ops if op.block == block.name}
+        sources = {t.signal for op in net.ops if op.name in own for t in op.taps if t.signal not in own}
         for tap, c in sink.input_taps():
-            if net.op(tap.signal).block == block.name:
+            if tap.signal in own or tap.signal in sources:
                 x = values[tap.signal]
                 got[tap.delay:] += c * x[: n - tap.delay]
         if sink.rate > 1:     # a low-rate block (the learning at fs / R): its computations, period by period

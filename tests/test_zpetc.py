@@ -67,11 +67,12 @@ def _tracking_from_ss(built, inv) -> np.ndarray:
 
 
 @pytest.mark.parametrize("actuator", ["vcm", "pzt"])
-@pytest.mark.parametrize("rate, tol", [("shipped", 1e-9), ("full_rate", 1e-4)])
+@pytest.mark.parametrize("rate, tol", [("shipped", 2e-9), ("full_rate", 1e-4)])
 def test_zpetc_is_zero_phase_with_unit_dc_gain(built, actuator, rate, tol):
     """Eq. 25 and 21-22 on the state-space closed loop, full-order inverse: phase 0 over the whole
     band, DC gain 1, magnitude |B_u|^2 / B_u(1)^2.  On the loops the shipped learning sees (lifted to
-    fs / 10) to 1e-9; on the full-rate loops to 1e-4 of the peak: at 54 kHz the loop's Gramians
+    fs / 10) to 2e-9 (measured 1.06e-9 on the PZT path with the reduced VCM feedback, below 1e-9
+    with the full one); on the full-rate loops to 1e-4 of the peak: at 54 kHz the loop's Gramians
     resolve its balanced minimal realisation only to eps ||Wc|| ||Wo|| / sigma_1^2 = 1.4e-9, and the
     inverse's zeros at the loop's lightly damped zeros turn that into 1e-5 of the peak (2e-3 rad
     of phase at 0.0057 of it, near Nyquist, on the VCM path)."""
@@ -89,13 +90,18 @@ def test_zpetc_is_zero_phase_with_unit_dc_gain(built, actuator, rate, tol):
 
 
 def test_the_shipped_paths_and_their_previews(built):
-    """Preview = relative degree + number of unacceptable zeros (Eq. 19), not configured."""
-    for actuator, preview, n_bad in (("vcm", 4, 2), ("pzt", 5, 3)):
+    """Preview = relative degree + number of unacceptable zeros (Eq. 19), not configured.  With the
+    reduced VCM feedback (its direct term) the full-rate VCM loop also has a lightly damped zero pair
+    near Nyquist, 0.91 at +-168 deg: oscillatory (radius >= 0.9, angle >= 120 deg), not inverted."""
+    spec = built.drive.controller.zpetc
+    for actuator, preview, n_bad in (("vcm", 6, 4), ("pzt", 5, 3)):
         inv = _inverse(built, actuator)
         d = len(inv.model.poles) - len(inv.model.zeros)       # of G' = G / (z - 2 + z^-1)^(dc / 2)
         assert inv.preview == d + len(inv.unacceptable) == preview
         assert len(inv.unacceptable) == n_bad
-        assert all(abs(u) >= 1.0 for u in inv.unacceptable)
+        assert all(abs(u) >= 1.0 or (abs(u) >= spec.oscillatory_radius and
+                                     abs(math.degrees(np.angle(u))) >= spec.oscillatory_angle_deg)
+                   for u in inv.unacceptable)
         assert all(abs(a) < 1.0 for a in inv.acceptable)
         assert np.max(np.abs(inv.causal.poles)) < 1.0             # the inverse is stable
     assert _inverse(built, "pzt").dc_zeros == 2                   # the VCM DOB's two integrators

@@ -34,22 +34,13 @@ import math
 import mpmath as mp
 import numpy as np
 
-from ..lti import Zpk, exact_pole_residue, zpk_ss
+from ..lti import Zpk, cancel_at_zero, exact_pole_residue, zpk_ss
 from ..numerics import exact
 from .blocks import Branch, IntegratorChain
 from .coprime import Coprime
 from .qfilter import QFilter
 
 __all__ = ["dob_branches", "youla_response"]
-
-
-def _cancel_at_zero(zeros: list[complex], poles: list[complex]) -> tuple[list[complex], list[complex]]:
-    """Roots at exactly z = 0 cancelled in pairs (counted structurally, never by a tolerance)."""
-    nz, npl = sum(1 for v in zeros if v == 0), sum(1 for v in poles if v == 0)
-    m = min(nz, npl)
-    zs = [v for v in zeros if v != 0] + [0j] * (nz - m)
-    ps = [v for v in poles if v != 0] + [0j] * (npl - m)
-    return zs, ps
 
 
 def dob_h0(cp: Coprime, q: QFilter) -> Zpk:
@@ -66,7 +57,7 @@ def dob_h0(cp: Coprime, q: QFilter) -> Zpk:
     y_zeros = exact.eigvals(cp.central.a)                 # zeros of Y: the central controller's poles
     y_poles = np.array(cp.observer_poles, dtype=complex) if cp.observer_poles else \
         exact.eigvals(cp.plant.a + np.outer(cp.l[:, 0], cp.plant.c[0]))
-    zeros, poles = _cancel_at_zero(list(ratio.z) + list(n_mp.p) + list(y_poles),
+    zeros, poles = cancel_at_zero(list(ratio.z) + list(n_mp.p) + list(y_poles),
                                    list(ratio.p) + list(n_mp.z) + list(y_zeros))
     return Zpk.of(zeros, poles, ratio.gain / n_mp.gain, dt)
 

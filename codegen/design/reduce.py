@@ -60,7 +60,7 @@ from ..plant import ConditionedPlant
 from ..spec import ReductionSpec
 from .blocks import Branch, DiscreteBlock, IntegratorChain
 
-__all__ = ["reduce_block", "loop_weighted_error"]
+__all__ = ["reduce_block", "loop_weighted_error", "tracking_error"]
 
 Path = tuple[DiscreteBlock, ConditionedPlant]
 
@@ -93,6 +93,19 @@ def loop_weighted_error(full: DiscreteBlock, reduced: DiscreteBlock, plant: Cond
         if e[i] > worst:
             worst, at = float(e[i]), float(grid[i] / (2 * np.pi))
     return worst, at
+
+
+def tracking_error(full: DiscreteBlock, reduced: DiscreteBlock, plant: ConditionedPlant, loop: Sequence[Path],
+                   delay: int, grid: np.ndarray) -> tuple[float, float]:
+    """A feed-forward's reduction seen at the output: ``max |dF P z^-d / (1 + L)|`` (the change of
+    the reference response, per unit of reference), ``L`` the sum of ``loop``'s paths, and where
+    it peaks (Hz)."""
+    fs = plant.fs_hz
+    lag = np.exp(-1j * grid * delay / fs)
+    loop_gain = sum((b.response(grid) * q.dresponse(grid) * lag for b, q in loop), np.zeros(grid.shape, dtype=complex))
+    e = np.abs((full.response(grid) - reduced.response(grid)) * plant.dresponse(grid) * lag / (1.0 + loop_gain))
+    i = int(np.argmax(e))
+    return float(e[i]), float(grid[i] / (2 * np.pi))
 
 
 #: Hankel singular values below this fraction of the largest are the rounding of the given (double)
@@ -171,13 +184,13 @@ def _balanced(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> _Ba
         return _Balanced(ti * am * t, ti * bm, cm * t, dm, tuple(float(s[i] / s[keep[0]]) for i in keep))
 
 
-def reduce_block(block: DiscreteBlock, plant: ConditionedPlant, loops: Sequence[Sequence[Path]],
-                 finish: Callable[[DiscreteBlock], DiscreteBlock], delay: int, spec: ReductionSpec, field: str,
-                 grid: np.ndarray) -> tuple[DiscreteBlock, dict]:
+def reduce_block(block: DiscreteBlock, error: Callable[[DiscreteBlock], tuple[float, float]], spec: ReductionSpec,
+                 field: str) -> tuple[DiscreteBlock, dict]:
     """``block`` with its stable branches reduced (module doc), and what was done.
 
-    ``finish`` turns a block into what the loop runs (its notches); ``loops`` lists, for each
-    closed loop the block sits in, the other paths of that loop (designed against the full block).
+    ``error(candidate)`` is the candidate's weighted error against ``block`` and the frequency
+    (Hz) where it peaks: :func:`loop_weighted_error` for a feedback block, :func:`tracking_error`
+    for a feed-forward.
 
     Raises
     ------
@@ -194,7 +207,6 @@ def reduce_block(block: DiscreteBlock, plant: ConditionedPlant, loops: Sequence[
     a, b, c, d = _stable_part(block)
     bal = _balanced(a, b, c, d)
     info["hankel_relative"] = list(bal.hankel)
-    full = finish(block)
     dt = 1.0 / block.fs_hz
     orders = range(1, bal.order) if spec.order == "auto" else [min(int(spec.order), bal.order)]
     for r in orders:
@@ -210,9 +222,9 @@ def reduce_block(block: DiscreteBlock, plant: ConditionedPlant, loops: Sequence[
             info["tried"].append({"states": r, "rho": None, "why": f"unstable (pole at |z| = {radius:.6f})"})
             continue
         candidate = dataclasses.replace(block, branches=(Branch(part),) + chains)
-        rho, at = loop_weighted_error(full, finish(candidate), plant, loops, delay, grid)
+        rho, at = error(candidate)
         info["tried"].append({"states": r, "rho": rho, "rho_at_hz": at})
-        if spec.order != "auto" or decide(f"{block.name} reduced to {r} states: loop-weighted error against the "
+        if spec.order != "auto" or decide(f"{block.name} reduced to {r} states: weighted error against the "
                                           "tolerance", field, rho, spec.tolerance, scale=max(rho, 1e-3),
                                           above=False):
             info.update(states_after=r, rho=rho, rho_at_hz=at, minimal_states=bal.order)

@@ -37,7 +37,7 @@ from ..errors import DesignError
 from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..discretize import discretize_block
-from ..spec import DriveSpec, PerActuator, RobustLoopSpec
+from ..spec import DriveSpec, PerActuator, ReductionSpec, RobustLoopSpec
 from .blocks import Branch, DiscreteBlock
 from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_gain
 from .dob import dob_branches
@@ -47,7 +47,7 @@ from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
 from .qfilter import QFilter, design_q_filter
-from .reduce import reduce_block
+from .reduce import loop_weighted_error, reduce_block, tracking_error
 from .robust import robust_report
 from .twodof import feedforward_block, model_error_block, reference_model
 
@@ -213,6 +213,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     pid = design_pid_dual(drive, plants)
     rm_spec = spec.vcm.reference_model
     source = "fb_error" if rm_spec is not None else "error"
+    reductions: dict[str, dict] = {}
     cp_v, q_v = factor_actuator(drive, plants.vcm, spec.vcm, "vcm")
     vcm_plain = _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
                        source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup,
@@ -227,8 +228,11 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     pzt_fb, _cp_m, info_m = _pzt_block(drive, plants, vcm_fb, source)
     # the reduction is judged in the loops the full design closes; the PZT is then designed
     # again against the reduced VCM, which is what it runs beside
-    reduced, reduction_v = reduce_block(vcm_plain, plants.vcm, ([], [(pzt_fb, plants.pzt)]), finish_v, delay,
-                                        spec.vcm.reduction, "controller.robust.vcm.reduced_order", grid)
+    def loop_error(candidate: DiscreteBlock) -> tuple[float, float]:
+        return loop_weighted_error(vcm_fb, finish_v(candidate), plants.vcm, ([], [(pzt_fb, plants.pzt)]), delay, grid)
+
+    reduced, reduction_v = reduce_block(vcm_plain, loop_error, spec.vcm.reduction,
+                                        "controller.robust.vcm.reduced_order")
     if reduced is not vcm_plain:
         vcm_fb = finish_v(reduced)
         pzt_fb, _cp_m, info_m = _pzt_block(drive, plants, vcm_fb, source)
@@ -241,6 +245,8 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
         ff = _block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
                     (Branch(feedforward_block(cp_v, rm, plants.vcm, delay)),), drive, "vcm",
                     1.0, info)
+        ff, reductions["vcm_2dof_ff"] = _reduced_feedforward(ff, spec.vcm.reduction, plants, (vcm_fb, pzt_fb),
+                                                             delay, grid)
         controller = Controller((model, vcm_fb, pzt_fb, ff), (("fb_error", ("error",)),))
     else:
         controller = Controller((vcm_fb, pzt_fb))
@@ -261,7 +267,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     handoff, crossings = _handoff(grid, lv, lm), handoff_crossings(grid, lv, lm)
     robust = robust_report(plants.vcm, drive.plants.vcm.output_unit_m, cp_v, q_v, vcm_fb, pzt_path, delay, rob,
                            grid)
-    robust["reduction"] = {"vcm": reduction_v}
+    robust["reduction"] = {"vcm": reduction_v, **reductions}
     robust["pzt_stroke_m"] = abs(plants.pzt.dc_gain) * drive.dac.pzt.full_scale if not plants.pzt.rigid_body else None
     if not robust["all_stable"]:
         raise DesignError("controller.robust.robustness.ks_scale",
@@ -309,6 +315,23 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
                   handoff_crossings_hz=crossings,
                   sensitivity_db_at_100_rad_s=20 * math.log10(s100), robust=robust, comparisons=comparisons,
                   thesis_table=table, notches={"vcm": list(info_v), "pzt": list(info_m)})
+
+
+def _reduced_feedforward(ff: DiscreteBlock, spec: ReductionSpec, plants: PerActuator[ConditionedPlant],
+                         feedback: tuple[DiscreteBlock, DiscreteBlock], delay: int,
+                         grid: np.ndarray) -> tuple[DiscreteBlock, dict]:
+    """The 2DOF feed-forward D R reduced like the feedback (:mod:`codegen.design.reduce`), judged by
+    how much it changes the reference response (``tracking_error`` against
+    ``spec.feedforward_tolerance``).  Not for a rigid body: its D R has zeros at exactly z = 1 (no
+    response to a constant reference), which a residualised model keeps only to rounding."""
+    order = "full" if spec.order == "full" or plants.vcm.rigid_body else "auto"
+    loop = ((feedback[0], plants.vcm), (feedback[1], plants.pzt))
+
+    def error(candidate: DiscreteBlock) -> tuple[float, float]:
+        return tracking_error(ff, candidate, plants.vcm, loop, delay, grid)
+
+    return reduce_block(ff, error, ReductionSpec(order=order, tolerance=spec.feedforward_tolerance),
+                        "controller.robust.vcm.feedforward_reduction_tolerance")
 
 
 def _check_reference_order(order: int, plant: ConditionedPlant) -> None:

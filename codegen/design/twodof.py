@@ -24,7 +24,7 @@ import math
 
 import numpy as np
 
-from ..lti import Zpk
+from ..lti import Zpk, cancel_at_zero
 from ..numerics import exact
 from ..plant import ConditionedPlant
 from ..spec import ReferenceModelSpec
@@ -81,6 +81,9 @@ def feedforward_block(cp: Coprime, rm: Zpk, plant: ConditionedPlant, delay: int)
     inside = np.array(cp.zeros_inside, dtype=complex)
     zeros = np.concatenate([[exact.exp_complex(p * dt) for p in plant_poles], rm.z])
     poles = np.concatenate([inside, np.zeros(n_plant - len(inside)), rm.p])
+    # R_m's zeros at z = 0 against the poles at z = 0, cancelled by count (exact): the shipped
+    # drive's D R has 6 states, not 8
+    zeros, poles = (np.array(v, dtype=complex) for v in cancel_at_zero(list(zeros), list(poles)))
     shape = Zpk.of(zeros, poles, 1.0, dt)
     if not plant.rigid_body:
         gain = 1.0 / (plant.dc_gain * shape.at_exact(1.0).real)

@@ -47,12 +47,10 @@ static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
 static const int32_t servo_pzt_memory_read_c[10][2] = { { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) }, { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) } };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
-static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1293434701), INT32_C(1911601700) };
-static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(646717351), (-INT32_C(1292641584)), INT32_C(646033605), INT32_C(83665360), INT32_C(31876364) };
-static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(646717351), INT32_C(1911601700) };
-static const int32_t servo_vcm_2dof_ff_s4_c[2] = { INT32_C(646717351), INT32_C(1911601700) };
-static const int32_t servo_vcm_2dof_ff_s5_c[3] = { INT32_C(646717351), (-INT32_C(1274798018)), INT32_C(628374781) };
-static const int32_t servo_vcm_2dof_ff_s6_c[2] = { INT32_C(1293434701), INT32_C(2120568901) };
+static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1419602736), INT32_C(1911601700) };
+static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(709801368), (-INT32_C(1418732253)), INT32_C(709050927), INT32_C(955800850), (-INT32_C(425407321)) };
+static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(354900684), INT32_C(2120568901) };
+static const int32_t servo_vcm_2dof_ff_s4_c[5] = { INT32_C(709801368), (-INT32_C(1399148138)), INT32_C(689669573), INT32_C(41832680), INT32_C(15938182) };
 static const int32_t servo_vcm_out_c[8] = { INT32_C(73060419), INT32_C(536870912), INT32_C(67108864), INT32_C(1073741824), INT32_C(1073741824), INT32_C(4194304), INT32_C(2097152), INT32_C(16777216) };
 static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
@@ -593,67 +591,51 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_pzt_lead_s1_c[2], s->pzt_lead_s1_h[0]);   /* pzt_lead_s1[n-1] (Q5.26) * coef Q1.30 */
     const int32_t pzt_lead_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
 
-    /* vcm_2dof_ff_s1: first-order DF-I section 1 of 6 (block vcm_2dof_ff) */
-    /*   value Q4.27 in units of 5 V; |value| <= 1471940033 (54.834 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 3160966804223756580 < 2^63 */
+    /* vcm_2dof_ff_s1: first-order DF-I section 1 of 4 (block vcm_2dof_ff) */
+    /*   value Q4.27 in units of 5 V; |value| <= 1615520363 (60.1828 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 3469303181146166540 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_2dof_ff_s1_c[0], reference, 15u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^15 */
     acc = sg_mac(acc, servo_vcm_2dof_ff_s1_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[n-1] (Q4.27) * coef Q0.31 */
     const int32_t vcm_2dof_ff_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_2dof_ff_s2: second-order DF-I section 2 of 6 (block vcm_2dof_ff) */
-    /*   value Q2.29 in units of 5 V; |value| <= 1739954326 (16.2046 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 4006580103219960708 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 27) */
+    /* vcm_2dof_ff_s2: second-order DF-I section 2 of 4 (block vcm_2dof_ff) */
+    /*   value Q4.27 in units of 5 V; |value| <= 1477077677 (55.0254 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 6624327375970685147 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 29) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[0], vcm_2dof_ff_s1);   /* vcm_2dof_ff_s1[n] (Q4.27) * coef Q2.29 */
     acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[n-1] (Q4.27) * coef Q2.29 */
     acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[2], s->vcm_2dof_ff_s1_h[1]);   /* vcm_2dof_ff_s1[n-2] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[n-1] (Q2.29) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[n-2] (Q2.29) * coef Q4.27 */
-    const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 27u);
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[n-1] (Q4.27) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[n-2] (Q4.27) * coef Q2.29 */
+    const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 29u);
 
-    /* vcm_2dof_ff_s3: first-order DF-I section 3 of 6 (block vcm_2dof_ff) */
-    /*   value Q4.27 in units of 5 V; |value| <= 1169393981 (43.5633 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 3360674175694819950 < 2^63 */
+    /* vcm_2dof_ff_s3: first-order DF-I section 3 of 4 (block vcm_2dof_ff) */
+    /*   value Q7.24 in units of 5 V; |value| <= 2076952357 (618.98 V), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 4928536456075022549 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[0], vcm_2dof_ff_s2);   /* vcm_2dof_ff_s2[n] (Q2.29) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[n-1] (Q4.27) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[0], vcm_2dof_ff_s2);   /* vcm_2dof_ff_s2[n] (Q4.27) * coef Q3.28 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[n-1] (Q7.24) * coef Q0.31 */
     const int32_t vcm_2dof_ff_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
 
-    /* vcm_2dof_ff_s4: first-order DF-I section 4 of 6 (block vcm_2dof_ff) */
-    /*   value Q6.25 in units of 5 V; |value| <= 1924374153 (286.754 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 4434904281052266255 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[0], vcm_2dof_ff_s3);   /* vcm_2dof_ff_s3[n] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[1], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[n-1] (Q6.25) * coef Q0.31 */
-    const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_2dof_ff_s5: second-order DF-I section 5 of 6 (block vcm_2dof_ff) */
-    /*   value Q3.28 in units of 5 V; |value| <= 1716698391 (31.976 V), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 4906942697682847382 < 2^63 */
+    /* vcm_2dof_ff_s4: second-order DF-I section 4 of 4 (block vcm_2dof_ff) */
+    /*   value Q4.27 in units of 5 V; |value| <= 1876416962 (69.902 V), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 5921000717873934879 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 26) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s5_c[0], vcm_2dof_ff_s4);   /* vcm_2dof_ff_s4[n] (Q6.25) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s5_c[1], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[n-1] (Q6.25) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s5_c[2], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[n-2] (Q6.25) * coef Q2.29 */
-    const int32_t vcm_2dof_ff_s5 = (int32_t)sg_rshift_half_up(acc, 26u);
-
-    /* vcm_2dof_ff_s6: first-order DF-I section 6 of 6 (block vcm_2dof_ff) */
-    /*   value Q4.27 in units of 5 V; |value| <= 1876417034 (69.902 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 6199508878751067549 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s6_c[0], vcm_2dof_ff_s5);   /* vcm_2dof_ff_s5[n] (Q3.28) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s6_c[1], s->vcm_2dof_ff_s6_h[0]);   /* vcm_2dof_ff_s6[n-1] (Q4.27) * coef Q0.31 */
-    const int32_t vcm_2dof_ff_s6 = (int32_t)sg_rshift_half_up(acc, 31u);
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[0], vcm_2dof_ff_s3);   /* vcm_2dof_ff_s3[n] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[n-1] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[2], s->vcm_2dof_ff_s3_h[1]);   /* vcm_2dof_ff_s3[n-2] (Q7.24) * coef Q2.29 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[3], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[n-1] (Q4.27) * coef Q5.26 */
+    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[4], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[n-2] (Q4.27) * coef Q5.26 */
+    const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 26u);
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 4863546 (2968.47 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4901326882046664676 < 2^63 */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4901326880838705124 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 38), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_in);   /* vcm_in[n] (Q3.28) * coef Q8.23 */
@@ -663,7 +645,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_p4);   /* vcm_dob_p4[n] (Q10.21) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_out_c[5], vcm_dob_p5);   /* vcm_dob_p5[n] (Q2.29) * coef Q9.22 */
     acc = sg_mac(acc, servo_vcm_out_c[6], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q10.21 */
-    acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_s6);   /* vcm_2dof_ff_s6[n] (Q4.27) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_s4);   /* vcm_2dof_ff_s4[n] (Q4.27) * coef Q7.24 */
     out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 38u), (-INT64_C(8192)), INT64_C(8191));
 
     /* pzt_out: PZT command, DAC code */
@@ -701,8 +683,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
     s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
     s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
+    s->vcm_2dof_ff_s3_h[1] = s->vcm_2dof_ff_s3_h[0];
     s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
     s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
     s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
-    s->vcm_2dof_ff_s6_h[0] = vcm_2dof_ff_s6;
 }

@@ -57,12 +57,10 @@
  *   pzt_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
  *   pzt_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
  *   pzt_lead_s1 int32_t Q5.26 |x| <= 1415808746 x 60 V: first-order DF-I section 1 of 1
- *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1471940033 x 5 V: first-order DF-I section 1 of 6
- *   vcm_2dof_ff_s2 int32_t Q2.29 |x| <= 1739954326 x 5 V: second-order DF-I section 2 of 6
- *   vcm_2dof_ff_s3 int32_t Q4.27 |x| <= 1169393981 x 5 V: first-order DF-I section 3 of 6
- *   vcm_2dof_ff_s4 int32_t Q6.25 |x| <= 1924374153 x 5 V: first-order DF-I section 4 of 6
- *   vcm_2dof_ff_s5 int32_t Q3.28 |x| <= 1716698391 x 5 V: second-order DF-I section 5 of 6
- *   vcm_2dof_ff_s6 int32_t Q4.27 |x| <= 1876417034 x 5 V: first-order DF-I section 6 of 6
+ *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1615520363 x 5 V: first-order DF-I section 1 of 4
+ *   vcm_2dof_ff_s2 int32_t Q4.27 |x| <= 1477077677 x 5 V: second-order DF-I section 2 of 4
+ *   vcm_2dof_ff_s3 int32_t Q7.24 |x| <= 2076952357 x 5 V: first-order DF-I section 3 of 4
+ *   vcm_2dof_ff_s4 int32_t Q4.27 |x| <= 1876416962 x 5 V: second-order DF-I section 4 of 4
  *   vcm_out int32_t Q18.13 |x| <= 4863546 x 5 V: VCM command, DAC code
  *   pzt_out int32_t Q18.13 |x| <= 172830 x 60 V: PZT command, DAC code
  */
@@ -117,9 +115,8 @@ typedef struct {
     int32_t pzt_lead_s1_h[1];   /* pzt_lead_s1[n-1..n-1] */
     int32_t vcm_2dof_ff_s1_h[2];   /* vcm_2dof_ff_s1[n-1..n-2] */
     int32_t vcm_2dof_ff_s2_h[2];   /* vcm_2dof_ff_s2[n-1..n-2] */
-    int32_t vcm_2dof_ff_s3_h[1];   /* vcm_2dof_ff_s3[n-1..n-1] */
+    int32_t vcm_2dof_ff_s3_h[2];   /* vcm_2dof_ff_s3[n-1..n-2] */
     int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4[n-1..n-2] */
-    int32_t vcm_2dof_ff_s6_h[1];   /* vcm_2dof_ff_s6[n-1..n-1] */
     int32_t learn_n;   /* samples since reset, up to 600: the memories learn from then on */
     int32_t phase;   /* n mod 10: which low-rate ops this call computes */
 } servo_state_t;
