@@ -144,6 +144,8 @@ def _summary_design(b: Build, n: Numerics | None = None) -> str:
         for notch in chosen:
             lines.append(f"  {actuator} notch at {notch['freq_hz']:.5g} Hz, {notch['measured_depth_db']:.1f} dB, "
                          f"{notch['width_hz']:.4g} Hz wide: {notch['why']}")
+    for note in (b.design.robust or {}).get("comparison_notes", []):
+        lines.append(f"  note: {note}")
     for actuator, red in (b.design.robust or {}).get("reduction", {}).items():
         if red["states_after"] < red["states_before"]:
             what = (f"{actuator} feedback" if actuator in ("vcm", "pzt") else actuator) + " reduced"

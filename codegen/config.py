@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .defaults import robust_vcm_table
 from .errors import NO_VALUE, ConfigError
 from .numerics import decide
 from .plant import model_poles_zeros
@@ -23,7 +24,7 @@ from .spec import (ACTUATORS, AUTO_NOTCHES, AdcSpec, Channel, ControllerSpec, Co
                    PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
                    ScenarioSpec, Shape, SignalSpec, SsModel, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
-from .tomlreader import Table, check_float
+from .tomlreader import MISSING, Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
 
@@ -76,7 +77,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     plants = PerActuator(*(_plant(plants_t.take_table(a), a, fs) for a in ACTUATORS))
     plants_t.done()
 
-    controller = _controller(root.take_table("controller"), fs, rpm)
+    controller = _controller(root.take_table("controller"), fs, rpm, plants)
     fixed = _fixed_point(root.take_table("fixed_point", {}))
     codegen_t = root.take_table("codegen", {})
     prefix = codegen_t.take_str("prefix", "servo", pattern=_C_IDENT, what="a C identifier")
@@ -313,7 +314,7 @@ def _check_poles_zeros(model: PlantModel, path: str, form: str, fs: float) -> No
 
 
 # --------------------------------------------------------------------------- controller
-def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
+def _controller(t: Table, fs: float, rpm: float, plants: PerActuator[PlantSpec]) -> ControllerSpec:
     ctype = t.take_enum("type", ControllerType)
     bandwidth = t.take_optional_float("bandwidth_hz", positive=True, hi=fs / 2)
     pid_t = t.take_table("pid", {})
@@ -333,7 +334,8 @@ def _controller(t: Table, fs: float, rpm: float) -> ControllerSpec:
     pid_t.done()
     robust = None
     if ctype is ControllerType.ROBUST or t.has("robust"):
-        robust = _robust(t.take_table("robust"), fs, bandwidth, chosen)
+        robust = _robust(t.take_table("robust", {} if bandwidth is not None else MISSING), fs, plants, bandwidth,
+                         chosen)
     zpetc = _zpetc(t.take_table("zpetc"), fs, rpm) if t.has("zpetc") else None
     notches = _notches(t.take_table("notches", {}), fs)
     t.done()
@@ -436,9 +438,10 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
                      pzt_model_order=orders["pzt"], decimation=decimation)
 
 
-def _robust(t: Table, fs: float, bandwidth: float | None = None, chosen: list[str] | None = None) -> RobustSpec:
-    """``[controller.robust]``; its ``pzt`` table derived from ``bandwidth`` when left out (what was
-    derived appended to ``chosen``)."""
+def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: float | None = None,
+            chosen: list[str] | None = None) -> RobustSpec:
+    """``[controller.robust]``; its ``vcm`` and ``pzt`` tables derived from ``bandwidth`` when left
+    out (:mod:`codegen.defaults`; what was derived appended to ``chosen``)."""
     chosen = [] if chosen is None else chosen
     gm = t.take_float("gain_margin_db", 6.0, lo=0.0, hi=40.0)
     pm = t.take_float("phase_margin_deg", 30.0, lo=5.0, hi=89.0)
@@ -452,7 +455,14 @@ def _robust(t: Table, fs: float, bandwidth: float | None = None, chosen: list[st
         epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm,
         perturb=rt.take_str("perturb", "auto", pattern="auto|spring|gain", what="'auto', 'spring' or 'gain'"))
     rt.done()
-    vcm = _robust_loop(t.take_table("vcm"), "vcm", fs)
+    if t.has("vcm") or bandwidth is None:
+        vt = t.take_table("vcm")
+    else:
+        poles, zeros = model_poles_zeros(plants.vcm.model)
+        table, why = robust_vcm_table(poles, zeros, bandwidth, fs)
+        vt = Table(table, t.field("vcm"))
+        chosen.append(why)
+    vcm = _robust_loop(vt, "vcm", fs)
     if t.has("pzt") or bandwidth is None:
         pt = t.take_table("pzt")
     else:

@@ -222,21 +222,61 @@ def test_two_lead_sections_share_the_phase_and_meet_the_targets_exactly():
     assert dual.phase_margin_deg == pytest.approx(45.0, abs=1e-3)
 
 
-def test_the_robust_pzt_lead_is_derived_from_the_bandwidth_too():
-    """The shipped robust drive with its PID tables and ``[controller.robust.pzt]`` left out and
-    ``bandwidth_hz = 1500``: the shipped C (``firmware/generated``), and the three derived tables
-    listed."""
+def test_the_robust_servo_is_derived_from_the_bandwidth_too():
+    """The shipped robust drive with its PID tables, ``[controller.robust.vcm]`` (poles, Q-filter,
+    reference model) and ``[controller.robust.pzt]`` left out and ``bandwidth_hz = 1500``: the
+    shipped C (``firmware/generated``), and the four derived tables listed."""
     import re
     from codegen import config
     from codegen.pipeline import build
     from conftest import ROOT, example_text
     text = example_text()
-    for table in ("[controller.pid.vcm]", "[controller.pid.pzt]", "[controller.robust.pzt]"):
+    for table in ("[controller.pid.vcm]", "[controller.pid.pzt]", "[controller.robust.vcm]",
+                  "[controller.robust.pzt]"):
         start = text.index(table)
         text = text[:start] + text[text.index("\n[", start + 1) + 1:]
     text = re.sub(r'(?m)^type = "robust"$', 'type = "robust"\nbandwidth_hz = 1500.0', text)
     drive = config.loads(text)
     assert [w.split(":")[0] for w in drive.controller.defaults] == \
-        ["controller.pid.vcm", "controller.pid.pzt", "controller.robust.pzt"]
+        ["controller.pid.vcm", "controller.pid.pzt", "controller.robust.vcm", "controller.robust.pzt"]
     files = build(drive).files
     assert files == {name: (ROOT / "firmware" / "generated" / name).read_text(encoding="utf-8") for name in files}
+
+
+def test_a_newcomer_config_designs_a_working_servo():
+    """examples/newcomer_mini_odd.toml: plants, converters, rates and bandwidth_hz only.  Every floor
+    holds on the derived design, and its derived values are listed."""
+    from codegen import config
+    from codegen.pipeline import build
+    from conftest import ROOT
+    drive = config.load(ROOT / "examples" / "newcomer_mini_odd.toml")
+    assert len(drive.controller.defaults) == 4 and drive.controller.zpetc is None
+    d = build(drive).design
+    for name in ("vcm", "dual"):
+        assert d.loops[name].closed_loop_stable
+        assert d.loops[name].gain_margin_db >= 6.0 and abs(d.loops[name].phase_margin_deg) >= 30.0
+    assert d.sensitivity_db_at_100_rad_s <= -60.0 and d.robust["all_stable"]
+    assert d.robust["linear_settling_s"]["two_dof"] < min(2e-3, d.robust["linear_settling_s"]["feedback"])
+
+
+def test_derived_poles_keep_out_of_band_modes_and_alias_them():
+    """codegen.defaults: in-band poles (a rigid body's among them) to damped targets, a mode above
+    the bandwidth to its own pole, one above Nyquist to its alias (the same z = exp(sT)); a rigid
+    body's Q-filter with one zero at DC."""
+    import cmath
+    from codegen.defaults import robust_vcm_table
+    fs, bw = 50400.0, 2000.0
+    mode = lambda f, z: [complex(-z * 2 * math.pi * f, s * 2 * math.pi * f * math.sqrt(1 - z * z)) for s in (1, -1)]
+    poles = np.array([0j, 0j] + mode(5300.0, 0.02) + mode(44800.0, 0.01) + [complex(-2 * math.pi * 30000.0, 0)])
+    table, why = robust_vcm_table(poles, np.array([]), bw, fs)
+    fb = table["feedback_poles"]
+    assert fb[0] == {"freq_hz": 200.0, "damping": 0.5}                        # the rigid pair, in band
+    assert fb[1]["freq_hz"] == pytest.approx(5300.0) and fb[1]["damping"] == pytest.approx(0.02)
+    alias = cmath.exp(mode(44800.0, 0.01)[0] / fs)
+    s = 2 * math.pi * fb[2]["freq_hz"] * complex(-fb[2]["damping"], math.sqrt(1 - fb[2]["damping"] ** 2))
+    z_target = cmath.exp(s / fs)                                               # the same pair of z
+    assert fb[2]["freq_hz"] < fs / 2 and min(abs(z_target - alias), abs(z_target - alias.conjugate())) < 1e-12
+    assert fb[3] == {"freq_hz": pytest.approx(30000.0)}                      # a real pole, kept
+    assert sum(2 if "damping" in t else 1 for t in fb) == len(poles)
+    assert table["q_filter"]["zeros_at_dc"] == 1 and table["q_filter"]["relative_degree"] == 7
+    assert "1 mode(s)" not in why and "3 mode(s) at or above it kept" in why

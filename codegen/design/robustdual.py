@@ -210,7 +210,16 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     assert spec is not None
     delay = drive.computation_delay
     fs = drive.sample_rate_hz
-    pid = design_pid_dual(drive, plants)
+    notes = []
+    try:
+        pid = design_pid_dual(drive, plants).controller
+    except DesignError as exc:
+        # a baseline the user did not ask for (derived from bandwidth_hz) is a comparison, not the
+        # servo: its failure is reported, not fatal
+        if not any(why.startswith("controller.pid.") for why in drive.controller.defaults):
+            raise
+        pid = None
+        notes.append(f"no PID comparison (its tables derived from controller.bandwidth_hz): {exc}")
     rm_spec = spec.vcm.reference_model
     source = "fb_error" if rm_spec is not None else "error"
     reductions: dict[str, dict] = {}
@@ -274,9 +283,9 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
                           f"a closed loop with the VCM spring constant scaled within {list(rob.ks_scale)} is "
                           f"unstable (pole at |z| = {robust['max_closed_loop_pole']:.6f})")
 
-    comparisons = {"pid": pid.controller,
-                   "feedback": Controller(tuple(dataclasses.replace(b, input="error") for b in (vcm_fb, pzt_fb)))}
-    notes = []
+    comparisons = {"feedback": Controller(tuple(dataclasses.replace(b, input="error") for b in (vcm_fb, pzt_fb)))}
+    if pid is not None:
+        comparisons = {"pid": pid, **comparisons}
     vcm_central = apply_notches(_block("vcm_central", "coprime", "error", "vcm", _branches(cp_v, None, "vcm"), drive,
                                        "vcm", spec.vcm.anti_windup, {}), notch_v, "controller.notches.vcm")
     try:

@@ -1,0 +1,103 @@
+"""The robust VCM's hand-chosen values, derived from the plant and ``controller.bandwidth_hz``.
+
+A newcomer's config gives the plants, the converters, the rates and a target
+bandwidth B (the dual loop's crossover); :mod:`codegen.config` fills in every
+table left out from it, and ``servogen design`` lists what it derived.  The
+rules reproduce the shipped mini-ODD's explicit values at B = 1.5 kHz (so the
+shipped drive without its ``[controller.robust.vcm]`` table designs the same
+servo, byte for byte), and say why for any other plant:
+
+* **state feedback F and observer L** (Eq. 4-7): the plant's poles below B
+  (the in-band modes, a rigid body's poles at s = 0 among them) are moved to
+  well-damped targets, pairs spaced geometrically from ``F_LOW`` B to ``F_HIGH``
+  B with damping 0.5 (F; the shipped 150 and 600 Hz), and from ``L_LOW`` B to
+  ``F_HIGH`` B with damping rising from 0.5 to 0.9 (L, a little faster and
+  better damped than F, as an observer should be: the shipped 200 and 600 Hz);
+  an odd in-band pole count leaves one real target at ``F_HIGH`` B.  Modes at
+  or above B keep their own poles (targets equal to the plant's poles, aliased
+  into the Nyquist band when above it): moving a resonance the loop does not
+  reach costs gain for nothing, and notches handle those the loop does reach.
+* **Q-filter** (Eq. 4): binomial, of relative degree that of the plant (so
+  g / N is proper), order two above it, cutoff B, with two zeros of
+  ``1 - g N_r`` at z = 1 (``|S|`` falling 40 dB/decade, the -60 dB at
+  100 rad/s of Eq. 13), one for a rigid body (its own 1/s^2 already carries
+  the low-frequency gain; with two, every pole set tried on the rigid example
+  left less than 28 deg of phase margin).
+* **2DOF reference model** (§2.4): 4th order (at least the plant's relative
+  degree, or the feed-forward R_m / P differentiates the reference) at 2/3 B.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .numerics import decide, exact
+
+__all__ = ["robust_vcm_table", "F_LOW", "F_HIGH", "L_LOW", "REFERENCE_RATIO"]
+
+#: Lowest in-band feedback target, times the bandwidth (the shipped 150 Hz at 1.5 kHz).
+F_LOW = 0.1
+#: Highest in-band feedback and observer target, times the bandwidth (600 Hz).
+F_HIGH = 0.4
+#: Lowest in-band observer target, times the bandwidth (200 Hz).
+L_LOW = 2.0 / 15.0
+#: The 2DOF reference model's bandwidth, times the bandwidth (1 kHz).
+REFERENCE_RATIO = 2.0 / 3.0
+
+
+def _targets(low: float, high: float, count: int, damping: tuple[float, float]) -> list[dict]:
+    """``count`` in-band states as pairs spaced geometrically over [low, high] Hz (and one real
+    target at ``high`` for an odd count), damping linear from ``damping[0]`` to ``damping[1]``."""
+    pairs = count // 2
+    freqs = np.geomspace(low, high, pairs) if pairs > 1 else np.array([low] * pairs)
+    zetas = np.linspace(damping[0], damping[1], pairs) if pairs > 1 else np.array([damping[0]] * pairs)
+    out = [{"freq_hz": float(f), "damping": float(z)} for f, z in zip(freqs, zetas)]
+    if count % 2:
+        out.append({"freq_hz": float(high)})
+    return out
+
+
+def _own(pole: complex, fs: float) -> dict:
+    """A target equal to the plant's own pole, aliased into the Nyquist band (the same z = exp(sT)),
+    in correctly rounded real arithmetic (numpy's complex exp and log are CPU-dispatched)."""
+    w_s = 2 * math.pi * fs
+    im = abs(pole.imag)
+    if im > w_s / 2:
+        im = abs(im - w_s * round(im / w_s))
+    if im == 0.0:
+        return {"freq_hz": -pole.real / (2 * math.pi)}
+    w = exact.cabs(complex(pole.real, im))
+    return {"freq_hz": w / (2 * math.pi), "damping": -pole.real / w}
+
+
+def robust_vcm_table(poles: np.ndarray, zeros: np.ndarray, bandwidth: float, fs: float) -> tuple[dict, str]:
+    """The ``[controller.robust.vcm]`` table for a plant with these continuous poles and zeros
+    (rad/s), and a line saying what was chosen."""
+    w_b = 2 * math.pi * bandwidth
+    in_band, own = 0, []
+    for p in poles:
+        if p.imag < 0:
+            continue
+        count = 1 if p.imag == 0 else 2
+        if p == 0 or decide(f"plant pole at {abs(p) / (2 * math.pi):.6g} Hz against controller.bandwidth_hz",
+                            "controller.bandwidth_hz", abs(p), w_b, scale=w_b, above=False):
+            in_band += count
+        else:
+            own.append(_own(complex(p), fs))
+    rigid = int(np.sum(poles == 0))
+    rel = len(poles) - len(zeros)
+    f_lo, f_hi, l_lo = F_LOW * bandwidth, F_HIGH * bandwidth, L_LOW * bandwidth
+    table = {
+        "feedback_poles": _targets(f_lo, f_hi, in_band, (0.5, 0.5)) + own,
+        "observer_poles": _targets(l_lo, f_hi, in_band, (0.5, 0.9)) + own,
+        "q_filter": {"type": "binomial", "order": min(rel + 2, 8), "zeros_at_dc": 1 if rigid else 2,
+                     "relative_degree": rel, "cutoff_hz": bandwidth},
+        "reference_model": {"bandwidth_hz": REFERENCE_RATIO * bandwidth, "order": min(max(4, rel), 8)},
+    }
+    kept = f", {len(own)} mode(s) at or above it kept where they are" if own else ""
+    why = (f"controller.robust.vcm: F and L place the {in_band} plant pole(s) below bandwidth_hz between "
+           f"{f_lo:g}/{l_lo:g} and {f_hi:g} Hz{kept}; Q-filter binomial order {table['q_filter']['order']}, "
+           f"{table['q_filter']['zeros_at_dc']} zero(s) at DC, cutoff {bandwidth:g} Hz; reference model order "
+           f"{table['reference_model']['order']} at {REFERENCE_RATIO * bandwidth:g} Hz")
+    return table, why
