@@ -102,6 +102,20 @@ def test_a_product_with_a_double_integrator_keeps_the_laurent_coefficients():
     assert np.max(np.abs(got.at(Z) - ref) / np.abs(ref)) < 1e-12
 
 
+def test_a_block_with_a_repeated_pole_takes_the_notch_into_its_cascade():
+    """Two identical lead/lag sections (``lead_sections = 2``) share a double pole: no partial
+    fractions, so the notch's sections join the cascade, and the product is exact."""
+    from codegen.design.blocks import Branch, DiscreteBlock
+    from codegen.lti import Zpk
+    n = notch_zpk(NotchSpec(3000.0, -15.0, 400.0), FS)
+    lag = Zpk.of([0.97, 0.97], [0.8, 0.8], 2.5, 1.0 / FS)
+    block = DiscreteBlock("b", "test", "error", "pzt", FS, (Branch(lag),), 1.0, None)
+    got = apply_notches(block, (n,), "x")
+    assert len(got.branches) == 1 and len(got.branches[0].part.poles) == 4
+    ref = block.at(Z) * n.at(Z)
+    assert np.max(np.abs(got.at(Z) - ref) / np.abs(ref)) < 1e-12
+
+
 def test_auto_places_a_notch_on_each_lightly_damped_mode_above_the_crossover_and_at_aliases():
     modes = (Mode(300.0, 0.5, 1.0), Mode(1000.0, 0.02, 0.1), Mode(9000.0, 0.01, 0.01), Mode(40000.0, 0.02, 0.01),
              Mode(15000.0, 0.3, 0.01))

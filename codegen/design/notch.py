@@ -186,7 +186,9 @@ def apply_notches(block: DiscreteBlock, notches: tuple[Zpk, ...], field: str) ->
     # a cascade of more than two poles takes the notch into its own sections: re-expanding it
     # would mean roots of its numerator, as ill-conditioned as the cascade form avoids (the DOB
     # term's 12 poles cluster near z = 0.95: 1e-8 off)
-    cascaded = [isinstance(b, Branch) and isinstance(b.part, Zpk) and len(b.part.poles) > CASCADE_ABOVE
+    # (and so does one with a repeated pole, as two identical lead sections have: no partial fractions)
+    cascaded = [isinstance(b, Branch) and isinstance(b.part, Zpk) and
+                (len(b.part.poles) > CASCADE_ABOVE or len(set(b.part.poles)) != len(b.part.poles))
                 for b in block.branches]
     branches: list = []
     with mp.workdps(exact.DPS):
