@@ -32,7 +32,10 @@ from .spec import ACTUATORS, DriveSpec, Rounding
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
 #: The runtime version the generated code requires (major, minor, patch).
-RUNTIME_VERSION = (1, 2, 0)
+RUNTIME_VERSION = (1, 3, 0)
+
+#: Largest int32_t.
+INT32_MAX = 2 ** 31 - 1
 
 #: A history deeper than this is a ring buffer, not a shift register.
 RING_MIN_DEPTH = 8
@@ -51,7 +54,7 @@ class Term:
     shift: int
     wide: bool
     # C view
-    fn: str           #: runtime primitive: sg_mac, sg_mac_shl, sg_add or sg_add_shl
+    fn: str           #: runtime primitive: sg_mac, sg_mac_shl, sg_mac_scaled, sg_add or sg_add_shl
     args_c: str       #: its arguments after acc, e.g. 'servo_s1_c[0], error, 17u'
     note: str         #: e.g. 'error[n-1] (Q15.16) * coef Q1.30'
 
@@ -325,7 +328,11 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                 continue
             x_c = operand(t.signal, t.delay, op.name) if t.signal == op.name else \
                 gated(op, operand(t.signal, t.delay, op.name))
-            terms.append(Term(t.signal, t.delay, c, k, False, "sg_mac_shl" if k else "sg_mac",
+            # the alignment on the operand where it is proved to fit int32 (one 32-bit shift and a
+            # multiply-accumulate instead of a 64-bit product shifted): the same integer
+            fn = "sg_mac" if not k else ("sg_mac_scaled" if k <= 30 and fixed.op(t.signal).bound << k <= INT32_MAX
+                                         else "sg_mac_shl")
+            terms.append(Term(t.signal, t.delay, c, k, False, fn,
                               f"{coef_c}, {x_c}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                               f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else "")))

@@ -6,8 +6,8 @@
 #include "servo.h"
 #include "servogen_fixed.h"
 
-#if !defined(SG_RUNTIME_VERSION) || (SG_RUNTIME_VERSION != 10200L)
-#error "servo.c was generated for servogen runtime 1.2.0: use the matching firmware/runtime/servogen_fixed.h"
+#if !defined(SG_RUNTIME_VERSION) || (SG_RUNTIME_VERSION != 10300L)
+#error "servo.c was generated for servogen runtime 1.3.0: use the matching firmware/runtime/servogen_fixed.h"
 #endif
 
 static const int32_t servo_vcm_2dof_model_s1_c[5] = { (-INT32_C(1073741824)), INT32_C(1903505491), (-INT32_C(1711402204)), INT32_C(1911601700), (-INT32_C(850814641)) };
@@ -86,9 +86,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   accumulator Q4.59, every partial sum |acc| <= 5027118125063385796 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[0], reference, 16u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^16 */
-    acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[1], s->reference_h[0], 16u);   /* reference[n-1] (Q18.13) * coef Q1.30 * 2^16 */
-    acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[2], s->reference_h[1], 15u);   /* reference[n-2] (Q18.13) * coef Q0.31 * 2^15 */
+    acc = sg_mac_scaled(acc, servo_vcm_2dof_model_s1_c[0], reference, 16u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^16 */
+    acc = sg_mac_scaled(acc, servo_vcm_2dof_model_s1_c[1], s->reference_h[0], 16u);   /* reference[n-1] (Q18.13) * coef Q1.30 * 2^16 */
+    acc = sg_mac_scaled(acc, servo_vcm_2dof_model_s1_c[2], s->reference_h[1], 15u);   /* reference[n-2] (Q18.13) * coef Q0.31 * 2^15 */
     acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[3], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[n-1] (Q2.29) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[4], s->vcm_2dof_model_s1_h[1]);   /* vcm_2dof_model_s1[n-2] (Q2.29) * coef Q1.30 */
     const int32_t vcm_2dof_model_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
@@ -118,7 +118,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   accumulator Q3.60, every partial sum |acc| <= 3458766926518419456 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_fb_error_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q1.30 * 2^17 */
+    acc = sg_mac_scaled(acc, servo_fb_error_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q1.30 * 2^17 */
     acc = sg_mac_shl(acc, servo_fb_error_c[1], vcm_2dof_model_s3, 1u);   /* vcm_2dof_model_s3[n] (Q2.29) * coef Q1.30 * 2^1 */
     const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
 
@@ -596,7 +596,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   accumulator Q5.58, every partial sum |acc| <= 3469303181146166540 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_2dof_ff_s1_c[0], reference, 15u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^15 */
+    acc = sg_mac_scaled(acc, servo_vcm_2dof_ff_s1_c[0], reference, 15u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^15 */
     acc = sg_mac(acc, servo_vcm_2dof_ff_s1_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[n-1] (Q4.27) * coef Q0.31 */
     const int32_t vcm_2dof_ff_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
 

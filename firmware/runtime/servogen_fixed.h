@@ -12,7 +12,8 @@
  *  - Signals are int32_t, coefficients int32_t, accumulators int64_t.
  *    Integrator states are accumulators kept across samples (int64_t).
  *  - A product is (int64_t)c * (int64_t)x, optionally times 2^k (an exact
- *    alignment into the accumulator's format); products are summed in order.
+ *    alignment into the accumulator's format, applied to x where x * 2^k is
+ *    proved to fit int32_t, else to the product); products are summed in order.
  *  - The generator proves, from worst-case (l1-norm) bounds, that no product,
  *    partial sum or stored value can exceed its type for any input sequence
  *    in range.  Nothing here wraps: there is no signed overflow (checked by
@@ -32,7 +33,7 @@
 #include <stdint.h>
 
 /* major * 10000 + minor * 100 + patch */
-#define SG_RUNTIME_VERSION 10200L
+#define SG_RUNTIME_VERSION 10300L
 
 /* acc + c * x, exact (|c|, |x| < 2^31, so |c * x| < 2^62). */
 static inline int64_t sg_mac(int64_t acc, int32_t c, int32_t x)
@@ -44,6 +45,14 @@ static inline int64_t sg_mac(int64_t acc, int32_t c, int32_t x)
 static inline int64_t sg_mac_shl(int64_t acc, int32_t c, int32_t x, unsigned k)
 {
     return acc + (int64_t)c * (int64_t)x * ((int64_t)1 << k);
+}
+
+/* acc + c * x * 2^k as sg_mac_shl, with the alignment on the operand: the generator emits it only
+ * where |x| * 2^k is proved to fit int32_t (and k <= 30), so x * 2^k is exact and the product is
+ * the same integer (one 32-bit shift and a multiply-accumulate instead of a shifted 64-bit product). */
+static inline int64_t sg_mac_scaled(int64_t acc, int32_t c, int32_t x, unsigned k)
+{
+    return acc + (int64_t)c * (int64_t)(x * ((int32_t)1 << k));
 }
 
 /* acc + v: a wide (int64) term added exactly. */
