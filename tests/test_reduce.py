@@ -116,3 +116,26 @@ def test_a_bad_order_is_refused(tmp_path, capsys, value):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "controller.robust.vcm.reduced_order" in err[0]
     assert not out.exists()
+
+
+def test_a_coprime_pzt_controller_is_reduced_in_its_loops():
+    """``[controller.robust.pzt] design = "coprime"`` gets the same reduction, judged in the PZT-alone
+    and the dual loop (with the VCM feedback it runs beside)."""
+    from codegen.design.robustdual import _pzt_block
+    from codegen.numerics import recording
+    text = example_text()
+    start = text.index("[controller.robust.pzt]")
+    end = text.index("\n[", start + 1)
+    coprime = ('[controller.robust.pzt]\ndesign = "coprime"\n'
+               'feedback_poles = [{ freq_hz = 1500.0, damping = 0.5 }, { freq_hz = 8450.0, damping = 0.3 }]\n'
+               'observer_poles = [{ freq_hz = 2000.0, damping = 0.7 }, { freq_hz = 8450.0, damping = 0.5 }]\n'
+               'reduced_order = "auto"\nreduction_tolerance = 0.1\n')
+    drive = config.loads(text[:start] + coprime + text[end + 1:])
+    shipped = build(config.loads(text))
+    with recording():
+        block, _cp, _info = _pzt_block(drive, shipped.plants, shipped.design.controller.block("vcm_dob"), "fb_error")
+    info = block.params["reduction"]
+    assert info["states_before"] == 5 and info["states_after"] < info["states_before"]
+    assert info["rho"] <= 0.1
+    states = sum(len(b.poles()) for b in block.branches if isinstance(b, Branch))
+    assert states == info["states_after"]

@@ -165,7 +165,19 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
         block = _block(name, "dob" if q is not None else "coprime", source, "pzt", _branches(cp, q, "pzt"), drive,
                        "pzt", loop.anti_windup, _params(cp, q))
         notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, _path_gain(block, plants.pzt, delay))
-        return apply_notches(block, notches, field), cp, info
+
+        def finish(b: DiscreteBlock) -> DiscreteBlock:
+            return apply_notches(b, notches, field)
+
+        # reduced like the VCM's, judged in the PZT-alone and the dual loop it closes with ``vcm``
+        full, grid = finish(block), loop_grid(drive.sample_rate_hz)
+
+        def error(candidate: DiscreteBlock) -> tuple[float, float]:
+            return loop_weighted_error(full, finish(candidate), plants.pzt, ([], [(vcm, plants.vcm)]), delay, grid)
+
+        reduced, reduction = reduce_block(block, error, loop.reduction, "controller.robust.pzt.reduced_order")
+        out = finish(reduced)
+        return dataclasses.replace(out, params={**out.params, "reduction": reduction}), cp, info
 
     def lead(gain):
         notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, gain)
@@ -277,6 +289,8 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     robust = robust_report(plants.vcm, drive.plants.vcm.output_unit_m, cp_v, q_v, vcm_fb, pzt_path, delay, rob,
                            grid)
     robust["reduction"] = {"vcm": reduction_v, **reductions}
+    if "reduction" in pzt_fb.params:
+        robust["reduction"]["pzt"] = pzt_fb.params["reduction"]
     robust["pzt_stroke_m"] = abs(plants.pzt.dc_gain) * drive.dac.pzt.full_scale if not plants.pzt.rigid_body else None
     if not robust["all_stable"]:
         raise DesignError("controller.robust.robustness.ks_scale",
