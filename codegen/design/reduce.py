@@ -11,20 +11,21 @@ uncontrollable or unobservable.
 What is reduced, and how.  The block's stable branches (their sum, a stable
 system) are balanced by the square-root method (Smith's doubling for the
 Gramians, symmetric eigen-decompositions for their square roots, an SVD) in
-40-digit arithmetic (mpmath), and *residualised* to ``r`` states: the discarded states held at their steady state,
-which keeps the stable part's DC gain (its low-frequency gain sets ``|S|`` below
-crossover together with the integrators).  The integrator chain is kept
-exactly as designed: ``1 - g N_r`` has its k zeros at z = 1 only through those
-residues (Eq. 6), and the fixed-point stage gives them exact accumulators.
-The reduced stable part is realised in parallel form (40-digit eigenvectors,
-:func:`codegen.lti.exact_pole_residue`), one section per real pole or pair.
-Why 40 digits: the Hankel singular values span 1 to 1e-7 of the largest, and
-balanced coordinates computed in double carry errors of about eps / sigma;
-in double (:func:`codegen.balance.balance`) the reduced controller moved the
-ZPET blocks downstream by 1.5e-9 (relative) when the plants moved by 4 ulps,
-25 times what the full controller did (6.3e-11); in 40 digits it is the
-problem's own conditioning that shows.  The Gramians of 17 states take
-about 0.5 s.
+40-digit arithmetic (mpmath), and *residualised* to ``r`` states: the discarded
+states held at their steady state, which keeps the stable part's DC gain (its
+low-frequency gain sets ``|S|`` below crossover together with the integrators).
+The integrator chain is kept exactly as designed: ``1 - g N_r`` has its k zeros
+at z = 1 only through those residues (Eq. 6), and the fixed-point stage gives
+them exact accumulators.  The reduced stable part is realised in parallel form
+(40-digit eigenvectors, :func:`codegen.lti.exact_pole_residue`), one section per
+real pole or pair.  Why 40 digits: the Hankel singular values span 1 to 1e-7 of
+the largest, and balanced coordinates computed in double carry errors of about
+eps / sigma; balanced in double (:func:`codegen.balance.balance`) the reduced
+controller moved the ZPET blocks downstream by 1.5e-9 (relative) when the plants
+moved by 4 ulps on the wide example, 24 times what the full controller did
+(6.3e-11); in 40 digits the shipped drive's worst is 2.3e-11 (what remains on
+the wide example, 7.8e-10, is the ZPET's own double-precision balancing of the
+loops it inverts: README).  The Gramians of 17 states take about 0.5 s.
 
 Which order.  The error ``dC = C - C_r`` is stable (same integrators), so the
 reduced loop is ``L + dC P z^-d`` and, by the small-gain theorem, stays stable
@@ -36,11 +37,11 @@ error*
 is how far the reduction moves each closed loop, relative (``S_r = S / (1 + dC P z^-d S)``):
 ``rho <= 0.1`` keeps every sensitivity within -0.8/+0.9 dB of the design's.  ``"auto"``
 takes the lowest order with ``rho <= tolerance``; the full block when none has.
-Unweighted balanced truncation rather than a frequency-weighted (Enns) one:
-the weight ``P / (1 + L)`` of the dual loop has 40 states, whose Gramians in
+Unweighted balancing rather than a frequency-weighted (Enns) one: the weight
+``P / (1 + L)`` of the dual loop has some 30 states, whose Gramians in
 machine-independent arithmetic cost seconds a design, and the unweighted
-reduction already reaches ``rho`` = 0.09 with 6 of 17 states on the shipped
-drive (measured: 3 to 5 states give rho = 0.5 to 1.2).  The design then checks
+reduction already reaches ``rho`` = 0.090 with 6 of 17 states on the shipped
+drive (measured: 3, 4 and 5 states give 1.20, 1.21 and 1.18).  The design then checks
 the reduced block like any other: margins, the robust sweep, |S(j100)|.
 """
 from __future__ import annotations
@@ -49,9 +50,8 @@ import dataclasses
 from typing import Callable, Sequence
 
 import control as ct
-import numpy as np
-
 import mpmath as mp
+import numpy as np
 
 from ..errors import DesignError
 from ..lti import exact_pole_residue
