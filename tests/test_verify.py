@@ -124,3 +124,16 @@ def test_dumps_replay_on_the_model(report, built):
     """What a dump holds is enough to replay the ISR elsewhere: the model reproduces it."""
     s = next(s for s in report.scenarios if s.name == "sudden_disturbance")
     assert np.array_equal(intmodel.run(built.program, s.record.isr_in).outputs, s.record.isr_out)
+
+
+def test_a_convergence_must_hold_for_its_window():
+    """The periodic residual's convergence time counts only if the error then stays within its band
+    for a whole revolution to the end of the record: the feedback alone, entering the 1 % band in
+    its last samples, has not converged (it printed 'feedback 4', the record's end, before)."""
+    from codegen.verify.metrics import _settle_index
+    err = np.ones(1000)
+    err[-5:] = 0.0
+    assert _settle_index(err, 0.5, 0) == 995                    # the steps' and recoveries' rule
+    assert _settle_index(err, 0.5, 0, hold=100) is None         # the periodic residual's
+    err[-200:] = 0.0
+    assert _settle_index(err, 0.5, 0, hold=100) == 800

@@ -26,13 +26,15 @@ class MetricInput:
     float_exact: np.ndarray   #: float controller's commands before rounding, DAC LSB [n, 2]
 
 
-def _settle_index(err: np.ndarray, band: float, start: int) -> int | None:
-    """First index >= start after which |err| stays within band (None if it never does)."""
+def _settle_index(err: np.ndarray, band: float, start: int, hold: int = 1) -> int | None:
+    """First index >= start after which |err| stays within band, for at least ``hold`` samples to the
+    end of the record (None if it never does: a record that enters the band in its last samples has
+    not shown that it stays there)."""
     outside = np.flatnonzero(np.abs(err[start:]) > band)
     if len(outside) == 0:
         return start
     last = start + int(outside[-1]) + 1
-    return last if last < len(err) else None
+    return last if last + hold <= len(err) else None
 
 
 def _time(idx: int | None, start: int, fs: float) -> float | None:
@@ -80,7 +82,8 @@ def residual(m: MetricInput) -> dict:
     """Periodic disturbance: RMS focus error over the last 10 revolutions, and
     the time after which |error| stays within 1% of the disturbance's peak
     (the peak of the target motion; of the error itself if the disturbance
-    enters at an actuator only), None if it never does; the RMS error and the
+    enters at an actuator only), None if it never does for at least the
+    record's last revolution; the RMS error and the
     fraction of samples with the VCM DAC on a rail in each of the first 8
     revolutions (how the learning converges)."""
     per_rev = m.drive.samples_per_revolution
@@ -88,7 +91,7 @@ def residual(m: MetricInput) -> dict:
     n = len(err)
     take = min(n // 2, int(round(10 * per_rev)))
     peak = float(np.max(np.abs(m.signals.target_m))) or float(np.max(np.abs(err)))
-    idx = _settle_index(err, 0.01 * peak, 0)
+    idx = _settle_index(err, 0.01 * peak, 0, hold=int(round(per_rev)))   # a revolution within the band
     revs = [err[int(round(j * per_rev)):int(round((j + 1) * per_rev))] for j in range(8)]
     rail = _on_rail(m, "vcm")
     return {"residual_rms": float(np.sqrt(np.mean(err[n - take:] ** 2))),
