@@ -20,9 +20,13 @@ servo, byte for byte), and say why for any other plant:
 * **Q-filter** (Eq. 4): binomial, of relative degree that of the plant (so
   g / N is proper), order two above it, cutoff B, with two zeros of
   ``1 - g N_r`` at z = 1 (``|S|`` falling 40 dB/decade, the -60 dB at
-  100 rad/s of Eq. 13), one for a rigid body (its own 1/s^2 already carries
-  the low-frequency gain; with two, every pole set tried on the rigid example
-  left less than 28 deg of phase margin).
+  100 rad/s of Eq. 13).  For a rigid body one zero (its own 1/s^2 already
+  carries the low-frequency gain; with two, every pole set tried on the rigid
+  example left less than 28 deg of phase margin), order one above the
+  relative degree and cutoff 5/3 B: measured on the rigid example's plants at
+  B = 1.5 kHz, the spring-mounted rule (order 4 at 1.5 kHz) reaches only
+  -57.9 dB at 100 rad/s, order 3 at 2.5 kHz -63.4 dB with the VCM loop at
+  605 Hz / 68.8 deg / 11.0 dB (the example's hand-chosen Q-filter).
 * **2DOF reference model** (§2.4): 4th order (at least the plant's relative
   degree, or the feed-forward R_m / P differentiates the reference) at 2/3 B.
 """
@@ -34,7 +38,7 @@ import numpy as np
 
 from .numerics import decide, exact
 
-__all__ = ["robust_vcm_table", "F_LOW", "F_HIGH", "L_LOW", "REFERENCE_RATIO"]
+__all__ = ["robust_vcm_table", "F_LOW", "F_HIGH", "L_LOW", "REFERENCE_RATIO", "RIGID_Q_RATIO"]
 
 #: Lowest in-band feedback target, times the bandwidth (the shipped 150 Hz at 1.5 kHz).
 F_LOW = 0.1
@@ -44,6 +48,8 @@ F_HIGH = 0.4
 L_LOW = 2.0 / 15.0
 #: The 2DOF reference model's bandwidth, times the bandwidth (1 kHz).
 REFERENCE_RATIO = 2.0 / 3.0
+#: A rigid body's Q-filter cutoff, times the bandwidth (the rigid example's hand-chosen 2.5 kHz at 1.5 kHz).
+RIGID_Q_RATIO = 5.0 / 3.0
 
 
 def _targets(low: float, high: float, count: int, damping: tuple[float, float]) -> list[dict]:
@@ -91,13 +97,14 @@ def robust_vcm_table(poles: np.ndarray, zeros: np.ndarray, bandwidth: float, fs:
     table = {
         "feedback_poles": _targets(f_lo, f_hi, in_band, (0.5, 0.5)) + own,
         "observer_poles": _targets(l_lo, f_hi, in_band, (0.5, 0.9)) + own,
-        "q_filter": {"type": "binomial", "order": min(rel + 2, 8), "zeros_at_dc": 1 if rigid else 2,
-                     "relative_degree": rel, "cutoff_hz": bandwidth},
+        "q_filter": {"type": "binomial", "order": min(rel + (1 if rigid else 2), 8), "zeros_at_dc": 1 if rigid else 2,
+                     "relative_degree": rel, "cutoff_hz": (RIGID_Q_RATIO if rigid else 1.0) * bandwidth},
         "reference_model": {"bandwidth_hz": REFERENCE_RATIO * bandwidth, "order": min(max(4, rel), 8)},
     }
     kept = f", {len(own)} mode(s) at or above it kept where they are" if own else ""
     why = (f"controller.robust.vcm: F and L place the {in_band} plant pole(s) below bandwidth_hz between "
            f"{f_lo:g}/{l_lo:g} and {f_hi:g} Hz{kept}; Q-filter binomial order {table['q_filter']['order']}, "
-           f"{table['q_filter']['zeros_at_dc']} zero(s) at DC, cutoff {bandwidth:g} Hz; reference model order "
+           f"{table['q_filter']['zeros_at_dc']} zero(s) at DC, cutoff {table['q_filter']['cutoff_hz']:g} Hz; "
+           f"reference model order "
            f"{table['reference_model']['order']} at {REFERENCE_RATIO * bandwidth:g} Hz")
     return table, why

@@ -280,3 +280,26 @@ def test_derived_poles_keep_out_of_band_modes_and_alias_them():
     assert sum(2 if "damping" in t else 1 for t in fb) == len(poles)
     assert table["q_filter"]["zeros_at_dc"] == 1 and table["q_filter"]["relative_degree"] == 7
     assert "1 mode(s)" not in why and "3 mode(s) at or above it kept" in why
+
+
+def test_a_newcomer_rigid_body_config_designs_too():
+    """The rigid example's plants (a double integrator with a 5.3 kHz mode, the shipped PZT) with only
+    bandwidth_hz = 1500 and automatic VCM notches: every floor, |S(j100 rad/s)| <= -60 dB, and the PZT
+    extending the bandwidth (dual crossover at least twice the VCM's); the derived PID baseline misses
+    its phase floor there and is dropped with a note."""
+    from codegen import config
+    from codegen.pipeline import build
+    from conftest import ROOT
+    text = (ROOT / "examples" / "rigid_vcm.toml").read_text(encoding="utf-8")
+    text = text[:text.index("[controller]")] + ('[controller]\ntype = "robust"\nbandwidth_hz = 1500.0\n\n'
+                                                 '[controller.notches]\nvcm = "auto"\n\n') + text[text.index("[fixed_point]"):]
+    drive = config.loads(text)
+    q = drive.controller.robust.vcm.q_filter
+    assert (q.order, q.zeros_at_dc, q.cutoff_hz) == (3, 1, pytest.approx(2500.0))
+    d = build(drive).design
+    for name in ("vcm", "dual"):
+        assert d.loops[name].closed_loop_stable
+        assert d.loops[name].gain_margin_db >= 6.0 and abs(d.loops[name].phase_margin_deg) >= 30.0
+    assert d.sensitivity_db_at_100_rad_s <= -60.0 and d.robust["all_stable"]
+    assert d.loops["dual"].crossover_hz >= 2.0 * d.loops["vcm"].crossover_hz
+    assert "pid" not in d.comparisons and d.robust["comparison_notes"][0].startswith("no PID comparison")
