@@ -27,18 +27,26 @@ function alone, so the first pass's own errors cost nothing.
 
 Used by :mod:`codegen.identify.reduce` (the thesis' high-order fits, continuous)
 and :mod:`codegen.design.zpetc` (the closed loops it inverts, discrete).
+
+:func:`balance_40` does the same square-root method in 40 digits (mpmath), one
+pass: the controller-order reduction (:mod:`codegen.design.reduce`) balances a
+DOB controller whose singular values span 1 to 1e-7, and balanced in double its
+reduced model moved the ZPET sections downstream by 1.5e-9 per 4-ulp change of
+the plants.  It costs about 0.5 s for 17 states: too slow for the ZPETC's
+lifted loops.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+import mpmath as mp
 import numpy as np
 import scipy.linalg as sla
 
 from .numerics import exact
 
-__all__ = ["Balanced", "balance", "MINIMAL_TOL", "RESOLVED"]
+__all__ = ["Balanced", "balance", "Balanced40", "balance_40", "MINIMAL_TOL", "MINIMAL_40", "RESOLVED"]
 
 #: Hankel singular values below this fraction of the largest are rounding: their states are dropped.
 MINIMAL_TOL = 1e-14
@@ -209,3 +217,84 @@ def balance(a, b, c, d, discrete: bool, keep_above: float = MINIMAL_TOL, floor_f
     dropped = [v for v in s1 / s1[0] if v <= cut] + [v for v in s[~keep] / s[0]]
     return Balanced(ops.matmul(ops.matmul(ti, a), t), ops.matmul(ti, b), ops.matmul(c, t), d, s[keep], discrete,
                     states_in=n, dropped_max=float(max(dropped, default=0.0)))
+
+
+# --------------------------------------------------------------------------- in 40 digits
+#: Hankel singular values below this fraction of the largest are the rounding of the given (double)
+#: realisation: states uncontrollable or unobservable but for it (the shipped DOB's 12th is 3.5e-23,
+#: its 11th 2.6e-7), dropped before anything is decided.
+MINIMAL_40 = mp.mpf("1e-14")
+
+
+def _lyap_mp(a, q):
+    """``X = A X A' + Q`` by Smith's doubling, in the working precision."""
+    x, ak = q.copy(), a.copy()
+    for _ in range(200):
+        term = ak * x * ak.T
+        x += term
+        if mp.mnorm(term, 1) <= mp.mpf(10) ** (-exact.DPS - 5) * mp.mnorm(x, 1):
+            return (x + x.T) / 2
+        ak = ak * ak
+    raise ArithmeticError("the Gramian's doubling did not converge")
+
+
+def _sqrt_psd_mp(w):
+    """``L`` with ``L L' = W`` for a symmetric positive semi-definite W (its eigen-decomposition)."""
+    e, q = mp.eigsy(w)
+    n = w.rows
+    return q * mp.diag([mp.sqrt(max(e[i], 0)) for i in range(n)])
+
+
+@dataclass(frozen=True)
+class Balanced40:
+    """A balanced realisation in 40 digits (mpmath matrices) and its Hankel singular values,
+    relative to the largest."""
+
+    a: object
+    b: object
+    c: object
+    d: object
+    hankel: tuple
+
+    @property
+    def order(self) -> int:
+        return self.a.rows
+
+    def residualised(self, r: int) -> tuple[np.ndarray, ...]:
+        """The first ``r`` states with the others at their steady state (DC gain kept), rounded once."""
+        with mp.workdps(exact.DPS):
+            n = self.order
+            a11, a12 = self.a[:r, :r], self.a[:r, r:n]
+            a21, a22 = self.a[r:n, :r], self.a[r:n, r:n]
+            b1, b2, c1, c2 = self.b[:r, :], self.b[r:n, :], self.c[:, :r], self.c[:, r:n]
+            if r < n:
+                m22 = mp.inverse(mp.eye(n - r) - a22)
+                x21, x2b = m22 * a21, m22 * b2
+                a11, b1, d = a11 + a12 * x21, b1 + a12 * x2b, self.d + c2 * x2b
+                c1 = c1 + c2 * x21
+            else:
+                d = self.d
+            return tuple(np.array(m.tolist(), dtype=float) for m in (a11, b1, c1, d))
+
+
+def balance_40(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> "Balanced40":
+    """The square-root balanced realisation of a stable discrete (A, B, C, D) in 40 digits (Smith's
+    doubling for the Gramians, symmetric eigen-decompositions for their square roots, mpmath's SVD),
+    its states with singular values below ``MINIMAL_40`` of the largest dropped: one pass, no
+    resolution floor to work around (module doc).  For the controller-order reduction
+    (:mod:`codegen.design.reduce`): 17 states take about 0.5 s, so not for the ZPETC's loops."""
+    with mp.workdps(exact.DPS):
+        am, bm, cm, dm = (mp.matrix(np.atleast_2d(x).tolist()) for x in (a, b, c, d))
+        lc = _sqrt_psd_mp(_lyap_mp(am, bm * bm.T))
+        lo = _sqrt_psd_mp(_lyap_mp(am.T, cm.T * cm))
+        u, s, vt = mp.svd_r(lo.T * lc)
+        order = sorted(range(len(s)), key=lambda i: -s[i])
+        keep = [i for i in order if s[i] > MINIMAL_40 * s[order[0]]]
+        n, k = am.rows, len(keep)
+        t, ti = mp.zeros(n, k), mp.zeros(k, n)
+        for j, i in enumerate(keep):
+            scale = 1 / mp.sqrt(s[i])
+            for row in range(n):
+                t[row, j] = mp.fsum(lc[row, m] * vt[i, m] for m in range(n)) * scale
+                ti[j, row] = mp.fsum(u[m, i] * lo[row, m] for m in range(n)) * scale
+        return Balanced40(ti * am * t, ti * bm, cm * t, dm, tuple(float(s[i] / s[keep[0]]) for i in keep))

@@ -11,7 +11,8 @@ from codegen.cli import main
 from codegen.errors import DesignError
 from codegen.design.blocks import Branch, IntegratorChain
 from codegen.design.loops import loop_grid
-from codegen.design.reduce import _balanced, _stable_part
+from codegen.balance import balance_40
+from codegen.design.reduce import _stable_part
 from codegen.pipeline import build
 from conftest import example_text, full_order_text
 
@@ -83,7 +84,7 @@ def test_forty_digit_balancing_matches_scipy(full):
     wo = sla.solve_discrete_lyapunov(a.T, c.T @ c)
     ref = np.sqrt(np.sort(np.abs(np.linalg.eigvals(wc @ wo)))[::-1])
     ref = ref / ref[0]
-    ours = np.array(_balanced(a, b, c, d).hankel)
+    ours = np.array(balance_40(a, b, c, d).hankel)
     resolved = ref > 1e-6
     assert np.allclose(ours[: int(resolved.sum())], ref[resolved], rtol=1e-6)
     # 17 states, of which 11 are controllable and observable (the others' singular values are below 1e-20)
@@ -139,3 +140,25 @@ def test_a_coprime_pzt_controller_is_reduced_in_its_loops():
     assert info["rho"] <= 0.1
     states = sum(len(b.poles()) for b in block.branches if isinstance(b, Branch))
     assert states == info["states_after"]
+
+
+def test_a_looser_feedforward_tolerance_reduces_the_2dof_feedforward(full):
+    """``feedforward_reduction_tolerance = 0.1``: D R (6 states) is reduced to the fewest whose change
+    of the reference response, |dF P z^-d / (1 + L)| with the design's dual loop, stays within it,
+    recomputed here from the blocks; the 2DOF still settles within 2 ms and before the feedback."""
+    assert example_text().count("reduction_tolerance = 0.1\n") == 1
+    text = example_text().replace("reduction_tolerance = 0.1\n",
+                                  "reduction_tolerance = 0.1\nfeedforward_reduction_tolerance = 0.1\n")
+    b = build(config.loads(text))
+    info = b.design.robust["reduction"]["vcm_2dof_ff"]
+    assert info["states_before"] == 6 and info["states_after"] < 6
+    fs, delay = b.drive.sample_rate_hz, b.drive.computation_delay
+    w = loop_grid(fs, 6000)
+    c = b.design.controller
+    pv, pm = _delayed(b.plants.vcm, delay, w), _delayed(b.plants.pzt, delay, w)
+    whole = full.design.controller.block("vcm_2dof_ff").response(w)
+    change = np.abs((whole - c.block("vcm_2dof_ff").response(w)) * pv /
+                    (1.0 + c.block("vcm_dob").response(w) * pv + c.block("pzt_lead").response(w) * pm))
+    assert np.max(change) <= 0.1 and np.max(change) == pytest.approx(info["rho"], rel=0.05)
+    settle = b.design.robust["linear_settling_s"]
+    assert settle["two_dof"] < min(2e-3, settle["feedback"])

@@ -18,7 +18,7 @@ The integrator chain is kept exactly as designed: ``1 - g N_r`` has its k zeros
 at z = 1 only through those residues (Eq. 6), and the fixed-point stage gives
 them exact accumulators.  The reduced stable part is realised in parallel form
 (40-digit eigenvectors, :func:`codegen.lti.exact_pole_residue`), one section per
-real pole or pair.  Why 40 digits: the Hankel singular values span 1 to 1e-7 of
+real pole or pair (the balancing: :func:`codegen.balance.balance_40`).  Why 40 digits: the Hankel singular values span 1 to 1e-7 of
 the largest, and balanced coordinates computed in double carry errors of about
 eps / sigma; balanced in double (:func:`codegen.balance.balance`) the reduced
 controller moved the ZPET blocks downstream by 1.5e-9 (relative) when the plants
@@ -49,139 +49,44 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, Sequence
 
-import control as ct
-import mpmath as mp
 import numpy as np
 
+from ..balance import balance_40
 from ..errors import DesignError
 from ..lti import exact_pole_residue
-from ..numerics import decide, exact
+from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..spec import ReductionSpec
 from .blocks import Branch, DiscreteBlock, IntegratorChain
+from .loops import path_response
 
-__all__ = ["reduce_block", "loop_weighted_error", "tracking_error"]
+__all__ = ["reduce_block", "closed_loop_change"]
 
 Path = tuple[DiscreteBlock, ConditionedPlant]
 
 
 def _stable_part(block: DiscreteBlock) -> tuple[np.ndarray, ...]:
-    dt = 1.0 / block.fs_hz
-    total = None
-    for b in block.branches:
-        if isinstance(b, Branch):
-            sys = b.ss(dt)
-            total = sys if total is None else ct.parallel(total, sys)
-    assert total is not None
-    return tuple(np.asarray(m, dtype=float) for m in (total.A, total.B, total.C, total.D))
+    """(A, B, C, D) of the block's stable branches (its integrator chains left out)."""
+    sys = dataclasses.replace(block, branches=tuple(b for b in block.branches if isinstance(b, Branch))).ss()
+    return tuple(np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
 
 
-def loop_weighted_error(full: DiscreteBlock, reduced: DiscreteBlock, plant: ConditionedPlant,
-                        loops: Sequence[Sequence[Path]], delay: int, grid: np.ndarray) -> tuple[float, float]:
-    """``rho`` (module doc) and the frequency (Hz) where it peaks: ``full`` and ``reduced`` drive
-    ``plant``; each of ``loops`` lists the other paths closed with it (``[]`` for the block alone)."""
+def closed_loop_change(full: DiscreteBlock, reduced: DiscreteBlock, plant: ConditionedPlant,
+                       loops: Sequence[Sequence[Path]], delay: int, grid: np.ndarray) -> tuple[float, float]:
+    """``max |(full - reduced) P z^-d / (1 + L)|`` over the grid and over ``loops`` (each the paths
+    whose sum is that loop's L; ``full`` and ``reduced`` drive ``plant``), and where it peaks (Hz).
+    For a feedback block, with the loops it closes (alone, dual), it is the loop-weighted error rho
+    (module doc); for a feed-forward, with the loop it runs beside, the change of the reference
+    response per unit of reference."""
     fs = plant.fs_hz
-    p = plant.dresponse(grid) * np.exp(-1j * grid * delay / fs)
-    c = full.response(grid)
-    dc = (c - reduced.response(grid)) * p
+    change = (full.response(grid) - reduced.response(grid)) * plant.dresponse(grid) * np.exp(-1j * grid * delay / fs)
     worst, at = 0.0, 0.0
-    for others in loops:
-        loop = c * p + sum((b.response(grid) * q.dresponse(grid) * np.exp(-1j * grid * delay / fs)
-                            for b, q in others), np.zeros(grid.shape, dtype=complex))
-        e = np.abs(dc / (1.0 + loop))
+    for paths in loops:
+        e = np.abs(change / (1.0 + sum(path_response(p, delay, grid) for p in paths)))
         i = int(np.argmax(e))
         if e[i] > worst:
             worst, at = float(e[i]), float(grid[i] / (2 * np.pi))
     return worst, at
-
-
-def tracking_error(full: DiscreteBlock, reduced: DiscreteBlock, plant: ConditionedPlant, loop: Sequence[Path],
-                   delay: int, grid: np.ndarray) -> tuple[float, float]:
-    """A feed-forward's reduction seen at the output: ``max |dF P z^-d / (1 + L)|`` (the change of
-    the reference response, per unit of reference), ``L`` the sum of ``loop``'s paths, and where
-    it peaks (Hz)."""
-    fs = plant.fs_hz
-    lag = np.exp(-1j * grid * delay / fs)
-    loop_gain = sum((b.response(grid) * q.dresponse(grid) * lag for b, q in loop), np.zeros(grid.shape, dtype=complex))
-    e = np.abs((full.response(grid) - reduced.response(grid)) * plant.dresponse(grid) * lag / (1.0 + loop_gain))
-    i = int(np.argmax(e))
-    return float(e[i]), float(grid[i] / (2 * np.pi))
-
-
-#: Hankel singular values below this fraction of the largest are the rounding of the given (double)
-#: realisation: states uncontrollable or unobservable but for it (the shipped DOB's 12th is 3.5e-23,
-#: its 11th 2.6e-7), dropped before anything is decided.
-MINIMAL = mp.mpf("1e-14")
-
-
-def _lyap_mp(a, q):
-    """``X = A X A' + Q`` by Smith's doubling, in the working precision."""
-    x, ak = q.copy(), a.copy()
-    for _ in range(200):
-        term = ak * x * ak.T
-        x += term
-        if mp.mnorm(term, 1) <= mp.mpf(10) ** (-exact.DPS - 5) * mp.mnorm(x, 1):
-            return (x + x.T) / 2
-        ak = ak * ak
-    raise ArithmeticError("the Gramian's doubling did not converge")
-
-
-def _sqrt_psd_mp(w):
-    """``L`` with ``L L' = W`` for a symmetric positive semi-definite W (its eigen-decomposition)."""
-    e, q = mp.eigsy(w)
-    n = w.rows
-    return q * mp.diag([mp.sqrt(max(e[i], 0)) for i in range(n)])
-
-
-@dataclasses.dataclass(frozen=True)
-class _Balanced:
-    """A balanced realisation in 40 digits (mpmath matrices) and its Hankel singular values."""
-
-    a: object
-    b: object
-    c: object
-    d: object
-    hankel: tuple
-
-    @property
-    def order(self) -> int:
-        return self.a.rows
-
-    def residualised(self, r: int) -> tuple[np.ndarray, ...]:
-        """The first ``r`` states with the others at their steady state (DC gain kept), rounded once."""
-        with mp.workdps(exact.DPS):
-            n = self.order
-            a11, a12 = self.a[:r, :r], self.a[:r, r:n]
-            a21, a22 = self.a[r:n, :r], self.a[r:n, r:n]
-            b1, b2, c1, c2 = self.b[:r, :], self.b[r:n, :], self.c[:, :r], self.c[:, r:n]
-            if r < n:
-                m22 = mp.inverse(mp.eye(n - r) - a22)
-                x21, x2b = m22 * a21, m22 * b2
-                a11, b1, d = a11 + a12 * x21, b1 + a12 * x2b, self.d + c2 * x2b
-                c1 = c1 + c2 * x21
-            else:
-                d = self.d
-            return tuple(np.array(m.tolist(), dtype=float) for m in (a11, b1, c1, d))
-
-
-def _balanced(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> _Balanced:
-    """The square-root balanced realisation of a stable discrete (A, B, C, D), its states with
-    singular values below ``MINIMAL`` of the largest dropped (module doc)."""
-    with mp.workdps(exact.DPS):
-        am, bm, cm, dm = (mp.matrix(np.atleast_2d(x).tolist()) for x in (a, b, c, d))
-        lc = _sqrt_psd_mp(_lyap_mp(am, bm * bm.T))
-        lo = _sqrt_psd_mp(_lyap_mp(am.T, cm.T * cm))
-        u, s, vt = mp.svd_r(lo.T * lc)
-        order = sorted(range(len(s)), key=lambda i: -s[i])
-        keep = [i for i in order if s[i] > MINIMAL * s[order[0]]]
-        n, k = am.rows, len(keep)
-        t, ti = mp.zeros(n, k), mp.zeros(k, n)
-        for j, i in enumerate(keep):
-            scale = 1 / mp.sqrt(s[i])
-            for row in range(n):
-                t[row, j] = mp.fsum(lc[row, m] * vt[i, m] for m in range(n)) * scale
-                ti[j, row] = mp.fsum(u[m, i] * lo[row, m] for m in range(n)) * scale
-        return _Balanced(ti * am * t, ti * bm, cm * t, dm, tuple(float(s[i] / s[keep[0]]) for i in keep))
 
 
 def reduce_block(block: DiscreteBlock, error: Callable[[DiscreteBlock], tuple[float, float]], spec: ReductionSpec,
@@ -189,8 +94,7 @@ def reduce_block(block: DiscreteBlock, error: Callable[[DiscreteBlock], tuple[fl
     """``block`` with its stable branches reduced (module doc), and what was done.
 
     ``error(candidate)`` is the candidate's weighted error against ``block`` and the frequency
-    (Hz) where it peaks: :func:`loop_weighted_error` for a feedback block, :func:`tracking_error`
-    for a feed-forward.
+    (Hz) where it peaks (:func:`closed_loop_change`).
 
     Raises
     ------
@@ -205,7 +109,7 @@ def reduce_block(block: DiscreteBlock, error: Callable[[DiscreteBlock], tuple[fl
     if spec.order == "full" or not stable:
         return block, info
     a, b, c, d = _stable_part(block)
-    bal = _balanced(a, b, c, d)
+    bal = balance_40(a, b, c, d)
     info["hankel_relative"] = list(bal.hankel)
     dt = 1.0 / block.fs_hz
     orders = range(1, bal.order) if spec.order == "auto" else [min(int(spec.order), bal.order)]

@@ -47,7 +47,7 @@ from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
 from .qfilter import QFilter, design_q_filter
-from .reduce import loop_weighted_error, reduce_block, tracking_error
+from .reduce import closed_loop_change, reduce_block
 from .robust import robust_report
 from .twodof import feedforward_block, model_error_block, reference_model
 
@@ -173,7 +173,8 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
         full, grid = finish(block), loop_grid(drive.sample_rate_hz)
 
         def error(candidate: DiscreteBlock) -> tuple[float, float]:
-            return loop_weighted_error(full, finish(candidate), plants.pzt, ([], [(vcm, plants.vcm)]), delay, grid)
+            return closed_loop_change(full, finish(candidate), plants.pzt,
+                                      ([(full, plants.pzt)], [(full, plants.pzt), (vcm, plants.vcm)]), delay, grid)
 
         reduced, reduction = reduce_block(block, error, loop.reduction, "controller.robust.pzt.reduced_order")
         out = finish(reduced)
@@ -250,7 +251,8 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     # the reduction is judged in the loops the full design closes; the PZT is then designed
     # again against the reduced VCM, which is what it runs beside
     def loop_error(candidate: DiscreteBlock) -> tuple[float, float]:
-        return loop_weighted_error(vcm_fb, finish_v(candidate), plants.vcm, ([], [(pzt_fb, plants.pzt)]), delay, grid)
+        return closed_loop_change(vcm_fb, finish_v(candidate), plants.vcm,
+                                  ([(vcm_fb, plants.vcm)], [(vcm_fb, plants.vcm), (pzt_fb, plants.pzt)]), delay, grid)
 
     reduced, reduction_v = reduce_block(vcm_plain, loop_error, spec.vcm.reduction,
                                         "controller.robust.vcm.reduced_order")
@@ -344,14 +346,14 @@ def _reduced_feedforward(ff: DiscreteBlock, spec: ReductionSpec, plants: PerActu
                          feedback: tuple[DiscreteBlock, DiscreteBlock], delay: int,
                          grid: np.ndarray) -> tuple[DiscreteBlock, dict]:
     """The 2DOF feed-forward D R reduced like the feedback (:mod:`codegen.design.reduce`), judged by
-    how much it changes the reference response (``tracking_error`` against
+    how much it changes the reference response (:func:`codegen.design.reduce.closed_loop_change` against
     ``spec.feedforward_tolerance``).  Not for a rigid body: its D R has zeros at exactly z = 1 (no
     response to a constant reference), which a residualised model keeps only to rounding."""
     order = "full" if spec.order == "full" or plants.vcm.rigid_body else "auto"
     loop = ((feedback[0], plants.vcm), (feedback[1], plants.pzt))
 
     def error(candidate: DiscreteBlock) -> tuple[float, float]:
-        return tracking_error(ff, candidate, plants.vcm, loop, delay, grid)
+        return closed_loop_change(ff, candidate, plants.vcm, (loop,), delay, grid)
 
     return reduce_block(ff, error, ReductionSpec(order=order, tolerance=spec.feedforward_tolerance),
                         "controller.robust.vcm.feedforward_reduction_tolerance")
