@@ -32,7 +32,7 @@ and :mod:`codegen.design.zpetc` (the closed loops it inverts, discrete).
 pass: the controller-order reduction (:mod:`codegen.design.reduce`) balances a
 DOB controller whose singular values span 1 to 1e-7, and balanced in double its
 reduced model moved the ZPET sections downstream by 1.5e-9 per 4-ulp change of
-the plants.  It costs about 0.5 s for 17 states: too slow for the ZPETC's
+the plants.  It costs about 0.6 s for 17 states here: too slow for the ZPETC's
 lifted loops.
 """
 from __future__ import annotations
@@ -282,7 +282,7 @@ def balance_40(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> "B
     doubling for the Gramians, symmetric eigen-decompositions for their square roots, mpmath's SVD),
     its states with singular values below ``MINIMAL_40`` of the largest dropped: one pass, no
     resolution floor to work around (module doc).  For the controller-order reduction
-    (:mod:`codegen.design.reduce`): 17 states take about 0.5 s, so not for the ZPETC's loops."""
+    (:mod:`codegen.design.reduce`): 17 states take about 0.6 s here, so not for the ZPETC's loops."""
     with mp.workdps(exact.DPS):
         am, bm, cm, dm = (mp.matrix(np.atleast_2d(x).tolist()) for x in (a, b, c, d))
         lc = _sqrt_psd_mp(_lyap_mp(am, bm * bm.T))

@@ -438,11 +438,10 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
                      pzt_model_order=orders["pzt"], decimation=decimation)
 
 
-def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: float | None = None,
-            chosen: list[str] | None = None) -> RobustSpec:
+def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: float | None,
+            chosen: list[str]) -> RobustSpec:
     """``[controller.robust]``; its ``vcm`` and ``pzt`` tables derived from ``bandwidth`` when left
     out (:mod:`codegen.defaults`; what was derived appended to ``chosen``)."""
-    chosen = [] if chosen is None else chosen
     gm = t.take_float("gain_margin_db", 6.0, lo=0.0, hi=40.0)
     pm = t.take_float("phase_margin_deg", 30.0, lo=5.0, hi=89.0)
     rt = t.take_table("robustness", {})

@@ -25,7 +25,7 @@ controller moved the ZPET blocks downstream by 1.5e-9 (relative) when the plants
 moved by 4 ulps on the wide example, 24 times what the full controller did
 (6.3e-11); in 40 digits the shipped drive's worst is 2.3e-11 (what remains on
 the wide example, 7.8e-10, is the ZPET's own double-precision balancing of the
-loops it inverts: README).  The Gramians of 17 states take about 0.5 s.
+loops it inverts: README).  The balancing of 17 states takes about 0.6 s here.
 
 Which order.  The error ``dC = C - C_r`` is stable (same integrators), so the
 reduced loop is ``L + dC P z^-d`` and, by the small-gain theorem, stays stable
