@@ -18,8 +18,8 @@ The integrator chain is kept exactly as designed: ``1 - g N_r`` has its k zeros
 at z = 1 only through those residues (Eq. 6), and the fixed-point stage gives
 them exact accumulators.  The reduced stable part is realised in parallel form
 (40-digit eigenvectors, :func:`codegen.lti.exact_pole_residue`), one section per
-real pole or pair (the balancing: :func:`codegen.balance.balance_40`).  Why 40 digits: the Hankel singular values span 1 to 1e-7 of
-the largest, and balanced coordinates computed in double carry errors of about
+real pole or pair (the balancing: :func:`codegen.balance.balance_40`).  Why 40
+digits: the Hankel singular values span 1 to 1e-7 of the largest, and balanced coordinates computed in double carry errors of about
 eps / sigma; balanced in double (:func:`codegen.balance.balance`) the reduced
 controller moved the ZPET blocks downstream by 1.5e-9 (relative) when the plants
 moved by 4 ulps on the wide example, 24 times what the full controller did
