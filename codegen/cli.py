@@ -138,7 +138,7 @@ def _summary_design(b: Build, n: Numerics | None = None) -> str:
     lines.append(f"  VCM/PZT hand-off {b.design.handoff_hz:.1f} Hz (|Cv Pv| = |Cm Pm| at {crossings} Hz); "
                  f"|S(j100 rad/s)| = "
                  f"{b.design.sensitivity_db_at_100_rad_s:.1f} dB")
-    for why in b.drive.controller.defaults:
+    for why in b.design.drive.controller.defaults:
         lines.append(f"  default {why}")
     for actuator, chosen in b.design.notches.items():
         for notch in chosen:

@@ -7,6 +7,7 @@ be non-zero``.  The reference for every key is the README's config section.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -14,14 +15,15 @@ from typing import Any
 
 import numpy as np
 
-from .defaults import robust_vcm_table
+from .defaults import (DESIGN_MODEL_RATIO, FLAT_VCM_RATIO, pzt_is_flat, robust_pzt_table,
+                       robust_vcm_table)
 from .errors import NO_VALUE, ConfigError
 from .numerics import decide
 from .plant import model_poles_zeros
 from .resources import default_config
 from .spec import (ACTUATORS, AUTO_NOTCHES, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
-                   PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
+                   LagLoopSpec, PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
                    ScenarioSpec, Shape, SignalSpec, SsModel, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
 from .tomlreader import MISSING, Table, check_float
@@ -337,7 +339,11 @@ def _controller(t: Table, fs: float, rpm: float, plants: PerActuator[PlantSpec])
         robust = _robust(t.take_table("robust", {} if bandwidth is not None else MISSING), fs, plants, bandwidth,
                          chosen)
     zpetc = _zpetc(t.take_table("zpetc"), fs, rpm) if t.has("zpetc") else None
-    notches = _notches(t.take_table("notches", {}), fs)
+    if t.has("notches") or bandwidth is None:
+        notches = _notches(t.take_table("notches", {}), fs)
+    else:
+        notches = PerActuator((), ())
+        chosen.append(NOTCHES_IF_NEEDED)
     t.done()
     if loops.pzt.crossover_hz <= loops.vcm.crossover_hz:
         raise ConfigError("controller.pid.pzt.crossover_hz", loops.pzt.crossover_hz,
@@ -345,6 +351,12 @@ def _controller(t: Table, fs: float, rpm: float, plants: PerActuator[PlantSpec])
                           f"({loops.vcm.crossover_hz:g} Hz): the PZT takes the high frequencies")
     return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust, zpetc=zpetc, notches=notches,
                           bandwidth_hz=bandwidth, defaults=tuple(chosen))
+
+
+#: A newcomer's notches: none (each costs the ISR a section), or "auto" on both paths when the loops
+#: fail without them (:func:`codegen.design.design`).
+NOTCHES_IF_NEEDED = ('controller.notches: none, or "auto" on both paths if the loops miss their floors '
+                     'without them')
 
 
 #: The PID baseline derived from ``controller.bandwidth_hz`` (the dual loop's crossover): the VCM
@@ -454,33 +466,41 @@ def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: floa
         epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm,
         perturb=rt.take_str("perturb", "auto", pattern="auto|spring|gain", what="'auto', 'spring' or 'gain'"))
     rt.done()
+    flat = bandwidth is not None and pzt_is_flat(model_poles_zeros(plants.pzt.model)[0], bandwidth)
     if t.has("vcm") or bandwidth is None:
         vt = t.take_table("vcm")
     else:
-        poles, zeros = model_poles_zeros(plants.vcm.model)
-        table, why = robust_vcm_table(poles, zeros, bandwidth, fs)
+        band = FLAT_VCM_RATIO * bandwidth if flat else bandwidth
+        model, cut = plants.vcm.model, DESIGN_MODEL_RATIO * band
+        if isinstance(model, ModalModel) and any(m.freq_hz > cut for m in model.modes):
+            model = dataclasses.replace(model, modes=tuple(m for m in model.modes if m.freq_hz <= cut))
+        else:
+            cut = None
+        poles, zeros = model_poles_zeros(model)
+        table, why = robust_vcm_table(poles, zeros, band, fs)
+        if flat:
+            why = why.replace("bandwidth_hz", f"{FLAT_VCM_RATIO:g} x bandwidth_hz")
+        if cut is not None:
+            table["design_model_max_hz"] = cut
+            why += (f"; designed on the modes at or below {cut:g} Hz ({len(model.modes)} of "
+                    f"{len(plants.vcm.model.modes)}), the others left to the notches")
         vt = Table(table, t.field("vcm"))
         chosen.append(why)
-    vcm = _robust_loop(vt, "vcm", fs)
+    vcm = _robust_loop(vt, "vcm", fs, plants.vcm)
     if t.has("pzt") or bandwidth is None:
         pt = t.take_table("pzt")
     else:
-        # derived from controller.bandwidth_hz: the lead on the dual loop, as the shipped drive's
-        pt = Table(dict(ROBUST_PZT_DEFAULTS, crossover_hz=bandwidth), t.field("pzt"))
-        chosen.append(f"controller.robust.pzt: the lead on the dual loop at {bandwidth:g} Hz (bandwidth_hz), "
-                      f"phase margin {ROBUST_PZT_DEFAULTS['phase_margin_deg']:g} deg, at most "
-                      f"{ROBUST_PZT_DEFAULTS['max_phase_deg']:g} deg of lead")
-    design = pt.take_str("design", "coprime", pattern="coprime|lead", what="'coprime' or 'lead'")
-    pzt = _robust_loop(pt, "pzt", fs) if design == "coprime" else _pid_loop(pt, "pzt")
+        table, why = robust_pzt_table(flat, bandwidth)
+        pt = Table(table, t.field("pzt"))
+        chosen.append(why)
+    design = pt.take_str("design", "coprime", pattern="coprime|lead|lag", what="'coprime', 'lead' or 'lag'")
+    pzt = {"coprime": lambda: _robust_loop(pt, "pzt", fs, plants.pzt), "lead": lambda: _pid_loop(pt, "pzt"),
+           "lag": lambda: _lag_loop(pt, fs)}[design]()
     t.done()
     return RobustSpec(vcm=vcm, pzt=pzt, robustness=robustness)
 
 
-#: ``[controller.robust.pzt]`` derived from ``controller.bandwidth_hz`` (the shipped drive's values).
-ROBUST_PZT_DEFAULTS = {"design": "lead", "phase_margin_deg": 40.0, "max_phase_deg": 80.0}
-
-
-def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:
+def _robust_loop(t: Table, actuator: str, fs: float, plant: PlantSpec) -> RobustLoopSpec:
     feedback = _gain(t, "feedback", fs)
     observer = _gain(t, "observer", fs)
     q = None
@@ -513,9 +533,17 @@ def _robust_loop(t: Table, actuator: str, fs: float) -> RobustLoopSpec:
         rmt.done()
     anti_windup = t.take_float("anti_windup", 1.0, lo=1e-3, hi=4.0)
     reduction = _reduction(t)
+    max_hz = t.take_optional_float("design_model_max_hz", nonneg=True)
+    if max_hz is not None and not isinstance(plant.model, ModalModel):
+        raise ConfigError(t.field("design_model_max_hz"), max_hz,
+                          f"a design model by frequency needs plants.{actuator}.form = \"modal\"")
+    if max_hz is not None and not any(m.freq_hz <= max_hz for m in plant.model.modes):
+        raise ConfigError(t.field("design_model_max_hz"), max_hz,
+                          f"keeps none of plants.{actuator}'s modes (the lowest is at "
+                          f"{min(m.freq_hz for m in plant.model.modes):g} Hz)")
     t.done()
     return RobustLoopSpec(feedback=feedback, observer=observer, q_filter=q, reference_model=ref,
-                          anti_windup=anti_windup, reduction=reduction)
+                          anti_windup=anti_windup, reduction=reduction, design_model_max_hz=max_hz)
 
 
 def _reduction(t: Table) -> ReductionSpec:
@@ -571,6 +599,19 @@ def _pid_loop(t: Table, actuator: str) -> PidLoopSpec:
     return PidLoopSpec(crossover_hz=crossover, phase_margin_deg=pm, gain_margin_db=gm,
                        integrator_ratio=ratio, max_phase_deg=max_phase, discretization=disc,
                        prewarp_hz=prewarp, anti_windup=anti_windup, lead_sections=sections)
+
+
+def _lag_loop(t: Table, fs: float) -> LagLoopSpec:
+    crossover = t.take_float("crossover_hz", positive=True)
+    if crossover >= fs / 2:
+        raise ConfigError(t.field("crossover_hz"), crossover, f"must be below the Nyquist frequency {fs / 2:g} Hz")
+    ratio = t.take_float("corner_ratio", 10.0, lo=1.0, hi=1000.0)
+    washout = t.take_float("washout_ratio", 0.0, nonneg=True, hi=1000.0)
+    if 0.0 < washout <= ratio:
+        raise ConfigError(t.field("washout_ratio"), washout, f"must be 0 (no washout) or above corner_ratio = "
+                          f"{ratio:g} (the washout corner below the low-pass's)")
+    t.done()
+    return LagLoopSpec(crossover_hz=crossover, corner_ratio=ratio, washout_ratio=washout)
 
 
 def _fixed_point(t: Table) -> FixedPointSpec:

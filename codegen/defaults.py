@@ -29,6 +29,17 @@ servo, byte for byte), and say why for any other plant:
   605 Hz / 68.8 deg / 11.0 dB (the example's hand-chosen Q-filter).
 * **2DOF reference model** (§2.4): 4th order (at least the plant's relative
   degree, or the feed-forward R_m / P differentiates the reference) at 2/3 B.
+* **design model**: a modal VCM's modes above ``DESIGN_MODEL_RATIO`` B are left
+  out of what F, L and the Q-filter are designed on (``design_model_max_hz``);
+  the notches (``"auto"`` in a newcomer's config) keep the loop off them.
+* **the PZT** (``[controller.robust.pzt]``): a resonant PZT (a mode below
+  ``FLAT_ABOVE`` B: the mini-ODD's 1.29 kHz) gets the lead on the dual loop at B
+  (the shipped drive's); a flat one (every mode above it: the HDD benchmark's,
+  14.8 kHz and up) the low-pass of :mod:`codegen.design.lag` at B with its corner
+  at B / 2, and the VCM above is then derived for ``FLAT_VCM_RATIO`` B: a rigid
+  VCM under this rule crosses over near 0.7 of its B, so the dual loop reaches
+  about three times the VCM's crossover (measured on examples/hdd_dual.toml:
+  VCM 501 Hz, dual 1500 Hz).
 """
 from __future__ import annotations
 
@@ -38,8 +49,21 @@ import numpy as np
 
 from .numerics import decide, exact
 
-__all__ = ["robust_vcm_table", "F_LOW", "F_HIGH", "L_LOW", "REFERENCE_RATIO", "RIGID_Q_RATIO"]
+__all__ = ["robust_vcm_table", "robust_pzt_table", "pzt_is_flat", "DESIGN_MODEL_RATIO", "FLAT_ABOVE",
+           "FLAT_VCM_RATIO", "LAG_CORNER_RATIO", "ROBUST_PZT_LEAD", "F_LOW", "F_HIGH", "L_LOW", "REFERENCE_RATIO", "RIGID_Q_RATIO"]
 
+#: A modal VCM's modes above DESIGN_MODEL_RATIO x bandwidth are left out of its design model
+#: (``design_model_max_hz``, :mod:`codegen.design.designmodel`): they are above the Q-filter's
+#: cutoff (at most 5/3 of the bandwidth) by more than an octave, and the notches take them.
+DESIGN_MODEL_RATIO = 4.0
+#: A PZT is flat when every mode lies above FLAT_ABOVE x bandwidth.
+FLAT_ABOVE = DESIGN_MODEL_RATIO
+#: With a flat PZT the VCM's tables are derived for FLAT_VCM_RATIO x bandwidth.
+FLAT_VCM_RATIO = 0.5
+#: The flat PZT's low-pass corner: bandwidth / LAG_CORNER_RATIO.
+LAG_CORNER_RATIO = 2.0
+#: ``[controller.robust.pzt]`` for a resonant PZT (the shipped drive's values).
+ROBUST_PZT_LEAD = {"design": "lead", "phase_margin_deg": 40.0, "max_phase_deg": 80.0}
 #: Lowest in-band feedback target, times the bandwidth (the shipped 150 Hz at 1.5 kHz).
 F_LOW = 0.1
 #: Highest in-band feedback and observer target, times the bandwidth (600 Hz).
@@ -108,3 +132,25 @@ def robust_vcm_table(poles: np.ndarray, zeros: np.ndarray, bandwidth: float, fs:
            f"reference model order "
            f"{table['reference_model']['order']} at {REFERENCE_RATIO * bandwidth:g} Hz")
     return table, why
+
+
+def pzt_is_flat(poles: np.ndarray, bandwidth: float) -> bool:
+    """No rigid body, and every pole (rad/s) above ``FLAT_ABOVE`` x ``bandwidth``."""
+    edge = 2 * math.pi * FLAT_ABOVE * bandwidth
+    return len(poles) > 0 and all(
+        p != 0 and decide(f"PZT pole at {abs(p) / (2 * math.pi):.6g} Hz against {FLAT_ABOVE:g} x "
+                          "controller.bandwidth_hz (a flat PZT or a resonant one)", "controller.bandwidth_hz",
+                          abs(p), edge, scale=edge)
+        for p in poles)
+
+
+def robust_pzt_table(flat: bool, bandwidth: float) -> tuple[dict, str]:
+    """The ``[controller.robust.pzt]`` table (module doc), and a line saying what was chosen."""
+    if flat:
+        return ({"design": "lag", "crossover_hz": bandwidth, "corner_ratio": LAG_CORNER_RATIO},
+                f"controller.robust.pzt: a flat PZT (every mode above {FLAT_ABOVE:g} x bandwidth_hz): the "
+                f"low-pass on the dual loop at {bandwidth:g} Hz (bandwidth_hz), corner at "
+                f"{bandwidth / LAG_CORNER_RATIO:g} Hz; the VCM derived for {FLAT_VCM_RATIO:g} x bandwidth_hz")
+    return (dict(ROBUST_PZT_LEAD, crossover_hz=bandwidth),
+            f"controller.robust.pzt: the lead on the dual loop at {bandwidth:g} Hz (bandwidth_hz), phase margin "
+            f"{ROBUST_PZT_LEAD['phase_margin_deg']:g} deg, at most {ROBUST_PZT_LEAD['max_phase_deg']:g} deg of lead")

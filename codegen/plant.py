@@ -587,7 +587,8 @@ def condition(spec: PlantSpec, fs_hz: float, exact_zoh: bool = True) -> Conditio
     c, d = c * unit, d * unit
 
     lo_w = 1e-2 * (float(np.min(np.abs(moving))) if len(moving) else 2 * np.pi * 1.0)
-    hi_w = 1e2 * float(np.max(np.abs(np.concatenate([poles, zeros]))))
+    top = float(np.max(np.abs(np.concatenate([poles, zeros]))))
+    hi_w = 1e2 * top if top > 0.0 else 1e4 * lo_w          # a pure rigid body: no pole off s = 0
     w = np.logspace(np.log10(lo_w), np.log10(hi_w), 1500)
     given = model_response(spec.model, w) * unit
     real = _ss_response(a, b, c, d, 1j * w)

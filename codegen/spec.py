@@ -199,6 +199,16 @@ class PidLoopSpec:
 
 
 @dataclass(frozen=True)
+class LagLoopSpec:
+    """The robust servo's PZT as a low-pass ``K w_l / (s + w_l)`` tuned on the dual loop
+    (:mod:`codegen.design.lag`): the fine stage of a flat actuator."""
+
+    crossover_hz: float        #: where the dual loop Cv*Pv + Cm*Pm crosses 0 dB
+    corner_ratio: float = 10.0   #: low-pass corner w_l = crossover / corner_ratio
+    washout_ratio: float = 0.0   #: washout corner w_h = crossover / washout_ratio; 0: no washout
+
+
+@dataclass(frozen=True)
 class PidSpec:
     loops: PerActuator[PidLoopSpec]
 
@@ -276,6 +286,8 @@ class RobustLoopSpec:
     reference_model: ReferenceModelSpec | None
     anti_windup: float
     reduction: ReductionSpec = ReductionSpec()
+    #: design on the plant's modes at or below this frequency (modal plants; None: the whole plant)
+    design_model_max_hz: float | None = None
 
 
 @dataclass(frozen=True)
@@ -296,11 +308,12 @@ class RobustnessSpec:
 @dataclass(frozen=True)
 class RobustSpec:
     """The VCM gets the coprime design (DOB + 2DOF); the PZT either the coprime
-    design too, or a lead compensator tuned on the dual loop with the robust
-    VCM (``PidLoopSpec``, the baseline's rule)."""
+    design too, a lead compensator tuned on the dual loop with the robust
+    VCM (``PidLoopSpec``, the baseline's rule), or a low-pass tuned there
+    (``LagLoopSpec``, a flat actuator's)."""
 
     vcm: RobustLoopSpec
-    pzt: Union[RobustLoopSpec, PidLoopSpec]
+    pzt: Union[RobustLoopSpec, PidLoopSpec, LagLoopSpec]
     robustness: RobustnessSpec
 
     def loop(self, actuator: str):

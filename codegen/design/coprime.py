@@ -215,6 +215,10 @@ class Coprime:
         return float(np.max(np.abs(self.x.at(z) * self.n.at(z) + self.y.at(z) * self.d.at(z) - 1.0)))
 
 
+#: How far inside the unit circle a zero of N must be for the DOB to invert it.
+ON_CIRCLE = 1e-9
+
+
 def _nr(rd: int, outside: tuple[complex, ...]) -> np.ndarray:
     """``N_r = x^rd prod (1 - z_u x) / (1 - z_u)`` in ascending powers of ``x = z^-1``, expanded in
     40 digits (a complex pair's product is real)."""
@@ -244,9 +248,12 @@ def factorize(p: Ss, f: np.ndarray, l: np.ndarray, feedback_poles=(), observer_p
     # N's zeros are the plant's (F moves none): found on the plant itself, in 40 digits
     zeros = sorted((complex(z) for z in exact.siso_zeros(a, b, c, d)), key=lambda z: (abs(z), -z.imag))
     rd = p.n - len(zeros)
+    # inverted only if inside the circle by more than ON_CIRCLE: a zero closer to it (a double
+    # integrator's ZOH zero, exactly at z = -1, computed 1e-16 off it) is on it, and its inverse
+    # would be a pole the 32-bit coefficients cannot tell from a marginally stable one
     inside = tuple(z for i, z in enumerate(zeros) if decide(
         f"coprime: zero {i + 1} of {len(zeros)} of N, |z| against the unit circle (inverted by the DOB or not)",
-        "controller.robust", abs(z), 1.0, scale=abs(z), above=False))
+        "controller.robust", abs(z), 1.0 - ON_CIRCLE, scale=abs(z), above=False))
     outside = tuple(z for z in zeros if z not in inside)
     nr = _nr(rd, outside)
     return Coprime(plant=p, f=f, l=l, n=n_ss, d=d_ss, x=x_ss, y=y_ss, central=central,

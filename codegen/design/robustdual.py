@@ -37,12 +37,14 @@ from ..errors import DesignError
 from ..numerics import decide
 from ..plant import ConditionedPlant
 from ..discretize import discretize_block
-from ..spec import DriveSpec, PerActuator, ReductionSpec, RobustLoopSpec
+from ..spec import DriveSpec, LagLoopSpec, PerActuator, ReductionSpec, RobustLoopSpec
 from .blocks import Branch, DiscreteBlock
 from .coprime import Coprime, delayed_plant, factorize, feedback_gain, observer_gain
+from .designmodel import design_plant
 from .dob import dob_branches
 from .dualstage import _handoff, design_pid_dual, handoff_crossings
 from .notch import apply_notches, feedback_notches, is_auto, notches_response_exact, path_gain
+from .lag import tune_lag
 from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
@@ -57,9 +59,10 @@ __all__ = ["design_robust_dual", "factor_actuator"]
 def factor_actuator(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopSpec,
                     actuator: str) -> tuple[Coprime, QFilter | None]:
     """F and L from the config, the doubly coprime factors of the delayed ZOH
-    plant, and the Q-filter (``None`` without one)."""
+    design model (:mod:`codegen.design.designmodel`), and the Q-filter (``None`` without one)."""
     base = f"controller.robust.{actuator}"
     delay = drive.computation_delay
+    plant = design_plant(drive.plants[actuator], plant, spec.design_model_max_hz)
     p = delayed_plant(plant, delay)
     f, f_poles = feedback_gain(p, spec.feedback, plant.order, delay, f"{base}.feedback_{spec.feedback.method.value}")
     l, l_poles = observer_gain(p, spec.observer, plant.order, delay, f"{base}.observer_{spec.observer.method.value}")
@@ -159,6 +162,19 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
     field = "controller.notches.pzt"
     delay = drive.computation_delay
     crossover = loop.crossover_hz if not isinstance(loop, RobustLoopSpec) else drive.controller.pid.loops.pzt.crossover_hz
+    if isinstance(loop, LagLoopSpec):
+        def lowpass(gain):
+            notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, gain)
+            wc = 2 * math.pi * crossover
+            block = tune_lag("pzt_lag" + name_suffix, loop, plants.pzt, delay, drive.dac.pzt.full_scale,
+                             path_response_exact((vcm, plants.vcm), delay, wc),
+                             notches_response_exact(notches, wc), "controller.robust.pzt")
+            return apply_notches(block, notches, field), info
+
+        block, info = lowpass(None)
+        if is_auto(drive, "pzt"):      # a second pass, told where the first one's loop reaches a mode
+            block, info = lowpass(_path_gain(block, plants.pzt, delay))
+        return dataclasses.replace(block, input=source), None, info
     if isinstance(loop, RobustLoopSpec):
         cp, q = factor_actuator(drive, plants.pzt, loop, "pzt")
         name = ("pzt_dob" if q is not None else "pzt_robust") + name_suffix
@@ -266,7 +282,8 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
         model = _block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
                        (Branch(model_error_block(cp_v, rm)),), drive, "vcm", 1.0, info)
         ff = _block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
-                    (Branch(feedforward_block(cp_v, rm, plants.vcm, delay)),), drive, "vcm",
+                    (Branch(feedforward_block(cp_v, rm, design_plant(drive.plants.vcm, plants.vcm,
+                                                                     spec.vcm.design_model_max_hz), delay)),), drive, "vcm",
                     1.0, info)
         ff, reductions["vcm_2dof_ff"] = _reduced_feedforward(ff, spec.vcm.reduction, plants, (vcm_fb, pzt_fb),
                                                              delay, grid)
