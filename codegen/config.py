@@ -19,7 +19,7 @@ from .defaults import (DESIGN_MODEL_RATIO, FLAT_VCM_RATIO, pzt_is_flat, robust_p
                        robust_vcm_table)
 from .errors import NO_VALUE, ConfigError
 from .numerics import decide
-from .plant import model_poles_zeros
+from .plant import model_poles, model_poles_zeros
 from .resources import default_config
 from .spec import (ACTUATORS, AUTO_NOTCHES, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
@@ -466,7 +466,7 @@ def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: floa
         epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm,
         perturb=rt.take_str("perturb", "auto", pattern="auto|spring|gain", what="'auto', 'spring' or 'gain'"))
     rt.done()
-    flat = bandwidth is not None and pzt_is_flat(model_poles_zeros(plants.pzt.model)[0], bandwidth)
+    flat = bandwidth is not None and pzt_is_flat(model_poles(plants.pzt.model), bandwidth)
     if t.has("vcm") or bandwidth is None:
         vt = t.take_table("vcm")
     else:

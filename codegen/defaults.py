@@ -37,9 +37,9 @@ servo, byte for byte), and say why for any other plant:
   (the shipped drive's); a flat one (every mode above it: the HDD benchmark's,
   14.8 kHz and up) the low-pass of :mod:`codegen.design.lag` at B with its corner
   at B / 2, and the VCM above is then derived for ``FLAT_VCM_RATIO`` B: a rigid
-  VCM under this rule crosses over near 0.7 of its B, so the dual loop reaches
-  about three times the VCM's crossover (measured on examples/hdd_dual.toml:
-  VCM 501 Hz, dual 1500 Hz).
+  VCM under these rules crosses over near half its B (the rigid example: 605 Hz
+  at 1.5 kHz), so the dual loop reaches about four times the VCM's crossover
+  (examples/hdd_dual.toml, B = 1.4 kHz: VCM 341.7 Hz, dual 1400 Hz).
 """
 from __future__ import annotations
 

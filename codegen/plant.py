@@ -189,8 +189,15 @@ def ss_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.n
     Time is scaled to the spectral radius of ``a`` first, so the pencil is
     well balanced.
     """
-    rho = max(float(np.max(np.abs(np.linalg.eigvals(a)))), 1e-300)
+    rho = float(np.max(np.abs(np.linalg.eigvals(a)))) or 1.0      # a pure rigid body: no time scale
     return _pair_conjugates(invariant_zeros(a / rho, b / rho, c, d) * rho)
+
+
+def model_poles(model: PlantModel) -> np.ndarray:
+    """Poles (rad/s) alone: a modal model's from its modes, without the zeros' pencil."""
+    if isinstance(model, ModalModel):
+        return _pair_conjugates(np.array([p for mode in model.modes for p in _mode_poles(mode)], dtype=complex))
+    return model_poles_zeros(model)[0]
 
 
 def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:

@@ -188,7 +188,8 @@ def test_without_pid_tables_the_baseline_is_derived_from_the_bandwidth(pid_built
         text = text[:start] + text[text.index("\n[", start + 1) + 1:]
     derived = re.sub(r'(?m)^type = "pid"$', 'type = "pid"\nbandwidth_hz = 1500.0', text)
     drive = config.loads(derived)
-    assert [re.match(r"controller\.pid\.(\w+):", w).group(1) for w in drive.controller.defaults] == ["vcm", "pzt"]
+    assert [w.split(":")[0] for w in drive.controller.defaults] == \
+        ["controller.pid.vcm", "controller.pid.pzt", "controller.notches"]
     assert "150 Hz (0.1 x bandwidth_hz)" in drive.controller.defaults[0]
     assert build(drive).files == pid_built.files
     with pytest.raises(ConfigError, match=r"^controller\.pid\.vcm: required without controller\.bandwidth_hz"):
@@ -238,7 +239,8 @@ def test_the_robust_servo_is_derived_from_the_bandwidth_too():
     text = re.sub(r'(?m)^type = "robust"$', 'type = "robust"\nbandwidth_hz = 1500.0', text)
     drive = config.loads(text)
     assert [w.split(":")[0] for w in drive.controller.defaults] == \
-        ["controller.pid.vcm", "controller.pid.pzt", "controller.robust.vcm", "controller.robust.pzt"]
+        ["controller.pid.vcm", "controller.pid.pzt", "controller.robust.vcm", "controller.robust.pzt",
+         "controller.notches"]
     files = build(drive).files
     assert files == {name: (ROOT / "firmware" / "generated" / name).read_text(encoding="utf-8") for name in files}
 
@@ -250,7 +252,7 @@ def test_a_newcomer_config_designs_a_working_servo():
     from codegen.pipeline import build
     from conftest import ROOT
     drive = config.load(ROOT / "examples" / "newcomer_mini_odd.toml")
-    assert len(drive.controller.defaults) == 4 and drive.controller.zpetc is None
+    assert len(drive.controller.defaults) == 5 and drive.controller.zpetc is None
     d = build(drive).design
     for name in ("vcm", "dual"):
         assert d.loops[name].closed_loop_stable
