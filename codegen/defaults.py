@@ -38,8 +38,11 @@ servo, byte for byte), and say why for any other plant:
   14.8 kHz and up) the low-pass of :mod:`codegen.design.lag` at B with its corner
   at B / 2, and the VCM above is then derived for ``FLAT_VCM_RATIO`` B: a rigid
   VCM under these rules crosses over near half its B (the rigid example: 605 Hz
-  at 1.5 kHz), so the dual loop reaches about four times the VCM's crossover
-  (examples/hdd_dual.toml, B = 1.4 kHz: VCM 341.7 Hz, dual 1400 Hz).
+  at 1.5 kHz), so the dual loop reaches nearly three times the VCM's crossover
+  (examples/hdd_dual.toml, B = 1.4 kHz: VCM 492.1 Hz, dual 1400 Hz).  Measured
+  there: with the VCM at B / 2 (341.7 Hz, 4.1 x) the PZT takes so much of a
+  sudden disturbance that it saturates (1.2 % of the scenario); at 6/7 B (553
+  Hz, 2.5 x) the nine plant cases keep the dual crossover only 2.4 x the VCM's.
 """
 from __future__ import annotations
 
@@ -59,7 +62,7 @@ DESIGN_MODEL_RATIO = 4.0
 #: A PZT is flat when every mode lies above FLAT_ABOVE x bandwidth.
 FLAT_ABOVE = DESIGN_MODEL_RATIO
 #: With a flat PZT the VCM's tables are derived for FLAT_VCM_RATIO x bandwidth.
-FLAT_VCM_RATIO = 0.5
+FLAT_VCM_RATIO = 0.75
 #: The flat PZT's low-pass corner: bandwidth / LAG_CORNER_RATIO.
 LAG_CORNER_RATIO = 2.0
 #: ``[controller.robust.pzt]`` for a resonant PZT (the shipped drive's values).

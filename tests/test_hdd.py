@@ -22,11 +22,16 @@ from conftest import ROOT
 HDD = ROOT / "examples" / "hdd_dual.toml"
 
 
-def test_the_hdd_example_meets_every_floor_in_all_nine_cases():
-    drive = config.load(HDD)
-    assert drive.controller.robust.vcm.design_model_max_hz == pytest.approx(2800.0)
+@pytest.fixture(scope="module")
+def hdd_built():
+    return build(config.load(HDD))
+
+
+def test_the_hdd_example_meets_every_floor_in_all_nine_cases(hdd_built):
+    drive = hdd_built.drive
+    assert drive.controller.robust.vcm.design_model_max_hz == pytest.approx(4200.0)
     assert drive.controller.robust.pzt == LagLoopSpec(crossover_hz=1400.0, corner_ratio=2.0)
-    d = build(drive).design
+    d = hdd_built.design
     vcm, dual = d.loops["vcm"], d.loops["dual"]
     for m in (vcm, dual):
         assert m.closed_loop_stable and m.gain_margin_db >= 6.0 and abs(m.phase_margin_deg) >= 30.0
@@ -38,11 +43,22 @@ def test_the_hdd_example_meets_every_floor_in_all_nine_cases():
         assert min(cv["gain_margin_db"], cd["gain_margin_db"]) >= 6.0
         assert min(abs(cv["phase_margin_deg"]), abs(cd["phase_margin_deg"])) >= 30.0
         assert cd["crossover_hz"] >= 2.0 * cv["crossover_hz"]
-    # the PZT's notches on its modes above Nyquist, at their aliases; the VCM's loop (designed on
-    # its rigid body) reaches none of its 15 modes by the -12 dB of AUTO_LOOP_GAIN
+    # the PZT's notches on its modes above Nyquist, at their aliases; the VCM's on modes its
+    # design model (the rigid body) left out
     assert len(d.notches["pzt"]) >= 2 and all(n["why"].startswith("pzt mode at 4") for n in d.notches["pzt"])
-    assert all(n["freq_hz"] > 2800.0 for n in d.notches["vcm"])
+    assert all(n["freq_hz"] > 4200.0 for n in d.notches["vcm"])
     assert d.controller.feedback("pzt").kind == "lag" and d.robust["all_stable"]
+
+
+def test_the_hdd_example_is_bit_exact_and_its_pzt_never_saturates_outside_saturation(hdd_built, cache_dir):
+    from codegen.harness.build import build_harness
+    from codegen.verify.run import verify
+    report = verify(hdd_built, build_harness(hdd_built.files, hdd_built.drive.prefix, cache_dir))
+    assert report.total_mismatches == 0 and report.passed and report.max_lsb <= 1
+    for s in report.scenarios:
+        if s.name != "saturation":
+            frac = s.metrics["pzt_saturated_fraction"]
+            assert (frac if not isinstance(frac, dict) else frac.get("proposed", frac.get("two_dof"))) == 0.0, s.name
 
 
 def test_without_notches_a_newcomer_hdd_gets_none_when_the_loops_do_without():
