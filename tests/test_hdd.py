@@ -74,6 +74,23 @@ def test_without_notches_a_newcomer_hdd_gets_none_when_the_loops_do_without():
     assert d.loops["dual"].closed_loop_stable and d.loops["dual"].gain_margin_db >= 6.0
 
 
+def test_a_40_state_vcm_designs_on_its_rigid_body():
+    """The benchmark's VCM with four more modes above Nyquist (40 states): taken as given, designed on
+    its rigid body, every loop checked on all 40 states, the floors met."""
+    text = HDD.read_text(encoding="utf-8")
+    extra = ", ".join(f"{{ freq_hz = {f:.1f}, damping = 0.02, gain = {-0.5 / (2 * math.pi * f) ** 2!r} }}"
+                      for f in (52000.0, 61000.0, 70000.0, 83000.0))
+    line = next(l for l in text.splitlines() if l.startswith("modes = [{ freq_hz = 0.0"))
+    text = text.replace(line, line[:-1] + ", " + extra + "]")
+    text = text[:text.index("[robustness]")]
+    b = build(config.loads(text))
+    assert b.plants.vcm.order == 40 and b.plants.vcm.rigid_body == 2
+    for name in ("vcm", "dual"):
+        m = b.design.loops[name]
+        assert m.closed_loop_stable and m.gain_margin_db >= 6.0 and abs(m.phase_margin_deg) >= 30.0
+    assert b.design.loops["dual"].crossover_hz >= 2.0 * b.design.loops["vcm"].crossover_hz
+
+
 def _hdd_plants():
     drive = config.load(HDD)
     return drive, condition(drive.plants.pzt, drive.sample_rate_hz)
