@@ -4,12 +4,13 @@
 #   make cross  the shipped ISR and its test image for a Cortex-M4 (flash and RAM printed)
 #   make pil    that image in an emulated Cortex-M4 against the host build (exit 1 on a mismatch or over budget)
 #   make kernels  the shipped drive's C generated under every OpenBLAS kernel: byte-identical, or exit 1
+#   make pil-hdd  the HDD example (examples/hdd_dual.toml) in the emulated Cortex-M4, as make pil
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: run test generate design cross pil kernels toolchains clean
+.PHONY: run test generate design cross pil pil-hdd kernels toolchains clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +50,10 @@ cross: $(STAMP) toolchains
 
 pil: $(STAMP) toolchains
 	$(BIN)/servogen pil
+
+# The second shipped drive (the HDD benchmark, 50.4 kHz) in the emulated Cortex-M4: the same checks.
+pil-hdd: $(STAMP) toolchains
+	$(BIN)/servogen pil examples/hdd_dual.toml
 
 clean:
 	rm -rf build $(VENV)
