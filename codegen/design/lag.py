@@ -18,15 +18,18 @@ sits near -180 deg: where the two meet they cancel and the dual loop crosses 0 d
 alone (measured on the HDD example: unstable, |z| = 1.001).  The low-pass rolls ``L_m`` off at
 -20 dB/decade above ``w_l`` with -90 deg of phase: the two paths meet about 90 deg apart, and the
 crossover's phase margin is ``90 deg - (delay + ZOH + plant phase)``, about 70 deg at 2 kHz and
-50.4 kHz, a result, checked against the floors, not a target.  Below ``w_l`` the gain is flat
-(no integrator: the VCM keeps the DC load, Eq. 51).
+50.4 kHz, a result, checked against the floors, not a target.
 
-The washout ``s / (s + w_h)`` (``washout_ratio``, 0 for none) takes the PZT out of the band
-where the VCM loop's own phase crosses -180 deg with gain to spare: a rigid-body VCM under a DOB
-has four integrations at DC (plant and two Q-filter zeros), so ``L_v`` crosses -180 deg at some
-frequency far below its crossover, with ``|L_v|`` well above 1.  A flat ``L_m`` there (phase 0)
-subtracts from it and the dual loop's gain-reduction margin falls (measured on the HDD example
-without it: 2.3 dB); washed out, ``L_m`` is 20 dB/decade smaller below ``w_h`` and leads.
+No integrator: the VCM keeps the DC load (Eq. 51).  Below ``w_l`` the low-pass is flat at about
+``corner_ratio`` times its crossover gain, with phase 0,
+and there it meets a VCM loop whose phase has crossed -180 deg with gain to spare (a rigid body
+under a DOB: four integrations at DC); the flat PZT gain subtracts from ``L_v``.  A low corner ratio
+keeps it small: on the HDD example ``corner_ratio = 10`` left a gain-reduction margin of 2.3 dB at a
+1 kHz crossover (and at 2 kHz, with a washout at crossover / 30, an unstable dual loop with 0 dB
+dips at 85-93 Hz); ``corner_ratio = 2`` 11 dB.  The washout
+``s / (s + w_h)`` (``washout_ratio``, 0 for none) takes the PZT out of that band altogether; it is
+offered, not derived: on the HDD example at ``w_h`` = crossover / 10 it put a 0 dB dip at 88 Hz
+(34 deg), where ``L_m`` falls through ``L_v``'s magnitude with its phase turned by the washout's lead.
 
 Tuning rule
 -----------
