@@ -21,7 +21,7 @@ from .errors import NO_VALUE, ConfigError
 from .numerics import decide
 from .plant import model_poles, model_poles_zeros
 from .resources import default_config
-from .spec import (ACTUATORS, AUTO_NOTCHES, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
+from .spec import (ACTUATORS, AUTO_NOTCHES, NOTCHES_IF_NEEDED, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
                    LagLoopSpec, PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
@@ -351,12 +351,6 @@ def _controller(t: Table, fs: float, rpm: float, plants: PerActuator[PlantSpec])
                           f"({loops.vcm.crossover_hz:g} Hz): the PZT takes the high frequencies")
     return ControllerSpec(type=ctype, pid=PidSpec(loops=loops), robust=robust, zpetc=zpetc, notches=notches,
                           bandwidth_hz=bandwidth, defaults=tuple(chosen))
-
-
-#: A newcomer's notches: none (each costs the ISR a section), or "auto" on both paths when the loops
-#: fail without them (:func:`codegen.design.design`).
-NOTCHES_IF_NEEDED = ('controller.notches: none, or "auto" on both paths if the loops miss their floors '
-                     'without them')
 
 
 #: The PID baseline derived from ``controller.bandwidth_hz`` (the dual loop's crossover): the VCM

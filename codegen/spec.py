@@ -18,7 +18,7 @@ __all__ = [
     "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
     "QFilterType", "GainMethod", "PoleTarget", "GainSpec", "QFilterSpec", "ReferenceModelSpec",
     "RobustLoopSpec", "RobustnessSpec", "RobustSpec", "ZpetcMethod", "ZpetcSpec",
-    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES", "PlantVariation", "RobustnessCase",
+    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES", "NOTCHES_IF_NEEDED", "PlantVariation", "RobustnessCase",
 ]
 
 #: The two actuators of the dual-stage loop, in the order used everywhere.
@@ -384,6 +384,10 @@ class NotchSpec:
 
 #: ``notches = "auto"``: placed from the plant's lightly damped modes.
 AUTO_NOTCHES = "auto"
+#: A newcomer's notches (``controller.defaults``): none, each costing the ISR a section, or "auto" on
+#: both paths when the design misses a floor without them (:func:`codegen.design.design`).
+NOTCHES_IF_NEEDED = ('controller.notches: none, or "auto" on both paths if the loops miss their floors '
+                     'without them')
 
 
 @dataclass(frozen=True)

@@ -305,3 +305,32 @@ def test_a_newcomer_rigid_body_config_designs_too():
     assert d.sensitivity_db_at_100_rad_s <= -60.0 and d.robust["all_stable"]
     assert d.loops["dual"].crossover_hz >= 2.0 * d.loops["vcm"].crossover_hz
     assert "pid" not in d.comparisons and d.robust["comparison_notes"][0].startswith("no PID comparison")
+
+
+def test_a_newcomer_gets_auto_notches_only_when_the_design_without_fails(monkeypatch):
+    """codegen.design.design: with the newcomer's notch default, a design that misses a floor without
+    notches is redone with "auto" on both paths (and says so); with notches given, the error stands."""
+    import dataclasses
+    import codegen.design as d
+    from codegen.errors import DesignError
+    from codegen.spec import AUTO_NOTCHES, NOTCHES_IF_NEEDED, PerActuator
+    seen = []
+
+    def fake(drive, plants):
+        seen.append(drive.controller.notches)
+        if drive.controller.notches == PerActuator((), ()):
+            raise DesignError("controller.robust.gain_margin_db", "misses its floor")
+        return drive
+
+    monkeypatch.setattr(d, "_design", fake)
+    from codegen import config
+    from conftest import ROOT
+    drive = config.load(ROOT / "examples" / "newcomer_mini_odd.toml")
+    assert NOTCHES_IF_NEEDED in drive.controller.defaults
+    got = d.design(drive, None)
+    assert seen == [PerActuator((), ()), PerActuator(AUTO_NOTCHES, AUTO_NOTCHES)]
+    assert got.controller.defaults[-1].startswith('controller.notches: "auto" on both paths')
+    given = dataclasses.replace(drive, controller=dataclasses.replace(
+        drive.controller, defaults=tuple(w for w in drive.controller.defaults if w != NOTCHES_IF_NEEDED)))
+    with pytest.raises(DesignError, match="misses its floor"):
+        d.design(given, None)

@@ -11,7 +11,7 @@ import dataclasses
 
 from ..plant import ConditionedPlant
 from ..errors import DesignError
-from ..spec import AUTO_NOTCHES, ControllerType, DriveSpec, PerActuator
+from ..spec import AUTO_NOTCHES, NOTCHES_IF_NEEDED, ControllerType, DriveSpec, PerActuator
 from .dualstage import design_pid_dual
 from .model import Controller, Design
 
@@ -20,7 +20,6 @@ __all__ = ["design", "Design", "Controller"]
 
 def design(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
     """The feedback of ``controller.type``, then the ZPET feed-forward if configured (module doc)."""
-    from ..config import NOTCHES_IF_NEEDED
     try:
         return _design(drive, plants)
     except DesignError:
