@@ -3,7 +3,7 @@
 #   make test   the whole test suite, in the same venv
 #   make cross  the shipped ISR and its test image for a Cortex-M4 (flash and RAM printed)
 #   make pil    that image in an emulated Cortex-M4 against the host build (exit 1 on a mismatch or over budget)
-#   make kernels  the shipped drive's C generated under every OpenBLAS kernel: byte-identical, or exit 1
+#   make kernels  the shipped drives' C generated under every OpenBLAS kernel: byte-identical, or exit 1
 #   make pil-hdd  the HDD example (examples/hdd_dual.toml) in the emulated Cortex-M4, as make pil
 PYTHON ?= python3
 VENV   ?= .venv
@@ -28,9 +28,11 @@ design: $(STAMP)
 	$(BIN)/servogen design
 
 # The shipped drive's C under each OpenBLAS kernel (Prescott ... Zen, SkylakeX where the CPU runs it),
-# one thread and OpenBLAS's own count: every one equal to firmware/generated/, byte for byte.
+# one thread and OpenBLAS's own count: every one equal to firmware/generated/, byte for byte; then the
+# HDD example's, every one equal to the first.
 kernels: $(STAMP)
 	$(BIN)/python -m codegen.numerics.kernels
+	$(BIN)/python -m codegen.numerics.kernels examples/hdd_dual.toml --jobs 2
 
 # Refresh the committed C for the shipped drive (a test fails when it is stale).
 generate: $(STAMP)
