@@ -7,7 +7,6 @@ be non-zero``.  The reference for every key is the README's config section.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import tomllib
 from pathlib import Path
@@ -460,14 +459,16 @@ def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: floa
         epsilon=rt.take_float("epsilon", 0.01, positive=True), gain_margin_db=gm, phase_margin_deg=pm,
         perturb=rt.take_str("perturb", "auto", pattern="auto|spring|gain", what="'auto', 'spring' or 'gain'"))
     rt.done()
-    flat = bandwidth is not None and pzt_is_flat(model_poles(plants.pzt.model), bandwidth)
+    # decided only where a table is derived from it (a recorded decision must matter)
+    flat = (bandwidth is not None and not (t.has("vcm") and t.has("pzt"))
+            and pzt_is_flat(model_poles(plants.pzt.model), bandwidth))
     if t.has("vcm") or bandwidth is None:
         vt = t.take_table("vcm")
     else:
         band = FLAT_VCM_RATIO * bandwidth if flat else bandwidth
         model, cut = plants.vcm.model, DESIGN_MODEL_RATIO * band
         if isinstance(model, ModalModel) and any(m.freq_hz > cut for m in model.modes):
-            model = dataclasses.replace(model, modes=tuple(m for m in model.modes if m.freq_hz <= cut))
+            model = model.up_to(cut)
         else:
             cut = None
         poles, zeros = model_poles_zeros(model)

@@ -194,7 +194,9 @@ def ss_zeros(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.n
 
 
 def model_poles(model: PlantModel) -> np.ndarray:
-    """Poles (rad/s) alone: a modal model's from its modes, without the zeros' pencil."""
+    """Poles (rad/s) alone: a modal model's from its modes, without the zeros' pencil (each mode's
+    from its own quadratic: a rigid-body mode's two exactly at 0, where the eigenvalues of its
+    Jordan block would be 1e-20 off in 40 digits)."""
     if isinstance(model, ModalModel):
         return _pair_conjugates(np.array([p for mode in model.modes for p in _mode_poles(mode)], dtype=complex))
     return model_poles_zeros(model)[0]
@@ -211,10 +213,7 @@ def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:
     if blocks is not None and (block_poles := _block_poles(a, blocks)) is not None:
         return _pair_conjugates(block_poles), ss_zeros(a, b, c, d)
     if isinstance(model, ModalModel):
-        # each mode's poles from its own quadratic (a rigid-body mode's two exactly at 0; the
-        # eigenvalues of its Jordan block would be 1e-20 off in 40 digits)
-        poles = [p for mode in model.modes for p in _mode_poles(mode)]
-        return _pair_conjugates(np.array(poles, dtype=complex)), ss_zeros(a, b, c, d)
+        return model_poles(model), ss_zeros(a, b, c, d)
     return _pair_conjugates(exact.eigvals(a)), ss_zeros(a, b, c, d)
 
 

@@ -8,8 +8,9 @@ units the thesis prints them in and carry ``output_unit_m`` to reach metres.
 """
 from __future__ import annotations
 
+
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Generic, Iterator, TypeVar, Union
 
 __all__ = [
@@ -128,6 +129,10 @@ class ModalModel:
     modes: tuple[Mode, ...]
     gain: float
     feedthrough: float
+
+    def up_to(self, max_hz: float) -> "ModalModel":
+        """The modes at or below ``max_hz`` alone (a rigid body's included), feedthrough kept."""
+        return replace(self, modes=tuple(m for m in self.modes if m.freq_hz <= max_hz))
 
 
 @dataclass(frozen=True)

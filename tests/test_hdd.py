@@ -107,8 +107,7 @@ def test_the_low_pass_puts_the_dual_crossover_where_asked():
     for other in (0.3 * cmath.exp(-2.6j), 0.5 * cmath.exp(-1.5j), 0.0j):
         block = tune_lag("pzt_lag", loop, pzt, d, 2.0, other, 1.0, "controller.robust.pzt")
         assert abs(other + block.response_exact(wc) * pm) == pytest.approx(1.0, abs=1e-9)
-        corner = block.params["series"]["corner_hz"] if "series" in block.params else None
-        assert corner is None or corner == pytest.approx(700.0)
+        assert block.params["series"]["corner_hz"] == pytest.approx(700.0)
     aligned = 1.5 * pm / abs(pm)
     with pytest.raises(DesignError, match=r"^controller\.robust\.pzt\.crossover_hz: no PZT gain"):
         tune_lag("pzt_lag", loop, pzt, d, 2.0, aligned, 1.0, "controller.robust.pzt")

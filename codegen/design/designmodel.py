@@ -25,10 +25,8 @@ __all__ = ["design_plant", "truncated"]
 
 def truncated(spec: PlantSpec, max_hz: float) -> PlantSpec:
     """``spec`` with its modes above ``max_hz`` dropped (config checks it is modal and keeps one)."""
-    model = spec.model
-    assert isinstance(model, ModalModel)
-    modes = tuple(m for m in model.modes if m.freq_hz <= max_hz)
-    return dataclasses.replace(spec, model=dataclasses.replace(model, modes=modes))
+    assert isinstance(spec.model, ModalModel)
+    return dataclasses.replace(spec, model=spec.model.up_to(max_hz))
 
 
 def design_plant(spec: PlantSpec, plant: ConditionedPlant, max_hz: float | None) -> ConditionedPlant:

@@ -35,8 +35,8 @@ Tuning rule
 -----------
 ``K`` is the one positive gain at which the *dual* loop crosses 0 dB at ``w_c``:
 ``|L_v(w_c) + K b| = 1`` with ``b`` the unit-gain low-pass, notches, computation delay and ZOH
-plant at ``w_c``, a quadratic in ``K``.  Tustin prewarped at ``w_c`` keeps the discrete
-response at ``w_c`` equal to the continuous one, so the target holds exactly (checked).
+plant at ``w_c``, a quadratic in ``K``; ``b`` is taken on the discrete (Tustin) block itself,
+which is linear in ``K``, so the target holds exactly.
 """
 from __future__ import annotations
 
@@ -80,14 +80,11 @@ def tune_lag(name: str, loop: LagLoopSpec, plant: ConditionedPlant, delay: int, 
     p = (other * b.conjugate()).real
     bb = exact.cabs(b) ** 2
     disc = p * p - bb * (exact.cabs(other) ** 2 - 1.0)
-    root = math.sqrt(disc) if disc >= 0.0 else float("nan")
-    gain = (-p + root) / bb if disc >= 0.0 else float("nan")
+    gain = (-p + math.sqrt(disc)) / bb if disc >= 0.0 else float("nan")
     if not gain > 0.0:
         raise DesignError(f"{field_prefix}.crossover_hz",
                           f"no PZT gain puts the dual loop's 0 dB crossing at {loop.crossover_hz:g} Hz: the VCM "
                           f"path alone has |L_v| = {exact.cabs(other):.3g} there, and adding the PZT's low-pass "
                           f"only {'raises' if p >= 0 else 'cannot lower'} it; move the crossover above the VCM's")
-    block = discretize_block(_block(name, loop, gain, clamp), fs)
-    reached = exact.cabs(other + block.response_exact(wc) * b / unit.response_exact(wc))
-    assert abs(reached - 1.0) < 1e-9, reached           # Tustin prewarped at wc: exact there
-    return block
+    assert abs(exact.cabs(other + gain * b) - 1.0) < 1e-9      # the quadratic's root
+    return discretize_block(_block(name, loop, gain, clamp), fs)

@@ -58,11 +58,10 @@ __all__ = ["design_robust_dual", "factor_actuator"]
 
 def factor_actuator(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopSpec,
                     actuator: str) -> tuple[Coprime, QFilter | None]:
-    """F and L from the config, the doubly coprime factors of the delayed ZOH
-    design model (:mod:`codegen.design.designmodel`), and the Q-filter (``None`` without one)."""
+    """F and L from the config, the doubly coprime factors of the delayed ZOH ``plant`` (the design
+    model, :func:`codegen.design.designmodel.design_plant`), and the Q-filter (``None`` without one)."""
     base = f"controller.robust.{actuator}"
     delay = drive.computation_delay
-    plant = design_plant(drive.plants[actuator], plant, spec.design_model_max_hz)
     p = delayed_plant(plant, delay)
     f, f_poles = feedback_gain(p, spec.feedback, plant.order, delay, f"{base}.feedback_{spec.feedback.method.value}")
     l, l_poles = observer_gain(p, spec.observer, plant.order, delay, f"{base}.observer_{spec.observer.method.value}")
@@ -162,21 +161,9 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
     field = "controller.notches.pzt"
     delay = drive.computation_delay
     crossover = loop.crossover_hz if not isinstance(loop, RobustLoopSpec) else drive.controller.pid.loops.pzt.crossover_hz
-    if isinstance(loop, LagLoopSpec):
-        def lowpass(gain):
-            notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, gain)
-            wc = 2 * math.pi * crossover
-            block = tune_lag("pzt_lag" + name_suffix, loop, plants.pzt, delay, drive.dac.pzt.full_scale,
-                             path_response_exact((vcm, plants.vcm), delay, wc),
-                             notches_response_exact(notches, wc), "controller.robust.pzt")
-            return apply_notches(block, notches, field), info
-
-        block, info = lowpass(None)
-        if is_auto(drive, "pzt"):      # a second pass, told where the first one's loop reaches a mode
-            block, info = lowpass(_path_gain(block, plants.pzt, delay))
-        return dataclasses.replace(block, input=source), None, info
     if isinstance(loop, RobustLoopSpec):
-        cp, q = factor_actuator(drive, plants.pzt, loop, "pzt")
+        cp, q = factor_actuator(drive, design_plant(drive.plants.pzt, plants.pzt, loop.design_model_max_hz), loop,
+                                "pzt")
         name = ("pzt_dob" if q is not None else "pzt_robust") + name_suffix
         block = _block(name, "dob" if q is not None else "coprime", source, "pzt", _branches(cp, q, "pzt"), drive,
                        "pzt", loop.anti_windup, _params(cp, q))
@@ -196,18 +183,28 @@ def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: Dis
         out = finish(reduced)
         return dataclasses.replace(out, params={**out.params, "reduction": reduction}), cp, info
 
-    def lead(gain):
-        notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, gain)
-        cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
-                        other=lambda w: np.array([path_response_exact((vcm, plants.vcm), delay, float(w[0]))]),
-                        field_prefix="controller.robust.pzt",
-                        series=notches_response_exact(notches, 2 * math.pi * loop.crossover_hz))
-        return apply_notches(discretize_block(cont, drive.sample_rate_hz), notches, field), info
+    # the lead (tune_pid) or the flat PZT's low-pass (tune_lag), both tuned on the dual loop
+    lag = isinstance(loop, LagLoopSpec)
+    wc = 2 * math.pi * crossover
 
-    block, info = lead(None)
+    def tuned(gain):
+        notches, info = feedback_notches(drive, plants.pzt, "pzt", crossover, gain)
+        series = notches_response_exact(notches, wc)
+        if lag:
+            block = tune_lag("pzt_lag", loop, plants.pzt, delay, drive.dac.pzt.full_scale,
+                             path_response_exact((vcm, plants.vcm), delay, wc), series, "controller.robust.pzt")
+        else:
+            cont = tune_pid("pzt", loop, plants.pzt, delay, loop.anti_windup * drive.dac.pzt.full_scale,
+                            other=lambda w: np.array([path_response_exact((vcm, plants.vcm), delay, float(w[0]))]),
+                            field_prefix="controller.robust.pzt", series=series)
+            block = discretize_block(cont, drive.sample_rate_hz)
+        return apply_notches(block, notches, field), info
+
+    block, info = tuned(None)
     if is_auto(drive, "pzt"):      # a second pass, told where the first one's loop reaches a mode
-        block, info = lead(_path_gain(block, plants.pzt, delay))
-    return dataclasses.replace(block, name="pzt_lead" + name_suffix, kind="lead", input=source), None, info
+        block, info = tuned(_path_gain(block, plants.pzt, delay))
+    name, kind = ("pzt_lag", "lag") if lag else ("pzt_lead", "lead")
+    return dataclasses.replace(block, name=name + name_suffix, kind=kind, input=source), None, info
 
 
 def _path_gain(block: DiscreteBlock, plant: ConditionedPlant, delay: int):
@@ -252,7 +249,8 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     rm_spec = spec.vcm.reference_model
     source = "fb_error" if rm_spec is not None else "error"
     reductions: dict[str, dict] = {}
-    cp_v, q_v = factor_actuator(drive, plants.vcm, spec.vcm, "vcm")
+    model_v = design_plant(drive.plants.vcm, plants.vcm, spec.vcm.design_model_max_hz)
+    cp_v, q_v = factor_actuator(drive, model_v, spec.vcm, "vcm")
     vcm_plain = _block("vcm_dob" if q_v is not None else "vcm_robust", "dob" if q_v is not None else "coprime",
                        source, "vcm", _branches(cp_v, q_v, "vcm"), drive, "vcm", spec.vcm.anti_windup,
                        _params(cp_v, q_v))
@@ -282,9 +280,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
         model = _block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
                        (Branch(model_error_block(cp_v, rm)),), drive, "vcm", 1.0, info)
         ff = _block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
-                    (Branch(feedforward_block(cp_v, rm, design_plant(drive.plants.vcm, plants.vcm,
-                                                                     spec.vcm.design_model_max_hz), delay)),), drive, "vcm",
-                    1.0, info)
+                    (Branch(feedforward_block(cp_v, rm, model_v, delay)),), drive, "vcm", 1.0, info)
         ff, reductions["vcm_2dof_ff"] = _reduced_feedforward(ff, spec.vcm.reduction, plants, (vcm_fb, pzt_fb),
                                                              delay, grid)
         controller = Controller((model, vcm_fb, pzt_fb, ff), (("fb_error", ("error",)),))
