@@ -24,7 +24,7 @@ from .spec import (ACTUATORS, AUTO_NOTCHES, NOTCHES_IF_NEEDED, AdcSpec, Channel,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
                    LagLoopSpec, PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
-                   ScenarioSpec, Shape, SignalSpec, SsModel, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
+                   ScenarioSpec, Shape, SignalSpec, SsModel, SupervisorSpec, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
 from .tomlreader import MISSING, Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
@@ -87,6 +87,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     target = TargetSpec(mcu_clock_mhz=target_t.take_float("mcu_clock_mhz", 168.0, positive=True, hi=10000.0),
                         cpu_budget=target_t.take_float("cpu_budget", 0.25, positive=True, hi=1.0))
     target_t.done()
+    supervisor = _supervisor(root.take_table("supervisor", {}), fs)
 
     scenarios = _scenarios(root.take_table("verify", {}), adc, dac, rpm)
     cases = _cases(root.take_table("robustness", {}), plants)
@@ -101,7 +102,22 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
                                   f"must be below the Nyquist frequency {nyquist:g} Hz")
     return DriveSpec(name=name, sample_rate_hz=fs, computation_delay=delay, spindle_rpm=rpm,
                      adc=adc, dac=dac, plants=plants, controller=controller,
-                     fixed_point=fixed, prefix=prefix, scenarios=scenarios, target=target, cases=cases)
+                     fixed_point=fixed, prefix=prefix, scenarios=scenarios, target=target, cases=cases,
+                     supervisor=supervisor)
+
+
+def _supervisor(t: Table, fs: float) -> SupervisorSpec:
+    """``[supervisor]``: each time at least one sample and at most a second."""
+    d = SupervisorSpec()
+    spec = SupervisorSpec(
+        enabled=t.take_bool("enabled", d.enabled),
+        enter_s=t.take_float("enter_s", d.enter_s, positive=True, lo=1.0 / fs, hi=1.0),
+        exit_s=t.take_float("exit_s", d.exit_s, positive=True, lo=1.0 / fs, hi=1.0),
+        exit_fraction=t.take_float("exit_fraction", d.exit_fraction, positive=True, hi=1.0),
+        learn_error_fraction=t.take_float("learn_error_fraction", d.learn_error_fraction, positive=True, hi=1.0),
+        learn_holdoff_s=t.take_float("learn_holdoff_s", d.learn_holdoff_s, nonneg=True, hi=10.0))
+    t.done()
+    return spec
 
 
 def _cases(t: Table, plants: PerActuator[PlantSpec]) -> tuple[RobustnessCase, ...]:

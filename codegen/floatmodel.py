@@ -6,6 +6,9 @@ and memory clamps and output saturation, and quantises the actuator commands to 
 with the configured rounding mode, so its outputs compare code for code with
 the fixed-point ISR.  Low-rate ops run over the calls at which they compute
 and are held in between, as in the ISR (:class:`codegen.fixedpoint.network.Network`).
+With a supervisor (:mod:`codegen.supervisor`) its recovery calls release the
+outputs and zero the feedback state as the ISR's do, and the memories learn
+only after the same healthy calls.
 """
 from __future__ import annotations
 
@@ -14,6 +17,7 @@ from scipy.signal import lfilter
 
 from .fixedpoint.network import Network, OpKind
 from .spec import Rounding
+from .supervisor import reset_signals, trace
 
 __all__ = ["run_float"]
 
@@ -53,6 +57,19 @@ def _memory(op, u: np.ndarray) -> np.ndarray:
     return out
 
 
+def _restarting(den: np.ndarray, u: np.ndarray, restart: np.ndarray) -> np.ndarray:
+    """``lfilter([1], den, u)`` with the history zeroed after every call where ``restart`` holds."""
+    y = np.empty_like(u)
+    ends = np.flatnonzero(restart)
+    start = 0
+    for end in ends.tolist() + [len(u) - 1]:
+        if end < start:
+            continue
+        y[start:end + 1] = lfilter([1.0], den, u[start:end + 1])
+        start = end + 1
+    return y
+
+
 def _held(y: np.ndarray, phase: int, rate: int, n: int) -> np.ndarray:
     """A low-rate op's computations ``y`` (at calls phase, phase + rate, ...) as its value after each of
     ``n`` calls: held between computations, 0 before the first."""
@@ -88,6 +105,11 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
     codes = np.zeros((n, 2), dtype=np.int16)
     exact = np.zeros((n, 2))
     half = 1 << (net.adc_bits - 1)
+    gates = [op.gate for op in net.ops if op.kind is OpKind.MEMORY]
+    sup = trace(net.supervision, inputs[:, 0] if n else np.zeros(0), max(gates + [0]))
+    rec = sup.recovering
+    resets = reset_signals(net.ops) if rec.any() else frozenset()
+    last = sup.last_reset()
     for op in net.ops:
         if op.kind is OpKind.INPUT:
             col = 0 if op.source == "error" else 1
@@ -102,6 +124,8 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
             if block_inputs is not None and op.block and net.op(tap.signal).block != op.block:
                 source = block_inputs
             x = _shifted(source[tap.signal], tap.delay)[calls]
+            if tap.delay and tap.signal in resets:     # a history recovery zeroed
+                x = np.where(last[calls] >= calls - tap.delay, 0.0, x)
             if op.kind is OpKind.INTERP:
                 x = x * np.array([row[i] for row in op.phase_coefs])[calls % net.rate]
                 c = 1.0
@@ -110,23 +134,31 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
             lim = float(op.clamp)
             out = np.empty(n)
             acc = 0.0
+            zero = rec.tolist() if op.name in resets else [False] * n
             for i, du in enumerate(u.tolist()):
                 acc = min(max(acc + du, -lim), lim)
                 out[i] = acc
+                if zero[i]:
+                    acc = 0.0
             values[op.name] = out
         elif op.kind is OpKind.MEMORY:
-            u[calls < op.gate] = 0.0    # learns nothing before its gate
+            u[sup.learn_n[calls] < op.gate] = 0.0    # learns nothing before its gate, nor a fault
             values[op.name] = _held(_memory(op, u), op.phase, op.rate, n)
         elif op.kind in (OpKind.SECTION, OpKind.INTERP):
             den = op.denominator()
             if op.rate > 1:      # the recursion counts computations
                 den = den[::op.rate]
-            y = lfilter([1.0], den, u) if len(den) > 1 else u
+            if len(den) == 1:
+                y = u
+            elif op.name in resets and op.rate == 1:
+                y = _restarting(den, u, rec)
+            else:
+                y = lfilter([1.0], den, u)
             values[op.name] = _held(y, op.phase, op.rate, n) if op.rate > 1 else y
         else:
             scale = float(1 << (net.dac_bits[op.source] - 1))
             col = 0 if op.source == "vcm" else 1
-            exact[:, col] = u * scale
-            codes[:, col] = np.clip(_round(u * scale, rounding), -scale, scale - 1).astype(np.int16)
+            exact[:, col] = np.where(rec, 0.0, u * scale)
+            codes[:, col] = np.where(rec, 0, np.clip(_round(u * scale, rounding), -scale, scale - 1)).astype(np.int16)
             values[op.name] = u
     return codes, exact

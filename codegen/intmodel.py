@@ -26,6 +26,7 @@ import numpy as np
 from .fixedpoint.arith import round_shift, saturate
 from .lower import MAX_SHIFT, IsrOp, IsrProgram
 from .spec import Rounding
+from .supervisor import SupervisorTrace, trace
 
 __all__ = ["ProofViolation", "IntegerRun", "run", "state_trace"]
 
@@ -38,6 +39,30 @@ class ProofViolation(ArithmeticError):
 class IntegerRun:
     outputs: np.ndarray               #: int16 [n, 2]: vcm, pzt
     signals: dict[str, np.ndarray]    #: every op's value per sample, int64 (outputs before saturation)
+    supervisor: SupervisorTrace       #: the supervisor's sequence (no recovery without a supervisor)
+
+
+class _Resets:
+    """Where recovery zeroed the feedback state (codegen.supervisor): a history of a signal in
+    ``signals`` read ``d`` calls back at call ``n`` reads 0 if a recovery call fell in ``[n - d, n - 1]``;
+    the recursion of such an op, and an integrator's state, restart from 0 after a recovery call."""
+
+    def __init__(self, sup: SupervisorTrace, signals: frozenset[str]):
+        self.recovering = sup.recovering
+        self.last = sup.last_reset()
+        self.signals = signals
+
+    def mask(self, signal: str, delay: int, calls: np.ndarray) -> np.ndarray | None:
+        """bool over ``calls``: the tap reads a zeroed history (None: never)."""
+        if not delay or signal not in self.signals or not self.recovering.any():
+            return None
+        return self.last[calls] >= calls - delay
+
+    def restarts(self, op: IsrOp) -> np.ndarray | None:
+        """bool per call: the op's own state is zeroed after it (None: never)."""
+        if op.name not in self.signals or op.rate != 1 or not self.recovering.any():
+            return None
+        return self.recovering
 
 
 _I64 = (1 << 63) - 1
@@ -69,7 +94,7 @@ def _held(y: np.ndarray, op: IsrOp, n: int) -> np.ndarray:
     return out
 
 
-def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.ndarray]:
+def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets) -> list[np.ndarray]:
     """Each feed-forward term of ``op`` over the calls at which it computes, exact, in C order.
 
     Every signal is read as its value after each call (a low-rate one held), ``delay``
@@ -84,6 +109,9 @@ def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[np.nd
         if t.signal == op.name:
             continue
         x = _delayed(signals[t.signal], t.delay)[calls]
+        zeroed = resets.mask(t.signal, t.delay, calls)
+        if zeroed is not None:
+            x = np.where(zeroed, 0, x)
         peak = int(np.max(np.abs(x))) if len(x) else 0
         if t.wide:
             scale, rounded = 1 << t.shift, False
@@ -180,11 +208,11 @@ def _rounded(values, shift: int, mode) -> np.ndarray:
     return np.array([round_shift(int(a), shift, mode) for a in acc.tolist()], dtype=np.int64)
 
 
-def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode) -> np.ndarray:
+def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode, resets: _Resets) -> np.ndarray:
     """A section's (or interpolation's) values at the calls it computes (its recursion counts those)."""
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
-    terms = _terms(op, signals, n, mode)
+    terms = _terms(op, signals, n, mode, resets)
     n = len(_calls(op, n))
     ff = _partial_sums(op, terms, n, limit)
     own = [(t.delay // op.rate, t.coef << t.shift) for t in op.terms if t.signal == op.name]
@@ -193,8 +221,10 @@ def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode) -> np.ndar
         return _rounded(ff, shift, mode)
     ff = ff.tolist()
     depth = max(d for d, _ in own)
+    restarts = resets.restarts(op)
+    restart = set(np.flatnonzero(restarts).tolist()) if restarts is not None else set()
     if mode is not Rounding.HALF_EVEN and [d for d, _ in own] in ([1], [1, 2]):
-        return np.array(_first_or_second_order(op, ff, own, limit, shift, mode), dtype=np.int64)
+        return np.array(_first_or_second_order(op, ff, own, limit, shift, mode, restart), dtype=np.int64)
     hist = [0] * depth            # hist[d-1] = y[n-d]
     out = [0] * n
     for i in range(n):
@@ -207,12 +237,16 @@ def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode) -> np.ndar
         out[i] = y
         hist.insert(0, y)
         hist.pop()
+        if i in restart:
+            hist = [0] * depth
     return np.array(out, dtype=np.int64)
 
 
-def _first_or_second_order(op: IsrOp, ff: list[int], own, limit: int, shift: int, mode) -> list[int]:
+def _first_or_second_order(op: IsrOp, ff: list[int], own, limit: int, shift: int, mode,
+                           restart: set[int]) -> list[int]:
     """The recursion of a DF-I section of order 1 or 2, unrolled (the same sums, in the same order,
-    with every partial sum checked): half up or floor, ``(acc + half) >> shift``."""
+    with every partial sum checked): half up or floor, ``(acc + half) >> shift``; its history
+    zeroed after the calls in ``restart``."""
     half = (1 << (shift - 1)) if shift > 0 and mode is Rounding.HALF_UP else 0
     c1 = own[0][1]
     c2 = own[1][1] if len(own) > 1 else 0
@@ -230,11 +264,15 @@ def _first_or_second_order(op: IsrOp, ff: list[int], own, limit: int, shift: int
         y2 = y1
         y1 = (acc + half) >> shift
         append(y1)
+        if restart and i in restart:
+            y1 = y2 = 0
     return out
 
 
-def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
-    terms = [t.tolist() for t in _terms(op, signals, n, mode)]
+def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets) -> list[int]:
+    terms = [t.tolist() for t in _terms(op, signals, n, mode, resets)]
+    restarts = resets.restarts(op)
+    restart = restarts.tolist() if restarts is not None else None
     lo, hi, limit = op.lo, op.hi, op.acc_bound
     value = 0
     out = [0] * n
@@ -246,10 +284,13 @@ def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[
                 raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
         value = saturate(acc, lo, hi)
         out[i] = value
+        if restart is not None and restart[i]:
+            value = 0
     return np.array(out, dtype=np.int64)
 
 
-def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]:
+def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets,
+            learn_n: np.ndarray) -> list[int]:
     """A one-revolution memory: its recursion reaches back at least ``min delay`` samples,
     so it runs in blocks of that many samples, each block a vector operation.
 
@@ -260,8 +301,8 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode) -> list[int]
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
     calls = _calls(op, n)
-    ff = _partial_sums(op, _terms(op, signals, n, mode), len(calls), limit)
-    ff[calls < op.gate] = 0    # before its gate the memory's inputs read as 0 (the C: learn_n < gate)
+    ff = _partial_sums(op, _terms(op, signals, n, mode, resets), len(calls), limit)
+    ff[learn_n[calls] < op.gate] = 0    # the memory's inputs read as 0 until learn_n reaches its gate
     own = [(t.delay // op.rate, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     n = len(calls)
     step = min(d for d, _ in own)
@@ -302,6 +343,8 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
     n = inputs.shape[0]
     mode = program.rounding
     columns = {"error": inputs[:, 0].astype(np.int64), "reference": inputs[:, 1].astype(np.int64)}
+    sup = trace(program.supervision, columns["error"], program.learn_after)
+    resets = _Resets(sup, frozenset(program.reset_signals))
     signals: dict[str, np.ndarray] = {}
     outputs = np.zeros((n, 2), dtype=np.int16)
     for op in program.ops:
@@ -310,21 +353,21 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
         if op.kind == "input":
             signals[op.name] = np.clip(columns[op.field], op.lo, op.hi)
         elif op.kind in ("section", "interp"):
-            values = _section(op, signals, n, mode)
+            values = _section(op, signals, n, mode, resets)
             _check(op, values, op.bound)
             signals[op.name] = _held(values, op, n)
         elif op.kind == "integrator":
-            signals[op.name] = _integrator(op, signals, n, mode)
+            signals[op.name] = _integrator(op, signals, n, mode, resets)
         elif op.kind == "memory":
-            signals[op.name] = _held(_memory(op, signals, n, mode), op, n)
+            signals[op.name] = _held(_memory(op, signals, n, mode, resets, sup.learn_n), op, n)
         else:
-            acc = _partial_sums(op, _terms(op, signals, n, mode), n, op.acc_bound - _offset(op, mode))
+            acc = _partial_sums(op, _terms(op, signals, n, mode, resets), n, op.acc_bound - _offset(op, mode))
             values = _rounded(acc, op.shift, mode)
             _check(op, values, op.bound)
             signals[op.name] = values
             col = 0 if op.field == "vcm" else 1
-            outputs[:, col] = np.clip(values, op.lo, op.hi) if op.saturate else values
-    return IntegerRun(outputs=outputs, signals=signals)
+            outputs[:, col] = np.where(sup.recovering, 0, np.clip(values, op.lo, op.hi) if op.saturate else values)
+    return IntegerRun(outputs=outputs, signals=signals, supervisor=sup)
 
 
 def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
@@ -346,9 +389,18 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     ks = np.arange(start, stop)
     out = {}
     ops = {op.name: op for op in program.ops}
+    sup = result.supervisor
+    rec = sup.recovering
+    # the latest recovery call at or before each call (-1: none): a history entry from call idx
+    # stored after call k reads 0 if one fell in [idx, k]
+    upto = np.maximum.accumulate(np.where(rec, np.arange(n), -1)) if n else np.zeros(0, dtype=np.int64)
+    per_call = {"sv_clip_n": sup.clip_n, "sv_ok_n": sup.ok_n, "sv_mode": rec.astype(np.int64)}
     for m in program.state_members:
         if m.role == "counter":
-            out[m.member] = np.minimum(ks + 1, program.learn_after)[:, None]
+            out[m.member] = sup.learn_n[ks + 1][:, None]
+            continue
+        if m.role == "supervisor":
+            out[m.member] = per_call[m.member][ks][:, None]
             continue
         if m.role == "phase":
             out[m.member] = ((ks + 1) % program.rate)[:, None]
@@ -374,5 +426,8 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
             idx = count[:, None] - np.arange(depth)[None, :]
         else:
             idx = ks[:, None] - np.arange(depth)[None, :]
-        out[m.member] = np.where(idx >= 0, values[np.clip(idx, 0, None)] if len(values) else 0, 0)
+        kept = np.where(idx >= 0, values[np.clip(idx, 0, None)] if len(values) else 0, 0)
+        if m.signal in program.reset_signals and op.rate == 1 and len(ks):
+            kept = np.where(upto[ks][:, None] >= idx, 0, kept)
+        out[m.member] = kept
     return out

@@ -22,12 +22,13 @@ register, shifted after every op has run, or (deeper than
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from . import __version__
 from .fixedpoint.network import OpKind
 from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
+from .supervisor import Supervision, reset_signals
 
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
@@ -89,6 +90,8 @@ class IsrOp:
     phase_coefs: tuple[tuple[int, ...], ...] = ()   #: interp: the coefficients of each phase (term order)
     coef_rows_c: tuple[str, ...] = ()               #: interp: each phase's row of its table, as C
     history_update: tuple[str, ...] = ()            #: low-rate ops: C statements storing the new value
+    follow_c: tuple[str, ...] = ()                  #: C statements right after the op (the supervisor's, after the error)
+    release_c: str = ""                             #: output: the code in recovery, as ``s->sv_mode != 0 ? 0 : ``
 
 
 @dataclass(frozen=True)
@@ -181,6 +184,9 @@ class IsrProgram:
     runtime_version_str: str       #: e.g. '1.0.0'
     learn_after: int = 0           #: samples after reset before the memories learn (0: from the start)
     counter_updates: tuple[str, ...] = ()   #: C statements advancing the learning counter
+    supervision: Supervision | None = None  #: the supervisor's integers (None: no supervisor)
+    reset_signals: tuple[str, ...] = ()     #: the signals whose histories (and integrators) recovery zeroes
+    reset_c: tuple[str, ...] = ()           #: C statements zeroing them, run after a recovery call
     rate: int = 1                  #: the low-rate ops' rate divisor (1: none)
     segments: tuple = ()           #: the ops in order, as ("ops", ops) and ("phases", ((phase, ops), ...)) runs
 
@@ -217,7 +223,8 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
 
 
 def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
-                  learn_after: int = 0, rate: int = 1) -> tuple[tuple[StateMember, ...], int]:
+                  learn_after: int = 0, rate: int = 1,
+                  sup: Supervision | None = None) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
@@ -235,8 +242,16 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
             rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]", "history"))
     rows += [(op.name, "int64_t", 0, op.name, "integrator state", "integrator") for op in integrators]
     if learn_after:
-        rows.append(("learn_n", "int32_t", 0, "", f"samples since reset, up to {learn_after}: the memories "
+        since = (f"healthy samples in a row (error within the learning bound; from -{sup.holdoff} after a "
+                 "recovery)") if sup else "samples since reset"
+        rows.append(("learn_n", "int32_t", 0, "", f"{since}, up to {learn_after}: the memories "
                      "learn from then on", "counter"))
+    if sup:
+        rows += [("sv_clip_n", "int32_t", 0, "", f"error calls at an ADC rail in a row, up to {sup.enter}", "supervisor"),
+                 ("sv_ok_n", "int32_t", 0, "", f"error calls within +-{sup.exit_code} in a row, up to {sup.leave}",
+                  "supervisor"),
+                 ("sv_mode", "int32_t", 0, "", "0: servo, 1: recovery (DAC codes 0, feedback state zeroed)",
+                  "supervisor")]
     if rate > 1:
         rows.append(("phase", "int32_t", 0, "", f"n mod {rate}: which low-rate ops this call computes", "phase"))
     if not rows:
@@ -376,8 +391,22 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          history_update=stores.get(op.name, ())))
 
     integrators = tuple(o for o in ops if o.kind == "integrator")
-    members, state_bytes = _state_layout(histories, integrators, learn_after, rate)
-    counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",) if learn_after else ()
+    sup = fixed.network.supervision
+    members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup)
+    counter_updates = ()
+    reset: tuple[str, ...] = ()
+    reset_c: tuple[str, ...] = ()
+    if sup:
+        error = next(o for o in ops if o.kind == "input" and o.field == "error")
+        reset = tuple(sorted(reset_signals(fixed.ops)))
+        reset_c = _reset_statements(reset, histories, integrators)
+        ops = [_supervised(o, sup) if o is error else _released(o) if o.kind == "output" else o for o in ops]
+        if learn_after:
+            counter_updates = (f"s->learn_n = (s->sv_mode != 0) ? {_c32(-sup.holdoff)} : sg_count_to(s->learn_n, "
+                               f"({error.var} >= {_c32(-sup.learn_code)} && {error.var} <= {_c32(sup.learn_code)}) "
+                               f"? INT32_C({learn_after}) : INT32_C(0));",)
+    elif learn_after:
+        counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",)
     if rate > 1:
         counter_updates += (f"s->phase = sg_ring_next(s->phase, INT32_C({rate}));",)
     ring_bytes = sum(m.bytes for m in members if m.role in ("ring", "position"))
@@ -415,7 +444,41 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                                      + RUNTIME_VERSION[2]),
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
                       learn_after=learn_after, counter_updates=counter_updates, rate=rate,
-                      segments=_segments(ops))
+                      segments=_segments(ops), supervision=sup, reset_signals=reset, reset_c=reset_c)
+
+
+def _supervised(error: IsrOp, sup: Supervision) -> IsrOp:
+    """The error input followed by the supervisor's update (codegen.supervisor: the same rules)."""
+    e = error.var
+    lines = (
+        "/* supervisor: recovery after the error sat at an ADC rail for "
+        f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
+        f"s->sv_clip_n = ({e} == {_c32(sup.lo)} || {e} == {_c32(sup.hi)}) ? "
+        f"sg_count_to(s->sv_clip_n, INT32_C({sup.enter})) : INT32_C(0);",
+        f"s->sv_ok_n = ({e} >= {_c32(-sup.exit_code)} && {e} <= {_c32(sup.exit_code)}) ? "
+        f"sg_count_to(s->sv_ok_n, INT32_C({sup.leave})) : INT32_C(0);",
+        f"s->sv_mode = (s->sv_mode != 0) ? (int32_t)(s->sv_ok_n < INT32_C({sup.leave})) : "
+        f"(int32_t)(s->sv_clip_n >= INT32_C({sup.enter}));",
+    )
+    return replace(error, follow_c=lines)
+
+
+def _released(out: IsrOp) -> IsrOp:
+    """An output that is 0 in recovery (the actuator released)."""
+    return replace(out, release_c="s->sv_mode != 0 ? INT64_C(0) : ")
+
+
+def _reset_statements(reset: tuple[str, ...], histories: list[History],
+                      integrators: tuple[IsrOp, ...]) -> tuple[str, ...]:
+    """Zero every history of ``reset`` (a ring's both halves) and every integrator."""
+    lines = []
+    for h in histories:
+        if h.signal not in reset:
+            continue
+        zero = "INT64_C(0)" if h.ctype == "int64_t" else "INT32_C(0)"
+        lines += [f"s->{h.member}[{i}] = {zero};" for i in range(2 * h.depth if h.ring else h.depth)]
+    lines += [f"s->{o.name} = INT64_C(0);" for o in integrators if o.name in reset]
+    return tuple(lines)
 
 
 def _segments(ops: list[IsrOp]) -> tuple:

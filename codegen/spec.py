@@ -433,6 +433,30 @@ class TargetSpec:
     cpu_budget: float      # the most of one sample period the worst-case servo_step may take
 
 
+@dataclass(frozen=True)
+class SupervisorSpec:
+    """The ISR's focus-loss supervisor (``[supervisor]``; README "The supervisor").
+
+    The ADC error code at a rail for ``enter_s`` (the loop is blind: the
+    error beyond the range reads as the rail) puts the ISR in *recovery*: both
+    DAC codes 0 (the actuators released to their rest) and the feedback state
+    zeroed; it returns to servo once ``|error|`` has stayed within
+    ``exit_fraction`` of the ADC full scale for ``exit_s``, from zero state
+    (bumpless: the release and the first servo output are both near 0).  The
+    memories learn only after their gate's count of healthy samples in a
+    row (``|error|`` within ``learn_error_fraction``), and not before
+    ``learn_holdoff_s`` after a recovery (the capture transient is not a
+    disturbance to learn).
+    """
+
+    enabled: bool = True
+    enter_s: float = 1e-3
+    exit_s: float = 1e-3
+    exit_fraction: float = 0.25
+    learn_error_fraction: float = 0.25
+    learn_holdoff_s: float = 0.1
+
+
 # --------------------------------------------------------------------------- verification
 @dataclass(frozen=True)
 class SignalSpec:
@@ -502,6 +526,7 @@ class DriveSpec:
     scenarios: tuple[ScenarioSpec, ...]
     target: TargetSpec = TargetSpec(mcu_clock_mhz=168.0, cpu_budget=0.25)
     cases: tuple[RobustnessCase, ...] = ()
+    supervisor: SupervisorSpec = SupervisorSpec()
 
     @property
     def sample_time_s(self) -> float:

@@ -103,6 +103,21 @@ def built(each_built):
     return each_built
 
 
+def unsupervised(built):
+    """The same ISR without its supervisor: a worst-case sequence holds the error at the ADC
+    rails, which would put the supervisor in recovery and keep the bound from being reached
+    (recovery only zeroes states, so the proof covers it; codegen.supervisor)."""
+    from codegen.lower import lower
+    from codegen.render import render
+    from codegen.spec import SupervisorSpec
+    drive = dataclasses.replace(built.drive, supervisor=SupervisorSpec(enabled=False))
+    network = dataclasses.replace(built.network, supervision=None)
+    fixed = dataclasses.replace(built.fixed, network=network)
+    program = lower(fixed, drive)
+    return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
+                               files=render(program))
+
+
 #: Longest worst-case sequence run per node (the ZPETC's slowest pole would need 74,000).
 WORST_LENGTH = 6000
 
@@ -157,7 +172,11 @@ def test_worst_case_inputs_reach_but_never_exceed_the_proved_bounds(built, tmp_p
     integer model (which checks every value against its bound) and through the
     compiled ISR under UBSan+ASan, bit for bit.  A node fed by the ISR inputs
     alone reaches 90% of what its bound allots them (over WORST_LENGTH samples:
-    the rest of a slow section's l1 norm lies beyond)."""
+    the rest of a slow section's l1 norm lies beyond).  Without the supervisor (see
+    ``unsupervised``); with it, the same sequences stay bit-exact and within the bounds."""
+    supervised = build_replay(built.files, built.drive.prefix, tmp_path / "supervised")
+    supervised_program = built.program
+    built = unsupervised(built)
     exe = build_replay(built.files, built.drive.prefix, tmp_path / "ubsan")
     responses = _input_responses(built)
     coefs = {op.name: op.coefs for op in built.network.ops}
@@ -168,6 +187,8 @@ def test_worst_case_inputs_reach_but_never_exceed_the_proved_bounds(built, tmp_p
         model = intmodel.run(built.program, inputs)
         c_out = run_replay(exe, inputs, tmp_path)
         assert np.array_equal(model.outputs, c_out), op.name
+        assert np.array_equal(intmodel.run(supervised_program, inputs).outputs,
+                              run_replay(supervised, inputs, tmp_path)), op.name
         reached = abs(model.signals[op.name][-1])
         if op.kind is OpKind.SECTION and not _reaches_a_clamped_state(built, op.name):
             seen = sum(float(np.sum(np.abs(r[op.name]))) for r in responses.values())
@@ -191,6 +212,7 @@ def test_extreme_sequences_under_sanitizers(built, tmp_path):
 
 def test_the_model_detects_a_violated_bound(built):
     """The overflow check can fail: shrink one proved bound and the model objects."""
+    built = unsupervised(built)
     op = next(o for o in built.program.ops if o.kind == "section")
     tampered = dataclasses.replace(built.program, ops=tuple(
         dataclasses.replace(o, bound=o.bound // 1000) if o is op else o for o in built.program.ops))
@@ -312,6 +334,7 @@ def test_unsaturated_outputs_must_be_proved_in_range(built):
 
 
 def test_the_model_detects_a_violated_accumulator_bound(built):
+    built = unsupervised(built)
     op = next(o for o in built.program.ops if o.kind == "output")
     tampered = dataclasses.replace(built.program, ops=tuple(
         dataclasses.replace(o, acc_bound=o.acc_bound // 1000) if o is op else o for o in built.program.ops))

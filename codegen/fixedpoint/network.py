@@ -54,6 +54,7 @@ from ..design.model import Controller
 from ..lti import PoleResidue, Zpk, section_groups
 from ..numerics import decide
 from ..spec import ACTUATORS, DriveSpec
+from ..supervisor import Supervision, supervision
 
 __all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
 
@@ -143,6 +144,9 @@ class Network:
     adc_bits: int
     dac_bits: dict[str, int]
     rate: int = 1
+    #: the ISR's supervisor (codegen.supervisor: recovery releases the outputs and zeroes the feedback
+    #: state, the memories learn only when healthy); None: no supervisor
+    supervision: Supervision | None = None
 
     def __post_init__(self) -> None:
         seen: dict[str, Op] = {}
@@ -498,4 +502,4 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                       label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
     from .schedule import schedule_low_rate   # it builds on this module's Op: imported when used
     return Network(ops=tuple(schedule_low_rate(ops, rate)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
-                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate)
+                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate, supervision=supervision(drive))

@@ -13,6 +13,7 @@ import numpy as np
 
 from ..harness.loop import LoopRecord, ScenarioSignals
 from ..spec import Channel, DriveSpec, ScenarioSpec, Shape
+from ..supervisor import supervision, trace
 
 __all__ = ["MetricInput", "METRICS", "METRIC_NAMES", "compute"]
 
@@ -110,10 +111,15 @@ def rms_error(m: MetricInput) -> dict:
     return {"steady_error_rms_m": float(np.sqrt(np.mean(half ** 2)))}
 
 
+#: ``recovery_time_s``: the error back within this fraction of the ADC full scale, and staying there.
+RECOVERY_BAND = 0.01
+
+
 def saturation(m: MetricInput) -> dict:
     """Clipping: fraction of samples at each rail, wraps (an output not on the
     rail while the float command is beyond it), and the time after the last
-    disturbance ends until |error| stays within 5% of the ADC full scale."""
+    disturbance ends until |error| stays within 1% of the ADC full scale (issue 14), and the
+    fraction of calls the supervisor spent in recovery (codegen.supervisor)."""
     out = {}
     wraps = 0
     for col, actuator in enumerate(("vcm", "pzt")):
@@ -128,8 +134,11 @@ def saturation(m: MetricInput) -> dict:
     if ends:
         fs = m.drive.sample_rate_hz
         end = int(np.ceil(max(ends) * fs))
-        band = 0.05 * m.drive.adc.full_scale_m
+        band = RECOVERY_BAND * m.drive.adc.full_scale_m
         out["recovery_time_s"] = _time(_settle_index(m.record.error_m, band, end), end, fs)
+    sup = supervision(m.drive)
+    if sup is not None:
+        out["recovery_mode_fraction"] = round(float(np.mean(trace(sup, m.record.isr_in[:, 0], 0).recovering)), 6)
     return out
 
 
