@@ -190,7 +190,7 @@ def _verify(b: Build, cache: str | None, dump: Path | None):
 
 def _summary_verify(report) -> str:
     lines = [f"  verify: {report.total_samples} samples in {len(report.scenarios)} scenarios, "
-             f"{report.total_mismatches} mismatches (C vs integer model: outputs and state), "
+             f"{report.total_mismatches} mismatches (C vs integer model: outputs, status and state), "
              f"max |fixed - float| {report.max_lsb} DAC LSB: {'PASS' if report.passed else 'FAIL'}"]
     for s in report.scenarios:
         # Per-revolution lists are in the JSON only; the line shows the figures.

@@ -115,7 +115,13 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
         exit_s=t.take_float("exit_s", d.exit_s, positive=True, lo=1.0 / fs, hi=1.0),
         exit_fraction=t.take_float("exit_fraction", d.exit_fraction, positive=True, hi=1.0),
         learn_error_fraction=t.take_float("learn_error_fraction", d.learn_error_fraction, positive=True, hi=1.0),
-        learn_holdoff_s=t.take_float("learn_holdoff_s", d.learn_holdoff_s, nonneg=True, hi=10.0))
+        learn_holdoff_s=t.take_float("learn_holdoff_s", d.learn_holdoff_s, nonneg=True, hi=10.0),
+        learn_window_ratio=t.take_int("learn_window_ratio", d.learn_window_ratio, lo=1, hi=1000),
+        learn_window_revolutions=t.take_int("learn_window_revolutions", d.learn_window_revolutions, lo=1, hi=16),
+        learn_floor_fraction=t.take_float("learn_floor_fraction", d.learn_floor_fraction, positive=True, hi=1.0))
+    if spec.learn_floor_fraction > spec.learn_error_fraction:
+        raise ConfigError("supervisor.learn_floor_fraction", spec.learn_floor_fraction,
+                          f"must not exceed learn_error_fraction = {spec.learn_error_fraction:g}")
     t.done()
     return spec
 
@@ -688,7 +694,9 @@ def _signal(t: Table, full_scale: dict[Channel, float], spindle_hz: float, durat
     if until is not None and until <= kw["at_s"]:
         raise ConfigError(t.field("until_s"), until, f"must be after at_s = {kw['at_s']:g}")
     kw["until_s"] = until
-    if shape is Shape.STEP:
+    if shape is Shape.HALF_SINE and until is None:
+        raise ConfigError(t.field("until_s"), NO_VALUE, "a half_sine pulse needs its end (until_s > at_s)")
+    if shape in (Shape.STEP, Shape.HALF_SINE):
         pass
     elif shape is Shape.HARMONICS:
         base = t.take_raw("base_hz", "spindle")

@@ -38,10 +38,12 @@ def _shifted(x: np.ndarray, delay: int) -> np.ndarray:
     return out
 
 
-def _memory(op, u: np.ndarray) -> np.ndarray:
+def _memory(op, u: np.ndarray, holding: np.ndarray) -> np.ndarray:
     """``M[n] = clamp(u[n] + sum q M[n - d])``, in blocks of the shortest recursion delay (a low-rate
-    memory: ``u`` and the delays are in its computations)."""
+    memory: ``u`` and the delays are in its computations); where ``holding`` (not learning), its
+    value of a revolution back (the centre of its Q taps), exactly."""
     own = [(t.delay // op.rate, c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name]
+    back = (min(d for d, _ in own) + max(d for d, _ in own)) // 2
     step = min(d for d, _ in own)
     lim = float(op.clamp)
     out = np.zeros(len(u))
@@ -54,6 +56,9 @@ def _memory(op, u: np.ndarray) -> np.ndarray:
                 first = max(lo, 0)
                 acc[first - lo:] += c * out[first:stop - d]
         out[start:stop] = np.clip(acc, -lim, lim)
+        held = np.flatnonzero(holding[start:stop]) + start
+        if len(held):
+            out[held] = np.where(held >= back, out[np.maximum(held - back, 0)], 0.0)
     return out
 
 
@@ -106,7 +111,8 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
     exact = np.zeros((n, 2))
     half = 1 << (net.adc_bits - 1)
     gates = [op.gate for op in net.ops if op.kind is OpKind.MEMORY]
-    sup = trace(net.supervision, inputs[:, 0] if n else np.zeros(0), max(gates + [0]))
+    learn_after = max(gates + [0])
+    sup = trace(net.supervision, inputs[:, 0] if n else np.zeros(0), learn_after)
     rec = sup.recovering
     resets = reset_signals(net.ops) if rec.any() else frozenset()
     last = sup.last_reset()
@@ -142,8 +148,8 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
                     acc = 0.0
             values[op.name] = out
         elif op.kind is OpKind.MEMORY:
-            u[sup.learn_n[calls] < op.gate] = 0.0    # learns nothing before its gate, nor a fault
-            values[op.name] = _held(_memory(op, u), op.phase, op.rate, n)
+            holding = sup.learn_n[calls] < op.gate if op.gate else np.zeros(len(calls), dtype=bool)
+            values[op.name] = _held(_memory(op, u, holding), op.phase, op.rate, n)
         elif op.kind in (OpKind.SECTION, OpKind.INTERP):
             den = op.denominator()
             if op.rate > 1:      # the recursion counts computations
@@ -154,6 +160,9 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
                 y = _restarting(den, u, rec)
             else:
                 y = lfilter([1.0], den, u)
+            if op.rate > 1 and learn_after and net.supervision is not None and \
+                    any(net.op(t.signal).rate == 1 for t in op.taps):     # codegen.lower: quiet_c
+                y = np.where(sup.learn_n[calls] < 0, 0.0, y)
             values[op.name] = _held(y, op.phase, op.rate, n) if op.rate > 1 else y
         else:
             scale = float(1 << (net.dac_bits[op.source] - 1))

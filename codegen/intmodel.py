@@ -40,6 +40,7 @@ class IntegerRun:
     outputs: np.ndarray               #: int16 [n, 2]: vcm, pzt
     signals: dict[str, np.ndarray]    #: every op's value per sample, int64 (outputs before saturation)
     supervisor: SupervisorTrace       #: the supervisor's sequence (no recovery without a supervisor)
+    status: np.ndarray                #: uint16 [n]: out.status of every call
 
 
 class _Resets:
@@ -302,7 +303,10 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Res
     limit = op.acc_bound - _offset(op, mode)
     calls = _calls(op, n)
     ff = _partial_sums(op, _terms(op, signals, n, mode, resets), len(calls), limit)
-    ff[learn_n[calls] < op.gate] = 0    # the memory's inputs read as 0 until learn_n reaches its gate
+    # not learning (learn_n below the gate: start-up, or frozen by the supervisor): its value of a
+    # revolution back, exactly
+    holding = learn_n[calls] < op.gate if op.gate else np.zeros(len(calls), dtype=bool)
+    back = op.hold_delay // op.rate
     own = [(t.delay // op.rate, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     n = len(calls)
     step = min(d for d, _ in own)
@@ -332,6 +336,9 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Res
             out[start:stop] = np.clip(y, op.lo, op.hi)
         else:
             out[start:stop] = [saturate(round_shift(int(v), op.shift, mode), op.lo, op.hi) for v in acc]
+        held = np.flatnonzero(holding[start:stop]) + start
+        if len(held):       # back >= step: a value of an earlier block
+            out[held] = np.where(held >= back, out[np.maximum(held - back, 0)], 0)
     return out.astype(np.int64)
 
 
@@ -354,6 +361,8 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
             signals[op.name] = np.clip(columns[op.field], op.lo, op.hi)
         elif op.kind in ("section", "interp"):
             values = _section(op, signals, n, mode, resets)
+            if op.quiet_c:     # an entry of the learning chain, 0 while the supervisor holds the learning off
+                values = np.where(sup.learn_n[_calls(op, n)] < 0, 0, values)
             _check(op, values, op.bound)
             signals[op.name] = _held(values, op, n)
         elif op.kind == "integrator":
@@ -367,7 +376,33 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
             signals[op.name] = values
             col = 0 if op.field == "vcm" else 1
             outputs[:, col] = np.where(sup.recovering, 0, np.clip(values, op.lo, op.hi) if op.saturate else values)
-    return IntegerRun(outputs=outputs, signals=signals, supervisor=sup)
+    return IntegerRun(outputs=outputs, signals=signals, supervisor=sup,
+                      status=_status(program, columns, signals, sup))
+
+
+def _status(program: IsrProgram, raw: dict[str, np.ndarray], signals: dict[str, np.ndarray],
+            sup: SupervisorTrace) -> np.ndarray:
+    """``out.status`` per call (codegen.lower.STATUS_BITS: the bits the program defines)."""
+    bit = {name: b for name, b, _, _ in program.status_bits}
+    n = len(sup.recovering)
+    status = np.zeros(n, dtype=np.int64)
+    for op in program.ops:
+        if op.kind == "output" and op.saturate:
+            v = signals[op.name]
+            status |= np.where(~sup.recovering & ((v < op.lo) | (v > op.hi)), bit[op.field.upper() + "_SATURATED"], 0)
+    inputs = [op for op in program.ops if op.kind == "input"]
+    error = next(op for op in inputs if op.field == "error")
+    e = signals[error.name]
+    status |= np.where((e == error.lo) | (e == error.hi), bit["ADC_CLIPPED"], 0)
+    beyond = np.zeros(n, dtype=bool)
+    for op in inputs:
+        beyond |= (raw[op.field] < op.lo) | (raw[op.field] > op.hi)
+    status |= np.where(beyond, bit["INPUT_RANGE"], 0)
+    if "RECOVERY" in bit:
+        status |= np.where(sup.recovering, bit["RECOVERY"], 0)
+    if "LEARNING_FROZEN" in bit:
+        status |= np.where(sup.learn_n[:-1] < program.learn_after, bit["LEARNING_FROZEN"], 0)
+    return status.astype(np.uint16)
 
 
 def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
@@ -394,13 +429,12 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     # the latest recovery call at or before each call (-1: none): a history entry from call idx
     # stored after call k reads 0 if one fell in [idx, k]
     upto = np.maximum.accumulate(np.where(rec, np.arange(n), -1)) if n else np.zeros(0, dtype=np.int64)
-    per_call = {"sv_clip_n": sup.clip_n, "sv_ok_n": sup.ok_n, "sv_mode": rec.astype(np.int64)}
     for m in program.state_members:
         if m.role == "counter":
             out[m.member] = sup.learn_n[ks + 1][:, None]
             continue
         if m.role == "supervisor":
-            out[m.member] = per_call[m.member][ks][:, None]
+            out[m.member] = sup.members[m.member][ks]
             continue
         if m.role == "phase":
             out[m.member] = ((ks + 1) % program.rate)[:, None]

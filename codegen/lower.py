@@ -25,10 +25,12 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from . import __version__
+from .errors import RealizationError
 from .fixedpoint.network import OpKind
 from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
 from .supervisor import Supervision, reset_signals
+from .supervisor import members as supervisor_members
 
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
@@ -92,6 +94,9 @@ class IsrOp:
     history_update: tuple[str, ...] = ()            #: low-rate ops: C statements storing the new value
     follow_c: tuple[str, ...] = ()                  #: C statements right after the op (the supervisor's, after the error)
     release_c: str = ""                             #: output: the code in recovery, as ``s->sv_mode != 0 ? 0 : ``
+    hold_c: str = ""     #: memory: ``learn_n < gate ? <its value a revolution back> : `` (it learns nothing then)
+    hold_delay: int = 0  #: memory: that value's delay, in samples (0: no gate)
+    quiet_c: str = ""    #: an entry of the learning chain: ``learn_n < 0 ? 0 : `` (the supervisor's hold-off)
 
 
 @dataclass(frozen=True)
@@ -187,6 +192,9 @@ class IsrProgram:
     supervision: Supervision | None = None  #: the supervisor's integers (None: no supervisor)
     reset_signals: tuple[str, ...] = ()     #: the signals whose histories (and integrators) recovery zeroes
     reset_c: tuple[str, ...] = ()           #: C statements zeroing them, run after a recovery call
+    status_bits: tuple[tuple[str, int, str, str], ...] = ()   #: (name, bit, meaning, C macro) of <prefix>_out_t.status
+    status_c: tuple[str, ...] = ()          #: C statements writing out->status (after the outputs)
+    servo_reset_c: tuple[str, ...] = ()     #: the body of <prefix>_reset
     rate: int = 1                  #: the low-rate ops' rate divisor (1: none)
     segments: tuple = ()           #: the ops in order, as ("ops", ops) and ("phases", ((phase, ops), ...)) runs
 
@@ -246,12 +254,7 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
                  "recovery)") if sup else "samples since reset"
         rows.append(("learn_n", "int32_t", 0, "", f"{since}, up to {learn_after}: the memories "
                      "learn from then on", "counter"))
-    if sup:
-        rows += [("sv_clip_n", "int32_t", 0, "", f"error calls at an ADC rail in a row, up to {sup.enter}", "supervisor"),
-                 ("sv_ok_n", "int32_t", 0, "", f"error calls within +-{sup.exit_code} in a row, up to {sup.leave}",
-                  "supervisor"),
-                 ("sv_mode", "int32_t", 0, "", "0: servo, 1: recovery (DAC codes 0, feedback state zeroed)",
-                  "supervisor")]
+    rows += [(name, "int32_t", depth, "", what, "supervisor") for name, depth, what in supervisor_members(sup)]
     if rate > 1:
         rows.append(("phase", "int32_t", 0, "", f"n mod {rate}: which low-rate ops this call computes", "phase"))
     if not rows:
@@ -291,11 +294,27 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
 
     learn_after = max([op.gate for op in fixed.ops if op.kind is OpKind.MEMORY] + [0])
 
-    def gated(op, text: str) -> str:
-        """A memory's input reads as 0 until the learning counter reaches the op's gate."""
+    def hold(op) -> tuple[str, int]:
+        """A memory not learning (before its gate, or frozen by the supervisor) holds its value of a
+        revolution back, exactly: the prefix choosing it in C, and that tap's delay."""
         if op.kind is not OpKind.MEMORY or not op.gate:
-            return text
-        return f"(s->learn_n >= INT32_C({op.gate}) ? {text} : INT32_C(0))"
+            return "", 0
+        own = sorted(t.delay for t in op.taps if t.signal == op.name)
+        centre = (own[0] + own[-1]) // 2
+        if centre not in own:
+            raise AssertionError(f"{op.name}: its Q recursion has no centre tap")
+        return f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, centre, op.name)} : ", centre
+
+    sup = fixed.network.supervision
+
+    def quiet(op) -> str:
+        """An entry of the learning chain (a low-rate op reading the full-rate error) reads as 0 while the
+        supervisor holds the learning off (learn_n < 0: after a fault), so that the chain restarts clean."""
+        if not (sup and learn_after and op.rate > 1 and any(t.signal not in low for t in op.taps)):
+            return ""
+        if any(t.signal == op.name for t in op.taps):
+            raise RealizationError(f"{op.name}: a recursive entry of the learning chain cannot be quieted")
+        return "(s->learn_n < INT32_C(0)) ? INT32_C(0) : "
 
     def operand(signal: str, delay: int, reader: str = "") -> str:
         if signal in low:
@@ -341,8 +360,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                   f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                                   f"coef {qformat(spec.coef_bits, e)}, product rounded by 2^{-k}"))
                 continue
-            x_c = operand(t.signal, t.delay, op.name) if t.signal == op.name else \
-                gated(op, operand(t.signal, t.delay, op.name))
+            x_c = operand(t.signal, t.delay, op.name)
             # the alignment on the operand where it is proved to fit int32 (one 32-bit shift and a
             # multiply-accumulate instead of a 64-bit product shifted): the same integer
             fn = "sg_mac" if not k else ("sg_mac_scaled" if k <= 30 and fixed.op(t.signal).bound << k <= INT32_MAX
@@ -388,10 +406,12 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
                          coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
                          phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
-                         history_update=stores.get(op.name, ())))
+                         history_update=stores.get(op.name, ()), hold_c=hold(op)[0], hold_delay=hold(op)[1],
+                         quiet_c=quiet(op)))
 
     integrators = tuple(o for o in ops if o.kind == "integrator")
-    sup = fixed.network.supervision
+    bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
+                 if (name != "RECOVERY" or sup) and (name != "LEARNING_FROZEN" or learn_after))
     members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup)
     counter_updates = ()
     reset: tuple[str, ...] = ()
@@ -400,11 +420,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         error = next(o for o in ops if o.kind == "input" and o.field == "error")
         reset = tuple(sorted(reset_signals(fixed.ops)))
         reset_c = _reset_statements(reset, histories, integrators)
-        ops = [_supervised(o, sup) if o is error else _released(o) if o.kind == "output" else o for o in ops]
+        ops = [_supervised(o, sup, learn_after) if o is error else _released(o) if o.kind == "output" else o for o in ops]
         if learn_after:
-            counter_updates = (f"s->learn_n = (s->sv_mode != 0) ? {_c32(-sup.holdoff)} : sg_count_to(s->learn_n, "
-                               f"({error.var} >= {_c32(-sup.learn_code)} && {error.var} <= {_c32(sup.learn_code)}) "
-                               f"? INT32_C({learn_after}) : INT32_C(0));",)
+            counter_updates = _learning_gate(sup, learn_after)
     elif learn_after:
         counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",)
     if rate > 1:
@@ -444,10 +462,70 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                                      + RUNTIME_VERSION[2]),
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
                       learn_after=learn_after, counter_updates=counter_updates, rate=rate,
-                      segments=_segments(ops), supervision=sup, reset_signals=reset, reset_c=reset_c)
+                      segments=_segments(ops), supervision=sup, reset_signals=reset, reset_c=reset_c,
+                      status_bits=bits, status_c=_status_statements(bits, ops, sup, learn_after),
+                      servo_reset_c=_servo_reset_statements(members, histories, fixed))
 
 
-def _supervised(error: IsrOp, sup: Supervision) -> IsrOp:
+#: ``<prefix>_out_t.status``: (name, bit, meaning), in bit order.
+STATUS_BITS = (
+    ("VCM_SATURATED", 0x01, "the VCM command was beyond its DAC range: out->vcm is a rail"),
+    ("PZT_SATURATED", 0x02, "the PZT command was beyond its DAC range: out->pzt is a rail"),
+    ("ADC_CLIPPED", 0x04, "the error code was at (or beyond) an ADC rail: the error may be larger"),
+    ("INPUT_RANGE", 0x08, "in->error or in->reference beyond the ADC's codes (clamped): a wiring or driver fault"),
+    ("RECOVERY", 0x10, "the supervisor's recovery: both DAC codes 0, the feedback state zeroed after the call"),
+    ("LEARNING_FROZEN", 0x20, "the one-revolution memories did not learn at this call (start-up, a fault, "
+                              "its hold-off, or an error beyond the learning bound)"),
+)
+
+
+def _status_statements(bits, ops: list[IsrOp], sup: Supervision | None, learn_after: int) -> tuple[str, ...]:
+    """``out->status`` from this call's values (the learning counter before its update)."""
+    macro = {name: m for name, _, _, m in bits}
+    terms = []
+    for op in ops:
+        if op.kind == "output" and op.saturate:
+            beyond = f"({op.var} < {op.lo_c} || {op.var} > {op.hi_c})"
+            if sup:
+                beyond = f"(s->sv_mode == 0 && {beyond})"
+            terms.append(f"({beyond} ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
+    error = next(o for o in ops if o.kind == "input" and o.field == "error")
+    terms.append(f"(({error.var} == {error.lo_c} || {error.var} == {error.hi_c}) ? {macro['ADC_CLIPPED']} : 0u)")
+    raw = " || ".join(f"in->{o.field} < {o.lo_c} || in->{o.field} > {o.hi_c}" for o in ops if o.kind == "input")
+    terms.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
+    if sup:
+        terms.append(f"((s->sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
+    if learn_after:
+        terms.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
+    lines = ["out->status = (uint16_t)(" + terms[0]]
+    lines += [f"    | {t}" for t in terms[1:]]
+    lines[-1] += ");"
+    return tuple(lines)
+
+
+def _servo_reset_statements(members, histories: list[History], fixed: FixedNetwork) -> tuple[str, ...]:
+    """``<prefix>_reset``: every member back to 0 as ``<prefix>_init`` leaves it, but the
+    one-revolution memories (the learned feed-forward: calibration, not state), the ring
+    positions and the phase counter that keep them aligned with the disc."""
+    memories = {op.name for op in fixed.ops if op.kind is OpKind.MEMORY}
+    ring = {h.member: h for h in histories if h.ring}
+    lines = []
+    for m in members:
+        if m.role in ("phase", "position", "") or (m.role == "ring" and m.signal in memories):
+            continue
+        zero = "INT64_C(0)" if m.ctype == "int64_t" else "INT32_C(0)"
+        if m.depth > 4 or m.member in ring:
+            lines += [f"for (i = 0u; i < {m.depth}u; ++i) {{", f"    s->{m.member}[i] = {zero};", "}"]
+        elif m.depth:
+            lines += [f"s->{m.member}[{i}] = {zero};" for i in range(m.depth)]
+        else:
+            lines.append(f"s->{m.member} = {zero};")
+    if any(line.startswith("for (") for line in lines):
+        lines.insert(0, "unsigned i;")
+    return tuple(lines)
+
+
+def _supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
     """The error input followed by the supervisor's update (codegen.supervisor: the same rules)."""
     e = error.var
     lines = (
@@ -460,7 +538,35 @@ def _supervised(error: IsrOp, sup: Supervision) -> IsrOp:
         f"s->sv_mode = (s->sv_mode != 0) ? (int32_t)(s->sv_ok_n < INT32_C({sup.leave})) : "
         f"(int32_t)(s->sv_clip_n >= INT32_C({sup.enter}));",
     )
+    if learn_after:
+        lines += (f"const int32_t sv_size = {e} < 0 ? -{e} : {e};   /* |error|, for the learning window */",)
     return replace(error, follow_c=lines)
+
+
+def _learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
+    """The learning counter and the learning window's revolution peaks (codegen.supervisor)."""
+    window = (f"(s->sv_seen < INT32_C({sup.revs}) ? {_c32(sup.learn_code)} : s->sv_bound)" if sup.rev
+              else _c32(sup.learn_code))
+    lines = [f"s->learn_n = (s->sv_mode != 0) ? {_c32(-sup.holdoff)} : sg_count_to(s->learn_n, "
+             f"(sv_size <= {window}) ? INT32_C({learn_after}) : {_c32(-sup.revs * sup.rev)});"]
+    if not sup.rev:
+        return tuple(lines)
+    shift = [f"    s->sv_peaks[{i}] = s->sv_peaks[{i - 1}];" for i in range(sup.revs - 1, 0, -1)]
+    least = [f"    least = s->sv_peaks[{i}] < least ? s->sv_peaks[{i}] : least;" for i in range(1, sup.revs)]
+    lines += [
+        "s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;",
+        f"if (s->sv_rev_n == INT32_C({sup.rev - 1})) {{   /* a revolution's last call: the window follows its peak */",
+        *shift,
+        "    s->sv_peaks[0] = s->sv_peak;",
+        "    s->sv_peak = INT32_C(0);",
+        f"    s->sv_seen = sg_count_to(s->sv_seen, INT32_C({sup.revs}));",
+        "    int32_t least = s->sv_peaks[0];",
+        *least,
+        f"    s->sv_bound = sg_clamp32(INT32_C({sup.ratio}) * least, {_c32(sup.floor_code)}, {_c32(sup.learn_code)});",
+        "}",
+        f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev}));",
+    ]
+    return tuple(lines)
 
 
 def _released(out: IsrOp) -> IsrOp:

@@ -93,6 +93,7 @@ class Shape(enum.Enum):
     STEP = "step"            #: a constant amplitude
     HARMONICS = "harmonics"  #: sum of sines at k * base_hz, k = 1..len(amplitudes)
     NOISE = "noise"          #: Gaussian, unit RMS times amplitude, optionally low-passed (Butterworth, 2nd order)
+    HALF_SINE = "half_sine"  #: one pulse amplitude * sin(pi (t - at_s) / (until_s - at_s)) (a shock)
 
 
 # --------------------------------------------------------------------------- plants
@@ -444,9 +445,14 @@ class SupervisorSpec:
     ``exit_fraction`` of the ADC full scale for ``exit_s``, from zero state
     (bumpless: the release and the first servo output are both near 0).  The
     memories learn only after their gate's count of healthy samples in a
-    row (``|error|`` within ``learn_error_fraction``), and not before
-    ``learn_holdoff_s`` after a recovery (the capture transient is not a
-    disturbance to learn).
+    row, and not before ``learn_holdoff_s`` after a recovery (the capture
+    transient is not a disturbance to learn).  A sample is healthy when
+    ``|error|`` is within the *learning window*: ``learn_error_fraction`` of
+    the ADC range until ``learn_window_revolutions`` revolutions have been
+    seen, then ``learn_window_ratio`` times the smallest peak ``|error|`` of
+    the last that many revolutions (not below ``learn_floor_fraction``, not
+    above ``learn_error_fraction``): a converged memory leaves a small
+    residual, and a shock far above it is not learned.
     """
 
     enabled: bool = True
@@ -455,6 +461,9 @@ class SupervisorSpec:
     exit_fraction: float = 0.25
     learn_error_fraction: float = 0.25
     learn_holdoff_s: float = 0.1
+    learn_window_ratio: int = 4
+    learn_window_revolutions: int = 3
+    learn_floor_fraction: float = 0.0005
 
 
 # --------------------------------------------------------------------------- verification

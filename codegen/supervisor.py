@@ -12,11 +12,17 @@ code after its clamp to ``[lo, hi]``:
 * in recovery both DAC codes are 0 and, after the call, the *feedback
   state* is zeroed: every history a full-rate op reads and every integrator
   (not the memories, nor the learning chain's low-rate histories);
-* after the call ``learn_n = mode ? -holdoff : count_to(learn_n, |e| <= learn_code ?
-  learn_after : 0)`` (``count_to(k, m) = k < m ? k + 1 : m``): a memory learns at
-  call ``n`` only if ``learn_n`` (before the call) has reached its gate, so an
-  error beyond the learning bound and the ``learn_after`` calls after it are
-  never learned, nor a recovery and the ``holdoff + learn_after`` calls after it.
+* the learning window ``w = revs_seen < revs ? learn_code : bound``; after the call
+  ``learn_n = mode ? -holdoff : count_to(learn_n, |e| <= w ? learn_after : -revs * rev)``
+  (``count_to(k, m) = k < m ? k + 1 : m``): a memory learns at call ``n`` only if
+  ``learn_n`` (before the call) has reached its gate, so an error beyond the
+  window and the ``revs * rev + learn_after`` calls after it are never learned
+  (the window's revolutions all follow the fault by then), nor a recovery and
+  the ``holdoff + learn_after`` calls after it;
+* the window follows the residual (with a memory, ``rev`` calls a revolution):
+  ``peak = max(peak, |e|)`` every call; at a revolution's last call the last
+  ``revs`` peaks shift (``peaks[0] = peak``, ``peak = 0``), ``revs_seen`` counts
+  to ``revs``, and ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))``.
 """
 from __future__ import annotations
 
@@ -26,7 +32,7 @@ import numpy as np
 
 from .spec import DriveSpec
 
-__all__ = ["Supervision", "SupervisorTrace", "supervision", "trace", "reset_signals"]
+__all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", "reset_signals"]
 
 
 @dataclass(frozen=True)
@@ -40,14 +46,17 @@ class Supervision:
     holdoff: int      #: calls after a recovery before the learning counter starts again
     lo: int           #: the error code's rails
     hi: int
+    rev: int = 0      #: calls a revolution (0: no memory, no window)
+    ratio: int = 4    #: the window: this times the smallest recent revolution peak of |error|
+    revs: int = 3     #: over this many revolutions
+    floor_code: int = 0   #: the window's least half-width, in codes
 
 
 @dataclass(frozen=True)
 class SupervisorTrace:
     recovering: np.ndarray    #: bool [n]: the call ran in recovery (outputs 0, feedback state zeroed after it)
     learn_n: np.ndarray       #: int [n + 1]: the learning counter before each call (and after the last)
-    clip_n: np.ndarray        #: int [n]: after each call
-    ok_n: np.ndarray          #: int [n]: after each call
+    members: dict[str, np.ndarray]   #: each supervisor state member (C name) after each call, int [n, depth]
 
     def last_reset(self) -> np.ndarray:
         """int [n]: the latest recovery call before each call (-1 if none)."""
@@ -63,9 +72,29 @@ def supervision(drive: DriveSpec) -> Supervision | None:
         return None
     half = 1 << (drive.adc.bits - 1)
     fs = drive.sample_rate_hz
+    z = drive.controller.zpetc
     return Supervision(enter=max(1, round(s.enter_s * fs)), leave=max(1, round(s.exit_s * fs)),
                        exit_code=int(s.exit_fraction * (half - 1)), learn_code=int(s.learn_error_fraction * (half - 1)),
-                       holdoff=round(s.learn_holdoff_s * fs), lo=-half, hi=half - 1)
+                       holdoff=round(s.learn_holdoff_s * fs), lo=-half, hi=half - 1,
+                       rev=z.samples_per_revolution if z is not None and z.learn_after_revolutions else 0,
+                       ratio=s.learn_window_ratio, revs=s.learn_window_revolutions,
+                       floor_code=int(s.learn_floor_fraction * (half - 1)))
+
+
+def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
+    """The supervisor's state members: (C name, array length (0: a scalar), what it holds)."""
+    if sup is None:
+        return ()
+    out = [("sv_clip_n", 0, f"error calls at an ADC rail in a row, up to {sup.enter}"),
+           ("sv_ok_n", 0, f"error calls within +-{sup.exit_code} in a row, up to {sup.leave}"),
+           ("sv_mode", 0, "0: servo, 1: recovery (DAC codes 0, feedback state zeroed)")]
+    if sup.rev:
+        out += [("sv_peak", 0, "largest |error| code of this revolution so far"),
+                ("sv_peaks", sup.revs, "largest |error| code of each of the last revolutions, the newest first"),
+                ("sv_rev_n", 0, f"calls into this revolution (0..{sup.rev - 1})"),
+                ("sv_seen", 0, f"revolutions seen, up to {sup.revs}"),
+                ("sv_bound", 0, "the learning window's half-width once they are seen")]
+    return tuple(out)
 
 
 def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) -> SupervisorTrace:
@@ -75,26 +104,42 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
     learn = np.zeros(n + 1, dtype=np.int64)
     if sup is None:
         learn[:] = np.minimum(np.arange(n + 1), learn_after)
-        zeros = np.zeros(n, dtype=np.int64)
-        return SupervisorTrace(np.zeros(n, dtype=bool), learn, zeros, zeros)
+        return SupervisorTrace(np.zeros(n, dtype=bool), learn, {})
     e = np.clip(raw, sup.lo, sup.hi).tolist()
-    rec = np.zeros(n, dtype=bool)
-    clip_out = np.zeros(n, dtype=np.int64)
-    ok_out = np.zeros(n, dtype=np.int64)
+    names = [m for m, _, _ in members(sup)]
+    rows = np.zeros((n, len(names) - 1 + (sup.revs if sup.rev else 0)), dtype=np.int64)
     clip_n = ok_n = mode = learn_n = 0
+    peak = rev_n = seen = bound = 0
+    peaks = [0] * sup.revs
     for i, code in enumerate(e):
         clip_n = min(clip_n + 1, sup.enter) if code in (sup.lo, sup.hi) else 0
         ok_n = min(ok_n + 1, sup.leave) if -sup.exit_code <= code <= sup.exit_code else 0
         mode = int(ok_n < sup.leave) if mode else int(clip_n >= sup.enter)
+        size = -code if code < 0 else code
+        window = sup.learn_code if seen < sup.revs else bound
         if mode:
             learn_n = -sup.holdoff
         else:
-            limit = learn_after if -sup.learn_code <= code <= sup.learn_code else 0
+            limit = learn_after if size <= window else -sup.revs * sup.rev
             learn_n = learn_n + 1 if learn_n < limit else limit
-        rec[i] = bool(mode)
-        clip_out[i], ok_out[i] = clip_n, ok_n
         learn[i + 1] = learn_n
-    return SupervisorTrace(rec, learn, clip_out, ok_out)
+        if sup.rev:
+            peak = max(peak, size)
+            if rev_n == sup.rev - 1:
+                peaks = [peak] + peaks[:-1]
+                peak = 0
+                seen = min(seen + 1, sup.revs)
+                bound = min(sup.learn_code, max(sup.floor_code, sup.ratio * min(peaks)))
+            rev_n = rev_n + 1 if rev_n + 1 < sup.rev else 0
+            rows[i] = [clip_n, ok_n, mode, peak, *peaks, rev_n, seen, bound]
+        else:
+            rows[i] = [clip_n, ok_n, mode]
+    out, col = {}, 0
+    for name, depth, _ in members(sup):
+        width = max(depth, 1)
+        out[name] = rows[:, col:col + width]
+        col += width
+    return SupervisorTrace(out["sv_mode"][:, 0].astype(bool), learn, out)
 
 
 def reset_signals(ops) -> frozenset[str]:

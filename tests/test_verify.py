@@ -40,10 +40,11 @@ def test_the_pid_baseline_is_bit_exact_too(pid_report):
 
 
 def _clips_without_wrapping(report):
-    """Both DACs clip, and no output ever sits off the rail its float twin is beyond."""
+    """Both DACs clip, and no output ever sits off the rail its float twin is beyond (with the
+    supervisor, only until it releases them: a few hundred calls)."""
     sat = next(s for s in report.scenarios if s.name == "saturation")
-    assert sat.metrics["vcm_saturated_fraction"] > 0.01
-    assert sat.metrics["pzt_saturated_fraction"] > 0.01
+    assert sat.metrics["vcm_saturated_fraction"] > 2e-4
+    assert sat.metrics["pzt_saturated_fraction"] > 2e-4
     assert sat.metrics["wrapped_samples"] == 0
     return sat
 
@@ -53,10 +54,14 @@ def test_saturation_clips_and_never_wraps(report, pid_report):
     # The PID never even swings rail to rail in one sample (a wrap would).
     jumps = np.abs(np.diff(_clips_without_wrapping(pid_report).record.isr_out.astype(np.int64), axis=0))
     assert np.max(jumps[:, 0]) < 16383 and np.max(jumps[:, 1]) < 16383
-    # The PID recovers once the disturbances end.  The robust servo does not:
-    # with the focus error beyond the ADC range the sensor is a relay and the
-    # loop falls into a limit cycle (README, "Known limits").
-    assert _clips_without_wrapping(pid_report).metrics["recovery_time_s"] is not None
+    # Both recover once the disturbances end (issue 14: within 10 ms, the error within 1% of
+    # the ADC range): the supervisor releases the actuators while the error sits at an ADC
+    # rail (the loop is blind there, and without it the robust servo limit-cycles between
+    # the rails), and servos again from zero state once the error is back in range.
+    for r in (report, pid_report):
+        sat = _clips_without_wrapping(r).metrics
+        assert sat["recovery_time_s"] is not None and sat["recovery_time_s"] <= 10e-3
+        assert 0 < sat["recovery_mode_fraction"] < 1
 
 
 def test_the_issue_targets_in_the_same_run(report):

@@ -291,7 +291,34 @@ def test_memories_learn_nothing_before_the_gate(built):
         assert not memory[:gate].any() and memory[gate:].any()
     counter = intmodel.state_trace(built.program, run)["learn_n"][:, 0]
     assert counter[0] == 1 and counter[gate - 1] == gate and counter[-1] == gate
-    assert "sg_count_to(s->learn_n, INT32_C(600))" in built.files["servo.c"]
+    assert "sg_count_to(s->learn_n, (error >= (-INT32_C(2047)) && error <= INT32_C(2047)) ? INT32_C(600)" \
+        in built.files["servo.c"]
+
+
+def test_an_error_beyond_the_learning_bound_restarts_the_gate(built):
+    """The supervisor's learning gate (codegen.supervisor): one error code beyond
+    learn_error_fraction of the ADC range, and the memories learn nothing for the gate's
+    600 calls after it; learning resumes after them."""
+    from codegen import intmodel
+    gate, bound = built.program.learn_after, built.program.supervision.learn_code
+    rng = np.random.default_rng(4)
+    n = 3 * gate
+    codes = rng.integers(-200, 200, n)
+    codes[gate + 100] = bound + 1          # one unhealthy call, inside the learning window
+    run = intmodel.run(built.program, np.stack([codes, np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16))
+    counter = intmodel.state_trace(built.program, run)["learn_n"][:, 0]
+    assert counter[gate + 100] == 0 and counter[gate + 99] == gate and counter[2 * gate + 100] == gate
+    frozen = run.status & 0x20 != 0
+    assert frozen[:gate].all() and not frozen[gate:gate + 101].any()
+    assert frozen[gate + 101:2 * gate + 101].all() and not frozen[2 * gate + 101:].any()
+    # the same calls but other errors while frozen: the memories cannot tell, until learning resumes
+    other = codes.copy()
+    other[gate + 101:2 * gate + 101] = rng.integers(-200, 200, gate)
+    run2 = intmodel.run(built.program, np.stack([other, np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16))
+    resume = 2 * gate + 101
+    for a in ("vcm", "pzt"):
+        m1, m2 = (np.asarray(r.signals[f"{a}_memory"]) for r in (run, run2))
+        assert np.array_equal(m1[:resume], m2[:resume]) and not np.array_equal(m1, m2)
 
 
 @pytest.mark.parametrize("rate", ["shipped", "full_rate"])

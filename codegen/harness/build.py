@@ -51,6 +51,8 @@ void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out);
 unsigned long sg_state_size(void);
 void sg_state_init(unsigned char *state);
 void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
+void sg_state_reset(unsigned char *state);
+void sg_replay_status(long n, const int16_t *isr_in, uint16_t *status);
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
 """
 

@@ -14,6 +14,7 @@ from ..spec import DriveSpec
 from .build import BuiltHarness
 
 __all__ = ["LoopRecord", "ScenarioSignals", "run_closed_loop", "run_closed_loop_float", "replay", "replay_states",
+           "replay_status", "reset_state",
            "run_plant"]
 
 
@@ -183,6 +184,21 @@ def replay_states(h: BuiltHarness, program, isr_in: np.ndarray, block: int = 819
                              _ptr(ffi, "int16_t *", out), _ptr(ffi, "unsigned char *", raw))
         rows = raw.view(dtype)
         yield start, out, {m.member: rows[m.member].astype(np.int64).reshape(len(chunk), -1) for m in members}
+
+
+def replay_status(h: BuiltHarness, isr_in: np.ndarray) -> np.ndarray:
+    """``out.status`` of every call of an open-loop replay from ``servo_init`` (uint16 [n])."""
+    data = np.ascontiguousarray(isr_in, dtype=np.int16)
+    status = np.zeros(len(data), dtype=np.uint16)
+    h.lib.sg_replay_status(len(data), _ptr(h.ffi, "const int16_t *", data), _ptr(h.ffi, "uint16_t *", status))
+    return status
+
+
+def reset_state(h: BuiltHarness, state: bytes) -> bytes:
+    """The generated ``<prefix>_reset`` applied to a state struct (its bytes)."""
+    buf = np.frombuffer(bytearray(state), dtype=np.uint8).copy()
+    h.lib.sg_state_reset(_ptr(h.ffi, "unsigned char *", buf))
+    return buf.tobytes()
 
 
 def run_plant(h: BuiltHarness, plant: ConditionedPlant, u: np.ndarray) -> np.ndarray:

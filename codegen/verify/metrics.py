@@ -95,8 +95,12 @@ def residual(m: MetricInput) -> dict:
     idx = _settle_index(err, 0.01 * peak, 0, hold=int(round(per_rev)))   # a revolution within the band
     revs = [err[int(round(j * per_rev)):int(round((j + 1) * per_rev))] for j in range(8)]
     rail = _on_rail(m, "vcm")
+    fs = m.drive.sample_rate_hz
+    learning = _learning_start(m)
+    after = None if idx is None or learning is None else round(max(0, idx - learning) / fs, 9)
     return {"residual_rms": float(np.sqrt(np.mean(err[n - take:] ** 2))),
-            "converged_time_s": _time(idx, 0, m.drive.sample_rate_hz),
+            "converged_time_s": _time(idx, 0, fs),
+            "converged_after_learning_s": after,
             "revolutions": round(take / per_rev, 3),
             "first_revolutions_rms": [float(f"{np.sqrt(np.mean(r ** 2)):.4g}") for r in revs if len(r)],
             "first_revolutions_vcm_saturated": [
@@ -104,11 +108,61 @@ def residual(m: MetricInput) -> dict:
                 for j in range(8) if int(round(j * per_rev)) < n]}
 
 
+def _learning_start(m: MetricInput) -> int | None:
+    """The first call at which the one-revolution memories learn (their gate open), or None."""
+    z = m.drive.controller.zpetc
+    if z is None:
+        return None
+    gate = z.learn_after_revolutions * z.samples_per_revolution
+    learn = trace(supervision(m.drive), m.record.isr_in[:, 0], gate).learn_n[:-1]
+    open_ = np.flatnonzero(learn >= gate)
+    return int(open_[0]) if len(open_) else None
+
+
 def rms_error(m: MetricInput) -> dict:
-    """RMS focus error over the second half of the scenario."""
+    """RMS focus error over the second half of the scenario, and what the actuators are driven
+    with meanwhile: each DAC's RMS, in its plant's input unit and as a fraction of its full scale
+    (under sensor noise, coil heating and acoustic noise for nothing)."""
     err = m.record.error_m
-    half = err[len(err) // 2:]
-    return {"steady_error_rms_m": float(np.sqrt(np.mean(half ** 2)))}
+    half = len(err) // 2
+    out = {"steady_error_rms_m": float(np.sqrt(np.mean(err[half:] ** 2)))}
+    for col, actuator in enumerate(("vcm", "pzt")):
+        dac = m.drive.dac[actuator]
+        rms = float(np.sqrt(np.mean((m.record.isr_out[half:, col].astype(float) * dac.lsb) ** 2)))
+        out[f"{actuator}_drive_rms"] = round(rms, 6)
+        out[f"{actuator}_drive_rms_fs"] = round(rms / dac.full_scale, 6)
+    return out
+
+
+def shock(m: MetricInput) -> dict:
+    """A shock (the scenario's half-sine pulse) during a periodic disturbance: the time from the
+    pulse's end until |error| stays within 1% of the ADC full scale, the RMS error over the
+    revolution before the pulse and over the third revolution after its end (two revolutions
+    after the shock the learned feed-forward must be working as before), their ratio, and the
+    calls the ADC read at a rail."""
+    pulse = next((s for s in m.scenario.signals if s.shape is Shape.HALF_SINE), None)
+    if pulse is None:
+        return {}
+    fs = m.drive.sample_rate_hz
+    per_rev = m.drive.samples_per_revolution
+    start, end = int(np.ceil(pulse.at_s * fs)), int(np.ceil(pulse.until_s * fs))
+    err = m.record.error_m
+    rev = int(round(per_rev))
+    before = float(np.sqrt(np.mean(err[max(0, start - rev):start] ** 2)))
+    after = err[end + 2 * rev:end + 3 * rev]
+    after_rms = float(np.sqrt(np.mean(after ** 2))) if len(after) == rev else None
+    half = 1 << (m.drive.adc.bits - 1)
+    codes = m.record.isr_in[:, 0].astype(np.int64)
+    # the first revolution after the pulse from which every whole revolution stays within 2x
+    revs = [float(np.sqrt(np.mean(err[end + j * rev:end + (j + 1) * rev] ** 2)))
+            for j in range((len(err) - end) // rev)]
+    late = [j for j in range(len(revs)) if all(r <= 2 * before for r in revs[j:])]
+    return {"revolutions_to_2x": late[0] if late and before > 0 else None,
+            "shock_recovery_time_s": _time(_settle_index(err, RECOVERY_BAND * m.drive.adc.full_scale_m, end),
+                                           end, fs),
+            "residual_before_rms": before, "residual_after_2_revolutions_rms": after_rms,
+            "residual_ratio": None if after_rms is None or before == 0 else round(after_rms / before, 4),
+            "adc_clipped_ms": round(float(np.sum((codes <= -half) | (codes >= half - 1))) / fs * 1e3, 4)}
 
 
 #: ``recovery_time_s``: the error back within this fraction of the ADC full scale, and staying there.
@@ -148,6 +202,7 @@ METRICS: dict[str, Callable[[MetricInput], dict]] = {
     "residual": residual,
     "rms_error": rms_error,
     "saturation": saturation,
+    "shock": shock,
 }
 METRIC_NAMES = frozenset(METRICS)
 

@@ -37,7 +37,7 @@ import numpy as np
 from .. import intmodel
 from ..floatmodel import run_float
 from ..harness.build import BuiltHarness
-from ..harness.loop import LoopRecord, replay_states, run_closed_loop, run_closed_loop_float, run_plant
+from ..harness.loop import LoopRecord, replay_states, replay_status, run_closed_loop, run_closed_loop_float, run_plant
 from ..pipeline import Build
 from ..spec import ACTUATORS, ControllerType, Shape
 from .metrics import MetricInput, compute, residual
@@ -146,6 +146,7 @@ def _compare(build: Build, harness: BuiltHarness, model: intmodel.IntegerRun,
 
     for i, a in enumerate(ACTUATORS):
         mark(f"output {a}", 0, model.outputs[:, i:i + 1], rec.isr_out[:, i:i + 1])
+    mark("status", 0, model.status[:, None], replay_status(harness, rec.isr_in)[:, None])
     for start, replayed, states in replay_states(harness, build.program, rec.isr_in):
         stop = start + len(replayed)
         for i, a in enumerate(ACTUATORS):
@@ -196,10 +197,30 @@ def _periodic(build: Build, harness: BuiltHarness, scenario) -> dict:
         rec = run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)
         runs = {label: residual(MetricInput(drive, part, sig, r, np.zeros((sig.n, 2))))
                 for label, r in {own: rec, **_comparison_runs(build, harness, scenario, sig, own)}.items()}
-        for key in ("residual_rms", "converged_time_s", "first_revolutions_rms", "first_revolutions_vcm_saturated"):
+        for key in ("residual_rms", "converged_time_s", "converged_after_learning_s", "first_revolutions_rms",
+                    "first_revolutions_vcm_saturated"):
             out[prefix + key] = {label: r[key] for label, r in runs.items()}
         if prefix:
             out["non_harmonic_hz"] = sorted({s.base_hz for s in signals if s.shape is Shape.HARMONICS})
+    return out
+
+
+def _sensor_noise_drive(build: Build, harness: BuiltHarness, scenario) -> dict:
+    """The DAC drive the sensor noise alone causes (issue 14: coil heating and acoustic noise for
+    nothing): the scenario's ``sensor_m`` components alone in their own closed loop, each DAC's RMS
+    over the second half, in its plant's input unit and as a fraction of its full scale."""
+    noise = [s for s in scenario.signals if s.channel.value == "sensor_m"]
+    if not noise:
+        return {}
+    drive = build.drive
+    sig = sample(dataclasses.replace(scenario, signals=tuple(noise)), drive.sample_rate_hz)
+    rec = run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)
+    half = sig.n // 2
+    out = {}
+    for col, a in enumerate(ACTUATORS):
+        rms = float(np.sqrt(np.mean((rec.isr_out[half:, col].astype(float) * drive.dac[a].lsb) ** 2)))
+        out[f"sensor_noise_{a}_drive_rms"] = round(rms, 6)
+        out[f"sensor_noise_{a}_drive_rms_fs"] = round(rms / drive.dac[a].full_scale, 6)
     return out
 
 
@@ -250,6 +271,8 @@ def verify(build: Build, harness: BuiltHarness, dump_dir: Path | None = None) ->
             metrics = _with_comparisons(build, harness, plain, sig, metrics, exact)
         if periodic:
             metrics.update(_periodic(build, harness, scenario))
+        if "rms_error" in scenario.metrics:
+            metrics.update(_sensor_noise_drive(build, harness, scenario))
         results.append(ScenarioResult(scenario.name, sig.n, count, first, where, lsb, open_lsb, metrics, rec))
         if dump_dir is not None:
             np.savez(dump_dir / f"{scenario.name}.npz", inputs=rec.isr_in, outputs=rec.isr_out)

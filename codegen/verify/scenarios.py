@@ -37,6 +37,8 @@ def _component(sig: SignalSpec, t: np.ndarray, fs_hz: float) -> np.ndarray:
 def _shape(sig: SignalSpec, t: np.ndarray, fs_hz: float) -> np.ndarray:
     if sig.shape is Shape.STEP:
         return np.full(len(t), sig.amplitudes[0])
+    if sig.shape is Shape.HALF_SINE:
+        return sig.amplitudes[0] * np.sin(np.pi * (t - sig.at_s) / (sig.until_s - sig.at_s))
     if sig.shape is Shape.HARMONICS:
         out = np.zeros_like(t)
         for k, (a, ph) in enumerate(zip(sig.amplitudes, sig.phases_deg), start=1):

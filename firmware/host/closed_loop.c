@@ -251,6 +251,29 @@ void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t
     memcpy(state, &st, sizeof st);
 }
 
+void sg_state_reset(unsigned char *state)
+{
+    SG_TYPE(_state_t) st;
+    memcpy(&st, state, sizeof st);
+    SG_FN(_reset)(&st);
+    memcpy(state, &st, sizeof st);
+}
+
+void sg_replay_status(long n, const int16_t *isr_in, uint16_t *status)
+{
+    SG_TYPE(_state_t) st;
+    SG_TYPE(_in_t) in;
+    SG_TYPE(_out_t) out;
+    long k;
+    SG_FN(_init)(&st);
+    for (k = 0; k < n; ++k) {
+        in.error = isr_in[2 * k];
+        in.reference = isr_in[2 * k + 1];
+        SG_FN(_step)(&st, &in, &out);
+        status[k] = out.status;
+    }
+}
+
 void sg_replay(long n, const int16_t *isr_in, int16_t *isr_out)
 {
     unsigned char state[sizeof(SG_TYPE(_state_t))];

@@ -76,6 +76,12 @@ void sg_state_init(unsigned char *state);
  * the bit-for-bit comparison with the integer model, a block at a time. */
 void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t *isr_out, unsigned char *states);
 
+/* The generated <prefix>_reset applied to the state in state (sg_state_size() bytes). */
+void sg_state_reset(unsigned char *state);
+
+/* Replay recorded ISR inputs (n x 2) open loop from servo_init; writes out.status of every call (n). */
+void sg_replay_status(long n, const int16_t *isr_in, uint16_t *status);
+
 /* The reference plant alone, from rest: y[k] = C x[k] + D u[k]; x[k+1] = A x[k] + B u[k]. */
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
 
