@@ -41,3 +41,19 @@ def run_replay(exe: Path, inputs: np.ndarray, where: Path) -> np.ndarray:
     assert proc.returncode == 0, f"replay failed (sanitizer?):\n{proc.stderr[-3000:]}"
     assert "runtime error" not in proc.stderr, proc.stderr[-3000:]
     return np.fromfile(dst, dtype=np.int16).reshape(-1, 2)
+
+
+def unsupervised(built):
+    """The same ISR without its supervisor ([supervisor] enabled = false), re-lowered from the same
+    quantised network: no recovery, no learning window (the memories learn after their gate)."""
+    import dataclasses
+
+    from codegen.lower import lower
+    from codegen.render import render
+    from codegen.spec import SupervisorSpec
+    drive = dataclasses.replace(built.drive, supervisor=SupervisorSpec(enabled=False))
+    network = dataclasses.replace(built.network, supervision=None)
+    fixed = dataclasses.replace(built.fixed, network=network)
+    program = lower(fixed, drive)
+    return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
+                               files=render(program))

@@ -21,7 +21,7 @@ from codegen.lower import lower
 from codegen.render import render
 from codegen.resources import runtime_dir
 from codegen.spec import Rounding
-from helpers import SANITIZE, build_replay, needs, run_replay
+from helpers import SANITIZE, build_replay, needs, run_replay, unsupervised
 
 PROBE = r"""
 #include <stdio.h>
@@ -101,21 +101,6 @@ def test_python_rounding_matches_its_definition(mode):
 def built(each_built):
     """Every test here runs on both ISRs of the shipped drive: robust and PID."""
     return each_built
-
-
-def unsupervised(built):
-    """The same ISR without its supervisor: a worst-case sequence holds the error at the ADC
-    rails, which would put the supervisor in recovery and keep the bound from being reached
-    (recovery only zeroes states, so the proof covers it; codegen.supervisor)."""
-    from codegen.lower import lower
-    from codegen.render import render
-    from codegen.spec import SupervisorSpec
-    drive = dataclasses.replace(built.drive, supervisor=SupervisorSpec(enabled=False))
-    network = dataclasses.replace(built.network, supervision=None)
-    fixed = dataclasses.replace(built.fixed, network=network)
-    program = lower(fixed, drive)
-    return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
-                               files=render(program))
 
 
 #: Longest worst-case sequence run per node (the ZPETC's slowest pole would need 74,000).

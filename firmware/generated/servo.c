@@ -64,6 +64,93 @@ void servo_init(servo_state_t *s)
     }
 }
 
+void servo_reset(servo_state_t *s)
+{
+    /* as servo_init, but the learned memories and what keeps them aligned with the disc */
+    unsigned i;
+    s->vcm_dob_i2_h[0] = INT64_C(0);
+    s->vcm_dob_i2 = INT64_C(0);
+    s->vcm_dob_i1 = INT64_C(0);
+    s->reference_h[0] = INT32_C(0);
+    s->reference_h[1] = INT32_C(0);
+    s->vcm_2dof_model_s1_h[0] = INT32_C(0);
+    s->vcm_2dof_model_s1_h[1] = INT32_C(0);
+    s->vcm_2dof_model_s2_h[0] = INT32_C(0);
+    s->vcm_2dof_model_s3_h[0] = INT32_C(0);
+    for (i = 0u; i < 322u; ++i) {
+        s->fb_error_r[i] = INT32_C(0);
+    }
+    s->ff_error_fir_h[0] = INT32_C(0);
+    s->ff_error_s1_h[0] = INT32_C(0);
+    s->ff_error_h[0] = INT32_C(0);
+    s->ff_error_h[1] = INT32_C(0);
+    s->ff_error_h[2] = INT32_C(0);
+    s->vcm_zpetc_fir_h[0] = INT32_C(0);
+    s->vcm_zpetc_fir_h[1] = INT32_C(0);
+    s->vcm_zpetc_s1_h[0] = INT32_C(0);
+    s->vcm_zpetc_s1_h[1] = INT32_C(0);
+    s->vcm_zpetc_s2_h[0] = INT32_C(0);
+    s->vcm_zpetc_s2_h[1] = INT32_C(0);
+    s->vcm_zpetc_s2_h[2] = INT32_C(0);
+    s->vcm_zpetc_s3_h[0] = INT32_C(0);
+    s->vcm_zpetc_s3_h[1] = INT32_C(0);
+    s->vcm_zpetc_s4_h[0] = INT32_C(0);
+    s->vcm_zpetc_s4_h[1] = INT32_C(0);
+    s->vcm_zpetc_s4_h[2] = INT32_C(0);
+    s->vcm_zpetc_s5_h[0] = INT32_C(0);
+    s->vcm_zpetc_s5_h[1] = INT32_C(0);
+    s->vcm_zpetc_s5_h[2] = INT32_C(0);
+    s->vcm_zpetc_s6_h[0] = INT32_C(0);
+    s->vcm_zpetc_s6_h[1] = INT32_C(0);
+    s->vcm_zpetc_s7_h[0] = INT32_C(0);
+    s->pzt_zpetc_fir_h[0] = INT32_C(0);
+    s->pzt_zpetc_fir_h[1] = INT32_C(0);
+    s->pzt_zpetc_fir_h[2] = INT32_C(0);
+    s->pzt_zpetc_s1_h[0] = INT32_C(0);
+    s->pzt_zpetc_s1_h[1] = INT32_C(0);
+    s->pzt_zpetc_s1_h[2] = INT32_C(0);
+    s->pzt_zpetc_s2_h[0] = INT32_C(0);
+    s->pzt_zpetc_s2_h[1] = INT32_C(0);
+    s->pzt_zpetc_s2_h[2] = INT32_C(0);
+    s->pzt_zpetc_s3_h[0] = INT32_C(0);
+    s->pzt_zpetc_s3_h[1] = INT32_C(0);
+    s->pzt_zpetc_s3_h[2] = INT32_C(0);
+    s->pzt_zpetc_s4_h[0] = INT32_C(0);
+    s->pzt_zpetc_s4_h[1] = INT32_C(0);
+    s->pzt_zpetc_s5_h[0] = INT32_C(0);
+    s->vcm_zpetc_h[0] = INT32_C(0);
+    s->pzt_zpetc_h[0] = INT32_C(0);
+    s->vcm_in_h[0] = INT32_C(0);
+    s->vcm_in_h[1] = INT32_C(0);
+    s->vcm_dob_p1_h[0] = INT32_C(0);
+    s->vcm_dob_p2_h[0] = INT32_C(0);
+    s->vcm_dob_p3_h[0] = INT32_C(0);
+    s->vcm_dob_p4_h[0] = INT32_C(0);
+    s->vcm_dob_p4_h[1] = INT32_C(0);
+    s->vcm_dob_p5_h[0] = INT32_C(0);
+    s->pzt_in_h[0] = INT32_C(0);
+    s->pzt_lead_s1_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s1_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s1_h[1] = INT32_C(0);
+    s->vcm_2dof_ff_s2_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s2_h[1] = INT32_C(0);
+    s->vcm_2dof_ff_s3_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s3_h[1] = INT32_C(0);
+    s->vcm_2dof_ff_s4_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s4_h[1] = INT32_C(0);
+    s->learn_n = INT32_C(0);
+    s->sv_clip_n = INT32_C(0);
+    s->sv_ok_n = INT32_C(0);
+    s->sv_mode = INT32_C(0);
+    s->sv_peak = INT32_C(0);
+    s->sv_peaks[0] = INT32_C(0);
+    s->sv_peaks[1] = INT32_C(0);
+    s->sv_peaks[2] = INT32_C(0);
+    s->sv_rev_n = INT32_C(0);
+    s->sv_seen = INT32_C(0);
+    s->sv_bound = INT32_C(0);
+}
+
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 {
     int64_t acc;
@@ -75,6 +162,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
     /*   ADC code clamped to [-8192, 8191] */
     const int32_t error = sg_clamp32((int32_t)in->error, (-INT32_C(8192)), INT32_C(8191));
+    /* supervisor: recovery after the error sat at an ADC rail for 54 calls, servo again after 54 calls within +-2047 */
+    s->sv_clip_n = (error == (-INT32_C(8192)) || error == INT32_C(8191)) ? sg_count_to(s->sv_clip_n, INT32_C(54)) : INT32_C(0);
+    s->sv_ok_n = (error >= (-INT32_C(2047)) && error <= INT32_C(2047)) ? sg_count_to(s->sv_ok_n, INT32_C(54)) : INT32_C(0);
+    s->sv_mode = (s->sv_mode != 0) ? (int32_t)(s->sv_ok_n < INT32_C(54)) : (int32_t)(s->sv_clip_n >= INT32_C(54));
+    const int32_t sv_size = error < 0 ? -error : error;   /* |error|, for the learning window */
 
     /* reference: reference, ADC code */
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
@@ -149,7 +241,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[20]);   /* fb_error[n-141] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[10]);   /* fb_error[n-151] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[0]);   /* fb_error[n-161] (Q2.29) * coef Q0.31 */
-        const int32_t ff_error_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        const int32_t ff_error_fir = (s->learn_n < INT32_C(0)) ? INT32_C(0) : (int32_t)sg_rshift_half_up(acc, 31u);
         s->ff_error_fir_h[0] = ff_error_fir;
         break;
     }
@@ -419,7 +511,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], (s->learn_n >= INT32_C(600) ? s->vcm_zpetc_h[0] : INT32_C(0)), 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q2.29 */
@@ -433,7 +525,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q2.29 */
-        const int32_t vcm_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        const int32_t vcm_memory = (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
         s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
         s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
         s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
@@ -448,7 +540,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 5 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], (s->learn_n >= INT32_C(600) ? s->pzt_zpetc_h[0] : INT32_C(0)), 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
+        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], s->pzt_zpetc_h[0], 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q4.27 */
@@ -462,7 +554,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
-        const int32_t pzt_memory = (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        const int32_t pzt_memory = (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
         s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
         s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
         s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
@@ -646,7 +738,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_out_c[5], vcm_dob_p5);   /* vcm_dob_p5[n] (Q2.29) * coef Q9.22 */
     acc = sg_mac(acc, servo_vcm_out_c[6], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q10.21 */
     acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_s4);   /* vcm_2dof_ff_s4[n] (Q4.27) * coef Q7.24 */
-    out->vcm = (int16_t)sg_sat64(sg_rshift_half_up(acc, 38u), (-INT64_C(8192)), INT64_C(8191));
+    const int64_t vcm_out = sg_rshift_half_up(acc, 38u);
+    out->vcm = (int16_t)(s->sv_mode != 0 ? INT64_C(0) : sg_sat64(vcm_out, (-INT64_C(8192)), INT64_C(8191)));
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 172830 (1265.83 V), proved */
@@ -654,10 +747,33 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
-    out->pzt = (int16_t)sg_sat64(sg_rshift_half_up(acc, 44u), (-INT64_C(8192)), INT64_C(8191));
+    const int64_t pzt_out = sg_rshift_half_up(acc, 44u);
+    out->pzt = (int16_t)(s->sv_mode != 0 ? INT64_C(0) : sg_sat64(pzt_out, (-INT64_C(8192)), INT64_C(8191)));
+
+
+    /* status: what this call saw (servo.h) */
+    out->status = (uint16_t)(((s->sv_mode == 0 && (vcm_out < (-INT64_C(8192)) || vcm_out > INT64_C(8191))) ? SERVO_STATUS_VCM_SATURATED : 0u)
+        | ((s->sv_mode == 0 && (pzt_out < (-INT64_C(8192)) || pzt_out > INT64_C(8191))) ? SERVO_STATUS_PZT_SATURATED : 0u)
+        | ((error == (-INT32_C(8192)) || error == INT32_C(8191)) ? SERVO_STATUS_ADC_CLIPPED : 0u)
+        | ((in->error < (-INT32_C(8192)) || in->error > INT32_C(8191) || in->reference < (-INT32_C(8192)) || in->reference > INT32_C(8191)) ? SERVO_STATUS_INPUT_RANGE : 0u)
+        | ((s->sv_mode != 0) ? SERVO_STATUS_RECOVERY : 0u)
+        | ((s->learn_n < INT32_C(600)) ? SERVO_STATUS_LEARNING_FROZEN : 0u));
 
     /* histories: shift (or write the ring buffers) after every op has read them */
-    s->learn_n = sg_count_to(s->learn_n, INT32_C(600));
+    s->learn_n = (s->sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(600) : (-INT32_C(900)));
+    s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
+    if (s->sv_rev_n == INT32_C(299)) {   /* a revolution's last call: the window follows its peak */
+        s->sv_peaks[2] = s->sv_peaks[1];
+        s->sv_peaks[1] = s->sv_peaks[0];
+        s->sv_peaks[0] = s->sv_peak;
+        s->sv_peak = INT32_C(0);
+        s->sv_seen = sg_count_to(s->sv_seen, INT32_C(3));
+        int32_t least = s->sv_peaks[0];
+        least = s->sv_peaks[1] < least ? s->sv_peaks[1] : least;
+        least = s->sv_peaks[2] < least ? s->sv_peaks[2] : least;
+        s->sv_bound = sg_clamp32(INT32_C(4) * least, INT32_C(4), INT32_C(2047));
+    }
+    s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C(300));
     s->phase = sg_ring_next(s->phase, INT32_C(10));
     s->reference_h[1] = s->reference_h[0];
     s->reference_h[0] = reference;
@@ -687,4 +803,35 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
     s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
     s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
+
+    /* recovery: the feedback state back to zero (the memories and the learning chain keep theirs) */
+    if (s->sv_mode != 0) {
+        s->reference_h[0] = INT32_C(0);
+        s->reference_h[1] = INT32_C(0);
+        s->vcm_2dof_model_s1_h[0] = INT32_C(0);
+        s->vcm_2dof_model_s1_h[1] = INT32_C(0);
+        s->vcm_2dof_model_s2_h[0] = INT32_C(0);
+        s->vcm_2dof_model_s3_h[0] = INT32_C(0);
+        s->vcm_in_h[0] = INT32_C(0);
+        s->vcm_in_h[1] = INT32_C(0);
+        s->vcm_dob_p1_h[0] = INT32_C(0);
+        s->vcm_dob_p2_h[0] = INT32_C(0);
+        s->vcm_dob_p3_h[0] = INT32_C(0);
+        s->vcm_dob_p4_h[0] = INT32_C(0);
+        s->vcm_dob_p4_h[1] = INT32_C(0);
+        s->vcm_dob_p5_h[0] = INT32_C(0);
+        s->vcm_dob_i2_h[0] = INT64_C(0);
+        s->pzt_in_h[0] = INT32_C(0);
+        s->pzt_lead_s1_h[0] = INT32_C(0);
+        s->vcm_2dof_ff_s1_h[0] = INT32_C(0);
+        s->vcm_2dof_ff_s1_h[1] = INT32_C(0);
+        s->vcm_2dof_ff_s2_h[0] = INT32_C(0);
+        s->vcm_2dof_ff_s2_h[1] = INT32_C(0);
+        s->vcm_2dof_ff_s3_h[0] = INT32_C(0);
+        s->vcm_2dof_ff_s3_h[1] = INT32_C(0);
+        s->vcm_2dof_ff_s4_h[0] = INT32_C(0);
+        s->vcm_2dof_ff_s4_h[1] = INT32_C(0);
+        s->vcm_dob_i2 = INT64_C(0);
+        s->vcm_dob_i1 = INT64_C(0);
+    }
 }

@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2168 bytes of RAM per instance, of which 1876 in ring buffers:
+ * State: 2208 bytes of RAM per instance, of which 1876 in ring buffers:
  *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -70,7 +70,15 @@
 #include <stdint.h>
 
 typedef struct { int16_t error; int16_t reference; } servo_in_t;   /* ADC codes */
-typedef struct { int16_t vcm; int16_t pzt; } servo_out_t;          /* DAC codes */
+typedef struct { int16_t vcm; int16_t pzt; uint16_t status; } servo_out_t;   /* DAC codes, status bits */
+
+/* servo_out_t.status: what the call saw, one bit each */
+#define SERVO_STATUS_VCM_SATURATED 0x01u   /* the VCM command was beyond its DAC range: out->vcm is a rail */
+#define SERVO_STATUS_PZT_SATURATED 0x02u   /* the PZT command was beyond its DAC range: out->pzt is a rail */
+#define SERVO_STATUS_ADC_CLIPPED 0x04u   /* the error code was at (or beyond) an ADC rail: the error may be larger */
+#define SERVO_STATUS_INPUT_RANGE 0x08u   /* in->error or in->reference beyond the ADC's codes (clamped): a wiring or driver fault */
+#define SERVO_STATUS_RECOVERY 0x10u   /* the supervisor's recovery: both DAC codes 0, the feedback state zeroed after the call */
+#define SERVO_STATUS_LEARNING_FROZEN 0x20u   /* the one-revolution memories did not learn at this call (start-up, a fault, its hold-off, or an error beyond the learning bound) */
 
 typedef struct {
     int64_t vcm_dob_i2_h[1];   /* vcm_dob_i2[n-1..n-1] */
@@ -117,12 +125,24 @@ typedef struct {
     int32_t vcm_2dof_ff_s2_h[2];   /* vcm_2dof_ff_s2[n-1..n-2] */
     int32_t vcm_2dof_ff_s3_h[2];   /* vcm_2dof_ff_s3[n-1..n-2] */
     int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4[n-1..n-2] */
-    int32_t learn_n;   /* samples since reset, up to 600: the memories learn from then on */
+    int32_t learn_n;   /* healthy samples in a row (error within the learning bound; from -5400 after a recovery), up to 600: the memories learn from then on */
+    int32_t sv_clip_n;   /* error calls at an ADC rail in a row, up to 54 */
+    int32_t sv_ok_n;   /* error calls within +-2047 in a row, up to 54 */
+    int32_t sv_mode;   /* 0: servo, 1: recovery (DAC codes 0, feedback state zeroed) */
+    int32_t sv_peak;   /* largest |error| code of this revolution so far */
+    int32_t sv_peaks[3];   /* largest |error| code of each of the last revolutions, the newest first */
+    int32_t sv_rev_n;   /* calls into this revolution (0..299) */
+    int32_t sv_seen;   /* revolutions seen, up to 3 */
+    int32_t sv_bound;   /* the learning window's half-width once they are seen */
     int32_t phase;   /* n mod 10: which low-rate ops this call computes */
 } servo_state_t;
 
-/* Reset every state to zero (also the reset after a fault). */
+/* Every state to zero: call once before the first servo_step. */
 void servo_init(servo_state_t *s);
+
+/* Back to the state servo_init leaves, but the learned one-revolution memories (and the
+ * phase they are read at) are kept: a restart of the servo that does not forget the disc. */
+void servo_reset(servo_state_t *s);
 
 /* One servo sample: read the ADC codes in *in, write the DAC codes to *out. */
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out);

@@ -1,0 +1,178 @@
+"""The ISR's supervisor (codegen/supervisor.py, README "The supervisor"): recovery after a focus
+loss, the learning gate, out.status and servo_reset, in the C and in the integer model."""
+from __future__ import annotations
+
+import dataclasses
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from codegen import intmodel
+from codegen.harness.build import build_harness
+from codegen.harness.loop import replay, replay_final_state, replay_status, reset_state, run_closed_loop
+from codegen.lower import STATUS_BITS
+from codegen.verify.metrics import MetricInput, saturation
+from codegen.verify.run import _compare
+from codegen.verify.scenarios import sample
+from helpers import unsupervised
+
+BIT = {name: bit for name, bit, _ in STATUS_BITS}
+
+
+def _inputs(codes) -> np.ndarray:
+    codes = np.asarray(codes, dtype=np.int64)
+    return np.stack([codes, np.zeros(len(codes), dtype=np.int64)], axis=1).astype(np.int16)
+
+
+def _bit_exact(built, harness, inputs) -> intmodel.IntegerRun:
+    """The C and the integer model over ``inputs``: outputs, status and the whole state after every call."""
+    model = intmodel.run(built.program, inputs)
+    rec = SimpleNamespace(isr_in=inputs, isr_out=replay(harness, inputs))
+    count, first, where = _compare(built, harness, model, rec)
+    assert count == 0, (first, where)
+    return model
+
+
+def test_recovery_enters_and_leaves_as_specified(built, harness):
+    """A rail for enter - 1 calls is not a focus loss; for enter calls it is, from that call on:
+    both DAC codes 0, the feedback state zeroed, status RECOVERY; back to servo after leave calls
+    within the exit window, from zero state."""
+    sup = built.program.supervision
+    hi = sup.hi
+    codes = np.concatenate([np.full(300, 100), np.full(sup.enter - 1, hi), np.full(300, 100),
+                            np.full(sup.enter + 200, hi), np.full(sup.leave - 1, 100), [sup.exit_code + 1],
+                            np.full(sup.leave + 300, 100)])
+    model = _bit_exact(built, harness, _inputs(codes))
+    rec = model.supervisor.recovering
+    second = 300 + sup.enter - 1 + 300
+    assert not rec[:second + sup.enter - 1].any()
+    assert rec[second + sup.enter - 1]           # the enter-th call at the rail
+    left = np.flatnonzero(rec)[-1] + 1
+    first_in_range = second + sup.enter + 200 + sup.leave     # after the one call outside the window
+    assert left == first_in_range + sup.leave - 1          # leave calls in a row, the last one servoes
+    assert not model.outputs[rec].any() and model.outputs[~rec].any()
+    assert np.array_equal(model.status & BIT["RECOVERY"] != 0, rec)
+    states = intmodel.state_trace(built.program, model)
+    for name in built.program.reset_signals:
+        member = f"{name}_h" if f"{name}_h" in states else name
+        if member in states:
+            assert not states[member][rec].any(), member
+
+
+def test_without_the_supervisor_the_robust_servo_never_recovers(built, cache_dir):
+    """The saturation scenario without the supervisor: with the error beyond the ADC range the loop
+    is blind, and the type-2 robust servo limit-cycles between the rails (issue 14's finding)."""
+    b = unsupervised(built)
+    h = build_harness(b.files, b.drive.prefix, cache_dir)
+    scenario = next(s for s in b.drive.scenarios if s.name == "saturation")
+    sig = sample(scenario, b.drive.sample_rate_hz)
+    rec = run_closed_loop(h, b.drive, b.plants.vcm, b.plants.pzt, sig)
+    metrics = saturation(MetricInput(b.drive, scenario, sig, rec, np.zeros((sig.n, 2))))
+    assert metrics["recovery_time_s"] is None and metrics["vcm_saturated_fraction"] > 0.5
+    assert "recovery_mode_fraction" not in metrics
+
+
+def test_status_bits(built, harness):
+    """ADC_CLIPPED at a rail, INPUT_RANGE for codes beyond the ADC's 14 bits (clamped, never
+    overflowing: the sanitizer tests feed +-32767 too), a DAC code at its rail with the command
+    beyond it, LEARNING_FROZEN until the gate: the C's out.status equals the model's."""
+    sup = built.program.supervision
+    rng = np.random.default_rng(5)
+    codes = np.concatenate([rng.integers(-300, 300, 700), [sup.hi, 9000, -9000, sup.lo, 32767],
+                            rng.integers(-300, 300, 40), np.full(20, 3000), rng.integers(-300, 300, 40)])
+    inputs = _inputs(codes)
+    model = _bit_exact(built, harness, inputs)
+    status = replay_status(harness, inputs)
+    assert np.array_equal(status, model.status)
+    k = 700
+    assert all(status[k + i] & BIT["ADC_CLIPPED"] for i in range(5))
+    assert [bool(status[k + i] & BIT["INPUT_RANGE"]) for i in range(5)] == [False, True, True, False, True]
+    assert not (status[:k] & (BIT["ADC_CLIPPED"] | BIT["INPUT_RANGE"])).any()
+    assert (status[:built.program.learn_after] & BIT["LEARNING_FROZEN"]).all()
+    rails = np.abs(model.outputs[:, 0].astype(int)) >= 8191
+    assert rails.any() and np.array_equal(status & BIT["VCM_SATURATED"] != 0,
+                                          rails & (np.abs(model.signals["vcm_out"]) > 8191))
+
+
+def _member_bytes(program, state: bytes) -> dict[str, bytes]:
+    return {m.member: state[m.offset:m.offset + m.bytes] for m in program.state_members}
+
+
+def test_servo_reset_keeps_the_memories_and_clears_the_rest(built, harness, report):
+    """servo_reset: every member as servo_init leaves it, but the learned memories, their ring
+    positions and the phase counter (they stay aligned with the disc)."""
+    periodic = next(s for s in report.scenarios if s.name == "periodic_disturbance")
+    state = replay_final_state(harness, periodic.record.isr_in[:5000])
+    after = _member_bytes(built.program, reset_state(harness, state))
+    before = _member_bytes(built.program, state)
+    memories = {op.name for op in built.program.ops if op.kind == "memory"}
+    kept = 0
+    for m in built.program.state_members:
+        if m.role in ("phase", "position") or (m.role == "ring" and m.signal in memories):
+            assert after[m.member] == before[m.member], m.member
+            kept += any(before[m.member])
+        else:
+            assert not any(after[m.member]), m.member
+    assert kept >= 3     # the two memories learned, and the phase is not 0
+
+
+def test_servo_reset_is_servo_init_once_the_rings_come_round(built, harness):
+    """With nothing learned (the error beyond the learning window throughout) and a whole number of
+    every ring's and counter's periods run, servo_reset leaves exactly the state servo_init does:
+    the ISR then runs on as the integer model from reset."""
+    periods = [m.depth // 2 * (built.program.rate if m.signal in {o.name for o in built.program.ops if o.rate > 1}
+                                else 1) for m in built.program.state_members if m.role == "ring"]
+    n = int(np.lcm.reduce(periods + [built.program.rate]))
+    code = built.program.supervision.learn_code + 1
+    state = replay_final_state(harness, _inputs(np.full(n, code)))
+    init = replay_final_state(harness, _inputs([]))
+    assert reset_state(harness, state) == init != state
+
+
+def test_a_shock_is_not_learned(built, report, cache_dir):
+    """The learning gate: the shock scenario's learned feed-forward two revolutions after the
+    shock is within 1% of what it was before it; without the gate (no supervisor) the same shock
+    is learned, and the memories move by far more."""
+    shock = next(s for s in report.scenarios if s.name == "shock")
+    scenario = next(s for s in built.drive.scenarios if s.name == "shock")
+    pulse = next(sig for sig in scenario.signals if sig.shape.value == "half_sine")
+    fs, rev = built.drive.sample_rate_hz, int(round(built.drive.samples_per_revolution))
+    start = int(pulse.at_s * fs)
+    assert int(np.ceil(pulse.until_s * fs)) + 2 * rev <= start + 3 * rev
+
+    def moved(program, isr_in) -> float:
+        model = intmodel.run(program, isr_in)
+        worst = 0.0
+        for a in ("vcm", "pzt"):
+            m = model.signals[f"{a}_memory"].astype(float)
+            # the revolution before the shock, and the same phases a whole number of revolutions
+            # later, at least two revolutions after the shock
+            was, now = m[start - rev:start], m[start + 3 * rev:start + 4 * rev]
+            worst = max(worst, float(np.max(np.abs(now - was)) / np.max(np.abs(was))))
+        return worst
+
+    assert moved(built.program, shock.record.isr_in) <= 0.01
+    b = unsupervised(built)
+    h = build_harness(b.files, b.drive.prefix, cache_dir)
+    rec = run_closed_loop(h, b.drive, b.plants.vcm, b.plants.pzt, sample(scenario, fs))
+    assert moved(b.program, rec.isr_in) > 0.05
+
+
+def test_the_shock_scenario_recovers(report):
+    """The spot is thrown beyond the ADC range and the servo keeps it (no recovery needed); the
+    residual comes back within 2x of its value before (README gives the revolutions)."""
+    m = next(s for s in report.scenarios if s.name == "shock").metrics
+    assert m["adc_clipped_ms"] > 0 and m["shock_recovery_time_s"] is not None
+    assert m["revolutions_to_2x"] is not None and m["residual_before_rms"] > 0
+
+
+@pytest.mark.parametrize("field", ["enter_s", "exit_s"])
+def test_supervisor_times_are_checked(field):
+    from codegen import config
+    from codegen.errors import ConfigError
+    from conftest import example_text
+    with pytest.raises(ConfigError, match=f"supervisor.{field}"):
+        config.loads(example_text() + f"\n[supervisor]\n{field} = 0.0\n")
+    d = config.loads(example_text() + f"\n[supervisor]\n{field} = 0.002\n")
+    assert dataclasses.asdict(d.supervisor)[field] == 0.002
