@@ -93,10 +93,10 @@ class IsrOp:
     coef_rows_c: tuple[str, ...] = ()               #: interp: each phase's row of its table, as C
     history_update: tuple[str, ...] = ()            #: low-rate ops: C statements storing the new value
     follow_c: tuple[str, ...] = ()                  #: C statements right after the op (the supervisor's, after the error)
-    release_c: str = ""                             #: output: the code in recovery, as ``s->sv_mode != 0 ? 0 : ``
     hold_c: str = ""     #: memory: ``learn_n < gate ? <its value a revolution back> : `` (it learns nothing then)
     hold_delay: int = 0  #: memory: that value's delay, in samples (0: no gate)
     quiet_c: str = ""    #: an entry of the learning chain: ``learn_n < 0 ? 0 : `` (the supervisor's hold-off)
+    output_c: tuple[str, ...] = ()   #: an output: its rounding, saturation and store (the release in recovery)
 
 
 @dataclass(frozen=True)
@@ -397,8 +397,21 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
         var = f"s->{op.name}" if op.kind is OpKind.INTEGRATOR else op.name
         wide_limits = (OpKind.INTEGRATOR, OpKind.OUTPUT, OpKind.MEMORY)
-        lo_c = (_c64 if op.kind in wide_limits else _c32)(op.lo) if op.lo is not None else ""
-        hi_c = (_c64 if op.kind in wide_limits else _c32)(op.hi) if op.hi is not None else ""
+        # an output whose rounded value is proved to fit int32_t is clamped in 32 bits (the same integer)
+        narrow = op.kind is OpKind.OUTPUT and op.bound <= INT32_MAX
+        wide = op.kind in wide_limits and not narrow
+        lo_c = (_c64 if wide else _c32)(op.lo) if op.lo is not None else ""
+        hi_c = (_c64 if wide else _c32)(op.hi) if op.hi is not None else ""
+        output_c: tuple[str, ...] = ()
+        if op.kind is OpKind.OUTPUT:
+            ctype, clamp = ("int32_t", "sg_clamp32") if narrow else ("int64_t", "sg_sat64")
+            rounded = f"{rshift}(acc, {op.shift}u)"
+            output_c = (f"const {ctype} {op.name} = {f'(int32_t){rounded}' if narrow else rounded};",)
+            if saturate:
+                output_c += (f"const {ctype} {op.name}_code = {clamp}({op.name}, {lo_c}, {hi_c});",)
+            release = "s->sv_mode != 0 ? INT32_C(0) : " if sup else ""
+            output_c += (f"out->{op.source} = (int16_t)({release}{op.name}_code);" if saturate
+                         else f"out->{op.source} = (int16_t)({release}{op.name});",)
         ops.append(IsrOp(name=op.name, kind=op.kind.value, block=op.block, terms=tuple(terms),
                          shift=op.shift, lo=op.lo, hi=op.hi, saturate=saturate, frac_bits=op.frac_bits,
                          acc_frac_bits=op.acc_frac_bits, bound=op.bound, acc_bound=op.acc_bound,
@@ -407,7 +420,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
                          phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
                          history_update=stores.get(op.name, ()), hold_c=hold(op)[0], hold_delay=hold(op)[1],
-                         quiet_c=quiet(op)))
+                         quiet_c=quiet(op), output_c=output_c))
 
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
@@ -420,7 +433,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         error = next(o for o in ops if o.kind == "input" and o.field == "error")
         reset = tuple(sorted(reset_signals(fixed.ops)))
         reset_c = _reset_statements(reset, histories, integrators)
-        ops = [_supervised(o, sup, learn_after) if o is error else _released(o) if o.kind == "output" else o for o in ops]
+        ops = [_supervised(o, sup, learn_after) if o is error else o for o in ops]
         if learn_after:
             counter_updates = _learning_gate(sup, learn_after)
     elif learn_after:
@@ -485,13 +498,13 @@ def _status_statements(bits, ops: list[IsrOp], sup: Supervision | None, learn_af
     terms = []
     for op in ops:
         if op.kind == "output" and op.saturate:
-            beyond = f"({op.var} < {op.lo_c} || {op.var} > {op.hi_c})"
+            beyond = f"{op.name}_code != {op.name}"
             if sup:
-                beyond = f"(s->sv_mode == 0 && {beyond})"
-            terms.append(f"({beyond} ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
+                beyond = f"s->sv_mode == 0 && {beyond}"
+            terms.append(f"(({beyond}) ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
     error = next(o for o in ops if o.kind == "input" and o.field == "error")
     terms.append(f"(({error.var} == {error.lo_c} || {error.var} == {error.hi_c}) ? {macro['ADC_CLIPPED']} : 0u)")
-    raw = " || ".join(f"in->{o.field} < {o.lo_c} || in->{o.field} > {o.hi_c}" for o in ops if o.kind == "input")
+    raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
     terms.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
     if sup:
         terms.append(f"((s->sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
@@ -567,11 +580,6 @@ def _learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
         f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev}));",
     ]
     return tuple(lines)
-
-
-def _released(out: IsrOp) -> IsrOp:
-    """An output that is 0 in recovery (the actuator released)."""
-    return replace(out, release_c="s->sv_mode != 0 ? INT64_C(0) : ")
 
 
 def _reset_statements(reset: tuple[str, ...], histories: list[History],

@@ -738,8 +738,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_out_c[5], vcm_dob_p5);   /* vcm_dob_p5[n] (Q2.29) * coef Q9.22 */
     acc = sg_mac(acc, servo_vcm_out_c[6], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q10.21 */
     acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_s4);   /* vcm_2dof_ff_s4[n] (Q4.27) * coef Q7.24 */
-    const int64_t vcm_out = sg_rshift_half_up(acc, 38u);
-    out->vcm = (int16_t)(s->sv_mode != 0 ? INT64_C(0) : sg_sat64(vcm_out, (-INT64_C(8192)), INT64_C(8191)));
+    const int32_t vcm_out = (int32_t)sg_rshift_half_up(acc, 38u);
+    const int32_t vcm_out_code = sg_clamp32(vcm_out, (-INT32_C(8192)), INT32_C(8191));
+    out->vcm = (int16_t)(s->sv_mode != 0 ? INT32_C(0) : vcm_out_code);
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 172830 (1265.83 V), proved */
@@ -747,15 +748,16 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
-    const int64_t pzt_out = sg_rshift_half_up(acc, 44u);
-    out->pzt = (int16_t)(s->sv_mode != 0 ? INT64_C(0) : sg_sat64(pzt_out, (-INT64_C(8192)), INT64_C(8191)));
+    const int32_t pzt_out = (int32_t)sg_rshift_half_up(acc, 44u);
+    const int32_t pzt_out_code = sg_clamp32(pzt_out, (-INT32_C(8192)), INT32_C(8191));
+    out->pzt = (int16_t)(s->sv_mode != 0 ? INT32_C(0) : pzt_out_code);
 
 
     /* status: what this call saw (servo.h) */
-    out->status = (uint16_t)(((s->sv_mode == 0 && (vcm_out < (-INT64_C(8192)) || vcm_out > INT64_C(8191))) ? SERVO_STATUS_VCM_SATURATED : 0u)
-        | ((s->sv_mode == 0 && (pzt_out < (-INT64_C(8192)) || pzt_out > INT64_C(8191))) ? SERVO_STATUS_PZT_SATURATED : 0u)
+    out->status = (uint16_t)(((s->sv_mode == 0 && vcm_out_code != vcm_out) ? SERVO_STATUS_VCM_SATURATED : 0u)
+        | ((s->sv_mode == 0 && pzt_out_code != pzt_out) ? SERVO_STATUS_PZT_SATURATED : 0u)
         | ((error == (-INT32_C(8192)) || error == INT32_C(8191)) ? SERVO_STATUS_ADC_CLIPPED : 0u)
-        | ((in->error < (-INT32_C(8192)) || in->error > INT32_C(8191) || in->reference < (-INT32_C(8192)) || in->reference > INT32_C(8191)) ? SERVO_STATUS_INPUT_RANGE : 0u)
+        | (((int32_t)in->error != error || (int32_t)in->reference != reference) ? SERVO_STATUS_INPUT_RANGE : 0u)
         | ((s->sv_mode != 0) ? SERVO_STATUS_RECOVERY : 0u)
         | ((s->learn_n < INT32_C(600)) ? SERVO_STATUS_LEARNING_FROZEN : 0u));
 
