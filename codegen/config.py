@@ -111,6 +111,8 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
     d = SupervisorSpec()
     spec = SupervisorSpec(
         enabled=t.take_bool("enabled", d.enabled),
+        recovery=t.take_str("recovery", pattern=r"release|none", what='"release" or "none"') if t.has("recovery")
+        else None,
         enter_s=t.take_float("enter_s", d.enter_s, positive=True, lo=1.0 / fs, hi=1.0),
         exit_s=t.take_float("exit_s", d.exit_s, positive=True, lo=1.0 / fs, hi=1.0),
         exit_fraction=t.take_float("exit_fraction", d.exit_fraction, positive=True, hi=1.0),
@@ -670,9 +672,10 @@ def _scenario(t: Table, name: str, full_scale: dict[Channel, float], spindle_hz:
     metrics = t.take_strs("metrics", [], allowed=METRIC_NAMES)
     compare = t.take_strs("compare", [], allowed=frozenset({"pid", "robust", "feedback"}))
     label = t.take_str("label", "proposed", pattern=r"[a-z][a-z0-9_]{0,31}", what="a lower-case name")
+    fault = t.take_bool("fault", False)
     t.done()
     return ScenarioSpec(name=name, duration_s=duration, signals=signals, metrics=metrics, compare=compare,
-                        label=label)
+                        label=label, fault=fault)
 
 
 def _signal(t: Table, full_scale: dict[Channel, float], spindle_hz: float, duration: float) -> SignalSpec:

@@ -409,7 +409,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             output_c = (f"const {ctype} {op.name} = {f'(int32_t){rounded}' if narrow else rounded};",)
             if saturate:
                 output_c += (f"const {ctype} {op.name}_code = {clamp}({op.name}, {lo_c}, {hi_c});",)
-            release = "s->sv_mode != 0 ? INT32_C(0) : " if sup else ""
+            release = "s->sv_mode != 0 ? INT32_C(0) : " if sup and sup.release else ""
             output_c += (f"out->{op.source} = (int16_t)({release}{op.name}_code);" if saturate
                          else f"out->{op.source} = (int16_t)({release}{op.name});",)
         ops.append(IsrOp(name=op.name, kind=op.kind.value, block=op.block, terms=tuple(terms),
@@ -424,15 +424,16 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
 
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
-                 if (name != "RECOVERY" or sup) and (name != "LEARNING_FROZEN" or learn_after))
+                 if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
     members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup)
     counter_updates = ()
     reset: tuple[str, ...] = ()
     reset_c: tuple[str, ...] = ()
     if sup:
         error = next(o for o in ops if o.kind == "input" and o.field == "error")
-        reset = tuple(sorted(reset_signals(fixed.ops)))
-        reset_c = _reset_statements(reset, histories, integrators)
+        if sup.release:
+            reset = tuple(sorted(reset_signals(fixed.ops)))
+            reset_c = _reset_statements(reset, histories, integrators)
         ops = [_supervised(o, sup, learn_after) if o is error else o for o in ops]
         if learn_after:
             counter_updates = _learning_gate(sup, learn_after)
@@ -499,14 +500,14 @@ def _status_statements(bits, ops: list[IsrOp], sup: Supervision | None, learn_af
     for op in ops:
         if op.kind == "output" and op.saturate:
             beyond = f"{op.name}_code != {op.name}"
-            if sup:
+            if sup and sup.release:
                 beyond = f"s->sv_mode == 0 && {beyond}"
             terms.append(f"(({beyond}) ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
     error = next(o for o in ops if o.kind == "input" and o.field == "error")
     terms.append(f"(({error.var} == {error.lo_c} || {error.var} == {error.hi_c}) ? {macro['ADC_CLIPPED']} : 0u)")
     raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
     terms.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
-    if sup:
+    if sup and sup.release:
         terms.append(f"((s->sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
     if learn_after:
         terms.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
@@ -541,7 +542,7 @@ def _servo_reset_statements(members, histories: list[History], fixed: FixedNetwo
 def _supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
     """The error input followed by the supervisor's update (codegen.supervisor: the same rules)."""
     e = error.var
-    lines = (
+    lines: tuple[str, ...] = () if not sup.release else (
         "/* supervisor: recovery after the error sat at an ADC rail for "
         f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
         f"s->sv_clip_n = ({e} == {_c32(sup.lo)} || {e} == {_c32(sup.hi)}) ? "
@@ -560,7 +561,8 @@ def _learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
     """The learning counter and the learning window's revolution peaks (codegen.supervisor)."""
     window = (f"(s->sv_seen < INT32_C({sup.revs}) ? {_c32(sup.learn_code)} : s->sv_bound)" if sup.rev
               else _c32(sup.learn_code))
-    lines = [f"s->learn_n = (s->sv_mode != 0) ? {_c32(-sup.holdoff)} : sg_count_to(s->learn_n, "
+    recovery = f"(s->sv_mode != 0) ? {_c32(-sup.holdoff)} : " if sup.release else ""
+    lines = [f"s->learn_n = {recovery}sg_count_to(s->learn_n, "
              f"(sv_size <= {window}) ? INT32_C({learn_after}) : {_c32(-sup.revs * sup.rev)});"]
     if not sup.rev:
         return tuple(lines)

@@ -202,6 +202,12 @@ def model_poles(model: PlantModel) -> np.ndarray:
     return model_poles_zeros(model)[0]
 
 
+def has_rigid_body(model: PlantModel) -> bool:
+    """Whether the model has a pole at s = 0 (a rigid body: no suspension brings it back to rest)."""
+    poles = model_poles(model)
+    return bool(len(poles)) and bool(np.any(np.abs(poles) <= 1e-12 * max(1.0, float(np.max(np.abs(poles))))))
+
+
 def model_poles_zeros(model: PlantModel) -> tuple[np.ndarray, np.ndarray]:
     """Poles and zeros (rad/s) of a plant model in any of the four forms."""
     if isinstance(model, TfModel):

@@ -456,6 +456,9 @@ class SupervisorSpec:
     """
 
     enabled: bool = True
+    #: "release" (recovery as above), "none" (never: the learning gate and the status only), or None:
+    #: "release" unless the VCM is a rigid body (nothing brings a released rigid body back to rest)
+    recovery: str | None = None
     enter_s: float = 1e-3
     exit_s: float = 1e-3
     exit_fraction: float = 0.25
@@ -487,7 +490,9 @@ class ScenarioSpec:
     """A verification scenario.  ``compare`` names float comparison controllers
     run in the same closed loop (``pid``, ``robust``, ``feedback``, where the
     design has them); the fixed-point ISR's metrics are then reported under
-    ``label`` beside theirs."""
+    ``label`` beside theirs.  ``fault``: a fault scenario (the spot thrown out
+    of the sensor's range, an actuator driven beyond its DAC), where even the
+    fine actuator may sit on its rail; elsewhere that is a design error."""
 
     name: str
     duration_s: float
@@ -495,6 +500,7 @@ class ScenarioSpec:
     metrics: tuple[str, ...]
     compare: tuple[str, ...] = ()
     label: str = "proposed"
+    fault: bool = False
 
 
 # --------------------------------------------------------------------------- the drive

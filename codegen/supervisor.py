@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .plant import has_rigid_body
 from .spec import DriveSpec
 
 __all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", "reset_signals"]
@@ -39,6 +40,7 @@ __all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", 
 class Supervision:
     """The supervisor's integers, as the C compares them."""
 
+    release: bool     #: whether recovery exists (False: never entered; the learning gate and status only)
     enter: int        #: clipped calls in a row that enter recovery
     leave: int        #: in-range calls in a row that leave it
     exit_code: int    #: |error code| at most this is in range
@@ -73,7 +75,8 @@ def supervision(drive: DriveSpec) -> Supervision | None:
     half = 1 << (drive.adc.bits - 1)
     fs = drive.sample_rate_hz
     z = drive.controller.zpetc
-    return Supervision(enter=max(1, round(s.enter_s * fs)), leave=max(1, round(s.exit_s * fs)),
+    release = (s.recovery == "release") if s.recovery else not has_rigid_body(drive.plants.vcm.model)
+    return Supervision(release=release, enter=max(1, round(s.enter_s * fs)), leave=max(1, round(s.exit_s * fs)),
                        exit_code=int(s.exit_fraction * (half - 1)), learn_code=int(s.learn_error_fraction * (half - 1)),
                        holdoff=round(s.learn_holdoff_s * fs), lo=-half, hi=half - 1,
                        rev=z.samples_per_revolution if z is not None and z.learn_after_revolutions else 0,
@@ -87,7 +90,7 @@ def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
         return ()
     out = [("sv_clip_n", 0, f"error calls at an ADC rail in a row, up to {sup.enter}"),
            ("sv_ok_n", 0, f"error calls within +-{sup.exit_code} in a row, up to {sup.leave}"),
-           ("sv_mode", 0, "0: servo, 1: recovery (DAC codes 0, feedback state zeroed)")]
+           ("sv_mode", 0, "0: servo, 1: recovery (DAC codes 0, feedback state zeroed)")] if sup.release else []
     if sup.rev:
         out += [("sv_peak", 0, "largest |error| code of this revolution so far"),
                 ("sv_peaks", sup.revs, "largest |error| code of each of the last revolutions, the newest first"),
@@ -106,15 +109,15 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
         learn[:] = np.minimum(np.arange(n + 1), learn_after)
         return SupervisorTrace(np.zeros(n, dtype=bool), learn, {})
     e = np.clip(raw, sup.lo, sup.hi).tolist()
-    names = [m for m, _, _ in members(sup)]
-    rows = np.zeros((n, len(names) - 1 + (sup.revs if sup.rev else 0)), dtype=np.int64)
+    rows = np.zeros((n, sum(max(depth, 1) for _, depth, _ in members(sup))), dtype=np.int64)
+    rec = np.zeros(n, dtype=bool)
     clip_n = ok_n = mode = learn_n = 0
     peak = rev_n = seen = bound = 0
     peaks = [0] * sup.revs
     for i, code in enumerate(e):
         clip_n = min(clip_n + 1, sup.enter) if code in (sup.lo, sup.hi) else 0
         ok_n = min(ok_n + 1, sup.leave) if -sup.exit_code <= code <= sup.exit_code else 0
-        mode = int(ok_n < sup.leave) if mode else int(clip_n >= sup.enter)
+        mode = (int(ok_n < sup.leave) if mode else int(clip_n >= sup.enter)) if sup.release else 0
         size = -code if code < 0 else code
         window = sup.learn_code if seen < sup.revs else bound
         if mode:
@@ -123,6 +126,8 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
             limit = learn_after if size <= window else -sup.revs * sup.rev
             learn_n = learn_n + 1 if learn_n < limit else limit
         learn[i + 1] = learn_n
+        rec[i] = bool(mode)
+        row = [clip_n, ok_n, mode] if sup.release else []
         if sup.rev:
             peak = max(peak, size)
             if rev_n == sup.rev - 1:
@@ -131,15 +136,14 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
                 seen = min(seen + 1, sup.revs)
                 bound = min(sup.learn_code, max(sup.floor_code, sup.ratio * min(peaks)))
             rev_n = rev_n + 1 if rev_n + 1 < sup.rev else 0
-            rows[i] = [clip_n, ok_n, mode, peak, *peaks, rev_n, seen, bound]
-        else:
-            rows[i] = [clip_n, ok_n, mode]
+            row += [peak, *peaks, rev_n, seen, bound]
+        rows[i] = row
     out, col = {}, 0
     for name, depth, _ in members(sup):
         width = max(depth, 1)
         out[name] = rows[:, col:col + width]
         col += width
-    return SupervisorTrace(out["sv_mode"][:, 0].astype(bool), learn, out)
+    return SupervisorTrace(rec, learn, out)
 
 
 def reset_signals(ops) -> frozenset[str]:

@@ -50,13 +50,15 @@ def test_the_hdd_example_meets_every_floor_in_all_nine_cases(hdd_built):
     assert d.controller.feedback("pzt").kind == "lag" and d.robust["all_stable"]
 
 
-def test_the_hdd_example_is_bit_exact_and_its_pzt_never_saturates_outside_saturation(hdd_built, cache_dir):
+def test_the_hdd_example_is_bit_exact_and_its_pzt_never_saturates_outside_the_faults(hdd_built, cache_dir):
     from codegen.harness.build import build_harness
     from codegen.verify.run import verify
     report = verify(hdd_built, build_harness(hdd_built.files, hdd_built.drive.prefix, cache_dir))
     assert report.total_mismatches == 0 and report.passed and report.max_lsb <= 1
+    faults = {s.name for s in hdd_built.drive.scenarios if s.fault}
+    assert faults == {"saturation", "shock"}
     for s in report.scenarios:
-        if s.name != "saturation":
+        if s.name not in faults:
             frac = s.metrics["pzt_saturated_fraction"]
             assert (frac if not isinstance(frac, dict) else frac.get("proposed", frac.get("two_dof"))) == 0.0, s.name
 

@@ -12,7 +12,7 @@ from codegen.harness.build import build_harness
 from codegen.verify.run import verify
 from conftest import EXAMPLE
 
-SCENARIOS = ["step", "sudden_disturbance", "periodic_disturbance", "noise", "saturation"]
+SCENARIOS = ["step", "sudden_disturbance", "periodic_disturbance", "noise", "saturation", "shock"]
 
 
 def test_bit_exact_over_half_a_million_samples(report):
@@ -85,9 +85,11 @@ def test_scenarios_exercise_what_they_claim(report, built):
     # The step is taken by the 2DOF feed-forward without saturating the VCM.
     step_out = by["step"].record.isr_out[:, 0].astype(np.int64)
     assert np.max(np.abs(step_out)) < (1 << (built.drive.dac.vcm.bits - 1)) - 1
-    # The closed loop stays inside the ADC range except in the saturation scenario.
-    for name in ("step", "sudden_disturbance", "periodic_disturbance", "noise"):
-        assert np.max(np.abs(by[name].record.isr_in[:, 0])) < (1 << (built.drive.adc.bits - 1)) - 1, name
+    # The closed loop stays inside the ADC range except in the fault scenarios, which leave it.
+    for s in built.drive.scenarios:
+        inside = np.max(np.abs(by[s.name].record.isr_in[:, 0])) < (1 << (built.drive.adc.bits - 1)) - 1
+        assert inside != s.fault, s.name
+    assert {s.name for s in built.drive.scenarios if s.fault} == {"saturation", "shock"}
 
 
 def test_a_corrupted_isr_is_caught(built, cache_dir):

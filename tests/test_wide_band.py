@@ -35,14 +35,14 @@ def test_the_dual_loop_crosses_over_at_more_than_twice_the_vcm_loop(wide):
     assert settle["two_dof"] <= 2e-3 and settle["two_dof"] < settle["feedback"]
 
 
-def test_the_pzt_stays_off_its_rails_outside_the_saturation_scenario(wide, cache_dir):
-    """Bit-exact and within 1 LSB on every scenario but saturation, with the PZT never on a rail
+def test_the_pzt_stays_off_its_rails_outside_the_fault_scenarios(wide, cache_dir):
+    """Bit-exact and within 1 LSB on every scenario but the faults, with the PZT never on a rail
     (``pzt_saturated_fraction`` 0: a fine actuator that saturates is a design error)."""
     needs("gcc")
     from codegen.harness.build import build_harness
     from codegen.verify.run import verify
     short = dataclasses.replace(wide, drive=dataclasses.replace(
-        wide.drive, scenarios=tuple(s for s in wide.drive.scenarios if s.name != "saturation")))
+        wide.drive, scenarios=tuple(s for s in wide.drive.scenarios if not s.fault)))
     report = verify(short, build_harness(wide.files, wide.drive.prefix, cache_dir))
     assert report.total_mismatches == 0 and report.max_lsb <= 1
     assert len(report.scenarios) == 4
