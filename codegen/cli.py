@@ -60,6 +60,11 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument("--out", metavar="DIR", help="output directory (default: build/<drive>)")
     sp = sub.add_parser("bench", help="time the stages and the compiled closed loop against python-control")
     common(sp)
+    sp = sub.add_parser("tradeoff", help="the sensor-noise drive against |S(j100)| and the margins, over the "
+                                         "VCM Q-filter cutoff")
+    common(sp)
+    sp.add_argument("--cutoffs", metavar="HZ,HZ,...", default=None,
+                    help="Q-filter cutoffs to design at (default: the config's x 0.8, 0.87, 0.93, 1, 1.17)")
     sp = sub.add_parser("cross", help="cross-compile the ISR and the test image for a Cortex-M4; print flash and RAM")
     common(sp)
     sp.add_argument("-o", "--output", metavar="DIR", help="directory for the image (default: build/cortex-m4/<drive>)")
@@ -285,6 +290,9 @@ def _run(args: argparse.Namespace) -> int:
         if args.json != "-":
             print(_summary_bench(figures))
         return EXIT_OK
+    if args.command == "tradeoff":
+        from .tradeoff import tradeoff_command
+        return tradeoff_command(args)
     if args.command in ("cross", "pil"):
         from .target.commands import cross_command, pil_command
         return (cross_command if args.command == "cross" else pil_command)(args)

@@ -65,9 +65,13 @@ def test_no_float_division_malloc_or_libc(built):
 def test_api_is_exactly_the_contract(built):
     h = built.files["servo.h"]
     assert "typedef struct { int16_t error; int16_t reference; } servo_in_t;" in h
-    assert "typedef struct { int16_t vcm; int16_t pzt; } servo_out_t;" in h
+    assert "typedef struct { int16_t vcm; int16_t pzt; uint16_t status; } servo_out_t;" in h
     assert "void servo_init(servo_state_t *s);" in h
+    assert "void servo_reset(servo_state_t *s);" in h
     assert "void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out);" in h
+    # every status bit the drive has, once, with its meaning (codegen.lower.STATUS_BITS)
+    for name in ("VCM_SATURATED", "PZT_SATURATED", "ADC_CLIPPED", "INPUT_RANGE", "RECOVERY", "LEARNING_FROZEN"):
+        assert len(re.findall(rf"#define SERVO_STATUS_{name} 0x[0-9a-f]{{2}}u   /\* \S", h)) == 1, name
 
 
 def test_header_documents_every_q_format_and_the_sample_rate(built):

@@ -1,0 +1,86 @@
+"""``servogen tradeoff``: what the sensor noise costs in VCM drive, against |S(j100 rad/s)| and the
+margins, over the DOB's Q-filter cutoff (issue [3/4]; codegen.design.noise)."""
+from __future__ import annotations
+
+import argparse
+
+from . import config
+from .design import design
+from .design.noise import qfilter_tradeoff, sensor_noise_rms
+from .errors import ConfigError
+from .output import write_json
+from .plant import condition
+from .spec import ACTUATORS, ControllerType, PerActuator
+
+__all__ = ["tradeoff_command", "S100_SPEC_DB", "DEFAULT_FACTORS"]
+
+#: Thesis Eq. 13's specification of the low-frequency rejection.
+S100_SPEC_DB = -60.0
+#: The cutoffs tried by default, as multiples of the config's.
+DEFAULT_FACTORS = (0.8, 0.87, 0.93, 1.0, 1.17)
+
+
+def _cutoffs(text: str | None, shipped: float, nyquist: float) -> tuple[float, ...]:
+    if text is None:
+        return tuple(round(shipped * f, 1) for f in DEFAULT_FACTORS)
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ConfigError("--cutoffs", text, "must be comma-separated frequencies in Hz") from None
+    bad = [v for v in values if not 0 < v < nyquist]
+    if bad or not values:
+        raise ConfigError("--cutoffs", text, f"every cutoff must lie in (0, {nyquist:g}) Hz")
+    return values
+
+
+def best(rows: list[dict]) -> dict | None:
+    """The least VCM drive among the designs that meet every floor, the Ks sweep and the |S(j100)| spec."""
+    ok = [r for r in rows if r["designed"] and r["robust_stable"] and r["s_100_db"] <= S100_SPEC_DB]
+    return min(ok, key=lambda r: r["vcm_drive_rms"]) if ok else None
+
+
+def tradeoff_command(args: argparse.Namespace) -> int:
+    drive = config.load(args.config)
+    if drive.controller.type is not ControllerType.ROBUST or drive.controller.robust is None:
+        raise ConfigError("controller.type", drive.controller.type.value, "the trade-off is the robust servo's "
+                          "(its DOB's Q-filter)")
+    shipped = drive.controller.robust.vcm.q_filter.cutoff_hz
+    cutoffs = _cutoffs(args.cutoffs, shipped, drive.sample_rate_hz / 2)
+    sigma, scenario = sensor_noise_rms(drive)
+    plants = PerActuator(*(condition(drive.plants[a], drive.sample_rate_hz) for a in ACTUATORS))
+    rows = qfilter_tradeoff(drive, plants, cutoffs, design)
+    chosen = best(rows)
+    doc = {"drive": drive.name, "sensor_noise_rms_m": sigma, "scenario": scenario, "config_cutoff_hz": shipped,
+           "s_100_spec_db": S100_SPEC_DB, "rows": rows, "best_cutoff_hz": chosen["cutoff_hz"] if chosen else None}
+    if args.json:
+        write_json(args.json, doc)
+    if args.json != "-":
+        print(_summary(doc, drive))
+    return 0
+
+
+def _summary(doc: dict, drive) -> str:
+    unit = {a: drive.plants[a].input_unit for a in ACTUATORS}
+    lines = [f"servogen tradeoff: drive '{doc['drive']}', {doc['sensor_noise_rms_m'] * 1e9:.0f} nm RMS white sensor "
+             f"noise (scenario {doc['scenario']}), VCM Q-filter cutoff (config: {doc['config_cutoff_hz']:g} Hz)",
+             "  cutoff     VCM drive          PZT drive          |S(j100)|  vcm / pzt / dual loop (crossover Hz, PM deg, GM dB)"]
+    for r in doc["rows"]:
+        head = f"  {r['cutoff_hz']:7.1f} Hz"
+        if not r["designed"]:
+            lines.append(f"{head}  refused: {r['reason']}")
+            continue
+        loops = " / ".join(f"{m['crossover_hz']:.0f} {m['phase_margin_deg']:.1f} {m['gain_margin_db']:.1f}"
+                           for m in (r["loops"][k] for k in ("vcm", "pzt", "dual")))
+        notes = [] if r["s_100_db"] <= doc["s_100_spec_db"] else [f"|S(j100)| above {doc['s_100_spec_db']:g} dB"]
+        if not r["robust_stable"]:
+            notes.append("a Ks-perturbed loop unstable")
+        lines.append(f"{head}  {r['vcm_drive_rms']:.3f} {unit['vcm']} ({100 * r['vcm_drive_rms_fs']:4.1f}% FS)"
+                     f"  {r['pzt_drive_rms']:.3f} {unit['pzt']} ({100 * r['pzt_drive_rms_fs']:4.1f}% FS)"
+                     f"  {r['s_100_db']:6.1f} dB  {loops}" + (f"  ({'; '.join(notes)})" if notes else ""))
+    if doc["best_cutoff_hz"] is None:
+        lines.append("  no cutoff tried meets every floor and the |S(j100)| spec")
+    else:
+        r = next(r for r in doc["rows"] if r["cutoff_hz"] == doc["best_cutoff_hz"])
+        lines.append(f"  least VCM drive meeting every floor and |S(j100)| <= {doc['s_100_spec_db']:g} dB: "
+                     f"{r['cutoff_hz']:g} Hz, {r['vcm_drive_rms']:.3f} {unit['vcm']} RMS")
+    return "\n".join(lines)
