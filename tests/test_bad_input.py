@@ -276,6 +276,14 @@ BAD_CONFIGS = [
     pytest.param(Bad(edited('design = "lead"', 'design = "lag"\ncorner_ratio = 4.0\nwashout_ratio = 2.0', "controller.robust.pzt")
                      .replace("phase_margin_deg = 40.0\nmax_phase_deg = 80.0\n", ""),
                      "controller.robust.pzt.washout_ratio", "2.0", "above corner_ratio"), id="washout-above-the-lag-corner"),
+    pytest.param(Bad(BASE + '\n[supervisor]\nrecovery = "hold"\n', "supervisor.recovery", "'hold'",
+                     '"release" or "none"'), id="unknown-recovery"),
+    pytest.param(Bad(BASE + "\n[supervisor]\nlearn_floor_fraction = 0.5\n", "supervisor.learn_floor_fraction", "0.5",
+                     "learn_error_fraction"), id="learning-floor-above-the-bound"),
+    pytest.param(Bad(with_scenario("shock", 'duration_s = 1.0\nmetrics = ["shock"]\nsignals = [{ channel = "vcm_input", '
+                                   'shape = "half_sine", at_s = 0.5, amplitude_fs = 1.0 }]'),
+                     "verify.scenarios.shock.signals[0].until_s", pattern="half_sine pulse needs its end"),
+                 id="half-sine-without-an-end"),
     pytest.param(Bad(edited('design = "lead"', 'design = "lagg"', "controller.robust.pzt"),
                      "controller.robust.pzt.design", "'lagg'", "'coprime', 'lead' or 'lag'"), id="unknown-pzt-design"),
     pytest.param(Bad(edited("reduction_tolerance = 0.1", "reduction_tolerance = 0.9"),

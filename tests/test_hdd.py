@@ -63,6 +63,21 @@ def test_the_hdd_example_is_bit_exact_and_its_pzt_never_saturates_outside_the_fa
             assert (frac if not isinstance(frac, dict) else frac.get("proposed", frac.get("two_dof"))) == 0.0, s.name
 
 
+def test_a_rigid_body_vcm_is_never_released(hdd_built):
+    """Nothing brings a released rigid body back to rest: the HDD's supervisor has no recovery (its
+    default), only the status; recovery = "release" in the config asks for it anyway."""
+    import dataclasses
+
+    from codegen.supervisor import supervision
+    sup = hdd_built.program.supervision
+    assert sup is not None and not sup.release and hdd_built.program.reset_c == ()
+    assert "sv_mode" not in hdd_built.files["servo.c"] and "SERVO_STATUS_RECOVERY" not in hdd_built.files["servo.h"]
+    assert "SERVO_STATUS_ADC_CLIPPED" in hdd_built.files["servo.h"]
+    forced = dataclasses.replace(hdd_built.drive, supervisor=dataclasses.replace(
+        hdd_built.drive.supervisor, recovery="release"))
+    assert supervision(forced).release
+
+
 def test_without_notches_a_newcomer_hdd_gets_none_when_the_loops_do_without():
     """No [controller.notches]: designed without (each costs the ISR a section), and still every floor."""
     text = HDD.read_text(encoding="utf-8")
