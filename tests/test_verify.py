@@ -75,6 +75,10 @@ def test_the_issue_targets_in_the_same_run(report):
     assert peak["proposed"] < peak["robust"] < peak["pid"]
     assert set(by["sudden_disturbance"]["recovery_time_s"]) == {"proposed", "robust", "pid"}
     assert set(by["step"]["overshoot"]) == {"two_dof", "feedback"}
+    # Issue [3/4]: the ZPET converges within the thesis' 7 ms of the learning's start (the gate at two
+    # revolutions from reset), well before it does from rest.
+    after = by["periodic_disturbance"]["converged_after_learning_s"]["zpet_ff"]
+    assert after is not None and 0 < after <= 7e-3 < by["periodic_disturbance"]["converged_time_s"]["zpet_ff"]
 
 
 def test_scenarios_exercise_what_they_claim(report, built):
