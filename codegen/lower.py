@@ -29,8 +29,11 @@ from .errors import RealizationError
 from .fixedpoint.network import OpKind
 from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
+from .cformat import c32, c64
 from .supervisor import Supervision, reset_signals
 from .supervisor import members as supervisor_members
+from .supervisor_lowering import (STATUS_BITS, learning_gate, reset_statements, servo_reset_statements,
+                                  status_statements, supervised)
 
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
@@ -210,15 +213,6 @@ def qformat(word: int, frac: int) -> str:
     return f"Q{word - 1 - frac}.{frac}"
 
 
-def _c64(v: int) -> str:
-    # C99 7.18.4: the macro's argument is an unsuffixed, non-negative constant.
-    return f"INT64_C({v})" if v >= 0 else f"(-INT64_C({-v}))"
-
-
-def _c32(v: int) -> str:
-    return f"INT32_C({v})" if v >= 0 else f"(-INT32_C({-v}))"
-
-
 def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]]:
     """Physical full scale and unit of every signal (normalised value 1.0 =)."""
     out: dict[str, tuple[float, str]] = {}
@@ -353,7 +347,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                   f"{t.signal}[{when}] ({qformat(64, frac[t.signal])}), added exactly"))
                 continue
             coef_c = f"{table}[s->phase][{len(values)}]" if interp else f"{table}[{len(values)}]"
-            values.append(_c32(c))
+            values.append(c32(c))
             if k < 0:   # an integrator's input: the product rounded into the accumulator
                 terms.append(Term(t.signal, t.delay, c, k, False, "sg_add",
                                   f"{rshift}(sg_mac(0, {coef_c}, {operand(t.signal, t.delay)}), {-k}u)",
@@ -372,7 +366,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         # an interpolation's rows, one per phase, in term order (the taps whose terms were dropped dropped too)
         keep = [i for i, c in enumerate(op.coefs) if c != 0]
         phase_coefs = tuple(tuple(row[i] for i in keep) for row in op.phase_coefs)
-        rows_c = tuple("{ " + ", ".join(_c32(c) for c in row) + " }" for row in phase_coefs)
+        rows_c = tuple("{ " + ", ".join(c32(c) for c in row) + " }" for row in phase_coefs)
         scale, unit = units[op.name]
         w_op = word[op.name]
         doc = [f"{op.name}: {op.label}" + (f" (block {op.block})" if op.block else ""),
@@ -400,8 +394,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         # an output whose rounded value is proved to fit int32_t is clamped in 32 bits (the same integer)
         narrow = op.kind is OpKind.OUTPUT and op.bound <= INT32_MAX
         wide = op.kind in wide_limits and not narrow
-        lo_c = (_c64 if wide else _c32)(op.lo) if op.lo is not None else ""
-        hi_c = (_c64 if wide else _c32)(op.hi) if op.hi is not None else ""
+        lo_c = (c64 if wide else c32)(op.lo) if op.lo is not None else ""
+        hi_c = (c64 if wide else c32)(op.hi) if op.hi is not None else ""
         output_c: tuple[str, ...] = ()
         if op.kind is OpKind.OUTPUT:
             ctype, clamp = ("int32_t", "sg_clamp32") if narrow else ("int64_t", "sg_sat64")
@@ -433,10 +427,10 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         error = next(o for o in ops if o.kind == "input" and o.field == "error")
         if sup.release:
             reset = tuple(sorted(reset_signals(fixed.ops)))
-            reset_c = _reset_statements(reset, histories, integrators)
-        ops = [_supervised(o, sup, learn_after) if o is error else o for o in ops]
+            reset_c = reset_statements(reset, histories, integrators)
+        ops = [supervised(o, sup, learn_after) if o is error else o for o in ops]
         if learn_after:
-            counter_updates = _learning_gate(sup, learn_after)
+            counter_updates = learning_gate(sup, learn_after)
     elif learn_after:
         counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",)
     if rate > 1:
@@ -477,124 +471,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
                       learn_after=learn_after, counter_updates=counter_updates, rate=rate,
                       segments=_segments(ops), supervision=sup, reset_signals=reset, reset_c=reset_c,
-                      status_bits=bits, status_c=_status_statements(bits, ops, sup, learn_after),
-                      servo_reset_c=_servo_reset_statements(members, histories, fixed))
-
-
-#: ``<prefix>_out_t.status``: (name, bit, meaning), in bit order.
-STATUS_BITS = (
-    ("VCM_SATURATED", 0x01, "the VCM command was beyond its DAC range: out->vcm is a rail"),
-    ("PZT_SATURATED", 0x02, "the PZT command was beyond its DAC range: out->pzt is a rail"),
-    ("ADC_CLIPPED", 0x04, "the error code was at (or beyond) an ADC rail: the error may be larger"),
-    ("INPUT_RANGE", 0x08, "in->error or in->reference beyond the ADC's codes (clamped): a wiring or driver fault"),
-    ("RECOVERY", 0x10, "the supervisor's recovery: both DAC codes 0, the feedback state zeroed after the call"),
-    ("LEARNING_FROZEN", 0x20, "the one-revolution memories did not learn at this call (start-up, a fault, "
-                              "its hold-off, or an error beyond the learning bound)"),
-)
-
-
-def _status_statements(bits, ops: list[IsrOp], sup: Supervision | None, learn_after: int) -> tuple[str, ...]:
-    """``out->status`` from this call's values (the learning counter before its update)."""
-    macro = {name: m for name, _, _, m in bits}
-    terms = []
-    for op in ops:
-        if op.kind == "output" and op.saturate:
-            beyond = f"{op.name}_code != {op.name}"
-            if sup and sup.release:
-                beyond = f"s->sv_mode == 0 && {beyond}"
-            terms.append(f"(({beyond}) ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
-    error = next(o for o in ops if o.kind == "input" and o.field == "error")
-    terms.append(f"(({error.var} == {error.lo_c} || {error.var} == {error.hi_c}) ? {macro['ADC_CLIPPED']} : 0u)")
-    raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
-    terms.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
-    if sup and sup.release:
-        terms.append(f"((s->sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
-    if learn_after:
-        terms.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
-    lines = ["out->status = (uint16_t)(" + terms[0]]
-    lines += [f"    | {t}" for t in terms[1:]]
-    lines[-1] += ");"
-    return tuple(lines)
-
-
-def _servo_reset_statements(members, histories: list[History], fixed: FixedNetwork) -> tuple[str, ...]:
-    """``<prefix>_reset``: every member back to 0 as ``<prefix>_init`` leaves it, but the
-    one-revolution memories (the learned feed-forward: calibration, not state), the ring
-    positions and the phase counter that keep them aligned with the disc."""
-    memories = {op.name for op in fixed.ops if op.kind is OpKind.MEMORY}
-    ring = {h.member: h for h in histories if h.ring}
-    lines = []
-    for m in members:
-        if m.role in ("phase", "position", "") or (m.role == "ring" and m.signal in memories):
-            continue
-        zero = "INT64_C(0)" if m.ctype == "int64_t" else "INT32_C(0)"
-        if m.depth > 4 or m.member in ring:
-            lines += [f"for (i = 0u; i < {m.depth}u; ++i) {{", f"    s->{m.member}[i] = {zero};", "}"]
-        elif m.depth:
-            lines += [f"s->{m.member}[{i}] = {zero};" for i in range(m.depth)]
-        else:
-            lines.append(f"s->{m.member} = {zero};")
-    if any(line.startswith("for (") for line in lines):
-        lines.insert(0, "unsigned i;")
-    return tuple(lines)
-
-
-def _supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
-    """The error input followed by the supervisor's update (codegen.supervisor: the same rules)."""
-    e = error.var
-    lines: tuple[str, ...] = () if not sup.release else (
-        "/* supervisor: recovery after the error sat at an ADC rail for "
-        f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
-        f"s->sv_clip_n = ({e} == {_c32(sup.lo)} || {e} == {_c32(sup.hi)}) ? "
-        f"sg_count_to(s->sv_clip_n, INT32_C({sup.enter})) : INT32_C(0);",
-        f"s->sv_ok_n = ({e} >= {_c32(-sup.exit_code)} && {e} <= {_c32(sup.exit_code)}) ? "
-        f"sg_count_to(s->sv_ok_n, INT32_C({sup.leave})) : INT32_C(0);",
-        f"s->sv_mode = (s->sv_mode != 0) ? (int32_t)(s->sv_ok_n < INT32_C({sup.leave})) : "
-        f"(int32_t)(s->sv_clip_n >= INT32_C({sup.enter}));",
-    )
-    if learn_after:
-        lines += (f"const int32_t sv_size = {e} < 0 ? -{e} : {e};   /* |error|, for the learning window */",)
-    return replace(error, follow_c=lines)
-
-
-def _learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
-    """The learning counter and the learning window's revolution peaks (codegen.supervisor)."""
-    window = (f"(s->sv_seen < INT32_C({sup.revs}) ? {_c32(sup.learn_code)} : s->sv_bound)" if sup.rev
-              else _c32(sup.learn_code))
-    recovery = f"(s->sv_mode != 0) ? {_c32(-sup.holdoff)} : " if sup.release else ""
-    lines = [f"s->learn_n = {recovery}sg_count_to(s->learn_n, "
-             f"(sv_size <= {window}) ? INT32_C({learn_after}) : {_c32(-sup.revs * sup.rev)});"]
-    if not sup.rev:
-        return tuple(lines)
-    shift = [f"    s->sv_peaks[{i}] = s->sv_peaks[{i - 1}];" for i in range(sup.revs - 1, 0, -1)]
-    least = [f"    least = s->sv_peaks[{i}] < least ? s->sv_peaks[{i}] : least;" for i in range(1, sup.revs)]
-    lines += [
-        "s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;",
-        f"if (s->sv_rev_n == INT32_C({sup.rev - 1})) {{   /* a revolution's last call: the window follows its peak */",
-        *shift,
-        "    s->sv_peaks[0] = s->sv_peak;",
-        "    s->sv_peak = INT32_C(0);",
-        f"    s->sv_seen = sg_count_to(s->sv_seen, INT32_C({sup.revs}));",
-        "    int32_t least = s->sv_peaks[0];",
-        *least,
-        f"    s->sv_bound = sg_clamp32(INT32_C({sup.ratio}) * least, {_c32(sup.floor_code)}, {_c32(sup.learn_code)});",
-        "}",
-        f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev}));",
-    ]
-    return tuple(lines)
-
-
-def _reset_statements(reset: tuple[str, ...], histories: list[History],
-                      integrators: tuple[IsrOp, ...]) -> tuple[str, ...]:
-    """Zero every history of ``reset`` (a ring's both halves) and every integrator."""
-    lines = []
-    for h in histories:
-        if h.signal not in reset:
-            continue
-        zero = "INT64_C(0)" if h.ctype == "int64_t" else "INT32_C(0)"
-        lines += [f"s->{h.member}[{i}] = {zero};" for i in range(2 * h.depth if h.ring else h.depth)]
-    lines += [f"s->{o.name} = INT64_C(0);" for o in integrators if o.name in reset]
-    return tuple(lines)
+                      status_bits=bits, status_c=status_statements(bits, ops, sup, learn_after),
+                      servo_reset_c=servo_reset_statements(members, histories, fixed))
 
 
 def _segments(ops: list[IsrOp]) -> tuple:

@@ -11,7 +11,7 @@ import pytest
 from codegen import intmodel
 from codegen.harness.build import build_harness
 from codegen.harness.loop import replay, replay_final_state, replay_status, reset_state, run_closed_loop
-from codegen.lower import STATUS_BITS
+from codegen.supervisor_lowering import STATUS_BITS
 from codegen.verify.metrics import MetricInput, saturation
 from codegen.verify.run import _compare
 from codegen.verify.scenarios import sample

@@ -1,0 +1,134 @@
+"""Stage 6, the supervisor's part: its C statements (codegen.supervisor states the rules; both
+Python models follow them there), ``<prefix>_out_t.status`` and ``<prefix>_reset``.  Called by
+:func:`codegen.lower.lower`; every literal is prepared here, the templates only place the lines."""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import TYPE_CHECKING
+
+from .cformat import c32
+from .fixedpoint.network import OpKind
+from .supervisor import Supervision
+
+if TYPE_CHECKING:
+    from .fixedpoint.quantize import FixedNetwork
+    from .lower import History, IsrOp
+
+__all__ = ["STATUS_BITS", "status_statements", "servo_reset_statements", "supervised", "learning_gate",
+           "reset_statements"]
+
+
+#: ``<prefix>_out_t.status``: (name, bit, meaning), in bit order.
+STATUS_BITS = (
+    ("VCM_SATURATED", 0x01, "the VCM command was beyond its DAC range: out->vcm is a rail"),
+    ("PZT_SATURATED", 0x02, "the PZT command was beyond its DAC range: out->pzt is a rail"),
+    ("ADC_CLIPPED", 0x04, "the error code was at (or beyond) an ADC rail: the error may be larger"),
+    ("INPUT_RANGE", 0x08, "in->error or in->reference beyond the ADC's codes (clamped): a wiring or driver fault"),
+    ("RECOVERY", 0x10, "the supervisor's recovery: both DAC codes 0, the feedback state zeroed after the call"),
+    ("LEARNING_FROZEN", 0x20, "the one-revolution memories did not learn at this call (start-up, a fault, "
+                              "its hold-off, or an error beyond the learning bound)"),
+)
+
+
+def status_statements(bits, ops: list[IsrOp], sup: Supervision | None, learn_after: int) -> tuple[str, ...]:
+    """``out->status`` from this call's values (the learning counter before its update)."""
+    macro = {name: m for name, _, _, m in bits}
+    terms = []
+    for op in ops:
+        if op.kind == "output" and op.saturate:
+            beyond = f"{op.name}_code != {op.name}"
+            if sup and sup.release:
+                beyond = f"s->sv_mode == 0 && {beyond}"
+            terms.append(f"(({beyond}) ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
+    error = next(o for o in ops if o.kind == "input" and o.field == "error")
+    terms.append(f"(({error.var} == {error.lo_c} || {error.var} == {error.hi_c}) ? {macro['ADC_CLIPPED']} : 0u)")
+    raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
+    terms.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
+    if sup and sup.release:
+        terms.append(f"((s->sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
+    if learn_after:
+        terms.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
+    lines = ["out->status = (uint16_t)(" + terms[0]]
+    lines += [f"    | {t}" for t in terms[1:]]
+    lines[-1] += ");"
+    return tuple(lines)
+
+
+def servo_reset_statements(members, histories: list[History], fixed: FixedNetwork) -> tuple[str, ...]:
+    """``<prefix>_reset``: every member back to 0 as ``<prefix>_init`` leaves it, but the
+    one-revolution memories (the learned feed-forward: calibration, not state), the ring
+    positions and the phase counter that keep them aligned with the disc."""
+    memories = {op.name for op in fixed.ops if op.kind is OpKind.MEMORY}
+    ring = {h.member: h for h in histories if h.ring}
+    lines = []
+    for m in members:
+        if m.role in ("phase", "position", "") or (m.role == "ring" and m.signal in memories):
+            continue
+        zero = "INT64_C(0)" if m.ctype == "int64_t" else "INT32_C(0)"
+        if m.depth > 4 or m.member in ring:
+            lines += [f"for (i = 0u; i < {m.depth}u; ++i) {{", f"    s->{m.member}[i] = {zero};", "}"]
+        elif m.depth:
+            lines += [f"s->{m.member}[{i}] = {zero};" for i in range(m.depth)]
+        else:
+            lines.append(f"s->{m.member} = {zero};")
+    if any(line.startswith("for (") for line in lines):
+        lines.insert(0, "unsigned i;")
+    return tuple(lines)
+
+
+def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
+    """The error input followed by the supervisor's update (codegen.supervisor: the same rules)."""
+    e = error.var
+    lines: tuple[str, ...] = () if not sup.release else (
+        "/* supervisor: recovery after the error sat at an ADC rail for "
+        f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
+        f"s->sv_clip_n = ({e} == {c32(sup.lo)} || {e} == {c32(sup.hi)}) ? "
+        f"sg_count_to(s->sv_clip_n, INT32_C({sup.enter})) : INT32_C(0);",
+        f"s->sv_ok_n = ({e} >= {c32(-sup.exit_code)} && {e} <= {c32(sup.exit_code)}) ? "
+        f"sg_count_to(s->sv_ok_n, INT32_C({sup.leave})) : INT32_C(0);",
+        f"s->sv_mode = (s->sv_mode != 0) ? (int32_t)(s->sv_ok_n < INT32_C({sup.leave})) : "
+        f"(int32_t)(s->sv_clip_n >= INT32_C({sup.enter}));",
+    )
+    if learn_after:
+        lines += (f"const int32_t sv_size = {e} < 0 ? -{e} : {e};   /* |error|, for the learning window */",)
+    return replace(error, follow_c=lines)
+
+
+def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
+    """The learning counter and the learning window's revolution peaks (codegen.supervisor)."""
+    window = (f"(s->sv_seen < INT32_C({sup.revs}) ? {c32(sup.learn_code)} : s->sv_bound)" if sup.rev
+              else c32(sup.learn_code))
+    recovery = f"(s->sv_mode != 0) ? {c32(-sup.holdoff)} : " if sup.release else ""
+    lines = [f"s->learn_n = {recovery}sg_count_to(s->learn_n, "
+             f"(sv_size <= {window}) ? INT32_C({learn_after}) : {c32(-sup.revs * sup.rev)});"]
+    if not sup.rev:
+        return tuple(lines)
+    shift = [f"    s->sv_peaks[{i}] = s->sv_peaks[{i - 1}];" for i in range(sup.revs - 1, 0, -1)]
+    least = [f"    least = s->sv_peaks[{i}] < least ? s->sv_peaks[{i}] : least;" for i in range(1, sup.revs)]
+    lines += [
+        "s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;",
+        f"if (s->sv_rev_n == INT32_C({sup.rev - 1})) {{   /* a revolution's last call: the window follows its peak */",
+        *shift,
+        "    s->sv_peaks[0] = s->sv_peak;",
+        "    s->sv_peak = INT32_C(0);",
+        f"    s->sv_seen = sg_count_to(s->sv_seen, INT32_C({sup.revs}));",
+        "    int32_t least = s->sv_peaks[0];",
+        *least,
+        f"    s->sv_bound = sg_clamp32(INT32_C({sup.ratio}) * least, {c32(sup.floor_code)}, {c32(sup.learn_code)});",
+        "}",
+        f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev}));",
+    ]
+    return tuple(lines)
+
+
+def reset_statements(reset: tuple[str, ...], histories: list[History],
+                      integrators: tuple[IsrOp, ...]) -> tuple[str, ...]:
+    """Zero every history of ``reset`` (a ring's both halves) and every integrator."""
+    lines = []
+    for h in histories:
+        if h.signal not in reset:
+            continue
+        zero = "INT64_C(0)" if h.ctype == "int64_t" else "INT32_C(0)"
+        lines += [f"s->{h.member}[{i}] = {zero};" for i in range(2 * h.depth if h.ring else h.depth)]
+    lines += [f"s->{o.name} = INT64_C(0);" for o in integrators if o.name in reset]
+    return tuple(lines)
