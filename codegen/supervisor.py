@@ -8,7 +8,8 @@ code after its clamp to ``[lo, hi]``:
 
 * ``clip_n = (e == lo or e == hi) ? min(clip_n + 1, enter) : 0``;
 * ``ok_n = (|e| <= exit_code) ? min(ok_n + 1, leave) : 0``;
-* ``mode = mode ? (ok_n < leave) : (clip_n >= enter)`` (1: recovery);
+* ``mode = mode ? (ok_n < leave) : (clip_n >= enter)`` (1: recovery; always 0, and none of
+  these counters, without ``release``);
 * in recovery both DAC codes are 0 and, after the call, the *feedback
   state* is zeroed: every history a full-rate op reads and every integrator
   (not the memories, nor the learning chain's low-rate histories);
@@ -22,7 +23,10 @@ code after its clamp to ``[lo, hi]``:
 * the window follows the residual (with a memory, ``rev`` calls a revolution):
   ``peak = max(peak, |e|)`` every call; at a revolution's last call the last
   ``revs`` peaks shift (``peaks[0] = peak``, ``peak = 0``), ``revs_seen`` counts
-  to ``revs``, and ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))``.
+  to ``revs``, and ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))``;
+* a memory at a call where it does not learn (``learn_n`` below its gate) holds its value of a
+  revolution back exactly, and while ``learn_n < 0`` the learning chain's entry (the low-rate op
+  reading the full-rate error) reads 0 (codegen.lower: ``hold_c``, ``quiet_c``).
 """
 from __future__ import annotations
 
