@@ -291,34 +291,40 @@ def test_memories_learn_nothing_before_the_gate(built):
         assert not memory[:gate].any() and memory[gate:].any()
     counter = intmodel.state_trace(built.program, run)["learn_n"][:, 0]
     assert counter[0] == 1 and counter[gate - 1] == gate and counter[-1] == gate
-    assert "sg_count_to(s->learn_n, (error >= (-INT32_C(2047)) && error <= INT32_C(2047)) ? INT32_C(600)" \
-        in built.files["servo.c"]
+    assert ("sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) "
+            "? INT32_C(600) : (-INT32_C(900)))") in built.files["servo.c"]
 
 
-def test_an_error_beyond_the_learning_bound_restarts_the_gate(built):
-    """The supervisor's learning gate (codegen.supervisor): one error code beyond
-    learn_error_fraction of the ADC range, and the memories learn nothing for the gate's
-    600 calls after it; learning resumes after them."""
+def test_an_error_beyond_the_learning_window_holds_the_learning_off(built):
+    """The supervisor's learning gate (codegen.supervisor): one error code beyond the learning window
+    (in the first revolutions, learn_error_fraction of the ADC range) and the memories learn nothing
+    for the window's 3 revolutions and the gate's 600 calls after it, holding their values exactly;
+    then learning resumes."""
     from codegen import intmodel
-    gate, bound = built.program.learn_after, built.program.supervision.learn_code
+    sup = built.program.supervision
+    gate, hold = built.program.learn_after, sup.revs * sup.rev
+    assert (gate, hold) == (600, 900)
     rng = np.random.default_rng(4)
-    n = 3 * gate
+    n, bad = 4000, gate + 100
     codes = rng.integers(-200, 200, n)
-    codes[gate + 100] = bound + 1          # one unhealthy call, inside the learning window
+    codes[bad] = sup.learn_code + 1          # one unhealthy call, while the memories learn
     run = intmodel.run(built.program, np.stack([codes, np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16))
     counter = intmodel.state_trace(built.program, run)["learn_n"][:, 0]
-    assert counter[gate + 100] == 0 and counter[gate + 99] == gate and counter[2 * gate + 100] == gate
+    resume = bad + hold + gate + 1           # the first call that learns again
+    assert counter[bad - 1] == gate and counter[bad] == -hold and counter[resume - 1] == gate
     frozen = run.status & 0x20 != 0
-    assert frozen[:gate].all() and not frozen[gate:gate + 101].any()
-    assert frozen[gate + 101:2 * gate + 101].all() and not frozen[2 * gate + 101:].any()
-    # the same calls but other errors while frozen: the memories cannot tell, until learning resumes
+    assert frozen[:gate].all() and not frozen[gate:bad + 1].any()
+    assert frozen[bad + 1:resume].all() and not frozen[resume:].any()
+    # the same calls but other errors while held off: the memories cannot tell, until learning resumes
     other = codes.copy()
-    other[gate + 101:2 * gate + 101] = rng.integers(-200, 200, gate)
+    other[bad + 1:resume] = rng.integers(-200, 200, resume - bad - 1)
     run2 = intmodel.run(built.program, np.stack([other, np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16))
-    resume = 2 * gate + 101
     for a in ("vcm", "pzt"):
         m1, m2 = (np.asarray(r.signals[f"{a}_memory"]) for r in (run, run2))
         assert np.array_equal(m1[:resume], m2[:resume]) and not np.array_equal(m1, m2)
+        # held off, each slot keeps its value of a revolution back (once the first held computation is made)
+        rev = sup.rev
+        assert np.array_equal(m1[bad + 20:resume], m1[bad + 20 - rev:resume - rev]) and m1[bad + 20:resume].any()
 
 
 @pytest.mark.parametrize("rate", ["shipped", "full_rate"])
