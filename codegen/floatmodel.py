@@ -17,7 +17,7 @@ from scipy.signal import lfilter
 
 from .fixedpoint.network import Network, OpKind
 from .spec import Rounding
-from .supervisor import reset_signals, trace
+from .supervisor import learning_entries, reset_signals, trace
 
 __all__ = ["run_float"]
 
@@ -43,7 +43,7 @@ def _memory(op, u: np.ndarray, holding: np.ndarray) -> np.ndarray:
     memory: ``u`` and the delays are in its computations); where ``holding`` (not learning), its
     value of a revolution back (the centre of its Q taps), exactly."""
     own = [(t.delay // op.rate, c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name]
-    back = (min(d for d, _ in own) + max(d for d, _ in own)) // 2
+    back = op.hold_delay() // op.rate
     step = min(d for d, _ in own)
     lim = float(op.clamp)
     out = np.zeros(len(u))
@@ -115,6 +115,7 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
     sup = trace(net.supervision, inputs[:, 0] if n else np.zeros(0), learn_after)
     rec = sup.recovering
     resets = reset_signals(net.ops) if rec.any() else frozenset()
+    entries = learning_entries(net.ops) if net.supervision is not None and learn_after else frozenset()
     last = sup.last_reset()
     for op in net.ops:
         if op.kind is OpKind.INPUT:
@@ -160,8 +161,7 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
                 y = _restarting(den, u, rec)
             else:
                 y = lfilter([1.0], den, u)
-            if op.rate > 1 and learn_after and net.supervision is not None and \
-                    any(net.op(t.signal).rate == 1 for t in op.taps):     # codegen.lower: quiet_c
+            if op.name in entries:     # the learning chain's entry, 0 while the learning is held off
                 y = np.where(sup.learn_n[calls] < 0, 0.0, y)
             values[op.name] = _held(y, op.phase, op.rate, n) if op.rate > 1 else y
         else:

@@ -30,7 +30,7 @@ from .fixedpoint.network import OpKind
 from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
 from .cformat import c32, c64
-from .supervisor import Supervision, reset_signals
+from .supervisor import Supervision, learning_entries, reset_signals
 from .supervisor import members as supervisor_members
 from .supervisor_lowering import (STATUS_BITS, learning_gate, reset_statements, servo_reset_statements,
                                   status_statements, supervised)
@@ -288,23 +288,13 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
 
     learn_after = max([op.gate for op in fixed.ops if op.kind is OpKind.MEMORY] + [0])
 
-    def hold(op) -> tuple[str, int]:
-        """A memory not learning (before its gate, or frozen by the supervisor) holds its value of a
-        revolution back, exactly: the prefix choosing it in C, and that tap's delay."""
-        if op.kind is not OpKind.MEMORY or not op.gate:
-            return "", 0
-        own = sorted(t.delay for t in op.taps if t.signal == op.name)
-        centre = (own[0] + own[-1]) // 2
-        if centre not in own:
-            raise AssertionError(f"{op.name}: its Q recursion has no centre tap")
-        return f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, centre, op.name)} : ", centre
-
     sup = fixed.network.supervision
+    entries = learning_entries(fixed.ops) if sup and learn_after else frozenset()
 
     def quiet(op) -> str:
         """An entry of the learning chain (a low-rate op reading the full-rate error) reads as 0 while the
         supervisor holds the learning off (learn_n < 0: after a fault), so that the chain restarts clean."""
-        if not (sup and learn_after and op.rate > 1 and any(t.signal not in low for t in op.taps)):
+        if op.name not in entries:
             return ""
         if any(t.signal == op.name for t in op.taps):
             raise RealizationError(f"{op.name}: a recursive entry of the learning chain cannot be quieted")
@@ -389,6 +379,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         if interp:
             doc.append(f"  coefficients by phase (n mod {rate}): row s->phase of {table}")
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
+        # a memory not learning (before its gate, or frozen by the supervisor) holds its value of a
+        # revolution back, exactly
+        back = fixed.network.op(op.name).hold_delay() if op.kind is OpKind.MEMORY and op.gate else 0
         var = f"s->{op.name}" if op.kind is OpKind.INTEGRATOR else op.name
         wide_limits = (OpKind.INTEGRATOR, OpKind.OUTPUT, OpKind.MEMORY)
         # an output whose rounded value is proved to fit int32_t is clamped in 32 bits (the same integer)
@@ -413,7 +406,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
                          coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
                          phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
-                         history_update=stores.get(op.name, ()), hold_c=hold(op)[0], hold_delay=hold(op)[1],
+                         history_update=stores.get(op.name, ()), hold_delay=back,
+                         hold_c=f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, back, op.name)} : " if back else "",
                          quiet_c=quiet(op), output_c=output_c))
 
     integrators = tuple(o for o in ops if o.kind == "integrator")

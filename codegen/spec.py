@@ -370,6 +370,11 @@ class ZpetcSpec:
     decimation: int = 1
 
     @property
+    def learn_after_samples(self) -> int:
+        """The memories' gate: samples after reset (or after a fault's hold-off) before they learn."""
+        return self.learn_after_revolutions * self.samples_per_revolution
+
+    @property
     def slots_per_revolution(self) -> int:
         """Memory slots per revolution: one per learning sample."""
         return self.samples_per_revolution // self.decimation

@@ -37,7 +37,7 @@ import numpy as np
 from .plant import has_rigid_body
 from .spec import DriveSpec
 
-__all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", "reset_signals"]
+__all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", "reset_signals", "learning_entries"]
 
 
 @dataclass(frozen=True)
@@ -148,6 +148,13 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
         out[name] = rows[:, col:col + width]
         col += width
     return SupervisorTrace(rec, learn, out)
+
+
+def learning_entries(ops) -> frozenset[str]:
+    """The learning chain's entries: the low-rate ops that read a full-rate signal (what reads as 0
+    while the learning is held off).  ``ops``: the network's."""
+    rate = {op.name: op.rate for op in ops}
+    return frozenset(op.name for op in ops if op.rate > 1 and any(rate[t.signal] == 1 for t in op.taps))
 
 
 def reset_signals(ops) -> frozenset[str]:

@@ -221,7 +221,7 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
         memories.append(Memory(name=f"{inv.actuator}_memory", source=f"{inv.actuator}_zpetc",
                                read=f"{inv.actuator}_memory_read", period=n, learn=(k,),
                                q=tuple(float(v) for v in q), lag=lag, clamp_m=spec.memory_limit * adc_full_scale_m,
-                               gate=spec.learn_after_revolutions * spec.samples_per_revolution, rate=rate,
+                               gate=spec.learn_after_samples, rate=rate,
                                phase=phases[inv.actuator]))
     # Two memories, the error history the FIR reads and that of the shares, each a mirrored ring
     # (twice its length, codegen/lower.py) with its write slot when deeper than 8 (lower.RING_MIN_DEPTH;
@@ -297,7 +297,7 @@ def design_memories(spec: ZpetcSpec, vcm: PathInverse, pzt: PathInverse, source:
                                       if m - 1 < len(left)},
         "memory_lag_samples": {m.name: m.lag for m in memories},
         "memory_phase": {m.name: m.phase for m in memories},
-        "learn_after_samples": spec.learn_after_revolutions * spec.samples_per_revolution,
+        "learn_after_samples": spec.learn_after_samples,
         "memory_bytes": ram,
         "ram_budget_bytes": spec.ram_budget_bytes,
         "memory_limit_m": spec.memory_limit * adc_full_scale_m,

@@ -114,6 +114,15 @@ class Op:
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
 
+    def hold_delay(self) -> int:
+        """A MEMORY: the delay of the centre tap of its Q recursion, its value a revolution back (what a
+        memory that does not learn holds, codegen.supervisor)."""
+        own = sorted(t.delay for t in self.taps if t.signal == self.name)
+        centre = (own[0] + own[-1]) // 2
+        if centre not in own:
+            raise AssertionError(f"{self.name}: its Q recursion has no centre tap")
+        return centre
+
     def denominator(self, coefs: tuple[float, ...] | None = None) -> np.ndarray:
         """``1 - sum c_d z^-d`` over the self taps, in powers of z^-1 (``[1.0]`` if none)."""
         coefs = self.coefs if coefs is None else coefs

@@ -113,7 +113,7 @@ def _learning_start(m: MetricInput) -> int | None:
     z = m.drive.controller.zpetc
     if z is None:
         return None
-    gate = z.learn_after_revolutions * z.samples_per_revolution
+    gate = z.learn_after_samples
     learn = trace(supervision(m.drive), m.record.isr_in[:, 0], gate).learn_n[:-1]
     open_ = np.flatnonzero(learn >= gate)
     return int(open_[0]) if len(open_) else None
