@@ -54,10 +54,10 @@ def test_recovery_enters_and_leaves_as_specified(built, harness):
     assert not model.outputs[rec].any() and model.outputs[~rec].any()
     assert np.array_equal(model.status & BIT["RECOVERY"] != 0, rec)
     states = intmodel.state_trace(built.program, model)
+    assert built.program.reset_signals
     for name in built.program.reset_signals:
         member = f"{name}_h" if f"{name}_h" in states else name
-        if member in states:
-            assert not states[member][rec].any(), member
+        assert not states[member][rec].any(), member
 
 
 def test_without_the_supervisor_the_robust_servo_never_recovers(built, cache_dir):
