@@ -1,4 +1,4 @@
-"""``servogen design|generate|verify|run|bench|cross|pil [CONFIG]``, ``identify``, ``excite``, ``pzt``.
+"""``servogen design|generate|verify|run|bench|tradeoff|sweep|cross|pil [CONFIG]``, ``identify``, ``excite``, ``pzt``.
 
 Exit codes: 0 ok, 1 verification failed, 2 bad input (one line on stderr
 naming the field and its value; no traceback, and nothing written).
@@ -65,6 +65,8 @@ def _parser() -> argparse.ArgumentParser:
     common(sp)
     sp.add_argument("--cutoffs", metavar="HZ,HZ,...", default=None,
                     help="Q-filter cutoffs to design at (default: the config's x 0.8, 0.87, 0.93, 1, 1.17)")
+    from .sweep.command import add_sweep_parser
+    add_sweep_parser(sub)
     sp = sub.add_parser("cross", help="cross-compile the ISR and the test image for a Cortex-M4; print flash and RAM")
     common(sp)
     sp.add_argument("-o", "--output", metavar="DIR", help="directory for the image (default: build/cortex-m4/<drive>)")
@@ -293,6 +295,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "tradeoff":
         from .tradeoff import tradeoff_command
         return tradeoff_command(args)
+    if args.command == "sweep":
+        from .sweep.command import sweep_command
+        return sweep_command(args)
     if args.command in ("cross", "pil"):
         from .target.commands import cross_command, pil_command
         return (cross_command if args.command == "cross" else pil_command)(args)

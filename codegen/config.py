@@ -24,7 +24,7 @@ from .spec import (ACTUATORS, AUTO_NOTCHES, NOTCHES_IF_NEEDED, AdcSpec, Channel,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
                    LagLoopSpec, PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
-                   ScenarioSpec, Shape, SignalSpec, SsModel, SupervisorSpec, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
+                   ActuatorSpread, ScenarioSpec, Shape, SignalSpec, Spread, SsModel, SupervisorSpec, SweepSpec, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
 from .tomlreader import MISSING, Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
@@ -91,6 +91,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
 
     scenarios = _scenarios(root.take_table("verify", {}), adc, dac, rpm)
     cases = _cases(root.take_table("robustness", {}), plants)
+    sweep = _sweep(root.take_table("sweep", {}), scenarios)
     root.done()
 
     for actuator, loop in controller.pid.loops.items():
@@ -103,7 +104,7 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
     return DriveSpec(name=name, sample_rate_hz=fs, computation_delay=delay, spindle_rpm=rpm,
                      adc=adc, dac=dac, plants=plants, controller=controller,
                      fixed_point=fixed, prefix=prefix, scenarios=scenarios, target=target, cases=cases,
-                     supervisor=supervisor)
+                     supervisor=supervisor, sweep=sweep)
 
 
 def _supervisor(t: Table, fs: float) -> SupervisorSpec:
@@ -156,6 +157,67 @@ def _cases(t: Table, plants: PerActuator[PlantSpec]) -> tuple[RobustnessCase, ..
         out.append(RobustnessCase(name=name, vcm=variations[0], pzt=variations[1]))
     t.done()
     return tuple(out)
+
+
+def _sweep(t: Table, scenarios: tuple[ScenarioSpec, ...]) -> SweepSpec:
+    """``[sweep]``: the production spread ``servogen sweep`` draws from (codegen.sweep)."""
+    d = SweepSpec()
+    names = [s.name for s in scenarios]
+    chosen = t.take_strs("scenarios", d.scenarios, allowed=frozenset(names)) if t.has("scenarios") else \
+        tuple(n for n in d.scenarios if n in names)
+    if not chosen:
+        raise ConfigError(t.field("scenarios"), [], f"names no scenario; the drive has {', '.join(names)}")
+    spreads = {}
+    for a, default in (("vcm", d.vcm), ("pzt", d.pzt)):
+        at = t.take_table(a, {})
+        spreads[a] = ActuatorSpread(**{k: _spread(at, k, getattr(default, k)) for k in ("spring", "freq", "damping",
+                                                                                       "gain")})
+        at.done()
+    delays = tuple(t.take_floats("delays", ())) if t.has("delays") else ()
+    for i, v in enumerate(delays):
+        if v != int(v) or not 1 <= v <= 16:
+            raise ConfigError(f"{t.field('delays')}[{i}]", v, "must be a whole number of samples in 1..16")
+    targets_t = t.take_table("targets", {})
+    targets = []
+    for key in list(targets_t.data):
+        scenario, _, metric = key.partition(".")
+        if scenario not in chosen or not metric:
+            raise ConfigError(targets_t.field(key), targets_t.data[key],
+                              f"must be '<scenario>.<metric>' with a swept scenario ({', '.join(chosen)})")
+        targets.append((key, targets_t.take_float(key)))
+    targets_t.done()
+    spec = SweepSpec(
+        variants=t.take_int("variants", d.variants, lo=1, hi=10_000_000), seed=t.take_int("seed", d.seed, lo=0),
+        method=t.take_str("method", d.method, pattern=r"lhs|random", what='"lhs" or "random"'),
+        scenarios=chosen, vcm=spreads["vcm"], pzt=spreads["pzt"],
+        sensor_gain=_spread(t, "sensor_gain", d.sensor_gain), delays=tuple(int(v) for v in delays),
+        targets=tuple(targets), yield_floor=t.take_float("yield_floor", d.yield_floor, nonneg=True, hi=1.0),
+        batch=t.take_int("batch", d.batch, lo=1, hi=1024))
+    t.done()
+    return spec
+
+
+def _spread(t: Table, key: str, default: Spread) -> Spread:
+    """``{distribution = "uniform", lo, hi}``, ``{distribution = "normal", mean, sigma, lo, hi}`` or
+    ``{distribution = "fixed"}``: a factor on the nominal value, within [0.05, 20]."""
+    if not t.has(key):
+        t.take_raw(key, None)
+        return default
+    st = t.take_table(key)
+    kind = st.take_str("distribution", pattern=r"uniform|normal|fixed", what='"uniform", "normal" or "fixed"')
+    if kind == "fixed":
+        st.done()
+        return Spread()
+    mean = st.take_float("mean", 1.0, lo=0.05, hi=20.0) if kind == "normal" else 1.0
+    sigma = st.take_float("sigma", positive=True, hi=10.0) if kind == "normal" else 0.0
+    lo = st.take_float("lo", lo=0.05, hi=20.0)
+    hi = st.take_float("hi", lo=0.05, hi=20.0)
+    st.done()
+    if hi <= lo:
+        raise ConfigError(st.field("hi"), hi, f"must exceed lo = {lo:g}")
+    if kind == "normal" and not lo <= mean <= hi:
+        raise ConfigError(st.field("mean"), mean, f"must lie in [lo, hi] = [{lo:g}, {hi:g}]")
+    return Spread(kind, lo, hi, mean, sigma)
 
 
 _FORM_NAMES = {TfModel: "tf", ZpkModel: "zpk", ModalModel: "modal", SsModel: "ss"}

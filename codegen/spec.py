@@ -19,7 +19,7 @@ __all__ = [
     "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
     "QFilterType", "GainMethod", "PoleTarget", "GainSpec", "QFilterSpec", "ReferenceModelSpec",
     "RobustLoopSpec", "RobustnessSpec", "RobustSpec", "ZpetcMethod", "ZpetcSpec",
-    "SignalSpec", "ScenarioSpec", "DriveSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES", "NOTCHES_IF_NEEDED", "PlantVariation", "RobustnessCase",
+    "SignalSpec", "ScenarioSpec", "DriveSpec", "Spread", "ActuatorSpread", "SweepSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES", "NOTCHES_IF_NEEDED", "PlantVariation", "RobustnessCase",
 ]
 
 #: The two actuators of the dual-stage loop, in the order used everywhere.
@@ -474,6 +474,66 @@ class SupervisorSpec:
     learn_floor_fraction: float = 0.0005
 
 
+# --------------------------------------------------------------------------- production sweep
+@dataclass(frozen=True)
+class Spread:
+    """One physical parameter's unit-to-unit spread, as a factor on its nominal value: ``"uniform"``
+    on [lo, hi], ``"normal"`` (mean, sigma) truncated to [lo, hi], or ``"fixed"`` (always 1)."""
+
+    kind: str = "fixed"
+    lo: float = 1.0
+    hi: float = 1.0
+    mean: float = 1.0
+    sigma: float = 0.0
+
+    @property
+    def varies(self) -> bool:
+        return self.kind != "fixed"
+
+
+@dataclass(frozen=True)
+class ActuatorSpread:
+    """``[sweep.vcm]`` / ``[sweep.pzt]``: ``spring`` scales the dominant mode's spring constant (for a
+    rigid body: its gain, force constant / mass); ``freq`` and ``damping`` every mode's, each mode
+    its own draw; ``gain`` the whole actuator gain (codegen.sweep.variants)."""
+
+    spring: Spread = Spread()
+    freq: Spread = Spread()
+    damping: Spread = Spread()
+    gain: Spread = Spread()
+
+
+def _uniform(half_width: float) -> Spread:
+    return Spread("uniform", 1.0 - half_width, 1.0 + half_width)
+
+
+#: The default spread (issue 15): spring constant +-20 % (the VCM's), every mode's frequency +-5 %
+#: and damping +-30 %, each actuator's gain +-10 %.
+DEFAULT_VCM_SPREAD = ActuatorSpread(spring=_uniform(0.2), freq=_uniform(0.05), damping=_uniform(0.3),
+                                    gain=_uniform(0.1))
+DEFAULT_PZT_SPREAD = ActuatorSpread(freq=_uniform(0.05), damping=_uniform(0.3), gain=_uniform(0.1))
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """``[sweep]``: a production line's spread of drives, run against the generated ISR
+    (``servogen sweep``; README "Production sweep").  ``targets`` are upper bounds on scenario
+    figures (``"scenario.metric"``) every variant must meet; ``yield_floor`` the fraction of
+    variants meeting everything below which the sweep exits 1."""
+
+    variants: int = 200
+    seed: int = 0
+    method: str = "lhs"                  #: "lhs" (Latin hypercube) or "random"
+    scenarios: tuple[str, ...] = ("step", "sudden_disturbance", "periodic_disturbance")
+    vcm: ActuatorSpread = DEFAULT_VCM_SPREAD
+    pzt: ActuatorSpread = DEFAULT_PZT_SPREAD
+    sensor_gain: Spread = Spread()
+    delays: tuple[int, ...] = ()         #: computation delays drawn among, equally likely (): the drive's
+    targets: tuple[tuple[str, float], ...] = ()
+    yield_floor: float = 0.0
+    batch: int = 16                      #: variants per task (and per batched C loop)
+
+
 # --------------------------------------------------------------------------- verification
 @dataclass(frozen=True)
 class SignalSpec:
@@ -547,6 +607,7 @@ class DriveSpec:
     target: TargetSpec = TargetSpec(mcu_clock_mhz=168.0, cpu_budget=0.25)
     cases: tuple[RobustnessCase, ...] = ()
     supervisor: SupervisorSpec = SupervisorSpec()
+    sweep: SweepSpec = SweepSpec()
 
     @property
     def sample_time_s(self) -> float:

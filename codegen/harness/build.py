@@ -37,11 +37,14 @@ _CDEF = """
 typedef struct { int n; const double *a; const double *b; const double *c; double d; } sg_plant_t;
 typedef struct { long n; const double *target_m; const double *command_m; const double *vcm_input;
                  const double *pzt_input; const double *sensor_m; } sg_signals_t;
-typedef struct { double adc_lsb_m; int adc_bits; double dac_lsb_vcm; double dac_lsb_pzt; int delay; }
-        sg_converters_t;
+typedef struct { double adc_lsb_m; int adc_bits; double dac_lsb_vcm; double dac_lsb_pzt; int delay;
+                 double sensor_gain; } sg_converters_t;
 int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                    const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out,
                    double *position_m, double *error_m);
+int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                         const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
+                         double *error_m, uint16_t *status);
 typedef struct { int n; const double *a; const double *b; const double *c; const double *d; } sg_float_controller_t;
 int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, const sg_float_controller_t *ctrl, int dac_bits_vcm,

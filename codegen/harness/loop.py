@@ -13,7 +13,8 @@ from ..plant import ConditionedPlant
 from ..spec import DriveSpec
 from .build import BuiltHarness
 
-__all__ = ["LoopRecord", "ScenarioSignals", "run_closed_loop", "run_closed_loop_float", "replay", "replay_states",
+__all__ = ["LoopRecord", "ScenarioSignals", "LoopVariant", "run_closed_loop", "run_closed_loop_batch",
+           "run_closed_loop_float", "replay", "replay_states",
            "replay_status", "reset_state",
            "run_plant"]
 
@@ -39,18 +40,34 @@ class LoopRecord:
     isr_out: np.ndarray     #: int16 [n, 2] vcm, pzt codes
     position_m: np.ndarray
     error_m: np.ndarray
+    status: np.ndarray | None = None    #: uint16 [n] out.status of each call (batched loops only)
+
+
+@dataclass(frozen=True)
+class LoopVariant:
+    """One plant pair of a batched closed loop, with its own sensor gain and computation delay."""
+
+    vcm: ConditionedPlant
+    pzt: ConditionedPlant
+    sensor_gain: float = 1.0
+    delay: int | None = None        #: None: the drive's
+
+
+def _fill_plant(ffi, struct, plant: ConditionedPlant, keep: list) -> None:
+    arrays = [np.ascontiguousarray(m, dtype=np.float64).ravel() for m in (plant.ad, plant.bd, plant.cd)]
+    keep.extend(arrays)
+    struct.n = plant.ad.shape[0]
+    struct.a, struct.b, struct.c = (ffi.cast("const double *", ffi.from_buffer(a)) for a in arrays)
+    struct.d = float(plant.dd[0, 0])
 
 
 class _Plant:
     """Keeps the arrays alive as long as the C struct points at them."""
 
     def __init__(self, ffi, plant: ConditionedPlant):
-        self.arrays = [np.ascontiguousarray(m, dtype=np.float64).ravel() for m in (plant.ad, plant.bd, plant.cd)]
+        self.arrays: list = []
         self.struct = ffi.new("sg_plant_t *")
-        self.struct.n = plant.ad.shape[0]
-        self.struct.a, self.struct.b, self.struct.c = (ffi.cast("const double *", ffi.from_buffer(a))
-                                                       for a in self.arrays)
-        self.struct.d = float(plant.dd[0, 0])
+        _fill_plant(ffi, self.struct, plant, self.arrays)
 
 
 def _ptr(ffi, ctype: str, arr: np.ndarray):
@@ -76,13 +93,18 @@ def _record(n: int) -> _Buffers:
     return _Buffers(n)
 
 
-def _converters(ffi, drive: DriveSpec):
-    conv = ffi.new("sg_converters_t *")
+def _fill_converters(conv, drive: DriveSpec, sensor_gain: float = 1.0, delay: int | None = None) -> None:
     conv.adc_lsb_m = drive.adc.lsb_m
     conv.adc_bits = drive.adc.bits
     conv.dac_lsb_vcm = drive.dac.vcm.lsb
     conv.dac_lsb_pzt = drive.dac.pzt.lsb
-    conv.delay = drive.computation_delay
+    conv.delay = drive.computation_delay if delay is None else delay
+    conv.sensor_gain = sensor_gain
+
+
+def _converters(ffi, drive: DriveSpec):
+    conv = ffi.new("sg_converters_t *")
+    _fill_converters(conv, drive)
     return conv
 
 
@@ -108,6 +130,36 @@ def run_closed_loop(h: BuiltHarness, drive: DriveSpec, vcm: ConditionedPlant, pz
         raise ValueError("sg_closed_loop rejected its arguments (plant order or delay out of range)")
     del chans
     return out.record()
+
+
+def run_closed_loop_batch(h: BuiltHarness, drive: DriveSpec, variants: list[LoopVariant],
+                          sig: ScenarioSignals) -> list[LoopRecord]:
+    """:func:`run_closed_loop` for each variant, all stepped in one C loop (``sg_closed_loop_batch``:
+    the ISRs' latencies overlap); bit for bit what each gives alone."""
+    ffi, lib = h.ffi, h.lib
+    count = len(variants)
+    keep: list = []
+    vcm, pzt = ffi.new("sg_plant_t[]", count), ffi.new("sg_plant_t[]", count)
+    conv = ffi.new("sg_converters_t[]", count)
+    for j, v in enumerate(variants):
+        _fill_plant(ffi, vcm[j], v.vcm, keep)
+        _fill_plant(ffi, pzt[j], v.pzt, keep)
+        _fill_converters(conv[j], drive, v.sensor_gain, v.delay)
+    s, chans = _signals(ffi, sig)
+    n = sig.n
+    isr_in = np.zeros((count, n, 2), dtype=np.int16)
+    isr_out = np.zeros((count, n, 2), dtype=np.int16)
+    pos, err = np.zeros((count, n)), np.zeros((count, n))
+    status = np.zeros((count, n), dtype=np.uint16)
+    rc = lib.sg_closed_loop_batch(count, vcm, pzt, conv, s, _ptr(ffi, "int16_t *", isr_in),
+                                  _ptr(ffi, "int16_t *", isr_out), _ptr(ffi, "double *", pos),
+                                  _ptr(ffi, "double *", err), _ptr(ffi, "uint16_t *", status))
+    if rc != 0:
+        raise ValueError("sg_closed_loop_batch rejected its arguments (plant order or delay out of range)"
+                         if rc == -1 else "sg_closed_loop_batch ran out of memory")
+    del chans, keep
+    return [LoopRecord(isr_in=isr_in[j], isr_out=isr_out[j], position_m=pos[j], error_m=err[j], status=status[j])
+            for j in range(count)]
 
 
 def run_closed_loop_float(h: BuiltHarness, drive: DriveSpec, vcm: ConditionedPlant, pzt: ConditionedPlant,

@@ -14,6 +14,7 @@ import numpy as np
 from ..harness.loop import LoopRecord, ScenarioSignals
 from ..spec import Channel, DriveSpec, ScenarioSpec, Shape
 from ..supervisor import supervision, trace
+from ..supervisor_lowering import STATUS_BITS
 
 __all__ = ["MetricInput", "METRICS", "METRIC_NAMES", "compute"]
 
@@ -108,11 +109,20 @@ def residual(m: MetricInput) -> dict:
                 for j in range(8) if int(round(j * per_rev)) < n]}
 
 
+#: ``out.status`` bits the metrics read from a record that has them.
+RECOVERY_BIT, LEARNING_FROZEN_BIT = ({name: bit for name, bit, _ in STATUS_BITS}[k] for k in ("RECOVERY", "LEARNING_FROZEN"))
+
+
 def _learning_start(m: MetricInput) -> int | None:
-    """The first call at which the one-revolution memories learn (their gate open), or None."""
+    """The first call at which the one-revolution memories learn (their gate open), or None: from
+    the C's ``status`` when the record has it (the sweep's), else the supervisor's sequence
+    (:func:`codegen.supervisor.trace`, which ``verify`` proves equal to the C's, bit for bit)."""
     z = m.drive.controller.zpetc
     if z is None:
         return None
+    if m.record.status is not None:
+        open_ = np.flatnonzero((m.record.status & LEARNING_FROZEN_BIT) == 0)
+        return int(open_[0]) if len(open_) else None
     gate = z.learn_after_samples
     learn = trace(supervision(m.drive), m.record.isr_in[:, 0], gate).learn_n[:-1]
     open_ = np.flatnonzero(learn >= gate)
@@ -192,7 +202,9 @@ def saturation(m: MetricInput) -> dict:
         out["recovery_time_s"] = _time(_settle_index(m.record.error_m, band, end), end, fs)
     sup = supervision(m.drive)
     if sup is not None:
-        out["recovery_mode_fraction"] = round(float(np.mean(trace(sup, m.record.isr_in[:, 0], 0).recovering)), 6)
+        recovering = ((m.record.status & RECOVERY_BIT) != 0 if m.record.status is not None
+                      else trace(sup, m.record.isr_in[:, 0], 0).recovering)
+        out["recovery_mode_fraction"] = round(float(np.mean(recovering)), 6)
     return out
 
 

@@ -43,7 +43,7 @@ from ..spec import ACTUATORS, ControllerType, Shape
 from .metrics import MetricInput, compute, residual
 from .scenarios import sample
 
-__all__ = ["ScenarioResult", "VerifyReport", "verify", "plant_crosscheck"]
+__all__ = ["ScenarioResult", "VerifyReport", "verify", "plant_crosscheck", "synchronous"]
 
 #: Largest allowed |fixed - float| in DAC LSB for a passing verification.
 MAX_LSB = 1
@@ -165,7 +165,7 @@ def _own_label(build: Build, scenario) -> str:
     return "pid" if build.drive.controller.type is ControllerType.PID else scenario.label
 
 
-def _synchronous(sig, spindle_hz: float) -> bool:
+def synchronous(sig, spindle_hz: float) -> bool:
     """A spindle harmonic (what the one-revolution memory can learn)."""
     if sig.shape is not Shape.HARMONICS:
         return False
@@ -186,8 +186,8 @@ def _periodic(build: Build, harness: BuiltHarness, scenario) -> dict:
     drive = build.drive
     spindle = drive.spindle_rpm / 60.0
     own = _own_label(build, scenario)
-    groups = (("", [s for s in scenario.signals if _synchronous(s, spindle)]),
-              ("non_harmonic_", [s for s in scenario.signals if not _synchronous(s, spindle)]))
+    groups = (("", [s for s in scenario.signals if synchronous(s, spindle)]),
+              ("non_harmonic_", [s for s in scenario.signals if not synchronous(s, spindle)]))
     out: dict = {}
     for prefix, signals in groups:
         if not signals:

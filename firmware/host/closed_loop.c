@@ -5,7 +5,7 @@
  * Timing of one sample k (computation delay d >= 1 samples):
  *   u_applied[k] = dac[k - d] * lsb + input disturbance[k]   (held over [kT, (k+1)T))
  *   y[k]         = C x[k] + D u_applied[k]                   (both plants, summed: Eq. 50)
- *   error[k]     = target[k] - y[k] + sensor noise[k]
+ *   error[k]     = sensor gain * (target[k] - y[k]) + sensor noise[k]   (gain 1: the design's sensor)
  *   adc[k]       = clamp(floor(error[k] / lsb + 1/2))
  *   dac[k]       = ISR(adc[k], command code[k])
  *   x[k + 1]     = A x[k] + B u_applied[k]
@@ -15,6 +15,7 @@
 
 #include <math.h>
 #include <stddef.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include SG_HEADER
@@ -109,47 +110,121 @@ static int16_t sg_quantize(double value, double lsb, double lo, double hi)
     return (int16_t)code;
 }
 
+/* One closed loop's float64 side: both plants' states and the DAC codes in flight. */
+typedef struct {
+    double xv[SG_MAX_STATES];
+    double xp[SG_MAX_STATES];
+    int16_t queue_v[SG_MAX_DELAY];
+    int16_t queue_p[SG_MAX_DELAY];
+    int head;
+    double adc_lo;
+    double adc_hi;
+} sg_loop_t;
+
+/* A loop at rest: plants at 0, nothing in flight. */
+static void sg_loop_init(sg_loop_t *lp, const sg_converters_t *conv)
+{
+    memset(lp, 0, sizeof *lp);
+    lp->adc_lo = sg_code_lo(conv->adc_bits);
+    lp->adc_hi = sg_code_hi(conv->adc_bits);
+}
+
+static int sg_loop_valid(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv)
+{
+    return vcm->n <= SG_MAX_STATES && pzt->n <= SG_MAX_STATES && conv->delay >= 1 && conv->delay <= SG_MAX_DELAY;
+}
+
+/* Sample k of one closed loop (the timing in the file's comment); the ISR state is the caller's.
+ * sg_closed_loop and sg_closed_loop_batch both step through here, so a plant's result is the same
+ * whichever runs it. */
+static inline void sg_loop_step(sg_loop_t *lp, SG_TYPE(_state_t) *state, const sg_plant_t *vcm,
+                                const sg_plant_t *pzt, const sg_converters_t *conv, const sg_signals_t *sig,
+                                long k, int16_t *isr_in, int16_t *isr_out, double *position_m, double *error_m,
+                                uint16_t *status)
+{
+    SG_TYPE(_in_t) in;
+    SG_TYPE(_out_t) out;
+    /* queue[head] holds dac[k - d]: written d samples ago */
+    double uv = (double)lp->queue_v[lp->head] * conv->dac_lsb_vcm + sig->vcm_input[k];
+    double up = (double)lp->queue_p[lp->head] * conv->dac_lsb_pzt + sig->pzt_input[k];
+    double y = sg_output(vcm, lp->xv, uv) + sg_output(pzt, lp->xp, up);
+    double e = conv->sensor_gain * (sig->target_m[k] - y) + sig->sensor_m[k];
+    in.error = sg_quantize(e, conv->adc_lsb_m, lp->adc_lo, lp->adc_hi);
+    in.reference = sg_quantize(sig->command_m[k], conv->adc_lsb_m, lp->adc_lo, lp->adc_hi);
+    SG_FN(_step)(state, &in, &out);
+    isr_in[2 * k] = in.error;
+    isr_in[2 * k + 1] = in.reference;
+    isr_out[2 * k] = out.vcm;
+    isr_out[2 * k + 1] = out.pzt;
+    position_m[k] = y;
+    error_m[k] = e;
+    if (status != NULL) {
+        status[k] = out.status;
+    }
+    lp->queue_v[lp->head] = out.vcm;
+    lp->queue_p[lp->head] = out.pzt;
+    lp->head = lp->head + 1 == conv->delay ? 0 : lp->head + 1;
+    sg_advance(vcm, lp->xv, uv);
+    sg_advance(pzt, lp->xp, up);
+}
+
 int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                    const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out,
                    double *position_m, double *error_m)
 {
-    double xv[SG_MAX_STATES] = {0.0};
-    double xp[SG_MAX_STATES] = {0.0};
-    int16_t queue_v[SG_MAX_DELAY] = {0};
-    int16_t queue_p[SG_MAX_DELAY] = {0};
+    sg_loop_t lp;
     SG_TYPE(_state_t) state;
-    SG_TYPE(_in_t) in;
-    SG_TYPE(_out_t) out;
     long k;
-    int head = 0;
-    const double adc_lo = sg_code_lo(conv->adc_bits);
-    const double adc_hi = sg_code_hi(conv->adc_bits);
 
-    if (vcm->n > SG_MAX_STATES || pzt->n > SG_MAX_STATES || conv->delay < 1 || conv->delay > SG_MAX_DELAY) {
+    if (!sg_loop_valid(vcm, pzt, conv)) {
         return -1;
     }
+    sg_loop_init(&lp, conv);
     SG_FN(_init)(&state);
     for (k = 0; k < sig->n; ++k) {
-        /* queue[head] holds dac[k - d]: written d samples ago */
-        double uv = (double)queue_v[head] * conv->dac_lsb_vcm + sig->vcm_input[k];
-        double up = (double)queue_p[head] * conv->dac_lsb_pzt + sig->pzt_input[k];
-        double y = sg_output(vcm, xv, uv) + sg_output(pzt, xp, up);
-        double e = sig->target_m[k] - y + sig->sensor_m[k];
-        in.error = sg_quantize(e, conv->adc_lsb_m, adc_lo, adc_hi);
-        in.reference = sg_quantize(sig->command_m[k], conv->adc_lsb_m, adc_lo, adc_hi);
-        SG_FN(_step)(&state, &in, &out);
-        isr_in[2 * k] = in.error;
-        isr_in[2 * k + 1] = in.reference;
-        isr_out[2 * k] = out.vcm;
-        isr_out[2 * k + 1] = out.pzt;
-        position_m[k] = y;
-        error_m[k] = e;
-        queue_v[head] = out.vcm;
-        queue_p[head] = out.pzt;
-        head = head + 1 == conv->delay ? 0 : head + 1;
-        sg_advance(vcm, xv, uv);
-        sg_advance(pzt, xp, up);
+        sg_loop_step(&lp, &state, vcm, pzt, conv, sig, k, isr_in, isr_out, position_m, error_m, NULL);
     }
+    return 0;
+}
+
+int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                         const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
+                         double *error_m, uint16_t *status)
+{
+    sg_loop_t *loops;
+    SG_TYPE(_state_t) *states;
+    long k;
+    int j;
+    const long n = sig->n;
+
+    if (count < 1) {
+        return -1;
+    }
+    for (j = 0; j < count; ++j) {
+        if (!sg_loop_valid(&vcm[j], &pzt[j], &conv[j])) {
+            return -1;
+        }
+    }
+    loops = (sg_loop_t *)malloc((size_t)count * sizeof *loops);
+    states = (SG_TYPE(_state_t) *)malloc((size_t)count * sizeof *states);
+    if (loops == NULL || states == NULL) {
+        free(loops);
+        free(states);
+        return -2;
+    }
+    for (j = 0; j < count; ++j) {
+        sg_loop_init(&loops[j], &conv[j]);
+        SG_FN(_init)(&states[j]);
+    }
+    for (k = 0; k < n; ++k) {
+        for (j = 0; j < count; ++j) {
+            const ptrdiff_t off = (ptrdiff_t)j * n;
+            sg_loop_step(&loops[j], &states[j], &vcm[j], &pzt[j], &conv[j], sig, k, isr_in + 2 * off,
+                         isr_out + 2 * off, position_m + off, error_m + off, status != NULL ? status + off : NULL);
+        }
+    }
+    free(loops);
+    free(states);
     return 0;
 }
 
@@ -182,7 +257,7 @@ int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_
         double uv = (double)queue_v[head] * conv->dac_lsb_vcm + sig->vcm_input[k];
         double up = (double)queue_p[head] * conv->dac_lsb_pzt + sig->pzt_input[k];
         double y = sg_output(vcm, xv, uv) + sg_output(pzt, xp, up);
-        double e = sig->target_m[k] - y + sig->sensor_m[k];
+        double e = conv->sensor_gain * (sig->target_m[k] - y) + sig->sensor_m[k];
         int16_t e_code = sg_quantize(e, conv->adc_lsb_m, adc_lo, adc_hi);
         int16_t r_code = sg_quantize(sig->command_m[k], conv->adc_lsb_m, adc_lo, adc_hi);
         double in0 = (double)e_code * conv->adc_lsb_m;
