@@ -8,6 +8,11 @@ time.  Every rate is the best of a few repetitions (the least disturbed).
 * ``python_control_samples_per_s``: python-control's ``forced_response`` on
   the discrete VCM plant *alone* (4 states), over the same number of samples;
 * ``ratio``: the first over the second (target >= 100);
+* ``sweep_samples_per_s``: closed-loop plant-samples per second of the batched loop a sweep runs
+  (``sg_closed_loop_batch``: ``SWEEP_BATCH`` drawn plant variants stepped together, one core),
+  against ``python_control_closed_loop_samples_per_s``: ``forced_response`` of the same work in
+  python-control, one variant's linear closed loop (its feedback and delayed plants), over the
+  same samples; ``sweep_ratio`` the first over the second (target >= 200);
 * ``integer_model_samples_per_s``: the bit-true Python model of the ISR;
 * ``stages_s``: wall time of design, generate (realise, quantise, lower,
   render), compile (the cffi harness, in a fresh cache) and verify.
@@ -23,7 +28,8 @@ import numpy as np
 
 from . import intmodel
 from .harness.build import build_harness
-from .harness.loop import run_closed_loop
+from .design.loops import delayed_plant_ss
+from .harness.loop import LoopVariant, run_closed_loop, run_closed_loop_batch
 from .pipeline import build
 from .spec import DriveSpec
 from .verify.run import verify
@@ -33,6 +39,35 @@ __all__ = ["bench"]
 
 #: Samples of the integer model's run (it is the slow one).
 INTMODEL_SAMPLES = 20000
+#: Plant variants per batched closed loop in the sweep figure.
+SWEEP_BATCH = 16
+
+
+def _closed_loop_ss(b, vcm, pzt) -> ct.StateSpace:
+    """One variant's linear closed loop in python-control, target -> position: the feedback
+    controller (without the memories, which have no LTI form) and both delayed ZOH plants."""
+    delay = b.drive.computation_delay
+    fb = b.design.controller if not b.design.controller.memories else b.design.comparisons["feedback"]
+    k = fb.mimo_ss()
+    controller = ct.ss(k.A, k.B[:, :1], k.C, k.D[:, :1], dt=k.dt)
+    plants = ct.append(delayed_plant_ss(vcm, delay), delayed_plant_ss(pzt, delay))
+    summed = ct.series(plants, ct.ss([], [], [], [[1.0, 1.0]], dt=k.dt))
+    return ct.feedback(ct.series(controller, summed), 1)
+
+
+def _sweep_figures(b, harness, sig) -> dict:
+    from .sweep.variants import draw, parameters, variant_plants
+    params = parameters(b.drive, b.plants)
+    plants = [variant_plants(b.drive, b.plants, params, v) for v in draw(b.drive, params, SWEEP_BATCH, 0)]
+    loops = [LoopVariant(p.vcm, p.pzt) for p in plants]
+    batch_s = _best(lambda: run_closed_loop_batch(harness, b.drive, loops, sig), 3)
+    closed = _closed_loop_ss(b, plants[0].vcm, plants[0].pzt)
+    target = np.ascontiguousarray(sig.target_m + 1e-9 * np.sin(np.arange(sig.n) * 0.01))
+    pc_s = _best(lambda: ct.forced_response(closed, U=target), 3)
+    rate, pc_rate = SWEEP_BATCH * sig.n / batch_s, sig.n / pc_s
+    return {"sweep_batch": SWEEP_BATCH, "sweep_samples_per_s": rate,
+            "python_control_closed_loop_samples_per_s": pc_rate, "python_control_closed_loop_states": closed.nstates,
+            "sweep_ratio": rate / pc_rate}
 
 
 def _best(fn, repeat: int) -> float:
@@ -57,6 +92,7 @@ def bench(drive: DriveSpec) -> dict:
         sig = sample(scenario, drive.sample_rate_hz)
         rec = run_closed_loop(harness, drive, b.plants.vcm, b.plants.pzt, sig)
         loop_s = _best(lambda: run_closed_loop(harness, drive, b.plants.vcm, b.plants.pzt, sig), 5)
+        sweep_figures = _sweep_figures(b, harness, sig)
     p = b.plants.vcm
     plant = ct.ss(p.ad, p.bd, p.cd, p.dd, dt=1.0 / drive.sample_rate_hz)
     u = sig.vcm_input + 1e-3 * np.sin(np.arange(sig.n) * 0.01)
@@ -72,6 +108,7 @@ def bench(drive: DriveSpec) -> dict:
         "closed_loop_samples_per_s": closed,
         "python_control_samples_per_s": pyc,
         "ratio": closed / pyc,
+        **sweep_figures,
         "integer_model_samples_per_s": len(inputs) / im_s,
         "stages_s": {"design": b.seconds["design"], "generate": b.seconds["generate"], "compile": compile_s,
                      "verify": verify_s},

@@ -1,4 +1,4 @@
-"""``servogen design|generate|verify|run|bench|tradeoff|sweep|cross|pil [CONFIG]``, ``identify``, ``excite``, ``pzt``.
+"""``servogen design|generate|verify|run|bench|tradeoff|sweep|report|cross|pil [CONFIG]``, ``identify``, ``excite``, ``pzt``.
 
 Exit codes: 0 ok, 1 verification failed, 2 bad input (one line on stderr
 naming the field and its value; no traceback, and nothing written).
@@ -66,7 +66,9 @@ def _parser() -> argparse.ArgumentParser:
     sp.add_argument("--cutoffs", metavar="HZ,HZ,...", default=None,
                     help="Q-filter cutoffs to design at (default: the config's x 0.8, 0.87, 0.93, 1, 1.17)")
     from .sweep.command import add_sweep_parser
+    from .htmlreport.command import add_report_parser
     add_sweep_parser(sub)
+    add_report_parser(sub)
     sp = sub.add_parser("cross", help="cross-compile the ISR and the test image for a Cortex-M4; print flash and RAM")
     common(sp)
     sp.add_argument("-o", "--output", metavar="DIR", help="directory for the image (default: build/cortex-m4/<drive>)")
@@ -214,6 +216,9 @@ def _summary_bench(f: dict) -> str:
         f"  compiled closed loop (fixed-point ISR + float64 plants): {f['closed_loop_samples_per_s']:.3g} samples/s",
         f"  python-control forced_response, VCM plant alone:        {f['python_control_samples_per_s']:.3g} samples/s",
         f"  ratio {f['ratio']:.1f}; integer model {f['integer_model_samples_per_s']:.3g} samples/s",
+        f"  sweep: {f['sweep_batch']} plant variants in one batched loop {f['sweep_samples_per_s']:.3g} plant-samples/s; "
+        f"python-control forced_response, one variant's closed loop ({f['python_control_closed_loop_states']} states): "
+        f"{f['python_control_closed_loop_samples_per_s']:.3g} samples/s; ratio {f['sweep_ratio']:.1f}",
         f"  stages: design {st['design']:.2f} s, generate {st['generate']:.2f} s, compile {st['compile']:.2f} s, "
         f"verify {st['verify']:.2f} s"])
 
@@ -298,6 +303,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.command == "sweep":
         from .sweep.command import sweep_command
         return sweep_command(args)
+    if args.command == "report":
+        from .htmlreport.command import report_command
+        return report_command(args)
     if args.command in ("cross", "pil"):
         from .target.commands import cross_command, pil_command
         return (cross_command if args.command == "cross" else pil_command)(args)

@@ -329,6 +329,23 @@ BAD_CONFIGS = [
                  id="ss-pole-absurd"),
     pytest.param(Bad(edited("crossover_hz = 150.0", "crossover_hzz = 150.0"), "controller.pid.vcm.crossover_hz",
                      pattern="is 'crossover_hzz' a misspelling"), id="misspelt-required-key"),
+    # [sweep] (servogen sweep)
+    pytest.param(Bad(BASE + '\n[sweep]\nscenarios = ["stepp"]\n', "sweep.scenarios[0]", "'stepp'"),
+                 id="sweep-unknown-scenario"),
+    pytest.param(Bad(BASE + '\n[sweep.vcm]\nspring = { distribution = "uniform", lo = 1.2, hi = 0.8 }\n',
+                     "sweep.vcm.spring.hi", "0.8", "must exceed lo"), id="sweep-spread-empty"),
+    pytest.param(Bad(BASE + '\n[sweep.pzt]\ngain = { distribution = "gauss", lo = 0.9, hi = 1.1 }\n',
+                     "sweep.pzt.gain.distribution", "'gauss'"), id="sweep-unknown-distribution"),
+    pytest.param(Bad(BASE + '\n[sweep.vcm]\ngain = { distribution = "normal", mean = 1.0, lo = 0.9, hi = 1.1 }\n',
+                     "sweep.vcm.gain.sigma", pattern="missing"), id="sweep-normal-without-sigma"),
+    pytest.param(Bad(BASE + '\n[sweep.targets]\n"shock.recovery_time_s" = 0.01\n', "sweep.targets.shock.recovery_time_s",
+                     pattern="swept scenario"), id="sweep-target-of-an-unswept-scenario"),
+    pytest.param(Bad(BASE + '\n[sweep]\ndelays = [1, 1.5]\n', "sweep.delays[1]", "1.5"), id="sweep-fractional-delay"),
+    pytest.param(Bad(BASE, "--scenarios", "'bogus'", argv=("sweep", "{cfg}", "--scenarios", "bogus",
+                                                                           "-o", "{tmp}/sweep")),
+                 id="sweep-cli-unknown-scenario"),
+    pytest.param(Bad(BASE, "--sweep", argv=("report", "{cfg}", "--sweep", "{tmp}/nosuch", "-o", "{tmp}/report")),
+                 id="report-sweep-dir-missing"),
 ]
 
 

@@ -123,3 +123,6 @@ def test_bench_json_contract(tmp_path):
     assert doc["closed_loop_samples_per_s"] > 0 and doc["python_control_samples_per_s"] > 0
     assert doc["ratio"] == doc["closed_loop_samples_per_s"] / doc["python_control_samples_per_s"]
     assert doc["samples"] == 216000 and doc["scenario"] == "periodic_disturbance"
+    assert doc["sweep_batch"] >= 2 and doc["sweep_samples_per_s"] > 0
+    assert doc["sweep_ratio"] == doc["sweep_samples_per_s"] / doc["python_control_closed_loop_samples_per_s"]
+    assert doc["python_control_closed_loop_states"] > 8      # controller and both delayed plants

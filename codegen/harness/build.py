@@ -44,7 +44,7 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
                    double *position_m, double *error_m);
 int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
-                         double *error_m, uint16_t *status);
+                         double *error_m, uint16_t *status, unsigned long *overflows);
 typedef struct { int n; const double *a; const double *b; const double *c; const double *d; } sg_float_controller_t;
 int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, const sg_float_controller_t *ctrl, int dac_bits_vcm,
@@ -57,7 +57,13 @@ void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t
 void sg_state_reset(unsigned char *state);
 void sg_replay_status(long n, const int16_t *isr_in, uint16_t *status);
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
+unsigned long sg_overflow_count(void);
+void sg_overflow_reset(void);
 """
+
+#: The ISR's extra flags in a harness built with ``overflow_check``: every signed overflow and
+#: out-of-range shift calls a handler of ``firmware/host/overflow_count.c``, which counts it.
+OVERFLOW_CHECK_FLAGS = ("-fsanitize=signed-integer-overflow,shift",)
 
 
 @dataclass(frozen=True)
@@ -67,6 +73,7 @@ class BuiltHarness:
     module: ModuleType
     directory: Path
     key: str
+    overflow_checked: bool = False      #: the ISR counts its signed overflows (``sg_overflow_count``)
 
     @property
     def lib(self):
@@ -104,7 +111,8 @@ def compile_strict(cc: str, source: Path, obj: Path, include: list[Path], define
         raise ToolchainError(f"gcc rejected {source.name} under {' '.join(STRICT_FLAGS)}: {first}")
 
 
-def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None = None) -> BuiltHarness:
+def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None = None,
+                  overflow_check: bool = False) -> BuiltHarness:
     """Build (or reuse) the extension for the given generated files.
 
     Parameters
@@ -115,18 +123,23 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
         The C prefix of the generated API.
     cache_dir : Path, optional
         Where builds are kept; :func:`default_cache_dir` by default.
+    overflow_check : bool
+        Compile the ISR with :data:`OVERFLOW_CHECK_FLAGS`: ``sg_overflow_count`` then counts every
+        signed overflow it commits (the sweep's wrap check; a little slower).
     """
     cc = _compiler()
     runtime = runtime_dir() / "servogen_fixed.h"
     host_c, host_h = host_dir() / "closed_loop.c", host_dir() / "closed_loop.h"
+    counter_c, counter_h = host_dir() / "overflow_count.c", host_dir() / "overflow_count.h"
     digest = hashlib.sha256()
     for name in sorted(generated):
         digest.update(name.encode() + b"\0" + generated[name].encode() + b"\0")
-    for path in (runtime, host_c, host_h):
+    for path in (runtime, host_c, host_h, counter_c, counter_h):
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     cc_version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     import cffi
-    digest.update(" ".join(STRICT_FLAGS + HOST_FLAGS).encode() + cc_version.encode() + sys.version.encode()
+    isr_flags = HOST_FLAGS + (OVERFLOW_CHECK_FLAGS if overflow_check else ())
+    digest.update(" ".join(STRICT_FLAGS + isr_flags).encode() + cc_version.encode() + sys.version.encode()
                   + cffi.__version__.encode() + prefix.encode())
     key = digest.hexdigest()[:20]
     root = (cache_dir or default_cache_dir()) / "cffi" / key
@@ -136,7 +149,7 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
         root.parent.mkdir(parents=True, exist_ok=True)
         work = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root.parent))
         try:
-            _compile(cc, work, generated, prefix, module_name)
+            _compile(cc, work, generated, prefix, module_name, isr_flags)
             try:
                 work.rename(root)
             except OSError:
@@ -151,23 +164,25 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
     module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
     spec.loader.exec_module(module)
-    return BuiltHarness(module=module, directory=root, key=key)
+    return BuiltHarness(module=module, directory=root, key=key, overflow_checked=overflow_check)
 
 
-def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module_name: str) -> None:
+def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module_name: str,
+             isr_flags: tuple[str, ...]) -> None:
     import cffi
     for name, text in generated.items():
         (work / name).write_text(text)
     include = [work, runtime_dir(), host_dir()]
     defines = [f"-DSG_PREFIX={prefix}", f'-DSG_HEADER="{prefix}.h"']
     objects = []
-    for src in (work / f"{prefix}.c", host_dir() / "closed_loop.c"):
+    for src, flags in ((work / f"{prefix}.c", isr_flags), (host_dir() / "closed_loop.c", HOST_FLAGS),
+                       (host_dir() / "overflow_count.c", HOST_FLAGS)):
         obj = work / (src.stem + ".o")
-        compile_strict(cc, src, obj, include, defines, HOST_FLAGS)
+        compile_strict(cc, src, obj, include, defines, flags)
         objects.append(str(obj))
     ffi = cffi.FFI()
     ffi.cdef(_CDEF)
-    ffi.set_source(module_name, '#include "closed_loop.h"', include_dirs=[str(host_dir())],
+    ffi.set_source(module_name, '#include "closed_loop.h"\n#include "overflow_count.h"', include_dirs=[str(host_dir())],
                    extra_objects=objects, libraries=["m"])
     try:
         ffi.compile(tmpdir=str(work), verbose=False)

@@ -41,6 +41,8 @@ class LoopRecord:
     position_m: np.ndarray
     error_m: np.ndarray
     status: np.ndarray | None = None    #: uint16 [n] out.status of each call (batched loops only)
+    #: signed overflows the ISR committed (batched loops in a harness built with ``overflow_check``)
+    overflows: int | None = None
 
 
 @dataclass(frozen=True)
@@ -151,14 +153,17 @@ def run_closed_loop_batch(h: BuiltHarness, drive: DriveSpec, variants: list[Loop
     isr_out = np.zeros((count, n, 2), dtype=np.int16)
     pos, err = np.zeros((count, n)), np.zeros((count, n))
     status = np.zeros((count, n), dtype=np.uint16)
+    overflows = ffi.new("unsigned long[]", count)
     rc = lib.sg_closed_loop_batch(count, vcm, pzt, conv, s, _ptr(ffi, "int16_t *", isr_in),
                                   _ptr(ffi, "int16_t *", isr_out), _ptr(ffi, "double *", pos),
-                                  _ptr(ffi, "double *", err), _ptr(ffi, "uint16_t *", status))
+                                  _ptr(ffi, "double *", err), _ptr(ffi, "uint16_t *", status), overflows)
     if rc != 0:
         raise ValueError("sg_closed_loop_batch rejected its arguments (plant order or delay out of range)"
                          if rc == -1 else "sg_closed_loop_batch ran out of memory")
     del chans, keep
-    return [LoopRecord(isr_in=isr_in[j], isr_out=isr_out[j], position_m=pos[j], error_m=err[j], status=status[j])
+    checked = h.overflow_checked
+    return [LoopRecord(isr_in=isr_in[j], isr_out=isr_out[j], position_m=pos[j], error_m=err[j], status=status[j],
+                       overflows=int(overflows[j]) if checked else None)
             for j in range(count)]
 
 

@@ -10,7 +10,6 @@ from .. import config
 from ..errors import ConfigError
 from ..output import json_text, staged_dir, write_json
 from ..pipeline import checked_build
-from .run import SweepResult, sweep, table_csv
 
 __all__ = ["add_sweep_parser", "sweep_command"]
 
@@ -57,7 +56,7 @@ def _drive(args: argparse.Namespace):
     return dataclasses.replace(drive, sweep=spec)
 
 
-def _summary_text(result: SweepResult) -> str:
+def _summary_text(result) -> str:
     s = result.summary
     y = s["yields"]
     lines = [f"servogen sweep: drive '{s['drive']}', {s['variants']} variants (seed {s['seed']}, {s['method']}), "
@@ -65,16 +64,22 @@ def _summary_text(result: SweepResult) -> str:
              f"({s['variants_per_s']:.3g} variants/s)",
              f"  yield {s['yield']:.4f} (floor {s['yield_floor']:g}): stable {y['stable']:.4f}, margins and |S(j100)| "
              f"{y['meets_floors']:.4f}, scenario targets {y['meets_targets']:.4f}: {'PASS' if s['passed'] else 'FAIL'}"]
+    missed = sorted(((f, v) for f, v in s["misses"].items() if v > 0), key=lambda kv: -kv[1])
+    if missed:
+        lines.append("  misses: " + ", ".join(f"{f} in {100 * v:.1f} %" for f, v in missed))
     for name in ("dual_phase_margin_deg", "dual_gain_margin_db", "vcm_phase_margin_deg", "s100_db"):
         w = s["worst"].get(name)
         if w is None:
             continue
         moved = ", ".join(f"{k} {v:.3f}" for k, v in w["parameters"].items() if isinstance(v, float) and v != 1.0)
         lines.append(f"  worst {name} {w['value']:.4g} (nominal {s['nominal'][name]:.4g}): variant {w['index']} ({moved})")
+        if name in s["drivers"]:
+            lines.append("    driven by " + ", ".join(f"{p} (r = {c:+.2f})" for p, c in s["drivers"][name]))
     return "\n".join(lines)
 
 
 def sweep_command(args: argparse.Namespace) -> int:
+    from .run import sweep, table_csv
     out = Path(args.output)
     if out.exists() and not out.is_dir():
         raise ConfigError("--output", str(out), "exists and is not a directory")

@@ -6,7 +6,9 @@ or finds it there; a loaded extension is never pickled), the nominal plants and 
 feedback blocks.  :func:`evaluate_batch` returns one row per variant, keyed by its index: its
 factors, the linear figures (:mod:`.linear`), and per swept scenario the ISR's metrics
 (:mod:`codegen.verify.metrics`) against the variant's float64 plants, all K variants of the batch
-stepped together in one C loop (``sg_closed_loop_batch``).
+stepped together in one C loop (``sg_closed_loop_batch``), and the wrap check: the harness is built
+with the overflow check (``codegen.harness.build.OVERFLOW_CHECK_FLAGS``), so ``<scenario>.overflows``
+counts every signed overflow and out-of-range shift the variant's ISR committed; the proof says 0.
 
 Figures are rounded to 12 significant digits: they are computed in floating point (LAPACK for
 the eigenvalues), and a row must read the same on every machine.  A periodic scenario is run on
@@ -61,7 +63,8 @@ def _harness(job: SweepJob) -> BuiltHarness:
     """The job's compiled harness, built (or found in the cache) once per process."""
     key = _key(job)
     if key not in _HARNESS:
-        _HARNESS[key] = build_harness(job.files, job.drive.prefix, Path(job.cache_dir) if job.cache_dir else None)
+        _HARNESS[key] = build_harness(job.files, job.drive.prefix, Path(job.cache_dir) if job.cache_dir else None,
+                                      overflow_check=True)
     return _HARNESS[key]
 
 
@@ -118,6 +121,7 @@ def evaluate_batch(job: SweepJob, variants: list[Variant]) -> dict[int, dict]:
         for v, rec in zip(variants, run_closed_loop_batch(harness, drive, loops, sig)):
             metrics = compute(MetricInput(drive, plain, sig, rec, np.zeros((sig.n, 2))))
             metrics.pop("wrapped_samples", None)    # needs the float twin: the sweep counts overflows instead
+            metrics["overflows"] = rec.overflows
             for a in ACTUATORS:
                 metrics.setdefault(f"{a}_saturated_fraction", _rail(drive, rec.isr_out, a))
             rows[v.index].update(_scalars(name, metrics))

@@ -13,7 +13,8 @@ Criteria per variant (the summary's yields):
 * ``meets_floors``: stable, and each loop's gain and phase margins at the design's floors
   (``controller.robust``, or the PID tables'), and ``|S(j100 rad/s)|`` at most -60 dB;
 * ``meets_targets``: every ``[sweep.targets]`` figure at most its bound (a figure that never
-  settles fails), and the PZT off its rails in every swept scenario that is not a fault;
+  settles fails), the PZT off its rails in every swept scenario that is not a fault, and no
+  signed overflow in the ISR (``<scenario>.overflows``, the wrap check);
 * ``passes``: both.  ``yield`` is the fraction that passes; below ``yield_floor`` the command
   exits 1.
 """
@@ -93,19 +94,25 @@ def _on_dask(job: SweepJob, batches: list[list[Variant]], scheduler: str | None,
             cluster.close()
 
 
-def _criteria(drive: DriveSpec, row: dict) -> dict:
+def _checks(drive: DriveSpec) -> list[tuple[str, str, float]]:
+    """The floors a variant is held to: (figure, "min" | "max", bound)."""
     floors = _floors(drive)
-    stable = all(row[f"{loop}_stable"] for loop in LOOPS)
-    ok = stable and row["s100_db"] <= S100_SPEC_DB
+    out = [("s100_db", "max", S100_SPEC_DB)]
     for loop in LOOPS:
         gm_floor, pm_floor, _ = floors["dual" if loop == "pzt" else loop]
-        ok = ok and row[f"{loop}_gain_margin_db"] >= gm_floor and \
-            row[f"{loop}_phase_margin_deg"] >= pm_floor - PM_TOLERANCE_DEG
+        out += [(f"{loop}_gain_margin_db", "min", gm_floor), (f"{loop}_phase_margin_deg", "min", pm_floor - PM_TOLERANCE_DEG)]
+    return out
+
+
+def _criteria(drive: DriveSpec, row: dict) -> dict:
+    stable = all(row[f"{loop}_stable"] for loop in LOOPS)
+    ok = stable and all(row[k] >= bound if side == "min" else row[k] <= bound for k, side, bound in _checks(drive))
     targets = True
     for key, bound in drive.sweep.targets:
         value = row.get(key)
         targets = targets and value is not None and value <= bound
     for name in drive.sweep.scenarios:
+        targets = targets and row[f"{name}.overflows"] == 0
         if not swept_scenario(drive, name).fault:
             targets = targets and row[f"{name}.pzt_saturated_fraction"] == 0.0
     return {"stable": stable, "meets_floors": ok, "meets_targets": targets, "passes": ok and targets}
@@ -145,6 +152,23 @@ def _summary(drive: DriveSpec, rows: list[dict], nominal: dict, params: list[str
     failing = {}
     for key in ("stable", "meets_floors", "meets_targets"):
         failing[key] = [r["index"] for r in rows if not r[key]][:20]
+    # which floor fails, how often, and which parameters drive each figure (what fails first)
+    misses = {f"{k} {'<' if side == 'min' else '>'} {bound:g}":
+              sum(1 for r in rows if (r[k] < bound if side == "min" else r[k] > bound)) / n
+              for k, side, bound in _checks(drive)}
+    misses.update({f"{k} > {bound:g}": sum(1 for r in rows if r.get(k) is None or r[k] > bound) / n
+                   for k, bound in drive.sweep.targets})
+    varying = [p for p in params if len({r[p] for r in rows}) > 1]
+    drivers = {}
+    for name in spread:
+        y = np.array([r[name] if isinstance(r.get(name), (int, float)) and r[name] is not None else np.nan
+                      for r in rows], dtype=float)
+        ok_rows = np.isfinite(y)
+        if ok_rows.sum() < 3 or np.std(y[ok_rows]) == 0:
+            continue
+        corr = {p: float(np.corrcoef(np.array([r[p] for r in rows], dtype=float)[ok_rows], y[ok_rows])[0, 1])
+                for p in varying}
+        drivers[name] = [[p, round(c, 3)] for p, c in sorted(corr.items(), key=lambda kv: -abs(kv[1]))[:3]]
     return {"drive": drive.name, "variants": n, "seed": seed, "method": drive.sweep.method,
             "scenarios": list(drive.sweep.scenarios), "workers": workers,
             "wall_s": round(wall_s, 3), "variants_per_s": round(n / wall_s, 3) if wall_s > 0 else None,
@@ -152,7 +176,7 @@ def _summary(drive: DriveSpec, rows: list[dict], nominal: dict, params: list[str
             "passed": yields["passes"] >= drive.sweep.yield_floor,
             "targets": dict(drive.sweep.targets), "parameters": params,
             "nominal": {k: v for k, v in nominal.items() if k not in params and k != "index"},
-            "worst": worst, "percentiles": spread, "first_failing": failing}
+            "worst": worst, "percentiles": spread, "misses": misses, "drivers": drivers, "first_failing": failing}
 
 
 def sweep(build: Build, count: int, seed: int, scheduler: str | None = None, workers: int | None = None,

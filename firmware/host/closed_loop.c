@@ -12,6 +12,7 @@
  * which is exactly the loop C(z) z^-d P_zoh(z) that the design analyses.
  */
 #include "closed_loop.h"
+#include "overflow_count.h"
 
 #include <math.h>
 #include <stddef.h>
@@ -189,7 +190,7 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
 
 int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
-                         double *error_m, uint16_t *status)
+                         double *error_m, uint16_t *status, unsigned long *overflows)
 {
     sg_loop_t *loops;
     SG_TYPE(_state_t) *states;
@@ -215,12 +216,19 @@ int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt
     for (j = 0; j < count; ++j) {
         sg_loop_init(&loops[j], &conv[j]);
         SG_FN(_init)(&states[j]);
+        if (overflows != NULL) {
+            overflows[j] = 0;
+        }
     }
     for (k = 0; k < n; ++k) {
         for (j = 0; j < count; ++j) {
             const ptrdiff_t off = (ptrdiff_t)j * n;
+            const unsigned long before = sg_overflows;
             sg_loop_step(&loops[j], &states[j], &vcm[j], &pzt[j], &conv[j], sig, k, isr_in + 2 * off,
                          isr_out + 2 * off, position_m + off, error_m + off, status != NULL ? status + off : NULL);
+            if (overflows != NULL) {
+                overflows[j] += sg_overflows - before;
+            }
         }
     }
     free(loops);

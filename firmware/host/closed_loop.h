@@ -50,11 +50,12 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
  * is vcm[j], pzt[j] with conv[j] and its own ISR state (servo_init), so one loop's ISR latency
  * overlaps the others'.  Plant j's records start at j * n (its codes at 2 * j * n).  Bit for bit
  * what sg_closed_loop gives for each alone; status (n per plant, NULL for none) gets each call's
- * out.status.  Returns 0, -1 for invalid arguments, -2 out of memory.
+ * out.status, and overflows (count per plant, NULL for none) the signed overflows its ISR calls
+ * committed (counted only in a harness built with the overflow check, overflow_count.c).  Returns 0, -1 for invalid arguments, -2 out of memory.
  */
 int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
-                         double *error_m, uint16_t *status);
+                         double *error_m, uint16_t *status, unsigned long *overflows);
 
 /* A float64 comparison controller: x+ = A x + B [e; r], [u_vcm; u_pzt] = C x + D [e; r]
  * (SI: inputs in m, outputs in the plants' input units; row-major A, B n x 2, C 2 x n, D 2 x 2). */
