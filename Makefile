@@ -38,11 +38,12 @@ kernels: $(STAMP)
 generate: $(STAMP)
 	$(BIN)/servogen generate examples/mini_odd.toml -o firmware/generated
 
-# The cross compilers the target builds and tests need (gcc-avr: the 16-bit-int compile check).
+# The cross compilers the target builds and tests need (gcc-avr: the 16-bit-int compile check), and
+# chromium (the report's test opens the page in a headless browser).
 # Installed through apt when missing and we are root (CI); otherwise say what to install.
-TOOLCHAIN_PKGS := gcc-arm-none-eabi gcc-avr avr-libc
+TOOLCHAIN_PKGS := gcc-arm-none-eabi gcc-avr avr-libc chromium
 toolchains:
-	@if command -v arm-none-eabi-gcc >/dev/null 2>&1 && command -v avr-gcc >/dev/null 2>&1; then :; \
+	@if command -v arm-none-eabi-gcc >/dev/null 2>&1 && command -v avr-gcc >/dev/null 2>&1 && command -v chromium >/dev/null 2>&1; then :; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends $(TOOLCHAIN_PKGS); \
 	else echo "make: the cross compilers are missing; install them with: sudo apt-get install $(TOOLCHAIN_PKGS)" >&2; exit 2; fi

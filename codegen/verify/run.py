@@ -60,6 +60,9 @@ class ScenarioResult:
     open_loop_dac_error_lsb: dict[str, dict[str, float]]   #: the float network end to end
     metrics: dict
     record: LoopRecord = field(repr=False)
+    #: the float twin's DAC codes along the same record, every block fed its fixed-point inputs
+    #: (the criterion's comparison: ``dac_error_lsb``), int [n, 2]
+    float_codes: np.ndarray | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -273,7 +276,7 @@ def verify(build: Build, harness: BuiltHarness, dump_dir: Path | None = None) ->
             metrics.update(_periodic(build, harness, scenario))
         if "rms_error" in scenario.metrics:
             metrics.update(_sensor_noise_drive(build, harness, scenario))
-        results.append(ScenarioResult(scenario.name, sig.n, count, first, where, lsb, open_lsb, metrics, rec))
+        results.append(ScenarioResult(scenario.name, sig.n, count, first, where, lsb, open_lsb, metrics, rec, codes))
         if dump_dir is not None:
             np.savez(dump_dir / f"{scenario.name}.npz", inputs=rec.isr_in, outputs=rec.isr_out)
     return VerifyReport(drive=drive.name, fs_hz=drive.sample_rate_hz, scenarios=tuple(results),
