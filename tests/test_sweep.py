@@ -239,10 +239,40 @@ def test_the_wrap_check_counts_every_signed_overflow(built, harness, cache_dir) 
     assert blind.overflows == 0
 
 
+def test_named_robustness_cases_are_run_as_variants(built, cache_dir) -> None:
+    """[robustness] cases join the sweep by name: a case with the VCM's gain 5 % up has the VCM
+    loop's gain margin 20 log10(1.05) dB below the nominal's, its crossover above it."""
+    from codegen.spec import PlantVariation, RobustnessCase
+    hot = RobustnessCase(name="hot", vcm=PlantVariation(gain_scale=1.05), pzt=PlantVariation())
+    job = dataclasses.replace(built, drive=dataclasses.replace(
+        built.drive, cases=(hot,), sweep=dataclasses.replace(built.drive.sweep, scenarios=("step",))))
+    result = sweep(job, 2, 0, workers=0, cache_dir=str(cache_dir))
+    case, nominal = result.summary["cases"]["hot"], result.nominal
+    assert case["vcm_gain_margin_db"] == pytest.approx(nominal["vcm_gain_margin_db"] - 20 * math.log10(1.05), abs=1e-9)
+    assert case["vcm_crossover_hz"] > nominal["vcm_crossover_hz"]
+    assert {"stable", "meets_floors", "meets_targets", "passes", "step.settling_time_s"} <= set(case)
+
+
 def test_a_target_naming_no_figure_is_refused(built, cache_dir) -> None:
     with pytest.raises(ConfigError, match=r"sweep.targets.step.setling_time_s.*names no figure"):
         sweep(_with_sweep(built, scenarios=("step",), targets=(("step.setling_time_s", 0.01),)), 2, 0, workers=0,
               cache_dir=str(cache_dir))
+
+
+def test_the_table_is_the_same_under_another_blas_kernel(tmp_path: Path, cache_dir) -> None:
+    """Another CPU's BLAS kernel moves LAPACK's eigenvalues and every numpy product by an ulp; the
+    variants' plants (40-digit ZOH) do not move, and the figures, rounded to 12 digits, are the same:
+    the table of a sweep under OpenBLAS's Prescott and Haswell kernels is byte for byte one."""
+    tables = []
+    for kernel in ("Prescott", "Haswell"):
+        env = dict(os.environ, OPENBLAS_CORETYPE=kernel, OPENBLAS_NUM_THREADS="1")
+        out = tmp_path / kernel
+        proc = subprocess.run([sys.executable, "-m", "codegen", "sweep", "--variants", "12", "--workers", "0",
+                               "--scenarios", "step", "-o", str(out), "--cache-dir", str(cache_dir)],
+                              cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
+        assert proc.returncode in (0, 1) and "Traceback" not in proc.stderr, proc.stderr
+        tables.append((out / "variants.csv").read_bytes())
+    assert tables[0] == tables[1]
 
 
 def test_sweep_command_writes_the_table_and_gates_on_the_yield(tmp_path: Path, cache_dir) -> None:

@@ -64,6 +64,9 @@ def _summary_text(result) -> str:
              f"({s['variants_per_s']:.3g} variants/s)",
              f"  yield {s['yield']:.4f} (floor {s['yield_floor']:g}): stable {y['stable']:.4f}, margins and |S(j100)| "
              f"{y['meets_floors']:.4f}, scenario targets {y['meets_targets']:.4f}: {'PASS' if s['passed'] else 'FAIL'}"]
+    if s.get("cases"):
+        lines.append("  robustness cases: " + ", ".join(f"{name} {'passes' if c['passes'] else 'FAILS'}"
+                                                      for name, c in s["cases"].items()))
     missed = sorted(((f, v) for f, v in s["misses"].items() if v > 0), key=lambda kv: -kv[1])
     if missed:
         lines.append("  misses: " + ", ".join(f"{f} in {100 * v:.1f} %" for f, v in missed))

@@ -100,11 +100,14 @@ def _scalars(prefix: str, metrics: dict) -> dict:
             if v is None or isinstance(v, (bool, int, float, np.integer, np.floating))}
 
 
-def evaluate_batch(job: SweepJob, variants: list[Variant]) -> dict[int, dict]:
-    """``{variant index: row}`` for the batch (module doc)."""
+def evaluate_batch(job: SweepJob, variants: list[Variant],
+                   plants: list[PerActuator[ConditionedPlant]] | None = None) -> dict[int, dict]:
+    """``{variant index: row}`` for the batch (module doc); ``plants``, if given, instead of the
+    variants' own (a named robustness case's)."""
     drive = job.drive
     grid = _grid(job)
-    plants = [variant_plants(drive, job.nominal, job.parameters, v) for v in variants]
+    if plants is None:
+        plants = [variant_plants(drive, job.nominal, job.parameters, v) for v in variants]
     rows: dict[int, dict] = {}
     for v, pl in zip(variants, plants):
         row: dict = {"index": v.index}

@@ -195,6 +195,7 @@ def sweep(build: Build, count: int, seed: int, scheduler: str | None = None, wor
             raise ConfigError(f"sweep.targets.{key}", dict(drive.sweep.targets)[key],
                               f"names no figure of the swept scenario (it has: {known})")
     nominal.update(_criteria(drive, nominal))
+    cases = _cases(job)
     variants = draw(drive, params, count, seed)
     batches = _batches(variants, drive.sweep.batch)
     workers = (os.cpu_count() or 1) if workers is None else workers
@@ -217,7 +218,28 @@ def sweep(build: Build, count: int, seed: int, scheduler: str | None = None, wor
     for row in ordered:
         row.update(_criteria(drive, row))
     summary = _summary(drive, ordered, nominal, names, wall, workers, seed)
+    summary["cases"] = cases
     return SweepResult(rows=tuple(ordered), nominal=nominal, summary=summary)
+
+
+def _cases(job: SweepJob) -> dict[str, dict]:
+    """The drive's named ``[robustness] cases`` (issue [2/4]) run as the variants are: each case's
+    plants (``codegen.design.cases.varied_plant``), its row and its criteria, by name."""
+    from ..design.cases import varied_plant
+    drive = job.drive
+    if not drive.cases:
+        return {}
+    fs = drive.sample_rate_hz
+    plants = [PerActuator(varied_plant(drive.plants.vcm, c.vcm, fs), varied_plant(drive.plants.pzt, c.pzt, fs))
+              for c in drive.cases]
+    unit = tuple(1.0 for _ in job.parameters)
+    rows = evaluate_batch(job, [Variant(-2 - i, unit) for i in range(len(drive.cases))], plants)
+    out = {}
+    for i, case in enumerate(drive.cases):
+        row = {k: v for k, v in rows[-2 - i].items() if k not in {p.name for p in job.parameters} and k != "index"}
+        row.update(_criteria(drive, row))
+        out[case.name] = row
+    return out
 
 
 def _cell(value) -> str:
