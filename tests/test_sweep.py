@@ -10,6 +10,8 @@ import dataclasses
 import json
 import math
 import os
+import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -273,6 +275,21 @@ def test_the_table_is_the_same_under_another_blas_kernel(tmp_path: Path, cache_d
         assert proc.returncode in (0, 1) and "Traceback" not in proc.stderr, proc.stderr
         tables.append((out / "variants.csv").read_bytes())
     assert tables[0] == tables[1]
+
+
+def test_a_progress_bar_on_a_terminal_and_none_under_json(tmp_path: Path, cache_dir) -> None:
+    """On a TTY (util-linux ``script`` gives the command one) the LocalCluster sweep shows Dask's
+    progress bar; with ``--json -`` stdout is the summary alone."""
+    if shutil.which("script") is None:
+        pytest.skip("util-linux script is not installed (it gives the command a terminal)")
+    args = [sys.executable, "-m", "codegen", "sweep", "--variants", "4", "--workers", "1", "--scenarios", "step",
+            "--cache-dir", str(cache_dir)]
+    tty = subprocess.run(["script", "-qec", shlex.join([*args, "-o", str(tmp_path / "tty")]), "/dev/null"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert "% Completed" in tty.stdout and "servogen sweep: drive 'mini_odd', 4 variants" in tty.stdout, tty.stdout
+    quiet = subprocess.run([*args, "-o", str(tmp_path / "quiet"), "--json", "-"], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=600)
+    assert json.loads(quiet.stdout)["variants"] == 4
 
 
 def test_sweep_command_writes_the_table_and_gates_on_the_yield(tmp_path: Path, cache_dir) -> None:

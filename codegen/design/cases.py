@@ -28,7 +28,7 @@ from .loops import analyze_loop, loop_grid
 from .model import Design
 from .robust import gain_perturbed_plant
 
-__all__ = ["varied_plant", "check_cases"]
+__all__ = ["varied_plant", "check_cases", "margin_floors"]
 
 
 def varied_plant(spec: PlantSpec, variation: PlantVariation, fs_hz: float) -> ConditionedPlant:
@@ -45,7 +45,7 @@ def varied_plant(spec: PlantSpec, variation: PlantVariation, fs_hz: float) -> Co
     return gain_perturbed_plant(plant, variation.gain_scale) if variation.gain_scale != 1.0 else plant
 
 
-def _floors(drive: DriveSpec) -> dict[str, tuple[float, float, str]]:
+def margin_floors(drive: DriveSpec) -> dict[str, tuple[float, float, str]]:
     """Per checked loop: (gain margin floor dB, phase margin floor deg, config field)."""
     if drive.controller.type is ControllerType.ROBUST and drive.controller.robust is not None:
         rob = drive.controller.robust.robustness
@@ -70,7 +70,7 @@ def check_cases(design: Design) -> tuple[dict, ...]:
     fs, delay = drive.sample_rate_hz, drive.computation_delay
     grid = loop_grid(fs)
     vcm_block, pzt_block = (design.controller.feedback(a) for a in ("vcm", "pzt"))
-    floors = _floors(drive)
+    floors = margin_floors(drive)
     out = []
     for i, case in enumerate(drive.cases):
         field = f"robustness.cases[{i}]"

@@ -30,7 +30,7 @@ from ..numerics import decide
 from ..plant import ConditionedPlant
 from .blocks import DiscreteBlock
 
-__all__ = ["LoopMargins", "analyze_loop", "block_ss", "delayed_plant_ss", "loop_grid", "Path"]
+__all__ = ["LoopMargins", "analyze_loop", "block_ss", "check_crossings", "delayed_plant_ss", "loop_grid", "Path"]
 
 #: One parallel path of a loop: a controller block driving a plant.
 Path = tuple[DiscreteBlock, ConditionedPlant]
@@ -136,7 +136,7 @@ def analyze_loop(paths: Sequence[Path], delay: int, fs_hz: float,
     wc = _refine(lambda x: abs(loop(x)[0]) - 1.0, np.concatenate([np.atleast_1d(wc_pc), wc_grid]), w)
     w180 = _refine(lambda x: float(np.imag(loop(x)[0])), np.concatenate([np.atleast_1d(w180_pc), w180_grid]), w)
     w180 = np.array([x for x in w180 if np.real(loop(x)[0]) < 0.0])
-    _check_invariants(loop, wc, w180)
+    check_crossings(loop, wc, w180)
 
     pms = tuple(float((np.degrees(np.angle(loop(x)[0])) % 360.0) - 180.0) for x in wc)
     worst = int(np.argmin(np.abs(pms))) if pms else None
@@ -184,7 +184,9 @@ def _refine(fun: Callable[[float], float], guesses: np.ndarray, grid: np.ndarray
     return np.array(out)
 
 
-def _check_invariants(loop: Callable[[np.ndarray], np.ndarray], wc: np.ndarray, w180: np.ndarray) -> None:
+def check_crossings(loop: Callable[[np.ndarray], np.ndarray], wc: np.ndarray, w180: np.ndarray) -> None:
+    """The crossings' defining equations, to 1e-6: ``|L| = 1`` at each gain crossover in ``wc``,
+    ``L`` real at each phase crossover in ``w180`` (rad/s); ArithmeticError naming the first that fails."""
     for x in wc:
         mag = abs(loop(x)[0])
         if abs(mag - 1.0) > 1e-6:

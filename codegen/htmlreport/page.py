@@ -198,13 +198,13 @@ def report_sections(build, numerics, cache_dir: Path | None, sweep_dir: Path | N
 
 
 def _sweep_sections(build, summary: dict, rows: list[dict]) -> list[Section]:
-    from ..design.cases import _floors
+    from ..design.cases import margin_floors
     from ..sweep.variants import Variant, parameters, variant_plants
     drive = build.drive
     params = parameters(drive, build.plants)
     if summary.get("drive") != drive.name or summary.get("parameters") != [p.name for p in params]:
         raise ConfigError("--sweep", summary.get("drive"), f"is a sweep of another drive or spread than '{drive.name}'")
-    floors = _floors(drive)
+    floors = margin_floors(drive)
     gm, pm = floors["dual"][0], floors["dual"][1]
     shown = [("dual_phase_margin_deg", pm), ("dual_gain_margin_db", gm), ("vcm_phase_margin_deg", floors["vcm"][1]),
              ("vcm_gain_margin_db", floors["vcm"][0]), ("dual_crossover_hz", None), ("s100_db", -60.0)]

@@ -19,7 +19,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ..design.blocks import DiscreteBlock
-from ..design.loops import _check_invariants, loop_grid, path_response, paths_ss
+from ..design.loops import check_crossings, loop_grid, path_response, paths_ss
 from ..plant import ConditionedPlant
 from ..spec import PerActuator
 
@@ -72,7 +72,7 @@ def _margins(paths, responses, grid: LoopGrid, delay: int) -> dict:
     w180 = _crossings(lambda x: float(np.imag(loop(x))), w,
                       np.flatnonzero((np.diff(np.sign(np.imag(resp))) != 0) & (np.real(resp[:-1]) < 0)))
     w180 = np.array([x for x in w180 if np.real(loop(x)) < 0.0])
-    _check_invariants(lambda x: np.atleast_1d(loop(float(x))), wc, w180)
+    check_crossings(lambda x: np.atleast_1d(loop(float(x))), wc, w180)
     pms = [float((np.degrees(np.angle(loop(x))) % 360.0) - 180.0) for x in wc]
     worst = int(np.argmin(np.abs(pms))) if pms else None
     gms = [1.0 / abs(loop(x)) for x in w180]

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..design.cases import _floors
+from ..design.cases import margin_floors
 from ..design.dualstage import PM_TOLERANCE_DEG
 from ..errors import ConfigError
 from ..pipeline import Build
@@ -96,7 +96,7 @@ def _on_dask(job: SweepJob, batches: list[list[Variant]], scheduler: str | None,
 
 def _checks(drive: DriveSpec) -> list[tuple[str, str, float]]:
     """The floors a variant is held to: (figure, "min" | "max", bound)."""
-    floors = _floors(drive)
+    floors = margin_floors(drive)
     out = [("s100_db", "max", S100_SPEC_DB)]
     for loop in LOOPS:
         gm_floor, pm_floor, _ = floors["dual" if loop == "pzt" else loop]
