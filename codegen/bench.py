@@ -12,7 +12,9 @@ time.  Every rate is the best of a few repetitions (the least disturbed).
   (``sg_closed_loop_batch``: ``SWEEP_BATCH`` drawn plant variants stepped together, one core),
   against ``python_control_closed_loop_samples_per_s``: ``forced_response`` of the same work in
   python-control, one variant's linear closed loop (its feedback and delayed plants), over the
-  same samples; ``sweep_ratio`` the first over the second (target >= 200);
+  same samples; ``sweep_ratio`` the first over the second (target >= 200); and what bounds it:
+  ``isr_replay_calls_per_s`` (the ISR alone, replaying the recorded inputs) and
+  ``plants_samples_per_s`` (both reference plants alone);
 * ``integer_model_samples_per_s``: the bit-true Python model of the ISR;
 * ``stages_s``: wall time of design, generate (realise, quantise, lower,
   render), compile (the cffi harness, in a fresh cache) and verify.
@@ -28,10 +30,10 @@ import numpy as np
 
 from . import intmodel
 from .harness.build import build_harness
-from .design.loops import delayed_plant_ss
-from .harness.loop import LoopVariant, run_closed_loop, run_closed_loop_batch
+from .design.loops import paths_ss
+from .harness.loop import LoopVariant, replay, run_closed_loop, run_closed_loop_batch, run_plant
 from .pipeline import build
-from .spec import DriveSpec
+from .spec import ACTUATORS, DriveSpec
 from .verify.run import verify
 from .verify.scenarios import sample
 
@@ -43,25 +45,14 @@ INTMODEL_SAMPLES = 20000
 SWEEP_BATCH = 16
 
 
-def _closed_loop_ss(b, vcm, pzt) -> ct.StateSpace:
-    """One variant's linear closed loop in python-control, target -> position: the feedback
-    controller (without the memories, which have no LTI form) and both delayed ZOH plants."""
-    delay = b.drive.computation_delay
-    fb = b.design.controller if not b.design.controller.memories else b.design.comparisons["feedback"]
-    k = fb.mimo_ss()
-    controller = ct.ss(k.A, k.B[:, :1], k.C, k.D[:, :1], dt=k.dt)
-    plants = ct.append(delayed_plant_ss(vcm, delay), delayed_plant_ss(pzt, delay))
-    summed = ct.series(plants, ct.ss([], [], [], [[1.0, 1.0]], dt=k.dt))
-    return ct.feedback(ct.series(controller, summed), 1)
-
-
 def _sweep_figures(b, harness, sig) -> dict:
     from .sweep.variants import draw, parameters, variant_plants
     params = parameters(b.drive, b.plants)
     plants = [variant_plants(b.drive, b.plants, params, v) for v in draw(b.drive, params, SWEEP_BATCH, 0)]
     loops = [LoopVariant(p.vcm, p.pzt) for p in plants]
     batch_s = _best(lambda: run_closed_loop_batch(harness, b.drive, loops, sig), 3)
-    closed = _closed_loop_ss(b, plants[0].vcm, plants[0].pzt)
+    paths = [(b.design.controller.feedback(a), plants[0][a]) for a in ACTUATORS]
+    closed = ct.feedback(paths_ss(paths, b.drive.computation_delay), 1)   # target -> position
     target = np.ascontiguousarray(sig.target_m + 1e-9 * np.sin(np.arange(sig.n) * 0.01))
     pc_s = _best(lambda: ct.forced_response(closed, U=target), 3)
     rate, pc_rate = SWEEP_BATCH * sig.n / batch_s, sig.n / pc_s
@@ -93,6 +84,9 @@ def bench(drive: DriveSpec) -> dict:
         rec = run_closed_loop(harness, drive, b.plants.vcm, b.plants.pzt, sig)
         loop_s = _best(lambda: run_closed_loop(harness, drive, b.plants.vcm, b.plants.pzt, sig), 5)
         sweep_figures = _sweep_figures(b, harness, sig)
+        replay_s = _best(lambda: replay(harness, rec.isr_in), 5)
+        noise = np.random.default_rng(1).standard_normal(sig.n)
+        plants_s = _best(lambda: [run_plant(harness, b.plants[a], noise) for a in ACTUATORS], 5)
     p = b.plants.vcm
     plant = ct.ss(p.ad, p.bd, p.cd, p.dd, dt=1.0 / drive.sample_rate_hz)
     u = sig.vcm_input + 1e-3 * np.sin(np.arange(sig.n) * 0.01)
@@ -109,6 +103,8 @@ def bench(drive: DriveSpec) -> dict:
         "python_control_samples_per_s": pyc,
         "ratio": closed / pyc,
         **sweep_figures,
+        "isr_replay_calls_per_s": sig.n / replay_s,
+        "plants_samples_per_s": sig.n / plants_s,
         "integer_model_samples_per_s": len(inputs) / im_s,
         "stages_s": {"design": b.seconds["design"], "generate": b.seconds["generate"], "compile": compile_s,
                      "verify": verify_s},

@@ -219,6 +219,8 @@ def _summary_bench(f: dict) -> str:
         f"  sweep: {f['sweep_batch']} plant variants in one batched loop {f['sweep_samples_per_s']:.3g} plant-samples/s; "
         f"python-control forced_response, one variant's closed loop ({f['python_control_closed_loop_states']} states): "
         f"{f['python_control_closed_loop_samples_per_s']:.3g} samples/s; ratio {f['sweep_ratio']:.1f}",
+        f"  what bounds it: the ISR alone {f['isr_replay_calls_per_s']:.3g} calls/s, both plants alone "
+        f"{f['plants_samples_per_s']:.3g} samples/s",
         f"  stages: design {st['design']:.2f} s, generate {st['generate']:.2f} s, compile {st['compile']:.2f} s, "
         f"verify {st['verify']:.2f} s"])
 

@@ -24,7 +24,7 @@ from .spec import (ACTUATORS, AUTO_NOTCHES, NOTCHES_IF_NEEDED, AdcSpec, Channel,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
                    LagLoopSpec, PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
-                   ActuatorSpread, ScenarioSpec, Shape, SignalSpec, Spread, SsModel, SupervisorSpec, SweepSpec, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
+                   MAX_VARIANTS, ActuatorSpread, ScenarioSpec, Shape, SignalSpec, Spread, SsModel, SupervisorSpec, SweepSpec, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
 from .tomlreader import MISSING, Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
@@ -187,7 +187,7 @@ def _sweep(t: Table, scenarios: tuple[ScenarioSpec, ...]) -> SweepSpec:
         targets.append((key, targets_t.take_float(key)))
     targets_t.done()
     spec = SweepSpec(
-        variants=t.take_int("variants", d.variants, lo=1, hi=10_000_000), seed=t.take_int("seed", d.seed, lo=0),
+        variants=t.take_int("variants", d.variants, lo=1, hi=MAX_VARIANTS), seed=t.take_int("seed", d.seed, lo=0),
         method=t.take_str("method", d.method, pattern=r"lhs|random", what='"lhs" or "random"'),
         scenarios=chosen, vcm=spreads["vcm"], pzt=spreads["pzt"],
         sensor_gain=_spread(t, "sensor_gain", d.sensor_gain), delays=tuple(int(v) for v in delays),

@@ -19,7 +19,7 @@ __all__ = [
     "AdcSpec", "DacSpec", "PidLoopSpec", "PidSpec", "ControllerSpec", "FixedPointSpec",
     "QFilterType", "GainMethod", "PoleTarget", "GainSpec", "QFilterSpec", "ReferenceModelSpec",
     "RobustLoopSpec", "RobustnessSpec", "RobustSpec", "ZpetcMethod", "ZpetcSpec",
-    "SignalSpec", "ScenarioSpec", "DriveSpec", "Spread", "ActuatorSpread", "SweepSpec", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES", "NOTCHES_IF_NEEDED", "PlantVariation", "RobustnessCase",
+    "SignalSpec", "ScenarioSpec", "DriveSpec", "Spread", "ActuatorSpread", "SweepSpec", "MAX_VARIANTS", "ACTUATORS", "PerActuator", "NotchSpec", "AUTO_NOTCHES", "NOTCHES_IF_NEEDED", "PlantVariation", "RobustnessCase",
 ]
 
 #: The two actuators of the dual-stage loop, in the order used everywhere.
@@ -512,6 +512,10 @@ def _uniform(half_width: float) -> Spread:
 DEFAULT_VCM_SPREAD = ActuatorSpread(spring=_uniform(0.2), freq=_uniform(0.05), damping=_uniform(0.3),
                                     gain=_uniform(0.1))
 DEFAULT_PZT_SPREAD = ActuatorSpread(freq=_uniform(0.05), damping=_uniform(0.3), gain=_uniform(0.1))
+
+
+#: The most variants one sweep draws (``[sweep] variants``, ``--variants``).
+MAX_VARIANTS = 10_000_000
 
 
 @dataclass(frozen=True)

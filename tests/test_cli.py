@@ -126,3 +126,4 @@ def test_bench_json_contract(tmp_path):
     assert doc["sweep_batch"] >= 2 and doc["sweep_samples_per_s"] > 0
     assert doc["sweep_ratio"] == doc["sweep_samples_per_s"] / doc["python_control_closed_loop_samples_per_s"]
     assert doc["python_control_closed_loop_states"] > 8      # controller and both delayed plants
+    assert doc["isr_replay_calls_per_s"] > 0 and doc["plants_samples_per_s"] > 0

@@ -35,7 +35,8 @@ from .coprime import Coprime
 from .loops import path_response, paths_ss
 from .qfilter import QFilter
 
-__all__ = ["dominant_mode", "perturbation", "perturbed_plant", "gain_perturbed_plant", "robust_report"]
+__all__ = ["dominant_mode", "perturbation", "perturbed_plant", "gain_perturbed_plant", "perturbed_family",
+           "robust_report"]
 
 
 def dominant_mode(plant: ConditionedPlant, hint_hz: float | None) -> complex:
@@ -85,6 +86,17 @@ def perturbed_plant(plant: ConditionedPlant, pole: complex, ks_scale: float, out
     return condition(PlantSpec(plant.name, model, output_unit_m, "V"), plant.fs_hz, exact_zoh=False)
 
 
+def perturbed_family(plant: ConditionedPlant, spec: RobustnessSpec, output_unit_m: float,
+                     points: int | None = None) -> list[tuple[float, ConditionedPlant]]:
+    """The VCM as the robust sweep perturbs it (:func:`perturbation`: the dominant mode's spring
+    constant, or the gain), ``(scale, plant)`` at ``points`` (default ``spec.ks_points``) scales
+    over ``spec.ks_scale``."""
+    pole = dominant_mode(plant, spec.dominant_mode_hz) if perturbation(plant, spec) == "spring" else None
+    scales = np.linspace(spec.ks_scale[0], spec.ks_scale[1], spec.ks_points if points is None else points)
+    return [(float(s), perturbed_plant(plant, pole, float(s), output_unit_m) if pole is not None
+             else gain_perturbed_plant(plant, float(s))) for s in scales]
+
+
 def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime, q: QFilter | None,
                   vcm_block: DiscreteBlock, pzt_path: tuple[DiscreteBlock, ConditionedPlant], delay: int,
                   spec: RobustnessSpec, grid: np.ndarray) -> dict:
@@ -96,13 +108,10 @@ def robust_report(vcm_plant: ConditionedPlant, output_unit_m: float, cp: Coprime
     n, x, y, d = cp.n.at(z), cp.x.at(z), cp.y.at(z), cp.d.at(z)
     p_nominal = vcm_plant.dresponse(grid)
     loop_filter = q.at(z) * cp.nr_at(z) if q is not None else np.zeros_like(z)
-    scales = np.linspace(spec.ks_scale[0], spec.ks_scale[1], spec.ks_points)
     worst_ein, worst_scale = 0.0, 1.0
     all_stable = True
     max_pole = 0.0
-    for s in scales:
-        pert = (perturbed_plant(vcm_plant, pole, float(s), output_unit_m) if pole is not None
-                else gain_perturbed_plant(vcm_plant, float(s)))
+    for s, pert in perturbed_family(vcm_plant, spec, output_unit_m):
         e = pert.dresponse(grid) / p_nominal - 1.0
         e_in = y * d * e / (1.0 + n * x * e)
         norm = float(np.max(np.abs(e_in * loop_filter)))

@@ -57,8 +57,6 @@ void sg_replay_from(unsigned char *state, long n, const int16_t *isr_in, int16_t
 void sg_state_reset(unsigned char *state);
 void sg_replay_status(long n, const int16_t *isr_in, uint16_t *status);
 int sg_plant_run(const sg_plant_t *p, long n, const double *u, double *y);
-unsigned long sg_overflow_count(void);
-void sg_overflow_reset(void);
 """
 
 #: The ISR's extra flags in a harness built with ``overflow_check``: every signed overflow and
@@ -73,7 +71,7 @@ class BuiltHarness:
     module: ModuleType
     directory: Path
     key: str
-    overflow_checked: bool = False      #: the ISR counts its signed overflows (``sg_overflow_count``)
+    overflow_checked: bool = False      #: the ISR counts its signed overflows (``sg_closed_loop_batch``)
 
     @property
     def lib(self):
@@ -124,8 +122,8 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
     cache_dir : Path, optional
         Where builds are kept; :func:`default_cache_dir` by default.
     overflow_check : bool
-        Compile the ISR with :data:`OVERFLOW_CHECK_FLAGS`: ``sg_overflow_count`` then counts every
-        signed overflow it commits (the sweep's wrap check; a little slower).
+        Compile the ISR with :data:`OVERFLOW_CHECK_FLAGS`: ``sg_closed_loop_batch`` then counts every
+        signed overflow each plant's ISR commits (the sweep's wrap check; a little slower).
     """
     cc = _compiler()
     runtime = runtime_dir() / "servogen_fixed.h"
@@ -182,7 +180,7 @@ def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module
         objects.append(str(obj))
     ffi = cffi.FFI()
     ffi.cdef(_CDEF)
-    ffi.set_source(module_name, '#include "closed_loop.h"\n#include "overflow_count.h"', include_dirs=[str(host_dir())],
+    ffi.set_source(module_name, '#include "closed_loop.h"', include_dirs=[str(host_dir())],
                    extra_objects=objects, libraries=["m"])
     try:
         ffi.compile(tmpdir=str(work), verbose=False)

@@ -25,7 +25,7 @@ from jinja2 import Environment, FileSystemLoader, StrictUndefined
 from .. import __version__
 from ..errors import ConfigError, ToolchainError
 from ..harness.build import build_harness
-from ..harness.loop import run_closed_loop, run_closed_loop_float
+from ..harness.loop import run_closed_loop
 from ..report import design_json
 from ..resources import templates_dir
 from ..verify.scenarios import sample
@@ -77,34 +77,27 @@ def read_sweep(directory: Path) -> tuple[dict, list[dict]]:
 
 
 def _robust_family(build) -> list[tuple[float, object]]:
-    """The VCM as the robust sweep perturbs it (thesis Eq. 8: the spring constant, or the gain of a
-    rigid body), at 9 points over its range; none for the PID."""
-    from ..design.robust import dominant_mode, gain_perturbed_plant, perturbation, perturbed_plant
+    """The VCM as the robust sweep perturbs it (thesis Eq. 8), at 9 points over its range; none for the PID."""
+    from ..design.robust import perturbed_family
     robust = build.drive.controller.robust
     if build.design.robust is None or robust is None:
         return []
-    spec = robust.robustness
-    plant = build.plants.vcm
-    kind = perturbation(plant, spec)
-    pole = dominant_mode(plant, spec.dominant_mode_hz) if kind == "spring" else None
-    unit = build.drive.plants.vcm.output_unit_m
-    return [(float(s), perturbed_plant(plant, pole, float(s), unit) if pole is not None
-             else gain_perturbed_plant(plant, float(s))) for s in np.linspace(*spec.ks_scale, 9)]
+    return perturbed_family(build.plants.vcm, robust.robustness, build.drive.plants.vcm.output_unit_m, 9)
 
 
 def _per_revolution(build, harness) -> dict[str, np.ndarray] | None:
+    """RMS error per revolution of the periodic scenario's spindle harmonics: the ISR's, and each
+    float comparison's (the feedback without the ZPET-FF)."""
     from ..sweep.evaluate import swept_scenario
+    from ..verify.run import comparison_runs
     drive = build.drive
     periodic = [s for s in drive.scenarios if "residual" in s.metrics]
     if not periodic:
         return None
     scenario = swept_scenario(drive, periodic[0].name)
     sig = sample(scenario, drive.sample_rate_hz)
-    runs = {"fixed-point ISR": run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)}
-    feedback = build.design.comparisons.get("feedback")
-    if feedback is not None and build.design.controller.memories:
-        runs["float feedback alone (no ZPET-FF)"] = run_closed_loop_float(harness, drive, build.plants.vcm,
-                                                                          build.plants.pzt, sig, feedback.mimo_ss())
+    runs = {"fixed-point ISR": run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig),
+            **{f"float {name}": r for name, r in comparison_runs(build, harness, scenario, sig).items()}}
     rev = int(round(drive.samples_per_revolution))
     return {label: np.sqrt(np.mean(r.error_m[:len(r.error_m) // rev * rev].reshape(-1, rev) ** 2, axis=1))
             for label, r in runs.items()}
@@ -126,7 +119,7 @@ def _pil(build, harness) -> tuple[dict | None, object, str]:
 def report_sections(build, numerics, cache_dir: Path | None, sweep_dir: Path | None,
                     progress: Callable[[str], None]) -> tuple[list[Section], dict]:
     """Every section of the page, in order, and the JSON documents its numbers came from."""
-    from ..verify.run import verify
+    from ..verify.run import comparison_runs, verify
     drive = build.drive
     design = design_json(build, numerics)
     progress("verify: the compiled ISR in every scenario")
@@ -157,9 +150,7 @@ def report_sections(build, numerics, cache_dir: Path | None, sweep_dir: Path | N
         doc = verified["scenarios"][result.name]
         scenario = next(s for s in drive.scenarios if s.name == result.name)
         sig = sample(scenario, drive.sample_rate_hz)
-        comparisons = {name: run_closed_loop_float(harness, drive, build.plants.vcm, build.plants.pzt, sig,
-                                                   build.design.comparisons[name].mimo_ss())
-                       for name in scenario.compare if name in build.design.comparisons}
+        comparisons = comparison_runs(build, harness, scenario, sig)
         shown = [(k, v) for k, v in doc["metrics"].items() if not isinstance(v, list)]
         sections.append(Section(
             f"scenario-{result.name}", f"Scenario {result.name}", figures.scenario_response(drive, result, comparisons),

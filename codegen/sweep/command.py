@@ -10,6 +10,7 @@ from .. import config
 from ..errors import ConfigError
 from ..output import json_text, staged_dir, write_json
 from ..pipeline import checked_build
+from ..spec import MAX_VARIANTS
 
 __all__ = ["add_sweep_parser", "sweep_command"]
 
@@ -35,8 +36,8 @@ def _drive(args: argparse.Namespace):
     drive = config.load(args.config)
     spec = drive.sweep
     if args.variants is not None:
-        if not 1 <= args.variants <= 10_000_000:
-            raise ConfigError("--variants", args.variants, "must be between 1 and 10000000")
+        if not 1 <= args.variants <= MAX_VARIANTS:
+            raise ConfigError("--variants", args.variants, f"must be between 1 and {MAX_VARIANTS}")
         spec = dataclasses.replace(spec, variants=args.variants)
     if args.seed is not None:
         if args.seed < 0:

@@ -28,7 +28,7 @@ from ..harness.build import BuiltHarness, build_harness
 from ..harness.loop import LoopVariant, run_closed_loop_batch
 from ..plant import ConditionedPlant
 from ..spec import ACTUATORS, DriveSpec, PerActuator
-from ..verify.metrics import MetricInput, compute
+from ..verify.metrics import MetricInput, compute, rail_fraction
 from ..verify.run import synchronous
 from ..verify.scenarios import sample
 from .linear import LoopGrid, linear_figures, loop_grid_for
@@ -122,16 +122,12 @@ def evaluate_batch(job: SweepJob, variants: list[Variant],
         sig = sample(scenario, drive.sample_rate_hz)
         plain = dataclasses.replace(scenario, compare=())
         for v, rec in zip(variants, run_closed_loop_batch(harness, drive, loops, sig)):
-            metrics = compute(MetricInput(drive, plain, sig, rec, np.zeros((sig.n, 2))))
+            given = MetricInput(drive, plain, sig, rec, np.zeros((sig.n, 2)))
+            metrics = compute(given)
             metrics.pop("wrapped_samples", None)    # needs the float twin: the sweep counts overflows instead
             metrics["overflows"] = rec.overflows
             for a in ACTUATORS:
-                metrics.setdefault(f"{a}_saturated_fraction", _rail(drive, rec.isr_out, a))
+                metrics.setdefault(f"{a}_saturated_fraction", rail_fraction(given, a))
             rows[v.index].update(_scalars(name, metrics))
     return rows
 
-
-def _rail(drive: DriveSpec, isr_out: np.ndarray, actuator: str) -> float:
-    bits = drive.dac[actuator].bits
-    codes = isr_out[:, ACTUATORS.index(actuator)].astype(np.int64)
-    return round(float(np.mean((codes == (1 << (bits - 1)) - 1) | (codes == -(1 << (bits - 1))))), 6)

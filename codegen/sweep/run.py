@@ -36,7 +36,7 @@ from ..errors import ConfigError
 from ..pipeline import Build
 from ..spec import ACTUATORS, DriveSpec, PerActuator
 from ..tradeoff import S100_SPEC_DB
-from .evaluate import SweepJob, evaluate_batch, swept_scenario
+from .evaluate import SweepJob, evaluate_batch
 from .linear import LOOPS
 from .variants import Variant, draw, parameters
 
@@ -111,9 +111,10 @@ def _criteria(drive: DriveSpec, row: dict) -> dict:
     for key, bound in drive.sweep.targets:
         value = row.get(key)
         targets = targets and value is not None and value <= bound
+    fault = {s.name: s.fault for s in drive.scenarios}
     for name in drive.sweep.scenarios:
         targets = targets and row[f"{name}.overflows"] == 0
-        if not swept_scenario(drive, name).fault:
+        if not fault[name]:
             targets = targets and row[f"{name}.pzt_saturated_fraction"] == 0.0
     return {"stable": stable, "meets_floors": ok, "meets_targets": targets, "passes": ok and targets}
 

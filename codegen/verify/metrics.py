@@ -16,7 +16,7 @@ from ..spec import Channel, DriveSpec, ScenarioSpec, Shape
 from ..supervisor import supervision, trace
 from ..supervisor_lowering import STATUS_BITS
 
-__all__ = ["MetricInput", "METRICS", "METRIC_NAMES", "compute"]
+__all__ = ["MetricInput", "METRICS", "METRIC_NAMES", "compute", "rail_fraction"]
 
 
 @dataclass(frozen=True)
@@ -191,7 +191,7 @@ def saturation(m: MetricInput) -> dict:
         hi, lo = (1 << (bits - 1)) - 1, -(1 << (bits - 1))
         codes = m.record.isr_out[:, col].astype(np.int64)
         exact = m.float_exact[:, col]
-        out[f"{actuator}_saturated_fraction"] = _rail_fraction(m, actuator)
+        out[f"{actuator}_saturated_fraction"] = rail_fraction(m, actuator)
         wraps += int(np.sum((exact > hi + 1) & (codes != hi)) + np.sum((exact < lo - 1) & (codes != lo)))
     out["wrapped_samples"] = wraps
     ends = [s.until_s for s in m.scenario.signals if s.until_s is not None]
@@ -226,7 +226,7 @@ def _on_rail(m: MetricInput, actuator: str) -> np.ndarray:
     return (codes == (1 << (bits - 1)) - 1) | (codes == -(1 << (bits - 1)))
 
 
-def _rail_fraction(m: MetricInput, actuator: str) -> float:
+def rail_fraction(m: MetricInput, actuator: str) -> float:
     """The fraction of samples the actuator's DAC code sits on a rail."""
     return round(float(np.mean(_on_rail(m, actuator))), 6)
 
@@ -236,7 +236,7 @@ def compute(m: MetricInput) -> dict:
     that saturates outside the saturation scenario is a design error), then the scenario's metrics."""
     out: dict = {"error_rms_m": float(np.sqrt(np.mean(m.record.error_m ** 2))),
                  "error_peak_m": float(np.max(np.abs(m.record.error_m))),
-                 "pzt_saturated_fraction": _rail_fraction(m, "pzt")}
+                 "pzt_saturated_fraction": rail_fraction(m, "pzt")}
     for name in m.scenario.metrics:
         out.update(METRICS[name](m))
     return out

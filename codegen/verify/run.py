@@ -43,7 +43,7 @@ from ..spec import ACTUATORS, ControllerType, Shape
 from .metrics import MetricInput, compute, residual
 from .scenarios import sample
 
-__all__ = ["ScenarioResult", "VerifyReport", "verify", "plant_crosscheck", "synchronous"]
+__all__ = ["ScenarioResult", "VerifyReport", "verify", "plant_crosscheck", "synchronous", "comparison_runs"]
 
 #: Largest allowed |fixed - float| in DAC LSB for a passing verification.
 MAX_LSB = 1
@@ -199,7 +199,7 @@ def _periodic(build: Build, harness: BuiltHarness, scenario) -> dict:
         sig = sample(part, drive.sample_rate_hz)
         rec = run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)
         runs = {label: residual(MetricInput(drive, part, sig, r, np.zeros((sig.n, 2))))
-                for label, r in {own: rec, **_comparison_runs(build, harness, scenario, sig, own)}.items()}
+                for label, r in {own: rec, **comparison_runs(build, harness, scenario, sig, own)}.items()}
         for key in ("residual_rms", "converged_time_s", "converged_after_learning_s", "first_revolutions_rms",
                     "first_revolutions_vcm_saturated"):
             out[prefix + key] = {label: r[key] for label, r in runs.items()}
@@ -227,8 +227,10 @@ def _sensor_noise_drive(build: Build, harness: BuiltHarness, scenario) -> dict:
     return out
 
 
-def _comparison_runs(build: Build, harness: BuiltHarness, scenario, sig, own: str) -> dict[str, LoopRecord]:
-    """The closed loop of each float comparison the scenario names (not the ISR's own label)."""
+def comparison_runs(build: Build, harness: BuiltHarness, scenario, sig, own: str | None = None) -> dict[str, LoopRecord]:
+    """The closed loop of each float comparison the scenario names (not the ISR's own label, ``own``:
+    by default the one :func:`_own_label` gives)."""
+    own = _own_label(build, scenario) if own is None else own
     out = {}
     for name in scenario.compare:
         controller = build.design.comparisons.get(name)
@@ -244,7 +246,7 @@ def _with_comparisons(build: Build, harness: BuiltHarness, scenario, sig, metric
     drive = build.drive
     own = _own_label(build, scenario)
     runs = {own: metrics}
-    for name, rec in _comparison_runs(build, harness, scenario, sig, own).items():
+    for name, rec in comparison_runs(build, harness, scenario, sig, own).items():
         runs[name] = compute(MetricInput(drive, scenario, sig, rec, exact))
     out = {k: v for k, v in metrics.items() if k in ("error_rms_m", "error_peak_m")}
     for key in metrics:

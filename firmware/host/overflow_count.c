@@ -11,55 +11,24 @@
 
 unsigned long sg_overflows;
 
-void __ubsan_handle_add_overflow(void *data, void *lhs, void *rhs);
-void __ubsan_handle_sub_overflow(void *data, void *lhs, void *rhs);
-void __ubsan_handle_mul_overflow(void *data, void *lhs, void *rhs);
-void __ubsan_handle_divrem_overflow(void *data, void *lhs, void *rhs);
+/* A handler of two operands (add, sub, mul, divrem, shift): counts, and lets the ISR go on. */
+#define SG_COUNT_BINARY(name)                              \
+    void name(void *data, void *lhs, void *rhs);           \
+    void name(void *data, void *lhs, void *rhs)            \
+    {                                                      \
+        (void)data; (void)lhs; (void)rhs;                  \
+        ++sg_overflows;                                    \
+    }
+
+SG_COUNT_BINARY(__ubsan_handle_add_overflow)
+SG_COUNT_BINARY(__ubsan_handle_sub_overflow)
+SG_COUNT_BINARY(__ubsan_handle_mul_overflow)
+SG_COUNT_BINARY(__ubsan_handle_divrem_overflow)
+SG_COUNT_BINARY(__ubsan_handle_shift_out_of_bounds)
+
 void __ubsan_handle_negate_overflow(void *data, void *value);
-void __ubsan_handle_shift_out_of_bounds(void *data, void *lhs, void *rhs);
-
-void __ubsan_handle_add_overflow(void *data, void *lhs, void *rhs)
-{
-    (void)data; (void)lhs; (void)rhs;
-    ++sg_overflows;
-}
-
-void __ubsan_handle_sub_overflow(void *data, void *lhs, void *rhs)
-{
-    (void)data; (void)lhs; (void)rhs;
-    ++sg_overflows;
-}
-
-void __ubsan_handle_mul_overflow(void *data, void *lhs, void *rhs)
-{
-    (void)data; (void)lhs; (void)rhs;
-    ++sg_overflows;
-}
-
-void __ubsan_handle_divrem_overflow(void *data, void *lhs, void *rhs)
-{
-    (void)data; (void)lhs; (void)rhs;
-    ++sg_overflows;
-}
-
 void __ubsan_handle_negate_overflow(void *data, void *value)
 {
     (void)data; (void)value;
     ++sg_overflows;
-}
-
-void __ubsan_handle_shift_out_of_bounds(void *data, void *lhs, void *rhs)
-{
-    (void)data; (void)lhs; (void)rhs;
-    ++sg_overflows;
-}
-
-unsigned long sg_overflow_count(void)
-{
-    return sg_overflows;
-}
-
-void sg_overflow_reset(void)
-{
-    sg_overflows = 0;
 }

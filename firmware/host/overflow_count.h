@@ -2,10 +2,8 @@
 #ifndef SERVOGEN_OVERFLOW_COUNT_H
 #define SERVOGEN_OVERFLOW_COUNT_H
 
-/* Overflowing operations since the last sg_overflow_reset (always 0 in a harness built without the check). */
+/* Overflowing operations so far in this process (always 0 in a harness built without the check);
+ * sg_closed_loop_batch attributes them to its plants by the difference over each call. */
 extern unsigned long sg_overflows;
-
-unsigned long sg_overflow_count(void);
-void sg_overflow_reset(void);
 
 #endif /* SERVOGEN_OVERFLOW_COUNT_H */
