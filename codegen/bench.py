@@ -8,8 +8,9 @@ time.  Every rate is the best of a few repetitions (the least disturbed).
 * ``python_control_samples_per_s``: python-control's ``forced_response`` on
   the discrete VCM plant *alone* (4 states), over the same number of samples;
 * ``ratio``: the first over the second (target >= 100);
-* ``sweep_samples_per_s``: closed-loop plant-samples per second of the batched loop a sweep runs
-  (``sg_closed_loop_batch``: ``SWEEP_BATCH`` drawn plant variants stepped together, one core),
+* ``sweep_samples_per_s``: closed-loop plant-samples per second of the batched loop
+  (``sg_closed_loop_lanes``: ``SWEEP_BATCH`` drawn plant variants, ``LANES`` of them stepped together
+  by the lane-parallel ISR, vectorised across plants, one core),
   against ``python_control_closed_loop_samples_per_s``: ``forced_response`` of the same work in
   python-control, one variant's linear closed loop (its feedback and delayed plants), over the
   same samples; ``sweep_ratio`` the first over the second (target >= 200); and what bounds it:
@@ -30,8 +31,9 @@ import numpy as np
 
 from . import intmodel
 from .harness.build import build_harness
+from .harness.lanes import LANES
 from .design.loops import paths_ss
-from .harness.loop import LoopVariant, replay, run_closed_loop, run_closed_loop_batch, run_plant
+from .harness.loop import BatchRecords, LoopVariant, replay, run_closed_loop, run_closed_loop_batch, run_plant
 from .pipeline import build
 from .spec import ACTUATORS, DriveSpec
 from .verify.run import verify
@@ -41,8 +43,8 @@ __all__ = ["bench"]
 
 #: Samples of the integer model's run (it is the slow one).
 INTMODEL_SAMPLES = 20000
-#: Plant variants per batched closed loop in the sweep figure.
-SWEEP_BATCH = 16
+#: Plant variants per batched closed loop in the sweep figure (two lane groups of the host's loop).
+SWEEP_BATCH = 2 * LANES
 
 
 def _sweep_figures(b, harness, sig) -> dict:
@@ -50,15 +52,28 @@ def _sweep_figures(b, harness, sig) -> dict:
     params = parameters(b.drive, b.plants)
     plants = [variant_plants(b.drive, b.plants, params, v) for v in draw(b.drive, params, SWEEP_BATCH, 0)]
     loops = [LoopVariant(p.vcm, p.pzt) for p in plants]
-    batch_s = _best(lambda: run_closed_loop_batch(harness, b.drive, loops, sig), 3)
     paths = [(b.design.controller.feedback(a), plants[0][a]) for a in ACTUATORS]
     closed = ct.feedback(paths_ss(paths, b.drive.computation_delay), 1)   # target -> position
     target = np.ascontiguousarray(sig.target_m + 1e-9 * np.sin(np.arange(sig.n) * 0.01))
-    pc_s = _best(lambda: ct.forced_response(closed, U=target), 3)
+    # the two alternate, each the best of its repetitions: a disturbance of the shared machine then
+    # reaches both, not the one that happened to run in it
+    records = BatchRecords()    # written anew by every repetition; not zero-filled by the kernel each time
+    batch_s, pc_s = _best_interleaved(lambda: run_closed_loop_batch(harness, b.drive, loops, sig, reuse=records),
+                                      lambda: ct.forced_response(closed, U=target), 5)
     rate, pc_rate = SWEEP_BATCH * sig.n / batch_s, sig.n / pc_s
-    return {"sweep_batch": SWEEP_BATCH, "sweep_samples_per_s": rate,
+    return {"sweep_batch": SWEEP_BATCH, "sweep_lanes": LANES if harness.lanes else 1, "sweep_samples_per_s": rate,
             "python_control_closed_loop_samples_per_s": pc_rate, "python_control_closed_loop_states": closed.nstates,
             "sweep_ratio": rate / pc_rate}
+
+
+def _best_interleaved(first, second, repeat: int) -> tuple[float, float]:
+    best = [float("inf"), float("inf")]
+    for _ in range(repeat):
+        for i, fn in enumerate((first, second)):
+            t0 = time.perf_counter()
+            fn()
+            best[i] = min(best[i], time.perf_counter() - t0)
+    return best[0], best[1]
 
 
 def _best(fn, repeat: int) -> float:

@@ -151,3 +151,20 @@ def test_a_design_model_needs_modes_to_keep(table, field, value):
                         + table + "\n[controller.notches]")
     with pytest.raises(ConfigError, match=rf"^{field} = {value}: keeps none of plants\.pzt's modes"):
         config.loads(text)
+
+
+def test_the_hdd_isr_runs_on_lanes_bit_for_bit(hdd_built, cache_dir):
+    """Its ISR (32- and 16-state plants, notches, another multirate schedule) takes the lane rewrite,
+    and a batch on lanes is the single-plant loop's, record for record."""
+    from codegen.harness.build import build_harness
+    from codegen.harness.loop import LoopVariant, run_closed_loop, run_closed_loop_batch
+    from codegen.verify.scenarios import sample
+    drive, plants = hdd_built.drive, hdd_built.plants
+    h = build_harness(hdd_built.files, drive.prefix, cache_dir)
+    assert h.lanes
+    scenario = next(s for s in drive.scenarios if s.name == "shock")
+    sig = sample(scenario, drive.sample_rate_hz)
+    alone = run_closed_loop(h, drive, plants.vcm, plants.pzt, sig)
+    for rec in run_closed_loop_batch(h, drive, [LoopVariant(plants.vcm, plants.pzt)] * 3, sig):
+        for field in ("isr_in", "isr_out", "position_m", "error_m"):
+            assert np.array_equal(getattr(rec, field), getattr(alone, field)), field

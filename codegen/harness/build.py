@@ -22,6 +22,7 @@ from types import ModuleType
 
 from ..errors import ToolchainError
 from ..resources import host_dir, runtime_dir
+from .lanes import LanesUnsupported, lanes_sources
 
 __all__ = ["STRICT_FLAGS", "BuiltHarness", "build_harness", "default_cache_dir", "compile_strict"]
 
@@ -32,6 +33,13 @@ STRICT_FLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-Wconversion", "-pedanti
 #: sample (``servogen bench``).  It changes no result: -std=c99 keeps floating-point contraction off
 #: and gcc reassociates no floating-point sum without -ffast-math.
 HOST_FLAGS = ("-O3",)
+
+#: The lane-parallel ISR and loop (``closed_loop_lanes.c``, :mod:`codegen.harness.lanes`) are built for
+#: the host's own vector unit: integer arithmetic vectorised is the same integers, and the plants'
+#: floating point keeps its order and rounding (no contraction under -std=c99, no reassociation), so
+#: the records do not depend on the instruction set (a test compares them with the scalar loop's).
+#: What ``-march=native`` resolves to is part of the cache key.
+LANES_FLAGS = ("-march=native",)
 
 _CDEF = """
 typedef struct { int n; const double *a; const double *b; const double *c; double d; } sg_plant_t;
@@ -45,6 +53,9 @@ int sg_closed_loop(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_conver
 int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
                          double *error_m, uint16_t *status, unsigned long *overflows);
+int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                         const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
+                         double *error_m, uint16_t *status);
 typedef struct { int n; const double *a; const double *b; const double *c; const double *d; } sg_float_controller_t;
 int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, const sg_float_controller_t *ctrl, int dac_bits_vcm,
@@ -72,6 +83,7 @@ class BuiltHarness:
     directory: Path
     key: str
     overflow_checked: bool = False      #: the ISR counts its signed overflows (``sg_closed_loop_batch``)
+    lanes: bool = False                 #: ``sg_closed_loop_lanes`` runs (else it returns -3)
 
     @property
     def lib(self):
@@ -123,18 +135,30 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
         Where builds are kept; :func:`default_cache_dir` by default.
     overflow_check : bool
         Compile the ISR with :data:`OVERFLOW_CHECK_FLAGS`: ``sg_closed_loop_batch`` then counts every
-        signed overflow each plant's ISR commits (the sweep's wrap check; a little slower).
+        signed overflow each plant's ISR commits (the sweep's wrap check; a little slower).  Such a
+        harness has no lane-parallel loop (its overflows could not be told apart by plant).
     """
     cc = _compiler()
     runtime = runtime_dir() / "servogen_fixed.h"
     host_c, host_h = host_dir() / "closed_loop.c", host_dir() / "closed_loop.h"
     counter_c, counter_h = host_dir() / "overflow_count.c", host_dir() / "overflow_count.h"
+    lanes_c = host_dir() / "closed_loop_lanes.c"
+    generated = dict(generated)
+    has_lanes = False
+    if not overflow_check:
+        try:
+            generated.update(lanes_sources(generated, prefix))
+            has_lanes = True
+        except LanesUnsupported:
+            pass
     digest = hashlib.sha256()
     for name in sorted(generated):
         digest.update(name.encode() + b"\0" + generated[name].encode() + b"\0")
-    for path in (runtime, host_c, host_h, counter_c, counter_h):
+    for path in (runtime, host_c, host_h, counter_c, counter_h, lanes_c):
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     cc_version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
+    cc_version += subprocess.run([cc, *LANES_FLAGS, "-E", "-dM", "-x", "c", "-"], input="", capture_output=True,
+                                 text=True).stdout
     import cffi
     isr_flags = HOST_FLAGS + (OVERFLOW_CHECK_FLAGS if overflow_check else ())
     digest.update(" ".join(STRICT_FLAGS + isr_flags).encode() + cc_version.encode() + sys.version.encode()
@@ -147,7 +171,7 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
         root.parent.mkdir(parents=True, exist_ok=True)
         work = Path(tempfile.mkdtemp(prefix=f".{key}-", dir=root.parent))
         try:
-            _compile(cc, work, generated, prefix, module_name, isr_flags)
+            _compile(cc, work, generated, prefix, module_name, isr_flags, has_lanes)
             try:
                 work.rename(root)
             except OSError:
@@ -162,21 +186,28 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
     module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
     spec.loader.exec_module(module)
-    return BuiltHarness(module=module, directory=root, key=key, overflow_checked=overflow_check)
+    return BuiltHarness(module=module, directory=root, key=key, overflow_checked=overflow_check, lanes=has_lanes)
 
 
 def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module_name: str,
-             isr_flags: tuple[str, ...]) -> None:
+             isr_flags: tuple[str, ...], has_lanes: bool) -> None:
     import cffi
     for name, text in generated.items():
         (work / name).write_text(text)
     include = [work, runtime_dir(), host_dir()]
     defines = [f"-DSG_PREFIX={prefix}", f'-DSG_HEADER="{prefix}.h"']
     objects = []
-    for src, flags in ((work / f"{prefix}.c", isr_flags), (host_dir() / "closed_loop.c", HOST_FLAGS),
-                       (host_dir() / "overflow_count.c", HOST_FLAGS)):
+    sources = [(work / f"{prefix}.c", isr_flags, []), (host_dir() / "closed_loop.c", HOST_FLAGS, []),
+               (host_dir() / "overflow_count.c", HOST_FLAGS, [])]
+    if has_lanes:
+        sources += [(work / f"{prefix}_lanes.c", HOST_FLAGS + LANES_FLAGS, []),
+                    (host_dir() / "closed_loop_lanes.c", HOST_FLAGS + LANES_FLAGS,
+                     [f'-DSG_LANES_HEADER="{prefix}_lanes.h"'])]
+    else:
+        sources.append((host_dir() / "closed_loop_lanes.c", HOST_FLAGS, ["-DSG_NO_LANES"]))
+    for src, flags, extra in sources:
         obj = work / (src.stem + ".o")
-        compile_strict(cc, src, obj, include, defines, flags)
+        compile_strict(cc, src, obj, include, defines + extra, flags)
         objects.append(str(obj))
     ffi = cffi.FFI()
     ffi.cdef(_CDEF)

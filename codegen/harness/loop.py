@@ -13,7 +13,8 @@ from ..plant import ConditionedPlant
 from ..spec import DriveSpec
 from .build import BuiltHarness
 
-__all__ = ["LoopRecord", "ScenarioSignals", "LoopVariant", "run_closed_loop", "run_closed_loop_batch",
+__all__ = ["LoopRecord", "ScenarioSignals", "LoopVariant", "BatchRecords", "run_closed_loop",
+           "run_closed_loop_batch",
            "run_closed_loop_float", "replay", "replay_states",
            "replay_status", "reset_state",
            "run_plant"]
@@ -134,10 +135,35 @@ def run_closed_loop(h: BuiltHarness, drive: DriveSpec, vcm: ConditionedPlant, pz
     return out.record()
 
 
+class BatchRecords:
+    """Record arrays that :func:`run_closed_loop_batch` writes into, kept from one call to the next of
+    the same shape.  Fresh arrays cost the kernel's zero-filling of their pages, about a fifth of a
+    large batch's time (``servogen bench`` repeats one); a call's records are views of these arrays,
+    so the next call that reuses them overwrites them."""
+
+    def __init__(self) -> None:
+        self._arrays: dict[tuple, dict[str, np.ndarray]] = {}
+
+    def arrays(self, shape: tuple[int, int]) -> dict[str, np.ndarray]:
+        if shape not in self._arrays:
+            self._arrays[shape] = _record_arrays(shape)
+        return self._arrays[shape]
+
+
+def _record_arrays(shape: tuple[int, int]) -> dict[str, np.ndarray]:
+    return {"isr_in": np.empty((*shape, 2), dtype=np.int16), "isr_out": np.empty((*shape, 2), dtype=np.int16),
+            "position_m": np.empty(shape), "error_m": np.empty(shape), "status": np.empty(shape, dtype=np.uint16)}
+
+
 def run_closed_loop_batch(h: BuiltHarness, drive: DriveSpec, variants: list[LoopVariant],
-                          sig: ScenarioSignals) -> list[LoopRecord]:
-    """:func:`run_closed_loop` for each variant, all stepped in one C loop (``sg_closed_loop_batch``:
-    the ISRs' latencies overlap); bit for bit what each gives alone."""
+                          sig: ScenarioSignals, lanes: bool = True,
+                          reuse: BatchRecords | None = None) -> list[LoopRecord]:
+    """:func:`run_closed_loop` for each variant, all stepped in one C loop; bit for bit what each
+    gives alone.  ``sg_closed_loop_lanes`` (the lane-parallel ISR, vectorised across plants) where
+    the harness has it and ``lanes``, else ``sg_closed_loop_batch`` (one plant after another in each
+    sample: the ISRs' latencies overlap).  The records are written into ``reuse``'s arrays if given
+    (:class:`BatchRecords`), else into new ones."""
+    make = reuse.arrays if reuse is not None else _record_arrays
     ffi, lib = h.ffi, h.lib
     count = len(variants)
     keep: list = []
@@ -149,22 +175,29 @@ def run_closed_loop_batch(h: BuiltHarness, drive: DriveSpec, variants: list[Loop
         _fill_converters(conv[j], drive, v.sensor_gain, v.delay)
     s, chans = _signals(ffi, sig)
     n = sig.n
-    isr_in = np.zeros((count, n, 2), dtype=np.int16)
-    isr_out = np.zeros((count, n, 2), dtype=np.int16)
-    pos, err = np.zeros((count, n)), np.zeros((count, n))
-    status = np.zeros((count, n), dtype=np.uint16)
-    overflows = ffi.new("unsigned long[]", count)
-    rc = lib.sg_closed_loop_batch(count, vcm, pzt, conv, s, _ptr(ffi, "int16_t *", isr_in),
-                                  _ptr(ffi, "int16_t *", isr_out), _ptr(ffi, "double *", pos),
-                                  _ptr(ffi, "double *", err), _ptr(ffi, "uint16_t *", status), overflows)
+    if lanes and h.lanes:   # records sample-major (n x count): each plant's is a view of its column
+        rc, arrays, _ = _batch_call(ffi, lib.sg_closed_loop_lanes, make((n, count)), count, vcm, pzt, conv, s)
+        if rc == 0:
+            return [LoopRecord(**{k: a[:, j] for k, a in arrays.items()}) for j in range(count)]
+    rc, arrays, overflows = _batch_call(ffi, lib.sg_closed_loop_batch, make((count, n)), count, vcm, pzt, conv, s,
+                                        overflow=True)
     if rc != 0:
         raise ValueError("sg_closed_loop_batch rejected its arguments (plant order or delay out of range)"
                          if rc == -1 else "sg_closed_loop_batch ran out of memory")
     del chans, keep
-    checked = h.overflow_checked
-    return [LoopRecord(isr_in=isr_in[j], isr_out=isr_out[j], position_m=pos[j], error_m=err[j], status=status[j],
-                       overflows=int(overflows[j]) if checked else None)
-            for j in range(count)]
+    return [LoopRecord(**{k: a[j] for k, a in arrays.items()},
+                       overflows=int(overflows[j]) if h.overflow_checked else None) for j in range(count)]
+
+
+def _batch_call(ffi, fn, arrays: dict, count: int, vcm, pzt, conv, s, overflow: bool = False):
+    """(return code, the record arrays it wrote, overflow counts or None) of one batched C loop."""
+    pointers = (_ptr(ffi, "int16_t *", arrays["isr_in"]), _ptr(ffi, "int16_t *", arrays["isr_out"]),
+                _ptr(ffi, "double *", arrays["position_m"]), _ptr(ffi, "double *", arrays["error_m"]),
+                _ptr(ffi, "uint16_t *", arrays["status"]))
+    if not overflow:
+        return fn(count, vcm, pzt, conv, s, *pointers), arrays, None
+    overflows = ffi.new("unsigned long[]", count)
+    return fn(count, vcm, pzt, conv, s, *pointers, overflows), arrays, overflows
 
 
 def run_closed_loop_float(h: BuiltHarness, drive: DriveSpec, vcm: ConditionedPlant, pzt: ConditionedPlant,

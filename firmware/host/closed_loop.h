@@ -57,6 +57,17 @@ int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
                          double *error_m, uint16_t *status, unsigned long *overflows);
 
+/*
+ * sg_closed_loop_batch's records, stepped SG_LANES plants at a time by the lane-parallel ISR
+ * (closed_loop_lanes.c; vectorised across plants).  Bit for bit the same records, but sample-major:
+ * plant j's sample k is at k * count + j (its codes at 2 * (k * count + j)).  Every vcm[j]
+ * (and every pzt[j]) must have the same order.  Returns 0, -1 for invalid arguments, -2 out of
+ * memory, -3 when this harness has no lane ISR or the orders differ (use sg_closed_loop_batch).
+ */
+int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
+                         const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
+                         double *error_m, uint16_t *status);
+
 /* A float64 comparison controller: x+ = A x + B [e; r], [u_vcm; u_pzt] = C x + D [e; r]
  * (SI: inputs in m, outputs in the plants' input units; row-major A, B n x 2, C 2 x n, D 2 x 2). */
 typedef struct {
