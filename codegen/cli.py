@@ -216,7 +216,8 @@ def _summary_bench(f: dict) -> str:
         f"  compiled closed loop (fixed-point ISR + float64 plants): {f['closed_loop_samples_per_s']:.3g} samples/s",
         f"  python-control forced_response, VCM plant alone:        {f['python_control_samples_per_s']:.3g} samples/s",
         f"  ratio {f['ratio']:.1f}; integer model {f['integer_model_samples_per_s']:.3g} samples/s",
-        f"  sweep: {f['sweep_batch']} plant variants in one batched loop {f['sweep_samples_per_s']:.3g} plant-samples/s; "
+        f"  sweep: {f['sweep_batch']} plant variants in one batched loop, {f['sweep_lanes']} a step, "
+        f"{f['sweep_samples_per_s']:.3g} plant-samples/s; "
         f"python-control forced_response, one variant's closed loop ({f['python_control_closed_loop_states']} states): "
         f"{f['python_control_closed_loop_samples_per_s']:.3g} samples/s; ratio {f['sweep_ratio']:.1f}",
         f"  what bounds it: the ISR alone {f['isr_replay_calls_per_s']:.3g} calls/s, both plants alone "

@@ -9,6 +9,7 @@ import sys
 import numpy as np
 
 from conftest import EXAMPLE
+from codegen.harness.lanes import LANES
 
 
 def servogen(*args, cwd):
@@ -124,6 +125,7 @@ def test_bench_json_contract(tmp_path):
     assert doc["ratio"] == doc["closed_loop_samples_per_s"] / doc["python_control_samples_per_s"]
     assert doc["samples"] == 216000 and doc["scenario"] == "periodic_disturbance"
     assert doc["sweep_batch"] >= 2 and doc["sweep_samples_per_s"] > 0
+    assert doc["sweep_lanes"] in (1, LANES) and doc["sweep_batch"] % doc["sweep_lanes"] == 0
     assert doc["sweep_ratio"] == doc["sweep_samples_per_s"] / doc["python_control_closed_loop_samples_per_s"]
     assert doc["python_control_closed_loop_states"] > 8      # controller and both delayed plants
     assert doc["isr_replay_calls_per_s"] > 0 and doc["plants_samples_per_s"] > 0
