@@ -192,7 +192,7 @@ def _sweep(t: Table, scenarios: tuple[ScenarioSpec, ...]) -> SweepSpec:
         scenarios=chosen, vcm=spreads["vcm"], pzt=spreads["pzt"],
         sensor_gain=_spread(t, "sensor_gain", d.sensor_gain), delays=tuple(int(v) for v in delays),
         targets=tuple(targets), yield_floor=t.take_float("yield_floor", d.yield_floor, nonneg=True, hi=1.0),
-        batch=t.take_int("batch", d.batch, lo=1, hi=1024))
+        batch=t.take_int("batch", d.batch, lo=1, hi=1024), wrap_check=t.take_bool("wrap_check", d.wrap_check))
     t.done()
     return spec
 

@@ -536,6 +536,9 @@ class SweepSpec:
     targets: tuple[tuple[str, float], ...] = ()
     yield_floor: float = 0.0
     batch: int = 16                      #: variants per task (and per batched C loop)
+    #: the wrap check: the ISR built with counting UBSan handlers, stepped plant by plant
+    #: (``<scenario>.overflows`` per variant); false: the lane-parallel loop, faster, no such column
+    wrap_check: bool = True
 
 
 # --------------------------------------------------------------------------- verification

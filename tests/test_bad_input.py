@@ -341,6 +341,7 @@ BAD_CONFIGS = [
     pytest.param(Bad(BASE + '\n[sweep.targets]\n"shock.recovery_time_s" = 0.01\n', "sweep.targets.shock.recovery_time_s",
                      pattern="swept scenario"), id="sweep-target-of-an-unswept-scenario"),
     pytest.param(Bad(BASE + '\n[sweep]\ndelays = [1, 1.5]\n', "sweep.delays[1]", "1.5"), id="sweep-fractional-delay"),
+    pytest.param(Bad(BASE + '\n[sweep]\nwrap_check = "no"\n', "sweep.wrap_check", "'no'"), id="sweep-wrap-check-not-bool"),
     pytest.param(Bad(BASE, "--scenarios", "'bogus'", argv=("sweep", "{cfg}", "--scenarios", "bogus",
                                                                            "-o", "{tmp}/sweep")),
                  id="sweep-cli-unknown-scenario"),

@@ -187,6 +187,15 @@ def test_two_workers_give_the_serial_table(serial, built, cache_dir) -> None:
     assert parallel.summary["workers"] == 2
 
 
+def test_without_the_wrap_check_the_lanes_give_the_same_rows(serial, built, cache_dir) -> None:
+    """[sweep] wrap_check = false runs the lane-parallel loop (two lane groups, the second partly
+    filled): every row is the checked serial run's, but for the overflow counts it no longer has."""
+    unchecked = sweep(_with_sweep(built, batch=40, wrap_check=False), 200, 3, workers=0, cache_dir=str(cache_dir))
+    assert unchecked.summary["wrap_check"] is False and serial.summary["wrap_check"] is True
+    for a, b in zip(unchecked.rows, serial.rows, strict=True):
+        assert a == {k: v for k, v in b.items() if not k.endswith(".overflows")}
+
+
 def test_a_worker_killed_mid_run_loses_and_duplicates_nothing(serial, built, cache_dir) -> None:
     """A worker process killed (SIGKILL) while the sweep runs on a cluster given by --scheduler:
     Dask runs its tasks again elsewhere, and the table is still the serial one."""

@@ -9,6 +9,8 @@ factors, the linear figures (:mod:`.linear`), and per swept scenario the ISR's m
 stepped together in one C loop (``sg_closed_loop_batch``), and the wrap check: the harness is built
 with the overflow check (``codegen.harness.build.OVERFLOW_CHECK_FLAGS``), so ``<scenario>.overflows``
 counts every signed overflow and out-of-range shift the variant's ISR committed; the proof says 0.
+With ``[sweep] wrap_check = false`` the harness has no overflow check and the batch runs on the
+lane-parallel loop (``sg_closed_loop_lanes``), with the same figures and no ``overflows``.
 
 Figures are rounded to 12 significant digits: they are computed in floating point (LAPACK for
 the eigenvalues), and a row must read the same on every machine.  A periodic scenario is run on
@@ -61,10 +63,10 @@ def _key(job: SweepJob) -> str:
 
 def _harness(job: SweepJob) -> BuiltHarness:
     """The job's compiled harness, built (or found in the cache) once per process."""
-    key = _key(job)
+    key = f"{_key(job)}\0wrap_check={job.drive.sweep.wrap_check}"
     if key not in _HARNESS:
         _HARNESS[key] = build_harness(job.files, job.drive.prefix, Path(job.cache_dir) if job.cache_dir else None,
-                                      overflow_check=True)
+                                      overflow_check=job.drive.sweep.wrap_check)
     return _HARNESS[key]
 
 
@@ -125,7 +127,8 @@ def evaluate_batch(job: SweepJob, variants: list[Variant],
             given = MetricInput(drive, plain, sig, rec, np.zeros((sig.n, 2)))
             metrics = compute(given)
             metrics.pop("wrapped_samples", None)    # needs the float twin: the sweep counts overflows instead
-            metrics["overflows"] = rec.overflows
+            if rec.overflows is not None:           # [sweep] wrap_check
+                metrics["overflows"] = rec.overflows
             for a in ACTUATORS:
                 metrics.setdefault(f"{a}_saturated_fraction", rail_fraction(given, a))
             rows[v.index].update(_scalars(name, metrics))

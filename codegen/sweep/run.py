@@ -113,7 +113,8 @@ def _criteria(drive: DriveSpec, row: dict) -> dict:
         targets = targets and value is not None and value <= bound
     fault = {s.name: s.fault for s in drive.scenarios}
     for name in drive.sweep.scenarios:
-        targets = targets and row[f"{name}.overflows"] == 0
+        if drive.sweep.wrap_check:
+            targets = targets and row[f"{name}.overflows"] == 0
         if not fault[name]:
             targets = targets and row[f"{name}.pzt_saturated_fraction"] == 0.0
     return {"stable": stable, "meets_floors": ok, "meets_targets": targets, "passes": ok and targets}
@@ -171,7 +172,7 @@ def _summary(drive: DriveSpec, rows: list[dict], nominal: dict, params: list[str
                 for p in varying}
         drivers[name] = [[p, round(c, 3)] for p, c in sorted(corr.items(), key=lambda kv: -abs(kv[1]))[:3]]
     return {"drive": drive.name, "variants": n, "seed": seed, "method": drive.sweep.method,
-            "scenarios": list(drive.sweep.scenarios), "workers": workers,
+            "scenarios": list(drive.sweep.scenarios), "workers": workers, "wrap_check": drive.sweep.wrap_check,
             "wall_s": round(wall_s, 3), "variants_per_s": round(n / wall_s, 3) if wall_s > 0 else None,
             "yield": yields["passes"], "yields": yields, "yield_floor": drive.sweep.yield_floor,
             "passed": yields["passes"] >= drive.sweep.yield_floor,
