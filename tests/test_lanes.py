@@ -92,3 +92,25 @@ def test_an_isr_the_rewrite_does_not_know_falls_back_to_the_scalar_batch(built, 
 def test_an_overflow_checked_harness_has_no_lanes(built, cache_dir) -> None:
     """The wrap check counts each plant's overflows, which a vectorised ISR could not tell apart."""
     assert not build_harness(built.files, built.drive.prefix, cache_dir, overflow_check=True).lanes
+
+
+def test_a_rewrite_gcc_refuses_is_said_and_falls_back(built, tmp_path, monkeypatch, capsys) -> None:
+    """Should the rewrite produce C that gcc refuses (a bug of lanes.py), the harness says so on
+    stderr and keeps the scalar batch rather than failing the user's build."""
+    import codegen.harness.build as build_module
+    real = build_module.lanes_sources
+
+    def broken(generated, prefix):
+        out = real(generated, prefix)
+        out[f"{prefix}_lanes.c"] += "\nint broken(void) { return undeclared; }\n"
+        return out
+
+    monkeypatch.setattr(build_module, "lanes_sources", broken)
+    h = build_harness(built.files, built.drive.prefix, tmp_path)
+    assert not h.lanes and h.lib.sg_lanes() == 0
+    assert "the lane-parallel ISR did not compile" in capsys.readouterr().err
+    drive = built.drive
+    sig = sample(drive.scenarios[0], drive.sample_rate_hz)
+    loop = LoopVariant(built.plants.vcm, built.plants.pzt)
+    alone = run_closed_loop(h, drive, loop.vcm, loop.pzt, sig)
+    assert np.array_equal(run_closed_loop_batch(h, drive, [loop, loop], sig)[1].isr_out, alone.isr_out)

@@ -56,6 +56,7 @@ int sg_closed_loop_batch(int count, const sg_plant_t *vcm, const sg_plant_t *pzt
 int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
                          double *error_m, uint16_t *status);
+int sg_lanes(void);
 typedef struct { int n; const double *a; const double *b; const double *c; const double *d; } sg_float_controller_t;
 int sg_closed_loop_float(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, const sg_float_controller_t *ctrl, int dac_bits_vcm,
@@ -186,7 +187,30 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
     module = importlib.util.module_from_spec(spec)
     assert spec.loader is not None
     spec.loader.exec_module(module)
-    return BuiltHarness(module=module, directory=root, key=key, overflow_checked=overflow_check, lanes=has_lanes)
+    return BuiltHarness(module=module, directory=root, key=key, overflow_checked=overflow_check,
+                        lanes=module.lib.sg_lanes() > 0)
+
+
+def _lanes_objects(cc: str, work: Path, prefix: str, include: list[Path], defines: list[str],
+                   has_lanes: bool) -> list[str]:
+    """The lane-parallel ISR and loop, or, without them (or should gcc refuse the rewrite, a bug of
+    :mod:`.lanes`: said on stderr, and the harness keeps the scalar batch), the loop's stub."""
+    loop = host_dir() / "closed_loop_lanes.c"
+    if has_lanes:
+        try:
+            objs = []
+            for src, extra in ((work / f"{prefix}_lanes.c", []),
+                               (loop, [f'-DSG_LANES_HEADER="{prefix}_lanes.h"'])):
+                obj = work / (src.stem + ".o")
+                compile_strict(cc, src, obj, include, defines + extra, HOST_FLAGS + LANES_FLAGS)
+                objs.append(str(obj))
+            return objs
+        except ToolchainError as exc:
+            print(f"servogen: the lane-parallel ISR did not compile ({exc}); batches run one plant at a time",
+                  file=sys.stderr)
+    obj = work / "closed_loop_lanes.o"
+    compile_strict(cc, loop, obj, include, defines + ["-DSG_NO_LANES"], HOST_FLAGS)
+    return [str(obj)]
 
 
 def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module_name: str,
@@ -199,16 +223,11 @@ def _compile(cc: str, work: Path, generated: dict[str, str], prefix: str, module
     objects = []
     sources = [(work / f"{prefix}.c", isr_flags, []), (host_dir() / "closed_loop.c", HOST_FLAGS, []),
                (host_dir() / "overflow_count.c", HOST_FLAGS, [])]
-    if has_lanes:
-        sources += [(work / f"{prefix}_lanes.c", HOST_FLAGS + LANES_FLAGS, []),
-                    (host_dir() / "closed_loop_lanes.c", HOST_FLAGS + LANES_FLAGS,
-                     [f'-DSG_LANES_HEADER="{prefix}_lanes.h"'])]
-    else:
-        sources.append((host_dir() / "closed_loop_lanes.c", HOST_FLAGS, ["-DSG_NO_LANES"]))
     for src, flags, extra in sources:
         obj = work / (src.stem + ".o")
         compile_strict(cc, src, obj, include, defines + extra, flags)
         objects.append(str(obj))
+    objects += _lanes_objects(cc, work, prefix, include, defines, has_lanes)
     ffi = cffi.FFI()
     ffi.cdef(_CDEF)
     ffi.set_source(module_name, '#include "closed_loop.h"', include_dirs=[str(host_dir())],

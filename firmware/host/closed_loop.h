@@ -68,6 +68,9 @@ int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
                          double *error_m, uint16_t *status);
 
+/* The lanes sg_closed_loop_lanes steps at once (SG_LANES), or 0 in a harness without the lane ISR. */
+int sg_lanes(void);
+
 /* A float64 comparison controller: x+ = A x + B [e; r], [u_vcm; u_pzt] = C x + D [e; r]
  * (SI: inputs in m, outputs in the plants' input units; row-major A, B n x 2, C 2 x n, D 2 x 2). */
 typedef struct {

@@ -17,6 +17,11 @@
 
 #ifdef SG_NO_LANES
 
+int sg_lanes(void)
+{
+    return 0;
+}
+
 int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
                          const sg_signals_t *sig, int16_t *isr_in, int16_t *isr_out, double *position_m,
                          double *error_m, uint16_t *status)
@@ -302,6 +307,11 @@ static int sg_lane_group(int first, int count, const sg_plant_t *vcm, const sg_p
     sg_lane_plant_free(&pv);
     sg_lane_plant_free(&pp);
     return 0;
+}
+
+int sg_lanes(void)
+{
+    return (int)L;
 }
 
 int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv,
