@@ -114,3 +114,15 @@ def test_a_rewrite_gcc_refuses_is_said_and_falls_back(built, tmp_path, monkeypat
     loop = LoopVariant(built.plants.vcm, built.plants.pzt)
     alone = run_closed_loop(h, drive, loop.vcm, loop.pzt, sig)
     assert np.array_equal(run_closed_loop_batch(h, drive, [loop, loop], sig)[1].isr_out, alone.isr_out)
+
+
+def test_a_lane_condition_that_moves_a_shared_member_is_refused(built) -> None:
+    """A ring slot or the phase advanced under a lane's own condition would no longer be one value
+    for all lanes: the rewrite refuses it rather than step the lanes apart wrongly."""
+    prefix = built.drive.prefix
+    source = built.files[f"{prefix}.c"]
+    marker = "    if (s->sv_mode != 0) {\n"
+    assert marker in source
+    moved = source.replace(marker, marker + "        s->phase = sg_ring_next(s->phase, INT32_C(10));\n", 1)
+    with pytest.raises(LanesUnsupported, match="one for all lanes"):
+        lanes_sources({**built.files, f"{prefix}.c": moved}, prefix)

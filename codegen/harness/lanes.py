@@ -195,6 +195,8 @@ def _rewrite_step(prefix: str, members: list[_Member], statements: list[str]) ->
             lane_depth += st.count("{") - st.count("}")
             if not (st == "}" or st.startswith("if (") and st.endswith("{")):
                 _check_assignment(st)
+                if (m := re.match(r"^s->(\w+) =", st)) and m.group(1) in uniform:
+                    raise LanesUnsupported(f"{st!r}: a lane's own condition moves a member kept one for all lanes")
             lane_block.append(st)
             if lane_depth == 0:
                 pending.extend(_indent_block([rw.expr(x) for x in lane_block]))
