@@ -143,7 +143,7 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
     runtime = runtime_dir() / "servogen_fixed.h"
     host_c, host_h = host_dir() / "closed_loop.c", host_dir() / "closed_loop.h"
     counter_c, counter_h = host_dir() / "overflow_count.c", host_dir() / "overflow_count.h"
-    lanes_c = host_dir() / "closed_loop_lanes.c"
+    lanes_c, common_h = host_dir() / "closed_loop_lanes.c", host_dir() / "harness_common.h"
     generated = dict(generated)
     has_lanes = False
     if not overflow_check:
@@ -155,7 +155,7 @@ def build_harness(generated: dict[str, str], prefix: str, cache_dir: Path | None
     digest = hashlib.sha256()
     for name in sorted(generated):
         digest.update(name.encode() + b"\0" + generated[name].encode() + b"\0")
-    for path in (runtime, host_c, host_h, counter_c, counter_h, lanes_c):
+    for path in (runtime, host_c, host_h, counter_c, counter_h, lanes_c, common_h):
         digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     cc_version = subprocess.run([cc, "--version"], capture_output=True, text=True).stdout
     cc_version += subprocess.run([cc, *LANES_FLAGS, "-E", "-dM", "-x", "c", "-"], input="", capture_output=True,

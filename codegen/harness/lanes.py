@@ -153,14 +153,11 @@ def _uniform_members(members: list[_Member], statements: list[str]) -> set[str]:
     return {m.name for m in members if not m.dims and assigned.get(m.name) is True}
 
 
-def _step_body(source: str, prefix: str) -> tuple[str, str, str]:
-    """(what precedes ``<prefix>_init``: includes, version check, tables; the step's signature; its body)."""
+def _step_body(source: str, prefix: str) -> tuple[str, str]:
+    """(what precedes ``<prefix>_init``: includes, version check, tables; the step's body)."""
     head = source[:source.index(f"void {prefix}_init(")]
-    sig = f"void {prefix}_step("
-    start = source.index(sig)
-    open_brace = source.index("\n{\n", start)
-    end = source.rindex("\n}")
-    return head, source[start:open_brace], source[open_brace + 3:end]
+    open_brace = source.index("\n{\n", source.index(f"void {prefix}_step("))
+    return head, source[open_brace + 3:source.rindex("\n}")]
 
 
 def _lane_loop(lines: list[str], indent: str) -> list[str]:
@@ -173,8 +170,7 @@ def _lane_loop(lines: list[str], indent: str) -> list[str]:
     return out
 
 
-def _rewrite_step(prefix: str, members: list[_Member], statements: list[str]) -> list[str]:
-    uniform = _uniform_members(members, statements)
+def _rewrite_step(members: list[_Member], statements: list[str], uniform: set[str]) -> list[str]:
     locals_ = {m.group(1) for st in statements if (m := _LOCAL.match(st))}
     rw = _Rewriter(members, uniform, locals_)
     out: list[str] = [f"    int32_t {name}[SG_LANES];" for name in sorted(locals_)]
@@ -273,10 +269,10 @@ def lanes_sources(generated: dict[str, str], prefix: str) -> dict[str, str]:
     """
     header, source = generated[f"{prefix}.h"], generated[f"{prefix}.c"]
     members = _members(header, prefix)
-    head, _signature, body = _step_body(source, prefix)
+    head, body = _step_body(source, prefix)
     statements = _statements(body)
-    step = _rewrite_step(prefix, members, statements)
     uniform = _uniform_members(members, statements)
+    step = _rewrite_step(members, statements, uniform)
     guard = f"{prefix.upper()}_LANES_H"
     fields = [f"    {m.ctype} {m.name}{m.dims}{'' if m.name in uniform else '[SG_LANES]'};" for m in members]
     lanes_h = "\n".join([

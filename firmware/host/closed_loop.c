@@ -12,6 +12,7 @@
  * which is exactly the loop C(z) z^-d P_zoh(z) that the design analyses.
  */
 #include "closed_loop.h"
+#include "harness_common.h"
 #include "overflow_count.h"
 
 #include <math.h>
@@ -20,14 +21,6 @@
 #include <string.h>
 
 #include SG_HEADER
-
-#define SG_CAT2(a, b) a##b
-#define SG_CAT(a, b) SG_CAT2(a, b)
-#define SG_FN(name) SG_CAT(SG_PREFIX, name)
-#define SG_TYPE(name) SG_CAT(SG_PREFIX, name)
-
-#define SG_MAX_STATES 64
-#define SG_MAX_DELAY 16
 
 /* y = C x + D u.  Inlined with n a constant where sg_output and sg_advance dispatch, so
  * the loops unroll; the sums run in the same order whatever n is. */
@@ -80,17 +73,6 @@ static void sg_advance(const sg_plant_t *p, double *x, double u)
     }
 }
 
-/* The code range of a signed bits-wide converter: [-2^(bits-1), 2^(bits-1) - 1]. */
-static double sg_code_lo(int bits)
-{
-    return -ldexp(1.0, bits - 1);
-}
-
-static double sg_code_hi(int bits)
-{
-    return ldexp(1.0, bits - 1) - 1.0;
-}
-
 /* Round half up and clamp to a signed code in [lo, hi], without out-of-range conversions:
  * floor(value / lsb + 1/2), clamped.  The floor is a truncation corrected by one below
  * zero (libm's floor is a call on baseline x86-64, twice a sample here). */
@@ -128,11 +110,6 @@ static void sg_loop_init(sg_loop_t *lp, const sg_converters_t *conv)
     memset(lp, 0, sizeof *lp);
     lp->adc_lo = sg_code_lo(conv->adc_bits);
     lp->adc_hi = sg_code_hi(conv->adc_bits);
-}
-
-static int sg_loop_valid(const sg_plant_t *vcm, const sg_plant_t *pzt, const sg_converters_t *conv)
-{
-    return vcm->n <= SG_MAX_STATES && pzt->n <= SG_MAX_STATES && conv->delay >= 1 && conv->delay <= SG_MAX_DELAY;
 }
 
 /* Sample k of one closed loop (the timing in the file's comment); the ISR state is the caller's.

@@ -33,17 +33,10 @@ int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt
 
 #else
 
-#include <math.h>
+#include "harness_common.h"
 
 #include SG_LANES_HEADER
 
-#define SG_CAT2(a, b) a##b
-#define SG_CAT(a, b) SG_CAT2(a, b)
-#define SG_FN(name) SG_CAT(SG_PREFIX, name)
-#define SG_TYPE(name) SG_CAT(SG_PREFIX, name)
-
-#define SG_MAX_STATES 64
-#define SG_MAX_DELAY 16
 #define L SG_LANES
 
 /* One plant of every lane: its matrices and state, lane innermost. */
@@ -177,16 +170,6 @@ static inline int16_t sg_lane_quantize(double value, double lsb, double lo, doub
     return (int16_t)code;
 }
 
-static double sg_lane_code_lo(int bits)
-{
-    return -ldexp(1.0, bits - 1);
-}
-
-static double sg_lane_code_hi(int bits)
-{
-    return ldexp(1.0, bits - 1) - 1.0;
-}
-
 /* Lanes [first, first + L) of the batch (those past count repeat plant count - 1; their records are
  * not written). */
 static int sg_lane_group(int first, int count, const sg_plant_t *vcm, const sg_plant_t *pzt,
@@ -225,8 +208,8 @@ static int sg_lane_group(int first, int count, const sg_plant_t *vcm, const sg_p
         lsb_p[l] = conv[j].dac_lsb_pzt;
         lsb_adc[l] = conv[j].adc_lsb_m;
         gain[l] = conv[j].sensor_gain;
-        adc_lo[l] = sg_lane_code_lo(conv[j].adc_bits);
-        adc_hi[l] = sg_lane_code_hi(conv[j].adc_bits);
+        adc_lo[l] = sg_code_lo(conv[j].adc_bits);
+        adc_hi[l] = sg_code_hi(conv[j].adc_bits);
         delay[l] = conv[j].delay;
         same_delay = same_delay && delay[l] == delay[0];
         head[l] = 0;
@@ -327,8 +310,7 @@ int sg_closed_loop_lanes(int count, const sg_plant_t *vcm, const sg_plant_t *pzt
         return -1;
     }
     for (j = 0; j < count; ++j) {
-        if (vcm[j].n > SG_MAX_STATES || pzt[j].n > SG_MAX_STATES || conv[j].delay < 1
-            || conv[j].delay > SG_MAX_DELAY) {
+        if (!sg_loop_valid(&vcm[j], &pzt[j], &conv[j])) {
             return -1;
         }
         if (vcm[j].n != vcm[0].n || pzt[j].n != pzt[0].n) {
