@@ -22,7 +22,8 @@ from dataclasses import dataclass
 
 __all__ = ["LANES", "LanesUnsupported", "lanes_sources"]
 
-#: Servos stepped together (measured on this machine: 8 lanes 78 cycles a servo-call, 16 lanes 48, 32 lanes 43, 64 lanes 48).
+#: Servos stepped together: 32 was the fastest of 8, 16, 32 and 64 in a one-off perf measurement here
+#: of the ISR alone (78, 48, 43 and 48 cycles a servo-call).
 LANES = 32
 
 _MEMBER = re.compile(r"^\s+(int64_t|int32_t|int16_t|uint16_t|uint32_t)\s+(\w+)((?:\[\d+\])*);")
