@@ -65,6 +65,11 @@ def _parser() -> argparse.ArgumentParser:
     common(sp)
     sp.add_argument("--cutoffs", metavar="HZ,HZ,...", default=None,
                     help="Q-filter cutoffs to design at (default: the config's x 0.8, 0.87, 0.93, 1, 1.17)")
+    sp.add_argument("--vcm-feedback-poles", metavar="HZ:ZETA,...", default=None,
+                    help="also vary the VCM state feedback's first pole target over these pairs "
+                         "(every cutoff at every pair; default: the config's)")
+    sp.add_argument("--vcm-observer-poles", metavar="HZ:ZETA,...", default=None,
+                    help="also vary the VCM observer's first pole target over these pairs (default: the config's)")
     from .sweep.command import add_sweep_parser
     from .htmlreport.command import add_report_parser
     add_sweep_parser(sub)

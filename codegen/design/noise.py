@@ -11,16 +11,22 @@ singular).  The ISR adds its ZPET feed-forward and its quantisation on top: ``ve
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
 
 from ..errors import ConfigError, DesignError
-from ..spec import ACTUATORS, Channel, DriveSpec, Shape
+from ..spec import ACTUATORS, Channel, DriveSpec, PoleTarget, Shape
 from .loops import path_response
 from .model import Design
+from .transient import pulse_tail
 
-__all__ = ["sensor_noise_rms", "sensor_noise_drive", "qfilter_tradeoff", "POINTS"]
+__all__ = ["sensor_noise_rms", "sensor_noise_drive", "qfilter_tradeoff", "shock_width_s", "POINTS",
+           "DEFAULT_SHOCK_WIDTH_S"]
+
+#: The pulse width of the linear shock tail when the drive has no ``shock`` scenario (the shipped one's).
+DEFAULT_SHOCK_WIDTH_S = 1e-3
 
 #: Midpoints on [0, pi): the H2 integral's grid (the loops' resonances are far wider than pi / 2^15).
 POINTS = 1 << 15
@@ -38,6 +44,18 @@ def sensor_noise_rms(drive: DriveSpec) -> tuple[float, str]:
                       "without bandwidth_hz): the noise drive needs one")
 
 
+def shock_width_s(drive: DriveSpec) -> float:
+    """The width of the half-sine VCM-input pulse of the drive's ``shock`` scenario (or of the first
+    scenario with one) in whole samples, as ``verify`` samples it (on from ceil(at fs) to ceil(until fs)),
+    else ``DEFAULT_SHOCK_WIDTH_S``."""
+    fs = drive.sample_rate_hz
+    for scenario in sorted(drive.scenarios, key=lambda s: s.name != "shock"):
+        for s in scenario.signals:
+            if s.shape is Shape.HALF_SINE and s.channel is Channel.VCM_INPUT:
+                return (math.ceil(s.until_s * fs) - math.ceil(s.at_s * fs)) / fs
+    return DEFAULT_SHOCK_WIDTH_S
+
+
 def sensor_noise_drive(design: Design, sigma_m: float) -> dict[str, float]:
     """Each actuator's command RMS (its input unit) under white sensor noise of RMS ``sigma_m``."""
     drive = design.drive
@@ -49,22 +67,42 @@ def sensor_noise_drive(design: Design, sigma_m: float) -> dict[str, float]:
             for a, (block, _) in zip(ACTUATORS, paths)}
 
 
-def _with_cutoff(drive: DriveSpec, cutoff_hz: float) -> DriveSpec:
+def _with_cutoff(drive: DriveSpec, cutoff_hz: float, feedback_pole: PoleTarget | None = None,
+                 observer_pole: PoleTarget | None = None) -> DriveSpec:
+    """``drive`` with the VCM Q-filter at ``cutoff_hz`` and, if given, ``feedback_pole`` / ``observer_pole``
+    for the first target of the VCM's state feedback F / observer L (their slowest pairs in the shipped
+    configs)."""
     robust = drive.controller.robust
     vcm = dataclasses.replace(robust.vcm, q_filter=dataclasses.replace(robust.vcm.q_filter, cutoff_hz=cutoff_hz))
+    for field, key, pole in (("feedback", "feedback_poles", feedback_pole), ("observer", "observer_poles", observer_pole)):
+        if pole is None:
+            continue
+        gain = getattr(vcm, field)
+        if not gain.poles:
+            raise ConfigError(f"controller.robust.vcm.{key}", gain.method.value,
+                              "the pole trade-off needs the VCM gain placed by poles")
+        vcm = dataclasses.replace(vcm, **{field: dataclasses.replace(gain, poles=(pole,) + gain.poles[1:])})
     return dataclasses.replace(drive, controller=dataclasses.replace(
         drive.controller, robust=dataclasses.replace(robust, vcm=vcm)))
 
 
-def qfilter_tradeoff(drive: DriveSpec, plants, cutoffs_hz: tuple[float, ...], design_fn) -> list[dict]:
-    """The robust servo redesigned at each VCM Q-filter cutoff: its loops, |S(j100 rad/s)|, the Ks
-    sweep, and the sensor-noise drive, or why the design is refused (a floor missed)."""
+def qfilter_tradeoff(drive: DriveSpec, plants, cutoffs_hz: tuple[float, ...], design_fn,
+                     feedback_poles: tuple[PoleTarget | None, ...] = (None,),
+                     observer_poles: tuple[PoleTarget | None, ...] = (None,)) -> list[dict]:
+    """The robust servo redesigned at each VCM Q-filter cutoff (and each first VCM feedback pole of
+    ``feedback_poles`` and observer pole of ``observer_poles``; None: the config's): its loops, |S(j100 rad/s)|, the Ks sweep, the sensor-noise
+    drive and the linear shock tail (:func:`codegen.design.transient.pulse_tail`, with the pulse of the
+    drive's ``shock`` scenario if it has one), or why the design is refused (a floor missed)."""
     sigma, _ = sensor_noise_rms(drive)
+    width = shock_width_s(drive)
     rows = []
-    for cutoff in cutoffs_hz:
+    for pole, observer, cutoff in itertools.product(feedback_poles, observer_poles, cutoffs_hz):
         row: dict = {"cutoff_hz": cutoff}
+        for key, p in (("feedback_pole", pole), ("observer_pole", observer)):
+            if p is not None:
+                row[key] = {"freq_hz": p.freq_hz, "damping": p.damping}
         try:
-            d = design_fn(_with_cutoff(drive, cutoff), plants)
+            d = design_fn(_with_cutoff(drive, cutoff, pole, observer), plants)
         except DesignError as exc:
             row.update(designed=False, reason=str(exc))
             rows.append(row)
@@ -76,6 +114,7 @@ def qfilter_tradeoff(drive: DriveSpec, plants, cutoffs_hz: tuple[float, ...], de
                    s_100_db=round(d.sensitivity_db_at_100_rad_s, 2),
                    robust_stable=bool(d.robust["all_stable"]),
                    **{f"{a}_drive_rms": round(v, 4) for a, v in drive_rms.items()},
-                   **{f"{a}_drive_rms_fs": round(v / drive.dac[a].full_scale, 4) for a, v in drive_rms.items()})
+                   **{f"{a}_drive_rms_fs": round(v / drive.dac[a].full_scale, 4) for a, v in drive_rms.items()},
+                   shock_tail=pulse_tail(d, width))
         rows.append(row)
     return rows
