@@ -1,6 +1,6 @@
 """``servogen tradeoff``: what the sensor noise costs in VCM drive, against |S(j100 rad/s)|, the
-margins and the linear shock tail, over the DOB's Q-filter cutoff and, optionally, the VCM feedback's
-slowest pole (issue [3/4]; codegen.design.noise, codegen.design.transient)."""
+margins and the linear shock tail, over the DOB's Q-filter cutoff and, optionally, the first pole pair of
+the VCM's state feedback F and of its observer L (issue [3/4]; codegen.design.noise, codegen.design.transient)."""
 from __future__ import annotations
 
 import argparse

@@ -90,8 +90,8 @@ def qfilter_tradeoff(drive: DriveSpec, plants, cutoffs_hz: tuple[float, ...], de
                      feedback_poles: tuple[PoleTarget | None, ...] = (None,),
                      observer_poles: tuple[PoleTarget | None, ...] = (None,)) -> list[dict]:
     """The robust servo redesigned at each VCM Q-filter cutoff (and each first VCM feedback pole of
-    ``feedback_poles`` and observer pole of ``observer_poles``; None: the config's): its loops, |S(j100 rad/s)|, the Ks sweep, the sensor-noise
-    drive and the linear shock tail (:func:`codegen.design.transient.pulse_tail`, with the pulse of the
+    ``feedback_poles`` and observer pole of ``observer_poles``; None: the config's): its loops,
+    |S(j100 rad/s)|, the Ks sweep, the sensor-noise drive and the linear shock tail (:func:`codegen.design.transient.pulse_tail`, with the pulse of the
     drive's ``shock`` scenario if it has one), or why the design is refused (a floor missed)."""
     sigma, _ = sensor_noise_rms(drive)
     width = shock_width_s(drive)
