@@ -121,7 +121,8 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
         learn_holdoff_s=t.take_float("learn_holdoff_s", d.learn_holdoff_s, nonneg=True, hi=10.0),
         learn_window_ratio=t.take_int("learn_window_ratio", d.learn_window_ratio, lo=1, hi=1000),
         learn_window_revolutions=t.take_int("learn_window_revolutions", d.learn_window_revolutions, lo=1, hi=16),
-        learn_floor_fraction=t.take_float("learn_floor_fraction", d.learn_floor_fraction, positive=True, hi=1.0))
+        learn_floor_fraction=t.take_float("learn_floor_fraction", d.learn_floor_fraction, positive=True, hi=1.0),
+        learn_forget_revolutions=t.take_int("learn_forget_revolutions", d.learn_forget_revolutions, lo=0, hi=1000))
     if spec.learn_floor_fraction > spec.learn_error_fraction:
         raise ConfigError("supervisor.learn_floor_fraction", spec.learn_floor_fraction,
                           f"must not exceed learn_error_fraction = {spec.learn_error_fraction:g}")

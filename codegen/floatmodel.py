@@ -38,10 +38,11 @@ def _shifted(x: np.ndarray, delay: int) -> np.ndarray:
     return out
 
 
-def _memory(op, u: np.ndarray, holding: np.ndarray) -> np.ndarray:
+def _memory(op, u: np.ndarray, holding: np.ndarray, clearing: np.ndarray) -> np.ndarray:
     """``M[n] = clamp(u[n] + sum q M[n - d])``, in blocks of the shortest recursion delay (a low-rate
     memory: ``u`` and the delays are in its computations); where ``holding`` (not learning), its
-    value of a revolution back (the centre of its Q taps), exactly."""
+    value of a revolution back (the centre of its Q taps), exactly; where ``clearing`` (forgotten by
+    the supervisor), 0."""
     own = [(t.delay // op.rate, c) for t, c in zip(op.taps, op.coefs) if t.signal == op.name]
     back = op.hold_delay() // op.rate
     step = min(d for d, _ in own)
@@ -59,6 +60,7 @@ def _memory(op, u: np.ndarray, holding: np.ndarray) -> np.ndarray:
         held = np.flatnonzero(holding[start:stop]) + start
         if len(held):
             out[held] = np.where(held >= back, out[np.maximum(held - back, 0)], 0.0)
+        out[start:stop][clearing[start:stop]] = 0.0
     return out
 
 
@@ -150,7 +152,8 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
             values[op.name] = out
         elif op.kind is OpKind.MEMORY:
             holding = sup.learn_n[calls] < op.gate if op.gate else np.zeros(len(calls), dtype=bool)
-            values[op.name] = _held(_memory(op, u, holding), op.phase, op.rate, n)
+            clearing = sup.clearing[calls] if sup.clearing is not None and op.gate else np.zeros(len(calls), dtype=bool)
+            values[op.name] = _held(_memory(op, u, holding, clearing), op.phase, op.rate, n)
         elif op.kind in (OpKind.SECTION, OpKind.INTERP):
             den = op.denominator()
             if op.rate > 1:      # the recursion counts computations

@@ -291,7 +291,7 @@ def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: 
 
 
 def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets,
-            learn_n: np.ndarray) -> list[int]:
+            learn_n: np.ndarray, clear: np.ndarray | None) -> list[int]:
     """A one-revolution memory: its recursion reaches back at least ``min delay`` samples,
     so it runs in blocks of that many samples, each block a vector operation.
 
@@ -306,6 +306,8 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Res
     # not learning (learn_n below the gate: start-up, or frozen by the supervisor): its value of a
     # revolution back, exactly
     holding = learn_n[calls] < op.gate if op.gate else np.zeros(len(calls), dtype=bool)
+    # forgotten by the supervisor (codegen.supervisor): 0, before any hold
+    clearing = clear[calls] if clear is not None and op.gate else np.zeros(len(calls), dtype=bool)
     back = op.hold_delay // op.rate
     own = [(t.delay // op.rate, t.coef << t.shift) for t in op.terms if t.signal == op.name]
     n = len(calls)
@@ -339,6 +341,7 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Res
         held = np.flatnonzero(holding[start:stop]) + start
         if len(held):       # back >= step: a value of an earlier block
             out[held] = np.where(held >= back, out[np.maximum(held - back, 0)], 0)
+        out[start:stop][clearing[start:stop]] = 0
     return out.astype(np.int64)
 
 
@@ -368,7 +371,7 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
         elif op.kind == "integrator":
             signals[op.name] = _integrator(op, signals, n, mode, resets)
         elif op.kind == "memory":
-            signals[op.name] = _held(_memory(op, signals, n, mode, resets, sup.learn_n), op, n)
+            signals[op.name] = _held(_memory(op, signals, n, mode, resets, sup.learn_n, sup.clearing), op, n)
         else:
             acc = _partial_sums(op, _terms(op, signals, n, mode, resets), n, op.acc_bound - _offset(op, mode))
             values = _rounded(acc, op.shift, mode)

@@ -380,7 +380,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             doc.append(f"  coefficients by phase (n mod {rate}): row s->phase of {table}")
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
         # a memory not learning (before its gate, or frozen by the supervisor) holds its value of a
-        # revolution back, exactly
+        # revolution back, exactly; one the supervisor forgets writes 0 (codegen.supervisor)
+        forgetting = "(s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : " if sup and sup.rev and sup.forget else ""
         back = fixed.network.op(op.name).hold_delay() if op.kind is OpKind.MEMORY and op.gate else 0
         var = f"s->{op.name}" if op.kind is OpKind.INTEGRATOR else op.name
         wide_limits = (OpKind.INTEGRATOR, OpKind.OUTPUT, OpKind.MEMORY)
@@ -407,7 +408,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
                          phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
                          history_update=stores.get(op.name, ()), hold_delay=back,
-                         hold_c=f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, back, op.name)} : " if back else "",
+                         hold_c=(forgetting + f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, back, op.name)} : ")
+                         if back else "",
                          quiet_c=quiet(op), output_c=output_c))
 
     integrators = tuple(o for o in ops if o.kind == "integrator")

@@ -457,7 +457,13 @@ class SupervisorSpec:
     seen, then ``learn_window_ratio`` times the smallest peak ``|error|`` of
     the last that many revolutions (not below ``learn_floor_fraction``, not
     above ``learn_error_fraction``): a converged memory leaves a small
-    residual, and a shock far above it is not learned.
+    residual, and a shock far above it is not learned.  A memory whose
+    learning stays held off by the window for ``learn_forget_revolutions``
+    revolutions in a row (each of them saw an error beyond it, outside
+    recovery) is *forgotten*: it writes 0 for two revolutions and learns again
+    from empty.  A memory that learned a fault replays it, and the error it
+    replays keeps its own learning frozen: without this it never recovers
+    (README "The supervisor").  0: never forgotten.
     """
 
     enabled: bool = True
@@ -472,6 +478,7 @@ class SupervisorSpec:
     learn_window_ratio: int = 4
     learn_window_revolutions: int = 3
     learn_floor_fraction: float = 0.0005
+    learn_forget_revolutions: int = 8
 
 
 # --------------------------------------------------------------------------- production sweep

@@ -26,7 +26,12 @@ code after its clamp to ``[lo, hi]``:
   to ``revs``, and ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))``;
 * a memory at a call where it does not learn (``learn_n`` below its gate) holds its value of a
   revolution back exactly, and while ``learn_n < 0`` the learning chain's entry (the low-rate op
-  reading the full-rate error) reads 0 (codegen.lower: ``hold_c``, ``quiet_c``).
+  reading the full-rate error) reads 0 (codegen.lower: ``hold_c``, ``quiet_c``);
+* forgetting (with ``forget`` > 0): ``bad = bad or (not mode and |e| > w)`` every call; at a
+  revolution's last call ``bad_revs = bad ? count_to(bad_revs, forget) : 0``, ``bad = 0``, and if
+  ``bad_revs == forget`` then ``clear_n = 2 rev`` and ``bad_revs = 0``; after every call
+  ``clear_n = max(clear_n - 1, 0)``.  A memory at a call with ``clear_n > 0`` (before the call) writes
+  0, before any hold: two revolutions of zeros empty its Q taps too, and it learns again from empty.
 """
 from __future__ import annotations
 
@@ -56,6 +61,7 @@ class Supervision:
     ratio: int = 4    #: the window: this times the smallest recent revolution peak of |error|
     revs: int = 3     #: over this many revolutions
     floor_code: int = 0   #: the window's least half-width, in codes
+    forget: int = 0   #: revolutions in a row beyond the window (outside recovery) that empty the memories (0: never)
 
 
 @dataclass(frozen=True)
@@ -63,6 +69,7 @@ class SupervisorTrace:
     recovering: np.ndarray    #: bool [n]: the call ran in recovery (outputs 0, feedback state zeroed after it)
     learn_n: np.ndarray       #: int [n + 1]: the learning counter before each call (and after the last)
     members: dict[str, np.ndarray]   #: each supervisor state member (C name) after each call, int [n, depth]
+    clearing: np.ndarray | None = None   #: bool [n]: the memories write 0 at the call (None: never)
 
     def last_reset(self) -> np.ndarray:
         """int [n]: the latest recovery call before each call (-1 if none)."""
@@ -85,7 +92,8 @@ def supervision(drive: DriveSpec) -> Supervision | None:
                        holdoff=round(s.learn_holdoff_s * fs), lo=-half, hi=half - 1,
                        rev=z.samples_per_revolution if z is not None and z.learn_after_revolutions else 0,
                        ratio=s.learn_window_ratio, revs=s.learn_window_revolutions,
-                       floor_code=int(s.learn_floor_fraction * (half - 1)))
+                       floor_code=int(s.learn_floor_fraction * (half - 1)),
+                       forget=s.learn_forget_revolutions if z is not None and z.learn_after_revolutions else 0)
 
 
 def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
@@ -101,6 +109,10 @@ def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
                 ("sv_rev_n", 0, f"calls into this revolution (0..{sup.rev - 1})"),
                 ("sv_seen", 0, f"revolutions seen, up to {sup.revs}"),
                 ("sv_bound", 0, "the learning window's half-width once they are seen")]
+    if sup.rev and sup.forget:
+        out += [("sv_bad", 0, "1: this revolution saw an error beyond the learning window, outside recovery"),
+                ("sv_bad_revs", 0, f"such revolutions in a row, up to {sup.forget}"),
+                ("sv_clear_n", 0, f"calls left in which the memories write 0 (from {2 * sup.rev})")]
     return tuple(out)
 
 
@@ -117,8 +129,12 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
     rec = np.zeros(n, dtype=bool)
     clip_n = ok_n = mode = learn_n = 0
     peak = rev_n = seen = bound = 0
+    bad = bad_revs = clear_n = 0
+    forget = sup.forget if sup.rev else 0
+    clearing = np.zeros(n, dtype=bool)
     peaks = [0] * sup.revs
     for i, code in enumerate(e):
+        clearing[i] = clear_n > 0
         clip_n = min(clip_n + 1, sup.enter) if code in (sup.lo, sup.hi) else 0
         ok_n = min(ok_n + 1, sup.leave) if -sup.exit_code <= code <= sup.exit_code else 0
         mode = (int(ok_n < sup.leave) if mode else int(clip_n >= sup.enter)) if sup.release else 0
@@ -133,21 +149,31 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
         rec[i] = bool(mode)
         row = [clip_n, ok_n, mode] if sup.release else []
         if sup.rev:
+            if forget and not mode and size > window:
+                bad = 1
             peak = max(peak, size)
             if rev_n == sup.rev - 1:
                 peaks = [peak] + peaks[:-1]
                 peak = 0
                 seen = min(seen + 1, sup.revs)
                 bound = min(sup.learn_code, max(sup.floor_code, sup.ratio * min(peaks)))
+                if forget:
+                    bad_revs = min(bad_revs + 1, forget) if bad else 0
+                    bad = 0
+                    if bad_revs == forget:
+                        clear_n, bad_revs = 2 * sup.rev, 0
             rev_n = rev_n + 1 if rev_n + 1 < sup.rev else 0
             row += [peak, *peaks, rev_n, seen, bound]
+            if forget:
+                clear_n = clear_n - 1 if clear_n > 0 else 0
+                row += [bad, bad_revs, clear_n]
         rows[i] = row
     out, col = {}, 0
     for name, depth, _ in members(sup):
         width = max(depth, 1)
         out[name] = rows[:, col:col + width]
         col += width
-    return SupervisorTrace(rec, learn, out)
+    return SupervisorTrace(rec, learn, out, clearing if forget else None)
 
 
 def learning_entries(ops) -> frozenset[str]:

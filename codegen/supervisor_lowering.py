@@ -103,6 +103,16 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
              f"(sv_size <= {window}) ? INT32_C({learn_after}) : {c32(-sup.revs * sup.rev)});"]
     if not sup.rev:
         return tuple(lines)
+    forget = sup.forget
+    if forget:
+        outside = "s->sv_mode == 0 && " if sup.release else ""
+        lines.append(f"s->sv_bad = ({outside}sv_size > {window}) ? INT32_C(1) : s->sv_bad;")
+    forgetting = [
+        f"    s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C({forget})) : INT32_C(0);",
+        "    s->sv_bad = INT32_C(0);",
+        f"    s->sv_clear_n = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C({2 * sup.rev}) : s->sv_clear_n;",
+        f"    s->sv_bad_revs = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C(0) : s->sv_bad_revs;",
+    ] if forget else []
     shift = [f"    s->sv_peaks[{i}] = s->sv_peaks[{i - 1}];" for i in range(sup.revs - 1, 0, -1)]
     least = [f"    least = s->sv_peaks[{i}] < least ? s->sv_peaks[{i}] : least;" for i in range(1, sup.revs)]
     lines += [
@@ -115,9 +125,12 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
         "    int32_t least = s->sv_peaks[0];",
         *least,
         f"    s->sv_bound = sg_clamp32(INT32_C({sup.ratio}) * least, {c32(sup.floor_code)}, {c32(sup.learn_code)});",
+        *forgetting,
         "}",
         f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev}));",
     ]
+    if forget:
+        lines.append("s->sv_clear_n = (s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);")
     return tuple(lines)
 
 

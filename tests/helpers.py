@@ -43,6 +43,22 @@ def run_replay(exe: Path, inputs: np.ndarray, where: Path) -> np.ndarray:
     return np.fromfile(dst, dtype=np.int16).reshape(-1, 2)
 
 
+def never_forgetting(built):
+    """The same ISR with its memories never forgotten ([supervisor] learn_forget_revolutions = 0),
+    re-lowered from the same quantised network."""
+    import dataclasses
+
+    from codegen.lower import lower
+    from codegen.render import render
+    drive = dataclasses.replace(built.drive, supervisor=dataclasses.replace(built.drive.supervisor,
+                                                                            learn_forget_revolutions=0))
+    network = dataclasses.replace(built.network, supervision=dataclasses.replace(built.network.supervision, forget=0))
+    fixed = dataclasses.replace(built.fixed, network=network)
+    program = lower(fixed, drive)
+    return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
+                               files=render(program))
+
+
 def unsupervised(built):
     """The same ISR without its supervisor ([supervisor] enabled = false), re-lowered from the same
     quantised network: no recovery, no learning window (the memories learn after their gate)."""

@@ -280,6 +280,8 @@ BAD_CONFIGS = [
                      '"release" or "none"'), id="unknown-recovery"),
     pytest.param(Bad(BASE + "\n[supervisor]\nlearn_floor_fraction = 0.5\n", "supervisor.learn_floor_fraction", "0.5",
                      "learn_error_fraction"), id="learning-floor-above-the-bound"),
+    pytest.param(Bad(BASE + "\n[supervisor]\nlearn_forget_revolutions = -1\n", "supervisor.learn_forget_revolutions",
+                     "-1"), id="negative-forget-revolutions"),
     pytest.param(Bad(with_scenario("shock", 'duration_s = 1.0\nmetrics = ["shock"]\nsignals = [{ channel = "vcm_input", '
                                    'shape = "half_sine", at_s = 0.5, amplitude_fs = 1.0 }]'),
                      "verify.scenarios.shock.signals[0].until_s", pattern="half_sine pulse needs its end"),

@@ -15,7 +15,7 @@ from codegen.supervisor_lowering import STATUS_BITS
 from codegen.verify.metrics import MetricInput, saturation
 from codegen.verify.run import _compare
 from codegen.verify.scenarios import sample
-from helpers import unsupervised
+from helpers import never_forgetting, unsupervised
 
 BIT = {name: bit for name, bit, _ in STATUS_BITS}
 
@@ -165,6 +165,56 @@ def test_the_shock_scenario_recovers(report):
     m = next(s for s in report.scenarios if s.name == "shock").metrics
     assert m["adc_clipped_ms"] > 0 and m["shock_recovery_time_s"] is not None
     assert m["revolutions_to_2x"] is not None and m["residual_before_rms"] > 0
+
+
+def _slow_bias(drive, volts: float):
+    """A 100 ms half-sine force at the VCM input, slow enough that the loop follows it with a small
+    error until the DAC runs out (5 V): the VCM saturates with the ADC in range."""
+    from codegen.spec import Channel, Shape, SignalSpec
+    base = next(s for s in drive.scenarios if s.name == "shock")
+    return dataclasses.replace(base, name="slow_bias", duration_s=0.3, signals=(
+        SignalSpec(Channel.VCM_INPUT, Shape.HALF_SINE, (-volts,), at_s=0.0, until_s=0.1),))
+
+
+def _recovery_s(drive, err: np.ndarray, end: int) -> float | None:
+    """Seconds after ``end`` from which |error| stays within 1% of the ADC range (None: never, or only
+    in the record's last 50 ms)."""
+    out = np.flatnonzero(np.abs(err[end:]) > 0.01 * drive.adc.full_scale_m)
+    last = 0 if not len(out) else out[-1] + 1
+    return None if end + last > len(err) - int(0.05 * drive.sample_rate_hz) else last / drive.sample_rate_hz
+
+
+def test_a_memory_that_learned_a_fault_is_forgotten(built, harness, cache_dir):
+    """5.3 V of slow bias: the VCM DAC saturates for ~20 ms with the ADC in range, the memories learn
+    the saturated loop, and what they replay keeps the error beyond the learning window, so their
+    learning stays frozen. Forgotten after learn_forget_revolutions such revolutions, they empty and the
+    error comes back within 1% of the ADC range (README: 60.7 ms after the bias); never forgotten, it
+    never does (a periodic error of several um for good). The C and the integer model agree bit for bit
+    over the closed loop, state included; without saturation (4.9 V) nothing is forgotten."""
+    drive = built.drive
+    assert drive.supervisor.learn_forget_revolutions == 8
+    fs = drive.sample_rate_hz
+    end = int(0.1 * fs)
+    sig = sample(_slow_bias(drive, 5.3), fs)
+    rec = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sig)
+    assert np.mean(rec.isr_out[:end, 0] == 8191) > 0.1          # the VCM on its rail
+    assert np.max(np.abs(rec.error_m[:end])) < 0.9 * drive.adc.full_scale_m   # the ADC in range
+    model = intmodel.run(built.program, rec.isr_in)
+    count, first, where = _compare(built, harness, model, rec)
+    assert count == 0, (first, where)
+    assert model.supervisor.clearing is not None and model.supervisor.clearing.any()
+    assert not model.supervisor.recovering.any()
+    recovered = _recovery_s(drive, rec.error_m, end)
+    assert recovered is not None and recovered < 0.1
+
+    stuck = never_forgetting(built)
+    h = build_harness(stuck.files, drive.prefix, cache_dir)
+    rec0 = run_closed_loop(h, drive, built.plants.vcm, built.plants.pzt, sig)
+    assert _recovery_s(drive, rec0.error_m, end) is None
+    assert np.sqrt(np.mean(rec0.error_m[-int(0.05 * fs):] ** 2)) > 1e-6
+
+    calm = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sample(_slow_bias(drive, 4.9), fs))
+    assert not intmodel.run(built.program, calm.isr_in).supervisor.clearing.any()
 
 
 @pytest.mark.parametrize("field", ["enter_s", "exit_s"])

@@ -149,6 +149,9 @@ void servo_reset(servo_state_t *s)
     s->sv_rev_n = INT32_C(0);
     s->sv_seen = INT32_C(0);
     s->sv_bound = INT32_C(0);
+    s->sv_bad = INT32_C(0);
+    s->sv_bad_revs = INT32_C(0);
+    s->sv_clear_n = INT32_C(0);
 }
 
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
@@ -525,7 +528,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q2.29 */
-        const int32_t vcm_memory = (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
         s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
         s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
         s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
@@ -554,7 +557,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
-        const int32_t pzt_memory = (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
         s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
         s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
         s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
@@ -763,6 +766,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* histories: shift (or write the ring buffers) after every op has read them */
     s->learn_n = (s->sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(600) : (-INT32_C(900)));
+    s->sv_bad = (s->sv_mode == 0 && sv_size > (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(1) : s->sv_bad;
     s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
     if (s->sv_rev_n == INT32_C(299)) {   /* a revolution's last call: the window follows its peak */
         s->sv_peaks[2] = s->sv_peaks[1];
@@ -774,8 +778,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         least = s->sv_peaks[1] < least ? s->sv_peaks[1] : least;
         least = s->sv_peaks[2] < least ? s->sv_peaks[2] : least;
         s->sv_bound = sg_clamp32(INT32_C(4) * least, INT32_C(4), INT32_C(2047));
+        s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C(8)) : INT32_C(0);
+        s->sv_bad = INT32_C(0);
+        s->sv_clear_n = (s->sv_bad_revs == INT32_C(8)) ? INT32_C(600) : s->sv_clear_n;
+        s->sv_bad_revs = (s->sv_bad_revs == INT32_C(8)) ? INT32_C(0) : s->sv_bad_revs;
     }
     s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C(300));
+    s->sv_clear_n = (s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);
     s->phase = sg_ring_next(s->phase, INT32_C(10));
     s->reference_h[1] = s->reference_h[0];
     s->reference_h[0] = reference;
