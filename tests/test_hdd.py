@@ -56,7 +56,7 @@ def test_the_hdd_example_is_bit_exact_and_its_pzt_never_saturates_outside_the_fa
     report = verify(hdd_built, build_harness(hdd_built.files, hdd_built.drive.prefix, cache_dir))
     assert report.total_mismatches == 0 and report.passed and report.max_lsb <= 1
     faults = {s.name for s in hdd_built.drive.scenarios if s.fault}
-    assert faults == {"saturation", "shock"}
+    assert faults == {"saturation", "shock", "slow_bias"}
     for s in report.scenarios:
         if s.name not in faults:
             frac = s.metrics["pzt_saturated_fraction"]

@@ -12,7 +12,7 @@ from codegen.harness.build import build_harness
 from codegen.verify.run import verify
 from conftest import EXAMPLE
 
-SCENARIOS = ["step", "sudden_disturbance", "periodic_disturbance", "noise", "saturation", "shock"]
+SCENARIOS = ["step", "sudden_disturbance", "periodic_disturbance", "noise", "saturation", "shock", "slow_bias"]
 
 
 def test_bit_exact_over_half_a_million_samples(report):
@@ -92,11 +92,14 @@ def test_scenarios_exercise_what_they_claim(report, built):
     # The step is taken by the 2DOF feed-forward without saturating the VCM.
     step_out = by["step"].record.isr_out[:, 0].astype(np.int64)
     assert np.max(np.abs(step_out)) < (1 << (built.drive.dac.vcm.bits - 1)) - 1
-    # The closed loop stays inside the ADC range except in the fault scenarios, which leave it.
+    # The closed loop stays inside the ADC range except in the faults that throw the spot out of it;
+    # slow_bias is the fault inside it: the VCM DAC on its rail with the ADC in range.
+    beyond = {"saturation", "shock"}
     for s in built.drive.scenarios:
         inside = np.max(np.abs(by[s.name].record.isr_in[:, 0])) < (1 << (built.drive.adc.bits - 1)) - 1
-        assert inside != s.fault, s.name
-    assert {s.name for s in built.drive.scenarios if s.fault} == {"saturation", "shock"}
+        assert inside != (s.name in beyond), s.name
+    assert {s.name for s in built.drive.scenarios if s.fault} == beyond | {"slow_bias"}
+    assert by["slow_bias"].metrics["vcm_saturated_fraction"] > 0.05
 
 
 def test_a_corrupted_isr_is_caught(built, cache_dir):
