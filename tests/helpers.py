@@ -43,33 +43,29 @@ def run_replay(exe: Path, inputs: np.ndarray, where: Path) -> np.ndarray:
     return np.fromfile(dst, dtype=np.int16).reshape(-1, 2)
 
 
-def never_forgetting(built):
-    """The same ISR with its memories never forgotten ([supervisor] learn_forget_revolutions = 0),
-    re-lowered from the same quantised network."""
+def _relowered(built, supervisor, supervision):
+    """``built`` with another ``[supervisor]`` and its integers, re-lowered from the same quantised network."""
     import dataclasses
 
     from codegen.lower import lower
     from codegen.render import render
-    drive = dataclasses.replace(built.drive, supervisor=dataclasses.replace(built.drive.supervisor,
-                                                                            learn_forget_revolutions=0))
-    network = dataclasses.replace(built.network, supervision=dataclasses.replace(built.network.supervision, forget=0))
+    drive = dataclasses.replace(built.drive, supervisor=supervisor)
+    network = dataclasses.replace(built.network, supervision=supervision)
     fixed = dataclasses.replace(built.fixed, network=network)
     program = lower(fixed, drive)
     return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
                                files=render(program))
+
+
+def never_forgetting(built):
+    """The same ISR with its memories never forgotten ([supervisor] learn_forget_revolutions = 0)."""
+    import dataclasses
+    return _relowered(built, dataclasses.replace(built.drive.supervisor, learn_forget_revolutions=0),
+                      dataclasses.replace(built.network.supervision, forget=0))
 
 
 def unsupervised(built):
     """The same ISR without its supervisor ([supervisor] enabled = false), re-lowered from the same
     quantised network: no recovery, no learning window (the memories learn after their gate)."""
-    import dataclasses
-
-    from codegen.lower import lower
-    from codegen.render import render
     from codegen.spec import SupervisorSpec
-    drive = dataclasses.replace(built.drive, supervisor=SupervisorSpec(enabled=False))
-    network = dataclasses.replace(built.network, supervision=None)
-    fixed = dataclasses.replace(built.fixed, network=network)
-    program = lower(fixed, drive)
-    return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
-                               files=render(program))
+    return _relowered(built, SupervisorSpec(enabled=False), None)

@@ -168,12 +168,10 @@ def test_the_shock_scenario_recovers(report):
 
 
 def _slow_bias(drive, volts: float):
-    """A 100 ms half-sine force at the VCM input, slow enough that the loop follows it with a small
-    error until the DAC runs out (5 V): the VCM saturates with the ADC in range."""
-    from codegen.spec import Channel, Shape, SignalSpec
-    base = next(s for s in drive.scenarios if s.name == "shock")
-    return dataclasses.replace(base, name="slow_bias", duration_s=0.3, signals=(
-        SignalSpec(Channel.VCM_INPUT, Shape.HALF_SINE, (-volts,), at_s=0.0, until_s=0.1),))
+    """verify's ``slow_bias`` scenario (a 100 ms half-sine force at the VCM input, slow enough that the
+    loop follows it with a small error until the DAC runs out) at ``-volts``."""
+    base = next(s for s in drive.scenarios if s.name == "slow_bias")
+    return dataclasses.replace(base, signals=tuple(dataclasses.replace(s, amplitudes=(-volts,)) for s in base.signals))
 
 
 def _recovery_s(drive, err: np.ndarray, end: int) -> float | None:

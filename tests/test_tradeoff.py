@@ -1,19 +1,17 @@
 """The sensor-noise drive (codegen/design/noise.py) and `servogen tradeoff` (issue [3/4])."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
-import dataclasses
-
-import numpy as np
-
 from codegen.design import design
-from codegen.design.noise import qfilter_tradeoff, sensor_noise_drive, sensor_noise_rms, shock_width_s
-from codegen.design.transient import pulse_tail
+from codegen.design.noise import qfilter_tradeoff, sensor_noise_drive, sensor_noise_rms
+from codegen.design.transient import pulse_tail, shock_width_s
 from codegen.harness.loop import run_closed_loop
 from codegen.spec import PoleTarget, Shape
 from codegen.tradeoff import best

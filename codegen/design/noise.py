@@ -20,13 +20,9 @@ from ..errors import ConfigError, DesignError
 from ..spec import ACTUATORS, Channel, DriveSpec, PoleTarget, Shape
 from .loops import path_response
 from .model import Design
-from .transient import pulse_tail
+from .transient import pulse_tail, shock_width_s
 
-__all__ = ["sensor_noise_rms", "sensor_noise_drive", "qfilter_tradeoff", "shock_width_s", "POINTS",
-           "DEFAULT_SHOCK_WIDTH_S"]
-
-#: The pulse width of the linear shock tail when the drive has no ``shock`` scenario (the shipped one's).
-DEFAULT_SHOCK_WIDTH_S = 1e-3
+__all__ = ["sensor_noise_rms", "sensor_noise_drive", "qfilter_tradeoff", "POINTS"]
 
 #: Midpoints on [0, pi): the H2 integral's grid (the loops' resonances are far wider than pi / 2^15).
 POINTS = 1 << 15
@@ -42,18 +38,6 @@ def sensor_noise_rms(drive: DriveSpec) -> tuple[float, str]:
             return math.sqrt(sum(s.amplitudes[0] ** 2 for s in white)), scenario.name
     raise ConfigError("verify.scenarios", "", "no scenario has white sensor noise (a sensor_m noise signal "
                       "without bandwidth_hz): the noise drive needs one")
-
-
-def shock_width_s(drive: DriveSpec) -> float:
-    """The width of the half-sine VCM-input pulse of the drive's ``shock`` scenario (or of the first
-    scenario with one) in whole samples, as ``verify`` samples it (on from ceil(at fs) to ceil(until fs)),
-    else ``DEFAULT_SHOCK_WIDTH_S``."""
-    fs = drive.sample_rate_hz
-    for scenario in sorted(drive.scenarios, key=lambda s: s.name != "shock"):
-        for s in scenario.signals:
-            if s.shape is Shape.HALF_SINE and s.channel is Channel.VCM_INPUT:
-                return (math.ceil(s.until_s * fs) - math.ceil(s.at_s * fs)) / fs
-    return DEFAULT_SHOCK_WIDTH_S
 
 
 def sensor_noise_drive(design: Design, sigma_m: float) -> dict[str, float]:

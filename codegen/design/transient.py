@@ -22,11 +22,28 @@ import math
 import control as ct
 import numpy as np
 
-from ..spec import ACTUATORS
+from ..spec import ACTUATORS, Channel, DriveSpec, Shape
 from .loops import delayed_plant_ss, paths_ss
 from .model import Design
 
-__all__ = ["pulse_tail"]
+__all__ = ["pulse_tail", "shock_width_s", "DEFAULT_SHOCK_WIDTH_S"]
+
+#: The pulse width of the linear shock tail when the drive has no ``shock`` scenario (the shipped one's).
+DEFAULT_SHOCK_WIDTH_S = 1e-3
+
+
+def shock_width_s(drive: DriveSpec) -> float:
+    """The width of the half-sine VCM-input pulse of the drive's first scenario with the ``shock``
+    metric, in whole samples as ``verify`` samples it (on from ceil(at fs) to ceil(until fs)), else
+    ``DEFAULT_SHOCK_WIDTH_S``."""
+    fs = drive.sample_rate_hz
+    for scenario in drive.scenarios:
+        if "shock" not in scenario.metrics:
+            continue
+        for s in scenario.signals:
+            if s.shape is Shape.HALF_SINE and s.channel is Channel.VCM_INPUT:
+                return (math.ceil(s.until_s * fs) - math.ceil(s.at_s * fs)) / fs
+    return DEFAULT_SHOCK_WIDTH_S
 
 
 def pulse_tail(design: Design, width_s: float, revolutions: int = 2) -> dict:
