@@ -122,7 +122,8 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
         learn_window_ratio=t.take_int("learn_window_ratio", d.learn_window_ratio, lo=1, hi=1000),
         learn_window_revolutions=t.take_int("learn_window_revolutions", d.learn_window_revolutions, lo=1, hi=16),
         learn_floor_fraction=t.take_float("learn_floor_fraction", d.learn_floor_fraction, positive=True, hi=1.0),
-        learn_forget_revolutions=t.take_int("learn_forget_revolutions", d.learn_forget_revolutions, lo=0, hi=1000))
+        learn_forget_revolutions=t.take_int("learn_forget_revolutions", d.learn_forget_revolutions, lo=0, hi=1000),
+        hold_integrators=t.take_bool("hold_integrators", d.hold_integrators))
     if spec.learn_floor_fraction > spec.learn_error_fraction:
         raise ConfigError("supervisor.learn_floor_fraction", spec.learn_floor_fraction,
                           f"must not exceed learn_error_fraction = {spec.learn_error_fraction:g}")

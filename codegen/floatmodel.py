@@ -8,7 +8,11 @@ the fixed-point ISR.  Low-rate ops run over the calls at which they compute
 and are held in between, as in the ISR (:class:`codegen.fixedpoint.network.Network`).
 With a supervisor (:mod:`codegen.supervisor`) its recovery calls release the
 outputs and zero the feedback state as the ISR's do, and the memories learn
-only after the same healthy calls.
+only after the same healthy calls.  Its integrators hold where the ISR's do
+(:func:`codegen.supervisor.held_calls`): after a call whose DAC code was at a
+rail, taken from ``outputs`` (the fixed-point ISR's codes, so that both run the
+same decisions and differ by their arithmetic alone) or, without them, the
+fixed point of its own codes (:func:`codegen.supervisor.settle_holds`).
 """
 from __future__ import annotations
 
@@ -17,7 +21,7 @@ from scipy.signal import lfilter
 
 from .fixedpoint.network import Network, OpKind
 from .spec import Rounding
-from .supervisor import learning_entries, reset_signals, trace
+from .supervisor import holds_from, learning_entries, reset_signals, settle_holds, trace
 
 __all__ = ["run_float"]
 
@@ -89,7 +93,8 @@ def _held(y: np.ndarray, phase: int, rate: int, n: int) -> np.ndarray:
 
 def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
               signals: dict[str, np.ndarray] | None = None,
-              block_inputs: dict[str, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+              block_inputs: dict[str, np.ndarray] | None = None,
+              outputs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the float controller over ISR inputs (int16 [n, 2]).
 
     With ``block_inputs`` (every signal's fixed-point value, normalised like
@@ -107,6 +112,21 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
         The commands before rounding, in DAC LSB.
     """
     inputs = np.asarray(inputs)
+    held = {op.hold_on for op in net.ops if op.hold_on}
+    if not held or outputs is not None:
+        return _run_float(net, inputs, rounding, signals, block_inputs,
+                          holds_from(outputs, held, net.dac_bits) if held else {})
+    (codes, exact), holds = settle_holds(
+        lambda h: _run_float(net, inputs, rounding, {} if signals is not None else None, block_inputs, h),
+        lambda result: result[0], held, net.dac_bits, len(inputs))
+    if signals is not None:
+        _run_float(net, inputs, rounding, signals, block_inputs, holds)
+    return codes, exact
+
+
+def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: dict[str, np.ndarray] | None,
+               block_inputs: dict[str, np.ndarray] | None,
+               holds: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     n = inputs.shape[0]
     values: dict[str, np.ndarray] = {} if signals is None else signals
     codes = np.zeros((n, 2), dtype=np.int16)
@@ -144,8 +164,10 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
             out = np.empty(n)
             acc = 0.0
             zero = rec.tolist() if op.name in resets else [False] * n
+            hold = holds[op.hold_on].tolist() if op.hold_on else [False] * n
             for i, du in enumerate(u.tolist()):
-                acc = min(max(acc + du, -lim), lim)
+                if not hold[i]:
+                    acc = min(max(acc + du, -lim), lim)
                 out[i] = acc
                 if zero[i]:
                     acc = 0.0

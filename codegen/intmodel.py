@@ -16,6 +16,13 @@ running sample by sample.  A low-rate op runs over the calls at which it
 computes (its recursion counts those) and is then held, so every signal is
 an array of its value after each call, and every tap reads it ``delay``
 calls back.
+
+One decision does feed back within the ISR: an integrator that holds on its
+actuator's DAC code at a rail (:func:`codegen.supervisor.held_calls`) reads
+the previous call's output.  The model takes those decisions from recorded
+outputs when it is given them (the C's: the comparison then shows the
+model's own outputs imply the same decisions), and otherwise runs to the
+fixed point of its own outputs (:func:`codegen.supervisor.settle_holds`).
 """
 from __future__ import annotations
 
@@ -26,7 +33,7 @@ import numpy as np
 from .fixedpoint.arith import round_shift, saturate
 from .lower import MAX_SHIFT, IsrOp, IsrProgram
 from .spec import Rounding
-from .supervisor import SupervisorTrace, trace
+from .supervisor import SupervisorTrace, at_rail, holds_from, settle_holds, trace
 
 __all__ = ["ProofViolation", "IntegerRun", "run", "state_trace"]
 
@@ -270,8 +277,10 @@ def _first_or_second_order(op: IsrOp, ff: list[int], own, limit: int, shift: int
     return out
 
 
-def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets) -> list[int]:
+def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets,
+                held: np.ndarray | None) -> list[int]:
     terms = [t.tolist() for t in _terms(op, signals, n, mode, resets)]
+    hold = held.tolist() if held is not None else [False] * n
     restarts = resets.restarts(op)
     restart = restarts.tolist() if restarts is not None else None
     lo, hi, limit = op.lo, op.hi, op.acc_bound
@@ -283,7 +292,8 @@ def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: 
             acc += term[i]
             if acc > limit or -acc > limit:
                 raise ProofViolation(f"{op.name}: accumulator {acc} at sample {i} exceeds the proved bound")
-        value = saturate(acc, lo, hi)
+        if not hold[i]:
+            value = saturate(acc, lo, hi)
         out[i] = value
         if restart is not None and restart[i]:
             value = 0
@@ -345,11 +355,22 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Res
     return out.astype(np.int64)
 
 
-def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
-    """Run the ISR model over recorded inputs (int16 [n, 2]: error, reference) from reset."""
+def run(program: IsrProgram, inputs: np.ndarray, outputs: np.ndarray | None = None) -> IntegerRun:
+    """Run the ISR model over recorded inputs (int16 [n, 2]: error, reference) from reset.
+
+    ``outputs`` (int16 [n, 2], e.g. the C's) gives the integrators' holds (module doc); without it
+    they are the fixed point of the model's own outputs."""
     inputs = np.asarray(inputs)
     if inputs.ndim != 2 or inputs.shape[1] != 2:
         raise ValueError("inputs must have shape [n, 2]")
+    held = {op.hold_on for op in program.ops if op.hold_on}
+    if not held or outputs is not None:
+        return _run(program, inputs, holds_from(outputs, held, program.dac_bits) if held else {})
+    return settle_holds(lambda h: _run(program, inputs, h), lambda result: result.outputs, held,
+                        program.dac_bits, len(inputs))[0]
+
+
+def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) -> IntegerRun:
     n = inputs.shape[0]
     mode = program.rounding
     columns = {"error": inputs[:, 0].astype(np.int64), "reference": inputs[:, 1].astype(np.int64)}
@@ -369,7 +390,7 @@ def run(program: IsrProgram, inputs: np.ndarray) -> IntegerRun:
             _check(op, values, op.bound)
             signals[op.name] = _held(values, op, n)
         elif op.kind == "integrator":
-            signals[op.name] = _integrator(op, signals, n, mode, resets)
+            signals[op.name] = _integrator(op, signals, n, mode, resets, holds.get(op.hold_on))
         elif op.kind == "memory":
             signals[op.name] = _held(_memory(op, signals, n, mode, resets, sup.learn_n, sup.clearing), op, n)
         else:
@@ -433,6 +454,10 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     # stored after call k reads 0 if one fell in [idx, k]
     upto = np.maximum.accumulate(np.where(rec, np.arange(n), -1)) if n else np.zeros(0, dtype=np.int64)
     for m in program.state_members:
+        if m.role == "rail":      # 1 after a call whose DAC code was at a rail (the next call's hold)
+            a = m.member[:-len("_rail")]
+            out[m.member] = at_rail(result.outputs[:, 0 if a == "vcm" else 1], program.dac_bits[a])[ks][:, None].astype(np.int64)
+            continue
         if m.role == "counter":
             out[m.member] = sup.learn_n[ks + 1][:, None]
             continue

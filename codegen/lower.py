@@ -100,6 +100,7 @@ class IsrOp:
     hold_delay: int = 0  #: memory: that value's delay, in samples (0: no gate)
     quiet_c: str = ""    #: an entry of the learning chain: ``learn_n < 0 ? 0 : `` (the supervisor's hold-off)
     output_c: tuple[str, ...] = ()   #: an output: its rounding, saturation and store (the release in recovery)
+    hold_on: str = ""    #: integrator: the actuator whose DAC code at a rail, the call before, holds it
 
 
 @dataclass(frozen=True)
@@ -226,7 +227,7 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
 
 def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
                   learn_after: int = 0, rate: int = 1,
-                  sup: Supervision | None = None) -> tuple[tuple[StateMember, ...], int]:
+                  sup: Supervision | None = None, rails: tuple[str, ...] = ()) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
@@ -249,6 +250,8 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
         rows.append(("learn_n", "int32_t", 0, "", f"{since}, up to {learn_after}: the memories "
                      "learn from then on", "counter"))
     rows += [(name, "int32_t", depth, "", what, "supervisor") for name, depth, what in supervisor_members(sup)]
+    rows += [(f"{a}_rail", "int32_t", 0, f"{a}_out", f"1: the last call's {a.upper()} DAC code was at a rail "
+              "(its feedback integrators hold this call)", "rail") for a in rails]
     if rate > 1:
         rows.append(("phase", "int32_t", 0, "", f"n mod {rate}: which low-rate ops this call computes", "phase"))
     if not rows:
@@ -316,6 +319,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     # a low-rate op stores its value as it computes (its readers follow it), the rest after every op
     stores = {h.signal: h.writes for h in histories if h.rate > 1}
 
+    held = {op.hold_on for op in fixed.network.ops if op.hold_on}
     ops: list[IsrOp] = []
     for op in fixed.ops:
         if not 0 <= op.shift <= MAX_SHIFT or not all(abs(k) <= MAX_SHIFT for k in op.shifts):
@@ -372,6 +376,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                         if op.kind is OpKind.MEMORY else ""))
         if op.kind is OpKind.INTEGRATOR:
             doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
+            if fixed.network.op(op.name).hold_on:
+                doc.append(f"  held (not integrating) after a call whose {fixed.network.op(op.name).hold_on.upper()} "
+                           "DAC code was at a rail")
         if op.kind is OpKind.INPUT:
             doc.append(f"  ADC code clamped to [{op.lo}, {op.hi}]")
         if op.rate > 1:
@@ -391,6 +398,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         lo_c = (c64 if wide else c32)(op.lo) if op.lo is not None else ""
         hi_c = (c64 if wide else c32)(op.hi) if op.hi is not None else ""
         output_c: tuple[str, ...] = ()
+        hold_on = fixed.network.op(op.name).hold_on
         if op.kind is OpKind.OUTPUT:
             ctype, clamp = ("int32_t", "sg_clamp32") if narrow else ("int64_t", "sg_sat64")
             rounded = f"{rshift}(acc, {op.shift}u)"
@@ -400,6 +408,11 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             release = "s->sv_mode != 0 ? INT32_C(0) : " if sup and sup.release else ""
             output_c += (f"out->{op.source} = (int16_t)({release}{op.name}_code);" if saturate
                          else f"out->{op.source} = (int16_t)({release}{op.name});",)
+            if saturate and op.source in held:
+                # the integrators that hold on this actuator read it at the next call (codegen.supervisor)
+                servo = "s->sv_mode == 0 && " if sup and sup.release else ""
+                output_c += (f"s->{op.source}_rail = (int32_t)({servo}({op.name}_code == {lo_c} || "
+                             f"{op.name}_code == {hi_c}));",)
         ops.append(IsrOp(name=op.name, kind=op.kind.value, block=op.block, terms=tuple(terms),
                          shift=op.shift, lo=op.lo, hi=op.hi, saturate=saturate, frac_bits=op.frac_bits,
                          acc_frac_bits=op.acc_frac_bits, bound=op.bound, acc_bound=op.acc_bound,
@@ -409,13 +422,15 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
                          history_update=stores.get(op.name, ()), hold_delay=back,
                          hold_c=(forgetting + f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, back, op.name)} : ")
-                         if back else "",
+                         if back else (f"(s->{hold_on}_rail != 0) ? s->{op.name} : " if hold_on else ""),
+                         hold_on=hold_on,
                          quiet_c=quiet(op), output_c=output_c))
 
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
-    members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup)
+    members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup,
+                                         tuple(a for a in ACTUATORS if a in held))
     counter_updates = ()
     reset: tuple[str, ...] = ()
     reset_c: tuple[str, ...] = ()

@@ -463,7 +463,10 @@ class SupervisorSpec:
     recovery) is *forgotten*: it writes 0 for two revolutions and learns again
     from empty.  A memory that learned a fault replays it, and the error it
     replays keeps its own learning frozen: without this it never recovers
-    (README "The supervisor").  0: never forgotten.
+    (README "The supervisor").  0: never forgotten.  With ``hold_integrators`` an
+    integrator of a feedback block does not integrate at a call that follows one whose DAC
+    code of its actuator was at a rail (conditional integration, README "Anti-windup"): the
+    saturated loop's integrators see that the command was not applied.
     """
 
     enabled: bool = True
@@ -479,6 +482,7 @@ class SupervisorSpec:
     learn_window_revolutions: int = 3
     learn_floor_fraction: float = 0.0005
     learn_forget_revolutions: int = 8
+    hold_integrators: bool = True
 
 
 # --------------------------------------------------------------------------- production sweep

@@ -32,6 +32,12 @@ code after its clamp to ``[lo, hi]``:
   ``bad_revs == forget`` then ``clear_n = 2 rev`` and ``bad_revs = 0``; after every call
   ``clear_n = max(clear_n - 1, 0)``.  A memory at a call with ``clear_n > 0`` (before the call) writes
   0, before any hold: two revolutions of zeros empty its Q taps too, and it learns again from empty.
+
+One decision reads the outputs instead (``hold``, ``[supervisor] hold_integrators``): an integrator
+of a block that drives an actuator holds its value (does not add its input) at a call that follows
+one whose DAC code of that actuator was at a rail (-2^(b-1) or 2^(b-1) - 1; 0 in recovery), member
+``<actuator>_rail``.  The Python models take these from the recorded DAC codes
+(:func:`held_calls`), or find them as the fixed point of their own outputs when none are given.
 """
 from __future__ import annotations
 
@@ -40,9 +46,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from .plant import has_rigid_body
-from .spec import DriveSpec
+from .spec import ACTUATORS, DriveSpec
 
-__all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", "reset_signals", "learning_entries"]
+__all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", "reset_signals", "learning_entries",
+           "held_calls", "at_rail", "holds_from", "settle_holds"]
 
 
 @dataclass(frozen=True)
@@ -62,6 +69,7 @@ class Supervision:
     revs: int = 3     #: over this many revolutions
     floor_code: int = 0   #: the window's least half-width, in codes
     forget: int = 0   #: revolutions in a row beyond the window (outside recovery) that empty the memories (0: never)
+    hold: bool = False   #: a feedback integrator holds at a call after one whose DAC code of its actuator was at a rail
 
 
 @dataclass(frozen=True)
@@ -93,7 +101,8 @@ def supervision(drive: DriveSpec) -> Supervision | None:
                        rev=z.samples_per_revolution if z is not None and z.learn_after_revolutions else 0,
                        ratio=s.learn_window_ratio, revs=s.learn_window_revolutions,
                        floor_code=int(s.learn_floor_fraction * (half - 1)),
-                       forget=s.learn_forget_revolutions if z is not None and z.learn_after_revolutions else 0)
+                       forget=s.learn_forget_revolutions if z is not None and z.learn_after_revolutions else 0,
+                       hold=s.hold_integrators and drive.fixed_point.output_saturation)
 
 
 def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
@@ -174,6 +183,46 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
         out[name] = rows[:, col:col + width]
         col += width
     return SupervisorTrace(rec, learn, out, clearing if forget else None)
+
+
+def at_rail(codes: np.ndarray, bits: int) -> np.ndarray:
+    """bool [n]: the DAC codes (int [n], ``bits`` wide) at a rail: the ``<actuator>_rail`` member after each call."""
+    codes = np.asarray(codes, dtype=np.int64)
+    half = 1 << (bits - 1)
+    return (codes == -half) | (codes == half - 1)
+
+
+def held_calls(codes: np.ndarray, bits: int) -> np.ndarray:
+    """bool [n]: the calls at which an integrator holding on an actuator holds, from that actuator's
+    DAC codes (int [n], ``bits`` wide): those after a call whose code was at a rail."""
+    at = at_rail(codes, bits)
+    return np.concatenate((np.zeros(min(1, len(at)), dtype=bool), at[:-1]))
+
+
+def holds_from(codes: np.ndarray, actuators, dac_bits: dict[str, int]) -> dict[str, np.ndarray]:
+    """The calls at which the integrators holding on each of ``actuators`` hold, from DAC codes
+    (int [n, 2]: vcm, pzt)."""
+    codes = np.asarray(codes).reshape(-1, len(ACTUATORS))
+    return {a: held_calls(codes[:, ACTUATORS.index(a)], dac_bits[a]) for a in sorted(actuators)}
+
+
+#: Passes of the fixed-point search for the integrators' holds before a model gives up.
+MAX_HOLD_PASSES = 200
+
+
+def settle_holds(run, codes_of, actuators, dac_bits: dict[str, int], n: int):
+    """A model's run with the holds its own outputs imply: ``run(holds)`` from no holds, then again
+    with the holds its DAC codes (``codes_of(result)``) imply, until they imply the holds it ran with.
+    A run is exact up to its first wrong hold, so each pass moves that point on.  Returns
+    ``(result, holds)``."""
+    holds = {a: np.zeros(n, dtype=bool) for a in sorted(actuators)}
+    for _ in range(MAX_HOLD_PASSES):
+        result = run(holds)
+        implied = holds_from(codes_of(result), actuators, dac_bits)
+        if all(np.array_equal(implied[a], holds[a]) for a in holds):
+            return result, holds
+        holds = implied
+    raise ArithmeticError(f"the integrators' holds did not settle in {MAX_HOLD_PASSES} passes")
 
 
 def learning_entries(ops) -> frozenset[str]:

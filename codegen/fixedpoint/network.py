@@ -26,7 +26,10 @@ has one: one op of direct taps on the input's history):
 * the integrator chain ``sum r_m / (z - 1)^m`` is nested int64 accumulators
   fed by the exact input, ``I_m[n] = clamp(I_m[n-1] + r_m x[n-1] + I_{m+1}[n-1])``,
   each clamped to the anti-windup limit (an integrator has an unbounded l1
-  norm otherwise); the PID's ``r / (z - 1)`` is a chain of one.
+  norm otherwise); the PID's ``r / (z - 1)`` is a chain of one.  With the
+  supervisor's ``hold`` an integrator of a block driving an actuator holds
+  (``I_m[n] = I_m[n-1]``) at a call after one whose DAC code was at a rail
+  (``Op.hold_on``; conditional integration, :mod:`codegen.supervisor`);
 
 * low-rate ops (``Network.rate`` > 1) and INTERP ops: see :class:`Network`;
 
@@ -110,6 +113,8 @@ class Op:
     #: The coefficients in 40-digit arithmetic (mpmath) where they were computed so (cascade
     #: sections: from their roots), one per tap or None; quantisation rounds from these.
     exact: tuple = ()
+    #: INTEGRATOR only: the actuator whose DAC code at a rail, the call before, holds it (codegen.supervisor)
+    hold_on: str = ""
 
     def input_taps(self) -> list[tuple[Tap, float]]:
         return [(t, c) for t, c in zip(self.taps, self.coefs) if t.signal != self.name]
@@ -467,6 +472,7 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
     reads = {m.read: m for m in controller.memories}
     rate = max([m.rate for m in controller.memories] + [1])
     low: set[str] = set()      # the low-rate signals (rate > 1: the learning at fs / rate)
+    sup = supervision(drive)
 
     def full_scale(domain: str) -> float:
         return drive.adc.full_scale_m if domain == "adc" else drive.dac[domain].full_scale
@@ -500,6 +506,9 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                          for op in block_ops]
             low.update(op.name for op in block_ops)
             contributions = [(Tap(t.signal, t.delay * rate), c) for t, c in contributions]
+        if sup is not None and sup.hold and block.output in ACTUATORS:
+            block_ops = [replace(op, hold_on=block.output) if op.kind is OpKind.INTEGRATOR else op
+                         for op in block_ops]
         ops.extend(block_ops)
         if block.output not in pending:
             raise ValueError(f"block {block.name} writes {block.output} after it was read")
@@ -511,4 +520,4 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                       label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
     from .schedule import schedule_low_rate   # it builds on this module's Op: imported when used
     return Network(ops=tuple(schedule_low_rate(ops, rate)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
-                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate, supervision=supervision(drive))
+                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate, supervision=sup)

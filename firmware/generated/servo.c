@@ -152,6 +152,7 @@ void servo_reset(servo_state_t *s)
     s->sv_bad = INT32_C(0);
     s->sv_bad_revs = INT32_C(0);
     s->sv_clear_n = INT32_C(0);
+    s->vcm_rail = INT32_C(0);
 }
 
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
@@ -637,18 +638,20 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
     /*   accumulator Q2.61, every partial sum |acc| <= 2309788123932244977 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
+    /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i2;
     acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i2_c[0], s->vcm_in_h[0]), 9u));   /* vcm_in[n-1] (Q3.28) * coef, product rounded by 2^9 */
-    s->vcm_dob_i2 = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+    s->vcm_dob_i2 = (s->vcm_rail != 0) ? s->vcm_dob_i2 : sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
     /*   accumulator Q2.61, every partial sum |acc| <= 4797157718610644397 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
+    /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i1;
     acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i1_c[0], s->vcm_in_h[0]), 3u));   /* vcm_in[n-1] (Q3.28) * coef, product rounded by 2^3 */
     acc = sg_add(acc, s->vcm_dob_i2_h[0]);   /* vcm_dob_i2[n-1] (Q2.61), added exactly */
-    s->vcm_dob_i1 = sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+    s->vcm_dob_i1 = (s->vcm_rail != 0) ? s->vcm_dob_i1 : sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
 
     /* vcm_dob_iout: integrator output, rounded to a signal (block vcm_dob) */
     /*   value Q1.30 in units of 5 V; |value| <= 1073742900 (5.00001 V), proved */
@@ -744,6 +747,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_out = (int32_t)sg_rshift_half_up(acc, 38u);
     const int32_t vcm_out_code = sg_clamp32(vcm_out, (-INT32_C(8192)), INT32_C(8191));
     out->vcm = (int16_t)(s->sv_mode != 0 ? INT32_C(0) : vcm_out_code);
+    s->vcm_rail = (int32_t)(s->sv_mode == 0 && (vcm_out_code == (-INT32_C(8192)) || vcm_out_code == INT32_C(8191)));
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 172830 (1265.83 V), proved */

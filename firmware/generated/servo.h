@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2216 bytes of RAM per instance, of which 1876 in ring buffers:
+ * State: 2224 bytes of RAM per instance, of which 1876 in ring buffers:
  *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -137,6 +137,7 @@ typedef struct {
     int32_t sv_bad;   /* 1: this revolution saw an error beyond the learning window, outside recovery */
     int32_t sv_bad_revs;   /* such revolutions in a row, up to 8 */
     int32_t sv_clear_n;   /* calls left in which the memories write 0 (from 600) */
+    int32_t vcm_rail;   /* 1: the last call's VCM DAC code was at a rail (its feedback integrators hold this call) */
     int32_t phase;   /* n mod 10: which low-rate ops this call computes */
 } servo_state_t;
 
