@@ -43,14 +43,15 @@ def run_replay(exe: Path, inputs: np.ndarray, where: Path) -> np.ndarray:
     return np.fromfile(dst, dtype=np.int16).reshape(-1, 2)
 
 
-def _relowered(built, supervisor, supervision):
-    """``built`` with another ``[supervisor]`` and its integers, re-lowered from the same quantised network."""
+def _relowered(built, supervisor, supervision, ops=None):
+    """``built`` with another ``[supervisor]`` and its integers (and the network's ``ops``, if given),
+    re-lowered from the same quantised network."""
     import dataclasses
 
     from codegen.lower import lower
     from codegen.render import render
     drive = dataclasses.replace(built.drive, supervisor=supervisor)
-    network = dataclasses.replace(built.network, supervision=supervision)
+    network = dataclasses.replace(built.network, supervision=supervision, ops=ops or built.network.ops)
     fixed = dataclasses.replace(built.fixed, network=network)
     program = lower(fixed, drive)
     return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
@@ -64,8 +65,20 @@ def never_forgetting(built):
                       dataclasses.replace(built.network.supervision, forget=0))
 
 
+def without_hold(built):
+    """The same ISR with its integrators never held at a DAC rail ([supervisor] hold_integrators = false)."""
+    import dataclasses
+    b = _relowered(built, dataclasses.replace(built.drive.supervisor, hold_integrators=False),
+                   dataclasses.replace(built.network.supervision, hold=False),
+                   ops=tuple(dataclasses.replace(op, hold_on="") for op in built.network.ops))
+    assert not any(op.hold_on for op in b.program.ops)
+    return b
+
+
 def unsupervised(built):
     """The same ISR without its supervisor ([supervisor] enabled = false), re-lowered from the same
     quantised network: no recovery, no learning window (the memories learn after their gate)."""
     from codegen.spec import SupervisorSpec
-    return _relowered(built, SupervisorSpec(enabled=False), None)
+    import dataclasses
+    return _relowered(built, SupervisorSpec(enabled=False), None,
+                      ops=tuple(dataclasses.replace(op, hold_on="") for op in built.network.ops))

@@ -282,6 +282,8 @@ BAD_CONFIGS = [
                      "learn_error_fraction"), id="learning-floor-above-the-bound"),
     pytest.param(Bad(BASE + "\n[supervisor]\nlearn_forget_revolutions = -1\n", "supervisor.learn_forget_revolutions",
                      "-1"), id="negative-forget-revolutions"),
+    pytest.param(Bad(BASE + '\n[supervisor]\nhold_integrators = "yes"\n', "supervisor.hold_integrators", "'yes'"),
+                 id="hold-integrators-not-a-boolean"),
     pytest.param(Bad(with_scenario("shock", 'duration_s = 1.0\nmetrics = ["shock"]\nsignals = [{ channel = "vcm_input", '
                                    'shape = "half_sine", at_s = 0.5, amplitude_fs = 1.0 }]'),
                      "verify.scenarios.shock.signals[0].until_s", pattern="half_sine pulse needs its end"),

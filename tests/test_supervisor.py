@@ -15,7 +15,7 @@ from codegen.supervisor_lowering import STATUS_BITS
 from codegen.verify.metrics import MetricInput, saturation
 from codegen.verify.run import _compare
 from codegen.verify.scenarios import sample
-from helpers import never_forgetting, unsupervised
+from helpers import never_forgetting, unsupervised, without_hold
 
 BIT = {name: bit for name, bit, _ in STATUS_BITS}
 
@@ -182,37 +182,91 @@ def _recovery_s(drive, err: np.ndarray, end: int) -> float | None:
     return None if end + last > len(err) - int(0.05 * drive.sample_rate_hz) else last / drive.sample_rate_hz
 
 
-def test_a_memory_that_learned_a_fault_is_forgotten(built, harness, cache_dir):
-    """5.3 V of slow bias: the VCM DAC saturates for ~20 ms with the ADC in range, the memories learn
-    the saturated loop, and what they replay keeps the error beyond the learning window, so their
-    learning stays frozen. Forgotten after learn_forget_revolutions such revolutions, they empty and the
-    error comes back within 1% of the ADC range (README: 60.7 ms after the bias); never forgotten, it
-    never does (a periodic error of several um for good). The C and the integer model agree bit for bit
-    over the closed loop, state included; without saturation (4.9 V) nothing is forgotten."""
-    drive = built.drive
+def test_a_memory_that_learned_a_fault_is_forgotten(built, cache_dir):
+    """5.3 V of slow bias with the integrators not held at the rail (hold_integrators = false): the VCM
+    DAC saturates for ~20 ms with the ADC in range, the DOB's integrators wind, the memories learn the
+    wound-up loop, and what they replay keeps the error beyond the learning window, so their learning
+    stays frozen. Forgotten after learn_forget_revolutions such revolutions, they empty and the error
+    comes back within 1% of the ADC range (README: 60.6 ms after the bias); never forgotten, it never
+    does (a periodic error of several um for good). The C and the integer model agree bit for bit over
+    the closed loop, state included; without saturation (4.9 V) nothing is forgotten."""
+    wound = without_hold(built)
+    drive = wound.drive
     assert drive.supervisor.learn_forget_revolutions == 8
     fs = drive.sample_rate_hz
     end = int(0.1 * fs)
     sig = sample(_slow_bias(drive, 5.3), fs)
+    harness = build_harness(wound.files, drive.prefix, cache_dir)
     rec = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sig)
     assert np.mean(rec.isr_out[:end, 0] == 8191) > 0.1          # the VCM on its rail
     assert np.max(np.abs(rec.error_m[:end])) < 0.9 * drive.adc.full_scale_m   # the ADC in range
-    model = intmodel.run(built.program, rec.isr_in)
-    count, first, where = _compare(built, harness, model, rec)
+    model = intmodel.run(wound.program, rec.isr_in)
+    count, first, where = _compare(wound, harness, model, rec)
     assert count == 0, (first, where)
     assert model.supervisor.clearing is not None and model.supervisor.clearing.any()
     assert not model.supervisor.recovering.any()
     recovered = _recovery_s(drive, rec.error_m, end)
     assert recovered is not None and recovered < 0.1
 
-    stuck = never_forgetting(built)
+    stuck = never_forgetting(wound)
     h = build_harness(stuck.files, drive.prefix, cache_dir)
     rec0 = run_closed_loop(h, drive, built.plants.vcm, built.plants.pzt, sig)
     assert _recovery_s(drive, rec0.error_m, end) is None
     assert np.sqrt(np.mean(rec0.error_m[-int(0.05 * fs):] ** 2)) > 1e-6
 
     calm = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sample(_slow_bias(drive, 4.9), fs))
-    assert not intmodel.run(built.program, calm.isr_in).supervisor.clearing.any()
+    assert not intmodel.run(wound.program, calm.isr_in).supervisor.clearing.any()
+
+
+def test_held_integrators_do_not_wind_up_on_a_saturated_vcm(built, harness):
+    """The shipped ISR (hold_integrators = true) on the same 5.3 V of slow bias: the VCM DAC on its rail,
+    its feedback integrators held while it is, so the loop has nothing wound up to learn: the error is
+    back within 1% of the ADC range within 10 ms of the bias (README "Anti-windup": 3.3 ms, against
+    60.6 ms and the forgetting without the hold) and no memory is forgotten. The C and the integer
+    model agree bit for bit, the rail flag in the state included, and the model finds the same holds
+    from its own outputs (its fixed point) as from the C's."""
+    drive = built.drive
+    assert drive.supervisor.hold_integrators
+    held = [op.name for op in built.program.ops if op.hold_on == "vcm"]
+    assert held and all(op.kind == "integrator" for op in built.program.ops if op.hold_on)
+    fs = drive.sample_rate_hz
+    end = int(0.1 * fs)
+    rec = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sample(_slow_bias(drive, 5.3), fs))
+    assert np.mean(rec.isr_out[:end, 0] == 8191) > 0.05
+    model = intmodel.run(built.program, rec.isr_in)
+    assert np.array_equal(model.outputs, intmodel.run(built.program, rec.isr_in, rec.isr_out).outputs)
+    count, first, where = _compare(built, harness, model, rec)
+    assert count == 0, (first, where)
+    states = intmodel.state_trace(built.program, model)
+    rail = states["vcm_rail"][:, 0].astype(bool)
+    half = 1 << (drive.dac["vcm"].bits - 1)
+    assert np.array_equal(rail, np.isin(rec.isr_out[:, 0], (-half, half - 1)))
+    for name in held:       # held exactly at the calls after a rail, integrating otherwise
+        v = model.signals[name]
+        assert np.array_equal(v[1:][rail[:-1]], v[:-1][rail[:-1]])
+        assert np.any(v[1:][~rail[:-1]] != v[:-1][~rail[:-1]])
+    assert not model.supervisor.clearing.any() and not model.supervisor.recovering.any()
+    recovered = _recovery_s(drive, rec.error_m, end)
+    assert recovered is not None and recovered < 0.01
+
+
+def test_the_hold_keeps_a_shock_that_the_wound_loop_loses(built, harness, cache_dir):
+    """verify's shock (7 V for 1 ms at the VCM input): with the hold the spot leaves the ADC range for
+    less than 1 ms and is kept (no recovery mode); the same ISR without it winds up on the saturated VCM
+    and loses the spot (the ADC clipped for tens of ms, the supervisor's recovery entered)."""
+    drive = built.drive
+    fs = drive.sample_rate_hz
+    sig = sample(next(s for s in drive.scenarios if s.name == "shock"), fs)
+    clipped = {}
+    for tag, b in (("held", built), ("wound", without_hold(built))):
+        h = harness if tag == "held" else build_harness(b.files, drive.prefix, cache_dir)
+        rec = run_closed_loop(h, drive, built.plants.vcm, built.plants.pzt, sig)
+        codes = rec.isr_in[:, 0].astype(np.int64)
+        half = 1 << (drive.adc.bits - 1)
+        clipped[tag] = (float(np.sum((codes <= -half) | (codes >= half - 1))) / fs,
+                        bool(intmodel.run(b.program, rec.isr_in, rec.isr_out).supervisor.recovering.any()))
+    assert 0 < clipped["held"][0] < 1e-3 and not clipped["held"][1], clipped
+    assert clipped["wound"][0] > 10e-3 and clipped["wound"][1], clipped
 
 
 @pytest.mark.parametrize("field", ["enter_s", "exit_s"])
