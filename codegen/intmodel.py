@@ -32,7 +32,7 @@ import numpy as np
 
 from .fixedpoint.arith import round_shift, saturate
 from .lower import MAX_SHIFT, IsrOp, IsrProgram
-from .spec import Rounding
+from .spec import ACTUATORS, Rounding
 from .supervisor import SupervisorTrace, at_rail, holds_from, settle_holds, trace
 
 __all__ = ["ProofViolation", "IntegerRun", "run", "state_trace"]
@@ -456,7 +456,8 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
     for m in program.state_members:
         if m.role == "rail":      # 1 after a call whose DAC code was at a rail (the next call's hold)
             a = m.member[:-len("_rail")]
-            out[m.member] = at_rail(result.outputs[:, 0 if a == "vcm" else 1], program.dac_bits[a])[ks][:, None].astype(np.int64)
+            at = at_rail(result.outputs[:, ACTUATORS.index(a)], program.dac_bits[a])
+            out[m.member] = at[ks][:, None].astype(np.int64)
             continue
         if m.role == "counter":
             out[m.member] = sup.learn_n[ks + 1][:, None]

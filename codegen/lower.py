@@ -322,6 +322,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     held = {op.hold_on for op in fixed.network.ops if op.hold_on}
     ops: list[IsrOp] = []
     for op in fixed.ops:
+        hold_on = fixed.network.op(op.name).hold_on
         if not 0 <= op.shift <= MAX_SHIFT or not all(abs(k) <= MAX_SHIFT for k in op.shifts):
             raise AssertionError(f"{op.name}: a shift outside 0..{MAX_SHIFT} reached the lowering")
         table = f"{prefix}_{op.name}_c" if any(not w for w in op.wide) and op.coefs else ""
@@ -376,9 +377,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                         if op.kind is OpKind.MEMORY else ""))
         if op.kind is OpKind.INTEGRATOR:
             doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
-            if fixed.network.op(op.name).hold_on:
-                doc.append(f"  held (not integrating) after a call whose {fixed.network.op(op.name).hold_on.upper()} "
-                           "DAC code was at a rail")
+            if hold_on:
+                doc.append(f"  held (not integrating) after a call whose {hold_on.upper()} DAC code was at a rail")
         if op.kind is OpKind.INPUT:
             doc.append(f"  ADC code clamped to [{op.lo}, {op.hi}]")
         if op.rate > 1:
@@ -398,7 +398,6 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         lo_c = (c64 if wide else c32)(op.lo) if op.lo is not None else ""
         hi_c = (c64 if wide else c32)(op.hi) if op.hi is not None else ""
         output_c: tuple[str, ...] = ()
-        hold_on = fixed.network.op(op.name).hold_on
         if op.kind is OpKind.OUTPUT:
             ctype, clamp = ("int32_t", "sg_clamp32") if narrow else ("int64_t", "sg_sat64")
             rounded = f"{rshift}(acc, {op.shift}u)"

@@ -65,12 +65,17 @@ def never_forgetting(built):
                       dataclasses.replace(built.network.supervision, forget=0))
 
 
+def _unheld_ops(built) -> tuple:
+    """The network's ops with no integrator holding at a DAC rail (what realize builds without the hold)."""
+    import dataclasses
+    return tuple(dataclasses.replace(op, hold_on="") for op in built.network.ops)
+
+
 def without_hold(built):
     """The same ISR with its integrators never held at a DAC rail ([supervisor] hold_integrators = false)."""
     import dataclasses
     b = _relowered(built, dataclasses.replace(built.drive.supervisor, hold_integrators=False),
-                   dataclasses.replace(built.network.supervision, hold=False),
-                   ops=tuple(dataclasses.replace(op, hold_on="") for op in built.network.ops))
+                   dataclasses.replace(built.network.supervision, hold=False), ops=_unheld_ops(built))
     assert not any(op.hold_on for op in b.program.ops)
     return b
 
@@ -79,6 +84,4 @@ def unsupervised(built):
     """The same ISR without its supervisor ([supervisor] enabled = false), re-lowered from the same
     quantised network: no recovery, no learning window (the memories learn after their gate)."""
     from codegen.spec import SupervisorSpec
-    import dataclasses
-    return _relowered(built, SupervisorSpec(enabled=False), None,
-                      ops=tuple(dataclasses.replace(op, hold_on="") for op in built.network.ops))
+    return _relowered(built, SupervisorSpec(enabled=False), None, ops=_unheld_ops(built))
