@@ -404,12 +404,12 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             output_c = (f"const {ctype} {op.name} = {f'(int32_t){rounded}' if narrow else rounded};",)
             if saturate:
                 output_c += (f"const {ctype} {op.name}_code = {clamp}({op.name}, {lo_c}, {hi_c});",)
-            release = "s->sv_mode != 0 ? INT32_C(0) : " if sup and sup.release else ""
+            release = "sv_mode != 0 ? INT32_C(0) : " if sup and sup.release else ""
             output_c += (f"out->{op.source} = (int16_t)({release}{op.name}_code);" if saturate
                          else f"out->{op.source} = (int16_t)({release}{op.name});",)
             if saturate and op.source in held:
                 # the integrators that hold on this actuator read it at the next call (codegen.supervisor)
-                servo = "s->sv_mode == 0 && " if sup and sup.release else ""
+                servo = "sv_mode == 0 && " if sup and sup.release else ""
                 output_c += (f"s->{op.source}_rail = (int32_t)({servo}({op.name}_code == {lo_c} || "
                              f"{op.name}_code == {hi_c}));",)
         ops.append(IsrOp(name=op.name, kind=op.kind.value, block=op.block, terms=tuple(terms),

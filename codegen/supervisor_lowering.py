@@ -38,14 +38,16 @@ def status_statements(bits, ops: list[IsrOp], sup: Supervision | None, learn_aft
         if op.kind == "output" and op.saturate:
             beyond = f"{op.name}_code != {op.name}"
             if sup and sup.release:
-                beyond = f"s->sv_mode == 0 && {beyond}"
+                beyond = f"sv_mode == 0 && {beyond}"
             terms.append(f"(({beyond}) ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
     error = next(o for o in ops if o.kind == "input" and o.field == "error")
-    terms.append(f"(({error.var} == {error.lo_c} || {error.var} == {error.hi_c}) ? {macro['ADC_CLIPPED']} : 0u)")
+    clipped = ("sv_clipped != 0" if sup and sup.release
+               else f"{error.var} == {error.lo_c} || {error.var} == {error.hi_c}")
+    terms.append(f"(({clipped}) ? {macro['ADC_CLIPPED']} : 0u)")
     raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
     terms.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
     if sup and sup.release:
-        terms.append(f"((s->sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
+        terms.append(f"((sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
     if learn_after:
         terms.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
     lines = ["out->status = (uint16_t)(" + terms[0]]
@@ -77,20 +79,33 @@ def servo_reset_statements(members, histories: list[History], fixed: FixedNetwor
 
 
 def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
-    """The error input followed by the supervisor's update (codegen.supervisor: the same rules)."""
+    """The error input followed by the supervisor's update (codegen.supervisor: the same rules).
+
+    The counters and the mode are computed into locals and stored once, and every later reader
+    (the outputs, ``status``, the learning gate, the recovery) reads the locals: the ISR loads
+    each member once a call (issue [2/4]'s CPU budget).  ``sv_clipped`` tests both rails with one
+    unsigned comparison: the error is clamped to [lo, hi], so it is at a rail exactly when
+    ``error - (lo + 1)``, as unsigned, is not below ``hi - lo - 1``."""
     e = error.var
-    lines: tuple[str, ...] = () if not sup.release else (
-        "/* supervisor: recovery after the error sat at an ADC rail for "
-        f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
-        f"s->sv_clip_n = ({e} == {c32(sup.lo)} || {e} == {c32(sup.hi)}) ? "
-        f"sg_count_to(s->sv_clip_n, INT32_C({sup.enter})) : INT32_C(0);",
-        f"s->sv_ok_n = ({e} >= {c32(-sup.exit_code)} && {e} <= {c32(sup.exit_code)}) ? "
-        f"sg_count_to(s->sv_ok_n, INT32_C({sup.leave})) : INT32_C(0);",
-        f"s->sv_mode = (s->sv_mode != 0) ? (int32_t)(s->sv_ok_n < INT32_C({sup.leave})) : "
-        f"(int32_t)(s->sv_clip_n >= INT32_C({sup.enter}));",
-    )
-    if learn_after:
+    lines: tuple[str, ...] = ()
+    if learn_after or sup.release:
         lines += (f"const int32_t sv_size = {e} < 0 ? -{e} : {e};   /* |error|, for the learning window */",)
+    if sup.release:
+        lines += (
+            "/* supervisor: recovery after the error sat at an ADC rail for "
+            f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
+            f"const int32_t sv_clipped = (int32_t)((uint32_t)({e} - {c32(sup.lo + 1)}) >= "
+            f"UINT32_C({sup.hi - sup.lo - 1}));",
+            f"const int32_t sv_clip_n = (sv_clipped != 0) ? sg_count_to(s->sv_clip_n, INT32_C({sup.enter})) "
+            ": INT32_C(0);",
+            f"const int32_t sv_ok_n = (sv_size <= {c32(sup.exit_code)}) ? "
+            f"sg_count_to(s->sv_ok_n, INT32_C({sup.leave})) : INT32_C(0);",
+            f"const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_ok_n < INT32_C({sup.leave})) : "
+            f"(int32_t)(sv_clip_n >= INT32_C({sup.enter}));",
+            "s->sv_clip_n = sv_clip_n;",
+            "s->sv_ok_n = sv_ok_n;",
+            "s->sv_mode = sv_mode;",
+        )
     return replace(error, follow_c=lines)
 
 
@@ -98,14 +113,14 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
     """The learning counter and the learning window's revolution peaks (codegen.supervisor)."""
     window = (f"(s->sv_seen < INT32_C({sup.revs}) ? {c32(sup.learn_code)} : s->sv_bound)" if sup.rev
               else c32(sup.learn_code))
-    recovery = f"(s->sv_mode != 0) ? {c32(-sup.holdoff)} : " if sup.release else ""
+    recovery = f"(sv_mode != 0) ? {c32(-sup.holdoff)} : " if sup.release else ""
     lines = [f"s->learn_n = {recovery}sg_count_to(s->learn_n, "
              f"(sv_size <= {window}) ? INT32_C({learn_after}) : {c32(-sup.revs * sup.rev)});"]
     if not sup.rev:
         return tuple(lines)
     forget = sup.forget
     if forget:
-        outside = "s->sv_mode == 0 && " if sup.release else ""
+        outside = "sv_mode == 0 && " if sup.release else ""
         lines.append(f"s->sv_bad = ({outside}sv_size > {window}) ? INT32_C(1) : s->sv_bad;")
     forgetting = [
         f"    s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C({forget})) : INT32_C(0);",

@@ -166,11 +166,15 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
     /*   ADC code clamped to [-8192, 8191] */
     const int32_t error = sg_clamp32((int32_t)in->error, (-INT32_C(8192)), INT32_C(8191));
-    /* supervisor: recovery after the error sat at an ADC rail for 54 calls, servo again after 54 calls within +-2047 */
-    s->sv_clip_n = (error == (-INT32_C(8192)) || error == INT32_C(8191)) ? sg_count_to(s->sv_clip_n, INT32_C(54)) : INT32_C(0);
-    s->sv_ok_n = (error >= (-INT32_C(2047)) && error <= INT32_C(2047)) ? sg_count_to(s->sv_ok_n, INT32_C(54)) : INT32_C(0);
-    s->sv_mode = (s->sv_mode != 0) ? (int32_t)(s->sv_ok_n < INT32_C(54)) : (int32_t)(s->sv_clip_n >= INT32_C(54));
     const int32_t sv_size = error < 0 ? -error : error;   /* |error|, for the learning window */
+    /* supervisor: recovery after the error sat at an ADC rail for 54 calls, servo again after 54 calls within +-2047 */
+    const int32_t sv_clipped = (int32_t)((uint32_t)(error - (-INT32_C(8191))) >= UINT32_C(16382));
+    const int32_t sv_clip_n = (sv_clipped != 0) ? sg_count_to(s->sv_clip_n, INT32_C(54)) : INT32_C(0);
+    const int32_t sv_ok_n = (sv_size <= INT32_C(2047)) ? sg_count_to(s->sv_ok_n, INT32_C(54)) : INT32_C(0);
+    const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_ok_n < INT32_C(54)) : (int32_t)(sv_clip_n >= INT32_C(54));
+    s->sv_clip_n = sv_clip_n;
+    s->sv_ok_n = sv_ok_n;
+    s->sv_mode = sv_mode;
 
     /* reference: reference, ADC code */
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
@@ -746,8 +750,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_s4);   /* vcm_2dof_ff_s4[n] (Q4.27) * coef Q7.24 */
     const int32_t vcm_out = (int32_t)sg_rshift_half_up(acc, 38u);
     const int32_t vcm_out_code = sg_clamp32(vcm_out, (-INT32_C(8192)), INT32_C(8191));
-    out->vcm = (int16_t)(s->sv_mode != 0 ? INT32_C(0) : vcm_out_code);
-    s->vcm_rail = (int32_t)(s->sv_mode == 0 && (vcm_out_code == (-INT32_C(8192)) || vcm_out_code == INT32_C(8191)));
+    out->vcm = (int16_t)(sv_mode != 0 ? INT32_C(0) : vcm_out_code);
+    s->vcm_rail = (int32_t)(sv_mode == 0 && (vcm_out_code == (-INT32_C(8192)) || vcm_out_code == INT32_C(8191)));
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 172830 (1265.83 V), proved */
@@ -757,20 +761,20 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
     const int32_t pzt_out = (int32_t)sg_rshift_half_up(acc, 44u);
     const int32_t pzt_out_code = sg_clamp32(pzt_out, (-INT32_C(8192)), INT32_C(8191));
-    out->pzt = (int16_t)(s->sv_mode != 0 ? INT32_C(0) : pzt_out_code);
+    out->pzt = (int16_t)(sv_mode != 0 ? INT32_C(0) : pzt_out_code);
 
 
     /* status: what this call saw (servo.h) */
-    out->status = (uint16_t)(((s->sv_mode == 0 && vcm_out_code != vcm_out) ? SERVO_STATUS_VCM_SATURATED : 0u)
-        | ((s->sv_mode == 0 && pzt_out_code != pzt_out) ? SERVO_STATUS_PZT_SATURATED : 0u)
-        | ((error == (-INT32_C(8192)) || error == INT32_C(8191)) ? SERVO_STATUS_ADC_CLIPPED : 0u)
+    out->status = (uint16_t)(((sv_mode == 0 && vcm_out_code != vcm_out) ? SERVO_STATUS_VCM_SATURATED : 0u)
+        | ((sv_mode == 0 && pzt_out_code != pzt_out) ? SERVO_STATUS_PZT_SATURATED : 0u)
+        | ((sv_clipped != 0) ? SERVO_STATUS_ADC_CLIPPED : 0u)
         | (((int32_t)in->error != error || (int32_t)in->reference != reference) ? SERVO_STATUS_INPUT_RANGE : 0u)
-        | ((s->sv_mode != 0) ? SERVO_STATUS_RECOVERY : 0u)
+        | ((sv_mode != 0) ? SERVO_STATUS_RECOVERY : 0u)
         | ((s->learn_n < INT32_C(600)) ? SERVO_STATUS_LEARNING_FROZEN : 0u));
 
     /* histories: shift (or write the ring buffers) after every op has read them */
-    s->learn_n = (s->sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(600) : (-INT32_C(900)));
-    s->sv_bad = (s->sv_mode == 0 && sv_size > (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(1) : s->sv_bad;
+    s->learn_n = (sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(600) : (-INT32_C(900)));
+    s->sv_bad = (sv_mode == 0 && sv_size > (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(1) : s->sv_bad;
     s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
     if (s->sv_rev_n == INT32_C(299)) {   /* a revolution's last call: the window follows its peak */
         s->sv_peaks[2] = s->sv_peaks[1];
