@@ -70,6 +70,9 @@ def _parser() -> argparse.ArgumentParser:
                          "(every cutoff at every pair; default: the config's)")
     sp.add_argument("--vcm-observer-poles", metavar="HZ:ZETA,...", default=None,
                     help="also vary the VCM observer's first pole target over these pairs (default: the config's)")
+    sp.add_argument("--pzt-crossovers", metavar="HZ,HZ,...", default=None,
+                    help="also vary the PZT's dual-loop crossover target over these (a 'lead' or 'lag' PZT; "
+                         "default: the config's)")
     from .sweep.command import add_sweep_parser
     from .htmlreport.command import add_report_parser
     add_sweep_parser(sub)
@@ -140,6 +143,24 @@ def _summary_numerics(n: Numerics) -> str:
     return text
 
 
+def _summary_shock(b: Build) -> str:
+    """The feedback's linear response to the ``shock`` scenario's pulse (codegen.design.transient): what
+    it asks of each actuator, and how fast it forgets it."""
+    from .design.transient import pulse_tail, shock_pulse
+    width, amplitude = shock_pulse(b.drive)
+    tail = pulse_tail(b.design, width, amplitude=amplitude)
+    tau = tail["slowest_pole_tau_s"]
+    text = (f"  shock (linear): tail {tail['tail_ratio']:.2e} after {tail['revolutions']} revolutions, slowest pole "
+            f"{tail['slowest_pole_hz']:.0f} Hz, |z| = {tail['slowest_pole_radius']:.5f}"
+            + (f", tau {tau * 1e3:.2f} ms" if tau is not None else ""))
+    if amplitude is None:
+        return text + f" (a {width * 1e3:.3g} ms pulse; no shock scenario)"
+    unit = b.drive.plants.vcm.input_unit
+    peaks = ", ".join(f"{a.upper()} {tail['command_peak'][a]:.3g} {b.drive.plants[a].input_unit} "
+                      f"({100 * tail['command_peak_fs'][a]:.0f}% of its DAC)" for a in ("vcm", "pzt"))
+    return text + f"; the {amplitude:.3g} {unit}, {width * 1e3:.3g} ms pulse asks {peaks}"
+
+
 def _summary_design(b: Build, n: Numerics | None = None) -> str:
     lines = [f"servogen {__version__}: drive '{b.drive.name}', {b.drive.sample_rate_hz:g} Hz, "
              f"delay {b.drive.computation_delay} sample(s), controller {b.drive.controller.type.value}"]
@@ -152,6 +173,7 @@ def _summary_design(b: Build, n: Numerics | None = None) -> str:
     lines.append(f"  VCM/PZT hand-off {b.design.handoff_hz:.1f} Hz (|Cv Pv| = |Cm Pm| at {crossings} Hz); "
                  f"|S(j100 rad/s)| = "
                  f"{b.design.sensitivity_db_at_100_rad_s:.1f} dB")
+    lines.append(_summary_shock(b))
     for why in b.design.drive.controller.defaults:
         lines.append(f"  default {why}")
     for actuator, chosen in b.design.notches.items():

@@ -65,6 +65,28 @@ def test_the_linear_shock_tail_is_what_the_compiled_loop_does(built, harness):
     assert tail["slowest_pole_tau_s"] == pytest.approx(-1 / (fs * np.log(tail["slowest_pole_radius"])))
 
 
+def test_the_linear_shock_command_peaks_are_what_the_compiled_loop_drives(built, harness):
+    """pulse_tail's command peaks (the stroke a design asks of each actuator in a shock) against the ISR's
+    DAC codes with the same unclipped 2.5 V pulse: within 3% on both actuators, and nothing saturated.  For
+    the shipped 7.0 V pulse the VCM's linear command is beyond its 5 V and the PZT's within its 60 V, which
+    is what `verify` sees (the VCM on its rail, pzt_saturated_fraction 0)."""
+    drive = built.drive
+    scenario = next(s for s in drive.scenarios if s.name == "shock")
+    pulse = next(s for s in scenario.signals if s.shape is Shape.HALF_SINE)
+    linear = pulse_tail(built.design, shock_width_s(drive), amplitude=2.5)
+    sig = sample(dataclasses.replace(scenario, signals=(dataclasses.replace(pulse, amplitudes=(2.5,)),)),
+                 drive.sample_rate_hz)
+    codes = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sig).isr_out
+    for i, a in enumerate(("vcm", "pzt")):
+        peak = float(np.max(np.abs(codes[:, i]))) * drive.dac[a].lsb
+        assert peak < 0.9 * drive.dac[a].full_scale
+        assert linear["command_peak"][a] == pytest.approx(peak, rel=0.03), a
+        assert linear["command_peak_fs"][a] == pytest.approx(linear["command_peak"][a] / drive.dac[a].full_scale)
+    shipped = pulse_tail(built.design, shock_width_s(drive), amplitude=pulse.amplitudes[0])["command_peak_fs"]
+    assert pulse.amplitudes[0] == pytest.approx(7.0)
+    assert shipped["vcm"] > 1.0 > shipped["pzt"]
+
+
 def test_the_tradeoff_varies_the_feedback_pole(built):
     """--vcm-feedback-poles / --vcm-observer-poles: each F pole with each L pole at each cutoff; the
     config's poles give the config's design; a better damped F pole misses a margin floor at 1.5 kHz."""

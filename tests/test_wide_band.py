@@ -50,3 +50,43 @@ def test_the_pzt_stays_off_its_rails_outside_the_fault_scenarios(wide, cache_dir
     for s in report.scenarios:
         value = s.metrics["pzt_saturated_fraction"]     # {label: value} beside float comparisons
         assert (value[labels[s.name]] if isinstance(value, dict) else value) == 0, s.name
+
+
+def test_a_dual_loop_at_twice_the_vcm_crossover_asks_the_pzt_beyond_its_stroke_in_a_shock(wide):
+    """Why the 2x designs saturate the PZT in the `shock` fault (README "What the dual crossover costs in
+    a shock"): on these plants every PZT crossover that meets the floors with the dual loop at 2x the VCM
+    loop's or more (1800 and 2000 Hz; 1700 Hz misses the gain-margin floor) asks the PZT, linearly, for
+    more than its 60 V in the shipped 7.0 V pulse, and more the wider the loop; the shipped design
+    (dual/VCM 0.87) asks 28% (tests/test_tradeoff.py)."""
+    from codegen.design import design
+    from codegen.design.noise import qfilter_tradeoff
+    rows = qfilter_tradeoff(wide.drive, wide.plants, (1500.0,), design, pzt_crossovers_hz=(1700.0, 1800.0, 2000.0))
+    refused, *met = rows
+    assert not refused["designed"] and "gain_margin_db" in refused["reason"]
+    peaks = []
+    for r in met:
+        loops = r["loops"]
+        assert r["designed"] and loops["dual"]["crossover_hz"] >= 2 * loops["vcm"]["crossover_hz"]
+        assert loops["dual"]["gain_margin_db"] >= 6.0 and loops["dual"]["phase_margin_deg"] >= 30.0
+        peaks.append(r["shock_tail"]["command_peak_fs"]["pzt"])
+    assert 1.0 < peaks[0] < peaks[1]
+
+
+def test_the_wide_dual_loop_is_conditionally_stable_in_both_paths_gains(wide):
+    """README "What the dual crossover costs in a shock": at full PZT gain the wide dual loop (delay
+    included) is unstable with its VCM path's gain scaled below 0.564 (the shipped loop's boundary is
+    0.385, tests/test_supervisor.py); with the VCM path at 0.4 it is stable for a PZT gain of 0.3 and
+    unstable from 0.4, where the shipped loop is stable for any PZT gain."""
+    import control as ct
+    import numpy as np
+    from codegen.design.loops import block_ss, delayed_plant_ss
+    d, delay = wide.design, wide.drive.computation_delay
+    path = {a: ct.series(block_ss(d.controller.feedback(a)), delayed_plant_ss(d.plants[a], delay))
+            for a in ("vcm", "pzt")}
+
+    def radius(kv: float, km: float) -> float:
+        loop = ct.parallel(kv * path["vcm"], km * path["pzt"])
+        return float(np.max(np.abs(np.linalg.eigvals(np.asarray(ct.feedback(loop, 1).A, dtype=float)))))
+
+    assert radius(0.56, 1.0) > 1.0 > radius(0.57, 1.0)
+    assert radius(0.4, 0.3) < 1.0 < radius(0.4, 0.4)

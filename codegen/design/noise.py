@@ -20,7 +20,7 @@ from ..errors import ConfigError, DesignError
 from ..spec import ACTUATORS, Channel, DriveSpec, PoleTarget, Shape
 from .loops import path_response
 from .model import Design
-from .transient import pulse_tail, shock_width_s
+from .transient import pulse_tail, shock_pulse
 
 __all__ = ["sensor_noise_rms", "sensor_noise_drive", "qfilter_tradeoff", "POINTS"]
 
@@ -52,10 +52,10 @@ def sensor_noise_drive(design: Design, sigma_m: float) -> dict[str, float]:
 
 
 def _with_cutoff(drive: DriveSpec, cutoff_hz: float, feedback_pole: PoleTarget | None = None,
-                 observer_pole: PoleTarget | None = None) -> DriveSpec:
+                 observer_pole: PoleTarget | None = None, pzt_crossover_hz: float | None = None) -> DriveSpec:
     """``drive`` with the VCM Q-filter at ``cutoff_hz`` and, if given, ``feedback_pole`` / ``observer_pole``
     for the first target of the VCM's state feedback F / observer L (their slowest pairs in the shipped
-    configs)."""
+    configs), and the PZT's dual-loop crossover at ``pzt_crossover_hz`` (a lead or low-pass PZT)."""
     robust = drive.controller.robust
     vcm = dataclasses.replace(robust.vcm, q_filter=dataclasses.replace(robust.vcm.q_filter, cutoff_hz=cutoff_hz))
     for field, key, pole in (("feedback", "feedback_poles", feedback_pole), ("observer", "observer_poles", observer_pole)):
@@ -66,27 +66,39 @@ def _with_cutoff(drive: DriveSpec, cutoff_hz: float, feedback_pole: PoleTarget |
             raise ConfigError(f"controller.robust.vcm.{key}", gain.method.value,
                               "the pole trade-off needs the VCM gain placed by poles")
         vcm = dataclasses.replace(vcm, **{field: dataclasses.replace(gain, poles=(pole,) + gain.poles[1:])})
+    pzt = robust.pzt
+    if pzt_crossover_hz is not None:
+        if not hasattr(pzt, "crossover_hz"):
+            raise ConfigError("controller.robust.pzt.design", "coprime",
+                              "the PZT crossover trade-off needs a PZT tuned to a crossover ('lead' or 'lag')")
+        pzt = dataclasses.replace(pzt, crossover_hz=pzt_crossover_hz)
     return dataclasses.replace(drive, controller=dataclasses.replace(
-        drive.controller, robust=dataclasses.replace(robust, vcm=vcm)))
+        drive.controller, robust=dataclasses.replace(robust, vcm=vcm, pzt=pzt)))
 
 
 def qfilter_tradeoff(drive: DriveSpec, plants, cutoffs_hz: tuple[float, ...], design_fn,
                      feedback_poles: tuple[PoleTarget | None, ...] = (None,),
-                     observer_poles: tuple[PoleTarget | None, ...] = (None,)) -> list[dict]:
+                     observer_poles: tuple[PoleTarget | None, ...] = (None,),
+                     pzt_crossovers_hz: tuple[float | None, ...] = (None,)) -> list[dict]:
     """The robust servo redesigned at each VCM Q-filter cutoff (and each first VCM feedback pole of
-    ``feedback_poles`` and observer pole of ``observer_poles``; None: the config's): its loops,
-    |S(j100 rad/s)|, the Ks sweep, the sensor-noise drive and the linear shock tail (:func:`codegen.design.transient.pulse_tail`, with the pulse of the
-    drive's ``shock`` scenario if it has one), or why the design is refused (a floor missed)."""
+    ``feedback_poles``, observer pole of ``observer_poles`` and PZT dual-loop crossover of
+    ``pzt_crossovers_hz``; None: the config's): its loops, |S(j100 rad/s)|, the Ks sweep, the
+    sensor-noise drive and the linear shock tail with each actuator's command peak
+    (:func:`codegen.design.transient.pulse_tail`, with the pulse of the drive's ``shock`` scenario if it
+    has one), or why the design is refused (a floor missed)."""
     sigma, _ = sensor_noise_rms(drive)
-    width = shock_width_s(drive)
+    width, amplitude = shock_pulse(drive)
     rows = []
-    for pole, observer, cutoff in itertools.product(feedback_poles, observer_poles, cutoffs_hz):
+    for pole, observer, pzt_hz, cutoff in itertools.product(feedback_poles, observer_poles, pzt_crossovers_hz,
+                                                            cutoffs_hz):
         row: dict = {"cutoff_hz": cutoff}
         for key, p in (("feedback_pole", pole), ("observer_pole", observer)):
             if p is not None:
                 row[key] = {"freq_hz": p.freq_hz, "damping": p.damping}
+        if pzt_hz is not None:
+            row["pzt_crossover_hz"] = pzt_hz
         try:
-            d = design_fn(_with_cutoff(drive, cutoff, pole, observer), plants)
+            d = design_fn(_with_cutoff(drive, cutoff, pole, observer, pzt_hz), plants)
         except DesignError as exc:
             row.update(designed=False, reason=str(exc))
             rows.append(row)
@@ -99,6 +111,6 @@ def qfilter_tradeoff(drive: DriveSpec, plants, cutoffs_hz: tuple[float, ...], de
                    robust_stable=bool(d.robust["all_stable"]),
                    **{f"{a}_drive_rms": round(v, 4) for a, v in drive_rms.items()},
                    **{f"{a}_drive_rms_fs": round(v / drive.dac[a].full_scale, 4) for a, v in drive_rms.items()},
-                   shock_tail=pulse_tail(d, width))
+                   shock_tail=pulse_tail(d, width, amplitude=amplitude))
         rows.append(row)
     return rows
