@@ -109,7 +109,8 @@ def test_tradeoff_cli_refuses_bad_cutoffs(tmp_path):
                          capture_output=True, text=True, cwd=tmp_path)
     assert run.returncode == 2 and "--cutoffs" in run.stderr and "Traceback" not in run.stderr
     for flag, bad in (("--vcm-feedback-poles", "150"), ("--vcm-feedback-poles", "150:1.2"),
-                      ("--vcm-observer-poles", "x:0.5"), ("--vcm-observer-poles", "-200:0.5")):
+                      ("--vcm-observer-poles", "x:0.5"), ("--vcm-observer-poles", "-200:0.5"),
+                      ("--pzt-crossovers", "1500,abc"), ("--pzt-crossovers", "0"), ("--pzt-crossovers", "27000")):
         run = subprocess.run([sys.executable, "-m", "codegen", "tradeoff", flag, bad],
                              capture_output=True, text=True, cwd=tmp_path)
         assert run.returncode == 2 and run.stderr.count("\n") == 1 and flag in run.stderr, bad
@@ -122,3 +123,5 @@ def test_tradeoff_json(tmp_path):
     doc = json.loads(run.stdout)
     assert doc["best_cutoff_hz"] == 1500.0 and doc["rows"][0]["vcm_drive_rms"] > 0
     assert doc["best_feedback_pole"] is None and doc["best_observer_pole"] is None and 0 < doc["rows"][0]["shock_tail"]["tail_ratio"] < 1
+    assert doc["best_pzt_crossover_hz"] is None and "pzt_crossover_hz" not in doc["rows"][0]
+    assert 0 < doc["rows"][0]["shock_tail"]["command_peak_fs"]["pzt"] < 1 < doc["rows"][0]["shock_tail"]["command_peak_fs"]["vcm"]
