@@ -146,9 +146,9 @@ def _summary_numerics(n: Numerics) -> str:
 def _summary_shock(b: Build) -> str:
     """The feedback's linear response to the ``shock`` scenario's pulse (codegen.design.transient): what
     it asks of each actuator, and how fast it forgets it."""
-    from .design.transient import pulse_tail, shock_pulse
-    width, amplitude = shock_pulse(b.drive)
-    tail = pulse_tail(b.design, width, amplitude=amplitude)
+    from .design.transient import linear_shock
+    tail = linear_shock(b.design)
+    width, amplitude = tail["width_s"], tail["amplitude"]
     tau = tail["slowest_pole_tau_s"]
     text = (f"  shock (linear): tail {tail['tail_ratio']:.2e} after {tail['revolutions']} revolutions, slowest pole "
             f"{tail['slowest_pole_hz']:.0f} Hz, |z| = {tail['slowest_pole_radius']:.5f}"

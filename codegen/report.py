@@ -8,6 +8,7 @@ import numpy as np
 from . import __version__
 from .lti import Zpk, sections_of
 from .numerics.sensitivity import Numerics
+from .design.transient import linear_shock
 from .pipeline import Build
 
 __all__ = ["design_json", "roots_json"]
@@ -65,6 +66,7 @@ def design_json(b: Build, numerics: Numerics | None = None) -> dict:
         "handoff_hz": d.handoff_hz,
         "handoff_crossings_hz": list(d.handoff_crossings_hz),
         "sensitivity_db_at_100_rad_s": d.sensitivity_db_at_100_rad_s,
+        "shock_linear": _plain(linear_shock(d)),
         "blocks": blocks,
         "notches": _plain(d.notches),
         "cases": _plain(list(d.cases)),

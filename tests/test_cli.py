@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import EXAMPLE
 from codegen.harness.lanes import LANES
@@ -60,6 +61,12 @@ def test_design_json_contract(tmp_path):
     assert 0 < robust["hinf_Ein_g"] < 1
     assert 0 < robust["disturbance_norm"] < robust["disturbance_eps"] == 0.01
     assert [row["quantity"] for row in doc["thesis_comparison"]][0] == "|S(j100 rad/s)|"
+    # the linear shock (codegen.design.transient): the shock scenario's 7.0 V, 1 ms pulse, the VCM beyond its
+    # DAC and the PZT within its own, the tail's slowest pole inside the unit circle
+    shock = doc["shock_linear"]
+    assert shock["amplitude"] == 7.0 and shock["width_s"] == 1e-3 and 0 < shock["slowest_pole_radius"] < 1
+    assert shock["command_peak_fs"]["vcm"] > 1.0 > shock["command_peak_fs"]["pzt"] > 0
+    assert shock["command_peak"]["pzt"] == pytest.approx(shock["command_peak_fs"]["pzt"] * 60.0)
 
 
 def test_design_json_of_the_pid_baseline(tmp_path):

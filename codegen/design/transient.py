@@ -31,7 +31,7 @@ from ..spec import ACTUATORS, Channel, DriveSpec, Shape
 from .loops import block_ss, delayed_plant_ss, paths_ss
 from .model import Design
 
-__all__ = ["pulse_tail", "shock_pulse", "shock_width_s", "DEFAULT_SHOCK_WIDTH_S"]
+__all__ = ["linear_shock", "pulse_tail", "shock_pulse", "shock_width_s", "DEFAULT_SHOCK_WIDTH_S"]
 
 #: The pulse width of the linear shock tail when the drive has no ``shock`` scenario (the shipped one's).
 DEFAULT_SHOCK_WIDTH_S = 1e-3
@@ -86,3 +86,11 @@ def pulse_tail(design: Design, width_s: float, revolutions: int = 2, amplitude: 
             "slowest_pole_tau_s": -1.0 / (fs * math.log(radius)) if 0 < radius < 1 else None,
             **({"command_peak": peaks, "command_peak_fs": {a: v / drive.dac[a].full_scale for a, v in peaks.items()}}
                if peaks else {})}
+
+
+def linear_shock(design: Design) -> dict:
+    """:func:`pulse_tail` for the drive's own shock pulse (:func:`shock_pulse`), with the pulse's
+    ``width_s`` and ``amplitude`` (None without a ``shock`` scenario: no command peaks then): what
+    ``servogen design`` prints and ``design.json`` holds as ``shock_linear``."""
+    width, amplitude = shock_pulse(design.drive)
+    return {"width_s": width, "amplitude": amplitude, **pulse_tail(design, width, amplitude=amplitude)}
