@@ -89,7 +89,9 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
     e = error.var
     lines: tuple[str, ...] = ()
     if learn_after or sup.release:
-        lines += (f"const int32_t sv_size = {e} < 0 ? -{e} : {e};   /* |error|, for the learning window */",)
+        users = " and ".join(u for u, on in (("the recovery's exit", sup.release), ("the learning window", learn_after))
+                             if on)
+        lines += (f"const int32_t sv_size = {e} < 0 ? -{e} : {e};   /* |error|, for {users} */",)
     if sup.release:
         lines += (
             "/* supervisor: recovery after the error sat at an ADC rail for "

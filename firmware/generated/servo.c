@@ -166,7 +166,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
     /*   ADC code clamped to [-8192, 8191] */
     const int32_t error = sg_clamp32((int32_t)in->error, (-INT32_C(8192)), INT32_C(8191));
-    const int32_t sv_size = error < 0 ? -error : error;   /* |error|, for the learning window */
+    const int32_t sv_size = error < 0 ? -error : error;   /* |error|, for the recovery's exit and the learning window */
     /* supervisor: recovery after the error sat at an ADC rail for 54 calls, servo again after 54 calls within +-2047 */
     const int32_t sv_clipped = (int32_t)((uint32_t)(error - (-INT32_C(8191))) >= UINT32_C(16382));
     const int32_t sv_clip_n = (sv_clipped != 0) ? sg_count_to(s->sv_clip_n, INT32_C(54)) : INT32_C(0);
