@@ -85,3 +85,18 @@ def unsupervised(built):
     quantised network: no recovery, no learning window (the memories learn after their gate)."""
     from codegen.spec import SupervisorSpec
     return _relowered(built, SupervisorSpec(enabled=False), None, ops=_unheld_ops(built))
+
+
+def dual_loop_radius(built):
+    """``radius(kv, km)``: the largest closed-loop pole radius of ``built``'s dual loop (delay included)
+    with its VCM path's gain scaled by ``kv`` and its PZT path's by ``km`` (above 1: unstable)."""
+    import control as ct
+    from codegen.design.loops import block_ss, delayed_plant_ss
+    d, delay = built.design, built.drive.computation_delay
+    path = {a: ct.series(block_ss(d.controller.feedback(a)), delayed_plant_ss(d.plants[a], delay))
+            for a in ("vcm", "pzt")}
+
+    def radius(kv: float, km: float) -> float:
+        loop = ct.parallel(kv * path["vcm"], km * path["pzt"])
+        return float(np.max(np.abs(np.linalg.eigvals(np.asarray(ct.feedback(loop, 1).A, dtype=float)))))
+    return radius

@@ -15,7 +15,7 @@ from codegen.supervisor_lowering import STATUS_BITS
 from codegen.verify.metrics import MetricInput, saturation
 from codegen.verify.run import _compare
 from codegen.verify.scenarios import sample
-from helpers import never_forgetting, unsupervised, without_hold
+from helpers import dual_loop_radius, never_forgetting, unsupervised, without_hold
 
 BIT = {name: bit for name, bit, _ in STATUS_BITS}
 
@@ -221,20 +221,13 @@ def test_a_memory_that_learned_a_fault_is_forgotten(built, cache_dir):
 def test_the_dual_loop_is_only_conditionally_stable_in_its_vcm_gain(built):
     """Why the VCM's integrators must hold (README "Anti-windup"): the shipped dual loop (delay included)
     is unstable with its VCM path's gain scaled by k < 0.385 (a saturated DAC is such a gain), stable from
-    0.39 to 1; scaling the PZT path's gain anywhere in [0, 1] leaves it stable."""
-    import control as ct
-    from codegen.design.loops import block_ss, delayed_plant_ss
-    d, delay = built.design, built.drive.computation_delay
-    path = {a: ct.series(block_ss(d.controller.feedback(a)), delayed_plant_ss(d.plants[a], delay))
-            for a in ("vcm", "pzt")}
-
-    def radius(kv: float, km: float) -> float:
-        loop = ct.parallel(kv * path["vcm"], km * path["pzt"])
-        return float(np.max(np.abs(np.linalg.eigvals(np.asarray(ct.feedback(loop, 1).A, dtype=float)))))
-
+    0.39 to 1; scaling the PZT path's gain anywhere in [0, 1] leaves it stable, at full VCM gain and at 0.4
+    (README "What the dual crossover costs in a shock")."""
+    radius = dual_loop_radius(built)
     assert all(radius(k, 1.0) > 1.0 for k in (0.2, 0.3, 0.38))
     assert all(radius(k, 1.0) < 1.0 for k in (0.39, 0.6, 1.0))
     assert all(radius(1.0, k) < 1.0 for k in (0.0, 0.25, 0.5, 0.75))
+    assert all(radius(0.4, k) < 1.0 for k in (0.0, 0.25, 0.5, 0.75, 1.0))
 
 
 def test_held_integrators_do_not_wind_up_on_a_saturated_vcm(built, harness):

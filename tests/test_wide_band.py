@@ -9,6 +9,7 @@ import pytest
 from codegen import config
 from codegen.pipeline import build
 from conftest import ROOT, needs
+from helpers import dual_loop_radius
 
 WIDE = ROOT / "examples" / "mini_odd_wide.toml"
 
@@ -77,16 +78,6 @@ def test_the_wide_dual_loop_is_conditionally_stable_in_both_paths_gains(wide):
     included) is unstable with its VCM path's gain scaled below 0.564 (the shipped loop's boundary is
     0.385, tests/test_supervisor.py); with the VCM path at 0.4 it is stable for a PZT gain of 0.3 and
     unstable from 0.4, where the shipped loop is stable for any PZT gain."""
-    import control as ct
-    import numpy as np
-    from codegen.design.loops import block_ss, delayed_plant_ss
-    d, delay = wide.design, wide.drive.computation_delay
-    path = {a: ct.series(block_ss(d.controller.feedback(a)), delayed_plant_ss(d.plants[a], delay))
-            for a in ("vcm", "pzt")}
-
-    def radius(kv: float, km: float) -> float:
-        loop = ct.parallel(kv * path["vcm"], km * path["pzt"])
-        return float(np.max(np.abs(np.linalg.eigvals(np.asarray(ct.feedback(loop, 1).A, dtype=float)))))
-
+    radius = dual_loop_radius(wide)
     assert radius(0.56, 1.0) > 1.0 > radius(0.57, 1.0)
     assert radius(0.4, 0.3) < 1.0 < radius(0.4, 0.4)
