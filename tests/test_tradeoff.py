@@ -11,7 +11,7 @@ import pytest
 
 from codegen.design import design
 from codegen.design.noise import qfilter_tradeoff, sensor_noise_drive, sensor_noise_rms
-from codegen.design.transient import pulse_tail, shock_width_s
+from codegen.design.transient import linear_shock, pulse_tail, shock_pulse
 from codegen.harness.loop import run_closed_loop
 from codegen.spec import PoleTarget, Shape
 from codegen.tradeoff import best
@@ -48,10 +48,10 @@ def test_the_linear_shock_tail_is_what_the_compiled_loop_does(built, harness):
     the ADC does not clip (2.5 V, half the shipped pulse's DAC full scale): the third revolution after the pulse over the first, within 3%; and
     the slowest closed-loop pole bounds it (its decay over two revolutions is no faster than the tail)."""
     drive = built.drive
-    tail = pulse_tail(built.design, shock_width_s(drive))
+    tail = pulse_tail(built.design, shock_pulse(drive)[0])
     scenario = next(s for s in drive.scenarios if s.name == "shock")
     pulse = next(s for s in scenario.signals if s.shape is Shape.HALF_SINE)
-    assert shock_width_s(drive) == pytest.approx(1e-3)
+    assert shock_pulse(drive)[0] == pytest.approx(1e-3)
     sig = sample(dataclasses.replace(scenario, signals=(dataclasses.replace(pulse, amplitudes=(2.5,)),)),
                  drive.sample_rate_hz)
     err = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sig).error_m
@@ -73,7 +73,7 @@ def test_the_linear_shock_command_peaks_are_what_the_compiled_loop_drives(built,
     drive = built.drive
     scenario = next(s for s in drive.scenarios if s.name == "shock")
     pulse = next(s for s in scenario.signals if s.shape is Shape.HALF_SINE)
-    linear = pulse_tail(built.design, shock_width_s(drive), amplitude=2.5)
+    linear = pulse_tail(built.design, shock_pulse(drive)[0], amplitude=2.5)
     sig = sample(dataclasses.replace(scenario, signals=(dataclasses.replace(pulse, amplitudes=(2.5,)),)),
                  drive.sample_rate_hz)
     codes = run_closed_loop(harness, drive, built.plants.vcm, built.plants.pzt, sig).isr_out
@@ -82,7 +82,7 @@ def test_the_linear_shock_command_peaks_are_what_the_compiled_loop_drives(built,
         assert peak < 0.9 * drive.dac[a].full_scale
         assert linear["command_peak"][a] == pytest.approx(peak, rel=0.03), a
         assert linear["command_peak_fs"][a] == pytest.approx(linear["command_peak"][a] / drive.dac[a].full_scale)
-    shipped = pulse_tail(built.design, shock_width_s(drive), amplitude=pulse.amplitudes[0])["command_peak_fs"]
+    shipped = linear_shock(built.design)["command_peak_fs"]
     assert pulse.amplitudes[0] == pytest.approx(7.0)
     assert shipped["vcm"] > 1.0 > shipped["pzt"]
 

@@ -31,7 +31,7 @@ from ..spec import ACTUATORS, Channel, DriveSpec, Shape
 from .loops import block_ss, delayed_plant_ss, paths_ss
 from .model import Design
 
-__all__ = ["linear_shock", "pulse_tail", "shock_pulse", "shock_width_s", "DEFAULT_SHOCK_WIDTH_S"]
+__all__ = ["linear_shock", "pulse_tail", "shock_pulse", "DEFAULT_SHOCK_WIDTH_S"]
 
 #: The pulse width of the linear shock tail when the drive has no ``shock`` scenario (the shipped one's).
 DEFAULT_SHOCK_WIDTH_S = 1e-3
@@ -49,11 +49,6 @@ def shock_pulse(drive: DriveSpec) -> tuple[float, float | None]:
             if s.shape is Shape.HALF_SINE and s.channel is Channel.VCM_INPUT:
                 return (math.ceil(s.until_s * fs) - math.ceil(s.at_s * fs)) / fs, s.amplitudes[0]
     return DEFAULT_SHOCK_WIDTH_S, None
-
-
-def shock_width_s(drive: DriveSpec) -> float:
-    """The width of :func:`shock_pulse`."""
-    return shock_pulse(drive)[0]
 
 
 def pulse_tail(design: Design, width_s: float, revolutions: int = 2, amplitude: float | None = None) -> dict:
