@@ -17,8 +17,9 @@ Statement semantics (one per op, in order; see README "Arithmetic contract"):
 * ``output``:     ``acc = sum ...;  out->field = saturate(round_shift(acc, shift), lo, hi)``
 
 Taps with delay d >= 1 read a history kept in the state struct: a shift
-register, shifted after every op has run, or (deeper than
-:data:`RING_MIN_DEPTH`) a ring buffer, written and advanced then.
+register or (deeper than :data:`RING_MIN_DEPTH`) a ring buffer, shifted (or
+written and advanced) once no later op of the step reads the slots it
+overwrites: right after its last reader (:func:`_write_early`).
 """
 from __future__ import annotations
 
@@ -94,7 +95,8 @@ class IsrOp:
     phase: int = 0
     phase_coefs: tuple[tuple[int, ...], ...] = ()   #: interp: the coefficients of each phase (term order)
     coef_rows_c: tuple[str, ...] = ()               #: interp: each phase's row of its table, as C
-    history_update: tuple[str, ...] = ()            #: low-rate ops: C statements storing the new value
+    history_update: tuple[str, ...] = ()            #: C statements right after the op: a low-rate op's new
+    #: value, and the full-rate histories whose last reader (or producer) it is (:func:`_write_early`)
     follow_c: tuple[str, ...] = ()                  #: C statements right after the op (the supervisor's, after the error)
     hold_c: str = ""     #: memory: ``learn_n < gate ? <its value a revolution back> : `` (it learns nothing then)
     hold_delay: int = 0  #: memory: that value's delay, in samples (0: no gate)
@@ -128,6 +130,8 @@ class History:
     window: str = ""      #: ring only: the pointer to x[n-depth] that the taps read through
     rate: int = 1         #: a low-rate signal's: it holds computations (the newest at [0], or the
     #: ring's last slot), written by its op as it computes (re-pointing a ring's window), not after every op
+    written_after: str = ""   #: a full-rate one's: the op after which ``writes`` run (its last reader, see
+    #: :func:`_write_early`); '' runs them after every op
 
 
 def _history(op, depth: int) -> History:
@@ -197,7 +201,8 @@ class IsrProgram:
     reset_signals: tuple[str, ...] = ()     #: the signals whose histories (and integrators) recovery zeroes
     reset_c: tuple[str, ...] = ()           #: C statements zeroing them, run after a recovery call
     status_bits: tuple[tuple[str, int, str, str], ...] = ()   #: (name, bit, meaning, C macro) of <prefix>_out_t.status
-    status_c: tuple[str, ...] = ()          #: C statements writing out->status (after the outputs)
+    status_c: tuple[str, ...] = ()          #: C statements writing out->status (after the outputs; the
+    #: inputs' bits are ``status_in``, computed after the last input)
     servo_reset_c: tuple[str, ...] = ()     #: the body of <prefix>_reset
     rate: int = 1                  #: the low-rate ops' rate divisor (1: none)
     segments: tuple = ()           #: the ops in order, as ("ops", ops) and ("phases", ((phase, ops), ...)) runs
@@ -425,6 +430,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          hold_on=hold_on,
                          quiet_c=quiet(op), output_c=output_c))
 
+    ops, histories = _write_early(ops, histories)
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
@@ -446,6 +452,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     if rate > 1:
         counter_updates += (f"s->phase = sg_ring_next(s->phase, INT32_C({rate}));",)
     ring_bytes = sum(m.bytes for m in members if m.role in ("ring", "position"))
+    status_in, status_c = status_statements(bits, ops, sup, learn_after)
+    last_input = max(i for i, o in enumerate(ops) if o.kind == "input")
+    ops[last_input] = replace(ops[last_input], follow_c=ops[last_input].follow_c + status_in)
 
     formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
                      "q": qformat(word[op.name], op.frac_bits), "bound": op.bound,
@@ -481,8 +490,41 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
                       learn_after=learn_after, counter_updates=counter_updates, rate=rate,
                       segments=_segments(ops), supervision=sup, reset_signals=reset, reset_c=reset_c,
-                      status_bits=bits, status_c=status_statements(bits, ops, sup, learn_after),
+                      status_bits=bits, status_c=status_c,
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
+
+
+def _write_early(ops: list[IsrOp], histories: list[History]) -> tuple[list[IsrOp], list[History]]:
+    """Each full-rate history written right after the last op that reads it (or produces its value).
+
+    The same statements as at the end of the step, in a place where no later op reads the slots they
+    overwrite: the values are stored while the compiler still holds them in registers, instead of
+    being kept live (spilled to the stack) through the whole step.  An op of a low-rate run is not a
+    place (its statements run in one phase only): its run's next full-rate op takes the writes.
+    """
+    index = {op.name: i for i, op in enumerate(ops)}
+    last: dict[str, int] = {}
+    for i, op in enumerate(ops):
+        for t in op.terms:
+            if t.delay:
+                last[t.signal] = i
+    after: dict[int, list[History]] = {}
+    placed = []
+    for h in histories:
+        if h.rate > 1:
+            placed.append(h)
+            continue
+        i = max(index[h.signal], last.get(h.signal, -1))
+        while i < len(ops) and ops[i].rate > 1:
+            i += 1
+        if i == len(ops):
+            placed.append(h)
+            continue
+        after.setdefault(i, []).append(h)
+        placed.append(replace(h, written_after=ops[i].name))
+    ops = [replace(op, history_update=op.history_update + tuple(w for h in after.get(i, ()) for w in h.writes))
+           for i, op in enumerate(ops)]
+    return ops, placed
 
 
 def _segments(ops: list[IsrOp]) -> tuple:

@@ -30,30 +30,40 @@ STATUS_BITS = (
 )
 
 
-def status_statements(bits, ops: list[IsrOp], sup: Supervision | None, learn_after: int) -> tuple[str, ...]:
-    """``out->status`` from this call's values (the learning counter before its update)."""
+def status_statements(bits, ops: list[IsrOp], sup: Supervision | None,
+                      learn_after: int) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``out->status`` from this call's values (the learning counter before its update), in two parts.
+
+    The bits the inputs decide (ADC clipped, input range, recovery, learning frozen) are one local,
+    ``status_in``, computed right after the last input: the ISR then keeps one word live to the end,
+    not the raw and clamped inputs (issue [2/4]'s CPU budget).  The outputs add their saturation bits
+    after they are computed.  Returns (the early statement, the store of ``out->status``)."""
     macro = {name: m for name, _, _, m in bits}
-    terms = []
+    error = next(o for o in ops if o.kind == "input" and o.field == "error")
+    clipped = ("sv_clipped != 0" if sup and sup.release
+               else f"{error.var} == {error.lo_c} || {error.var} == {error.hi_c}")
+    early = [f"(({clipped}) ? {macro['ADC_CLIPPED']} : 0u)"]
+    raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
+    early.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
+    if sup and sup.release:
+        early.append(f"((sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
+    if learn_after:
+        early.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
+    lines = ["/* status (servo.h): the bits the inputs decide; the outputs add theirs */",
+             "const int32_t status_in = (int32_t)(" + early[0]]
+    lines += [f"    | {t}" for t in early[1:]]
+    lines[-1] += ");"
+    late = ["(uint32_t)status_in"]
     for op in ops:
         if op.kind == "output" and op.saturate:
             beyond = f"{op.name}_code != {op.name}"
             if sup and sup.release:
                 beyond = f"sv_mode == 0 && {beyond}"
-            terms.append(f"(({beyond}) ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
-    error = next(o for o in ops if o.kind == "input" and o.field == "error")
-    clipped = ("sv_clipped != 0" if sup and sup.release
-               else f"{error.var} == {error.lo_c} || {error.var} == {error.hi_c}")
-    terms.append(f"(({clipped}) ? {macro['ADC_CLIPPED']} : 0u)")
-    raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
-    terms.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
-    if sup and sup.release:
-        terms.append(f"((sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
-    if learn_after:
-        terms.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
-    lines = ["out->status = (uint16_t)(" + terms[0]]
-    lines += [f"    | {t}" for t in terms[1:]]
-    lines[-1] += ");"
-    return tuple(lines)
+            late.append(f"(({beyond}) ? {macro[op.field.upper() + '_SATURATED']} : 0u)")
+    store = ["out->status = (uint16_t)(" + late[0]]
+    store += [f"    | {t}" for t in late[1:]]
+    store[-1] += ");"
+    return tuple(lines), tuple(store)
 
 
 def servo_reset_statements(members, histories: list[History], fixed: FixedNetwork) -> tuple[str, ...]:

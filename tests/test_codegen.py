@@ -113,3 +113,22 @@ def test_templates_use_strict_undefined():
     env = environment()
     with pytest.raises(jinja2.UndefinedError):
         env.from_string("{{ nothing.here }}").render()
+
+
+def test_each_history_is_written_after_its_last_read(built):
+    """A full-rate history is stored right after its last reader (codegen.lower._write_early), not at
+    the end of the step: in the C text every statement that writes one of its slots follows every
+    expression that reads them (ring windows included), and the recovery's zeroing follows them all."""
+    p = built.program
+    body = built.files["servo.c"].split("void servo_step(")[1]
+    early = [h for h in p.histories if h.rate == 1 and h.written_after]
+    assert len(early) >= 10, "the writes are meant to follow their last readers, not the last op"
+    recovery = body.index("if (s->sv_mode != 0) {")
+    for h in early:
+        first_write = min(body.index(w) for w in h.writes)
+        code = body[:recovery]
+        for w in h.writes:   # the shifts' own reads are part of the write
+            code = code.replace(w, " " * len(w))
+        reads = [m.start() for m in re.finditer(rf"{h.window}\[" if h.ring else rf"s->{h.member}\[", code)]
+        assert reads and max(reads) < first_write, h.member
+        assert first_write < recovery

@@ -180,6 +180,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
     /*   ADC code clamped to [-8192, 8191] */
     const int32_t reference = sg_clamp32((int32_t)in->reference, (-INT32_C(8192)), INT32_C(8191));
+    /* status (servo.h): the bits the inputs decide; the outputs add theirs */
+    const int32_t status_in = (int32_t)(((sv_clipped != 0) ? SERVO_STATUS_ADC_CLIPPED : 0u)
+        | (((int32_t)in->error != error || (int32_t)in->reference != reference) ? SERVO_STATUS_INPUT_RANGE : 0u)
+        | ((sv_mode != 0) ? SERVO_STATUS_RECOVERY : 0u)
+        | ((s->learn_n < INT32_C(600)) ? SERVO_STATUS_LEARNING_FROZEN : 0u));
 
     /* vcm_2dof_model_s1: second-order DF-I section 1 of 3 (block vcm_2dof_model) */
     /*   value Q2.29 in units of 2e-05 m; |value| <= 1074899380 (4.00431e-05 m), proved */
@@ -192,6 +197,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[3], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[n-1] (Q2.29) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[4], s->vcm_2dof_model_s1_h[1]);   /* vcm_2dof_model_s1[n-2] (Q2.29) * coef Q1.30 */
     const int32_t vcm_2dof_model_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
+    s->reference_h[1] = s->reference_h[0];
+    s->reference_h[0] = reference;
 
     /* vcm_2dof_model_s2: first-order DF-I section 2 of 3 (block vcm_2dof_model) */
     /*   value Q2.29 in units of 2e-05 m; |value| <= 2076010920 (7.73374e-05 m), proved */
@@ -202,6 +209,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[1], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[n-1] (Q2.29) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[2], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[n-1] (Q2.29) * coef Q1.30 */
     const int32_t vcm_2dof_model_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
+    s->vcm_2dof_model_s1_h[1] = s->vcm_2dof_model_s1_h[0];
+    s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
 
     /* vcm_2dof_model_s3: first-order DF-I section 3 of 3 (block vcm_2dof_model) */
     /*   value Q2.29 in units of 2e-05 m; |value| <= 1073742947 (4e-05 m), proved */
@@ -212,6 +221,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[1], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[n-1] (Q2.29) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[2], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[n-1] (Q2.29) * coef Q1.30 */
     const int32_t vcm_2dof_model_s3 = (int32_t)sg_rshift_half_up(acc, 30u);
+    s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
+    s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
 
     /* fb_error: sum */
     /*   value Q2.29 in units of 2e-05 m; |value| <= 1610614397 (6.00001e-05 m), proved */
@@ -581,6 +592,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac_shl(acc, servo_vcm_memory_read_c[s->phase][0], vcm_memory_w[17], 1u);   /* vcm_memory[18 computation(s) back] (Q1.30) * coef Q1.30 * 2^1 */
     acc = sg_mac(acc, servo_vcm_memory_read_c[s->phase][1], vcm_memory_w[16]);   /* vcm_memory[19 computation(s) back] (Q1.30) * coef Q0.31 */
     const int32_t vcm_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
+    s->fb_error_r[s->fb_error_p] = fb_error;
+    s->fb_error_r[s->fb_error_p + INT32_C(161)] = fb_error;
+    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(161));
 
     /* vcm_in: sum */
     /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742924 (8.00001e-05 m), proved */
@@ -599,6 +613,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 * 2^1 */
     acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q9.22) * coef Q0.31 */
     const int32_t vcm_dob_p1 = (int32_t)sg_rshift_half_up(acc, 31u);
+    s->vcm_dob_p1_h[0] = vcm_dob_p1;
 
     /* vcm_dob_p2: first-order parallel section 2 of 5 (block vcm_dob) */
     /*   value Q6.25 in units of 5 V; |value| <= 2089377276 (311.341 V), proved */
@@ -608,6 +623,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac_shl(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q4.27 * 2^1 */
     acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q6.25) * coef Q0.31 */
     const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 31u);
+    s->vcm_dob_p2_h[0] = vcm_dob_p2;
 
     /* vcm_dob_p3: first-order parallel section 3 of 5 (block vcm_dob) */
     /*   value Q10.21 in units of 5 V; |value| <= 1859670994 (4433.8 V), proved */
@@ -617,6 +633,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 */
     acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->vcm_dob_p3_h[0]);   /* vcm_dob_p3[n-1] (Q10.21) * coef Q0.31 */
     const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 31u);
+    s->vcm_dob_p3_h[0] = vcm_dob_p3;
 
     /* vcm_dob_p4: second-order parallel section 4 of 5 (block vcm_dob) */
     /*   value Q10.21 in units of 5 V; |value| <= 1840050503 (4387.02 V), proved */
@@ -628,6 +645,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_dob_p4_c[2], s->vcm_dob_p4_h[0]);   /* vcm_dob_p4[n-1] (Q10.21) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_dob_p4_c[3], s->vcm_dob_p4_h[1]);   /* vcm_dob_p4[n-2] (Q10.21) * coef Q1.30 */
     const int32_t vcm_dob_p4 = (int32_t)sg_rshift_half_up(acc, 30u);
+    s->vcm_dob_p4_h[1] = s->vcm_dob_p4_h[0];
+    s->vcm_dob_p4_h[0] = vcm_dob_p4;
 
     /* vcm_dob_p5: first-order parallel section 5 of 5 (block vcm_dob) */
     /*   value Q2.29 in units of 5 V; |value| <= 1266963063 (11.7995 V), proved */
@@ -637,6 +656,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_dob_p5_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
     acc = sg_mac(acc, servo_vcm_dob_p5_c[1], s->vcm_dob_p5_h[0]);   /* vcm_dob_p5[n-1] (Q2.29) * coef Q0.31 */
     const int32_t vcm_dob_p5 = (int32_t)sg_rshift_half_up(acc, 31u);
+    s->vcm_dob_p5_h[0] = vcm_dob_p5;
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
@@ -656,6 +676,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i1_c[0], s->vcm_in_h[0]), 3u));   /* vcm_in[n-1] (Q3.28) * coef, product rounded by 2^3 */
     acc = sg_add(acc, s->vcm_dob_i2_h[0]);   /* vcm_dob_i2[n-1] (Q2.61), added exactly */
     s->vcm_dob_i1 = (s->vcm_rail != 0) ? s->vcm_dob_i1 : sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+    s->vcm_in_h[1] = s->vcm_in_h[0];
+    s->vcm_in_h[0] = vcm_in;
+    s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
 
     /* vcm_dob_iout: integrator output, rounded to a signal (block vcm_dob) */
     /*   value Q1.30 in units of 5 V; |value| <= 1073742900 (5.00001 V), proved */
@@ -692,6 +715,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_pzt_lead_s1_c[1], s->pzt_in_h[0]);   /* pzt_in[n-1] (Q3.28) * coef Q3.28 */
     acc = sg_mac(acc, servo_pzt_lead_s1_c[2], s->pzt_lead_s1_h[0]);   /* pzt_lead_s1[n-1] (Q5.26) * coef Q1.30 */
     const int32_t pzt_lead_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
+    s->pzt_in_h[0] = pzt_in;
+    s->pzt_lead_s1_h[0] = pzt_lead_s1;
 
     /* vcm_2dof_ff_s1: first-order DF-I section 1 of 4 (block vcm_2dof_ff) */
     /*   value Q4.27 in units of 5 V; |value| <= 1615520363 (60.1828 V), proved */
@@ -713,6 +738,10 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[n-1] (Q4.27) * coef Q2.29 */
     acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[n-2] (Q4.27) * coef Q2.29 */
     const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 29u);
+    s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];
+    s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
+    s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
+    s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
 
     /* vcm_2dof_ff_s3: first-order DF-I section 3 of 4 (block vcm_2dof_ff) */
     /*   value Q7.24 in units of 5 V; |value| <= 2076952357 (618.98 V), proved */
@@ -734,6 +763,10 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[3], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[n-1] (Q4.27) * coef Q5.26 */
     acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[4], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[n-2] (Q4.27) * coef Q5.26 */
     const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 26u);
+    s->vcm_2dof_ff_s3_h[1] = s->vcm_2dof_ff_s3_h[0];
+    s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
+    s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
+    s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 4863546 (2968.47 V), proved */
@@ -765,14 +798,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
 
     /* status: what this call saw (servo.h) */
-    out->status = (uint16_t)(((sv_mode == 0 && vcm_out_code != vcm_out) ? SERVO_STATUS_VCM_SATURATED : 0u)
-        | ((sv_mode == 0 && pzt_out_code != pzt_out) ? SERVO_STATUS_PZT_SATURATED : 0u)
-        | ((sv_clipped != 0) ? SERVO_STATUS_ADC_CLIPPED : 0u)
-        | (((int32_t)in->error != error || (int32_t)in->reference != reference) ? SERVO_STATUS_INPUT_RANGE : 0u)
-        | ((sv_mode != 0) ? SERVO_STATUS_RECOVERY : 0u)
-        | ((s->learn_n < INT32_C(600)) ? SERVO_STATUS_LEARNING_FROZEN : 0u));
+    out->status = (uint16_t)((uint32_t)status_in
+        | ((sv_mode == 0 && vcm_out_code != vcm_out) ? SERVO_STATUS_VCM_SATURATED : 0u)
+        | ((sv_mode == 0 && pzt_out_code != pzt_out) ? SERVO_STATUS_PZT_SATURATED : 0u));
 
-    /* histories: shift (or write the ring buffers) after every op has read them */
+    /* histories: the counters, then any history no op could take (the rest follow their last reader) */
     s->learn_n = (sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(600) : (-INT32_C(900)));
     s->sv_bad = (sv_mode == 0 && sv_size > (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(1) : s->sv_bad;
     s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
@@ -794,34 +824,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C(300));
     s->sv_clear_n = (s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);
     s->phase = sg_ring_next(s->phase, INT32_C(10));
-    s->reference_h[1] = s->reference_h[0];
-    s->reference_h[0] = reference;
-    s->vcm_2dof_model_s1_h[1] = s->vcm_2dof_model_s1_h[0];
-    s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
-    s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
-    s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
-    s->fb_error_r[s->fb_error_p] = fb_error;
-    s->fb_error_r[s->fb_error_p + INT32_C(161)] = fb_error;
-    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(161));
-    s->vcm_in_h[1] = s->vcm_in_h[0];
-    s->vcm_in_h[0] = vcm_in;
-    s->vcm_dob_p1_h[0] = vcm_dob_p1;
-    s->vcm_dob_p2_h[0] = vcm_dob_p2;
-    s->vcm_dob_p3_h[0] = vcm_dob_p3;
-    s->vcm_dob_p4_h[1] = s->vcm_dob_p4_h[0];
-    s->vcm_dob_p4_h[0] = vcm_dob_p4;
-    s->vcm_dob_p5_h[0] = vcm_dob_p5;
-    s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
-    s->pzt_in_h[0] = pzt_in;
-    s->pzt_lead_s1_h[0] = pzt_lead_s1;
-    s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];
-    s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
-    s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
-    s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
-    s->vcm_2dof_ff_s3_h[1] = s->vcm_2dof_ff_s3_h[0];
-    s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
-    s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
-    s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
 
     /* recovery: the feedback state back to zero (the memories and the learning chain keep theirs) */
     if (s->sv_mode != 0) {
