@@ -31,6 +31,7 @@ from .fixedpoint.network import OpKind
 from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
 from .cformat import c32, c64
+from .carry_lowering import carry_recursions
 from .supervisor import Supervision, learning_entries, reset_signals
 from .supervisor import members as supervisor_members
 from .supervisor_lowering import (STATUS_BITS, learning_gate, reset_statements, servo_reset_statements,
@@ -103,6 +104,12 @@ class IsrOp:
     quiet_c: str = ""    #: an entry of the learning chain: ``learn_n < 0 ? 0 : `` (the supervisor's hold-off)
     output_c: tuple[str, ...] = ()   #: an output: its rounding, saturation and store (the release in recovery)
     hold_on: str = ""    #: integrator: the actuator whose DAC code at a rail, the call before, holds it
+    carried: int = 0     #: a memory: its last ``carried`` terms are its carry op's (codegen.carry_lowering)
+
+    @property
+    def c_terms(self) -> tuple[Term, ...]:
+        """The terms this op's own C statement sums (all but those a carry op summed earlier)."""
+        return self.terms[:len(self.terms) - self.carried]
 
 
 @dataclass(frozen=True)
@@ -206,6 +213,7 @@ class IsrProgram:
     servo_reset_c: tuple[str, ...] = ()     #: the body of <prefix>_reset
     rate: int = 1                  #: the low-rate ops' rate divisor (1: none)
     segments: tuple = ()           #: the ops in order, as ("ops", ops) and ("phases", ((phase, ops), ...)) runs
+    carries: tuple[IsrOp, ...] = ()   #: the memories' carry ops (in ``segments`` only: C, not the models)
 
     def op(self, name: str) -> IsrOp:
         for op in self.ops:
@@ -232,7 +240,8 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
 
 def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
                   learn_after: int = 0, rate: int = 1,
-                  sup: Supervision | None = None, rails: tuple[str, ...] = ()) -> tuple[tuple[StateMember, ...], int]:
+                  sup: Supervision | None = None, rails: tuple[str, ...] = (),
+                  carries: tuple = ()) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
@@ -249,6 +258,8 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
         else:
             rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]", "history"))
     rows += [(op.name, "int64_t", 0, op.name, "integrator state", "integrator") for op in integrators]
+    rows += [(c.name, "int64_t", 0, "", f"a partial sum of {c.name[:-len('_carry')]}'s next computation, made at "
+              f"calls n = {c.phase} (mod {rate})", "carry") for c in carries]
     if learn_after:
         since = (f"healthy samples in a row (error within the learning bound; from -{sup.holdoff} after a "
                  "recovery)") if sup else "samples since reset"
@@ -431,11 +442,15 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          quiet_c=quiet(op), output_c=output_c))
 
     ops, histories = _write_early(ops, histories)
+    # the supervisor's revolution end runs at the period's phase (rev - 1) mod rate when a revolution is
+    # whole periods: no carry goes there
+    rev_end = frozenset({(sup.rev - 1) % rate}) if sup and sup.rev and rate > 1 and sup.rev % rate == 0 else frozenset()
+    ops, carries = carry_recursions(ops, rate, rev_end)
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
     members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup,
-                                         tuple(a for a in ACTUATORS if a in held))
+                                         tuple(a for a in ACTUATORS if a in held), carries)
     counter_updates = ()
     reset: tuple[str, ...] = ()
     reset_c: tuple[str, ...] = ()
@@ -489,7 +504,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                                      + RUNTIME_VERSION[2]),
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
                       learn_after=learn_after, counter_updates=counter_updates, rate=rate,
-                      segments=_segments(ops), supervision=sup, reset_signals=reset, reset_c=reset_c,
+                      segments=_segments(ops, carries), carries=tuple(carries), supervision=sup, reset_signals=reset, reset_c=reset_c,
                       status_bits=bits, status_c=status_c,
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
 
@@ -527,9 +542,17 @@ def _write_early(ops: list[IsrOp], histories: list[History]) -> tuple[list[IsrOp
     return ops, placed
 
 
-def _segments(ops: list[IsrOp]) -> tuple:
+def _segments(ops: list[IsrOp], carries: list[IsrOp] = ()) -> tuple:
     """The ops as runs: full-rate ones in order, and each run of low-rate ones as its phases in order
-    (one ``switch`` on the phase counter in C); a run whose phases fall back starts a new one."""
+    (one ``switch`` on the phase counter in C); a run whose phases fall back starts a new one.  The
+    carry ops join their memories' run (the memories come last, codegen.fixedpoint.schedule), in phase
+    order, each before any memory of its phase (it reads another ring than that memory writes)."""
+    if carries:
+        run = [i for i, op in enumerate(ops) if op.kind == "memory"]
+        if run != list(range(run[0], len(ops) if run[-1] == len(ops) - 1 else run[-1] + 1)):
+            raise AssertionError("the memories are not one run of the ISR")
+        group = sorted([ops[i] for i in run] + list(carries), key=lambda o: (o.phase, o.kind == "memory"))
+        ops = list(ops[:run[0]]) + group + list(ops[run[-1] + 1:])
     out: list = []
     for op in ops:
         if op.rate == 1:

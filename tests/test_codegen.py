@@ -132,3 +132,25 @@ def test_each_history_is_written_after_its_last_read(built):
         reads = [m.start() for m in re.finditer(rf"{h.window}\[" if h.ring else rf"s->{h.member}\[", code)]
         assert reads and max(reads) < first_write, h.member
         assert first_write < recovery
+
+
+def test_memory_recursions_are_carried_from_another_phase(built):
+    """codegen.carry_lowering: each memory's older recursion terms are summed at another phase (not the
+    supervisor's revolution end) into its carry, which its own statement starts from; the models' ops
+    keep every term, and the C sums each term exactly once."""
+    p = built.program
+    body = built.files["servo.c"].split("void servo_step(")[1]
+    memories = [op for op in p.ops if op.kind == "memory"]
+    assert len(p.carries) == len(memories) == 2
+    rev_end = (p.supervision.rev - 1) % p.rate
+    for m in memories:
+        carry = next(c for c in p.carries if c.name == f"{m.name}_carry")
+        own = [t for t in m.terms if t.signal == m.name]
+        assert m.carried == len(carry.terms) == (len(own) + 1) // 2 and m.terms[-m.carried:] == carry.terms
+        assert carry.phase not in (m.phase, rev_end)
+        assert f"acc = s->{m.name}_carry;" in body and f"s->{m.name}_carry = acc;" in body
+        for t in m.terms:   # each term's product once in the step: in the carry or in the memory
+            assert body.count(f"acc = {t.fn}(acc, {t.args_c});") == 1, t.note
+        at = body.index(f"s->{m.name}_carry = acc;")
+        assert re.findall(r"    case (\d+): \{", body[:at])[-1] == str(carry.phase)   # in its phase's case
+    assert sum(1 for m in p.state_members if m.role == "carry") == 2

@@ -142,7 +142,7 @@ def pil(b: Build, harness: BuiltHarness, image: CrossImage, samples: int | None 
         rec = run_closed_loop(harness, drive, b.plants.vcm, b.plants.pzt, sample(scenario, drive.sample_rate_hz))
         records.append((scenario.name, rec))
     counts = _per_scenario([len(r.isr_in) for _, r in records], samples)
-    op_names = {op.name for op in b.program.ops}
+    op_names = {op.name for op in b.program.ops + b.program.carries}
     c_name = f"{drive.prefix}.c"
     try:
         lines = LineProfile(image.elf, c_name, b.files[c_name], op_names)

@@ -529,7 +529,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   accumulator Q4.59, every partial sum |acc| <= 4800036367738339328 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
-        acc = 0;
+        /*   the last 7 terms summed at calls n = 2 (mod 10) into vcm_memory_carry */
+        acc = s->vcm_memory_carry;
         acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q2.29 */
@@ -537,6 +538,18 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q2.29 */
+        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
+        s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
+        s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
+        vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
+        break;
+    }
+    case 2: {
+
+        /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
+        /*   computed at calls n = 2 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
+        acc = 0;
         acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q2.29 */
@@ -544,11 +557,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q2.29 */
-        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
-        s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
-        s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
-        s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
-        vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
+        s->vcm_memory_carry = acc;
         break;
     }
     case 5: {
@@ -558,7 +567,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   accumulator Q6.57, every partial sum |acc| <= 4375370168327471104 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 5 (mod 10), held in between */
-        acc = 0;
+        /*   the last 7 terms summed at calls n = 8 (mod 10) into pzt_memory_carry */
+        acc = s->pzt_memory_carry;
         acc = sg_mac_shl(acc, servo_pzt_memory_c[0], s->pzt_zpetc_h[0], 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
@@ -566,6 +576,18 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
+        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
+        s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
+        s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
+        pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];
+        break;
+    }
+    case 8: {
+
+        /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
+        /*   computed at calls n = 8 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
+        acc = 0;
         acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
@@ -573,11 +595,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
-        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
-        s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
-        s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
-        s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
-        pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];
+        s->pzt_memory_carry = acc;
         break;
     }
     default:
