@@ -13,7 +13,10 @@ with the saturation).  Each VCM controller variant:
   the DAC (the shipped rule, ``[supervisor] hold_integrators``);
 - ``observer r``: the observer form ``x+ = A x + B e + H (sat(u) - u)``, the controller fed the output that was
   applied, with ``H`` placing every eigenvalue of ``A - H C`` at radius ``r`` (``scipy.signal.place_poles``,
-  spread over 0.9 r .. r); the same controller whenever nothing saturates.
+  spread over 0.9 r .. r); the same controller whenever nothing saturates;
+- ``model (IMC)``: the model-recovery form with no recovery gain, the controller fed ``e + P_v (sat(u) - u)``
+  (the error the unsaturated command would have left; the loop through the saturation is then open and,
+  for a stable plant, stable whatever the saturation does, but only while the ADC reads the error).
 
 Printed per pulse, as a Markdown table: how long the ADC read at its clip, the time from the pulse's end until
 |error| stays within 1% of the ADC range, and the RMS error over the third revolution after the pulse (what
@@ -73,6 +76,11 @@ def observer_gain(a, c, radius):
 
 
 def simulate(b, amplitude, variant, radius=None):
+    with np.errstate(all="ignore"):   # a diverging loop overflows: reported as such below
+        return _simulate(b, amplitude, variant, radius)
+
+
+def _simulate(b, amplitude, variant, radius):
     drive = b.drive
     fs = drive.sample_rate_hz
     ctrl = {a: feedback_ss(b.design.controller.feedback(a)) for a in ("vcm", "pzt")}
@@ -85,15 +93,20 @@ def simulate(b, amplitude, variant, radius=None):
     xp = {a: np.zeros(plants[a][0].shape[0]) for a in ctrl}
     xc = {a: np.zeros(ctrl[a][0].shape[0]) for a in ctrl}
     pending = [{a: 0.0 for a in ctrl} for _ in range(drive.computation_delay)]
+    deficits = [0.0] * drive.computation_delay   # model: sat(u) - u of the VCM, delayed as the command is
+    xm = np.zeros(plants["vcm"][0].shape[0])      # model: the VCM plant driven by that deficit
     held = False
     err = np.zeros(n)
     fsadc = drive.adc.full_scale_m
     for k in range(n):
         applied = pending.pop(0)
+        deficit = deficits.pop(0)
         shock = amplitude * np.sin(np.pi * (k - k0) / (k1 - k0)) if k0 <= k < k1 else 0.0
         y = sum(plants[a][2] @ xp[a] + plants[a][3] * (applied[a] + (shock if a == "vcm" else 0.0)) for a in ctrl)
         err[k] = -y
         e = float(np.clip(-y, -fsadc, fsadc))
+        if variant == "model":   # the error the unsaturated command would have left
+            e += float(plants["vcm"][2] @ xm + plants["vcm"][3] * deficit)
         command = {}
         for a in ctrl:
             A, B, C, D, integ = ctrl[a]
@@ -107,12 +120,14 @@ def simulate(b, amplitude, variant, radius=None):
             nxt[integ] = np.clip(nxt[integ], -lim[a], lim[a])   # the ISR's anti-windup clamp
             if a == "vcm":
                 held = us != u
+                deficits.append(us - u)
             xc[a] = nxt
             command[a] = us
         pending.append(command)
         for a in ctrl:
             ad, bd, _, _ = plants[a]
             xp[a] = ad @ xp[a] + bd * (applied[a] + (shock if a == "vcm" else 0.0))
+        xm = plants["vcm"][0] @ xm + plants["vcm"][1] * deficit
     rev = int(round(drive.samples_per_revolution))
     if not np.all(np.isfinite(err)):
         return None
@@ -143,8 +158,8 @@ def main(paths):
         b = build(config.load(str(path)))
         block = b.design.controller.feedback("vcm")
         print(f"\n{path.name} ({block.name}, {len(feedback_ss(block)[4])} integrator states; no supervisor)\n")
-        variants = [("plain", None), ("hold", None)] + [("observer", r) for r in RADII]
-        names = [v if r is None else f"observer, r = {r:g}" for v, r in variants]
+        variants = [("plain", None), ("hold", None), ("model", None)] + [("observer", r) for r in RADII]
+        names = [{"model": "model (IMC)"}.get(v, v) if r is None else f"observer, r = {r:g}" for v, r in variants]
         print("| VCM-input pulse | " + " | ".join(names) + " |")
         print("|---" * (len(names) + 1) + "|")
         for amp in AMPLITUDES_V:
