@@ -5,10 +5,8 @@ A one-revolution memory (``codegen.design.learning.Memory``) computes, once a pe
 then the ISR's worst (README "On the target").  Its recursion taps read its own ring, which only the
 memory itself writes, at its phase: at any other call of the period they hold the same values.  So the
 C sums the older half of them (rounded up) at the lightest other phase (:func:`_cost`) into an int64
-member ``<memory>_carry``, and the memory's own call starts its accumulator from it.  Measured
-(``servogen pil --samples 20000``, the shipped drive): the worst call 621 -> 604 with seven of thirteen
-carried (608 with six, 611 with five; with more, the lightest phase by this cost is one whose real
-cost is not light, and 617); the worst call is then the learning's FIR (17 products at phase 1).
+member ``<memory>_carry``, and the memory's own call starts its accumulator from it (``servogen pil``,
+the shipped drive: the worst call 621 -> 604 with seven of thirteen carried).
 
 The integers are the same: the accumulator is an exact int64 sum whose every partial sum is within the
 proved ``acc_bound`` whatever the order (the bound is the sum of the terms' bounds), so the carried part
@@ -59,16 +57,16 @@ def carry_recursions(ops: list, rate: int, busy: frozenset[int] = frozenset()) -
         phase = min(free, key=lambda p: (load[p], (op.phase - p) % rate))
         load[phase] += 3 * moved + 2
         load[op.phase] -= 3 * moved
-        member = f"s->{op.name}{CARRY_SUFFIX}"
+        name = f"{op.name}{CARRY_SUFFIX}"
         terms = op.terms[len(op.terms) - moved:]
-        doc = (f"{op.name}{CARRY_SUFFIX}: {moved} of {op.name}'s recursion terms (its oldest), summed for its next "
-               f"computation (block {op.block})",
+        doc = (f"{name}: {moved} of {op.name}'s recursion terms (its oldest), summed for its next computation "
+               f"(block {op.block})",
                f"  computed at calls n = {phase} (mod {rate}); {op.name}'s ring is written only at n = "
                f"{op.phase}, so they read what it will: the same integers (codegen.carry_lowering)")
-        carries.append(replace(op, name=f"{op.name}{CARRY_SUFFIX}", kind="carry", terms=terms, phase=phase,
-                               var=member, acc_init_c="0", doc=doc, history_update=(), hold_c="", quiet_c="",
-                               follow_c=(), output_c=(), carried=0))
-        out[i] = replace(op, carried=moved, acc_init_c=member,
+        carries.append(replace(op, name=name, kind="carry", terms=terms, phase=phase, var=f"s->{name}",
+                               acc_init_c="0", doc=doc, history_update=(), hold_c="", quiet_c="",
+                               follow_c=(), output_c=()))
+        out[i] = replace(op, carried=moved, acc_init_c=f"s->{name}",
                          doc=op.doc + (f"  the last {moved} terms summed at calls n = {phase} (mod {rate}) "
-                                       f"into {op.name}{CARRY_SUFFIX}",))
+                                       f"into {name}",))
     return out, carries

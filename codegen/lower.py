@@ -31,7 +31,7 @@ from .fixedpoint.network import OpKind
 from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
 from .cformat import c32, c64
-from .carry_lowering import carry_recursions
+from .carry_lowering import CARRY_SUFFIX, carry_recursions
 from .supervisor import Supervision, learning_entries, reset_signals
 from .supervisor import members as supervisor_members
 from .supervisor_lowering import (STATUS_BITS, learning_gate, reset_statements, servo_reset_statements,
@@ -241,7 +241,7 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
 def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
                   learn_after: int = 0, rate: int = 1,
                   sup: Supervision | None = None, rails: tuple[str, ...] = (),
-                  carries: tuple = ()) -> tuple[tuple[StateMember, ...], int]:
+                  carries: tuple[IsrOp, ...] = ()) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
@@ -258,8 +258,8 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
         else:
             rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]", "history"))
     rows += [(op.name, "int64_t", 0, op.name, "integrator state", "integrator") for op in integrators]
-    rows += [(c.name, "int64_t", 0, "", f"a partial sum of {c.name[:-len('_carry')]}'s next computation, made at "
-              f"calls n = {c.phase} (mod {rate})", "carry") for c in carries]
+    rows += [(c.name, "int64_t", 0, "", f"a partial sum of {c.name.removesuffix(CARRY_SUFFIX)}'s next "
+              f"computation, made at calls n = {c.phase} (mod {rate})", "carry") for c in carries]
     if learn_after:
         since = (f"healthy samples in a row (error within the learning bound; from -{sup.holdoff} after a "
                  "recovery)") if sup else "samples since reset"
@@ -549,7 +549,7 @@ def _segments(ops: list[IsrOp], carries: list[IsrOp] = ()) -> tuple:
     order, each before any memory of its phase (it reads another ring than that memory writes)."""
     if carries:
         run = [i for i, op in enumerate(ops) if op.kind == "memory"]
-        if run != list(range(run[0], len(ops) if run[-1] == len(ops) - 1 else run[-1] + 1)):
+        if run != list(range(run[0], run[-1] + 1)):
             raise AssertionError("the memories are not one run of the ISR")
         group = sorted([ops[i] for i in run] + list(carries), key=lambda o: (o.phase, o.kind == "memory"))
         ops = list(ops[:run[0]]) + group + list(ops[run[-1] + 1:])

@@ -102,7 +102,8 @@ def _simulate(b, amplitude, variant, radius):
         applied = pending.pop(0)
         deficit = deficits.pop(0)
         shock = amplitude * np.sin(np.pi * (k - k0) / (k1 - k0)) if k0 <= k < k1 else 0.0
-        y = sum(plants[a][2] @ xp[a] + plants[a][3] * (applied[a] + (shock if a == "vcm" else 0.0)) for a in ctrl)
+        inputs = {a: applied[a] + (shock if a == "vcm" else 0.0) for a in ctrl}
+        y = sum(plants[a][2] @ xp[a] + plants[a][3] * inputs[a] for a in ctrl)
         err[k] = -y
         e = float(np.clip(-y, -fsadc, fsadc))
         if variant == "model":   # the error the unsaturated command would have left
@@ -126,8 +127,9 @@ def _simulate(b, amplitude, variant, radius):
         pending.append(command)
         for a in ctrl:
             ad, bd, _, _ = plants[a]
-            xp[a] = ad @ xp[a] + bd * (applied[a] + (shock if a == "vcm" else 0.0))
-        xm = plants["vcm"][0] @ xm + plants["vcm"][1] * deficit
+            xp[a] = ad @ xp[a] + bd * inputs[a]
+        if variant == "model":
+            xm = plants["vcm"][0] @ xm + plants["vcm"][1] * deficit
     rev = int(round(drive.samples_per_revolution))
     if not np.all(np.isfinite(err)):
         return None
