@@ -442,9 +442,11 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          quiet_c=quiet(op), output_c=output_c))
 
     ops, histories = _write_early(ops, histories)
-    # the supervisor's revolution end runs at the period's phase (rev - 1) mod rate when a revolution is
-    # whole periods: no carry goes there
-    rev_end = frozenset({(sup.rev - 1) % rate}) if sup and sup.rev and rate > 1 and sup.rev % rate == 0 else frozenset()
+    # the supervisor's revolution counter steps at a period's last phase when a revolution is whole
+    # periods (codegen.supervisor, ``tick``): no carry goes there
+    if sup and sup.tick not in (1, rate):
+        raise ValueError(f"the supervisor's revolution counter steps every {sup.tick} calls in a network of rate {rate}")
+    rev_end = frozenset({sup.tick - 1}) if sup and sup.rev and sup.tick > 1 else frozenset()
     ops, carries = carry_recursions(ops, rate, rev_end)
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS

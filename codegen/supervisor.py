@@ -23,15 +23,21 @@ code after its clamp to ``[lo, hi]``:
 * the window follows the residual (with a memory, ``rev`` calls a revolution):
   ``peak = max(peak, |e|)`` every call; at a revolution's last call the last
   ``revs`` peaks shift (``peaks[0] = peak``, ``peak = 0``), ``revs_seen`` counts
-  to ``revs``, and ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))``;
+  to ``revs``, and ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))``.  A revolution
+  of the learning's whole low-rate periods (``tick`` = the rate) is counted in periods: ``rev_n``
+  steps at each period's last call (phase ``tick - 1``), so a revolution's last call is one with
+  ``rev_n == rev / tick - 1`` there, the same calls as counting every call from reset, and the ISR
+  spends the count's instructions once a period (issue [2/4]'s CPU budget).  ``servo_reset`` keeps the
+  phase and zeroes ``rev_n``, so the first revolution after it is ``rev - tick + 1`` to ``rev`` calls;
 * a memory at a call where it does not learn (``learn_n`` below its gate) holds its value of a
   revolution back exactly, and while ``learn_n < 0`` the learning chain's entry (the low-rate op
   reading the full-rate error) reads 0 (codegen.lower: ``hold_c``, ``quiet_c``);
 * forgetting (with ``forget`` > 0): ``bad = bad or (not mode and |e| > w)`` every call; at a
-  revolution's last call ``bad_revs = bad ? count_to(bad_revs, forget) : 0``, ``bad = 0``, and if
-  ``bad_revs == forget`` then ``clear_n = 2 rev`` and ``bad_revs = 0``; after every call
-  ``clear_n = max(clear_n - 1, 0)``.  A memory at a call with ``clear_n > 0`` (before the call) writes
-  0, before any hold: two revolutions of zeros empty its Q taps too, and it learns again from empty.
+  revolution's last call ``bad_revs = bad ? count_to(bad_revs, forget) : 0``, ``bad = 0``, and
+  ``clear_n = 2`` if ``bad_revs == forget`` (then ``bad_revs = 0``), else ``clear_n = max(clear_n - 1,
+  0)``: ``clear_n`` counts revolutions.  A memory at a call with ``clear_n > 0`` (before the call) writes
+  0, before any hold, for the two revolutions after the one that set it: two revolutions of zeros empty
+  its Q taps too, and it learns again from empty.
 
 One decision reads the outputs instead (``hold``, ``[supervisor] hold_integrators``): an integrator
 of a block that drives an actuator holds its value (does not add its input) at a call that follows
@@ -70,6 +76,12 @@ class Supervision:
     floor_code: int = 0   #: the window's least half-width, in codes
     forget: int = 0   #: revolutions in a row beyond the window (outside recovery) that empty the memories (0: never)
     hold: bool = False   #: a feedback integrator holds at a call after one whose DAC code of its actuator was at a rail
+    tick: int = 1     #: calls per step of the revolution counter: the learning's rate when ``rev`` is whole periods of it
+
+    @property
+    def rev_steps(self) -> int:
+        """Steps of the revolution counter a revolution (``sv_rev_n`` runs 0 .. rev_steps - 1)."""
+        return self.rev // self.tick
 
 
 @dataclass(frozen=True)
@@ -95,10 +107,12 @@ def supervision(drive: DriveSpec) -> Supervision | None:
     fs = drive.sample_rate_hz
     z = drive.controller.zpetc
     release = (s.recovery == "release") if s.recovery else not has_rigid_body(drive.plants.vcm.model)
+    rev = z.samples_per_revolution if z is not None and z.learn_after_revolutions else 0
+    tick = z.decimation if rev and z.decimation > 1 and rev % z.decimation == 0 else 1
     return Supervision(release=release, enter=max(1, round(s.enter_s * fs)), leave=max(1, round(s.exit_s * fs)),
                        exit_code=int(s.exit_fraction * (half - 1)), learn_code=int(s.learn_error_fraction * (half - 1)),
                        holdoff=round(s.learn_holdoff_s * fs), lo=-half, hi=half - 1,
-                       rev=z.samples_per_revolution if z is not None and z.learn_after_revolutions else 0,
+                       rev=rev, tick=tick,
                        ratio=s.learn_window_ratio, revs=s.learn_window_revolutions,
                        floor_code=int(s.learn_floor_fraction * (half - 1)),
                        forget=s.learn_forget_revolutions if z is not None and z.learn_after_revolutions else 0,
@@ -115,13 +129,14 @@ def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
     if sup.rev:
         out += [("sv_peak", 0, "largest |error| code of this revolution so far"),
                 ("sv_peaks", sup.revs, "largest |error| code of each of the last revolutions, the newest first"),
-                ("sv_rev_n", 0, f"calls into this revolution (0..{sup.rev - 1})"),
+                ("sv_rev_n", 0, f"calls into this revolution (0..{sup.rev - 1})" if sup.tick == 1 else
+                 f"periods of {sup.tick} calls into this revolution (0..{sup.rev_steps - 1})"),
                 ("sv_seen", 0, f"revolutions seen, up to {sup.revs}"),
                 ("sv_bound", 0, "the learning window's half-width once they are seen")]
     if sup.rev and sup.forget:
         out += [("sv_bad", 0, "1: this revolution saw an error beyond the learning window, outside recovery"),
                 ("sv_bad_revs", 0, f"such revolutions in a row, up to {sup.forget}"),
-                ("sv_clear_n", 0, f"calls left in which the memories write 0 (from {2 * sup.rev})")]
+                ("sv_clear_n", 0, "revolutions left in which the memories write 0 (from 2)")]
     return tuple(out)
 
 
@@ -161,20 +176,22 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
             if forget and not mode and size > window:
                 bad = 1
             peak = max(peak, size)
-            if rev_n == sup.rev - 1:
-                peaks = [peak] + peaks[:-1]
-                peak = 0
-                seen = min(seen + 1, sup.revs)
-                bound = min(sup.learn_code, max(sup.floor_code, sup.ratio * min(peaks)))
-                if forget:
-                    bad_revs = min(bad_revs + 1, forget) if bad else 0
-                    bad = 0
-                    if bad_revs == forget:
-                        clear_n, bad_revs = 2 * sup.rev, 0
-            rev_n = rev_n + 1 if rev_n + 1 < sup.rev else 0
+            if i % sup.tick == sup.tick - 1:      # the counter's step (every call when tick is 1)
+                if rev_n == sup.rev_steps - 1:
+                    peaks = [peak] + peaks[:-1]
+                    peak = 0
+                    seen = min(seen + 1, sup.revs)
+                    bound = min(sup.learn_code, max(sup.floor_code, sup.ratio * min(peaks)))
+                    if forget:
+                        bad_revs = min(bad_revs + 1, forget) if bad else 0
+                        bad = 0
+                        if bad_revs == forget:
+                            clear_n, bad_revs = 2, 0
+                        else:
+                            clear_n = clear_n - 1 if clear_n > 0 else 0
+                rev_n = rev_n + 1 if rev_n + 1 < sup.rev_steps else 0
             row += [peak, *peaks, rev_n, seen, bound]
             if forget:
-                clear_n = clear_n - 1 if clear_n > 0 else 0
                 row += [bad, bad_revs, clear_n]
         rows[i] = row
     out, col = {}, 0

@@ -138,14 +138,14 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
     forgetting = [
         f"    s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C({forget})) : INT32_C(0);",
         "    s->sv_bad = INT32_C(0);",
-        f"    s->sv_clear_n = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C({2 * sup.rev}) : s->sv_clear_n;",
+        "    s->sv_clear_n = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C(2) : "
+        "(s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);".replace("{forget}", str(forget)),
         f"    s->sv_bad_revs = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C(0) : s->sv_bad_revs;",
     ] if forget else []
     shift = [f"    s->sv_peaks[{i}] = s->sv_peaks[{i - 1}];" for i in range(sup.revs - 1, 0, -1)]
     least = [f"    least = s->sv_peaks[{i}] < least ? s->sv_peaks[{i}] : least;" for i in range(1, sup.revs)]
-    lines += [
-        "s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;",
-        f"if (s->sv_rev_n == INT32_C({sup.rev - 1})) {{   /* a revolution's last call: the window follows its peak */",
+    revolution_end = [
+        f"if (s->sv_rev_n == INT32_C({sup.rev_steps - 1})) {{   /* a revolution's last call: the window follows its peak */",
         *shift,
         "    s->sv_peaks[0] = s->sv_peak;",
         "    s->sv_peak = INT32_C(0);",
@@ -155,11 +155,14 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
         f"    s->sv_bound = sg_clamp32(INT32_C({sup.ratio}) * least, {c32(sup.floor_code)}, {c32(sup.learn_code)});",
         *forgetting,
         "}",
-        f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev}));",
+        f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev_steps}));",
     ]
-    if forget:
-        lines.append("s->sv_clear_n = (s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);")
-    return tuple(lines)
+    lines.append("s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;")
+    if sup.tick == 1:
+        return tuple(lines + revolution_end)
+    # the counter steps once a low-rate period, at its last phase (s->phase before its own step)
+    return tuple(lines + [f"if (s->phase == INT32_C({sup.tick - 1})) {{   /* a period's last call: the revolution "
+                          "counter steps */", *("    " + line for line in revolution_end), "}"])
 
 
 def reset_statements(reset: tuple[str, ...], histories: list[History],

@@ -291,3 +291,54 @@ def test_supervisor_times_are_checked(field):
         config.loads(example_text() + f"\n[supervisor]\n{field} = 0.0\n")
     d = config.loads(example_text() + f"\n[supervisor]\n{field} = 0.002\n")
     assert dataclasses.asdict(d.supervisor)[field] == 0.002
+
+
+def _forgetting_codes(sup) -> np.ndarray:
+    """Error codes that make the supervisor forget, then recover: three quiet revolutions (the window
+    narrows to 4x their peak), nine revolutions beyond the learning window (never within it: above
+    learn_code) but inside the ADC range, a clipped stretch long enough to enter recovery, then quiet."""
+    rng = np.random.default_rng(7)
+    rev = sup.rev
+    quiet = lambda n: rng.integers(-10, 11, n)   # noqa: E731
+    loud = np.where(np.arange(9 * rev) % 2 == 0, 1, -1) * (sup.learn_code + 1000)
+    return np.concatenate([quiet(3 * rev), loud, np.full(2 * sup.enter, sup.hi), quiet(5 * rev + 17)])
+
+
+def test_the_revolution_counter_steps_once_a_period(built, harness, cache_dir):
+    """codegen.supervisor ``tick``: the shipped revolution (300 calls) is 30 periods of the learning's
+    rate (10), so the counter steps once a period, at its last phase, and the forgetting counts
+    revolutions. The same supervisor stepped every call (tick 1) gives the same decisions at every
+    call (learning counter, recovery, forgetting) and the same window, its counter being 10x the
+    shipped one's; a forgotten memory writes 0 for exactly the two revolutions after the one that set
+    it. The C of both (the shipped drive, and the learning at the full rate) agrees with the integer
+    model bit for bit over these codes, state included."""
+    from codegen import config
+    from codegen.pipeline import build
+    from codegen.supervisor import trace
+    from conftest import full_rate_text
+    sup = built.program.supervision
+    assert (sup.tick, sup.rev_steps) == (10, 30)
+    body = built.files["servo.c"].split("void servo_step(")[1]
+    period_end = body.index("if (s->phase == INT32_C(9)) {")
+    assert period_end < body.index("s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C(30));") < body.index(
+        "s->phase = sg_ring_next")
+    assert body.count("sv_rev_n = sg_ring_next") == 1 and "sv_clear_n - INT32_C(1)" in body[period_end:]
+
+    codes = _forgetting_codes(sup)
+    gate = built.program.learn_after
+    shipped, every = trace(sup, codes, gate), trace(dataclasses.replace(sup, tick=1), codes, gate)
+    assert np.array_equal(shipped.learn_n, every.learn_n) and np.array_equal(shipped.recovering, every.recovering)
+    assert shipped.recovering.any() and np.array_equal(shipped.clearing, every.clearing)
+    for name, values in every.members.items():
+        expected = values // 10 if name == "sv_rev_n" else values
+        assert np.array_equal(shipped.members[name], expected), name
+    runs = np.flatnonzero(np.diff(np.concatenate([[0], shipped.clearing.astype(int), [0]])))
+    starts, stops = runs[::2], runs[1::2]
+    assert len(starts) >= 1 and all(a % sup.rev == 0 and b - a == 2 * sup.rev for a, b in zip(starts, stops))
+
+    _bit_exact(built, harness, _inputs(codes))
+    full_rate = build(config.loads(full_rate_text(), "full_rate.toml"))
+    assert full_rate.program.supervision.tick == 1
+    assert "if (s->sv_rev_n == INT32_C(299))" in full_rate.files["servo.c"]
+    model = _bit_exact(full_rate, build_harness(full_rate.files, full_rate.drive.prefix, cache_dir), _inputs(codes))
+    assert model.supervisor.clearing.any()

@@ -824,23 +824,24 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->learn_n = (sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(600) : (-INT32_C(900)));
     s->sv_bad = (sv_mode == 0 && sv_size > (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(1) : s->sv_bad;
     s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
-    if (s->sv_rev_n == INT32_C(299)) {   /* a revolution's last call: the window follows its peak */
-        s->sv_peaks[2] = s->sv_peaks[1];
-        s->sv_peaks[1] = s->sv_peaks[0];
-        s->sv_peaks[0] = s->sv_peak;
-        s->sv_peak = INT32_C(0);
-        s->sv_seen = sg_count_to(s->sv_seen, INT32_C(3));
-        int32_t least = s->sv_peaks[0];
-        least = s->sv_peaks[1] < least ? s->sv_peaks[1] : least;
-        least = s->sv_peaks[2] < least ? s->sv_peaks[2] : least;
-        s->sv_bound = sg_clamp32(INT32_C(4) * least, INT32_C(4), INT32_C(2047));
-        s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C(8)) : INT32_C(0);
-        s->sv_bad = INT32_C(0);
-        s->sv_clear_n = (s->sv_bad_revs == INT32_C(8)) ? INT32_C(600) : s->sv_clear_n;
-        s->sv_bad_revs = (s->sv_bad_revs == INT32_C(8)) ? INT32_C(0) : s->sv_bad_revs;
+    if (s->phase == INT32_C(9)) {   /* a period's last call: the revolution counter steps */
+        if (s->sv_rev_n == INT32_C(29)) {   /* a revolution's last call: the window follows its peak */
+            s->sv_peaks[2] = s->sv_peaks[1];
+            s->sv_peaks[1] = s->sv_peaks[0];
+            s->sv_peaks[0] = s->sv_peak;
+            s->sv_peak = INT32_C(0);
+            s->sv_seen = sg_count_to(s->sv_seen, INT32_C(3));
+            int32_t least = s->sv_peaks[0];
+            least = s->sv_peaks[1] < least ? s->sv_peaks[1] : least;
+            least = s->sv_peaks[2] < least ? s->sv_peaks[2] : least;
+            s->sv_bound = sg_clamp32(INT32_C(4) * least, INT32_C(4), INT32_C(2047));
+            s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C(8)) : INT32_C(0);
+            s->sv_bad = INT32_C(0);
+            s->sv_clear_n = (s->sv_bad_revs == INT32_C(8)) ? INT32_C(2) : (s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);
+            s->sv_bad_revs = (s->sv_bad_revs == INT32_C(8)) ? INT32_C(0) : s->sv_bad_revs;
+        }
+        s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C(30));
     }
-    s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C(300));
-    s->sv_clear_n = (s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);
     s->phase = sg_ring_next(s->phase, INT32_C(10));
 
     /* recovery: the feedback state back to zero (the memories and the learning chain keep theirs) */

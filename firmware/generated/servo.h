@@ -133,12 +133,12 @@ typedef struct {
     int32_t sv_mode;   /* 0: servo, 1: recovery (DAC codes 0, feedback state zeroed) */
     int32_t sv_peak;   /* largest |error| code of this revolution so far */
     int32_t sv_peaks[3];   /* largest |error| code of each of the last revolutions, the newest first */
-    int32_t sv_rev_n;   /* calls into this revolution (0..299) */
+    int32_t sv_rev_n;   /* periods of 10 calls into this revolution (0..29) */
     int32_t sv_seen;   /* revolutions seen, up to 3 */
     int32_t sv_bound;   /* the learning window's half-width once they are seen */
     int32_t sv_bad;   /* 1: this revolution saw an error beyond the learning window, outside recovery */
     int32_t sv_bad_revs;   /* such revolutions in a row, up to 8 */
-    int32_t sv_clear_n;   /* calls left in which the memories write 0 (from 600) */
+    int32_t sv_clear_n;   /* revolutions left in which the memories write 0 (from 2) */
     int32_t vcm_rail;   /* 1: the last call's VCM DAC code was at a rail (its feedback integrators hold this call) */
     int32_t phase;   /* n mod 10: which low-rate ops this call computes */
 } servo_state_t;
