@@ -239,6 +239,35 @@ def test_formats_fit_their_words(built):
         assert all(abs(c) < 2 ** (spec.coef_bits - 1) for c, w in zip(op.coefs, op.wide) if not w)
 
 
+def test_integrator_inputs_are_added_exactly_when_their_coefficient_keeps_its_bits(built):
+    """An integrator's input coefficient aligned to the integrator's format (the product added exactly,
+    no 64-bit rounding in the ISR) keeps at least ALIGNED_INTEGRATOR_BITS significant bits: the gain is
+    within 2^-22 of the design's; one that would keep fewer is rounded into the integrator and keeps
+    its 31 bits. The shipped DOB's two integrators are both aligned."""
+    from codegen.fixedpoint.quantize import ALIGNED_INTEGRATOR_BITS
+    aligned = rounded = 0
+    for f in built.fixed.ops:
+        if f.kind is not OpKind.INTEGRATOR:
+            continue
+        designed = dict(zip(built.network.op(f.name).taps, built.network.op(f.name).coefs))
+        for tap, c, k, w in zip(f.taps, f.coefs, f.shifts, f.wide):
+            if w:
+                continue
+            e = f.acc_frac_bits - built.fixed.op(tap.signal).frac_bits - k
+            error = abs(c * 2.0 ** -e / designed[tap] - 1)
+            if k == 0:      # aligned: at least ALIGNED_INTEGRATOR_BITS of it
+                aligned += 1
+                assert abs(c) >= 1 << (ALIGNED_INTEGRATOR_BITS - 1) and error <= 2.0 ** -ALIGNED_INTEGRATOR_BITS
+            elif k < 0:     # rounded in: aligned, it would have kept too few
+                rounded += 1
+                assert abs(c) >> -k < 1 << (ALIGNED_INTEGRATOR_BITS - 1) and error <= 2.0 ** -30
+            else:           # the product shifted up, exactly, the coefficient at full precision (the PID's)
+                assert error <= 2.0 ** -30
+    if built.drive.controller.type.value == "robust":
+        assert (aligned, rounded) == (2, 0)
+        assert "product rounded" not in built.files["servo.c"]
+
+
 @pytest.mark.parametrize("change, needle", [
     ({"coef_bits": 10}, "more coefficient bit"),
     ({"acc_bits": 40, "coef_bits": 16, "state_bits": 24}, "bit"),

@@ -68,6 +68,13 @@ MAX_SHIFT = 62
 #: branch), and quantised to 31 bits of itself the C would carry that noise.
 COEF_GUARD_BITS = 8
 
+#: An integrator's input coefficient is aligned to the integrator's format (its product added
+#: exactly, no rounding) when it keeps at least this many significant bits there: a relative error
+#: of at most 2^-22 (2.4e-7) in an integrator's gain, against a 64-bit rounding of the product that
+#: costs some 9 Cortex-M4 instructions a call per term (issue [2/4]'s CPU budget).  Below it the
+#: product is rounded into the integrator and the coefficient keeps its 31 bits.
+ALIGNED_INTEGRATOR_BITS = 22
+
 
 @dataclass(frozen=True)
 class FixedOp:
@@ -239,13 +246,17 @@ class _Planner:
 
         k >= 0 aligns the product exactly; with ``round_product`` (integrator
         inputs only) k < 0 is allowed: the product is rounded by 2^-k into the
-        accumulator, so the coefficient keeps all its bits.
+        accumulator, so the coefficient keeps all its bits, unless aligned it
+        still keeps ``ALIGNED_INTEGRATOR_BITS`` of them (then k = 0).
         """
         if c == 0.0:
             return 0, 0
         e = math.floor(math.log2(self.cmax / abs(c)))
         if abs(_qround_scaled(c, exact, e)) > self.cmax:
             e -= 1
+        if round_product and e > f_acc - f_tap and \
+                abs(_qround_scaled(c, exact, f_acc - f_tap)) >= 1 << (ALIGNED_INTEGRATOR_BITS - 1):
+            e = f_acc - f_tap
         if ref > abs(c):        # no finer than its reference allows (COEF_GUARD_BITS below it)
             e = min(e, math.floor(math.log2(self.cmax / ref)) + COEF_GUARD_BITS)
         if not round_product:

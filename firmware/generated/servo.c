@@ -42,8 +42,8 @@ static const int32_t servo_vcm_dob_p2_c[2] = { INT32_C(1624400838), (-INT32_C(67
 static const int32_t servo_vcm_dob_p3_c[2] = { INT32_C(1676015105), INT32_C(1186260533) };
 static const int32_t servo_vcm_dob_p4_c[4] = { (-INT32_C(117086393)), (-INT32_C(13437815)), INT32_C(1760022932), (-INT32_C(787721686)) };
 static const int32_t servo_vcm_dob_p5_c[2] = { INT32_C(45638876), INT32_C(2122920310) };
-static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(1881175364) };
-static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(1381870435) };
+static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(3674171) };
+static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(172733804) };
 static const int32_t servo_pzt_memory_read_c[10][2] = { { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) }, { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) } };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
@@ -678,20 +678,20 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2309788123932244977 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2309788124326509956 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i2;
-    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i2_c[0], s->vcm_in_h[0]), 9u));   /* vcm_in[n-1] (Q3.28) * coef, product rounded by 2^9 */
+    acc = sg_mac(acc, servo_vcm_dob_i2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
     s->vcm_dob_i2 = (s->vcm_rail != 0) ? s->vcm_dob_i2 : sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4797157718610644397 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4797157718207990800 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i1;
-    acc = sg_add(acc, sg_rshift_half_up(sg_mac(0, servo_vcm_dob_i1_c[0], s->vcm_in_h[0]), 3u));   /* vcm_in[n-1] (Q3.28) * coef, product rounded by 2^3 */
+    acc = sg_mac(acc, servo_vcm_dob_i1_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
     acc = sg_add(acc, s->vcm_dob_i2_h[0]);   /* vcm_dob_i2[n-1] (Q2.61), added exactly */
     s->vcm_dob_i1 = (s->vcm_rail != 0) ? s->vcm_dob_i1 : sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
     s->vcm_in_h[1] = s->vcm_in_h[0];
