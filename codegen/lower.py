@@ -105,6 +105,9 @@ class IsrOp:
     output_c: tuple[str, ...] = ()   #: an output: its rounding, saturation and store (the release in recovery)
     hold_on: str = ""    #: integrator: the actuator whose DAC code at a rail, the call before, holds it
     carried: int = 0     #: a memory: its last ``carried`` terms are its carry op's (codegen.carry_lowering)
+    #: a section whose every term is a multiple of 2^shift (power-of-two coefficients): its value as a
+    #: 32-bit sum, the same integer as the rounded accumulator (:func:`_exact_sum`); '' otherwise
+    exact_c: str = ""
 
     @property
     def c_terms(self) -> tuple[Term, ...]:
@@ -345,9 +348,11 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         interp = op.kind is OpKind.INTERP
         values: list[str] = []
         terms: list[Term] = []
+        operands: list[str] = []     # each nonzero term's operand, for _exact_sum
         for t, c, k, w in zip(op.taps, op.coefs, op.shifts, op.wide):
             if c == 0:
                 continue
+            operands.append(operand(t.signal, t.delay, op.name))
             e = op.acc_frac_bits - frac[t.signal] - k
             when = "n" if t.delay == 0 else f"n-{t.delay}"
             if t.signal in low:
@@ -391,6 +396,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                        (f", saturated to [{op.lo}, {op.hi}]" if op.kind is OpKind.OUTPUT else "") +
                        (f", clamped to +-{op.hi} (+-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})"
                         if op.kind is OpKind.MEMORY else ""))
+        exact_c = _exact_sum(op, operands)
+        if exact_c:
+            doc.append(f"  every term a multiple of 2^{op.shift}: the sum in int32_t is that result, exactly")
         if op.kind is OpKind.INTEGRATOR:
             doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
             if hold_on:
@@ -432,14 +440,14 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          shift=op.shift, lo=op.lo, hi=op.hi, saturate=saturate, frac_bits=op.frac_bits,
                          acc_frac_bits=op.acc_frac_bits, bound=op.bound, acc_bound=op.acc_bound,
                          field=op.source if op.kind in (OpKind.INPUT, OpKind.OUTPUT) else "",
-                         var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values else "",
-                         coef_table_values=tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
+                         var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values and not exact_c else "",
+                         coef_table_values=() if exact_c else tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
                          phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
                          history_update=stores.get(op.name, ()), hold_delay=back,
                          hold_c=(forgetting + f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, back, op.name)} : ")
                          if back else (f"(s->{hold_on}_rail != 0) ? s->{op.name} : " if hold_on else ""),
                          hold_on=hold_on,
-                         quiet_c=quiet(op), output_c=output_c))
+                         quiet_c=quiet(op), output_c=output_c, exact_c=exact_c))
 
     ops, histories = _write_early(ops, histories)
     # the supervisor's revolution counter steps at a period's last phase when a revolution is whole
@@ -509,6 +517,27 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       segments=_segments(ops, carries), carries=tuple(carries), supervision=sup, reset_signals=reset, reset_c=reset_c,
                       status_bits=bits, status_c=status_c,
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
+
+
+def _exact_sum(op, operands: list[str]) -> str:
+    """A section's value as a plain 32-bit sum, when it is one: every coefficient ``+-2^m`` and every
+    term's ``m + k`` at least the op's shift, so every term is a multiple of ``2^shift`` and the
+    rounding (of any mode) of the accumulator drops exact zeros.  The value is then ``sum +-x 2^(m + k -
+    shift)``, the same integer, computed in int32_t: every partial sum is proved within ``acc_bound``,
+    so in the value's units within ``acc_bound / 2^shift``, required below 2^31 (no signed overflow).
+    ``operands``: each nonzero term's C operand, in order.  '' when the op is not such a sum."""
+    if op.kind is not OpKind.SECTION or not operands or op.acc_bound >> op.shift > INT32_MAX:
+        return ""
+    parts = []
+    for (c, k, w), x in zip(((c, k, w) for c, k, w in zip(op.coefs, op.shifts, op.wide) if c != 0), operands):
+        m = abs(c).bit_length() - 1
+        if w or k < 0 or abs(c) != 1 << m or m + k < op.shift or m + k - op.shift > 30:
+            return ""
+        up = m + k - op.shift
+        term = x if not up else f"{x} * INT32_C({1 << up})"
+        parts.append(("- " if c < 0 else "+ ") + term)
+    first = parts[0][2:] if parts[0].startswith("+") else "-" + parts[0][2:]
+    return "(int32_t)(" + " ".join([first] + parts[1:]) + ")"
 
 
 def _write_early(ops: list[IsrOp], histories: list[History]) -> tuple[list[IsrOp], list[History]]:

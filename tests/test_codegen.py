@@ -154,3 +154,30 @@ def test_memory_recursions_are_carried_from_another_phase(built):
         at = body.index(f"s->{m.name}_carry = acc;")
         assert re.findall(r"    case (\d+): \{", body[:at])[-1] == str(carry.phase)   # in its phase's case
     assert sum(1 for m in p.state_members if m.role == "carry") == 2
+
+
+def test_power_of_two_sums_are_plain_32_bit_sums(built):
+    """codegen.lower._exact_sum: a section whose every coefficient is +-2^m and every term a multiple
+    of 2^shift is emitted as a 32-bit sum (the same integer as the rounded accumulator, which the
+    bit-exact tests hold against the integer model), with no coefficient table; a term that needs
+    the rounding, a rounded product, or partial sums beyond int32_t keep the accumulator."""
+    from types import SimpleNamespace
+    from codegen.fixedpoint.network import OpKind
+    from codegen.lower import _exact_sum
+    c = built.files["servo.c"]
+    assert "const int32_t fb_error = (int32_t)(error * INT32_C(65536) + vcm_2dof_model_s3);" in c
+    assert "servo_fb_error_c" not in c and "const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);" in c
+    exact = [op for op in built.program.ops if op.exact_c]
+    assert {op.name for op in exact} >= {"fb_error", "ff_error", "vcm_zpetc", "pzt_zpetc"}
+    assert all(not op.coef_table and op.kind == "section" for op in exact)
+
+    def op(coefs, shifts, shift=31, acc_bound=1 << 60, wide=None):
+        return SimpleNamespace(kind=OpKind.SECTION, coefs=coefs, shifts=shifts, shift=shift, acc_bound=acc_bound,
+                               wide=wide or (False,) * len(coefs))
+    assert _exact_sum(op((1 << 30, -(1 << 30)), (17, 1)), ["a", "b"]) == "(int32_t)(a * INT32_C(65536) - b)"
+    assert _exact_sum(op((-(1 << 30),), (1,)), ["a"]) == "(int32_t)(-a)"
+    assert _exact_sum(op((1 << 30, 1 << 29), (1, 1)), ["a", "b"]) == ""         # b / 2: rounded
+    assert _exact_sum(op((1 << 30, 3 << 28), (1, 3)), ["a", "b"]) == ""         # 3: not a power of two
+    assert _exact_sum(op((1 << 30,), (-1,)), ["a"]) == ""                       # a product rounded in
+    assert _exact_sum(op((1 << 30,), (1,), acc_bound=1 << 62), ["a"]) == ""     # partial sums beyond int32_t
+    assert _exact_sum(op((1,), (0,), wide=(True,)), ["a"]) == ""                # a wide (int64) addend

@@ -13,10 +13,7 @@
 static const int32_t servo_vcm_2dof_model_s1_c[5] = { (-INT32_C(1073741824)), INT32_C(1903505491), (-INT32_C(1711402204)), INT32_C(1911601700), (-INT32_C(850814641)) };
 static const int32_t servo_vcm_2dof_model_s2_c[3] = { INT32_C(1073741824), (-INT32_C(845956085)), INT32_C(955800850) };
 static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(955800850) };
-static const int32_t servo_fb_error_c[2] = { INT32_C(1073741824), INT32_C(1073741824) };
 static const int32_t servo_ff_error_fir_c[17] = { INT32_C(327680), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(20971520), INT32_C(1835008), (-INT32_C(117440512)), INT32_C(6291456), INT32_C(635437056), INT32_C(1061027840), INT32_C(635437056), INT32_C(6291456), (-INT32_C(117440512)), INT32_C(1835008), INT32_C(20971520), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(327680) };
-static const int32_t servo_ff_error_s1_c[1] = { INT32_C(1073741824) };
-static const int32_t servo_ff_error_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_zpetc_fir_c[3] = { INT32_C(536870912), INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_zpetc_s1_c[2] = { INT32_C(1126926717), INT32_C(121858) };
 static const int32_t servo_vcm_zpetc_s2_c[3] = { INT32_C(1126926717), (-INT32_C(885092694)), INT32_C(1830378262) };
@@ -25,14 +22,11 @@ static const int32_t servo_vcm_zpetc_s4_c[2] = { INT32_C(1126926717), (-INT32_C(
 static const int32_t servo_vcm_zpetc_s5_c[3] = { INT32_C(1126926717), (-INT32_C(1167004080)), INT32_C(713914220) };
 static const int32_t servo_vcm_zpetc_s6_c[5] = { INT32_C(563463358), INT32_C(214929644), INT32_C(266136179), INT32_C(146977373), (-INT32_C(973514661)) };
 static const int32_t servo_vcm_zpetc_s7_c[3] = { INT32_C(1126926717), INT32_C(240630108), (-INT32_C(777142455)) };
-static const int32_t servo_pzt_zpetc_fir_c[1] = { (-INT32_C(1073741824)) };
 static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1439377933), (-INT32_C(27493092)), INT32_C(2203081) };
 static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1439377933), INT32_C(273494256), INT32_C(626757652) };
 static const int32_t servo_pzt_zpetc_s3_c[5] = { INT32_C(89961121), (-INT32_C(157476903)), INT32_C(72088130), INT32_C(2103785122), (-INT32_C(1048278457)) };
 static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1439377933), (-INT32_C(1120838065)), INT32_C(386764799) };
 static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(229230381), (-INT32_C(762737978)) };
-static const int32_t servo_vcm_zpetc_c[1] = { INT32_C(1073741824) };
-static const int32_t servo_pzt_zpetc_c[1] = { INT32_C(1073741824) };
 static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(1310720)), INT32_C(3145728), INT32_C(7864320), (-INT32_C(26214400)), (-INT32_C(19660800)), INT32_C(157286400), INT32_C(294649856), INT32_C(157286400), (-INT32_C(19660800)), (-INT32_C(26214400)), INT32_C(7864320), INT32_C(3145728), (-INT32_C(1310720)) };
 static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
 static const int32_t servo_vcm_memory_read_c[10][2] = { { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) }, { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) } };
@@ -228,10 +222,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q2.29 in units of 2e-05 m; |value| <= 1610614397 (6.00001e-05 m), proved */
     /*   accumulator Q3.60, every partial sum |acc| <= 3458766926518419456 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_scaled(acc, servo_fb_error_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q1.30 * 2^17 */
-    acc = sg_mac_shl(acc, servo_fb_error_c[1], vcm_2dof_model_s3, 1u);   /* vcm_2dof_model_s3[n] (Q2.29) * coef Q1.30 * 2^1 */
-    const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
+    /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
+    const int32_t fb_error = (int32_t)(error * INT32_C(65536) + vcm_2dof_model_s3);
 
     /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
     switch (s->phase) {
@@ -270,20 +262,18 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820909 (6.86132e-05 m), proved */
         /*   accumulator Q3.60, every partial sum |acc| <= 3955280285695737856 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 2 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_ff_error_s1_c[0], s->ff_error_fir_h[0], 1u);   /* ff_error_fir[newest] (Q2.29) * coef Q1.30 * 2^1 */
-        const int32_t ff_error_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        const int32_t ff_error_s1 = (int32_t)(s->ff_error_fir_h[0]);
         s->ff_error_s1_h[0] = ff_error_s1;
 
         /* ff_error: sum */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820910 (6.86132e-05 m), proved */
         /*   accumulator Q3.60, every partial sum |acc| <= 3955280285695737856 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 2 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_ff_error_c[0], s->ff_error_s1_h[0], 1u);   /* ff_error_s1[newest] (Q2.29) * coef Q1.30 * 2^1 */
-        const int32_t ff_error = (int32_t)sg_rshift_half_up(acc, 31u);
+        const int32_t ff_error = (int32_t)(s->ff_error_s1_h[0]);
         s->ff_error_h[2] = s->ff_error_h[1];
         s->ff_error_h[1] = s->ff_error_h[0];
         s->ff_error_h[0] = ff_error;
@@ -409,10 +399,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q0.31 in units of 2e-05 m; |value| <= 1841820910 (1.71533e-05 m), proved */
         /*   accumulator Q1.62, every partial sum |acc| <= 3955280287843221504 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 6 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_pzt_zpetc_fir_c[0], s->ff_error_h[0], 1u);   /* ff_error[newest] (Q2.29) * coef Q-1.32 * 2^1 */
-        const int32_t pzt_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);
         s->pzt_zpetc_fir_h[2] = s->pzt_zpetc_fir_h[1];
         s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
         s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
@@ -496,10 +485,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q3.28 in units of 2e-05 m; |value| <= 1872383818 (0.000139503 m), proved */
         /*   accumulator Q4.59, every partial sum |acc| <= 4020913633008549888 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 8 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_c[0], s->vcm_zpetc_s7_h[0], 1u);   /* vcm_zpetc_s7[newest] (Q3.28) * coef Q1.30 * 2^1 */
-        const int32_t vcm_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+        const int32_t vcm_zpetc = (int32_t)(s->vcm_zpetc_s7_h[0]);
         s->vcm_zpetc_h[0] = vcm_zpetc;
         break;
     }
@@ -509,10 +497,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q5.26 in units of 2e-05 m; |value| <= 1946738681 (0.000580173 m), proved */
         /*   accumulator Q6.57, every partial sum |acc| <= 4180589483302846464 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 9 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_pzt_zpetc_c[0], s->pzt_zpetc_s5_h[0], 1u);   /* pzt_zpetc_s5[newest] (Q5.26) * coef Q1.30 * 2^1 */
-        const int32_t pzt_zpetc = (int32_t)sg_rshift_half_up(acc, 31u);
+        const int32_t pzt_zpetc = (int32_t)(s->pzt_zpetc_s5_h[0]);
         s->pzt_zpetc_h[0] = pzt_zpetc;
         break;
     }
