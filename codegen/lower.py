@@ -261,8 +261,12 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
         else:
             rows.append((h.member, h.ctype, h.depth, h.signal, f"{h.signal}[n-1..n-{h.depth}]", "history"))
     rows += [(op.name, "int64_t", 0, op.name, "integrator state", "integrator") for op in integrators]
+    # a memory's carry is kept with its ring by servo_reset; a FIR's, which reads a full-rate ring that
+    # servo_reset zeroes, is scratch and zeroed with it (codegen.carry_lowering)
     rows += [(c.name, "int64_t", 0, "", f"a partial sum of {c.name.removesuffix(CARRY_SUFFIX)}'s next "
-              f"computation, made at calls n = {c.phase} (mod {rate})", "carry") for c in carries]
+              f"computation, made at calls n = {c.phase} (mod {rate})",
+              "carry" if c.kind == "carry" and any(t.signal == c.name.removesuffix(CARRY_SUFFIX) for t in c.terms)
+              else "scratch") for c in carries]
     if learn_after:
         since = (f"healthy samples in a row (error within the learning bound; from -{sup.holdoff} after a "
                  "recovery)") if sup else "samples since reset"
@@ -455,7 +459,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     if sup and sup.tick not in (1, rate):
         raise ValueError(f"the supervisor's revolution counter steps every {sup.tick} calls in a network of rate {rate}")
     rev_end = frozenset({sup.tick - 1}) if sup and sup.rev and sup.tick > 1 else frozenset()
-    ops, carries = carry_recursions(ops, rate, rev_end)
+    rings = frozenset(h.signal for h in histories if h.ring and h.rate == 1)
+    ops, carries = carry_recursions(ops, rate, rev_end, rings, operand)
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
@@ -576,14 +581,8 @@ def _write_early(ops: list[IsrOp], histories: list[History]) -> tuple[list[IsrOp
 def _segments(ops: list[IsrOp], carries: list[IsrOp] = ()) -> tuple:
     """The ops as runs: full-rate ones in order, and each run of low-rate ones as its phases in order
     (one ``switch`` on the phase counter in C); a run whose phases fall back starts a new one.  The
-    carry ops join their memories' run (the memories come last, codegen.fixedpoint.schedule), in phase
-    order, each before any memory of its phase (it reads another ring than that memory writes)."""
-    if carries:
-        run = [i for i, op in enumerate(ops) if op.kind == "memory"]
-        if run != list(range(run[0], run[-1] + 1)):
-            raise AssertionError("the memories are not one run of the ISR")
-        group = sorted([ops[i] for i in run] + list(carries), key=lambda o: (o.phase, o.kind == "memory"))
-        ops = list(ops[:run[0]]) + group + list(ops[run[-1] + 1:])
+    carry ops join the run of the op they sum for, in phase order, each first in its phase (a memory's
+    reads another ring than that memory writes; a FIR's, a full-rate ring written after the run)."""
     out: list = []
     for op in ops:
         if op.rate == 1:
@@ -598,5 +597,13 @@ def _segments(ops: list[IsrOp], carries: list[IsrOp] = ()) -> tuple:
             groups[-1][1].append(op)
         else:
             groups.append((op.phase, [op]))
+    for c in carries:
+        owner = c.name.removesuffix(CARRY_SUFFIX)
+        run = next(items for kind, items in out if kind == "phases" and any(o.name == owner for _, g in items for o in g))
+        at = next((i for i, (p, _) in enumerate(run) if p >= c.phase), len(run))
+        if at < len(run) and run[at][0] == c.phase:
+            run[at][1].insert(0, c)
+        else:
+            run.insert(at, (c.phase, [c]))
     return tuple((kind, tuple(items) if kind == "ops" else tuple((p, tuple(g)) for p, g in items))
                  for kind, items in out)

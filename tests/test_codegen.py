@@ -141,7 +141,7 @@ def test_memory_recursions_are_carried_from_another_phase(built):
     p = built.program
     body = built.files["servo.c"].split("void servo_step(")[1]
     memories = [op for op in p.ops if op.kind == "memory"]
-    assert len(p.carries) == len(memories) == 2
+    assert len(memories) == 2 and len(p.carries) == 3     # and the learning FIR's (next test)
     rev_end = (p.supervision.rev - 1) % p.rate
     for m in memories:
         carry = next(c for c in p.carries if c.name == f"{m.name}_carry")
@@ -154,6 +154,32 @@ def test_memory_recursions_are_carried_from_another_phase(built):
         at = body.index(f"s->{m.name}_carry = acc;")
         assert re.findall(r"    case (\d+): \{", body[:at])[-1] == str(carry.phase)   # in its phase's case
     assert sum(1 for m in p.state_members if m.role == "carry") == 2
+
+
+def test_the_learning_fir_is_carried_from_calls_before(built):
+    """codegen.carry_lowering: the learning filter's 17-tap FIR on the full-rate error ring sums its 9
+    oldest taps at another phase, d calls before its own, each tap read d samples less far back (the
+    same sample); its own statement starts from that carry and sums the rest. The models keep every
+    term (the bit-exact tests), and the carry is scratch that servo_reset zeroes with the ring."""
+    p = built.program
+    body = built.files["servo.c"].split("void servo_step(")[1]
+    fir = p.op("ff_error_fir")
+    carry = next(c for c in p.carries if c.name == "ff_error_fir_carry")
+    ahead = (fir.phase - carry.phase) % p.rate
+    assert fir.carried == len(carry.terms) == 9 and ahead >= 1 and carry.phase != (p.supervision.rev - 1) % p.rate
+    depth = next(h.depth for h in p.histories if h.signal == "fb_error")
+    for t, c in zip(fir.terms[-9:], carry.terms):
+        assert (t.signal, t.delay, t.coef) == (c.signal, c.delay, c.coef)
+        assert t.args_c.endswith(f"fb_error_w[{depth - t.delay}]") and c.args_c.endswith(f"fb_error_w[{depth - t.delay + ahead}]")
+        assert body.count(f"acc = {c.fn}(acc, {c.args_c});") == 1 and f"acc = {t.fn}(acc, {t.args_c});" not in body
+    for t in fir.terms[:-9]:
+        assert body.count(f"acc = {t.fn}(acc, {t.args_c});") == 1
+    at = body.index("s->ff_error_fir_carry = acc;")
+    assert re.findall(r"    case (\d+): \{", body[:at])[-1] == str(carry.phase)
+    assert at < body.index("s->fb_error_r[s->fb_error_p] = fb_error;")     # before this call's ring write
+    member = next(m for m in p.state_members if m.member == "ff_error_fir_carry")
+    assert member.role == "scratch" and "s->ff_error_fir_carry = INT64_C(0);" in built.files["servo.c"].split(
+        "void servo_reset(")[1].split("void servo_step(")[0]
 
 
 def test_power_of_two_sums_are_plain_32_bit_sums(built):

@@ -65,6 +65,7 @@ void servo_reset(servo_state_t *s)
     s->vcm_dob_i2_h[0] = INT64_C(0);
     s->vcm_dob_i2 = INT64_C(0);
     s->vcm_dob_i1 = INT64_C(0);
+    s->ff_error_fir_carry = INT64_C(0);
     s->reference_h[0] = INT32_C(0);
     s->reference_h[1] = INT32_C(0);
     s->vcm_2dof_model_s1_h[0] = INT32_C(0);
@@ -234,7 +235,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   accumulator Q3.60, every partial sum |acc| <= 4242395225168805888 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 1 (mod 10), held in between */
-        acc = 0;
+        /*   the last 9 terms summed at calls n = 2 (mod 10) into ff_error_fir_carry */
+        acc = s->ff_error_fir_carry;
         acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[160]);   /* fb_error[n-1] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[150]);   /* fb_error[n-11] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[140]);   /* fb_error[n-21] (Q2.29) * coef Q0.31 */
@@ -243,20 +245,25 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[110]);   /* fb_error[n-51] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[100]);   /* fb_error[n-61] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[90]);   /* fb_error[n-71] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[80]);   /* fb_error[n-81] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[70]);   /* fb_error[n-91] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[60]);   /* fb_error[n-101] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[50]);   /* fb_error[n-111] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[40]);   /* fb_error[n-121] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[30]);   /* fb_error[n-131] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[20]);   /* fb_error[n-141] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[10]);   /* fb_error[n-151] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[0]);   /* fb_error[n-161] (Q2.29) * coef Q0.31 */
         const int32_t ff_error_fir = (s->learn_n < INT32_C(0)) ? INT32_C(0) : (int32_t)sg_rshift_half_up(acc, 31u);
         s->ff_error_fir_h[0] = ff_error_fir;
         break;
     }
     case 2: {
+
+        /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 9 call(s) before its next computation (block ff_error) */
+        /*   computed at calls n = 2 (mod 10); the ring they read holds the same samples then, each that many calls less far back: the same integers (codegen.carry_lowering); servo_reset zeroes it with the ring */
+        acc = 0;
+        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[89]);   /* fb_error[n-81] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[79]);   /* fb_error[n-91] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[69]);   /* fb_error[n-101] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[59]);   /* fb_error[n-111] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[49]);   /* fb_error[n-121] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[39]);   /* fb_error[n-131] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[29]);   /* fb_error[n-141] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[19]);   /* fb_error[n-151] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[9]);   /* fb_error[n-161] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
+        s->ff_error_fir_carry = acc;
 
         /* ff_error_s1: gain 1 of 1 (block ff_error) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820909 (6.86132e-05 m), proved */
@@ -516,7 +523,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   accumulator Q4.59, every partial sum |acc| <= 4800036367738339328 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 2 (mod 10) into vcm_memory_carry */
+        /*   the last 7 terms summed at calls n = 1 (mod 10) into vcm_memory_carry */
         acc = s->vcm_memory_carry;
         acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q2.29 */
@@ -532,10 +539,10 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
         break;
     }
-    case 2: {
+    case 1: {
 
         /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
-        /*   computed at calls n = 2 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
+        /*   computed at calls n = 1 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
         acc = 0;
         acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q2.29 */
         acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q2.29 */

@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2240 bytes of RAM per instance, of which 1876 in ring buffers:
+ * State: 2248 bytes of RAM per instance, of which 1876 in ring buffers:
  *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -84,7 +84,8 @@ typedef struct {
     int64_t vcm_dob_i2_h[1];   /* vcm_dob_i2[n-1..n-1] */
     int64_t vcm_dob_i2;   /* integrator state */
     int64_t vcm_dob_i1;   /* integrator state */
-    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 2 (mod 10) */
+    int64_t ff_error_fir_carry;   /* a partial sum of ff_error_fir's next computation, made at calls n = 2 (mod 10) */
+    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 1 (mod 10) */
     int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 8 (mod 10) */
     int32_t reference_h[2];   /* reference[n-1..n-2] */
     int32_t vcm_2dof_model_s1_h[2];   /* vcm_2dof_model_s1[n-1..n-2] */
