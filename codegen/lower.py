@@ -265,8 +265,8 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
     # servo_reset zeroes, is scratch and zeroed with it (codegen.carry_lowering)
     rows += [(c.name, "int64_t", 0, "", f"a partial sum of {c.name.removesuffix(CARRY_SUFFIX)}'s next "
               f"computation, made at calls n = {c.phase} (mod {rate})",
-              "carry" if c.kind == "carry" and any(t.signal == c.name.removesuffix(CARRY_SUFFIX) for t in c.terms)
-              else "scratch") for c in carries]
+              "carry" if any(t.signal == c.name.removesuffix(CARRY_SUFFIX) for t in c.terms) else "scratch")
+             for c in carries]
     if learn_after:
         since = (f"healthy samples in a row (error within the learning bound; from -{sup.holdoff} after a "
                  "recovery)") if sup else "samples since reset"

@@ -138,8 +138,8 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
     forgetting = [
         f"    s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C({forget})) : INT32_C(0);",
         "    s->sv_bad = INT32_C(0);",
-        "    s->sv_clear_n = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C(2) : "
-        "(s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);".replace("{forget}", str(forget)),
+        f"    s->sv_clear_n = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C(2) : "
+        "(s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);",
         f"    s->sv_bad_revs = (s->sv_bad_revs == INT32_C({forget})) ? INT32_C(0) : s->sv_bad_revs;",
     ] if forget else []
     shift = [f"    s->sv_peaks[{i}] = s->sv_peaks[{i - 1}];" for i in range(sup.revs - 1, 0, -1)]
