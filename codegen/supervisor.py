@@ -6,10 +6,14 @@ models (:mod:`codegen.intmodel`, :mod:`codegen.floatmodel`) take from
 :func:`trace` before they run the ops.  Per call ``n``, with ``e`` the error
 code after its clamp to ``[lo, hi]``:
 
-* ``clip_n = (e == lo or e == hi) ? min(clip_n + 1, enter) : 0``;
-* ``ok_n = (|e| <= exit_code) ? min(ok_n + 1, leave) : 0``;
-* ``mode = mode ? (ok_n < leave) : (clip_n >= enter)`` (1: recovery; always 0, and none of
-  these counters, without ``release``);
+* one counter ``sv_n`` for both decisions: in servo (``mode = 0``) the calls in a row with the error at
+  a rail, ``n = (e == lo or e == hi) ? min(n + 1, enter) : 0``, and ``mode = (n >= enter)``; in
+  recovery the calls in a row within range, ``n = (|e| <= exit_code) ? min(n + 1, leave) : 0``, and
+  ``mode = (n < leave)``; the counter restarts from 0 at a change of mode (1: recovery; always 0, and
+  no counter, without ``release``).  Two counters kept in both modes (the ISR's until commit 036f961,
+  some 7 instructions a call more) decide the same whenever ``exit_code`` is below the upper rail (an
+  ``exit_fraction`` below 1): the call that enters recovery is at a rail, so out of range, and the call
+  that leaves is within range, so at no rail: the other count is 0 at either change;
 * in recovery both DAC codes are 0 and, after the call, the *feedback
   state* is zeroed: every history a full-rate op reads and every integrator
   (not the memories, nor the learning chain's low-rate histories);
@@ -123,8 +127,8 @@ def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
     """The supervisor's state members: (C name, array length (0: a scalar), what it holds)."""
     if sup is None:
         return ()
-    out = [("sv_clip_n", 0, f"error calls at an ADC rail in a row, up to {sup.enter}"),
-           ("sv_ok_n", 0, f"error calls within +-{sup.exit_code} in a row, up to {sup.leave}"),
+    out = [("sv_n", 0, f"in servo, error calls at an ADC rail in a row (up to {sup.enter}); in recovery, "
+            f"error calls within +-{sup.exit_code} in a row (up to {sup.leave}); 0 at a change of mode"),
            ("sv_mode", 0, "0: servo, 1: recovery (DAC codes 0, feedback state zeroed)")] if sup.release else []
     if sup.rev:
         out += [("sv_peak", 0, "largest |error| code of this revolution so far"),
@@ -151,7 +155,7 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
     e = np.clip(raw, sup.lo, sup.hi).tolist()
     rows = np.zeros((n, sum(max(depth, 1) for _, depth, _ in members(sup))), dtype=np.int64)
     rec = np.zeros(n, dtype=bool)
-    clip_n = ok_n = mode = learn_n = 0
+    count = mode = learn_n = 0
     peak = rev_n = seen = bound = 0
     bad = bad_revs = clear_n = 0
     forget = sup.forget if sup.rev else 0
@@ -159,9 +163,15 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
     peaks = [0] * sup.revs
     for i, code in enumerate(e):
         clearing[i] = clear_n > 0
-        clip_n = min(clip_n + 1, sup.enter) if code in (sup.lo, sup.hi) else 0
-        ok_n = min(ok_n + 1, sup.leave) if -sup.exit_code <= code <= sup.exit_code else 0
-        mode = (int(ok_n < sup.leave) if mode else int(clip_n >= sup.enter)) if sup.release else 0
+        if sup.release:
+            if mode:
+                count = min(count + 1, sup.leave) if -sup.exit_code <= code <= sup.exit_code else 0
+                after = int(count < sup.leave)
+            else:
+                count = min(count + 1, sup.enter) if code in (sup.lo, sup.hi) else 0
+                after = int(count >= sup.enter)
+            count = 0 if after != mode else count
+            mode = after
         size = -code if code < 0 else code
         window = sup.learn_code if seen < sup.revs else bound
         if mode:
@@ -171,7 +181,7 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
             learn_n = learn_n + 1 if learn_n < limit else limit
         learn[i + 1] = learn_n
         rec[i] = bool(mode)
-        row = [clip_n, ok_n, mode] if sup.release else []
+        row = [count, mode] if sup.release else []
         if sup.rev:
             if forget and not mode and size > window:
                 bad = 1

@@ -342,3 +342,33 @@ def test_the_revolution_counter_steps_once_a_period(built, harness, cache_dir):
     assert "if (s->sv_rev_n == INT32_C(299))" in full_rate.files["servo.c"]
     model = _bit_exact(full_rate, build_harness(full_rate.files, full_rate.drive.prefix, cache_dir), _inputs(codes))
     assert model.supervisor.clearing.any()
+
+
+def test_one_counter_decides_as_two(built):
+    """codegen.supervisor: one counter, restarted at each change of mode, enters and leaves recovery
+    at the same calls as two counters kept in both modes (the clipped calls in a row and the in-range
+    calls in a row), over error codes with clipped bursts of every length around ``enter`` and
+    in-range stretches around ``leave``."""
+    from codegen.supervisor import trace
+    sup = built.program.supervision
+    assert sup.release and sup.exit_code < sup.hi
+    rng = np.random.default_rng(11)
+    pieces = []
+    for _ in range(300):
+        kind = rng.integers(4)
+        # the edges: a burst that ends at the very call that enters, a stretch at the one that leaves
+        n = int(rng.choice([sup.enter - 1, sup.enter, sup.enter + 1, sup.leave - 1, sup.leave, sup.leave + 1,
+                            int(rng.integers(1, 2 * max(sup.enter, sup.leave)))]))
+        pieces.append(np.full(n, sup.hi if kind == 0 else sup.lo) if kind < 2 else
+                      rng.integers(-sup.exit_code, sup.exit_code + 1, n) if kind == 2 else
+                      rng.choice([-1, 1], n) * rng.integers(sup.exit_code + 1, sup.hi, n))
+    codes = np.concatenate(pieces)
+    clip = ok = mode = 0
+    expected = []
+    for e in codes.tolist():
+        clip = min(clip + 1, sup.enter) if e in (sup.lo, sup.hi) else 0
+        ok = min(ok + 1, sup.leave) if abs(e) <= sup.exit_code else 0
+        mode = int(ok < sup.leave) if mode else int(clip >= sup.enter)
+        expected.append(bool(mode))
+    got = trace(sup, codes, built.program.learn_after).recovering
+    assert np.array_equal(got, expected) and 0.1 < np.mean(got) < 0.9

@@ -134,8 +134,7 @@ void servo_reset(servo_state_t *s)
     s->vcm_2dof_ff_s4_h[0] = INT32_C(0);
     s->vcm_2dof_ff_s4_h[1] = INT32_C(0);
     s->learn_n = INT32_C(0);
-    s->sv_clip_n = INT32_C(0);
-    s->sv_ok_n = INT32_C(0);
+    s->sv_n = INT32_C(0);
     s->sv_mode = INT32_C(0);
     s->sv_peak = INT32_C(0);
     s->sv_peaks[0] = INT32_C(0);
@@ -164,11 +163,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t sv_size = error < 0 ? -error : error;   /* |error|, for the recovery's exit and the learning window */
     /* supervisor: recovery after the error sat at an ADC rail for 54 calls, servo again after 54 calls within +-2047 */
     const int32_t sv_clipped = (int32_t)((uint32_t)(error - (-INT32_C(8191))) >= UINT32_C(16382));
-    const int32_t sv_clip_n = (sv_clipped != 0) ? sg_count_to(s->sv_clip_n, INT32_C(54)) : INT32_C(0);
-    const int32_t sv_ok_n = (sv_size <= INT32_C(2047)) ? sg_count_to(s->sv_ok_n, INT32_C(54)) : INT32_C(0);
-    const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_ok_n < INT32_C(54)) : (int32_t)(sv_clip_n >= INT32_C(54));
-    s->sv_clip_n = sv_clip_n;
-    s->sv_ok_n = sv_ok_n;
+    const int32_t sv_count = (s->sv_mode != 0)
+        ? ((sv_size <= INT32_C(2047)) ? sg_count_to(s->sv_n, INT32_C(54)) : INT32_C(0))
+        : ((sv_clipped != 0) ? sg_count_to(s->sv_n, INT32_C(54)) : INT32_C(0));
+    const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_count < INT32_C(54)) : (int32_t)(sv_count >= INT32_C(54));
+    s->sv_n = (sv_mode != s->sv_mode) ? INT32_C(0) : sv_count;   /* the counter restarts at a change of mode */
     s->sv_mode = sv_mode;
 
     /* reference: reference, ADC code */

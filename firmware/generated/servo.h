@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2248 bytes of RAM per instance, of which 1876 in ring buffers:
+ * State: 2240 bytes of RAM per instance, of which 1876 in ring buffers:
  *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -129,8 +129,7 @@ typedef struct {
     int32_t vcm_2dof_ff_s3_h[2];   /* vcm_2dof_ff_s3[n-1..n-2] */
     int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4[n-1..n-2] */
     int32_t learn_n;   /* healthy samples in a row (error within the learning bound; from -5400 after a recovery), up to 600: the memories learn from then on */
-    int32_t sv_clip_n;   /* error calls at an ADC rail in a row, up to 54 */
-    int32_t sv_ok_n;   /* error calls within +-2047 in a row, up to 54 */
+    int32_t sv_n;   /* in servo, error calls at an ADC rail in a row (up to 54); in recovery, error calls within +-2047 in a row (up to 54); 0 at a change of mode */
     int32_t sv_mode;   /* 0: servo, 1: recovery (DAC codes 0, feedback state zeroed) */
     int32_t sv_peak;   /* largest |error| code of this revolution so far */
     int32_t sv_peaks[3];   /* largest |error| code of each of the last revolutions, the newest first */
