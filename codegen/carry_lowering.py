@@ -47,7 +47,7 @@ def _fir_taps(op, rings: frozenset[str]) -> int:
     it reads only full-rate rings (``rings``), by plain products, its delays rising; else 0."""
     terms = op.terms
     if (op.kind != "section" or op.rate <= 1 or len(terms) < MIN_FIR_TAPS or op.exact_c
-            or any(t.signal not in rings or t.wide or t.shift < 0 for t in terms)
+            or any(t.signal not in rings or not t.x_c for t in terms)
             or [t.delay for t in terms] != sorted(t.delay for t in terms)):
         return 0
     return (len(terms) + 1) // 2
@@ -55,13 +55,13 @@ def _fir_taps(op, rings: frozenset[str]) -> int:
 
 def _rebased(term, calls: int, operand) -> object:
     """``term`` read ``calls`` calls earlier: the same sample, ``calls`` fewer samples back."""
-    coef, _, *rest = term.args_c.split(", ")
-    args = ", ".join([coef, operand(term.signal, term.delay - calls), *rest])
-    return replace(term, args_c=args, note=f"{term.note}, {calls} call(s) ahead of its use")
+    x_c = operand(term.signal, term.delay - calls)
+    return replace(term, args_c=term.args_c.replace(term.x_c, x_c, 1), x_c=x_c,
+                   note=f"{term.note}, {calls} call(s) ahead of its use")
 
 
-def carry_recursions(ops: list, rate: int, busy: frozenset[int] = frozenset(), rings: frozenset[str] = frozenset(),
-                     operand=None) -> tuple[list, list]:
+def carry_recursions(ops: list, rate: int, rings: frozenset[str], operand,
+                     busy: frozenset[int] = frozenset()) -> tuple[list, list]:
     """The ops with each memory's oldest ``ceil(len(recursion) / 2)`` terms, and each long low-rate FIR's
     on a full-rate ring (``rings``, read through ``operand(signal, delay)``), moved to a carry op
     (module doc).
@@ -79,7 +79,7 @@ def carry_recursions(ops: list, rate: int, busy: frozenset[int] = frozenset(), r
     out, carries = list(ops), []
     for i, op in enumerate(ops):
         own = [j for j, t in enumerate(op.terms) if t.signal == op.name]
-        fir = _fir_taps(op, rings) if operand is not None else 0
+        fir = _fir_taps(op, rings)
         if fir:
             moved = fir
         elif op.kind == "memory" and len(own) >= 4 and own == list(range(own[0], len(op.terms))):

@@ -65,6 +65,7 @@ class Term:
     fn: str           #: runtime primitive: sg_mac, sg_mac_shl, sg_mac_scaled, sg_add or sg_add_shl
     args_c: str       #: its arguments after acc, e.g. 'servo_s1_c[0], error, 17u'
     note: str         #: e.g. 'error[n-1] (Q15.16) * coef Q1.30'
+    x_c: str = ""     #: the operand as C (a product's; '' for a wide addend or a rounded product)
 
 
 @dataclass(frozen=True)
@@ -352,11 +353,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         interp = op.kind is OpKind.INTERP
         values: list[str] = []
         terms: list[Term] = []
-        operands: list[str] = []     # each nonzero term's operand, for _exact_sum
         for t, c, k, w in zip(op.taps, op.coefs, op.shifts, op.wide):
             if c == 0:
                 continue
-            operands.append(operand(t.signal, t.delay, op.name))
             e = op.acc_frac_bits - frac[t.signal] - k
             when = "n" if t.delay == 0 else f"n-{t.delay}"
             if t.signal in low:
@@ -382,7 +381,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             terms.append(Term(t.signal, t.delay, c, k, False, fn,
                               f"{coef_c}, {x_c}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
-                              f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else "")))
+                              f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else ""), x_c))
         # an interpolation's rows, one per phase, in term order (the taps whose terms were dropped dropped too)
         keep = [i for i, c in enumerate(op.coefs) if c != 0]
         phase_coefs = tuple(tuple(row[i] for i in keep) for row in op.phase_coefs)
@@ -400,7 +399,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                        (f", saturated to [{op.lo}, {op.hi}]" if op.kind is OpKind.OUTPUT else "") +
                        (f", clamped to +-{op.hi} (+-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})"
                         if op.kind is OpKind.MEMORY else ""))
-        exact_c = _exact_sum(op, operands)
+        exact_c = _exact_sum(op, terms)
         if exact_c:
             doc.append(f"  every term a multiple of 2^{op.shift}: the sum in int32_t is that result, exactly")
         if op.kind is OpKind.INTEGRATOR:
@@ -460,7 +459,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         raise ValueError(f"the supervisor's revolution counter steps every {sup.tick} calls in a network of rate {rate}")
     rev_end = frozenset({sup.tick - 1}) if sup and sup.rev and sup.tick > 1 else frozenset()
     rings = frozenset(h.signal for h in histories if h.ring and h.rate == 1)
-    ops, carries = carry_recursions(ops, rate, rev_end, rings, operand)
+    ops, carries = carry_recursions(ops, rate, rings, operand, rev_end)
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
@@ -524,23 +523,24 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
 
 
-def _exact_sum(op, operands: list[str]) -> str:
+def _exact_sum(op, terms: list[Term]) -> str:
     """A section's value as a plain 32-bit sum, when it is one: every coefficient ``+-2^m`` and every
     term's ``m + k`` at least the op's shift, so every term is a multiple of ``2^shift`` and the
     rounding (of any mode) of the accumulator drops exact zeros.  The value is then ``sum +-x 2^(m + k -
     shift)``, the same integer, computed in int32_t: every partial sum is proved within ``acc_bound``,
     so in the value's units within ``acc_bound / 2^shift``, required below 2^31 (no signed overflow).
-    ``operands``: each nonzero term's C operand, in order.  '' when the op is not such a sum."""
-    if op.kind is not OpKind.SECTION or not operands or op.acc_bound >> op.shift > INT32_MAX:
+    ``terms``: the op's (nonzero) terms.  '' when the op is not such a sum."""
+    if op.kind is not OpKind.SECTION or not terms or op.acc_bound >> op.shift > INT32_MAX:
         return ""
     parts = []
-    for (c, k, w), x in zip(((c, k, w) for c, k, w in zip(op.coefs, op.shifts, op.wide) if c != 0), operands):
+    for term in terms:
+        c, k = term.coef, term.shift
         m = abs(c).bit_length() - 1
-        if w or k < 0 or abs(c) != 1 << m or m + k < op.shift or m + k - op.shift > 30:
+        if term.wide or k < 0 or abs(c) != 1 << m or m + k < op.shift or m + k - op.shift > 30:
             return ""
         up = m + k - op.shift
-        term = x if not up else f"{x} * INT32_C({1 << up})"
-        parts.append(("- " if c < 0 else "+ ") + term)
+        x = term.x_c if not up else f"{term.x_c} * INT32_C({1 << up})"
+        parts.append(("- " if c < 0 else "+ ") + x)
     first = parts[0][2:] if parts[0].startswith("+") else "-" + parts[0][2:]
     return "(int32_t)(" + " ".join([first] + parts[1:]) + ")"
 

@@ -189,7 +189,7 @@ def test_power_of_two_sums_are_plain_32_bit_sums(built):
     the rounding, a rounded product, or partial sums beyond int32_t keep the accumulator."""
     from types import SimpleNamespace
     from codegen.fixedpoint.network import OpKind
-    from codegen.lower import _exact_sum
+    from codegen.lower import Term, _exact_sum as exact_sum
     c = built.files["servo.c"]
     assert "const int32_t fb_error = (int32_t)(error * INT32_C(65536) + vcm_2dof_model_s3);" in c
     assert "servo_fb_error_c" not in c and "const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);" in c
@@ -200,6 +200,10 @@ def test_power_of_two_sums_are_plain_32_bit_sums(built):
     def op(coefs, shifts, shift=31, acc_bound=1 << 60, wide=None):
         return SimpleNamespace(kind=OpKind.SECTION, coefs=coefs, shifts=shifts, shift=shift, acc_bound=acc_bound,
                                wide=wide or (False,) * len(coefs))
+
+    def _exact_sum(o, operands):    # the op's terms, each with its operand
+        return exact_sum(o, [Term(x, 0, c, k, w, "", "", "", "" if w or k < 0 else x)
+                             for c, k, w, x in zip(o.coefs, o.shifts, o.wide, operands)])
     assert _exact_sum(op((1 << 30, -(1 << 30)), (17, 1)), ["a", "b"]) == "(int32_t)(a * INT32_C(65536) - b)"
     assert _exact_sum(op((-(1 << 30),), (1,)), ["a"]) == "(int32_t)(-a)"
     assert _exact_sum(op((1 << 30, 1 << 29), (1, 1)), ["a", "b"]) == ""         # b / 2: rounded
