@@ -172,6 +172,7 @@ def shock(m: MetricInput) -> dict:
                                            end, fs),
             "residual_before_rms": before, "residual_after_2_revolutions_rms": after_rms,
             "residual_ratio": None if after_rms is None or before == 0 else round(after_rms / before, 4),
+            "first_revolutions_after_pulse_rms": [float(f"{r:.4g}") for r in revs[:8]],
             "adc_clipped_ms": round(float(np.sum((codes <= -half) | (codes >= half - 1))) / fs * 1e3, 4)}
 
 
