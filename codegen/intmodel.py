@@ -48,6 +48,8 @@ class IntegerRun:
     signals: dict[str, np.ndarray]    #: every op's value per sample, int64 (outputs before saturation)
     supervisor: SupervisorTrace       #: the supervisor's sequence (no recovery without a supervisor)
     status: np.ndarray                #: uint16 [n]: out.status of every call
+    #: each interpolation's step in force after every call (its knot's; ``[n]``, the state's ``_dv``)
+    steps: dict[str, np.ndarray] | None = None
 
 
 class _Resets:
@@ -106,14 +108,13 @@ def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Rese
     """Each feed-forward term of ``op`` over the calls at which it computes, exact, in C order.
 
     Every signal is read as its value after each call (a low-rate one held), ``delay``
-    calls back.  An interpolation's coefficient is its phase's (``n mod rate``).  A term
+    calls back.  A term
     is computed in int64 when ``|coefficient| * max|x|`` fits (it always does for a
     proved op whose inputs kept their bounds), else in Python integers.
     """
     out = []
     calls = _calls(op, n)
-    rows = np.array(op.phase_coefs, dtype=object) if op.phase_coefs else None
-    for i, t in enumerate(op.terms):
+    for t in op.terms:
         if t.signal == op.name:
             continue
         x = _delayed(signals[t.signal], t.delay)[calls]
@@ -127,13 +128,6 @@ def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Rese
             scale, rounded = t.coef << t.shift, False
         else:
             scale, rounded = t.coef, True
-        if rows is not None:      # an interpolation: the scale of the call's phase (rows in term order)
-            scales = [int(r[i]) << t.shift for r in rows]
-            if max(abs(v) for v in scales) * peak <= _I64:
-                out.append(x * np.array(scales, dtype=np.int64)[calls % len(scales)])
-            else:
-                out.append(x.astype(object) * np.array(scales, dtype=object)[calls % len(scales)])
-            continue
         if abs(scale) * peak <= _I64:
             term = x * np.int64(scale)
         else:
@@ -277,6 +271,30 @@ def _first_or_second_order(op: IsrOp, ff: list[int], own, limit: int, shift: int
     return out
 
 
+def _interp(op: IsrOp, memory: np.ndarray, n: int, rate: int, mode) -> tuple[np.ndarray, np.ndarray]:
+    """A memory's interpolation (README contract item 8): at the call ``q`` calls after the memory's
+    write, ``b + (q + 1) step`` with ``step = round_shift(C a - C b, S)`` of the period's slots ``a``
+    (newer) and ``b``, or ``a`` itself at the period's last call (its knot, where the C computes the
+    next period's step).  Returns its values and the step in force after each call (the next call's)."""
+    newer, older = op.terms
+    calls = np.arange(n + 1)
+    held = np.asarray(memory, dtype=np.int64)
+
+    def slot(delay: int) -> np.ndarray:
+        idx = calls - delay
+        return np.where(idx >= 0, held[np.clip(idx, 0, n - 1)] if n else 0, 0)
+
+    a, b = slot(newer.delay), slot(older.delay)
+    acc = a * np.int64(newer.coef) + b * np.int64(older.coef)      # |C| <= 2^31 / R, |a|, |b| < 2^31
+    limit = op.acc_bound - _offset(op, mode)
+    if len(acc) and int(np.max(np.abs(acc))) > limit:
+        raise ProofViolation(f"{op.name}: its step's accumulator exceeds the proved bound")
+    step = _rounded(acc, op.shift, mode)
+    q = (calls - (op.knot + 1)) % rate
+    values = np.where(q == rate - 1, a, b + (q + 1) * step)
+    return values[:n], step[1:]
+
+
 def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets,
                 held: np.ndarray | None) -> list[int]:
     terms = [t.tolist() for t in _terms(op, signals, n, mode, resets)]
@@ -377,13 +395,19 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
     sup = trace(program.supervision, columns["error"], program.learn_after)
     resets = _Resets(sup, frozenset(program.reset_signals))
     signals: dict[str, np.ndarray] = {}
+    steps: dict[str, np.ndarray] = {}
     outputs = np.zeros((n, 2), dtype=np.int16)
     for op in program.ops:
         if not 0 <= op.shift <= MAX_SHIFT or any(abs(t.shift) > MAX_SHIFT for t in op.terms):
             raise ProofViolation(f"{op.name}: a shift outside 0..{MAX_SHIFT} (undefined in the C runtime)")
         if op.kind == "input":
             signals[op.name] = np.clip(columns[op.field], op.lo, op.hi)
-        elif op.kind in ("section", "interp"):
+        elif op.kind == "interp":
+            values, steps[op.name] = _interp(op, signals[op.terms[0].signal], n, program.rate, mode)
+            _check(op, values, op.bound)
+            _check(op, values + steps[op.name], op.bound)    # what the C stores for the next call
+            signals[op.name] = values
+        elif op.kind == "section":
             values = _section(op, signals, n, mode, resets)
             if op.quiet_c:     # an entry of the learning chain, 0 while the supervisor holds the learning off
                 values = np.where(sup.learn_n[_calls(op, n)] < 0, 0, values)
@@ -401,7 +425,7 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
             col = 0 if op.field == "vcm" else 1
             outputs[:, col] = np.where(sup.recovering, 0, np.clip(values, op.lo, op.hi) if op.saturate else values)
     return IntegerRun(outputs=outputs, signals=signals, supervisor=sup,
-                      status=_status(program, columns, signals, sup))
+                      status=_status(program, columns, signals, sup), steps=steps)
 
 
 def _status(program: IsrProgram, raw: dict[str, np.ndarray], signals: dict[str, np.ndarray],
@@ -467,6 +491,10 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
             continue
         if m.role == "phase":
             out[m.member] = ((ks + 1) % program.rate)[:, None]
+            continue
+        if m.role in ("interp_value", "interp_step"):    # the next call's value and its period's step
+            step = result.steps[m.signal][ks]
+            out[m.member] = (step if m.role == "interp_step" else result.signals[m.signal][ks] + step)[:, None]
             continue
         if not m.signal:
             continue

@@ -95,8 +95,9 @@ class IsrOp:
     gate: int = 0     #: memory only: its inputs read as 0 for the first ``gate`` samples after reset
     rate: int = 1     #: low-rate ops: computed at calls n = phase (mod rate), held in ``history`` between
     phase: int = 0
-    phase_coefs: tuple[tuple[int, ...], ...] = ()   #: interp: the coefficients of each phase (term order)
-    coef_rows_c: tuple[str, ...] = ()               #: interp: each phase's row of its table, as C
+    knot: int = 0     #: interp: the call (n mod rate) at which it is its newer slot and the next step is made
+    #: interp and knot: the op's C statements (an interpolation's read and advance; its knot's step)
+    statements_c: tuple[str, ...] = ()
     history_update: tuple[str, ...] = ()            #: C statements right after the op: a low-rate op's new
     #: value, and the full-rate histories whose last reader (or producer) it is (:func:`_write_early`)
     follow_c: tuple[str, ...] = ()                  #: C statements right after the op (the supervisor's, after the error)
@@ -177,7 +178,9 @@ class StateMember:
     signal: str       #: the op whose values it holds
     offset: int
     comment: str
-    role: str = "history"   #: 'history', 'integrator', 'ring' or 'position' (a ring's write slot)
+    #: 'history', 'integrator', 'ring', 'position' (a ring's write slot), 'interp_value' or 'interp_step'
+    #: (an interpolation's next value and its step), or a counter's, the supervisor's, a carry's
+    role: str = "history"
 
     @property
     def bytes(self) -> int:
@@ -245,7 +248,8 @@ def _units(drive: DriveSpec, fixed: FixedNetwork) -> dict[str, tuple[float, str]
 def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
                   learn_after: int = 0, rate: int = 1,
                   sup: Supervision | None = None, rails: tuple[str, ...] = (),
-                  carries: tuple[IsrOp, ...] = ()) -> tuple[tuple[StateMember, ...], int]:
+                  carries: tuple[IsrOp, ...] = (),
+                  interps: tuple[IsrOp, ...] = ()) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
@@ -268,6 +272,11 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
               f"computation, made at calls n = {c.phase} (mod {rate})",
               "carry" if any(t.signal == c.name.removesuffix(CARRY_SUFFIX) for t in c.terms) else "scratch")
              for c in carries]
+    for op in interps:
+        rows.append((f"{op.name}_v", "int32_t", 0, op.name, f"{op.name} at the next call (its value plus "
+                     "its step)", "interp_value"))
+        rows.append((f"{op.name}_dv", "int32_t", 0, op.name, f"{op.name}'s step this period, made at calls "
+                     f"n = {op.knot} (mod {rate})", "interp_step"))
     if learn_after:
         since = (f"healthy samples in a row (error within the learning bound; from -{sup.holdoff} after a "
                  "recovery)") if sup else "samples since reset"
@@ -365,7 +374,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                   operand(t.signal, t.delay) + (f", {k}u" if k else ""),
                                   f"{t.signal}[{when}] ({qformat(64, frac[t.signal])}), added exactly"))
                 continue
-            coef_c = f"{table}[s->phase][{len(values)}]" if interp else f"{table}[{len(values)}]"
+            coef_c = f"{table}[{len(values)}]"
             values.append(c32(c))
             if k < 0:   # an integrator's input: the product rounded into the accumulator
                 terms.append(Term(t.signal, t.delay, c, k, False, "sg_add",
@@ -382,10 +391,6 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                               f"{coef_c}, {x_c}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "
                               f"coef {qformat(spec.coef_bits, e)}" + (f" * 2^{k}" if k else ""), x_c))
-        # an interpolation's rows, one per phase, in term order (the taps whose terms were dropped dropped too)
-        keep = [i for i, c in enumerate(op.coefs) if c != 0]
-        phase_coefs = tuple(tuple(row[i] for i in keep) for row in op.phase_coefs)
-        rows_c = tuple("{ " + ", ".join(c32(c) for c in row) + " }" for row in phase_coefs)
         scale, unit = units[op.name]
         w_op = word[op.name]
         doc = [f"{op.name}: {op.label}" + (f" (block {op.block})" if op.block else ""),
@@ -410,8 +415,15 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             doc.append(f"  ADC code clamped to [{op.lo}, {op.hi}]")
         if op.rate > 1:
             doc.append(f"  computed at calls n = {op.phase} (mod {op.rate}), held in between")
+        statements_c: tuple[str, ...] = ()
         if interp:
-            doc.append(f"  coefficients by phase (n mod {rate}): row s->phase of {table}")
+            doc.append(f"  the memory's slots a (newer), b: b + (q + 1) step at the call q calls after its write, "
+                       f"a at the period's last (n = {op.knot} (mod {rate})), where step = {rshift}(C a - C b, "
+                       f"{op.shift}), C = {op.coefs[0]} ~ 2^{op.shift} / {rate}, is made for the next period")
+            statements_c = (f"const int32_t {op.name} = s->{op.name}_v;",
+                            f"s->{op.name}_v = {op.name} + s->{op.name}_dv;   /* the next call's, "
+                            f"|{op.name}_v| <= {op.bound}: proved */")
+            table, values = "", []
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
         # a memory not learning (before its gate, or frozen by the supervisor) holds its value of a
         # revolution back, exactly; one the supervisor forgets writes 0 (codegen.supervisor)
@@ -445,7 +457,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          field=op.source if op.kind in (OpKind.INPUT, OpKind.OUTPUT) else "",
                          var=var, acc_init_c=var if op.kind is OpKind.INTEGRATOR else "0", lo_c=lo_c, hi_c=hi_c, shift_c=f"{op.shift}u", coef_table=table if values and not exact_c else "",
                          coef_table_values=() if exact_c else tuple(values), doc=tuple(doc), gate=op.gate, rate=op.rate,
-                         phase=op.phase, phase_coefs=phase_coefs, coef_rows_c=rows_c,
+                         phase=op.phase, knot=op.knot, statements_c=statements_c,
                          history_update=stores.get(op.name, ()), hold_delay=back,
                          hold_c=(forgetting + f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, back, op.name)} : ")
                          if back else (f"(s->{hold_on}_rail != 0) ? s->{op.name} : " if hold_on else ""),
@@ -460,11 +472,13 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     rev_end = frozenset({sup.tick - 1}) if sup and sup.rev and sup.tick > 1 else frozenset()
     rings = frozenset(h.signal for h in histories if h.ring and h.rate == 1)
     ops, carries = carry_recursions(ops, rate, rings, operand, rev_end)
+    interps = tuple(o for o in ops if o.kind == "interp")
+    knots = [(fixed.op(o.terms[0].signal).name, _knot(o, rate, rshift, operand)) for o in interps]
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
     members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup,
-                                         tuple(a for a in ACTUATORS if a in held), carries)
+                                         tuple(a for a in ACTUATORS if a in held), carries, interps)
     counter_updates = ()
     reset: tuple[str, ...] = ()
     reset_c: tuple[str, ...] = ()
@@ -518,9 +532,31 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                                      + RUNTIME_VERSION[2]),
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
                       learn_after=learn_after, counter_updates=counter_updates, rate=rate,
-                      segments=_segments(ops, carries), carries=tuple(carries), supervision=sup, reset_signals=reset, reset_c=reset_c,
+                      segments=_segments(ops, [(c.name.removesuffix(CARRY_SUFFIX), c) for c in carries] + knots),
+                      carries=tuple(carries), supervision=sup, reset_signals=reset, reset_c=reset_c,
                       status_bits=bits, status_c=status_c,
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
+
+
+def _knot(op: IsrOp, rate: int, rshift: str, operand) -> IsrOp:
+    """An interpolation's knot (README contract item 8): at the period's last call before its memory's
+    write, the value is the newer slot ``a`` exactly, and the next period's step is made from the slot
+    after it (one computation newer, then ``a``) and ``a``: the memory's ring, written only at its
+    phase, holds them from its last write on."""
+    newer, older = op.terms
+    memory = newer.signal
+    after = operand(memory, newer.delay - rate)
+    now = operand(memory, newer.delay)
+    name = f"{op.name}_knot"
+    doc = (f"{name}: {op.name} at its knot, and its step for the next period (block {op.block})",
+           f"  computed at calls n = {op.knot} (mod {rate}); {memory}'s ring is written only at its phase: "
+           "it holds both slots from its last write on")
+    statements = (f"acc = sg_mac(0, INT32_C({newer.coef}), {after});   /* {memory}, the next period's newer slot */",
+                  f"acc = sg_mac(acc, {c32(older.coef)}, {now});   /* {memory}, its older slot (this period's newer) */",
+                  f"s->{op.name}_dv = (int32_t){rshift}(acc, {op.shift}u);",
+                  f"s->{op.name}_v = {now};")
+    return replace(op, name=name, kind="knot", rate=rate, phase=op.knot, terms=(), doc=doc,
+                   statements_c=statements, history_update=(), follow_c=())
 
 
 def _exact_sum(op, terms: list[Term]) -> str:
@@ -578,11 +614,13 @@ def _write_early(ops: list[IsrOp], histories: list[History]) -> tuple[list[IsrOp
     return ops, placed
 
 
-def _segments(ops: list[IsrOp], carries: list[IsrOp] = ()) -> tuple:
+def _segments(ops: list[IsrOp], extras: list[tuple[str, IsrOp]] = ()) -> tuple:
     """The ops as runs: full-rate ones in order, and each run of low-rate ones as its phases in order
     (one ``switch`` on the phase counter in C); a run whose phases fall back starts a new one.  The
-    carry ops join the run of the op they sum for, in phase order, each first in its phase (a memory's
-    reads another ring than that memory writes; a FIR's, a full-rate ring written after the run)."""
+    ``extras`` (owner, op): the carry ops, and the interpolations' knots, join the run of their owner
+    (the op they sum for, the memory they read), in phase order, each first in its phase (a memory's
+    carry reads another ring than that memory writes; a FIR's, a full-rate ring written after the
+    run; a knot, its memory's ring)."""
     out: list = []
     for op in ops:
         if op.rate == 1:
@@ -597,8 +635,7 @@ def _segments(ops: list[IsrOp], carries: list[IsrOp] = ()) -> tuple:
             groups[-1][1].append(op)
         else:
             groups.append((op.phase, [op]))
-    for c in carries:
-        owner = c.name.removesuffix(CARRY_SUFFIX)
+    for owner, c in extras:
         run = next(items for kind, items in out if kind == "phases" and any(o.name == owner for _, g in items for o in g))
         at = next((i for i, (p, _) in enumerate(run) if p >= c.phase), len(run))
         if at < len(run) and run[at][0] == c.phase:

@@ -69,13 +69,15 @@ def status_statements(bits, ops: list[IsrOp], sup: Supervision | None,
 def servo_reset_statements(members, histories: list[History], fixed: FixedNetwork) -> tuple[str, ...]:
     """``<prefix>_reset``: every member back to 0 as ``<prefix>_init`` leaves it, but the
     one-revolution memories (the learned feed-forward: calibration, not state), the ring
-    positions and the phase counter that keep them aligned with the disc, and the partial sums
-    carried from the memories (codegen.carry_lowering: what the kept rings hold)."""
+    positions and the phase counter that keep them aligned with the disc, the partial sums
+    carried from the memories (codegen.carry_lowering: what the kept rings hold), and their
+    interpolations' next values and steps (made from the kept rings)."""
     memories = {op.name for op in fixed.ops if op.kind is OpKind.MEMORY}
     ring = {h.member: h for h in histories if h.ring}
     lines = []
     for m in members:
-        if m.role in ("phase", "position", "carry", "") or (m.role == "ring" and m.signal in memories):
+        if (m.role in ("phase", "position", "carry", "interp_value", "interp_step", "")
+                or (m.role == "ring" and m.signal in memories)):
             continue
         zero = "INT64_C(0)" if m.ctype == "int64_t" else "INT32_C(0)"
         if m.depth > 4 or m.member in ring:

@@ -105,3 +105,36 @@ def test_the_bounds_are_those_of_the_network_the_low_rate_ops_sample(drive):
     n = 4000
     codes = np.where((np.arange(n) // 7) % 2 == 0, 8191, -8192)       # a full-scale square wave
     intmodel.run(program, np.stack([codes, np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16))
+
+
+@pytest.mark.parametrize("r", [2, 3, 10])
+def test_the_memory_read_is_the_interpolation_of_its_slots_within_r_lsb(drive, tmp_path, r):
+    """README contract item 8: the read, from the memory's held values alone (an independent
+    computation), is within R - 1 LSB of the exact linear interpolation between its two slots and is
+    the newer slot itself at the period's last call before the write; the C's state (its next value
+    and its step) is the model's after every call."""
+    net = network(r)
+    program = lower(quantize(net, drive.fixed_point), drive)
+    read = program.op("y")
+    assert read.kind == "interp" and read.knot == r - 1 and "y_knot" in render(program)["servo.c"]
+    rng = np.random.default_rng(7 + r)
+    n = 4000
+    inputs = np.stack([rng.integers(-8192, 8192, n), np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16)
+    model = intmodel.run(program, inputs)
+    m, y = model.signals["m"].astype(object), model.signals["y"].astype(object)
+    calls = np.arange(n)
+    a = np.where(calls >= 2 * r, m[np.maximum(calls - 2 * r, 0)], 0)
+    b = np.where(calls >= 3 * r, m[np.maximum(calls - 3 * r, 0)], 0)
+    q = calls % r        # the memory writes at phase 0
+    from fractions import Fraction
+    off = [abs(Fraction(int(y[i])) - Fraction(int(b[i]) * (r - 1 - int(q[i])) + int(a[i]) * (int(q[i]) + 1), r))
+           for i in range(n)]
+    assert max(off) <= r - 1 and max(off) > 0
+    assert all(y[i] == a[i] for i in range(n) if q[i] == r - 1)
+    assert np.count_nonzero(np.diff(a.astype(np.int64))) > n // (2 * r)     # the slots really move
+    harness = build_harness(render(program), drive.prefix, tmp_path)
+    assert np.array_equal(replay(harness, inputs), model.outputs)
+    for start, chunk, states in replay_states(harness, program, inputs):
+        expected = intmodel.state_trace(program, model, start, start + len(chunk))
+        for member in ("y_v", "y_dv"):
+            assert np.array_equal(expected[member], states[member]), member

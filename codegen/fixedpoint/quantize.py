@@ -24,10 +24,14 @@ Formats, op by op, from the worst-case bounds of
   bit lost in an integrator's increments would be integrated), clamped to its
   anti-windup limit; one op reads it, rounding it once to an int32 signal.
 * OUTPUT: the DAC code, f = dac_bits - 1, saturated to the DAC range.
-* INTERP: a section with one coefficient per tap and phase, all of a tap's
-  phases at one exponent (the shift is code, the coefficient a table entry);
-  its inputs are memories, and its bound the triangle inequality on their
-  clamps (it is a source of the bounds, :mod:`codegen.fixedpoint.bounds`).
+* INTERP: a memory's linear interpolation between its slots ``a`` (newer) and
+  ``b`` (older), in the memory's format, as a *step* rounded once a period:
+  ``step = round_shift(C a - C b, S)`` with ``C = round(2^S / R)``, and at
+  the call ``q`` calls after the memory's write ``b + (q + 1) step``, or ``a``
+  itself at the period's last call (:func:`interp_shape`; README contract item
+  8).  Its bound is the memory's clamp plus ``R`` LSB (each step's rounding,
+  at most 1 LSB, times at most R); it is a source of the bounds
+  (:mod:`codegen.fixedpoint.bounds`).
 * Low-rate ops are quantised as any other: their bounds are those of the
   time-invariant network they sample.
 
@@ -53,7 +57,7 @@ from .arith import rounding_error_range, word_max
 from .bounds import Source, impulse_l1, response_length, simulate_impulses
 from .network import Network, Op, OpKind, Tap
 
-__all__ = ["FixedOp", "FixedNetwork", "quantize"]
+__all__ = ["FixedOp", "FixedNetwork", "quantize", "interp_shape"]
 
 #: Relative safety factor on float64-computed l1 norms.
 L1_SAFETY = 1e-6
@@ -110,7 +114,9 @@ class FixedOp:
     gate: int = 0
     rate: int = 1
     phase: int = 0
-    phase_coefs: tuple[tuple[int, ...], ...] = ()   #: INTERP: the integer coefficients of each phase
+    #: INTERP: the call (n mod rate) at which its value is its newer slot exactly and the next period's
+    #: step is computed: the period's last call before the memory's write
+    knot: int = 0
 
     @property
     def shift(self) -> int:
@@ -166,6 +172,30 @@ def _term_bound(c: int, k: int, tap_bound: int) -> int:
     return product << k if k >= 0 else (product >> -k) + 1
 
 
+def interp_shape(net: Network, op: Op) -> tuple[Op, int]:
+    """The memory an INTERP op interpolates, and its knot: the phase whose row is ``(1, 0)``.
+
+    An INTERP reads one memory (low-rate, period ``R = net.rate``) at two slots, ``a`` then ``b`` one
+    computation older, with the rows of a linear interpolation from the call after the memory's
+    write: ``((q + 1) / R, (R - 1 - q) / R)`` at the call ``q`` calls after it (as
+    :mod:`codegen.fixedpoint.network` builds a memory's read).  Anything else is refused."""
+    r = net.rate
+    taps = op.taps
+    src = net.op(taps[0].signal) if taps else None
+    if (len(taps) != 2 or src is None or src.kind is not OpKind.MEMORY or taps[1].signal != src.name
+            or taps[1].delay != taps[0].delay + r or taps[0].delay < r):
+        raise RealizationError(f"{op.name}: an interpolation reads one memory at two slots, "
+                               "the second one computation older")
+    knot = (src.phase - 1) % r
+    for n, row in enumerate(op.phase_coefs):
+        q = (n - src.phase) % r
+        if not (math.isclose(row[0], (q + 1) / r, abs_tol=1e-15)
+                and math.isclose(row[1], (r - 1 - q) / r, abs_tol=1e-15)):
+            raise RealizationError(f"{op.name}: its phase {n} row {row} is not the linear interpolation "
+                                   f"from its memory's write")
+    return src, knot
+
+
 class _Planner:
     def __init__(self, net: Network, spec: FixedPointSpec):
         self.net = net
@@ -190,14 +220,10 @@ class _Planner:
         return out
 
     def interp_bound(self, op: Op) -> float:
-        """max over phases of sum |c| * clamp of the memory each tap reads (normalised units)."""
-        clamps = []
-        for t in op.taps:
-            src = self.net.op(t.signal)
-            if src.kind is not OpKind.MEMORY:
-                raise RealizationError(f"{op.name}: an interpolation may only read memories, not {t.signal}")
-            clamps.append(float(src.clamp))
-        return max(sum(abs(c) * b for c, b in zip(row, clamps)) for row in op.phase_coefs)
+        """The clamp of the memory it interpolates (normalised units): a convex combination of two of
+        its slots (its step's rounding adds the LSBs of :meth:`_interp`)."""
+        memory, _ = interp_shape(self.net, op)
+        return float(memory.clamp)
 
     def bounds(self, coefs: dict[str, tuple[float, ...]], noise: dict[str, float],
                fixed: dict[str, FixedOp] | None = None) -> dict[str, float]:
@@ -318,31 +344,24 @@ class _Planner:
                        gate=op.gate)
 
     def _interp(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
-        """An interpolation: its format from its bound (plus a rounding LSB), one exponent per tap over
-        its phases, 31 guard bits in the accumulator while the worst case fits it."""
-        f_out = self._frac_for(self.interp_bound(op)) - self.spec.headroom_bits
-        f_acc = f_out + 31
-        while f_acc >= f_out:
-            shifts, table = [], []
-            for i, t in enumerate(op.taps):
-                c_max = max(abs(row[i]) for row in op.phase_coefs)
-                _, k = self._tap(c_max, frac[t.signal], f_acc)
-                shifts.append(k)
-                e = f_acc - frac[t.signal] - k
-                table.append([_qround(row[i] * 2.0 ** e) for row in op.phase_coefs])
-            rows = tuple(tuple(col[q] for col in table) for q in range(len(op.phase_coefs)))
-            worst = max(self._acc_worst(list(r), shifts, [bounds[t.signal] for t in op.taps], f_acc - f_out)
-                        for r in rows)
-            if worst <= self.amax and all(abs(c) <= self.cmax for r in rows for c in r):
-                ints = [max((r[i] for r in rows), key=abs) for i in range(len(op.taps))]
-                value = max(self._acc_worst(list(r), shifts, [bounds[t.signal] for t in op.taps], 0)
-                            for r in rows) >> (f_acc - f_out)
-                return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, tuple(ints),
-                               tuple(shifts), (False,) * len(ints), f_out, f_acc, 32, None, None,
-                               bound=value + 1, phase_coefs=rows)
-            f_acc -= 1
-        raise RealizationError(f"{op.name}: the interpolation's accumulator cannot hold its sum within "
-                               f"fixed_point.acc_bits = {self.spec.acc_bits}")
+        """An interpolation (module doc): in its memory's format, its step ``round_shift(C a - C b, S)``
+        with ``C = round(2^S / R)`` at the coefficients' full precision; its bound the memory's clamp
+        plus R LSB, which covers every value ``b + j step`` (j <= R) the C stores."""
+        memory, knot = interp_shape(self.net, op)
+        r = self.net.rate
+        f_out = frac[memory.name]
+        s = self.spec.coef_bits - 1
+        c = _qround(2.0 ** s / r)
+        bound = bounds[memory.name] + r
+        if bound > self.smax:
+            raise RealizationError(f"{op.name}: its interpolated values reach {bound}, beyond fixed_point."
+                                   f"state_bits = {self.spec.state_bits}")
+        acc = self._acc_worst([c, c], [0, 0], [bounds[memory.name]] * 2, s)
+        if acc > self.amax:
+            raise RealizationError(f"{op.name}: the interpolation's step cannot be held within "
+                                   f"fixed_point.acc_bits = {self.spec.acc_bits}")
+        return FixedOp(op.name, op.kind, op.block, op.label, op.domain, op.source, op.taps, (c, -c),
+                       (0, 0), (False, False), f_out, f_out + s, 32, None, None, bound=bound, knot=knot)
 
     def _chains(self) -> list[list[Op]]:
         """Integrators grouped by wide (int64) taps between them: one format per group."""
@@ -579,7 +598,9 @@ def _error_bound_lsb(net: Network, fixed: dict[str, FixedOp], frac: dict[str, in
         elif op.kind in (OpKind.SECTION, OpKind.INTERP) and fixed[op.name].shift > 0:
             src = Source(op.name, "noise")
             h = simulate_impulses(net, qcoefs, src, response_length(net, qcoefs, src)[0])
-            scale = err * 2.0 ** -fixed[op.name].frac_bits
+            # an interpolation's step is rounded once and added up to R - 1 times (module doc)
+            times = net.rate - 1 if op.kind is OpKind.INTERP else 1
+            scale = times * err * 2.0 ** -fixed[op.name].frac_bits
             for out in outputs:
                 total[out.source] += float(np.sum(np.abs(h[out.name]))) * scale * 2.0 ** fixed[out.name].frac_bits
     return total

@@ -29,7 +29,6 @@ static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1439377933), (-INT32_C(
 static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(229230381), (-INT32_C(762737978)) };
 static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(1310720)), INT32_C(3145728), INT32_C(7864320), (-INT32_C(26214400)), (-INT32_C(19660800)), INT32_C(157286400), INT32_C(294649856), INT32_C(157286400), (-INT32_C(19660800)), (-INT32_C(26214400)), INT32_C(7864320), INT32_C(3145728), (-INT32_C(1310720)) };
 static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
-static const int32_t servo_vcm_memory_read_c[10][2] = { { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) }, { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) } };
 static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1207362775)), INT32_C(73263510) };
 static const int32_t servo_vcm_dob_p2_c[2] = { INT32_C(1624400838), (-INT32_C(679558994)) };
@@ -38,7 +37,6 @@ static const int32_t servo_vcm_dob_p4_c[4] = { (-INT32_C(117086393)), (-INT32_C(
 static const int32_t servo_vcm_dob_p5_c[2] = { INT32_C(45638876), INT32_C(2122920310) };
 static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(3674171) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(172733804) };
-static const int32_t servo_pzt_memory_read_c[10][2] = { { INT32_C(644245094), INT32_C(858993459) }, { INT32_C(751619277), INT32_C(644245094) }, { INT32_C(858993459), INT32_C(429496730) }, { INT32_C(966367642), INT32_C(214748365) }, { INT32_C(1073741824), INT32_C(0) }, { INT32_C(107374182), INT32_C(1932735283) }, { INT32_C(214748365), INT32_C(1717986918) }, { INT32_C(322122547), INT32_C(1503238554) }, { INT32_C(429496730), INT32_C(1288490189) }, { INT32_C(536870912), INT32_C(1073741824) } };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
 static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1419602736), INT32_C(1911601700) };
@@ -553,6 +551,16 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_memory_carry = acc;
         break;
     }
+    case 4: {
+
+        /* pzt_memory_read_knot: pzt_memory_read at its knot, and its step for the next period (block pzt_memory) */
+        /*   computed at calls n = 4 (mod 10); pzt_memory's ring is written only at its phase: it holds both slots from its last write on */
+        acc = sg_mac(0, INT32_C(214748365), pzt_memory_w[18]);   /* pzt_memory, the next period's newer slot */
+        acc = sg_mac(acc, (-INT32_C(214748365)), pzt_memory_w[17]);   /* pzt_memory, its older slot (this period's newer) */
+        s->pzt_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_memory_read_v = pzt_memory_w[17];
+        break;
+    }
     case 5: {
 
         /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
@@ -591,25 +599,33 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_memory_carry = acc;
         break;
     }
+    case 9: {
+
+        /* vcm_memory_read_knot: vcm_memory_read at its knot, and its step for the next period (block vcm_memory) */
+        /*   computed at calls n = 9 (mod 10); vcm_memory's ring is written only at its phase: it holds both slots from its last write on */
+        acc = sg_mac(0, INT32_C(214748365), vcm_memory_w[18]);   /* vcm_memory, the next period's newer slot */
+        acc = sg_mac(acc, (-INT32_C(214748365)), vcm_memory_w[17]);   /* vcm_memory, its older slot (this period's newer) */
+        s->vcm_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_memory_read_v = vcm_memory_w[17];
+        break;
+    }
     default:
         break;
     }
 
     /* vcm_memory_read: memory read: the phase n, a revolution back, interpolated to the full rate (block vcm_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741825 (2e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4381101718365011968 < 2^63 */
-    /*   coefficients by phase (n mod 10): row s->phase of servo_vcm_memory_read_c */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_memory_read_c[s->phase][0], vcm_memory_w[17], 1u);   /* vcm_memory[18 computation(s) back] (Q1.30) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_memory_read_c[s->phase][1], vcm_memory_w[16]);   /* vcm_memory[19 computation(s) back] (Q1.30) * coef Q0.31 */
-    const int32_t vcm_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741834 (2e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 461168603345977344 < 2^63 */
+    /*   the memory's slots a (newer), b: b + (q + 1) step at the call q calls after its write, a at the period's last (n = 9 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made for the next period */
+    const int32_t vcm_memory_read = s->vcm_memory_read_v;
+    s->vcm_memory_read_v = vcm_memory_read + s->vcm_memory_read_dv;   /* the next call's, |vcm_memory_read_v| <= 1073741834: proved */
     s->fb_error_r[s->fb_error_p] = fb_error;
     s->fb_error_r[s->fb_error_p + INT32_C(161)] = fb_error;
     s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(161));
 
     /* vcm_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742924 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305844794309476352 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742926 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305844799141314560 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -617,8 +633,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_p1: first-order parallel section 1 of 5 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1249965855 (1490.08 V), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 2684371359705701074 < 2^63 */
+    /*   value Q9.22 in units of 5 V; |value| <= 1249965857 (1490.08 V), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 2684371364681679194 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 * 2^1 */
@@ -627,8 +643,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p1_h[0] = vcm_dob_p1;
 
     /* vcm_dob_p2: first-order parallel section 2 of 5 (block vcm_dob) */
-    /*   value Q6.25 in units of 5 V; |value| <= 2089377276 (311.341 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 4908232931923102792 < 2^63 */
+    /*   value Q6.25 in units of 5 V; |value| <= 2089377281 (311.341 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 4908232941818501114 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q4.27 * 2^1 */
@@ -637,8 +653,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p2_h[0] = vcm_dob_p2;
 
     /* vcm_dob_p3: first-order parallel section 3 of 5 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1859670994 (4433.8 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4005663665131688646 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1859670998 (4433.8 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4005663673228760988 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 */
@@ -647,8 +663,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p3_h[0] = vcm_dob_p3;
 
     /* vcm_dob_p4: second-order parallel section 4 of 5 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1840050503 (4387.02 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4828128211154017958 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1840050507 (4387.02 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4828128221606044846 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p4_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q8.23 */
@@ -660,8 +676,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p4_h[0] = vcm_dob_p4;
 
     /* vcm_dob_p5: first-order parallel section 5 of 5 (block vcm_dob) */
-    /*   value Q2.29 in units of 5 V; |value| <= 1266963063 (11.7995 V), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 2738666039700564778 < 2^63 */
+    /*   value Q2.29 in units of 5 V; |value| <= 1266963068 (11.7995 V), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 2738666050406444080 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p5_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
@@ -671,7 +687,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2309788124326509956 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2309788124333858298 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i2;
@@ -680,7 +696,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4797157718207990800 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4797157718553458408 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i1;
@@ -700,17 +716,15 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_memory_read: memory read: the phase n, a revolution back, interpolated to the full rate (block pzt_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741825 (2e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4381101718365011968 < 2^63 */
-    /*   coefficients by phase (n mod 10): row s->phase of servo_pzt_memory_read_c */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_memory_read_c[s->phase][0], pzt_memory_w[17], 1u);   /* pzt_memory[18 computation(s) back] (Q1.30) * coef Q1.30 * 2^1 */
-    acc = sg_mac(acc, servo_pzt_memory_read_c[s->phase][1], pzt_memory_w[16]);   /* pzt_memory[19 computation(s) back] (Q1.30) * coef Q0.31 */
-    const int32_t pzt_memory_read = (int32_t)sg_rshift_half_up(acc, 31u);
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741834 (2e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 461168603345977344 < 2^63 */
+    /*   the memory's slots a (newer), b: b + (q + 1) step at the call q calls after its write, a at the period's last (n = 4 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made for the next period */
+    const int32_t pzt_memory_read = s->pzt_memory_read_v;
+    s->pzt_memory_read_v = pzt_memory_read + s->pzt_memory_read_dv;   /* the next call's, |pzt_memory_read_v| <= 1073741834: proved */
 
     /* pzt_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742924 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305844794309476352 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742926 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305844799141314560 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -718,8 +732,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
-    /*   value Q5.26 in units of 60 V; |value| <= 1415808746 (1265.83 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2798700748975037010 < 2^63 */
+    /*   value Q5.26 in units of 60 V; |value| <= 1415808750 (1265.83 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 2798700754921105296 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_lead_s1_c[0], pzt_in);   /* pzt_in[n] (Q3.28) * coef Q3.28 */
@@ -781,7 +795,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 4863546 (2968.47 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4901326880838705124 < 2^63 */
+    /*   accumulator Q12.51, every partial sum |acc| <= 4901326891005018218 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 38), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_in);   /* vcm_in[n] (Q3.28) * coef Q8.23 */
@@ -799,7 +813,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 172830 (1265.83 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3040434926823407616 < 2^63 */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3040434935413342208 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */

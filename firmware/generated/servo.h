@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2240 bytes of RAM per instance, of which 1876 in ring buffers:
+ * State: 2256 bytes of RAM per instance, of which 1876 in ring buffers:
  *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -44,19 +44,19 @@
  *   pzt_zpetc int32_t Q5.26 |x| <= 1946738681 x 2e-05 m: sum
  *   vcm_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
  *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
- *   vcm_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
- *   vcm_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
- *   vcm_dob_p1 int32_t Q9.22 |x| <= 1249965855 x 5 V: first-order parallel section 1 of 5
- *   vcm_dob_p2 int32_t Q6.25 |x| <= 2089377276 x 5 V: first-order parallel section 2 of 5
- *   vcm_dob_p3 int32_t Q10.21 |x| <= 1859670994 x 5 V: first-order parallel section 3 of 5
- *   vcm_dob_p4 int32_t Q10.21 |x| <= 1840050503 x 5 V: second-order parallel section 4 of 5
- *   vcm_dob_p5 int32_t Q2.29 |x| <= 1266963063 x 5 V: first-order parallel section 5 of 5
+ *   vcm_memory_read int32_t Q1.30 |x| <= 1073741834 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
+ *   vcm_in int32_t Q3.28 |x| <= 1073742926 x 2e-05 m: sum
+ *   vcm_dob_p1 int32_t Q9.22 |x| <= 1249965857 x 5 V: first-order parallel section 1 of 5
+ *   vcm_dob_p2 int32_t Q6.25 |x| <= 2089377281 x 5 V: first-order parallel section 2 of 5
+ *   vcm_dob_p3 int32_t Q10.21 |x| <= 1859670998 x 5 V: first-order parallel section 3 of 5
+ *   vcm_dob_p4 int32_t Q10.21 |x| <= 1840050507 x 5 V: second-order parallel section 4 of 5
+ *   vcm_dob_p5 int32_t Q2.29 |x| <= 1266963068 x 5 V: first-order parallel section 5 of 5
  *   vcm_dob_i2 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_i1 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
- *   pzt_memory_read int32_t Q1.30 |x| <= 1073741825 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
- *   pzt_in int32_t Q3.28 |x| <= 1073742924 x 2e-05 m: sum
- *   pzt_lead_s1 int32_t Q5.26 |x| <= 1415808746 x 60 V: first-order DF-I section 1 of 1
+ *   pzt_memory_read int32_t Q1.30 |x| <= 1073741834 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
+ *   pzt_in int32_t Q3.28 |x| <= 1073742926 x 2e-05 m: sum
+ *   pzt_lead_s1 int32_t Q5.26 |x| <= 1415808750 x 60 V: first-order DF-I section 1 of 1
  *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1615520363 x 5 V: first-order DF-I section 1 of 4
  *   vcm_2dof_ff_s2 int32_t Q4.27 |x| <= 1477077677 x 5 V: second-order DF-I section 2 of 4
  *   vcm_2dof_ff_s3 int32_t Q7.24 |x| <= 2076952357 x 5 V: first-order DF-I section 3 of 4
@@ -128,6 +128,10 @@ typedef struct {
     int32_t vcm_2dof_ff_s2_h[2];   /* vcm_2dof_ff_s2[n-1..n-2] */
     int32_t vcm_2dof_ff_s3_h[2];   /* vcm_2dof_ff_s3[n-1..n-2] */
     int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4[n-1..n-2] */
+    int32_t vcm_memory_read_v;   /* vcm_memory_read at the next call (its value plus its step) */
+    int32_t vcm_memory_read_dv;   /* vcm_memory_read's step this period, made at calls n = 9 (mod 10) */
+    int32_t pzt_memory_read_v;   /* pzt_memory_read at the next call (its value plus its step) */
+    int32_t pzt_memory_read_dv;   /* pzt_memory_read's step this period, made at calls n = 4 (mod 10) */
     int32_t learn_n;   /* healthy samples in a row (error within the learning bound; from -5400 after a recovery), up to 600: the memories learn from then on */
     int32_t sv_n;   /* in servo, error calls at an ADC rail in a row (up to 54); in recovery, error calls within +-2047 in a row (up to 54); 0 at a change of mode */
     int32_t sv_mode;   /* 0: servo, 1: recovery (DAC codes 0, feedback state zeroed) */
