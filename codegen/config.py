@@ -124,6 +124,11 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
         learn_floor_fraction=t.take_float("learn_floor_fraction", d.learn_floor_fraction, positive=True, hi=1.0),
         learn_forget_revolutions=t.take_int("learn_forget_revolutions", d.learn_forget_revolutions, lo=0, hi=1000),
         hold_integrators=t.take_bool("hold_integrators", d.hold_integrators))
+    if spec.exit_fraction >= 1.0:
+        # exit_code would be the upper rail: a clipped (blind) error would count as back in range, and
+        # the one counter would no longer decide as two (codegen.supervisor)
+        raise ConfigError("supervisor.exit_fraction", spec.exit_fraction,
+                          "must be below 1: an error at the ADC's rail is not back in range")
     if spec.learn_floor_fraction > spec.learn_error_fraction:
         raise ConfigError("supervisor.learn_floor_fraction", spec.learn_floor_fraction,
                           f"must not exceed learn_error_fraction = {spec.learn_error_fraction:g}")
