@@ -40,15 +40,16 @@ def status_statements(bits, ops: list[IsrOp], sup: Supervision | None,
     after they are computed.  Returns (the early statement, the store of ``out->status``)."""
     macro = {name: m for name, _, _, m in bits}
     error = next(o for o in ops if o.kind == "input" and o.field == "error")
-    clipped = ("sv_clipped != 0" if sup and sup.release
-               else f"{error.var} == {error.lo_c} || {error.var} == {error.hi_c}")
-    early = [f"(({clipped}) ? {macro['ADC_CLIPPED']} : 0u)"]
-    raw = " || ".join(f"(int32_t)in->{o.field} != {o.var}" for o in ops if o.kind == "input")
-    early.append(f"(({raw}) ? {macro['INPUT_RANGE']} : 0u)")
+    # each bit a 0/1 comparison times its flag: no branch, so a faulty call costs what any other does
+    clipped = ("sv_clipped" if sup and sup.release
+               else f"({error.var} == {error.lo_c}) | ({error.var} == {error.hi_c})")
+    early = [f"(uint32_t)({clipped}) * {macro['ADC_CLIPPED']}"]
+    raw = " | ".join(f"((int32_t)in->{o.field} != {o.var})" for o in ops if o.kind == "input")
+    early.append(f"(uint32_t)({raw}) * {macro['INPUT_RANGE']}")
     if sup and sup.release:
-        early.append(f"((sv_mode != 0) ? {macro['RECOVERY']} : 0u)")
+        early.append(f"(uint32_t)sv_mode * {macro['RECOVERY']}")
     if learn_after:
-        early.append(f"((s->learn_n < INT32_C({learn_after})) ? {macro['LEARNING_FROZEN']} : 0u)")
+        early.append(f"(uint32_t)(s->learn_n < INT32_C({learn_after})) * {macro['LEARNING_FROZEN']}")
     lines = ["/* status (servo.h): the bits the inputs decide; the outputs add theirs */",
              "const int32_t status_in = (int32_t)(" + early[0]]
     lines += [f"    | {t}" for t in early[1:]]

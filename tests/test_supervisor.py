@@ -101,8 +101,9 @@ def _member_bytes(program, state: bytes) -> dict[str, bytes]:
 
 def test_servo_reset_keeps_the_memories_and_clears_the_rest(built, harness, report):
     """servo_reset: every member as servo_init leaves it, but the learned memories, their ring
-    positions and the phase counter (they stay aligned with the disc), and the partial sums carried
-    from the memories' rings (codegen.carry_lowering)."""
+    positions and the phase counter (they stay aligned with the disc), the partial sums carried
+    from the memories' rings (codegen.carry_lowering), and their reads' next values and steps
+    (made from those rings: README contract item 8)."""
     periodic = next(s for s in report.scenarios if s.name == "periodic_disturbance")
     state = replay_final_state(harness, periodic.record.isr_in[:5000])
     after = _member_bytes(built.program, reset_state(harness, state))
@@ -110,7 +111,8 @@ def test_servo_reset_keeps_the_memories_and_clears_the_rest(built, harness, repo
     memories = {op.name for op in built.program.ops if op.kind == "memory"}
     kept = 0
     for m in built.program.state_members:
-        if m.role in ("phase", "position", "carry") or (m.role == "ring" and m.signal in memories):
+        if (m.role in ("phase", "position", "carry", "interp_value", "interp_step")
+                or (m.role == "ring" and m.signal in memories)):
             assert after[m.member] == before[m.member], m.member
             kept += any(before[m.member])
         else:

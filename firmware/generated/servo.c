@@ -173,10 +173,10 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   ADC code clamped to [-8192, 8191] */
     const int32_t reference = sg_clamp32((int32_t)in->reference, (-INT32_C(8192)), INT32_C(8191));
     /* status (servo.h): the bits the inputs decide; the outputs add theirs */
-    const int32_t status_in = (int32_t)(((sv_clipped != 0) ? SERVO_STATUS_ADC_CLIPPED : 0u)
-        | (((int32_t)in->error != error || (int32_t)in->reference != reference) ? SERVO_STATUS_INPUT_RANGE : 0u)
-        | ((sv_mode != 0) ? SERVO_STATUS_RECOVERY : 0u)
-        | ((s->learn_n < INT32_C(600)) ? SERVO_STATUS_LEARNING_FROZEN : 0u));
+    const int32_t status_in = (int32_t)((uint32_t)(sv_clipped) * SERVO_STATUS_ADC_CLIPPED
+        | (uint32_t)(((int32_t)in->error != error) | ((int32_t)in->reference != reference)) * SERVO_STATUS_INPUT_RANGE
+        | (uint32_t)sv_mode * SERVO_STATUS_RECOVERY
+        | (uint32_t)(s->learn_n < INT32_C(600)) * SERVO_STATUS_LEARNING_FROZEN);
 
     /* vcm_2dof_model_s1: second-order DF-I section 1 of 3 (block vcm_2dof_model) */
     /*   value Q2.29 in units of 2e-05 m; |value| <= 1074899380 (4.00431e-05 m), proved */
