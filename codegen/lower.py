@@ -616,7 +616,7 @@ def _write_early(ops: list[IsrOp], histories: list[History]) -> tuple[list[IsrOp
 
 def _segments(ops: list[IsrOp], extras: list[tuple[str, IsrOp]] = ()) -> tuple:
     """The ops as runs: full-rate ones in order, and each run of low-rate ones as its phases in order
-    (one ``switch`` on the phase counter in C); a run whose phases fall back starts a new one.  The
+    (one ``switch`` on the phase counter in C), consecutive runs merged phase by phase.  The
     ``extras`` (owner, op): the carry ops, and the interpolations' knots, join the run of their owner
     (the op they sum for, the memory they read), in phase order, each first in its phase (a memory's
     carry reads another ring than that memory writes; a FIR's, a full-rate ring written after the
@@ -635,6 +635,18 @@ def _segments(ops: list[IsrOp], extras: list[tuple[str, IsrOp]] = ()) -> tuple:
             groups[-1][1].append(op)
         else:
             groups.append((op.phase, [op]))
+    # Consecutive runs of low-rate ops (nothing full-rate between them) are one switch: ops of different
+    # phases run at different calls, so only each phase's own order counts, and it is kept.
+    merged: list = []
+    for kind, items in out:
+        if kind == "phases" and merged and merged[-1][0] == "phases":
+            groups = {p: list(g) for p, g in merged[-1][1]}
+            for p, g in items:
+                groups.setdefault(p, []).extend(g)
+            merged[-1] = ("phases", sorted(groups.items()))
+        else:
+            merged.append((kind, items))
+    out = merged
     for owner, c in extras:
         run = next(items for kind, items in out if kind == "phases" and any(o.name == owner for _, g in items for o in g))
         at = next((i for i, (p, _) in enumerate(run) if p >= c.phase), len(run))

@@ -225,7 +225,42 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
     switch (s->phase) {
+    case 0: {
+
+        /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 4800036367738339328 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
+        /*   computed at calls n = 0 (mod 10), held in between */
+        /*   the last 7 terms summed at calls n = 1 (mod 10) into vcm_memory_carry */
+        acc = s->vcm_memory_carry;
+        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q2.29 */
+        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
+        s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
+        s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
+        vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
+        break;
+    }
     case 1: {
+
+        /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
+        /*   computed at calls n = 1 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q2.29 */
+        s->vcm_memory_carry = acc;
 
         /* ff_error_fir: FIR prefilter, 17 taps (learning filter Q Q') (block ff_error) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820909 (6.86132e-05 m), proved */
@@ -342,6 +377,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 4: {
 
+        /* pzt_memory_read_knot: pzt_memory_read at its knot, and its step for the next period (block pzt_memory) */
+        /*   computed at calls n = 4 (mod 10); pzt_memory's ring is written only at its phase: it holds both slots from its last write on */
+        acc = sg_mac(0, INT32_C(214748365), pzt_memory_w[18]);   /* pzt_memory, the next period's newer slot */
+        acc = sg_mac(acc, (-INT32_C(214748365)), pzt_memory_w[17]);   /* pzt_memory, its older slot (this period's newer) */
+        s->pzt_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_memory_read_v = pzt_memory_w[17];
+
         /* vcm_zpetc_s4: first-order DF-I section 4 of 7 (block vcm_zpetc) */
         /*   value Q3.28 in units of 2e-05 m; |value| <= 1437672877 (0.000107115 m), proved */
         /*   accumulator Q5.58, every partial sum |acc| <= 3585300804222810392 < 2^63 */
@@ -383,6 +425,29 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
         s->vcm_zpetc_s6_h[1] = s->vcm_zpetc_s6_h[0];
         s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
+        break;
+    }
+    case 5: {
+
+        /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 4375370168327471104 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
+        /*   computed at calls n = 5 (mod 10), held in between */
+        /*   the last 7 terms summed at calls n = 8 (mod 10) into pzt_memory_carry */
+        acc = s->pzt_memory_carry;
+        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], s->pzt_zpetc_h[0], 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
+        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
+        s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
+        s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
+        pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];
         break;
     }
     case 6: {
@@ -460,6 +525,18 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 8: {
 
+        /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
+        /*   computed at calls n = 8 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
+        s->pzt_memory_carry = acc;
+
         /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
         /*   value Q5.26 in units of 2e-05 m; |value| <= 2135600611 (0.000636459 m), proved */
         /*   accumulator Q8.55, every partial sum |acc| <= 4790280819851553378 < 2^63 */
@@ -497,6 +574,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 9: {
 
+        /* vcm_memory_read_knot: vcm_memory_read at its knot, and its step for the next period (block vcm_memory) */
+        /*   computed at calls n = 9 (mod 10); vcm_memory's ring is written only at its phase: it holds both slots from its last write on */
+        acc = sg_mac(0, INT32_C(214748365), vcm_memory_w[18]);   /* vcm_memory, the next period's newer slot */
+        acc = sg_mac(acc, (-INT32_C(214748365)), vcm_memory_w[17]);   /* vcm_memory, its older slot (this period's newer) */
+        s->vcm_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_memory_read_v = vcm_memory_w[17];
+
         /* pzt_zpetc: sum */
         /*   value Q5.26 in units of 2e-05 m; |value| <= 1946738681 (0.000580173 m), proved */
         /*   accumulator Q6.57, every partial sum |acc| <= 4180589483302846464 < 2^63 */
@@ -505,108 +589,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   computed at calls n = 9 (mod 10), held in between */
         const int32_t pzt_zpetc = (int32_t)(s->pzt_zpetc_s5_h[0]);
         s->pzt_zpetc_h[0] = pzt_zpetc;
-        break;
-    }
-    default:
-        break;
-    }
-
-    /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
-    switch (s->phase) {
-    case 0: {
-
-        /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 4800036367738339328 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
-        /*   computed at calls n = 0 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 1 (mod 10) into vcm_memory_carry */
-        acc = s->vcm_memory_carry;
-        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q2.29 */
-        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
-        s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
-        s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
-        s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
-        vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
-        break;
-    }
-    case 1: {
-
-        /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
-        /*   computed at calls n = 1 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q2.29 */
-        s->vcm_memory_carry = acc;
-        break;
-    }
-    case 4: {
-
-        /* pzt_memory_read_knot: pzt_memory_read at its knot, and its step for the next period (block pzt_memory) */
-        /*   computed at calls n = 4 (mod 10); pzt_memory's ring is written only at its phase: it holds both slots from its last write on */
-        acc = sg_mac(0, INT32_C(214748365), pzt_memory_w[18]);   /* pzt_memory, the next period's newer slot */
-        acc = sg_mac(acc, (-INT32_C(214748365)), pzt_memory_w[17]);   /* pzt_memory, its older slot (this period's newer) */
-        s->pzt_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->pzt_memory_read_v = pzt_memory_w[17];
-        break;
-    }
-    case 5: {
-
-        /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 4375370168327471104 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
-        /*   computed at calls n = 5 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 8 (mod 10) into pzt_memory_carry */
-        acc = s->pzt_memory_carry;
-        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], s->pzt_zpetc_h[0], 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
-        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
-        s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
-        s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
-        s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
-        pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];
-        break;
-    }
-    case 8: {
-
-        /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
-        /*   computed at calls n = 8 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
-        acc = 0;
-        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
-        s->pzt_memory_carry = acc;
-        break;
-    }
-    case 9: {
-
-        /* vcm_memory_read_knot: vcm_memory_read at its knot, and its step for the next period (block vcm_memory) */
-        /*   computed at calls n = 9 (mod 10); vcm_memory's ring is written only at its phase: it holds both slots from its last write on */
-        acc = sg_mac(0, INT32_C(214748365), vcm_memory_w[18]);   /* vcm_memory, the next period's newer slot */
-        acc = sg_mac(acc, (-INT32_C(214748365)), vcm_memory_w[17]);   /* vcm_memory, its older slot (this period's newer) */
-        s->vcm_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_memory_read_v = vcm_memory_w[17];
         break;
     }
     default:
