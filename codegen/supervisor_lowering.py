@@ -112,9 +112,10 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
             f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
             f"const int32_t sv_clipped = (int32_t)((uint32_t)({e} - {c32(sup.lo + 1)}) >= "
             f"UINT32_C({sup.hi - sup.lo - 1}));",
+            "/* sv_n is below its mode's limit after every call (it restarts as it reaches it): +1 needs no saturation */",
             "const int32_t sv_count = (s->sv_mode != 0)",
-            f"    ? ((sv_size <= {c32(sup.exit_code)}) ? sg_count_to(s->sv_n, INT32_C({sup.leave})) : INT32_C(0))",
-            f"    : ((sv_clipped != 0) ? sg_count_to(s->sv_n, INT32_C({sup.enter})) : INT32_C(0));",
+            f"    ? ((sv_size <= {c32(sup.exit_code)}) ? s->sv_n + INT32_C(1) : INT32_C(0))",
+            "    : ((sv_clipped != 0) ? s->sv_n + INT32_C(1) : INT32_C(0));",
             f"const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_count < INT32_C({sup.leave})) : "
             f"(int32_t)(sv_count >= INT32_C({sup.enter}));",
             "s->sv_n = (sv_mode != s->sv_mode) ? INT32_C(0) : sv_count;   /* the counter restarts at a change of mode */",

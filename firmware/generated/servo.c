@@ -161,9 +161,10 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t sv_size = error < 0 ? -error : error;   /* |error|, for the recovery's exit and the learning window */
     /* supervisor: recovery after the error sat at an ADC rail for 54 calls, servo again after 54 calls within +-2047 */
     const int32_t sv_clipped = (int32_t)((uint32_t)(error - (-INT32_C(8191))) >= UINT32_C(16382));
+    /* sv_n is below its mode's limit after every call (it restarts as it reaches it): +1 needs no saturation */
     const int32_t sv_count = (s->sv_mode != 0)
-        ? ((sv_size <= INT32_C(2047)) ? sg_count_to(s->sv_n, INT32_C(54)) : INT32_C(0))
-        : ((sv_clipped != 0) ? sg_count_to(s->sv_n, INT32_C(54)) : INT32_C(0));
+        ? ((sv_size <= INT32_C(2047)) ? s->sv_n + INT32_C(1) : INT32_C(0))
+        : ((sv_clipped != 0) ? s->sv_n + INT32_C(1) : INT32_C(0));
     const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_count < INT32_C(54)) : (int32_t)(sv_count >= INT32_C(54));
     s->sv_n = (sv_mode != s->sv_mode) ? INT32_C(0) : sv_count;   /* the counter restarts at a change of mode */
     s->sv_mode = sv_mode;
