@@ -38,6 +38,9 @@ def _cost(op) -> int:
     return 3 * len(op.terms) + (12 if op.kind == "memory" else 2)
 
 
+#: A memory read's knot, in :func:`_cost`'s instructions: two products, a rounding and two stores.
+KNOT_INSTRUCTIONS = 12
+
 #: A low-rate FIR on a full-rate ring is split when it has at least this many products.
 MIN_FIR_TAPS = 8
 
@@ -76,6 +79,8 @@ def carry_recursions(ops: list, rate: int, rings: frozenset[str], operand,
     for op in ops:
         if op.rate > 1:
             load[op.phase] += _cost(op)
+        if op.kind == "interp":     # its knot (codegen.lower._knot), made after the carries
+            load[op.knot] += KNOT_INSTRUCTIONS
     out, carries = list(ops), []
     for i, op in enumerate(ops):
         own = [j for j, t in enumerate(op.terms) if t.signal == op.name]

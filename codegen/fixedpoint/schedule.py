@@ -12,7 +12,13 @@ from dataclasses import replace
 from ..errors import RealizationError
 from .network import Op, OpKind, Tap
 
-__all__ = ["schedule_low_rate"]
+__all__ = ["schedule_low_rate", "KNOT_COST"]
+
+#: A memory read's knot (README contract item 8: the next period's step, made at the call before the
+#: memory's write), in this cost's units (a product each): two products, a rounding and two stores.
+#: Counted, it moves a learning section off the knot's phase (the shipped drive: ``vcm_zpetc_s6``
+#: from phase 4, beside the PZT read's knot, to phase 6; ``servogen pil`` 494 / 526 -> 492 / 513).
+KNOT_COST = 4
 
 
 def schedule_low_rate(ops: list[Op], rate: int) -> list[Op]:
@@ -20,7 +26,8 @@ def schedule_low_rate(ops: list[Op], rate: int) -> list[Op]:
 
     The worst call is what the CPU budget limits, so the work is spread: the memories
     keep their phases (the design's) and run last, each taking its source from the
-    previous period (codegen.design.learning.Memory's lag counts it); the learning
+    previous period (codegen.design.learning.Memory's lag counts it), and each read's
+    knot loads the call before its memory's (:data:`KNOT_COST`); the learning
     chain keeps its order over non-decreasing phases, each op where the load so far
     leaves it nearest the mean (its cost: its products).  An op that reads a full-rate
     signal reads it ``phase`` samples further back, so it sees the period's first call.
@@ -34,7 +41,8 @@ def schedule_low_rate(ops: list[Op], rate: int) -> list[Op]:
     load = [0.0] * rate
     for m in memories:
         load[m.phase] += cost[m.name]
-    mean = sum(cost.values()) / rate
+        load[(m.phase - 1) % rate] += KNOT_COST     # its read's knot, the call before its write
+    mean = (sum(cost.values()) + KNOT_COST * len(memories)) / rate
     full_rate = {op.name for op in ops if op.rate == 1}
     phased, phase = [], 0
     for op in chain:

@@ -411,21 +411,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s5_h[2] = s->vcm_zpetc_s5_h[1];
         s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
         s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
-
-        /* vcm_zpetc_s6: second-order DF-I section 6 of 7 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1228292028 (0.00018303 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 2632625055572372199 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 4 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[newest] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[1 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s5_h[2]);   /* vcm_zpetc_s5[2 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[3], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[1 computation(s) back] (Q4.27) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[4], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[2 computation(s) back] (Q4.27) * coef Q1.30 */
-        const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->vcm_zpetc_s6_h[1] = s->vcm_zpetc_s6_h[0];
-        s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
         break;
     }
     case 5: {
@@ -453,6 +438,21 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 6: {
 
+        /* vcm_zpetc_s6: second-order DF-I section 6 of 7 (block vcm_zpetc) */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1228292028 (0.00018303 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 2632625055572372199 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 6 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[0], s->vcm_zpetc_s5_h[0]);   /* vcm_zpetc_s5[newest] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[1], s->vcm_zpetc_s5_h[1]);   /* vcm_zpetc_s5[1 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[2], s->vcm_zpetc_s5_h[2]);   /* vcm_zpetc_s5[2 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[3], s->vcm_zpetc_s6_h[0]);   /* vcm_zpetc_s6[1 computation(s) back] (Q4.27) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s6_c[4], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[2 computation(s) back] (Q4.27) * coef Q1.30 */
+        const int32_t vcm_zpetc_s6 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_zpetc_s6_h[1] = s->vcm_zpetc_s6_h[0];
+        s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
+
         /* vcm_zpetc_s7: first-order DF-I section 7 of 7 (block vcm_zpetc) */
         /*   value Q3.28 in units of 2e-05 m; |value| <= 1872383818 (0.000139503 m), proved */
         /*   accumulator Q5.58, every partial sum |acc| <= 4519063206175467278 < 2^63 */
@@ -475,12 +475,15 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_fir_h[2] = s->pzt_zpetc_fir_h[1];
         s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
         s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
+        break;
+    }
+    case 7: {
 
         /* pzt_zpetc_s1: second-order DF-I section 1 of 5 (block pzt_zpetc) */
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1219371776 (2.27126e-05 m), proved */
         /*   accumulator Q2.61, every partial sum |acc| <= 2705771407844098284 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 6 (mod 10), held in between */
+        /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
         acc = sg_mac(acc, servo_pzt_zpetc_s1_c[0], s->pzt_zpetc_fir_h[0]);   /* pzt_zpetc_fir[newest] (Q0.31) * coef Q1.30 */
         acc = sg_mac(acc, servo_pzt_zpetc_s1_c[1], s->pzt_zpetc_fir_h[1]);   /* pzt_zpetc_fir[1 computation(s) back] (Q0.31) * coef Q1.30 */
@@ -489,9 +492,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s1_h[2] = s->pzt_zpetc_s1_h[1];
         s->pzt_zpetc_s1_h[1] = s->pzt_zpetc_s1_h[0];
         s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
-        break;
-    }
-    case 7: {
 
         /* pzt_zpetc_s2: second-order DF-I section 2 of 5 (block pzt_zpetc) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1206784018 (4.49562e-05 m), proved */
