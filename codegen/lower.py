@@ -551,7 +551,7 @@ def _knot(op: IsrOp, rate: int, rshift: str, operand) -> IsrOp:
     doc = (f"{name}: {op.name} at its knot, and its step for the next period (block {op.block})",
            f"  computed at calls n = {op.knot} (mod {rate}); {memory}'s ring is written only at its phase: "
            "it holds both slots from its last write on")
-    statements = (f"acc = sg_mac(0, INT32_C({newer.coef}), {after});   /* {memory}, the next period's newer slot */",
+    statements = (f"acc = sg_mac(0, {c32(newer.coef)}, {after});   /* {memory}, the next period's newer slot */",
                   f"acc = sg_mac(acc, {c32(older.coef)}, {now});   /* {memory}, its older slot (this period's newer) */",
                   f"s->{op.name}_dv = (int32_t){rshift}(acc, {op.shift}u);",
                   f"s->{op.name}_v = {now};")
