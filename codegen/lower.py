@@ -32,6 +32,7 @@ from .fixedpoint.quantize import MAX_SHIFT, FixedNetwork
 from .spec import ACTUATORS, DriveSpec, Rounding
 from .cformat import c32, c64
 from .carry_lowering import CARRY_SUFFIX, carry_recursions
+from .interp_lowering import interp_knot, interp_members, interp_read
 from .supervisor import Supervision, learning_entries, reset_signals
 from .supervisor import members as supervisor_members
 from .supervisor_lowering import (STATUS_BITS, learning_gate, reset_statements, servo_reset_statements,
@@ -272,11 +273,7 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
               f"computation, made at calls n = {c.phase} (mod {rate})",
               "carry" if any(t.signal == c.name.removesuffix(CARRY_SUFFIX) for t in c.terms) else "scratch")
              for c in carries]
-    for op in interps:
-        rows.append((f"{op.name}_v", "int32_t", 0, op.name, f"{op.name} at the next call (its value plus "
-                     "its step)", "interp_value"))
-        rows.append((f"{op.name}_dv", "int32_t", 0, op.name, f"{op.name}'s step this period, made at calls "
-                     f"n = {op.knot} (mod {rate})", "interp_step"))
+    rows += interp_members(interps, rate)
     if learn_after:
         since = (f"healthy samples in a row (error within the learning bound; from -{sup.holdoff} after a "
                  "recovery)") if sup else "samples since reset"
@@ -417,12 +414,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             doc.append(f"  computed at calls n = {op.phase} (mod {op.rate}), held in between")
         statements_c: tuple[str, ...] = ()
         if interp:
-            doc.append(f"  the memory's slots a (newer), b: b + (q + 1) step at the call q calls after its write, "
-                       f"a at the period's last (n = {op.knot} (mod {rate})), where step = {rshift}(C a - C b, "
-                       f"{op.shift}), C = {op.coefs[0]} ~ 2^{op.shift} / {rate}, is made for the next period")
-            statements_c = (f"const int32_t {op.name} = s->{op.name}_v;",
-                            f"s->{op.name}_v = {op.name} + s->{op.name}_dv;   /* the next call's, "
-                            f"|{op.name}_v| <= {op.bound}: proved */")
+            line, statements_c = interp_read(op, rate, rshift)
+            doc.append(line)
             table, values = "", []
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
         # a memory not learning (before its gate, or frozen by the supervisor) holds its value of a
@@ -473,7 +466,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     rings = frozenset(h.signal for h in histories if h.ring and h.rate == 1)
     ops, carries = carry_recursions(ops, rate, rings, operand, rev_end)
     interps = tuple(o for o in ops if o.kind == "interp")
-    knots = [(fixed.op(o.terms[0].signal).name, _knot(o, rate, rshift, operand)) for o in interps]
+    knots = [(o.terms[0].signal, interp_knot(o, rate, rshift, operand)) for o in interps]
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
@@ -536,27 +529,6 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       carries=tuple(carries), supervision=sup, reset_signals=reset, reset_c=reset_c,
                       status_bits=bits, status_c=status_c,
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
-
-
-def _knot(op: IsrOp, rate: int, rshift: str, operand) -> IsrOp:
-    """An interpolation's knot (README contract item 8): at the period's last call before its memory's
-    write, the value is the newer slot ``a`` exactly, and the next period's step is made from the slot
-    after it (one computation newer, then ``a``) and ``a``: the memory's ring, written only at its
-    phase, holds them from its last write on."""
-    newer, older = op.terms
-    memory = newer.signal
-    after = operand(memory, newer.delay - rate)
-    now = operand(memory, newer.delay)
-    name = f"{op.name}_knot"
-    doc = (f"{name}: {op.name} at its knot, and its step for the next period (block {op.block})",
-           f"  computed at calls n = {op.knot} (mod {rate}); {memory}'s ring is written only at its phase: "
-           "it holds both slots from its last write on")
-    statements = (f"acc = sg_mac(0, {c32(newer.coef)}, {after});   /* {memory}, the next period's newer slot */",
-                  f"acc = sg_mac(acc, {c32(older.coef)}, {now});   /* {memory}, its older slot (this period's newer) */",
-                  f"s->{op.name}_dv = (int32_t){rshift}(acc, {op.shift}u);",
-                  f"s->{op.name}_v = {now};")
-    return replace(op, name=name, kind="knot", rate=rate, phase=op.knot, terms=(), doc=doc,
-                   statements_c=statements, history_update=(), follow_c=())
 
 
 def _exact_sum(op, terms: list[Term]) -> str:
