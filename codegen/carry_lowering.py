@@ -26,6 +26,8 @@ from __future__ import annotations
 
 from dataclasses import replace
 
+from .fixedpoint.schedule import KNOT_COST
+
 __all__ = ["carry_recursions", "CARRY_SUFFIX"]
 
 #: The state member (and pseudo-op) holding a memory's carried partial sum: ``<memory>_carry``.
@@ -38,8 +40,9 @@ def _cost(op) -> int:
     return 3 * len(op.terms) + (12 if op.kind == "memory" else 2)
 
 
-#: A memory read's knot, in :func:`_cost`'s instructions: two products, a rounding and two stores.
-KNOT_INSTRUCTIONS = 12
+#: A memory read's knot in :func:`_cost`'s instructions: the scheduler's estimate (a product each),
+#: at 3 instructions a product.
+KNOT_INSTRUCTIONS = 3 * KNOT_COST
 
 #: A low-rate FIR on a full-rate ring is split when it has at least this many products.
 MIN_FIR_TAPS = 8
@@ -79,7 +82,7 @@ def carry_recursions(ops: list, rate: int, rings: frozenset[str], operand,
     for op in ops:
         if op.rate > 1:
             load[op.phase] += _cost(op)
-        if op.kind == "interp":     # its knot (codegen.lower._knot), made after the carries
+        if op.kind == "interp":     # its knot (codegen.interp_lowering.interp_knot), made after the carries
             load[op.knot] += KNOT_INSTRUCTIONS
     out, carries = list(ops), []
     for i, op in enumerate(ops):
