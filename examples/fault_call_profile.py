@@ -2,6 +2,7 @@
 
     .venv/bin/python examples/fault_call_profile.py                               # the shipped drive's fault
     .venv/bin/python examples/fault_call_profile.py CONFIG SCENARIO CALL OTHER     # any two calls
+    .venv/bin/python examples/fault_call_profile.py --phases [CONFIG SCENARIO]     # each phase's mean / max
 
 `servogen pil` reports each scenario's worst call and the mean split per op; this says what makes
 one call dearer than another.  It records the scenario's closed loop on the host (as `servogen pil`
@@ -9,8 +10,10 @@ does), runs its ISR inputs from reset through the emulated image built with -g, 
 calls' instruction counts and every op whose share differs (codegen.target.profile: an instruction
 is charged to the op of the generated C line it comes from).  The default compares the shipped
 drive's `shock` call 27084 (the error at an ADC rail, phase 4, the worst call over all samples)
-with 26994, the same phase a revolution earlier (README, "Then a fault's own cost").  It takes
-about two minutes here.
+with 26994, the same phase a revolution earlier (README, "Then a fault's own cost").  ``--phases``
+prints instead each low-rate phase's (n mod rate) mean and largest count over the scenario's first
+3000 calls (default ``periodic_disturbance``): how evenly the learning's work is spread.  Each takes
+about ten seconds here once the harness is cached.
 """
 from __future__ import annotations
 
@@ -29,8 +32,7 @@ from codegen.target.profile import LineProfile
 from codegen.verify.scenarios import sample
 
 
-def main(argv: list[str]) -> None:
-    path, scenario, call, other = (argv + ["examples/mini_odd.toml", "shock", "27084", "26994"][len(argv):])[:4]
+def _setup(path: str, scenario: str):
     b = build(config.load(path))
     harness = build_harness(b.files, b.drive.prefix, default_cache_dir())
     image = build_image(b.files, b.drive.prefix, Path(tempfile.mkdtemp()))
@@ -39,6 +41,28 @@ def main(argv: list[str]) -> None:
     cpu = CortexM4(image.elf, b.drive.prefix, profile=lines)
     sc = next(s for s in b.drive.scenarios if s.name == scenario)
     record = run_closed_loop(harness, b.drive, b.plants.vcm, b.plants.pzt, sample(sc, b.drive.sample_rate_hz))
+    return b, cpu, record
+
+
+def phases(argv: list[str]) -> None:
+    path, scenario = (argv + ["examples/mini_odd.toml", "periodic_disturbance"][len(argv):])[:2]
+    b, cpu, record = _setup(path, scenario)
+    rate = max(b.program.rate, 1)
+    cpu.init()
+    used: list[list[int]] = [[] for _ in range(rate)]
+    for k, (e, r) in enumerate(record.isr_in[:3000].tolist()):
+        used[k % rate].append(cpu.step(e, r)[2])
+    print(f"{scenario}: instructions by phase (n mod {rate}), mean / max over {min(3000, len(record.isr_in))} calls")
+    for phase, counts in enumerate(used):
+        print(f"  {phase}: {sum(counts) / len(counts):.1f} / {max(counts)}")
+
+
+def main(argv: list[str]) -> None:
+    if argv[:1] == ["--phases"]:
+        phases(argv[1:])
+        return
+    path, scenario, call, other = (argv + ["examples/mini_odd.toml", "shock", "27084", "26994"][len(argv):])[:4]
+    b, cpu, record = _setup(path, scenario)
     wanted = {int(call), int(other)}
     cpu.init()
     seen: dict[int, tuple[int, Counter]] = {}
