@@ -10,7 +10,7 @@ does), runs its ISR inputs from reset through the emulated image built with -g, 
 calls' instruction counts and every op whose share differs (codegen.target.profile: an instruction
 is charged to the op of the generated C line it comes from).  The default compares the shipped
 drive's `shock` call 27084 (the error at an ADC rail, phase 4, the worst call over all samples)
-with 26994, the same phase a revolution earlier (README, "Then a fault's own cost").  ``--phases``
+with 26994, the same phase a revolution earlier (README, "The worst call").  ``--phases``
 prints instead each low-rate phase's (n mod rate) mean and largest count over the scenario's first
 3000 calls (default ``periodic_disturbance``): how evenly the learning's work is spread.  Each takes
 about ten seconds here once the harness is cached.
