@@ -131,11 +131,39 @@ def low_rate_paths(design, r: np.ndarray, rate: int, latency: int) -> tuple[np.n
 
 
 def settle(y: np.ndarray, k0: int, fs: float, band: float = 0.02) -> float | None:
+    """The time from sample ``k0`` after which ``y`` stays within ``band`` of its last value (None: never)."""
     final = y[-1]
     outside = np.flatnonzero(np.abs(y[k0:] - final) > band * abs(final))
     if len(outside) == 0:
         return 0.0
     return None if outside[-1] >= len(y) - k0 - 1 else float((outside[-1] + 1) / fs)
+
+
+def study(design, rates: list[int], latency: int = 1) -> list[dict]:
+    """One row per 2DOF rate (the full rate first): its step response's figures (module doc)."""
+    drive = design.drive
+    fs = drive.sample_rate_hz
+    if design.plants.vcm.rigid_body:
+        raise ValueError("a rigid-body VCM (its D R's gain is not a DC condition): not studied here")
+    if drive.controller.robust is None or drive.controller.robust.vcm.reference_model is None:
+        raise ValueError("no 2DOF reference model (controller.robust.vcm.reference_model)")
+    loop = _closed_loop(design)
+    k0 = 10 * max(rates, default=1)
+    n = k0 + int(LENGTH_S * fs)
+    r = np.where(np.arange(n) >= k0, STEP_M, 0.0)
+    model_full = np.ravel(ct.forced_response(design.controller.block("vcm_2dof_model").ss(), U=r).outputs) + r
+    ff_full = np.ravel(ct.forced_response(design.controller.block("vcm_2dof_ff").ss(), U=r).outputs)
+    paths = [(1, model_full, ff_full, None)]
+    for rate in rates:
+        paths.append((rate, *low_rate_paths(design, r, rate, latency)))
+    rows = []
+    for rate, model, ff, orders in paths:
+        y = np.ravel(ct.forced_response(loop, U=np.vstack([model, ff])).outputs)
+        rows.append({"rate": rate, "latency": latency if rate > 1 else 0, "settling_s": settle(y, k0, fs),
+                     "overshoot": max(0.0, (float(np.max(y[k0:])) - STEP_M) / STEP_M),
+                     "model_error": float(np.max(np.abs(model - y))) / STEP_M,
+                     "feedforward_peak_v_per_um": float(np.max(np.abs(ff))) / (STEP_M * 1e6), "orders": orders})
+    return rows
 
 
 def main() -> None:
@@ -146,36 +174,23 @@ def main() -> None:
                     "the filters' output (default 1: the ISR spreads them over a period)")
     args = ap.parse_args()
     design = build(load(args.config)).design
-    drive = design.drive
-    fs = drive.sample_rate_hz
-    if design.plants.vcm.rigid_body:
-        raise SystemExit(f"{args.config}: a rigid-body VCM (its D R's gain is not a DC condition): not studied here")
-    if drive.controller.robust is None or drive.controller.robust.vcm.reference_model is None:
-        raise SystemExit(f"{args.config}: no 2DOF reference model (controller.robust.vcm.reference_model)")
-    loop = _closed_loop(design)
-    k0 = 10 * max(args.rates)
-    n = k0 + int(LENGTH_S * fs)
-    r = np.where(np.arange(n) >= k0, STEP_M, 0.0)
-    model_full = np.ravel(ct.forced_response(design.controller.block("vcm_2dof_model").ss(), U=r).outputs) + r
-    ff_full = np.ravel(ct.forced_response(design.controller.block("vcm_2dof_ff").ss(), U=r).outputs)
-    rows = [("full rate (shipped)", 1, model_full, ff_full)]
-    notes = []
-    for rate in args.rates:
-        model, ff, orders = low_rate_paths(design, r, rate, args.latency)
-        rows.append((f"fs / {rate} ({fs / rate:.0f} Hz), latency {args.latency}", rate, model, ff))
-        notes.append(f"  fs / {rate}: " + ", ".join(f"{k} {n} poles ({z} at z = 0)" for k, (n, z) in orders.items()))
-    print(f"{drive.name}: the 2DOF's reference step response in the dual loop (float, linear, {STEP_M * 1e6:g} um step)")
+    fs = design.drive.sample_rate_hz
+    try:
+        rows = study(design, args.rates, args.latency)
+    except ValueError as exc:
+        raise SystemExit(f"{args.config}: {exc}")
+    print(f"{design.drive.name}: the 2DOF's reference step response in the dual loop "
+          f"(float, linear, {STEP_M * 1e6:g} um step)")
     print(f"  {'2DOF rate':34s} {'settling':>9s} {'overshoot':>10s} {'max |model - y|':>16s} {'peak VCM ff':>12s}")
-    for label, rate, model, ff in rows:
-        y = np.ravel(ct.forced_response(loop, U=np.vstack([model, ff])).outputs)
-        t = settle(y, k0, fs)
-        step = STEP_M
-        over = max(0.0, (np.max(y[k0:]) - step) / step)
-        follow = float(np.max(np.abs(model - y)))
-        peak = float(np.max(np.abs(ff))) / (STEP_M * 1e6)
-        print(f"  {label:34s} {('%.2f ms' % (t * 1e3)) if t is not None else 'never':>9s} {over * 100:9.2f}% "
-              f"{follow / step * 100:15.3f}% {peak:8.2f} V/um")
-    print("\n".join(notes))
+    for row in rows:
+        rate, t = row["rate"], row["settling_s"]
+        label = "full rate (shipped)" if rate == 1 else f"fs / {rate} ({fs / rate:.0f} Hz), latency {row['latency']}"
+        print(f"  {label:34s} {('%.2f ms' % (t * 1e3)) if t is not None else 'never':>9s} "
+              f"{row['overshoot'] * 100:9.2f}% {row['model_error'] * 100:15.3f}% "
+              f"{row['feedforward_peak_v_per_um']:8.2f} V/um")
+    for row in rows[1:]:
+        print(f"  fs / {row['rate']}: " + ", ".join(f"{k} {n} poles"
+                                                for k, (n, _) in row["orders"].items()))
 
 
 if __name__ == "__main__":
