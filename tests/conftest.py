@@ -2,7 +2,15 @@
 compiled once into a pytest temporary directory (never the working tree)."""
 from __future__ import annotations
 
-import shutil
+import os
+
+# One BLAS thread a process, set before numpy loads: the suite runs CLI subprocesses and sweep workers
+# on machines of two cores, where OpenBLAS's threads spin when oversubscribed (a 6 s `servogen design`
+# subprocess once ran past its 300 s timeout with three jobs on the two cores).  No result depends on
+# the count (`make kernels` checks one thread and OpenBLAS's own); a caller's own setting wins.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import shutil  # noqa: E402  (after the environment, like the imports below)
 from pathlib import Path
 
 import pytest
