@@ -1,6 +1,6 @@
 """A float study: the 2DOF reference path run at fs / R, for the ISR's 12.5 % target (issue [2/4]).
 
-    .venv/bin/python examples/lowrate_2dof_study.py              # the table below (about 20 s)
+    .venv/bin/python examples/lowrate_2dof_study.py              # the README's table (8 s here)
     .venv/bin/python examples/lowrate_2dof_study.py CONFIG 5 10  # other rates
 
 The shipped ISR runs the 2DOF (thesis section 2.4, ``codegen/design/twodof.py``) at the full
@@ -34,7 +34,6 @@ feedback (VCM and PZT, delay included), float64, nominal plants; quantisation is
 from __future__ import annotations
 
 import argparse
-import math
 
 import control as ct
 import numpy as np
