@@ -42,7 +42,8 @@ from codegen.config import load
 from codegen.design.lifting import lifted
 from codegen.design.loops import delayed_plant_ss
 from codegen.design.twodof import reference_model
-from codegen.lti import Ss, cancel_at_zero
+from codegen.design.robustdual import settling_time
+from codegen.lti import Ss, Zpk, cancel_at_zero, zpk_ss
 from codegen.pipeline import build
 
 STEP_M = 1e-6        #: the reference step (the response is linear: only the VCM command scales with it)
@@ -72,10 +73,9 @@ def _closed_loop(design) -> ct.StateSpace:
     return ct.interconnect(systems, inplist=["rm", "ff"], outlist=["y"], dt=dt)
 
 
-def _filter(zeros, poles, gain: float, dt: float, u: np.ndarray) -> np.ndarray:
-    """``u`` through ``gain prod(z - zeros) / prod(z - poles)`` (real coefficients: conjugate pairs)."""
-    sys = ct.tf(np.real(np.poly(zeros)) * gain, np.real(np.poly(poles)), dt)
-    return np.ravel(ct.forced_response(sys, U=u).outputs)
+def _filter(zpk: Zpk, u: np.ndarray) -> np.ndarray:
+    """``u`` through ``zpk``, realised as sections (:func:`codegen.lti.zpk_ss`: no polynomial formed)."""
+    return np.ravel(ct.forced_response(zpk_ss(zpk), U=u).outputs)
 
 
 def low_rate_paths(design, r: np.ndarray, rate: int, latency: int) -> tuple[np.ndarray, np.ndarray, dict]:
@@ -103,21 +103,20 @@ def low_rate_paths(design, r: np.ndarray, rate: int, latency: int) -> tuple[np.n
     y_zeros = list(outside) + list(rm.z)
     y_poles = list(rm.p) + [0.0] * delay_l
     y_zeros, y_poles = cancel_at_zero([complex(z) for z in y_zeros], [complex(p) for p in y_poles])
-    y_gain = nr_gain * rm.gain
+    model_l = Zpk.of(y_zeros, y_poles, nr_gain * rm.gain, dtl)
     # D R_L = N_rL R_mL / P_L: zeros at P_L's poles, poles at its inside zeros, R_m's, and z = 0
     f_zeros = list(poles) + list(rm.z)
     f_poles = list(inside) + list(rm.p) + [0.0] * delay_l
     f_zeros, f_poles = cancel_at_zero([complex(z) for z in f_zeros], [complex(p) for p in f_poles])
-    shape = np.prod([1.0 - z for z in f_zeros]) / np.prod([1.0 - p for p in f_poles])
-    f_gain = (1.0 / dc) / shape.real
+    shape = Zpk.of(f_zeros, f_poles, 1.0, dtl).at(1.0).real
     r_l = r[::rate]
-    f_l = _filter(f_zeros, f_poles, f_gain, dtl, r_l)
-    y_l = _filter(y_zeros, y_poles, y_gain, dtl, r_l)
+    f_l = _filter(Zpk.of(f_zeros, f_poles, 1.0 / (dc * shape), dtl), r_l)
+    y_l = _filter(model_l, r_l)
     # the model a step ahead, Y[m + 1] = z Y[m] (proper, as N_rL has at least one delay)
     next_zeros, next_poles = cancel_at_zero(y_zeros + [0j], y_poles)
     if len(next_zeros) > len(next_poles):
         raise ValueError("the model a step ahead is improper: N_rL has no delay")
-    y_next = _filter(next_zeros, next_poles, y_gain, dtl, r_l)
+    y_next = _filter(Zpk.of(next_zeros, next_poles, model_l.gain, dtl), r_l)
     orders = {name: (len(p), sum(1 for v in p if v == 0)) for name, p in
               (("feed-forward", f_poles), ("model", y_poles))}
     n = len(r)
@@ -127,15 +126,6 @@ def low_rate_paths(design, r: np.ndarray, rate: int, latency: int) -> tuple[np.n
     ff = ((q + 1) * f_l[m] + (rate - 1 - q) * f_prev[m]) / rate
     model = ((rate - q) * y_l[m] + q * y_next[m]) / rate
     return model, ff, orders
-
-
-def settle(y: np.ndarray, k0: int, fs: float, band: float = 0.02) -> float | None:
-    """The time from sample ``k0`` after which ``y`` stays within ``band`` of its last value (None: never)."""
-    final = y[-1]
-    outside = np.flatnonzero(np.abs(y[k0:] - final) > band * abs(final))
-    if len(outside) == 0:
-        return 0.0
-    return None if outside[-1] >= len(y) - k0 - 1 else float((outside[-1] + 1) / fs)
 
 
 def study(design, rates: list[int], latency: int = 1) -> list[dict]:
@@ -158,7 +148,7 @@ def study(design, rates: list[int], latency: int = 1) -> list[dict]:
     rows = []
     for rate, model, ff, orders in paths:
         y = np.ravel(ct.forced_response(loop, U=np.vstack([model, ff])).outputs)
-        rows.append({"rate": rate, "latency": latency if rate > 1 else 0, "settling_s": settle(y, k0, fs),
+        rows.append({"rate": rate, "latency": latency if rate > 1 else 0, "settling_s": settling_time(y[k0:], fs),
                      "overshoot": max(0.0, (float(np.max(y[k0:])) - STEP_M) / STEP_M),
                      "model_error": float(np.max(np.abs(model - y))) / STEP_M,
                      "feedforward_peak_v_per_um": float(np.max(np.abs(ff))) / (STEP_M * 1e6), "orders": orders})

@@ -53,7 +53,7 @@ from .reduce import closed_loop_change, reduce_block
 from .robust import robust_report
 from .twodof import feedforward_block, model_error_block, reference_model
 
-__all__ = ["design_robust_dual", "factor_actuator"]
+__all__ = ["design_robust_dual", "factor_actuator", "settling_time"]
 
 
 def factor_actuator(drive: DriveSpec, plant: ConditionedPlant, spec: RobustLoopSpec,
@@ -142,13 +142,17 @@ def _check(name: str, m: LoopMargins, gm_floor: float, pm_floor: float, need_sta
 
 
 def _settling(sys: ct.StateSpace, fs: float, band: float = 0.02) -> float | None:
-    n = int(0.05 * fs)
-    y = ct.forced_response(sys, U=np.ones(n)).outputs
+    return settling_time(np.ravel(ct.forced_response(sys, U=np.ones(int(0.05 * fs))).outputs), fs, band)
+
+
+def settling_time(y: np.ndarray, fs: float, band: float = 0.02) -> float | None:
+    """The time from ``y[0]`` after which ``y`` stays within ``band`` of its last value (None: it is still
+    outside at the record's last-but-one sample)."""
     final = y[-1]
     outside = np.flatnonzero(np.abs(y - final) > band * abs(final))
     if len(outside) == 0:
         return 0.0
-    return None if outside[-1] >= n - 1 else float((outside[-1] + 1) / fs)
+    return None if outside[-1] >= len(y) - 1 else float((outside[-1] + 1) / fs)
 
 
 def _pzt_block(drive: DriveSpec, plants: PerActuator[ConditionedPlant], vcm: DiscreteBlock, source: str,
