@@ -1,9 +1,12 @@
-"""Stage 6, a memory read's interpolation (README contract item 8): its C statements and its knot.
+"""Stage 6, a low-rate signal's read (README contract item 8): its C statements and its knot.
 
 A low-rate memory's read at the full rate is the linear interpolation between its slots ``a`` (newer)
 and ``b``: ``b + (q + 1) step`` at the call ``q`` calls after the memory's write, and ``a`` at the
 period's last call, its *knot*, where ``step = round_shift(C a - C b, S)`` is made for the next period
-(``codegen.fixedpoint.quantize.interp_shape``; the integer model, ``codegen.intmodel._interp``).  The C
+(``codegen.fixedpoint.quantize.interp_shape``; the integer model, ``codegen.intmodel._interp``).
+A low-rate section's read is the same interpolation between its two newest computations, with its
+knot at the section's own call (``q = 0``), right after it computes: the value there is
+``b + step``.  The C
 keeps the next value and the step in the state (``<read>_v``, ``<read>_dv``) and at every call loads
 the value and stores it plus the step: a load, an add and a store, where a table row per phase cost
 two products and a 64-bit rounding (``servogen pil``, the shipped drive: 553 -> 519 worst case).
@@ -23,11 +26,15 @@ if TYPE_CHECKING:
 __all__ = ["interp_read", "interp_knot", "interp_members"]
 
 
-def interp_read(op, rate: int, rshift: str) -> tuple[str, tuple[str, ...]]:
-    """The read's documentation line and its statements (a FixedOp of kind INTERP)."""
-    line = (f"  the memory's slots a (newer), b: b + (q + 1) step at the call q calls after its write, "
-            f"a at the period's last (n = {op.knot} (mod {rate})), where step = {rshift}(C a - C b, "
-            f"{op.shift}), C = {op.coefs[0]} ~ 2^{op.shift} / {rate}, is made for the next period")
+def interp_read(op, rate: int, rshift: str, section: bool = False) -> tuple[str, tuple[str, ...]]:
+    """The read's documentation line and its statements (a FixedOp of kind INTERP); ``section``: it
+    reads a low-rate section, not a memory."""
+    what, last = (("the section's two newest computations a, b", "b + step at its own call")
+                  if section else ("the memory's slots a (newer), b", "a at the period's last"))
+    line = (f"  {what}: b + (q + 1) step at the call q calls after its write, "
+            f"{last} (n = {op.knot} (mod {rate})), where step = {rshift}(C a - C b, "
+            f"{op.shift}), C = {op.coefs[0]} ~ 2^{op.shift} / {rate}, is made "
+            + ("there" if section else "for the next period"))
     statements = (f"const int32_t {op.name} = s->{op.name}_v;",
                   f"s->{op.name}_v = {op.name} + s->{op.name}_dv;   /* the next call's, "
                   f"|{op.name}_v| <= {op.bound}: proved */")
@@ -45,22 +52,34 @@ def interp_members(interps, rate: int) -> list[tuple]:
     return rows
 
 
-def interp_knot(op: IsrOp, rate: int, rshift: str, operand) -> IsrOp:
-    """An interpolation's knot (README contract item 8): at the period's last call before its memory's
-    write, the value is the newer slot ``a`` exactly, and the next period's step is made from the slot
-    after it (one computation newer, then ``a``) and ``a``: the memory's ring, written only at its
-    phase, holds them from its last write on."""
+def interp_knot(op: IsrOp, rate: int, rshift: str, operand, section: bool = False) -> IsrOp:
+    """An interpolation's knot (README contract item 8).
+
+    A memory's: at the period's last call before its write, the value is the newer slot ``a``
+    exactly, and the next period's step is made from the slot after it (one computation newer, then
+    ``a``) and ``a``: the memory's ring, written only at its phase, holds them from its last write on.
+    A section's (``section``): at its own call, after it computes, the step is made from its newest
+    computation ``a`` and the one before, ``b``, and the value is ``b + step``."""
     newer, older = op.terms
-    memory = newer.signal
-    after = operand(memory, newer.delay - rate)
-    now = operand(memory, newer.delay)
+    signal = newer.signal
     name = f"{op.name}_knot"
-    doc = (f"{name}: {op.name} at its knot, and its step for the next period (block {op.block})",
-           f"  computed at calls n = {op.knot} (mod {rate}); {memory}'s ring is written only at its phase: "
-           "it holds both slots from its last write on")
-    statements = (f"acc = sg_mac(0, {c32(newer.coef)}, {after});   /* {memory}, the next period's newer slot */",
-                  f"acc = sg_mac(acc, {c32(older.coef)}, {now});   /* {memory}, its older slot (this period's newer) */",
-                  f"s->{op.name}_dv = (int32_t){rshift}(acc, {op.shift}u);",
-                  f"s->{op.name}_v = {now};")
+    if section:
+        a, b = operand(signal, newer.delay), operand(signal, older.delay)
+        doc = (f"{name}: {op.name}'s step for this period, and its value at this call (block {op.block})",
+               f"  computed at calls n = {op.knot} (mod {rate}), right after {signal} computes")
+        statements = (f"acc = sg_mac(0, {c32(newer.coef)}, {a});   /* {signal}, its newest computation */",
+                      f"acc = sg_mac(acc, {c32(older.coef)}, {b});   /* {signal}, the one before */",
+                      f"s->{op.name}_dv = (int32_t){rshift}(acc, {op.shift}u);",
+                      f"s->{op.name}_v = {b} + s->{op.name}_dv;")
+    else:
+        after = operand(signal, newer.delay - rate)
+        now = operand(signal, newer.delay)
+        doc = (f"{name}: {op.name} at its knot, and its step for the next period (block {op.block})",
+               f"  computed at calls n = {op.knot} (mod {rate}); {signal}'s ring is written only at its phase: "
+               "it holds both slots from its last write on")
+        statements = (f"acc = sg_mac(0, {c32(newer.coef)}, {after});   /* {signal}, the next period's newer slot */",
+                      f"acc = sg_mac(acc, {c32(older.coef)}, {now});   /* {signal}, its older slot (this period's newer) */",
+                      f"s->{op.name}_dv = (int32_t){rshift}(acc, {op.shift}u);",
+                      f"s->{op.name}_v = {now};")
     return replace(op, name=name, kind="knot", rate=rate, phase=op.knot, terms=(), doc=doc,
                    statements_c=statements, history_update=(), follow_c=())

@@ -271,25 +271,38 @@ def _first_or_second_order(op: IsrOp, ff: list[int], own, limit: int, shift: int
     return out
 
 
-def _interp(op: IsrOp, memory: np.ndarray, n: int, rate: int, mode) -> tuple[np.ndarray, np.ndarray]:
-    """A memory's interpolation (README contract item 8): at the call ``q`` calls after the memory's
-    write, ``b + (q + 1) step`` with ``step = round_shift(C a - C b, S)`` of the period's slots ``a``
-    (newer) and ``b``, or ``a`` itself at the period's last call (its knot, where the C computes the
-    next period's step).  Returns its values and the step in force after each call (the next call's)."""
+def _interp(op: IsrOp, held: np.ndarray, n: int, rate: int, mode,
+            section: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """A low-rate signal's interpolation (README contract item 8): at the call ``q`` calls after
+    its source's write, ``b + (q + 1) step`` with ``step = round_shift(C a - C b, S)`` of the
+    period's slots ``a`` (newer) and ``b``.  A memory's read is ``a`` itself at the period's last
+    call (its knot, where the C computes the next period's step from the ring); a section's
+    (``section``) has its knot at the write, where the C makes the step from the section's two
+    newest computations.  ``held``: the source's value after each call.  Returns the read's values
+    and the step in force after each call (the next call's value less this one's)."""
     newer, older = op.terms
     calls = np.arange(n + 1)
-    held = np.asarray(memory, dtype=np.int64)
+    held = np.asarray(held, dtype=np.int64)
 
     def slot(delay: int) -> np.ndarray:
         idx = calls - delay
         return np.where(idx >= 0, held[np.clip(idx, 0, n - 1)] if n else 0, 0)
 
-    a, b = slot(newer.delay), slot(older.delay)
+    if section:     # the slots as of the window's knot, the section's last write (0 before the first)
+        first = calls - (calls - op.knot) % rate
+        a = np.where(first >= 0, held[np.clip(first, 0, max(n - 1, 0))] if n else 0, 0)
+        b = np.where(first >= rate, held[np.clip(first - rate, 0, max(n - 1, 0))] if n else 0, 0)
+    else:
+        a, b = slot(newer.delay), slot(older.delay)
     acc = a * np.int64(newer.coef) + b * np.int64(older.coef)      # |C| <= 2^31 / R, |a|, |b| < 2^31
     limit = op.acc_bound - _offset(op, mode)
     if len(acc) and int(np.max(np.abs(acc))) > limit:
         raise ProofViolation(f"{op.name}: its step's accumulator exceeds the proved bound")
     step = _rounded(acc, op.shift, mode)
+    if section:
+        q = (calls - op.knot) % rate
+        values = b + (q + 1) * step
+        return values[:n], step[:n]
     q = (calls - (op.knot + 1)) % rate
     values = np.where(q == rate - 1, a, b + (q + 1) * step)
     return values[:n], step[1:]
@@ -390,6 +403,7 @@ def run(program: IsrProgram, inputs: np.ndarray, outputs: np.ndarray | None = No
 
 def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) -> IntegerRun:
     n = inputs.shape[0]
+    sections = {op.name for op in program.ops if op.kind == "section" and op.rate > 1}
     mode = program.rounding
     columns = {"error": inputs[:, 0].astype(np.int64), "reference": inputs[:, 1].astype(np.int64)}
     sup = trace(program.supervision, columns["error"], program.learn_after)
@@ -403,7 +417,8 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
         if op.kind == "input":
             signals[op.name] = np.clip(columns[op.field], op.lo, op.hi)
         elif op.kind == "interp":
-            values, steps[op.name] = _interp(op, signals[op.terms[0].signal], n, program.rate, mode)
+            src = op.terms[0].signal
+            values, steps[op.name] = _interp(op, signals[src], n, program.rate, mode, src in sections)
             _check(op, values, op.bound)
             _check(op, values + steps[op.name], op.bound)    # what the C stores for the next call
             signals[op.name] = values

@@ -350,6 +350,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     stores = {h.signal: h.writes for h in histories if h.rate > 1}
 
     held = {op.hold_on for op in fixed.network.ops if op.hold_on}
+    # the low-rate sections an interpolation reads (its knot follows the section, contract item 8)
+    sections = {op.name for op in fixed.ops if op.kind is OpKind.SECTION and op.rate > 1}
     ops: list[IsrOp] = []
     for op in fixed.ops:
         hold_on = fixed.network.op(op.name).hold_on
@@ -414,7 +416,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             doc.append(f"  computed at calls n = {op.phase} (mod {op.rate}), held in between")
         statements_c: tuple[str, ...] = ()
         if interp:
-            line, statements_c = interp_read(op, rate, rshift)
+            line, statements_c = interp_read(op, rate, rshift, op.taps[0].signal in sections)
             doc.append(line)
             table, values = "", []
         saturate = op.kind is OpKind.OUTPUT and spec.output_saturation
@@ -466,7 +468,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     rings = frozenset(h.signal for h in histories if h.ring and h.rate == 1)
     ops, carries = carry_recursions(ops, rate, rings, operand, rev_end)
     interps = tuple(o for o in ops if o.kind == "interp")
-    knots = [(o.terms[0].signal, interp_knot(o, rate, rshift, operand)) for o in interps]
+    knots = [(o.terms[0].signal, interp_knot(o, rate, rshift, operand, o.terms[0].signal in sections))
+             for o in interps]
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
@@ -590,9 +593,10 @@ def _segments(ops: list[IsrOp], extras: list[tuple[str, IsrOp]] = ()) -> tuple:
     """The ops as runs: full-rate ones in order, and each run of low-rate ones as its phases in order
     (one ``switch`` on the phase counter in C), consecutive runs merged phase by phase.  The
     ``extras`` (owner, op): the carry ops, and the interpolations' knots, join the run of their owner
-    (the op they sum for, the memory they read), in phase order, each first in its phase (a memory's
+    (the op they sum for, the signal they read), in phase order, each first in its phase (a memory's
     carry reads another ring than that memory writes; a FIR's, a full-rate ring written after the
-    run; a knot, its memory's ring)."""
+    run; a memory's knot, its memory's ring), but a knot in its owner's phase (a low-rate section's),
+    which follows its owner."""
     out: list = []
     for op in ops:
         if op.rate == 1:
@@ -623,7 +627,9 @@ def _segments(ops: list[IsrOp], extras: list[tuple[str, IsrOp]] = ()) -> tuple:
         run = next(items for kind, items in out if kind == "phases" and any(o.name == owner for _, g in items for o in g))
         at = next((i for i, (p, _) in enumerate(run) if p >= c.phase), len(run))
         if at < len(run) and run[at][0] == c.phase:
-            run[at][1].insert(0, c)
+            group = run[at][1]
+            own = [i for i, o in enumerate(group) if o.name == owner]
+            group.insert(own[0] + 1 if own else 0, c)
         else:
             run.insert(at, (c.phase, [c]))
     return tuple((kind, tuple(items) if kind == "ops" else tuple((p, tuple(g)) for p, g in items))

@@ -72,12 +72,15 @@ def servo_reset_statements(members, histories: list[History], fixed: FixedNetwor
     one-revolution memories (the learned feed-forward: calibration, not state), the ring
     positions and the phase counter that keep them aligned with the disc, the partial sums
     carried from the memories (codegen.carry_lowering: what the kept rings hold), and their
-    interpolations' next values and steps (made from the kept rings)."""
+    interpolations' next values and steps (made from the kept rings; a low-rate section's
+    interpolation is zeroed with the section's history)."""
     memories = {op.name for op in fixed.ops if op.kind is OpKind.MEMORY}
+    memory_reads = {op.name for op in fixed.ops if op.kind is OpKind.INTERP and op.taps[0].signal in memories}
     ring = {h.member: h for h in histories if h.ring}
     lines = []
     for m in members:
-        if (m.role in ("phase", "position", "carry", "interp_value", "interp_step", "")
+        if (m.role in ("phase", "position", "carry", "")
+                or (m.role in ("interp_value", "interp_step") and m.signal in memory_reads)
                 or (m.role == "ring" and m.signal in memories)):
             continue
         zero = "INT64_C(0)" if m.ctype == "int64_t" else "INT32_C(0)"

@@ -10,7 +10,8 @@ from codegen.floatmodel import run_float
 from codegen.fixedpoint.network import Network, Op, OpKind, Tap
 from codegen.fixedpoint.quantize import quantize
 from codegen.harness.build import build_harness
-from codegen.harness.loop import replay, replay_states
+from codegen.errors import RealizationError
+from codegen.harness.loop import replay, replay_final_state, replay_states, reset_state
 from codegen.lower import lower
 from codegen.render import render
 
@@ -36,11 +37,14 @@ def network(r: int) -> Network:
             kind=OpKind.MEMORY, clamp=0.5, gate=20),
         _op("y", [("m", 2 * r, 1.0), ("m", 3 * r, 1.0)], r, kind=OpKind.INTERP,
             phase_coefs=tuple(((q + 1) / r, (r - 1 - q) / r) for q in range(r))),
+        # the low-rate section c read at the full rate: its two newest computations, interpolated
+        _op("z", [("c", 0, 1.0), ("c", r, 1.0)], r, kind=OpKind.INTERP,
+            phase_coefs=tuple(((q + 1) / r, (r - 1 - q) / r) for q in ((n - 2 % r) % r for n in range(r)))),
         _op("fbk", [("error", 0, 0.3), ("y", 0, 1.0), ("fbk", 1, 0.5)], r),
         Op(name="vcm_out", kind=OpKind.OUTPUT, taps=(Tap("fbk", 0),), coefs=(1.0,), block="", label="vcm",
            domain="vcm", source="vcm"),
-        Op(name="pzt_out", kind=OpKind.OUTPUT, taps=(Tap("y", 0), Tap("error", 0)), coefs=(0.5, 0.1), block="",
-           label="pzt", domain="pzt", source="pzt"),
+        Op(name="pzt_out", kind=OpKind.OUTPUT, taps=(Tap("y", 0), Tap("error", 0), Tap("z", 0)),
+           coefs=(0.5, 0.1, 0.4), block="", label="pzt", domain="pzt", source="pzt"),
     ]
     return Network(ops=tuple(ops), fs_hz=54000.0, adc_bits=14, dac_bits={"vcm": 14, "pzt": 14}, rate=r)
 
@@ -83,7 +87,7 @@ def test_a_low_rate_op_that_reads_itself_within_a_period_is_refused():
 
 
 @pytest.mark.parametrize("edit, message", [
-    (lambda ops: ops.__setitem__(6, _op("fbk", [("error", 0, 0.3), ("m", 8, 1.0)], 4)), "low-rate m"),
+    (lambda ops: ops.__setitem__(7, _op("fbk", [("error", 0, 0.3), ("m", 8, 1.0)], 4)), "low-rate m"),
     (lambda ops: ops.__setitem__(2, _op("b", [("a", 2, 0.7)], 4, 1)), "low-rate a 2 samples back"),
     (lambda ops: ops.__setitem__(1, _op("a", [("error", 0, 1.0)], 4, 1)), "phase 1.*only 0 back"),
 ])
@@ -138,3 +142,64 @@ def test_the_memory_read_is_the_interpolation_of_its_slots_within_r_lsb(drive, t
         expected = intmodel.state_trace(program, model, start, start + len(chunk))
         for member in ("y_v", "y_dv"):
             assert np.array_equal(expected[member], states[member]), member
+
+
+@pytest.mark.parametrize("r", [2, 3, 10])
+def test_a_low_rate_sections_read_is_the_interpolation_of_its_two_newest_within_r_lsb(drive, tmp_path, r):
+    """README contract item 8, a low-rate section's read (the 2DOF at the learning's rate, issue
+    [2/4]): from the section's held values alone, the read at the call q calls after the section
+    computes is within R LSB of ``((q + 1) a + (R - 1 - q) b) / R`` of its two newest computations,
+    and is ``b + step`` at the section's own call, its knot, which follows the section in its phase;
+    the C's state (next value and step) is the model's after every call, and servo_reset zeroes them
+    with the section's history (not the memory's read: it is made from the kept ring)."""
+    net = network(r)
+    program = lower(quantize(net, drive.fixed_point), drive)
+    read, c = program.op("z"), program.op("c")
+    assert read.kind == "interp" and read.knot == c.phase
+    servo_c = render(program)["servo.c"]
+    phase_c = servo_c.split(f"case {c.phase}:")[1].split("break;")[0]
+    assert phase_c.index("s->c_h[0] = c;") < phase_c.index("s->z_dv =")    # the knot follows c
+    rng = np.random.default_rng(11 + r)
+    n = 4000
+    inputs = np.stack([rng.integers(-8192, 8192, n), np.zeros(n, dtype=np.int64)], axis=1).astype(np.int16)
+    model = intmodel.run(program, inputs)
+    held, z = model.signals["c"].astype(object), model.signals["z"].astype(object)
+    calls = np.arange(n)
+    q = (calls - c.phase) % r
+    write = calls - q                       # the section's last computation at or before each call
+    a = np.array([held[w] if w >= 0 else 0 for w in write], dtype=object)
+    b = np.array([held[w - r] if w >= r else 0 for w in write], dtype=object)
+    from fractions import Fraction
+    off = [abs(Fraction(int(z[i])) - Fraction(int(b[i]) * (r - 1 - int(q[i])) + int(a[i]) * (int(q[i]) + 1), r))
+           for i in range(n)]
+    assert max(off) <= r and max(off) > 0
+    step = [z[i] - b[i] for i in range(n) if q[i] == 0]        # at the knot: b + step, step the rounded (a - b) / R
+    assert all(abs(Fraction(int(s)) - Fraction(int(a[i] - b[i]), r)) <= 1
+               for s, i in zip(step, (i for i in range(n) if q[i] == 0)))
+    assert np.count_nonzero(np.diff(a.astype(np.int64))) > n // (2 * r)     # the section really moves
+    harness = build_harness(render(program), drive.prefix, tmp_path)
+    assert np.array_equal(replay(harness, inputs), model.outputs)
+    for start, chunk, states in replay_states(harness, program, inputs):
+        expected = intmodel.state_trace(program, model, start, start + len(chunk))
+        for member in ("z_v", "z_dv", "y_v", "y_dv"):
+            assert np.array_equal(expected[member], states[member]), member
+    state = replay_final_state(harness, inputs[:997])
+    before, after = _members(program, state), _members(program, reset_state(harness, state))
+    assert any(before["z_v"]) and any(before["z_dv"]) and any(before["c_h"])
+    assert not any(after["z_v"]) and not any(after["z_dv"]) and not any(after["c_h"])
+    assert after["y_v"] == before["y_v"] and after["y_dv"] == before["y_dv"]
+
+
+def test_an_interpolation_of_anything_else_is_refused(drive):
+    """An INTERP reads a memory a revolution back or a low-rate section's newest computation, at
+    two slots one computation apart; reading a section's older computations is refused."""
+    ops = list(network(4).ops)
+    ops[6] = _op("z", [("c", 4, 1.0), ("c", 8, 1.0)], 4, kind=OpKind.INTERP,
+                 phase_coefs=tuple(((q + 1) / 4, (3 - q) / 4) for q in ((n - 2) % 4 for n in range(4))))
+    net = Network(ops=tuple(ops), fs_hz=54000.0, adc_bits=14, dac_bits={"vcm": 14, "pzt": 14}, rate=4)
+    with pytest.raises(RealizationError, match="low-rate section"):
+        quantize(net, drive.fixed_point)
+
+
+def _members(program, state: bytes) -> dict[str, bytes]:
+    return {m.member: state[m.offset:m.offset + m.bytes] for m in program.state_members}

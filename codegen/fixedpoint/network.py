@@ -150,7 +150,9 @@ class Network:
     before it computes, reaches one computation less far); its delay is a
     multiple of ``rate``, and only ops after it (and itself) read it.  A
     low-rate op reads a full-rate signal ``delay >= phase`` samples back, and
-    full-rate ops read low-rate signals only through an INTERP op.
+    full-rate ops read low-rate signals only through an INTERP op: a memory's
+    slots a revolution back, or a low-rate section's two newest computations
+    (:func:`codegen.fixedpoint.quantize.interp_shape`).
     """
 
     ops: tuple[Op, ...]

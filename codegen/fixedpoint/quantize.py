@@ -31,7 +31,9 @@ Formats, op by op, from the worst-case bounds of
   itself at the period's last call (:func:`interp_shape`; README contract item
   8).  Its bound is the memory's clamp plus ``R`` LSB (each step's rounding,
   at most 1 LSB, times at most R); it is a source of the bounds
-  (:mod:`codegen.fixedpoint.bounds`).
+  (:mod:`codegen.fixedpoint.bounds`).  A low-rate section's read is the same
+  interpolation of its two newest computations, ``b + step`` at the section's
+  own call; its bound is the section's proved bound plus ``R`` LSB.
 * Low-rate ops are quantised as any other: their bounds are those of the
   time-invariant network they sample.
 
@@ -173,26 +175,37 @@ def _term_bound(c: int, k: int, tap_bound: int) -> int:
 
 
 def interp_shape(net: Network, op: Op) -> tuple[Op, int]:
-    """The memory an INTERP op interpolates, and its knot: the phase whose row is ``(1, 0)``.
+    """The low-rate signal an INTERP op interpolates, and its knot (README contract item 8).
 
-    An INTERP reads one memory (low-rate, period ``R = net.rate``) at two slots, ``a`` then ``b`` one
-    computation older, with the rows of a linear interpolation from the call after the memory's
-    write: ``((q + 1) / R, (R - 1 - q) / R)`` at the call ``q`` calls after it (as
-    :mod:`codegen.fixedpoint.network` builds a memory's read).  Anything else is refused."""
+    An INTERP reads one low-rate op (period ``R = net.rate``) at two slots, ``a`` then ``b`` one
+    computation older, with the rows of a linear interpolation from the call at which that op is
+    written (its phase): ``((q + 1) / R, (R - 1 - q) / R)`` at the call ``q`` calls after it (as
+    :mod:`codegen.fixedpoint.network` builds a memory's read).  Two sources:
+
+    * a MEMORY, read a revolution back (``a`` at least one computation back): its knot is the call
+      before its write, where the value is ``a`` itself, and its ring already holds the slot after
+      ``a``, from which the next period's step is made;
+    * a low-rate SECTION (a filter at fs / R, its newest computation ``a``, tap delay 0): its knot is
+      its own call, right after it computes, where the step is made from ``a`` and ``b`` and the
+      value is ``b + step`` (its output is a period late: nothing newer than ``a`` exists).
+
+    Anything else is refused."""
     r = net.rate
     taps = op.taps
     src = net.op(taps[0].signal) if taps else None
-    if (len(taps) != 2 or src is None or src.kind is not OpKind.MEMORY or taps[1].signal != src.name
-            or taps[1].delay != taps[0].delay + r or taps[0].delay < r):
-        raise RealizationError(f"{op.name}: an interpolation reads one memory at two slots, "
-                               "the second one computation older")
-    knot = (src.phase - 1) % r
+    section = src is not None and src.kind is OpKind.SECTION and src.rate > 1
+    if (len(taps) != 2 or src is None or not (section or src.kind is OpKind.MEMORY) or taps[1].signal != src.name
+            or taps[1].delay != taps[0].delay + r or (taps[0].delay != 0 if section else taps[0].delay < r)):
+        raise RealizationError(f"{op.name}: an interpolation reads one memory (a revolution back) or one "
+                               "low-rate section (its newest computation) at two slots, the second one "
+                               "computation older")
+    knot = src.phase if section else (src.phase - 1) % r
     for n, row in enumerate(op.phase_coefs):
         q = (n - src.phase) % r
         if not (math.isclose(row[0], (q + 1) / r, abs_tol=1e-15)
                 and math.isclose(row[1], (r - 1 - q) / r, abs_tol=1e-15)):
             raise RealizationError(f"{op.name}: its phase {n} row {row} is not the linear interpolation "
-                                   f"from its memory's write")
+                                   f"from the write of {src.name}")
     return src, knot
 
 
@@ -207,6 +220,8 @@ class _Planner:
 
     # ------------------------------------------------------------------ bounds
     def value_sources(self, fixed: dict[str, FixedOp] | None = None) -> list[tuple[Source, float]]:
+        """The sources of the bounds with their bounds (normalised units); an interpolation of a
+        section has the bound its section gets, filled in by :meth:`bounds`."""
         out = []
         for op in self.net.ops:
             if op.kind is OpKind.INPUT:
@@ -214,23 +229,37 @@ class _Planner:
             elif op.kind in (OpKind.INTEGRATOR, OpKind.MEMORY):
                 out.append((Source(op.name, "value"), float(op.clamp)))
             elif op.kind is OpKind.INTERP:
+                src, _ = interp_shape(self.net, op)
+                if src.kind is OpKind.SECTION:
+                    out.append((Source(op.name, "value"), math.nan))
+                    continue
                 bound = (fixed[op.name].bound * 2.0 ** -fixed[op.name].frac_bits if fixed is not None
-                         else self.interp_bound(op))
+                         else float(src.clamp))
                 out.append((Source(op.name, "value"), bound))
         return out
 
-    def interp_bound(self, op: Op) -> float:
-        """The clamp of the memory it interpolates (normalised units): a convex combination of two of
-        its slots (its step's rounding adds the LSBs of :meth:`_interp`)."""
-        memory, _ = interp_shape(self.net, op)
-        return float(memory.clamp)
-
     def bounds(self, coefs: dict[str, tuple[float, ...]], noise: dict[str, float],
                fixed: dict[str, FixedOp] | None = None) -> dict[str, float]:
+        """Every SECTION's and OUTPUT's worst case (normalised units).  An interpolation of a
+        section is a convex combination of two of its values, so its bound is the section's, plus
+        its steps' rounding (``R`` LSB of its format, once the format is known): the section, before
+        it in the network, is resolved first (its bound cannot depend on its own interpolation)."""
         sources = self.value_sources(fixed) + [(Source(n, "noise"), b) for n, b in noise.items()]
         l1 = impulse_l1(self.net, coefs, [s for s, _ in sources])
-        return {op.name: sum(l1[s][op.name] * b for s, b in sources) * (1.0 + L1_SAFETY)
-                for op in self.net.ops if op.kind in (OpKind.SECTION, OpKind.OUTPUT)}
+        bound_of = dict(sources)
+        out: dict[str, float] = {}
+        for op in self.net.ops:
+            if op.kind is OpKind.INTERP and math.isnan(bound_of[Source(op.name, "value")]):
+                src, _ = interp_shape(self.net, op)
+                if l1[Source(op.name, "value")][src.name] != 0.0:
+                    raise RealizationError(f"{op.name}: the section it interpolates, {src.name}, reads it back")
+                lsb = self.net.rate * 2.0 ** -fixed[op.name].frac_bits if fixed is not None else 0.0
+                bound_of[Source(op.name, "value")] = out[src.name] + lsb
+            elif op.kind in (OpKind.SECTION, OpKind.OUTPUT):
+                # an interpolation not resolved yet comes later in the network: it reaches no op before it
+                out[op.name] = sum(l1[s][op.name] * b for s, b in bound_of.items()
+                                   if not math.isnan(b)) * (1.0 + L1_SAFETY)
+        return out
 
     # ------------------------------------------------------------------ search
     def plan(self) -> dict[str, FixedOp]:
@@ -344,19 +373,20 @@ class _Planner:
                        gate=op.gate)
 
     def _interp(self, op: Op, frac: dict[str, int], bounds: dict[str, int]) -> FixedOp:
-        """An interpolation (module doc): in its memory's format, its step ``round_shift(C a - C b, S)``
-        with ``C = round(2^S / R)`` at the coefficients' full precision; its bound the memory's clamp
-        plus R LSB, which covers every value ``b + j step`` (j <= R) the C stores."""
-        memory, knot = interp_shape(self.net, op)
+        """An interpolation (module doc): in its source's format, its step ``round_shift(C a - C b, S)``
+        with ``C = round(2^S / R)`` at the coefficients' full precision; its bound its source's
+        plus R LSB, which covers every value ``b + j step`` (j <= R) the C stores (a memory's is its
+        clamp; a section's is proved with it, :meth:`_finish`)."""
+        src, knot = interp_shape(self.net, op)
         r = self.net.rate
-        f_out = frac[memory.name]
+        f_out = frac[src.name]
         s = self.spec.coef_bits - 1
         c = _qround(2.0 ** s / r)
-        bound = bounds[memory.name] + r
-        if bound > self.smax:
+        bound = bounds[src.name] + r
+        if src.kind is OpKind.MEMORY and bound > self.smax:
             raise RealizationError(f"{op.name}: its interpolated values reach {bound}, beyond fixed_point."
                                    f"state_bits = {self.spec.state_bits}")
-        acc = self._acc_worst([c, c], [0, 0], [bounds[memory.name]] * 2, s)
+        acc = self._acc_worst([c, c], [0, 0], [bounds[src.name]] * 2, s)
         if acc > self.amax:
             raise RealizationError(f"{op.name}: the interpolation's step cannot be held within "
                                    f"fixed_point.acc_bits = {self.spec.acc_bits}")
@@ -487,7 +517,10 @@ class _Planner:
             if f.kind in (OpKind.SECTION, OpKind.OUTPUT):
                 real = proven[op.name]
                 bound = math.ceil(real * 2.0 ** f.frac_bits) + 1
-            else:    # a clamp, or an INTERP's triangle inequality on the memories it reads (_interp)
+            elif f.kind is OpKind.INTERP and self.net.op(f.taps[0].signal).kind is OpKind.SECTION:
+                bound = bounds[f.taps[0].signal] + self.net.rate    # its section's, plus its steps' rounding
+                real = bound * 2.0 ** -f.frac_bits
+            else:    # a clamp, or an INTERP's triangle inequality on the memory it reads (_interp)
                 bound = f.bound
                 real = bound * 2.0 ** -f.frac_bits
             bounds[op.name] = bound
@@ -598,8 +631,10 @@ def _error_bound_lsb(net: Network, fixed: dict[str, FixedOp], frac: dict[str, in
         elif op.kind in (OpKind.SECTION, OpKind.INTERP) and fixed[op.name].shift > 0:
             src = Source(op.name, "noise")
             h = simulate_impulses(net, qcoefs, src, response_length(net, qcoefs, src)[0])
-            # an interpolation's step is rounded once and added up to R - 1 times (module doc)
-            times = net.rate - 1 if op.kind is OpKind.INTERP else 1
+            # an interpolation's step is rounded once and added up to R - 1 times (a memory's: its knot
+            # is exact) or R times (a section's; module doc)
+            times = (1 if op.kind is not OpKind.INTERP else
+                     net.rate if net.op(op.taps[0].signal).kind is OpKind.SECTION else net.rate - 1)
             scale = times * err * 2.0 ** -fixed[op.name].frac_bits
             for out in outputs:
                 total[out.source] += float(np.sum(np.abs(h[out.name]))) * scale * 2.0 ** fixed[out.name].frac_bits
