@@ -437,6 +437,13 @@ def _controller(t: Table, fs: float, rpm: float, plants: PerActuator[PlantSpec])
         notches = PerActuator((), ())
         chosen.append(NOTCHES_IF_NEEDED)
     t.done()
+    two_dof = robust.vcm.reference_model if robust is not None else None
+    if two_dof is not None and two_dof.decimation > 1:
+        # one rate divisor per ISR (codegen.fixedpoint.network.Network.rate)
+        if zpetc is not None and zpetc.decimation not in (1, two_dof.decimation):
+            raise ConfigError("controller.robust.vcm.reference_model.decimation", two_dof.decimation,
+                              f"must equal controller.zpetc.decimation ({zpetc.decimation}): the ISR has one "
+                              "low rate")
     if loops.pzt.crossover_hz <= loops.vcm.crossover_hz:
         raise ConfigError("controller.pid.pzt.crossover_hz", loops.pzt.crossover_hz,
                           f"the dual-loop crossover must lie above the VCM crossover "
@@ -617,7 +624,12 @@ def _robust_loop(t: Table, actuator: str, fs: float, plant: PlantSpec) -> Robust
             raise ConfigError(rmt.field("bandwidth_hz"), bw,
                               f"the reference model is faster than the sample rate allows: it must be below "
                               f"the Nyquist frequency {fs / 2:g} Hz")
-        ref = ReferenceModelSpec(bandwidth_hz=bw, order=rmt.take_int("order", 4, lo=1, hi=8))
+        ref = ReferenceModelSpec(bandwidth_hz=bw, order=rmt.take_int("order", 4, lo=1, hi=8),
+                                 decimation=rmt.take_int("decimation", 1, lo=1, hi=64))
+        if bw >= fs / (2 * ref.decimation):
+            raise ConfigError(rmt.field("decimation"), ref.decimation,
+                              f"the reference model ({bw:g} Hz) is beyond the Nyquist frequency of fs / "
+                              f"{ref.decimation} ({fs / (2 * ref.decimation):g} Hz)")
         rmt.done()
     anti_windup = t.take_float("anti_windup", 1.0, lo=1e-3, hi=4.0)
     reduction = _reduction(t)

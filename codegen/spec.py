@@ -262,10 +262,14 @@ class QFilterSpec:
 
 @dataclass(frozen=True)
 class ReferenceModelSpec:
-    """R_m(s) = w^n / (s + w)^n, w = 2 pi bandwidth_hz (the 2DOF target response)."""
+    """R_m(s) = w^n / (s + w)^n, w = 2 pi bandwidth_hz (the 2DOF target response).
+
+    ``decimation`` R > 1: the 2DOF's filters run at fs / R, the learning's rate, their outputs
+    interpolated to the full rate (:mod:`codegen.design.lowrate_twodof`)."""
 
     bandwidth_hz: float
     order: int
+    decimation: int = 1
 
 
 @dataclass(frozen=True)

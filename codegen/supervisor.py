@@ -253,10 +253,19 @@ def settle_holds(run, codes_of, actuators, dac_bits: dict[str, int], n: int):
 
 
 def learning_entries(ops) -> frozenset[str]:
-    """The learning chain's entries: the low-rate ops that read a full-rate signal (what reads as 0
-    while the learning is held off).  ``ops``: the network's."""
-    rate = {op.name: op.rate for op in ops}
-    return frozenset(op.name for op in ops if op.rate > 1 and any(rate[t.signal] == 1 for t in op.taps))
+    """The learning chain's entries: the low-rate ops a memory reads (through other low-rate ops)
+    that read a full-rate signal (what reads as 0 while the learning is held off; not the 2DOF's
+    filters at the learning's rate, which no memory reads).  ``ops``: the network's."""
+    by_name = {op.name: op for op in ops}
+    chain: set[str] = set()
+    todo = [op.name for op in ops if op.kind.value == "memory"]
+    while todo:
+        for t in by_name[todo.pop()].taps:
+            if by_name[t.signal].rate > 1 and t.signal not in chain:
+                chain.add(t.signal)
+                todo.append(t.signal)
+    return frozenset(name for name in chain if by_name[name].kind.value != "memory"
+                     and any(by_name[t.signal].rate == 1 for t in by_name[name].taps))
 
 
 def reset_signals(ops) -> frozenset[str]:

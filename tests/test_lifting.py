@@ -75,17 +75,19 @@ def _study_module():
 
 def test_the_2dof_designed_at_the_learnings_rate_keeps_its_settling_target(built):
     """examples/lowrate_2dof_study.py (README, "The ISR's cost against the 12.5 % target"): at the full rate
-    it reproduces the design (the position follows the model exactly; the design's 1.46 ms), and the
-    2DOF designed on the lifted VCM at fs / 10, with the ISR's period of latency, still settles within
-    issue [2/5]'s 2 ms and faster than the feedback, with the full rate's orders (6 and 4 poles)."""
+    it reproduces that design (the position follows the model exactly; its 1.46 ms), and at fs / 10 it is
+    the shipped design's figure, within issue [2/5]'s 2 ms and faster than the feedback, with the full
+    rate's orders (6 and 4 poles); a period more of latency costs settling time."""
+    from codegen.pipeline import build
     study = _study_module()
-    rows = study.study(built.design, [10], latency=1)
-    full, low = rows
+    full_rate = build(study._at_rate(built.drive, 1)).design
+    full, low = study.study(full_rate, [10])
     settling = built.design.robust["linear_settling_s"]
     assert full["model_error"] < 1e-9
-    assert full["settling_s"] == pytest.approx(settling["two_dof"], abs=1.5 / built.drive.sample_rate_hz)
+    assert full["settling_s"] == pytest.approx(full_rate.robust["linear_settling_s"]["two_dof"],
+                                               abs=1.5 / built.drive.sample_rate_hz)
+    assert low["settling_s"] == settling["two_dof"]
     assert full["settling_s"] < low["settling_s"] <= 2e-3 < settling["feedback"]
     assert low["overshoot"] < 0.01 and 0 < low["model_error"] < 0.05
-    assert low["orders"] == {"feed-forward": (6, 0), "model": (4, 0)}
-    # the period of latency is what it costs: without it the same design settles sooner
-    assert study.study(built.design, [10], latency=0)[1]["settling_s"] < low["settling_s"]
+    assert low["orders"] == full["orders"] == {"feed-forward": 6, "model": 4}
+    assert study.study(full_rate, [10], latency=1)[1]["settling_s"] > low["settling_s"]

@@ -155,6 +155,10 @@ class DiscreteBlock:
     method: Discretization | None
     params: dict = field(default_factory=dict, compare=False)
     prefilter: tuple[float, ...] = ()
+    #: a block at fs / R whose output a full-rate signal takes (the 2DOF at the learning's rate,
+    #: codegen.design.lowrate_twodof): the phase at which its last section computes; the ISR reads
+    #: it interpolated (README contract item 8).  None: a full-rate block, or one the learning reads.
+    read_phase: int | None = None
 
     @property
     def input_domain(self) -> str:

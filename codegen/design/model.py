@@ -26,8 +26,9 @@ class Controller:
     ``blocks`` each read one signal and add into another.  The ISR inputs are
     ``error`` and ``reference``; an actuator command is the sum of the blocks
     writing ``vcm`` / ``pzt``; any other signal is a sum: ``sums`` lists each
-    with the ISR inputs passed into it unchanged (e.g. the 2DOF's
-    model-following error ``fb_error = error + model(reference)``).
+    with the ISR inputs passed into it unchanged, or negated (``-name``: the
+    2DOF's model-following error ``fb_error = error + model(reference)``, at the
+    learning's rate ``error + model(reference) - reference``).
     ``memories`` are the one-revolution memories of the repetitive ZPET
     feed-forward (:mod:`codegen.design.learning`): each reads a block's output
     and adds into a sum; they are not linear time-invariant blocks (their
@@ -41,7 +42,7 @@ class Controller:
     @property
     def uses_reference(self) -> bool:
         return any(b.input == "reference" for b in self.blocks) or \
-            any("reference" in p for _, p in self.sums)
+            any(q.lstrip("-") == "reference" for _, p in self.sums for q in p)
 
     def block(self, name: str) -> DiscreteBlock:
         return next(b for b in self.blocks if b.name == name)
@@ -51,6 +52,8 @@ class Controller:
         outputs (vcm, pzt) in actuator units (python-control ``interconnect``)."""
         if self.memories:
             raise ValueError("a controller with a one-revolution memory has no finite LTI state space")
+        if any(b.read_phase is not None for b in self.blocks):
+            raise ValueError("a controller with a block at a lower rate, read interpolated, is not LTI")
         dt = 1.0 / self.blocks[0].fs_hz
         systems = []
         writers: dict[str, list[str]] = {a: [] for a in ACTUATORS}

@@ -51,6 +51,7 @@ from .model import Controller, Design
 from .qfilter import QFilter, design_q_filter
 from .reduce import closed_loop_change, reduce_block
 from .robust import robust_report
+from .lowrate_twodof import design_lowrate_2dof, reference_loop, step_figures
 from .twodof import feedforward_block, model_error_block, reference_model
 
 __all__ = ["design_robust_dual", "factor_actuator", "settling_time"]
@@ -281,13 +282,31 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
         _check_reference_order(rm_spec.order, plants.vcm)
         rm = reference_model(rm_spec, 1.0 / fs)
         info = {"reference_model_hz": rm_spec.bandwidth_hz, "order": rm_spec.order}
-        model = _block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
-                       (Branch(model_error_block(cp_v, rm)),), drive, "vcm", 1.0, info)
-        ff = _block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
-                    (Branch(feedforward_block(cp_v, rm, model_v, delay)),), drive, "vcm", 1.0, info)
-        ff, reductions["vcm_2dof_ff"] = _reduced_feedforward(ff, spec.vcm.reduction, plants, (vcm_fb, pzt_fb),
-                                                             delay, grid)
-        controller = Controller((model, vcm_fb, pzt_fb, ff), (("fb_error", ("error",)),))
+        if rm_spec.decimation > 1:
+            # at the learning's rate, read interpolated (codegen.design.lowrate_twodof); not reduced
+            two_dof = design_lowrate_2dof(model_v, rm_spec, delay, rm_spec.decimation)
+            info = {**info, "decimation": two_dof.rate, "phase": two_dof.phase_ff}
+            low = {"fs_hz": fs / two_dof.rate}
+            model = dataclasses.replace(_block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
+                                               (Branch(two_dof.model_ahead),), drive, "vcm", 1.0, info),
+                                        read_phase=two_dof.phase_ff + 1, **low)
+            ff = dataclasses.replace(_block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
+                                            (Branch(two_dof.feedforward),), drive, "vcm", 1.0, info),
+                                     read_phase=two_dof.phase_ff, **low)
+            reductions["vcm_2dof_ff"] = reduce_block(ff, lambda _: (0.0, 0.0), ReductionSpec(order="full"),
+                                                     "controller.robust.vcm.reduced_order")[1]
+            # the model's full-rate part: fb_error = error + model - reference (N_r R_m - 1)
+            sums = (("fb_error", ("error", "-reference")),)
+        else:
+            two_dof = None
+            model = _block("vcm_2dof_model", "2dof_model", "reference", "fb_error",
+                           (Branch(model_error_block(cp_v, rm)),), drive, "vcm", 1.0, info)
+            ff = _block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
+                        (Branch(feedforward_block(cp_v, rm, model_v, delay)),), drive, "vcm", 1.0, info)
+            ff, reductions["vcm_2dof_ff"] = _reduced_feedforward(ff, spec.vcm.reduction, plants,
+                                                                 (vcm_fb, pzt_fb), delay, grid)
+            sums = (("fb_error", ("error",)),)
+        controller = Controller((model, vcm_fb, pzt_fb, ff), sums)
     else:
         controller = Controller((vcm_fb, pzt_fb))
 
@@ -335,12 +354,19 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
     ol = paths_ss([vcm_path, pzt_path], delay)
     settle_fb = _settling(ct.feedback(ol, 1), fs)
     settle_2dof = None
-    if rm_spec is not None:
+    if rm_spec is not None and two_dof is not None:
+        # the closed loop's step response: between the low-rate instants the model is a straight line
+        figures = step_figures(two_dof, reference_loop(plants, vcm_fb, pzt_fb, delay), fs)
+        settle_2dof = figures["settling_s"]
+        peak = figures["feedforward_peak_per_m"]
+        robust["two_dof"] = {"feedforward_peak_per_m": peak, "max_unsaturated_step_m": drive.dac.vcm.full_scale / peak,
+                             "decimation": two_dof.rate, "overshoot": figures["overshoot"],
+                             "model_error": figures["model_error"]}
+    elif rm_spec is not None:
         model_ss = controller.block("vcm_2dof_model").ss()
         settle_2dof = _settling(ct.parallel(model_ss, ct.ss([], [], [], [[1.0]], dt=1 / fs)), fs)  # N_r R_m
-    robust["linear_settling_s"] = {"feedback": settle_fb, "two_dof": settle_2dof}
-    if rm_spec is not None:
         robust["two_dof"] = _feedforward_reach(controller.block("vcm_2dof_ff").ss(), drive)
+    robust["linear_settling_s"] = {"feedback": settle_fb, "two_dof": settle_2dof}
     table = (
         ("|S(j100 rad/s)|", "-60 dB (spec)", f"{20 * math.log10(s100):.1f} dB"),
         ("||E_in g||_inf, Ks +-20%", "< 1", f"{robust['hinf_Ein_g']:.3f}"),

@@ -456,6 +456,19 @@ def _memory_ops(memory, adc_full_scale_m: float) -> list[Op]:
     return [write, read]
 
 
+def _section_read(block: DiscreteBlock, contributions: list[tuple[Tap, float]], rate: int) -> Op:
+    """The full-rate read of a low-rate block (its last section, computed at the block's
+    ``read_phase``): the interpolation of its two newest computations (README contract item 8),
+    ``((q + 1) a + (R - 1 - q) b) / R`` at the call ``q`` calls after the section computes."""
+    if len(contributions) != 1 or contributions[0][1] != 1.0 or contributions[0][0].delay:
+        raise ValueError(f"block {block.name}: a low-rate block read at the full rate must end in one section")
+    last = contributions[0][0].signal
+    rows = tuple(((q + 1) / rate, (rate - 1 - q) / rate) for q in ((n - block.read_phase) % rate for n in range(rate)))
+    return Op(name=f"{block.name}_read", kind=OpKind.INTERP, taps=(Tap(last, 0), Tap(last, rate)),
+              coefs=(1.0, (rate - 1) / rate), block=block.name, domain=block.output_domain, phase_coefs=rows,
+              label=f"{block.kind} at fs / {rate}, interpolated to the full rate")
+
+
 def realize(controller: Controller, drive: DriveSpec) -> Network:
     """Build the ISR network of a controller (float, normalised units).
 
@@ -469,10 +482,17 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                         domain="adc", source=name) for name in inputs]
     pending: dict[str, list[tuple[Tap, float]]] = {a: [] for a in ACTUATORS}
     for name, passthrough in controller.sums:
-        pending[name] = [(Tap(p, 0), 1.0) for p in passthrough]
+        pending[name] = [(Tap(p.lstrip("-"), 0), -1.0 if p.startswith("-") else 1.0) for p in passthrough]
     done = set(inputs)
     reads = {m.read: m for m in controller.memories}
-    rate = max([m.rate for m in controller.memories] + [1])
+    fs = drive.sample_rate_hz
+    # the blocks at fs / R read at the full rate (the 2DOF at the learning's rate): R, and their phases
+    pins = {b.name: b.read_phase for b in controller.blocks if b.read_phase is not None}
+    rates = {m.rate for m in controller.memories} | {round(fs / b.fs_hz) for b in controller.blocks
+                                                     if b.name in pins}
+    if len(rates) > 1:
+        raise ValueError(f"one low rate per ISR, not fs / {sorted(rates)}")
+    rate = max(rates | {1})
     low: set[str] = set()      # the low-rate signals (rate > 1: the learning at fs / rate)
     sup = supervision(drive)
 
@@ -508,6 +528,10 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                          for op in block_ops]
             low.update(op.name for op in block_ops)
             contributions = [(Tap(t.signal, t.delay * rate), c) for t, c in contributions]
+            if block.name in pins:
+                read = _section_read(block, contributions, rate)
+                block_ops.append(read)
+                contributions = [(Tap(read.name, 0), 1.0)]
         if sup is not None and sup.hold and block.output in ACTUATORS:
             block_ops = [replace(op, hold_on=block.output) if op.kind is OpKind.INTEGRATOR else op
                          for op in block_ops]
@@ -521,5 +545,5 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                       coefs=tuple(c for _, c in terms), block="",
                       label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
     from .schedule import schedule_low_rate   # it builds on this module's Op: imported when used
-    return Network(ops=tuple(schedule_low_rate(ops, rate)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
+    return Network(ops=tuple(schedule_low_rate(ops, rate, pins)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
                    dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate, supervision=sup)

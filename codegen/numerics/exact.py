@@ -252,6 +252,12 @@ def _conjugate_exactly(values) -> np.ndarray:
         if abs(z.imag) <= 1e-25 * max(abs(z), 1e-300):
             z = complex(z.real, 0.0)
         out.append(z)
+    # a value without a partner (a multiple root at 0 splits into values 1e-35 across, whose
+    # imaginary parts need not pair) is real: the least complex of the larger side, until they balance
+    while (excess := sum(1 for z in out if z.imag > 0) - sum(1 for z in out if z.imag < 0)) != 0:
+        side = [i for i, z in enumerate(out) if (z.imag > 0) == (excess > 0) and z.imag != 0]
+        i = min(side, key=lambda i: (abs(out[i].imag) / abs(out[i]), i))
+        out[i] = complex(out[i].real, 0.0)
     upper = sorted((z for z in out if z.imag > 0), key=lambda z: (abs(z), -z.imag, z.real))
     real = [z for z in out if z.imag == 0]
     result = real + [w for z in upper for w in (z, z.conjugate())]

@@ -10,9 +10,15 @@
 #error "servo.c was generated for servogen runtime 1.3.0: use the matching firmware/runtime/servogen_fixed.h"
 #endif
 
-static const int32_t servo_vcm_2dof_model_s1_c[5] = { (-INT32_C(1073741824)), INT32_C(1903505491), (-INT32_C(1711402204)), INT32_C(1911601700), (-INT32_C(850814641)) };
-static const int32_t servo_vcm_2dof_model_s2_c[3] = { INT32_C(1073741824), (-INT32_C(845956085)), INT32_C(955800850) };
-static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(955800850) };
+static const int32_t servo_vcm_2dof_model_s1_c[2] = { INT32_C(1318100207), INT32_C(670818900) };
+static const int32_t servo_vcm_2dof_model_s2_c[2] = { INT32_C(1318100207), INT32_C(670818900) };
+static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(659050103), INT32_C(703662545), INT32_C(670818900) };
+static const int32_t servo_vcm_2dof_model_s4_c[3] = { INT32_C(82381263), INT32_C(921763875), INT32_C(670818900) };
+static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1560809423), INT32_C(670818900) };
+static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(780404711), (-INT32_C(1539480510)), INT32_C(772192986), INT32_C(670818900), (-INT32_C(104773323)) };
+static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(1560809423), INT32_C(946509756) };
+static const int32_t servo_vcm_2dof_ff_s4_c[5] = { INT32_C(780404711), (-INT32_C(1334513951)), INT32_C(585278034), INT32_C(214381439), INT32_C(37806052) };
+static const int32_t servo_fb_error_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(1073741824) };
 static const int32_t servo_ff_error_fir_c[17] = { INT32_C(327680), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(20971520), INT32_C(1835008), (-INT32_C(117440512)), INT32_C(6291456), INT32_C(635437056), INT32_C(1061027840), INT32_C(635437056), INT32_C(6291456), (-INT32_C(117440512)), INT32_C(1835008), INT32_C(20971520), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(327680) };
 static const int32_t servo_vcm_zpetc_fir_c[3] = { INT32_C(536870912), INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_zpetc_s1_c[2] = { INT32_C(1126926717), INT32_C(121858) };
@@ -21,13 +27,13 @@ static const int32_t servo_vcm_zpetc_s3_c[5] = { INT32_C(281731679), (-INT32_C(4
 static const int32_t servo_vcm_zpetc_s4_c[2] = { INT32_C(1126926717), (-INT32_C(914381858)) };
 static const int32_t servo_vcm_zpetc_s5_c[3] = { INT32_C(1126926717), (-INT32_C(1167004080)), INT32_C(713914220) };
 static const int32_t servo_vcm_zpetc_s6_c[5] = { INT32_C(563463358), INT32_C(214929644), INT32_C(266136179), INT32_C(146977373), (-INT32_C(973514661)) };
-static const int32_t servo_vcm_zpetc_s7_c[3] = { INT32_C(1126926717), INT32_C(240630108), (-INT32_C(777142455)) };
+static const int32_t servo_vcm_zpetc_s7_c[3] = { INT32_C(1126926717), INT32_C(240630108), (-INT32_C(1554284909)) };
 static const int32_t servo_pzt_zpetc_s1_c[3] = { INT32_C(1439377933), (-INT32_C(27493092)), INT32_C(2203081) };
 static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1439377933), INT32_C(273494256), INT32_C(626757652) };
 static const int32_t servo_pzt_zpetc_s3_c[5] = { INT32_C(89961121), (-INT32_C(157476903)), INT32_C(72088130), INT32_C(2103785122), (-INT32_C(1048278457)) };
 static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1439377933), (-INT32_C(1120838065)), INT32_C(386764799) };
-static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(229230381), (-INT32_C(762737978)) };
-static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(1310720)), INT32_C(3145728), INT32_C(7864320), (-INT32_C(26214400)), (-INT32_C(19660800)), INT32_C(157286400), INT32_C(294649856), INT32_C(157286400), (-INT32_C(19660800)), (-INT32_C(26214400)), INT32_C(7864320), INT32_C(3145728), (-INT32_C(1310720)) };
+static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(458460763), (-INT32_C(762737978)) };
+static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(655360)), INT32_C(1572864), INT32_C(3932160), (-INT32_C(13107200)), (-INT32_C(9830400)), INT32_C(78643200), INT32_C(147324928), INT32_C(78643200), (-INT32_C(9830400)), (-INT32_C(13107200)), INT32_C(3932160), INT32_C(1572864), (-INT32_C(655360)) };
 static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
 static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1207362775)), INT32_C(73263510) };
@@ -39,11 +45,7 @@ static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(3674171) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(172733804) };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
-static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1419602736), INT32_C(1911601700) };
-static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(709801368), (-INT32_C(1418732253)), INT32_C(709050927), INT32_C(955800850), (-INT32_C(425407321)) };
-static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(354900684), INT32_C(2120568901) };
-static const int32_t servo_vcm_2dof_ff_s4_c[5] = { INT32_C(709801368), (-INT32_C(1399148138)), INT32_C(689669573), INT32_C(41832680), INT32_C(15938182) };
-static const int32_t servo_vcm_out_c[8] = { INT32_C(73060419), INT32_C(536870912), INT32_C(67108864), INT32_C(1073741824), INT32_C(1073741824), INT32_C(4194304), INT32_C(2097152), INT32_C(16777216) };
+static const int32_t servo_vcm_out_c[8] = { INT32_C(73060419), INT32_C(536870912), INT32_C(134217728), INT32_C(1073741824), INT32_C(1073741824), INT32_C(4194304), INT32_C(2097152), INT32_C(16777216) };
 static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
 void servo_init(servo_state_t *s)
@@ -65,11 +67,23 @@ void servo_reset(servo_state_t *s)
     s->vcm_dob_i1 = INT64_C(0);
     s->ff_error_fir_carry = INT64_C(0);
     s->reference_h[0] = INT32_C(0);
-    s->reference_h[1] = INT32_C(0);
     s->vcm_2dof_model_s1_h[0] = INT32_C(0);
-    s->vcm_2dof_model_s1_h[1] = INT32_C(0);
     s->vcm_2dof_model_s2_h[0] = INT32_C(0);
+    s->vcm_2dof_model_s2_h[1] = INT32_C(0);
     s->vcm_2dof_model_s3_h[0] = INT32_C(0);
+    s->vcm_2dof_model_s3_h[1] = INT32_C(0);
+    s->vcm_2dof_model_s4_h[0] = INT32_C(0);
+    s->vcm_2dof_model_s4_h[1] = INT32_C(0);
+    s->vcm_2dof_ff_s1_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s1_h[1] = INT32_C(0);
+    s->vcm_2dof_ff_s1_h[2] = INT32_C(0);
+    s->vcm_2dof_ff_s2_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s2_h[1] = INT32_C(0);
+    s->vcm_2dof_ff_s3_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s3_h[1] = INT32_C(0);
+    s->vcm_2dof_ff_s3_h[2] = INT32_C(0);
+    s->vcm_2dof_ff_s4_h[0] = INT32_C(0);
+    s->vcm_2dof_ff_s4_h[1] = INT32_C(0);
     for (i = 0u; i < 322u; ++i) {
         s->fb_error_r[i] = INT32_C(0);
     }
@@ -123,14 +137,10 @@ void servo_reset(servo_state_t *s)
     s->vcm_dob_p5_h[0] = INT32_C(0);
     s->pzt_in_h[0] = INT32_C(0);
     s->pzt_lead_s1_h[0] = INT32_C(0);
-    s->vcm_2dof_ff_s1_h[0] = INT32_C(0);
-    s->vcm_2dof_ff_s1_h[1] = INT32_C(0);
-    s->vcm_2dof_ff_s2_h[0] = INT32_C(0);
-    s->vcm_2dof_ff_s2_h[1] = INT32_C(0);
-    s->vcm_2dof_ff_s3_h[0] = INT32_C(0);
-    s->vcm_2dof_ff_s3_h[1] = INT32_C(0);
-    s->vcm_2dof_ff_s4_h[0] = INT32_C(0);
-    s->vcm_2dof_ff_s4_h[1] = INT32_C(0);
+    s->vcm_2dof_model_read_v = INT32_C(0);
+    s->vcm_2dof_model_read_dv = INT32_C(0);
+    s->vcm_2dof_ff_read_v = INT32_C(0);
+    s->vcm_2dof_ff_read_dv = INT32_C(0);
     s->learn_n = INT32_C(0);
     s->sv_n = INT32_C(0);
     s->sv_mode = INT32_C(0);
@@ -179,70 +189,189 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         | (uint32_t)sv_mode * SERVO_STATUS_RECOVERY
         | (uint32_t)(s->learn_n < INT32_C(600)) * SERVO_STATUS_LEARNING_FROZEN);
 
-    /* vcm_2dof_model_s1: second-order DF-I section 1 of 3 (block vcm_2dof_model) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1074899380 (4.00431e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 5027118125063385796 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac_scaled(acc, servo_vcm_2dof_model_s1_c[0], reference, 16u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^16 */
-    acc = sg_mac_scaled(acc, servo_vcm_2dof_model_s1_c[1], s->reference_h[0], 16u);   /* reference[n-1] (Q18.13) * coef Q1.30 * 2^16 */
-    acc = sg_mac_scaled(acc, servo_vcm_2dof_model_s1_c[2], s->reference_h[1], 15u);   /* reference[n-2] (Q18.13) * coef Q0.31 * 2^15 */
-    acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[3], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[4], s->vcm_2dof_model_s1_h[1]);   /* vcm_2dof_model_s1[n-2] (Q2.29) * coef Q1.30 */
-    const int32_t vcm_2dof_model_s1 = (int32_t)sg_rshift_half_up(acc, 30u);
-    s->reference_h[1] = s->reference_h[0];
+    /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
+    switch (s->phase) {
+    case 1: {
+
+        /* vcm_2dof_model_s1: first-order DF-I section 1 of 4 (block vcm_2dof_model) */
+        /*   value in units of 2e-05 m; |value| <= 1916888365 (8.92621e-06 m), proved */
+        /*   accumulator Q0.63, every partial sum |acc| <= 4116483586463755460 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 1 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[0], s->reference_h[0], 18u);   /* reference[n-1] (Q18.13) * coef Q-1.32 * 2^18 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[1], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[1 computation(s) back] (Q-1.32) * coef Q0.31 */
+        const int32_t vcm_2dof_model_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
+
+        /* vcm_2dof_ff_s1: first-order DF-I section 1 of 4 (block vcm_2dof_ff) */
+        /*   value Q2.29 in units of 5 V; |value| <= 1134927910 (10.5698 V), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 2437237450007648376 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 1 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_scaled(acc, servo_vcm_2dof_ff_s1_c[0], s->reference_h[0], 17u);   /* reference[n-1] (Q18.13) * coef Q1.30 * 2^17 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s1_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        const int32_t vcm_2dof_ff_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_ff_s1_h[2] = s->vcm_2dof_ff_s1_h[1];
+        s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];
+        s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
+        break;
+    }
+    case 2: {
+
+        /* vcm_2dof_model_s2: first-order DF-I section 2 of 4 (block vcm_2dof_model) */
+        /*   value in units of 2e-05 m; |value| <= 1711052530 (3.98385e-06 m), proved */
+        /*   accumulator, every partial sum |acc| <= 3674457327792950379 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[0], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[newest] (Q-1.32) * coef */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[1], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[1 computation(s) back] (Q-2.33) * coef Q0.31 */
+        const int32_t vcm_2dof_model_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_model_s2_h[1] = s->vcm_2dof_model_s2_h[0];
+        s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
+
+        /* vcm_2dof_ff_s2: second-order DF-I section 2 of 4 (block vcm_2dof_ff) */
+        /*   value Q3.28 in units of 5 V; |value| <= 1514534489 (28.2104 V), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 4683947028697607329 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[0], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[newest] (Q2.29) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[1], s->vcm_2dof_ff_s1_h[1]);   /* vcm_2dof_ff_s1[1 computation(s) back] (Q2.29) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[2], s->vcm_2dof_ff_s1_h[2]);   /* vcm_2dof_ff_s1[2 computation(s) back] (Q2.29) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[1 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[2 computation(s) back] (Q3.28) * coef Q1.30 */
+        const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
+        s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
+
+        /* vcm_2dof_ff_s3: first-order DF-I section 3 of 4 (block vcm_2dof_ff) */
+        /*   value Q3.28 in units of 5 V; |value| <= 2022532819 (37.6726 V), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 4278246747440242923 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[0], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[newest] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[1 computation(s) back] (Q3.28) * coef Q1.30 */
+        const int32_t vcm_2dof_ff_s3 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_2dof_ff_s3_h[2] = s->vcm_2dof_ff_s3_h[1];
+        s->vcm_2dof_ff_s3_h[1] = s->vcm_2dof_ff_s3_h[0];
+        s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
+
+        /* vcm_2dof_ff_s4: second-order DF-I section 4 of 4 (block vcm_2dof_ff) */
+        /*   value Q4.27 in units of 5 V; |value| <= 2082690057 (77.5863 V), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 5986464815957713923 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[0], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[newest] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[1], s->vcm_2dof_ff_s3_h[1]);   /* vcm_2dof_ff_s3[1 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[2], s->vcm_2dof_ff_s3_h[2]);   /* vcm_2dof_ff_s3[2 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[3], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[1 computation(s) back] (Q4.27) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[4], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[2 computation(s) back] (Q4.27) * coef Q1.30 */
+        const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
+        s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
+
+        /* vcm_2dof_ff_read_knot: vcm_2dof_ff_read's step for this period, and its value at this call (block vcm_2dof_ff) */
+        /*   computed at calls n = 2 (mod 10), right after vcm_2dof_ff_s4 computes */
+        acc = sg_mac(0, INT32_C(214748365), s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4, its newest computation */
+        acc = sg_mac(acc, (-INT32_C(214748365)), s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4, the one before */
+        s->vcm_2dof_ff_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_ff_read_v = s->vcm_2dof_ff_s4_h[1] + s->vcm_2dof_ff_read_dv;
+        break;
+    }
+    case 3: {
+
+        /* vcm_2dof_model_s3: first-order DF-I section 3 of 4 (block vcm_2dof_model) */
+        /*   value in units of 2e-05 m; |value| <= 1579013062 (3.67643e-06 m), proved */
+        /*   accumulator, every partial sum |acc| <= 3390904730433613064 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 3 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[0], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[newest] (Q-2.33) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[1], s->vcm_2dof_model_s2_h[1]);   /* vcm_2dof_model_s2[1 computation(s) back] (Q-2.33) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[2], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[1 computation(s) back] (Q-2.33) * coef Q0.31 */
+        const int32_t vcm_2dof_model_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_model_s3_h[1] = s->vcm_2dof_model_s3_h[0];
+        s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
+
+        /* vcm_2dof_model_s4: first-order DF-I section 4 of 4 (block vcm_2dof_model) */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742901 (2e-05 m), proved */
+        /*   accumulator Q2.61, every partial sum |acc| <= 2305845321851163280 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 3 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[0], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[newest] (Q-2.33) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[1], s->vcm_2dof_model_s3_h[1]);   /* vcm_2dof_model_s3[1 computation(s) back] (Q-2.33) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[2], s->vcm_2dof_model_s4_h[0]);   /* vcm_2dof_model_s4[1 computation(s) back] (Q1.30) * coef Q0.31 */
+        const int32_t vcm_2dof_model_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_model_s4_h[1] = s->vcm_2dof_model_s4_h[0];
+        s->vcm_2dof_model_s4_h[0] = vcm_2dof_model_s4;
+
+        /* vcm_2dof_model_read_knot: vcm_2dof_model_read's step for this period, and its value at this call (block vcm_2dof_model) */
+        /*   computed at calls n = 3 (mod 10), right after vcm_2dof_model_s4 computes */
+        acc = sg_mac(0, INT32_C(214748365), s->vcm_2dof_model_s4_h[0]);   /* vcm_2dof_model_s4, its newest computation */
+        acc = sg_mac(acc, (-INT32_C(214748365)), s->vcm_2dof_model_s4_h[1]);   /* vcm_2dof_model_s4, the one before */
+        s->vcm_2dof_model_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_model_read_v = s->vcm_2dof_model_s4_h[1] + s->vcm_2dof_model_read_dv;
+        break;
+    }
+    default:
+        break;
+    }
+
+    /* vcm_2dof_model_read: 2dof_model at fs / 10, interpolated to the full rate (block vcm_2dof_model) */
+    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742911 (2e-05 m), proved */
+    /*   accumulator Q2.61, every partial sum |acc| <= 461169065913955554 < 2^63 */
+    /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 3 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
+    const int32_t vcm_2dof_model_read = s->vcm_2dof_model_read_v;
+    s->vcm_2dof_model_read_v = vcm_2dof_model_read + s->vcm_2dof_model_read_dv;   /* the next call's, |vcm_2dof_model_read_v| <= 1073742911: proved */
     s->reference_h[0] = reference;
 
-    /* vcm_2dof_model_s2: first-order DF-I section 2 of 3 (block vcm_2dof_model) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 2076010920 (7.73374e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 4047735094653549332 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[0], vcm_2dof_model_s1);   /* vcm_2dof_model_s1[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[1], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_2dof_model_s2_c[2], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[n-1] (Q2.29) * coef Q1.30 */
-    const int32_t vcm_2dof_model_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
-    s->vcm_2dof_model_s1_h[1] = s->vcm_2dof_model_s1_h[0];
-    s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
-
-    /* vcm_2dof_model_s3: first-order DF-I section 3 of 3 (block vcm_2dof_model) */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1073742947 (4e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 5484483925730412022 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 30) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[0], vcm_2dof_model_s2);   /* vcm_2dof_model_s2[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[1], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[n-1] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[2], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[n-1] (Q2.29) * coef Q1.30 */
-    const int32_t vcm_2dof_model_s3 = (int32_t)sg_rshift_half_up(acc, 30u);
-    s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
-    s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
-
     /* fb_error: sum */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1610614397 (6.00001e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 3458766926518419456 < 2^63 */
+    /*   value Q2.29 in units of 2e-05 m; |value| <= 1610614891 (6.00001e-05 m), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 3458765682051645440 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-    const int32_t fb_error = (int32_t)(error * INT32_C(65536) + vcm_2dof_model_s3);
+    acc = 0;
+    acc = sg_mac_scaled(acc, servo_fb_error_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q1.30 * 2^17 */
+    acc = sg_mac_scaled(acc, servo_fb_error_c[1], reference, 17u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^17 */
+    acc = sg_mac(acc, servo_fb_error_c[2], vcm_2dof_model_read);   /* vcm_2dof_model_read[n] (Q1.30) * coef Q1.30 */
+    const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
     switch (s->phase) {
     case 0: {
 
+        /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
+        /*   computed at calls n = 0 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
+        s->pzt_memory_carry = acc;
+
         /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 4800036367738339328 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 29), clamped to +-1073741824 (+-2e-05 m) */
+        /*   accumulator Q5.58, every partial sum |acc| <= 2929260252551446528 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 1 (mod 10) into vcm_memory_carry */
+        /*   the last 7 terms summed at calls n = 4 (mod 10) into vcm_memory_carry */
         acc = s->vcm_memory_carry;
-        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q3.28) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q2.29 */
-        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 29u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q4.27) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q3.28 */
+        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 28u), (-INT64_C(1073741824)), INT64_C(1073741824));
         s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
         s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
         s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
@@ -251,24 +380,12 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 1: {
 
-        /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
-        /*   computed at calls n = 1 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q2.29 */
-        s->vcm_memory_carry = acc;
-
         /* ff_error_fir: FIR prefilter, 17 taps (learning filter Q Q') (block ff_error) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820909 (6.86132e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4242395225168805888 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519828 (7.35938e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396526376124416 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 1 (mod 10), held in between */
-        /*   the last 9 terms summed at calls n = 2 (mod 10) into ff_error_fir_carry */
+        /*   the last 9 terms summed at calls n = 8 (mod 10) into ff_error_fir_carry */
         acc = s->ff_error_fir_carry;
         acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[160]);   /* fb_error[n-1] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[150]);   /* fb_error[n-11] (Q2.29) * coef Q0.31 */
@@ -282,98 +399,27 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->ff_error_fir_h[0] = ff_error_fir;
         break;
     }
-    case 2: {
-
-        /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 9 call(s) before its next computation (block ff_error) */
-        /*   computed at calls n = 2 (mod 10); the ring they read holds the same samples then, each that many calls less far back: the same integers (codegen.carry_lowering); servo_reset zeroes it with the ring */
-        acc = 0;
-        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[89]);   /* fb_error[n-81] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[79]);   /* fb_error[n-91] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[69]);   /* fb_error[n-101] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[59]);   /* fb_error[n-111] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[49]);   /* fb_error[n-121] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[39]);   /* fb_error[n-131] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[29]);   /* fb_error[n-141] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[19]);   /* fb_error[n-151] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[9]);   /* fb_error[n-161] (Q2.29) * coef Q0.31, 9 call(s) ahead of its use */
-        s->ff_error_fir_carry = acc;
+    case 3: {
 
         /* ff_error_s1: gain 1 of 1 (block ff_error) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820909 (6.86132e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 3955280285695737856 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519828 (7.35938e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396528003514368 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-        /*   computed at calls n = 2 (mod 10), held in between */
+        /*   computed at calls n = 3 (mod 10), held in between */
         const int32_t ff_error_s1 = (int32_t)(s->ff_error_fir_h[0]);
         s->ff_error_s1_h[0] = ff_error_s1;
 
         /* ff_error: sum */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1841820910 (6.86132e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 3955280285695737856 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519829 (7.35938e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396528003514368 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-        /*   computed at calls n = 2 (mod 10), held in between */
+        /*   computed at calls n = 3 (mod 10), held in between */
         const int32_t ff_error = (int32_t)(s->ff_error_s1_h[0]);
         s->ff_error_h[2] = s->ff_error_h[1];
         s->ff_error_h[1] = s->ff_error_h[0];
         s->ff_error_h[0] = ff_error;
-
-        /* vcm_zpetc_fir: FIR prefilter, 3 taps (band split) (block vcm_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1738509058 (6.47645e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 3955280287843221504 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 2 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], s->ff_error_h[0]);   /* ff_error[newest] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], s->ff_error_h[1]);   /* ff_error[1 computation(s) back] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], s->ff_error_h[2]);   /* ff_error[2 computation(s) back] (Q2.29) * coef Q0.31 */
-        const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_fir_h[1] = s->vcm_zpetc_fir_h[0];
-        s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
-        break;
-    }
-    case 3: {
-
-        /* vcm_zpetc_s1: first-order DF-I section 1 of 7 (block vcm_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1824708758 (6.79757e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 3918556462723936760 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 3 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_s1_c[0], s->vcm_zpetc_fir_h[0], 1u);   /* vcm_zpetc_fir[newest] (Q2.29) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[1 computation(s) back] (Q2.29) * coef Q0.31 */
-        const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
-        s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
-
-        /* vcm_zpetc_s2: first-order DF-I section 2 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1251285777 (9.32281e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 5961675727362022936 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 3 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[newest] (Q2.29) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[1 computation(s) back] (Q2.29) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[1 computation(s) back] (Q3.28) * coef Q0.31 */
-        const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_s2_h[2] = s->vcm_zpetc_s2_h[1];
-        s->vcm_zpetc_s2_h[1] = s->vcm_zpetc_s2_h[0];
-        s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
-
-        /* vcm_zpetc_s3: second-order DF-I section 3 of 7 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1131639690 (0.000168627 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 2772129599645051785 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 29) */
-        /*   computed at calls n = 3 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[newest] (Q3.28) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[1]);   /* vcm_zpetc_s2[1 computation(s) back] (Q3.28) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[2], s->vcm_zpetc_s2_h[2]);   /* vcm_zpetc_s2[2 computation(s) back] (Q3.28) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[3], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[4], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[2 computation(s) back] (Q4.27) * coef Q2.29 */
-        const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 29u);
-        s->vcm_zpetc_s3_h[1] = s->vcm_zpetc_s3_h[0];
-        s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
         break;
     }
     case 4: {
@@ -385,42 +431,81 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
         s->pzt_memory_read_v = pzt_memory_w[17];
 
-        /* vcm_zpetc_s4: first-order DF-I section 4 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1437672877 (0.000107115 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 3585300804222810392 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 4 (mod 10), held in between */
+        /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
+        /*   computed at calls n = 4 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_s4_c[0], s->vcm_zpetc_s3_h[0], 1u);   /* vcm_zpetc_s3[newest] (Q4.27) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q0.31 */
-        const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->vcm_zpetc_s4_h[2] = s->vcm_zpetc_s4_h[1];
-        s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
-        s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
+        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q3.28 */
+        s->vcm_memory_carry = acc;
 
-        /* vcm_zpetc_s5: second-order DF-I section 5 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1202775035 (8.96137e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 5944449175631800542 < 2^63 */
+        /* vcm_zpetc_fir: FIR prefilter, 3 taps (band split) (block vcm_zpetc) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1855834549 (6.91352e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396530150998016 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_s5_c[0], s->vcm_zpetc_s4_h[0], 1u);   /* vcm_zpetc_s4[newest] (Q3.28) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q0.31 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[2]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q0.31 */
-        const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_s5_h[2] = s->vcm_zpetc_s5_h[1];
-        s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
-        s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
+        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], s->ff_error_h[0]);   /* ff_error[newest] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], s->ff_error_h[1]);   /* ff_error[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_fir_c[2], s->ff_error_h[2]);   /* ff_error[2 computation(s) back] (Q2.29) * coef Q0.31 */
+        const int32_t vcm_zpetc_fir = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_fir_h[1] = s->vcm_zpetc_fir_h[0];
+        s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
+
+        /* vcm_zpetc_s1: first-order DF-I section 1 of 7 (block vcm_zpetc) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1947844142 (7.25628e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4183005220559705132 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 4 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s1_c[0], s->vcm_zpetc_fir_h[0], 1u);   /* vcm_zpetc_fir[newest] (Q2.29) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[1 computation(s) back] (Q2.29) * coef Q0.31 */
+        const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
+        s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
+
+        /* vcm_zpetc_s2: first-order DF-I section 2 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1356778373 (0.000101088 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 6402517864671309912 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 4 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[0], s->vcm_zpetc_s1_h[0]);   /* vcm_zpetc_s1[newest] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[1], s->vcm_zpetc_s1_h[1]);   /* vcm_zpetc_s1[1 computation(s) back] (Q2.29) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s2_c[2], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[1 computation(s) back] (Q3.28) * coef Q0.31 */
+        const int32_t vcm_zpetc_s2 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s2_h[2] = s->vcm_zpetc_s2_h[1];
+        s->vcm_zpetc_s2_h[1] = s->vcm_zpetc_s2_h[0];
+        s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
         break;
     }
     case 5: {
 
+        /* vcm_zpetc_s3: second-order DF-I section 3 of 7 (block vcm_zpetc) */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1221984607 (0.00018209 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 2998788408752797684 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29) */
+        /*   computed at calls n = 5 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[newest] (Q3.28) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[1]);   /* vcm_zpetc_s2[1 computation(s) back] (Q3.28) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[2], s->vcm_zpetc_s2_h[2]);   /* vcm_zpetc_s2[2 computation(s) back] (Q3.28) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[3], s->vcm_zpetc_s3_h[0]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s3_c[4], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[2 computation(s) back] (Q4.27) * coef Q2.29 */
+        const int32_t vcm_zpetc_s3 = (int32_t)sg_rshift_half_up(acc, 29u);
+        s->vcm_zpetc_s3_h[1] = s->vcm_zpetc_s3_h[0];
+        s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
+
         /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 4375370168327471104 < 2^63 */
+        /*   accumulator Q6.57, every partial sum |acc| <= 4698997652740636672 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 5 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 8 (mod 10) into pzt_memory_carry */
+        /*   the last 7 terms summed at calls n = 0 (mod 10) into pzt_memory_carry */
         acc = s->pzt_memory_carry;
         acc = sg_mac_shl(acc, servo_pzt_memory_c[0], s->pzt_zpetc_h[0], 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
@@ -438,9 +523,36 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 6: {
 
+        /* vcm_zpetc_s4: first-order DF-I section 4 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1558277797 (0.000116101 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 3871534758715021156 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 6 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s4_c[0], s->vcm_zpetc_s3_h[0], 1u);   /* vcm_zpetc_s3[newest] (Q4.27) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q0.31 */
+        const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_zpetc_s4_h[2] = s->vcm_zpetc_s4_h[1];
+        s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
+        s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
+
+        /* vcm_zpetc_s5: second-order DF-I section 5 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1303670087 (9.7131e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 6443122989829131822 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 6 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s5_c[0], s->vcm_zpetc_s4_h[0], 1u);   /* vcm_zpetc_s4[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[2]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q0.31 */
+        const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s5_h[2] = s->vcm_zpetc_s5_h[1];
+        s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
+        s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
+
         /* vcm_zpetc_s6: second-order DF-I section 6 of 7 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1228292028 (0.00018303 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 2632625055572372199 < 2^63 */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1520212619 (0.000226529 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 3065107578380956705 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -454,34 +566,34 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
 
         /* vcm_zpetc_s7: first-order DF-I section 7 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1872383818 (0.000139503 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 4519063206175467278 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1182639451 (0.000176227 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 5630304010987303281 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
         acc = sg_mac_shl(acc, servo_vcm_zpetc_s7_c[0], s->vcm_zpetc_s6_h[0], 1u);   /* vcm_zpetc_s6[newest] (Q4.27) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_vcm_zpetc_s7_c[1], s->vcm_zpetc_s6_h[1]);   /* vcm_zpetc_s6[1 computation(s) back] (Q4.27) * coef Q0.31 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[1 computation(s) back] (Q3.28) * coef Q1.30 */
-        const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 30u);
+        acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[1 computation(s) back] (Q4.27) * coef Q0.31 */
+        const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 31u);
         s->vcm_zpetc_s7_h[0] = vcm_zpetc_s7;
-
-        /* pzt_zpetc_fir: FIR prefilter, 1 taps (band split) (block pzt_zpetc) */
-        /*   value Q0.31 in units of 2e-05 m; |value| <= 1841820910 (1.71533e-05 m), proved */
-        /*   accumulator Q1.62, every partial sum |acc| <= 3955280287843221504 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-        /*   computed at calls n = 6 (mod 10), held in between */
-        const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);
-        s->pzt_zpetc_fir_h[2] = s->pzt_zpetc_fir_h[1];
-        s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
-        s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
         break;
     }
     case 7: {
 
+        /* pzt_zpetc_fir: FIR prefilter, 1 taps (band split) (block pzt_zpetc) */
+        /*   value Q0.31 in units of 2e-05 m; |value| <= 1975519829 (1.83985e-05 m), proved */
+        /*   accumulator Q1.62, every partial sum |acc| <= 4242396530150998016 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
+        /*   computed at calls n = 7 (mod 10), held in between */
+        const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);
+        s->pzt_zpetc_fir_h[2] = s->pzt_zpetc_fir_h[1];
+        s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
+        s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
+
         /* pzt_zpetc_s1: second-order DF-I section 1 of 5 (block pzt_zpetc) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1219371776 (2.27126e-05 m), proved */
-        /*   accumulator Q2.61, every partial sum |acc| <= 2705771407844098284 < 2^63 */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1308842451 (2.43791e-05 m), proved */
+        /*   accumulator Q2.61, every partial sum |acc| <= 2902185027747189698 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -494,8 +606,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
 
         /* pzt_zpetc_s2: second-order DF-I section 2 of 5 (block pzt_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1206784018 (4.49562e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 2852878595476509440 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1274470133 (4.74777e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3062206856600922115 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -508,8 +620,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
 
         /* pzt_zpetc_s3: second-order DF-I section 3 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1625487626 (0.000968866 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 5509239400546851138 < 2^63 */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1747652814 (0.00104168 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 5915939324268490700 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -526,51 +638,62 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 8: {
 
-        /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
-        /*   computed at calls n = 8 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
+        /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 3 call(s) before its next computation (block ff_error) */
+        /*   computed at calls n = 8 (mod 10); the ring they read holds the same samples then, each that many calls less far back: the same integers (codegen.carry_lowering); servo_reset zeroes it with the ring */
         acc = 0;
-        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
-        s->pzt_memory_carry = acc;
+        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[83]);   /* fb_error[n-81] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[73]);   /* fb_error[n-91] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[63]);   /* fb_error[n-101] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[53]);   /* fb_error[n-111] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[43]);   /* fb_error[n-121] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[33]);   /* fb_error[n-131] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[23]);   /* fb_error[n-141] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[13]);   /* fb_error[n-151] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[3]);   /* fb_error[n-161] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        s->ff_error_fir_carry = acc;
 
         /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
-        /*   value Q5.26 in units of 2e-05 m; |value| <= 2135600611 (0.000636459 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 4790280819851553378 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 29) */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1149170706 (0.000684959 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 5150299283217883670 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
         acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[newest] (Q6.25) * coef Q1.30 */
         acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[1 computation(s) back] (Q6.25) * coef Q1.30 */
         acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[2]);   /* pzt_zpetc_s3[2 computation(s) back] (Q6.25) * coef Q1.30 */
-        const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 29u);
+        const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
         s->pzt_zpetc_s4_h[1] = s->pzt_zpetc_s4_h[0];
         s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
 
         /* pzt_zpetc_s5: first-order DF-I section 5 of 5 (block pzt_zpetc) */
-        /*   value Q5.26 in units of 2e-05 m; |value| <= 1946738680 (0.000580173 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 5048332459912539806 < 2^63 */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439472 (0.000625086 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 5434828332010408602 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[0], s->pzt_zpetc_s4_h[0]);   /* pzt_zpetc_s4[newest] (Q5.26) * coef Q1.30 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[1 computation(s) back] (Q5.26) * coef Q1.30 */
+        acc = sg_mac_shl(acc, servo_pzt_zpetc_s5_c[0], s->pzt_zpetc_s4_h[0], 1u);   /* pzt_zpetc_s4[newest] (Q6.25) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[1 computation(s) back] (Q6.25) * coef Q0.31 */
         acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[1 computation(s) back] (Q5.26) * coef Q1.30 */
         const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
         s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
 
         /* vcm_zpetc: sum */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1872383818 (0.000139503 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 4020913633008549888 < 2^63 */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1182639452 (0.000176227 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 2539698883575939072 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 8 (mod 10), held in between */
         const int32_t vcm_zpetc = (int32_t)(s->vcm_zpetc_s7_h[0]);
         s->vcm_zpetc_h[0] = vcm_zpetc;
+
+        /* pzt_zpetc: sum */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439472 (0.000625086 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 4504216969863495680 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
+        /*   computed at calls n = 8 (mod 10), held in between */
+        const int32_t pzt_zpetc = (int32_t)(s->pzt_zpetc_s5_h[0]);
+        s->pzt_zpetc_h[0] = pzt_zpetc;
         break;
     }
     case 9: {
@@ -581,15 +704,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, (-INT32_C(214748365)), vcm_memory_w[17]);   /* vcm_memory, its older slot (this period's newer) */
         s->vcm_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
         s->vcm_memory_read_v = vcm_memory_w[17];
-
-        /* pzt_zpetc: sum */
-        /*   value Q5.26 in units of 2e-05 m; |value| <= 1946738681 (0.000580173 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 4180589483302846464 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-        /*   computed at calls n = 9 (mod 10), held in between */
-        const int32_t pzt_zpetc = (int32_t)(s->pzt_zpetc_s5_h[0]);
-        s->pzt_zpetc_h[0] = pzt_zpetc;
         break;
     }
     default:
@@ -607,8 +721,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(161));
 
     /* vcm_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742926 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305844799141314560 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743174 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305845329569775616 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -616,8 +730,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* vcm_dob_p1: first-order parallel section 1 of 5 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1249965857 (1490.08 V), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 2684371364681679194 < 2^63 */
+    /*   value Q9.22 in units of 5 V; |value| <= 1250009596 (1490.13 V), proved */
+    /*   accumulator Q10.53, every partial sum |acc| <= 2684375168006279484 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 * 2^1 */
@@ -626,18 +740,18 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p1_h[0] = vcm_dob_p1;
 
     /* vcm_dob_p2: first-order parallel section 2 of 5 (block vcm_dob) */
-    /*   value Q6.25 in units of 5 V; |value| <= 2089377281 (311.341 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 4908232941818501114 < 2^63 */
+    /*   value Q7.24 in units of 5 V; |value| <= 1188200844 (354.111 V), proved */
+    /*   accumulator Q8.55, every partial sum |acc| <= 2551641882934712572 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q4.27 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q6.25) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q7.24) * coef Q0.31 */
     const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 31u);
     s->vcm_dob_p2_h[0] = vcm_dob_p2;
 
     /* vcm_dob_p3: first-order parallel section 3 of 5 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1859670998 (4433.8 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4005663673228760988 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1872208180 (4463.69 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 4020536453082145034 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 */
@@ -646,8 +760,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p3_h[0] = vcm_dob_p3;
 
     /* vcm_dob_p4: second-order parallel section 4 of 5 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1840050507 (4387.02 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4828128221606044846 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 2041060232 (4866.27 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 5340249699010458480 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p4_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q8.23 */
@@ -659,8 +773,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p4_h[0] = vcm_dob_p4;
 
     /* vcm_dob_p5: first-order parallel section 5 of 5 (block vcm_dob) */
-    /*   value Q2.29 in units of 5 V; |value| <= 1266963068 (11.7995 V), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 2738666050406444080 < 2^63 */
+    /*   value Q2.29 in units of 5 V; |value| <= 1995023340 (18.5801 V), proved */
+    /*   accumulator Q3.60, every partial sum |acc| <= 4284280000057809648 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p5_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
@@ -670,7 +784,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2309788124333858298 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2309788125245052706 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i2;
@@ -679,7 +793,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4797157718553458408 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4797157761391441800 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i1;
@@ -706,8 +820,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->pzt_memory_read_v = pzt_memory_read + s->pzt_memory_read_dv;   /* the next call's, |pzt_memory_read_v| <= 1073741834: proved */
 
     /* pzt_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073742926 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305844799141314560 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743174 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305845329569775616 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
@@ -715,8 +829,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t pzt_in = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
-    /*   value Q5.26 in units of 60 V; |value| <= 1415808750 (1265.83 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 2798700754921105296 < 2^63 */
+    /*   value Q5.26 in units of 60 V; |value| <= 1853377616 (1657.05 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 3034072216940710550 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_lead_s1_c[0], pzt_in);   /* pzt_in[n] (Q3.28) * coef Q3.28 */
@@ -726,77 +840,34 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->pzt_in_h[0] = pzt_in;
     s->pzt_lead_s1_h[0] = pzt_lead_s1;
 
-    /* vcm_2dof_ff_s1: first-order DF-I section 1 of 4 (block vcm_2dof_ff) */
-    /*   value Q4.27 in units of 5 V; |value| <= 1615520363 (60.1828 V), proved */
-    /*   accumulator Q5.58, every partial sum |acc| <= 3469303181146166540 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_scaled(acc, servo_vcm_2dof_ff_s1_c[0], reference, 15u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^15 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s1_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[n-1] (Q4.27) * coef Q0.31 */
-    const int32_t vcm_2dof_ff_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_2dof_ff_s2: second-order DF-I section 2 of 4 (block vcm_2dof_ff) */
-    /*   value Q4.27 in units of 5 V; |value| <= 1477077677 (55.0254 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 6624327375970685147 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 29) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[0], vcm_2dof_ff_s1);   /* vcm_2dof_ff_s1[n] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[1], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[n-1] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[2], s->vcm_2dof_ff_s1_h[1]);   /* vcm_2dof_ff_s1[n-2] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[n-1] (Q4.27) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[n-2] (Q4.27) * coef Q2.29 */
-    const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 29u);
-    s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];
-    s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
-    s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
-    s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
-
-    /* vcm_2dof_ff_s3: first-order DF-I section 3 of 4 (block vcm_2dof_ff) */
-    /*   value Q7.24 in units of 5 V; |value| <= 2076952357 (618.98 V), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 4928536456075022549 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[0], vcm_2dof_ff_s2);   /* vcm_2dof_ff_s2[n] (Q4.27) * coef Q3.28 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[n-1] (Q7.24) * coef Q0.31 */
-    const int32_t vcm_2dof_ff_s3 = (int32_t)sg_rshift_half_up(acc, 31u);
-
-    /* vcm_2dof_ff_s4: second-order DF-I section 4 of 4 (block vcm_2dof_ff) */
-    /*   value Q4.27 in units of 5 V; |value| <= 1876416962 (69.902 V), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 5921000717873934879 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 26) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[0], vcm_2dof_ff_s3);   /* vcm_2dof_ff_s3[n] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[n-1] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[2], s->vcm_2dof_ff_s3_h[1]);   /* vcm_2dof_ff_s3[n-2] (Q7.24) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[3], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[n-1] (Q4.27) * coef Q5.26 */
-    acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[4], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[n-2] (Q4.27) * coef Q5.26 */
-    const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 26u);
-    s->vcm_2dof_ff_s3_h[1] = s->vcm_2dof_ff_s3_h[0];
-    s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
-    s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
-    s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
+    /* vcm_2dof_ff_read: 2dof_feedforward at fs / 10, interpolated to the full rate (block vcm_2dof_ff) */
+    /*   value Q4.27 in units of 5 V; |value| <= 2082690067 (77.5863 V), proved */
+    /*   accumulator Q5.58, every partial sum |acc| <= 894508570158755434 < 2^63 */
+    /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 2 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
+    const int32_t vcm_2dof_ff_read = s->vcm_2dof_ff_read_v;
+    s->vcm_2dof_ff_read_v = vcm_2dof_ff_read + s->vcm_2dof_ff_read_dv;   /* the next call's, |vcm_2dof_ff_read_v| <= 2082690067: proved */
 
     /* vcm_out: VCM command, DAC code */
-    /*   value Q18.13 in units of 5 V; |value| <= 4863546 (2968.47 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 4901326891005018218 < 2^63 */
+    /*   value Q18.13 in units of 5 V; |value| <= 6696730 (4087.36 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 5156420913195270482 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 38), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_in);   /* vcm_in[n] (Q3.28) * coef Q8.23 */
     acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p1);   /* vcm_dob_p1[n] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p2);   /* vcm_dob_p2[n] (Q6.25) * coef Q5.26 */
+    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p2);   /* vcm_dob_p2[n] (Q7.24) * coef Q4.27 */
     acc = sg_mac(acc, servo_vcm_out_c[3], vcm_dob_p3);   /* vcm_dob_p3[n] (Q10.21) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_p4);   /* vcm_dob_p4[n] (Q10.21) * coef Q1.30 */
     acc = sg_mac(acc, servo_vcm_out_c[5], vcm_dob_p5);   /* vcm_dob_p5[n] (Q2.29) * coef Q9.22 */
     acc = sg_mac(acc, servo_vcm_out_c[6], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q10.21 */
-    acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_s4);   /* vcm_2dof_ff_s4[n] (Q4.27) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_read);   /* vcm_2dof_ff_read[n] (Q4.27) * coef Q7.24 */
     const int32_t vcm_out = (int32_t)sg_rshift_half_up(acc, 38u);
     const int32_t vcm_out_code = sg_clamp32(vcm_out, (-INT32_C(8192)), INT32_C(8191));
     out->vcm = (int16_t)(sv_mode != 0 ? INT32_C(0) : vcm_out_code);
     s->vcm_rail = (int32_t)(sv_mode == 0 && (vcm_out_code == (-INT32_C(8192)) || vcm_out_code == INT32_C(8191)));
 
     /* pzt_out: PZT command, DAC code */
-    /*   value Q18.13 in units of 60 V; |value| <= 172830 (1265.83 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3040434935413342208 < 2^63 */
+    /*   value Q18.13 in units of 60 V; |value| <= 226244 (1657.05 V), proved */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3980106920022245376 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
@@ -836,12 +907,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* recovery: the feedback state back to zero (the memories and the learning chain keep theirs) */
     if (s->sv_mode != 0) {
-        s->reference_h[0] = INT32_C(0);
-        s->reference_h[1] = INT32_C(0);
-        s->vcm_2dof_model_s1_h[0] = INT32_C(0);
-        s->vcm_2dof_model_s1_h[1] = INT32_C(0);
-        s->vcm_2dof_model_s2_h[0] = INT32_C(0);
-        s->vcm_2dof_model_s3_h[0] = INT32_C(0);
         s->vcm_in_h[0] = INT32_C(0);
         s->vcm_in_h[1] = INT32_C(0);
         s->vcm_dob_p1_h[0] = INT32_C(0);
@@ -853,14 +918,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_dob_i2_h[0] = INT64_C(0);
         s->pzt_in_h[0] = INT32_C(0);
         s->pzt_lead_s1_h[0] = INT32_C(0);
-        s->vcm_2dof_ff_s1_h[0] = INT32_C(0);
-        s->vcm_2dof_ff_s1_h[1] = INT32_C(0);
-        s->vcm_2dof_ff_s2_h[0] = INT32_C(0);
-        s->vcm_2dof_ff_s2_h[1] = INT32_C(0);
-        s->vcm_2dof_ff_s3_h[0] = INT32_C(0);
-        s->vcm_2dof_ff_s3_h[1] = INT32_C(0);
-        s->vcm_2dof_ff_s4_h[0] = INT32_C(0);
-        s->vcm_2dof_ff_s4_h[1] = INT32_C(0);
         s->vcm_dob_i2 = INT64_C(0);
         s->vcm_dob_i1 = INT64_C(0);
     }

@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2256 bytes of RAM per instance, of which 1876 in ring buffers:
+ * State: 2288 bytes of RAM per instance, of which 1876 in ring buffers:
  *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -19,50 +19,53 @@
  *
  *   error int32_t Q18.13 |x| <= 8192 x 2e-05 m: focus error, ADC code
  *   reference int32_t Q18.13 |x| <= 8192 x 2e-05 m: reference, ADC code
- *   vcm_2dof_model_s1 int32_t Q2.29 |x| <= 1074899380 x 2e-05 m: second-order DF-I section 1 of 3
- *   vcm_2dof_model_s2 int32_t Q2.29 |x| <= 2076010920 x 2e-05 m: first-order DF-I section 2 of 3
- *   vcm_2dof_model_s3 int32_t Q2.29 |x| <= 1073742947 x 2e-05 m: first-order DF-I section 3 of 3
- *   fb_error int32_t Q2.29 |x| <= 1610614397 x 2e-05 m: sum
- *   ff_error_fir int32_t Q2.29 |x| <= 1841820909 x 2e-05 m: FIR prefilter, 17 taps (learning filter Q Q')
- *   ff_error_s1 int32_t Q2.29 |x| <= 1841820909 x 2e-05 m: gain 1 of 1
- *   ff_error int32_t Q2.29 |x| <= 1841820910 x 2e-05 m: sum
- *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1738509058 x 2e-05 m: FIR prefilter, 3 taps (band split)
- *   vcm_zpetc_s1 int32_t Q2.29 |x| <= 1824708758 x 2e-05 m: first-order DF-I section 1 of 7
- *   vcm_zpetc_s2 int32_t Q3.28 |x| <= 1251285777 x 2e-05 m: first-order DF-I section 2 of 7
- *   vcm_zpetc_s3 int32_t Q4.27 |x| <= 1131639690 x 2e-05 m: second-order DF-I section 3 of 7
- *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1437672877 x 2e-05 m: first-order DF-I section 4 of 7
- *   vcm_zpetc_s5 int32_t Q3.28 |x| <= 1202775035 x 2e-05 m: second-order DF-I section 5 of 7
- *   vcm_zpetc_s6 int32_t Q4.27 |x| <= 1228292028 x 2e-05 m: second-order DF-I section 6 of 7
- *   vcm_zpetc_s7 int32_t Q3.28 |x| <= 1872383818 x 2e-05 m: first-order DF-I section 7 of 7
- *   pzt_zpetc_fir int32_t Q0.31 |x| <= 1841820910 x 2e-05 m: FIR prefilter, 1 taps (band split)
- *   pzt_zpetc_s1 int32_t Q1.30 |x| <= 1219371776 x 2e-05 m: second-order DF-I section 1 of 5
- *   pzt_zpetc_s2 int32_t Q2.29 |x| <= 1206784018 x 2e-05 m: second-order DF-I section 2 of 5
- *   pzt_zpetc_s3 int32_t Q6.25 |x| <= 1625487626 x 2e-05 m: second-order DF-I section 3 of 5
- *   pzt_zpetc_s4 int32_t Q5.26 |x| <= 2135600611 x 2e-05 m: second-order DF-I section 4 of 5
- *   pzt_zpetc_s5 int32_t Q5.26 |x| <= 1946738680 x 2e-05 m: first-order DF-I section 5 of 5
- *   vcm_zpetc int32_t Q3.28 |x| <= 1872383818 x 2e-05 m: sum
- *   pzt_zpetc int32_t Q5.26 |x| <= 1946738681 x 2e-05 m: sum
+ *   vcm_2dof_model_s1 int32_t Q-1.32 |x| <= 1916888365 x 2e-05 m: first-order DF-I section 1 of 4
+ *   vcm_2dof_model_s2 int32_t Q-2.33 |x| <= 1711052530 x 2e-05 m: first-order DF-I section 2 of 4
+ *   vcm_2dof_model_s3 int32_t Q-2.33 |x| <= 1579013062 x 2e-05 m: first-order DF-I section 3 of 4
+ *   vcm_2dof_model_s4 int32_t Q1.30 |x| <= 1073742901 x 2e-05 m: first-order DF-I section 4 of 4
+ *   vcm_2dof_ff_s1 int32_t Q2.29 |x| <= 1134927910 x 5 V: first-order DF-I section 1 of 4
+ *   vcm_2dof_ff_s2 int32_t Q3.28 |x| <= 1514534489 x 5 V: second-order DF-I section 2 of 4
+ *   vcm_2dof_ff_s3 int32_t Q3.28 |x| <= 2022532819 x 5 V: first-order DF-I section 3 of 4
+ *   vcm_2dof_ff_s4 int32_t Q4.27 |x| <= 2082690057 x 5 V: second-order DF-I section 4 of 4
+ *   vcm_2dof_model_read int32_t Q1.30 |x| <= 1073742911 x 2e-05 m: 2dof_model at fs / 10, interpolated to the full rate
+ *   fb_error int32_t Q2.29 |x| <= 1610614891 x 2e-05 m: sum
+ *   ff_error_fir int32_t Q2.29 |x| <= 1975519828 x 2e-05 m: FIR prefilter, 17 taps (learning filter Q Q')
+ *   ff_error_s1 int32_t Q2.29 |x| <= 1975519828 x 2e-05 m: gain 1 of 1
+ *   ff_error int32_t Q2.29 |x| <= 1975519829 x 2e-05 m: sum
+ *   vcm_zpetc_fir int32_t Q2.29 |x| <= 1855834549 x 2e-05 m: FIR prefilter, 3 taps (band split)
+ *   vcm_zpetc_s1 int32_t Q2.29 |x| <= 1947844142 x 2e-05 m: first-order DF-I section 1 of 7
+ *   vcm_zpetc_s2 int32_t Q3.28 |x| <= 1356778373 x 2e-05 m: first-order DF-I section 2 of 7
+ *   vcm_zpetc_s3 int32_t Q4.27 |x| <= 1221984607 x 2e-05 m: second-order DF-I section 3 of 7
+ *   vcm_zpetc_s4 int32_t Q3.28 |x| <= 1558277797 x 2e-05 m: first-order DF-I section 4 of 7
+ *   vcm_zpetc_s5 int32_t Q3.28 |x| <= 1303670087 x 2e-05 m: second-order DF-I section 5 of 7
+ *   vcm_zpetc_s6 int32_t Q4.27 |x| <= 1520212619 x 2e-05 m: second-order DF-I section 6 of 7
+ *   vcm_zpetc_s7 int32_t Q4.27 |x| <= 1182639451 x 2e-05 m: first-order DF-I section 7 of 7
+ *   pzt_zpetc_fir int32_t Q0.31 |x| <= 1975519829 x 2e-05 m: FIR prefilter, 1 taps (band split)
+ *   pzt_zpetc_s1 int32_t Q1.30 |x| <= 1308842451 x 2e-05 m: second-order DF-I section 1 of 5
+ *   pzt_zpetc_s2 int32_t Q2.29 |x| <= 1274470133 x 2e-05 m: second-order DF-I section 2 of 5
+ *   pzt_zpetc_s3 int32_t Q6.25 |x| <= 1747652814 x 2e-05 m: second-order DF-I section 3 of 5
+ *   pzt_zpetc_s4 int32_t Q6.25 |x| <= 1149170706 x 2e-05 m: second-order DF-I section 4 of 5
+ *   pzt_zpetc_s5 int32_t Q5.26 |x| <= 2097439472 x 2e-05 m: first-order DF-I section 5 of 5
+ *   vcm_zpetc int32_t Q4.27 |x| <= 1182639452 x 2e-05 m: sum
+ *   pzt_zpetc int32_t Q5.26 |x| <= 2097439472 x 2e-05 m: sum
  *   vcm_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
  *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
  *   vcm_memory_read int32_t Q1.30 |x| <= 1073741834 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
- *   vcm_in int32_t Q3.28 |x| <= 1073742926 x 2e-05 m: sum
- *   vcm_dob_p1 int32_t Q9.22 |x| <= 1249965857 x 5 V: first-order parallel section 1 of 5
- *   vcm_dob_p2 int32_t Q6.25 |x| <= 2089377281 x 5 V: first-order parallel section 2 of 5
- *   vcm_dob_p3 int32_t Q10.21 |x| <= 1859670998 x 5 V: first-order parallel section 3 of 5
- *   vcm_dob_p4 int32_t Q10.21 |x| <= 1840050507 x 5 V: second-order parallel section 4 of 5
- *   vcm_dob_p5 int32_t Q2.29 |x| <= 1266963068 x 5 V: first-order parallel section 5 of 5
+ *   vcm_in int32_t Q3.28 |x| <= 1073743174 x 2e-05 m: sum
+ *   vcm_dob_p1 int32_t Q9.22 |x| <= 1250009596 x 5 V: first-order parallel section 1 of 5
+ *   vcm_dob_p2 int32_t Q7.24 |x| <= 1188200844 x 5 V: first-order parallel section 2 of 5
+ *   vcm_dob_p3 int32_t Q10.21 |x| <= 1872208180 x 5 V: first-order parallel section 3 of 5
+ *   vcm_dob_p4 int32_t Q10.21 |x| <= 2041060232 x 5 V: second-order parallel section 4 of 5
+ *   vcm_dob_p5 int32_t Q2.29 |x| <= 1995023340 x 5 V: first-order parallel section 5 of 5
  *   vcm_dob_i2 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_i1 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
  *   pzt_memory_read int32_t Q1.30 |x| <= 1073741834 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
- *   pzt_in int32_t Q3.28 |x| <= 1073742926 x 2e-05 m: sum
- *   pzt_lead_s1 int32_t Q5.26 |x| <= 1415808750 x 60 V: first-order DF-I section 1 of 1
- *   vcm_2dof_ff_s1 int32_t Q4.27 |x| <= 1615520363 x 5 V: first-order DF-I section 1 of 4
- *   vcm_2dof_ff_s2 int32_t Q4.27 |x| <= 1477077677 x 5 V: second-order DF-I section 2 of 4
- *   vcm_2dof_ff_s3 int32_t Q7.24 |x| <= 2076952357 x 5 V: first-order DF-I section 3 of 4
- *   vcm_2dof_ff_s4 int32_t Q4.27 |x| <= 1876416962 x 5 V: second-order DF-I section 4 of 4
- *   vcm_out int32_t Q18.13 |x| <= 4863546 x 5 V: VCM command, DAC code
- *   pzt_out int32_t Q18.13 |x| <= 172830 x 60 V: PZT command, DAC code
+ *   pzt_in int32_t Q3.28 |x| <= 1073743174 x 2e-05 m: sum
+ *   pzt_lead_s1 int32_t Q5.26 |x| <= 1853377616 x 60 V: first-order DF-I section 1 of 1
+ *   vcm_2dof_ff_read int32_t Q4.27 |x| <= 2082690067 x 5 V: 2dof_feedforward at fs / 10, interpolated to the full rate
+ *   vcm_out int32_t Q18.13 |x| <= 6696730 x 5 V: VCM command, DAC code
+ *   pzt_out int32_t Q18.13 |x| <= 226244 x 60 V: PZT command, DAC code
  */
 #ifndef SERVO_H
 #define SERVO_H
@@ -84,13 +87,18 @@ typedef struct {
     int64_t vcm_dob_i2_h[1];   /* vcm_dob_i2[n-1..n-1] */
     int64_t vcm_dob_i2;   /* integrator state */
     int64_t vcm_dob_i1;   /* integrator state */
-    int64_t ff_error_fir_carry;   /* a partial sum of ff_error_fir's next computation, made at calls n = 2 (mod 10) */
-    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 1 (mod 10) */
-    int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 8 (mod 10) */
-    int32_t reference_h[2];   /* reference[n-1..n-2] */
-    int32_t vcm_2dof_model_s1_h[2];   /* vcm_2dof_model_s1[n-1..n-2] */
-    int32_t vcm_2dof_model_s2_h[1];   /* vcm_2dof_model_s2[n-1..n-1] */
-    int32_t vcm_2dof_model_s3_h[1];   /* vcm_2dof_model_s3[n-1..n-1] */
+    int64_t ff_error_fir_carry;   /* a partial sum of ff_error_fir's next computation, made at calls n = 8 (mod 10) */
+    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 4 (mod 10) */
+    int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 0 (mod 10) */
+    int32_t reference_h[1];   /* reference[n-1..n-1] */
+    int32_t vcm_2dof_model_s1_h[1];   /* vcm_2dof_model_s1: its last 1 computation(s), the newest first */
+    int32_t vcm_2dof_model_s2_h[2];   /* vcm_2dof_model_s2: its last 2 computation(s), the newest first */
+    int32_t vcm_2dof_model_s3_h[2];   /* vcm_2dof_model_s3: its last 2 computation(s), the newest first */
+    int32_t vcm_2dof_model_s4_h[2];   /* vcm_2dof_model_s4: its last 2 computation(s), the newest first */
+    int32_t vcm_2dof_ff_s1_h[3];   /* vcm_2dof_ff_s1: its last 3 computation(s), the newest first */
+    int32_t vcm_2dof_ff_s2_h[2];   /* vcm_2dof_ff_s2: its last 2 computation(s), the newest first */
+    int32_t vcm_2dof_ff_s3_h[3];   /* vcm_2dof_ff_s3: its last 3 computation(s), the newest first */
+    int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4: its last 2 computation(s), the newest first */
     int32_t fb_error_r[322];   /* fb_error[n-1..n-161], mirrored ring buffer */
     int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-161] */
     int32_t ff_error_fir_h[1];   /* ff_error_fir: its last 1 computation(s), the newest first */
@@ -124,14 +132,14 @@ typedef struct {
     int32_t vcm_dob_p5_h[1];   /* vcm_dob_p5[n-1..n-1] */
     int32_t pzt_in_h[1];   /* pzt_in[n-1..n-1] */
     int32_t pzt_lead_s1_h[1];   /* pzt_lead_s1[n-1..n-1] */
-    int32_t vcm_2dof_ff_s1_h[2];   /* vcm_2dof_ff_s1[n-1..n-2] */
-    int32_t vcm_2dof_ff_s2_h[2];   /* vcm_2dof_ff_s2[n-1..n-2] */
-    int32_t vcm_2dof_ff_s3_h[2];   /* vcm_2dof_ff_s3[n-1..n-2] */
-    int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4[n-1..n-2] */
+    int32_t vcm_2dof_model_read_v;   /* vcm_2dof_model_read at the next call (its value plus its step) */
+    int32_t vcm_2dof_model_read_dv;   /* vcm_2dof_model_read's step this period, made at calls n = 3 (mod 10) */
     int32_t vcm_memory_read_v;   /* vcm_memory_read at the next call (its value plus its step) */
     int32_t vcm_memory_read_dv;   /* vcm_memory_read's step this period, made at calls n = 9 (mod 10) */
     int32_t pzt_memory_read_v;   /* pzt_memory_read at the next call (its value plus its step) */
     int32_t pzt_memory_read_dv;   /* pzt_memory_read's step this period, made at calls n = 4 (mod 10) */
+    int32_t vcm_2dof_ff_read_v;   /* vcm_2dof_ff_read at the next call (its value plus its step) */
+    int32_t vcm_2dof_ff_read_dv;   /* vcm_2dof_ff_read's step this period, made at calls n = 2 (mod 10) */
     int32_t learn_n;   /* healthy samples in a row (error within the learning bound; from -5400 after a recovery), up to 600: the memories learn from then on */
     int32_t sv_n;   /* in servo, error calls at an ADC rail in a row (up to 54); in recovery, error calls within +-2047 in a row (up to 54); 0 at a change of mode */
     int32_t sv_mode;   /* 0: servo, 1: recovery (DAC codes 0, feedback state zeroed) */
