@@ -427,10 +427,10 @@ def _controller(t: Table, fs: float, rpm: float, plants: PerActuator[PlantSpec])
     loops = PerActuator(*loops_list)
     pid_t.done()
     robust = None
+    zpetc = _zpetc(t.take_table("zpetc"), fs, rpm) if t.has("zpetc") else None
     if ctype is ControllerType.ROBUST or t.has("robust"):
         robust = _robust(t.take_table("robust", {} if bandwidth is not None else MISSING), fs, plants, bandwidth,
-                         chosen)
-    zpetc = _zpetc(t.take_table("zpetc"), fs, rpm) if t.has("zpetc") else None
+                         chosen, zpetc.decimation if zpetc is not None else 1)
     if t.has("notches") or bandwidth is None:
         notches = _notches(t.take_table("notches", {}), fs)
     else:
@@ -544,7 +544,7 @@ def _zpetc(t: Table, fs: float, rpm: float) -> ZpetcSpec:
 
 
 def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: float | None,
-            chosen: list[str]) -> RobustSpec:
+            chosen: list[str], learning_decimation: int = 1) -> RobustSpec:
     """``[controller.robust]``; its ``vcm`` and ``pzt`` tables derived from ``bandwidth`` when left
     out (:mod:`codegen.defaults`; what was derived appended to ``chosen``)."""
     gm = t.take_float("gain_margin_db", 6.0, lo=0.0, hi=40.0)
@@ -572,7 +572,7 @@ def _robust(t: Table, fs: float, plants: PerActuator[PlantSpec], bandwidth: floa
         else:
             cut = None
         poles, zeros = model_poles_zeros(model)
-        table, why = robust_vcm_table(poles, zeros, band, fs)
+        table, why = robust_vcm_table(poles, zeros, band, fs, learning_decimation)
         if flat:
             why = why.replace("bandwidth_hz", f"{FLAT_VCM_RATIO:g} x bandwidth_hz")
         if cut is not None:

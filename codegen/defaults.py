@@ -104,9 +104,13 @@ def _own(pole: complex, fs: float) -> dict:
     return {"freq_hz": w / (2 * math.pi), "damping": -pole.real / w}
 
 
-def robust_vcm_table(poles: np.ndarray, zeros: np.ndarray, bandwidth: float, fs: float) -> tuple[dict, str]:
+def robust_vcm_table(poles: np.ndarray, zeros: np.ndarray, bandwidth: float, fs: float,
+                     learning_decimation: int = 1) -> tuple[dict, str]:
     """The ``[controller.robust.vcm]`` table for a plant with these continuous poles and zeros
-    (rad/s), and a line saying what was chosen."""
+    (rad/s), and a line saying what was chosen.  ``learning_decimation``: the ZPET learning's R; the
+    2DOF then runs at the learning's rate too (its filters cost a tenth a call at R = 10,
+    :mod:`codegen.design.lowrate_twodof`), unless the VCM is a rigid body or the reference model is
+    beyond fs / 2R."""
     w_b = 2 * math.pi * bandwidth
     in_band, own = 0, []
     for p in poles:
@@ -128,12 +132,17 @@ def robust_vcm_table(poles: np.ndarray, zeros: np.ndarray, bandwidth: float, fs:
                      "relative_degree": rel, "cutoff_hz": (RIGID_Q_RATIO if rigid else 1.0) * bandwidth},
         "reference_model": {"bandwidth_hz": REFERENCE_RATIO * bandwidth, "order": min(max(4, rel), 8)},
     }
+    slow = (learning_decimation > 1 and not rigid
+            and REFERENCE_RATIO * bandwidth < fs / (2 * learning_decimation))
+    if slow:
+        table["reference_model"]["decimation"] = learning_decimation
     kept = f", {len(own)} mode(s) at or above it kept where they are" if own else ""
     why = (f"controller.robust.vcm: F and L place the {in_band} plant pole(s) below bandwidth_hz between "
            f"{f_lo:g}/{l_lo:g} and {f_hi:g} Hz{kept}; Q-filter binomial order {table['q_filter']['order']}, "
            f"{table['q_filter']['zeros_at_dc']} zero(s) at DC, cutoff {table['q_filter']['cutoff_hz']:g} Hz; "
            f"reference model order "
-           f"{table['reference_model']['order']} at {REFERENCE_RATIO * bandwidth:g} Hz")
+           f"{table['reference_model']['order']} at {REFERENCE_RATIO * bandwidth:g} Hz"
+           + (f", at the learning's rate (fs / {learning_decimation})" if slow else ""))
     return table, why
 
 

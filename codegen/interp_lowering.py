@@ -6,7 +6,9 @@ period's last call, its *knot*, where ``step = round_shift(C a - C b, S)`` is ma
 (``codegen.fixedpoint.quantize.interp_shape``; the integer model, ``codegen.intmodel._interp``).
 A low-rate section's read is the same interpolation between its two newest computations, with its
 knot at the section's own call (``q = 0``), right after it computes: the value there is
-``b + step``.  The C
+``b + step``.  Its C adds the step before it stores (``<read>_v`` holds this call's value, set to
+``b`` at the knot), so the value it stores at the period's last call is ``b + R step``, within the
+proved bound, where the memory's order (store the value plus the step) would store one step beyond.  The C
 keeps the next value and the step in the state (``<read>_v``, ``<read>_dv``) and at every call loads
 the value and stores it plus the step: a load, an add and a store, where a table row per phase cost
 two products and a 64-bit rounding (``servogen pil``, the shipped drive: 553 -> 519 worst case).
@@ -35,9 +37,14 @@ def interp_read(op, rate: int, rshift: str, section: bool = False) -> tuple[str,
             f"{last} (n = {op.knot} (mod {rate})), where step = {rshift}(C a - C b, "
             f"{op.shift}), C = {op.coefs[0]} ~ 2^{op.shift} / {rate}, is made "
             + ("there" if section else "for the next period"))
-    statements = (f"const int32_t {op.name} = s->{op.name}_v;",
-                  f"s->{op.name}_v = {op.name} + s->{op.name}_dv;   /* the next call's, "
-                  f"|{op.name}_v| <= {op.bound}: proved */")
+    if section:
+        statements = (f"const int32_t {op.name} = s->{op.name}_v + s->{op.name}_dv;   /* |{op.name}| <= "
+                      f"{op.bound}: proved */",
+                      f"s->{op.name}_v = {op.name};")
+    else:
+        statements = (f"const int32_t {op.name} = s->{op.name}_v;",
+                      f"s->{op.name}_v = {op.name} + s->{op.name}_dv;   /* the next call's, "
+                      f"|{op.name}_v| <= {op.bound}: proved */")
     return line, statements
 
 
@@ -45,8 +52,12 @@ def interp_members(interps, rate: int) -> list[tuple]:
     """The state rows (member, ctype, depth, signal, comment, role) of each read's next value and step."""
     rows = []
     for op in interps:
-        rows.append((f"{op.name}_v", "int32_t", 0, op.name, f"{op.name} at the next call (its value plus "
-                     "its step)", "interp_value"))
+        if op.terms[0].delay == 0:     # a low-rate section's read (codegen.fixedpoint.quantize.interp_shape)
+            rows.append((f"{op.name}_v", "int32_t", 0, op.name, f"{op.name} at this call (b at its knot)",
+                         "interp_last"))
+        else:
+            rows.append((f"{op.name}_v", "int32_t", 0, op.name, f"{op.name} at the next call (its value plus "
+                         "its step)", "interp_value"))
         rows.append((f"{op.name}_dv", "int32_t", 0, op.name, f"{op.name}'s step this period, made at calls "
                      f"n = {op.knot} (mod {rate})", "interp_step"))
     return rows
@@ -59,18 +70,19 @@ def interp_knot(op: IsrOp, rate: int, rshift: str, operand, section: bool = Fals
     exactly, and the next period's step is made from the slot after it (one computation newer, then
     ``a``) and ``a``: the memory's ring, written only at its phase, holds them from its last write on.
     A section's (``section``): at its own call, after it computes, the step is made from its newest
-    computation ``a`` and the one before, ``b``, and the value is ``b + step``."""
+    computation ``a`` and the one before, ``b``, and ``<read>_v`` is ``b``: the read, after it, adds
+    the step."""
     newer, older = op.terms
     signal = newer.signal
     name = f"{op.name}_knot"
     if section:
         a, b = operand(signal, newer.delay), operand(signal, older.delay)
-        doc = (f"{name}: {op.name}'s step for this period, and its value at this call (block {op.block})",
+        doc = (f"{name}: {op.name}'s step for this period, from the older of its two slots (block {op.block})",
                f"  computed at calls n = {op.knot} (mod {rate}), right after {signal} computes")
         statements = (f"acc = sg_mac(0, {c32(newer.coef)}, {a});   /* {signal}, its newest computation */",
                       f"acc = sg_mac(acc, {c32(older.coef)}, {b});   /* {signal}, the one before */",
                       f"s->{op.name}_dv = (int32_t){rshift}(acc, {op.shift}u);",
-                      f"s->{op.name}_v = {b} + s->{op.name}_dv;")
+                      f"s->{op.name}_v = {b};")
     else:
         after = operand(signal, newer.delay - rate)
         now = operand(signal, newer.delay)

@@ -420,7 +420,8 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
             src = op.terms[0].signal
             values, steps[op.name] = _interp(op, signals[src], n, program.rate, mode, src in sections)
             _check(op, values, op.bound)
-            _check(op, values + steps[op.name], op.bound)    # what the C stores for the next call
+            if src not in sections:     # a memory's read stores the next call's value (README item 8)
+                _check(op, values + steps[op.name], op.bound)
             signals[op.name] = values
         elif op.kind == "section":
             values = _section(op, signals, n, mode, resets)
@@ -507,9 +508,12 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
         if m.role == "phase":
             out[m.member] = ((ks + 1) % program.rate)[:, None]
             continue
-        if m.role in ("interp_value", "interp_step"):    # the next call's value and its period's step
+        if m.role in ("interp_value", "interp_step", "interp_last"):
+            # a memory read's next value, a section read's value (this call's), and the step in force
             step = result.steps[m.signal][ks]
-            out[m.member] = (step if m.role == "interp_step" else result.signals[m.signal][ks] + step)[:, None]
+            value = result.signals[m.signal][ks]
+            out[m.member] = (step if m.role == "interp_step" else value if m.role == "interp_last"
+                             else value + step)[:, None]
             continue
         if not m.signal:
             continue

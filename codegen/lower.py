@@ -179,8 +179,9 @@ class StateMember:
     signal: str       #: the op whose values it holds
     offset: int
     comment: str
-    #: 'history', 'integrator', 'ring', 'position' (a ring's write slot), 'interp_value' or 'interp_step'
-    #: (an interpolation's next value and its step), or a counter's, the supervisor's, a carry's
+    #: 'history', 'integrator', 'ring', 'position' (a ring's write slot), 'interp_value', 'interp_last' or
+    #: 'interp_step' (a memory read's next value, a section read's value at this call, and the step),
+    #: or a counter's, the supervisor's, a carry's
     role: str = "history"
 
     @property

@@ -53,9 +53,11 @@ def full_order_text() -> str:
 def full_rate_text() -> str:
     """The shipped drive with its ZPET learning at the full rate (decimation = 1), as it shipped before
     commit d538eb6: Q at 5 kHz, the split at 1.5 kHz, models of 12 and 8 states, the VCM feedback at
-    full order (with the reduced one the PZT path's 8-state model no longer converges at 5 kHz)."""
+    full order (with the reduced one the PZT path's 8-state model no longer converges at 5 kHz), and
+    its 2DOF at the full rate too (the ISR has one low rate)."""
     text = example_text()
-    for old, new in (('reduced_order = "auto"', 'reduced_order = "full"'),("decimation = 10", "decimation = 1"), ("vcm_cutoff_hz = 1300.0", "vcm_cutoff_hz = 1500.0"),
+    for old, new in (('reduced_order = "auto"', 'reduced_order = "full"'), ("order = 4, decimation = 10 }", "order = 4 }"),
+                     ("decimation = 10", "decimation = 1"), ("vcm_cutoff_hz = 1300.0", "vcm_cutoff_hz = 1500.0"),
                      ("memory_cutoff_hz = 1300.0", "memory_cutoff_hz = 5000.0"),
                      ("vcm_model_order = 8", "vcm_model_order = 12"), ("pzt_model_order = 6", "pzt_model_order = 8")):
         assert text.count(old) == 1, old

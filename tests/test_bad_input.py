@@ -272,7 +272,7 @@ BAD_CONFIGS = [
                      "controller.zpetc.memory_cutoff_hz", "2000.0",
                      r"quarter of the learning's rate \(fs / decimation = 5400 Hz\), 1350 Hz"),
                  id="memory-cutoff-too-high"),
-    pytest.param(Bad(edited("decimation = 10", "decimation = 7"), "controller.zpetc.decimation", "7",
+    pytest.param(Bad(edited("decimation = 10", "decimation = 7", "controller.zpetc"), "controller.zpetc.decimation", "7",
                      "one revolution is 300 samples: the learning at fs / decimation needs a whole number"),
                  id="decimation-not-dividing-the-revolution"),
     pytest.param(Bad(edited('method = "zpetc"', 'method = "zpetx"'), "controller.zpetc.method", "'zpetx'"),

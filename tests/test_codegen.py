@@ -191,10 +191,11 @@ def test_power_of_two_sums_are_plain_32_bit_sums(built):
     from codegen.fixedpoint.network import OpKind
     from codegen.lower import Term, _exact_sum as exact_sum
     c = built.files["servo.c"]
-    assert "const int32_t fb_error = (int32_t)(error * INT32_C(65536) + vcm_2dof_model_s3);" in c
-    assert "servo_fb_error_c" not in c and "const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);" in c
+    # the 2DOF's model read (Q1.30) is a bit finer than fb_error (Q2.29): that sum keeps its rounding
+    assert "const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);" in c
+    assert "servo_ff_error_c" not in c and "const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);" in c
     exact = [op for op in built.program.ops if op.exact_c]
-    assert {op.name for op in exact} >= {"fb_error", "ff_error", "vcm_zpetc", "pzt_zpetc"}
+    assert {op.name for op in exact} >= {"ff_error", "vcm_zpetc", "pzt_zpetc", "pzt_zpetc_fir"}
     assert all(not op.coef_table and op.kind == "section" for op in exact)
 
     def op(coefs, shifts, shift=31, acc_bound=1 << 60, wide=None):

@@ -137,14 +137,17 @@ def _worst_inputs(built, node: str, responses=None) -> np.ndarray:
 
 
 def _reaches_a_clamped_state(built, node: str) -> bool:
-    """Whether ``node`` depends on an integrator or a memory (bounded by a clamp, not by the inputs)."""
+    """Whether ``node`` depends on an integrator, a memory (bounded by a clamp, not by the inputs) or an
+    interpolation (a source of the bounds with its own, by the triangle inequality: the 2DOF's model
+    read and the reference it is a filter of enter the model-following error as independent sources,
+    which no one input sequence maximises together)."""
     net = built.network
     seen, todo = set(), [node]
     while todo:
         op = net.op(todo.pop())
         for t in op.taps:
             src = net.op(t.signal)
-            if src.kind in (OpKind.INTEGRATOR, OpKind.MEMORY):
+            if src.kind in (OpKind.INTEGRATOR, OpKind.MEMORY, OpKind.INTERP):
                 return True
             if t.signal not in seen and t.signal != op.name:
                 seen.add(t.signal)
@@ -301,7 +304,8 @@ def test_network_is_the_designed_controller(built):
     after a one-revolution memory are run without it and its read (the memory
     would add the impulse back into their input from the 249th sample on); a
     block fed by an FIR-only block (the ZPETCs, by the error's Q Q') is
-    compared with the two in series."""
+    compared with the two in series; a block at fs / R read interpolated (the 2DOF) by its last
+    section's computations."""
     drive = built.drive
     controller = built.design.controller
     reads = {m.read for m in controller.memories}
@@ -329,6 +333,9 @@ def test_network_is_the_designed_controller(built):
                 got[tap.delay:] += c * x[: n - tap.delay]
         if sink.rate > 1:     # a low-rate block (the learning at fs / R): its computations, period by period
             got = got[sink.phase::sink.rate]
+        if block.read_phase is not None:    # the 2DOF at fs / R: its last section's computations, not its read
+            last = net.op(net.op(f"{block.name}_read").taps[0].signal)
+            got = values[last.name][last.phase::last.rate]
         m = len(got)
         out_fs = drive.dac[block.output].full_scale if block.output in ("vcm", "pzt") else drive.adc.full_scale_m
         u = np.zeros(m)

@@ -29,7 +29,7 @@ def test_the_feedforward_through_the_vcm_meets_the_model_at_every_low_rate_insta
     straight line and the VCM is not)."""
     two = _two_dof(built)
     r = two.rate
-    assert r == 10 and (two.phase_ff, two.phase_ff + 1) == phases(r) == (2, 3)
+    assert r == 10 and (two.phase_ff, two.phase_ff + 1) == phases(r) == (1, 2)
     n = 4000
     step = 1e-6
     model, ff = reference_response(two, np.where(np.arange(n) >= 3 * r, step, 0.0))

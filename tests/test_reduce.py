@@ -142,14 +142,17 @@ def test_a_coprime_pzt_controller_is_reduced_in_its_loops():
     assert states == info["states_after"]
 
 
-def test_a_looser_feedforward_tolerance_reduces_the_2dof_feedforward(full):
+def test_a_looser_feedforward_tolerance_reduces_the_2dof_feedforward():
     """``feedforward_reduction_tolerance = 0.1``: D R (6 states) is reduced to the fewest whose change
     of the reference response, |dF P z^-d / (1 + L)| with the design's dual loop, stays within it,
     recomputed here from the blocks; the 2DOF still settles within 2 ms and before the feedback."""
-    assert example_text().count("reduction_tolerance = 0.1\n") == 1
-    text = example_text().replace("reduction_tolerance = 0.1\n",
-                                  "reduction_tolerance = 0.1\nfeedforward_reduction_tolerance = 0.1\n")
+    # the 2DOF at the full rate: at fs / R it is not reduced (codegen.design.lowrate_twodof)
+    full_rate = example_text().replace("order = 4, decimation = 10 }", "order = 4 }")
+    assert full_rate.count("reduction_tolerance = 0.1\n") == 1 and "decimation = 10 }" not in full_rate
+    text = full_rate.replace("reduction_tolerance = 0.1\n",
+                             "reduction_tolerance = 0.1\nfeedforward_reduction_tolerance = 0.1\n")
     b = build(config.loads(text))
+    full = build(config.loads(full_rate.replace('reduced_order = "auto"', 'reduced_order = "full"')))
     info = b.design.robust["reduction"]["vcm_2dof_ff"]
     assert info["states_before"] == 6 and info["states_after"] < 6
     fs, delay = b.drive.sample_rate_hz, b.drive.computation_delay

@@ -157,10 +157,12 @@ def test_internal_stability_of_every_loop(built):
         assert np.max(np.abs(c.block(name).ss().poles())) < 1.0
     # The whole controller with both plants, by python-control's interconnect:
     # inputs target, reference and both input disturbances, every state stable.
-    # (the ZPET feed-forward is outside the loop: its memory is read a revolution late)
+    # (the ZPET feed-forward is outside the loop: its memory is read a revolution late; the blocks at
+    # the learning's rate are left out: the 2DOF's, open-loop filters of the reference, are checked
+    # above at their own rate)
     source = c.feedback("vcm").input.replace("vcm_in", "fb_error")
     fb_only = Controller(tuple(dataclasses.replace(b, input=source) if b.output in ("vcm", "pzt") and b.input.endswith("_in")
-                               else b for b in c.blocks if b.kind != "zpetc"),
+                               else b for b in c.blocks if b.fs_hz == drive.sample_rate_hz),
                          tuple((n, p) for n, p in c.sums if not n.endswith(("_zpetc", "_in"))))
     k = fb_only.mimo_ss()
     plants = [ct.ss(p.ad, p.bd, p.cd, p.dd, dt=1 / drive.sample_rate_hz) for p in (built.plants.vcm, built.plants.pzt)]

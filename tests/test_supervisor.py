@@ -103,15 +103,18 @@ def test_servo_reset_keeps_the_memories_and_clears_the_rest(built, harness, repo
     """servo_reset: every member as servo_init leaves it, but the learned memories, their ring
     positions and the phase counter (they stay aligned with the disc), the partial sums carried
     from the memories' rings (codegen.carry_lowering), and their reads' next values and steps
-    (made from those rings: README contract item 8)."""
+    (made from those rings: README contract item 8; the 2DOF's reads, made from its sections, are
+    zeroed with them)."""
     periodic = next(s for s in report.scenarios if s.name == "periodic_disturbance")
     state = replay_final_state(harness, periodic.record.isr_in[:5000])
     after = _member_bytes(built.program, reset_state(harness, state))
     before = _member_bytes(built.program, state)
     memories = {op.name for op in built.program.ops if op.kind == "memory"}
+    memory_reads = {op.name for op in built.program.ops if op.kind == "interp" and op.terms[0].signal in memories}
     kept = 0
     for m in built.program.state_members:
-        if (m.role in ("phase", "position", "carry", "interp_value", "interp_step")
+        if (m.role in ("phase", "position", "carry")
+                or (m.role in ("interp_value", "interp_step") and m.signal in memory_reads)
                 or (m.role == "ring" and m.signal in memories)):
             assert after[m.member] == before[m.member], m.member
             kept += any(before[m.member])

@@ -17,7 +17,7 @@ interpolating hold, sampled at fs / R: no approximation):
 
 The ISR's timing (module :mod:`codegen.fixedpoint.schedule` pins it): both chains read the
 reference at the period's first call, ``r[mR]``; the feed-forward's last section computes at
-phase ``p`` (:data:`FEEDFORWARD_PHASE`), the model's at ``p + 1``.  A section's read reaches its
+phase ``p`` (:data:`FEEDFORWARD_PHASE`, 1), the model's at ``p + 1``.  A section's read reaches its
 newest value at the call before the section's next computation, so the feed-forward's read is the
 lifted hold written at ``mR + p`` and the model's read reaches ``Y[m + 1]`` at ``(m + 1) R + p``:
 the lifted relation of phase 0, shifted by ``p`` calls.  The reference response is then the
@@ -46,9 +46,10 @@ __all__ = ["LowRateTwoDof", "FEEDFORWARD_PHASE", "design_lowrate_2dof", "phases"
            "reference_response", "reference_loop", "step_figures"]
 
 #: The call of its period at which the feed-forward's last section computes (the model's: one later).
-#: Not 0: a memory writes there (codegen.design.feedforward), and the chains' earlier sections share
-#: phases 0 .. p with it; each phase of latency costs a sample of the reference response.
-FEEDFORWARD_PHASE = 2
+#: Each phase of it delays the reference response a sample; the chains' sections share phases 0 .. p + 1
+#: with the learning's.  The shipped drive's worst call (``servogen pil --samples 20000``) for p = 0, 1,
+#: 2, 3, 5, 7: 516, 448, 462, 455, 472, 459 (at 0 every section shares phase 0 with the VCM memory).
+FEEDFORWARD_PHASE = 1
 
 #: Zeros of the lifted VCM within this of z = 0 are the exact zeros its delay states make (40-digit
 #: zeros of a float realisation: 1e-40 where exact, against 1e-3 for the nearest true zero).

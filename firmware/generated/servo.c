@@ -84,7 +84,7 @@ void servo_reset(servo_state_t *s)
     s->vcm_2dof_ff_s3_h[2] = INT32_C(0);
     s->vcm_2dof_ff_s4_h[0] = INT32_C(0);
     s->vcm_2dof_ff_s4_h[1] = INT32_C(0);
-    for (i = 0u; i < 322u; ++i) {
+    for (i = 0u; i < 326u; ++i) {
         s->fb_error_r[i] = INT32_C(0);
     }
     s->ff_error_fir_h[0] = INT32_C(0);
@@ -160,7 +160,7 @@ void servo_reset(servo_state_t *s)
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 {
     int64_t acc;
-    const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-161..n-1] */
+    const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-163..n-1] */
     const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
     const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
@@ -216,6 +216,56 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_2dof_ff_s1_h[2] = s->vcm_2dof_ff_s1_h[1];
         s->vcm_2dof_ff_s1_h[1] = s->vcm_2dof_ff_s1_h[0];
         s->vcm_2dof_ff_s1_h[0] = vcm_2dof_ff_s1;
+
+        /* vcm_2dof_ff_s2: second-order DF-I section 2 of 4 (block vcm_2dof_ff) */
+        /*   value Q3.28 in units of 5 V; |value| <= 1514534489 (28.2104 V), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 4683947028697607329 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 1 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[0], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[newest] (Q2.29) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[1], s->vcm_2dof_ff_s1_h[1]);   /* vcm_2dof_ff_s1[1 computation(s) back] (Q2.29) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[2], s->vcm_2dof_ff_s1_h[2]);   /* vcm_2dof_ff_s1[2 computation(s) back] (Q2.29) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[1 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[2 computation(s) back] (Q3.28) * coef Q1.30 */
+        const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
+        s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
+
+        /* vcm_2dof_ff_s3: first-order DF-I section 3 of 4 (block vcm_2dof_ff) */
+        /*   value Q3.28 in units of 5 V; |value| <= 2022532819 (37.6726 V), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 4278246747440242923 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 1 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[0], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[newest] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[1 computation(s) back] (Q3.28) * coef Q1.30 */
+        const int32_t vcm_2dof_ff_s3 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_2dof_ff_s3_h[2] = s->vcm_2dof_ff_s3_h[1];
+        s->vcm_2dof_ff_s3_h[1] = s->vcm_2dof_ff_s3_h[0];
+        s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
+
+        /* vcm_2dof_ff_s4: second-order DF-I section 4 of 4 (block vcm_2dof_ff) */
+        /*   value Q4.27 in units of 5 V; |value| <= 2082690057 (77.5863 V), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 5986464815957713923 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 1 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[0], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[newest] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[1], s->vcm_2dof_ff_s3_h[1]);   /* vcm_2dof_ff_s3[1 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[2], s->vcm_2dof_ff_s3_h[2]);   /* vcm_2dof_ff_s3[2 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[3], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[1 computation(s) back] (Q4.27) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[4], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[2 computation(s) back] (Q4.27) * coef Q1.30 */
+        const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
+        s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
+
+        /* vcm_2dof_ff_read_knot: vcm_2dof_ff_read's step for this period, from the older of its two slots (block vcm_2dof_ff) */
+        /*   computed at calls n = 1 (mod 10), right after vcm_2dof_ff_s4 computes */
+        acc = sg_mac(0, INT32_C(214748365), s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4, its newest computation */
+        acc = sg_mac(acc, (-INT32_C(214748365)), s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4, the one before */
+        s->vcm_2dof_ff_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_ff_read_v = s->vcm_2dof_ff_s4_h[1];
         break;
     }
     case 2: {
@@ -232,64 +282,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_2dof_model_s2_h[1] = s->vcm_2dof_model_s2_h[0];
         s->vcm_2dof_model_s2_h[0] = vcm_2dof_model_s2;
 
-        /* vcm_2dof_ff_s2: second-order DF-I section 2 of 4 (block vcm_2dof_ff) */
-        /*   value Q3.28 in units of 5 V; |value| <= 1514534489 (28.2104 V), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 4683947028697607329 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 2 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[0], s->vcm_2dof_ff_s1_h[0]);   /* vcm_2dof_ff_s1[newest] (Q2.29) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[1], s->vcm_2dof_ff_s1_h[1]);   /* vcm_2dof_ff_s1[1 computation(s) back] (Q2.29) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[2], s->vcm_2dof_ff_s1_h[2]);   /* vcm_2dof_ff_s1[2 computation(s) back] (Q2.29) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[3], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[1 computation(s) back] (Q3.28) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s2_c[4], s->vcm_2dof_ff_s2_h[1]);   /* vcm_2dof_ff_s2[2 computation(s) back] (Q3.28) * coef Q1.30 */
-        const int32_t vcm_2dof_ff_s2 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->vcm_2dof_ff_s2_h[1] = s->vcm_2dof_ff_s2_h[0];
-        s->vcm_2dof_ff_s2_h[0] = vcm_2dof_ff_s2;
-
-        /* vcm_2dof_ff_s3: first-order DF-I section 3 of 4 (block vcm_2dof_ff) */
-        /*   value Q3.28 in units of 5 V; |value| <= 2022532819 (37.6726 V), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 4278246747440242923 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 2 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[0], s->vcm_2dof_ff_s2_h[0]);   /* vcm_2dof_ff_s2[newest] (Q3.28) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s3_c[1], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[1 computation(s) back] (Q3.28) * coef Q1.30 */
-        const int32_t vcm_2dof_ff_s3 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->vcm_2dof_ff_s3_h[2] = s->vcm_2dof_ff_s3_h[1];
-        s->vcm_2dof_ff_s3_h[1] = s->vcm_2dof_ff_s3_h[0];
-        s->vcm_2dof_ff_s3_h[0] = vcm_2dof_ff_s3;
-
-        /* vcm_2dof_ff_s4: second-order DF-I section 4 of 4 (block vcm_2dof_ff) */
-        /*   value Q4.27 in units of 5 V; |value| <= 2082690057 (77.5863 V), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 5986464815957713923 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 2 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[0], s->vcm_2dof_ff_s3_h[0]);   /* vcm_2dof_ff_s3[newest] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[1], s->vcm_2dof_ff_s3_h[1]);   /* vcm_2dof_ff_s3[1 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[2], s->vcm_2dof_ff_s3_h[2]);   /* vcm_2dof_ff_s3[2 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[3], s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4[1 computation(s) back] (Q4.27) * coef Q1.30 */
-        acc = sg_mac(acc, servo_vcm_2dof_ff_s4_c[4], s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4[2 computation(s) back] (Q4.27) * coef Q1.30 */
-        const int32_t vcm_2dof_ff_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->vcm_2dof_ff_s4_h[1] = s->vcm_2dof_ff_s4_h[0];
-        s->vcm_2dof_ff_s4_h[0] = vcm_2dof_ff_s4;
-
-        /* vcm_2dof_ff_read_knot: vcm_2dof_ff_read's step for this period, and its value at this call (block vcm_2dof_ff) */
-        /*   computed at calls n = 2 (mod 10), right after vcm_2dof_ff_s4 computes */
-        acc = sg_mac(0, INT32_C(214748365), s->vcm_2dof_ff_s4_h[0]);   /* vcm_2dof_ff_s4, its newest computation */
-        acc = sg_mac(acc, (-INT32_C(214748365)), s->vcm_2dof_ff_s4_h[1]);   /* vcm_2dof_ff_s4, the one before */
-        s->vcm_2dof_ff_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_2dof_ff_read_v = s->vcm_2dof_ff_s4_h[1] + s->vcm_2dof_ff_read_dv;
-        break;
-    }
-    case 3: {
-
         /* vcm_2dof_model_s3: first-order DF-I section 3 of 4 (block vcm_2dof_model) */
         /*   value in units of 2e-05 m; |value| <= 1579013062 (3.67643e-06 m), proved */
         /*   accumulator, every partial sum |acc| <= 3390904730433613064 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 3 (mod 10), held in between */
+        /*   computed at calls n = 2 (mod 10), held in between */
         acc = 0;
         acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[0], s->vcm_2dof_model_s2_h[0]);   /* vcm_2dof_model_s2[newest] (Q-2.33) * coef Q0.31 */
         acc = sg_mac(acc, servo_vcm_2dof_model_s3_c[1], s->vcm_2dof_model_s2_h[1]);   /* vcm_2dof_model_s2[1 computation(s) back] (Q-2.33) * coef Q0.31 */
@@ -302,7 +299,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742901 (2e-05 m), proved */
         /*   accumulator Q2.61, every partial sum |acc| <= 2305845321851163280 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 3 (mod 10), held in between */
+        /*   computed at calls n = 2 (mod 10), held in between */
         acc = 0;
         acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[0], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[newest] (Q-2.33) * coef Q3.28 */
         acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[1], s->vcm_2dof_model_s3_h[1]);   /* vcm_2dof_model_s3[1 computation(s) back] (Q-2.33) * coef Q3.28 */
@@ -311,12 +308,12 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_2dof_model_s4_h[1] = s->vcm_2dof_model_s4_h[0];
         s->vcm_2dof_model_s4_h[0] = vcm_2dof_model_s4;
 
-        /* vcm_2dof_model_read_knot: vcm_2dof_model_read's step for this period, and its value at this call (block vcm_2dof_model) */
-        /*   computed at calls n = 3 (mod 10), right after vcm_2dof_model_s4 computes */
+        /* vcm_2dof_model_read_knot: vcm_2dof_model_read's step for this period, from the older of its two slots (block vcm_2dof_model) */
+        /*   computed at calls n = 2 (mod 10), right after vcm_2dof_model_s4 computes */
         acc = sg_mac(0, INT32_C(214748365), s->vcm_2dof_model_s4_h[0]);   /* vcm_2dof_model_s4, its newest computation */
         acc = sg_mac(acc, (-INT32_C(214748365)), s->vcm_2dof_model_s4_h[1]);   /* vcm_2dof_model_s4, the one before */
         s->vcm_2dof_model_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_2dof_model_read_v = s->vcm_2dof_model_s4_h[1] + s->vcm_2dof_model_read_dv;
+        s->vcm_2dof_model_read_v = s->vcm_2dof_model_s4_h[1];
         break;
     }
     default:
@@ -326,9 +323,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /* vcm_2dof_model_read: 2dof_model at fs / 10, interpolated to the full rate (block vcm_2dof_model) */
     /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742911 (2e-05 m), proved */
     /*   accumulator Q2.61, every partial sum |acc| <= 461169065913955554 < 2^63 */
-    /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 3 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
-    const int32_t vcm_2dof_model_read = s->vcm_2dof_model_read_v;
-    s->vcm_2dof_model_read_v = vcm_2dof_model_read + s->vcm_2dof_model_read_dv;   /* the next call's, |vcm_2dof_model_read_v| <= 1073742911: proved */
+    /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 2 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
+    const int32_t vcm_2dof_model_read = s->vcm_2dof_model_read_v + s->vcm_2dof_model_read_dv;   /* |vcm_2dof_model_read| <= 1073742911: proved */
+    s->vcm_2dof_model_read_v = vcm_2dof_model_read;
     s->reference_h[0] = reference;
 
     /* fb_error: sum */
@@ -362,7 +359,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   accumulator Q5.58, every partial sum |acc| <= 2929260252551446528 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 4 (mod 10) into vcm_memory_carry */
+        /*   the last 7 terms summed at calls n = 3 (mod 10) into vcm_memory_carry */
         acc = s->vcm_memory_carry;
         acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q4.27) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q3.28 */
@@ -378,28 +375,37 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
         break;
     }
-    case 1: {
+    case 3: {
+
+        /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
+        /*   computed at calls n = 3 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
+        acc = 0;
+        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q3.28 */
+        s->vcm_memory_carry = acc;
 
         /* ff_error_fir: FIR prefilter, 17 taps (learning filter Q Q') (block ff_error) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519828 (7.35938e-05 m), proved */
         /*   accumulator Q3.60, every partial sum |acc| <= 4242396526376124416 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 1 (mod 10), held in between */
+        /*   computed at calls n = 3 (mod 10), held in between */
         /*   the last 9 terms summed at calls n = 8 (mod 10) into ff_error_fir_carry */
         acc = s->ff_error_fir_carry;
-        acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[160]);   /* fb_error[n-1] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[150]);   /* fb_error[n-11] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[140]);   /* fb_error[n-21] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[3], fb_error_w[130]);   /* fb_error[n-31] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[4], fb_error_w[120]);   /* fb_error[n-41] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[110]);   /* fb_error[n-51] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[100]);   /* fb_error[n-61] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[90]);   /* fb_error[n-71] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[160]);   /* fb_error[n-3] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[150]);   /* fb_error[n-13] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[140]);   /* fb_error[n-23] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[3], fb_error_w[130]);   /* fb_error[n-33] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[4], fb_error_w[120]);   /* fb_error[n-43] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[110]);   /* fb_error[n-53] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[100]);   /* fb_error[n-63] (Q2.29) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[90]);   /* fb_error[n-73] (Q2.29) * coef Q0.31 */
         const int32_t ff_error_fir = (s->learn_n < INT32_C(0)) ? INT32_C(0) : (int32_t)sg_rshift_half_up(acc, 31u);
         s->ff_error_fir_h[0] = ff_error_fir;
-        break;
-    }
-    case 3: {
 
         /* ff_error_s1: gain 1 of 1 (block ff_error) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519828 (7.35938e-05 m), proved */
@@ -409,17 +415,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   computed at calls n = 3 (mod 10), held in between */
         const int32_t ff_error_s1 = (int32_t)(s->ff_error_fir_h[0]);
         s->ff_error_s1_h[0] = ff_error_s1;
-
-        /* ff_error: sum */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519829 (7.35938e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4242396528003514368 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-        /*   computed at calls n = 3 (mod 10), held in between */
-        const int32_t ff_error = (int32_t)(s->ff_error_s1_h[0]);
-        s->ff_error_h[2] = s->ff_error_h[1];
-        s->ff_error_h[1] = s->ff_error_h[0];
-        s->ff_error_h[0] = ff_error;
         break;
     }
     case 4: {
@@ -431,17 +426,16 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
         s->pzt_memory_read_v = pzt_memory_w[17];
 
-        /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
-        /*   computed at calls n = 4 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
-        acc = 0;
-        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q3.28 */
-        s->vcm_memory_carry = acc;
+        /* ff_error: sum */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519829 (7.35938e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396528003514368 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
+        /*   computed at calls n = 4 (mod 10), held in between */
+        const int32_t ff_error = (int32_t)(s->ff_error_s1_h[0]);
+        s->ff_error_h[2] = s->ff_error_h[1];
+        s->ff_error_h[1] = s->ff_error_h[0];
+        s->ff_error_h[0] = ff_error;
 
         /* vcm_zpetc_fir: FIR prefilter, 3 taps (band split) (block vcm_zpetc) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1855834549 (6.91352e-05 m), proved */
@@ -638,18 +632,18 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 8: {
 
-        /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 3 call(s) before its next computation (block ff_error) */
+        /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 5 call(s) before its next computation (block ff_error) */
         /*   computed at calls n = 8 (mod 10); the ring they read holds the same samples then, each that many calls less far back: the same integers (codegen.carry_lowering); servo_reset zeroes it with the ring */
         acc = 0;
-        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[83]);   /* fb_error[n-81] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[73]);   /* fb_error[n-91] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[63]);   /* fb_error[n-101] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[53]);   /* fb_error[n-111] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[43]);   /* fb_error[n-121] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[33]);   /* fb_error[n-131] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[23]);   /* fb_error[n-141] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[13]);   /* fb_error[n-151] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[3]);   /* fb_error[n-161] (Q2.29) * coef Q0.31, 3 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[85]);   /* fb_error[n-83] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[75]);   /* fb_error[n-93] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[65]);   /* fb_error[n-103] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[55]);   /* fb_error[n-113] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[45]);   /* fb_error[n-123] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[35]);   /* fb_error[n-133] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[25]);   /* fb_error[n-143] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[15]);   /* fb_error[n-153] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[5]);   /* fb_error[n-163] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
         s->ff_error_fir_carry = acc;
 
         /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
@@ -717,8 +711,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_memory_read = s->vcm_memory_read_v;
     s->vcm_memory_read_v = vcm_memory_read + s->vcm_memory_read_dv;   /* the next call's, |vcm_memory_read_v| <= 1073741834: proved */
     s->fb_error_r[s->fb_error_p] = fb_error;
-    s->fb_error_r[s->fb_error_p + INT32_C(161)] = fb_error;
-    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(161));
+    s->fb_error_r[s->fb_error_p + INT32_C(163)] = fb_error;
+    s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(163));
 
     /* vcm_in: sum */
     /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743174 (8.00001e-05 m), proved */
@@ -843,9 +837,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /* vcm_2dof_ff_read: 2dof_feedforward at fs / 10, interpolated to the full rate (block vcm_2dof_ff) */
     /*   value Q4.27 in units of 5 V; |value| <= 2082690067 (77.5863 V), proved */
     /*   accumulator Q5.58, every partial sum |acc| <= 894508570158755434 < 2^63 */
-    /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 2 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
-    const int32_t vcm_2dof_ff_read = s->vcm_2dof_ff_read_v;
-    s->vcm_2dof_ff_read_v = vcm_2dof_ff_read + s->vcm_2dof_ff_read_dv;   /* the next call's, |vcm_2dof_ff_read_v| <= 2082690067: proved */
+    /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 1 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
+    const int32_t vcm_2dof_ff_read = s->vcm_2dof_ff_read_v + s->vcm_2dof_ff_read_dv;   /* |vcm_2dof_ff_read| <= 2082690067: proved */
+    s->vcm_2dof_ff_read_v = vcm_2dof_ff_read;
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 6696730 (4087.36 V), proved */

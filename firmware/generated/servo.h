@@ -8,8 +8,8 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2288 bytes of RAM per instance, of which 1876 in ring buffers:
- *   fb_error_r: 161 x int32, mirrored = 1292 bytes with its slot (fb_error)
+ * State: 2304 bytes of RAM per instance, of which 1892 in ring buffers:
+ *   fb_error_r: 163 x int32, mirrored = 1308 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
  *
@@ -88,7 +88,7 @@ typedef struct {
     int64_t vcm_dob_i2;   /* integrator state */
     int64_t vcm_dob_i1;   /* integrator state */
     int64_t ff_error_fir_carry;   /* a partial sum of ff_error_fir's next computation, made at calls n = 8 (mod 10) */
-    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 4 (mod 10) */
+    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 3 (mod 10) */
     int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 0 (mod 10) */
     int32_t reference_h[1];   /* reference[n-1..n-1] */
     int32_t vcm_2dof_model_s1_h[1];   /* vcm_2dof_model_s1: its last 1 computation(s), the newest first */
@@ -99,8 +99,8 @@ typedef struct {
     int32_t vcm_2dof_ff_s2_h[2];   /* vcm_2dof_ff_s2: its last 2 computation(s), the newest first */
     int32_t vcm_2dof_ff_s3_h[3];   /* vcm_2dof_ff_s3: its last 3 computation(s), the newest first */
     int32_t vcm_2dof_ff_s4_h[2];   /* vcm_2dof_ff_s4: its last 2 computation(s), the newest first */
-    int32_t fb_error_r[322];   /* fb_error[n-1..n-161], mirrored ring buffer */
-    int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-161] */
+    int32_t fb_error_r[326];   /* fb_error[n-1..n-163], mirrored ring buffer */
+    int32_t fb_error_p;   /* fb_error_r: slot of fb_error[n-163] */
     int32_t ff_error_fir_h[1];   /* ff_error_fir: its last 1 computation(s), the newest first */
     int32_t ff_error_s1_h[1];   /* ff_error_s1: its last 1 computation(s), the newest first */
     int32_t ff_error_h[3];   /* ff_error: its last 3 computation(s), the newest first */
@@ -132,14 +132,14 @@ typedef struct {
     int32_t vcm_dob_p5_h[1];   /* vcm_dob_p5[n-1..n-1] */
     int32_t pzt_in_h[1];   /* pzt_in[n-1..n-1] */
     int32_t pzt_lead_s1_h[1];   /* pzt_lead_s1[n-1..n-1] */
-    int32_t vcm_2dof_model_read_v;   /* vcm_2dof_model_read at the next call (its value plus its step) */
-    int32_t vcm_2dof_model_read_dv;   /* vcm_2dof_model_read's step this period, made at calls n = 3 (mod 10) */
+    int32_t vcm_2dof_model_read_v;   /* vcm_2dof_model_read at this call (b at its knot) */
+    int32_t vcm_2dof_model_read_dv;   /* vcm_2dof_model_read's step this period, made at calls n = 2 (mod 10) */
     int32_t vcm_memory_read_v;   /* vcm_memory_read at the next call (its value plus its step) */
     int32_t vcm_memory_read_dv;   /* vcm_memory_read's step this period, made at calls n = 9 (mod 10) */
     int32_t pzt_memory_read_v;   /* pzt_memory_read at the next call (its value plus its step) */
     int32_t pzt_memory_read_dv;   /* pzt_memory_read's step this period, made at calls n = 4 (mod 10) */
-    int32_t vcm_2dof_ff_read_v;   /* vcm_2dof_ff_read at the next call (its value plus its step) */
-    int32_t vcm_2dof_ff_read_dv;   /* vcm_2dof_ff_read's step this period, made at calls n = 2 (mod 10) */
+    int32_t vcm_2dof_ff_read_v;   /* vcm_2dof_ff_read at this call (b at its knot) */
+    int32_t vcm_2dof_ff_read_dv;   /* vcm_2dof_ff_read's step this period, made at calls n = 1 (mod 10) */
     int32_t learn_n;   /* healthy samples in a row (error within the learning bound; from -5400 after a recovery), up to 600: the memories learn from then on */
     int32_t sv_n;   /* in servo, error calls at an ADC rail in a row (up to 54); in recovery, error calls within +-2047 in a row (up to 54); 0 at a change of mode */
     int32_t sv_mode;   /* 0: servo, 1: recovery (DAC codes 0, feedback state zeroed) */
