@@ -66,7 +66,7 @@ def test_what_is_one_value_for_all_lanes(built) -> None:
     scalar = set(re.findall(r"^\s+int\w+ (\w+);", h, flags=re.M))
     assert {"phase", "sv_rev_n", "fb_error_p", "vcm_memory_p", "pzt_memory_p"} <= scalar
     assert re.search(r"int32_t learn_n\[SG_LANES\];", h) and re.search(r"int32_t sv_mode\[SG_LANES\];", h)
-    assert re.search(r"int32_t fb_error_r\[322\]\[SG_LANES\];", h)
+    assert re.search(r"int32_t fb_error_r\[326\]\[SG_LANES\];", h)
 
 
 def test_an_isr_the_rewrite_does_not_know_falls_back_to_the_scalar_batch(built, tmp_path) -> None:
