@@ -20,10 +20,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+import control as ct
 import numpy as np
 
 from codegen.config import load
 from codegen.design.lowrate_twodof import design_lowrate_2dof, reference_loop, step_figures
+from codegen.design.robustdual import settling_time
 from codegen.pipeline import build
 
 STEP_M = 1e-6        #: the reference step (the response is linear: only the VCM command scales with it)
@@ -56,11 +58,9 @@ def study(full_rate_design, rates: list[int], latency: int = 0) -> list[dict]:
     model_full = design.controller.block("vcm_2dof_model").ss()
     n = int(0.05 * fs)
     r = np.full(n, STEP_M)
-    import control as ct
     model = np.ravel(ct.forced_response(model_full, U=r).outputs) + r
     ff = np.ravel(ct.forced_response(ff_full, U=r).outputs)
     y = np.ravel(ct.forced_response(loop, U=np.vstack([model, ff])).outputs)
-    from codegen.design.robustdual import settling_time
     rows = [{"rate": 1, "phase": None, "settling_s": settling_time(y, fs),
              "overshoot": max(0.0, (float(np.max(y)) - STEP_M) / STEP_M),
              "model_error": float(np.max(np.abs(model - y))) / STEP_M,

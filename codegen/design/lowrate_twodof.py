@@ -149,7 +149,7 @@ def step_figures(two_dof: LowRateTwoDof, loop: ct.StateSpace, fs: float, step: f
     """The reference step's figures in the dual loop ``loop`` (inputs: model, feed-forward; output:
     the focus position): settling (2 %, from the step), overshoot, the largest model-following error
     ``|model - y|`` and the feed-forward's peak, each per metre of step where it scales."""
-    from .robustdual import settling_time
+    from .robustdual import settling_time     # robustdual designs with this module: imported when used
     k0 = two_dof.rate
     n = k0 + int(length_s * fs)
     r = np.where(np.arange(n) >= k0, step, 0.0)
