@@ -2,6 +2,8 @@
 with cross-phase taps, recursions, a memory and an interpolation, quantised, lowered, compiled and
 replayed; the C outputs and the whole state struct after every sample equal the integer model's,
 and the float network is within 1 LSB."""
+from fractions import Fraction
+
 import numpy as np
 import pytest
 
@@ -130,9 +132,7 @@ def test_the_memory_read_is_the_interpolation_of_its_slots_within_r_lsb(drive, t
     a = np.where(calls >= 2 * r, m[np.maximum(calls - 2 * r, 0)], 0)
     b = np.where(calls >= 3 * r, m[np.maximum(calls - 3 * r, 0)], 0)
     q = calls % r        # the memory writes at phase 0
-    from fractions import Fraction
-    off = [abs(Fraction(int(y[i])) - Fraction(int(b[i]) * (r - 1 - int(q[i])) + int(a[i]) * (int(q[i]) + 1), r))
-           for i in range(n)]
+    off = _off_interpolation(y, a, b, q, r)
     assert max(off) <= r - 1 and max(off) > 0
     assert all(y[i] == a[i] for i in range(n) if q[i] == r - 1)
     assert np.count_nonzero(np.diff(a.astype(np.int64))) > n // (2 * r)     # the slots really move
@@ -169,9 +169,7 @@ def test_a_low_rate_sections_read_is_the_interpolation_of_its_two_newest_within_
     write = calls - q                       # the section's last computation at or before each call
     a = np.array([held[w] if w >= 0 else 0 for w in write], dtype=object)
     b = np.array([held[w - r] if w >= r else 0 for w in write], dtype=object)
-    from fractions import Fraction
-    off = [abs(Fraction(int(z[i])) - Fraction(int(b[i]) * (r - 1 - int(q[i])) + int(a[i]) * (int(q[i]) + 1), r))
-           for i in range(n)]
+    off = _off_interpolation(z, a, b, q, r)
     assert max(off) <= r and max(off) > 0
     step = [z[i] - b[i] for i in range(n) if q[i] == 0]        # at the knot: b + step, step the rounded (a - b) / R
     assert all(abs(Fraction(int(s)) - Fraction(int(a[i] - b[i]), r)) <= 1
@@ -199,6 +197,12 @@ def test_an_interpolation_of_anything_else_is_refused(drive):
     net = Network(ops=tuple(ops), fs_hz=54000.0, adc_bits=14, dac_bits={"vcm": 14, "pzt": 14}, rate=4)
     with pytest.raises(RealizationError, match="low-rate section"):
         quantize(net, drive.fixed_point)
+
+
+def _off_interpolation(read, a, b, q, r: int) -> list:
+    """How far each value of ``read`` is from the exact interpolation ``((q + 1) a + (R - 1 - q) b) / R``."""
+    return [abs(Fraction(int(v)) - Fraction(int(bi) * (r - 1 - int(qi)) + int(ai) * (int(qi) + 1), r))
+            for v, ai, bi, qi in zip(read, a, b, q)]
 
 
 def _members(program, state: bytes) -> dict[str, bytes]:

@@ -64,7 +64,6 @@ class LowRateTwoDof:
     feedforward: Zpk        #: D R_L, reference (m) -> VCM command, its value written at ``phase_ff``
     model_ahead: Zpk        #: z N_rL R_mL, reference -> the model's next low-rate value, at ``phase_ff + 1``
     phase_ff: int
-    delay: int              #: N_rL's delay in low-rate steps (P_L's excess plus its outside zeros)
 
 
 def phases(rate: int) -> tuple[int, int]:
@@ -113,7 +112,7 @@ def design_lowrate_2dof(plant: ConditionedPlant, spec: ReferenceModelSpec, delay
         raise AssertionError("the model a step ahead is improper")
     model = Zpk.of(m_zeros, m_poles, nr_gain * rm.gain, dt_l)
     return LowRateTwoDof(rate=rate, feedforward=feedforward, model_ahead=model,
-                         phase_ff=phases(rate)[0], delay=n_delay)
+                         phase_ff=phases(rate)[0])
 
 
 def interpolated_reads(values: np.ndarray, rate: int, phase: int, n: int) -> np.ndarray:
