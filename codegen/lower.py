@@ -41,13 +41,16 @@ from .supervisor_lowering import (STATUS_BITS, learning_gate, reset_statements, 
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
 
 #: The runtime version the generated code requires (major, minor, patch).
-RUNTIME_VERSION = (1, 3, 0)
+RUNTIME_VERSION = (1, 4, 0)
 
 #: Largest int32_t.
 INT32_MAX = 2 ** 31 - 1
 
 #: A history deeper than this is a ring buffer, not a shift register.
 RING_MIN_DEPTH = 8
+
+#: the roundings that commute with adding a multiple of 2^shift (:func:`_exact_sum`)
+_SEPARABLE = (Rounding.HALF_UP, Rounding.FLOOR)
 
 _RSHIFT = {Rounding.HALF_UP: "sg_rshift_half_up", Rounding.FLOOR: "sg_rshift_floor",
            Rounding.HALF_EVEN: "sg_rshift_half_even"}
@@ -111,6 +114,8 @@ class IsrOp:
     #: a section whose every term is a multiple of 2^shift (power-of-two coefficients): its value as a
     #: 32-bit sum, the same integer as the rounded accumulator (:func:`_exact_sum`); '' otherwise
     exact_c: str = ""
+    #: integrator: its clamp of ``acc``; memory: of its rounded ``acc`` (:func:`_clamp64`)
+    clamp_c: str = ""
 
     @property
     def c_terms(self) -> tuple[Term, ...]:
@@ -404,9 +409,17 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                        (f", saturated to [{op.lo}, {op.hi}]" if op.kind is OpKind.OUTPUT else "") +
                        (f", clamped to +-{op.hi} (+-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})"
                         if op.kind is OpKind.MEMORY else ""))
-        exact_c = _exact_sum(op, terms)
+        exact_c = _exact_sum(op, terms, rshift if spec.rounding in _SEPARABLE else "")
+        if op.kind is OpKind.OUTPUT and op.bound > INT32_MAX:
+            exact_c = ""
         if exact_c:
-            doc.append(f"  every term a multiple of 2^{op.shift}: the sum in int32_t is that result, exactly")
+            if rshift not in exact_c:
+                doc.append(f"  every term a multiple of 2^{op.shift}: the sum in int32_t is that result, exactly")
+            elif len(terms) == 1:
+                doc.append("  its one term, a power of two times its operand, rounded from the operand: the same integer")
+            else:
+                doc.append(f"  every term a multiple of 2^{op.shift} but one, rounded on its own: the sum in int32_t "
+                           "is that result, exactly")
         if op.kind is OpKind.INTEGRATOR:
             doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
             if hold_on:
@@ -436,7 +449,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
         if op.kind is OpKind.OUTPUT:
             ctype, clamp = ("int32_t", "sg_clamp32") if narrow else ("int64_t", "sg_sat64")
             rounded = f"{rshift}(acc, {op.shift}u)"
-            output_c = (f"const {ctype} {op.name} = {f'(int32_t){rounded}' if narrow else rounded};",)
+            # an exact sum (_exact_sum) is the value itself, emitted by the template's own line
+            output_c = () if exact_c else (f"const {ctype} {op.name} = {f'(int32_t){rounded}' if narrow else rounded};",)
             if saturate:
                 output_c += (f"const {ctype} {op.name}_code = {clamp}({op.name}, {lo_c}, {hi_c});",)
             release = "sv_mode != 0 ? INT32_C(0) : " if sup and sup.release else ""
@@ -458,7 +472,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                          hold_c=(forgetting + f"(s->learn_n < INT32_C({op.gate})) ? {operand(op.name, back, op.name)} : ")
                          if back else (f"(s->{hold_on}_rail != 0) ? s->{op.name} : " if hold_on else ""),
                          hold_on=hold_on,
-                         quiet_c=quiet(op), output_c=output_c, exact_c=exact_c))
+                         quiet_c=quiet(op), output_c=output_c, exact_c=exact_c,
+                         clamp_c=_clamp64(op, "acc" if op.kind is OpKind.INTEGRATOR else f"{rshift}(acc, {op.shift}u)",
+                                          lo_c, hi_c) if op.kind in (OpKind.INTEGRATOR, OpKind.MEMORY) else ""))
 
     ops, histories = _write_early(ops, histories)
     # the supervisor's revolution counter steps at a period's last phase when a revolution is whole
@@ -535,26 +551,51 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
 
 
-def _exact_sum(op, terms: list[Term]) -> str:
-    """A section's value as a plain 32-bit sum, when it is one: every coefficient ``+-2^m`` and every
+def _exact_sum(op, terms: list[Term], rshift: str = "") -> str:
+    """A section's (or an output's, before its saturation) value as a plain 32-bit sum, when it is one: every coefficient ``+-2^m`` and every
     term's ``m + k`` at least the op's shift, so every term is a multiple of ``2^shift`` and the
     rounding (of any mode) of the accumulator drops exact zeros.  The value is then ``sum +-x 2^(m + k -
     shift)``, the same integer, computed in int32_t: every partial sum is proved within ``acc_bound``,
     so in the value's units within ``acc_bound / 2^shift``, required below 2^31 (no signed overflow).
+
+    With ``rshift`` (the rounding's primitive, when it is floor or half up) one term may be finer than
+    ``2^shift``: the accumulator is ``E 2^shift +- x 2^j``, and those roundings commute with adding a
+    multiple of 2^shift, so its rounding is ``E + rshift(+-x, shift - j)``, the same integer again (a
+    partial sum moves by less than one unit more: ``acc_bound / 2^shift + 1`` is required below 2^31).
+    Half-even is not: its tie goes to the even result, which E's parity decides.
     ``terms``: the op's (nonzero) terms.  '' when the op is not such a sum."""
-    if op.kind is not OpKind.SECTION or not terms or op.acc_bound >> op.shift > INT32_MAX:
+    if op.kind not in (OpKind.SECTION, OpKind.OUTPUT) or not terms or (op.acc_bound >> op.shift) + 1 > INT32_MAX:
         return ""
-    parts = []
+    parts, rounded = [], 0
     for term in terms:
         c, k = term.coef, term.shift
         m = abs(c).bit_length() - 1
-        if term.wide or k < 0 or abs(c) != 1 << m or m + k < op.shift or m + k - op.shift > 30:
+        if term.wide or k < 0 or abs(c) != 1 << m or m + k - op.shift > 30:
             return ""
+        if m + k < op.shift:
+            rounded += 1
+            if not rshift or rounded > 1:
+                return ""
+            x = f"(int32_t){rshift}({'-' if c < 0 else ''}(int64_t){term.x_c}, {op.shift - m - k}u)"
+            parts.append("+ " + x)
+            continue
         up = m + k - op.shift
         x = term.x_c if not up else f"{term.x_c} * INT32_C({1 << up})"
         parts.append(("- " if c < 0 else "+ ") + x)
+    if rounded and len(parts) == 1:
+        return parts[0][2:]
     first = parts[0][2:] if parts[0].startswith("+") else "-" + parts[0][2:]
     return "(int32_t)(" + " ".join([first] + parts[1:]) + ")"
+
+
+def _clamp64(op, value_c: str, lo_c: str, hi_c: str) -> str:
+    """The 64-bit clamp of ``value_c`` to the op's limits (an integrator's anti-windup, a memory's clamp):
+    ``sg_sat64_pow2`` (the same value, its usual case in one compare) when they are ``+-2^k``,
+    1 <= k <= 62; else ``sg_sat64``."""
+    k = op.hi.bit_length() - 1 if op.hi and op.hi > 0 else 0
+    if op.lo == -op.hi and op.hi == 1 << k and 1 <= k <= 62:
+        return f"sg_sat64_pow2({value_c}, {k}u)"
+    return f"sg_sat64({value_c}, {lo_c}, {hi_c})"
 
 
 def _write_early(ops: list[IsrOp], histories: list[History]) -> tuple[list[IsrOp], list[History]]:

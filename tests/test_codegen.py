@@ -185,30 +185,78 @@ def test_the_learning_fir_is_carried_from_calls_before(built):
 def test_power_of_two_sums_are_plain_32_bit_sums(built):
     """codegen.lower._exact_sum: a section whose every coefficient is +-2^m and every term a multiple
     of 2^shift is emitted as a 32-bit sum (the same integer as the rounded accumulator, which the
-    bit-exact tests hold against the integer model), with no coefficient table; a term that needs
-    the rounding, a rounded product, or partial sums beyond int32_t keep the accumulator."""
+    bit-exact tests hold against the integer model), with no coefficient table; under a rounding that
+    commutes with adding a multiple of 2^shift (half up, floor) one finer term is rounded on its own;
+    two finer terms, half-even, a rounded product, or partial sums beyond int32_t keep the accumulator."""
     from types import SimpleNamespace
     from codegen.fixedpoint.network import OpKind
     from codegen.lower import Term, _exact_sum as exact_sum
     c = built.files["servo.c"]
-    # the 2DOF's model read (Q1.30) is a bit finer than fb_error (Q2.29): that sum keeps its rounding
-    assert "const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);" in c
-    assert "servo_ff_error_c" not in c and "const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);" in c
+    # the 2DOF's model read (Q1.30) is a bit finer than fb_error (Q2.29): only it is rounded
+    assert ("const int32_t fb_error = (int32_t)(error * INT32_C(65536) - reference * INT32_C(65536) + "
+            "(int32_t)sg_rshift_half_up((int64_t)vcm_2dof_model_read, 1u));") in c
+    assert "servo_ff_error_c" not in c and "servo_fb_error_c" not in c
+    assert "const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);" in c
     exact = [op for op in built.program.ops if op.exact_c]
-    assert {op.name for op in exact} >= {"ff_error", "vcm_zpetc", "pzt_zpetc", "pzt_zpetc_fir"}
-    assert all(not op.coef_table and op.kind == "section" for op in exact)
+    assert {op.name for op in exact} >= {"fb_error", "ff_error", "vcm_zpetc", "pzt_zpetc", "pzt_zpetc_fir"}
+    assert all(not op.coef_table and op.kind in ("section", "output") for op in exact)
+    # an output of one term, a power of two: its operand rounded, then saturated as every output
+    assert "const int32_t pzt_out = (int32_t)sg_rshift_half_up((int64_t)pzt_lead_s1, 13u);" in c
+    assert "servo_pzt_out_c" not in c and "pzt_out_code = sg_clamp32(pzt_out, " in c
 
     def op(coefs, shifts, shift=31, acc_bound=1 << 60, wide=None):
         return SimpleNamespace(kind=OpKind.SECTION, coefs=coefs, shifts=shifts, shift=shift, acc_bound=acc_bound,
                                wide=wide or (False,) * len(coefs))
 
-    def _exact_sum(o, operands):    # the op's terms, each with its operand
+    def _exact_sum(o, operands, rshift=""):    # the op's terms, each with its operand
         return exact_sum(o, [Term(x, 0, c, k, w, "", "", "", "" if w or k < 0 else x)
-                             for c, k, w, x in zip(o.coefs, o.shifts, o.wide, operands)])
+                             for c, k, w, x in zip(o.coefs, o.shifts, o.wide, operands)], rshift)
+    half_up = "sg_rshift_half_up"
     assert _exact_sum(op((1 << 30, -(1 << 30)), (17, 1)), ["a", "b"]) == "(int32_t)(a * INT32_C(65536) - b)"
     assert _exact_sum(op((-(1 << 30),), (1,)), ["a"]) == "(int32_t)(-a)"
     assert _exact_sum(op((1 << 30, 1 << 29), (1, 1)), ["a", "b"]) == ""         # b / 2: rounded
+    assert _exact_sum(op((1 << 30, 1 << 29), (1, 1)), ["a", "b"], half_up) == \
+        "(int32_t)(a + (int32_t)sg_rshift_half_up((int64_t)b, 1u))"           # ... on its own
+    assert _exact_sum(op((1 << 29,), (1,)), ["b"], half_up) == "(int32_t)sg_rshift_half_up((int64_t)b, 1u)"
+    assert _exact_sum(op((1 << 30, -(1 << 28)), (1, 0)), ["a", "b"], half_up) == \
+        "(int32_t)(a + (int32_t)sg_rshift_half_up(-(int64_t)b, 3u))"          # -b / 8, its sign inside
+    assert _exact_sum(op((1 << 29, 1 << 29), (1, 1)), ["a", "b"], half_up) == ""   # two finer terms
     assert _exact_sum(op((1 << 30, 3 << 28), (1, 3)), ["a", "b"]) == ""         # 3: not a power of two
     assert _exact_sum(op((1 << 30,), (-1,)), ["a"]) == ""                       # a product rounded in
     assert _exact_sum(op((1 << 30,), (1,), acc_bound=1 << 62), ["a"]) == ""     # partial sums beyond int32_t
     assert _exact_sum(op((1,), (0,), wide=(True,)), ["a"]) == ""                # a wide (int64) addend
+
+
+def test_power_of_two_limits_clamp_with_the_one_compare_primitive(built):
+    """codegen.lower._clamp64: an integrator's or a memory's limits +-2^k take sg_sat64_pow2 (the same
+    value as sg_sat64, tests/test_fixedpoint.py), any other limits sg_sat64 itself."""
+    from types import SimpleNamespace
+    from codegen.lower import _clamp64
+    c = built.files["servo.c"]
+    assert "s->vcm_dob_i1 = (s->vcm_rail != 0) ? s->vcm_dob_i1 : sg_sat64_pow2(acc, 61u);" in c
+    assert "(int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 28u), 30u);" in c       # the VCM memory
+    assert "sg_sat64(" not in c.split("void servo_step(")[1]
+    for lo, hi, want in [(-(1 << 61), 1 << 61, "sg_sat64_pow2(acc, 61u)"), (-(1 << 30), 1 << 30, "sg_sat64_pow2(acc, 30u)"),
+                         (-(1 << 62), 1 << 62, "sg_sat64_pow2(acc, 62u)"),
+                         (-3 << 60, 3 << 60, "sg_sat64(acc, LO, HI)"), (-(1 << 61), (1 << 61) - 1, "sg_sat64(acc, LO, HI)"),
+                         (-1, 1, "sg_sat64(acc, LO, HI)")]:
+        assert _clamp64(SimpleNamespace(lo=lo, hi=hi), "acc", "LO", "HI") == want, (lo, hi)
+
+
+def test_a_finer_term_rounded_on_its_own_is_the_accumulators_rounding():
+    """The identity _exact_sum's one finer term rests on, over every residue and sign: for floor and
+    half up, rounding E 2^s + y by 2^s is E + the rounding of y (y = +-x 2^j, so that of +-x by
+    2^(s - j)); half-even is not, which is why the lowering keeps its accumulator."""
+    from codegen.fixedpoint.arith import round_shift
+    from codegen.lower import _SEPARABLE
+    from codegen.spec import Rounding
+    s, j = 5, 2
+    for e in range(-3, 4):
+        for x in range(-40, 41):
+            for sign in (1, -1):
+                acc = e * 2 ** s + sign * x * 2 ** j
+                for mode in _SEPARABLE:
+                    assert round_shift(acc, s, mode) == e + round_shift(sign * x, s - j, mode)
+    assert Rounding.HALF_EVEN not in _SEPARABLE
+    assert any(round_shift(e * 2 ** s + x * 2 ** j, s, Rounding.HALF_EVEN) != e + round_shift(x, s - j, Rounding.HALF_EVEN)
+               for e in range(-3, 4) for x in range(-40, 41))

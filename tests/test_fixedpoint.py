@@ -82,6 +82,53 @@ def test_c_runtime_rounding_equals_python_contract(tmp_path):
     assert not bad, bad[:10]
 
 
+SAT_PROBE = r"""
+#include <stdio.h>
+#include <inttypes.h>
+#include "servogen_fixed.h"
+#define K(k) case k: r = sg_sat64_pow2(x, k##u); break;
+int main(void) {
+    long long x; unsigned k;
+    while (scanf("%lld %u", &x, &k) == 2) {
+        int64_t r = 0;
+        switch (k) { K(1) K(2) K(13) K(30) K(31) K(32) K(33) K(45) K(61) K(62) default: return 2; }
+        printf("%" PRId64 " %" PRId64 "\n", r, sg_sat64(x, -((int64_t)1 << k), (int64_t)1 << k));
+    }
+    return 0;
+}
+"""
+
+
+def test_c_power_of_two_clamp_equals_the_general_one_and_the_contract(tmp_path):
+    """sg_sat64_pow2(x, k), the clamp the C emits for limits +-2^k (its usual case on one compare; the
+    high word alone from k = 32), is sg_sat64(x, -2^k, 2^k) and the Python contract's saturate, under
+    UBSan, at both sides of every boundary and of the high word's."""
+    needs("gcc")
+    from codegen.fixedpoint.arith import saturate
+    src = tmp_path / "sat.c"
+    src.write_text(SAT_PROBE)
+    exe = tmp_path / "sat"
+    proc = subprocess.run(["gcc", *STRICT_FLAGS, *SANITIZE, f"-I{runtime_dir()}", str(src), "-o", str(exe)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    rng = random.Random(11)
+    cases = []
+    for k in (1, 2, 13, 30, 31, 32, 33, 45, 61, 62):
+        for edge in (1 << k, 1 << (k + 1), 1 << 32, 1 << 31, 0):
+            for d in (-2, -1, 0, 1, 2):
+                cases += [(edge + d, k), (-edge + d, k)]
+        cases += [((1 << 63) - 1, k), (-(1 << 63), k)]
+        cases += [(rng.randrange(-(1 << 63), 1 << 63), k) for _ in range(50)]
+        cases += [(rng.randrange(-(4 << k), 4 << k), k) for _ in range(50)]
+    cases = [(x, k) for x, k in cases if -(1 << 63) <= x < (1 << 63)]
+    run = subprocess.run([str(exe)], input="".join(f"{x} {k}\n" for x, k in cases), capture_output=True, text=True)
+    assert run.returncode == 0 and "runtime error" not in run.stderr, run.stderr[-2000:]
+    got = [tuple(int(v) for v in line.split()) for line in run.stdout.splitlines()]
+    assert len(got) == len(cases)
+    bad = [(c, g) for c, g in zip(cases, got) if g != (saturate(c[0], -(1 << c[1]), 1 << c[1]),) * 2]
+    assert not bad, bad[:10]
+
+
 @pytest.mark.parametrize("mode", MODES)
 def test_python_rounding_matches_its_definition(mode):
     from fractions import Fraction

@@ -6,8 +6,8 @@
 #include "servo.h"
 #include "servogen_fixed.h"
 
-#if !defined(SG_RUNTIME_VERSION) || (SG_RUNTIME_VERSION != 10300L)
-#error "servo.c was generated for servogen runtime 1.3.0: use the matching firmware/runtime/servogen_fixed.h"
+#if !defined(SG_RUNTIME_VERSION) || (SG_RUNTIME_VERSION != 10400L)
+#error "servo.c was generated for servogen runtime 1.4.0: use the matching firmware/runtime/servogen_fixed.h"
 #endif
 
 static const int32_t servo_vcm_2dof_model_s1_c[2] = { INT32_C(1318100207), INT32_C(670818900) };
@@ -18,7 +18,6 @@ static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1560809423), INT32_C(
 static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(780404711), (-INT32_C(1539480510)), INT32_C(772192986), INT32_C(670818900), (-INT32_C(104773323)) };
 static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(1560809423), INT32_C(946509756) };
 static const int32_t servo_vcm_2dof_ff_s4_c[5] = { INT32_C(780404711), (-INT32_C(1334513951)), INT32_C(585278034), INT32_C(214381439), INT32_C(37806052) };
-static const int32_t servo_fb_error_c[3] = { INT32_C(1073741824), (-INT32_C(1073741824)), INT32_C(1073741824) };
 static const int32_t servo_ff_error_fir_c[17] = { INT32_C(327680), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(20971520), INT32_C(1835008), (-INT32_C(117440512)), INT32_C(6291456), INT32_C(635437056), INT32_C(1061027840), INT32_C(635437056), INT32_C(6291456), (-INT32_C(117440512)), INT32_C(1835008), INT32_C(20971520), (-INT32_C(2097152)), (-INT32_C(2097152)), INT32_C(327680) };
 static const int32_t servo_vcm_zpetc_fir_c[3] = { INT32_C(536870912), INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_vcm_zpetc_s1_c[2] = { INT32_C(1126926717), INT32_C(121858) };
@@ -46,7 +45,6 @@ static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(172733804) };
 static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
 static const int32_t servo_vcm_out_c[8] = { INT32_C(73060419), INT32_C(536870912), INT32_C(134217728), INT32_C(1073741824), INT32_C(1073741824), INT32_C(4194304), INT32_C(2097152), INT32_C(16777216) };
-static const int32_t servo_pzt_out_c[1] = { INT32_C(1073741824) };
 
 void servo_init(servo_state_t *s)
 {
@@ -332,11 +330,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q2.29 in units of 2e-05 m; |value| <= 1610614891 (6.00001e-05 m), proved */
     /*   accumulator Q3.60, every partial sum |acc| <= 3458765682051645440 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac_scaled(acc, servo_fb_error_c[0], error, 17u);   /* error[n] (Q18.13) * coef Q1.30 * 2^17 */
-    acc = sg_mac_scaled(acc, servo_fb_error_c[1], reference, 17u);   /* reference[n] (Q18.13) * coef Q1.30 * 2^17 */
-    acc = sg_mac(acc, servo_fb_error_c[2], vcm_2dof_model_read);   /* vcm_2dof_model_read[n] (Q1.30) * coef Q1.30 */
-    const int32_t fb_error = (int32_t)sg_rshift_half_up(acc, 31u);
+    /*   every term a multiple of 2^31 but one, rounded on its own: the sum in int32_t is that result, exactly */
+    const int32_t fb_error = (int32_t)(error * INT32_C(65536) - reference * INT32_C(65536) + (int32_t)sg_rshift_half_up((int64_t)vcm_2dof_model_read, 1u));
 
     /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
     switch (s->phase) {
@@ -368,7 +363,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q3.28 */
         acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q3.28 */
         acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q3.28 */
-        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 28u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 28u), 30u);
         s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
         s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
         s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
@@ -508,7 +503,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
         acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
-        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64(sg_rshift_half_up(acc, 27u), (-INT64_C(1073741824)), INT64_C(1073741824));
+        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 27u), 30u);
         s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
         s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
         s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
@@ -783,7 +778,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i2;
     acc = sg_mac(acc, servo_vcm_dob_i2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
-    s->vcm_dob_i2 = (s->vcm_rail != 0) ? s->vcm_dob_i2 : sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+    s->vcm_dob_i2 = (s->vcm_rail != 0) ? s->vcm_dob_i2 : sg_sat64_pow2(acc, 61u);
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
@@ -793,7 +788,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = s->vcm_dob_i1;
     acc = sg_mac(acc, servo_vcm_dob_i1_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
     acc = sg_add(acc, s->vcm_dob_i2_h[0]);   /* vcm_dob_i2[n-1] (Q2.61), added exactly */
-    s->vcm_dob_i1 = (s->vcm_rail != 0) ? s->vcm_dob_i1 : sg_sat64(acc, (-INT64_C(2305843009213693952)), INT64_C(2305843009213693952));
+    s->vcm_dob_i1 = (s->vcm_rail != 0) ? s->vcm_dob_i1 : sg_sat64_pow2(acc, 61u);
     s->vcm_in_h[1] = s->vcm_in_h[0];
     s->vcm_in_h[0] = vcm_in;
     s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
@@ -863,9 +858,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q18.13 in units of 60 V; |value| <= 226244 (1657.05 V), proved */
     /*   accumulator Q6.57, every partial sum |acc| <= 3980106920022245376 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
-    acc = 0;
-    acc = sg_mac_shl(acc, servo_pzt_out_c[0], pzt_lead_s1, 1u);   /* pzt_lead_s1[n] (Q5.26) * coef Q1.30 * 2^1 */
-    const int32_t pzt_out = (int32_t)sg_rshift_half_up(acc, 44u);
+    /*   its one term, a power of two times its operand, rounded from the operand: the same integer */
+    const int32_t pzt_out = (int32_t)sg_rshift_half_up((int64_t)pzt_lead_s1, 13u);
     const int32_t pzt_out_code = sg_clamp32(pzt_out, (-INT32_C(8192)), INT32_C(8191));
     out->pzt = (int16_t)(sv_mode != 0 ? INT32_C(0) : pzt_out_code);
 

@@ -33,7 +33,7 @@
 #include <stdint.h>
 
 /* major * 10000 + minor * 100 + patch */
-#define SG_RUNTIME_VERSION 10300L
+#define SG_RUNTIME_VERSION 10400L
 
 /* acc + c * x, exact (|c|, |x| < 2^31, so |c * x| < 2^62). */
 static inline int64_t sg_mac(int64_t acc, int32_t c, int32_t x)
@@ -122,6 +122,25 @@ static inline int64_t sg_rshift_half_even(int64_t acc, unsigned s)
 static inline int64_t sg_sat64(int64_t x, int64_t lo, int64_t hi)
 {
     return x < lo ? lo : (x > hi ? hi : x);
+}
+
+/* sg_sat64(x, -2^k, 2^k) for 1 <= k <= 62 (the integrators' anti-windup limits, a memory's clamp): the
+ * same value, with the usual case first.  x is inside [-2^k, 2^k) when x + 2^k, as an unsigned 64-bit
+ * word, is below 2^(k+1); for k >= 32 the high word alone decides (floor(x / 2^32), its bits plus
+ * 2^(k-32) modulo 2^32, below 2^(k-31)).  Only the rest, 2^k itself among them, goes through the full
+ * clamp.  (k is a constant at every call: the compiler keeps one of the two tests.) */
+static inline int64_t sg_sat64_pow2(int64_t x, unsigned k)
+{
+    if (k >= 32u) {
+        const uint32_t high = (uint32_t)((uint64_t)x >> 32);
+        const uint32_t half = (uint32_t)1 << (k - 32u);
+        if (high + half < half + half) {
+            return x;
+        }
+    } else if ((uint64_t)x + ((uint64_t)1 << k) < ((uint64_t)2 << k)) {
+        return x;
+    }
+    return sg_sat64(x, -((int64_t)1 << k), (int64_t)1 << k);
 }
 
 /* Clamp to [lo, hi] (int32), the ADC input range. */
