@@ -24,8 +24,7 @@ import control as ct
 import numpy as np
 
 from codegen.config import load
-from codegen.design.lowrate_twodof import design_lowrate_2dof, reference_loop, step_figures
-from codegen.design.robustdual import settling_time
+from codegen.design.lowrate_twodof import design_lowrate_2dof, reference_loop, response_figures, step_figures
 from codegen.pipeline import build
 
 STEP_M = 1e-6        #: the reference step (the response is linear: only the VCM command scales with it)
@@ -61,10 +60,7 @@ def study(full_rate_design, rates: list[int], latency: int = 0) -> list[dict]:
     model = np.ravel(ct.forced_response(model_full, U=r).outputs) + r
     ff = np.ravel(ct.forced_response(ff_full, U=r).outputs)
     y = np.ravel(ct.forced_response(loop, U=np.vstack([model, ff])).outputs)
-    rows = [{"rate": 1, "phase": None, "settling_s": settling_time(y, fs),
-             "overshoot": max(0.0, (float(np.max(y)) - STEP_M) / STEP_M),
-             "model_error": float(np.max(np.abs(model - y))) / STEP_M,
-             "feedforward_peak_per_m": float(np.max(np.abs(ff))) / STEP_M,
+    rows = [{"rate": 1, "phase": None, **response_figures(model, ff, y, fs, STEP_M),
              "orders": {"feed-forward": len(ff_full.poles()), "model": len(model_full.poles())}}]
     for rate in rates:
         two = design_lowrate_2dof(design.plants.vcm, spec, drive.computation_delay, rate, latency)

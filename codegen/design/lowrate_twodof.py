@@ -43,7 +43,7 @@ from .loops import delayed_plant_ss
 from .twodof import reference_model
 
 __all__ = ["LowRateTwoDof", "FEEDFORWARD_PHASE", "design_lowrate_2dof", "phases", "interpolated_reads",
-           "reference_response", "reference_loop", "step_figures"]
+           "reference_response", "reference_loop", "step_figures", "response_figures"]
 
 #: The call of its period at which the feed-forward's last section computes (the model's: one later).
 #: Each phase of it delays the reference response a sample; the chains' sections share phases 0 .. p + 1
@@ -146,16 +146,22 @@ def reference_response(two_dof: LowRateTwoDof, reference: np.ndarray) -> tuple[n
 def step_figures(two_dof: LowRateTwoDof, loop: ct.StateSpace, fs: float, step: float = 1e-6,
                  length_s: float = 0.05) -> dict:
     """The reference step's figures in the dual loop ``loop`` (inputs: model, feed-forward; output:
-    the focus position): settling (2 %, from the step), overshoot, the largest model-following error
-    ``|model - y|`` and the feed-forward's peak, each per metre of step where it scales."""
-    from .robustdual import settling_time     # robustdual designs with this module: imported when used
+    the focus position), :func:`response_figures` from the step's sample on."""
     k0 = two_dof.rate
     n = k0 + int(length_s * fs)
     r = np.where(np.arange(n) >= k0, step, 0.0)
     model, ff = reference_response(two_dof, r)
     y = np.ravel(ct.forced_response(loop, U=np.vstack([model, ff])).outputs)
-    return {"settling_s": settling_time(y[k0:], fs),
-            "overshoot": max(0.0, (float(np.max(y[k0:])) - step) / step),
+    return response_figures(model[k0:], ff[k0:], y[k0:], fs, step)
+
+
+def response_figures(model: np.ndarray, ff: np.ndarray, y: np.ndarray, fs: float, step: float) -> dict:
+    """A reference step's figures from its model position, feed-forward and focus position, each from the
+    step's sample on: settling (2 %), overshoot, the largest model-following error ``|model - y|`` and
+    the feed-forward's peak, each per metre of step where it scales."""
+    from .robustdual import settling_time     # robustdual designs with this module: imported when used
+    return {"settling_s": settling_time(y, fs),
+            "overshoot": max(0.0, (float(np.max(y)) - step) / step),
             "model_error": float(np.max(np.abs(model - y))) / step,
             "feedforward_peak_per_m": float(np.max(np.abs(ff))) / step}
 

@@ -60,7 +60,7 @@ from ..spec import ReductionSpec
 from .blocks import Branch, DiscreteBlock, IntegratorChain
 from .loops import path_response
 
-__all__ = ["reduce_block", "closed_loop_change"]
+__all__ = ["reduce_block", "unreduced", "closed_loop_change"]
 
 Path = tuple[DiscreteBlock, ConditionedPlant]
 
@@ -89,6 +89,14 @@ def closed_loop_change(full: DiscreteBlock, reduced: DiscreteBlock, plant: Condi
     return worst, at
 
 
+def unreduced(block: DiscreteBlock, spec: ReductionSpec = ReductionSpec(order="full")) -> dict:
+    """What :func:`reduce_block` reports of ``block`` left as it is: its states, before and after."""
+    states = sum(len(b.poles()) for b in block.branches if isinstance(b, Branch))
+    return {"order": spec.order, "tolerance": spec.tolerance, "states_before": states, "states_after": states,
+            "integrators": sum(len(c.residues) for c in block.branches if isinstance(c, IntegratorChain)),
+            "rho": 0.0, "rho_at_hz": None, "tried": []}
+
+
 def reduce_block(block: DiscreteBlock, error: Callable[[DiscreteBlock], tuple[float, float]], spec: ReductionSpec,
                  field: str) -> tuple[DiscreteBlock, dict]:
     """``block`` with its stable branches reduced (module doc), and what was done.
@@ -103,9 +111,7 @@ def reduce_block(block: DiscreteBlock, error: Callable[[DiscreteBlock], tuple[fl
     """
     stable = [b for b in block.branches if isinstance(b, Branch)]
     chains = tuple(b for b in block.branches if isinstance(b, IntegratorChain))
-    states = sum(len(b.poles()) for b in stable)
-    info = {"order": spec.order, "tolerance": spec.tolerance, "states_before": states, "states_after": states,
-            "integrators": sum(len(c.residues) for c in chains), "rho": 0.0, "rho_at_hz": None, "tried": []}
+    info = unreduced(block, spec)
     if spec.order == "full" or not stable:
         return block, info
     a, b, c, d = _stable_part(block)

@@ -49,7 +49,7 @@ from .pid import tune_pid
 from .loops import path_response_exact, LoopMargins, analyze_loop, loop_grid, path_response, paths_ss
 from .model import Controller, Design
 from .qfilter import QFilter, design_q_filter
-from .reduce import closed_loop_change, reduce_block
+from .reduce import closed_loop_change, reduce_block, unreduced
 from .robust import robust_report
 from .lowrate_twodof import design_lowrate_2dof, reference_loop, step_figures
 from .twodof import feedforward_block, model_error_block, reference_model
@@ -293,8 +293,7 @@ def design_robust_dual(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) 
             ff = dataclasses.replace(_block("vcm_2dof_ff", "2dof_feedforward", "reference", "vcm",
                                             (Branch(two_dof.feedforward),), drive, "vcm", 1.0, info),
                                      read_phase=two_dof.phase_ff, **low)
-            reductions["vcm_2dof_ff"] = reduce_block(ff, lambda _: (0.0, 0.0), ReductionSpec(order="full"),
-                                                     "controller.robust.vcm.reduced_order")[1]
+            reductions["vcm_2dof_ff"] = unreduced(ff)
             # the model's full-rate part: fb_error = error + model - reference (N_r R_m - 1)
             sums = (("fb_error", ("error", "-reference")),)
         else:
