@@ -410,8 +410,6 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                        (f", clamped to +-{op.hi} (+-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})"
                         if op.kind is OpKind.MEMORY else ""))
         exact_c = _exact_sum(op, terms, rshift if spec.rounding in _SEPARABLE else "")
-        if op.kind is OpKind.OUTPUT and op.bound > INT32_MAX:
-            exact_c = ""
         if exact_c:
             if rshift not in exact_c:
                 doc.append(f"  every term a multiple of 2^{op.shift}: the sum in int32_t is that result, exactly")
@@ -552,9 +550,10 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
 
 
 def _exact_sum(op, terms: list[Term], rshift: str = "") -> str:
-    """A section's (or an output's, before its saturation) value as a plain 32-bit sum, when it is one: every coefficient ``+-2^m`` and every
-    term's ``m + k`` at least the op's shift, so every term is a multiple of ``2^shift`` and the
-    rounding (of any mode) of the accumulator drops exact zeros.  The value is then ``sum +-x 2^(m + k -
+    """A section's (or an output's, before its saturation) value as a plain 32-bit sum, when it is one:
+    every coefficient ``+-2^m`` and every term's ``m + k`` at least the op's shift, so every term is a
+    multiple of ``2^shift`` and the rounding (of any mode) of the accumulator drops exact zeros.  (An
+    output must be proved to fit int32_t, as its saturation then is.)  The value is then ``sum +-x 2^(m + k -
     shift)``, the same integer, computed in int32_t: every partial sum is proved within ``acc_bound``,
     so in the value's units within ``acc_bound / 2^shift``, required below 2^31 (no signed overflow).
 
@@ -564,7 +563,8 @@ def _exact_sum(op, terms: list[Term], rshift: str = "") -> str:
     partial sum moves by less than one unit more: ``acc_bound / 2^shift + 1`` is required below 2^31).
     Half-even is not: its tie goes to the even result, which E's parity decides.
     ``terms``: the op's (nonzero) terms.  '' when the op is not such a sum."""
-    if op.kind not in (OpKind.SECTION, OpKind.OUTPUT) or not terms or (op.acc_bound >> op.shift) + 1 > INT32_MAX:
+    if op.kind not in (OpKind.SECTION, OpKind.OUTPUT) or not terms or (op.acc_bound >> op.shift) + 1 > INT32_MAX \
+            or (op.kind is OpKind.OUTPUT and op.bound > INT32_MAX):
         return ""
     parts, rounded = [], 0
     for term in terms:
