@@ -23,6 +23,7 @@ overwrites: right after its last reader (:func:`_write_early`).
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, replace
 
 from . import __version__
@@ -226,7 +227,10 @@ class IsrProgram:
     #: inputs' bits are ``status_in``, computed after the last input)
     servo_reset_c: tuple[str, ...] = ()     #: the body of <prefix>_reset
     rate: int = 1                  #: the low-rate ops' rate divisor (1: none)
-    segments: tuple = ()           #: the ops in order, as ("ops", ops) and ("phases", ((phase, ops), ...)) runs
+    #: the ops in order, as ("ops", ops) and ("phases", ((phase, windows_c, ops), ...)) runs, where
+    #: ``windows_c`` declares the ring windows that phase's ops read (:func:`_place_windows`)
+    segments: tuple = ()
+    windows_c: tuple[str, ...] = ()   #: the ring windows declared at the step's top (a full-rate op reads them)
     carries: tuple[IsrOp, ...] = ()   #: the memories' carry ops (in ``segments`` only: C, not the models)
 
     def op(self, name: str) -> IsrOp:
@@ -509,6 +513,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     status_in, status_c = status_statements(bits, ops, sup, learn_after)
     last_input = max(i for i, o in enumerate(ops) if o.kind == "input")
     ops[last_input] = replace(ops[last_input], follow_c=ops[last_input].follow_c + status_in)
+    segments, windows_c = _place_windows(
+        _segments(ops, [(c.name.removesuffix(CARRY_SUFFIX), c) for c in carries] + knots), histories)
 
     formats = tuple({"name": op.name, "ctype": "int64_t" if op.storage_bits == 64 else "int32_t",
                      "q": qformat(word[op.name], op.frac_bits), "bound": op.bound,
@@ -543,7 +549,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                                                      + RUNTIME_VERSION[2]),
                       runtime_version_str=".".join(str(v) for v in RUNTIME_VERSION),
                       learn_after=learn_after, counter_updates=counter_updates, rate=rate,
-                      segments=_segments(ops, [(c.name.removesuffix(CARRY_SUFFIX), c) for c in carries] + knots),
+                      segments=segments, windows_c=windows_c,
                       carries=tuple(carries), supervision=sup, reset_signals=reset, reset_c=reset_c,
                       status_bits=bits, status_c=status_c,
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
@@ -676,3 +682,52 @@ def _segments(ops: list[IsrOp], extras: list[tuple[str, IsrOp]] = ()) -> tuple:
             run.insert(at, (c.phase, [c]))
     return tuple((kind, tuple(items) if kind == "ops" else tuple((p, tuple(g)) for p, g in items))
                  for kind, items in out)
+
+
+def _c_text(op: IsrOp) -> str:
+    """The C fragments the template prints for ``op`` (templates/servo.c.j2's ``emit``, branch by branch)."""
+    if op.kind == "input":
+        body: tuple[str, ...] = (op.lo_c, op.hi_c)
+    elif op.statements_c:
+        body = op.statements_c
+    elif op.exact_c:
+        body = (op.quiet_c, op.exact_c, *op.output_c)
+    else:
+        body = (op.acc_init_c, *(t.args_c for t in op.c_terms), op.quiet_c, op.hold_c, op.clamp_c, *op.output_c)
+    return "\n".join((*body, *op.follow_c, *op.history_update))
+
+
+def _place_windows(segments: tuple, histories: list[History]) -> tuple[tuple, tuple[str, ...]]:
+    """Each ring's window pointer declared where it is read: at the step's top when a full-rate op
+    reads it, else at the top of each phase's block whose ops read it, and nowhere else.
+
+    A pointer made at the top is live (a register, or a stack slot) through the whole step, and is
+    made at every call, while most rings are read in one or two phases of ten.  Made in the phase's
+    block it points where the top's would: a full-rate ring is written after its last reader
+    (:func:`_write_early`; a switch's reader is never after it), and a low-rate ring's re-pointing
+    after its op's write (:func:`_history`) is ``&member[position]`` with the new position, which is
+    what the block computes.  Returns the segments with each phase as (phase, windows_c, ops), and
+    the top's declarations."""
+    rings = [h for h in histories if h.ring]
+
+    def declaration(h: History) -> str:
+        if h.rate > 1:
+            return (f"const int32_t *{h.window} = &s->{h.member}[s->{h.position}];   "
+                    f"/* {h.signal}: its last {h.depth} computations, oldest first */")
+        return (f"const int32_t *const {h.window} = &s->{h.member}[s->{h.position}];   "
+                f"/* {h.signal}[n-{h.depth}..n-1] */")
+
+    def used(h: History, ops) -> bool:
+        pattern = re.compile(rf"\b{h.window}\b")
+        return any(pattern.search(_c_text(op)) for op in ops)
+
+    full_rate = [op for kind, items in segments if kind == "ops" for op in items]
+    top = [h for h in rings if used(h, full_rate)]
+    placed = []
+    for kind, items in segments:
+        if kind == "ops":
+            placed.append((kind, items))
+            continue
+        placed.append((kind, tuple((phase, tuple(declaration(h) for h in rings if h not in top and used(h, group)),
+                                    group) for phase, group in items)))
+    return tuple(placed), tuple(declaration(h) for h in top)

@@ -260,3 +260,29 @@ def test_a_finer_term_rounded_on_its_own_is_the_accumulators_rounding():
     assert Rounding.HALF_EVEN not in _SEPARABLE
     assert any(round_shift(e * 2 ** s + x * 2 ** j, s, Rounding.HALF_EVEN) != e + round_shift(x, s - j, Rounding.HALF_EVEN)
                for e in range(-3, 4) for x in range(-40, 41))
+
+
+def test_ring_windows_are_made_in_the_blocks_that_read_them(built):
+    """codegen.lower._place_windows: a ring's window pointer is declared at the top of the step only
+    when a full-rate op reads it, else in each phase's block that reads it, and in no other block: the
+    step does not make (and keep live) a pointer that most calls never use."""
+    p = built.program
+    body = built.files["servo.c"].split("void servo_step(")[1]
+    windows = [h.window for h in p.histories if h.ring]
+    assert len(windows) >= 3
+    switch_at = [m.start() for m in re.finditer(r"\n    switch \(s->phase\) \{", body)]
+    cases = re.split(r"\n    case \d+: \{|\n    default:", body)
+    top = body[:switch_at[0]]
+    outside = re.sub(r"\n    switch \(s->phase\) \{.*?\n    default:", "", body, flags=re.S)
+    in_cases = 0
+    for w in windows:
+        declared_top = f"*{w} = " in top or f"*const {w} = " in top
+        read_outside = re.search(rf"\b{w}\[", outside.replace(top, "")) is not None
+        assert declared_top == read_outside, w
+        for block in cases[1:]:
+            block = block.split("\n        break;")[0]
+            declared = re.search(rf"\*(const )?{w} = ", block) is not None
+            read = re.search(rf"\b{w}\[", block) is not None
+            assert declared == (read and not declared_top), (w, block[:200])
+            in_cases += declared
+    assert in_cases >= 5    # the shipped drive's memories and learning FIR: read in a few phases each

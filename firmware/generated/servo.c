@@ -158,9 +158,6 @@ void servo_reset(servo_state_t *s)
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 {
     int64_t acc;
-    const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-163..n-1] */
-    const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
-    const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
     /* error: focus error, ADC code */
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
@@ -336,6 +333,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
     switch (s->phase) {
     case 0: {
+        const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
+        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
         /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
         /*   computed at calls n = 0 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
@@ -371,6 +370,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         break;
     }
     case 3: {
+        const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-163..n-1] */
+        const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
 
         /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
         /*   computed at calls n = 3 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
@@ -413,6 +414,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         break;
     }
     case 4: {
+        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
         /* pzt_memory_read_knot: pzt_memory_read at its knot, and its step for the next period (block pzt_memory) */
         /*   computed at calls n = 4 (mod 10); pzt_memory's ring is written only at its phase: it holds both slots from its last write on */
@@ -473,6 +475,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         break;
     }
     case 5: {
+        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
         /* vcm_zpetc_s3: second-order DF-I section 3 of 7 (block vcm_zpetc) */
         /*   value Q4.27 in units of 2e-05 m; |value| <= 1221984607 (0.00018209 m), proved */
@@ -626,6 +629,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         break;
     }
     case 8: {
+        const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-163..n-1] */
 
         /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 5 call(s) before its next computation (block ff_error) */
         /*   computed at calls n = 8 (mod 10); the ring they read holds the same samples then, each that many calls less far back: the same integers (codegen.carry_lowering); servo_reset zeroes it with the ring */
@@ -686,6 +690,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         break;
     }
     case 9: {
+        const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
 
         /* vcm_memory_read_knot: vcm_memory_read at its knot, and its step for the next period (block vcm_memory) */
         /*   computed at calls n = 9 (mod 10); vcm_memory's ring is written only at its phase: it holds both slots from its last write on */
