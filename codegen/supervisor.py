@@ -6,18 +6,22 @@ models (:mod:`codegen.intmodel`, :mod:`codegen.floatmodel`) take from
 :func:`trace` before they run the ops.  Per call ``n``, with ``e`` the error
 code after its clamp to ``[lo, hi]``:
 
-* one counter ``sv_n`` for both decisions: in servo (``mode = 0``) the calls in a row with the error at
-  a rail, ``n = (e == lo or e == hi) ? min(n + 1, enter) : 0``, and ``mode = (n >= enter)``; in
-  recovery the calls in a row within range, ``n = (|e| <= exit_code) ? min(n + 1, leave) : 0``, and
-  ``mode = (n < leave)``; the counter restarts from 0 at a change of mode (1: recovery; always 0, and
-  no counter, without ``release``).  Two counters kept in both modes (the ISR's until commit 036f961,
-  some 7 instructions a call more) decide the same whenever ``exit_code`` is below the upper rail (an
-  ``exit_fraction`` below 1): the call that enters recovery is at a rail, so out of range, and the call
-  that leaves is within range, so at no rail: the other count is 0 at either change;
+* one counter ``sv_n = k`` for both decisions and the mode (``mode = (k >= enter)``, 1: recovery;
+  no counter, and always servo, without ``release``): in servo ``k`` counts the calls in a row with
+  the error at a rail, ``k = (e == lo or e == hi) ? k + 1 : 0``, so it reaches ``enter`` (recovery)
+  at the ``enter``-th; in recovery ``k - enter`` counts the calls in a row within range, ``k = (|e|
+  <= exit_code) ? k + 1 : enter``, and ``k = 0`` (servo) as it reaches ``enter + leave``.  The
+  run counted restarts from 0 at each change of mode, as a counter and a mode member kept apart
+  decide (the ISR's earlier form, 8 instructions more in the worst call, ``servogen pil``).  (Two
+  counters kept in both modes, the ISR's until commit 036f961, decide the same whenever
+  ``exit_code`` is below the upper rail: the call that enters recovery is at a rail, so out of
+  range, and the call that leaves is within range, so at no rail);
 * in recovery both DAC codes are 0 and, after the call, the *feedback
   state* is zeroed: every history a full-rate op reads and every integrator
   (not the memories, nor the learning chain's low-rate histories);
-* the learning window ``w = revs_seen < revs ? learn_code : bound``; after the call
+* the learning window ``w = revs_seen < revs ? learn_code : bound``, which the ISR keeps as
+  ``room = learn_code - w`` (0 from reset; no ``bound`` member) and tests as ``|e| + room <=
+  learn_code``; after the call
   ``learn_n = mode ? -holdoff : count_to(learn_n, |e| <= w ? learn_after : -revs * rev)``
   (``count_to(k, m) = k < m ? k + 1 : m``): a memory learns at call ``n`` only if
   ``learn_n`` (before the call) has reached its gate, so an error beyond the
@@ -27,7 +31,8 @@ code after its clamp to ``[lo, hi]``:
 * the window follows the residual (with a memory, ``rev`` calls a revolution):
   ``peak = max(peak, |e|)`` every call; at a revolution's last call the last
   ``revs`` peaks shift (``peaks[0] = peak``, ``peak = 0``), ``revs_seen`` counts
-  to ``revs``, and ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))``.  A revolution
+  to ``revs``, ``bound = min(learn_code, max(floor_code, ratio * min(peaks)))`` and ``room =
+  revs_seen < revs ? 0 : learn_code - bound``.  A revolution
   of the learning's whole low-rate periods (``tick`` = the rate) is counted in periods: ``rev_n``
   steps at each period's last call (phase ``tick - 1``), so a revolution's last call is one with
   ``rev_n == rev / tick - 1`` there, the same calls as counting every call from reset, and the ISR
@@ -127,16 +132,16 @@ def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
     """The supervisor's state members: (C name, array length (0: a scalar), what it holds)."""
     if sup is None:
         return ()
-    out = [("sv_n", 0, f"in servo, error calls at an ADC rail in a row (up to {sup.enter}); in recovery, "
-            f"error calls within +-{sup.exit_code} in a row (up to {sup.leave}); 0 at a change of mode"),
-           ("sv_mode", 0, "0: servo, 1: recovery (DAC codes 0, feedback state zeroed)")] if sup.release else []
+    out = [("sv_n", 0, f"below {sup.enter}: servo, after that many error calls at an ADC rail in a row; "
+            f"from {sup.enter}: recovery (DAC codes 0, feedback state zeroed), {sup.enter} + the error calls "
+            f"within +-{sup.exit_code} in a row (servo again at {sup.enter + sup.leave}: 0)")] if sup.release else []
     if sup.rev:
         out += [("sv_peak", 0, "largest |error| code of this revolution so far"),
                 ("sv_peaks", sup.revs, "largest |error| code of each of the last revolutions, the newest first"),
                 ("sv_rev_n", 0, f"calls into this revolution (0..{sup.rev - 1})" if sup.tick == 1 else
                  f"periods of {sup.tick} calls into this revolution (0..{sup.rev_steps - 1})"),
                 ("sv_seen", 0, f"revolutions seen, up to {sup.revs}"),
-                ("sv_bound", 0, "the learning window's half-width once they are seen")]
+                ("sv_room", 0, f"{sup.learn_code} minus the learning window's half-width (0 until they are seen)")]
     if sup.rev and sup.forget:
         out += [("sv_bad", 0, "1: this revolution saw an error beyond the learning window, outside recovery"),
                 ("sv_bad_revs", 0, f"such revolutions in a row, up to {sup.forget}"),
@@ -155,8 +160,8 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
     e = np.clip(raw, sup.lo, sup.hi).tolist()
     rows = np.zeros((n, sum(max(depth, 1) for _, depth, _ in members(sup))), dtype=np.int64)
     rec = np.zeros(n, dtype=bool)
-    count = mode = learn_n = 0
-    peak = rev_n = seen = bound = 0
+    k = mode = learn_n = 0
+    peak = rev_n = seen = bound = room = 0
     bad = bad_revs = clear_n = 0
     forget = sup.forget if sup.rev else 0
     clearing = np.zeros(n, dtype=bool)
@@ -164,16 +169,12 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
     for i, code in enumerate(e):
         clearing[i] = clear_n > 0
         if sup.release:
-            if mode:
-                count = min(count + 1, sup.leave) if -sup.exit_code <= code <= sup.exit_code else 0
-                after = int(count < sup.leave)
-            else:
-                count = min(count + 1, sup.enter) if code in (sup.lo, sup.hi) else 0
-                after = int(count >= sup.enter)
-            count = 0 if after != mode else count
-            mode = after
+            run_on = -sup.exit_code <= code <= sup.exit_code if mode else code in (sup.lo, sup.hi)
+            k = k + 1 if run_on else (sup.enter if mode else 0)
+            k = 0 if k == sup.enter + sup.leave else k
+            mode = int(k >= sup.enter)
         size = -code if code < 0 else code
-        window = sup.learn_code if seen < sup.revs else bound
+        window = sup.learn_code - room
         if mode:
             learn_n = -sup.holdoff
         else:
@@ -181,7 +182,7 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
             learn_n = learn_n + 1 if learn_n < limit else limit
         learn[i + 1] = learn_n
         rec[i] = bool(mode)
-        row = [count, mode] if sup.release else []
+        row = [k] if sup.release else []
         if sup.rev:
             if forget and not mode and size > window:
                 bad = 1
@@ -192,6 +193,7 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
                     peak = 0
                     seen = min(seen + 1, sup.revs)
                     bound = min(sup.learn_code, max(sup.floor_code, sup.ratio * min(peaks)))
+                    room = 0 if seen < sup.revs else sup.learn_code - bound
                     if forget:
                         bad_revs = min(bad_revs + 1, forget) if bad else 0
                         bad = 0
@@ -200,7 +202,7 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
                         else:
                             clear_n = clear_n - 1 if clear_n > 0 else 0
                 rev_n = rev_n + 1 if rev_n + 1 < sup.rev_steps else 0
-            row += [peak, *peaks, rev_n, seen, bound]
+            row += [peak, *peaks, rev_n, seen, room]
             if forget:
                 row += [bad, bad_revs, clear_n]
         rows[i] = row

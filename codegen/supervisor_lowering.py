@@ -98,9 +98,10 @@ def servo_reset_statements(members, histories: list[History], fixed: FixedNetwor
 def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
     """The error input followed by the supervisor's update (codegen.supervisor: the same rules).
 
-    The counters and the mode are computed into locals and stored once, and every later reader
-    (the outputs, ``status``, the learning gate, the recovery) reads the locals: the ISR loads
-    each member once a call (issue [2/4]'s CPU budget).  ``sv_clipped`` tests both rails with one
+    The counter is computed into a local and stored once, and the mode is no member but the
+    counter's range (``sv_n >= enter``), a local that every later reader (the outputs, ``status``,
+    the learning gate, the recovery) reads: the ISR loads the counter once a call and keeps no
+    second word in step with it (issue [2/4]'s CPU budget).  ``sv_clipped`` tests both rails with one
     unsigned comparison: the error is clamped to [lo, hi], so it is at a rail exactly when
     ``error - (lo + 1)``, as unsigned, is not below ``hi - lo - 1``."""
     e = error.var
@@ -110,36 +111,38 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
                              if on)
         lines += (f"const int32_t sv_size = {e} < 0 ? -{e} : {e};   /* |error|, for {users} */",)
     if sup.release:
+        enter, top = sup.enter, sup.enter + sup.leave
         lines += (
             "/* supervisor: recovery after the error sat at an ADC rail for "
             f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
             f"const int32_t sv_clipped = (int32_t)((uint32_t)({e} - {c32(sup.lo + 1)}) >= "
             f"UINT32_C({sup.hi - sup.lo - 1}));",
-            "/* sv_n is below its mode's limit after every call (it restarts as it reaches it): +1 needs no saturation */",
-            "const int32_t sv_count = (s->sv_mode != 0)",
-            f"    ? ((sv_size <= {c32(sup.exit_code)}) ? s->sv_n + INT32_C(1) : INT32_C(0))",
-            "    : ((sv_clipped != 0) ? s->sv_n + INT32_C(1) : INT32_C(0));",
-            f"const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_count < INT32_C({sup.leave})) : "
-            f"(int32_t)(sv_count >= INT32_C({sup.enter}));",
-            "s->sv_n = (sv_mode != s->sv_mode) ? INT32_C(0) : sv_count;   /* the counter restarts at a change of mode */",
-            "s->sv_mode = sv_mode;",
+            f"/* one counter: servo below {enter} (the clipped calls in a row), recovery from {enter} ({enter} + the "
+            f"in-range calls in a row), servo (0) at {top} */",
+            f"const int32_t sv_was = (int32_t)(s->sv_n >= INT32_C({enter}));",
+            f"const int32_t sv_count = ((sv_was != 0) ? (int32_t)(sv_size <= {c32(sup.exit_code)}) : sv_clipped) != 0",
+            f"    ? s->sv_n + INT32_C(1) : ((sv_was != 0) ? INT32_C({enter}) : INT32_C(0));",
+            f"const int32_t sv_next = (sv_count == INT32_C({top})) ? INT32_C(0) : sv_count;",
+            "s->sv_n = sv_next;",
+            f"const int32_t sv_mode = (int32_t)(sv_next >= INT32_C({enter}));",
         )
     return replace(error, follow_c=lines)
 
 
 def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
     """The learning counter and the learning window's revolution peaks (codegen.supervisor)."""
-    window = (f"(s->sv_seen < INT32_C({sup.revs}) ? {c32(sup.learn_code)} : s->sv_bound)" if sup.rev
-              else c32(sup.learn_code))
+    # |e| within the window w = learn_code - room (codegen.supervisor: room, 0 until the window's
+    # revolutions are seen); |e| + room stays below 2^14
+    size = "sv_size + s->sv_room" if sup.rev else "sv_size"
     recovery = f"(sv_mode != 0) ? {c32(-sup.holdoff)} : " if sup.release else ""
     lines = [f"s->learn_n = {recovery}sg_count_to(s->learn_n, "
-             f"(sv_size <= {window}) ? INT32_C({learn_after}) : {c32(-sup.revs * sup.rev)});"]
+             f"({size} <= {c32(sup.learn_code)}) ? INT32_C({learn_after}) : {c32(-sup.revs * sup.rev)});"]
     if not sup.rev:
         return tuple(lines)
     forget = sup.forget
     if forget:
         outside = "sv_mode == 0 && " if sup.release else ""
-        lines.append(f"s->sv_bad = ({outside}sv_size > {window}) ? INT32_C(1) : s->sv_bad;")
+        lines.append(f"s->sv_bad = ({outside}{size} > {c32(sup.learn_code)}) ? INT32_C(1) : s->sv_bad;")
     forgetting = [
         f"    s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C({forget})) : INT32_C(0);",
         "    s->sv_bad = INT32_C(0);",
@@ -157,7 +160,9 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
         f"    s->sv_seen = sg_count_to(s->sv_seen, INT32_C({sup.revs}));",
         "    int32_t least = s->sv_peaks[0];",
         *least,
-        f"    s->sv_bound = sg_clamp32(INT32_C({sup.ratio}) * least, {c32(sup.floor_code)}, {c32(sup.learn_code)});",
+        f"    s->sv_room = (s->sv_seen < INT32_C({sup.revs})) ? INT32_C(0)",
+        f"        : {c32(sup.learn_code)} - sg_clamp32(INT32_C({sup.ratio}) * least, {c32(sup.floor_code)}, "
+        f"{c32(sup.learn_code)});",
         *forgetting,
         "}",
         f"s->sv_rev_n = sg_ring_next(s->sv_rev_n, INT32_C({sup.rev_steps}));",

@@ -60,12 +60,12 @@ def test_lanes_give_the_scalar_batch_bit_for_bit(request, which) -> None:
 
 def test_what_is_one_value_for_all_lanes(built) -> None:
     """The phase, the ring buffers' slots and the revolution counter (advanced unconditionally from
-    reset) are one value for all lanes; every other member, the supervisor's mode and the learning
+    reset) are one value for all lanes; every other member, the supervisor's counter and the learning
     counter included, has a lane dimension."""
     h = lanes_sources(built.files, built.drive.prefix)["servo_lanes.h"]
     scalar = set(re.findall(r"^\s+int\w+ (\w+);", h, flags=re.M))
     assert {"phase", "sv_rev_n", "fb_error_p", "vcm_memory_p", "pzt_memory_p"} <= scalar
-    assert re.search(r"int32_t learn_n\[SG_LANES\];", h) and re.search(r"int32_t sv_mode\[SG_LANES\];", h)
+    assert re.search(r"int32_t learn_n\[SG_LANES\];", h) and re.search(r"int32_t sv_n\[SG_LANES\];", h)
     assert re.search(r"int32_t fb_error_r\[326\]\[SG_LANES\];", h)
 
 
@@ -121,7 +121,7 @@ def test_a_lane_condition_that_moves_a_shared_member_is_refused(built) -> None:
     for all lanes: the rewrite refuses it rather than step the lanes apart wrongly."""
     prefix = built.drive.prefix
     source = built.files[f"{prefix}.c"]
-    marker = "    if (s->sv_mode != 0) {\n"
+    marker = "    if (sv_mode != 0) {\n"
     assert marker in source
     moved = source.replace(marker, marker + "        s->phase = sg_ring_next(s->phase, INT32_C(10));\n", 1)
     with pytest.raises(LanesUnsupported, match="one for all lanes"):

@@ -291,7 +291,7 @@ def test_memories_learn_nothing_before_the_gate(built):
         assert not memory[:gate].any() and memory[gate:].any()
     counter = intmodel.state_trace(built.program, run)["learn_n"][:, 0]
     assert counter[0] == 1 and counter[gate - 1] == gate and counter[-1] == gate
-    assert ("sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) "
+    assert ("sg_count_to(s->learn_n, (sv_size + s->sv_room <= INT32_C(2047)) "
             "? INT32_C(600) : (-INT32_C(900)))") in built.files["servo.c"]
 
 

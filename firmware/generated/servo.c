@@ -141,14 +141,13 @@ void servo_reset(servo_state_t *s)
     s->vcm_2dof_ff_read_dv = INT32_C(0);
     s->learn_n = INT32_C(0);
     s->sv_n = INT32_C(0);
-    s->sv_mode = INT32_C(0);
     s->sv_peak = INT32_C(0);
     s->sv_peaks[0] = INT32_C(0);
     s->sv_peaks[1] = INT32_C(0);
     s->sv_peaks[2] = INT32_C(0);
     s->sv_rev_n = INT32_C(0);
     s->sv_seen = INT32_C(0);
-    s->sv_bound = INT32_C(0);
+    s->sv_room = INT32_C(0);
     s->sv_bad = INT32_C(0);
     s->sv_bad_revs = INT32_C(0);
     s->sv_clear_n = INT32_C(0);
@@ -166,13 +165,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t sv_size = error < 0 ? -error : error;   /* |error|, for the recovery's exit and the learning window */
     /* supervisor: recovery after the error sat at an ADC rail for 54 calls, servo again after 54 calls within +-2047 */
     const int32_t sv_clipped = (int32_t)((uint32_t)(error - (-INT32_C(8191))) >= UINT32_C(16382));
-    /* sv_n is below its mode's limit after every call (it restarts as it reaches it): +1 needs no saturation */
-    const int32_t sv_count = (s->sv_mode != 0)
-        ? ((sv_size <= INT32_C(2047)) ? s->sv_n + INT32_C(1) : INT32_C(0))
-        : ((sv_clipped != 0) ? s->sv_n + INT32_C(1) : INT32_C(0));
-    const int32_t sv_mode = (s->sv_mode != 0) ? (int32_t)(sv_count < INT32_C(54)) : (int32_t)(sv_count >= INT32_C(54));
-    s->sv_n = (sv_mode != s->sv_mode) ? INT32_C(0) : sv_count;   /* the counter restarts at a change of mode */
-    s->sv_mode = sv_mode;
+    /* one counter: servo below 54 (the clipped calls in a row), recovery from 54 (54 + the in-range calls in a row), servo (0) at 108 */
+    const int32_t sv_was = (int32_t)(s->sv_n >= INT32_C(54));
+    const int32_t sv_count = ((sv_was != 0) ? (int32_t)(sv_size <= INT32_C(2047)) : sv_clipped) != 0
+        ? s->sv_n + INT32_C(1) : ((sv_was != 0) ? INT32_C(54) : INT32_C(0));
+    const int32_t sv_next = (sv_count == INT32_C(108)) ? INT32_C(0) : sv_count;
+    s->sv_n = sv_next;
+    const int32_t sv_mode = (int32_t)(sv_next >= INT32_C(54));
 
     /* reference: reference, ADC code */
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
@@ -875,8 +874,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         | ((sv_mode == 0 && pzt_out_code != pzt_out) ? SERVO_STATUS_PZT_SATURATED : 0u));
 
     /* histories: the counters, then any history no op could take (the rest follow their last reader) */
-    s->learn_n = (sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size <= (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(600) : (-INT32_C(900)));
-    s->sv_bad = (sv_mode == 0 && sv_size > (s->sv_seen < INT32_C(3) ? INT32_C(2047) : s->sv_bound)) ? INT32_C(1) : s->sv_bad;
+    s->learn_n = (sv_mode != 0) ? (-INT32_C(5400)) : sg_count_to(s->learn_n, (sv_size + s->sv_room <= INT32_C(2047)) ? INT32_C(600) : (-INT32_C(900)));
+    s->sv_bad = (sv_mode == 0 && sv_size + s->sv_room > INT32_C(2047)) ? INT32_C(1) : s->sv_bad;
     s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
     if (s->phase == INT32_C(9)) {   /* a period's last call: the revolution counter steps */
         if (s->sv_rev_n == INT32_C(29)) {   /* a revolution's last call: the window follows its peak */
@@ -888,7 +887,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
             int32_t least = s->sv_peaks[0];
             least = s->sv_peaks[1] < least ? s->sv_peaks[1] : least;
             least = s->sv_peaks[2] < least ? s->sv_peaks[2] : least;
-            s->sv_bound = sg_clamp32(INT32_C(4) * least, INT32_C(4), INT32_C(2047));
+            s->sv_room = (s->sv_seen < INT32_C(3)) ? INT32_C(0)
+                : INT32_C(2047) - sg_clamp32(INT32_C(4) * least, INT32_C(4), INT32_C(2047));
             s->sv_bad_revs = (s->sv_bad != 0) ? sg_count_to(s->sv_bad_revs, INT32_C(8)) : INT32_C(0);
             s->sv_bad = INT32_C(0);
             s->sv_clear_n = (s->sv_bad_revs == INT32_C(8)) ? INT32_C(2) : (s->sv_clear_n > INT32_C(0)) ? s->sv_clear_n - INT32_C(1) : INT32_C(0);
@@ -899,7 +899,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->phase = sg_ring_next(s->phase, INT32_C(10));
 
     /* recovery: the feedback state back to zero (the memories and the learning chain keep theirs) */
-    if (s->sv_mode != 0) {
+    if (sv_mode != 0) {
         s->vcm_in_h[0] = INT32_C(0);
         s->vcm_in_h[1] = INT32_C(0);
         s->vcm_dob_p1_h[0] = INT32_C(0);

@@ -141,13 +141,12 @@ typedef struct {
     int32_t vcm_2dof_ff_read_v;   /* vcm_2dof_ff_read at this call (b at its knot) */
     int32_t vcm_2dof_ff_read_dv;   /* vcm_2dof_ff_read's step this period, made at calls n = 1 (mod 10) */
     int32_t learn_n;   /* healthy samples in a row (error within the learning bound; from -5400 after a recovery), up to 600: the memories learn from then on */
-    int32_t sv_n;   /* in servo, error calls at an ADC rail in a row (up to 54); in recovery, error calls within +-2047 in a row (up to 54); 0 at a change of mode */
-    int32_t sv_mode;   /* 0: servo, 1: recovery (DAC codes 0, feedback state zeroed) */
+    int32_t sv_n;   /* below 54: servo, after that many error calls at an ADC rail in a row; from 54: recovery (DAC codes 0, feedback state zeroed), 54 + the error calls within +-2047 in a row (servo again at 108: 0) */
     int32_t sv_peak;   /* largest |error| code of this revolution so far */
     int32_t sv_peaks[3];   /* largest |error| code of each of the last revolutions, the newest first */
     int32_t sv_rev_n;   /* periods of 10 calls into this revolution (0..29) */
     int32_t sv_seen;   /* revolutions seen, up to 3 */
-    int32_t sv_bound;   /* the learning window's half-width once they are seen */
+    int32_t sv_room;   /* 2047 minus the learning window's half-width (0 until they are seen) */
     int32_t sv_bad;   /* 1: this revolution saw an error beyond the learning window, outside recovery */
     int32_t sv_bad_revs;   /* such revolutions in a row, up to 8 */
     int32_t sv_clear_n;   /* revolutions left in which the memories write 0 (from 2) */
