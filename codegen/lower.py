@@ -112,8 +112,9 @@ class IsrOp:
     output_c: tuple[str, ...] = ()   #: an output: its rounding, saturation and store (the release in recovery)
     hold_on: str = ""    #: integrator: the actuator whose DAC code at a rail, the call before, holds it
     carried: int = 0     #: a memory: its last ``carried`` terms are its carry op's (codegen.carry_lowering)
-    #: a section whose every term is a multiple of 2^shift (power-of-two coefficients): its value as a
-    #: 32-bit sum, the same integer as the rounded accumulator (:func:`_exact_sum`); '' otherwise
+    #: a section (or output) of power-of-two coefficients: its value with no product, as a 32-bit sum
+    #: (:func:`_exact_sum`) or from shifted operands (:func:`_shifted_sum`), the same integer as the
+    #: rounded accumulator; '' otherwise
     exact_c: str = ""
     #: integrator: its clamp of ``acc``; memory: of its rounded ``acc`` (:func:`_clamp64`)
     clamp_c: str = ""
@@ -413,15 +414,11 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                        (f", saturated to [{op.lo}, {op.hi}]" if op.kind is OpKind.OUTPUT else "") +
                        (f", clamped to +-{op.hi} (+-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})"
                         if op.kind is OpKind.MEMORY else ""))
-        exact_c = _exact_sum(op, terms, rshift if spec.rounding in _SEPARABLE else "")
+        exact_c, exact_doc = _exact_sum(op, terms, rshift if spec.rounding in _SEPARABLE else "")
+        if not exact_c:
+            exact_c, exact_doc = _shifted_sum(op, terms, rshift)
         if exact_c:
-            if rshift not in exact_c:
-                doc.append(f"  every term a multiple of 2^{op.shift}: the sum in int32_t is that result, exactly")
-            elif len(terms) == 1:
-                doc.append("  its one term, a power of two times its operand, rounded from the operand: the same integer")
-            else:
-                doc.append(f"  every term a multiple of 2^{op.shift} but one, rounded on its own: the sum in int32_t "
-                           "is that result, exactly")
+            doc.append(exact_doc)
         if op.kind is OpKind.INTEGRATOR:
             doc.append(f"  state = clamp(acc, +-{op.hi}) (anti-windup at +-{op.hi * 2.0 ** -op.frac_bits * scale:.6g} {unit})")
             if hold_on:
@@ -555,7 +552,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       servo_reset_c=servo_reset_statements(members, histories, fixed))
 
 
-def _exact_sum(op, terms: list[Term], rshift: str = "") -> str:
+def _exact_sum(op, terms: list[Term], rshift: str = "") -> tuple[str, str]:
     """A section's (or an output's, before its saturation) value as a plain 32-bit sum, when it is one:
     every coefficient ``+-2^m`` and every term's ``m + k`` at least the op's shift, so every term is a
     multiple of ``2^shift`` and the rounding (of any mode) of the accumulator drops exact zeros.  (An
@@ -568,20 +565,21 @@ def _exact_sum(op, terms: list[Term], rshift: str = "") -> str:
     multiple of 2^shift, so its rounding is ``E + rshift(+-x, shift - j)``, the same integer again (a
     partial sum moves by less than one unit more: ``acc_bound / 2^shift + 1`` is required below 2^31).
     Half-even is not: its tie goes to the even result, which E's parity decides.
-    ``terms``: the op's (nonzero) terms.  '' when the op is not such a sum."""
+    ``terms``: the op's (nonzero) terms.  Returns the C and the line that documents it, or ('', '')
+    when the op is not such a sum."""
     if op.kind not in (OpKind.SECTION, OpKind.OUTPUT) or not terms or (op.acc_bound >> op.shift) + 1 > INT32_MAX \
             or (op.kind is OpKind.OUTPUT and op.bound > INT32_MAX):
-        return ""
+        return "", ""
     parts, rounded = [], 0
     for term in terms:
         c, k = term.coef, term.shift
         m = abs(c).bit_length() - 1
         if term.wide or k < 0 or abs(c) != 1 << m or m + k - op.shift > 30:
-            return ""
+            return "", ""
         if m + k < op.shift:
             rounded += 1
             if not rshift or rounded > 1:
-                return ""
+                return "", ""
             x = f"(int32_t){rshift}({'-' if c < 0 else ''}(int64_t){term.x_c}, {op.shift - m - k}u)"
             parts.append("+ " + x)
             continue
@@ -589,9 +587,52 @@ def _exact_sum(op, terms: list[Term], rshift: str = "") -> str:
         x = term.x_c if not up else f"{term.x_c} * INT32_C({1 << up})"
         parts.append(("- " if c < 0 else "+ ") + x)
     if rounded and len(parts) == 1:
-        return parts[0][2:]
+        return parts[0][2:], "  its one term, a power of two times its operand, rounded from the operand: the same integer"
     first = parts[0][2:] if parts[0].startswith("+") else "-" + parts[0][2:]
-    return "(int32_t)(" + " ".join([first] + parts[1:]) + ")"
+    note = (f"  every term a multiple of 2^{op.shift} but one, rounded on its own: the sum in int32_t is that result, "
+            "exactly" if rounded else f"  every term a multiple of 2^{op.shift}: the sum in int32_t is that result, exactly")
+    return "(int32_t)(" + " ".join([first] + parts[1:]) + ")", note
+
+
+#: A sum of power-of-two terms is emitted as shifted operands (:func:`_shifted_sum`) up to this many
+#: terms: the shipped drive's two-term ``vcm_in`` and ``pzt_in`` take 4 instructions off every call
+#: (``servogen pil``).  Each 64-bit shifted addend costs about what a multiply-accumulate does, so
+#: what it saves is the products' constants, in registers the rest of the step wants; a longer sum
+#: is not measured, and keeps its products.
+MAX_SHIFTED_TERMS = 2
+
+
+def _shifted_sum(op, terms: list[Term], rshift: str) -> tuple[str, str]:
+    """A section's (or an output's) value from shifted operands, with no product, when every coefficient
+    is ``+-2^m`` (at most :data:`MAX_SHIFTED_TERMS` terms, none wide nor rounded in) but the terms are
+    not all multiples of ``2^shift`` (:func:`_exact_sum`'s case).  With ``j`` the least ``m + k``, the
+    accumulator is exactly ``2^j X``, ``X = sum +-x 2^(m + k - j)`` (an int64 sum: every partial sum of
+    ``X`` is that of the accumulator over ``2^j``, within ``acc_bound / 2^j``), and rounding ``2^j X``
+    by ``2^shift`` is rounding ``X`` by ``2^(shift - j)`` in every mode: the same floor, the same
+    remainder over the same half for the tie, and the same parity.  Returns the C and its doc line, or
+    ('', '')."""
+    if (op.kind not in (OpKind.SECTION, OpKind.OUTPUT) or not 2 <= len(terms) <= MAX_SHIFTED_TERMS
+            or (op.kind is OpKind.OUTPUT and op.bound > INT32_MAX)):
+        return "", ""
+    exps = []
+    for term in terms:
+        m = abs(term.coef).bit_length() - 1
+        if term.wide or term.shift < 0 or abs(term.coef) != 1 << m or not term.x_c:
+            return "", ""
+        exps.append(m + term.shift)
+    j = min(exps)
+    if j >= op.shift:
+        return "", ""
+    order = sorted(range(len(terms)), key=lambda i: exps[i])     # the unshifted one first
+    value = ""
+    for i in order:
+        x = f"{'-' if terms[i].coef < 0 else ''}(int64_t){terms[i].x_c}"
+        e = exps[i] - j
+        value = (x if not value and not e else
+                 f"sg_add_shl({value or 'INT64_C(0)'}, {x}, {e}u)" if e else f"sg_add({value}, {x})")
+    return (f"(int32_t){rshift}({value}, {op.shift - j}u)",
+            f"  every coefficient a power of two: acc = 2^{j} X, X the int64 sum of the shifted operands, and its "
+            f"rounding by 2^{op.shift} that of X by 2^{op.shift - j} (every mode), the same integer")
 
 
 def _clamp64(op, value_c: str, lo_c: str, hi_c: str) -> str:

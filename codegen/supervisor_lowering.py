@@ -49,7 +49,11 @@ def status_statements(bits, ops: list[IsrOp], sup: Supervision | None,
     if sup and sup.release:
         early.append(f"(uint32_t)sv_mode * {macro['RECOVERY']}")
     if learn_after:
-        early.append(f"(uint32_t)(s->learn_n < INT32_C({learn_after})) * {macro['LEARNING_FROZEN']}")
+        # learn_n < learn_after as the sign of learn_n - learn_after (learn_n is within [-holdoff or
+        # -revs * rev, learn_after], so the difference cannot overflow), shifted to the flag: one
+        # subtraction and two shifts where the comparison took five (``servogen pil``: 2 a call)
+        frozen = macro["LEARNING_FROZEN"]
+        early.append(f"(((uint32_t)(s->learn_n - INT32_C({learn_after})) >> 31) * {frozen})")
     lines = ["/* status (servo.h): the bits the inputs decide; the outputs add theirs */",
              "const int32_t status_in = (int32_t)(" + early[0]]
     lines += [f"    | {t}" for t in early[1:]]

@@ -122,7 +122,7 @@ def test_each_history_is_written_after_its_last_read(built):
     p = built.program
     body = built.files["servo.c"].split("void servo_step(")[1]
     early = [h for h in p.histories if h.rate == 1 and h.written_after]
-    assert len(early) >= 10, "the writes are meant to follow their last readers, not the last op"
+    assert len(early) >= 8, "the writes are meant to follow their last readers, not the last op"
     recovery = body.index("if (sv_mode != 0) {")
     for h in early:
         first_write = min(body.index(w) for w in h.writes)
@@ -210,7 +210,7 @@ def test_power_of_two_sums_are_plain_32_bit_sums(built):
 
     def _exact_sum(o, operands, rshift=""):    # the op's terms, each with its operand
         return exact_sum(o, [Term(x, 0, c, k, w, "", "", "", "" if w or k < 0 else x)
-                             for c, k, w, x in zip(o.coefs, o.shifts, o.wide, operands)], rshift)
+                             for c, k, w, x in zip(o.coefs, o.shifts, o.wide, operands)], rshift)[0]
     half_up = "sg_rshift_half_up"
     assert _exact_sum(op((1 << 30, -(1 << 30)), (17, 1)), ["a", "b"]) == "(int32_t)(a * INT32_C(65536) - b)"
     assert _exact_sum(op((-(1 << 30),), (1,)), ["a"]) == "(int32_t)(-a)"
@@ -225,6 +225,48 @@ def test_power_of_two_sums_are_plain_32_bit_sums(built):
     assert _exact_sum(op((1 << 30,), (-1,)), ["a"]) == ""                       # a product rounded in
     assert _exact_sum(op((1 << 30,), (1,), acc_bound=1 << 62), ["a"]) == ""     # partial sums beyond int32_t
     assert _exact_sum(op((1,), (0,), wide=(True,)), ["a"]) == ""                # a wide (int64) addend
+
+
+def test_power_of_two_sums_of_finer_terms_are_shifted_operands(built):
+    """codegen.lower._shifted_sum: a sum of two power-of-two terms that are not both multiples of 2^shift
+    (so not _exact_sum's) is the rounding of the int64 sum of the shifted operands, with no product and
+    no coefficient table (the shipped drive's vcm_in and pzt_in, fb_error plus a memory's read); three
+    terms, a coefficient not a power of two, a wide addend or a rounded product keep the accumulator."""
+    from types import SimpleNamespace
+    from codegen.fixedpoint.network import OpKind
+    from codegen.lower import Term, _shifted_sum
+    c = built.files["servo.c"]
+    for a in ("vcm", "pzt"):
+        assert (f"const int32_t {a}_in = (int32_t)sg_rshift_half_up(sg_add_shl((int64_t){a}_memory_read, "
+                "(int64_t)fb_error, 1u), 2u);") in c
+        assert f"servo_{a}_in_c" not in c
+
+    def shifted(coefs, shifts, shift=31, wide=None, kind=OpKind.SECTION, bound=1 << 30):
+        o = SimpleNamespace(kind=kind, shift=shift, bound=bound)
+        wide = wide or (False,) * len(coefs)
+        terms = [Term(x, 0, c, k, w, "", "", "", "" if w or k < 0 else x)
+                 for c, k, w, x in zip(coefs, shifts, wide, "abc")]
+        return _shifted_sum(o, terms, "RS")[0]
+    assert shifted((1 << 30, 1 << 29), (0, 0)) == "(int32_t)RS(sg_add_shl((int64_t)b, (int64_t)a, 1u), 2u)"
+    assert shifted((-(1 << 28), 1 << 30), (1, 0)) == "(int32_t)RS(sg_add_shl(-(int64_t)a, (int64_t)b, 1u), 2u)"
+    assert shifted((1 << 30, 1 << 30), (0, 0)) == "(int32_t)RS(sg_add((int64_t)a, (int64_t)b), 1u)"
+    assert shifted((1 << 30, 1 << 30), (1, 1)) == ""             # both multiples of 2^31: _exact_sum's
+    assert shifted((1 << 30, 1 << 29, 1 << 29), (0, 0, 0)) == ""   # three terms: the products stay
+    assert shifted((1 << 30, 3 << 28), (0, 0)) == ""             # 3: not a power of two
+    assert shifted((1 << 30, 1 << 29), (0, -1)) == ""            # a product rounded in
+    assert shifted((1 << 30, 1), (0, 0), wide=(False, True)) == ""   # a wide addend
+    assert shifted((1 << 30, 1 << 29), (0, 0), kind=OpKind.OUTPUT, bound=1 << 40) == ""   # beyond int32_t
+
+
+def test_a_power_of_two_accumulator_rounds_as_its_quotient():
+    """The identity _shifted_sum rests on, in every rounding mode (half-even included) and over every
+    residue and sign: rounding 2^j X by 2^s (j < s) is rounding X by 2^(s - j)."""
+    from codegen.fixedpoint.arith import round_shift
+    from codegen.spec import Rounding
+    for s, j in ((5, 2), (4, 3), (3, 0)):
+        for x in range(-300, 301):
+            for mode in Rounding:
+                assert round_shift(x * 2 ** j, s, mode) == round_shift(x, s - j, mode), (s, j, x, mode)
 
 
 def test_power_of_two_limits_clamp_with_the_one_compare_primitive(built):

@@ -427,3 +427,44 @@ def test_no_shift_above_62_even_for_extreme_scaling(tmp_path):
     rng = np.random.default_rng(2)
     inputs = np.stack([rng.integers(-8192, 8192, 5000), np.zeros(5000)], axis=1).astype(np.int16)
     assert np.array_equal(intmodel.run(b.program, inputs).outputs, run_replay(exe, inputs, tmp_path))
+
+
+def test_real_poles_go_two_to_a_parallel_section():
+    """codegen.fixedpoint.network._parallel: the real poles of a pole-residue part become second-order
+    sections, paired as neighbours in the order of their sections' l1 norms (the odd one, the largest,
+    alone), two poles closer than 0.05 kept apart; complex pairs stay as they are, and the sum of the
+    sections is the part's transfer function to rounding."""
+    from codegen.fixedpoint.network import _parallel, _real_pairs
+    from codegen.lti import PoleResidue
+    poles = (0.034, -0.316, 0.552, 0.9886, 0.6 + 0.3j)
+    nums = ((2.0,), (0.5,), (1.5,), (0.01,), (0.7, -0.2))
+    part = PoleResidue(direct=0.0, poles=poles, numerators=nums, dt=1.0)
+    sections = _parallel(part, 3.0)
+    assert sorted(len(a) for _, a in sections) == [3, 3, 3]
+    norms = {p.real: abs(n[0]) / (1 - abs(p)) for p, n in zip(poles, nums) if p.imag == 0}
+    pairs = [sorted(pr for pr, _ in pair) for pair in _real_pairs([(p, r) for p, r in zip((0.034, -0.316, 0.552, 0.9886),
+                                                                                          (2.0, 0.5, 1.5, 0.01))])]
+    assert pairs == [sorted([0.9886, -0.316]), sorted([0.552, 0.034])]   # norms 0.88, 0.38 | 2.07, 3.35
+    assert sorted(norms, key=norms.get) == [-0.316, 0.9886, 0.034, 0.552]
+    z = np.exp(1j * np.linspace(0.01, 3.1, 64))
+    want = sum(3.0 * n[0] / (z - p) for p, n in zip(poles, nums) if p.imag == 0)
+    p, (n1, n0) = poles[4], nums[4]
+    want = want + 3.0 * (n1 * z + n0) / ((z - p) * (z - np.conj(p)))
+    got = sum(np.polyval(b[::-1], 1 / z) / np.polyval(a[::-1], 1 / z) for b, a in sections)
+    assert np.max(np.abs(got - want)) <= 1e-12 * np.max(np.abs(want))
+    # close poles stay first-order; an odd count leaves the largest norm alone
+    assert _real_pairs([(0.5, 1.0), (0.52, 1.0)]) == [((0.5, 1.0),), ((0.52, 1.0),)]
+    assert [len(g) for g in _real_pairs([(0.1, 1.0), (0.5, 1.0), (0.9, 1.0)])] == [2, 1]
+
+
+def test_the_shipped_dob_runs_three_second_order_sections(robust_built):
+    """On the shipped drive the reduced DOB's four real poles and one pair are three second-order
+    sections (five before the pairing), and the most constrained 2DOF block is scheduled first: the
+    feed-forward (pinned at phase 1) fills phase 1, and the reference model's first section takes
+    phase 2 with the rest of it (schedule_low_rate)."""
+    ops = [op for op in robust_built.fixed.ops if op.block == "vcm_dob" and op.kind is OpKind.SECTION
+           and op.name.startswith("vcm_dob_p")]
+    assert len(ops) == 3 and all("second-order parallel section" in op.label for op in ops)
+    phase = {op.name: op.phase for op in robust_built.fixed.ops}
+    assert all(phase[f"vcm_2dof_ff_s{i}"] == 1 for i in range(1, 5))
+    assert all(phase[f"vcm_2dof_model_s{i}"] == 2 for i in range(1, 5))

@@ -324,15 +324,46 @@ def _parallel(rest: PoleResidue, scale: float) -> list[tuple[np.ndarray, np.ndar
     """(b, a) in powers of z^-1 for each parallel section of a pole-residue ``rest``.
 
     r/(z - p) = r z^-1 / (1 - p z^-1); a pair (n1 z + n0) / ((z - p)(z - conj p)) is
-    (n1 z^-1 + n0 z^-2) / (1 - 2 Re p z^-1 + |p|^2 z^-2).
+    (n1 z^-1 + n0 z^-2) / (1 - 2 Re p z^-1 + |p|^2 z^-2).  The real poles go two to a section,
+    r1/(z - p1) + r2/(z - p2) = ((r1 + r2) z^-1 - (r1 p2 + r2 p1) z^-2) / (1 - (p1 + p2) z^-1 + p1 p2 z^-2)
+    (:func:`_real_pairs`): one section, its one rounding and one term of the block's sum instead of
+    two of each (about 10 instructions of a Cortex-M4 call less per pair, ``servogen pil``).
     """
     out = []
-    for p, n in sorted(zip(rest.poles, rest.numerators), key=lambda pn: abs(pn[0])):
-        if p.imag == 0.0:
-            out.append((np.array([0.0, n[0] * scale]), np.array([1.0, -p.real])))
-        else:
+    poles = sorted(zip(rest.poles, rest.numerators), key=lambda pn: abs(pn[0]))
+    for p, n in poles:
+        if p.imag != 0.0:
             out.append((np.array([0.0, n[0] * scale, n[1] * scale]),
                         np.array([1.0, -2 * p.real, p.real ** 2 + p.imag ** 2])))
+    real = [(p.real, n[0] * scale) for p, n in poles if p.imag == 0.0]   # stable: |p| < 1
+    for pair in _real_pairs(real):
+        if len(pair) == 1:
+            (p, r), = pair
+            out.append((np.array([0.0, r]), np.array([1.0, -p])))
+        else:
+            (p1, r1), (p2, r2) = pair
+            out.append((np.array([0.0, r1 + r2, -(r1 * p2 + r2 * p1)]), np.array([1.0, -(p1 + p2), p1 * p2])))
+    return sorted(out, key=lambda ba: float(np.max(np.abs(np.roots(ba[1])))))
+
+
+def _real_pairs(real: list[tuple[float, float]]) -> list[tuple[tuple[float, float], ...]]:
+    """The real poles (pole, residue) two to a section: neighbours in the order of their sections'
+    l1 norms (|r| / (1 - |p|), the bound each output would have alone), so that a pair's output
+    needs about the Q format of each of its poles' alone, and neither loses the bits of precision
+    a pole of much smaller output would lose in a pair with a large one (on the shipped DOB: a
+    worst-case fixed-vs-float error of 0.086 LSB, against 0.068 unpaired and 0.154 and 0.464 for
+    the two other pairings of its four real poles).  Two poles closer than 0.05 stay first-order
+    sections: a pair's roots move by about its quantised coefficients' error over their distance.
+    An odd one out (the largest norm) stays alone."""
+    by_norm = sorted(real, key=lambda pr: abs(pr[1]) / (1.0 - abs(pr[0])))
+    out: list[tuple[tuple[float, float], ...]] = []
+    while by_norm:
+        if len(by_norm) >= 2 and abs(by_norm[0][0] - by_norm[1][0]) >= 0.05:
+            out.append((by_norm[0], by_norm[1]))
+            by_norm = by_norm[2:]
+        else:
+            out.append((by_norm[0],))
+            by_norm = by_norm[1:]
     return out
 
 

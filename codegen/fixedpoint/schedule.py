@@ -32,7 +32,7 @@ def schedule_low_rate(ops: list[Op], rate: int, pins: dict[str, int] | None = No
     one's last section computes, its read's knot (the design's:
     :mod:`codegen.design.lowrate_twodof`); each block's sections go over phases
     ``0 .. pin`` in order, each to the least-loaded phase it may take, the last to the
-    pin.  Then the learning chain keeps its order over non-decreasing phases, each op
+    pin, the blocks of the earliest pins first.  Then the learning chain keeps its order over non-decreasing phases, each op
     where the load so far leaves it nearest the mean (its cost: its products).  An op
     that reads a full-rate signal reads it ``phase`` samples further back, so it sees
     the period's first call.  The pinned blocks' ops are moved to where the first of
@@ -60,14 +60,19 @@ def schedule_low_rate(ops: list[Op], rate: int, pins: dict[str, int] | None = No
         taps = tuple(Tap(t.signal, t.delay + phase) if t.signal in full_rate else t for t in op.taps)
         return replace(op, taps=taps, phase=phase)
 
-    fixed = []
-    for block, pin in pins.items():
+    # the block with the fewest phases to choose from is placed first (the 2DOF's feed-forward, pinned
+    # at 1, before its reference model, pinned at 2, which then takes the lighter phase 2 for its first
+    # section: ``servogen pil`` on the shipped drive, phase 1's worst call 391 -> 383); the ops keep
+    # the network's order
+    where: dict[str, Op] = {}
+    for block, pin in sorted(pins.items(), key=lambda bp: bp[1]):
         own = [op for op in pinned if op.block == block]
         lowest = 0
         for i, op in enumerate(own):
             phase = pin if i == len(own) - 1 else min(range(lowest, pin + 1), key=lambda p: (load[p], p))
-            fixed.append(placed_at(op, phase))
+            where[op.name] = placed_at(op, phase)
             lowest = phase
+    fixed = [where[op.name] for op in pinned]
     phased, phase = [], 0
     for op in chain:
         while phase < rate - 1 and load[phase] > 0 and load[phase] + cost[op.name] / 2 > mean:

@@ -34,17 +34,13 @@ static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1439377933), (-INT32_C(
 static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(458460763), (-INT32_C(762737978)) };
 static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(655360)), INT32_C(1572864), INT32_C(3932160), (-INT32_C(13107200)), (-INT32_C(9830400)), INT32_C(78643200), INT32_C(147324928), INT32_C(78643200), (-INT32_C(9830400)), (-INT32_C(13107200)), INT32_C(3932160), INT32_C(1572864), (-INT32_C(655360)) };
 static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
-static const int32_t servo_vcm_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
-static const int32_t servo_vcm_dob_p1_c[2] = { (-INT32_C(1207362775)), INT32_C(73263510) };
-static const int32_t servo_vcm_dob_p2_c[2] = { INT32_C(1624400838), (-INT32_C(679558994)) };
-static const int32_t servo_vcm_dob_p3_c[2] = { INT32_C(1676015105), INT32_C(1186260533) };
-static const int32_t servo_vcm_dob_p4_c[4] = { (-INT32_C(117086393)), (-INT32_C(13437815)), INT32_C(1760022932), (-INT32_C(787721686)) };
-static const int32_t servo_vcm_dob_p5_c[2] = { INT32_C(45638876), INT32_C(2122920310) };
+static const int32_t servo_vcm_dob_p1_c[4] = { INT32_C(468652330), INT32_C(609762994), INT32_C(1259524044), (-INT32_C(40470441)) };
+static const int32_t servo_vcm_dob_p2_c[4] = { (-INT32_C(117086393)), (-INT32_C(13437815)), INT32_C(1760022932), (-INT32_C(787721686)) };
+static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(812913526), (-INT32_C(802684653)), INT32_C(721680658), INT32_C(335893033) };
 static const int32_t servo_vcm_dob_i2_c[1] = { INT32_C(3674171) };
 static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(172733804) };
-static const int32_t servo_pzt_in_c[2] = { INT32_C(1073741824), INT32_C(536870912) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
-static const int32_t servo_vcm_out_c[8] = { INT32_C(73060419), INT32_C(536870912), INT32_C(134217728), INT32_C(1073741824), INT32_C(1073741824), INT32_C(4194304), INT32_C(2097152), INT32_C(16777216) };
+static const int32_t servo_vcm_out_c[6] = { INT32_C(73060419), INT32_C(1073741824), INT32_C(1073741824), INT32_C(134217728), INT32_C(2097152), INT32_C(16777216) };
 
 void servo_init(servo_state_t *s)
 {
@@ -65,6 +61,7 @@ void servo_reset(servo_state_t *s)
     s->vcm_dob_i1 = INT64_C(0);
     s->ff_error_fir_carry = INT64_C(0);
     s->reference_h[0] = INT32_C(0);
+    s->reference_h[1] = INT32_C(0);
     s->vcm_2dof_model_s1_h[0] = INT32_C(0);
     s->vcm_2dof_model_s2_h[0] = INT32_C(0);
     s->vcm_2dof_model_s2_h[1] = INT32_C(0);
@@ -128,11 +125,11 @@ void servo_reset(servo_state_t *s)
     s->vcm_in_h[0] = INT32_C(0);
     s->vcm_in_h[1] = INT32_C(0);
     s->vcm_dob_p1_h[0] = INT32_C(0);
+    s->vcm_dob_p1_h[1] = INT32_C(0);
     s->vcm_dob_p2_h[0] = INT32_C(0);
+    s->vcm_dob_p2_h[1] = INT32_C(0);
     s->vcm_dob_p3_h[0] = INT32_C(0);
-    s->vcm_dob_p4_h[0] = INT32_C(0);
-    s->vcm_dob_p4_h[1] = INT32_C(0);
-    s->vcm_dob_p5_h[0] = INT32_C(0);
+    s->vcm_dob_p3_h[1] = INT32_C(0);
     s->pzt_in_h[0] = INT32_C(0);
     s->pzt_lead_s1_h[0] = INT32_C(0);
     s->vcm_2dof_model_read_v = INT32_C(0);
@@ -181,22 +178,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t status_in = (int32_t)((uint32_t)(sv_clipped) * SERVO_STATUS_ADC_CLIPPED
         | (uint32_t)(((int32_t)in->error != error) | ((int32_t)in->reference != reference)) * SERVO_STATUS_INPUT_RANGE
         | (uint32_t)sv_mode * SERVO_STATUS_RECOVERY
-        | (uint32_t)(s->learn_n < INT32_C(600)) * SERVO_STATUS_LEARNING_FROZEN);
+        | (((uint32_t)(s->learn_n - INT32_C(600)) >> 31) * SERVO_STATUS_LEARNING_FROZEN));
 
     /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
     switch (s->phase) {
     case 1: {
-
-        /* vcm_2dof_model_s1: first-order DF-I section 1 of 4 (block vcm_2dof_model) */
-        /*   value in units of 2e-05 m; |value| <= 1916888365 (8.92621e-06 m), proved */
-        /*   accumulator Q0.63, every partial sum |acc| <= 4116483586463755460 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 1 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[0], s->reference_h[0], 18u);   /* reference[n-1] (Q18.13) * coef Q-1.32 * 2^18 */
-        acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[1], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[1 computation(s) back] (Q-1.32) * coef Q0.31 */
-        const int32_t vcm_2dof_model_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
 
         /* vcm_2dof_ff_s1: first-order DF-I section 1 of 4 (block vcm_2dof_ff) */
         /*   value Q2.29 in units of 5 V; |value| <= 1134927910 (10.5698 V), proved */
@@ -264,6 +250,17 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
     case 2: {
 
+        /* vcm_2dof_model_s1: first-order DF-I section 1 of 4 (block vcm_2dof_model) */
+        /*   value in units of 2e-05 m; |value| <= 1916888365 (8.92621e-06 m), proved */
+        /*   accumulator Q0.63, every partial sum |acc| <= 4116483586463755460 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 2 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_2dof_model_s1_c[0], s->reference_h[1], 18u);   /* reference[n-2] (Q18.13) * coef Q-1.32 * 2^18 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s1_c[1], s->vcm_2dof_model_s1_h[0]);   /* vcm_2dof_model_s1[1 computation(s) back] (Q-1.32) * coef Q0.31 */
+        const int32_t vcm_2dof_model_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_2dof_model_s1_h[0] = vcm_2dof_model_s1;
+
         /* vcm_2dof_model_s2: first-order DF-I section 2 of 4 (block vcm_2dof_model) */
         /*   value in units of 2e-05 m; |value| <= 1711052530 (3.98385e-06 m), proved */
         /*   accumulator, every partial sum |acc| <= 3674457327792950379 < 2^63 */
@@ -320,6 +317,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 2 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
     const int32_t vcm_2dof_model_read = s->vcm_2dof_model_read_v + s->vcm_2dof_model_read_dv;   /* |vcm_2dof_model_read| <= 1073742911: proved */
     s->vcm_2dof_model_read_v = vcm_2dof_model_read;
+    s->reference_h[1] = s->reference_h[0];
     s->reference_h[0] = reference;
 
     /* fb_error: sum */
@@ -717,63 +715,47 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743174 (8.00001e-05 m), proved */
     /*   accumulator Q4.59, every partial sum |acc| <= 2305845329569775616 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_in_c[1], vcm_memory_read);   /* vcm_memory_read[n] (Q1.30) * coef Q2.29 */
-    const int32_t vcm_in = (int32_t)sg_rshift_half_up(acc, 31u);
+    /*   every coefficient a power of two: acc = 2^29 X, X the int64 sum of the shifted operands, and its rounding by 2^31 that of X by 2^2 (every mode), the same integer */
+    const int32_t vcm_in = (int32_t)sg_rshift_half_up(sg_add_shl((int64_t)vcm_memory_read, (int64_t)fb_error, 1u), 2u);
 
-    /* vcm_dob_p1: first-order parallel section 1 of 5 (block vcm_dob) */
-    /*   value Q9.22 in units of 5 V; |value| <= 1250009596 (1490.13 V), proved */
-    /*   accumulator Q10.53, every partial sum |acc| <= 2684375168006279484 < 2^63 */
+    /* vcm_dob_p1: second-order parallel section 1 of 3 (block vcm_dob) */
+    /*   value Q10.21 in units of 5 V; |value| <= 1247203384 (2973.56 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 2779298614829077440 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
-    acc = sg_mac_shl(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0], 1u);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 * 2^1 */
-    acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q9.22) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_dob_p1_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_dob_p1_c[2], s->vcm_dob_p1_h[0]);   /* vcm_dob_p1[n-1] (Q10.21) * coef Q0.31 */
+    acc = sg_mac(acc, servo_vcm_dob_p1_c[3], s->vcm_dob_p1_h[1]);   /* vcm_dob_p1[n-2] (Q10.21) * coef Q0.31 */
     const int32_t vcm_dob_p1 = (int32_t)sg_rshift_half_up(acc, 31u);
+    s->vcm_dob_p1_h[1] = s->vcm_dob_p1_h[0];
     s->vcm_dob_p1_h[0] = vcm_dob_p1;
 
-    /* vcm_dob_p2: first-order parallel section 2 of 5 (block vcm_dob) */
-    /*   value Q7.24 in units of 5 V; |value| <= 1188200844 (354.111 V), proved */
-    /*   accumulator Q8.55, every partial sum |acc| <= 2551641882934712572 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q7.24) * coef Q0.31 */
-    const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 31u);
-    s->vcm_dob_p2_h[0] = vcm_dob_p2;
-
-    /* vcm_dob_p3: first-order parallel section 3 of 5 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1872208180 (4463.69 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 4020536453082145034 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 */
-    acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->vcm_dob_p3_h[0]);   /* vcm_dob_p3[n-1] (Q10.21) * coef Q0.31 */
-    const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 31u);
-    s->vcm_dob_p3_h[0] = vcm_dob_p3;
-
-    /* vcm_dob_p4: second-order parallel section 4 of 5 (block vcm_dob) */
+    /* vcm_dob_p2: second-order parallel section 2 of 3 (block vcm_dob) */
     /*   value Q10.21 in units of 5 V; |value| <= 2041060232 (4866.27 V), proved */
     /*   accumulator Q12.51, every partial sum |acc| <= 5340249699010458480 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p4_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q8.23 */
-    acc = sg_mac(acc, servo_vcm_dob_p4_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q8.23 */
-    acc = sg_mac(acc, servo_vcm_dob_p4_c[2], s->vcm_dob_p4_h[0]);   /* vcm_dob_p4[n-1] (Q10.21) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_dob_p4_c[3], s->vcm_dob_p4_h[1]);   /* vcm_dob_p4[n-2] (Q10.21) * coef Q1.30 */
-    const int32_t vcm_dob_p4 = (int32_t)sg_rshift_half_up(acc, 30u);
-    s->vcm_dob_p4_h[1] = s->vcm_dob_p4_h[0];
-    s->vcm_dob_p4_h[0] = vcm_dob_p4;
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q8.23 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q8.23 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[2], s->vcm_dob_p2_h[0]);   /* vcm_dob_p2[n-1] (Q10.21) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p2_c[3], s->vcm_dob_p2_h[1]);   /* vcm_dob_p2[n-2] (Q10.21) * coef Q1.30 */
+    const int32_t vcm_dob_p2 = (int32_t)sg_rshift_half_up(acc, 30u);
+    s->vcm_dob_p2_h[1] = s->vcm_dob_p2_h[0];
+    s->vcm_dob_p2_h[0] = vcm_dob_p2;
 
-    /* vcm_dob_p5: first-order parallel section 5 of 5 (block vcm_dob) */
-    /*   value Q2.29 in units of 5 V; |value| <= 1995023340 (18.5801 V), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 4284280000057809648 < 2^63 */
-    /*   result = sg_rshift_half_up(acc, 31) */
+    /* vcm_dob_p3: second-order parallel section 3 of 3 (block vcm_dob) */
+    /*   value Q7.24 in units of 5 V; |value| <= 1245837520 (371.289 V), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 3052302501577637378 < 2^63 */
+    /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
-    acc = sg_mac(acc, servo_vcm_dob_p5_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef */
-    acc = sg_mac(acc, servo_vcm_dob_p5_c[1], s->vcm_dob_p5_h[0]);   /* vcm_dob_p5[n-1] (Q2.29) * coef Q0.31 */
-    const int32_t vcm_dob_p5 = (int32_t)sg_rshift_half_up(acc, 31u);
-    s->vcm_dob_p5_h[0] = vcm_dob_p5;
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q5.26 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[1], s->vcm_in_h[1]);   /* vcm_in[n-2] (Q3.28) * coef Q5.26 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[2], s->vcm_dob_p3_h[0]);   /* vcm_dob_p3[n-1] (Q7.24) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_dob_p3_c[3], s->vcm_dob_p3_h[1]);   /* vcm_dob_p3[n-2] (Q7.24) * coef Q1.30 */
+    const int32_t vcm_dob_p3 = (int32_t)sg_rshift_half_up(acc, 30u);
+    s->vcm_dob_p3_h[1] = s->vcm_dob_p3_h[0];
+    s->vcm_dob_p3_h[0] = vcm_dob_p3;
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
@@ -816,10 +798,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743174 (8.00001e-05 m), proved */
     /*   accumulator Q4.59, every partial sum |acc| <= 2305845329569775616 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    acc = 0;
-    acc = sg_mac(acc, servo_pzt_in_c[0], fb_error);   /* fb_error[n] (Q2.29) * coef Q1.30 */
-    acc = sg_mac(acc, servo_pzt_in_c[1], pzt_memory_read);   /* pzt_memory_read[n] (Q1.30) * coef Q2.29 */
-    const int32_t pzt_in = (int32_t)sg_rshift_half_up(acc, 31u);
+    /*   every coefficient a power of two: acc = 2^29 X, X the int64 sum of the shifted operands, and its rounding by 2^31 that of X by 2^2 (every mode), the same integer */
+    const int32_t pzt_in = (int32_t)sg_rshift_half_up(sg_add_shl((int64_t)pzt_memory_read, (int64_t)fb_error, 1u), 2u);
 
     /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
     /*   value Q5.26 in units of 60 V; |value| <= 1853377616 (1657.05 V), proved */
@@ -842,17 +822,15 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 6696730 (4087.36 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 5156420913195270482 < 2^63 */
+    /*   accumulator Q12.51, every partial sum |acc| <= 3813601461043347794 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 38), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_in);   /* vcm_in[n] (Q3.28) * coef Q8.23 */
-    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p1);   /* vcm_dob_p1[n] (Q9.22) * coef Q2.29 */
-    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p2);   /* vcm_dob_p2[n] (Q7.24) * coef Q4.27 */
-    acc = sg_mac(acc, servo_vcm_out_c[3], vcm_dob_p3);   /* vcm_dob_p3[n] (Q10.21) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_p4);   /* vcm_dob_p4[n] (Q10.21) * coef Q1.30 */
-    acc = sg_mac(acc, servo_vcm_out_c[5], vcm_dob_p5);   /* vcm_dob_p5[n] (Q2.29) * coef Q9.22 */
-    acc = sg_mac(acc, servo_vcm_out_c[6], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q10.21 */
-    acc = sg_mac(acc, servo_vcm_out_c[7], vcm_2dof_ff_read);   /* vcm_2dof_ff_read[n] (Q4.27) * coef Q7.24 */
+    acc = sg_mac(acc, servo_vcm_out_c[1], vcm_dob_p1);   /* vcm_dob_p1[n] (Q10.21) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_out_c[2], vcm_dob_p2);   /* vcm_dob_p2[n] (Q10.21) * coef Q1.30 */
+    acc = sg_mac(acc, servo_vcm_out_c[3], vcm_dob_p3);   /* vcm_dob_p3[n] (Q7.24) * coef Q4.27 */
+    acc = sg_mac(acc, servo_vcm_out_c[4], vcm_dob_iout);   /* vcm_dob_iout[n] (Q1.30) * coef Q10.21 */
+    acc = sg_mac(acc, servo_vcm_out_c[5], vcm_2dof_ff_read);   /* vcm_2dof_ff_read[n] (Q4.27) * coef Q7.24 */
     const int32_t vcm_out = (int32_t)sg_rshift_half_up(acc, 38u);
     const int32_t vcm_out_code = sg_clamp32(vcm_out, (-INT32_C(8192)), INT32_C(8191));
     out->vcm = (int16_t)(sv_mode != 0 ? INT32_C(0) : vcm_out_code);
@@ -903,11 +881,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_in_h[0] = INT32_C(0);
         s->vcm_in_h[1] = INT32_C(0);
         s->vcm_dob_p1_h[0] = INT32_C(0);
+        s->vcm_dob_p1_h[1] = INT32_C(0);
         s->vcm_dob_p2_h[0] = INT32_C(0);
+        s->vcm_dob_p2_h[1] = INT32_C(0);
         s->vcm_dob_p3_h[0] = INT32_C(0);
-        s->vcm_dob_p4_h[0] = INT32_C(0);
-        s->vcm_dob_p4_h[1] = INT32_C(0);
-        s->vcm_dob_p5_h[0] = INT32_C(0);
+        s->vcm_dob_p3_h[1] = INT32_C(0);
         s->vcm_dob_i2_h[0] = INT64_C(0);
         s->pzt_in_h[0] = INT32_C(0);
         s->pzt_lead_s1_h[0] = INT32_C(0);

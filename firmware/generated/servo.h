@@ -52,11 +52,9 @@
  *   pzt_memory int32_t Q1.30 |x| <= 1073741824 x 2e-05 m: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped
  *   vcm_memory_read int32_t Q1.30 |x| <= 1073741834 x 2e-05 m: memory read: the phase n, a revolution back, interpolated to the full rate
  *   vcm_in int32_t Q3.28 |x| <= 1073743174 x 2e-05 m: sum
- *   vcm_dob_p1 int32_t Q9.22 |x| <= 1250009596 x 5 V: first-order parallel section 1 of 5
- *   vcm_dob_p2 int32_t Q7.24 |x| <= 1188200844 x 5 V: first-order parallel section 2 of 5
- *   vcm_dob_p3 int32_t Q10.21 |x| <= 1872208180 x 5 V: first-order parallel section 3 of 5
- *   vcm_dob_p4 int32_t Q10.21 |x| <= 2041060232 x 5 V: second-order parallel section 4 of 5
- *   vcm_dob_p5 int32_t Q2.29 |x| <= 1995023340 x 5 V: first-order parallel section 5 of 5
+ *   vcm_dob_p1 int32_t Q10.21 |x| <= 1247203384 x 5 V: second-order parallel section 1 of 3
+ *   vcm_dob_p2 int32_t Q10.21 |x| <= 2041060232 x 5 V: second-order parallel section 2 of 3
+ *   vcm_dob_p3 int32_t Q7.24 |x| <= 1245837520 x 5 V: second-order parallel section 3 of 3
  *   vcm_dob_i2 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_i1 int64_t Q2.61 |x| <= 2305843009213693952 x 5 V: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup)
  *   vcm_dob_iout int32_t Q1.30 |x| <= 1073742900 x 5 V: integrator output, rounded to a signal
@@ -90,7 +88,7 @@ typedef struct {
     int64_t ff_error_fir_carry;   /* a partial sum of ff_error_fir's next computation, made at calls n = 8 (mod 10) */
     int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 3 (mod 10) */
     int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 0 (mod 10) */
-    int32_t reference_h[1];   /* reference[n-1..n-1] */
+    int32_t reference_h[2];   /* reference[n-1..n-2] */
     int32_t vcm_2dof_model_s1_h[1];   /* vcm_2dof_model_s1: its last 1 computation(s), the newest first */
     int32_t vcm_2dof_model_s2_h[2];   /* vcm_2dof_model_s2: its last 2 computation(s), the newest first */
     int32_t vcm_2dof_model_s3_h[2];   /* vcm_2dof_model_s3: its last 2 computation(s), the newest first */
@@ -125,11 +123,9 @@ typedef struct {
     int32_t pzt_memory_r[72];   /* pzt_memory: its last 36 computations, mirrored ring buffer */
     int32_t pzt_memory_p;   /* pzt_memory_r: slot of the oldest of its 36 computations */
     int32_t vcm_in_h[2];   /* vcm_in[n-1..n-2] */
-    int32_t vcm_dob_p1_h[1];   /* vcm_dob_p1[n-1..n-1] */
-    int32_t vcm_dob_p2_h[1];   /* vcm_dob_p2[n-1..n-1] */
-    int32_t vcm_dob_p3_h[1];   /* vcm_dob_p3[n-1..n-1] */
-    int32_t vcm_dob_p4_h[2];   /* vcm_dob_p4[n-1..n-2] */
-    int32_t vcm_dob_p5_h[1];   /* vcm_dob_p5[n-1..n-1] */
+    int32_t vcm_dob_p1_h[2];   /* vcm_dob_p1[n-1..n-2] */
+    int32_t vcm_dob_p2_h[2];   /* vcm_dob_p2[n-1..n-2] */
+    int32_t vcm_dob_p3_h[2];   /* vcm_dob_p3[n-1..n-2] */
     int32_t pzt_in_h[1];   /* pzt_in[n-1..n-1] */
     int32_t pzt_lead_s1_h[1];   /* pzt_lead_s1[n-1..n-1] */
     int32_t vcm_2dof_model_read_v;   /* vcm_2dof_model_read at this call (b at its knot) */
