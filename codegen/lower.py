@@ -397,6 +397,18 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             # multiply-accumulate instead of a 64-bit product shifted): the same integer
             fn = "sg_mac" if not k else ("sg_mac_scaled" if k <= 30 and fixed.op(t.signal).bound << k <= INT32_MAX
                                          else "sg_mac_shl")
+            # a shifted 64-bit product whose coefficient is +-2^m is the operand shifted by m + k, the same
+            # integer with no multiply (the memories' input term, 2^30 x 2^1: gcc doubled the 64-bit
+            # product after shifting it, 8 instructions; ``servogen pil``, the worst call 389 -> 386).  A
+            # plain product by a power of two stays a product: gcc shifts those itself, and an explicit
+            # 64-bit shift of every one was dearer (408 against 386)
+            m = abs(c).bit_length() - 1
+            if fn == "sg_mac_shl" and abs(c) == 1 << m:
+                values.pop()
+                terms.append(Term(t.signal, t.delay, c, k, False, "sg_add_shl",
+                                  f"{'-' if c < 0 else ''}(int64_t){x_c}, {m + k}u",
+                                  f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * 2^{m + k}", x_c))
+                continue
             terms.append(Term(t.signal, t.delay, c, k, False, fn,
                               f"{coef_c}, {x_c}" + (f", {k}u" if k else ""),
                               f"{t.signal}[{when}] ({qformat(word[t.signal], frac[t.signal])}) * "

@@ -258,6 +258,23 @@ def test_power_of_two_sums_of_finer_terms_are_shifted_operands(built):
     assert shifted((1 << 30, 1 << 29), (0, 0), kind=OpKind.OUTPUT, bound=1 << 40) == ""   # beyond int32_t
 
 
+def test_a_shifted_product_of_a_power_of_two_is_a_shift(built):
+    """codegen.lower: a term that would be a shifted 64-bit product (sg_mac_shl) with a coefficient
+    +-2^m is the operand shifted by m + k (sg_add_shl, the same integer, no multiply): each memory's
+    input term, 2^30 x 2^1; the coefficient is then no entry of the op's table."""
+    c = built.files["servo.c"]
+    p = built.program
+    for a in ("vcm", "pzt"):
+        memory = p.op(f"{a}_memory")
+        first = memory.terms[0]
+        assert first.coef == 1 << 30 and first.shift == 1
+        assert first.fn == "sg_add_shl" and first.args_c == f"(int64_t)s->{a}_zpetc_h[0], 31u"
+        assert len(memory.coef_table_values) == len(memory.terms) - 1
+        assert f"acc = sg_add_shl(acc, (int64_t)s->{a}_zpetc_h[0], 31u);" in c
+    # a shifted product whose coefficient is not a power of two keeps its multiply
+    assert "sg_mac_shl(acc, servo_vcm_zpetc_s1_c[0], s->vcm_zpetc_fir_h[0], 1u)" in c
+
+
 def test_a_power_of_two_accumulator_rounds_as_its_quotient():
     """The identity _shifted_sum rests on, in every rounding mode (half-even included) and over every
     residue and sign: rounding 2^j X by 2^s (j < s) is rounding X by 2^(s - j)."""

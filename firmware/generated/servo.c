@@ -32,8 +32,8 @@ static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1439377933), INT32_C(27
 static const int32_t servo_pzt_zpetc_s3_c[5] = { INT32_C(89961121), (-INT32_C(157476903)), INT32_C(72088130), INT32_C(2103785122), (-INT32_C(1048278457)) };
 static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1439377933), (-INT32_C(1120838065)), INT32_C(386764799) };
 static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(458460763), (-INT32_C(762737978)) };
-static const int32_t servo_vcm_memory_c[14] = { INT32_C(1073741824), (-INT32_C(655360)), INT32_C(1572864), INT32_C(3932160), (-INT32_C(13107200)), (-INT32_C(9830400)), INT32_C(78643200), INT32_C(147324928), INT32_C(78643200), (-INT32_C(9830400)), (-INT32_C(13107200)), INT32_C(3932160), INT32_C(1572864), (-INT32_C(655360)) };
-static const int32_t servo_pzt_memory_c[14] = { INT32_C(1073741824), (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
+static const int32_t servo_vcm_memory_c[13] = { (-INT32_C(655360)), INT32_C(1572864), INT32_C(3932160), (-INT32_C(13107200)), (-INT32_C(9830400)), INT32_C(78643200), INT32_C(147324928), INT32_C(78643200), (-INT32_C(9830400)), (-INT32_C(13107200)), INT32_C(3932160), INT32_C(1572864), (-INT32_C(655360)) };
+static const int32_t servo_pzt_memory_c[13] = { (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
 static const int32_t servo_vcm_dob_p1_c[4] = { INT32_C(468652330), INT32_C(609762994), INT32_C(1259524044), (-INT32_C(40470441)) };
 static const int32_t servo_vcm_dob_p2_c[4] = { (-INT32_C(117086393)), (-INT32_C(13437815)), INT32_C(1760022932), (-INT32_C(787721686)) };
 static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(812913526), (-INT32_C(802684653)), INT32_C(721680658), INT32_C(335893033) };
@@ -336,13 +336,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
         /*   computed at calls n = 0 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
         acc = 0;
-        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[13], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
         s->pzt_memory_carry = acc;
 
         /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
@@ -352,13 +352,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   computed at calls n = 0 (mod 10), held in between */
         /*   the last 7 terms summed at calls n = 3 (mod 10) into vcm_memory_carry */
         acc = s->vcm_memory_carry;
-        acc = sg_mac_shl(acc, servo_vcm_memory_c[0], s->vcm_zpetc_h[0], 1u);   /* vcm_zpetc[newest] (Q4.27) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_add_shl(acc, (int64_t)s->vcm_zpetc_h[0], 31u);   /* vcm_zpetc[newest] (Q4.27) * 2^31 */
+        acc = sg_mac(acc, servo_vcm_memory_c[0], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q3.28 */
         const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 28u), 30u);
         s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
         s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
@@ -373,13 +373,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
         /*   computed at calls n = 3 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
         acc = 0;
-        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[13], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q3.28 */
         s->vcm_memory_carry = acc;
 
         /* ff_error_fir: FIR prefilter, 17 taps (learning filter Q Q') (block ff_error) */
@@ -496,13 +496,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   computed at calls n = 5 (mod 10), held in between */
         /*   the last 7 terms summed at calls n = 0 (mod 10) into pzt_memory_carry */
         acc = s->pzt_memory_carry;
-        acc = sg_mac_shl(acc, servo_pzt_memory_c[0], s->pzt_zpetc_h[0], 1u);   /* pzt_zpetc[newest] (Q5.26) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_add_shl(acc, (int64_t)s->pzt_zpetc_h[0], 31u);   /* pzt_zpetc[newest] (Q5.26) * 2^31 */
+        acc = sg_mac(acc, servo_pzt_memory_c[0], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
         const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 27u), 30u);
         s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
         s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
