@@ -62,7 +62,7 @@ def schedule_low_rate(ops: list[Op], rate: int, pins: dict[str, int] | None = No
 
     # the block with the fewest phases to choose from is placed first (the 2DOF's feed-forward, pinned
     # at 1, before its reference model, pinned at 2, which then takes the lighter phase 2 for its first
-    # section: ``servogen pil`` on the shipped drive, phase 1's worst call 391 -> 383); the ops keep
+    # section: ``servogen pil`` on the shipped drive, phase 1's worst call 391 -> 377 over all samples); the ops keep
     # the network's order
     where: dict[str, Op] = {}
     for block, pin in sorted(pins.items(), key=lambda bp: bp[1]):
