@@ -23,6 +23,15 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "mini_odd.toml"
 
 
+def example_script(name: str):
+    """``examples/<name>.py`` imported as a module (the studies the README's tables come from)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def example_text() -> str:
     return EXAMPLE.read_text(encoding="utf-8")
 

@@ -9,6 +9,7 @@ from scipy.signal import dlsim
 from codegen.design.lifting import lifted
 from codegen.design.zpetc import PathLoop, closed_loops, divide_dc_zeros, invert_path
 from codegen.errors import DesignError
+from conftest import example_script
 
 
 @pytest.fixture(scope="module")
@@ -63,23 +64,13 @@ def test_a_rate_divisor_below_one_or_a_phase_outside_the_period_is_refused(paths
         lifted(paths["vcm"].sys, 4, phase=4)
 
 
-def _study_module():
-    import importlib.util
-    from pathlib import Path
-    path = Path(__file__).resolve().parents[1] / "examples" / "lowrate_2dof_study.py"
-    spec = importlib.util.spec_from_file_location("lowrate_2dof_study", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_the_2dof_designed_at_the_learnings_rate_keeps_its_settling_target(built):
     """examples/lowrate_2dof_study.py (README, "The ISR's cost against the 12.5 % target"): at the full rate
     it reproduces that design (the position follows the model exactly; its 1.46 ms), and at fs / 10 it is
     the shipped design's figure, within issue [2/5]'s 2 ms and faster than the feedback, with the full
     rate's orders (6 and 4 poles); a period more of latency costs settling time."""
     from codegen.pipeline import build
-    study = _study_module()
+    study = example_script("lowrate_2dof_study")
     full_rate = build(study._at_rate(built.drive, 1)).design
     full, low = study.study(full_rate, [10])
     settling = built.design.robust["linear_settling_s"]
