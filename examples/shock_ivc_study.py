@@ -125,7 +125,7 @@ def closed_loop(plants: dict, controllers: dict, delay: int) -> Loop:
 
 def correction(loop: Loop, moved: np.ndarray, k0: int, taps_back: np.ndarray, tail: range, lsb: float,
                full_scale: np.ndarray, tail_weight: float, command_weight: float,
-               controller_state: bool) -> tuple[np.ndarray, np.ndarray]:
+               controller_state: bool, rcond: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
     """``(G, G_c)``: the change of the states ``moved`` at ``k0``, ``G Y + G_c x_c`` with ``Y`` the errors
     at the calls ``k0 - taps_back`` (``G_c`` zero unless ``controller_state``), the minimiser of the
     module doc's cost on the nominal ``loop``, the loop free from ``k0 - max(taps_back)`` on."""
@@ -141,7 +141,19 @@ def correction(loop: Loop, moved: np.ndarray, k0: int, taps_back: np.ndarray, ta
         select = np.zeros((len(loop.ctrl), n))
         select[np.arange(len(loop.ctrl)), loop.ctrl] = 1.0
         known.append(1e6 * select @ powers[span])          # x_c(k0), known exactly: weighted up
-    estimate = powers[span] @ np.linalg.pinv(np.vstack(known), rcond=1e-10)
+    estimate = powers[span] @ np.linalg.pinv(np.vstack(known), rcond=rcond)
+    gain = change_gain(loop, moved, k0, tail, lsb, full_scale, tail_weight, command_weight) @ estimate
+    g_y = gain[:, :len(taps_back)] / lsb
+    g_c = gain[:, len(taps_back):] * 1e6 if controller_state else np.zeros((len(moved), len(loop.ctrl)))
+    return g_y, g_c
+
+
+def change_gain(loop: Loop, moved: np.ndarray, k0: int, tail: range, lsb: float, full_scale: np.ndarray,
+                tail_weight: float, command_weight: float) -> np.ndarray:
+    """``K``: the change of the states ``moved`` at ``k0``, ``K x(k0)``, that minimises the module doc's cost
+    for the loop's state ``x(k0)``: ``sum w_k y_k^2 + rho sum (u_a / FS_a)^2 LSB^2`` from ``k0`` to the end
+    of ``tail``."""
+    a, n = loop.a, loop.a.shape[0]
     cost, row_y, row_u = [], loop.c.copy(), loop.commands.copy()
     rho = math.sqrt(command_weight) * lsb / full_scale
     for k in range(k0, tail[-1] + 1):
@@ -151,10 +163,7 @@ def correction(loop: Loop, moved: np.ndarray, k0: int, taps_back: np.ndarray, ta
     cost = np.array(cost)
     shift = np.zeros((n, len(moved)))
     shift[moved, np.arange(len(moved))] = 1.0
-    gain = -np.linalg.pinv(cost @ shift) @ cost @ estimate
-    g_y = gain[:, :len(taps_back)] / lsb
-    g_c = gain[:, len(taps_back):] * 1e6 if controller_state else np.zeros((len(moved), len(loop.ctrl)))
-    return g_y, g_c
+    return -np.linalg.pinv(cost @ shift) @ cost
 
 
 def simulate(loop: Loop, pulse: np.ndarray, total: int, lsb: float, k0: int | None = None,

@@ -26,10 +26,13 @@ EXAMPLE = ROOT / "examples" / "mini_odd.toml"
 def example_script(name: str):
     """``examples/<name>.py`` imported as a module (the studies the README's tables come from)."""
     import importlib.util
-    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    import sys
+    if name not in sys.modules:      # registered before it runs: its dataclasses look themselves up there
+        spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
 
 def example_text() -> str:

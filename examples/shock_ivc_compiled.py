@@ -1,0 +1,379 @@
+"""A measurement: the change of the integrators after a shock, in the compiled closed loop (issue [3/4]).
+
+    .venv/bin/python examples/shock_ivc_compiled.py                 # the README's table (about 20 s here)
+    .venv/bin/python examples/shock_ivc_compiled.py --lag 90
+
+``examples/shock_ivc_study.py`` measures a one-off change of the VCM DOB's integrators once a shock
+is over, in the linear loop.  This measures it in the loop ``verify`` runs: the generated fixed-point
+ISR, compiled for the host, against the float reference plant, in ``verify``'s ``shock`` scenario (the
+runout learned for 0.5 s, then the 7 V pulse) and in the same pulse at 6.3 V without the runout.
+
+The change is made by a *prototype* wrapped around the generated ``servo_step`` (double precision,
+outside the arithmetic contract, not shipped): once a DAC has been at a rail or the ADC has clipped,
+and then ``lag`` calls have passed with neither (``status``), it adds ``dI = K x_hat`` to the integrators
+``I_1``, ``I_2`` (``I_2``'s history with it) before the call, once.  ``K`` minimises the study's cost
+on the nominal loop for the call at which it fires (taken from a run without the change), and
+``x_hat`` is the loop's state, estimated three ways:
+
+- ``state``: from the last 30 errors (every second call) and the controller's state, as the linear study
+  does, in the ISR's own coordinates (the network's histories, ``feedback_ss``);
+- ``plant``: the plant's state from the same errors and the ISR's own commands over the window (its
+  DAC codes: the host plant is the model's ZOH, so the estimate is exact but for the ADC's rounding),
+  the controller's state as it is;
+- ``plant, a revolution back``: the same on the differences against one revolution earlier (errors,
+  commands and controller state), which takes out the periodic steady state of the runout and of the
+  learned feed-forward that the controller's state carries (``vcm_in`` = error + memory read).  It needs
+  the window a revolution back to be before the shock, so ``lag`` at most about 90 calls here.
+
+It prints, for each, the error RMS in the revolutions after the pulse, ``verify``'s ``residual_ratio``
+(the third revolution against the one before the pulse; issue [3/4] asks at most 2) and the change.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from codegen.config import load
+from codegen.design.loops import delayed_plant_ss
+from codegen.design.robust import perturbed_family
+from codegen.design.transient import shock_pulse
+from codegen.fixedpoint.network import OpKind
+from codegen.harness.build import build_harness
+from codegen.harness.loop import replay_status, run_closed_loop
+from codegen.pipeline import build
+from codegen.spec import ACTUATORS, Shape
+from codegen.verify import metrics
+from codegen.verify.scenarios import sample
+
+#: ``status`` bits: a DAC at a rail (VCM, PZT) or the ADC clipped (servo.h)
+QUIET_MASK = 0x07
+
+
+def _study():
+    """examples/shock_ivc_study.py, the linear study this one builds on."""
+    if "shock_ivc_study" not in sys.modules:
+        spec = importlib.util.spec_from_file_location("shock_ivc_study", Path(__file__).with_name("shock_ivc_study.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["shock_ivc_study"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["shock_ivc_study"]
+
+
+def feedback_ss(network) -> tuple[np.ndarray, np.ndarray, dict, list[tuple[str, int]]]:
+    """The network's full-rate feedback as the ISR holds it: ``x[n+1] = A x[n] + B e[n]``,
+    ``u_a[n] = C_a x[n] + D_a e[n]``, ``x[n]`` the histories before call ``n`` (``(signal, delay)``:
+    ``signal[n - delay]``, an integrator's own value at delay 1), ``e`` the error in ADC full scales,
+    ``u_a`` in DAC full scales; the reference, the memory reads and the low-rate ops are zero (they are
+    superposed, and the shock scenario's reference is 0)."""
+    ops = [op for op in network.ops if op.rate == 1 and op.kind is not OpKind.INTERP and op.name != "reference"]
+    names = {op.name for op in ops}
+    depth: dict[str, int] = {}
+    for op in ops:
+        if op.kind is OpKind.INTEGRATOR:
+            depth[op.name] = max(depth.get(op.name, 0), 1)
+        for t in op.taps:
+            if t.signal in names and t.delay > 0:
+                depth[t.signal] = max(depth.get(t.signal, 0), t.delay)
+    states = [(op.name, d) for op in ops for d in range(1, depth.get(op.name, 0) + 1)]
+    index = {k: i for i, k in enumerate(states)}
+    n = len(states)
+    value: dict[str, np.ndarray] = {}        # each op's value at call n, a row on [x[n], e[n]]
+    for op in ops:
+        row = np.zeros(n + 1)
+        if op.kind is OpKind.INPUT:
+            row[n] = 1.0 if op.name == "error" else 0.0
+        for t, c in zip(op.taps, op.coefs):
+            if t.signal not in names:
+                continue
+            if t.delay == 0:
+                row = row + c * value[t.signal]
+            else:
+                row[index[(t.signal, t.delay)]] += c
+        if op.kind is OpKind.INTEGRATOR:
+            row[index[(op.name, 1)]] += 1.0
+        value[op.name] = row
+    a, b = np.zeros((n, n)), np.zeros(n)
+    for (name, d), i in index.items():
+        if d == 1:
+            a[i], b[i] = value[name][:n], value[name][n]
+        else:
+            a[i, index[(name, d - 1)]] = 1.0
+    outputs = {op.source: (value[op.name][:n], float(value[op.name][n])) for op in ops if op.kind is OpKind.OUTPUT}
+    return a, b, outputs, states
+
+
+def dual_loop(study, drive, plants, fb) -> "study.Loop":
+    """The dual loop with the delayed plants (in m and V) and the network's feedback (``feedback_ss``)."""
+    a_c, b_c, outputs, states = fb
+    mats = {a: [np.asarray(m, dtype=float) for m in (s.A, s.B, s.C)]
+            for a, s in ((a, delayed_plant_ss(plants[a], drive.computation_delay)) for a in ACTUATORS)}
+    sizes = [mats[a][0].shape[0] for a in ACTUATORS]
+    nv, npz, nc = sizes[0], sizes[1], len(states)
+    n = nv + npz + nc
+    part = {"vcm": slice(0, nv), "pzt": slice(nv, nv + npz)}
+    ctrl = np.arange(nv + npz, n)
+    c_y = np.zeros(n)
+    for a in ACTUATORS:
+        c_y[part[a]] = mats[a][2][0]
+    full_scale = drive.adc.full_scale_m
+    commands = np.zeros((len(ACTUATORS), n))
+    for i, a in enumerate(ACTUATORS):       # u in V: the DAC's full scale times the network's output
+        c_row, d = outputs[a]
+        commands[i, ctrl] = drive.dac[a].full_scale * c_row
+        commands[i] -= drive.dac[a].full_scale * d / full_scale * c_y
+    a_cl = np.zeros((n, n))
+    for i, a in enumerate(ACTUATORS):
+        a_cl[part[a], part[a]] = mats[a][0]
+        a_cl[part[a]] += mats[a][1] @ commands[i][None, :]
+    a_cl[nv + npz:, nv + npz:] += a_c
+    a_cl[nv + npz:] -= np.outer(b_c / full_scale, c_y)
+    b_d = np.zeros(n)
+    b_d[part["vcm"]] = mats["vcm"][1][:, 0]
+    integrators = np.array([nv + npz + states.index((name, 1)) for name in ("vcm_dob_i1", "vcm_dob_i2")])
+    return study.Loop(a_cl, b_d, c_y, commands, ctrl, integrators)
+
+
+def plant_estimator(drive, plants, back: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(W_y, W_u, n_p)``: the delayed plants' state at ``k0``, ``W_y Y + W_u U``, from the errors ``Y``
+    at ``k0 - back`` (ADC codes) and the ISR's commands ``U`` (DAC codes, VCM and PZT interleaved) of the
+    calls ``k0 - span .. k0 - 1``, ``span = max(back)``: least squares on the model, the plant free of
+    disturbances over the window."""
+    span = int(back.max())
+    systems = [delayed_plant_ss(plants[a], drive.computation_delay) for a in ACTUATORS]
+    sizes = [s.nstates for s in systems]
+    n = sum(sizes)
+    a = np.zeros((n, n))
+    b = np.zeros((n, 2))
+    c = np.zeros(n)
+    at = 0
+    for i, (s, k) in enumerate(zip(systems, sizes)):
+        a[at:at + k, at:at + k] = np.asarray(s.A)
+        b[at:at + k, i] = np.asarray(s.B)[:, 0] * drive.dac[ACTUATORS[i]].lsb
+        c[at:at + k] = np.asarray(s.C)[0]
+        at += k
+    powers = [np.eye(n)]
+    for _ in range(span + 1):
+        powers.append(a @ powers[-1])
+    lsb = drive.adc.lsb_m
+    observe = np.array([c @ powers[span - j] for j in back])         # y(k0 - j) on x(k0 - span)
+    forced = np.zeros((len(back), 2 * span))                          # ... on the commands in the window
+    for r, j in enumerate(back):
+        for l in range(span - j):
+            forced[r, 2 * l:2 * l + 2] = c @ powers[span - j - 1 - l] @ b
+    carry = np.zeros((n, 2 * span))                                   # x(k0) on the commands
+    for l in range(span):
+        carry[:, 2 * l:2 * l + 2] = powers[span - 1 - l] @ b
+    inverse = np.linalg.pinv(observe / lsb, rcond=1e-12) / lsb
+    # y = -lsb * code (the ISR's error is target - y)
+    return -lsb * (powers[span] @ inverse), carry - powers[span] @ inverse @ forced, n
+
+
+def wrapped_isr(c_text: str, states, frac, lag: int, back, gains: dict | None, rev: int, difference: bool) -> str:
+    """The generated ``servo.c`` with the prototype change around ``servo_step`` (module doc).
+    ``gains``: ``G_y`` (2 x taps, per error code), ``G_u`` (2 x 2 span, per DAC code), ``G_c`` (2 x states,
+    per history in its own full-scale units), or None for the ISR as it is (the wrapper only records)."""
+    span = int(back.max())
+    ring = 1 << int(math.ceil(math.log2(rev + span + 2)))
+    field = {("vcm_dob_i1", 1): "s->vcm_dob_i1", ("vcm_dob_i2", 1): "s->vcm_dob_i2"}
+    for name, d in states:
+        field.setdefault((name, d), f"s->{name}_h[{d - 1}]")
+    rows = lambda m: ", ".join("{ " + ", ".join(repr(float(v)) for v in r) + " }" for r in m)
+    zero = {"G_y": np.zeros((2, len(back))), "G_u": np.zeros((2, 2 * span)), "G_c": np.zeros((2, len(states)))}
+    g = zero if gains is None else gains
+    read = "\n".join(f"        x[{i}] = (double){field[k]} / {float(2 ** frac[k[0]])!r};" for i, k in enumerate(states))
+    for name in ("void servo_step(", "void servo_init(servo_state_t *s)"):
+        if c_text.count(name) != 1:
+            raise ValueError(f"the generated C has {c_text.count(name)} of {name!r}")
+    text = c_text.replace("void servo_step(", "static void servo_step_isr(").replace(
+        "void servo_init(servo_state_t *s)", "static void servo_init_isr(servo_state_t *s)")
+    return text + f"""
+/* ---- a prototype (examples/shock_ivc_compiled.py): a change of the integrators after a shock */
+#define IVC_RING {ring}u
+#define IVC_REV {rev}u
+#define IVC_SPAN {span}u
+static int16_t ivc_e[IVC_RING];
+static int16_t ivc_u[IVC_RING][2];
+static double ivc_x[IVC_REV][{len(states)}];
+static unsigned ivc_k;
+static long ivc_quiet;
+static int ivc_armed;
+static int ivc_done;
+static const double ivc_gy[2][{len(back)}] = {{ {rows(g["G_y"])} }};
+static const double ivc_gu[2][{2 * span}] = {{ {rows(g["G_u"])} }};
+static const double ivc_gc[2][{len(states)}] = {{ {rows(g["G_c"])} }};
+static const unsigned ivc_back[{len(back)}] = {{ {", ".join(f"{int(j)}u" for j in back)} }};
+
+void servo_init(servo_state_t *s)
+{{
+    servo_init_isr(s);
+    ivc_k = 0u;
+    ivc_quiet = 0;
+    ivc_armed = 0;
+    ivc_done = 0;
+}}
+
+static int64_t ivc_add(int64_t v, double d)
+{{
+    double r = (double)v + d * 2305843009213693952.0;
+    r = r > 2305843009213693952.0 ? 2305843009213693952.0 : (r < -2305843009213693952.0 ? -2305843009213693952.0 : r);
+    return (int64_t)r;
+}}
+
+void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
+{{
+    const unsigned now = ivc_k % IVC_RING, slot = ivc_k % IVC_REV;
+    double x[{len(states)}];
+{read}
+    ivc_e[now] = in->error;
+    if ({0 if gains is None else 1} && ivc_armed && !ivc_done && ivc_quiet == {lag} && ivc_k >= IVC_RING) {{
+        const int back_rev = {1 if difference else 0};
+        double d[2] = {{ 0.0, 0.0 }};
+        for (int r = 0; r < 2; ++r) {{
+            for (unsigned j = 0u; j < {len(back)}u; ++j) {{
+                const unsigned at = (ivc_k - ivc_back[j]) % IVC_RING;
+                d[r] += ivc_gy[r][j] * ((double)ivc_e[at] - (back_rev ? (double)ivc_e[(ivc_k - ivc_back[j] - IVC_REV) % IVC_RING] : 0.0));
+            }}
+            for (unsigned l = 0u; l < IVC_SPAN; ++l) {{
+                const unsigned at = (ivc_k - IVC_SPAN + l) % IVC_RING, old = (ivc_k - IVC_SPAN + l - IVC_REV) % IVC_RING;
+                for (unsigned a = 0u; a < 2u; ++a) {{
+                    d[r] += ivc_gu[r][2u * l + a] * ((double)ivc_u[at][a] - (back_rev ? (double)ivc_u[old][a] : 0.0));
+                }}
+            }}
+            for (unsigned j = 0u; j < {len(states)}u; ++j) {{
+                d[r] += ivc_gc[r][j] * (x[j] - (back_rev ? ivc_x[slot][j] : 0.0));
+            }}
+        }}
+        s->vcm_dob_i1 = ivc_add(s->vcm_dob_i1, d[0]);
+        s->vcm_dob_i2 = ivc_add(s->vcm_dob_i2, d[1]);
+        s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
+        ivc_done = 1;
+    }}
+    for (unsigned j = 0u; j < {len(states)}u; ++j) {{
+        ivc_x[slot][j] = x[j];
+    }}
+    servo_step_isr(s, in, out);
+    ivc_u[now][0] = out->vcm;
+    ivc_u[now][1] = out->pzt;
+    if (out->status & {QUIET_MASK}u) {{
+        ivc_armed = 1;
+    }}
+    ivc_quiet = (out->status & {QUIET_MASK}u) ? 0 : ivc_quiet + 1;
+    ++ivc_k;
+}}
+"""
+
+
+def _scenarios(drive) -> list:
+    shock = next(s for s in drive.scenarios if "shock" in s.metrics)
+    bare = tuple(dataclasses.replace(g, amplitudes=tuple(0.9 * a for a in g.amplitudes))
+                 for g in shock.signals if g.shape is Shape.HALF_SINE)
+    return [shock, dataclasses.replace(shock, name="shock at 0.9 x, no runout", signals=bare)]
+
+
+@dataclasses.dataclass(frozen=True)
+class Row:
+    scenario: str
+    label: str             #: "without", or the estimator's (module doc)
+    ks_scale: float        #: the host plant's VCM spring constant, over the nominal
+    fire_after_end: int    #: the call of the change after the pulse's end
+    shock: dict            #: verify's ``shock`` metrics of the run
+
+
+def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "plant, a revolution back"),
+            spread: bool = True, bare: bool = True) -> list[Row]:
+    """Each scenario (the drive's shock; the same pulse at 0.9 x without the runout if ``bare``) without the
+    change and with it for each estimator (the revolution-back one only where its window a revolution back
+    is before the pulse), and, if ``spread``, the drive's shock on the VCM with its spring constant at the
+    ends of the robust sweep's range, without and with the revolution-back change designed on the nominal
+    plant."""
+    study = _study()
+    drive = b.drive
+    fs = drive.sample_rate_hz
+    rev = int(round(drive.samples_per_revolution))
+    lsb = drive.adc.lsb_m
+    back = study.taps(2, 30, None, 10, 100)
+    span = int(back.max())
+    fb = feedback_ss(b.network)
+    plants = {a: b.plants[a] for a in ACTUATORS}
+    loop = dual_loop(study, drive, plants, fb)
+    full_scale = np.array([drive.dac[a].full_scale for a in ACTUATORS])
+    frac = b.fixed.frac()
+    width = max(1, int(round(shock_pulse(drive)[0] * fs)))
+    tail = range(width + 2 * rev, width + 3 * rev)
+    w_y, w_u, n_p = plant_estimator(drive, plants, back)
+    cache = Path(tempfile.mkdtemp())
+
+    def harness(gains, difference):
+        files = dict(b.files)
+        files["servo.c"] = wrapped_isr(b.files["servo.c"], fb[3], frac, lag, back, gains, rev, difference)
+        return build_harness(files, drive.prefix, cache)
+
+    plain = harness(None, False)            # the ISR as it is, the wrapper recording
+    rows = []
+    for scenario in _scenarios(drive)[:2 if bare else 1]:
+        sig = sample(scenario, fs)
+        pulse = next(g for g in scenario.signals if g.shape is Shape.HALF_SINE)
+        start, end = int(math.ceil(pulse.at_s * fs)), int(math.ceil(pulse.until_s * fs))
+        rec = run_closed_loop(plain, drive, b.plants.vcm, b.plants.pzt, sig)
+        loud = np.flatnonzero(replay_status(plain, rec.isr_in)[start:] & QUIET_MASK)
+        fire = start + int(loud[-1]) + lag + 1             # the call at which the change comes
+        k0 = width + (fire - end) + 1                       # the model's pulse is one call later (its delay)
+        result = lambda label, r, scale=1.0: Row(scenario.name, label, scale, fire - end,
+                                                 metrics.shock(metrics.MetricInput(drive, scenario, sig, r,
+                                                                                   np.zeros((sig.n, 2)))))
+        rows.append(result("without", rec))
+        change = study.change_gain(loop, loop.integrators, k0, tail, lsb, full_scale, 1e6, 1e6)
+        g_y, g_c = study.correction(loop, loop.integrators, k0, back, tail, lsb, full_scale, 1e6, 1e6, True, 1e-12)
+        plant_part = {"G_y": change[:, :n_p] @ w_y, "G_u": change[:, :n_p] @ w_u, "G_c": change[:, n_p:]}
+        variants = {"state": ({"G_y": -g_y * lsb, "G_u": np.zeros((2, 2 * span)), "G_c": g_c}, False),
+                    "plant": (plant_part, False)}
+        if fire - rev - span - 1 < start:
+            variants["plant, a revolution back"] = (plant_part, True)
+        built = {}
+        for label in estimators:
+            if label in variants:
+                built[label] = harness(*variants[label])
+                rows.append(result(label, run_closed_loop(built[label], drive, b.plants.vcm, b.plants.pzt, sig)))
+        if not spread or scenario is not _scenarios(drive)[0] or "plant, a revolution back" not in built:
+            continue
+        robust = drive.controller.robust
+        for scale, vcm in perturbed_family(b.plants.vcm, robust.robustness, drive.plants.vcm.output_unit_m, 3):
+            if abs(scale - 1.0) > 1e-9:
+                for label, h in (("without", plain), ("plant, a revolution back", built["plant, a revolution back"])):
+                    rows.append(result(label, run_closed_loop(h, drive, vcm, b.plants.pzt, sig), scale))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("config", nargs="?", default="examples/mini_odd.toml")
+    parser.add_argument("--lag", type=int, default=60, help="quiet calls after the last rail or clip")
+    args = parser.parse_args(argv)
+    b = build(load(args.config))
+    print(f"the shock's tail with a change of the integrators, compiled loop: drive {b.drive.name!r}, "
+          f"30 errors over 59 calls, the change {args.lag} calls after the last rail or clip; "
+          f"error RMS per revolution after the pulse (nm), verify's residual_ratio")
+    last = None
+    for row in measure(b, args.lag):
+        head = (row.scenario, row.ks_scale)
+        if head != last:
+            if row.ks_scale == 1.0:
+                print(f"  {row.scenario}: the change at call {row.fire_after_end} after the pulse's end")
+            else:
+                print(f"  {row.scenario}, the VCM's spring constant x {row.ks_scale:g}: the change designed on the "
+                      f"nominal plant (for call {row.fire_after_end})")
+            last = head
+        revs = "  ".join(f"{v * 1e9:9.3g}" for v in row.shock["first_revolutions_after_pulse_rms"][:5])
+        ratio = row.shock["residual_ratio"]
+        print(f"    {row.label:26s} {revs}   residual_ratio {ratio if ratio is not None else '-'}")
+
+
+if __name__ == "__main__":
+    main()
