@@ -2,6 +2,7 @@
 
     .venv/bin/python examples/shock_ivc_compiled.py                 # the README's table (about 20 s here)
     .venv/bin/python examples/shock_ivc_compiled.py --lag 90
+    .venv/bin/python examples/shock_ivc_compiled.py --others        # where else its trigger fires
 
 ``examples/shock_ivc_study.py`` measures a one-off change of the VCM DOB's integrators once a shock
 is over, in the linear loop.  This measures it in the loop ``verify`` runs: the generated fixed-point
@@ -286,6 +287,45 @@ class Row:
     shock: dict            #: verify's ``shock`` metrics of the run
 
 
+class Setup:
+    """What both measurements share: the drive's nominal loop in the ISR's coordinates, the error taps,
+    the plant estimator, and harnesses of the wrapped ISR (compiled once per set of gains)."""
+
+    def __init__(self, b, lag: int):
+        self.b, self.lag, self.study = b, lag, _study()
+        drive = self.drive = b.drive
+        self.fs = drive.sample_rate_hz
+        self.rev = int(round(drive.samples_per_revolution))
+        self.lsb = drive.adc.lsb_m
+        self.back = self.study.taps(2, 30, None, 10, 100)
+        self.span = int(self.back.max())
+        self.fb = feedback_ss(b.network)
+        plants = {a: b.plants[a] for a in ACTUATORS}
+        self.loop = dual_loop(self.study, drive, plants, self.fb)
+        self.full_scale = np.array([drive.dac[a].full_scale for a in ACTUATORS])
+        self.width = max(1, int(round(shock_pulse(drive)[0] * self.fs)))
+        self.tail = range(self.width + 2 * self.rev, self.width + 3 * self.rev)
+        self.w_y, self.w_u, self.n_p = plant_estimator(drive, plants, self.back)
+        self.cache = Path(tempfile.mkdtemp())
+
+    def harness(self, gains: dict | None, difference: bool):
+        files = dict(self.b.files)
+        files["servo.c"] = wrapped_isr(self.b.files["servo.c"], self.fb[3], self.b.fixed.frac(), self.lag,
+                                       self.back, gains, self.rev, difference)
+        return build_harness(files, self.drive.prefix, self.cache)
+
+    def change(self, fire_after_end: int) -> np.ndarray:
+        """``K`` for a change ``fire_after_end`` calls after the pulse's end (the model's pulse is one call
+        later than the host loop's: its delay)."""
+        return self.study.change_gain(self.loop, self.loop.integrators, self.width + fire_after_end + 1,
+                                      self.tail, self.lsb, self.full_scale, 1e6, 1e6)
+
+    def plant_gains(self, change: np.ndarray) -> dict:
+        """The ``plant`` estimator's gains for ``change`` (module doc)."""
+        n_p = self.n_p
+        return {"G_y": change[:, :n_p] @ self.w_y, "G_u": change[:, :n_p] @ self.w_u, "G_c": change[:, n_p:]}
+
+
 def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "plant, a revolution back"),
             spread: bool = True, bare: bool = True) -> list[Row]:
     """Each scenario (the drive's shock; the same pulse at 0.9 x without the runout if ``bare``) without the
@@ -293,28 +333,9 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
     is before the pulse), and, if ``spread``, the drive's shock on the VCM with its spring constant at the
     ends of the robust sweep's range, without and with the revolution-back change designed on the nominal
     plant."""
-    study = _study()
-    drive = b.drive
-    fs = drive.sample_rate_hz
-    rev = int(round(drive.samples_per_revolution))
-    lsb = drive.adc.lsb_m
-    back = study.taps(2, 30, None, 10, 100)
-    span = int(back.max())
-    fb = feedback_ss(b.network)
-    plants = {a: b.plants[a] for a in ACTUATORS}
-    loop = dual_loop(study, drive, plants, fb)
-    full_scale = np.array([drive.dac[a].full_scale for a in ACTUATORS])
-    frac = b.fixed.frac()
-    width = max(1, int(round(shock_pulse(drive)[0] * fs)))
-    tail = range(width + 2 * rev, width + 3 * rev)
-    w_y, w_u, n_p = plant_estimator(drive, plants, back)
-    cache = Path(tempfile.mkdtemp())
-
-    def harness(gains, difference):
-        files = dict(b.files)
-        files["servo.c"] = wrapped_isr(b.files["servo.c"], fb[3], frac, lag, back, gains, rev, difference)
-        return build_harness(files, drive.prefix, cache)
-
+    setup = Setup(b, lag)
+    drive, fs, rev, span = setup.drive, setup.fs, setup.rev, setup.span
+    harness = setup.harness
     plain = harness(None, False)            # the ISR as it is, the wrapper recording
     rows = []
     for scenario in _scenarios(drive)[:2 if bare else 1]:
@@ -324,15 +345,15 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
         rec = run_closed_loop(plain, drive, b.plants.vcm, b.plants.pzt, sig)
         loud = np.flatnonzero(replay_status(plain, rec.isr_in)[start:] & QUIET_MASK)
         fire = start + int(loud[-1]) + lag + 1             # the call at which the change comes
-        k0 = width + (fire - end) + 1                       # the model's pulse is one call later (its delay)
         result = lambda label, r, scale=1.0: Row(scenario.name, label, scale, fire - end,
                                                  metrics.shock(metrics.MetricInput(drive, scenario, sig, r,
                                                                                    np.zeros((sig.n, 2)))))
         rows.append(result("without", rec))
-        change = study.change_gain(loop, loop.integrators, k0, tail, lsb, full_scale, 1e6, 1e6)
-        g_y, g_c = study.correction(loop, loop.integrators, k0, back, tail, lsb, full_scale, 1e6, 1e6, True, 1e-12)
-        plant_part = {"G_y": change[:, :n_p] @ w_y, "G_u": change[:, :n_p] @ w_u, "G_c": change[:, n_p:]}
-        variants = {"state": ({"G_y": -g_y * lsb, "G_u": np.zeros((2, 2 * span)), "G_c": g_c}, False),
+        k0 = setup.width + (fire - end) + 1                 # the model's pulse is one call later (its delay)
+        g_y, g_c = setup.study.correction(setup.loop, setup.loop.integrators, k0, setup.back, setup.tail, setup.lsb,
+                                          setup.full_scale, 1e6, 1e6, True, 1e-12)
+        plant_part = setup.plant_gains(setup.change(fire - end))
+        variants = {"state": ({"G_y": -g_y * setup.lsb, "G_u": np.zeros((2, 2 * span)), "G_c": g_c}, False),
                     "plant": (plant_part, False)}
         if fire - rev - span - 1 < start:
             variants["plant, a revolution back"] = (plant_part, True)
@@ -351,12 +372,44 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
     return rows
 
 
+def other_scenarios(b, lag: int = 60) -> list[dict]:
+    """The drive's other ``verify`` scenarios with the revolution-back change designed for its shock: where
+    the trigger fires (the first call whose outputs differ from the ISR's alone, None if never) and each
+    scenario's own metrics without and with it (what a trigger on "a rail or a clip, then ``lag`` quiet
+    calls" does where there is no shock)."""
+    setup = Setup(b, lag)
+    drive = setup.drive
+    fire = next(r.fire_after_end for r in measure(b, lag, (), spread=False, bare=False))
+    plain, changed = setup.harness(None, True), setup.harness(setup.plant_gains(setup.change(fire)), True)
+    out = []
+    for scenario in drive.scenarios:
+        if "shock" in scenario.metrics:
+            continue
+        sig = sample(scenario, setup.fs)
+        recs = [run_closed_loop(h, drive, b.plants.vcm, b.plants.pzt, sig) for h in (plain, changed)]
+        differ = np.flatnonzero(np.any(recs[0].isr_out != recs[1].isr_out, axis=1))
+        found = [metrics.compute(metrics.MetricInput(drive, scenario, sig, r, np.zeros((sig.n, 2)))) for r in recs]
+        out.append({"scenario": scenario.name, "first_changed_call": int(differ[0]) if len(differ) else None,
+                    "without": found[0], "with": found[1]})
+    return out
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("config", nargs="?", default="examples/mini_odd.toml")
     parser.add_argument("--lag", type=int, default=60, help="quiet calls after the last rail or clip")
+    parser.add_argument("--others", action="store_true",
+                        help="instead: the other scenarios with the shock's change (where its trigger fires)")
     args = parser.parse_args(argv)
     b = build(load(args.config))
+    if args.others:
+        for row in other_scenarios(b, args.lag):
+            keys = [k for k in row["without"] if isinstance(row["without"][k], (int, float)) and row["without"][k] != row["with"][k]]
+            at = row["first_changed_call"]
+            print(f"  {row['scenario']}: " + ("the trigger never fires" if at is None else
+                  f"fires, outputs change from call {at}; " + ", ".join(
+                      f"{k} {row['without'][k]:.4g} -> {row['with'][k]:.4g}" for k in keys)))
+        return
     print(f"the shock's tail with a change of the integrators, compiled loop: drive {b.drive.name!r}, "
           f"30 errors over 59 calls, the change {args.lag} calls after the last rail or clip; "
           f"error RMS per revolution after the pulse (nm), verify's residual_ratio")
