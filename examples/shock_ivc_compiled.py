@@ -53,8 +53,8 @@ from codegen.spec import ACTUATORS, Shape
 from codegen.verify import metrics
 from codegen.verify.scenarios import sample
 
-#: ``status`` bits: a DAC at a rail (VCM, PZT) or the ADC clipped (servo.h)
-QUIET_MASK = 0x07
+#: ``status`` bits: a DAC at a rail (VCM, PZT) or the ADC clipped (servo.h); the clip alone
+QUIET_MASK, CLIP_BIT = 0x07, 0x04
 
 
 def _study():
@@ -332,7 +332,9 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
     change and with it for each estimator (the revolution-back one only where its window a revolution back
     is before the pulse), and, if ``spread``, the drive's shock on the VCM with its spring constant at the
     ends of the robust sweep's range, without and with the revolution-back change designed on the nominal
-    plant."""
+    plant: ``K`` for the nominal plant's call, and ``K`` for the call the change comes at on that plant,
+    counted from its first ADC clip (the pulse's end taken as many calls before it as on the nominal plant):
+    what an ISR that keys ``K`` on the calls since the clip would do."""
     setup = Setup(b, lag)
     drive, fs, rev, span = setup.drive, setup.fs, setup.rev, setup.span
     harness = setup.harness
@@ -343,8 +345,11 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
         pulse = next(g for g in scenario.signals if g.shape is Shape.HALF_SINE)
         start, end = int(math.ceil(pulse.at_s * fs)), int(math.ceil(pulse.until_s * fs))
         rec = run_closed_loop(plain, drive, b.plants.vcm, b.plants.pzt, sig)
-        loud = np.flatnonzero(replay_status(plain, rec.isr_in)[start:] & QUIET_MASK)
+        status = replay_status(plain, rec.isr_in)[start:]
+        loud = np.flatnonzero(status & QUIET_MASK)
         fire = start + int(loud[-1]) + lag + 1             # the call at which the change comes
+        clips = np.flatnonzero(status & CLIP_BIT)
+        clip_after_end = start + int(clips[0]) - end if len(clips) else None
         result = lambda label, r, scale=1.0: Row(scenario.name, label, scale, fire - end,
                                                  metrics.shock(metrics.MetricInput(drive, scenario, sig, r,
                                                                                    np.zeros((sig.n, 2)))))
@@ -366,9 +371,22 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
             continue
         robust = drive.controller.robust
         for scale, vcm in perturbed_family(b.plants.vcm, robust.robustness, drive.plants.vcm.output_unit_m, 3):
-            if abs(scale - 1.0) > 1e-9:
-                for label, h in (("without", plain), ("plant, a revolution back", built["plant, a revolution back"])):
-                    rows.append(result(label, run_closed_loop(h, drive, vcm, b.plants.pzt, sig), scale))
+            if abs(scale - 1.0) < 1e-9:
+                continue
+            alone = run_closed_loop(plain, drive, vcm, b.plants.pzt, sig)
+            status = replay_status(plain, alone.isr_in)[start:]
+            rows.append(result("without", alone, scale))
+            rows.append(result("plant, a revolution back",
+                               run_closed_loop(built["plant, a revolution back"], drive, vcm, b.plants.pzt, sig), scale))
+            clips, loud = np.flatnonzero(status & CLIP_BIT), np.flatnonzero(status & QUIET_MASK)
+            last = start + int(loud[-1])
+            if len(clips) and clip_after_end is not None and last + lag + 1 < end + 2 * setup.rev:
+                # K for the call it comes at, counted from the first clip as the ISR could (the pulse's end
+                # taken where it is on the nominal plant, clip_after_end calls before the first clip)
+                at = last + lag + 1 - (start + int(clips[0]) - clip_after_end)
+                h = harness(setup.plant_gains(setup.change(at)), True)
+                rows.append(dataclasses.replace(result("plant, a revolution back", run_closed_loop(
+                    h, drive, vcm, b.plants.pzt, sig), scale), fire_after_end=at))
     return rows
 
 
@@ -420,12 +438,13 @@ def main(argv: list[str] | None = None) -> None:
             if row.ks_scale == 1.0:
                 print(f"  {row.scenario}: the change at call {row.fire_after_end} after the pulse's end")
             else:
-                print(f"  {row.scenario}, the VCM's spring constant x {row.ks_scale:g}: the change designed on the "
-                      f"nominal plant (for call {row.fire_after_end})")
+                print(f"  {row.scenario}, the VCM's spring constant x {row.ks_scale:g} (the change designed on the "
+                      f"nominal plant, K for the nominal plant's call or for the call since the first clip)")
             last = head
         revs = "  ".join(f"{v * 1e9:9.3g}" for v in row.shock["first_revolutions_after_pulse_rms"][:5])
         ratio = row.shock["residual_ratio"]
-        print(f"    {row.label:26s} {revs}   residual_ratio {ratio if ratio is not None else '-'}")
+        at = f" (K for call {row.fire_after_end})" if row.ks_scale != 1.0 and row.label != "without" else ""
+        print(f"    {row.label + at:44s} {revs}   residual_ratio {ratio if ratio is not None else '-'}")
 
 
 if __name__ == "__main__":

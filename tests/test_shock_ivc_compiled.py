@@ -1,6 +1,7 @@
 """examples/shock_ivc_compiled.py (README, "What a supervisor could do about the tail"): in the compiled loop of
 the shipped `shock`, a one-off change of the integrators estimated from the errors, the ISR's commands and the
-controller's state, each against a revolution before, brings verify's residual_ratio within issue [3/4]'s 2; the
+controller's state, each against a revolution before, brings verify's residual_ratio within issue [3/4]'s 2 (at
+the stiff end of the spread too, with K keyed on the calls since the ADC clipped); the
 linear study's estimate from the controller's state as it is (which carries the learned feed-forward's
 periodic content) makes the tail worse, not better."""
 from __future__ import annotations
@@ -45,3 +46,18 @@ def test_the_change_a_revolution_back_meets_the_shock_residual_target(rows):
 
 def test_the_controller_state_as_it_is_carries_the_runout_and_spoils_the_change(rows):
     assert rows["state"].shock["residual_ratio"] > 10 * rows["without"].shock["residual_ratio"]
+
+
+def test_over_the_spread_the_change_keyed_on_the_calls_since_the_clip_still_meets_it(built):
+    """At the stiff end of the robust sweep's range the change comes 150 calls after the pulse's end, not the
+    nominal 213: a K designed for the nominal call leaves about 3.8, a K for the call counted from the
+    first ADC clip (which the ISR can count) meets the 2."""
+    needs("gcc")
+    rows = example_script("shock_ivc_compiled").measure(built, 60, ("plant, a revolution back",), bare=False)
+    stiff = [r for r in rows if r.ks_scale > 1.1]
+    without = next(r for r in stiff if r.label == "without").shock["residual_ratio"]
+    nominal_call = next(r.fire_after_end for r in rows if r.ks_scale == 1.0)
+    keyed = [r for r in stiff if r.label != "without" and r.fire_after_end != nominal_call]
+    fixed = [r for r in stiff if r.label != "without" and r.fire_after_end == nominal_call]
+    assert without > 30 and len(keyed) == len(fixed) == 1
+    assert keyed[0].shock["residual_ratio"] <= 2.0 < fixed[0].shock["residual_ratio"]
