@@ -3,6 +3,7 @@
     .venv/bin/python examples/shock_ivc_compiled.py                 # the README's table (about 20 s here)
     .venv/bin/python examples/shock_ivc_compiled.py --lag 90
     .venv/bin/python examples/shock_ivc_compiled.py --others        # where else its trigger fires
+    .venv/bin/python examples/shock_ivc_compiled.py --others --arm clip
 
 ``examples/shock_ivc_study.py`` measures a one-off change of the VCM DOB's integrators once a shock
 is over, in the linear loop.  This measures it in the loop ``verify`` runs: the generated fixed-point
@@ -176,10 +177,12 @@ def plant_estimator(drive, plants, back: np.ndarray) -> tuple[np.ndarray, np.nda
     return -lsb * (powers[span] @ inverse), carry - powers[span] @ inverse @ forced, n
 
 
-def wrapped_isr(c_text: str, states, frac, lag: int, back, gains: dict | None, rev: int, difference: bool) -> str:
+def wrapped_isr(c_text: str, states, frac, lag: int, back, gains: dict | None, rev: int, difference: bool,
+                arm: int = QUIET_MASK) -> str:
     """The generated ``servo.c`` with the prototype change around ``servo_step`` (module doc).
     ``gains``: ``G_y`` (2 x taps, per error code), ``G_u`` (2 x 2 span, per DAC code), ``G_c`` (2 x states,
-    per history in its own full-scale units), or None for the ISR as it is (the wrapper only records)."""
+    per history in its own full-scale units), or None for the ISR as it is (the wrapper only records).
+    ``arm``: the ``status`` bits that arm the trigger (any of the three by default, or ``CLIP_BIT``)."""
     span = int(back.max())
     ring = 1 << int(math.ceil(math.log2(rev + span + 2)))
     field = {("vcm_dob_i1", 1): "s->vcm_dob_i1", ("vcm_dob_i2", 1): "s->vcm_dob_i2"}
@@ -262,7 +265,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     servo_step_isr(s, in, out);
     ivc_u[now][0] = out->vcm;
     ivc_u[now][1] = out->pzt;
-    if (out->status & {QUIET_MASK}u) {{
+    if (out->status & {arm}u) {{
         ivc_armed = 1;
     }}
     ivc_quiet = (out->status & {QUIET_MASK}u) ? 0 : ivc_quiet + 1;
@@ -291,8 +294,8 @@ class Setup:
     """What both measurements share: the drive's nominal loop in the ISR's coordinates, the error taps,
     the plant estimator, and harnesses of the wrapped ISR (compiled once per set of gains)."""
 
-    def __init__(self, b, lag: int):
-        self.b, self.lag, self.study = b, lag, _study()
+    def __init__(self, b, lag: int, arm: int = QUIET_MASK):
+        self.b, self.lag, self.arm, self.study = b, lag, arm, _study()
         drive = self.drive = b.drive
         self.fs = drive.sample_rate_hz
         self.rev = int(round(drive.samples_per_revolution))
@@ -311,7 +314,7 @@ class Setup:
     def harness(self, gains: dict | None, difference: bool):
         files = dict(self.b.files)
         files["servo.c"] = wrapped_isr(self.b.files["servo.c"], self.fb[3], self.b.fixed.frac(), self.lag,
-                                       self.back, gains, self.rev, difference)
+                                       self.back, gains, self.rev, difference, self.arm)
         return build_harness(files, self.drive.prefix, self.cache)
 
     def change(self, fire_after_end: int) -> np.ndarray:
@@ -390,12 +393,12 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
     return rows
 
 
-def other_scenarios(b, lag: int = 60) -> list[dict]:
+def other_scenarios(b, lag: int = 60, arm: int = QUIET_MASK) -> list[dict]:
     """The drive's other ``verify`` scenarios with the revolution-back change designed for its shock: where
     the trigger fires (the first call whose outputs differ from the ISR's alone, None if never) and each
     scenario's own metrics without and with it (what a trigger on "a rail or a clip, then ``lag`` quiet
-    calls" does where there is no shock)."""
-    setup = Setup(b, lag)
+    calls" does where there is no shock; with ``arm`` = ``CLIP_BIT``, "a clip, then ...")."""
+    setup = Setup(b, lag, arm)
     drive = setup.drive
     fire = next(r.fire_after_end for r in measure(b, lag, (), spread=False, bare=False))
     plain, changed = setup.harness(None, True), setup.harness(setup.plant_gains(setup.change(fire)), True)
@@ -418,10 +421,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--lag", type=int, default=60, help="quiet calls after the last rail or clip")
     parser.add_argument("--others", action="store_true",
                         help="instead: the other scenarios with the shock's change (where its trigger fires)")
+    parser.add_argument("--arm", choices=("any", "clip"), default="any",
+                        help="with --others: what arms the trigger, a rail or a clip (any) or a clip only")
     args = parser.parse_args(argv)
     b = build(load(args.config))
     if args.others:
-        for row in other_scenarios(b, args.lag):
+        for row in other_scenarios(b, args.lag, CLIP_BIT if args.arm == "clip" else QUIET_MASK):
             keys = [k for k in row["without"] if isinstance(row["without"][k], (int, float)) and row["without"][k] != row["with"][k]]
             at = row["first_changed_call"]
             print(f"  {row['scenario']}: " + ("the trigger never fires" if at is None else
