@@ -112,34 +112,14 @@ def feedback_ss(network) -> tuple[np.ndarray, np.ndarray, dict, list[tuple[str, 
 
 
 def dual_loop(study, drive, plants, fb) -> "study.Loop":
-    """The dual loop with the delayed plants (in m and V) and the network's feedback (``feedback_ss``)."""
+    """The dual loop with the delayed plants (in m and V) and the network's feedback (``feedback_ss``), its
+    values scaled from the converters' full scales."""
     a_c, b_c, outputs, states = fb
-    mats = {a: [np.asarray(m, dtype=float) for m in (s.A, s.B, s.C)]
-            for a, s in ((a, delayed_plant_ss(plants[a], drive.computation_delay)) for a in ACTUATORS)}
-    sizes = [mats[a][0].shape[0] for a in ACTUATORS]
-    nv, npz, nc = sizes[0], sizes[1], len(states)
-    n = nv + npz + nc
-    part = {"vcm": slice(0, nv), "pzt": slice(nv, nv + npz)}
-    ctrl = np.arange(nv + npz, n)
-    c_y = np.zeros(n)
-    for a in ACTUATORS:
-        c_y[part[a]] = mats[a][2][0]
     full_scale = drive.adc.full_scale_m
-    commands = np.zeros((len(ACTUATORS), n))
-    for i, a in enumerate(ACTUATORS):       # u in V: the DAC's full scale times the network's output
-        c_row, d = outputs[a]
-        commands[i, ctrl] = drive.dac[a].full_scale * c_row
-        commands[i] -= drive.dac[a].full_scale * d / full_scale * c_y
-    a_cl = np.zeros((n, n))
-    for i, a in enumerate(ACTUATORS):
-        a_cl[part[a], part[a]] = mats[a][0]
-        a_cl[part[a]] += mats[a][1] @ commands[i][None, :]
-    a_cl[nv + npz:, nv + npz:] += a_c
-    a_cl[nv + npz:] -= np.outer(b_c / full_scale, c_y)
-    b_d = np.zeros(n)
-    b_d[part["vcm"]] = mats["vcm"][1][:, 0]
-    integrators = np.array([nv + npz + states.index((name, 1)) for name in ("vcm_dob_i1", "vcm_dob_i2")])
-    return study.Loop(a_cl, b_d, c_y, commands, ctrl, integrators)
+    c_rows = np.array([drive.dac[a].full_scale * outputs[a][0] for a in ACTUATORS])
+    d = np.array([drive.dac[a].full_scale * outputs[a][1] / full_scale for a in ACTUATORS])
+    integrators = [states.index((name, 1)) for name in ("vcm_dob_i1", "vcm_dob_i2")]
+    return study.assemble(plants, drive.computation_delay, a_c, b_c / full_scale, c_rows, d, integrators)
 
 
 def plant_estimator(drive, plants, back: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
@@ -329,6 +309,14 @@ class Setup:
         return {"G_y": change[:, :n_p] @ self.w_y, "G_u": change[:, :n_p] @ self.w_u, "G_c": change[:, n_p:]}
 
 
+def _calls(plain, rec, start: int, lag: int) -> tuple[int, int | None]:
+    """The call at which the trigger's change comes in ``rec`` (``lag`` quiet calls after the last, from
+    ``start`` on, with a rail or a clip), and the first call from ``start`` with the ADC clipped (None)."""
+    status = replay_status(plain, rec.isr_in)[start:]
+    loud, clips = np.flatnonzero(status & QUIET_MASK), np.flatnonzero(status & CLIP_BIT)
+    return start + int(loud[-1]) + lag + 1, start + int(clips[0]) if len(clips) else None
+
+
 def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "plant, a revolution back"),
             spread: bool = True, bare: bool = True) -> list[Row]:
     """Each scenario (the drive's shock; the same pulse at 0.9 x without the runout if ``bare``) without the
@@ -343,16 +331,13 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
     harness = setup.harness
     plain = harness(None, False)            # the ISR as it is, the wrapper recording
     rows = []
-    for scenario in _scenarios(drive)[:2 if bare else 1]:
+    for index, scenario in enumerate(_scenarios(drive)[:2 if bare else 1]):
         sig = sample(scenario, fs)
         pulse = next(g for g in scenario.signals if g.shape is Shape.HALF_SINE)
         start, end = int(math.ceil(pulse.at_s * fs)), int(math.ceil(pulse.until_s * fs))
         rec = run_closed_loop(plain, drive, b.plants.vcm, b.plants.pzt, sig)
-        status = replay_status(plain, rec.isr_in)[start:]
-        loud = np.flatnonzero(status & QUIET_MASK)
-        fire = start + int(loud[-1]) + lag + 1             # the call at which the change comes
-        clips = np.flatnonzero(status & CLIP_BIT)
-        clip_after_end = start + int(clips[0]) - end if len(clips) else None
+        fire, clip = _calls(plain, rec, start, lag)         # the call at which the change comes; the first clip
+        clip_after_end = None if clip is None else clip - end
         result = lambda label, r, scale=1.0: Row(scenario.name, label, scale, fire - end,
                                                  metrics.shock(metrics.MetricInput(drive, scenario, sig, r,
                                                                                    np.zeros((sig.n, 2)))))
@@ -370,23 +355,21 @@ def measure(b, lag: int = 60, estimators: tuple[str, ...] = ("state", "plant", "
             if label in variants:
                 built[label] = harness(*variants[label])
                 rows.append(result(label, run_closed_loop(built[label], drive, b.plants.vcm, b.plants.pzt, sig)))
-        if not spread or scenario is not _scenarios(drive)[0] or "plant, a revolution back" not in built:
+        if not spread or index > 0 or "plant, a revolution back" not in built:
             continue
         robust = drive.controller.robust
         for scale, vcm in perturbed_family(b.plants.vcm, robust.robustness, drive.plants.vcm.output_unit_m, 3):
             if abs(scale - 1.0) < 1e-9:
                 continue
             alone = run_closed_loop(plain, drive, vcm, b.plants.pzt, sig)
-            status = replay_status(plain, alone.isr_in)[start:]
             rows.append(result("without", alone, scale))
             rows.append(result("plant, a revolution back",
                                run_closed_loop(built["plant, a revolution back"], drive, vcm, b.plants.pzt, sig), scale))
-            clips, loud = np.flatnonzero(status & CLIP_BIT), np.flatnonzero(status & QUIET_MASK)
-            last = start + int(loud[-1])
-            if len(clips) and clip_after_end is not None and last + lag + 1 < end + 2 * setup.rev:
+            there, clip = _calls(plain, alone, start, lag)
+            if clip is not None and clip_after_end is not None and there < end + 2 * setup.rev:
                 # K for the call it comes at, counted from the first clip as the ISR could (the pulse's end
                 # taken where it is on the nominal plant, clip_after_end calls before the first clip)
-                at = last + lag + 1 - (start + int(clips[0]) - clip_after_end)
+                at = there - (clip - clip_after_end)
                 h = harness(setup.plant_gains(setup.change(at)), True)
                 rows.append(dataclasses.replace(result("plant, a revolution back", run_closed_loop(
                     h, drive, vcm, b.plants.pzt, sig), scale), fire_after_end=at))

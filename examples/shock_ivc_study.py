@@ -93,15 +93,31 @@ class Loop:
 
 
 def closed_loop(plants: dict, controllers: dict, delay: int) -> Loop:
-    """State ``[x_vcm, x_pzt, x_cv, x_cm]``, ``u_a = C_a (-y)``, ``y = y_vcm + y_pzt`` (each delayed
-    plant strictly proper: no algebraic loop), the shock ``d`` at the VCM input."""
+    """The dual loop with each block as the ISR holds it (:func:`isr_block_ss`, stacked VCM then PZT)."""
     mats = lambda sys: [np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D)]
-    p = {a: mats(delayed_plant_ss(plants[a], delay)) for a in ACTUATORS}
-    blocks = {a: isr_block_ss(controllers[a]) for a in ACTUATORS}
-    k = {a: mats(blocks[a][0]) for a in ACTUATORS}
-    sizes = [p[a][0].shape[0] for a in ACTUATORS] + [k[a][0].shape[0] for a in ACTUATORS]
-    edges = np.cumsum([0] + sizes)
-    part = [slice(edges[i], edges[i + 1]) for i in range(4)]
+    blocks = [isr_block_ss(controllers[a]) for a in ACTUATORS]
+    k = [mats(sys) for sys, _ in blocks]
+    sizes = [m[0].shape[0] for m in k]
+    starts = np.cumsum([0] + sizes)
+    n_c = int(starts[-1])
+    a_c, b_c, c_rows = np.zeros((n_c, n_c)), np.zeros(n_c), np.zeros((len(ACTUATORS), n_c))
+    for i, (ak, bk, ck, _dk) in enumerate(k):
+        part = slice(starts[i], starts[i + 1])
+        a_c[part, part], b_c[part], c_rows[i, part] = ak, bk[:, 0], ck[0]
+    integrators = [starts[i] + j for i, (_sys, chain) in enumerate(blocks) for j in chain]
+    return assemble(plants, delay, a_c, b_c, c_rows, np.array([m[3][0, 0] for m in k]), integrators)
+
+
+def assemble(plants: dict, delay: int, a_c: np.ndarray, b_c: np.ndarray, c_rows: np.ndarray, d: np.ndarray,
+             integrators) -> Loop:
+    """The dual loop of the delayed plants and a controller ``x_c[k+1] = a_c x_c + b_c e``,
+    ``u_a = c_rows[a] x_c + d[a] e`` (``e`` in m, ``u_a`` in the plant's input unit; ``integrators``: the
+    indices of its integrator accumulators): state ``[x_vcm, x_pzt, x_c]``, ``e = -y``, ``y = y_vcm +
+    y_pzt`` (each delayed plant strictly proper: no algebraic loop), the shock ``d`` at the VCM input."""
+    p = {a: [np.asarray(m, dtype=float) for m in (s.A, s.B, s.C, s.D)]
+         for a, s in ((a, delayed_plant_ss(plants[a], delay)) for a in ACTUATORS)}
+    edges = np.cumsum([0] + [p[a][0].shape[0] for a in ACTUATORS] + [a_c.shape[0]])
+    part = [slice(edges[i], edges[i + 1]) for i in range(3)]
     n = int(edges[-1])
     a_cl, b_d, c_y = np.zeros((n, n)), np.zeros(n), np.zeros(n)
     for i, name in enumerate(ACTUATORS):
@@ -111,16 +127,14 @@ def closed_loop(plants: dict, controllers: dict, delay: int) -> Loop:
     commands = np.zeros((len(ACTUATORS), n))
     for i, name in enumerate(ACTUATORS):
         ap, bp, _cp, _ = p[name]
-        ak, bk, ck, dk = k[name]
-        commands[i, part[2 + i]] = ck[0]
-        commands[i] -= dk[0, 0] * c_y
+        commands[i, part[2]] = c_rows[i]
+        commands[i] -= d[i] * c_y
         a_cl[part[i]] += bp @ commands[i][None, :]
         a_cl[part[i], part[i]] += ap
-        a_cl[part[2 + i], part[2 + i]] += ak
-        a_cl[part[2 + i]] -= bk @ c_y[None, :]
+    a_cl[part[2], part[2]] += a_c
+    a_cl[part[2]] -= b_c[:, None] @ c_y[None, :]
     b_d[part[0]] = p["vcm"][1][:, 0]
-    integrators = [edges[2 + i] + j for i, name in enumerate(ACTUATORS) for j in blocks[name][1]]
-    return Loop(a_cl, b_d, c_y, commands, np.arange(edges[2], edges[4]), np.array(integrators, dtype=int))
+    return Loop(a_cl, b_d, c_y, commands, np.arange(edges[2], n), edges[2] + np.array(integrators, dtype=int))
 
 
 def correction(loop: Loop, moved: np.ndarray, k0: int, taps_back: np.ndarray, tail: range, lsb: float,
