@@ -52,7 +52,8 @@ def test_a_change_of_the_integrators_after_the_shock_meets_the_tail_target_over_
 
 def test_from_the_errors_alone_the_estimate_misses_over_the_spread(study, built):
     """Without the controller's state the plant's is backed out of the model's dynamics alone, and the
-    spring constant's spread then leaves several times the target: the ISR would need its histories."""
+    spring constant's spread then leaves several times the target (in the compiled loop the plant's own
+    inputs take that place: examples/shock_ivc_compiled.py)."""
     back = study.taps(2, 30, None, 10, 100)
     rows = study.study(built.design, [120], back, "integrators", controller_state=False, points=3)
     assert max(r["rms_corrected"][2] for r in rows) > 3 * TARGET_M
