@@ -18,7 +18,7 @@ from .defaults import (DESIGN_MODEL_RATIO, FLAT_VCM_RATIO, pzt_is_flat, robust_p
                        robust_vcm_table)
 from .errors import NO_VALUE, ConfigError
 from .numerics import decide
-from .plant import model_poles, model_poles_zeros
+from .plant import has_rigid_body, model_poles, model_poles_zeros
 from .resources import default_config
 from .spec import (ACTUATORS, AUTO_NOTCHES, NOTCHES_IF_NEEDED, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
@@ -88,6 +88,9 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
                         cpu_budget=target_t.take_float("cpu_budget", 0.25, positive=True, hi=1.0))
     target_t.done()
     supervisor = _supervisor(root.take_table("supervisor", {}), fs)
+    if supervisor.brake_gain and supervisor.recovery is None and has_rigid_body(plants.vcm.model):
+        raise ConfigError("supervisor.brake_gain", supervisor.brake_gain,
+                          'brakes in recovery, which a rigid-body VCM never enters unless recovery = "release"')
 
     scenarios = _scenarios(root.take_table("verify", {}), adc, dac, rpm)
     cases = _cases(root.take_table("robustness", {}), plants)
@@ -107,6 +110,11 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
                      supervisor=supervisor, sweep=sweep)
 
 
+#: ``[supervisor] brake_gain`` at most this: the step of two error codes (|de| < 2^14) times it stays
+#: far inside int32_t (2^14 * 1024 = 2^24), which the brake's C computes it in.
+MAX_BRAKE_GAIN = 1024
+
+
 def _supervisor(t: Table, fs: float) -> SupervisorSpec:
     """``[supervisor]``: each time at least one sample and at most a second."""
     d = SupervisorSpec()
@@ -123,7 +131,15 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
         learn_window_revolutions=t.take_int("learn_window_revolutions", d.learn_window_revolutions, lo=1, hi=16),
         learn_floor_fraction=t.take_float("learn_floor_fraction", d.learn_floor_fraction, positive=True, hi=1.0),
         learn_forget_revolutions=t.take_int("learn_forget_revolutions", d.learn_forget_revolutions, lo=0, hi=1000),
-        hold_integrators=t.take_bool("hold_integrators", d.hold_integrators))
+        hold_integrators=t.take_bool("hold_integrators", d.hold_integrators),
+        brake_gain=t.take_int("brake_gain", d.brake_gain, lo=0, hi=MAX_BRAKE_GAIN),
+        brake_limit_fraction=t.take_float("brake_limit_fraction", d.brake_limit_fraction, positive=True, hi=1.0))
+    if spec.brake_limit_fraction >= 1.0:
+        # the limit would be the DAC's upper rail, which the integrators' hold reads as a saturated servo
+        raise ConfigError("supervisor.brake_limit_fraction", spec.brake_limit_fraction,
+                          "must be below 1: the brake's code stays off the DAC's rails")
+    if spec.brake_gain and spec.recovery == "none":
+        raise ConfigError("supervisor.brake_gain", spec.brake_gain, 'brakes in recovery, which recovery = "none" never enters')
     if spec.exit_fraction >= 1.0:
         # exit_code would be the upper rail: a clipped (blind) error would count as back in range, and
         # the one counter would no longer decide as two (codegen.supervisor)

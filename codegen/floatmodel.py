@@ -192,7 +192,9 @@ def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: di
         else:
             scale = float(1 << (net.dac_bits[op.source] - 1))
             col = 0 if op.source == "vcm" else 1
-            exact[:, col] = np.where(rec, 0.0, u * scale)
-            codes[:, col] = np.where(rec, 0, np.clip(_round(u * scale, rounding), -scale, scale - 1)).astype(np.int16)
+            released = sup.brake if sup.brake is not None and op.source == "vcm" else 0   # recovery's code, exact
+            exact[:, col] = np.where(rec, released, u * scale)
+            codes[:, col] = np.where(rec, released,
+                                     np.clip(_round(u * scale, rounding), -scale, scale - 1)).astype(np.int16)
             values[op.name] = u
     return codes, exact

@@ -487,6 +487,11 @@ class SupervisorSpec:
     learn_floor_fraction: float = 0.0005
     learn_forget_revolutions: int = 8
     hold_integrators: bool = True
+    #: The recovery's brake (README "The brake"): in recovery the VCM code is
+    #: ``clamp(brake_gain * (e[n] - e[n-1]), +-brake_limit_fraction of the DAC range)``, 0 when either
+    #: error code is at an ADC rail; 0: the VCM code 0, as the PZT's
+    brake_gain: int = 0
+    brake_limit_fraction: float = 0.5
 
 
 # --------------------------------------------------------------------------- production sweep

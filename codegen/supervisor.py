@@ -19,6 +19,13 @@ code after its clamp to ``[lo, hi]``:
 * in recovery both DAC codes are 0 and, after the call, the *feedback
   state* is zeroed: every history a full-rate op reads and every integrator
   (not the memories, nor the learning chain's low-rate histories);
+* the brake (with ``brake_gain`` > 0): in recovery the VCM code is instead ``b = 0`` if ``e`` or
+  ``e_last`` is at a rail, else ``clamp(brake_gain * (e - e_last), -brake_limit, brake_limit)``, and
+  then ``e_last = e`` (member ``sv_e``, and ``b`` in member ``sv_b``: both 0 from reset, written at
+  recovery calls only).  The call that
+  enters recovery has its error at a rail (it is the ``enter``-th clipped call), so ``e_last`` is read
+  only where it is the previous call's error: the brake acts on the error's step, in the crossings of
+  the range, against the lens's motion (``e`` = target - position);
 * the learning window ``w = revs_seen < revs ? learn_code : bound``, which the ISR keeps as
   ``room = learn_code - w`` (0 from reset; no ``bound`` member) and tests as ``|e| + room <=
   learn_code``; after the call
@@ -86,6 +93,8 @@ class Supervision:
     forget: int = 0   #: revolutions in a row beyond the window (outside recovery) that empty the memories (0: never)
     hold: bool = False   #: a feedback integrator holds at a call after one whose DAC code of its actuator was at a rail
     tick: int = 1     #: calls per step of the revolution counter: the learning's rate when ``rev`` is whole periods of it
+    brake_gain: int = 0     #: the recovery's VCM code per code of the error's step (0: no brake, the code 0)
+    brake_limit: int = 0    #: |the brake's code| at most this (below the DAC's rails)
 
     @property
     def rev_steps(self) -> int:
@@ -99,6 +108,7 @@ class SupervisorTrace:
     learn_n: np.ndarray       #: int [n + 1]: the learning counter before each call (and after the last)
     members: dict[str, np.ndarray]   #: each supervisor state member (C name) after each call, int [n, depth]
     clearing: np.ndarray | None = None   #: bool [n]: the memories write 0 at the call (None: never)
+    brake: np.ndarray | None = None      #: int [n]: the VCM code at each recovery call (0 elsewhere; None: no brake)
 
     def last_reset(self) -> np.ndarray:
         """int [n]: the latest recovery call before each call (-1 if none)."""
@@ -125,7 +135,9 @@ def supervision(drive: DriveSpec) -> Supervision | None:
                        ratio=s.learn_window_ratio, revs=s.learn_window_revolutions,
                        floor_code=int(s.learn_floor_fraction * (half - 1)),
                        forget=s.learn_forget_revolutions if z is not None and z.learn_after_revolutions else 0,
-                       hold=s.hold_integrators and drive.fixed_point.output_saturation)
+                       hold=s.hold_integrators and drive.fixed_point.output_saturation,
+                       brake_gain=s.brake_gain if release else 0,
+                       brake_limit=int(s.brake_limit_fraction * ((1 << (drive.dac["vcm"].bits - 1)) - 1)))
 
 
 def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
@@ -146,6 +158,10 @@ def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
         out += [("sv_bad", 0, "1: this revolution saw an error beyond the learning window, outside recovery"),
                 ("sv_bad_revs", 0, f"such revolutions in a row, up to {sup.forget}"),
                 ("sv_clear_n", 0, "revolutions left in which the memories write 0 (from 2)")]
+    if sup.brake_gain:
+        out += [("sv_e", 0, "the error code of the last recovery call (the brake's previous error; written in "
+                 "recovery only)"),
+                ("sv_b", 0, "the brake's VCM code at the last recovery call (written in recovery only)")]
     return tuple(out)
 
 
@@ -166,6 +182,8 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
     forget = sup.forget if sup.rev else 0
     clearing = np.zeros(n, dtype=bool)
     peaks = [0] * sup.revs
+    brake = np.zeros(n, dtype=np.int64) if sup.brake_gain else None
+    last_e = last_b = 0
     for i, code in enumerate(e):
         clearing[i] = clear_n > 0
         if sup.release:
@@ -205,13 +223,19 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
             row += [peak, *peaks, rev_n, seen, room]
             if forget:
                 row += [bad, bad_revs, clear_n]
+        if brake is not None:
+            if mode:    # codegen.supervisor_lowering.brake_statements: the same rule
+                blind = code in (sup.lo, sup.hi) or last_e in (sup.lo, sup.hi)
+                brake[i] = 0 if blind else min(max(sup.brake_gain * (code - last_e), -sup.brake_limit), sup.brake_limit)
+                last_e, last_b = code, int(brake[i])
+            row += [last_e, last_b]
         rows[i] = row
     out, col = {}, 0
     for name, depth, _ in members(sup):
         width = max(depth, 1)
         out[name] = rows[:, col:col + width]
         col += width
-    return SupervisorTrace(rec, learn, out, clearing if forget else None)
+    return SupervisorTrace(rec, learn, out, clearing if forget else None, brake)
 
 
 def at_rail(codes: np.ndarray, bits: int) -> np.ndarray:

@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from .lower import History, IsrOp
 
 __all__ = ["STATUS_BITS", "status_statements", "servo_reset_statements", "supervised", "learning_gate",
-           "reset_statements"]
+           "reset_statements", "brake_output"]
 
 
 #: ``<prefix>_out_t.status``: (name, bit, meaning), in bit order.
@@ -24,7 +24,8 @@ STATUS_BITS = (
     ("PZT_SATURATED", 0x02, "the PZT command was beyond its DAC range: out->pzt is a rail"),
     ("ADC_CLIPPED", 0x04, "the error code was at (or beyond) an ADC rail: the error may be larger"),
     ("INPUT_RANGE", 0x08, "in->error or in->reference beyond the ADC's codes (clamped): a wiring or driver fault"),
-    ("RECOVERY", 0x10, "the supervisor's recovery: both DAC codes 0, the feedback state zeroed after the call"),
+    ("RECOVERY", 0x10, "the supervisor's recovery: the PZT code 0, the VCM code 0 or the brake's, the feedback "
+                       "state zeroed after the call"),
     ("LEARNING_FROZEN", 0x20, "the one-revolution memories did not learn at this call (start-up, a fault, "
                               "its hold-off, or an error beyond the learning bound)"),
 )
@@ -130,6 +131,24 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
             "s->sv_n = sv_next;",
             f"const int32_t sv_mode = (int32_t)(sv_next >= INT32_C({enter}));",
         )
+    if sup.brake_gain:
+        # made here, in recovery only, where the error and sv_clipped are at hand, as a product with 0 or 1;
+        # the VCM output selects it (brake_output).  ``servogen pil`` on the shipped drive, the worst call over
+        # every sample (386 without the brake): 389, in phase 1 (the 2DOF's sections, 372 -> 389 by the
+        # registers the compiler gives them; the brake's own calls top out at 373).  The forms measured
+        # against it: chosen by a conditional, 389; the output stored and then overwritten in recovery, 387 in
+        # servo but 399 in recovery; made after the call from in->error (which kept the in and out pointers
+        # live through the call), 397; made before the phase switch, 397.  |e - e_last| < 2^14 and
+        # brake_gain <= config.MAX_BRAKE_GAIN, so the product stays far inside int32_t.
+        low, span, limit = c32(sup.lo + 1), f"UINT32_C({sup.hi - sup.lo - 1})", sup.brake_limit
+        lines += (
+            "if (sv_mode != 0) {   /* the brake: the VCM code from the error's step, against the lens's motion; "
+            "0 when either error is at a rail */",
+            f"    s->sv_b = sg_clamp32(({e} - s->sv_e) * INT32_C({sup.brake_gain}), {c32(-limit)}, {c32(limit)})",
+            f"        * (INT32_C(1) - (sv_clipped | (int32_t)((uint32_t)(s->sv_e - {low}) >= {span})));",
+            f"    s->sv_e = {e};",
+            "}",
+        )
     return replace(error, follow_c=lines)
 
 
@@ -190,3 +209,10 @@ def reset_statements(reset: tuple[str, ...], histories: list[History],
         lines += [f"s->{h.member}[{i}] = {zero};" for i in range(2 * h.depth if h.ring else h.depth)]
     lines += [f"s->{o.name} = INT64_C(0);" for o in integrators if o.name in reset]
     return tuple(lines)
+
+
+
+def brake_output(code: str) -> tuple[str, ...]:
+    """The VCM output's store with the brake: the servo's ``code``, or in recovery the brake's (``sv_b``,
+    made by :func:`supervised`)."""
+    return (f"out->vcm = (int16_t)(sv_mode != 0 ? s->sv_b : {code});",)

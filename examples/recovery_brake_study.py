@@ -1,26 +1,24 @@
-"""A measurement: the supervisor's recovery braking the lens instead of letting it ring (issue [3/4]).
+"""A measurement: the supervisor's recovery with and without its brake, over the production spread (issue [3/4]).
 
-    .venv/bin/python examples/recovery_brake_study.py                    # the README's table (about 90 s here)
-    .venv/bin/python examples/recovery_brake_study.py --variants 64 --gains 0,8,16
+    .venv/bin/python examples/recovery_brake_study.py                    # the README's table (about 2 min here)
+    .venv/bin/python examples/recovery_brake_study.py --variants 32 --gains 0,10
 
-In recovery the shipped ISR puts both DAC codes at 0 and zeroes the feedback state (README "The
-supervisor").  On the shipped drive the 7 V shock never enters recovery: the ADC clips for 24 calls.
-Over the production spread (``servogen sweep --scenarios shock``) many drives do:
+In recovery the ISR puts the PZT code at 0 and zeroes the feedback state (README "The supervisor").
+Without the brake (``[supervisor] brake_gain = 0``) the VCM code is 0 too. On the shipped drive the 7 V
+shock never enters recovery: the ADC clips for 24 calls. Over the production spread (``servogen sweep
+--scenarios shock``) many drives do:
 - the saturated loop swings, the ADC clips for 54 calls in a row, and recovery drops the VCM from its
   rail to 0;
 - the lens then rings at its spring mode (100 to 122 Hz over the spring's +-20 %, damping ratio about
   0.04), some 7 ADC full scales peak, and the ADC is blind but for the crossings;
 - it stays in recovery until the ringing has decayed (70 ms at the spring x 0.8).
 
-This measures a *brake* for that mode, as a prototype patched into the generated ``servo_step``. It is
-integer C but not part of the arithmetic contract: neither model knows it, and it is not shipped.
-- In recovery the VCM code is ``clamp(gain * (e[n] - e[n-1]))``, the error's step since the last call,
-  and 0 when either error is at an ADC rail.
-- ``e`` = target - position, so a rising error is a falling lens, and the brake pushes against it.
-- It acts only during the crossings, where the error is in range.
-
-It prints, for each gain (0: the shipped recovery), over the sweep's drawn variants (``[sweep]``, the
-same draws as ``servogen sweep --variants N --seed S``):
+The brake (``brake_gain`` > 0, shipped 10) makes the recovery's VCM code ``clamp(brake_gain * (e[n] -
+e[n-1]))`` instead, 0 when either error is at an ADC rail (``codegen.supervisor``): it acts in the
+crossings, where the error is in range, against the lens's motion (``e`` = target - position). This
+rebuilds the drive for each gain (``brake_limit_fraction`` as configured) and runs the generated ISR,
+bit-exact to both models like every build, over the sweep's drawn variants (``[sweep]``, the same draws
+as ``servogen sweep --variants N --seed S``). It prints, for each gain:
 - in ``shock``: the fraction whose recovery takes over 30 ms, the median and the largest recovery time,
   the largest ``residual_ratio``;
 - in ``saturation``: the median and largest ``recovery_time_s`` (issue target 10 ms);
@@ -46,33 +44,15 @@ from codegen.sweep.variants import draw, parameters, sensor_gain, variant_plants
 from codegen.verify.metrics import MetricInput, compute
 from codegen.verify.scenarios import sample
 
-#: The generated ISR's VCM output statement (codegen.supervisor_lowering), which the brake replaces.
-SHIPPED_OUTPUT = "out->vcm = (int16_t)(sv_mode != 0 ? INT32_C(0) : vcm_out_code);"
 #: ``servo.h``'s status bit of recovery.
 RECOVERY_BIT = 0x10
 #: A shock recovery longer than this is counted as a lost spot (the nominal drive: 10.1 ms).
 LONG_S = 0.030
 
 
-def braked_files(files: dict[str, str], gain: int) -> dict[str, str]:
-    """The generated files with the recovery's VCM code ``clamp(gain * (e[n] - e[n-1]))`` (module doc), the
-    last error kept in a member ``brake_e`` added at the state's end; ``gain`` 0: the files as they are."""
-    if gain == 0:
-        return dict(files)
-    c_text = files["servo.c"]
-    if SHIPPED_OUTPUT not in c_text:
-        raise ValueError("the generated servo.c has no recovery output statement to patch")
-    rail = "INT32_C(8191)"
-    brake = (f"const int32_t brake_blind = (int32_t)((s->brake_e <= -{rail}) || (s->brake_e >= {rail}) "
-             f"|| (error <= -{rail}) || (error >= {rail}));\n"
-             f"    const int32_t brake = brake_blind != 0 ? INT32_C(0) : sg_clamp32((error - s->brake_e) * "
-             f"INT32_C({gain}), (-INT32_C(8192)), {rail});\n"
-             f"    s->brake_e = error;\n"
-             f"    out->vcm = (int16_t)(sv_mode != 0 ? brake : vcm_out_code);")
-    out = dict(files)
-    out["servo.c"] = c_text.replace(SHIPPED_OUTPUT, brake)
-    out["servo.h"] = files["servo.h"].replace("} servo_state_t;", "    int32_t brake_e;\n} servo_state_t;")
-    return out
+def with_brake(drive, gain: int):
+    """``drive`` with ``[supervisor] brake_gain = gain`` (0: no brake)."""
+    return dataclasses.replace(drive, supervisor=dataclasses.replace(drive.supervisor, brake_gain=gain))
 
 
 def drawn_loops(b, count: int, seed: int) -> list[LoopVariant]:
@@ -113,13 +93,14 @@ def soft_spring_peak(b, harness) -> float:
     return float(np.max(np.abs(rec.position_m[inside]))) / drive.adc.full_scale_m
 
 
-def study(b, gains: list[int], count: int = 32, seed: int = 0) -> list[dict]:
-    """One row per gain (module doc)."""
-    loops = drawn_loops(b, count, seed)
+def study(shipped, gains: list[int], count: int = 32, seed: int = 0) -> list[dict]:
+    """One row per gain (module doc): the drive rebuilt with each."""
+    loops = drawn_loops(shipped, count, seed)
     cache = Path(tempfile.mkdtemp(prefix="servogen-brake-"))
     rows = []
     for gain in gains:
-        harness = build_harness(braked_files(b.files, gain), b.drive.prefix, cache)
+        b = build(with_brake(shipped.drive, gain))
+        harness = build_harness(b.files, b.drive.prefix, cache)
         shock = scenario_metrics(b, harness, loops, "shock")
         saturation = _seconds(scenario_metrics(b, harness, loops, "saturation"), "recovery_time_s")
         t = _seconds(shock, "shock_recovery_time_s")
@@ -136,9 +117,9 @@ def study(b, gains: list[int], count: int = 32, seed: int = 0) -> list[dict]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("config", nargs="?", default="examples/mini_odd.toml")
-    parser.add_argument("--variants", type=int, default=32, help="drawn variants of [sweep] (default 32)")
+    parser.add_argument("--variants", type=int, default=128, help="drawn variants of [sweep] (default 128)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--gains", default="0,4,8,16", help="brake gains, codes per code (0: the shipped recovery)")
+    parser.add_argument("--gains", default="0,4,8,10,16,32", help="brake gains, codes per code (0: no brake)")
     args = parser.parse_args(argv)
     b = build(load(args.config))
     gains = [int(g) for g in args.gains.split(",")]

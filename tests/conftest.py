@@ -39,6 +39,13 @@ def example_text() -> str:
     return EXAMPLE.read_text(encoding="utf-8")
 
 
+def with_supervisor(text: str, lines: str) -> str:
+    """``text`` with ``lines`` first in its ``[supervisor]`` table (appended as one if it has none)."""
+    if "\n[supervisor]\n" not in text:
+        return text + f"\n[supervisor]\n{lines}\n"
+    return text.replace("\n[supervisor]\n", f"\n[supervisor]\n{lines}\n", 1)
+
+
 def without_zpetc(text: str) -> str:
     """A drive config with its [controller.zpetc] table removed."""
     start = text.index("[controller.zpetc]")

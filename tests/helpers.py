@@ -100,3 +100,31 @@ def dual_loop_radius(built):
         loop = ct.parallel(kv * path["vcm"], km * path["pzt"])
         return float(np.max(np.abs(np.linalg.eigvals(np.asarray(ct.feedback(loop, 1).A, dtype=float)))))
     return radius
+
+
+def error_inputs(codes) -> np.ndarray:
+    """ISR inputs (int16 [n, 2]) with these error codes and a zero reference."""
+    codes = np.asarray(codes, dtype=np.int64)
+    return np.stack([codes, np.zeros(len(codes), dtype=np.int64)], axis=1).astype(np.int16)
+
+
+def bit_exact(built, harness, inputs):
+    """The C and the integer model over ``inputs``: outputs, status and the whole state after every call
+    equal (the model's run returned)."""
+    from types import SimpleNamespace
+
+    from codegen import intmodel
+    from codegen.harness.loop import replay
+    from codegen.verify.run import _compare
+    model = intmodel.run(built.program, inputs)
+    rec = SimpleNamespace(isr_in=inputs, isr_out=replay(harness, inputs))
+    count, first, where = _compare(built, harness, model, rec)
+    assert count == 0, (first, where)
+    return model
+
+
+def without_brake(built):
+    """The same ISR with the recovery's VCM code 0 ([supervisor] brake_gain = 0)."""
+    import dataclasses
+    return _relowered(built, dataclasses.replace(built.drive.supervisor, brake_gain=0),
+                      dataclasses.replace(built.network.supervision, brake_gain=0))

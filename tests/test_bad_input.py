@@ -17,6 +17,8 @@ from typing import NamedTuple
 import numpy as np
 import pytest
 
+from conftest import with_supervisor
+
 ROOT = Path(__file__).resolve().parents[1]
 BASE_PATH = ROOT / "examples" / "mini_odd.toml"
 FULL_PATH = ROOT / "examples" / "mini_odd_full.toml"
@@ -283,16 +285,18 @@ BAD_CONFIGS = [
     pytest.param(Bad(edited('design = "lead"', 'design = "lag"\ncorner_ratio = 4.0\nwashout_ratio = 2.0', "controller.robust.pzt")
                      .replace("phase_margin_deg = 40.0\nmax_phase_deg = 80.0\n", ""),
                      "controller.robust.pzt.washout_ratio", "2.0", "above corner_ratio"), id="washout-above-the-lag-corner"),
-    pytest.param(Bad(BASE + '\n[supervisor]\nrecovery = "hold"\n', "supervisor.recovery", "'hold'",
+    pytest.param(Bad(with_supervisor(BASE, 'recovery = "hold"'), "supervisor.recovery", "'hold'",
                      '"release" or "none"'), id="unknown-recovery"),
-    pytest.param(Bad(BASE + "\n[supervisor]\nlearn_floor_fraction = 0.5\n", "supervisor.learn_floor_fraction", "0.5",
+    pytest.param(Bad(with_supervisor(BASE, "learn_floor_fraction = 0.5"), "supervisor.learn_floor_fraction", "0.5",
                      "learn_error_fraction"), id="learning-floor-above-the-bound"),
-    pytest.param(Bad(BASE + "\n[supervisor]\nexit_fraction = 1.0\n", "supervisor.exit_fraction", "1.0",
+    pytest.param(Bad(with_supervisor(BASE, "exit_fraction = 1.0"), "supervisor.exit_fraction", "1.0",
                      "rail is not back in range"), id="recovery-exit-at-the-rail"),
-    pytest.param(Bad(BASE + "\n[supervisor]\nlearn_forget_revolutions = -1\n", "supervisor.learn_forget_revolutions",
+    pytest.param(Bad(with_supervisor(BASE, "learn_forget_revolutions = -1"), "supervisor.learn_forget_revolutions",
                      "-1"), id="negative-forget-revolutions"),
-    pytest.param(Bad(BASE + '\n[supervisor]\nhold_integrators = "yes"\n', "supervisor.hold_integrators", "'yes'"),
+    pytest.param(Bad(with_supervisor(BASE, 'hold_integrators = "yes"'), "supervisor.hold_integrators", "'yes'"),
                  id="hold-integrators-not-a-boolean"),
+    pytest.param(Bad(BASE.replace("brake_limit_fraction = 0.5", "brake_limit_fraction = 1.0"),
+                     "supervisor.brake_limit_fraction", "1.0", "off the DAC's rails"), id="brake-limit-at-the-rail"),
     pytest.param(Bad(with_scenario("shock", 'duration_s = 1.0\nmetrics = ["shock"]\nsignals = [{ channel = "vcm_input", '
                                    'shape = "half_sine", at_s = 0.5, amplitude_fs = 1.0 }]'),
                      "verify.scenarios.shock.signals[0].until_s", pattern="half_sine pulse needs its end"),

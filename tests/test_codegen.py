@@ -123,7 +123,7 @@ def test_each_history_is_written_after_its_last_read(built):
     body = built.files["servo.c"].split("void servo_step(")[1]
     early = [h for h in p.histories if h.rate == 1 and h.written_after]
     assert len(early) >= 8, "the writes are meant to follow their last readers, not the last op"
-    recovery = body.index("if (sv_mode != 0) {")
+    recovery = body.index("/* recovery: the feedback state back to zero")
     for h in early:
         first_write = min(body.index(w) for w in h.writes)
         code = body[:recovery]

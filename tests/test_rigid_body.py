@@ -38,6 +38,8 @@ reference_model = { bandwidth_hz = 1000.0, order = 4 }
 
 def _rigid(text: str, robust: bool = False) -> str:
     text = text[:text.index("[plants.vcm]")] + RIGID_VCM + text[text.index("[plants.pzt]"):]
+    # a rigid body never enters recovery (recovery defaults to "none"), so the shipped brake is refused
+    text = text.replace("brake_gain = 10\n", "")
     text = text.replace("[controller.pid.vcm]", '[controller.notches]\nvcm = "auto"\n\n[controller.pid.vcm]')
     pzt = text.index("[controller.pid.pzt]")
     text = text[:pzt] + text[pzt:].replace("phase_margin_deg = 45.0", "phase_margin_deg = 40.0", 1)

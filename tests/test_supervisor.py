@@ -3,35 +3,23 @@ loss, the learning gate, out.status and servo_reset, in the C and in the integer
 from __future__ import annotations
 
 import dataclasses
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from codegen import intmodel
 from codegen.harness.build import build_harness
-from codegen.harness.loop import replay, replay_final_state, replay_status, reset_state, run_closed_loop
+from codegen.harness.loop import replay_final_state, replay_status, reset_state, run_closed_loop
 from codegen.supervisor_lowering import STATUS_BITS
 from codegen.verify.metrics import MetricInput, saturation
 from codegen.verify.run import _compare
 from codegen.verify.scenarios import sample
-from helpers import dual_loop_radius, never_forgetting, unsupervised, without_hold
+from helpers import bit_exact, dual_loop_radius, error_inputs, never_forgetting, unsupervised, without_hold
 
 BIT = {name: bit for name, bit, _ in STATUS_BITS}
 
 
-def _inputs(codes) -> np.ndarray:
-    codes = np.asarray(codes, dtype=np.int64)
-    return np.stack([codes, np.zeros(len(codes), dtype=np.int64)], axis=1).astype(np.int16)
-
-
-def _bit_exact(built, harness, inputs) -> intmodel.IntegerRun:
-    """The C and the integer model over ``inputs``: outputs, status and the whole state after every call."""
-    model = intmodel.run(built.program, inputs)
-    rec = SimpleNamespace(isr_in=inputs, isr_out=replay(harness, inputs))
-    count, first, where = _compare(built, harness, model, rec)
-    assert count == 0, (first, where)
-    return model
+_inputs, _bit_exact = error_inputs, bit_exact
 
 
 def test_recovery_enters_and_leaves_as_specified(built, harness):
@@ -51,7 +39,10 @@ def test_recovery_enters_and_leaves_as_specified(built, harness):
     left = np.flatnonzero(rec)[-1] + 1
     first_in_range = second + sup.enter + 200 + sup.leave     # after the one call outside the window
     assert left == first_in_range + sup.leave - 1          # leave calls in a row, the last one servoes
-    assert not model.outputs[rec].any() and model.outputs[~rec].any()
+    # the PZT's code 0 in recovery; the VCM's the brake's (tests/test_brake.py), here 0 but where the error steps
+    assert not model.outputs[rec, 1].any() and model.outputs[~rec].any()
+    assert np.array_equal(model.outputs[rec, 0], model.supervisor.brake[rec])
+    assert np.count_nonzero(model.outputs[rec, 0]) == 2          # out to the one call outside the window, and back
     assert np.array_equal(model.status & BIT["RECOVERY"] != 0, rec)
     states = intmodel.state_trace(built.program, model)
     assert built.program.reset_signals
@@ -271,7 +262,8 @@ def test_held_integrators_do_not_wind_up_on_a_saturated_vcm(built, harness):
 def test_the_hold_keeps_a_shock_that_the_wound_loop_loses(built, harness, cache_dir):
     """verify's shock (7 V for 1 ms at the VCM input): with the hold the spot leaves the ADC range for
     less than 1 ms and is kept (no recovery mode); the same ISR without it winds up on the saturated VCM
-    and loses the spot (the ADC clipped for tens of ms, the supervisor's recovery entered)."""
+    and loses the spot (the ADC clipped for 7.1 ms, the supervisor's recovery entered; 47.7 ms without
+    the recovery's brake, tests/test_brake.py)."""
     drive = built.drive
     fs = drive.sample_rate_hz
     sig = sample(next(s for s in drive.scenarios if s.name == "shock"), fs)
@@ -284,17 +276,17 @@ def test_the_hold_keeps_a_shock_that_the_wound_loop_loses(built, harness, cache_
         clipped[tag] = (float(np.sum((codes <= -half) | (codes >= half - 1))) / fs,
                         bool(intmodel.run(b.program, rec.isr_in, rec.isr_out).supervisor.recovering.any()))
     assert 0 < clipped["held"][0] < 1e-3 and not clipped["held"][1], clipped
-    assert clipped["wound"][0] > 10e-3 and clipped["wound"][1], clipped
+    assert clipped["wound"][0] > 10 * clipped["held"][0] and clipped["wound"][1], clipped
 
 
 @pytest.mark.parametrize("field", ["enter_s", "exit_s"])
 def test_supervisor_times_are_checked(field):
     from codegen import config
     from codegen.errors import ConfigError
-    from conftest import example_text
+    from conftest import example_text, with_supervisor
     with pytest.raises(ConfigError, match=f"supervisor.{field}"):
-        config.loads(example_text() + f"\n[supervisor]\n{field} = 0.0\n")
-    d = config.loads(example_text() + f"\n[supervisor]\n{field} = 0.002\n")
+        config.loads(with_supervisor(example_text(), f"{field} = 0.0"))
+    d = config.loads(with_supervisor(example_text(), f"{field} = 0.002"))
     assert dataclasses.asdict(d.supervisor)[field] == 0.002
 
 

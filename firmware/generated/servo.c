@@ -148,6 +148,8 @@ void servo_reset(servo_state_t *s)
     s->sv_bad = INT32_C(0);
     s->sv_bad_revs = INT32_C(0);
     s->sv_clear_n = INT32_C(0);
+    s->sv_e = INT32_C(0);
+    s->sv_b = INT32_C(0);
     s->vcm_rail = INT32_C(0);
 }
 
@@ -169,6 +171,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t sv_next = (sv_count == INT32_C(108)) ? INT32_C(0) : sv_count;
     s->sv_n = sv_next;
     const int32_t sv_mode = (int32_t)(sv_next >= INT32_C(54));
+    if (sv_mode != 0) {   /* the brake: the VCM code from the error's step, against the lens's motion; 0 when either error is at a rail */
+        s->sv_b = sg_clamp32((error - s->sv_e) * INT32_C(10), (-INT32_C(4095)), INT32_C(4095))
+            * (INT32_C(1) - (sv_clipped | (int32_t)((uint32_t)(s->sv_e - (-INT32_C(8191))) >= UINT32_C(16382))));
+        s->sv_e = error;
+    }
 
     /* reference: reference, ADC code */
     /*   value Q18.13 in units of 2e-05 m; |value| <= 8192 (2e-05 m), proved */
@@ -833,7 +840,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     acc = sg_mac(acc, servo_vcm_out_c[5], vcm_2dof_ff_read);   /* vcm_2dof_ff_read[n] (Q4.27) * coef Q7.24 */
     const int32_t vcm_out = (int32_t)sg_rshift_half_up(acc, 38u);
     const int32_t vcm_out_code = sg_clamp32(vcm_out, (-INT32_C(8192)), INT32_C(8191));
-    out->vcm = (int16_t)(sv_mode != 0 ? INT32_C(0) : vcm_out_code);
+    out->vcm = (int16_t)(sv_mode != 0 ? s->sv_b : vcm_out_code);
     s->vcm_rail = (int32_t)(sv_mode == 0 && (vcm_out_code == (-INT32_C(8192)) || vcm_out_code == INT32_C(8191)));
 
     /* pzt_out: PZT command, DAC code */

@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2304 bytes of RAM per instance, of which 1892 in ring buffers:
+ * State: 2312 bytes of RAM per instance, of which 1892 in ring buffers:
  *   fb_error_r: 163 x int32, mirrored = 1308 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -78,7 +78,7 @@ typedef struct { int16_t vcm; int16_t pzt; uint16_t status; } servo_out_t;   /* 
 #define SERVO_STATUS_PZT_SATURATED 0x02u   /* the PZT command was beyond its DAC range: out->pzt is a rail */
 #define SERVO_STATUS_ADC_CLIPPED 0x04u   /* the error code was at (or beyond) an ADC rail: the error may be larger */
 #define SERVO_STATUS_INPUT_RANGE 0x08u   /* in->error or in->reference beyond the ADC's codes (clamped): a wiring or driver fault */
-#define SERVO_STATUS_RECOVERY 0x10u   /* the supervisor's recovery: both DAC codes 0, the feedback state zeroed after the call */
+#define SERVO_STATUS_RECOVERY 0x10u   /* the supervisor's recovery: the PZT code 0, the VCM code 0 or the brake's, the feedback state zeroed after the call */
 #define SERVO_STATUS_LEARNING_FROZEN 0x20u   /* the one-revolution memories did not learn at this call (start-up, a fault, its hold-off, or an error beyond the learning bound) */
 
 typedef struct {
@@ -146,6 +146,8 @@ typedef struct {
     int32_t sv_bad;   /* 1: this revolution saw an error beyond the learning window, outside recovery */
     int32_t sv_bad_revs;   /* such revolutions in a row, up to 8 */
     int32_t sv_clear_n;   /* revolutions left in which the memories write 0 (from 2) */
+    int32_t sv_e;   /* the error code of the last recovery call (the brake's previous error; written in recovery only) */
+    int32_t sv_b;   /* the brake's VCM code at the last recovery call (written in recovery only) */
     int32_t vcm_rail;   /* 1: the last call's VCM DAC code was at a rail (its feedback integrators hold this call) */
     int32_t phase;   /* n mod 10: which low-rate ops this call computes */
 } servo_state_t;
