@@ -449,8 +449,8 @@ class SupervisorSpec:
 
     The ADC error code at a rail for ``enter_s`` (the loop is blind: the
     error beyond the range reads as the rail) puts the ISR in *recovery*: both
-    DAC codes 0 (the actuators released to their rest) and the feedback state
-    zeroed; it returns to servo once ``|error|`` has stayed within
+    DAC codes 0 (the actuators released to their rest; the VCM's the brake's
+    with ``brake_gain``) and the feedback state zeroed; it returns to servo once ``|error|`` has stayed within
     ``exit_fraction`` of the ADC full scale for ``exit_s``, from zero state
     (bumpless: the release and the first servo output are both near 0).  The
     memories learn only after their gate's count of healthy samples in a

@@ -16,8 +16,8 @@ code after its clamp to ``[lo, hi]``:
   counters kept in both modes, the ISR's until commit 036f961, decide the same whenever
   ``exit_code`` is below the upper rail: the call that enters recovery is at a rail, so out of
   range, and the call that leaves is within range, so at no rail);
-* in recovery both DAC codes are 0 and, after the call, the *feedback
-  state* is zeroed: every history a full-rate op reads and every integrator
+* in recovery both DAC codes are 0 (the VCM's the brake's, below, with one) and, after the call, the
+  *feedback state* is zeroed: every history a full-rate op reads and every integrator
   (not the memories, nor the learning chain's low-rate histories);
 * the brake (with ``brake_gain`` > 0): in recovery the VCM code is instead ``b = 0`` if ``e`` or
   ``e_last`` is at a rail, else ``clamp(brake_gain * (e - e_last), -brake_limit, brake_limit)``, and
@@ -145,7 +145,8 @@ def members(sup: Supervision | None) -> tuple[tuple[str, int, str], ...]:
     if sup is None:
         return ()
     out = [("sv_n", 0, f"below {sup.enter}: servo, after that many error calls at an ADC rail in a row; "
-            f"from {sup.enter}: recovery (DAC codes 0, feedback state zeroed), {sup.enter} + the error calls "
+            f"from {sup.enter}: recovery ({'the PZT code 0, the VCM the brake' if sup.brake_gain else 'DAC codes 0'}, "
+            f"feedback state zeroed), {sup.enter} + the error calls "
             f"within +-{sup.exit_code} in a row (servo again at {sup.enter + sup.leave}: 0)")] if sup.release else []
     if sup.rev:
         out += [("sv_peak", 0, "largest |error| code of this revolution so far"),

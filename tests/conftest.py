@@ -39,6 +39,13 @@ def example_text() -> str:
     return EXAMPLE.read_text(encoding="utf-8")
 
 
+def without_brake_text(text: str) -> str:
+    """The config ``text`` without the shipped recovery's brake: what a drive whose VCM is a rigid body
+    (recovery off, so a brake refused) derived from the shipped config needs."""
+    assert text.count("brake_gain = 10\n") == 1
+    return text.replace("brake_gain = 10\n", "")
+
+
 def with_supervisor(text: str, lines: str) -> str:
     """``text`` with ``lines`` first in its ``[supervisor]`` table (appended as one if it has none)."""
     if "\n[supervisor]\n" not in text:

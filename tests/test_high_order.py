@@ -10,7 +10,7 @@ import pytest
 
 from codegen import config
 from codegen.plant import condition
-from conftest import pid_text
+from conftest import pid_text, without_brake_text
 
 FS = 50400.0
 KP = 3.7976e7            # tracks / A / s^2 (the benchmark's Kp_vcm)
@@ -54,7 +54,7 @@ def _ss_toml() -> str:
 
 
 def _with_vcm(table: str) -> str:
-    text = pid_text().replace("sample_rate_hz = 54000.0", "sample_rate_hz = 50400.0") \
+    text = without_brake_text(pid_text()).replace("sample_rate_hz = 54000.0", "sample_rate_hz = 50400.0") \
         .replace("spindle_rpm = 10800.0", "spindle_rpm = 7200.0")
     return text[:text.index("[plants.vcm]")] + table + text[text.index("[plants.pzt]"):]
 

@@ -137,7 +137,7 @@ typedef struct {
     int32_t vcm_2dof_ff_read_v;   /* vcm_2dof_ff_read at this call (b at its knot) */
     int32_t vcm_2dof_ff_read_dv;   /* vcm_2dof_ff_read's step this period, made at calls n = 1 (mod 10) */
     int32_t learn_n;   /* healthy samples in a row (error within the learning bound; from -5400 after a recovery), up to 600: the memories learn from then on */
-    int32_t sv_n;   /* below 54: servo, after that many error calls at an ADC rail in a row; from 54: recovery (DAC codes 0, feedback state zeroed), 54 + the error calls within +-2047 in a row (servo again at 108: 0) */
+    int32_t sv_n;   /* below 54: servo, after that many error calls at an ADC rail in a row; from 54: recovery (the PZT code 0, the VCM the brake, feedback state zeroed), 54 + the error calls within +-2047 in a row (servo again at 108: 0) */
     int32_t sv_peak;   /* largest |error| code of this revolution so far */
     int32_t sv_peaks[3];   /* largest |error| code of each of the last revolutions, the newest first */
     int32_t sv_rev_n;   /* periods of 10 calls into this revolution (0..29) */
