@@ -18,13 +18,14 @@ from .defaults import (DESIGN_MODEL_RATIO, FLAT_VCM_RATIO, pzt_is_flat, robust_p
                        robust_vcm_table)
 from .errors import NO_VALUE, ConfigError
 from .numerics import decide
-from .plant import has_rigid_body, model_poles, model_poles_zeros
+from .plant import model_poles, model_poles_zeros
 from .resources import default_config
 from .spec import (ACTUATORS, AUTO_NOTCHES, NOTCHES_IF_NEEDED, AdcSpec, Channel, ControllerSpec, ControllerType, DacSpec,
                    Discretization, DriveSpec, FixedPointSpec, GainMethod, GainSpec, ModalModel, Mode, NotchSpec, PlantVariation, RobustnessCase,
                    LagLoopSpec, PerActuator, PidLoopSpec, PidSpec, PlantModel, PlantSpec, PoleTarget, QFilterSpec,
                    QFilterType, ReductionSpec, ReferenceModelSpec, RobustLoopSpec, RobustnessSpec, RobustSpec, Rounding,
                    MAX_VARIANTS, ActuatorSpread, ScenarioSpec, Shape, SignalSpec, Spread, SsModel, SupervisorSpec, SweepSpec, TargetSpec, TfModel, ZpetcMethod, ZpetcSpec, ZpkModel)
+from .supervisor import releases
 from .tomlreader import MISSING, Table, check_float
 from .verify.metrics import METRIC_NAMES
 from .verify.scenarios import default_scenarios_toml
@@ -88,9 +89,9 @@ def loads(text: str, source: str = "<string>") -> DriveSpec:
                         cpu_budget=target_t.take_float("cpu_budget", 0.25, positive=True, hi=1.0))
     target_t.done()
     supervisor = _supervisor(root.take_table("supervisor", {}), fs)
-    if supervisor.brake_gain and supervisor.recovery is None and has_rigid_body(plants.vcm.model):
-        raise ConfigError("supervisor.brake_gain", supervisor.brake_gain,
-                          'brakes in recovery, which a rigid-body VCM never enters unless recovery = "release"')
+    if supervisor.brake_gain and not releases(supervisor, plants.vcm.model):
+        raise ConfigError("supervisor.brake_gain", supervisor.brake_gain, 'brakes in recovery, which this drive never '
+                          'enters (recovery = "none", or a rigid-body VCM without recovery = "release")')
 
     scenarios = _scenarios(root.take_table("verify", {}), adc, dac, rpm)
     cases = _cases(root.take_table("robustness", {}), plants)
@@ -138,8 +139,6 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
         # the limit would be the DAC's upper rail, which the integrators' hold reads as a saturated servo
         raise ConfigError("supervisor.brake_limit_fraction", spec.brake_limit_fraction,
                           "must be below 1: the brake's code stays off the DAC's rails")
-    if spec.brake_gain and spec.recovery == "none":
-        raise ConfigError("supervisor.brake_gain", spec.brake_gain, 'brakes in recovery, which recovery = "none" never enters')
     if spec.exit_fraction >= 1.0:
         # exit_code would be the upper rail: a clipped (blind) error would count as back in range, and
         # the one counter would no longer decide as two (codegen.supervisor)

@@ -68,9 +68,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .plant import has_rigid_body
-from .spec import ACTUATORS, DriveSpec
+from .spec import ACTUATORS, DriveSpec, PlantModel, SupervisorSpec
 
-__all__ = ["Supervision", "SupervisorTrace", "supervision", "members", "trace", "reset_signals", "learning_entries",
+__all__ = ["Supervision", "SupervisorTrace", "releases", "supervision", "members", "trace", "reset_signals", "learning_entries",
            "held_calls", "at_rail", "holds_from", "settle_holds"]
 
 
@@ -117,6 +117,12 @@ class SupervisorTrace:
         return np.concatenate(([-1], before[:-1])) if len(idx) else idx
 
 
+def releases(s: SupervisorSpec, vcm: PlantModel) -> bool:
+    """Whether recovery exists: ``recovery = "release"``, or by default unless the VCM is a rigid body
+    (nothing brings a released rigid body back to rest)."""
+    return (s.recovery == "release") if s.recovery else not has_rigid_body(vcm)
+
+
 def supervision(drive: DriveSpec) -> Supervision | None:
     """The supervisor's integers for ``drive`` (None when ``[supervisor] enabled = false``)."""
     s = drive.supervisor
@@ -125,7 +131,7 @@ def supervision(drive: DriveSpec) -> Supervision | None:
     half = 1 << (drive.adc.bits - 1)
     fs = drive.sample_rate_hz
     z = drive.controller.zpetc
-    release = (s.recovery == "release") if s.recovery else not has_rigid_body(drive.plants.vcm.model)
+    release = releases(s, drive.plants.vcm.model)
     rev = z.samples_per_revolution if z is not None and z.learn_after_revolutions else 0
     tick = z.decimation if rev and z.decimation > 1 and rev % z.decimation == 0 else 1
     return Supervision(release=release, enter=max(1, round(s.enter_s * fs)), leave=max(1, round(s.exit_s * fs)),
@@ -225,7 +231,7 @@ def trace(sup: Supervision | None, error_codes: np.ndarray, learn_after: int) ->
             if forget:
                 row += [bad, bad_revs, clear_n]
         if brake is not None:
-            if mode:    # codegen.supervisor_lowering.brake_statements: the same rule
+            if mode:    # codegen.supervisor_lowering.supervised: the same rule
                 blind = code in (sup.lo, sup.hi) or last_e in (sup.lo, sup.hi)
                 brake[i] = 0 if blind else min(max(sup.brake_gain * (code - last_e), -sup.brake_limit), sup.brake_limit)
                 last_e, last_b = code, int(brake[i])

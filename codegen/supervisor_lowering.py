@@ -138,7 +138,8 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
         # registers the compiler gives them; the brake's own calls top out at 373).  The forms measured
         # against it: chosen by a conditional, 389; the output stored and then overwritten in recovery, 387 in
         # servo but 399 in recovery; made after the call from in->error (which kept the in and out pointers
-        # live through the call), 397; made before the phase switch, 397.  |e - e_last| < 2^14 and
+        # live through the call), 397; made before the phase switch, 397; into a local instead of the member
+        # sv_b (which only this call reads), 392.  |e - e_last| < 2^14 and
         # brake_gain <= config.MAX_BRAKE_GAIN, so the product stays far inside int32_t.
         low, span, limit = c32(sup.lo + 1), f"UINT32_C({sup.hi - sup.lo - 1})", sup.brake_limit
         lines += (
@@ -209,7 +210,6 @@ def reset_statements(reset: tuple[str, ...], histories: list[History],
         lines += [f"s->{h.member}[{i}] = {zero};" for i in range(2 * h.depth if h.ring else h.depth)]
     lines += [f"s->{o.name} = INT64_C(0);" for o in integrators if o.name in reset]
     return tuple(lines)
-
 
 
 def brake_output(code: str) -> tuple[str, ...]:

@@ -19,9 +19,6 @@ from helpers import bit_exact, dual_loop_radius, error_inputs, never_forgetting,
 BIT = {name: bit for name, bit, _ in STATUS_BITS}
 
 
-_inputs, _bit_exact = error_inputs, bit_exact
-
-
 def test_recovery_enters_and_leaves_as_specified(built, harness):
     """A rail for enter - 1 calls is not a focus loss; for enter calls it is, from that call on:
     both DAC codes 0, the feedback state zeroed, status RECOVERY; back to servo after leave calls
@@ -31,7 +28,7 @@ def test_recovery_enters_and_leaves_as_specified(built, harness):
     codes = np.concatenate([np.full(300, 100), np.full(sup.enter - 1, hi), np.full(300, 100),
                             np.full(sup.enter + 200, hi), np.full(sup.leave - 1, 100), [sup.exit_code + 1],
                             np.full(sup.leave + 300, 100)])
-    model = _bit_exact(built, harness, _inputs(codes))
+    model = bit_exact(built, harness, error_inputs(codes))
     rec = model.supervisor.recovering
     second = 300 + sup.enter - 1 + 300
     assert not rec[:second + sup.enter - 1].any()
@@ -72,8 +69,8 @@ def test_status_bits(built, harness):
     rng = np.random.default_rng(5)
     codes = np.concatenate([rng.integers(-300, 300, 700), [sup.hi, 9000, -9000, sup.lo, 32767],
                             rng.integers(-300, 300, 40), np.full(20, 3000), rng.integers(-300, 300, 40)])
-    inputs = _inputs(codes)
-    model = _bit_exact(built, harness, inputs)
+    inputs = error_inputs(codes)
+    model = bit_exact(built, harness, inputs)
     status = replay_status(harness, inputs)
     assert np.array_equal(status, model.status)
     k = 700
@@ -122,8 +119,8 @@ def test_servo_reset_is_servo_init_once_the_rings_come_round(built, harness):
                                 else 1) for m in built.program.state_members if m.role == "ring"]
     n = int(np.lcm.reduce(periods + [built.program.rate]))
     code = built.program.supervision.learn_code + 1
-    state = replay_final_state(harness, _inputs(np.full(n, code)))
-    init = replay_final_state(harness, _inputs([]))
+    state = replay_final_state(harness, error_inputs(np.full(n, code)))
+    init = replay_final_state(harness, error_inputs([]))
     assert reset_state(harness, state) == init != state
 
 
@@ -333,11 +330,11 @@ def test_the_revolution_counter_steps_once_a_period(built, harness, cache_dir):
     starts, stops = runs[::2], runs[1::2]
     assert len(starts) >= 1 and all(a % sup.rev == 0 and b - a == 2 * sup.rev for a, b in zip(starts, stops))
 
-    _bit_exact(built, harness, _inputs(codes))
+    bit_exact(built, harness, error_inputs(codes))
     full_rate = build(config.loads(full_rate_text(), "full_rate.toml"))
     assert full_rate.program.supervision.tick == 1
     assert "if (s->sv_rev_n == INT32_C(299))" in full_rate.files["servo.c"]
-    model = _bit_exact(full_rate, build_harness(full_rate.files, full_rate.drive.prefix, cache_dir), _inputs(codes))
+    model = bit_exact(full_rate, build_harness(full_rate.files, full_rate.drive.prefix, cache_dir), error_inputs(codes))
     assert model.supervisor.clearing.any()
 
 
