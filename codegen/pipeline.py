@@ -16,6 +16,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing
 import os
 import time
@@ -34,9 +35,10 @@ from .numerics import DecisionLog, recording
 from .numerics.sensitivity import Numerics, measure, perturbed_drives
 from .plant import ConditionedPlant, condition
 from .render import render
-from .spec import ACTUATORS, DriveSpec, PerActuator
+from .spec import ACTUATORS, DriveSpec, PerActuator, SupervisorSpec
+from .supervisor import supervision
 
-__all__ = ["Build", "build", "numerics", "checked_build"]
+__all__ = ["Build", "build", "relowered", "numerics", "checked_build"]
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,21 @@ def build(drive: DriveSpec) -> Build:
     t2 = time.perf_counter()
     return Build(drive=drive, plants=plants, design=designed, network=network, fixed=fixed,
                  program=program, files=files, seconds={"design": t1 - t0, "generate": t2 - t1}, decisions=log)
+
+
+def relowered(b: Build, supervisor: SupervisorSpec, ops: tuple | None = None) -> Build:
+    """``b`` with another ``[supervisor]``, re-lowered from the same quantised network: the design,
+    its realisation and every Q format are the supervisor's inputs, not its outputs, so only its
+    integers (``supervision``), the lowering and the C change.  ``ops``: the network's ops to lower
+    instead (the integrators' hold is in them: ``hold_on``).  A study that varies the supervisor
+    (``examples/recovery_brake_study.py``) and the tests' variants of the shipped ISR use it instead
+    of a whole ``build``."""
+    drive = dataclasses.replace(b.drive, supervisor=supervisor)
+    network = dataclasses.replace(b.network, supervision=supervision(drive), ops=ops or b.network.ops)
+    fixed = dataclasses.replace(b.fixed, network=network)
+    program = lower(fixed, drive)
+    return dataclasses.replace(b, drive=drive, network=network, fixed=fixed, program=program,
+                               files=render(program))
 
 
 def _redo(drive: DriveSpec) -> tuple[Network, DecisionLog]:

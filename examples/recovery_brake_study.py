@@ -1,6 +1,6 @@
 """A measurement: the supervisor's recovery with and without its brake, over the production spread (issue [3/4]).
 
-    .venv/bin/python examples/recovery_brake_study.py                    # the README's table (about 50 s here)
+    .venv/bin/python examples/recovery_brake_study.py                    # the README's table (about 32 s here)
     .venv/bin/python examples/recovery_brake_study.py --variants 32 --gains 0,10
 
 In recovery the ISR puts the PZT code at 0 and zeroes the feedback state (README "The supervisor").
@@ -16,7 +16,7 @@ shock never enters recovery: the ADC clips for 24 calls. Over the production spr
 The brake (``brake_gain`` > 0, shipped 10) makes the recovery's VCM code ``clamp(brake_gain * (e[n] -
 e[n-1]))`` instead, 0 when either error is at an ADC rail (``codegen.supervisor``): it acts in the
 crossings, where the error is in range, against the lens's motion (``e`` = target - position). This
-rebuilds the drive for each gain (``brake_limit_fraction`` as configured) and runs the generated ISR,
+re-lowers the drive for each gain (``brake_limit_fraction`` as configured) and runs the generated ISR,
 bit-exact to both models like every build, over the sweep's drawn variants (``[sweep]``, the same draws
 as ``servogen sweep --variants N --seed S``). It prints, for each gain:
 - in ``shock``: the fraction whose recovery takes over 30 ms, the median and the largest recovery time,
@@ -40,7 +40,7 @@ from codegen.config import load
 from codegen.design.robust import perturbed_family
 from codegen.harness.build import build_harness
 from codegen.harness.loop import LoopVariant, replay_status, run_closed_loop, run_closed_loop_batch
-from codegen.pipeline import build
+from codegen.pipeline import build, relowered
 from codegen.spec import ACTUATORS, PerActuator
 from codegen.sweep.evaluate import swept_scenario
 from codegen.sweep.linear import linear_figures, loop_grid_for
@@ -52,9 +52,10 @@ from codegen.verify.scenarios import sample
 LONG_S = 0.030
 
 
-def with_brake(drive, gain: int):
-    """``drive`` with ``[supervisor] brake_gain = gain`` (0: no brake)."""
-    return dataclasses.replace(drive, supervisor=dataclasses.replace(drive.supervisor, brake_gain=gain))
+def with_brake(b, gain: int):
+    """The build ``b`` with ``[supervisor] brake_gain = gain`` (0: no brake), re-lowered: the brake is
+    the supervisor's, so the design and its Q formats stay and only the C changes."""
+    return relowered(b, dataclasses.replace(b.drive.supervisor, brake_gain=gain))
 
 
 def drawn(b, count: int, seed: int):
@@ -120,12 +121,12 @@ def soft_spring(b, harness) -> dict:
 
 
 def study(shipped, gains: list[int], count: int = 32, seed: int = 0) -> list[dict]:
-    """One row per gain (module doc): the drive rebuilt with each."""
+    """One row per gain (module doc): the drive re-lowered with each."""
     loops = drawn_loops(shipped, count, seed)
     cache = Path(tempfile.mkdtemp(prefix="servogen-brake-"))
     rows = []
     for gain in gains:
-        b = build(with_brake(shipped.drive, gain))
+        b = with_brake(shipped, gain)
         harness = build_harness(b.files, b.drive.prefix, cache)
         shock = scenario_metrics(b, harness, loops, "shock")
         saturation = _seconds(scenario_metrics(b, harness, loops, "saturation"), "recovery_time_s")

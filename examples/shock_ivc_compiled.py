@@ -51,11 +51,14 @@ from codegen.harness.build import build_harness
 from codegen.harness.loop import replay_status, run_closed_loop
 from codegen.pipeline import build
 from codegen.spec import ACTUATORS, Shape
+from codegen.supervisor_lowering import STATUS_BITS
 from codegen.verify import metrics
 from codegen.verify.scenarios import sample
 
-#: ``status`` bits: a DAC at a rail (VCM, PZT) or the ADC clipped (servo.h); the clip alone
-QUIET_MASK, CLIP_BIT = 0x07, 0x04
+#: ``status`` bits (servo.h, ``STATUS_BITS``): a DAC at a rail (VCM, PZT) or the ADC clipped; the clip alone
+_BIT = {name: bit for name, bit, _ in STATUS_BITS}
+CLIP_BIT = _BIT["ADC_CLIPPED"]
+QUIET_MASK = _BIT["VCM_SATURATED"] | _BIT["PZT_SATURATED"] | CLIP_BIT
 
 
 def _study():

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from codegen.harness.build import STRICT_FLAGS
+from codegen.pipeline import relowered
 from codegen.resources import host_dir, runtime_dir
 
 SANITIZE = ("-fsanitize=undefined,address", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g")
@@ -43,26 +44,10 @@ def run_replay(exe: Path, inputs: np.ndarray, where: Path) -> np.ndarray:
     return np.fromfile(dst, dtype=np.int16).reshape(-1, 2)
 
 
-def _relowered(built, supervisor, supervision, ops=None):
-    """``built`` with another ``[supervisor]`` and its integers (and the network's ``ops``, if given),
-    re-lowered from the same quantised network."""
-    import dataclasses
-
-    from codegen.lower import lower
-    from codegen.render import render
-    drive = dataclasses.replace(built.drive, supervisor=supervisor)
-    network = dataclasses.replace(built.network, supervision=supervision, ops=ops or built.network.ops)
-    fixed = dataclasses.replace(built.fixed, network=network)
-    program = lower(fixed, drive)
-    return dataclasses.replace(built, drive=drive, network=network, fixed=fixed, program=program,
-                               files=render(program))
-
-
 def never_forgetting(built):
     """The same ISR with its memories never forgotten ([supervisor] learn_forget_revolutions = 0)."""
     import dataclasses
-    return _relowered(built, dataclasses.replace(built.drive.supervisor, learn_forget_revolutions=0),
-                      dataclasses.replace(built.network.supervision, forget=0))
+    return relowered(built, dataclasses.replace(built.drive.supervisor, learn_forget_revolutions=0))
 
 
 def _unheld_ops(built) -> tuple:
@@ -74,8 +59,7 @@ def _unheld_ops(built) -> tuple:
 def without_hold(built):
     """The same ISR with its integrators never held at a DAC rail ([supervisor] hold_integrators = false)."""
     import dataclasses
-    b = _relowered(built, dataclasses.replace(built.drive.supervisor, hold_integrators=False),
-                   dataclasses.replace(built.network.supervision, hold=False), ops=_unheld_ops(built))
+    b = relowered(built, dataclasses.replace(built.drive.supervisor, hold_integrators=False), ops=_unheld_ops(built))
     assert not any(op.hold_on for op in b.program.ops)
     return b
 
@@ -84,7 +68,7 @@ def unsupervised(built):
     """The same ISR without its supervisor ([supervisor] enabled = false), re-lowered from the same
     quantised network: no recovery, no learning window (the memories learn after their gate)."""
     from codegen.spec import SupervisorSpec
-    return _relowered(built, SupervisorSpec(enabled=False), None, ops=_unheld_ops(built))
+    return relowered(built, SupervisorSpec(enabled=False), ops=_unheld_ops(built))
 
 
 def dual_loop_radius(built):
@@ -126,5 +110,4 @@ def bit_exact(built, harness, inputs):
 def without_brake(built):
     """The same ISR with the recovery's VCM code 0 ([supervisor] brake_gain = 0)."""
     import dataclasses
-    return _relowered(built, dataclasses.replace(built.drive.supervisor, brake_gain=0),
-                      dataclasses.replace(built.network.supervision, brake_gain=0))
+    return relowered(built, dataclasses.replace(built.drive.supervisor, brake_gain=0))

@@ -10,7 +10,6 @@ import pytest
 from codegen.design.robust import perturbed_family
 from codegen.harness.build import build_harness
 from codegen.harness.loop import LoopVariant, replay_status, run_closed_loop
-from codegen.pipeline import build
 from codegen.verify.scenarios import sample
 from conftest import example_script, needs
 
@@ -28,7 +27,7 @@ def soft(built, tmp_path_factory):
     loop = [LoopVariant(vcm, built.plants.pzt, 1.0, None)]
     cache = tmp_path_factory.mktemp("brake")
     out = {}
-    for label, b in (("shipped", built), ("no brake", build(study.with_brake(drive, 0)))):
+    for label, b in (("shipped", built), ("no brake", study.with_brake(built, 0))):
         harness = build_harness(b.files, drive.prefix, cache)
         out[label] = (study.scenario_metrics(b, harness, loop, "shock")[0], harness)
     return study, out
