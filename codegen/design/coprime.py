@@ -70,13 +70,35 @@ def _z_poles(spec: GainSpec, n_plant: int, delay: int, dt: float, field: str) ->
             top = exact.exp_complex(s * dt)
             out.extend([top, top.conjugate()])
     out = np.array(out + [0.0] * delay, dtype=complex)
-    for i in range(len(out)):
+    # the delay states' targets are one root at z = 0 of multiplicity ``delay`` (a dead-beat delay
+    # chain), which Ackermann's formula places like any other: only the plant's must be distinct
+    for i in range(len(out) - delay):
         for j in range(i + 1, len(out)):
             if out[i] == out[j] or not decide(f"{field}: targets {i + 1} and {j + 1}, distance against 1e-9", field,
                                               abs(out[i] - out[j]), 1e-9):
                 raise DesignError(field, "two pole targets coincide; single-input pole placement needs "
                                   "distinct poles")
     return out
+
+
+def _placement_miss(got: np.ndarray, poles: np.ndarray, delay: int) -> float:
+    """How far the eigenvalues ``got`` of the placed loop are from the targets ``poles`` (the plant's,
+    then the ``delay`` states' at z = 0): the largest distance, each distinct target to its own
+    eigenvalue, and for the delay states' ``delay``-fold root at 0 the largest ``|lambda|^delay`` of
+    the ``delay`` eigenvalues nearest 0.  A ``d``-fold root is a Jordan block, whose computed
+    eigenvalues scatter by the ``d``-th root of the rounding (1e-5 for three delay states in
+    double), so their distance would refuse a placement that is right; its ``d``-th power is
+    the rounding itself, as a simple root's distance is.  The plant's targets and the other
+    eigenvalues are paired by distance both ways (each to the nearest of the other set), not by
+    sorting, which pairs a conjugate pair crosswise when their real parts differ in the last digit."""
+    by_size = np.argsort(np.abs(got), kind="stable")
+    cluster, rest = got[by_size[:delay]], got[by_size[delay:]]
+    plant_targets = np.asarray(poles[:len(poles) - delay], dtype=complex)
+    simple = 0.0
+    if len(rest):
+        gap = np.abs(rest[:, None] - plant_targets[None, :])
+        simple = float(max(gap.min(axis=0).max(), gap.min(axis=1).max()))
+    return float(max(simple, np.max(np.abs(cluster) ** delay, initial=0.0)))
 
 
 def _uncontrollable(a: np.ndarray, b: np.ndarray) -> list[complex]:
@@ -107,9 +129,9 @@ def _gain(a: np.ndarray, b: np.ndarray, spec: GainSpec, n_plant: int, delay: int
     if spec.method is GainMethod.POLES:
         poles = _z_poles(spec, n_plant, delay, dt, field)
         k = _ackermann(a, b, poles)
-        got = np.sort_complex(np.linalg.eigvals(a - np.outer(b[:, 0], k[0])))
         if not decide(f"{field}: pole placement's largest miss against 1e-6", field,
-                      float(np.max(np.abs(got - np.sort_complex(poles)))), 1e-6, above=False):
+                      _placement_miss(np.linalg.eigvals(a - np.outer(b[:, 0], k[0])), poles, delay), 1e-6,
+                      above=False):
             raise DesignError(field, "pole placement could not reach the targets accurately")
         return k, poles
     try:
