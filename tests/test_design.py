@@ -334,3 +334,45 @@ def test_a_newcomer_gets_auto_notches_only_when_the_design_without_fails(monkeyp
         drive.controller, defaults=tuple(w for w in drive.controller.defaults if w != NOTCHES_IF_NEEDED)))
     with pytest.raises(DesignError, match="misses its floor"):
         d.design(given, None)
+
+
+def test_an_error_in_a_derived_table_says_where_the_value_came_from(monkeypatch):
+    """A newcomer never wrote controller.robust.vcm.observer_poles: an error naming a field of a table the
+    config left out says it was derived from bandwidth_hz (and what to change); an error naming a field
+    the config gave, or a default floor, stands as it is."""
+    import codegen.design as d
+    from codegen import config
+    from conftest import ROOT
+    drive = config.load(ROOT / "examples" / "newcomer_mini_odd.toml")
+    for field, noted in (("controller.robust.vcm.observer_poles", True), ("controller.robust.pzt", True),
+                         ("controller.robust.phase_margin_deg", False), ("controller.robust.vcmx", False)):
+        def fail(drive, plants, field=field):
+            raise DesignError(field, "misses its floor")
+        monkeypatch.setattr(d, "_design", fail)
+        with pytest.raises(DesignError) as info:
+            d.design(drive, None)
+        assert str(info.value).startswith(f"{field}: misses its floor")
+        assert ("derived from controller.bandwidth_hz = 1500" in str(info.value)) is noted, field
+    shipped = config.load(ROOT / "examples" / "mini_odd.toml")
+    assert not any(w.startswith("controller.robust.vcm:") for w in shipped.controller.defaults)
+
+    def fail_given(drive, plants):
+        raise DesignError("controller.robust.vcm.observer_poles", "misses its floor")
+    monkeypatch.setattr(d, "_design", fail_given)
+    with pytest.raises(DesignError) as info:
+        d.design(shipped, None)
+    assert str(info.value) == "controller.robust.vcm.observer_poles: misses its floor"
+
+
+def test_a_newcomer_bandwidth_the_rules_cannot_reach_is_refused_with_its_origin():
+    """At 2.5 kHz the derived F and L leave the central controller unstable (README "Where the derived
+    defaults stop"): refused, naming the field and that bandwidth_hz chose it."""
+    from codegen import config
+    from codegen.pipeline import build
+    from conftest import ROOT
+    text = (ROOT / "examples" / "newcomer_mini_odd.toml").read_text(encoding="utf-8")
+    assert text.count("bandwidth_hz = 1500.0") == 1
+    with pytest.raises(DesignError) as info:
+        build(config.loads(text.replace("bandwidth_hz = 1500.0", "bandwidth_hz = 2500.0")))
+    assert str(info.value).startswith("controller.robust.vcm.observer_poles: the central controller X/Y is unstable")
+    assert "derived from controller.bandwidth_hz = 2500" in str(info.value)

@@ -21,15 +21,32 @@ __all__ = ["design", "Design", "Controller"]
 def design(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
     """The feedback of ``controller.type``, then the ZPET feed-forward if configured (module doc)."""
     try:
-        return _design(drive, plants)
-    except DesignError:
-        if NOTCHES_IF_NEEDED not in drive.controller.defaults:
-            raise
-    notched = dataclasses.replace(drive.controller, notches=PerActuator(AUTO_NOTCHES, AUTO_NOTCHES),
-                                  defaults=tuple('controller.notches: "auto" on both paths (the loops miss their '
-                                                 'floors without notches)' if why == NOTCHES_IF_NEEDED else why
-                                                 for why in drive.controller.defaults))
-    return _design(dataclasses.replace(drive, controller=notched), plants)
+        try:
+            return _design(drive, plants)
+        except DesignError:
+            if NOTCHES_IF_NEEDED not in drive.controller.defaults:
+                raise
+        notched = dataclasses.replace(drive.controller, notches=PerActuator(AUTO_NOTCHES, AUTO_NOTCHES),
+                                      defaults=tuple('controller.notches: "auto" on both paths (the loops miss '
+                                                     'their floors without notches)' if why == NOTCHES_IF_NEEDED
+                                                     else why for why in drive.controller.defaults))
+        return _design(dataclasses.replace(drive, controller=notched), plants)
+    except DesignError as err:
+        raise _derived(err, drive) from None
+
+
+def _derived(err: DesignError, drive: DriveSpec) -> DesignError:
+    """``err``, saying so when the field it names is in a table the config left out: a newcomer
+    never wrote ``controller.robust.vcm.observer_poles``, and needs to know that it came from
+    ``controller.bandwidth_hz``, where the rule is listed, and what to change."""
+    tables = [why.split(":", 1)[0] for why in drive.controller.defaults if why != NOTCHES_IF_NEEDED]
+    table = next((t for t in tables if err.field == t or err.field.startswith(t + ".")), None)
+    if table is None or drive.controller.bandwidth_hz is None:
+        return err
+    return DesignError(err.field, f"{err.reason} (from [{table}], which the config leaves out: derived "
+                                  f"from controller.bandwidth_hz = {drive.controller.bandwidth_hz:g}, the rules "
+                                  f"in README \"A newcomer's config\"; give the table to choose it, or another "
+                                  "bandwidth_hz)")
 
 
 def _design(drive: DriveSpec, plants: PerActuator[ConditionedPlant]) -> Design:
