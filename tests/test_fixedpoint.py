@@ -468,3 +468,37 @@ def test_the_shipped_dob_runs_three_second_order_sections(robust_built):
     phase = {op.name: op.phase for op in robust_built.fixed.ops}
     assert all(phase[f"vcm_2dof_ff_s{i}"] == 1 for i in range(1, 5))
     assert all(phase[f"vcm_2dof_model_s{i}"] == 2 for i in range(1, 5))
+
+
+def test_only_the_reference_path_is_judged_against_its_peak(robust_built, cache_dir):
+    """quantize._block_error: a block in a loop is held to 0.01 % at every frequency; a feed-forward on
+    the reference's path alone, read by a DAC command only (the 2DOF's feed-forward), to 0.01 % of its
+    peak, since its rounding reaches the DAC as an absolute error that the LSB bound counts. At 108 kHz the newcomer mini-ODD's 2DOF feed-forward moves
+    by 1.5e-4 of itself at its dip near 110 Hz (the VCM's spring mode as zeros near z = 1), which refused
+    the drive; against its peak it is 1.2e-7, the bound stays under 1 LSB, and the ISR is bit-exact."""
+    from codegen import config
+    from codegen.fixedpoint.quantize import _reference_blocks, _section_response
+    from codegen.harness.build import build_harness
+    from codegen.pipeline import build
+    from conftest import ROOT
+    from helpers import bit_exact, error_inputs
+    assert _reference_blocks(robust_built.network) == {"vcm_2dof_ff"}   # the model feeds the loop's input
+    text = (ROOT / "examples" / "newcomer_mini_odd.toml").read_text(encoding="utf-8")
+    assert text.count("sample_rate_hz = 54000.0") == 1
+    fast = build(config.loads(text.replace("sample_rate_hz = 54000.0", "sample_rate_hz = 108000.0")))
+    zinv = np.exp(-1j * np.linspace(1e-4, np.pi * 0.999, 4000))
+    fixed = {f.name: f for f in fast.fixed.ops}
+    frac = {n: f.frac_bits for n, f in fixed.items()}
+    ref = got = 1.0
+    for op in fast.network.ops:
+        if op.kind is OpKind.SECTION and op.block == "vcm_2dof_ff":
+            ref = ref * _section_response(op, op.coefs, zinv)
+            got = got * _section_response(op, fixed[op.name].real_coefs(frac), zinv)
+    assert np.max(np.abs(got - ref) / np.abs(ref)) > 1e-4                 # pointwise: 1.5e-4, refused before
+    assert fast.fixed.response_error["vcm_2dof_ff"] == pytest.approx(np.max(np.abs(got - ref)) / np.max(np.abs(ref)))
+    assert fast.fixed.response_error["vcm_2dof_ff"] < 1e-6 and max(fast.fixed.error_bound_lsb.values()) < 1.0
+    harness = build_harness(fast.files, fast.drive.prefix, cache_dir)
+    steps = np.repeat([0, 2000, -2000, 0], 3000)
+    inputs = np.stack([np.zeros(len(steps)), steps], axis=1).astype(np.int16)   # reference steps
+    bit_exact(fast, harness, inputs)
+    bit_exact(fast, harness, error_inputs(np.random.default_rng(3).integers(-8192, 8192, 4000)))

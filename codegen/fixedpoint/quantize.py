@@ -575,8 +575,43 @@ def _memory_error(op: Op, quantised: tuple[float, ...], zinv: np.ndarray) -> flo
     return worst
 
 
+def _reference_blocks(net: Network) -> set[str]:
+    """The feed-forward blocks on the reference's path alone: none of their ops reads the ADC error,
+    directly or through another op, and only DAC commands read them (the 2DOF's feed-forward; not
+    its model, whose output enters the feedback's input and through it the integrators)."""
+    fed = {op.name for op in net.ops if op.kind is OpKind.INPUT and op.source == "error"}
+    grew = True
+    while grew:
+        grew = False
+        for op in net.ops:
+            if op.name not in fed and any(t.signal in fed for t in op.taps):
+                fed.add(op.name)
+                grew = True
+    block_of = {op.name: op.block for op in net.ops}
+    out = set()
+    for block in {op.block for op in net.ops if op.block}:
+        ops = [op for op in net.ops if op.block == block]
+        readers = [op for op in net.ops if op.block != block
+                   and any(block_of.get(t.signal) == block for t in op.taps)]
+        if not any(op.name in fed for op in ops) and readers and all(op.kind is OpKind.OUTPUT for op in readers):
+            out.add(block)
+    return out
+
+
 def _block_error(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int]) -> dict[str, float]:
-    """Largest relative change of each block's response caused by coefficient quantisation."""
+    """Largest relative change of each block's response caused by coefficient quantisation.
+
+    At every frequency, relative to the response there, for a block in a loop: its gain and phase
+    at each frequency set the margins, and a notch's depth is its purpose.  Relative to the
+    block's peak for a memory and an FIR prefilter (their stop bands reach 1e-27) and for a
+    feed-forward block on the reference's path alone (:func:`_reference_blocks`): outside every loop
+    and read by a DAC command only, what its coefficients' rounding does reaches the DAC as an
+    absolute error, which the error bound
+    (:func:`_error_bound_lsb`, ``||h_fixed - h_float||_1`` per input) counts in LSB and verify
+    measures.  The 2DOF's feed-forward ``R_m / P`` has dips at the VCM's resonance, where its
+    zeros sit near z = 1: at 108 kHz the newcomer mini-ODD's dip near 110 Hz moved by 1.5e-4 of
+    itself (7.6e-4 of the peak), 1.2e-7 of the peak, with the error bound at 0.30 LSB
+    (README "Where the derived defaults stop")."""
     zinv = np.exp(-1j * np.linspace(1e-4, np.pi * 0.999, 4000))
     ref: dict[str, np.ndarray] = {}
     got: dict[str, np.ndarray] = {}
@@ -593,7 +628,8 @@ def _block_error(net: Network, fixed: dict[str, FixedOp], frac: dict[str, int]) 
             got[op.block + "/int"] = np.array([_memory_error(op, fixed[op.name].real_coefs(frac), zinv)])
     # A memory's FIRs and a block's FIR prefilter have stop bands down to 1e-27
     # (binomial tails): their error is taken relative to their peak.
-    relative_to_peak = {op.block for op in net.ops if op.kind is OpKind.MEMORY or op.name.endswith("_fir")}
+    relative_to_peak = ({op.block for op in net.ops if op.kind is OpKind.MEMORY or op.name.endswith("_fir")}
+                        | _reference_blocks(net))
     out = {}
     for block, r in ref.items():
         floor = 1.0 if block in relative_to_peak else 1e-9
