@@ -67,3 +67,13 @@ def test_an_hdd_drive_with_two_samples_of_delay_designs_and_is_bit_exact(cache_d
     assert report.total_mismatches == 0 and report.max_lsb <= 1
     with pytest.raises(DesignError, match="gain_margin_db"):
         build(config.loads(text.replace("computation_delay_samples = 1", "computation_delay_samples = 3")))
+
+
+def test_the_plants_own_targets_must_still_be_distinct(built):
+    """Only the delay chain's root may repeat: two equal targets of the plant's are refused, naming them."""
+    import dataclasses
+    spec = built.drive.controller.robust.vcm.feedback
+    twice = dataclasses.replace(spec, poles=(spec.poles[0],) * 2 + spec.poles[2:])
+    assert sum(1 if p.damping is None else 2 for p in twice.poles) == built.plants.vcm.order
+    with pytest.raises(DesignError, match=r"two pole targets coincide \(z = .*\); the plant's targets must be distinct"):
+        feedback_gain(delayed_plant(built.plants.vcm, 2), twice, built.plants.vcm.order, 2, "f")

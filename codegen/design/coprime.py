@@ -76,8 +76,8 @@ def _z_poles(spec: GainSpec, n_plant: int, delay: int, dt: float, field: str) ->
         for j in range(i + 1, len(out)):
             if out[i] == out[j] or not decide(f"{field}: targets {i + 1} and {j + 1}, distance against 1e-9", field,
                                               abs(out[i] - out[j]), 1e-9):
-                raise DesignError(field, "two pole targets coincide; single-input pole placement needs "
-                                  "distinct poles")
+                raise DesignError(field, f"two pole targets coincide (z = {complex(out[i]):.6g}); the plant's "
+                                  "targets must be distinct: the controller's parallel sections need simple poles")
     return out
 
 
