@@ -192,7 +192,7 @@ def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: di
         else:
             scale = float(1 << (net.dac_bits[op.source] - 1))
             col = 0 if op.source == "vcm" else 1
-            released = sup.brake if sup.brake is not None and op.source == "vcm" else 0   # recovery's code, exact
+            released = sup.recovery_code(op.source)   # an integer code, exact
             exact[:, col] = np.where(rec, released, u * scale)
             codes[:, col] = np.where(rec, released,
                                      np.clip(_round(u * scale, rounding), -scale, scale - 1)).astype(np.int16)

@@ -439,8 +439,7 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
             _check(op, values, op.bound)
             signals[op.name] = values
             col = 0 if op.field == "vcm" else 1
-            released = sup.brake if sup.brake is not None and op.field == "vcm" else 0   # recovery's code
-            outputs[:, col] = np.where(sup.recovering, released,
+            outputs[:, col] = np.where(sup.recovering, sup.recovery_code(op.field),
                                        np.clip(values, op.lo, op.hi) if op.saturate else values)
     return IntegerRun(outputs=outputs, signals=signals, supervisor=sup,
                       status=_status(program, columns, signals, sup), steps=steps)

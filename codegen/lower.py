@@ -36,7 +36,7 @@ from .carry_lowering import CARRY_SUFFIX, carry_recursions
 from .interp_lowering import interp_knot, interp_members, interp_read
 from .supervisor import Supervision, learning_entries, reset_signals
 from .supervisor import members as supervisor_members
-from .supervisor_lowering import (STATUS_BITS, brake_output, learning_gate, reset_statements,
+from .supervisor_lowering import (STATUS_BITS, learning_gate, output_store, reset_statements,
                                   servo_reset_statements, status_statements, supervised)
 
 __all__ = ["Term", "IsrOp", "History", "StateMember", "IsrProgram", "lower", "RUNTIME_VERSION", "MAX_SHIFT"]
@@ -464,12 +464,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             output_c = () if exact_c else (f"const {ctype} {op.name} = {f'(int32_t){rounded}' if narrow else rounded};",)
             if saturate:
                 output_c += (f"const {ctype} {op.name}_code = {clamp}({op.name}, {lo_c}, {hi_c});",)
-            release = "sv_mode != 0 ? INT32_C(0) : " if sup and sup.release else ""
-            code = f"{op.name}_code" if saturate else op.name
-            if sup and sup.brake_gain and op.source == "vcm":
-                output_c += brake_output(code)
-            else:
-                output_c += (f"out->{op.source} = (int16_t)({release}{code});",)
+            output_c += (output_store(op.source, f"{op.name}_code" if saturate else op.name, sup),)
             if saturate and op.source in held:
                 # the integrators that hold on this actuator read it at the next call (codegen.supervisor)
                 servo = "sv_mode == 0 && " if sup and sup.release else ""

@@ -110,6 +110,11 @@ class SupervisorTrace:
     clearing: np.ndarray | None = None   #: bool [n]: the memories write 0 at the call (None: never)
     brake: np.ndarray | None = None      #: int [n]: the VCM code at each recovery call (0 elsewhere; None: no brake)
 
+    def recovery_code(self, actuator: str) -> np.ndarray | int:
+        """What ``actuator``'s DAC puts out at a recovery call: the brake's code for the VCM when it
+        has one, else 0."""
+        return self.brake if self.brake is not None and actuator == "vcm" else 0
+
     def last_reset(self) -> np.ndarray:
         """int [n]: the latest recovery call before each call (-1 if none)."""
         idx = np.where(self.recovering, np.arange(len(self.recovering)), -1)

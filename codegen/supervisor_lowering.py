@@ -15,7 +15,7 @@ if TYPE_CHECKING:
     from .lower import History, IsrOp
 
 __all__ = ["STATUS_BITS", "status_statements", "servo_reset_statements", "supervised", "learning_gate",
-           "reset_statements", "brake_output"]
+           "reset_statements", "output_store"]
 
 
 #: ``<prefix>_out_t.status``: (name, bit, meaning), in bit order.
@@ -100,6 +100,12 @@ def servo_reset_statements(members, histories: list[History], fixed: FixedNetwor
     return tuple(lines)
 
 
+def _at_rail(code: str, sup: Supervision) -> str:
+    """1 when the clamped error code ``code`` is at either ADC rail, by one unsigned comparison: it is
+    in [lo, hi], so at a rail exactly when ``code - (lo + 1)``, as unsigned, is not below ``hi - lo - 1``."""
+    return f"(int32_t)((uint32_t)({code} - {c32(sup.lo + 1)}) >= UINT32_C({sup.hi - sup.lo - 1}))"
+
+
 def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
     """The error input followed by the supervisor's update (codegen.supervisor: the same rules).
 
@@ -107,8 +113,7 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
     counter's range (``sv_n >= enter``), a local that every later reader (the outputs, ``status``,
     the learning gate, the recovery) reads: the ISR loads the counter once a call and keeps no
     second word in step with it (issue [2/4]'s CPU budget).  ``sv_clipped`` tests both rails with one
-    unsigned comparison: the error is clamped to [lo, hi], so it is at a rail exactly when
-    ``error - (lo + 1)``, as unsigned, is not below ``hi - lo - 1``."""
+    unsigned comparison (:func:`_at_rail`)."""
     e = error.var
     lines: tuple[str, ...] = ()
     if learn_after or sup.release:
@@ -120,8 +125,7 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
         lines += (
             "/* supervisor: recovery after the error sat at an ADC rail for "
             f"{sup.enter} calls, servo again after {sup.leave} calls within +-{sup.exit_code} */",
-            f"const int32_t sv_clipped = (int32_t)((uint32_t)({e} - {c32(sup.lo + 1)}) >= "
-            f"UINT32_C({sup.hi - sup.lo - 1}));",
+            f"const int32_t sv_clipped = {_at_rail(e, sup)};",
             f"/* one counter: servo below {enter} (the clipped calls in a row), recovery from {enter} ({enter} + the "
             f"in-range calls in a row), servo (0) at {top} */",
             f"const int32_t sv_was = (int32_t)(s->sv_n >= INT32_C({enter}));",
@@ -133,7 +137,7 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
         )
     if sup.brake_gain:
         # made here, in recovery only, where the error and sv_clipped are at hand, as a product with 0 or 1;
-        # the VCM output selects it (brake_output).  ``servogen pil`` on the shipped drive, the worst call over
+        # the VCM output selects it (output_store).  ``servogen pil`` on the shipped drive, the worst call over
         # every sample (386 without the brake): 389, in phase 1 (the 2DOF's sections, 372 -> 389 by the
         # registers the compiler gives them; the brake's own calls top out at 373).  The forms measured
         # against it: chosen by a conditional, 389; the output stored and then overwritten in recovery, 387 in
@@ -141,12 +145,12 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
         # live through the call), 397; made before the phase switch, 397; into a local instead of the member
         # sv_b (which only this call reads), 392.  |e - e_last| < 2^14 and
         # brake_gain <= config.MAX_BRAKE_GAIN, so the product stays far inside int32_t.
-        low, span, limit = c32(sup.lo + 1), f"UINT32_C({sup.hi - sup.lo - 1})", sup.brake_limit
+        limit = sup.brake_limit
         lines += (
             "if (sv_mode != 0) {   /* the brake: the VCM code from the error's step, against the lens's motion; "
             "0 when either error is at a rail */",
             f"    s->sv_b = sg_clamp32(({e} - s->sv_e) * INT32_C({sup.brake_gain}), {c32(-limit)}, {c32(limit)})",
-            f"        * (INT32_C(1) - (sv_clipped | (int32_t)((uint32_t)(s->sv_e - {low}) >= {span})));",
+            f"        * (INT32_C(1) - (sv_clipped | {_at_rail('s->sv_e', sup)}));",
             f"    s->sv_e = {e};",
             "}",
         )
@@ -212,7 +216,10 @@ def reset_statements(reset: tuple[str, ...], histories: list[History],
     return tuple(lines)
 
 
-def brake_output(code: str) -> tuple[str, ...]:
-    """The VCM output's store with the brake: the servo's ``code``, or in recovery the brake's (``sv_b``,
-    made by :func:`supervised`)."""
-    return (f"out->vcm = (int16_t)(sv_mode != 0 ? s->sv_b : {code});",)
+def output_store(actuator: str, code: str, sup: Supervision | None) -> str:
+    """The store of ``actuator``'s DAC code ``code``: in recovery (a supervisor that releases) 0, or
+    for the VCM with the brake the brake's code (``sv_b``, made by :func:`supervised`)."""
+    if sup is None or not sup.release:
+        return f"out->{actuator} = (int16_t)({code});"
+    released = "s->sv_b" if sup.brake_gain and actuator == "vcm" else "INT32_C(0)"
+    return f"out->{actuator} = (int16_t)(sv_mode != 0 ? {released} : {code});"
