@@ -134,7 +134,8 @@ def _supervisor(t: Table, fs: float) -> SupervisorSpec:
         learn_forget_revolutions=t.take_int("learn_forget_revolutions", d.learn_forget_revolutions, lo=0, hi=1000),
         hold_integrators=t.take_bool("hold_integrators", d.hold_integrators),
         brake_gain=t.take_int("brake_gain", d.brake_gain, lo=0, hi=MAX_BRAKE_GAIN),
-        brake_limit_fraction=t.take_float("brake_limit_fraction", d.brake_limit_fraction, positive=True, hi=1.0))
+        brake_limit_fraction=t.take_float("brake_limit_fraction", d.brake_limit_fraction, positive=True, hi=1.0),
+        shock_compensation=t.take_bool("shock_compensation", d.shock_compensation))
     if spec.brake_limit_fraction >= 1.0:
         # the limit would be the DAC's upper rail, which the integrators' hold reads as a saturated servo
         raise ConfigError("supervisor.brake_limit_fraction", spec.brake_limit_fraction,

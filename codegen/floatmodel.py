@@ -13,6 +13,10 @@ only after the same healthy calls.  Its integrators hold where the ISR's do
 rail, taken from ``outputs`` (the fixed-point ISR's codes, so that both run the
 same decisions and differ by their arithmetic alone) or, without them, the
 fixed point of its own codes (:func:`codegen.supervisor.settle_holds`).
+The shock compensation (:mod:`codegen.shock`) takes its decisions from the
+ISR's status when it is given (``status``), else from its own saturations,
+and its changes in double from the designed gains on its own taps (or the
+fixed-point ones, with ``block_inputs``).
 """
 from __future__ import annotations
 
@@ -20,7 +24,9 @@ import numpy as np
 from scipy.signal import lfilter
 
 from .fixedpoint.network import Network, OpKind
+from .shock import events, rev_before
 from .spec import Rounding
+from .supervisor_lowering import STATUS_BITS
 from .supervisor import holds_from, learning_entries, reset_signals, settle_holds, trace
 
 __all__ = ["run_float"]
@@ -94,7 +100,8 @@ def _held(y: np.ndarray, phase: int, rate: int, n: int) -> np.ndarray:
 def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
               signals: dict[str, np.ndarray] | None = None,
               block_inputs: dict[str, np.ndarray] | None = None,
-              outputs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+              outputs: np.ndarray | None = None,
+              status: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the float controller over ISR inputs (int16 [n, 2]).
 
     With ``block_inputs`` (every signal's fixed-point value, normalised like
@@ -114,19 +121,61 @@ def run_float(net: Network, inputs: np.ndarray, rounding: Rounding,
     inputs = np.asarray(inputs)
     held = {op.hold_on for op in net.ops if op.hold_on}
     if not held or outputs is not None:
-        return _run_float(net, inputs, rounding, signals, block_inputs,
-                          holds_from(outputs, held, net.dac_bits) if held else {})
+        return _settled(net, inputs, rounding, signals, block_inputs,
+                        holds_from(outputs, held, net.dac_bits) if held else {}, status)
     (codes, exact), holds = settle_holds(
-        lambda h: _run_float(net, inputs, rounding, {} if signals is not None else None, block_inputs, h),
+        lambda h: _settled(net, inputs, rounding, {} if signals is not None else None, block_inputs, h, status),
         lambda result: result[0], held, net.dac_bits, len(inputs))
     if signals is not None:
-        _run_float(net, inputs, rounding, signals, block_inputs, holds)
+        _settled(net, inputs, rounding, signals, block_inputs, holds, status)
     return codes, exact
+
+
+#: Passes of the search for the shock compensation's status (its own saturations) before giving up.
+MAX_STATUS_PASSES = 200
+
+_BIT = {name: b for name, b, _ in STATUS_BITS}
+
+
+def _settled(net: Network, inputs: np.ndarray, rounding: Rounding, signals, block_inputs, holds,
+             status: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """A run whose shock compensation decided on ``status`` or, without it, on a status of the
+    inputs' bits and its own saturations, found as the fixed point (as :func:`codegen.intmodel.run`)."""
+    if net.shock is None or status is not None:
+        return _run_float(net, inputs, rounding, signals, block_inputs, holds, status)
+    loud = net.shock.loud_bits
+    guess = _input_bits(net, inputs)
+    for _ in range(MAX_STATUS_PASSES):
+        codes, exact = _run_float(net, inputs, rounding, signals, block_inputs, holds, guess)
+        implied = _input_bits(net, inputs) | _saturations(net, exact)
+        if np.array_equal(implied & loud, guess & loud):
+            return codes, exact
+        guess = implied
+    raise ArithmeticError(f"the shock compensation's status did not settle in {MAX_STATUS_PASSES} passes")
+
+
+def _input_bits(net: Network, inputs: np.ndarray) -> np.ndarray:
+    """The ADC-clipped and recovery bits of each call's status (what the error codes decide)."""
+    half = 1 << (net.adc_bits - 1)
+    e = np.clip(np.asarray(inputs)[:, 0].astype(np.int64), -half, half - 1)
+    sup = trace(net.supervision, np.asarray(inputs)[:, 0] if len(inputs) else np.zeros(0), 0)
+    return (np.where((e == -half) | (e == half - 1), _BIT["ADC_CLIPPED"], 0)
+            | np.where(sup.recovering, _BIT["RECOVERY"], 0)).astype(np.int64)
+
+
+def _saturations(net: Network, exact: np.ndarray) -> np.ndarray:
+    """The saturation bits of each call's status: a command (DAC LSB, before rounding) that rounds
+    beyond its DAC's codes (released outputs, in recovery, are codes already)."""
+    out = np.zeros(len(exact), dtype=np.int64)
+    for col, name in enumerate(("VCM", "PZT")):
+        scale = float(1 << (net.dac_bits[name.lower()] - 1))
+        out |= np.where((exact[:, col] < -scale - 0.5) | (exact[:, col] >= scale - 0.5), _BIT[f"{name}_SATURATED"], 0)
+    return out
 
 
 def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: dict[str, np.ndarray] | None,
                block_inputs: dict[str, np.ndarray] | None,
-               holds: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+               holds: dict[str, np.ndarray], status: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     n = inputs.shape[0]
     values: dict[str, np.ndarray] = {} if signals is None else signals
     codes = np.zeros((n, 2), dtype=np.int16)
@@ -139,6 +188,8 @@ def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: di
     resets = reset_signals(net.ops) if rec.any() else frozenset()
     entries = learning_entries(net.ops) if net.supervision is not None and learn_after else frozenset()
     last = sup.last_reset()
+    after: dict[str, np.ndarray] = {}      # a changed integrator's values after each call
+    changes = None
     for op in net.ops:
         if op.kind is OpKind.INPUT:
             col = 0 if op.source == "error" else 1
@@ -152,6 +203,8 @@ def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: di
             source = values
             if block_inputs is not None and op.block and net.op(tap.signal).block != op.block:
                 source = block_inputs
+            elif tap.delay and tap.signal in after:
+                source = after
             x = _shifted(source[tap.signal], tap.delay)[calls]
             if tap.delay and tap.signal in resets:     # a history recovery zeroed
                 x = np.where(last[calls] >= calls - tap.delay, 0.0, x)
@@ -165,13 +218,23 @@ def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: di
             acc = 0.0
             zero = rec.tolist() if op.name in resets else [False] * n
             hold = holds[op.hold_on].tolist() if op.hold_on else [False] * n
+            if net.shock is not None and op.name in net.shock.integrators and changes is None:
+                changes = _shock_changes(net, inputs, block_inputs if block_inputs is not None else values, sup,
+                                         status if status is not None else _input_bits(net, inputs))
+            delta = changes[op.name].tolist() if changes is not None and op.name in changes else None
+            kept = np.empty(n) if delta is not None else None
             for i, du in enumerate(u.tolist()):
                 if not hold[i]:
                     acc = min(max(acc + du, -lim), lim)
                 out[i] = acc
                 if zero[i]:
                     acc = 0.0
+                if delta is not None:
+                    acc = min(max(acc + delta[i], -lim), lim)
+                    kept[i] = acc
             values[op.name] = out
+            if kept is not None:
+                after[op.name] = kept
         elif op.kind is OpKind.MEMORY:
             holding = sup.learn_n[calls] < op.gate if op.gate else np.zeros(len(calls), dtype=bool)
             clearing = sup.clearing[calls] if sup.clearing is not None and op.gate else np.zeros(len(calls), dtype=bool)
@@ -198,3 +261,26 @@ def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: di
                                      np.clip(_round(u * scale, rounding), -scale, scale - 1)).astype(np.int16)
             values[op.name] = u
     return codes, exact
+
+
+def _shock_changes(net: Network, inputs: np.ndarray, taps_from: dict[str, np.ndarray], sup,
+                   status: np.ndarray) -> dict[str, np.ndarray]:
+    """The shock compensation's changes after each call, in the integrators' full scales: the ISR's
+    decisions (:func:`codegen.shock.events` on ``status``), the designed gains on the taps in
+    double, each change clamped as the ISR clamps it."""
+    comp = net.shock
+    n = len(inputs)
+    _iv, taps, fires = events(comp, status, rev_before(sup.members.get("sv_rev_n"), n))
+    codes = np.asarray(taps_from[comp.tap_signal], dtype=float)
+    gains = np.array(comp.real_gains)
+    out = {name: np.zeros(n) for name in comp.integrators}
+    z = np.zeros(len(gains))
+    for i in np.flatnonzero((taps >= 0) | (fires >= 0)).tolist():
+        t, j = int(taps[i]), int(fires[i])
+        if t >= 0:
+            z = (0.0 if t == 0 else z) + gains[:, t] * codes[i]
+        else:
+            for m, name in enumerate(comp.integrators):
+                lim = float(net.op(name).clamp)
+                out[name][i] = min(max(float(z[comp.row(j, m)]), -lim), lim)
+    return out

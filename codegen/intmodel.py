@@ -23,6 +23,13 @@ the previous call's output.  The model takes those decisions from recorded
 outputs when it is given them (the C's: the comparison then shows the
 model's own outputs imply the same decisions), and otherwise runs to the
 fixed point of its own outputs (:func:`codegen.supervisor.settle_holds`).
+The shock compensation's window (:mod:`codegen.shock`) restarts on the
+call's status, whose saturation bits follow from the outputs too: the model
+takes it from the C's status when given it, and otherwise runs to the fixed
+point of its own, the same way.  Its changes move the integrators after the
+call: an integrator's value *at* the call (what the ops of the call read) is
+its value before the change, its value *after* the call (its state, and what
+later calls read of it) the changed one.
 """
 from __future__ import annotations
 
@@ -32,6 +39,8 @@ import numpy as np
 
 from .fixedpoint.arith import round_shift, saturate
 from .lower import MAX_SHIFT, IsrOp, IsrProgram
+from .shock import ShockTrace, rev_before
+from .shock import trace as shock_trace
 from .spec import ACTUATORS, Rounding
 from .supervisor import SupervisorTrace, at_rail, holds_from, settle_holds, trace
 
@@ -50,6 +59,9 @@ class IntegerRun:
     status: np.ndarray                #: uint16 [n]: out.status of every call
     #: each interpolation's step in force after every call (its knot's; ``[n]``, the state's ``_dv``)
     steps: dict[str, np.ndarray] | None = None
+    shock: ShockTrace | None = None   #: the shock compensation's sequence (None: none)
+    #: an integrator the shock compensation changes: its value after each call (``signals``: at the call)
+    after: dict[str, np.ndarray] | None = None
 
 
 class _Resets:
@@ -104,7 +116,8 @@ def _held(y: np.ndarray, op: IsrOp, n: int) -> np.ndarray:
     return out
 
 
-def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets) -> list[np.ndarray]:
+def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets,
+           after: dict[str, np.ndarray] | None = None) -> list[np.ndarray]:
     """Each feed-forward term of ``op`` over the calls at which it computes, exact, in C order.
 
     Every signal is read as its value after each call (a low-rate one held), ``delay``
@@ -117,7 +130,8 @@ def _terms(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Rese
     for t in op.terms:
         if t.signal == op.name:
             continue
-        x = _delayed(signals[t.signal], t.delay)[calls]
+        source = after[t.signal] if t.delay and after and t.signal in after else signals[t.signal]
+        x = _delayed(source, t.delay)[calls]
         zeroed = resets.mask(t.signal, t.delay, calls)
         if zeroed is not None:
             x = np.where(zeroed, 0, x)
@@ -210,11 +224,12 @@ def _rounded(values, shift: int, mode) -> np.ndarray:
     return np.array([round_shift(int(a), shift, mode) for a in acc.tolist()], dtype=np.int64)
 
 
-def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode, resets: _Resets) -> np.ndarray:
+def _section(op: IsrOp, signals: dict[str, np.ndarray], n: int, mode, resets: _Resets,
+             after: dict[str, np.ndarray] | None = None) -> np.ndarray:
     """A section's (or interpolation's) values at the calls it computes (its recursion counts those)."""
     _check_own_last(op)
     limit = op.acc_bound - _offset(op, mode)
-    terms = _terms(op, signals, n, mode, resets)
+    terms = _terms(op, signals, n, mode, resets, after)
     n = len(_calls(op, n))
     ff = _partial_sums(op, terms, n, limit)
     own = [(t.delay // op.rate, t.coef << t.shift) for t in op.terms if t.signal == op.name]
@@ -309,8 +324,13 @@ def _interp(op: IsrOp, held: np.ndarray, n: int, rate: int, mode,
 
 
 def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Resets,
-                held: np.ndarray | None) -> list[int]:
-    terms = [t.tolist() for t in _terms(op, signals, n, mode, resets)]
+                held: np.ndarray | None, after: dict[str, np.ndarray],
+                delta: np.ndarray | None = None) -> list[int]:
+    """An integrator's values at each call; with ``delta`` (the shock compensation's changes after
+    each call) its values after each call go to ``after``."""
+    terms = [t.tolist() for t in _terms(op, signals, n, mode, resets, after)]
+    changes = delta.tolist() if delta is not None else None
+    kept = [0] * n
     hold = held.tolist() if held is not None else [False] * n
     restarts = resets.restarts(op)
     restart = restarts.tolist() if restarts is not None else None
@@ -328,6 +348,11 @@ def _integrator(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: 
         out[i] = value
         if restart is not None and restart[i]:
             value = 0
+        if changes is not None:
+            value = saturate(value + changes[i], lo, hi)
+            kept[i] = value
+    if changes is not None:
+        after[op.name] = np.array(kept, dtype=np.int64)
     return np.array(out, dtype=np.int64)
 
 
@@ -386,22 +411,45 @@ def _memory(op: IsrOp, signals: dict[str, list[int]], n: int, mode, resets: _Res
     return out.astype(np.int64)
 
 
-def run(program: IsrProgram, inputs: np.ndarray, outputs: np.ndarray | None = None) -> IntegerRun:
+#: Passes of the fixed-point search for the shock compensation's status before the model gives up.
+MAX_STATUS_PASSES = 200
+
+
+def run(program: IsrProgram, inputs: np.ndarray, outputs: np.ndarray | None = None,
+        status: np.ndarray | None = None) -> IntegerRun:
     """Run the ISR model over recorded inputs (int16 [n, 2]: error, reference) from reset.
 
     ``outputs`` (int16 [n, 2], e.g. the C's) gives the integrators' holds (module doc); without it
-    they are the fixed point of the model's own outputs."""
+    they are the fixed point of the model's own outputs.  ``status`` (uint16 [n], the C's) is where
+    the shock compensation's search for its status starts (module doc)."""
     inputs = np.asarray(inputs)
     if inputs.ndim != 2 or inputs.shape[1] != 2:
         raise ValueError("inputs must have shape [n, 2]")
     held = {op.hold_on for op in program.ops if op.hold_on}
     if not held or outputs is not None:
-        return _run(program, inputs, holds_from(outputs, held, program.dac_bits) if held else {})
-    return settle_holds(lambda h: _run(program, inputs, h), lambda result: result.outputs, held,
+        return _settled(program, inputs, holds_from(outputs, held, program.dac_bits) if held else {}, status)
+    return settle_holds(lambda h: _settled(program, inputs, h, status), lambda result: result.outputs, held,
                         program.dac_bits, len(inputs))[0]
 
 
-def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) -> IntegerRun:
+def _settled(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray],
+             status: np.ndarray | None) -> IntegerRun:
+    """A run whose shock compensation read the status the run puts out (module doc): from ``status``
+    (or the inputs' bits alone), then from each run's own, until they agree on every loud bit."""
+    comp = program.shock
+    result = _run(program, inputs, holds, status)
+    if comp is None or not result.shock.iv_n.any():
+        return result     # never armed (nothing clipped): the status's other bits decide nothing
+    for _ in range(MAX_STATUS_PASSES):
+        if status is not None and np.array_equal(np.asarray(status) & comp.loud_bits, result.status & comp.loud_bits):
+            return result
+        status = result.status
+        result = _run(program, inputs, holds, status)
+    raise ArithmeticError(f"the shock compensation's status did not settle in {MAX_STATUS_PASSES} passes")
+
+
+def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray],
+         status: np.ndarray | None = None) -> IntegerRun:
     n = inputs.shape[0]
     sections = {op.name for op in program.ops if op.kind == "section" and op.rate > 1}
     mode = program.rounding
@@ -410,7 +458,10 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
     resets = _Resets(sup, frozenset(program.reset_signals))
     signals: dict[str, np.ndarray] = {}
     steps: dict[str, np.ndarray] = {}
+    after: dict[str, np.ndarray] = {}
     outputs = np.zeros((n, 2), dtype=np.int16)
+    comp = program.shock
+    shock: ShockTrace | None = None
     for op in program.ops:
         if not 0 <= op.shift <= MAX_SHIFT or any(abs(t.shift) > MAX_SHIFT for t in op.terms):
             raise ProofViolation(f"{op.name}: a shift outside 0..{MAX_SHIFT} (undefined in the C runtime)")
@@ -424,17 +475,20 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
                 _check(op, values + steps[op.name], op.bound)
             signals[op.name] = values
         elif op.kind == "section":
-            values = _section(op, signals, n, mode, resets)
+            values = _section(op, signals, n, mode, resets, after)
             if op.quiet_c:     # an entry of the learning chain, 0 while the supervisor holds the learning off
                 values = np.where(sup.learn_n[_calls(op, n)] < 0, 0, values)
             _check(op, values, op.bound)
             signals[op.name] = _held(values, op, n)
         elif op.kind == "integrator":
-            signals[op.name] = _integrator(op, signals, n, mode, resets, holds.get(op.hold_on))
+            if comp is not None and op.name in comp.integrators and shock is None:
+                shock = _shock(program, signals, sup, columns, status)
+            delta = shock.deltas[op.name] if shock is not None and op.name in shock.deltas else None
+            signals[op.name] = _integrator(op, signals, n, mode, resets, holds.get(op.hold_on), after, delta)
         elif op.kind == "memory":
             signals[op.name] = _held(_memory(op, signals, n, mode, resets, sup.learn_n, sup.clearing), op, n)
         else:
-            acc = _partial_sums(op, _terms(op, signals, n, mode, resets), n, op.acc_bound - _offset(op, mode))
+            acc = _partial_sums(op, _terms(op, signals, n, mode, resets, after), n, op.acc_bound - _offset(op, mode))
             values = _rounded(acc, op.shift, mode)
             _check(op, values, op.bound)
             signals[op.name] = values
@@ -442,19 +496,43 @@ def _run(program: IsrProgram, inputs: np.ndarray, holds: dict[str, np.ndarray]) 
             outputs[:, col] = np.where(sup.recovering, sup.recovery_code(op.field),
                                        np.clip(values, op.lo, op.hi) if op.saturate else values)
     return IntegerRun(outputs=outputs, signals=signals, supervisor=sup,
-                      status=_status(program, columns, signals, sup), steps=steps)
+                      status=_status(program, columns, signals, sup), steps=steps, shock=shock, after=after)
+
+
+def _shock(program: IsrProgram, signals: dict[str, np.ndarray], sup: SupervisorTrace,
+           columns: dict[str, np.ndarray], status: np.ndarray | None) -> ShockTrace:
+    """The shock compensation's sequence (codegen.shock) from the tap signal's values and ``status``
+    (without one, the bits the inputs decide: the ADC clipped and recovery)."""
+    comp = program.shock
+    n = len(sup.recovering)
+    if status is None:
+        status = _input_status(program, columns, signals, sup)
+    x = signals[comp.tap_signal]
+    z_limit = comp.z_bound
+    result = shock_trace(comp, x, status, rev_before(sup.members.get("sv_rev_n"), n), program.rounding)
+    if len(result.z) and int(np.max(np.abs(result.z))) > z_limit:
+        raise ProofViolation(f"the shock compensation's accumulator exceeds the proved bound {z_limit}")
+    return result
 
 
 def _status(program: IsrProgram, raw: dict[str, np.ndarray], signals: dict[str, np.ndarray],
             sup: SupervisorTrace) -> np.ndarray:
     """``out.status`` per call (codegen.lower.STATUS_BITS: the bits the program defines)."""
     bit = {name: b for name, b, _, _ in program.status_bits}
-    n = len(sup.recovering)
-    status = np.zeros(n, dtype=np.int64)
+    status = _input_status(program, raw, signals, sup).astype(np.int64)
     for op in program.ops:
         if op.kind == "output" and op.saturate:
             v = signals[op.name]
             status |= np.where(~sup.recovering & ((v < op.lo) | (v > op.hi)), bit[op.field.upper() + "_SATURATED"], 0)
+    return status.astype(np.uint16)
+
+
+def _input_status(program: IsrProgram, raw: dict[str, np.ndarray], signals: dict[str, np.ndarray],
+                  sup: SupervisorTrace) -> np.ndarray:
+    """The bits of ``out.status`` that the inputs decide (all but the saturations)."""
+    bit = {name: b for name, b, _, _ in program.status_bits}
+    n = len(sup.recovering)
+    status = np.zeros(n, dtype=np.int64)
     inputs = [op for op in program.ops if op.kind == "input"]
     error = next(op for op in inputs if op.field == "error")
     e = signals[error.name]
@@ -506,6 +584,10 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
         if m.role == "supervisor":
             out[m.member] = sup.members[m.member][ks]
             continue
+        if m.role == "shock":
+            seq = result.shock.iv_n[:, None] if m.member == "iv_n" else result.shock.z
+            out[m.member] = seq[ks]
+            continue
         if m.role == "phase":
             out[m.member] = ((ks + 1) % program.rate)[:, None]
             continue
@@ -518,7 +600,7 @@ def state_trace(program: IsrProgram, result: IntegerRun, start: int = 0,
             continue
         if not m.signal:
             continue
-        values = np.asarray(result.signals[m.signal], dtype=np.int64)
+        values = np.asarray((result.after or {}).get(m.signal, result.signals[m.signal]), dtype=np.int64)
         op = ops[m.signal]
         # A low-rate signal's members count its computations: c = the newest one made by call k.
         count = (ks - op.phase) // op.rate if op.rate > 1 else ks

@@ -34,6 +34,10 @@ from .spec import ACTUATORS, DriveSpec, Rounding
 from .cformat import c32, c64
 from .carry_lowering import CARRY_SUFFIX, carry_recursions
 from .interp_lowering import interp_knot, interp_members, interp_read
+from .shock import ShockCompensation
+from .shock_lowering import call_c as shock_call
+from .shock_lowering import function_c as shock_function
+from .shock_lowering import members as shock_members
 from .supervisor import Supervision, learning_entries, reset_signals
 from .supervisor import members as supervisor_members
 from .supervisor_lowering import (STATUS_BITS, learning_gate, output_store, reset_statements,
@@ -233,6 +237,8 @@ class IsrProgram:
     segments: tuple = ()
     windows_c: tuple[str, ...] = ()   #: the ring windows declared at the step's top (a full-rate op reads them)
     carries: tuple[IsrOp, ...] = ()   #: the memories' carry ops (in ``segments`` only: C, not the models)
+    shock: ShockCompensation | None = None   #: the shock compensation (codegen.shock; None: none)
+    helpers_c: tuple[str, ...] = ()   #: C before <prefix>_init: the shock compensation's table and function
 
     def op(self, name: str) -> IsrOp:
         for op in self.ops:
@@ -261,7 +267,8 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
                   learn_after: int = 0, rate: int = 1,
                   sup: Supervision | None = None, rails: tuple[str, ...] = (),
                   carries: tuple[IsrOp, ...] = (),
-                  interps: tuple[IsrOp, ...] = ()) -> tuple[tuple[StateMember, ...], int]:
+                  interps: tuple[IsrOp, ...] = (),
+                  shock: ShockCompensation | None = None) -> tuple[tuple[StateMember, ...], int]:
     """The state struct's members, 64-bit first (no inner padding), and its size."""
     rows = []
     for h in histories:
@@ -293,6 +300,7 @@ def _state_layout(histories: list[History], integrators: tuple[IsrOp, ...],
     rows += [(name, "int32_t", depth, "", what, "supervisor") for name, depth, what in supervisor_members(sup)]
     rows += [(f"{a}_rail", "int32_t", 0, f"{a}_out", f"1: the last call's {a.upper()} DAC code was at a rail "
               "(its feedback integrators hold this call)", "rail") for a in rails]
+    rows += shock_members(shock)
     if rate > 1:
         rows.append(("phase", "int32_t", 0, "", f"n mod {rate}: which low-rate ops this call computes", "phase"))
     if not rows:
@@ -499,8 +507,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     integrators = tuple(o for o in ops if o.kind == "integrator")
     bits = tuple((name, bit, meaning, f"{prefix.upper()}_STATUS_{name}") for name, bit, meaning in STATUS_BITS
                  if (name != "RECOVERY" or (sup and sup.release)) and (name != "LEARNING_FROZEN" or learn_after))
+    shock = fixed.network.shock
     members, state_bytes = _state_layout(histories, integrators, learn_after, rate, sup,
-                                         tuple(a for a in ACTUATORS if a in held), carries, interps)
+                                         tuple(a for a in ACTUATORS if a in held), carries, interps, shock)
     counter_updates = ()
     reset: tuple[str, ...] = ()
     reset_c: tuple[str, ...] = ()
@@ -511,7 +520,7 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
             reset_c = reset_statements(reset, histories, integrators)
         ops = [supervised(o, sup, learn_after) if o is error else o for o in ops]
         if learn_after:
-            counter_updates = learning_gate(sup, learn_after)
+            counter_updates = learning_gate(sup, learn_after, shock_call(shock, prefix))
     elif learn_after:
         counter_updates = (f"s->learn_n = sg_count_to(s->learn_n, INT32_C({learn_after}));",)
     if rate > 1:
@@ -559,7 +568,8 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
                       segments=segments, windows_c=windows_c,
                       carries=tuple(carries), supervision=sup, reset_signals=reset, reset_c=reset_c,
                       status_bits=bits, status_c=status_c,
-                      servo_reset_c=servo_reset_statements(members, histories, fixed))
+                      servo_reset_c=servo_reset_statements(members, histories, fixed),
+                      shock=shock, helpers_c=shock_function(shock, prefix, histories, rshift))
 
 
 def _exact_sum(op, terms: list[Term], rshift: str = "") -> tuple[str, str]:

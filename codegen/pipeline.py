@@ -5,6 +5,8 @@
     design             DriveSpec      -> Design               (continuous + discrete blocks, margins)
     realize            Design         -> Network              (float ops, normalised units)
     quantize           Network        -> FixedNetwork         (Q formats, integer coefficients, proof)
+    design_shock       FixedNetwork   -> ShockCompensation    (the shock compensation's gains, on the
+                                                               realised loop; carried by the network)
     numerics           Build          -> Numerics             (the design redone on ulp-perturbed plants:
                                                                coefficient sensitivity, decision margins;
                                                                ``checked_build`` runs those designs in
@@ -35,6 +37,7 @@ from .numerics import DecisionLog, recording
 from .numerics.sensitivity import Numerics, measure, perturbed_drives
 from .plant import ConditionedPlant, condition
 from .render import render
+from .shock_design import design_shock
 from .spec import ACTUATORS, DriveSpec, PerActuator, SupervisorSpec
 from .supervisor import supervision
 
@@ -63,6 +66,10 @@ def _designed(drive: DriveSpec) -> tuple[PerActuator[ConditionedPlant], Design, 
         designed = design(drive, plants)
         network = realize(designed.controller, drive)
         fixed = quantize(network, drive.fixed_point)
+        shock = design_shock(network, fixed, plants, drive)
+        if shock is not None:
+            network = dataclasses.replace(network, shock=shock)
+            fixed = dataclasses.replace(fixed, network=network)
     return plants, designed, network, fixed, log
 
 
@@ -84,10 +91,14 @@ def relowered(b: Build, supervisor: SupervisorSpec, ops: tuple | None = None) ->
     integers (``supervision``), the lowering and the C change.  ``ops``: the network's ops to lower
     instead (the integrators' hold is in them: ``hold_on``).  A study that varies the supervisor
     (``examples/recovery_brake_study.py``) and the tests' variants of the shipped ISR use it instead
-    of a whole ``build``."""
+    of a whole ``build``.  The shock compensation's gains are the supervisor's too: designed again on
+    the same loop (the hold does not enter them)."""
     drive = dataclasses.replace(b.drive, supervisor=supervisor)
-    network = dataclasses.replace(b.network, supervision=supervision(drive), ops=ops or b.network.ops)
+    network = dataclasses.replace(b.network, supervision=supervision(drive), ops=ops or b.network.ops, shock=None)
     fixed = dataclasses.replace(b.fixed, network=network)
+    if supervisor.shock_compensation:
+        network = dataclasses.replace(network, shock=design_shock(network, fixed, b.plants, drive))
+        fixed = dataclasses.replace(fixed, network=network)
     program = lower(fixed, drive)
     return dataclasses.replace(b, drive=drive, network=network, fixed=fixed, program=program,
                                files=render(program))

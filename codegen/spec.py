@@ -492,6 +492,10 @@ class SupervisorSpec:
     #: error code is at an ADC rail; 0: the VCM code 0, as the PZT's
     brake_gain: int = 0
     brake_limit_fraction: float = 0.5
+    #: The shock compensation (README "The shock compensation"): once a fault that clipped the ADC is
+    #: over, the VCM feedback's integrators are changed twice by gains on the error's free response, so
+    #: that the loop's slow modes do not ring out after it (codegen.shock)
+    shock_compensation: bool = False
 
 
 # --------------------------------------------------------------------------- production sweep

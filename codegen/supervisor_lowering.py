@@ -157,8 +157,10 @@ def supervised(error: IsrOp, sup: Supervision, learn_after: int) -> IsrOp:
     return replace(error, follow_c=lines)
 
 
-def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
-    """The learning counter and the learning window's revolution peaks (codegen.supervisor)."""
+def learning_gate(sup: Supervision, learn_after: int, period_first: tuple[str, ...] = ()) -> tuple[str, ...]:
+    """The learning counter and the learning window's revolution peaks (codegen.supervisor);
+    ``period_first``: statements that open the block of a low-rate period's last call (the shock
+    compensation's call, codegen.shock_lowering)."""
     # |e| within the window w = learn_code - room (codegen.supervisor: room, 0 until the window's
     # revolutions are seen); |e| + room stays below 2^14
     size = "sv_size + s->sv_room" if sup.rev else "sv_size"
@@ -200,7 +202,7 @@ def learning_gate(sup: Supervision, learn_after: int) -> tuple[str, ...]:
         return tuple(lines + revolution_end)
     # the counter steps once a low-rate period, at its last phase (s->phase before its own step)
     return tuple(lines + [f"if (s->phase == INT32_C({sup.tick - 1})) {{   /* a period's last call: the revolution "
-                          "counter steps */", *("    " + line for line in revolution_end), "}"])
+                          "counter steps */", *("    " + line for line in period_first + tuple(revolution_end)), "}"])
 
 
 def reset_statements(reset: tuple[str, ...], histories: list[History],

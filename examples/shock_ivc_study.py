@@ -49,10 +49,10 @@ import numpy as np
 from codegen.config import load
 from codegen.design import design
 from codegen.design.blocks import IntegratorChain
-from codegen.design.loops import delayed_plant_ss
 from codegen.design.robust import perturbed_family
 from codegen.design.transient import shock_pulse
 from codegen.plant import condition
+from codegen.shock_design import assemble as shock_assemble
 from codegen.spec import ACTUATORS, PerActuator
 
 
@@ -110,31 +110,10 @@ def closed_loop(plants: dict, controllers: dict, delay: int) -> Loop:
 
 def assemble(plants: dict, delay: int, a_c: np.ndarray, b_c: np.ndarray, c_rows: np.ndarray, d: np.ndarray,
              integrators) -> Loop:
-    """The dual loop of the delayed plants and a controller ``x_c[k+1] = a_c x_c + b_c e``,
-    ``u_a = c_rows[a] x_c + d[a] e`` (``e`` in m, ``u_a`` in the plant's input unit; ``integrators``: the
-    indices of its integrator accumulators): state ``[x_vcm, x_pzt, x_c]``, ``e = -y``, ``y = y_vcm +
-    y_pzt`` (each delayed plant strictly proper: no algebraic loop), the shock ``d`` at the VCM input."""
-    p = {a: [np.asarray(m, dtype=float) for m in (s.A, s.B, s.C, s.D)]
-         for a, s in ((a, delayed_plant_ss(plants[a], delay)) for a in ACTUATORS)}
-    edges = np.cumsum([0] + [p[a][0].shape[0] for a in ACTUATORS] + [a_c.shape[0]])
-    part = [slice(edges[i], edges[i + 1]) for i in range(3)]
-    n = int(edges[-1])
-    a_cl, b_d, c_y = np.zeros((n, n)), np.zeros(n), np.zeros(n)
-    for i, name in enumerate(ACTUATORS):
-        if np.any(p[name][3]):
-            raise ValueError(f"the delayed {name} model is not strictly proper")
-        c_y[part[i]] = p[name][2][0]
-    commands = np.zeros((len(ACTUATORS), n))
-    for i, name in enumerate(ACTUATORS):
-        ap, bp, _cp, _ = p[name]
-        commands[i, part[2]] = c_rows[i]
-        commands[i] -= d[i] * c_y
-        a_cl[part[i]] += bp @ commands[i][None, :]
-        a_cl[part[i], part[i]] += ap
-    a_cl[part[2], part[2]] += a_c
-    a_cl[part[2]] -= b_c[:, None] @ c_y[None, :]
-    b_d[part[0]] = p["vcm"][1][:, 0]
-    return Loop(a_cl, b_d, c_y, commands, np.arange(edges[2], n), edges[2] + np.array(integrators, dtype=int))
+    """The dual loop of the delayed plants and a controller (``codegen.shock_design.assemble``, the
+    shipped shock compensation's), with the indices of its integrator accumulators (``integrators``)."""
+    a, b, c, commands, start = shock_assemble(plants, delay, a_c, b_c, c_rows, d)
+    return Loop(a, b, c, commands, np.arange(start, a.shape[0]), start + np.array(integrators, dtype=int))
 
 
 def correction(loop: Loop, moved: np.ndarray, k0: int, taps_back: np.ndarray, tail: range, lsb: float,

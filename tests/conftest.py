@@ -53,11 +53,18 @@ def with_supervisor(text: str, lines: str) -> str:
     return text.replace("\n[supervisor]\n", f"\n[supervisor]\n{lines}\n", 1)
 
 
+def without_shock_compensation(text: str) -> str:
+    """The config ``text`` without the shipped shock compensation: what a drive without its slots (no
+    one-revolution memory at a low rate) derived from the shipped config needs."""
+    return text.replace("shock_compensation = true\n", "")
+
+
 def without_zpetc(text: str) -> str:
-    """A drive config with its [controller.zpetc] table removed."""
+    """A drive config with its [controller.zpetc] table removed (and so the shock compensation, which
+    runs on the memory's revolution counter)."""
     start = text.index("[controller.zpetc]")
     end = text.index("\n[", start + 1)
-    return text[:start] + text[end + 1:]
+    return without_shock_compensation(text[:start] + text[end + 1:])
 
 
 def pid_text() -> str:
@@ -88,7 +95,7 @@ def full_rate_text() -> str:
                      ("vcm_model_order = 8", "vcm_model_order = 12"), ("pzt_model_order = 6", "pzt_model_order = 8")):
         assert text.count(old) == 1, old
         text = text.replace(old, new)
-    return text
+    return without_shock_compensation(text)
 
 
 def needs(tool: str) -> None:

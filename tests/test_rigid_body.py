@@ -12,7 +12,7 @@ from codegen import config
 from codegen.errors import ConfigError
 from codegen.pipeline import build
 from codegen.plant import condition
-from conftest import example_text, needs, pid_text, without_brake_text
+from conftest import example_text, needs, pid_text, without_brake_text, without_shock_compensation
 
 FS = 54000.0
 #: A rigid-body VCM (15.5 mm/V/s^2: 39 nm/V at 100 Hz) with a lightly damped 5.3 kHz mode.
@@ -38,7 +38,7 @@ reference_model = { bandwidth_hz = 1000.0, order = 4 }
 
 def _rigid(text: str, robust: bool = False) -> str:
     text = text[:text.index("[plants.vcm]")] + RIGID_VCM + text[text.index("[plants.pzt]"):]
-    text = without_brake_text(text)
+    text = without_shock_compensation(without_brake_text(text))     # a rigid body has no memory here
     text = text.replace("[controller.pid.vcm]", '[controller.notches]\nvcm = "auto"\n\n[controller.pid.vcm]')
     pzt = text.index("[controller.pid.pzt]")
     text = text[:pzt] + text[pzt:].replace("phase_margin_deg = 45.0", "phase_margin_deg = 40.0", 1)

@@ -57,6 +57,7 @@ from ..design.model import Controller
 from ..lti import PoleResidue, Zpk, section_groups
 from ..numerics import decide
 from ..spec import ACTUATORS, DriveSpec
+from ..shock import ShockCompensation
 from ..supervisor import Supervision, supervision
 
 __all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
@@ -163,6 +164,9 @@ class Network:
     #: the ISR's supervisor (codegen.supervisor: recovery releases the outputs and zeroes the feedback
     #: state, the memories learn only when healthy); None: no supervisor
     supervision: Supervision | None = None
+    #: the shock compensation (codegen.shock: the supervisor changes the VCM feedback's integrators once
+    #: a fault is over); None: none
+    shock: ShockCompensation | None = None
 
     def __post_init__(self) -> None:
         seen: dict[str, Op] = {}

@@ -8,7 +8,10 @@ so vectorised it is the same integers).  What stays one value for all lanes is w
 unconditionally from reset, and so is the same in every lane stepped from ``<prefix>_init``: the
 multirate phase, the ring buffers' slots and the revolution counter (a scalar member whose every
 assignment is ``s->x = sg_ring_next(s->x, N)``).  The phase ``switch`` and every ``if`` on those
-stays outside the lane loops; an ``if`` on a lane's state goes inside them.
+stays outside the lane loops; an ``if`` on a lane's state goes inside them.  A helper function the
+generated file defines before ``<prefix>_init`` on one servo's state (the shock compensation's,
+``static ... void f(<prefix>_state_t *s, ...)``) is rewritten to one lane's, ``f(s, l, ...)``, and
+its calls in the step with it.
 
 The rewrite accepts the statement forms ``templates/servo.c.j2`` emits and raises
 :class:`LanesUnsupported` on anything else, in which case the harness keeps the scalar batch.  That
@@ -36,6 +39,8 @@ _RING = re.compile(r"^s->(\w+) = sg_ring_next\(s->(\w+), [^;]*\);$")
 #: field or a block's scalar local, perhaps declared there).
 _ASSIGNMENT = re.compile(r"^(?:int32_t |int64_t )?(?:acc|s->\w+(?:\[[^\]]*\])*|out->\w+|[a-z_]\w*) = [^;]+;$")
 _KEYWORDS = re.compile(r"^(?:do|while|for|goto|return|else)\b")
+#: A helper on one servo's state, defined before ``<prefix>_init``: its name, and its body's braces
+_HELPER = re.compile(r"^static (\w+ )?void (\w+)\((\w+)_state_t \*s, ([^)]*)\)\n\{\n", re.M)
 
 
 class LanesUnsupported(ValueError):
@@ -83,14 +88,15 @@ def _statements(body: str) -> list[str]:
     return out
 
 
-def _closing(text: str, start: int) -> int:
-    """Index just past the bracket that closes the one at ``start``."""
+def _closing(text: str, start: int, pair: str = "[]") -> int:
+    """Index just past the bracket (``pair``: its opening and closing characters) that closes the one at
+    ``start``."""
     depth = 0
     for i in range(start, len(text)):
-        depth += {"[": 1, "]": -1}.get(text[i], 0)
+        depth += {pair[0]: 1, pair[1]: -1}.get(text[i], 0)
         if depth == 0:
             return i + 1
-    raise LanesUnsupported(f"unbalanced brackets in {text!r}")
+    raise LanesUnsupported(f"unbalanced {pair} in {text[start:start + 60]!r}")
 
 
 class _Rewriter:
@@ -171,7 +177,32 @@ def _lane_loop(lines: list[str], indent: str) -> list[str]:
     return out
 
 
-def _rewrite_step(members: list[_Member], statements: list[str], uniform: set[str]) -> list[str]:
+def _rewrite_helpers(head: str, prefix: str, members: list[_Member], uniform: set[str]) -> tuple[str, set[str]]:
+    """``head`` with each helper on one servo's state rewritten to one lane's (module doc), and the
+    helpers' names.  Its locals stay scalars (it runs for one lane); its members are indexed by ``l``."""
+    rw = _Rewriter(members, uniform, set())
+    names: set[str] = set()
+    while (m := next((x for x in _HELPER.finditer(head) if x.group(3) == prefix and x.group(2) not in names), None)):
+        close = _closing(head, m.end() - 2, "{}")
+        body = _strip_comments(head[m.end():close - 1])
+        lines = [rw.expr(line) for line in body.split("\n")]
+        signature = (f"static {m.group(1) or ''}void {m.group(2)}({prefix}_lanes_state_t *restrict s, unsigned l, "
+                     f"{m.group(4)})\n{{\n")
+        head = head[:m.start()] + signature + "\n".join(lines) + "\n}" + head[close:]
+        names.add(m.group(2))
+    return head, names
+
+
+def _helper_call(st: str, helpers: set[str], rw: "_Rewriter") -> str | None:
+    """A statement calling a helper, ``f(s, args);``, for lane ``l``: ``f(s, l, args);`` (None: not one)."""
+    m = re.match(r"^(\w+)\(s, (.*)\);$", st)
+    if m is None or m.group(1) not in helpers:
+        return None
+    return f"{m.group(1)}(s, l, {rw.expr(m.group(2))});"
+
+
+def _rewrite_step(members: list[_Member], statements: list[str], uniform: set[str],
+                  helpers: set[str] = frozenset()) -> list[str]:
     locals_ = {m.group(1) for st in statements if (m := _LOCAL.match(st))}
     rw = _Rewriter(members, uniform, locals_)
     out: list[str] = [f"    int32_t {name}[SG_LANES];" for name in sorted(locals_)]
@@ -190,13 +221,13 @@ def _rewrite_step(members: list[_Member], statements: list[str], uniform: set[st
     for st in statements:
         if lane_block is not None:             # inside an if on a lane's own state: all of it per lane
             lane_depth += st.count("{") - st.count("}")
-            if not (st == "}" or st.startswith("if (") and st.endswith("{")):
+            if _helper_call(st, helpers, rw) is None and not (st == "}" or st.startswith("if (") and st.endswith("{")):
                 _check_assignment(st)
                 if (m := re.match(r"^s->(\w+) =", st)) and m.group(1) in uniform:
                     raise LanesUnsupported(f"{st!r}: a lane's own condition moves a member kept one for all lanes")
             lane_block.append(st)
             if lane_depth == 0:
-                pending.extend(_indent_block([rw.expr(x) for x in lane_block]))
+                pending.extend(_indent_block([_helper_call(x, helpers, rw) or rw.expr(x) for x in lane_block]))
                 lane_block = None
             continue
         if st == "int64_t acc;":
@@ -273,7 +304,8 @@ def lanes_sources(generated: dict[str, str], prefix: str) -> dict[str, str]:
     head, body = _step_body(source, prefix)
     statements = _statements(body)
     uniform = _uniform_members(members, statements)
-    step = _rewrite_step(members, statements, uniform)
+    head, helpers = _rewrite_helpers(head, prefix, members, uniform)
+    step = _rewrite_step(members, statements, uniform, helpers)
     guard = f"{prefix.upper()}_LANES_H"
     fields = [f"    {m.ctype} {m.name}{m.dims}{'' if m.name in uniform else '[SG_LANES]'};" for m in members]
     lanes_h = "\n".join([

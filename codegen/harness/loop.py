@@ -258,7 +258,7 @@ def replay_states(h: BuiltHarness, program, isr_in: np.ndarray, block: int = 819
     if size != program.state_bytes:
         raise ValueError(f"the compiled state struct has {size} bytes, the program's layout "
                          f"{program.state_bytes}: the layout is not what servogen assumes")
-    members = [m for m in program.state_members if m.signal or m.role in ("counter", "phase", "supervisor")]
+    members = [m for m in program.state_members if m.signal or m.role in ("counter", "phase", "supervisor", "shock")]
     dtype = np.dtype({"names": [m.member for m in members],
                       "formats": [(np.int64 if m.ctype == "int64_t" else np.int32, (max(m.depth, 1),))
                                   for m in members],

@@ -28,7 +28,7 @@ import warnings
 import mpmath as mp
 import numpy as np
 
-__all__ = ["matmul", "solve", "inv", "solve_complex", "lyap_discrete", "eigh", "sqrt_psd", "svd", "eigvals",
+__all__ = ["matmul", "matmul_pairwise", "solve", "inv", "solve_complex", "lyap_discrete", "eigh", "sqrt_psd", "svd", "eigvals",
            "roots", "siso_zeros", "expm", "exp_complex", "exp", "log", "sin", "atan2", "cabs", "power_of_two_scaling",
            "polymul", "poly", "DPS"]
 
@@ -48,6 +48,22 @@ def matmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for j in range(b.shape[1]):
             out[i, j] = math.fsum((row * bt[j]).tolist())
     return out
+
+
+def matmul_pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a @ b`` the same on every machine and vectorised: every product rounded once, each entry's
+    sum a fixed binary tree of elementwise additions (not correctly rounded, as :func:`matmul` is,
+    but every addition an IEEE one in an order no kernel chooses).  For the long products of the shock
+    compensation's design (thousands of rows), where :func:`matmul`'s ``fsum`` per entry takes seconds."""
+    a, b = np.atleast_2d(np.asarray(a, dtype=float)), np.atleast_2d(np.asarray(b, dtype=float))
+    if a.shape[1] != b.shape[0]:
+        raise ValueError(f"matmul_pairwise: shapes {a.shape} and {b.shape}")
+    x = a[:, :, None] * b[None, :, :]
+    while x.shape[1] > 1:
+        if x.shape[1] % 2:
+            x = np.concatenate([x, np.zeros_like(x[:, :1])], axis=1)
+        x = x[:, 0::2] + x[:, 1::2]
+    return x[:, 0]
 
 
 def solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -261,14 +261,16 @@ def verify(build: Build, harness: BuiltHarness, dump_dir: Path | None = None) ->
     for scenario in drive.scenarios:
         sig = sample(scenario, drive.sample_rate_hz)
         rec = run_closed_loop(harness, drive, build.plants.vcm, build.plants.pzt, sig)
-        model = intmodel.run(build.program, rec.isr_in, rec.isr_out)
+        status = replay_status(harness, rec.isr_in) if build.program.shock else None
+        model = intmodel.run(build.program, rec.isr_in, rec.isr_out, status=status)
         count, first, where = _compare(build, harness, model, rec)
         frac = build.fixed.frac()
         fixed_values = {name: np.array(v, dtype=np.float64) * 2.0 ** -frac[name] for name, v in model.signals.items()}
         codes, exact = run_float(build.network, rec.isr_in, drive.fixed_point.rounding, block_inputs=fixed_values,
-                                 outputs=rec.isr_out)
+                                 outputs=rec.isr_out, status=status)
         lsb = _lsb(codes, rec.isr_out)
-        open_codes, _ = run_float(build.network, rec.isr_in, drive.fixed_point.rounding, outputs=rec.isr_out)
+        open_codes, _ = run_float(build.network, rec.isr_in, drive.fixed_point.rounding, outputs=rec.isr_out,
+                                  status=status)
         open_lsb = _lsb(open_codes, rec.isr_out)
         periodic = "residual" in scenario.metrics
         plain = dataclasses.replace(scenario, metrics=tuple(m for m in scenario.metrics if m != "residual"))

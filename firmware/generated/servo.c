@@ -42,6 +42,46 @@ static const int32_t servo_vcm_dob_i1_c[1] = { INT32_C(172733804) };
 static const int32_t servo_pzt_lead_s1_c[3] = { INT32_C(970449779), (-INT32_C(926772030)), INT32_C(537906167) };
 static const int32_t servo_vcm_out_c[6] = { INT32_C(73060419), INT32_C(1073741824), INT32_C(1073741824), INT32_C(134217728), INT32_C(2097152), INT32_C(16777216) };
 
+#if defined(__GNUC__)
+#define SERVO_NOINLINE __attribute__((noinline))
+#else
+#define SERVO_NOINLINE
+#endif
+
+/* the shock compensation's gains (codegen.shock_design): row j * 2 + m changes integrator m at change j */
+static const int32_t servo_iv_g[4][15] = {
+    { (-INT32_C(81)), (-INT32_C(186)), (-INT32_C(415)), INT32_C(1225), INT32_C(3633), (-INT32_C(149)), (-INT32_C(10534)), INT32_C(1069), INT32_C(4228), INT32_C(6665), INT32_C(3448), (-INT32_C(3187)), (-INT32_C(10722)), (-INT32_C(17175)), (-INT32_C(20892)) },
+    { INT32_C(163), INT32_C(446), INT32_C(1146), (-INT32_C(1510)), (-INT32_C(6899)), (-INT32_C(2327)), INT32_C(17305), (-INT32_C(1028)), (-INT32_C(6463)), (-INT32_C(12254)), (-INT32_C(9557)), (-INT32_C(1157)), INT32_C(9448), INT32_C(19393), INT32_C(25950) },
+    { INT32_C(158), INT32_C(423), INT32_C(1070), (-INT32_C(1578)), (-INT32_C(6711)), (-INT32_C(1859)), INT32_C(17317), (-INT32_C(1176)), (-INT32_C(6670)), (-INT32_C(12284)), (-INT32_C(9271)), (-INT32_C(536)), INT32_C(10334), INT32_C(20411), INT32_C(26958) },
+    { INT32_C(111), INT32_C(290), INT32_C(721), (-INT32_C(1206)), (-INT32_C(4743)), (-INT32_C(1005)), INT32_C(12544), (-INT32_C(1098)), (-INT32_C(5045)), (-INT32_C(8803)), (-INT32_C(6122)), INT32_C(720), INT32_C(8985), INT32_C(16468), INT32_C(21175) },
+};
+
+/* the shock compensation (README "The shock compensation", codegen.shock): at a period's last call when armed or clipped */
+static SERVO_NOINLINE void servo_shock(servo_state_t *s, uint32_t status)
+{
+    const int32_t iv = s->iv_n;
+    if ((status & 0x17u) != 0u) {   /* a DAC saturated, the ADC clipped, or recovery */
+        s->iv_n = ((status & 0x10u) != 0u) ? INT32_C(0) : INT32_C(1);
+    } else if ((s->sv_rev_n & INT32_C(1)) == 0) {   /* a slot: every second period, never a revolution's end */
+        if (iv <= INT32_C(15)) {   /* a tap: |iv_z| <= 188048952213596, proved */
+            const int32_t x = s->fb_error_r[s->fb_error_p + INT32_C(162)];   /* fb_error, this call's */
+            s->iv_z[0] = sg_mac(iv != INT32_C(1) ? s->iv_z[0] : INT64_C(0), servo_iv_g[0][iv - 1], x);
+            s->iv_z[1] = sg_mac(iv != INT32_C(1) ? s->iv_z[1] : INT64_C(0), servo_iv_g[1][iv - 1], x);
+            s->iv_z[2] = sg_mac(iv != INT32_C(1) ? s->iv_z[2] : INT64_C(0), servo_iv_g[2][iv - 1], x);
+            s->iv_z[3] = sg_mac(iv != INT32_C(1) ? s->iv_z[3] : INT64_C(0), servo_iv_g[3][iv - 1], x);
+        } else if (iv == INT32_C(16)) {   /* change 1 of 2 */
+            s->vcm_dob_i2 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i2, sg_sat64_pow2(s->iv_z[0], 50u), 11u), 61u);
+            s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
+            s->vcm_dob_i1 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i1, sg_sat64_pow2(s->iv_z[1], 44u), 17u), 61u);
+        } else if (iv == INT32_C(19)) {   /* change 2 of 2 */
+            s->vcm_dob_i2 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i2, sg_sat64_pow2(s->iv_z[2], 50u), 11u), 61u);
+            s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
+            s->vcm_dob_i1 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i1, sg_sat64_pow2(s->iv_z[3], 45u), 16u), 61u);
+        }
+        s->iv_n = (iv == INT32_C(19)) ? INT32_C(0) : iv + INT32_C(1);
+    }
+}
+
 void servo_init(servo_state_t *s)
 {
     /* every member starts at 0, and so do the struct's padding bytes (state snapshots compare bytes) */
@@ -60,6 +100,10 @@ void servo_reset(servo_state_t *s)
     s->vcm_dob_i2 = INT64_C(0);
     s->vcm_dob_i1 = INT64_C(0);
     s->ff_error_fir_carry = INT64_C(0);
+    s->iv_z[0] = INT64_C(0);
+    s->iv_z[1] = INT64_C(0);
+    s->iv_z[2] = INT64_C(0);
+    s->iv_z[3] = INT64_C(0);
     s->reference_h[0] = INT32_C(0);
     s->reference_h[1] = INT32_C(0);
     s->vcm_2dof_model_s1_h[0] = INT32_C(0);
@@ -151,6 +195,7 @@ void servo_reset(servo_state_t *s)
     s->sv_e = INT32_C(0);
     s->sv_b = INT32_C(0);
     s->vcm_rail = INT32_C(0);
+    s->iv_n = INT32_C(0);
 }
 
 void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
@@ -863,6 +908,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->sv_bad = (sv_mode == 0 && sv_size + s->sv_room > INT32_C(2047)) ? INT32_C(1) : s->sv_bad;
     s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
     if (s->phase == INT32_C(9)) {   /* a period's last call: the revolution counter steps */
+        if (s->iv_n != 0 || (out->status & 0x04u) != 0u) {   /* the shock compensation */
+            servo_shock(s, out->status);
+        }
         if (s->sv_rev_n == INT32_C(29)) {   /* a revolution's last call: the window follows its peak */
             s->sv_peaks[2] = s->sv_peaks[1];
             s->sv_peaks[1] = s->sv_peaks[0];

@@ -8,7 +8,7 @@
  * Output vcm: 14-bit DAC code, +-5 V full scale (0.000610352 V per LSB).
  * Output pzt: 14-bit DAC code, +-60 V full scale (0.00732422 V per LSB).
  * Arithmetic: coefficients <= 32 bits, signals <= 32 bits, accumulators 64 bits, rounding half_up, outputs saturated; no float, division, malloc or libc.
- * State: 2312 bytes of RAM per instance, of which 1892 in ring buffers:
+ * State: 2352 bytes of RAM per instance, of which 1892 in ring buffers:
  *   fb_error_r: 163 x int32, mirrored = 1308 bytes with its slot (fb_error)
  *   vcm_memory_r: 36 x int32, mirrored = 292 bytes with its slot (vcm_memory)
  *   pzt_memory_r: 36 x int32, mirrored = 292 bytes with its slot (pzt_memory)
@@ -88,6 +88,7 @@ typedef struct {
     int64_t ff_error_fir_carry;   /* a partial sum of ff_error_fir's next computation, made at calls n = 8 (mod 10) */
     int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 3 (mod 10) */
     int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 0 (mod 10) */
+    int64_t iv_z[4];   /* the shock compensation's accumulators (one per change and integrator) */
     int32_t reference_h[2];   /* reference[n-1..n-2] */
     int32_t vcm_2dof_model_s1_h[1];   /* vcm_2dof_model_s1: its last 1 computation(s), the newest first */
     int32_t vcm_2dof_model_s2_h[2];   /* vcm_2dof_model_s2: its last 2 computation(s), the newest first */
@@ -149,6 +150,7 @@ typedef struct {
     int32_t sv_e;   /* the error code of the last recovery call (the brake's previous error; written in recovery only) */
     int32_t sv_b;   /* the brake's VCM code at the last recovery call (written in recovery only) */
     int32_t vcm_rail;   /* 1: the last call's VCM DAC code was at a rail (its feedback integrators hold this call) */
+    int32_t iv_n;   /* the shock compensation: 0 idle, 1..15 its window's next tap, then the slots to its changes (codegen.shock) */
     int32_t phase;   /* n mod 10: which low-rate ops this call computes */
 } servo_state_t;
 
