@@ -174,6 +174,12 @@ def _summary_design(b: Build, n: Numerics | None = None) -> str:
                  f"|S(j100 rad/s)| = "
                  f"{b.design.sensitivity_db_at_100_rad_s:.1f} dB")
     lines.append(_summary_shock(b))
+    comp = b.program.shock
+    if comp is not None:
+        lines.append(f"  shock compensation: armed by an ADC clip; {comp.taps} taps of {comp.tap_signal}, one every "
+                     f"{comp.slot} calls from the first period to end off every rail, then {len(comp.fires)} changes of "
+                     f"{', '.join(comp.integrators)} "
+                     f"{' and '.join(str(comp.slot * (1 + f)) for f in comp.fires)} calls after the window")
     for why in b.design.drive.controller.defaults:
         lines.append(f"  default {why}")
     for actuator, chosen in b.design.notches.items():

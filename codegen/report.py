@@ -85,6 +85,8 @@ def design_json(b: Build, numerics: Numerics | None = None) -> dict:
         doc["robust"] = _plain(d.robust)
     if d.zpetc is not None:
         doc["zpetc"] = _plain(d.zpetc)
+    if b.program.shock is not None:
+        doc["shock_compensation"] = b.program.shock.as_json()
     if numerics is not None:
         doc["numerics"] = _plain(numerics.as_json())
     if d.thesis_table:

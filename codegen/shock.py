@@ -78,6 +78,14 @@ class ShockCompensation:
         """|z_r| at most this: the sum of the row's |gains| times the tap's bound."""
         return max(sum(abs(g) for g in row) for row in self.gains) * self.tap_bound
 
+    def as_json(self) -> dict:
+        """``design.json``'s ``shock_compensation``."""
+        return {"tap_signal": self.tap_signal, "taps": self.taps, "slot_calls": self.slot,
+                "window_calls": self.slot * (self.taps - 1),
+                "changes_after_window_calls": [self.slot * (1 + f) for f in self.fires],
+                "integrators": list(self.integrators), "gains": [list(row) for row in self.gains],
+                "shifts": list(self.shifts), "accumulator_bound": self.z_bound}
+
     def row(self, change: int, integrator: int) -> int:
         return change * len(self.integrators) + integrator
 
