@@ -176,7 +176,8 @@ def _summary_design(b: Build, n: Numerics | None = None) -> str:
     lines.append(_summary_shock(b))
     comp = b.program.shock
     if comp is not None:
-        lines.append(f"  shock compensation: armed by an ADC clip; {comp.taps} taps of {comp.tap_signal}, one every "
+        lines.append(f"  shock compensation: armed by an ADC clip or |error| > {comp.arm_code} codes; {comp.taps} taps of "
+                     f"{comp.tap_signal}, one every "
                      f"{comp.slot} calls from the first period to end off every rail, then {len(comp.fires)} changes of "
                      f"{', '.join(comp.integrators)} "
                      f"{' and '.join(str(comp.slot * (1 + f)) for f in comp.fires)} calls after the window")

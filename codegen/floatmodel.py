@@ -270,7 +270,9 @@ def _shock_changes(net: Network, inputs: np.ndarray, taps_from: dict[str, np.nda
     double, each change clamped as the ISR clamps it."""
     comp = net.shock
     n = len(inputs)
-    _iv, taps, fires = events(comp, status, rev_before(sup.members.get("sv_rev_n"), n))
+    half = 1 << (net.adc_bits - 1)
+    size = np.abs(np.clip(np.asarray(inputs)[:, 0].astype(np.int64), -half, half - 1))
+    _iv, taps, fires = events(comp, status, rev_before(sup.members.get("sv_rev_n"), n), size)
     codes = np.asarray(taps_from[comp.tap_signal], dtype=float)
     gains = np.array(comp.real_gains)
     out = {name: np.zeros(n) for name in comp.integrators}

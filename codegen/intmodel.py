@@ -509,7 +509,9 @@ def _shock(program: IsrProgram, signals: dict[str, np.ndarray], sup: SupervisorT
         status = _input_status(program, columns, signals, sup)
     x = signals[comp.tap_signal]
     z_limit = comp.z_bound
-    result = shock_trace(comp, x, status, rev_before(sup.members.get("sv_rev_n"), n), program.rounding)
+    error = next(op for op in program.ops if op.kind == "input" and op.field == "error")
+    size = np.abs(signals[error.name])
+    result = shock_trace(comp, x, status, rev_before(sup.members.get("sv_rev_n"), n), size, program.rounding)
     if len(result.z) and int(np.max(np.abs(result.z))) > z_limit:
         raise ProofViolation(f"the shock compensation's accumulator exceeds the proved bound {z_limit}")
     return result

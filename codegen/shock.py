@@ -13,10 +13,11 @@ the ISR has room there (README "The ISR's cost").  With ``x`` the tap signal's v
 (``fb_error``, the feedback's error) and ``status`` the call's ``out.status``, one counter ``iv_n``
 (0 from reset: idle):
 
-* at any call at the last phase of a period with ``iv_n != 0`` or the ADC clipped (the call site's
-  test), a *loud* call (a DAC saturated, the ADC clipped, or recovery: ``loud_bits``) restarts:
-  ``iv_n = 0`` in recovery (idle: the recovery zeroes the feedback state itself), else ``iv_n = 1``
-  (armed, no tap yet).  A clip arms it; nothing else does;
+* at any call at the last phase of a period with ``iv_n != 0``, the ADC clipped or ``|e| > arm_code``
+  (the call site's test), a *loud* call (a DAC saturated, the ADC clipped, or recovery: ``loud_bits``)
+  restarts: ``iv_n = 0`` in recovery (idle: the recovery zeroes the feedback state itself), else
+  ``iv_n = 1`` (armed, no tap yet); a quiet one with ``iv_n = 0`` (an error beyond ``arm_code``) arms it
+  the same way.  A clip or such an error arms it; nothing else does;
 * at a quiet slot with ``1 <= iv_n <= taps``: tap ``t = iv_n - 1``, ``z_r = (t == 0 ? 0 : z_r) +
   g_r[t] * x`` for every row ``r`` (int64; |z_r| <= ``z_bound``, proved from the tap's bound);
 * at a quiet slot with ``iv_n = taps + 1 + fires[j]``: change ``j``: for each integrator ``m`` of
@@ -59,6 +60,8 @@ class ShockCompensation:
     loud_bits: int                        #: ``status`` bits that restart the window
     clip_bit: int                         #: the ADC-clipped bit (arms it)
     recovery_bit: int                     #: the recovery bit (idles it)
+    arm_code: int = 0                     #: |error code| beyond this at a period's last call arms it too
+    rail_size: int = 1 << 30              #: |error code| at the ADC's nearer rail (a clip's least size)
     #: the gains as the float model applies them: per unit of the tap's normalised value, in the
     #: integrator's full scale (the integers times powers of two, so exact in double)
     real_gains: tuple[tuple[float, ...], ...] = ()
@@ -80,7 +83,7 @@ class ShockCompensation:
 
     def as_json(self) -> dict:
         """``design.json``'s ``shock_compensation``."""
-        return {"tap_signal": self.tap_signal, "taps": self.taps, "slot_calls": self.slot,
+        return {"tap_signal": self.tap_signal, "taps": self.taps, "slot_calls": self.slot, "arm_code": self.arm_code,
                 "window_calls": self.slot * (self.taps - 1),
                 "changes_after_window_calls": [self.slot * (1 + f) for f in self.fires],
                 "integrators": list(self.integrators), "gains": [list(row) for row in self.gains],
@@ -120,12 +123,14 @@ def slot_calls(comp: ShockCompensation, n: int, rev: np.ndarray) -> np.ndarray:
     return (k % comp.tick == comp.tick - 1) & (np.asarray(rev) % 2 == 0)
 
 
-def events(comp: ShockCompensation, status, rev) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The rule's decisions (module doc), which depend on ``status`` (each call's ``out.status``) and
-    ``rev`` (``sv_rev_n`` before each call) alone: ``iv_n`` after each call, the tap taken at each
-    call (-1: none) and the change made after each call (-1: none)."""
+def events(comp: ShockCompensation, status, rev, size) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The rule's decisions (module doc), which depend on ``status`` (each call's ``out.status``),
+    ``rev`` (``sv_rev_n`` before each call) and ``size`` (each call's ``|error code|``, clamped) alone:
+    ``iv_n`` after each call, the tap taken at each call (-1: none) and the change made after each call
+    (-1: none)."""
     n = len(status)
     st = [int(v) for v in np.asarray(status).tolist()]
+    big = (np.asarray(size) > comp.arm_code).tolist()
     slots = slot_calls(comp, n, rev).tolist()
     period_end = (np.arange(n) % comp.tick == comp.tick - 1).tolist()
     fire_at = {comp.taps + 1 + f: j for j, f in enumerate(comp.fires)}
@@ -134,9 +139,11 @@ def events(comp: ShockCompensation, status, rev) -> tuple[np.ndarray, np.ndarray
     fires = np.full(n, -1, dtype=np.int64)
     iv = 0
     for i in range(n):
-        if period_end[i] and (iv != 0 or st[i] & comp.clip_bit):
+        if period_end[i] and (iv != 0 or st[i] & comp.clip_bit or big[i]):
             if st[i] & comp.loud_bits:
                 iv = 0 if st[i] & comp.recovery_bit else 1
+            elif iv == 0:
+                iv = 1
             elif slots[i]:
                 if iv <= comp.taps:
                     taps[i] = iv - 1
@@ -147,11 +154,12 @@ def events(comp: ShockCompensation, status, rev) -> tuple[np.ndarray, np.ndarray
     return iv_out, taps, fires
 
 
-def trace(comp: ShockCompensation, x, status, rev, mode: Rounding) -> ShockTrace:
+def trace(comp: ShockCompensation, x, status, rev, size, mode: Rounding) -> ShockTrace:
     """The rule (module doc) over a run: ``x`` the tap signal's values (int [n]), ``status`` each
-    call's ``out.status`` (its loud bits are what matters), ``rev`` ``sv_rev_n`` before each call."""
+    call's ``out.status`` (its loud bits are what matters), ``rev`` ``sv_rev_n`` before each call,
+    ``size`` each call's ``|error code|``."""
     n = len(status)
-    iv_out, taps, fires = events(comp, status, rev)
+    iv_out, taps, fires = events(comp, status, rev, size)
     rows = len(comp.gains)
     z_out = np.zeros((n, rows), dtype=np.int64)
     deltas = {name: np.zeros(n, dtype=np.int64) for name in comp.integrators}

@@ -41,6 +41,7 @@ HORIZON_S = 1800 / 54000   #: ... and by TAIL_WEIGHT from then to this
 TAIL_WEIGHT = 1e6
 COMMAND_WEIGHT = 1e6
 GAIN_BITS = 16             #: each row's largest gain at most 2^(GAIN_BITS - 1) - 1
+ARM_FRACTION = 0.5         #: an error beyond this fraction of the ADC range at a period's end arms it (as a clip)
 
 
 def feedback_ss(network: Network) -> tuple[np.ndarray, np.ndarray, dict, list[tuple[str, int]], dict]:
@@ -193,6 +194,7 @@ def design_shock(network: Network, fixed: FixedNetwork, plants: PerActuator[Cond
         gains=tuple(rows), shifts=tuple(shifts), tap_bound=int(fixed_ops[tap].bound),
         loud_bits=bit["VCM_SATURATED"] | bit["PZT_SATURATED"] | bit["ADC_CLIPPED"] | bit["RECOVERY"],
         clip_bit=bit["ADC_CLIPPED"], recovery_bit=bit["RECOVERY"],
+        arm_code=int(ARM_FRACTION * ((1 << (drive.adc.bits - 1)) - 1)), rail_size=(1 << (drive.adc.bits - 1)) - 1,
         real_gains=tuple(scaled))
     if comp.z_bound >= 1 << 62:
         raise _refuse(f"its accumulators' bound {comp.z_bound} reaches 2^62")

@@ -2,7 +2,7 @@
 states the rule; both Python models follow it there).  Called by :func:`codegen.lower.lower`.
 
 The compensation is one function, kept out of line (``<PREFIX>_NOINLINE``), called at the end of a
-low-rate period's last call when it is armed or the ADC clipped.  Inlined, its 64-bit sums took
+low-rate period's last call when it is armed, the ADC clipped or the error is beyond its arming bound.  Inlined, its 64-bit sums took
 registers from the whole ISR: every call cost 10 to 30 instructions more, its work or not (measured
 with ``servogen pil`` on the shipped drive while this was built).  Its tap is the newest slot of the
 tap signal's ring, which the ISR has written by then, so no value of the call is kept live for it."""
@@ -62,12 +62,14 @@ def function_c(comp: ShockCompensation | None, prefix: str, histories: list[Hist
         "};",
         "",
         f"/* the shock compensation (README \"The shock compensation\", codegen.shock): at a period's last call "
-        f"when armed or clipped */",
+        f"when armed or the error is beyond its bound */",
         f"static {macro} void {prefix}_shock({prefix}_state_t *s, uint32_t status)",
         "{",
         "    const int32_t iv = s->iv_n;",
         f"    if ((status & {comp.loud_bits:#04x}u) != 0u) {{   /* a DAC saturated, the ADC clipped, or recovery */",
         f"        s->iv_n = ((status & {comp.recovery_bit:#04x}u) != 0u) ? INT32_C(0) : INT32_C(1);",
+        f"    }} else if (iv == 0) {{   /* |error| beyond {comp.arm_code}: armed */",
+        "        s->iv_n = INT32_C(1);",
         "    } else if ((s->sv_rev_n & INT32_C(1)) == 0) {   /* a slot: every second period, never a revolution's end */",
         f"        if (iv <= INT32_C({comp.taps})) {{   /* a tap: |iv_z| <= {comp.z_bound}, proved */",
         f"            const int32_t x = {_tap_read(comp, histories)};   /* {comp.tap_signal}, this call's */",
@@ -102,6 +104,10 @@ def call_c(comp: ShockCompensation | None, prefix: str) -> tuple[str, ...]:
     """The call, first in the period's last call's block (the counters' updates)."""
     if comp is None:
         return ()
-    return (f"if (s->iv_n != 0 || (out->status & {comp.clip_bit:#04x}u) != 0u) {{   /* the shock compensation */",
+    # an error at an ADC rail is beyond the arming bound too (|e| >= 2^(bits-1) - 1 > arm_code), so the
+    # size alone decides both (one compare less on every period's last call: the worst call is one)
+    assert comp.arm_code < comp.rail_size, "the arming bound must be below the ADC's rails"
+    return (f"if (s->iv_n != 0 || sv_size > {c32(comp.arm_code)}) {{   /* the shock compensation: armed, or "
+            "the error beyond its bound (a clip among them) */",
             f"    {prefix}_shock(s, out->status);",
             "}")

@@ -68,14 +68,16 @@ def test_the_rule_arms_on_a_clip_restarts_on_a_loud_call_and_idles_in_recovery()
     """codegen.shock.events on a made-up status: the README's rule, call by call."""
     comp = ShockCompensation(taps=3, tick=10, fires=(0, 2), tap_signal="fb_error", integrators=("i",), clamps=(61,),
                              gains=((1, 1, 1), (1, 1, 1)), shifts=(0, 0), tap_bound=1, loud_bits=0x17, clip_bit=0x04,
-                             recovery_bit=0x10)
+                             recovery_bit=0x10, arm_code=4000)
     n = 400
     rev = (np.arange(n) // 10) % 30                   # sv_rev_n before each call, from reset
     status = np.zeros(n, dtype=np.int64)
     status[59] = 0x01                                 # a rail, unarmed: nothing
     status[99] = 0x04                                 # the ADC clipped at a period's end: armed
     status[119] = 0x01                                # a rail at the next slot: the window starts again
-    iv, taps, fires = events(comp, status, rev)
+    size = np.zeros(n, dtype=np.int64)
+    size[79] = 4000                                   # at the bound, not beyond it: nothing
+    iv, taps, fires = events(comp, status, rev, size)
     assert not iv[:99].any() and iv[99] == 1 and iv[119] == 1
     slots = [k for k in range(120, n) if k % 10 == 9 and rev[k] % 2 == 0]
     assert [int(taps[k]) for k in slots[:3]] == [0, 1, 2]          # three taps, one a slot
@@ -85,20 +87,27 @@ def test_the_rule_arms_on_a_clip_restarts_on_a_loud_call_and_idles_in_recovery()
     assert all(rev[k] % 2 == 0 for k in np.flatnonzero(taps >= 0))   # ... every second one
     recovering = status.copy()
     recovering[139] = 0x14                            # recovery (clipped) in the window: idle
-    iv, taps, _ = events(comp, recovering, rev)
+    iv, taps, _ = events(comp, recovering, rev, size)
     assert iv[139] == 0 and not (taps[140:] >= 0).any()
+    quiet = np.zeros(n, dtype=np.int64)
+    size[98] = 4001                                   # an error beyond the arming bound, not at a period's end
+    size[99] = 4001                                   # and at one: armed, no clip needed
+    iv, taps, _ = events(comp, quiet, rev, size)
+    assert not iv[:99].any() and iv[99] == 1 and (taps[100:] >= 0).sum() == 3
 
 
-def test_it_never_arms_without_a_clip(built, report):
-    """The other scenarios saturate a DAC (noise, slow_bias, saturation's own recovery) but only the
-    shock clips the ADC in servo: the compensation's counter stays 0 in all the others."""
+def test_it_arms_only_on_a_clip_or_a_large_error(built, report):
+    """The other scenarios saturate a DAC (noise, slow_bias, saturation's own recovery), but only the shock
+    clips the ADC in servo, and only it and slow_bias (13.8 um, its VCM at a rail under a slow force) take
+    the error beyond half the ADC range: the counter stays 0 in step, sudden_disturbance,
+    periodic_disturbance and noise."""
     needs("gcc")
     for r in report.scenarios:
         model = intmodel.run(built.program, r.record.isr_in, r.record.isr_out)
-        if r.name in ("shock", "saturation"):
+        assert r.mismatches == 0
+        if r.name in ("shock", "saturation", "slow_bias"):
             continue
         assert not model.shock.iv_n.any(), r.name
-        assert r.mismatches == 0
 
 
 def test_its_extremes_are_defined_behaviour(built, tmp_path):

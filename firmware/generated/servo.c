@@ -56,12 +56,14 @@ static const int32_t servo_iv_g[4][15] = {
     { INT32_C(111), INT32_C(290), INT32_C(721), (-INT32_C(1206)), (-INT32_C(4743)), (-INT32_C(1005)), INT32_C(12544), (-INT32_C(1098)), (-INT32_C(5045)), (-INT32_C(8803)), (-INT32_C(6122)), INT32_C(720), INT32_C(8985), INT32_C(16468), INT32_C(21175) },
 };
 
-/* the shock compensation (README "The shock compensation", codegen.shock): at a period's last call when armed or clipped */
+/* the shock compensation (README "The shock compensation", codegen.shock): at a period's last call when armed or the error is beyond its bound */
 static SERVO_NOINLINE void servo_shock(servo_state_t *s, uint32_t status)
 {
     const int32_t iv = s->iv_n;
     if ((status & 0x17u) != 0u) {   /* a DAC saturated, the ADC clipped, or recovery */
         s->iv_n = ((status & 0x10u) != 0u) ? INT32_C(0) : INT32_C(1);
+    } else if (iv == 0) {   /* |error| beyond 4095: armed */
+        s->iv_n = INT32_C(1);
     } else if ((s->sv_rev_n & INT32_C(1)) == 0) {   /* a slot: every second period, never a revolution's end */
         if (iv <= INT32_C(15)) {   /* a tap: |iv_z| <= 188048952213596, proved */
             const int32_t x = s->fb_error_r[s->fb_error_p + INT32_C(162)];   /* fb_error, this call's */
@@ -908,7 +910,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->sv_bad = (sv_mode == 0 && sv_size + s->sv_room > INT32_C(2047)) ? INT32_C(1) : s->sv_bad;
     s->sv_peak = sv_size > s->sv_peak ? sv_size : s->sv_peak;
     if (s->phase == INT32_C(9)) {   /* a period's last call: the revolution counter steps */
-        if (s->iv_n != 0 || (out->status & 0x04u) != 0u) {   /* the shock compensation */
+        if (s->iv_n != 0 || sv_size > INT32_C(4095)) {   /* the shock compensation: armed, or the error beyond its bound (a clip among them) */
             servo_shock(s, out->status);
         }
         if (s->sv_rev_n == INT32_C(29)) {   /* a revolution's last call: the window follows its peak */
