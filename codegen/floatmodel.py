@@ -144,21 +144,28 @@ def _settled(net: Network, inputs: np.ndarray, rounding: Rounding, signals, bloc
     if net.shock is None or status is not None:
         return _run_float(net, inputs, rounding, signals, block_inputs, holds, status)
     loud = net.shock.loud_bits
-    guess = _input_bits(net, inputs)
+    given = _input_bits(net, inputs, trace(net.supervision, inputs[:, 0], 0))
+    guess = given
     for _ in range(MAX_STATUS_PASSES):
         codes, exact = _run_float(net, inputs, rounding, signals, block_inputs, holds, guess)
-        implied = _input_bits(net, inputs) | _saturations(net, exact)
+        implied = given | _saturations(net, exact)
         if np.array_equal(implied & loud, guess & loud):
             return codes, exact
         guess = implied
     raise ArithmeticError(f"the shock compensation's status did not settle in {MAX_STATUS_PASSES} passes")
 
 
-def _input_bits(net: Network, inputs: np.ndarray) -> np.ndarray:
-    """The ADC-clipped and recovery bits of each call's status (what the error codes decide)."""
+def _error_codes(net: Network, inputs: np.ndarray) -> np.ndarray:
+    """The error codes as the ISR clamps them to the ADC's range."""
     half = 1 << (net.adc_bits - 1)
-    e = np.clip(np.asarray(inputs)[:, 0].astype(np.int64), -half, half - 1)
-    sup = trace(net.supervision, np.asarray(inputs)[:, 0] if len(inputs) else np.zeros(0), 0)
+    return np.clip(np.asarray(inputs)[:, 0].astype(np.int64), -half, half - 1)
+
+
+def _input_bits(net: Network, inputs: np.ndarray, sup) -> np.ndarray:
+    """The ADC-clipped and recovery bits of each call's status (what the error codes decide; ``sup``
+    the supervisor's trace of them)."""
+    half = 1 << (net.adc_bits - 1)
+    e = _error_codes(net, inputs)
     return (np.where((e == -half) | (e == half - 1), _BIT["ADC_CLIPPED"], 0)
             | np.where(sup.recovering, _BIT["RECOVERY"], 0)).astype(np.int64)
 
@@ -220,7 +227,7 @@ def _run_float(net: Network, inputs: np.ndarray, rounding: Rounding, signals: di
             hold = holds[op.hold_on].tolist() if op.hold_on else [False] * n
             if net.shock is not None and op.name in net.shock.integrators and changes is None:
                 changes = _shock_changes(net, inputs, block_inputs if block_inputs is not None else values, sup,
-                                         status if status is not None else _input_bits(net, inputs))
+                                         status if status is not None else _input_bits(net, inputs, sup))
             delta = changes[op.name].tolist() if changes is not None and op.name in changes else None
             kept = np.empty(n) if delta is not None else None
             for i, du in enumerate(u.tolist()):
@@ -270,8 +277,7 @@ def _shock_changes(net: Network, inputs: np.ndarray, taps_from: dict[str, np.nda
     double, each change clamped as the ISR clamps it."""
     comp = net.shock
     n = len(inputs)
-    half = 1 << (net.adc_bits - 1)
-    size = np.abs(np.clip(np.asarray(inputs)[:, 0].astype(np.int64), -half, half - 1))
+    size = np.abs(_error_codes(net, inputs))
     _iv, taps, fires = events(comp, status, rev_before(sup.members.get("sv_rev_n"), n), size)
     codes = np.asarray(taps_from[comp.tap_signal], dtype=float)
     gains = np.array(comp.real_gains)

@@ -17,6 +17,7 @@ of the two is one gain per tap and change: quantised to ``GAIN_BITS`` bits a row
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -88,13 +89,17 @@ def feedback_ss(network: Network) -> tuple[np.ndarray, np.ndarray, dict, list[tu
     return a, b, outputs, states, value
 
 
+@dataclass(frozen=True)
 class Loop:
     """The dual loop ``x[k+1] = a x[k] + b d[k]``, ``y = c x`` (m), ``u_a = commands[a] x``, state
-    ``[x_vcm, x_pzt, x_c]`` (the delayed plants, then the controller's ``states``)."""
+    ``[x_vcm, x_pzt, x_c]`` (the delayed plants, then the controller's ``states`` from ``ctrl_start``)."""
 
-    def __init__(self, a, b, c, commands, ctrl_start: int, states):
-        self.a, self.b, self.c, self.commands = a, b, c, commands
-        self.ctrl_start, self.states = ctrl_start, states
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    commands: np.ndarray
+    ctrl_start: int
+    states: list
 
     def state(self, key: tuple[str, int]) -> int:
         return self.ctrl_start + self.states.index(key)
