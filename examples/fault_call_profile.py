@@ -2,7 +2,7 @@
 
     .venv/bin/python examples/fault_call_profile.py                               # the shipped drive's fault
     .venv/bin/python examples/fault_call_profile.py CONFIG SCENARIO CALL OTHER     # any two calls
-    .venv/bin/python examples/fault_call_profile.py --phases [CONFIG SCENARIO]     # each phase's mean / max
+    .venv/bin/python examples/fault_call_profile.py --phases [CONFIG SCENARIO [START:STOP]]   # each phase's mean / max
 
 `servogen pil` reports each scenario's worst call and the mean split per op; this says what makes
 one call dearer than another.  It records the scenario's closed loop on the host (as `servogen pil`
@@ -11,8 +11,9 @@ calls' instruction counts and every op whose share differs (codegen.target.profi
 is charged to the op of the generated C line it comes from).  The default compares the shipped
 drive's `shock` call 27084 (the error at an ADC rail, phase 4, the worst call over all samples)
 with 26994, the same phase a revolution earlier (README, "The worst call").  ``--phases``
-prints instead each low-rate phase's (n mod rate) mean and largest count over the scenario's first
-3000 calls (default ``periodic_disturbance``): how evenly the learning's work is spread.  Each takes
+prints instead each low-rate phase's (n mod rate) mean and largest count over the scenario's calls
+``START`` to ``STOP - 1`` (default ``periodic_disturbance``, its first 3000): how evenly the learning's
+work is spread (``shock 27000:30000``: the shock compensation's calls, at phase 9).  Each takes
 about ten seconds here once the harness is cached.
 """
 from __future__ import annotations
@@ -45,14 +46,18 @@ def _setup(path: str, scenario: str):
 
 
 def phases(argv: list[str]) -> None:
-    path, scenario = (argv + ["examples/mini_odd.toml", "periodic_disturbance"][len(argv):])[:2]
+    path, scenario, calls = (argv + ["examples/mini_odd.toml", "periodic_disturbance", "0:3000"][len(argv):])[:3]
+    start, stop = (int(v) for v in calls.split(":"))
     b, cpu, record = _setup(path, scenario)
     rate = max(b.program.rate, 1)
     cpu.init()
     used: list[list[int]] = [[] for _ in range(rate)]
-    for k, (e, r) in enumerate(record.isr_in[:3000].tolist()):
-        used[k % rate].append(cpu.step(e, r)[2])
-    print(f"{scenario}: instructions by phase (n mod {rate}), mean / max over {min(3000, len(record.isr_in))} calls")
+    for k, (e, r) in enumerate(record.isr_in[:stop].tolist()):
+        count = cpu.step(e, r)[2]
+        if k >= start:
+            used[k % rate].append(count)
+    print(f"{scenario}: instructions by phase (n mod {rate}), mean / max over calls {start} to "
+          f"{min(stop, len(record.isr_in)) - 1}")
     for phase, counts in enumerate(used):
         print(f"  {phase}: {sum(counts) / len(counts):.1f} / {max(counts)}")
 
