@@ -192,9 +192,11 @@ def test_power_of_two_sums_are_plain_32_bit_sums(built):
     from codegen.fixedpoint.network import OpKind
     from codegen.lower import Term, _exact_sum as exact_sum
     c = built.files["servo.c"]
-    # the 2DOF's model read (Q1.30) is a bit finer than fb_error (Q2.29): only it is rounded
-    assert ("const int32_t fb_error = (int32_t)(error * INT32_C(65536) - reference * INT32_C(65536) + "
-            "(int32_t)sg_rshift_half_up((int64_t)vcm_2dof_model_read, 1u));") in c
+    # the sums' operands are stored in the sums' formats (quantize, "Alignment"): no term is rounded
+    assert ("const int32_t fb_error = (int32_t)(error * INT32_C(32768) - reference * INT32_C(32768) + "
+            "vcm_2dof_model_read);") in c
+    assert "const int32_t vcm_in = (int32_t)(fb_error + vcm_memory_read);" in c
+    assert "const int32_t pzt_in = (int32_t)(fb_error + pzt_memory_read);" in c
     assert "servo_ff_error_c" not in c and "servo_fb_error_c" not in c
     assert "const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);" in c
     exact = [op for op in built.program.ops if op.exact_c]
@@ -230,15 +232,15 @@ def test_power_of_two_sums_are_plain_32_bit_sums(built):
 def test_power_of_two_sums_of_finer_terms_are_shifted_operands(built):
     """codegen.lower._shifted_sum: a sum of two power-of-two terms that are not both multiples of 2^shift
     (so not _exact_sum's) is the rounding of the int64 sum of the shifted operands, with no product and
-    no coefficient table (the shipped drive's vcm_in and pzt_in, fb_error plus a memory's read); three
-    terms, a coefficient not a power of two, a wide addend or a rounded product keep the accumulator."""
+    no coefficient table (the shipped drive's vcm_in and pzt_in were such sums until their operands took
+    their format: quantize, "Alignment"; now they are _exact_sum's); three terms, a coefficient not a power
+    of two, a wide addend or a rounded product keep the accumulator."""
     from types import SimpleNamespace
     from codegen.fixedpoint.network import OpKind
     from codegen.lower import Term, _shifted_sum
     c = built.files["servo.c"]
     for a in ("vcm", "pzt"):
-        assert (f"const int32_t {a}_in = (int32_t)sg_rshift_half_up(sg_add_shl((int64_t){a}_memory_read, "
-                "(int64_t)fb_error, 1u), 2u);") in c
+        assert f"const int32_t {a}_in = (int32_t)(fb_error + {a}_memory_read);" in c
         assert f"servo_{a}_in_c" not in c
 
     def shifted(coefs, shifts, shift=31, wide=None, kind=OpKind.SECTION, bound=1 << 30):
@@ -293,7 +295,7 @@ def test_power_of_two_limits_clamp_with_the_one_compare_primitive(built):
     from codegen.lower import _clamp64
     c = built.files["servo.c"]
     assert "s->vcm_dob_i1 = (s->vcm_rail != 0) ? s->vcm_dob_i1 : sg_sat64_pow2(acc, 61u);" in c
-    assert "(int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 28u), 30u);" in c       # the VCM memory
+    assert "(int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 30u), 28u);" in c       # the VCM memory (Q3.28: aligned)
     assert "sg_sat64(" not in c.split("void servo_step(")[1]
     for lo, hi, want in [(-(1 << 61), 1 << 61, "sg_sat64_pow2(acc, 61u)"), (-(1 << 30), 1 << 30, "sg_sat64_pow2(acc, 30u)"),
                          (-(1 << 62), 1 << 62, "sg_sat64_pow2(acc, 62u)"),

@@ -289,6 +289,26 @@ def test_formats_fit_their_words(built):
         assert all(abs(c) < 2 ** (spec.coef_bits - 1) for c, w in zip(op.coefs, op.wide) if not w)
 
 
+def test_a_unit_sums_operands_take_its_format_within_two_bits(robust_built):
+    """quantize, "Alignment": the feed-forward's injections and the feedback's error are unit sums; the
+    memories (their clamp's Q1.30), the feedback error (its bound's Q2.29) and the 2DOF model's last
+    section (Q1.30, read through its interpolation) are stored in the sums' Q3.28, so the sums round
+    nothing.  An operand more than MAX_ALIGN_BITS finer keeps its format: the PZT lead's value, which
+    the DAC output reads by a power of two, is not a unit sum's."""
+    from codegen.fixedpoint.quantize import MAX_ALIGN_BITS, _Planner
+    built = robust_built
+    f = built.fixed.frac()
+    model = built.network.op("vcm_2dof_model_read").taps[0].signal
+    assert f["vcm_in"] == f["pzt_in"] == f["fb_error"] == f["vcm_memory"] == f["pzt_memory"] == f[model] == 28
+    assert f["vcm_memory_read"] == f["pzt_memory_read"] == f["vcm_2dof_model_read"] == 28
+    assert f["pzt_lead_s1"] - f["pzt_out"] > MAX_ALIGN_BITS
+    # without the rule: the formats the bounds and clamps give (the memories' clamp is one ADC full scale)
+    planner = _Planner(built.network, built.drive.fixed_point)
+    natural = {op.name: planner._natural_frac(op, {o.name: f[o.name] for o in built.network.ops})
+               for op in built.network.ops if op.kind is OpKind.MEMORY}
+    assert natural == {"vcm_memory": 30, "pzt_memory": 30}
+
+
 def test_integrator_inputs_are_added_exactly_when_their_coefficient_keeps_its_bits(built):
     """An integrator's input coefficient aligned to the integrator's format (the product added exactly,
     no 64-bit rounding in the ISR) keeps at least ALIGNED_INTEGRATOR_BITS significant bits: the gain is

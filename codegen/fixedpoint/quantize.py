@@ -36,6 +36,15 @@ Formats, op by op, from the worst-case bounds of
   own call; its bound is the section's proved bound plus ``R`` LSB.
 * Low-rate ops are quantised as any other: their bounds are those of the
   time-invariant network they sample.
+* Alignment: a signal a *unit sum* reads (a full-rate SECTION with no
+  recursion whose every coefficient is +-2^m: the feed-forward's injections
+  ``vcm_in = fb_error + vcm_memory_read``, and ``fb_error`` itself) is stored
+  no finer than that sum when that drops at most :data:`MAX_ALIGN_BITS` of
+  its fractional bits (:func:`_alignment_caps`): a memory in its clamp's
+  format, a section in its bound's, a low-rate section read through an
+  interpolation.  The sum is then a plain 32-bit add (no 64-bit rounding),
+  and the signal loses bits far below the ADC's LSB (2^-28 of 20 um is
+  7.5e-14 m); the proof and the error bound below count them as any other.
 
 The proof: with the formats fixed and the coefficients quantised, the bounds
 are recomputed *with the quantised coefficients and every rounding error as
@@ -80,6 +89,13 @@ COEF_GUARD_BITS = 8
 #: costs some 9 Cortex-M4 instructions a call per term (issue [2/4]'s CPU budget).  Below it the
 #: product is rounded into the integrator and the coefficient keeps its 31 bits.
 ALIGNED_INTEGRATOR_BITS = 22
+
+#: A signal read by a unit sum is stored in the sum's format when that drops at most this many of its
+#: fractional bits (module doc, "Alignment").  The shipped drive's three sums need 1 and 2:
+#: ``fb_error`` (Q2.29 -> Q3.28, and the 2DOF model read it sums, Q1.30 -> Q3.28) and the two memories
+#: (Q1.30 -> Q3.28), for 19 instructions off the worst call (``servogen pil``, 385 -> 366 over 20,000
+#: samples).  A DAC output is not a unit sum: its operands keep their formats.
+MAX_ALIGN_BITS = 2
 
 
 @dataclass(frozen=True)
@@ -217,6 +233,7 @@ class _Planner:
         self.smax = word_max(spec.state_bits)
         self.amax = word_max(spec.acc_bits)
         self.err = max(abs(e) for e in rounding_error_range(spec.rounding))
+        self._caps: dict[str, int] = {}
 
     # ------------------------------------------------------------------ bounds
     def value_sources(self, fixed: dict[str, FixedOp] | None = None) -> list[tuple[Source, float]]:
@@ -274,6 +291,8 @@ class _Planner:
             elif op.kind is OpKind.SECTION:
                 frac[op.name] = self._frac_for(real[op.name]) - spec.headroom_bits
         for _ in range(64):
+            self._caps = self._alignment_caps(frac)
+            frac = {n: min(f, self._caps.get(n, f)) for n, f in frac.items()}
             fixed = self._quantize(frac)
             tap_frac = {n: f.frac_bits for n, f in fixed.items()}
             qcoefs = {n: (f.real_coefs(tap_frac) if f.kind in (OpKind.SECTION, OpKind.OUTPUT)
@@ -288,6 +307,44 @@ class _Planner:
             for n in over:
                 frac[n] = fixed[n].frac_bits - 1
         raise RealizationError("the fixed-point format search did not converge")
+
+    def _format_owner(self, name: str) -> Op | None:
+        """The op whose format ``name`` is stored in, when alignment may choose it: a section (not an
+        integrator's read), a memory, or, for an interpolation, the memory or section it reads."""
+        op = self.net.op(name)
+        if op.kind is OpKind.INTERP:
+            op = self.net.op(op.taps[0].signal)
+        if op.kind is OpKind.MEMORY:
+            return op
+        if op.kind is OpKind.SECTION and all(self.net.op(t.signal).kind is not OpKind.INTEGRATOR for t in op.taps):
+            return op
+        return None
+
+    def _natural_frac(self, op: Op, frac: dict[str, int]) -> int:
+        return self._frac_for(float(op.clamp)) if op.kind is OpKind.MEMORY else frac[op.name]
+
+    def _alignment_caps(self, frac: dict[str, int]) -> dict[str, int]:
+        """Each aligned op's largest format (module doc, "Alignment"), for the sums' formats ``frac``:
+        a sum's own cap, when it has one, is its format, so the caps are found as a fixed point."""
+        caps: dict[str, int] = {}
+        sums = [op for op in self.net.ops if op.kind is OpKind.SECTION and op.rate == 1 and op.taps
+                and all(t.signal != op.name for t in op.taps)
+                and all(c != 0.0 and math.frexp(abs(c))[0] == 0.5 for c in op.coefs)]
+        for _ in range(len(sums) + 1):
+            changed = False
+            for op in sums:
+                f_sum = min(frac[op.name], caps.get(op.name, frac[op.name]))
+                for t in op.taps:
+                    owner = self._format_owner(t.signal)
+                    if owner is None or owner.name == op.name:
+                        continue
+                    natural = self._natural_frac(owner, frac)
+                    if f_sum < natural <= f_sum + MAX_ALIGN_BITS and caps.get(owner.name, natural) > f_sum:
+                        caps[owner.name] = f_sum
+                        changed = True
+            if not changed:
+                return caps
+        raise RealizationError("the fixed-point alignment of sums did not converge")
 
     def _frac_for(self, bound: float) -> int:
         if bound <= 0.0:
@@ -362,6 +419,7 @@ class _Planner:
         revolution back, at full precision for the recursion coefficients.
         """
         f_out = self._frac_for(float(op.clamp))
+        f_out = min(f_out, self._caps.get(op.name, f_out))
         clamp = math.floor(op.clamp * 2.0 ** f_out)
         found = self._accumulate(op, f_out, frac, bounds, clamp, shrink_out=False)
         if found is None:

@@ -13,7 +13,7 @@
 static const int32_t servo_vcm_2dof_model_s1_c[2] = { INT32_C(1318100207), INT32_C(670818900) };
 static const int32_t servo_vcm_2dof_model_s2_c[2] = { INT32_C(1318100207), INT32_C(670818900) };
 static const int32_t servo_vcm_2dof_model_s3_c[3] = { INT32_C(659050103), INT32_C(703662545), INT32_C(670818900) };
-static const int32_t servo_vcm_2dof_model_s4_c[3] = { INT32_C(82381263), INT32_C(921763875), INT32_C(670818900) };
+static const int32_t servo_vcm_2dof_model_s4_c[3] = { INT32_C(20595316), INT32_C(230440969), INT32_C(670818900) };
 static const int32_t servo_vcm_2dof_ff_s1_c[2] = { INT32_C(1560809423), INT32_C(670818900) };
 static const int32_t servo_vcm_2dof_ff_s2_c[5] = { INT32_C(780404711), (-INT32_C(1539480510)), INT32_C(772192986), INT32_C(670818900), (-INT32_C(104773323)) };
 static const int32_t servo_vcm_2dof_ff_s3_c[2] = { INT32_C(1560809423), INT32_C(946509756) };
@@ -32,8 +32,8 @@ static const int32_t servo_pzt_zpetc_s2_c[3] = { INT32_C(1439377933), INT32_C(27
 static const int32_t servo_pzt_zpetc_s3_c[5] = { INT32_C(89961121), (-INT32_C(157476903)), INT32_C(72088130), INT32_C(2103785122), (-INT32_C(1048278457)) };
 static const int32_t servo_pzt_zpetc_s4_c[3] = { INT32_C(1439377933), (-INT32_C(1120838065)), INT32_C(386764799) };
 static const int32_t servo_pzt_zpetc_s5_c[3] = { INT32_C(1439377933), INT32_C(458460763), (-INT32_C(762737978)) };
-static const int32_t servo_vcm_memory_c[13] = { (-INT32_C(655360)), INT32_C(1572864), INT32_C(3932160), (-INT32_C(13107200)), (-INT32_C(9830400)), INT32_C(78643200), INT32_C(147324928), INT32_C(78643200), (-INT32_C(9830400)), (-INT32_C(13107200)), INT32_C(3932160), INT32_C(1572864), (-INT32_C(655360)) };
-static const int32_t servo_pzt_memory_c[13] = { (-INT32_C(327680)), INT32_C(786432), INT32_C(1966080), (-INT32_C(6553600)), (-INT32_C(4915200)), INT32_C(39321600), INT32_C(73662464), INT32_C(39321600), (-INT32_C(4915200)), (-INT32_C(6553600)), INT32_C(1966080), INT32_C(786432), (-INT32_C(327680)) };
+static const int32_t servo_vcm_memory_c[13] = { (-INT32_C(2621440)), INT32_C(6291456), INT32_C(15728640), (-INT32_C(52428800)), (-INT32_C(39321600)), INT32_C(314572800), INT32_C(589299712), INT32_C(314572800), (-INT32_C(39321600)), (-INT32_C(52428800)), INT32_C(15728640), INT32_C(6291456), (-INT32_C(2621440)) };
+static const int32_t servo_pzt_memory_c[13] = { (-INT32_C(1310720)), INT32_C(3145728), INT32_C(7864320), (-INT32_C(26214400)), (-INT32_C(19660800)), INT32_C(157286400), INT32_C(294649856), INT32_C(157286400), (-INT32_C(19660800)), (-INT32_C(26214400)), INT32_C(7864320), INT32_C(3145728), (-INT32_C(1310720)) };
 static const int32_t servo_vcm_dob_p1_c[4] = { INT32_C(468652330), INT32_C(609762994), INT32_C(1259524044), (-INT32_C(40470441)) };
 static const int32_t servo_vcm_dob_p2_c[4] = { (-INT32_C(117086393)), (-INT32_C(13437815)), INT32_C(1760022932), (-INT32_C(787721686)) };
 static const int32_t servo_vcm_dob_p3_c[4] = { INT32_C(812913526), (-INT32_C(802684653)), INT32_C(721680658), INT32_C(335893033) };
@@ -50,10 +50,10 @@ static const int32_t servo_vcm_out_c[6] = { INT32_C(73060419), INT32_C(107374182
 
 /* the shock compensation's gains (codegen.shock_design): row j * 2 + m changes integrator m at change j */
 static const int32_t servo_iv_g[4][15] = {
-    { (-INT32_C(81)), (-INT32_C(186)), (-INT32_C(415)), INT32_C(1225), INT32_C(3633), (-INT32_C(149)), (-INT32_C(10534)), INT32_C(1069), INT32_C(4228), INT32_C(6665), INT32_C(3448), (-INT32_C(3187)), (-INT32_C(10722)), (-INT32_C(17175)), (-INT32_C(20892)) },
-    { INT32_C(163), INT32_C(446), INT32_C(1146), (-INT32_C(1510)), (-INT32_C(6899)), (-INT32_C(2327)), INT32_C(17305), (-INT32_C(1028)), (-INT32_C(6463)), (-INT32_C(12254)), (-INT32_C(9557)), (-INT32_C(1157)), INT32_C(9448), INT32_C(19393), INT32_C(25950) },
-    { INT32_C(158), INT32_C(423), INT32_C(1070), (-INT32_C(1578)), (-INT32_C(6711)), (-INT32_C(1859)), INT32_C(17317), (-INT32_C(1176)), (-INT32_C(6670)), (-INT32_C(12284)), (-INT32_C(9271)), (-INT32_C(536)), INT32_C(10334), INT32_C(20411), INT32_C(26958) },
-    { INT32_C(111), INT32_C(290), INT32_C(721), (-INT32_C(1206)), (-INT32_C(4743)), (-INT32_C(1005)), INT32_C(12544), (-INT32_C(1098)), (-INT32_C(5045)), (-INT32_C(8803)), (-INT32_C(6122)), INT32_C(720), INT32_C(8985), INT32_C(16468), INT32_C(21175) },
+    { (-INT32_C(122)), (-INT32_C(306)), (-INT32_C(743)), INT32_C(1452), INT32_C(5238), INT32_C(725), (-INT32_C(14238)), INT32_C(1404), INT32_C(5828), INT32_C(9761), INT32_C(6230), (-INT32_C(2010)), (-INT32_C(11731)), (-INT32_C(20357)), (-INT32_C(25622)) },
+    { INT32_C(150), INT32_C(398), INT32_C(1005), (-INT32_C(1526)), (-INT32_C(6371)), (-INT32_C(1685)), INT32_C(16474), (-INT32_C(1274)), (-INT32_C(6442)), (-INT32_C(11585)), (-INT32_C(8409)), INT32_C(215), INT32_C(10791), INT32_C(20486), INT32_C(26687) },
+    { INT32_C(143), INT32_C(370), INT32_C(920), (-INT32_C(1563)), (-INT32_C(6094)), (-INT32_C(1243)), INT32_C(16162), (-INT32_C(1452)), (-INT32_C(6532)), (-INT32_C(11326)), (-INT32_C(7793)), INT32_C(1101), INT32_C(11810), INT32_C(21480), INT32_C(27538) },
+    { INT32_C(134), INT32_C(341), INT32_C(834), (-INT32_C(1563)), (-INT32_C(5754)), (-INT32_C(875)), INT32_C(15555), (-INT32_C(1629)), (-INT32_C(6487)), (-INT32_C(10811)), (-INT32_C(6941)), INT32_C(2102), INT32_C(12777), INT32_C(22256), INT32_C(28052) },
 };
 
 /* the shock compensation (README "The shock compensation", codegen.shock): at a period's last call when armed or the error is beyond its bound */
@@ -65,22 +65,22 @@ static SERVO_NOINLINE void servo_shock(servo_state_t *s, uint32_t status)
     } else if (iv == 0) {   /* |error| beyond 4095: armed */
         s->iv_n = INT32_C(1);
     } else if ((s->sv_rev_n & INT32_C(1)) == 0) {   /* a slot: every second period, never a revolution's end */
-        if (iv <= INT32_C(15)) {   /* a tap: |iv_z| <= 188048952213596, proved */
+        if (iv <= INT32_C(15)) {   /* a tap: |iv_z| <= 93505053907505, proved */
             const int32_t x = s->fb_error_r[s->fb_error_p + INT32_C(162)];   /* fb_error, this call's */
             s->iv_z[0] = sg_mac(iv != INT32_C(1) ? s->iv_z[0] : INT64_C(0), servo_iv_g[0][iv - 1], x);
             s->iv_z[1] = sg_mac(iv != INT32_C(1) ? s->iv_z[1] : INT64_C(0), servo_iv_g[1][iv - 1], x);
             s->iv_z[2] = sg_mac(iv != INT32_C(1) ? s->iv_z[2] : INT64_C(0), servo_iv_g[2][iv - 1], x);
             s->iv_z[3] = sg_mac(iv != INT32_C(1) ? s->iv_z[3] : INT64_C(0), servo_iv_g[3][iv - 1], x);
         } else if (iv == INT32_C(16)) {   /* change 1 of 2 */
-            s->vcm_dob_i2 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i2, sg_sat64_pow2(s->iv_z[0], 50u), 11u), 61u);
+            s->vcm_dob_i2 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i2, sg_sat64_pow2(s->iv_z[0], 47u), 14u), 61u);
             s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
-            s->vcm_dob_i1 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i1, sg_sat64_pow2(s->iv_z[1], 44u), 17u), 61u);
-        } else if (iv == INT32_C(19)) {   /* change 2 of 2 */
-            s->vcm_dob_i2 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i2, sg_sat64_pow2(s->iv_z[2], 50u), 11u), 61u);
+            s->vcm_dob_i1 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i1, sg_sat64_pow2(s->iv_z[1], 42u), 19u), 61u);
+        } else if (iv == INT32_C(18)) {   /* change 2 of 2 */
+            s->vcm_dob_i2 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i2, sg_sat64_pow2(s->iv_z[2], 47u), 14u), 61u);
             s->vcm_dob_i2_h[0] = s->vcm_dob_i2;
-            s->vcm_dob_i1 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i1, sg_sat64_pow2(s->iv_z[3], 45u), 16u), 61u);
+            s->vcm_dob_i1 = sg_sat64_pow2(sg_add_shl(s->vcm_dob_i1, sg_sat64_pow2(s->iv_z[3], 43u), 18u), 61u);
         }
-        s->iv_n = (iv == INT32_C(19)) ? INT32_C(0) : iv + INT32_C(1);
+        s->iv_n = (iv == INT32_C(18)) ? INT32_C(0) : iv + INT32_C(1);
     }
 }
 
@@ -341,14 +341,14 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_2dof_model_s3_h[0] = vcm_2dof_model_s3;
 
         /* vcm_2dof_model_s4: first-order DF-I section 4 of 4 (block vcm_2dof_model) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742901 (2e-05 m), proved */
-        /*   accumulator Q2.61, every partial sum |acc| <= 2305845321851163280 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 268435727 (2e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 576461333231536794 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 2 (mod 10), held in between */
         acc = 0;
-        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[0], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[newest] (Q-2.33) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[1], s->vcm_2dof_model_s3_h[1]);   /* vcm_2dof_model_s3[1 computation(s) back] (Q-2.33) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[2], s->vcm_2dof_model_s4_h[0]);   /* vcm_2dof_model_s4[1 computation(s) back] (Q1.30) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[0], s->vcm_2dof_model_s3_h[0]);   /* vcm_2dof_model_s3[newest] (Q-2.33) * coef Q5.26 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[1], s->vcm_2dof_model_s3_h[1]);   /* vcm_2dof_model_s3[1 computation(s) back] (Q-2.33) * coef Q5.26 */
+        acc = sg_mac(acc, servo_vcm_2dof_model_s4_c[2], s->vcm_2dof_model_s4_h[0]);   /* vcm_2dof_model_s4[1 computation(s) back] (Q3.28) * coef Q0.31 */
         const int32_t vcm_2dof_model_s4 = (int32_t)sg_rshift_half_up(acc, 31u);
         s->vcm_2dof_model_s4_h[1] = s->vcm_2dof_model_s4_h[0];
         s->vcm_2dof_model_s4_h[0] = vcm_2dof_model_s4;
@@ -366,20 +366,20 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
 
     /* vcm_2dof_model_read: 2dof_model at fs / 10, interpolated to the full rate (block vcm_2dof_model) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073742911 (2e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 461169065913955554 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 268435737 (2e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 115292268035414534 < 2^63 */
     /*   the section's two newest computations a, b: b + (q + 1) step at the call q calls after its write, b + step at its own call (n = 2 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made there */
-    const int32_t vcm_2dof_model_read = s->vcm_2dof_model_read_v + s->vcm_2dof_model_read_dv;   /* |vcm_2dof_model_read| <= 1073742911: proved */
+    const int32_t vcm_2dof_model_read = s->vcm_2dof_model_read_v + s->vcm_2dof_model_read_dv;   /* |vcm_2dof_model_read| <= 268435737: proved */
     s->vcm_2dof_model_read_v = vcm_2dof_model_read;
     s->reference_h[1] = s->reference_h[0];
     s->reference_h[0] = reference;
 
     /* fb_error: sum */
-    /*   value Q2.29 in units of 2e-05 m; |value| <= 1610614891 (6.00001e-05 m), proved */
-    /*   accumulator Q3.60, every partial sum |acc| <= 3458765682051645440 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 805307455 (6.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 1729382861426917376 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    /*   every term a multiple of 2^31 but one, rounded on its own: the sum in int32_t is that result, exactly */
-    const int32_t fb_error = (int32_t)(error * INT32_C(65536) - reference * INT32_C(65536) + (int32_t)sg_rshift_half_up((int64_t)vcm_2dof_model_read, 1u));
+    /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
+    const int32_t fb_error = (int32_t)(error * INT32_C(32768) - reference * INT32_C(32768) + vcm_2dof_model_read);
 
     /* low-rate ops: each call computes those of its phase (s->phase = n mod 10) */
     switch (s->phase) {
@@ -390,30 +390,30 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
         /*   computed at calls n = 0 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
         acc = 0;
-        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q1.30) * coef Q4.27 */
+        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q3.28) * coef Q2.29 */
         s->pzt_memory_carry = acc;
 
         /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 2929260252551446528 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 28), clamped to +-1073741824 (+-2e-05 m) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 268435456 (2e-05 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 2929260280871387136 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30), clamped to +-268435456 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
         /*   the last 7 terms summed at calls n = 3 (mod 10) into vcm_memory_carry */
         acc = s->vcm_memory_carry;
         acc = sg_add_shl(acc, (int64_t)s->vcm_zpetc_h[0], 31u);   /* vcm_zpetc[newest] (Q4.27) * 2^31 */
-        acc = sg_mac(acc, servo_vcm_memory_c[0], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q1.30) * coef Q3.28 */
-        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 28u), 30u);
+        acc = sg_mac(acc, servo_vcm_memory_c[0], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[1], vcm_memory_w[11]);   /* vcm_memory[25 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[2], vcm_memory_w[10]);   /* vcm_memory[26 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[3], vcm_memory_w[9]);   /* vcm_memory[27 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[4], vcm_memory_w[8]);   /* vcm_memory[28 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[5], vcm_memory_w[7]);   /* vcm_memory[29 computation(s) back] (Q3.28) * coef Q1.30 */
+        const int32_t vcm_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? vcm_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 30u), 28u);
         s->vcm_memory_r[s->vcm_memory_p] = vcm_memory;
         s->vcm_memory_r[s->vcm_memory_p + INT32_C(36)] = vcm_memory;
         s->vcm_memory_p = sg_ring_next(s->vcm_memory_p, INT32_C(36));
@@ -427,36 +427,36 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
         /*   computed at calls n = 3 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
         acc = 0;
-        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q1.30) * coef Q3.28 */
-        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q1.30) * coef Q3.28 */
+        acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[8], vcm_memory_w[4]);   /* vcm_memory[32 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[9], vcm_memory_w[3]);   /* vcm_memory[33 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[10], vcm_memory_w[2]);   /* vcm_memory[34 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q3.28) * coef Q1.30 */
+        acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q3.28) * coef Q1.30 */
         s->vcm_memory_carry = acc;
 
         /* ff_error_fir: FIR prefilter, 17 taps (learning filter Q Q') (block ff_error) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519828 (7.35938e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4242396526376124416 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519850 (7.35938e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 2121198288211279872 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 3 (mod 10), held in between */
         /*   the last 9 terms summed at calls n = 8 (mod 10) into ff_error_fir_carry */
         acc = s->ff_error_fir_carry;
-        acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[160]);   /* fb_error[n-3] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[150]);   /* fb_error[n-13] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[140]);   /* fb_error[n-23] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[3], fb_error_w[130]);   /* fb_error[n-33] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[4], fb_error_w[120]);   /* fb_error[n-43] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[110]);   /* fb_error[n-53] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[100]);   /* fb_error[n-63] (Q2.29) * coef Q0.31 */
-        acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[90]);   /* fb_error[n-73] (Q2.29) * coef Q0.31 */
-        const int32_t ff_error_fir = (s->learn_n < INT32_C(0)) ? INT32_C(0) : (int32_t)sg_rshift_half_up(acc, 31u);
+        acc = sg_mac(acc, servo_ff_error_fir_c[0], fb_error_w[160]);   /* fb_error[n-3] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[1], fb_error_w[150]);   /* fb_error[n-13] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[2], fb_error_w[140]);   /* fb_error[n-23] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[3], fb_error_w[130]);   /* fb_error[n-33] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[4], fb_error_w[120]);   /* fb_error[n-43] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[5], fb_error_w[110]);   /* fb_error[n-53] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[6], fb_error_w[100]);   /* fb_error[n-63] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_ff_error_fir_c[7], fb_error_w[90]);   /* fb_error[n-73] (Q3.28) * coef Q0.31 */
+        const int32_t ff_error_fir = (s->learn_n < INT32_C(0)) ? INT32_C(0) : (int32_t)sg_rshift_half_up(acc, 30u);
         s->ff_error_fir_h[0] = ff_error_fir;
 
         /* ff_error_s1: gain 1 of 1 (block ff_error) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519828 (7.35938e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4242396528003514368 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519850 (7.35938e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396575248154624 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 3 (mod 10), held in between */
@@ -475,8 +475,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_memory_read_v = pzt_memory_w[17];
 
         /* ff_error: sum */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519829 (7.35938e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4242396528003514368 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519851 (7.35938e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396575248154624 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 4 (mod 10), held in between */
@@ -486,8 +486,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->ff_error_h[0] = ff_error;
 
         /* vcm_zpetc_fir: FIR prefilter, 3 taps (band split) (block vcm_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1855834549 (6.91352e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4242396530150998016 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1855834570 (6.91352e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4242396577395638272 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
@@ -499,8 +499,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_fir_h[0] = vcm_zpetc_fir;
 
         /* vcm_zpetc_s1: first-order DF-I section 1 of 7 (block vcm_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1947844142 (7.25628e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 4183005220559705132 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1947844163 (7.25628e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 4183005267893186264 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
@@ -511,8 +511,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
 
         /* vcm_zpetc_s2: first-order DF-I section 2 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1356778373 (0.000101088 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 6402517864671309912 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1356778387 (0.000101088 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 6402517932549013211 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
@@ -529,8 +529,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
         /* vcm_zpetc_s3: second-order DF-I section 3 of 7 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1221984607 (0.00018209 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 2998788408752797684 < 2^63 */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1221984620 (0.00018209 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 2998788440240674885 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29) */
         /*   computed at calls n = 5 (mod 10), held in between */
         acc = 0;
@@ -544,20 +544,20 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
 
         /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741824 (2e-05 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 4698997652740636672 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 27), clamped to +-1073741824 (+-2e-05 m) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 268435456 (2e-05 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 4698997702334087168 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 29), clamped to +-268435456 (+-2e-05 m) */
         /*   computed at calls n = 5 (mod 10), held in between */
         /*   the last 7 terms summed at calls n = 0 (mod 10) into pzt_memory_carry */
         acc = s->pzt_memory_carry;
         acc = sg_add_shl(acc, (int64_t)s->pzt_zpetc_h[0], 31u);   /* pzt_zpetc[newest] (Q5.26) * 2^31 */
-        acc = sg_mac(acc, servo_pzt_memory_c[0], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q1.30) * coef Q4.27 */
-        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q1.30) * coef Q4.27 */
-        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 27u), 30u);
+        acc = sg_mac(acc, servo_pzt_memory_c[0], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[1], pzt_memory_w[11]);   /* pzt_memory[25 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[2], pzt_memory_w[10]);   /* pzt_memory[26 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[3], pzt_memory_w[9]);   /* pzt_memory[27 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[4], pzt_memory_w[8]);   /* pzt_memory[28 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[5], pzt_memory_w[7]);   /* pzt_memory[29 computation(s) back] (Q3.28) * coef Q2.29 */
+        const int32_t pzt_memory = (s->sv_clear_n > INT32_C(0)) ? INT32_C(0) : (s->learn_n < INT32_C(600)) ? pzt_memory_w[6] : (int32_t)sg_sat64_pow2(sg_rshift_half_up(acc, 29u), 28u);
         s->pzt_memory_r[s->pzt_memory_p] = pzt_memory;
         s->pzt_memory_r[s->pzt_memory_p + INT32_C(36)] = pzt_memory;
         s->pzt_memory_p = sg_ring_next(s->pzt_memory_p, INT32_C(36));
@@ -567,8 +567,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 6: {
 
         /* vcm_zpetc_s4: first-order DF-I section 4 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1558277797 (0.000116101 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 3871534758715021156 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1558277814 (0.000116101 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 3871534799902079952 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -580,8 +580,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
 
         /* vcm_zpetc_s5: second-order DF-I section 5 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1303670087 (9.7131e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 6443122989829131822 < 2^63 */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1303670101 (9.7131e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 6443123060120251300 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -594,8 +594,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
 
         /* vcm_zpetc_s6: second-order DF-I section 6 of 7 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1520212619 (0.000226529 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 3065107578380956705 < 2^63 */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1520212636 (0.000226529 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 3065107612052729817 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -609,8 +609,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s6_h[0] = vcm_zpetc_s6;
 
         /* vcm_zpetc_s7: first-order DF-I section 7 of 7 (block vcm_zpetc) */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1182639451 (0.000176227 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 5630304010987303281 < 2^63 */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1182639464 (0.000176227 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 5630304073599227312 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
@@ -624,8 +624,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     case 7: {
 
         /* pzt_zpetc_fir: FIR prefilter, 1 taps (band split) (block pzt_zpetc) */
-        /*   value Q0.31 in units of 2e-05 m; |value| <= 1975519829 (1.83985e-05 m), proved */
-        /*   accumulator Q1.62, every partial sum |acc| <= 4242396530150998016 < 2^63 */
+        /*   value Q0.31 in units of 2e-05 m; |value| <= 1975519851 (1.83985e-05 m), proved */
+        /*   accumulator Q1.62, every partial sum |acc| <= 4242396577395638272 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 7 (mod 10), held in between */
@@ -635,8 +635,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_fir_h[0] = pzt_zpetc_fir;
 
         /* pzt_zpetc_s1: second-order DF-I section 1 of 5 (block pzt_zpetc) */
-        /*   value Q1.30 in units of 2e-05 m; |value| <= 1308842451 (2.43791e-05 m), proved */
-        /*   accumulator Q2.61, every partial sum |acc| <= 2902185027747189698 < 2^63 */
+        /*   value Q1.30 in units of 2e-05 m; |value| <= 1308842465 (2.43791e-05 m), proved */
+        /*   accumulator Q2.61, every partial sum |acc| <= 2902185060066820030 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -649,8 +649,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
 
         /* pzt_zpetc_s2: second-order DF-I section 2 of 5 (block pzt_zpetc) */
-        /*   value Q2.29 in units of 2e-05 m; |value| <= 1274470133 (4.74777e-05 m), proved */
-        /*   accumulator Q3.60, every partial sum |acc| <= 3062206856600922115 < 2^63 */
+        /*   value Q2.29 in units of 2e-05 m; |value| <= 1274470147 (4.74777e-05 m), proved */
+        /*   accumulator Q3.60, every partial sum |acc| <= 3062206889355739889 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -663,8 +663,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s2_h[0] = pzt_zpetc_s2;
 
         /* pzt_zpetc_s3: second-order DF-I section 3 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1747652814 (0.00104168 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 5915939324268490700 < 2^63 */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1747652834 (0.00104168 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 5915939391783128436 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 7 (mod 10), held in between */
         acc = 0;
@@ -685,20 +685,20 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 5 call(s) before its next computation (block ff_error) */
         /*   computed at calls n = 8 (mod 10); the ring they read holds the same samples then, each that many calls less far back: the same integers (codegen.carry_lowering); servo_reset zeroes it with the ring */
         acc = 0;
-        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[85]);   /* fb_error[n-83] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[75]);   /* fb_error[n-93] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[65]);   /* fb_error[n-103] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[55]);   /* fb_error[n-113] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[45]);   /* fb_error[n-123] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[35]);   /* fb_error[n-133] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[25]);   /* fb_error[n-143] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[15]);   /* fb_error[n-153] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
-        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[5]);   /* fb_error[n-163] (Q2.29) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[8], fb_error_w[85]);   /* fb_error[n-83] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[9], fb_error_w[75]);   /* fb_error[n-93] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[10], fb_error_w[65]);   /* fb_error[n-103] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[11], fb_error_w[55]);   /* fb_error[n-113] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[12], fb_error_w[45]);   /* fb_error[n-123] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[13], fb_error_w[35]);   /* fb_error[n-133] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[14], fb_error_w[25]);   /* fb_error[n-143] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[15]);   /* fb_error[n-153] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
+        acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[5]);   /* fb_error[n-163] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
         s->ff_error_fir_carry = acc;
 
         /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1149170706 (0.000684959 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 5150299283217883670 < 2^63 */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1149170719 (0.000684959 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 5150299342157499610 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
@@ -710,8 +710,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
 
         /* pzt_zpetc_s5: first-order DF-I section 5 of 5 (block pzt_zpetc) */
-        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439472 (0.000625086 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 5434828332010408602 < 2^63 */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439495 (0.000625086 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 5434828392937198273 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30) */
         /*   computed at calls n = 8 (mod 10), held in between */
         acc = 0;
@@ -722,8 +722,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
 
         /* vcm_zpetc: sum */
-        /*   value Q4.27 in units of 2e-05 m; |value| <= 1182639452 (0.000176227 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 2539698883575939072 < 2^63 */
+        /*   value Q4.27 in units of 2e-05 m; |value| <= 1182639465 (0.000176227 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 2539698911493226496 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 8 (mod 10), held in between */
@@ -731,8 +731,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_h[0] = vcm_zpetc;
 
         /* pzt_zpetc: sum */
-        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439472 (0.000625086 m), proved */
-        /*   accumulator Q6.57, every partial sum |acc| <= 4504216969863495680 < 2^63 */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439495 (0.000625086 m), proved */
+        /*   accumulator Q6.57, every partial sum |acc| <= 4504217019255619584 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
         /*   computed at calls n = 8 (mod 10), held in between */
@@ -756,25 +756,25 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     }
 
     /* vcm_memory_read: memory read: the phase n, a revolution back, interpolated to the full rate (block vcm_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741834 (2e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 461168603345977344 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 268435466 (2e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 115292151641800704 < 2^63 */
     /*   the memory's slots a (newer), b: b + (q + 1) step at the call q calls after its write, a at the period's last (n = 9 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made for the next period */
     const int32_t vcm_memory_read = s->vcm_memory_read_v;
-    s->vcm_memory_read_v = vcm_memory_read + s->vcm_memory_read_dv;   /* the next call's, |vcm_memory_read_v| <= 1073741834: proved */
+    s->vcm_memory_read_v = vcm_memory_read + s->vcm_memory_read_dv;   /* the next call's, |vcm_memory_read_v| <= 268435466: proved */
     s->fb_error_r[s->fb_error_p] = fb_error;
     s->fb_error_r[s->fb_error_p + INT32_C(163)] = fb_error;
     s->fb_error_p = sg_ring_next(s->fb_error_p, INT32_C(163));
 
     /* vcm_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743174 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305845329569775616 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743190 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305845366076997632 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    /*   every coefficient a power of two: acc = 2^29 X, X the int64 sum of the shifted operands, and its rounding by 2^31 that of X by 2^2 (every mode), the same integer */
-    const int32_t vcm_in = (int32_t)sg_rshift_half_up(sg_add_shl((int64_t)vcm_memory_read, (int64_t)fb_error, 1u), 2u);
+    /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
+    const int32_t vcm_in = (int32_t)(fb_error + vcm_memory_read);
 
     /* vcm_dob_p1: second-order parallel section 1 of 3 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 1247203384 (2973.56 V), proved */
-    /*   accumulator Q11.52, every partial sum |acc| <= 2779298614829077440 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 1247203403 (2973.56 V), proved */
+    /*   accumulator Q11.52, every partial sum |acc| <= 2779298656783617839 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p1_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q7.24 */
@@ -786,8 +786,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p1_h[0] = vcm_dob_p1;
 
     /* vcm_dob_p2: second-order parallel section 2 of 3 (block vcm_dob) */
-    /*   value Q10.21 in units of 5 V; |value| <= 2041060232 (4866.27 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 5340249699010458480 < 2^63 */
+    /*   value Q10.21 in units of 5 V; |value| <= 2041060263 (4866.27 V), proved */
+    /*   accumulator Q12.51, every partial sum |acc| <= 5340249780078928966 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p2_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q8.23 */
@@ -799,8 +799,8 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     s->vcm_dob_p2_h[0] = vcm_dob_p2;
 
     /* vcm_dob_p3: second-order parallel section 3 of 3 (block vcm_dob) */
-    /*   value Q7.24 in units of 5 V; |value| <= 1245837520 (371.289 V), proved */
-    /*   accumulator Q9.54, every partial sum |acc| <= 3052302501577637378 < 2^63 */
+    /*   value Q7.24 in units of 5 V; |value| <= 1245837539 (371.289 V), proved */
+    /*   accumulator Q9.54, every partial sum |acc| <= 3052302547521108371 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_dob_p3_c[0], s->vcm_in_h[0]);   /* vcm_in[n-1] (Q3.28) * coef Q5.26 */
@@ -813,7 +813,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i2: integrator 2 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 2309788125245052706 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 2309788125303839442 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i2;
@@ -822,7 +822,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_dob_i1: integrator 1 of 2, sum r_m/(z-1)^m, clamped (anti-windup) (block vcm_dob) */
     /*   value Q2.61 in units of 5 V; |value| <= 2305843009213693952 (5 V), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 4797157761391441800 < 2^63 */
+    /*   accumulator Q2.61, every partial sum |acc| <= 4797157764155182664 < 2^63 */
     /*   state = clamp(acc, +-2305843009213693952) (anti-windup at +-5 V) */
     /*   held (not integrating) after a call whose VCM DAC code was at a rail */
     acc = s->vcm_dob_i1;
@@ -842,22 +842,22 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     const int32_t vcm_dob_iout = (int32_t)sg_rshift_half_up(acc, 31u);
 
     /* pzt_memory_read: memory read: the phase n, a revolution back, interpolated to the full rate (block pzt_memory) */
-    /*   value Q1.30 in units of 2e-05 m; |value| <= 1073741834 (2e-05 m), proved */
-    /*   accumulator Q2.61, every partial sum |acc| <= 461168603345977344 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 268435466 (2e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 115292151641800704 < 2^63 */
     /*   the memory's slots a (newer), b: b + (q + 1) step at the call q calls after its write, a at the period's last (n = 4 (mod 10)), where step = sg_rshift_half_up(C a - C b, 31), C = 214748365 ~ 2^31 / 10, is made for the next period */
     const int32_t pzt_memory_read = s->pzt_memory_read_v;
-    s->pzt_memory_read_v = pzt_memory_read + s->pzt_memory_read_dv;   /* the next call's, |pzt_memory_read_v| <= 1073741834: proved */
+    s->pzt_memory_read_v = pzt_memory_read + s->pzt_memory_read_dv;   /* the next call's, |pzt_memory_read_v| <= 268435466: proved */
 
     /* pzt_in: sum */
-    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743174 (8.00001e-05 m), proved */
-    /*   accumulator Q4.59, every partial sum |acc| <= 2305845329569775616 < 2^63 */
+    /*   value Q3.28 in units of 2e-05 m; |value| <= 1073743190 (8.00001e-05 m), proved */
+    /*   accumulator Q4.59, every partial sum |acc| <= 2305845366076997632 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 31) */
-    /*   every coefficient a power of two: acc = 2^29 X, X the int64 sum of the shifted operands, and its rounding by 2^31 that of X by 2^2 (every mode), the same integer */
-    const int32_t pzt_in = (int32_t)sg_rshift_half_up(sg_add_shl((int64_t)pzt_memory_read, (int64_t)fb_error, 1u), 2u);
+    /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
+    const int32_t pzt_in = (int32_t)(fb_error + pzt_memory_read);
 
     /* pzt_lead_s1: first-order DF-I section 1 of 1 (block pzt_lead) */
-    /*   value Q5.26 in units of 60 V; |value| <= 1853377616 (1657.05 V), proved */
-    /*   accumulator Q7.56, every partial sum |acc| <= 3034072216940710550 < 2^63 */
+    /*   value Q5.26 in units of 60 V; |value| <= 1853377644 (1657.05 V), proved */
+    /*   accumulator Q7.56, every partial sum |acc| <= 3034072262357632170 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 30) */
     acc = 0;
     acc = sg_mac(acc, servo_pzt_lead_s1_c[0], pzt_in);   /* pzt_in[n] (Q3.28) * coef Q3.28 */
@@ -876,7 +876,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* vcm_out: VCM command, DAC code */
     /*   value Q18.13 in units of 5 V; |value| <= 6696730 (4087.36 V), proved */
-    /*   accumulator Q12.51, every partial sum |acc| <= 3813601461043347794 < 2^63 */
+    /*   accumulator Q12.51, every partial sum |acc| <= 3813601518449542530 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 38), saturated to [-8192, 8191] */
     acc = 0;
     acc = sg_mac(acc, servo_vcm_out_c[0], vcm_in);   /* vcm_in[n] (Q3.28) * coef Q8.23 */
@@ -892,7 +892,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
 
     /* pzt_out: PZT command, DAC code */
     /*   value Q18.13 in units of 60 V; |value| <= 226244 (1657.05 V), proved */
-    /*   accumulator Q6.57, every partial sum |acc| <= 3980106920022245376 < 2^63 */
+    /*   accumulator Q6.57, every partial sum |acc| <= 3980106980151787520 < 2^63 */
     /*   result = sg_rshift_half_up(acc, 44), saturated to [-8192, 8191] */
     /*   its one term, a power of two times its operand, rounded from the operand: the same integer */
     const int32_t pzt_out = (int32_t)sg_rshift_half_up((int64_t)pzt_lead_s1, 13u);
