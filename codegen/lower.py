@@ -615,10 +615,11 @@ def _exact_sum(op, terms: list[Term], rshift: str = "") -> tuple[str, str]:
 
 
 #: A sum of power-of-two terms is emitted as shifted operands (:func:`_shifted_sum`) up to this many
-#: terms: the shipped drive's two-term ``vcm_in`` and ``pzt_in`` take 4 instructions off every call
-#: (``servogen pil``; since the alignment of their operands, quantize, they are 32-bit adds).  Each 64-bit shifted addend costs about what a multiply-accumulate does, so
-#: what it saves is the products' constants, in registers the rest of the step wants; a longer sum
-#: is not measured, and keeps its products.
+#: terms: the shipped drive's two-term ``vcm_in`` and ``pzt_in`` took 4 instructions off every call so
+#: (``servogen pil``), until the alignment of their operands (codegen.fixedpoint.quantize) made them
+#: 32-bit adds.  Each 64-bit shifted addend costs about what a multiply-accumulate does, so what it
+#: saves is the products' constants, in registers the rest of the step wants; a longer sum is not
+#: measured, and keeps its products.
 MAX_SHIFTED_TERMS = 2
 
 

@@ -34,7 +34,7 @@ from .supervisor_lowering import STATUS_BITS
 __all__ = ["feedback_ss", "closed_loop", "assemble", "design_shock", "Loop"]
 
 TAPS = 15                  #: taps a window, one a slot (a slot every two low-rate periods)
-FIRES = (0, 2)             #: the changes, in slots after the window's last tap (README: (0, 3) measured)
+FIRES = (0, 2)             #: the changes, in slots after the window's last tap ((0, 3) until the sums' alignment: README)
 PRIOR_FRACTION = 0.1       #: the error's prior RMS at the window's start, of the ADC full scale
 NOISE_LSB = 0.16           #: the taps' noise, ADC codes RMS
 SKIP_S = 200 / 54000       #: the cost weights the error by 1 for this long after the window's end ...

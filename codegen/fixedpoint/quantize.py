@@ -93,7 +93,7 @@ ALIGNED_INTEGRATOR_BITS = 22
 #: A signal read by a unit sum is stored in the sum's format when that drops at most this many of its
 #: fractional bits (module doc, "Alignment").  The shipped drive's three sums need 1 and 2:
 #: ``fb_error`` (Q2.29 -> Q3.28, and the 2DOF model read it sums, Q1.30 -> Q3.28) and the two memories
-#: (Q1.30 -> Q3.28), for 19 instructions off the worst call (``servogen pil``, 385 -> 366 over 20,000
+#: (Q1.30 -> Q3.28), for 24 instructions off the worst call (``servogen pil``, 385 -> 361 over 20,000
 #: samples).  A DAC output is not a unit sum: its operands keep their formats.
 MAX_ALIGN_BITS = 2
 
@@ -233,7 +233,6 @@ class _Planner:
         self.smax = word_max(spec.state_bits)
         self.amax = word_max(spec.acc_bits)
         self.err = max(abs(e) for e in rounding_error_range(spec.rounding))
-        self._caps: dict[str, int] = {}
 
     # ------------------------------------------------------------------ bounds
     def value_sources(self, fixed: dict[str, FixedOp] | None = None) -> list[tuple[Source, float]]:
@@ -291,8 +290,9 @@ class _Planner:
             elif op.kind is OpKind.SECTION:
                 frac[op.name] = self._frac_for(real[op.name]) - spec.headroom_bits
         for _ in range(64):
-            self._caps = self._alignment_caps(frac)
-            frac = {n: min(f, self._caps.get(n, f)) for n, f in frac.items()}
+            # the aligned ops' formats at most their caps (a memory's cap is its only entry here)
+            caps = self._alignment_caps(frac)
+            frac = {**frac, **{n: min(frac.get(n, c), c) for n, c in caps.items()}}
             fixed = self._quantize(frac)
             tap_frac = {n: f.frac_bits for n, f in fixed.items()}
             qcoefs = {n: (f.real_coefs(tap_frac) if f.kind in (OpKind.SECTION, OpKind.OUTPUT)
@@ -418,8 +418,7 @@ class _Planner:
         Its accumulator holds the learning input and the Q-filtered recursion a
         revolution back, at full precision for the recursion coefficients.
         """
-        f_out = self._frac_for(float(op.clamp))
-        f_out = min(f_out, self._caps.get(op.name, f_out))
+        f_out = min(self._frac_for(float(op.clamp)), frac.get(op.name, self.spec.state_bits))   # its alignment cap
         clamp = math.floor(op.clamp * 2.0 ** f_out)
         found = self._accumulate(op, f_out, frac, bounds, clamp, shrink_out=False)
         if found is None:
