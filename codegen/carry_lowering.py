@@ -4,8 +4,7 @@ A one-revolution memory (``codegen.design.learning.Memory``) computes, once a pe
 ``M = clamp(round(c0 u + sum_j q_j M[j revolutions' slots back]))``: 14 products in one call, which is
 then the ISR's worst (README "On the target").  Its recursion taps read its own ring, which only the
 memory itself writes, at its phase: at any other call of the period they hold the same values.  So the
-C sums the older half of them (rounded up) at the lightest other phase (:func:`_cost`) into an int64
-member ``<memory>_carry``, and the memory's own call starts its accumulator from it (``servogen pil``,
+C sums the older half of them (rounded up) at another phase into an int64 member ``<memory>_carry``, and the memory's own call starts its accumulator from it (``servogen pil``,
 the shipped drive: the worst call 621 -> 604 with seven of thirteen carried).
 
 The integers are the same: the accumulator is an exact int64 sum whose every partial sum is within the
@@ -21,42 +20,19 @@ is summed (:func:`_rebased`; every carried tap at least one sample back there, s
 call between writes at that slot: it holds the last ``depth`` samples).  Its carry reads the ring that
 ``servo_reset`` zeroes, so it is zeroed with it (role ``scratch``), where a memory's is kept with its
 ring (the shipped drive: 9 of its 17 taps carried, the worst call 566 -> 560).
+
+Which ops are split, how many terms, and at which call: the scheduler's choice, made with the ops'
+phases against one load (``Network.carries``, :func:`codegen.fixedpoint.schedule.schedule_low_rate`);
+this module lowers it.
 """
 from __future__ import annotations
 
 from dataclasses import replace
 
-from .fixedpoint.schedule import KNOT_COST
-
 __all__ = ["carry_recursions", "CARRY_SUFFIX"]
 
 #: The state member (and pseudo-op) holding a memory's carried partial sum: ``<memory>_carry``.
 CARRY_SUFFIX = "_carry"
-
-
-def _cost(op) -> int:
-    """An op's instructions, roughly, for choosing a phase (PIL, shipped drive: about 3 a product; a
-    memory's clamp, hold, forgetting and mirrored ring write about 12 more)."""
-    return 3 * len(op.terms) + (12 if op.kind == "memory" else 2)
-
-
-#: A memory read's knot in :func:`_cost`'s instructions: the scheduler's estimate (a product each),
-#: at 3 instructions a product.
-KNOT_INSTRUCTIONS = 3 * KNOT_COST
-
-#: A low-rate FIR on a full-rate ring is split when it has at least this many products.
-MIN_FIR_TAPS = 8
-
-
-def _fir_taps(op, rings: frozenset[str]) -> int:
-    """How many of a low-rate FIR's oldest terms may be carried: half (rounded up) of its products when
-    it reads only full-rate rings (``rings``), by plain products, its delays rising; else 0."""
-    terms = op.terms
-    if (op.kind != "section" or op.rate <= 1 or len(terms) < MIN_FIR_TAPS or op.exact_c
-            or any(t.signal not in rings or not t.x_c for t in terms)
-            or [t.delay for t in terms] != sorted(t.delay for t in terms)):
-        return 0
-    return (len(terms) + 1) // 2
 
 
 def _rebased(term, calls: int, operand) -> object:
@@ -66,48 +42,32 @@ def _rebased(term, calls: int, operand) -> object:
                    note=f"{term.note}, {calls} call(s) ahead of its use")
 
 
-def carry_recursions(ops: list, rate: int, rings: frozenset[str], operand,
+def carry_recursions(ops: list, rate: int, plan, rings: frozenset[str], operand,
                      busy: frozenset[int] = frozenset()) -> tuple[list, list]:
-    """The ops with each memory's oldest ``ceil(len(recursion) / 2)`` terms, and each long low-rate FIR's
-    on a full-rate ring (``rings``, read through ``operand(signal, delay)``), moved to a carry op
-    (module doc).
+    """The ops with each planned carry's terms (``plan``: ``Network.carries``, each op's last
+    ``terms``) moved to a carry op (module doc); a FIR's read on the full-rate rings (``rings``) through
+    ``operand(signal, delay)``, that many calls less far back.
 
     Returns (the ops, their ``carried`` set: the C's view), and the carry ops (kind ``"carry"``, for the
     phase ``switch`` only; they are not the models' ops).  ``busy``: phases that carry other work the
-    ops do not show (the supervisor's revolution end), never chosen.  Memories without at least four
-    recursion terms, or a network without low-rate ops, are left as they are."""
-    if rate <= 1:
+    ops do not show (the supervisor's revolution end): a carry planned there is an error."""
+    if rate <= 1 or not plan:
         return ops, []
-    load = [0] * rate
-    for op in ops:
-        if op.rate > 1:
-            load[op.phase] += _cost(op)
-        if op.kind == "interp":     # its knot (codegen.interp_lowering.interp_knot), made after the carries
-            load[op.knot] += KNOT_INSTRUCTIONS
+    index = {op.name: i for i, op in enumerate(ops)}
     out, carries = list(ops), []
-    for i, op in enumerate(ops):
-        own = [j for j, t in enumerate(op.terms) if t.signal == op.name]
-        fir = _fir_taps(op, rings)
-        if fir:
-            moved = fir
-        elif op.kind == "memory" and len(own) >= 4 and own == list(range(own[0], len(op.terms))):
-            moved = (len(own) + 1) // 2
-        else:
-            continue
+    for c in plan:
+        op = ops[index[c.op]]
+        moved, phase = c.terms, c.phase
         terms = op.terms[len(op.terms) - moved:]
-        # the lightest other phase; among equals the one furthest before the op's (a memory's ring's
-        # values are settled since its last write either way; a FIR's carried taps must still be in its
-        # ring, at least a sample back, that many calls earlier)
-        free = [p for p in range(rate) if p != op.phase and p not in busy
-                and (not fir or all(t.delay - (op.phase - p) % rate >= 1 for t in terms))]
-        if not free:
-            continue
-        phase = min(free, key=lambda p: (load[p], (op.phase - p) % rate))
-        load[phase] += 3 * moved + 2
-        load[op.phase] -= 3 * moved
-        name = f"{op.name}{CARRY_SUFFIX}"
+        memory = op.kind == "memory"
         ahead = (op.phase - phase) % rate
-        if fir:
+        if (phase == op.phase or phase in busy or not 0 < moved < len(op.terms) or op.exact_c
+                or (memory and any(t.signal != op.name for t in terms))
+                or (not memory and any(t.signal not in rings or not t.x_c or t.delay - ahead < 1 for t in terms))):
+            raise ValueError(f"{op.name}: its planned carry ({moved} terms at calls n = {phase} (mod {rate})) "
+                             "cannot be lowered")
+        name = f"{op.name}{CARRY_SUFFIX}"
+        if not memory:
             terms = tuple(_rebased(t, ahead, operand) for t in terms)
             what = (f"{moved} of {op.name}'s taps (its oldest), summed {ahead} call(s) before its next "
                     f"computation (block {op.block})")
@@ -121,7 +81,7 @@ def carry_recursions(ops: list, rate: int, rings: frozenset[str], operand,
         carries.append(replace(op, name=name, kind="carry", terms=terms, phase=phase, var=f"s->{name}",
                                acc_init_c="0", doc=doc, history_update=(), hold_c="", quiet_c="",
                                follow_c=(), output_c=()))
-        out[i] = replace(op, carried=moved, acc_init_c=f"s->{name}",
-                         doc=op.doc + (f"  the last {moved} terms summed at calls n = {phase} (mod {rate}) "
-                                       f"into {name}",))
+        out[index[c.op]] = replace(op, carried=moved, acc_init_c=f"s->{name}",
+                                   doc=op.doc + (f"  the last {moved} terms summed at calls n = {phase} (mod {rate}) "
+                                                 f"into {name}",))
     return out, carries

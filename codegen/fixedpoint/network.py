@@ -60,7 +60,7 @@ from ..spec import ACTUATORS, DriveSpec
 from ..shock import ShockCompensation
 from ..supervisor import Supervision, supervision
 
-__all__ = ["OpKind", "Tap", "Op", "Network", "realize"]
+__all__ = ["OpKind", "Tap", "Op", "Carry", "Network", "realize"]
 
 
 class OpKind(enum.Enum):
@@ -141,6 +141,18 @@ class Op:
 
 
 @dataclass(frozen=True)
+class Carry:
+    """The C's split of a low-rate op (:mod:`codegen.carry_lowering`): its last ``terms`` taps summed at
+    calls ``n = phase (mod rate)`` into a carry its own computation starts from.  The scheduler chooses
+    it with the ops' phases (:func:`codegen.fixedpoint.schedule.schedule_low_rate`); the models do not
+    see it (the same integers)."""
+
+    op: str
+    terms: int
+    phase: int
+
+
+@dataclass(frozen=True)
 class Network:
     """The ops in the order the ISR runs them.
 
@@ -167,6 +179,8 @@ class Network:
     #: the shock compensation (codegen.shock: the supervisor changes the VCM feedback's integrators once
     #: a fault is over); None: none
     shock: ShockCompensation | None = None
+    #: the low-rate ops' carries, chosen with their phases (:class:`Carry`)
+    carries: tuple[Carry, ...] = ()
 
     def __post_init__(self) -> None:
         seen: dict[str, Op] = {}
@@ -580,5 +594,10 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                       coefs=tuple(c for _, c in terms), block="",
                       label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
     from .schedule import schedule_low_rate   # it builds on this module's Op: imported when used
-    return Network(ops=tuple(schedule_low_rate(ops, rate, pins)), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
-                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate, supervision=sup)
+    # the supervisor's revolution counter steps at a period's last call (codegen.supervisor, ``tick``):
+    # no carry goes there
+    rev_end = frozenset({sup.tick - 1}) if sup and sup.rev and sup.tick > 1 else frozenset()
+    scheduled, carries = schedule_low_rate(ops, rate, pins, rev_end)
+    return Network(ops=tuple(scheduled), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
+                   dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate, supervision=sup,
+                   carries=tuple(carries))

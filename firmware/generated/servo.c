@@ -385,26 +385,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
     switch (s->phase) {
     case 0: {
         const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
-        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
-
-        /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
-        /*   computed at calls n = 0 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
-        acc = 0;
-        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q3.28) * coef Q2.29 */
-        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q3.28) * coef Q2.29 */
-        s->pzt_memory_carry = acc;
 
         /* vcm_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block vcm_memory) */
         /*   value Q3.28 in units of 2e-05 m; |value| <= 268435456 (2e-05 m), proved */
         /*   accumulator Q5.58, every partial sum |acc| <= 2929260280871387136 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 30), clamped to +-268435456 (+-2e-05 m) */
         /*   computed at calls n = 0 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 3 (mod 10) into vcm_memory_carry */
+        /*   the last 7 terms summed at calls n = 2 (mod 10) into vcm_memory_carry */
         acc = s->vcm_memory_carry;
         acc = sg_add_shl(acc, (int64_t)s->vcm_zpetc_h[0], 31u);   /* vcm_zpetc[newest] (Q4.27) * 2^31 */
         acc = sg_mac(acc, servo_vcm_memory_c[0], vcm_memory_w[12]);   /* vcm_memory[24 computation(s) back] (Q3.28) * coef Q1.30 */
@@ -420,12 +407,11 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];
         break;
     }
-    case 3: {
-        const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-163..n-1] */
+    case 2: {
         const int32_t *vcm_memory_w = &s->vcm_memory_r[s->vcm_memory_p];   /* vcm_memory: its last 36 computations, oldest first */
 
         /* vcm_memory_carry: 7 of vcm_memory's recursion terms (its oldest), summed for its next computation (block vcm_memory) */
-        /*   computed at calls n = 3 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
+        /*   computed at calls n = 2 (mod 10); vcm_memory's ring is written only at n = 0, so they read what it will: the same integers (codegen.carry_lowering) */
         acc = 0;
         acc = sg_mac(acc, servo_vcm_memory_c[6], vcm_memory_w[6]);   /* vcm_memory[30 computation(s) back] (Q3.28) * coef Q1.30 */
         acc = sg_mac(acc, servo_vcm_memory_c[7], vcm_memory_w[5]);   /* vcm_memory[31 computation(s) back] (Q3.28) * coef Q1.30 */
@@ -435,6 +421,10 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_memory_c[11], vcm_memory_w[1]);   /* vcm_memory[35 computation(s) back] (Q3.28) * coef Q1.30 */
         acc = sg_mac(acc, servo_vcm_memory_c[12], vcm_memory_w[0]);   /* vcm_memory[36 computation(s) back] (Q3.28) * coef Q1.30 */
         s->vcm_memory_carry = acc;
+        break;
+    }
+    case 3: {
+        const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-163..n-1] */
 
         /* ff_error_fir: FIR prefilter, 17 taps (learning filter Q Q') (block ff_error) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519850 (7.35938e-05 m), proved */
@@ -462,24 +452,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   computed at calls n = 3 (mod 10), held in between */
         const int32_t ff_error_s1 = (int32_t)(s->ff_error_fir_h[0]);
         s->ff_error_s1_h[0] = ff_error_s1;
-        break;
-    }
-    case 4: {
-        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
-
-        /* pzt_memory_read_knot: pzt_memory_read at its knot, and its step for the next period (block pzt_memory) */
-        /*   computed at calls n = 4 (mod 10); pzt_memory's ring is written only at its phase: it holds both slots from its last write on */
-        acc = sg_mac(0, INT32_C(214748365), pzt_memory_w[18]);   /* pzt_memory, the next period's newer slot */
-        acc = sg_mac(acc, (-INT32_C(214748365)), pzt_memory_w[17]);   /* pzt_memory, its older slot (this period's newer) */
-        s->pzt_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->pzt_memory_read_v = pzt_memory_w[17];
 
         /* ff_error: sum */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1975519851 (7.35938e-05 m), proved */
         /*   accumulator Q3.60, every partial sum |acc| <= 4242396575248154624 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-        /*   computed at calls n = 4 (mod 10), held in between */
+        /*   computed at calls n = 3 (mod 10), held in between */
         const int32_t ff_error = (int32_t)(s->ff_error_s1_h[0]);
         s->ff_error_h[2] = s->ff_error_h[1];
         s->ff_error_h[1] = s->ff_error_h[0];
@@ -489,7 +468,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1855834570 (6.91352e-05 m), proved */
         /*   accumulator Q3.60, every partial sum |acc| <= 4242396577395638272 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 4 (mod 10), held in between */
+        /*   computed at calls n = 3 (mod 10), held in between */
         acc = 0;
         acc = sg_mac(acc, servo_vcm_zpetc_fir_c[0], s->ff_error_h[0]);   /* ff_error[newest] (Q2.29) * coef Q0.31 */
         acc = sg_mac(acc, servo_vcm_zpetc_fir_c[1], s->ff_error_h[1]);   /* ff_error[1 computation(s) back] (Q2.29) * coef Q0.31 */
@@ -502,13 +481,24 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1947844163 (7.25628e-05 m), proved */
         /*   accumulator Q3.60, every partial sum |acc| <= 4183005267893186264 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 4 (mod 10), held in between */
+        /*   computed at calls n = 3 (mod 10), held in between */
         acc = 0;
         acc = sg_mac_shl(acc, servo_vcm_zpetc_s1_c[0], s->vcm_zpetc_fir_h[0], 1u);   /* vcm_zpetc_fir[newest] (Q2.29) * coef Q1.30 * 2^1 */
         acc = sg_mac(acc, servo_vcm_zpetc_s1_c[1], s->vcm_zpetc_fir_h[1]);   /* vcm_zpetc_fir[1 computation(s) back] (Q2.29) * coef Q0.31 */
         const int32_t vcm_zpetc_s1 = (int32_t)sg_rshift_half_up(acc, 31u);
         s->vcm_zpetc_s1_h[1] = s->vcm_zpetc_s1_h[0];
         s->vcm_zpetc_s1_h[0] = vcm_zpetc_s1;
+        break;
+    }
+    case 4: {
+        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
+
+        /* pzt_memory_read_knot: pzt_memory_read at its knot, and its step for the next period (block pzt_memory) */
+        /*   computed at calls n = 4 (mod 10); pzt_memory's ring is written only at its phase: it holds both slots from its last write on */
+        acc = sg_mac(0, INT32_C(214748365), pzt_memory_w[18]);   /* pzt_memory, the next period's newer slot */
+        acc = sg_mac(acc, (-INT32_C(214748365)), pzt_memory_w[17]);   /* pzt_memory, its older slot (this period's newer) */
+        s->pzt_memory_read_dv = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->pzt_memory_read_v = pzt_memory_w[17];
 
         /* vcm_zpetc_s2: first-order DF-I section 2 of 7 (block vcm_zpetc) */
         /*   value Q3.28 in units of 2e-05 m; |value| <= 1356778387 (0.000101088 m), proved */
@@ -523,16 +513,12 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s2_h[2] = s->vcm_zpetc_s2_h[1];
         s->vcm_zpetc_s2_h[1] = s->vcm_zpetc_s2_h[0];
         s->vcm_zpetc_s2_h[0] = vcm_zpetc_s2;
-        break;
-    }
-    case 5: {
-        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
 
         /* vcm_zpetc_s3: second-order DF-I section 3 of 7 (block vcm_zpetc) */
         /*   value Q4.27 in units of 2e-05 m; |value| <= 1221984620 (0.00018209 m), proved */
         /*   accumulator Q7.56, every partial sum |acc| <= 2998788440240674885 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29) */
-        /*   computed at calls n = 5 (mod 10), held in between */
+        /*   computed at calls n = 4 (mod 10), held in between */
         acc = 0;
         acc = sg_mac(acc, servo_vcm_zpetc_s3_c[0], s->vcm_zpetc_s2_h[0]);   /* vcm_zpetc_s2[newest] (Q3.28) * coef Q3.28 */
         acc = sg_mac(acc, servo_vcm_zpetc_s3_c[1], s->vcm_zpetc_s2_h[1]);   /* vcm_zpetc_s2[1 computation(s) back] (Q3.28) * coef Q3.28 */
@@ -543,12 +529,43 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->vcm_zpetc_s3_h[1] = s->vcm_zpetc_s3_h[0];
         s->vcm_zpetc_s3_h[0] = vcm_zpetc_s3;
 
+        /* vcm_zpetc_s4: first-order DF-I section 4 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1558277814 (0.000116101 m), proved */
+        /*   accumulator Q5.58, every partial sum |acc| <= 3871534799902079952 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 4 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s4_c[0], s->vcm_zpetc_s3_h[0], 1u);   /* vcm_zpetc_s3[newest] (Q4.27) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q0.31 */
+        const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->vcm_zpetc_s4_h[2] = s->vcm_zpetc_s4_h[1];
+        s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
+        s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
+        break;
+    }
+    case 5: {
+        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
+
+        /* vcm_zpetc_s5: second-order DF-I section 5 of 7 (block vcm_zpetc) */
+        /*   value Q3.28 in units of 2e-05 m; |value| <= 1303670101 (9.7131e-05 m), proved */
+        /*   accumulator Q4.59, every partial sum |acc| <= 6443123060120251300 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 31) */
+        /*   computed at calls n = 5 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_vcm_zpetc_s5_c[0], s->vcm_zpetc_s4_h[0], 1u);   /* vcm_zpetc_s4[newest] (Q3.28) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q0.31 */
+        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[2]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q0.31 */
+        const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
+        s->vcm_zpetc_s5_h[2] = s->vcm_zpetc_s5_h[1];
+        s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
+        s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
+
         /* pzt_memory: one-revolution memory (30 slots, one per 10 samples), learned feed-forward, clamped (block pzt_memory) */
         /*   value Q3.28 in units of 2e-05 m; |value| <= 268435456 (2e-05 m), proved */
         /*   accumulator Q6.57, every partial sum |acc| <= 4698997702334087168 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 29), clamped to +-268435456 (+-2e-05 m) */
         /*   computed at calls n = 5 (mod 10), held in between */
-        /*   the last 7 terms summed at calls n = 0 (mod 10) into pzt_memory_carry */
+        /*   the last 7 terms summed at calls n = 8 (mod 10) into pzt_memory_carry */
         acc = s->pzt_memory_carry;
         acc = sg_add_shl(acc, (int64_t)s->pzt_zpetc_h[0], 31u);   /* pzt_zpetc[newest] (Q5.26) * 2^31 */
         acc = sg_mac(acc, servo_pzt_memory_c[0], pzt_memory_w[12]);   /* pzt_memory[24 computation(s) back] (Q3.28) * coef Q2.29 */
@@ -565,33 +582,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         break;
     }
     case 6: {
-
-        /* vcm_zpetc_s4: first-order DF-I section 4 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1558277814 (0.000116101 m), proved */
-        /*   accumulator Q5.58, every partial sum |acc| <= 3871534799902079952 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 6 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_s4_c[0], s->vcm_zpetc_s3_h[0], 1u);   /* vcm_zpetc_s3[newest] (Q4.27) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s4_c[1], s->vcm_zpetc_s3_h[1]);   /* vcm_zpetc_s3[1 computation(s) back] (Q4.27) * coef Q0.31 */
-        const int32_t vcm_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->vcm_zpetc_s4_h[2] = s->vcm_zpetc_s4_h[1];
-        s->vcm_zpetc_s4_h[1] = s->vcm_zpetc_s4_h[0];
-        s->vcm_zpetc_s4_h[0] = vcm_zpetc_s4;
-
-        /* vcm_zpetc_s5: second-order DF-I section 5 of 7 (block vcm_zpetc) */
-        /*   value Q3.28 in units of 2e-05 m; |value| <= 1303670101 (9.7131e-05 m), proved */
-        /*   accumulator Q4.59, every partial sum |acc| <= 6443123060120251300 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 6 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_vcm_zpetc_s5_c[0], s->vcm_zpetc_s4_h[0], 1u);   /* vcm_zpetc_s4[newest] (Q3.28) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[1], s->vcm_zpetc_s4_h[1]);   /* vcm_zpetc_s4[1 computation(s) back] (Q3.28) * coef Q0.31 */
-        acc = sg_mac(acc, servo_vcm_zpetc_s5_c[2], s->vcm_zpetc_s4_h[2]);   /* vcm_zpetc_s4[2 computation(s) back] (Q3.28) * coef Q0.31 */
-        const int32_t vcm_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 31u);
-        s->vcm_zpetc_s5_h[2] = s->vcm_zpetc_s5_h[1];
-        s->vcm_zpetc_s5_h[1] = s->vcm_zpetc_s5_h[0];
-        s->vcm_zpetc_s5_h[0] = vcm_zpetc_s5;
 
         /* vcm_zpetc_s6: second-order DF-I section 6 of 7 (block vcm_zpetc) */
         /*   value Q4.27 in units of 2e-05 m; |value| <= 1520212636 (0.000226529 m), proved */
@@ -619,16 +609,13 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_vcm_zpetc_s7_c[2], s->vcm_zpetc_s7_h[0]);   /* vcm_zpetc_s7[1 computation(s) back] (Q4.27) * coef Q0.31 */
         const int32_t vcm_zpetc_s7 = (int32_t)sg_rshift_half_up(acc, 31u);
         s->vcm_zpetc_s7_h[0] = vcm_zpetc_s7;
-        break;
-    }
-    case 7: {
 
         /* pzt_zpetc_fir: FIR prefilter, 1 taps (band split) (block pzt_zpetc) */
         /*   value Q0.31 in units of 2e-05 m; |value| <= 1975519851 (1.83985e-05 m), proved */
         /*   accumulator Q1.62, every partial sum |acc| <= 4242396577395638272 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
         /*   every term a multiple of 2^31: the sum in int32_t is that result, exactly */
-        /*   computed at calls n = 7 (mod 10), held in between */
+        /*   computed at calls n = 6 (mod 10), held in between */
         const int32_t pzt_zpetc_fir = (int32_t)(-s->ff_error_h[0]);
         s->pzt_zpetc_fir_h[2] = s->pzt_zpetc_fir_h[1];
         s->pzt_zpetc_fir_h[1] = s->pzt_zpetc_fir_h[0];
@@ -638,7 +625,7 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         /*   value Q1.30 in units of 2e-05 m; |value| <= 1308842465 (2.43791e-05 m), proved */
         /*   accumulator Q2.61, every partial sum |acc| <= 2902185060066820030 < 2^63 */
         /*   result = sg_rshift_half_up(acc, 31) */
-        /*   computed at calls n = 7 (mod 10), held in between */
+        /*   computed at calls n = 6 (mod 10), held in between */
         acc = 0;
         acc = sg_mac(acc, servo_pzt_zpetc_s1_c[0], s->pzt_zpetc_fir_h[0]);   /* pzt_zpetc_fir[newest] (Q0.31) * coef Q1.30 */
         acc = sg_mac(acc, servo_pzt_zpetc_s1_c[1], s->pzt_zpetc_fir_h[1]);   /* pzt_zpetc_fir[1 computation(s) back] (Q0.31) * coef Q1.30 */
@@ -647,6 +634,9 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s1_h[2] = s->pzt_zpetc_s1_h[1];
         s->pzt_zpetc_s1_h[1] = s->pzt_zpetc_s1_h[0];
         s->pzt_zpetc_s1_h[0] = pzt_zpetc_s1;
+        break;
+    }
+    case 7: {
 
         /* pzt_zpetc_s2: second-order DF-I section 2 of 5 (block pzt_zpetc) */
         /*   value Q2.29 in units of 2e-05 m; |value| <= 1274470147 (4.74777e-05 m), proved */
@@ -677,10 +667,48 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         s->pzt_zpetc_s3_h[2] = s->pzt_zpetc_s3_h[1];
         s->pzt_zpetc_s3_h[1] = s->pzt_zpetc_s3_h[0];
         s->pzt_zpetc_s3_h[0] = pzt_zpetc_s3;
+
+        /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
+        /*   value Q6.25 in units of 2e-05 m; |value| <= 1149170719 (0.000684959 m), proved */
+        /*   accumulator Q8.55, every partial sum |acc| <= 5150299342157499610 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 7 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[newest] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[1 computation(s) back] (Q6.25) * coef Q1.30 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[2]);   /* pzt_zpetc_s3[2 computation(s) back] (Q6.25) * coef Q1.30 */
+        const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->pzt_zpetc_s4_h[1] = s->pzt_zpetc_s4_h[0];
+        s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
+
+        /* pzt_zpetc_s5: first-order DF-I section 5 of 5 (block pzt_zpetc) */
+        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439495 (0.000625086 m), proved */
+        /*   accumulator Q7.56, every partial sum |acc| <= 5434828392937198273 < 2^63 */
+        /*   result = sg_rshift_half_up(acc, 30) */
+        /*   computed at calls n = 7 (mod 10), held in between */
+        acc = 0;
+        acc = sg_mac_shl(acc, servo_pzt_zpetc_s5_c[0], s->pzt_zpetc_s4_h[0], 1u);   /* pzt_zpetc_s4[newest] (Q6.25) * coef Q1.30 * 2^1 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[1 computation(s) back] (Q6.25) * coef Q0.31 */
+        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[1 computation(s) back] (Q5.26) * coef Q1.30 */
+        const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
+        s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
         break;
     }
     case 8: {
         const int32_t *const fb_error_w = &s->fb_error_r[s->fb_error_p];   /* fb_error[n-163..n-1] */
+        const int32_t *pzt_memory_w = &s->pzt_memory_r[s->pzt_memory_p];   /* pzt_memory: its last 36 computations, oldest first */
+
+        /* pzt_memory_carry: 7 of pzt_memory's recursion terms (its oldest), summed for its next computation (block pzt_memory) */
+        /*   computed at calls n = 8 (mod 10); pzt_memory's ring is written only at n = 5, so they read what it will: the same integers (codegen.carry_lowering) */
+        acc = 0;
+        acc = sg_mac(acc, servo_pzt_memory_c[6], pzt_memory_w[6]);   /* pzt_memory[30 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[7], pzt_memory_w[5]);   /* pzt_memory[31 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[8], pzt_memory_w[4]);   /* pzt_memory[32 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[9], pzt_memory_w[3]);   /* pzt_memory[33 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[10], pzt_memory_w[2]);   /* pzt_memory[34 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[11], pzt_memory_w[1]);   /* pzt_memory[35 computation(s) back] (Q3.28) * coef Q2.29 */
+        acc = sg_mac(acc, servo_pzt_memory_c[12], pzt_memory_w[0]);   /* pzt_memory[36 computation(s) back] (Q3.28) * coef Q2.29 */
+        s->pzt_memory_carry = acc;
 
         /* ff_error_fir_carry: 9 of ff_error_fir's taps (its oldest), summed 5 call(s) before its next computation (block ff_error) */
         /*   computed at calls n = 8 (mod 10); the ring they read holds the same samples then, each that many calls less far back: the same integers (codegen.carry_lowering); servo_reset zeroes it with the ring */
@@ -695,31 +723,6 @@ void servo_step(servo_state_t *s, const servo_in_t *in, servo_out_t *out)
         acc = sg_mac(acc, servo_ff_error_fir_c[15], fb_error_w[15]);   /* fb_error[n-153] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
         acc = sg_mac(acc, servo_ff_error_fir_c[16], fb_error_w[5]);   /* fb_error[n-163] (Q3.28) * coef Q0.31, 5 call(s) ahead of its use */
         s->ff_error_fir_carry = acc;
-
-        /* pzt_zpetc_s4: second-order DF-I section 4 of 5 (block pzt_zpetc) */
-        /*   value Q6.25 in units of 2e-05 m; |value| <= 1149170719 (0.000684959 m), proved */
-        /*   accumulator Q8.55, every partial sum |acc| <= 5150299342157499610 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 8 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[0], s->pzt_zpetc_s3_h[0]);   /* pzt_zpetc_s3[newest] (Q6.25) * coef Q1.30 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[1], s->pzt_zpetc_s3_h[1]);   /* pzt_zpetc_s3[1 computation(s) back] (Q6.25) * coef Q1.30 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s4_c[2], s->pzt_zpetc_s3_h[2]);   /* pzt_zpetc_s3[2 computation(s) back] (Q6.25) * coef Q1.30 */
-        const int32_t pzt_zpetc_s4 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->pzt_zpetc_s4_h[1] = s->pzt_zpetc_s4_h[0];
-        s->pzt_zpetc_s4_h[0] = pzt_zpetc_s4;
-
-        /* pzt_zpetc_s5: first-order DF-I section 5 of 5 (block pzt_zpetc) */
-        /*   value Q5.26 in units of 2e-05 m; |value| <= 2097439495 (0.000625086 m), proved */
-        /*   accumulator Q7.56, every partial sum |acc| <= 5434828392937198273 < 2^63 */
-        /*   result = sg_rshift_half_up(acc, 30) */
-        /*   computed at calls n = 8 (mod 10), held in between */
-        acc = 0;
-        acc = sg_mac_shl(acc, servo_pzt_zpetc_s5_c[0], s->pzt_zpetc_s4_h[0], 1u);   /* pzt_zpetc_s4[newest] (Q6.25) * coef Q1.30 * 2^1 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[1], s->pzt_zpetc_s4_h[1]);   /* pzt_zpetc_s4[1 computation(s) back] (Q6.25) * coef Q0.31 */
-        acc = sg_mac(acc, servo_pzt_zpetc_s5_c[2], s->pzt_zpetc_s5_h[0]);   /* pzt_zpetc_s5[1 computation(s) back] (Q5.26) * coef Q1.30 */
-        const int32_t pzt_zpetc_s5 = (int32_t)sg_rshift_half_up(acc, 30u);
-        s->pzt_zpetc_s5_h[0] = pzt_zpetc_s5;
 
         /* vcm_zpetc: sum */
         /*   value Q4.27 in units of 2e-05 m; |value| <= 1182639465 (0.000176227 m), proved */

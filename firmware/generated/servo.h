@@ -86,8 +86,8 @@ typedef struct {
     int64_t vcm_dob_i2;   /* integrator state */
     int64_t vcm_dob_i1;   /* integrator state */
     int64_t ff_error_fir_carry;   /* a partial sum of ff_error_fir's next computation, made at calls n = 8 (mod 10) */
-    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 3 (mod 10) */
-    int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 0 (mod 10) */
+    int64_t vcm_memory_carry;   /* a partial sum of vcm_memory's next computation, made at calls n = 2 (mod 10) */
+    int64_t pzt_memory_carry;   /* a partial sum of pzt_memory's next computation, made at calls n = 8 (mod 10) */
     int64_t iv_z[4];   /* the shock compensation's accumulators (one per change and integrator) */
     int32_t reference_h[2];   /* reference[n-1..n-2] */
     int32_t vcm_2dof_model_s1_h[1];   /* vcm_2dof_model_s1: its last 1 computation(s), the newest first */
