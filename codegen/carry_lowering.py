@@ -49,8 +49,10 @@ def carry_recursions(ops: list, rate: int, plan, rings: frozenset[str], operand,
     ``operand(signal, delay)``, that many calls less far back.
 
     Returns (the ops, their ``carried`` set: the C's view), and the carry ops (kind ``"carry"``, for the
-    phase ``switch`` only; they are not the models' ops).  ``busy``: phases that carry other work the
-    ops do not show (the supervisor's revolution end): a carry planned there is an error."""
+    phase ``switch`` only; they are not the models' ops).  The plan's phases and terms are the
+    scheduler's (it checks them); this checks what only the lowering sees: ``busy``, the phases that carry
+    other work the ops do not show (the supervisor's revolution end, which ``relowered`` may change), and
+    a FIR's terms plain products on the rings."""
     if rate <= 1 or not plan:
         return ops, []
     index = {op.name: i for i, op in enumerate(ops)}
@@ -61,9 +63,7 @@ def carry_recursions(ops: list, rate: int, plan, rings: frozenset[str], operand,
         terms = op.terms[len(op.terms) - moved:]
         memory = op.kind == "memory"
         ahead = (op.phase - phase) % rate
-        if (phase == op.phase or phase in busy or not 0 < moved < len(op.terms) or op.exact_c
-                or (memory and any(t.signal != op.name for t in terms))
-                or (not memory and any(t.signal not in rings or not t.x_c or t.delay - ahead < 1 for t in terms))):
+        if phase in busy or op.exact_c or (not memory and any(t.signal not in rings or not t.x_c for t in terms)):
             raise ValueError(f"{op.name}: its planned carry ({moved} terms at calls n = {phase} (mod {rate})) "
                              "cannot be lowered")
         name = f"{op.name}{CARRY_SUFFIX}"

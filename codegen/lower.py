@@ -498,9 +498,9 @@ def lower(fixed: FixedNetwork, drive: DriveSpec) -> IsrProgram:
     # periods (codegen.supervisor, ``tick``): no carry goes there
     if sup and sup.tick not in (1, rate):
         raise ValueError(f"the supervisor's revolution counter steps every {sup.tick} calls in a network of rate {rate}")
-    rev_end = frozenset({sup.tick - 1}) if sup and sup.rev and sup.tick > 1 else frozenset()
     rings = frozenset(h.signal for h in histories if h.ring and h.rate == 1)
-    ops, carries = carry_recursions(ops, rate, fixed.network.carries, rings, operand, rev_end)
+    ops, carries = carry_recursions(ops, rate, fixed.network.carries, rings, operand,
+                                    sup.rev_end_phases if sup else frozenset())
     interps = tuple(o for o in ops if o.kind == "interp")
     knots = [(o.terms[0].signal, interp_knot(o, rate, rshift, operand, o.terms[0].signal in sections))
              for o in interps]

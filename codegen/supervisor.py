@@ -101,6 +101,12 @@ class Supervision:
         """Steps of the revolution counter a revolution (``sv_rev_n`` runs 0 .. rev_steps - 1)."""
         return self.rev // self.tick
 
+    @property
+    def rev_end_phases(self) -> frozenset[int]:
+        """The low-rate phase at which the revolution counter steps (a period's last, when a revolution is
+        whole periods): no carry goes there (codegen.fixedpoint.schedule); empty when it steps every call."""
+        return frozenset({self.tick - 1}) if self.rev and self.tick > 1 else frozenset()
+
 
 @dataclass(frozen=True)
 class SupervisorTrace:

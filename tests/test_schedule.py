@@ -93,3 +93,32 @@ def test_a_learning_that_cannot_spread_is_refused():
     period's last call: the decimation named."""
     with pytest.raises(RealizationError, match="controller.zpetc.decimation = 5"):
         schedule.schedule_low_rate(_learning(RATE - 1), RATE)
+
+
+def test_past_the_combinations_each_carry_takes_the_lightest_phase_it_may(monkeypatch):
+    """Beyond MAX_CARRY_COMBINATIONS the carries are placed one at a time, the largest first, each to the
+    lightest phase it may take: still off its op's phase and the busy one, and here as light as the
+    exhaustive choice."""
+    ops = _learning(0)
+    exhaustive = max(_loads(*schedule.schedule_low_rate(ops, RATE, busy=frozenset({4})), frozenset({4})))
+    monkeypatch.setattr(schedule, "MAX_CARRY_COMBINATIONS", 1)
+    out, carries = schedule.schedule_low_rate(ops, RATE, busy=frozenset({4}))
+    placed = {op.name: op for op in out}
+    assert all(c.phase not in (placed[c.op].phase, 4) for c in carries)
+    assert max(_loads(out, carries, frozenset({4}))) == exhaustive
+
+
+def test_a_carry_with_no_call_to_take_is_refused():
+    """With two calls a period, the memory at the first and the revolution's end at the second, the
+    memory's carry has no call to take, and so has the FIR's wherever the chain puts it: refused, naming
+    one."""
+    with pytest.raises(RealizationError, match=r"^(m|fir): no call of its period may sum its carry"):
+        schedule.schedule_low_rate([_retimed(op, 2) for op in _learning(0)], 2, busy=frozenset({1}))
+
+
+def _retimed(op: Op, rate: int) -> Op:
+    """``op`` in a network of rate ``rate`` (its low-rate taps' delays rescaled)."""
+    if op.rate == 1:
+        return op
+    taps = tuple(t if t.signal == "e" else Tap(t.signal, t.delay // RATE * rate) for t in op.taps)
+    return replace(op, rate=rate, taps=taps)

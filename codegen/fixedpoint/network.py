@@ -594,10 +594,7 @@ def realize(controller: Controller, drive: DriveSpec) -> Network:
                       coefs=tuple(c for _, c in terms), block="",
                       label=f"{actuator.upper()} command, DAC code", domain=actuator, source=actuator))
     from .schedule import schedule_low_rate   # it builds on this module's Op: imported when used
-    # the supervisor's revolution counter steps at a period's last call (codegen.supervisor, ``tick``):
-    # no carry goes there
-    rev_end = frozenset({sup.tick - 1}) if sup and sup.rev and sup.tick > 1 else frozenset()
-    scheduled, carries = schedule_low_rate(ops, rate, pins, rev_end)
+    scheduled, carries = schedule_low_rate(ops, rate, pins, sup.rev_end_phases if sup else frozenset())
     return Network(ops=tuple(scheduled), fs_hz=drive.sample_rate_hz, adc_bits=drive.adc.bits,
                    dac_bits={a: drive.dac[a].bits for a in ACTUATORS}, rate=rate, supervision=sup,
                    carries=tuple(carries))

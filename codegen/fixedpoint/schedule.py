@@ -171,44 +171,47 @@ def schedule_low_rate(ops: list[Op], rate: int, pins: dict[str, int] | None = No
     return out, carries
 
 
-def _chain_at(chain: list[Op], base: list[int], cost: dict[str, int], limit: int) -> tuple[int, ...]:
-    """Each chain op's phase, in order: the current phase unless it is loaded and the op would take it
-    more than half its cost past ``limit``."""
+def _chain_at(chain: list[Op], base: list[int], cost: dict[str, int],
+              limit: int) -> tuple[tuple[int, ...], list[int]]:
+    """Each chain op's phase, in order (the current phase unless it is loaded and the op would take it
+    more than half its cost past ``limit``), and the phases' loads then."""
     load, phases, phase = list(base), [], 0
     for op in chain:
         while phase < len(load) - 1 and load[phase] > 0 and 2 * load[phase] + cost[op.name] > 2 * limit:
             phase += 1
         load[phase] += cost[op.name]
         phases.append(phase)
-    return tuple(phases)
+    return tuple(phases), load
 
 
 def _balanced(chain, memories, base, cost, carried, rate, busy, placed_at):
     """The chain placed and the carries' phases chosen (:func:`schedule_low_rate`): ``(ops, carries)``,
-    or None if no placement computes every memory's source after the memory's phase."""
+    or None if no placement computes every memory's source after the memory's phase.  A placement
+    that leaves a carry no phase is passed over; if every one does, the drive is refused, naming it."""
     total = sum(base) + sum(cost[op.name] for op in chain)
     seen: set[tuple[int, ...]] = set()
-    best, best_key = None, None
+    best, best_key, homeless = None, None, None
     for limit in range(0, total + 1):
-        phases = _chain_at(chain, base, cost, limit)
+        phases, load = _chain_at(chain, base, cost, limit)
         if phases in seen:
             continue
         seen.add(phases)
         placed = {op.name: placed_at(op, p) for op, p in zip(chain, phases)}
         if any(placed[m.taps[0].signal].phase <= m.phase for m in memories if m.taps[0].signal in placed):
             continue    # the design's lag counts a period between a memory and its source (learning.Memory)
-        load = list(base)
-        for op, p in zip(chain, phases):
-            load[p] += cost[op.name]
         split = [placed.get(op.name, op) for op in chain + memories if carried[op.name]]
         options = [_carry_phases(op, carried[op.name], rate, busy) for op in split]
         if any(not o for o in options):
-            _no_phase(split, options)
+            homeless = next(op for op, o in zip(split, options) if not o)
+            continue
         key, chosen = _carry_choice(load, [_carry_instructions(carried[op.name]) for op in split], options)
         if best_key is None or key < best_key:
             best_key = key
             best = ([placed[op.name] for op in chain],
                     [Carry(op=op.name, terms=carried[op.name], phase=p) for op, p in zip(split, chosen)])
+    if best is None and homeless is not None:
+        raise RealizationError(f"{homeless.name}: no call of its period may sum its carry; choose a smaller "
+                               "controller.zpetc.decimation")
     return best
 
 
@@ -219,12 +222,6 @@ def _carry_phases(op: Op, terms: int, rate: int, busy: frozenset[int]) -> list[i
     fir = op.kind is not OpKind.MEMORY
     return [p for p in range(rate) if p != op.phase and p not in busy
             and (not fir or all(t.delay - (op.phase - p) % rate >= 1 for t in late))]
-
-
-def _no_phase(split: list[Op], options: list[list[int]]):
-    op = next(o for o, opts in zip(split, options) if not opts)
-    raise RealizationError(f"{op.name}: no call of its period may sum its carry; choose a smaller "
-                           "controller.zpetc.decimation")
 
 
 def _carry_choice(load: list[int], sizes: list[int], options: list[list[int]]):
